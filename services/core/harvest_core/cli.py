@@ -1,0 +1,125 @@
+"""The ``harvest`` command line.
+
+Subcommands come from the installed distributions through entry points (``harvest.commands``), services for
+``harvest run`` from ``harvest.services``, so an edge device with only perception installed has only what it
+can run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from importlib.metadata import entry_points
+
+from . import __version__
+from .config import LOG_LEVELS, load_config
+from .errors import ConfigError, HarvestError
+from .service import ServiceSpec, run_service
+from .session import add_zenoh_arguments, settings_from_args
+
+log = logging.getLogger("harvest")
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
+def discover_services() -> dict[str, ServiceSpec]:
+    specs: dict[str, ServiceSpec] = {}
+    for ep in entry_points(group="harvest.services"):
+        try:
+            specs[ep.name] = ep.load()
+        except ImportError as exc:  # a service whose deps are missing is simply not offered
+            log.debug("service %s unavailable: %s", ep.name, exc)
+    return specs
+
+
+def _run_handler(args: argparse.Namespace) -> int:
+    spec: ServiceSpec = args.spec
+    overrides = list(args.set or [])
+    if args.robot:
+        overrides.append(f"robot_id={args.robot}")
+    if args.log_level:
+        overrides.append(f"log_level={args.log_level}")
+    if spec.overrides_from_args is not None:
+        overrides.extend(spec.overrides_from_args(args))
+    try:
+        config = load_config(spec.config_type, spec.name, args.config, overrides)
+        config.zenoh = settings_from_args(args, config.zenoh)
+    except ConfigError as exc:
+        log.error("invalid configuration for %s: %s", spec.name, exc)
+        return 2
+    logging.getLogger().setLevel(config.log_level)
+    try:
+        run_service(spec, config)
+    except HarvestError as exc:
+        log.error("%s failed to start: %s", spec.name, exc)
+        return 2
+    return 0
+
+
+def add_common_service_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-c", "--config", metavar="FILE.toml", help="TOML config file (a [<service>] table or top level)")
+    p.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="override a config field, e.g. --set zenoh.mode=peer"
+    )
+    p.add_argument("--robot", help="robot id (key prefix harvest/<robot>/...)")
+    p.add_argument("--log-level", choices=LOG_LEVELS)
+    add_zenoh_arguments(p)
+
+
+def _register_run(sub: argparse._SubParsersAction) -> None:
+    specs = discover_services()
+    p = sub.add_parser(
+        "run",
+        help="run one service",
+        description="Run one service in the foreground. Config precedence: defaults < --config TOML < "
+        "HARVEST_<SERVICE>__<FIELD> env < flags. Installed services: " + (", ".join(sorted(specs)) or "none"),
+    )
+    services = p.add_subparsers(dest="service", metavar="SERVICE", required=True)
+    for name, spec in sorted(specs.items()):
+        sp = services.add_parser(name, help=spec.description, description=spec.description)
+        add_common_service_args(sp)
+        if spec.add_arguments is not None:
+            spec.add_arguments(sp)
+        sp.set_defaults(func=_run_handler, spec=spec)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="harvest",
+        description="Amodal Harvest: occlusion-robust robotic fruit harvesting as Zenoh services.",
+    )
+    parser.add_argument("--version", action="version", version=f"harvest {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _register_run(sub)
+    for ep in sorted(entry_points(group="harvest.commands"), key=lambda e: e.name):
+        try:
+            register = ep.load()
+        except ImportError as exc:
+            log.debug("command %s unavailable: %s", ep.name, exc)
+            continue
+        register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    setup_logging()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HarvestError as exc:
+        log.error("%s", exc)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

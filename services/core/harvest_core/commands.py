@@ -1,0 +1,225 @@
+"""Core subcommands: ``harvest router``, ``harvest status``, ``harvest echo``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+import time
+
+from .keys import DEFAULT_CAMERA, QUERYABLES, STREAMS, alive_pattern, health_key, robot_and_service_from_alive
+from .session import (
+    DEFAULT_ENDPOINT,
+    ZenohSettings,
+    add_zenoh_arguments,
+    open_session,
+    router_settings,
+    settings_from_args,
+)
+
+log = logging.getLogger("harvest")
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+# ---- router ------------------------------------------------------------------------------------------
+def register_router(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router on this machine",
+        description="Run a Zenoh router that the services on this machine (or the network) connect to. "
+        f"Listens on {DEFAULT_ENDPOINT} unless -l is given. Use deploy/zenoh/*.json5 for TLS/ACL.",
+    )
+    p.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
+    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, ...)")
+    p.set_defaults(func=_router)
+
+
+def _router(args: argparse.Namespace) -> int:
+    settings = router_settings(args.listen)
+    settings.config_file = args.zenoh_config or ""
+    settings.__post_init__()
+    stop = _stop_on_signals()
+    with open_session(settings) as session:
+        log.info("zenoh router %s listening on %s", session.info.zid(), ", ".join(settings.listen))
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+# ---- status ------------------------------------------------------------------------------------------
+def register_status(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "status",
+        help="list live services (liveliness) with their health",
+        description="List the services alive on the network (from their liveliness tokens) and their health. "
+        "With --watch, print a line each time a service appears (+) or disappears (-).",
+    )
+    p.add_argument("--robot", default="*", help="robot id filter (default: all)")
+    p.add_argument("--watch", action="store_true", help="follow appearances and disappearances until Ctrl-C")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for replies (default 1.0)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=_status)
+
+
+def _health_of(session, robot: str, service: str, timeout: float):
+    from harvest.v1 import health_pb2
+
+    for reply in session.get(health_key(robot, service), timeout=timeout):
+        if reply.ok is not None:
+            try:
+                return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
+            except Exception:
+                return None
+    return None
+
+
+def _status(args: argparse.Namespace) -> int:
+    from harvest.v1 import health_pb2
+
+    settings = settings_from_args(args, ZenohSettings())
+    with open_session(settings) as session:
+        if args.watch:
+            stop = _stop_on_signals()
+
+            def on_change(sample) -> None:
+                robot, service = robot_and_service_from_alive(sample.key_expr)
+                sign = "+" if sample.kind.name == "PUT" else "-"
+                line = {"event": sign, "robot": robot, "service": service, "t": time.time()}
+                print(json.dumps(line) if args.json else f"{sign} {robot}/{service}", flush=True)
+
+            sub = session.liveliness().declare_subscriber(alive_pattern(args.robot), on_change, history=True)
+            while not stop.wait(0.2):
+                pass
+            sub.undeclare()
+            return 0
+        rows = []
+        for reply in session.liveliness().get(alive_pattern(args.robot), timeout=args.timeout):
+            if reply.ok is None:
+                continue
+            robot, service = robot_and_service_from_alive(reply.ok.key_expr)
+            h = _health_of(session, robot, service, args.timeout)
+            rows.append(
+                {
+                    "robot": robot,
+                    "service": service,
+                    "state": health_pb2.HealthState.Name(h.state).removeprefix("HEALTH_") if h else "?",
+                    "uptime_s": round(h.uptime_s, 1) if h else None,
+                    "host": h.hostname if h else "",
+                    "pid": h.pid if h else None,
+                    "streams": {
+                        s.key: {
+                            "received": s.received,
+                            "published": s.published,
+                            "malformed": s.malformed,
+                            "dropped": s.dropped,
+                            "rate_hz": round(s.rate_hz, 1),
+                        }
+                        for s in h.streams
+                    }
+                    if h
+                    else {},
+                }
+            )
+        rows.sort(key=lambda r: (r["robot"], r["service"]))
+        if args.json:
+            print(json.dumps(rows, indent=2))
+        elif not rows:
+            print("no live services")
+        else:
+            for r in rows:
+                print(
+                    f"{r['robot']}/{r['service']:<12} {r['state']:<9} up {r['uptime_s']}s  {r['host']} pid {r['pid']}"
+                )
+                for key, s in r["streams"].items():
+                    print(
+                        f"    {key:<40} rx {s['received']:>7} tx {s['published']:>7} bad {s['malformed']:>4} "
+                        f"drop {s['dropped']:>5} {s['rate_hz']:>6} Hz"
+                    )
+    return 0
+
+
+# ---- echo --------------------------------------------------------------------------------------------
+def register_echo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "echo",
+        help="print decoded messages of a stream as they arrive",
+        description="Subscribe to a harvest stream and print each decoded message (bytes fields shown as their "
+        "length unless --full). Streams: "
+        + ", ".join(f"{s.name} ({s.message.DESCRIPTOR.name})" for s in STREAMS.values()),
+    )
+    p.add_argument("stream", choices=sorted(STREAMS), help="stream name")
+    p.add_argument("--robot", default="*", help="robot id (default: any)")
+    p.add_argument("--camera", default=DEFAULT_CAMERA, help="camera id for camera streams, service for health")
+    p.add_argument("-n", "--count", type=int, default=0, help="exit after N messages (default: run until Ctrl-C)")
+    p.add_argument(
+        "--timeout", type=float, default=0.0, help="exit with status 1 if nothing arrives for this many seconds"
+    )
+    p.add_argument("--full", action="store_true", help="print bytes fields in full (base64)")
+    p.add_argument("--json", action="store_true", help="one JSON object per line")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=_echo)
+
+
+def message_to_printable(msg, full: bool = False) -> dict:
+    from google.protobuf.json_format import MessageToDict
+
+    d = MessageToDict(msg, preserving_proto_field_name=True)
+    if not full:
+        _shorten_bytes(msg, d)
+    return d
+
+
+def _shorten_bytes(msg, d: dict) -> None:
+    for fd, value in msg.ListFields():
+        if fd.type == fd.TYPE_BYTES and fd.name in d:
+            d[fd.name] = f"<{len(value)} bytes>"
+        elif fd.type == fd.TYPE_MESSAGE and fd.name in d:
+            if fd.label == fd.LABEL_REPEATED and not fd.message_type.GetOptions().map_entry:
+                for sub_msg, sub_d in zip(value, d[fd.name], strict=False):
+                    _shorten_bytes(sub_msg, sub_d)
+            elif fd.label != fd.LABEL_REPEATED:
+                _shorten_bytes(value, d[fd.name])
+
+
+def _echo(args: argparse.Namespace) -> int:
+    from .pubsub import Received, TypedSubscriber
+
+    st = STREAMS[args.stream]
+    settings = settings_from_args(args, ZenohSettings())
+    stop = _stop_on_signals()
+    n = 0
+    last = time.monotonic()
+    with open_session(settings) as session:
+        sub = TypedSubscriber(session, st.key(args.robot, args.camera), st.message, st.delivery, capacity=64)
+        while not stop.is_set():
+            item: Received | None = sub.recv(timeout=0.2)
+            if item is None:
+                if args.timeout and time.monotonic() - last > args.timeout:
+                    log.error("no message on %s for %.1f s", sub.key, args.timeout)
+                    return 1
+                continue
+            last = time.monotonic()
+            d = message_to_printable(item.message, args.full)
+            if args.json:
+                print(json.dumps({"key": item.key, "message": d}), flush=True)
+            else:
+                print(f"--- {item.key} ({item.size_bytes} bytes)\n{json.dumps(d, indent=2)}", flush=True)
+            n += 1
+            if args.count and n >= args.count:
+                break
+        sub.close()
+        if sub.counters.malformed:
+            log.warning("%d malformed payloads dropped", sub.counters.malformed)
+    return 0
+
+
+__all__ = ["register_router", "register_status", "register_echo", "QUERYABLES"]

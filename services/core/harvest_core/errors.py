@@ -1,0 +1,17 @@
+"""One exception root for the whole stack; each service derives its own from it."""
+
+
+class HarvestError(Exception):
+    """Root of every error raised on purpose by Amodal Harvest code."""
+
+
+class ConfigError(HarvestError):
+    """A configuration value is missing, malformed or out of range; the message names the field."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"config field '{field}': {message}")
+        self.field = field
+
+
+class DecodeError(HarvestError):
+    """A payload could not be decoded as the message type its key expression carries."""

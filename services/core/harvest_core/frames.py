@@ -1,0 +1,122 @@
+"""Encode and decode RGB-D frames (harvest.v1.RgbdFrame) to and from numpy arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.v1 import camera_pb2
+
+from .errors import DecodeError
+
+RGB_CODECS = {
+    "rgb8": camera_pb2.RGB_ENCODING_RGB8,
+    "jpeg": camera_pb2.RGB_ENCODING_JPEG,
+    "png": camera_pb2.RGB_ENCODING_PNG,
+}
+DEPTH_CODECS = {"u16": camera_pb2.DEPTH_ENCODING_U16LE_MM, "png16": camera_pb2.DEPTH_ENCODING_PNG16_MM}
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError as exc:  # JPEG/PNG payloads need OpenCV; raw ones do not
+        raise DecodeError(
+            "JPEG/PNG frame payloads need opencv-python-headless (pip install harvest-core[codecs])"
+        ) from exc
+    return cv2
+
+
+def intrinsics_msg(
+    width: int, height: int, fx: float, fy: float, cx: float, cy: float, distortion: list[float] | None = None
+) -> camera_pb2.CameraIntrinsics:
+    msg = camera_pb2.CameraIntrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
+    if distortion:
+        msg.distortion_model = camera_pb2.DISTORTION_PLUMB_BOB
+        msg.distortion.extend(distortion)
+    return msg
+
+
+def k_matrix(intr: camera_pb2.CameraIntrinsics) -> np.ndarray:
+    return np.array([[intr.fx, 0.0, intr.cx], [0.0, intr.fy, intr.cy], [0.0, 0.0, 1.0]])
+
+
+def encode_rgbd(
+    rgb: np.ndarray,
+    depth_mm: np.ndarray,
+    intrinsics: camera_pb2.CameraIntrinsics,
+    stamp_ns: int,
+    seq: int,
+    robot_id: str,
+    camera_id: str = "wrist",
+    rgb_codec: str = "rgb8",
+    depth_codec: str = "u16",
+    jpeg_quality: int = 90,
+) -> camera_pb2.RgbdFrame:
+    """Build a frame from an HxWx3 uint8 RGB image and an HxW uint16 depth image in millimetres."""
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb must be HxWx3 uint8, got {rgb.shape} {rgb.dtype}")
+    if depth_mm.dtype != np.uint16 or depth_mm.shape != rgb.shape[:2]:
+        raise ValueError(f"depth_mm must be uint16 {rgb.shape[:2]}, got {depth_mm.shape} {depth_mm.dtype}")
+    h, w = depth_mm.shape
+    frame = camera_pb2.RgbdFrame(camera_id=camera_id, width=w, height=h)
+    frame.header.stamp_ns = stamp_ns
+    frame.header.seq = seq
+    frame.header.robot_id = robot_id
+    frame.header.frame_id = f"{camera_id}_optical"
+    frame.intrinsics.CopyFrom(intrinsics)
+    frame.rgb_encoding = RGB_CODECS[rgb_codec]
+    if rgb_codec == "rgb8":
+        frame.rgb = np.ascontiguousarray(rgb).tobytes()
+    else:
+        cv2 = _cv2()
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if rgb_codec == "jpeg" else []
+        ok, buf = cv2.imencode(".jpg" if rgb_codec == "jpeg" else ".png", bgr, params)
+        if not ok:
+            raise ValueError("image encoding failed")
+        frame.rgb = buf.tobytes()
+    frame.depth_encoding = DEPTH_CODECS[depth_codec]
+    if depth_codec == "u16":
+        frame.depth = depth_mm.astype("<u2", copy=False).tobytes()
+    else:
+        ok, buf = _cv2().imencode(".png", depth_mm)
+        if not ok:
+            raise ValueError("depth encoding failed")
+        frame.depth = buf.tobytes()
+    return frame
+
+
+def decode_rgb(frame: camera_pb2.RgbdFrame) -> np.ndarray:
+    """HxWx3 uint8 RGB. Raises DecodeError when the payload does not fit the declared size or codec."""
+    h, w = frame.height, frame.width
+    if h == 0 or w == 0:
+        raise DecodeError("frame has zero width or height")
+    if frame.rgb_encoding == camera_pb2.RGB_ENCODING_RGB8:
+        if len(frame.rgb) != h * w * 3:
+            raise DecodeError(f"rgb8 payload is {len(frame.rgb)} bytes, {w}x{h}x3 needs {h * w * 3}")
+        return np.frombuffer(frame.rgb, np.uint8).reshape(h, w, 3)
+    if frame.rgb_encoding in (camera_pb2.RGB_ENCODING_JPEG, camera_pb2.RGB_ENCODING_PNG):
+        cv2 = _cv2()
+        bgr = cv2.imdecode(np.frombuffer(frame.rgb, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise DecodeError("rgb payload does not decode as JPEG/PNG")
+        if bgr.shape[:2] != (h, w):
+            raise DecodeError(f"decoded rgb is {bgr.shape[1]}x{bgr.shape[0]}, header says {w}x{h}")
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    raise DecodeError(f"unsupported rgb encoding {frame.rgb_encoding}")
+
+
+def decode_depth(frame: camera_pb2.RgbdFrame) -> np.ndarray:
+    """HxW uint16 millimetres (0 = no data)."""
+    h, w = frame.height, frame.width
+    if frame.depth_encoding == camera_pb2.DEPTH_ENCODING_U16LE_MM:
+        if len(frame.depth) != h * w * 2:
+            raise DecodeError(f"depth payload is {len(frame.depth)} bytes, {w}x{h} uint16 needs {h * w * 2}")
+        return np.frombuffer(frame.depth, "<u2").reshape(h, w).astype(np.uint16, copy=False)
+    if frame.depth_encoding == camera_pb2.DEPTH_ENCODING_PNG16_MM:
+        cv2 = _cv2()
+        d = cv2.imdecode(np.frombuffer(frame.depth, np.uint8), cv2.IMREAD_UNCHANGED)
+        if d is None or d.dtype != np.uint16 or d.shape != (h, w):
+            raise DecodeError("depth payload does not decode as a 16-bit PNG of the declared size")
+        return d
+    raise DecodeError(f"unsupported depth encoding {frame.depth_encoding}")

@@ -1,0 +1,111 @@
+"""Key expressions of the Amodal Harvest network, written once.
+
+Every stream is ``harvest/<robot>/...``. :data:`STREAMS` names each stream with its message type and the
+Zenoh QoS it needs, so publishers, subscribers, ``harvest echo`` and the recorder agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from google.protobuf.message import Message
+
+from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2
+
+ROOT = "harvest"
+DEFAULT_ROBOT = "panda0"
+DEFAULT_CAMERA = "wrist"
+
+
+class Delivery(Enum):
+    """How a stream behaves under congestion."""
+
+    LATEST = "latest"  # camera frames: drop on congestion, newest wins at the receiver
+    RELIABLE = "reliable"  # commands, results, states: block the publisher, queue FIFO at the receiver
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A named stream: key template relative to ``harvest/<robot>/``, message type and delivery."""
+
+    name: str
+    suffix: str
+    message: type[Message]
+    delivery: Delivery
+    description: str
+
+    def key(self, robot: str = DEFAULT_ROBOT, camera: str = DEFAULT_CAMERA) -> str:
+        return f"{ROOT}/{robot}/" + self.suffix.format(camera=camera)
+
+
+_STREAMS = [
+    Stream("rgbd", "camera/{camera}/rgbd", camera_pb2.RgbdFrame, Delivery.LATEST, "aligned RGB-D frames"),
+    Stream("joint_state", "arm/joint_state", joint_pb2.JointState, Delivery.LATEST, "robot joint state"),
+    Stream(
+        "joint_trajectory",
+        "arm/joint_trajectory",
+        joint_pb2.JointTrajectory,
+        Delivery.RELIABLE,
+        "joint setpoints for the robot (sim or driver)",
+    ),
+    Stream("gripper_command", "arm/gripper_command", joint_pb2.GripperCommand, Delivery.RELIABLE, "gripper width"),
+    Stream("masks", "perception/masks", perception_pb2.InstanceMasks, Delivery.RELIABLE, "amodal instance masks"),
+    Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
+    Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
+    Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),
+    Stream("arm_state", "arm/state", arm_pb2.ArmState, Delivery.LATEST, "arm state machine"),
+    Stream("health", "health/{camera}", health_pb2.Health, Delivery.LATEST, "periodic health of a service"),
+]
+
+STREAMS: dict[str, Stream] = {s.name: s for s in _STREAMS}
+
+
+def stream(name: str) -> Stream:
+    try:
+        return STREAMS[name]
+    except KeyError:
+        raise KeyError(f"unknown stream '{name}'; known: {', '.join(sorted(STREAMS))}") from None
+
+
+def alive_key(robot: str, service: str) -> str:
+    """Liveliness token of a running service."""
+    return f"{ROOT}/{robot}/alive/{service}"
+
+
+def alive_pattern(robot: str = "*") -> str:
+    return f"{ROOT}/{robot}/alive/*"
+
+
+def health_key(robot: str, service: str) -> str:
+    """Queryable answering a :class:`harvest.v1.health_pb2.Health`."""
+    return f"{ROOT}/{robot}/{service}/health"
+
+
+def config_key(robot: str, service: str) -> str:
+    """Queryable answering the service's validated config as JSON."""
+    return f"{ROOT}/{robot}/{service}/config"
+
+
+def health_stream_key(robot: str, service: str) -> str:
+    return STREAMS["health"].key(robot, camera=service)
+
+
+# Simulator queryables (request message -> reply message).
+SIM_GROUND_TRUTH = "sim/ground_truth"
+SIM_RESET = "sim/reset"
+QUERYABLES: dict[str, tuple[type[Message], type[Message]]] = {
+    SIM_GROUND_TRUTH: (sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth),
+    SIM_RESET: (sim_pb2.SimResetRequest, sim_pb2.SimResetReply),
+}
+
+
+def sim_key(robot: str, which: str) -> str:
+    return f"{ROOT}/{robot}/{which}"
+
+
+def robot_and_service_from_alive(key: str) -> tuple[str, str]:
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != ROOT or parts[2] != "alive":
+        raise ValueError(f"not a liveliness key: {key}")
+    return parts[1], parts[3]

@@ -1,0 +1,78 @@
+"""Compact binary masks (harvest.v1.CompactMask): a crop of the frame, bit-packed or run-length encoded."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.v1 import perception_pb2
+
+from .errors import DecodeError
+
+
+def bounding_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(x, y, width, height) of the nonzero pixels, or None for an empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
+
+
+def _rle(flat: np.ndarray) -> np.ndarray:
+    """Run lengths of a flat bool array, starting with a run of zeros (possibly empty)."""
+    changes = np.flatnonzero(np.diff(flat.astype(np.int8))) + 1
+    bounds = np.concatenate(([0], changes, [flat.size]))
+    runs = np.diff(bounds)
+    if flat.size and flat[0]:
+        runs = np.concatenate(([0], runs))
+    return runs.astype("<u4")
+
+
+def encode_mask(
+    mask: np.ndarray, codec: int = perception_pb2.MASK_CODEC_BITPACK, crop: tuple[int, int, int, int] | None = None
+) -> perception_pb2.CompactMask:
+    """Encode an HxW boolean mask, cropped to ``crop`` (x, y, w, h) or to its own bounding box."""
+    mask = np.asarray(mask).astype(bool, copy=False)
+    if crop is None:
+        crop = bounding_box(mask) or (0, 0, 0, 0)
+    x, y, w, h = crop
+    sub = mask[y : y + h, x : x + w]
+    msg = perception_pb2.CompactMask(codec=codec, x=x, y=y, width=sub.shape[1], height=sub.shape[0])
+    if codec == perception_pb2.MASK_CODEC_BITPACK:
+        msg.data = np.packbits(sub, axis=None).tobytes()
+    elif codec == perception_pb2.MASK_CODEC_RLE:
+        msg.data = _rle(sub.ravel()).tobytes()
+    else:
+        raise ValueError(f"unknown mask codec {codec}")
+    return msg
+
+
+def decode_crop(msg: perception_pb2.CompactMask) -> np.ndarray:
+    """The h x w boolean crop."""
+    n = msg.width * msg.height
+    if msg.codec == perception_pb2.MASK_CODEC_BITPACK:
+        if len(msg.data) != (n + 7) // 8:
+            raise DecodeError(
+                f"bitpacked mask has {len(msg.data)} bytes, {msg.width}x{msg.height} needs {(n + 7) // 8}"
+            )
+        bits = np.unpackbits(np.frombuffer(msg.data, np.uint8), count=n)
+        return bits.reshape(msg.height, msg.width).astype(bool)
+    if msg.codec == perception_pb2.MASK_CODEC_RLE:
+        if len(msg.data) % 4:
+            raise DecodeError("RLE mask data is not a whole number of uint32 runs")
+        runs = np.frombuffer(msg.data, "<u4").astype(np.int64)
+        if runs.sum() != n:
+            raise DecodeError(f"RLE runs cover {runs.sum()} pixels, crop has {n}")
+        values = np.arange(runs.size) % 2 == 1
+        return np.repeat(values, runs).reshape(msg.height, msg.width)
+    raise DecodeError(f"unknown mask codec {msg.codec}")
+
+
+def decode_mask(msg: perception_pb2.CompactMask, height: int, width: int) -> np.ndarray:
+    """The full-frame HxW boolean mask."""
+    crop = decode_crop(msg)
+    if msg.x + msg.width > width or msg.y + msg.height > height:
+        raise DecodeError(f"mask crop {msg.x},{msg.y} {msg.width}x{msg.height} exceeds the {width}x{height} frame")
+    out = np.zeros((height, width), bool)
+    out[msg.y : msg.y + msg.height, msg.x : msg.x + msg.width] = crop
+    return out

@@ -1,0 +1,148 @@
+"""Typed publish / subscribe over Zenoh for harvest.v1 messages.
+
+A payload that does not decode as the stream's message type is counted and logged (rate-limited) and the
+subscriber keeps going; it never raises into Zenoh's callback thread.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import zenoh
+from google.protobuf.message import DecodeError as ProtoDecodeError
+from google.protobuf.message import Message
+
+from .channels import FifoChannel, LatestChannel
+from .errors import DecodeError
+from .keys import Delivery
+from .stats import StreamCounters
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger(__name__)
+
+ENCODING_PREFIX = "application/protobuf;"
+
+
+def encoding_for(message_type: type[Message]) -> zenoh.Encoding:
+    return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(message_type.DESCRIPTOR.full_name)
+
+
+def decode(payload: bytes, message_type: type[M], encoding: str | None = None) -> M:
+    """Decode ``payload`` as ``message_type``; ``encoding`` (when given) must name that type.
+
+    Raises :class:`DecodeError` saying why.
+    """
+    expected = ENCODING_PREFIX + message_type.DESCRIPTOR.full_name
+    if encoding is not None and encoding != expected:
+        raise DecodeError(f"encoding '{encoding}' is not '{expected}'")
+    try:
+        return message_type.FromString(payload)
+    except (ProtoDecodeError, ValueError, RuntimeError) as exc:
+        raise DecodeError(f"{len(payload)} bytes do not parse as {message_type.DESCRIPTOR.full_name}: {exc}") from exc
+
+
+class _RateLimitedLog:
+    """Logs the first few events, then one in ``every``, so a flood of bad payloads cannot flood the log."""
+
+    def __init__(self, first: int = 5, every: int = 100) -> None:
+        self.first, self.every, self.n = first, every, 0
+
+    def __call__(self, msg: str, *args: object) -> None:
+        self.n += 1
+        if self.n <= self.first or self.n % self.every == 0:
+            log.warning(msg + " (event %d)", *args, self.n)
+
+
+@dataclass
+class Received(Generic[M]):
+    """A decoded message with the transport facts about it."""
+
+    message: M
+    key: str
+    size_bytes: int
+
+
+class TypedPublisher(Generic[M]):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[M],
+        delivery: Delivery,
+        counters: StreamCounters | None = None,
+    ) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.counters = counters or StreamCounters(key)
+        cc = zenoh.CongestionControl.DROP if delivery is Delivery.LATEST else zenoh.CongestionControl.BLOCK
+        prio = zenoh.Priority.DATA if delivery is Delivery.LATEST else zenoh.Priority.INTERACTIVE_HIGH
+        self._pub = session.declare_publisher(
+            key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio
+        )
+
+    def put(self, message: M) -> None:
+        if not isinstance(message, self.message_type):
+            raise TypeError(f"{self.key} carries {self.message_type.__name__}, got {type(message).__name__}")
+        self.put_bytes(message.SerializeToString())
+
+    def put_bytes(self, payload: bytes) -> None:
+        """Publish an already-encoded message (replay): receivers cannot tell it from a live one."""
+        self._pub.put(payload)
+        self.counters.on_published()
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class TypedSubscriber(Generic[M]):
+    """Decodes into a bounded channel; read with :meth:`recv` (always with a timeout)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[M],
+        delivery: Delivery,
+        counters: StreamCounters | None = None,
+        capacity: int | None = None,
+        on_message: Callable[[Received[M]], None] | None = None,
+    ) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.counters = counters or StreamCounters(key)
+        self._log_bad = _RateLimitedLog()
+        self._on_message = on_message
+        if delivery is Delivery.LATEST:
+            self.channel: LatestChannel | FifoChannel = LatestChannel(capacity or 1, self.counters.on_dropped)
+        else:
+            self.channel = FifoChannel(capacity or 1024, self.counters.on_dropped)
+        self._sub = session.declare_subscriber(key, self._callback)
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        self.counters.on_received()
+        payload = sample.payload.to_bytes()
+        try:
+            msg = decode(payload, self.message_type, str(sample.encoding))
+        except DecodeError as exc:
+            self.counters.on_malformed()
+            self._log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)
+            return
+        item = Received(msg, str(sample.key_expr), len(payload))
+        if self._on_message is not None:
+            try:
+                self._on_message(item)
+            except Exception:  # a handler bug must not kill Zenoh's callback thread
+                self.counters.on_dropped("handler_error")
+                log.exception("handler for %s failed", self.key)
+            return
+        self.channel.put(item)
+
+    def recv(self, timeout: float) -> Received[M] | None:
+        return self.channel.get(timeout)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.channel.close()

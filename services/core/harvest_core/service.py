@@ -1,0 +1,232 @@
+"""Service scaffolding: one place that wires a service's pure core to Zenoh.
+
+A service module exposes a :class:`ServiceSpec`; ``harvest run <name>`` loads its config, opens a session and
+calls ``spec.run(node, config)`` with a :class:`ServiceNode` that offers typed publishers/subscribers,
+queryables, a liveliness token ``harvest/<robot>/alive/<name>``, a health queryable
+``harvest/<robot>/<name>/health`` (plus a periodic health stream) and a stop event set by SIGTERM/SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import zenoh
+from google.protobuf.message import Message
+
+from harvest.v1 import health_pb2
+
+from . import __version__
+from .config import ServiceConfig, to_json
+from .errors import DecodeError
+from .keys import DEFAULT_CAMERA, Delivery, alive_key, config_key, health_key, health_stream_key, stream
+from .pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
+from .session import open_session
+from .stats import StreamCounters
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    """What a service package exports for ``harvest run``."""
+
+    name: str
+    description: str
+    config_type: type[ServiceConfig]
+    run: Callable[[ServiceNode, Any], None]
+    # Service-specific CLI flags: adds arguments, and maps parsed args to "field=value" overrides.
+    add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
+    overrides_from_args: Callable[[argparse.Namespace], list[str]] | None = None
+
+
+class ServiceNode:
+    """The Zenoh side of a running service, handed to ``ServiceSpec.run``."""
+
+    def __init__(self, name: str, config: ServiceConfig, session: zenoh.Session) -> None:
+        self.name = name
+        self.config = config
+        self.robot = config.robot_id
+        self.session = session
+        self.stop_event = threading.Event()
+        self.counters: dict[str, StreamCounters] = {}
+        self.info: dict[str, str] = {}
+        self._state = health_pb2.HEALTH_STARTING
+        self._detail = ""
+        self._started = time.monotonic()
+        self._closers: list[Callable[[], None]] = []
+        self._health_seq = 0
+
+    # ---- streams -------------------------------------------------------------------------------------
+    def counters_for(self, key: str) -> StreamCounters:
+        if key not in self.counters:
+            self.counters[key] = StreamCounters(key)
+        return self.counters[key]
+
+    def publisher(self, stream_name: str, camera: str = DEFAULT_CAMERA) -> TypedPublisher:
+        st = stream(stream_name)
+        key = st.key(self.robot, camera)
+        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key))
+        self._closers.append(pub.close)
+        return pub
+
+    def subscriber(
+        self,
+        stream_name: str,
+        camera: str = DEFAULT_CAMERA,
+        capacity: int | None = None,
+        on_message: Callable | None = None,
+        key: str | None = None,
+    ) -> TypedSubscriber:
+        st = stream(stream_name)
+        key = key or st.key(self.robot, camera)
+        sub = TypedSubscriber(self.session, key, st.message, st.delivery, self.counters_for(key), capacity, on_message)
+        self._closers.append(sub.close)
+        return sub
+
+    def queryable(
+        self,
+        key: str,
+        request_type: type[Message],
+        reply_type: type[M],
+        handler: Callable[[Any], M],
+    ) -> None:
+        """Answer queries on ``key``: the request is decoded from the query payload (empty = default)."""
+        counters = self.counters_for(key)
+
+        def on_query(query: zenoh.Query) -> None:
+            counters.on_received()
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode(payload, request_type)
+            except DecodeError as exc:
+                counters.on_malformed()
+                query.reply_err(f"malformed request: {exc}")
+                return
+            try:
+                reply = handler(request)
+            except Exception as exc:
+                counters.on_dropped("handler_error")
+                log.exception("query handler for %s failed", key)
+                query.reply_err(f"{type(exc).__name__}: {exc}")
+                return
+            query.reply(key, reply.SerializeToString(), encoding=encoding_for(reply_type))
+            counters.on_processed()
+
+        q = self.session.declare_queryable(key, on_query)
+        self._closers.append(q.undeclare)
+
+    # ---- state ---------------------------------------------------------------------------------------
+    def set_state(self, state: int, detail: str = "") -> None:
+        self._state, self._detail = state, detail
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def health(self) -> health_pb2.Health:
+        msg = health_pb2.Health(
+            service=self.name,
+            version=__version__,
+            state=self._state,
+            uptime_s=time.monotonic() - self._started,
+            pid=os.getpid(),
+            hostname=socket.gethostname(),
+            config_json=to_json(self.config),
+            detail=self._detail,
+        )
+        msg.header.robot_id = self.robot
+        msg.header.stamp_ns = time.time_ns()
+        msg.header.seq = self._health_seq
+        self._health_seq += 1
+        msg.streams.extend(c.to_proto() for c in self.counters.values())
+        msg.info.update(self.info)
+        return msg
+
+    # ---- lifecycle -----------------------------------------------------------------------------------
+    def _declare_presence(self) -> None:
+        hk = health_key(self.robot, self.name)
+
+        def on_health(query: zenoh.Query) -> None:
+            query.reply(hk, self.health().SerializeToString(), encoding=encoding_for(health_pb2.Health))
+
+        def on_config(query: zenoh.Query) -> None:
+            query.reply(config_key(self.robot, self.name), to_json(self.config).encode())
+
+        for k, cb in ((hk, on_health), (config_key(self.robot, self.name), on_config)):
+            q = self.session.declare_queryable(k, cb)
+            self._closers.append(q.undeclare)
+        self._health_pub = TypedPublisher(
+            self.session, health_stream_key(self.robot, self.name), health_pb2.Health, Delivery.LATEST
+        )
+        self._closers.append(self._health_pub.close)
+        token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+        self._closers.append(token.undeclare)
+
+    def _health_loop(self) -> None:
+        while not self.stop_event.wait(self.config.health_period_s):
+            try:
+                self._health_pub.put(self.health())
+            except Exception:  # health is best effort; never take the service down
+                log.debug("health publish failed", exc_info=True)
+
+    def close(self) -> None:
+        for closer in reversed(self._closers):
+            try:
+                closer()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._closers.clear()
+
+
+def install_signal_handlers(stop_event: threading.Event) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        stop_event.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def run_service(
+    spec: ServiceSpec,
+    config: ServiceConfig,
+    stop_event: threading.Event | None = None,
+    session: zenoh.Session | None = None,
+) -> None:
+    """Run ``spec`` until it returns or a stop is requested. The config is logged once."""
+    log.info("starting %s with config:\n%s", spec.name, to_json(config))
+    own_session = session is None
+    session = session or open_session(config.zenoh)
+    node = ServiceNode(spec.name, config, session)
+    if stop_event is not None:
+        node.stop_event = stop_event
+    install_signal_handlers(node.stop_event)
+    node._declare_presence()
+    health_thread = threading.Thread(target=node._health_loop, name=f"{spec.name}-health", daemon=True)
+    health_thread.start()
+    try:
+        spec.run(node, config)
+    finally:
+        node.set_state(health_pb2.HEALTH_STOPPING)
+        node.stop_event.set()
+        node.close()
+        health_thread.join(timeout=2.0)
+        if own_session:
+            session.close()
+        log.info("%s stopped", spec.name)

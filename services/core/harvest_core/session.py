@@ -1,0 +1,107 @@
+"""Build a ``zenoh.Config`` from typed settings, the way every harvest process does it.
+
+Order: an optional JSON5 file in zenohd's format (the overlay), then mode / endpoints / scouting from the
+typed settings, then ``KEY=JSON5`` overrides. Multicast scouting is off by default: on a farm network the
+endpoints are explicit, and on loopback tests it keeps peers from meeting strangers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from .errors import ConfigError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MODES = ("peer", "client", "router")
+
+
+@dataclass
+class ZenohSettings:
+    """Where and how a process joins the Zenoh network."""
+
+    mode: str = "client"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    listen: list[str] = field(default_factory=list)
+    multicast_scouting: bool = False
+    config_file: str = ""  # JSON5 overlay in zenohd's format
+    overrides: list[str] = field(default_factory=list)  # "KEY=JSON5", e.g. "transport/shared_memory/enabled=false"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError("zenoh.mode", f"'{self.mode}' is not one of {', '.join(MODES)}")
+        for name in ("connect", "listen"):
+            for ep in getattr(self, name):
+                if "/" not in ep:
+                    raise ConfigError(f"zenoh.{name}", f"endpoint '{ep}' lacks a protocol (e.g. tcp/HOST:PORT)")
+        for ov in self.overrides:
+            if "=" not in ov:
+                raise ConfigError("zenoh.overrides", f"'{ov}' is not KEY=JSON5")
+        if self.config_file and not Path(self.config_file).is_file():
+            raise ConfigError("zenoh.config_file", f"no such file: {self.config_file}")
+
+
+def build_config(settings: ZenohSettings) -> zenoh.Config:
+    if settings.config_file:
+        try:
+            conf = zenoh.Config.from_file(settings.config_file)
+        except Exception as exc:  # zenoh raises ZError with the parser's message
+            raise ConfigError("zenoh.config_file", f"{settings.config_file}: {exc}") from exc
+    else:
+        conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    for ov in settings.overrides:
+        key, value = ov.split("=", 1)
+        try:
+            conf.insert_json5(key.strip(), value.strip())
+        except Exception as exc:
+            raise ConfigError("zenoh.overrides", f"'{ov}': {exc}") from exc
+    return conf
+
+
+def router_settings(listen: list[str] | None = None) -> ZenohSettings:
+    """A router that peers and clients on this machine connect to (``harvest router``, the demo)."""
+    return ZenohSettings(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT])
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=MODES, help="zenoh session mode (default: client)")
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to (default {DEFAULT_ENDPOINT})",
+    )
+    g.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on")
+    g.add_argument("--multicast-scouting", action="store_true", default=None, help="enable multicast scouting")
+    g.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenoh config overlay (zenohd format)")
+    g.add_argument("--zcfg", action="append", metavar="KEY=JSON5", help="zenoh config override, repeatable")
+
+
+def settings_from_args(args: argparse.Namespace, base: ZenohSettings | None = None) -> ZenohSettings:
+    s = base or ZenohSettings()
+    return ZenohSettings(
+        mode=args.mode or s.mode,
+        connect=args.connect if args.connect is not None else list(s.connect),
+        listen=args.listen if args.listen is not None else list(s.listen),
+        multicast_scouting=bool(args.multicast_scouting)
+        if args.multicast_scouting is not None
+        else s.multicast_scouting,
+        config_file=args.zenoh_config or s.config_file,
+        overrides=list(s.overrides) + list(args.zcfg or []),
+    )
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    return zenoh.open(build_config(settings))

@@ -1,0 +1,1 @@
+"""Amodal instance segmentation for the harvesting pipeline (GDA-YOLO11 on onnxruntime)."""

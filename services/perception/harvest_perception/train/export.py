@@ -1,0 +1,94 @@
+"""ONNX export of a trained checkpoint with the metadata the perception service reads.
+
+Ultralytics' exporter writes its own metadata (``names``, ``imgsz``, ``stride``, ``task``, ``args`` ...), so
+``ultralytics.YOLO(model.onnx)`` still loads the file. We rewrite ``names`` and ``imgsz`` as JSON (still readable
+by Ultralytics' ``ast.literal_eval``) and add ``nm``, ``model_id``, ``data_hash``, ``params`` and ``gflops``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+from harvest_perception.train.config import ExportConfig
+from harvest_perception.train.dataset_hash import dataset_hash
+from harvest_perception.train.trainer import RUN_INFO
+
+__all__ = ["REQUIRED_METADATA", "export_onnx", "read_onnx_metadata"]
+
+LOG = logging.getLogger(__name__)
+REQUIRED_METADATA = ("names", "imgsz", "nm", "model_id", "data_hash", "task", "stride")
+
+
+def _data_hash(cfg: ExportConfig, train_args: dict[str, Any]) -> str:
+    if cfg.data is not None:
+        return dataset_hash(cfg.data)
+    run_info = cfg.weights.parent.parent / RUN_INFO
+    if run_info.is_file():
+        return json.loads(run_info.read_text())["data_hash"]
+    data = train_args.get("data")
+    if data and Path(data).is_file():
+        return dataset_hash(Path(data))
+    raise ValueError(f"cannot tell which dataset {cfg.weights} was trained on; pass ExportConfig.data")
+
+
+def _write_metadata(path: Path, extra: dict[str, str]) -> None:
+    import onnx
+
+    model = onnx.load(str(path))
+    props = {p.key: p.value for p in model.metadata_props}
+    props.update(extra)
+    del model.metadata_props[:]
+    for key, value in props.items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.save(model, str(path))
+
+
+def read_onnx_metadata(path: Path) -> dict[str, str]:
+    """The custom metadata map of an ONNX file, as onnxruntime reports it."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return dict(session.get_modelmeta().custom_metadata_map)
+
+
+def export_onnx(cfg: ExportConfig) -> Path:
+    """Export ``cfg.weights`` to ``cfg.output`` (fixed input 1x3xHxW) and return the output path."""
+    from ultralytics import YOLO
+
+    from harvest_perception.train.complexity import model_complexity
+
+    if not cfg.weights.is_file():
+        raise FileNotFoundError(f"ExportConfig.weights: {cfg.weights} does not exist")
+    yolo = YOLO(str(cfg.weights), task="segment")
+    train_args = dict(getattr(yolo.model, "args", None) or {})
+    imgsz = cfg.imgsz or int(train_args.get("imgsz", 640))
+    head = yolo.model.model[-1]
+    complexity = model_complexity(yolo.model)
+    data_hash = _data_hash(cfg, train_args)
+    exported = Path(
+        yolo.export(format="onnx", imgsz=imgsz, opset=cfg.opset, simplify=cfg.simplify, dynamic=False, device="cpu")
+    )
+    names = {str(k): v for k, v in yolo.model.names.items()}
+    _write_metadata(
+        exported,
+        {
+            "names": json.dumps(names),
+            "imgsz": json.dumps([imgsz, imgsz]),
+            "nm": str(int(head.nm)),
+            "model_id": cfg.model_id,
+            "data_hash": data_hash,
+            "task": "segment",
+            "params": str(complexity.params),
+            "gflops": f"{complexity.gflops_640:.3f}",
+            "opset": str(cfg.opset),
+        },
+    )
+    cfg.output.parent.mkdir(parents=True, exist_ok=True)
+    if exported.resolve() != cfg.output.resolve():
+        shutil.move(str(exported), cfg.output)
+    LOG.info("exported %s -> %s (imgsz %d, nm %d, %s)", cfg.weights, cfg.output, imgsz, head.nm, data_hash)
+    return cfg.output

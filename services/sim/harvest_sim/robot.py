@@ -1,0 +1,151 @@
+"""The Franka Panda of ``example-robot-data`` as MJCF, with a wide parallel gripper and the hand camera.
+
+Kinematics come from the same URDF pinocchio loads (docs/conventions.md): MuJoCo's URDF importer with
+``fusestatic="false"`` keeps every link as a body, so the FK of ``panda_joint1..7`` agrees with pinocchio to
+machine precision (tests/sim/test_robot.py). The DAE visual meshes cannot be read by MuJoCo; the STL
+collision meshes serve as visuals.
+
+Gripper: the Franka hand opens to 80 mm, less than the paper's largest citrus (90 mm) plus clearance, so
+the sim keeps the ``panda_hand`` body and replaces the two Franka fingers with a wider parallel gripper:
+two slide joints of 0-60 mm each (0-120 mm opening), 90 mm long padded fingers spanning the TCP
+(``panda_hand`` z = 0.1034 m, Franka's default) so a 60-90 mm fruit centred near the TCP is enclosed.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("harvest_finger_left", "harvest_finger_right")
+TCP_OFFSET_M = 0.1034
+T_HAND_CAMERA = np.array([  # docs/conventions.md: optical frame in panda_hand
+    [1.0, 0.0, 0.0, 0.065],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.045],
+    [0.0, 0.0, 0.0, 1.0],
+])
+# Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
+Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+# Joint PD gains of the position servos (stiff enough to track within ~1 mrad under gravity compensation).
+KP = np.array([4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0])
+KV = np.array([450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0])
+TORQUE_LIMIT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+FINGER_MAX_M = 0.06        # per finger: 0.12 m total opening
+FINGER_KP = 800.0          # N/m; the force limit (commanded force) is what stops the fingers on a fruit
+
+
+def _candidate_share_dirs() -> list[Path]:
+    dirs = []
+    for base in {sys.prefix, *sys.path}:
+        if base:
+            dirs += [Path(base) / "cmeel.prefix" / "share", Path(base) / "share"]
+    return dirs
+
+
+@functools.lru_cache(maxsize=None)
+def panda_urdf_path() -> Path:
+    """Locate ``panda_description/urdf/panda.urdf`` of the installed example-robot-data."""
+    try:  # the Python helper, where the wheel ships it
+        import example_robot_data  # type: ignore[import-not-found]
+
+        return Path(example_robot_data.getModelPath("panda_description/urdf/panda.urdf")) / \
+            "panda_description/urdf/panda.urdf"
+    except Exception:  # noqa: BLE001 - fall back to the cmeel share folder
+        pass
+    for d in _candidate_share_dirs():
+        p = d / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+        if p.exists():
+            return p
+    raise FileNotFoundError("panda_description/urdf/panda.urdf not found: install example-robot-data")
+
+
+def panda_urdf_text(urdf_path: Path | None = None) -> str:
+    """The URDF with package:// paths resolved and STL meshes in place of the DAE visuals."""
+    path = Path(urdf_path) if urdf_path else panda_urdf_path()
+    share = path.parents[3]  # .../share/example-robot-data/robots/panda_description/urdf/panda.urdf
+    text = path.read_text()
+    text = text.replace("package://example-robot-data/", f"{share.parent / 'example-robot-data'}/")
+    text = re.sub(r"meshes/visual/(\w+)\.dae", r"meshes/collision/\1.stl", text)
+    mujoco_ext = '<mujoco><compiler fusestatic="false" discardvisual="false" strippath="false"/></mujoco>'
+    return re.sub(r"(<robot[^>]*>)", r"\1" + mujoco_ext, text, count=1)
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    finger_base_z_m: float = 0.0584   # where the Franka fingers attach on panda_hand
+    pad_centre_z_m: float = 0.113
+    pad_half_length_m: float = 0.045
+    pad_half_width_m: float = 0.012
+    pad_half_thickness_m: float = 0.005
+
+
+def panda_mjcf(intrinsics_fovy_deg: float, urdf_path: Path | None = None,
+               gripper: GripperGeometry = GripperGeometry()) -> ET.Element:
+    """MJCF document root of the Panda with servos, gravity compensation, wide gripper and hand camera."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_string(panda_urdf_text(urdf_path))
+    root = ET.fromstring(spec.to_xml())
+    bodies = {b.get("name"): b for b in root.iter("body")}
+    hand = bodies["panda_hand"]
+    for name in ("panda_leftfinger", "panda_rightfinger"):
+        hand.remove(bodies[name])
+    eq = root.find("equality")
+    if eq is not None:  # the finger mimic coupling of the removed Franka fingers
+        root.remove(eq)
+    for body in root.iter("body"):
+        if body.get("name", "").startswith("panda_"):
+            body.set("gravcomp", "1")
+        for geom in body.findall("geom"):
+            if geom.get("contype") == "0":  # visual copy
+                geom.set("rgba", "0.92 0.92 0.92 1" if body.get("name") != "panda_hand" else "0.2 0.2 0.2 1")
+            else:  # collision copy: only the hand collides (the paper's workspace is kept free of obstacles)
+                geom.set("group", "3")
+                if body.get("name") != "panda_hand":
+                    geom.set("contype", "0")
+                    geom.set("conaffinity", "0")
+    for joint in root.iter("joint"):
+        if joint.get("name") in ARM_JOINTS:
+            joint.set("armature", "0.1")
+            joint.set("damping", "1.0")
+            joint.attrib.pop("actuatorfrcrange", None)
+    ET.SubElement(bodies["panda_hand_tcp"], "site", name="tcp", size="0.005", rgba="1 0 0 0")
+    ET.SubElement(hand, "camera", name="hand_camera", pos=" ".join(map(str, T_HAND_CAMERA[:3, 3])),
+                  quat="0 1 0 0", fovy=f"{intrinsics_fovy_deg:.6f}")
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        g = gripper
+        finger = ET.SubElement(hand, "body", name=f"harvest_finger_{side}_link", pos=f"0 0 {g.finger_base_z_m}")
+        ET.SubElement(finger, "inertial", pos="0 0 0.04", mass="0.05", diaginertia="2e-5 2e-5 1e-5")
+        ET.SubElement(finger, "joint", name=f"harvest_finger_{side}", type="slide", axis=f"0 {sign:g} 0",
+                      range=f"0 {FINGER_MAX_M}", damping="5", armature="0.01")
+        # Pad inner face at y = 0 when closed; the fruit sits between the two pads.
+        pad_y = sign * g.pad_half_thickness_m
+        pad_z = g.pad_centre_z_m - g.finger_base_z_m
+        ET.SubElement(finger, "geom", name=f"harvest_pad_{side}", type="box",
+                      size=f"{g.pad_half_width_m} {g.pad_half_thickness_m} {g.pad_half_length_m}",
+                      pos=f"0 {pad_y:.4f} {pad_z:.4f}", rgba="0.15 0.15 0.15 1", friction="1.5 0.02 0.001",
+                      condim="4", solref="0.004 1", priority="2")
+        arm_len = pad_z - g.pad_half_length_m
+        ET.SubElement(finger, "geom", name=f"harvest_finger_{side}_arm", type="box",
+                      size=f"{g.pad_half_width_m} 0.004 {arm_len / 2:.4f}",
+                      pos=f"0 {sign * 0.004:.4f} {arm_len / 2:.4f}", rgba="0.3 0.3 0.3 1", contype="0",
+                      conaffinity="0")
+    act = root.find("actuator")
+    if act is None:
+        act = ET.SubElement(root, "actuator")
+    for name, kp, kv, tau in zip(ARM_JOINTS, KP, KV, TORQUE_LIMIT):
+        ET.SubElement(act, "position", name=f"{name}_servo", joint=name, kp=f"{kp}", kv=f"{kv}",
+                      forcerange=f"{-tau} {tau}", forcelimited="true")
+    for side in ("left", "right"):
+        ET.SubElement(act, "position", name=f"harvest_finger_{side}_servo", joint=f"harvest_finger_{side}",
+                      kp=f"{FINGER_KP}", kv="20", forcerange="-70 70", forcelimited="true",
+                      ctrlrange=f"0 {FINGER_MAX_M}", ctrllimited="true")
+    return root
