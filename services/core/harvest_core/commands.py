@@ -9,6 +9,8 @@ import signal
 import threading
 import time
 
+import zenoh
+
 from .keys import DEFAULT_CAMERA, QUERYABLES, STREAMS, alive_pattern, health_key, robot_and_service_from_alive
 from .session import (
     DEFAULT_ENDPOINT,
@@ -92,7 +94,7 @@ def _status(args: argparse.Namespace) -> int:
 
             def on_change(sample) -> None:
                 robot, service = robot_and_service_from_alive(sample.key_expr)
-                sign = "+" if sample.kind.name == "PUT" else "-"
+                sign = "+" if sample.kind == zenoh.SampleKind.PUT else "-"
                 line = {"event": sign, "robot": robot, "service": service, "t": time.time()}
                 print(json.dumps(line) if args.json else f"{sign} {robot}/{service}", flush=True)
 

@@ -201,13 +201,19 @@ class OcclusionController:
         self.zero_tolerance = zero_tolerance
         self.min_camera_distance_m = min_camera_distance_m
         self._shapes = {g: LeafShape.from_model(model, int(model.geom_dataid[g])) for g in self.pool}
+        self._placed: set[int] = set()
 
     # --- pool bookkeeping -------------------------------------------------------------------------------
     def free_pool(self) -> list[int]:
-        return [g for g in self.pool if np.allclose(self.model.geom_pos[g], self.hidden_pos)]
+        return [g for g in self.pool if g not in self._placed]
+
+    def reset_pool(self) -> None:
+        """Forget placements (the caller restored the geoms' base poses)."""
+        self._placed.clear()
 
     def hide(self, geom_id: int) -> None:
         self.model.geom_pos[geom_id] = self.hidden_pos
+        self._placed.discard(geom_id)
 
     def _refresh(self, data) -> None:
         self._mj.mj_kinematics(self.model, data)
@@ -274,6 +280,7 @@ class OcclusionController:
         return best
 
     def apply(self, placement: Placement) -> None:
+        self._placed.add(placement.geom_id)
         self.model.geom_pos[placement.geom_id] = placement.pos
         self.model.geom_quat[placement.geom_id] = placement.quat
 

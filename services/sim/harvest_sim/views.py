@@ -121,7 +121,9 @@ class ViewScene:
         self.leaf_ids = [name2id(f"leaf_{j}") for j in range(len(layout.leaf_pos))]
         self.pool_ids = [name2id(f"occluder_{k}") for k in range(style.n_occluder_leaves)]
         self.meter = ViewMeter(self.model, self.renderer, intrinsics, self.fruit_handles)
-        self.controller = OcclusionController(self.model, self.meter, self.leaf_ids, self.pool_ids, HIDDEN_POS)
+        branch_ids = [name2id(f"branch_{b}") for b in range(len(layout.branch_fromto))]
+        self.controller = OcclusionController(self.model, self.meter, self.leaf_ids + branch_ids, self.pool_ids,
+                                              HIDDEN_POS)
         self._base_geom_pos = self.model.geom_pos.copy()
         self._base_geom_quat = self.model.geom_quat.copy()
         self._base_mat_rgba = self.model.mat_rgba.copy()
@@ -145,6 +147,7 @@ class ViewScene:
         self.model.geom_pos[:] = self._base_geom_pos
         self.model.geom_quat[:] = self._base_geom_quat
         self.model.mat_rgba[:] = self._base_mat_rgba
+        self.controller.reset_pool()
 
     def _set_camera(self, t_world_camera: np.ndarray) -> None:
         self.model.cam_pos[self._cam] = t_world_camera[:3, 3]

@@ -1,0 +1,42 @@
+# Amodal Harvest: `make demo` runs the main job, `make test` runs what CI runs.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+HARVEST := $(VENV)/bin/harvest
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export YOLO_OFFLINE := 1
+export YOLO_AUTOINSTALL := False
+
+.PHONY: setup test lint format demo bench proto clean help
+
+help:  ## list targets
+	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-8s %s\n", $$1, $$2}'
+
+$(VENV)/.setup-done: scripts/setup.sh requirements/constraints.txt $(wildcard services/*/pyproject.toml)
+	bash scripts/setup.sh
+	touch $@
+
+setup: $(VENV)/.setup-done  ## create .venv and install everything (apt packages too when root)
+
+lint: setup  ## ruff lint + format check
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup  ## apply ruff fixes and formatting
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+test: setup lint  ## lint, then the whole test suite (unit + integration across processes)
+	$(PY) -m pytest
+
+demo: setup  ## closed-loop harvest in simulation, services as separate processes on loopback
+	$(HARVEST) demo
+
+bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+proto: setup  ## regenerate harvest.v1 python code from schemas/
+	$(PY) -m grpc_tools.protoc -I schemas --python_out=services/core --pyi_out=services/core schemas/harvest/v1/*.proto
+
+clean:  ## remove the venv and caches (keeps data/ and runs/)
+	rm -rf $(VENV) .pytest_cache .ruff_cache

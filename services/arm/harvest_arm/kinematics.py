@@ -1,0 +1,190 @@
+"""Panda kinematics with pinocchio from the ``example-robot-data`` URDF (docs/conventions.md).
+
+The TCP is ``panda_hand`` translated +0.1034 m along its z axis (Franka's default). IK is damped least squares
+on the full TCP pose (position target, fixed orientation: the paper's {-pi, -pi/2, 0} by default), clamped to
+the joint limits (less a margin) at every iteration, with restarts from several seeds. A target that no
+restart reaches raises :class:`UnreachableError`; one that comes close but does not converge raises
+:class:`IKError`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harvest_arm.errors import IKError, UnreachableError
+from harvest_arm.limits import N_JOINTS, JointLimits
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+TCP_OFFSET_M = 0.1034
+PAPER_RPY_RAD = (-math.pi, -math.pi / 2, 0.0)
+# Distance from the shoulder (joint 2 axis, z = 0.333 m) beyond which no TCP position exists:
+# upper arm 0.316, forearm |(0.0825, 0.384)|, wrist to TCP |(0.088, 0.107 + 0.1034)|.
+_SHOULDER = np.array([0.0, 0.0, 0.333])
+_MAX_REACH_M = 0.316 + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M)
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (ROS convention)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def _share_dirs() -> list[Path]:
+    out = []
+    for base in dict.fromkeys([sys.prefix, *sys.path]):
+        if base:
+            out += [Path(base) / "cmeel.prefix" / "share", Path(base) / "share"]
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def panda_urdf_path() -> Path:
+    """``panda_description/urdf/panda.urdf`` of the installed example-robot-data (cmeel share folder)."""
+    for d in _share_dirs():
+        p = d / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
+        if p.is_file():
+            return p
+    raise FileNotFoundError("panda_description/urdf/panda.urdf not found: install example-robot-data")
+
+
+@dataclass(frozen=True)
+class IKResult:
+    q: np.ndarray
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    restarts: int
+
+
+class PandaKinematics:
+    """FK / Jacobian / IK of the 7 arm joints (fingers locked). Loads the URDF: create at service start."""
+
+    def __init__(self, limits: JointLimits, urdf_path: str | Path | None = None,
+                 position_margin_rad: float = 0.01) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        full = pin.buildModelFromUrdf(str(urdf_path or panda_urdf_path()))
+        lock = [full.getJointId(n) for n in full.names if n.startswith("panda_finger_joint")]
+        self.model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+        names = tuple(self.model.names[1:])
+        if names != ARM_JOINTS:
+            raise ValueError(f"URDF joints {names} are not {ARM_JOINTS}")
+        hand = self.model.getFrameId("panda_hand")
+        hand_frame = self.model.frames[hand]
+        placement = hand_frame.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, TCP_OFFSET_M]))
+        self.tcp_frame = self.model.addFrame(
+            pin.Frame("harvest_tcp", hand_frame.parentJoint, hand, placement, pin.FrameType.OP_FRAME))
+        self.data = self.model.createData()
+        self.limits = limits
+        self.q_low = np.maximum(limits.q_min, self.model.lowerPositionLimit) + position_margin_rad
+        self.q_high = np.minimum(limits.q_max, self.model.upperPositionLimit) - position_margin_rad
+        self._rng = np.random.default_rng(20240607)
+
+    # --- forward kinematics -----------------------------------------------------------------------------
+    def fk(self, q) -> np.ndarray:
+        """4x4 pose of the TCP in the base frame (``t_base_tcp``)."""
+        pin = self._pin
+        q = np.asarray(q, dtype=float)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tcp_frame].homogeneous.copy()
+
+    def frame_pose(self, q, frame: str) -> np.ndarray:
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.model.getFrameId(frame)].homogeneous.copy()
+
+    def tcp_position(self, q) -> np.ndarray:
+        return self.fk(q)[:3, 3]
+
+    # --- inverse kinematics -----------------------------------------------------------------------------
+    def reach_check(self, position) -> None:
+        """Fast geometric refusal of points beyond the arm's reach (no iteration)."""
+        d = float(np.linalg.norm(np.asarray(position, dtype=float) - _SHOULDER))
+        if d > _MAX_REACH_M:
+            raise UnreachableError(f"target {np.round(position, 3).tolist()} is {d:.3f} m from the shoulder, "
+                                   f"beyond the Panda's reach of {_MAX_REACH_M:.3f} m")
+
+    def _solve(self, position: np.ndarray, rotation: np.ndarray, q0: np.ndarray, max_iterations: int,
+               tol_pos: float, tol_rot: float, damping: float) -> tuple[np.ndarray, float, float, int]:
+        pin = self._pin
+        model, data, fid = self.model, self.data, self.tcp_frame
+        q = np.clip(q0, self.q_low, self.q_high)
+        ep = er = math.inf
+        it = 0
+        for it in range(1, max_iterations + 1):
+            pin.framesForwardKinematics(model, data, q)
+            m = data.oMf[fid]
+            e_pos = position - m.translation
+            e_rot = pin.log3(rotation @ m.rotation.T)
+            ep, er = float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))
+            if ep < tol_pos and er < tol_rot:
+                break
+            jac = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            e = np.concatenate([e_pos, e_rot])
+            # Adaptive damping: large far from the solution (robust near singularities), small close to it.
+            lam = damping + 1e-3 * min(float(e @ e), 1.0)
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + lam * np.eye(6), e)
+            step = float(np.max(np.abs(dq)))
+            if step > 0.5:  # trust region: keep linearisation valid
+                dq *= 0.5 / step
+            q = np.clip(q + dq, self.q_low, self.q_high)
+        return q, ep, er, it
+
+    def ik(self, position, rotation: np.ndarray, seed=None, *, tol_pos_m: float = 1e-4, tol_rot_rad: float = 1e-3,
+           max_iterations: int = 200, restarts: int = 12, damping: float = 1e-6,
+           unreachable_m: float = 5e-3) -> IKResult:
+        """Joint positions putting the TCP at ``position`` with ``rotation`` (3x3, base frame).
+
+        Tries ``seed`` first, then random configurations within the limits (deterministic sequence).
+        Raises :class:`UnreachableError` when the best residual stays above ``unreachable_m``, else
+        :class:`IKError` when it does not reach the tolerances."""
+        position = np.asarray(position, dtype=float).reshape(3)
+        rotation = np.asarray(rotation, dtype=float).reshape(3, 3)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(rotation))):
+            raise IKError("IK target has a non-finite value")
+        self.reach_check(position)
+        seeds = [] if seed is None else [np.asarray(seed, dtype=float).reshape(N_JOINTS)]
+        seeds.append((self.q_low + self.q_high) / 2)
+        best = None
+        total_it = 0
+        for k in range(restarts + 1):
+            q0 = seeds[k] if k < len(seeds) else self._rng.uniform(self.q_low, self.q_high)
+            q, ep, er, it = self._solve(position, rotation, q0, max_iterations, tol_pos_m, tol_rot_rad, damping)
+            total_it += it
+            if best is None or ep + 0.1 * er < best[1] + 0.1 * best[2]:
+                best = (q, ep, er)
+            if ep < tol_pos_m and er < tol_rot_rad:
+                return IKResult(q, ep, er, total_it, k)
+        q, ep, er = best
+        where = f"target {np.round(position, 4).tolist()}"
+        if ep > unreachable_m or er > 0.05:
+            raise UnreachableError(f"{where} not reachable within the joint limits with the required orientation "
+                                   f"(best residual {ep * 1000:.1f} mm, {math.degrees(er):.1f} deg "
+                                   f"after {restarts + 1} starts)")
+        raise IKError(f"{where}: IK did not converge (residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg)")
+
+    def ik_track(self, position, rotation: np.ndarray, seed, *, max_joint_step_rad: float = 0.2,
+                 tol_pos_m: float = 1e-5, tol_rot_rad: float = 1e-4) -> np.ndarray:
+        """IK for a point on a continuous path: from ``seed`` only, no restarts (a restart could jump to
+        another branch). Raises :class:`IKError` on non-convergence or a jump larger than the step bound."""
+        seed = np.asarray(seed, dtype=float).reshape(N_JOINTS)
+        q, ep, er, _ = self._solve(np.asarray(position, float), np.asarray(rotation, float), seed, 100,
+                                   tol_pos_m, tol_rot_rad, 1e-8)
+        if ep >= tol_pos_m * 10 or er >= tol_rot_rad * 10:
+            raise IKError(f"path point {np.round(position, 4).tolist()} lost by IK tracking "
+                          f"(residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg); near a joint limit?")
+        jump = float(np.max(np.abs(q - seed)))
+        if jump > max_joint_step_rad:
+            raise IKError(f"path point {np.round(position, 4).tolist()} needs a joint jump of {jump:.3f} rad")
+        return q

@@ -1,0 +1,175 @@
+"""Typed configuration of the localiser (``[localiser]`` table, ``HARVEST_LOCALISER__*`` env, ``--set``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest_core.config import ServiceConfig
+from harvest_core.errors import ConfigError
+
+STRATEGIES = ("paper", "robust")
+
+
+def _finite(name: str, values: tuple[float, ...], n: int) -> None:
+    if len(values) != n or not all(math.isfinite(float(v)) for v in values):
+        raise ConfigError(name, f"needs {n} finite numbers, got {values!r}")
+
+
+def transform_from(translation_m: tuple[float, ...], quaternion_xyzw: tuple[float, ...]) -> np.ndarray:
+    """4x4 homogeneous transform from a translation and a unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(v) for v in quaternion_xyzw)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    t = np.eye(4)
+    t[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    t[:3, 3] = translation_m
+    return t
+
+
+@dataclass
+class HandEyeConfig:
+    """``t_hand_camera``: the camera optical frame in ``panda_hand`` (docs/conventions.md defaults)."""
+
+    translation_m: tuple[float, float, float] = (0.065, 0.0, 0.045)
+    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        self.translation_m = tuple(float(v) for v in self.translation_m)
+        self.quaternion_xyzw = tuple(float(v) for v in self.quaternion_xyzw)
+        _finite("hand_eye.translation_m", self.translation_m, 3)
+        _finite("hand_eye.quaternion_xyzw", self.quaternion_xyzw, 4)
+        norm = math.sqrt(sum(v * v for v in self.quaternion_xyzw))
+        if abs(norm - 1.0) > 1e-3:
+            raise ConfigError("hand_eye.quaternion_xyzw", f"must be a unit quaternion (x, y, z, w), norm is {norm:.6f}")
+        if max(abs(v) for v in self.translation_m) > 0.5:
+            raise ConfigError("hand_eye.translation_m", "a wrist camera further than 0.5 m from the hand is a unit error")
+
+    @property
+    def t_hand_camera(self) -> np.ndarray:
+        return transform_from(self.translation_m, self.quaternion_xyzw)
+
+
+@dataclass
+class WorkspaceConfig:
+    """Axis-aligned box in the base frame (``panda_link0``) outside which no target is published."""
+
+    min_m: tuple[float, float, float] = (0.15, -0.8, -0.05)
+    max_m: tuple[float, float, float] = (1.05, 0.8, 1.4)
+
+    def __post_init__(self) -> None:
+        self.min_m = tuple(float(v) for v in self.min_m)
+        self.max_m = tuple(float(v) for v in self.max_m)
+        _finite("workspace.min_m", self.min_m, 3)
+        _finite("workspace.max_m", self.max_m, 3)
+        for axis, lo, hi in zip("xyz", self.min_m, self.max_m):
+            if not lo < hi:
+                raise ConfigError("workspace.max_m", f"{axis}: max {hi} must exceed min {lo}")
+
+    def contains(self, p_base: np.ndarray) -> bool:
+        p = np.asarray(p_base, dtype=float)[:3]
+        return bool(np.all(p >= self.min_m) and np.all(p <= self.max_m))
+
+
+@dataclass
+class PaperDepthConfig:
+    """The paper's strategy: the depth at the picking pixel."""
+
+    # A hole (0 = no data) at the pixel is filled with the median of the valid depths in the smallest
+    # square window around it, growing up to this half-size; beyond it the instance has no depth.
+    hole_search_px: int = 5
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.hole_search_px <= 50:
+            raise ConfigError("paper.hole_search_px", f"must be in [0, 50], got {self.hole_search_px}")
+
+
+@dataclass
+class RobustDepthConfig:
+    """Our strategy: a sphere model fitted to the fruit's own visible surface inside the amodal mask."""
+
+    fruit_radius_min_m: float = 0.025     # citrus 50-110 mm across; a prior that rejects leaves and background
+    fruit_radius_max_m: float = 0.055
+    band_m: float = 0.010                 # half-width of the centre-depth cluster (model misfit: fruit are not spheres)
+    noise_per_m: float = 0.0029           # depth sigma = noise_per_m * z^2 (D415: subpixel / (f * baseline))
+    core_fraction: float = 0.92           # use samples within this fraction of the angular radius (rim is ill-posed)
+    min_inliers: int = 12                 # fewer visible-surface samples than this: no depth
+    full_support_inliers: int = 150       # inliers at which the depth support counts as complete in the quality
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.fruit_radius_min_m < self.fruit_radius_max_m <= 0.5:
+            raise ConfigError("robust.fruit_radius_min_m", "need 0 < fruit_radius_min_m < fruit_radius_max_m <= 0.5")
+        if not 0.0 < self.band_m <= 0.2:
+            raise ConfigError("robust.band_m", f"must be in (0, 0.2], got {self.band_m}")
+        if not 0.0 <= self.noise_per_m <= 0.1:
+            raise ConfigError("robust.noise_per_m", f"must be in [0, 0.1], got {self.noise_per_m}")
+        if not 0.2 <= self.core_fraction <= 1.0:
+            raise ConfigError("robust.core_fraction", f"must be in [0.2, 1], got {self.core_fraction}")
+        if self.min_inliers < 3:
+            raise ConfigError("robust.min_inliers", f"must be >= 3, got {self.min_inliers}")
+        if self.full_support_inliers < self.min_inliers:
+            raise ConfigError("robust.full_support_inliers", "must be >= robust.min_inliers")
+
+
+@dataclass
+class LocalisationConfig:
+    """Everything the pure per-instance pipeline needs (no transport settings)."""
+
+    depth_strategy: str = "robust"
+    min_score: float = 0.25
+    min_mask_px: int = 30
+    min_depth_m: float = 0.10
+    max_depth_m: float = 3.0
+    paper: PaperDepthConfig = field(default_factory=PaperDepthConfig)
+    robust: RobustDepthConfig = field(default_factory=RobustDepthConfig)
+    hand_eye: HandEyeConfig = field(default_factory=HandEyeConfig)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+
+    def __post_init__(self) -> None:
+        if self.depth_strategy not in STRATEGIES:
+            raise ConfigError("depth_strategy", f"'{self.depth_strategy}' is not one of {', '.join(STRATEGIES)}")
+        if not 0.0 <= self.min_score <= 1.0:
+            raise ConfigError("min_score", f"must be in [0, 1], got {self.min_score}")
+        if self.min_mask_px < 1:
+            raise ConfigError("min_mask_px", f"must be >= 1, got {self.min_mask_px}")
+        if not 0.0 < self.min_depth_m < self.max_depth_m <= 65.0:
+            raise ConfigError("max_depth_m", "need 0 < min_depth_m < max_depth_m <= 65 (uint16 millimetres)")
+
+
+@dataclass
+class LocaliserConfig(ServiceConfig):
+    """The service: localisation settings plus streams, caches and the targets' time to live."""
+
+    localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
+    camera_id: str = "*"               # rgbd stream(s) to cache: one camera id, or * for all
+    ttl_s: float = 2.0                 # targets are stale after stamp + ttl (robot clock)
+    max_targets: int = 16
+    frame_cache_size: int = 16         # recent frames kept by (camera, seq) for their depth
+    joint_history_size: int = 2000     # joint states kept (2 s at 1 kHz)
+    joint_window_s: float = 0.05       # the joint state used must lie within this of the capture stamp
+    pending_timeout_s: float = 0.5     # how long a mask may wait (wall clock) for its frame / a later joint state
+    urdf_path: str = ""                # empty: example-robot-data's panda_description/urdf/panda.urdf
+    hand_frame: str = "panda_hand"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.camera_id or "/" in self.camera_id:
+            raise ConfigError("camera_id", f"'{self.camera_id}' must be a camera id or *")
+        if not self.ttl_s > 0:
+            raise ConfigError("ttl_s", "must be > 0")
+        if self.max_targets < 1:
+            raise ConfigError("max_targets", "must be >= 1")
+        if self.frame_cache_size < 1:
+            raise ConfigError("frame_cache_size", "must be >= 1")
+        if self.joint_history_size < 2:
+            raise ConfigError("joint_history_size", "must be >= 2")
+        if not 0.0 < self.joint_window_s <= 5.0:
+            raise ConfigError("joint_window_s", f"must be in (0, 5], got {self.joint_window_s}")
+        if not 0.0 <= self.pending_timeout_s <= 10.0:
+            raise ConfigError("pending_timeout_s", f"must be in [0, 10], got {self.pending_timeout_s}")

@@ -1,0 +1,73 @@
+"""Joint trajectory playback in sim time: cubic Hermite interpolation between waypoints.
+
+Contract with the arm service (harvest.v1.JointTrajectory): a new trajectory replaces the one in progress;
+``time_from_start_s`` counts from when the sim receives it; given velocities are honoured (missing ones are
+zero, i.e. stop at the waypoint: the safe reading); a single point at t = 0 holds that position; after the
+last point the last position is held.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class TrajectoryError(ValueError):
+    """A trajectory is malformed (wrong size, non-increasing times, non-finite values)."""
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    times_s: np.ndarray         # (N,) strictly increasing, >= 0
+    positions: np.ndarray       # (N, J)
+    velocities: np.ndarray      # (N, J)
+
+    @classmethod
+    def create(cls, times_s, positions, velocities=None, n_joints: int | None = None) -> JointTrajectory:
+        t = np.asarray(times_s, dtype=float).reshape(-1)
+        q = np.asarray(positions, dtype=float)
+        if q.ndim != 2 or len(t) != q.shape[0] or len(t) == 0:
+            raise TrajectoryError(f"need N times and an (N, J) position array, got {t.shape} and {q.shape}")
+        if n_joints is not None and q.shape[1] != n_joints:
+            raise TrajectoryError(f"expected {n_joints} joints per point, got {q.shape[1]}")
+        v = np.zeros_like(q) if velocities is None else np.asarray(velocities, dtype=float)
+        if v.shape != q.shape:
+            raise TrajectoryError(f"velocities shape {v.shape} != positions shape {q.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise TrajectoryError("non-finite value in trajectory")
+        if t[0] < 0 or np.any(np.diff(t) <= 0):
+            raise TrajectoryError("times must be >= 0 and strictly increasing")
+        return cls(t, q, v)
+
+    @classmethod
+    def hold(cls, q) -> JointTrajectory:
+        q = np.asarray(q, dtype=float).reshape(1, -1)
+        return cls(np.zeros(1), q, np.zeros_like(q))
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1])
+
+    def sample(self, t_s: float, start_q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity at ``t_s`` after the start. Before the first point (time > 0) the motion
+        starts from ``start_q`` (the position when the trajectory was received) at rest."""
+        t, q, v = self.times_s, self.positions, self.velocities
+        if t_s >= t[-1]:
+            return q[-1].copy(), np.zeros(q.shape[1])
+        if t_s < t[0]:
+            if start_q is None:
+                return q[0].copy(), np.zeros(q.shape[1])
+            return _hermite(0.0, t[0], np.asarray(start_q, float), np.zeros(q.shape[1]), q[0], v[0], t_s)
+        k = int(np.searchsorted(t, t_s, side="right")) - 1
+        return _hermite(t[k], t[k + 1], q[k], v[k], q[k + 1], v[k + 1], t_s)
+
+
+def _hermite(t0, t1, q0, v0, q1, v1, t) -> tuple[np.ndarray, np.ndarray]:
+    h = t1 - t0
+    s = (t - t0) / h
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+    q = h00 * q0 + h10 * h * v0 + h01 * q1 + h11 * h * v1
+    qd = (d00 * q0 + d10 * h * v0 + d01 * q1 + d11 * h * v1) / h
+    return q, qd

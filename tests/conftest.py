@@ -1,0 +1,53 @@
+"""Shared fixtures: a Zenoh router on a free loopback port, and helpers to run `harvest` subprocesses."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+HARVEST = str(Path(sys.executable).with_name("harvest"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def router_endpoint():
+    """A Zenoh router in this test process; clients connect to the returned endpoint."""
+    from harvest_core.session import ZenohSettings, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = open_session(ZenohSettings(mode="router", connect=[], listen=[endpoint]))
+    yield endpoint
+    session.close()
+
+
+@pytest.fixture
+def client_session(router_endpoint):
+    from harvest_core.session import ZenohSettings, open_session
+
+    session = open_session(ZenohSettings(connect=[router_endpoint]))
+    yield session
+    session.close()
+
+
+def subprocess_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def spawn(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        list(args), env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )

@@ -1,0 +1,79 @@
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from harvest_core.config import ServiceConfig, load_config
+from harvest_core.errors import ConfigError
+from harvest_core.session import ZenohSettings, build_config
+
+
+@dataclass
+class DemoConfig(ServiceConfig):
+    rate_hz: float = 10.0
+    names: list[str] = field(default_factory=lambda: ["a"])
+    enabled: bool = True
+    count: int = 3
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rate_hz <= 0:
+            raise ConfigError("rate_hz", "must be > 0")
+
+
+def test_precedence_defaults_toml_env_overrides(tmp_path):
+    toml = tmp_path / "c.toml"
+    toml.write_text('[demo]\nrate_hz = 20.0\ncount = 4\n[demo.zenoh]\nmode = "peer"\n')
+    cfg = load_config(DemoConfig, "demo", toml, environ={})
+    assert (cfg.rate_hz, cfg.count, cfg.zenoh.mode) == (20.0, 4, "peer")
+    env = {"HARVEST_DEMO__RATE_HZ": "30", "HARVEST_DEMO__ZENOH__CONNECT": "tcp/10.0.0.1:7447"}
+    cfg = load_config(DemoConfig, "demo", toml, ["count=5", "names=x,y", "enabled=false"], environ=env)
+    assert cfg.rate_hz == 30.0 and cfg.count == 5 and cfg.names == ["x", "y"] and cfg.enabled is False
+    assert cfg.zenoh.connect == ["tcp/10.0.0.1:7447"]
+    cfg = load_config(DemoConfig, "demo", toml, ["rate_hz=40"], environ=env)
+    assert cfg.rate_hz == 40.0
+
+
+@pytest.mark.parametrize(
+    "override, field_name",
+    [
+        ("rate_hz=-1", "rate_hz"),
+        ("rate_hz=fast", "rate_hz"),
+        ("count=1.5", "count"),
+        ("enabled=maybe", "enabled"),
+        ("nope=1", "nope"),
+        ("zenoh.mode=satellite", "zenoh.mode"),
+        ("zenoh.connect=127.0.0.1", "zenoh.connect"),
+        ("robot_id=a/b", "robot_id"),
+    ],
+)
+def test_bad_values_name_the_field(override, field_name):
+    with pytest.raises(ConfigError) as err:
+        load_config(DemoConfig, "demo", None, [override], environ={})
+    assert err.value.field == field_name
+    assert field_name in str(err.value)
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("rate_hz = = 3")
+    with pytest.raises(ConfigError, match="--config"):
+        load_config(DemoConfig, "demo", bad, environ={})
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(DemoConfig, "demo", tmp_path / "missing.toml", environ={})
+
+
+def test_zenoh_config_builder(tmp_path):
+    overlay = tmp_path / "z.json5"
+    overlay.write_text('{ "transport": { "shared_memory": { "enabled": false } } }')
+    s = ZenohSettings(mode="peer", connect=["tcp/127.0.0.1:1"], listen=["tcp/127.0.0.1:2"], config_file=str(overlay),
+                      overrides=["adminspace/enabled=true"])
+    conf = build_config(s)
+    assert conf.get_json("mode") == '"peer"'
+    assert conf.get_json("scouting/multicast/enabled") == "false"
+    assert conf.get_json("transport/shared_memory/enabled") == "false"
+    assert conf.get_json("adminspace/enabled") == "true"
+    assert "tcp/127.0.0.1:1" in conf.get_json("connect/endpoints")
+    with pytest.raises(ConfigError, match="zenoh.overrides"):
+        build_config(ZenohSettings(overrides=["no/such/key=1"]))
