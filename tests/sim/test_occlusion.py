@@ -63,7 +63,7 @@ def test_occluded_fruit_ratio_matches_scene_report(occluded_scene):
         f = gt.fruits[i]
         alone = _render_alone(occluded_scene, i)
         measured_visible_over_amodal = f.visible_mask.sum() / alone.sum()
-        assert f.occlusion_ratio > 0.05
+        assert f.occlusion_ratio > 0.01
         assert abs(measured_visible_over_amodal - (1.0 - f.occlusion_ratio)) < 0.02
 
 

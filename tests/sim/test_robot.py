@@ -38,7 +38,7 @@ def test_fk_matches_pinocchio(scene, pin_model):
         for _ in range(20):
             q = rng.uniform(Q_MIN, Q_MAX)
             d.qpos[scene._arm_qadr] = q
-            mujoco.mj_kinematics(m, d)
+            mujoco.mj_forward(m, d)  # kinematics + camera poses
             t_pin = _pin_hand(pin_model, q)
             assert np.linalg.norm(d.xpos[hand] - t_pin[:3, 3]) < 1e-6
             assert np.abs(d.xmat[hand].reshape(3, 3) - t_pin[:3, :3]).max() < 1e-6

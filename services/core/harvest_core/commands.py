@@ -225,3 +225,29 @@ def _echo(args: argparse.Namespace) -> int:
 
 
 __all__ = ["register_router", "register_status", "register_echo", "QUERYABLES"]
+
+
+# ---- launch ------------------------------------------------------------------------------------------
+def register_launch(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "launch",
+        help="start the processes of a launch manifest (TOML) with an in-process router",
+        description="Start the processes a TOML launch manifest describes (see deploy/launch/*.toml), hosting "
+        "the Zenoh router in this process, waiting for each service's liveliness before the next, and stopping "
+        "them all on Ctrl-C / SIGTERM.",
+    )
+    p.add_argument("manifest", help="launch manifest (TOML)")
+    p.add_argument("--check", action="store_true", help="validate the manifest and print it, start nothing")
+    p.set_defaults(func=_launch)
+
+
+def _launch(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from .launch import load_manifest, run_manifest
+
+    manifest = load_manifest(args.manifest)
+    if args.check:
+        print(json.dumps(asdict(manifest), indent=2))
+        return 0
+    return run_manifest(manifest, _stop_on_signals())

@@ -25,7 +25,7 @@ FOXGLOVE_PREFIX = "foxglove"
 FOXGLOVE_IMAGE = "foxglove/image"  # foxglove.CompressedImage
 FOXGLOVE_CALIBRATION = "foxglove/calibration"  # foxglove.CameraCalibration
 FOXGLOVE_ANNOTATIONS = "foxglove/annotations"  # foxglove.ImageAnnotations (mask outlines, picking points)
-FOXGLOVE_TF = "/tf"  # foxglove.FrameTransforms (targets, camera), one topic as Foxglove expects
+FOXGLOVE_TF = "foxglove/tf"  # foxglove.FrameTransforms of the targets (and the camera when solvable)
 
 # Defaults.
 DEFAULT_KEYS = ("harvest/**",)

@@ -87,13 +87,38 @@ class GripperGeometry:
     pad_half_thickness_m: float = 0.005
 
 
+def _rpy_quat_wxyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
+    """MjSpec.to_xml prints 6 significant digits (1e-6 rad errors); rewrite body poses from the URDF."""
+    urdf = ET.fromstring(urdf_text)
+    bodies = {b.get("name"): b for b in root.iter("body")}
+    for joint in urdf.iter("joint"):
+        child = joint.find("child").get("link")
+        origin = joint.find("origin")
+        if child not in bodies or origin is None:
+            continue
+        xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
+        rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+        bodies[child].set("pos", " ".join(repr(v) for v in xyz))
+        bodies[child].set("quat", " ".join(repr(float(v)) for v in _rpy_quat_wxyz(*rpy)))
+
+
 def panda_mjcf(intrinsics_fovy_deg: float, urdf_path: Path | None = None,
                gripper: GripperGeometry = GripperGeometry()) -> ET.Element:
     """MJCF document root of the Panda with servos, gravity compensation, wide gripper and hand camera."""
     import mujoco
 
-    spec = mujoco.MjSpec.from_string(panda_urdf_text(urdf_path))
+    urdf_text = panda_urdf_text(urdf_path)
+    spec = mujoco.MjSpec.from_string(urdf_text)
     root = ET.fromstring(spec.to_xml())
+    _restore_full_precision(root, urdf_text)
     bodies = {b.get("name"): b for b in root.iter("body")}
     hand = bodies["panda_hand"]
     for name in ("panda_leftfinger", "panda_rightfinger"):

@@ -1,0 +1,232 @@
+"""Launch a set of harvest processes described as data (a TOML manifest), with an in-process router.
+
+Manifest::
+
+    [launch]
+    name = "demo"
+    robot_id = "panda0"
+    router_listen = ["tcp/127.0.0.1:7447"]   # the launcher hosts the router: no external one needed
+    ready_timeout_s = 60
+
+    [[process]]
+    name = "sim"                                # also the service whose liveliness marks it ready
+    cmd = ["harvest", "run", "sim"]
+    env = { MUJOCO_GL = "egl" }
+    restart = "never"                           # or "on-failure" (bounded by max_restarts)
+
+Each process gets ``--connect <router>`` appended when ``connect = true`` (default). The launcher waits for
+each service's liveliness token before starting the next one, logs each process's output to
+``<log_dir>/<name>.log``, and on SIGTERM / Ctrl-C (or when a process it cannot restart exits) stops them all:
+SIGTERM first, SIGKILL after ``stop_grace_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .config import _build
+from .errors import ConfigError, HarvestError
+from .keys import DEFAULT_ROBOT, alive_key
+from .session import ZenohSettings, open_session
+
+log = logging.getLogger(__name__)
+RESTART_POLICIES = ("never", "on-failure")
+
+
+class LaunchError(HarvestError):
+    """A process failed to start, to become ready, or died."""
+
+
+@dataclass
+class ProcessSpec:
+    name: str
+    cmd: list[str]
+    env: dict[str, str] = field(default_factory=dict)
+    service: str = ""  # liveliness name; defaults to ``name``; "-" = do not wait for liveliness
+    connect: bool = True
+    restart: str = "never"
+    max_restarts: int = 3
+
+    def __post_init__(self) -> None:
+        if not self.cmd:
+            raise ConfigError(f"process.{self.name}.cmd", "must not be empty")
+        if self.restart not in RESTART_POLICIES:
+            raise ConfigError(f"process.{self.name}.restart", f"'{self.restart}' is not one of {RESTART_POLICIES}")
+        self.service = self.service or self.name
+
+
+@dataclass
+class LaunchSpec:
+    name: str = "harvest"
+    robot_id: str = DEFAULT_ROBOT
+    router_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    ready_timeout_s: float = 60.0
+    stop_grace_s: float = 5.0
+    log_dir: str = "runs/launch"
+
+
+@dataclass
+class Manifest:
+    launch: LaunchSpec
+    processes: list[ProcessSpec]
+
+
+def load_manifest(path: str | Path, overrides: dict[str, Any] | None = None) -> Manifest:
+    path = Path(path)
+    try:
+        tree = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(str(path), str(exc)) from exc
+    return manifest_from_dict(tree, overrides)
+
+
+def manifest_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = None) -> Manifest:
+    launch_tree = dict(tree.get("launch", {}))
+    launch_tree.update(overrides or {})
+    launch = _build(LaunchSpec, launch_tree, "launch.")
+    procs = []
+    for i, p in enumerate(tree.get("process", [])):
+        if "name" not in p:
+            raise ConfigError(f"process[{i}].name", "missing")
+        procs.append(_build(ProcessSpec, p, f"process.{p['name']}."))
+    names = [p.name for p in procs]
+    if len(set(names)) != len(names):
+        raise ConfigError("process.name", f"duplicate names in {names}")
+    return Manifest(launch, procs)
+
+
+def _resolve(cmd: list[str]) -> list[str]:
+    """``harvest`` resolves to the one beside this interpreter, so the launcher works from any venv."""
+    if cmd[0] == "harvest":
+        beside = Path(sys.executable).with_name("harvest")
+        return [str(beside) if beside.exists() else (shutil.which("harvest") or "harvest"), *cmd[1:]]
+    if cmd[0] in ("python", "python3"):
+        return [sys.executable, *cmd[1:]]
+    return cmd
+
+
+class Launcher:
+    def __init__(self, manifest: Manifest, stop_event: threading.Event | None = None) -> None:
+        self.manifest = manifest
+        self.stop_event = stop_event or threading.Event()
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.restarts: dict[str, int] = {}
+        self._logs: dict[str, Any] = {}
+        self.router = None
+        self.session = None
+        self.endpoint = manifest.launch.router_listen[0]
+
+    def __enter__(self) -> Launcher:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        L = self.manifest.launch
+        self.router = open_session(ZenohSettings(mode="router", connect=[], listen=list(L.router_listen)))
+        self.session = open_session(ZenohSettings(connect=[self.endpoint]))
+        Path(L.log_dir).mkdir(parents=True, exist_ok=True)
+        log.info("launch '%s': router on %s, logs in %s", L.name, ", ".join(L.router_listen), L.log_dir)
+        try:
+            for spec in self.manifest.processes:
+                self._spawn(spec)
+                self._wait_ready(spec)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _spawn(self, spec: ProcessSpec) -> None:
+        cmd = _resolve(list(spec.cmd))
+        if spec.connect:
+            cmd += ["--connect", self.endpoint]
+        env = dict(os.environ)
+        env.update(spec.env)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        logf = open(Path(self.manifest.launch.log_dir) / f"{spec.name}.log", "a")  # noqa: SIM115 - closed in stop()
+        self._logs[spec.name] = logf
+        log.info("starting %s: %s", spec.name, " ".join(cmd))
+        self.procs[spec.name] = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT)
+
+    def is_alive(self, robot: str, service: str, timeout: float = 0.5) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(alive_key(robot, service), timeout=timeout))
+
+    def _wait_ready(self, spec: ProcessSpec) -> None:
+        if spec.service == "-":
+            return
+        deadline = time.monotonic() + self.manifest.launch.ready_timeout_s
+        while time.monotonic() < deadline and not self.stop_event.is_set():
+            code = self.procs[spec.name].poll()
+            if code is not None:
+                raise LaunchError(f"{spec.name} exited with status {code} before it was ready; see its log "
+                                  f"{self.manifest.launch.log_dir}/{spec.name}.log")
+            if self.is_alive(self.manifest.launch.robot_id, spec.service):
+                log.info("%s is alive", spec.name)
+                return
+            self.stop_event.wait(0.1)
+        if not self.stop_event.is_set():
+            raise LaunchError(f"{spec.name} not alive after {self.manifest.launch.ready_timeout_s} s")
+
+    def check(self) -> None:
+        """Restart or fail on exited processes (call periodically)."""
+        for spec in self.manifest.processes:
+            code = self.procs[spec.name].poll()
+            if code is None:
+                continue
+            n = self.restarts.get(spec.name, 0)
+            if spec.restart == "on-failure" and code != 0 and n < spec.max_restarts:
+                self.restarts[spec.name] = n + 1
+                log.warning("%s exited with %d; restart %d/%d", spec.name, code, n + 1, spec.max_restarts)
+                self._spawn(spec)
+                self._wait_ready(spec)
+            else:
+                raise LaunchError(f"{spec.name} exited with status {code}")
+
+    def stop(self) -> None:
+        """Stop every process (SIGTERM, then SIGKILL after the grace period); idempotent."""
+        grace = self.manifest.launch.stop_grace_s
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for name, proc in self.procs.items():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s ignored SIGTERM; killing", name)
+                proc.kill()
+                proc.wait(timeout=5)
+        for f in self._logs.values():
+            f.close()
+        self._logs.clear()
+        if self.session is not None:
+            self.session.close()
+        if self.router is not None:
+            self.router.close()
+        self.session = self.router = None
+
+
+def run_manifest(manifest: Manifest, stop_event: threading.Event | None = None) -> int:
+    launcher = Launcher(manifest, stop_event)
+    try:
+        launcher.start()
+        while not launcher.stop_event.wait(0.5):
+            launcher.check()
+    except LaunchError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        launcher.stop()
+    return 0

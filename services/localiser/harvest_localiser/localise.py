@@ -1,0 +1,152 @@
+"""The per-instance pipeline: amodal mask -> picking pixel -> depth -> camera point -> base point.
+
+``p_base = t_base_hand(q) @ t_hand_camera @ p_camera`` (paper Fig. 6a): back-projection with the frame's
+intrinsics (eq. 13), the hand-eye transform from config, then the Panda's forward kinematics at the joint
+state nearest the capture stamp. Pure: arrays and protobuf messages in, dataclasses out, no Zenoh.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvest.v1 import perception_pb2, targets_pb2
+from harvest_core.errors import DecodeError
+from harvest_core.masks import decode_crop
+
+from .camera import PinholeCamera, transform_points
+from .config import LocalisationConfig
+from .depth import DepthEstimate, MaskCrop, estimate_depth
+from .errors import BAD_MASK, EMPTY_MASK, LOW_SCORE, NO_DEPTH, OUT_OF_WORKSPACE, Rejected
+from .picking import PickingPixel, picking_pixel_crop
+
+BASE_FRAME = "panda_link0"
+
+
+@dataclass(frozen=True)
+class Target:
+    instance_id: int
+    pick: PickingPixel
+    depth: DepthEstimate
+    point_camera: np.ndarray
+    point_base: np.ndarray
+    quality: float
+    occlusion_estimate: float
+    score: float
+
+    def to_proto(self) -> targets_pb2.PickingTarget:
+        t = targets_pb2.PickingTarget(
+            instance_id=self.instance_id,
+            depth_m=self.depth.depth_m,
+            quality=self.quality,
+            occlusion_estimate=self.occlusion_estimate,
+            score=self.score,
+            depth_strategy=self.depth.strategy,
+            fruit_radius_m=self.depth.radius_m,
+        )
+        t.picking_pixel.u, t.picking_pixel.v = self.pick.u, self.pick.v
+        for vec, p in ((t.point_camera_m, self.point_camera), (t.point_base_m, self.point_base)):
+            vec.x, vec.y, vec.z = (float(c) for c in p)
+        return t
+
+
+def quality(score: float, est: DepthEstimate, occlusion: float) -> float:
+    """Detection score x depth support x visibility (sqrt: half-hidden fruit are still worth trying)."""
+    visibility = 1.0 if occlusion < 0 else math.sqrt(max(0.0, 1.0 - occlusion))
+    return float(np.clip(score * est.support * visibility, 0.0, 1.0))
+
+
+def priority_key(t: Target) -> tuple[float, float]:
+    """Harvest priority, best first: quality, then the nearer fruit (less to disturb on the way)."""
+    return (-round(t.quality, 3), float(np.linalg.norm(t.point_camera)))
+
+
+def localise_instance(
+    mask: MaskCrop,
+    depth_mm: np.ndarray,
+    cam: PinholeCamera,
+    t_base_camera: np.ndarray,
+    cfg: LocalisationConfig,
+    score: float = 1.0,
+    instance_id: int = 0,
+    occlusion_ratio: float = -1.0,
+    strategy: str | None = None,
+) -> Target:
+    """One target from one amodal mask, or :class:`Rejected` with the reason."""
+    if score < cfg.min_score:
+        raise Rejected(LOW_SCORE, f"score {score:.2f} < min_score {cfg.min_score}")
+    if mask.area_px < cfg.min_mask_px:
+        raise Rejected(EMPTY_MASK, f"{mask.area_px} px < min_mask_px {cfg.min_mask_px}")
+    pick = picking_pixel_crop(mask.crop, mask.x0, mask.y0, (mask.width, mask.height))
+    est = estimate_depth(depth_mm, mask, pick, cam, cfg, strategy)
+    if not np.all(np.isfinite(est.point_camera)) or est.point_camera[2] <= 0:
+        raise Rejected(NO_DEPTH, "depth estimate is not in front of the camera")
+    p_base = transform_points(t_base_camera, est.point_camera)
+    if not cfg.workspace.contains(p_base):
+        raise Rejected(OUT_OF_WORKSPACE, "point (%.3f, %.3f, %.3f) m in the base frame" % tuple(p_base))
+    occlusion = occlusion_ratio if occlusion_ratio >= 0 else est.occlusion_estimate
+    return Target(
+        instance_id=instance_id,
+        pick=pick,
+        depth=est,
+        point_camera=np.asarray(est.point_camera, dtype=float),
+        point_base=p_base,
+        quality=quality(score, est, occlusion),
+        occlusion_estimate=float(occlusion),
+        score=float(score),
+    )
+
+
+def mask_crop(msg: perception_pb2.CompactMask, width: int, height: int) -> MaskCrop:
+    try:
+        crop = decode_crop(msg)
+    except DecodeError as exc:
+        raise Rejected(BAD_MASK, str(exc)) from None
+    if msg.x + msg.width > width or msg.y + msg.height > height:
+        raise Rejected(BAD_MASK, f"crop {msg.x},{msg.y} {msg.width}x{msg.height} exceeds the {width}x{height} frame")
+    return MaskCrop(crop, int(msg.x), int(msg.y), width, height)
+
+
+def localise_masks(
+    masks: perception_pb2.InstanceMasks,
+    depth_mm: np.ndarray,
+    cam: PinholeCamera,
+    t_base_camera: np.ndarray,
+    cfg: LocalisationConfig,
+    max_targets: int | None = None,
+) -> tuple[list[Target], Counter[str]]:
+    """Targets of every instance, ordered by harvest priority, and the count of rejects by reason."""
+    rejects: Counter[str] = Counter()
+    h, w = depth_mm.shape
+    if (masks.image_width and masks.image_width != w) or (masks.image_height and masks.image_height != h):
+        rejects[BAD_MASK] += len(masks.instances)
+        return [], rejects
+    targets: list[Target] = []
+    for inst in masks.instances:
+        try:
+            crop = mask_crop(inst.amodal_mask, w, h)
+            targets.append(
+                localise_instance(crop, depth_mm, cam, t_base_camera, cfg, inst.score, inst.instance_id,
+                                  inst.occlusion_ratio if inst.HasField("visible_mask") else -1.0)
+            )
+        except Rejected as exc:
+            rejects[exc.reason] += 1
+    targets.sort(key=priority_key)
+    if max_targets is not None:
+        targets = targets[:max_targets]
+    return targets, rejects
+
+
+def targets_msg(
+    targets: list[Target], stamp_ns: int, seq: int, robot_id: str, ttl_s: float, output_seq: int
+) -> targets_pb2.PickingTargets:
+    msg = targets_pb2.PickingTargets(ttl_ns=int(round(ttl_s * 1e9)), output_seq=output_seq)
+    msg.header.stamp_ns = stamp_ns
+    msg.header.seq = seq
+    msg.header.frame_id = BASE_FRAME
+    msg.header.robot_id = robot_id
+    msg.targets.extend(t.to_proto() for t in targets)
+    return msg
