@@ -20,11 +20,11 @@ import time
 import numpy as np
 import zenoh
 
+from harvest.v1 import camera_pb2
 from harvest_core.frames import decode_depth, decode_rgb, encode_rgbd, intrinsics_msg
 from harvest_core.keys import Delivery
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.session import ZenohSettings, open_session
-from harvest.v1 import camera_pb2
 
 W, H = 640, 480
 
@@ -34,7 +34,9 @@ def receiver(endpoint: str, n_burst: int, n_paced: int) -> None:
     out: dict[str, dict] = {}
     # raw
     raw_times: list[tuple[int, int]] = []
-    sub = session.declare_subscriber("bench/raw", lambda s: raw_times.append((time.time_ns(), int.from_bytes(s.payload.to_bytes()[:8], "little"))))
+    sub = session.declare_subscriber(
+        "bench/raw", lambda s: raw_times.append((time.time_ns(), int.from_bytes(s.payload.to_bytes()[:8], "little")))
+    )
     ours = TypedSubscriber(session, "bench/ours", camera_pb2.RgbdFrame, Delivery.RELIABLE, capacity=4096)
     print("ready", flush=True)
     total = n_burst + n_paced
@@ -84,8 +86,22 @@ def main() -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     router = open_session(ZenohSettings(mode="router", connect=[], listen=[endpoint]))
     session = open_session(ZenohSettings(connect=[endpoint]))
-    proc = subprocess.Popen([sys.executable, __file__, "--role", "recv", "--endpoint", endpoint,
-                             "--frames", str(args.frames), "--paced", str(args.paced)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            __file__,
+            "--role",
+            "recv",
+            "--endpoint",
+            endpoint,
+            "--frames",
+            str(args.frames),
+            "--paced",
+            str(args.paced),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(0.5)  # let the subscriptions propagate through the router
 
@@ -119,9 +135,13 @@ def main() -> int:
     print(f"RGB-D frame {W}x{H}: {size_mb:.2f} MB, burst of {args.frames}, latency over {args.paced} paced frames")
     print(f"{'path':<6} {'received':>9} {'msgs/s':>9} {'MB/s':>8} {'median latency ms':>18}")
     for name, r in (("raw", raw), ("ours", ours)):
-        print(f"{name:<6} {r['received']:>9} {r['msgs_per_s']:>9.1f} {r['msgs_per_s'] * size_mb:>8.0f} {r['median_latency_ms']:>18.2f}")
-    print(f"ratio ours/raw: throughput {ours['msgs_per_s'] / raw['msgs_per_s']:.2f}x, "
-          f"median latency {ours['median_latency_ms'] / raw['median_latency_ms']:.2f}x")
+        print(
+            f"{name:<6} {r['received']:>9} {r['msgs_per_s']:>9.1f} {r['msgs_per_s'] * size_mb:>8.0f} {r['median_latency_ms']:>18.2f}"
+        )
+    print(
+        f"ratio ours/raw: throughput {ours['msgs_per_s'] / raw['msgs_per_s']:.2f}x, "
+        f"median latency {ours['median_latency_ms'] / raw['median_latency_ms']:.2f}x"
+    )
     session.close()
     router.close()
     return 0

@@ -67,8 +67,13 @@ def test_bad_toml_and_missing_file(tmp_path):
 def test_zenoh_config_builder(tmp_path):
     overlay = tmp_path / "z.json5"
     overlay.write_text('{ "transport": { "shared_memory": { "enabled": false } } }')
-    s = ZenohSettings(mode="peer", connect=["tcp/127.0.0.1:1"], listen=["tcp/127.0.0.1:2"], config_file=str(overlay),
-                      overrides=["adminspace/enabled=true"])
+    s = ZenohSettings(
+        mode="peer",
+        connect=["tcp/127.0.0.1:1"],
+        listen=["tcp/127.0.0.1:2"],
+        config_file=str(overlay),
+        overrides=["adminspace/enabled=true"],
+    )
     conf = build_config(s)
     assert conf.get_json("mode") == '"peer"'
     assert conf.get_json("scouting/multicast/enabled") == "false"

@@ -21,8 +21,14 @@ SERVICES = {
     "harvest_sim": (["harvest_sim.service", "harvest_sim.cli"], {"mujoco", "cv2", "pinocchio"}),
     "harvest_record": (["harvest_record.cli"], {"mcap", "cv2"}),
 }
-DIST_DIRS = {"harvest_core": "core", "harvest_perception": "perception", "harvest_localiser": "localiser",
-             "harvest_arm": "arm", "harvest_sim": "sim", "harvest_record": "record"}
+DIST_DIRS = {
+    "harvest_core": "core",
+    "harvest_perception": "perception",
+    "harvest_localiser": "localiser",
+    "harvest_arm": "arm",
+    "harvest_sim": "sim",
+    "harvest_record": "record",
+}
 # What each distribution may not depend on at run time (extras are allowed to).
 FORBIDDEN_DEPS = {"torch", "torchvision", "ultralytics", "ultralytics-opencv-headless", "mujoco"}
 
@@ -51,15 +57,25 @@ def test_service_imports_without_others_heavy_packages(pkg):
     modules, allowed = SERVICES[pkg]
     modules = [pkg] + [m for m in modules if importlib.util.find_spec(m) is not None]
     blocked = sorted(HEAVY - allowed)
-    out = subprocess.run([sys.executable, "-c", BLOCKER, ",".join(blocked), ",".join(modules)],
-                         capture_output=True, text=True, env=subprocess_env(), timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", BLOCKER, ",".join(blocked), ",".join(modules)],
+        capture_output=True,
+        text=True,
+        env=subprocess_env(),
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
 
 
 def test_cli_help_needs_no_heavy_package():
     code = BLOCKER + "\nfrom harvest_core.cli import build_parser\nbuild_parser().format_help()\n"
-    out = subprocess.run([sys.executable, "-c", code, ",".join(sorted(HEAVY)), "harvest_core"],
-                         capture_output=True, text=True, env=subprocess_env(), timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code, ",".join(sorted(HEAVY)), "harvest_core"],
+        capture_output=True,
+        text=True,
+        env=subprocess_env(),
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
 
 
@@ -69,6 +85,9 @@ def test_runtime_dependencies_exclude_training_and_simulator(pkg):
     if not pyproject.exists():
         pytest.skip(f"{pyproject} not present")
     project = tomllib.loads(pyproject.read_text())["project"]
-    names = {d.split(";")[0].split("[")[0].split("=")[0].split(">")[0].split("<")[0].strip().lower() for d in project.get("dependencies", [])}
+    names = {
+        d.split(";")[0].split("[")[0].split("=")[0].split(">")[0].split("<")[0].strip().lower()
+        for d in project.get("dependencies", [])
+    }
     forbidden = FORBIDDEN_DEPS - ({"mujoco"} if pkg == "harvest_sim" else set())
     assert not names & forbidden, f"{pkg} depends on {names & forbidden} at run time"

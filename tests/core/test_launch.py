@@ -11,12 +11,24 @@ from tests.conftest import REPO, free_port
 
 def _manifest(extra: dict | None = None, procs: list | None = None):
     tree = {
-        "launch": {"name": "t", "robot_id": "spine", "router_listen": [f"tcp/127.0.0.1:{free_port()}"],
-                   "ready_timeout_s": 20, "stop_grace_s": 3},
+        "launch": {
+            "name": "t",
+            "robot_id": "spine",
+            "router_listen": [f"tcp/127.0.0.1:{free_port()}"],
+            "ready_timeout_s": 20,
+            "stop_grace_s": 3,
+        },
         "process": procs
         if procs is not None
-        else [{"name": "echo", "service": "spine-echo", "cmd": ["python", "-m", "tests.integration.spine_echo"],
-               "env": {"PYTHONPATH": str(REPO)}, "connect": False}],
+        else [
+            {
+                "name": "echo",
+                "service": "spine-echo",
+                "cmd": ["python", "-m", "tests.integration.spine_echo"],
+                "env": {"PYTHONPATH": str(REPO)},
+                "connect": False,
+            }
+        ],
     }
     tree["launch"].update(extra or {})
     return tree
@@ -44,8 +56,11 @@ def test_launcher_starts_waits_for_liveliness_and_stops(tmp_path):
 
 
 def test_a_process_that_dies_before_ready_fails_the_launch(tmp_path):
-    m = manifest_from_dict(_manifest({"log_dir": str(tmp_path)},
-                                     procs=[{"name": "bad", "cmd": [sys.executable, "-c", "raise SystemExit(3)"],
-                                             "connect": False}]))
+    m = manifest_from_dict(
+        _manifest(
+            {"log_dir": str(tmp_path)},
+            procs=[{"name": "bad", "cmd": [sys.executable, "-c", "raise SystemExit(3)"], "connect": False}],
+        )
+    )
     with pytest.raises(LaunchError, match="status 3"):
         Launcher(m).__enter__()

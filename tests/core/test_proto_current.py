@@ -14,11 +14,23 @@ GENERATED = REPO / "services/core/harvest/v1"
 def test_generated_code_matches_proto_files(tmp_path: Path):
     protos = sorted(str(p.relative_to(REPO / "schemas")) for p in (REPO / "schemas").rglob("*.proto"))
     subprocess.run(
-        [sys.executable, "-m", "grpc_tools.protoc", "-I", "schemas", f"--python_out={tmp_path}", f"--pyi_out={tmp_path}", *protos],
-        cwd=REPO, check=True,
+        [
+            sys.executable,
+            "-m",
+            "grpc_tools.protoc",
+            "-I",
+            "schemas",
+            f"--python_out={tmp_path}",
+            f"--pyi_out={tmp_path}",
+            *protos,
+        ],
+        cwd=REPO,
+        check=True,
     )
     fresh = {p.name: p.read_bytes() for p in (tmp_path / "harvest/v1").iterdir()}
-    committed = {p.name: p.read_bytes() for p in GENERATED.iterdir() if p.suffix in (".py", ".pyi") and p.name != "__init__.py"}
+    committed = {
+        p.name: p.read_bytes() for p in GENERATED.iterdir() if p.suffix in (".py", ".pyi") and p.name != "__init__.py"
+    }
     assert set(fresh) == set(committed), "generated file set differs: run `make proto`"
     stale = [name for name in fresh if fresh[name] != committed[name]]
     assert not stale, f"stale generated code, run `make proto`: {stale}"

@@ -45,7 +45,9 @@ def test_every_message_type_crosses_two_processes(client_session, echo_peer):
         name: TypedSubscriber(client_session, st.key("spine-echo"), st.message, st.delivery, capacity=8)
         for name, st in STREAMS.items()
     }
-    pubs = {name: TypedPublisher(client_session, st.key("spine"), st.message, st.delivery) for name, st in STREAMS.items()}
+    pubs = {
+        name: TypedPublisher(client_session, st.key("spine"), st.message, st.delivery) for name, st in STREAMS.items()
+    }
     for name, msg in sent.items():
         # LATEST streams may drop under congestion by design: resend until one arrives (bounded).
         for _ in range(50):
@@ -134,7 +136,10 @@ def test_status_lists_live_service_with_health(router_endpoint, echo_peer):
 
     out = subprocess.run(
         [HARVEST, "status", "--json", "--robot", "spine", "-e", router_endpoint],
-        capture_output=True, text=True, timeout=30, env=__import__("tests.conftest", fromlist=["x"]).subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=__import__("tests.conftest", fromlist=["x"]).subprocess_env(),
     )
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)

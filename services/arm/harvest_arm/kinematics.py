@@ -89,7 +89,7 @@ class PandaKinematics:
         self.limits = limits
         self.q_low = np.maximum(limits.q_min, self.model.lowerPositionLimit) + position_margin_rad
         self.q_high = np.minimum(limits.q_max, self.model.upperPositionLimit) - position_margin_rad
-        self._rng = np.random.default_rng(20240607)
+        self.null_space_gain = 0.1
 
     # --- forward kinematics -----------------------------------------------------------------------------
     def fk(self, q) -> np.ndarray:
@@ -116,10 +116,15 @@ class PandaKinematics:
                                    f"beyond the Panda's reach of {_MAX_REACH_M:.3f} m")
 
     def _solve(self, position: np.ndarray, rotation: np.ndarray, q0: np.ndarray, max_iterations: int,
-               tol_pos: float, tol_rot: float, damping: float) -> tuple[np.ndarray, float, float, int]:
+               tol_pos: float, tol_rot: float, damping: float, null_space_gain: float | None = None
+               ) -> tuple[np.ndarray, float, float, int]:
         pin = self._pin
         model, data, fid = self.model, self.data, self.tcp_frame
-        q = np.clip(q0, self.q_low, self.q_high)
+        low, high = self.q_low, self.q_high
+        mid, span = (low + high) / 2, high - low
+        eye7, eye6 = np.eye(N_JOINTS), np.eye(6)
+        gain = self.null_space_gain if null_space_gain is None else null_space_gain
+        q = np.clip(q0, low, high)
         ep = er = math.inf
         it = 0
         for it in range(1, max_iterations + 1):
@@ -134,15 +139,20 @@ class PandaKinematics:
             e = np.concatenate([e_pos, e_rot])
             # Adaptive damping: large far from the solution (robust near singularities), small close to it.
             lam = damping + 1e-3 * min(float(e @ e), 1.0)
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + lam * np.eye(6), e)
+            jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam * eye6)
+            # Null-space motion away from the joint limits: clamping alone stalls DLS on a limit (joint 6 sits
+            # near its upper limit in the paper orientation).
+            grad = 1e-3 * (1 / np.maximum(q - low, 1e-3) ** 2 - 1 / np.maximum(high - q, 1e-3) ** 2) \
+                - 0.1 * (q - mid) / span**2
+            dq = jinv @ e + (eye7 - jinv @ jac) @ (gain * grad)
             step = float(np.max(np.abs(dq)))
-            if step > 0.5:  # trust region: keep linearisation valid
-                dq *= 0.5 / step
-            q = np.clip(q + dq, self.q_low, self.q_high)
+            if step > 0.3:  # trust region: keep the linearisation valid
+                dq *= 0.3 / step
+            q = np.clip(q + dq, low, high)
         return q, ep, er, it
 
     def ik(self, position, rotation: np.ndarray, seed=None, *, tol_pos_m: float = 1e-4, tol_rot_rad: float = 1e-3,
-           max_iterations: int = 200, restarts: int = 12, damping: float = 1e-6,
+           max_iterations: int = 200, restarts: int = 30, damping: float = 1e-6,
            unreachable_m: float = 5e-3) -> IKResult:
         """Joint positions putting the TCP at ``position`` with ``rotation`` (3x3, base frame).
 
@@ -156,10 +166,11 @@ class PandaKinematics:
         self.reach_check(position)
         seeds = [] if seed is None else [np.asarray(seed, dtype=float).reshape(N_JOINTS)]
         seeds.append((self.q_low + self.q_high) / 2)
+        rng = np.random.default_rng(20240607)  # same restart sequence on every call: reproducible results
         best = None
         total_it = 0
         for k in range(restarts + 1):
-            q0 = seeds[k] if k < len(seeds) else self._rng.uniform(self.q_low, self.q_high)
+            q0 = seeds[k] if k < len(seeds) else rng.uniform(self.q_low, self.q_high)
             q, ep, er, it = self._solve(position, rotation, q0, max_iterations, tol_pos_m, tol_rot_rad, damping)
             total_it += it
             if best is None or ep + 0.1 * er < best[1] + 0.1 * best[2]:
@@ -175,13 +186,14 @@ class PandaKinematics:
         raise IKError(f"{where}: IK did not converge (residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg)")
 
     def ik_track(self, position, rotation: np.ndarray, seed, *, max_joint_step_rad: float = 0.2,
-                 tol_pos_m: float = 1e-5, tol_rot_rad: float = 1e-4) -> np.ndarray:
+                 tol_pos_m: float = 1e-5, tol_rot_rad: float = 1e-4, lost_m: float = 5e-4,
+                 lost_rad: float = 5e-3) -> np.ndarray:
         """IK for a point on a continuous path: from ``seed`` only, no restarts (a restart could jump to
         another branch). Raises :class:`IKError` on non-convergence or a jump larger than the step bound."""
         seed = np.asarray(seed, dtype=float).reshape(N_JOINTS)
         q, ep, er, _ = self._solve(np.asarray(position, float), np.asarray(rotation, float), seed, 100,
-                                   tol_pos_m, tol_rot_rad, 1e-8)
-        if ep >= tol_pos_m * 10 or er >= tol_rot_rad * 10:
+                                   tol_pos_m, tol_rot_rad, 1e-8, null_space_gain=0.0)
+        if ep >= lost_m or er >= lost_rad:
             raise IKError(f"path point {np.round(position, 4).tolist()} lost by IK tracking "
                           f"(residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg); near a joint limit?")
         jump = float(np.max(np.abs(q - seed)))

@@ -170,8 +170,10 @@ class Launcher:
         while time.monotonic() < deadline and not self.stop_event.is_set():
             code = self.procs[spec.name].poll()
             if code is not None:
-                raise LaunchError(f"{spec.name} exited with status {code} before it was ready; see its log "
-                                  f"{self.manifest.launch.log_dir}/{spec.name}.log")
+                raise LaunchError(
+                    f"{spec.name} exited with status {code} before it was ready; see its log "
+                    f"{self.manifest.launch.log_dir}/{spec.name}.log"
+                )
             if self.is_alive(self.manifest.launch.robot_id, spec.service):
                 log.info("%s is alive", spec.name)
                 return

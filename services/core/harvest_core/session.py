@@ -14,7 +14,7 @@ from pathlib import Path
 
 import zenoh
 
-from .errors import ConfigError
+from .errors import ConfigError, HarvestError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
@@ -103,5 +103,16 @@ def settings_from_args(args: argparse.Namespace, base: ZenohSettings | None = No
     )
 
 
+class SessionError(HarvestError):
+    """The Zenoh session could not be opened (no router reachable in client mode, bad TLS, ...)."""
+
+
 def open_session(settings: ZenohSettings) -> zenoh.Session:
-    return zenoh.open(build_config(settings))
+    try:
+        return zenoh.open(build_config(settings))
+    except zenoh.ZError as exc:
+        where = ", ".join(settings.connect) or "(no connect endpoints)"
+        raise SessionError(
+            f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. "
+            "Is a router running there (`harvest router`)?"
+        ) from exc

@@ -65,7 +65,7 @@ class PinholeCamera:
         uv = np.asarray(uv, dtype=float)
         if self.distortion:
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-            xy = cv2.undistortPointsIter(uv.reshape(-1, 1, 2), self.k, np.asarray(self.distortion), None, None, crit)
+            xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.k, np.asarray(self.distortion), criteria=crit)
             return xy.reshape(uv.shape)
         return np.stack([(uv[..., 0] - self.cx) / self.fx, (uv[..., 1] - self.cy) / self.fy], axis=-1)
 

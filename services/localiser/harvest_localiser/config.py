@@ -68,7 +68,7 @@ class WorkspaceConfig:
         self.max_m = tuple(float(v) for v in self.max_m)
         _finite("workspace.min_m", self.min_m, 3)
         _finite("workspace.max_m", self.max_m, 3)
-        for axis, lo, hi in zip("xyz", self.min_m, self.max_m):
+        for axis, lo, hi in zip("xyz", self.min_m, self.max_m, strict=True):
             if not lo < hi:
                 raise ConfigError("workspace.max_m", f"{axis}: max {hi} must exceed min {lo}")
 

@@ -30,7 +30,7 @@ from .errors import NO_DEPTH, Rejected
 from .picking import PickingPixel
 
 # A cluster farther than the densest one is taken as the fruit when it has at least this share of its support.
-_FAR_CLUSTER_SHARE = 0.35
+_FAR_CLUSTER_SHARE = 0.15
 # Outline pixels are the mask's own boundary pixels, about half a pixel inside the true silhouette.
 _OUTLINE_INSET_PX = 0.5
 

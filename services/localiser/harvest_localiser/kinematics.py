@@ -18,7 +18,7 @@ ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 URDF_RELATIVE = Path("example-robot-data/robots/panda_description/urdf/panda.urdf")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def panda_urdf_path() -> Path:
     """``panda_description/urdf/panda.urdf`` of the installed example-robot-data (a cmeel wheel)."""
     roots = {Path(sys.prefix), *(Path(p) for p in sys.path if p)}

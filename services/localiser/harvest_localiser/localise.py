@@ -86,7 +86,7 @@ def localise_instance(
         raise Rejected(NO_DEPTH, "depth estimate is not in front of the camera")
     p_base = transform_points(t_base_camera, est.point_camera)
     if not cfg.workspace.contains(p_base):
-        raise Rejected(OUT_OF_WORKSPACE, "point (%.3f, %.3f, %.3f) m in the base frame" % tuple(p_base))
+        raise Rejected(OUT_OF_WORKSPACE, f"point {np.round(p_base, 3).tolist()} m in the base frame")
     occlusion = occlusion_ratio if occlusion_ratio >= 0 else est.occlusion_estimate
     return Target(
         instance_id=instance_id,

@@ -163,7 +163,9 @@ def _fruits(world: ET.Element, equality: ET.Element, layout: TreeLayout) -> None
         _sub(body, "geom", name=f"fruit_{i}_calyx", type="cylinder", pos=_fmt(stem_local),
              size=_fmt((0.006, 0.002)), rgba="0.30 0.36 0.12 1", contype=0, conaffinity=0, mass=0)
         # The fixture: a weld to the world at the initial pose. The scene releases it above a force threshold.
-        _sub(equality, "weld", name=f"fixture_{i}", body1=f"fruit_{i}", solref="0.005 1")
+        # The weld point (``anchor``, in body2 = world coordinates) must be the fruit centre: at the default
+        # world origin, rotation errors would swing the fruit about a point a metre away.
+        _sub(equality, "weld", name=f"fixture_{i}", body1=f"fruit_{i}", anchor=_fmt(f.centre), solref="0.01 1")
         # Stem from the calyx up to the fixture point, part of the tree (stays when the fruit is picked).
         top = f.centre + _rot(f.quat_wxyz) @ stem_local
         _sub(world, "geom", name=f"stem_{i}", type="capsule", fromto=_fmt(np.concatenate([top + [0, 0, 0.003],

@@ -1,0 +1,60 @@
+"""Target selection: the best fresh target, on the robot clock.
+
+A target set is stale when ``now_ns - stamp_ns > ttl_ns``, where ``now_ns`` is the latest robot-state stamp
+(docs/conventions.md: stamps are only compared with stamps of the same robot). Targets come ordered best
+first (``harvest.v1.PickingTargets``); the first one inside the workspace box is taken.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvest_arm.errors import NoTarget, StaleTarget
+from harvest_arm.safety import WorkspaceBox
+
+from harvest.v1 import targets_pb2
+
+
+@dataclass(frozen=True)
+class Target:
+    position_m: np.ndarray     # base frame
+    stamp_ns: int              # robot clock of the source frame
+    ttl_ns: int
+    instance_id: int = 0
+    source: str = "targets"    # "targets" stream or "command"
+
+    def age_ns(self, now_ns: int) -> int:
+        return int(now_ns) - int(self.stamp_ns)
+
+    def is_stale(self, now_ns: int) -> bool:
+        return self.age_ns(now_ns) > self.ttl_ns
+
+    def check_fresh(self, now_ns: int) -> None:
+        if self.is_stale(now_ns):
+            raise StaleTarget(f"target {self.instance_id} is {self.age_ns(now_ns) / 1e9:.3f} s old on the robot "
+                              f"clock, TTL {self.ttl_ns / 1e9:.3f} s")
+
+
+def _vec(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def from_proto(t: targets_pb2.PickingTarget, stamp_ns: int, ttl_ns: int, source: str) -> Target:
+    return Target(_vec(t.point_base_m), int(stamp_ns), int(ttl_ns), int(t.instance_id), source)
+
+
+def best_fresh_target(msg: targets_pb2.PickingTargets | None, now_ns: int, workspace: WorkspaceBox,
+                      default_ttl_ns: int) -> Target:
+    """The first target of ``msg`` inside the workspace, if the set is fresh. Raises NoTarget / StaleTarget."""
+    if msg is None or not msg.targets:
+        raise NoTarget("no targets received")
+    ttl = int(msg.ttl_ns) or default_ttl_ns
+    first = from_proto(msg.targets[0], msg.header.stamp_ns, ttl, "targets")
+    first.check_fresh(now_ns)
+    for t in msg.targets:
+        cand = from_proto(t, msg.header.stamp_ns, ttl, "targets")
+        if np.all(np.isfinite(cand.position_m)) and workspace.contains(cand.position_m):
+            return cand
+    raise NoTarget(f"none of {len(msg.targets)} targets lies inside the workspace box")

@@ -1,0 +1,149 @@
+"""The localiser without transport: frames and joint states in, mask messages joined and localised out.
+
+:class:`LocaliserPipeline` is what ``service.py`` drives from Zenoh callbacks and what tests drive directly.
+A mask message waits (wall clock, ``pending_timeout_s``) for its frame when that frame is newer than any
+received, and for a joint state after its capture stamp so that the arm configuration can be interpolated;
+otherwise it is resolved at once. Every message ends as published targets or as a counted reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest.v1 import camera_pb2, joint_pb2, perception_pb2, targets_pb2
+from harvest_core.errors import DecodeError
+from harvest_core.frames import decode_depth
+
+from .camera import PinholeCamera
+from .config import LocaliserConfig
+from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, LocaliserError, Rejected
+from .kinematics import PandaKinematics, arm_positions
+from .localise import Target, localise_masks, targets_msg
+from .sync import FrameCache, JointHistory, Lookup
+
+log = logging.getLogger(__name__)
+
+BAD_FRAME = "bad_frame"
+
+
+@dataclass
+class CachedFrame:
+    """What the localiser keeps of a frame: the depth payload (decoded on use) and the camera model."""
+
+    msg: camera_pb2.RgbdFrame
+    camera: PinholeCamera
+
+    def depth_mm(self) -> np.ndarray:
+        return decode_depth(self.msg)
+
+
+@dataclass
+class Outcome:
+    """What became of one InstanceMasks message."""
+
+    masks_seq: int
+    message: targets_pb2.PickingTargets | None = None       # published targets (possibly empty)
+    targets: list[Target] = field(default_factory=list)
+    rejects: Counter[str] = field(default_factory=Counter)  # per instance, or the whole message with its count
+    dropped: str | None = None                               # reason the whole message yielded nothing
+    joint_offset_ns: int = 0
+    latency_s: float = 0.0
+
+
+@dataclass
+class _Pending:
+    masks: perception_pb2.InstanceMasks
+    received: float
+    deadline: float
+
+
+class LocaliserPipeline:
+    def __init__(self, cfg: LocaliserConfig, kinematics: PandaKinematics | None = None) -> None:
+        self.cfg = cfg
+        self.kinematics = kinematics or PandaKinematics(cfg.urdf_path or None, cfg.hand_frame)
+        self.t_hand_camera = cfg.localisation.hand_eye.t_hand_camera
+        self.frames: FrameCache[CachedFrame] = FrameCache(cfg.frame_cache_size)
+        self.joints = JointHistory(cfg.joint_history_size)
+        self._pending: deque[_Pending] = deque()
+        self._output_seq = 0
+        self._window_ns = int(cfg.joint_window_s * 1e9)
+
+    # ---- inputs (Zenoh callback threads) -------------------------------------------------------------
+    def add_frame(self, frame: camera_pb2.RgbdFrame) -> None:
+        """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame."""
+        try:
+            cam = PinholeCamera.from_msg(frame.intrinsics)
+        except LocaliserError as exc:
+            raise Rejected(BAD_FRAME, str(exc)) from None
+        if (cam.width, cam.height) != (frame.width, frame.height):
+            raise Rejected(BAD_FRAME, f"intrinsics {cam.width}x{cam.height} != frame {frame.width}x{frame.height}")
+        light = camera_pb2.RgbdFrame()
+        light.CopyFrom(frame)
+        light.ClearField("rgb")  # only the depth is needed; do not hold frames' colour in memory
+        self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam))
+
+    def add_joint_state(self, js: joint_pb2.JointState) -> None:
+        self.joints.add(js.header.stamp_ns, arm_positions(list(js.names), list(js.position_rad)))
+
+    # ---- mask messages -------------------------------------------------------------------------------
+    def submit(self, masks: perception_pb2.InstanceMasks, now: float | None = None) -> list[Outcome]:
+        now = time.monotonic() if now is None else now
+        self._pending.append(_Pending(masks, now, now + self.cfg.pending_timeout_s))
+        return self.poll(now)
+
+    def poll(self, now: float | None = None) -> list[Outcome]:
+        """Resolve every pending message that can be resolved now (in arrival order)."""
+        now = time.monotonic() if now is None else now
+        out: list[Outcome] = []
+        keep: deque[_Pending] = deque()
+        while self._pending:
+            p = self._pending.popleft()
+            outcome = self._try(p, now)
+            if outcome is None:
+                keep.append(p)
+            else:
+                out.append(outcome)
+        self._pending = keep
+        return out
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def _drop(self, p: _Pending, reason: str, detail: str = "") -> Outcome:
+        n = max(len(p.masks.instances), 1)
+        log.debug("masks seq %d: %s %s", p.masks.header.seq, reason, detail)
+        return Outcome(p.masks.header.seq, rejects=Counter({reason: n}), dropped=reason)
+
+    def _try(self, p: _Pending, now: float) -> Outcome | None:
+        final = now >= p.deadline
+        hdr = p.masks.header
+        status, frame = self.frames.get(p.masks.camera_id, hdr.seq, hdr.stamp_ns)
+        if status is Lookup.WAIT and not final:
+            return None
+        if frame is None:
+            return self._drop(p, NO_FRAME, f"camera '{p.masks.camera_id}' seq {hdr.seq} stamp {hdr.stamp_ns}")
+        jstatus, joint = self.joints.at(hdr.stamp_ns, self._window_ns, final=final)
+        if jstatus is Lookup.WAIT:
+            return None
+        if joint is None:
+            return self._drop(p, NO_JOINT_STATE, f"none within {self.cfg.joint_window_s} s of {hdr.stamp_ns}")
+        try:
+            depth = frame.depth_mm()
+        except DecodeError as exc:
+            return self._drop(p, BAD_FRAME, str(exc))
+        try:
+            t_base_camera = self.kinematics.t_base_hand(joint.q) @ self.t_hand_camera
+        except Rejected as exc:
+            return self._drop(p, BAD_JOINT_STATE, exc.detail)
+        targets, rejects = localise_masks(
+            p.masks, depth, frame.camera, t_base_camera, self.cfg.localisation, self.cfg.max_targets
+        )
+        msg = targets_msg(targets, hdr.stamp_ns, hdr.seq, self.cfg.robot_id, self.cfg.ttl_s, self._output_seq)
+        self._output_seq += 1
+        return Outcome(hdr.seq, msg, targets, rejects, None, joint.offset_ns, now - p.received)

@@ -1,0 +1,97 @@
+"""``harvest run localiser``: the Zenoh node around :class:`~harvest_localiser.pipeline.LocaliserPipeline`.
+
+Subscribes  harvest/<robot>/perception/masks (InstanceMasks, FIFO), harvest/<robot>/camera/<cam>/rgbd
+            (RgbdFrame, cached by (camera, seq)), harvest/<robot>/arm/joint_state (JointState, history).
+Publishes   harvest/<robot>/localiser/targets (PickingTargets, one message per mask message whose frame
+            and joint state were found; targets ordered by harvest priority).
+Counts      per stream on the health queryable: no_frame, no_joint_state, bad_frame, bad_joint_state, and per
+            instance bad_mask, empty_mask, low_score, no_depth, out_of_workspace.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from harvest.v1 import health_pb2
+from harvest_core.keys import stream
+from harvest_core.service import ServiceNode, ServiceSpec
+
+from .config import STRATEGIES, LocaliserConfig
+from .errors import Rejected
+
+log = logging.getLogger(__name__)
+
+
+def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
+    from .kinematics import PandaKinematics
+    from .pipeline import LocaliserPipeline
+
+    pipeline = LocaliserPipeline(cfg, PandaKinematics(cfg.urdf_path or None, cfg.hand_frame))  # URDF loads here
+    node.info["depth_strategy"] = cfg.localisation.depth_strategy
+    node.info["t_hand_camera"] = repr(cfg.localisation.hand_eye.t_hand_camera.round(6).tolist())
+
+    def guarded(add, counters):
+        def on_message(item) -> None:
+            try:
+                add(item.message)
+                counters.on_processed()
+            except Rejected as exc:
+                counters.on_dropped(exc.reason)
+                log.debug("%s: %s", counters.key, exc)
+
+        return on_message
+
+    rgbd_key = stream("rgbd").key(cfg.robot_id, cfg.camera_id)
+    joint_key = stream("joint_state").key(cfg.robot_id)
+    # Callback mode: every frame and joint state reaches the cache, none waits in a channel.
+    frames = node.subscriber("rgbd", key=rgbd_key, on_message=guarded(pipeline.add_frame, node.counters_for(rgbd_key)))
+    node.subscriber("joint_state", on_message=guarded(pipeline.add_joint_state, node.counters_for(joint_key)))
+    masks = node.subscriber("masks")
+    targets = node.publisher("targets")
+    counters = masks.counters
+
+    def publish(outcomes) -> None:
+        for o in outcomes:
+            for reason, n in o.rejects.items():
+                for _ in range(n):
+                    counters.on_dropped(reason)
+            if o.message is not None:
+                targets.put(o.message)
+                counters.on_processed()
+                node.info["last_latency_ms"] = f"{o.latency_s * 1e3:.1f}"
+                node.info["last_joint_offset_ms"] = f"{o.joint_offset_ns / 1e6:.2f}"
+
+    node.set_state(health_pb2.HEALTH_OK)
+    log.info("localiser ready: strategy %s, frames %s", cfg.localisation.depth_strategy, frames.key)
+    while not node.stopping:
+        item = masks.recv(timeout=0.02 if pipeline.pending else 0.1)
+        if item is not None:
+            publish(pipeline.submit(item.message))
+        elif pipeline.pending:
+            publish(pipeline.poll())
+        node.info["pending"] = str(pipeline.pending)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--strategy", choices=STRATEGIES, help="depth strategy (localisation.depth_strategy)")
+    p.add_argument("--camera", help="camera id whose frames to cache (camera_id), * for all")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    out = []
+    if getattr(args, "strategy", None):
+        out.append(f"localisation.depth_strategy={args.strategy}")
+    if getattr(args, "camera", None):
+        out.append(f"camera_id={args.camera}")
+    return out
+
+
+SPEC = ServiceSpec(
+    "localiser",
+    "picking points in the robot base frame from amodal masks, depth and joint state",
+    LocaliserConfig,
+    run,
+    add_arguments=_add_arguments,
+    overrides_from_args=_overrides,
+)

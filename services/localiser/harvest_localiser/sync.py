@@ -1,0 +1,139 @@
+"""Joining masks with their frame and with the robot's joint state, in bounded memory.
+
+Masks carry the (camera, seq, stamp) of the frame they came from. :class:`FrameCache` keeps the last few
+frames (depth and intrinsics only) by (camera, seq) and checks the stamp, so a restarted camera whose seq
+begins again at 0 is never joined with an old frame. :class:`JointHistory` keeps recent joint states and
+answers the arm configuration at a capture stamp: linear interpolation between the two states that bracket
+it, or the nearest one within the window. Both are filled from Zenoh callback threads, hence the locks.
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from enum import Enum
+from typing import Generic, TypeVar
+
+import numpy as np
+
+F = TypeVar("F")
+
+
+class Lookup(Enum):
+    FOUND = "found"
+    WAIT = "wait"        # not here yet, may still come (newer than anything received)
+    MISSING = "missing"  # will not come: evicted, never received, or outside the window
+
+
+class FrameCache(Generic[F]):
+    """The ``capacity`` most recent frames, keyed by (camera_id, seq), stamp-checked on lookup."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self.capacity = capacity
+        self._frames: OrderedDict[tuple[str, int], tuple[int, F]] = OrderedDict()
+        self._newest: dict[str, tuple[int, int]] = {}  # camera -> (seq, stamp_ns) of the newest frame
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._frames)
+
+    def put(self, camera_id: str, seq: int, stamp_ns: int, frame: F) -> None:
+        with self._lock:
+            key = (camera_id, seq)
+            self._frames.pop(key, None)
+            self._frames[key] = (stamp_ns, frame)
+            while len(self._frames) > self.capacity:
+                self._frames.popitem(last=False)
+            newest = self._newest.get(camera_id)
+            if newest is None or stamp_ns >= newest[1]:
+                self._newest[camera_id] = (seq, stamp_ns)
+
+    def get(self, camera_id: str, seq: int, stamp_ns: int) -> tuple[Lookup, F | None]:
+        with self._lock:
+            item = self._frames.get((camera_id, seq))
+            if item is not None and item[0] == stamp_ns:
+                return Lookup.FOUND, item[1]
+            newest = self._newest.get(camera_id)
+            if newest is None or stamp_ns > newest[1]:
+                return Lookup.WAIT, None
+            return Lookup.MISSING, None
+
+
+@dataclass(frozen=True)
+class JointSample:
+    q: np.ndarray
+    stamp_ns: int        # the stamp asked for
+    offset_ns: int       # |stamp - nearest state used|
+    interpolated: bool
+
+
+class JointHistory:
+    """Recent (stamp_ns, q) in stamp order; at most ``capacity``."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 2:
+            raise ValueError("capacity must be >= 2")
+        self.capacity = capacity
+        self._stamps: list[int] = []
+        self._qs: list[np.ndarray] = []
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._stamps)
+
+    def add(self, stamp_ns: int, q: np.ndarray) -> None:
+        q = np.asarray(q, dtype=float)
+        with self._lock:
+            if self._stamps and stamp_ns >= self._stamps[-1]:
+                i = len(self._stamps)
+            else:  # out of order (or a robot clock reset): keep the list sorted
+                i = bisect.bisect_right(self._stamps, stamp_ns)
+            if i > 0 and self._stamps[i - 1] == stamp_ns:
+                self._qs[i - 1] = q
+                return
+            self._stamps.insert(i, stamp_ns)
+            self._qs.insert(i, q)
+            if len(self._stamps) > self.capacity:
+                del self._stamps[: len(self._stamps) - self.capacity]
+                del self._qs[: len(self._qs) - self.capacity]
+
+    def clear(self) -> None:
+        with self._lock:
+            self._stamps.clear()
+            self._qs.clear()
+
+    def at(self, stamp_ns: int, window_ns: int, final: bool = False) -> tuple[Lookup, JointSample | None]:
+        """The configuration at ``stamp_ns``.
+
+        FOUND when states bracket the stamp within ``window_ns`` on both sides (interpolated), or when the
+        nearest state is within the window and either a later state exists or ``final`` is set (the caller
+        has waited long enough for one). WAIT while only earlier states exist; MISSING otherwise.
+        """
+        with self._lock:
+            if not self._stamps:
+                return (Lookup.MISSING if final else Lookup.WAIT), None
+            i = bisect.bisect_left(self._stamps, stamp_ns)
+            if i < len(self._stamps) and self._stamps[i] == stamp_ns:
+                return Lookup.FOUND, JointSample(self._qs[i].copy(), stamp_ns, 0, False)
+            before = i - 1 if i > 0 else None
+            after = i if i < len(self._stamps) else None
+            if before is not None and after is not None:
+                s0, s1 = self._stamps[before], self._stamps[after]
+                if stamp_ns - s0 <= window_ns and s1 - stamp_ns <= window_ns:
+                    a = (stamp_ns - s0) / (s1 - s0)
+                    q = (1.0 - a) * self._qs[before] + a * self._qs[after]
+                    return Lookup.FOUND, JointSample(q, stamp_ns, int(min(stamp_ns - s0, s1 - stamp_ns)), True)
+            candidates = [j for j in (before, after) if j is not None]
+            j = min(candidates, key=lambda k: abs(self._stamps[k] - stamp_ns))
+            offset = abs(self._stamps[j] - stamp_ns)
+            if after is None and not final:
+                return Lookup.WAIT, None
+            if offset <= window_ns:
+                return Lookup.FOUND, JointSample(self._qs[j].copy(), stamp_ns, int(offset), False)
+            return Lookup.MISSING, None

@@ -1,0 +1,262 @@
+"""From raw YOLO-seg outputs to boxes, scores, classes and per-instance masks, in numpy.
+
+Semantics follow Ultralytics 8.4 so that our results equal ``YOLO(model.onnx).predict(..., retina_masks=True)``:
+
+- ``non_max_suppression``: candidates whose best class score is ``> conf``; one label per box (the best class);
+  at most ``max_nms`` candidates by score; class-aware NMS by offsetting boxes by ``class * 7680`` (unless
+  ``agnostic``), suppressing a box whose IoU with a kept one is ``> iou``; at most ``max_det`` kept.
+- masks as ``process_mask_native`` (the ``retina_masks=True`` path, the one whose masks are in the source frame):
+  logits = coefficients x prototypes; bilinear upsampling of the prototypes by 1, 2 or 4 (the smallest factor that
+  puts the letterbox padding on whole pixels); crop the padding; bilinear resize to the source frame; threshold
+  at ``logit > 0`` (sigmoid > 0.5); keep pixels with ``x1 <= col < x2`` and ``y1 <= row < y2`` of the source box;
+  drop instances whose mask is empty.
+
+Both bilinear steps are linear and separable, so we fold them into one matrix per axis (``R_y``: frame rows x
+prototype rows, ``R_x`` likewise) and evaluate ``R_y[rows] @ (c . P[patch]) @ R_x[cols]^T`` only on the box's
+pixels and the prototype patch they depend on. No full-frame float image is ever made.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .preprocess import LetterboxGeometry
+
+__all__ = [
+    "MAX_WH",
+    "Detections",
+    "MaskDecoder",
+    "decode_detections",
+    "decode_end2end",
+    "nms",
+    "probability_to_logit",
+]
+
+MAX_WH = 7680  # Ultralytics' per-class box offset for class-aware NMS
+
+
+@dataclass
+class Detections:
+    """Kept detections, best first. Boxes are xyxy in model-input pixels until mapped to the source frame."""
+
+    boxes: np.ndarray  # (N, 4) float32
+    scores: np.ndarray  # (N,) float32
+    class_ids: np.ndarray  # (N,) int64
+    coeffs: np.ndarray  # (N, nm) float32
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
+
+    def take(self, idx: np.ndarray) -> Detections:
+        return Detections(self.boxes[idx], self.scores[idx], self.class_ids[idx], self.coeffs[idx])
+
+    @classmethod
+    def empty(cls, nm: int) -> Detections:
+        return cls(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, nm), np.float32))
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy NMS (as torchvision's): indices of kept boxes, best first; IoU > threshold is suppressed."""
+    if boxes.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    x1, y1, x2, y2 = boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]
+    areas = (x2 - x1) * (y2 - y1)
+    order = np.argsort(-scores, kind="stable")
+    keep = []
+    thr = np.float32(iou_threshold)
+    while order.size:
+        i = order[0]
+        keep.append(i)
+        rest = order[1:]
+        if not rest.size:
+            break
+        w = np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest])
+        h = np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest])
+        inter = np.maximum(w, 0) * np.maximum(h, 0)
+        iou = inter / (areas[i] + areas[rest] - inter)
+        order = rest[~(iou > thr)]  # keeps NaN IoUs (zero-area pairs) as torchvision does
+    return np.asarray(keep, np.int64)
+
+
+def decode_detections(
+    det: np.ndarray,
+    num_classes: int,
+    conf: float,
+    iou: float,
+    max_det: int = 300,
+    classes: np.ndarray | None = None,
+    agnostic: bool = False,
+    max_nms: int = 30000,
+) -> Detections:
+    """Confidence filter + NMS on ``det`` = output0 without batch, ``[4 + nc + nm, anchors]``."""
+    nc = num_classes
+    nm = det.shape[0] - 4 - nc
+    cls_scores = det[4 : 4 + nc]
+    best = cls_scores[0] if nc == 1 else cls_scores.max(axis=0)
+    cand = np.flatnonzero(best > conf)
+    if cand.size == 0:
+        return Detections.empty(nm)
+    x = det[:, cand].T  # (n, C), the only copy: candidates only
+    if nc == 1:
+        scores = x[:, 4].copy()
+        class_ids = np.zeros(cand.size, np.int64)
+    else:
+        class_ids = x[:, 4 : 4 + nc].argmax(axis=1)
+        scores = x[np.arange(cand.size), 4 + class_ids]
+    if classes is not None and classes.size:
+        keep = np.isin(class_ids, classes)
+        x, scores, class_ids = x[keep], scores[keep], class_ids[keep]
+    if scores.size > max_nms:
+        top = np.argsort(-scores, kind="stable")[:max_nms]
+        x, scores, class_ids = x[top], scores[top], class_ids[top]
+    boxes = np.empty((scores.size, 4), np.float32)
+    half_wh = x[:, 2:4] / 2
+    boxes[:, :2] = x[:, :2] - half_wh
+    boxes[:, 2:] = x[:, :2] + half_wh
+    if agnostic or nc == 1:
+        keep = nms(boxes, scores, iou)
+    else:
+        keep = nms(boxes + (class_ids[:, None] * MAX_WH).astype(np.float32), scores, iou)
+    keep = keep[:max_det]
+    return Detections(boxes[keep], scores[keep], class_ids[keep], np.ascontiguousarray(x[keep, 4 + nc :]))
+
+
+def decode_end2end(
+    det: np.ndarray, conf: float, max_det: int = 300, classes: np.ndarray | None = None
+) -> Detections:
+    """An end-to-end model's output0 without batch, ``[K, 6 + nm]`` rows of x1 y1 x2 y2 score class coeffs."""
+    keep = det[:, 4] > conf
+    if classes is not None and classes.size:
+        keep &= np.isin(det[:, 5].astype(np.int64), classes)
+    x = det[np.flatnonzero(keep)[:max_det]]
+    return Detections(
+        np.ascontiguousarray(x[:, :4]), x[:, 4].copy(), x[:, 5].astype(np.int64), np.ascontiguousarray(x[:, 6:])
+    )
+
+
+def probability_to_logit(p: float) -> float:
+    """The logit threshold equivalent to ``sigmoid(logit) > p``."""
+    return math.log(p / (1.0 - p))
+
+
+def _bilinear_matrix(in_size: int, out_size: int, scale: float, offset: int = 0, full_in: int | None = None) -> np.ndarray:
+    """``out x full_in`` matrix of PyTorch's bilinear resize (align_corners=False) of ``in_size`` samples starting
+    at ``offset`` of a ``full_in``-long axis: ``src = scale * (dst + 0.5) - 0.5``, clamped at 0, edge-replicated."""
+    full_in = in_size if full_in is None else full_in
+    m = np.zeros((out_size, full_in), np.float64)
+    src = np.maximum(scale * (np.arange(out_size, dtype=np.float64) + 0.5) - 0.5, 0.0)
+    i0 = np.floor(src).astype(np.int64)
+    i0 = np.minimum(i0, in_size - 1)
+    i1 = np.minimum(i0 + 1, in_size - 1)
+    l1 = src - i0
+    rows = np.arange(out_size)
+    np.add.at(m, (rows, i0 + offset), 1.0 - l1)
+    np.add.at(m, (rows, i1 + offset), l1)
+    return m
+
+
+def upsample_operator(proto_len: int, src_len: int, f: int, top: int, content: int) -> np.ndarray:
+    """The ``src_len x proto_len`` operator: upsample by ``f``, crop ``[top, top + content)``, resize to ``src_len``."""
+    up = _bilinear_matrix(proto_len, proto_len * f, 1.0 / f) if f > 1 else np.eye(proto_len)
+    if content == src_len and top == 0 and proto_len * f == src_len:
+        return up
+    down = _bilinear_matrix(content, src_len, content / src_len, offset=top, full_in=proto_len * f)
+    return down @ up
+
+
+@dataclass(frozen=True)
+class _Operators:
+    ry: np.ndarray  # (H, mh) float32
+    rx: np.ndarray  # (W, mw) float32
+    y_lo: np.ndarray  # first / last+1 prototype row each frame row depends on
+    y_hi: np.ndarray
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+
+
+def _support(op: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    nz = op != 0
+    lo = nz.argmax(axis=1)
+    hi = op.shape[1] - nz[:, ::-1].argmax(axis=1)
+    return lo, hi
+
+
+class MaskDecoder:
+    """Instance masks in the source frame, one boolean crop per instance (the pixels of its box)."""
+
+    def __init__(self, proto_hw: tuple[int, int]) -> None:
+        self.proto_hw = proto_hw
+        self._ops: dict[tuple[int, int], _Operators] = {}
+
+    def operators(self, src_hw: tuple[int, int]) -> _Operators:
+        ops = self._ops.get(src_hw)
+        if ops is None:
+            ops = self._ops[src_hw] = self._build(src_hw)
+        return ops
+
+    def _build(self, src_hw: tuple[int, int]) -> _Operators:
+        # Mirrors ultralytics.utils.ops.process_mask_native + scale_masks (ratio_pad=None, padding=True).
+        mh, mw = self.proto_hw
+        h, w = src_hw
+        gain = min(4 * mh / h, 4 * mw / w)
+        pad = (4 * mh - max(round(h * gain), 1)) | (4 * mw - max(round(w * gain), 1))
+        f = 4 // math.gcd(4, pad | pad // 2)
+        im1_h, im1_w = f * mh, f * mw
+        if (im1_h, im1_w) == (h, w):
+            top = left = 0
+            ch, cw = h, w
+        else:
+            g = min(im1_h / h, im1_w / w)
+            pad_w, pad_h = (im1_w - max(round(w * g), 1)) / 2, (im1_h - max(round(h * g), 1)) / 2
+            top, left = round(pad_h - 0.1), round(pad_w - 0.1)
+            ch, cw = max(round(h * g), 1), max(round(w * g), 1)
+        ry = upsample_operator(mh, h, f, top, ch).astype(np.float32)
+        rx = upsample_operator(mw, w, f, left, cw).astype(np.float32)
+        y_lo, y_hi = _support(ry)
+        x_lo, x_hi = _support(rx)
+        return _Operators(ry, rx, y_lo, y_hi, x_lo, x_hi)
+
+    @staticmethod
+    def box_pixels(box: np.ndarray, src_hw: tuple[int, int]) -> tuple[int, int, int, int]:
+        """(x0, y0, x1, y1) pixel range (end exclusive) of the pixels with ``x1 <= col < x2``, ``y1 <= row < y2``."""
+        h, w = src_hw
+        x0, y0 = max(math.ceil(box[0]), 0), max(math.ceil(box[1]), 0)
+        x1, y1 = min(math.ceil(box[2]), w), min(math.ceil(box[3]), h)
+        return x0, y0, x1, y1
+
+    def decode(
+        self,
+        protos: np.ndarray,
+        coeffs: np.ndarray,
+        boxes: np.ndarray,
+        src_hw: tuple[int, int],
+        logit_threshold: float = 0.0,
+    ) -> list[tuple[int, int, np.ndarray] | None]:
+        """For each instance, ``(x0, y0, crop)`` with ``crop`` the bool mask over its box pixels, or None if empty.
+
+        ``protos`` is ``[nm, mh, mw]``; ``boxes`` are xyxy in source pixels (already clipped to the frame).
+        """
+        ops = self.operators(tuple(src_hw))
+        nm = protos.shape[0]
+        out: list[tuple[int, int, np.ndarray] | None] = []
+        for coeff, box in zip(coeffs, boxes, strict=True):
+            x0, y0, x1, y1 = self.box_pixels(box, src_hw)
+            if x1 <= x0 or y1 <= y0:
+                out.append(None)
+                continue
+            py0, py1 = int(ops.y_lo[y0]), int(ops.y_hi[y1 - 1])
+            px0, px1 = int(ops.x_lo[x0]), int(ops.x_hi[x1 - 1])
+            patch = coeff @ protos[:, py0:py1, px0:px1].reshape(nm, -1)
+            patch = patch.reshape(py1 - py0, px1 - px0)
+            logits = ops.ry[y0:y1, py0:py1] @ patch @ ops.rx[x0:x1, px0:px1].T
+            crop = logits > logit_threshold
+            out.append((x0, y0, crop) if crop.any() else None)
+        return out
+
+
+def source_boxes(det: Detections, geometry: LetterboxGeometry) -> np.ndarray:
+    """The detections' boxes mapped to source pixels (a copy)."""
+    return geometry.boxes_to_source(det.boxes.copy())

@@ -1,0 +1,179 @@
+"""``Segmenter.segment(rgb) -> list[Instance]``: the whole pipeline on one frame, and its protobuf encoding.
+
+Pure: numpy, OpenCV and onnxruntime; no Zenoh. The service, the offline ``harvest segment`` command, the
+benchmark and the tests all use this class.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from harvest.v1 import perception_pb2
+from harvest_core.masks import encode_mask
+
+from .model import SegmentationModel
+from .postprocess import Detections, MaskDecoder, decode_detections, decode_end2end, probability_to_logit
+from .preprocess import Letterbox
+
+__all__ = ["MASK_CODECS", "Instance", "SegmentOptions", "Segmenter", "Timings", "to_message"]
+
+MASK_CODECS = {"bitpack": perception_pb2.MASK_CODEC_BITPACK, "rle": perception_pb2.MASK_CODEC_RLE}
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Post-processing knobs; the defaults are Ultralytics' predict defaults."""
+
+    conf: float = 0.25
+    iou: float = 0.7
+    max_det: int = 300
+    classes: tuple[int, ...] = ()  # keep only these class ids; empty = all
+    agnostic_nms: bool = False
+    mask_threshold: float = 0.5  # on sigmoid(logit)
+
+
+@dataclass
+class Instance:
+    """One amodal instance in source-frame pixels. ``mask`` covers the box pixels starting at (mask_x, mask_y)."""
+
+    box: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max
+    score: float
+    class_id: int
+    class_name: str
+    mask_x: int
+    mask_y: int
+    mask: np.ndarray  # (h, w) bool
+
+    def full_mask(self, height: int, width: int) -> np.ndarray:
+        out = np.zeros((height, width), bool)
+        h, w = self.mask.shape
+        out[self.mask_y : self.mask_y + h, self.mask_x : self.mask_x + w] = self.mask
+        return out
+
+    @property
+    def area(self) -> int:
+        return int(np.count_nonzero(self.mask))
+
+
+@dataclass
+class Timings:
+    preprocess_ms: float = 0.0
+    inference_ms: float = 0.0
+    postprocess_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.preprocess_ms + self.inference_ms + self.postprocess_ms
+
+
+@dataclass
+class SegmentResult:
+    instances: list[Instance]
+    timings: Timings
+    image_hw: tuple[int, int]
+    detections: Detections = field(repr=False, default=None)  # type: ignore[assignment]
+
+
+class Segmenter:
+    """Letterbox -> onnxruntime -> NMS -> masks, with buffers reused across frames.
+
+    Not thread-safe: one Segmenter per thread (the input tensor and output buffers are shared across calls).
+    """
+
+    def __init__(
+        self,
+        model: SegmentationModel | str | Path,
+        options: SegmentOptions | None = None,
+        providers: tuple[str, ...] | list[str] = ("cpu",),
+        intra_op_threads: int = 0,
+    ) -> None:
+        if not isinstance(model, SegmentationModel):
+            model = SegmentationModel(model, providers=providers, intra_op_threads=intra_op_threads)
+        self.model = model
+        self.info = model.info
+        self.options = options or SegmentOptions()
+        self._letterbox = Letterbox(self.info.input_hw, self.info.input_dtype)
+        self._masks = MaskDecoder(self.info.proto_hw)
+        self._classes = np.asarray(self.options.classes, np.int64)
+        self._logit_threshold = probability_to_logit(self.options.mask_threshold)
+
+    def segment(self, rgb: np.ndarray) -> list[Instance]:
+        """Amodal instances of one HxWx3 uint8 RGB frame, best score first."""
+        return self.run(rgb).instances
+
+    def run(self, rgb: np.ndarray) -> SegmentResult:
+        """:meth:`segment` with the timings of each stage."""
+        opt, info = self.options, self.info
+        t0 = time.perf_counter()
+        x, geometry = self._letterbox(rgb)
+        t1 = time.perf_counter()
+        det_out, protos = self.model.run(x)
+        t2 = time.perf_counter()
+        if info.end2end:
+            det = decode_end2end(det_out, opt.conf, opt.max_det, self._classes)
+        else:
+            det = decode_detections(
+                det_out, info.num_classes, opt.conf, opt.iou, opt.max_det, self._classes, opt.agnostic_nms
+            )
+        boxes = geometry.boxes_to_source(det.boxes.copy())
+        src_hw = geometry.src_hw
+        crops = self._masks.decode(protos, det.coeffs, boxes, src_hw, self._logit_threshold)
+        instances = []
+        for i, crop in enumerate(crops):
+            if crop is None:  # Ultralytics drops instances whose mask is empty
+                continue
+            cid = int(det.class_ids[i])
+            b = boxes[i]
+            instances.append(
+                Instance(
+                    box=(float(b[0]), float(b[1]), float(b[2]), float(b[3])),
+                    score=float(det.scores[i]),
+                    class_id=cid,
+                    class_name=info.class_name(cid),
+                    mask_x=crop[0],
+                    mask_y=crop[1],
+                    mask=crop[2],
+                )
+            )
+        t3 = time.perf_counter()
+        timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
+        return SegmentResult(instances, timings, src_hw, det)
+
+
+def to_message(
+    instances: list[Instance],
+    image_hw: tuple[int, int],
+    model_id: str,
+    timings: Timings | None = None,
+    codec: int = perception_pb2.MASK_CODEC_BITPACK,
+    stamp_ns: int = 0,
+    seq: int = 0,
+    frame_id: str = "",
+    robot_id: str = "",
+    camera_id: str = "",
+    output_seq: int = 0,
+) -> perception_pb2.InstanceMasks:
+    """Encode instances as ``harvest.v1.InstanceMasks``; each mask is the box crop, bit-packed or RLE."""
+    msg = perception_pb2.InstanceMasks(
+        camera_id=camera_id, image_width=image_hw[1], image_height=image_hw[0], model_id=model_id, output_seq=output_seq
+    )
+    msg.header.stamp_ns = stamp_ns
+    msg.header.seq = seq
+    msg.header.frame_id = frame_id
+    msg.header.robot_id = robot_id
+    for k, inst in enumerate(instances):
+        m = msg.instances.add(instance_id=k, score=inst.score, class_id=inst.class_id, class_name=inst.class_name)
+        m.box.x_min, m.box.y_min, m.box.x_max, m.box.y_max = inst.box
+        h, w = inst.mask.shape
+        m.amodal_mask.CopyFrom(encode_mask(inst.mask, codec, crop=(0, 0, w, h)))
+        m.amodal_mask.x, m.amodal_mask.y = inst.mask_x, inst.mask_y
+        m.occlusion_ratio = -1.0
+    if timings is not None:
+        t = msg.timings
+        t.preprocess_ms, t.inference_ms, t.postprocess_ms = timings.preprocess_ms, timings.inference_ms, timings.postprocess_ms
+        t.total_ms = timings.total_ms
+    return msg

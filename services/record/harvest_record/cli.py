@@ -1,0 +1,294 @@
+"""``harvest record``, ``replay``, ``reinfer``, ``mcap-info`` and ``mcap-recover``.
+
+Parsers only; the handlers import the heavy modules when they run, so ``harvest --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+log = logging.getLogger("harvest.record")
+
+_MB = 1 << 20
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    from harvest_core.cli import add_common_service_args
+
+    add_common_service_args(p)
+    p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+
+
+def _load(config_type, name: str, args: argparse.Namespace, overrides: list[str]):
+    from harvest_core.config import load_config
+    from harvest_core.session import settings_from_args
+
+    overrides = list(args.set or []) + overrides
+    if args.robot:
+        overrides.append(f"robot_id={args.robot}")
+    if args.log_level:
+        overrides.append(f"log_level={args.log_level}")
+    cfg = load_config(config_type, name, args.config, overrides)
+    cfg.zenoh = settings_from_args(args, cfg.zenoh)
+    logging.getLogger().setLevel(cfg.log_level)
+    return cfg
+
+
+def _run(spec_name: str, description: str, config_type, fn, cfg):
+    """Run ``fn(node, cfg)`` as a harvest service and return what it returned."""
+    from harvest_core.service import ServiceSpec, run_service
+
+    out: dict = {}
+    run_service(ServiceSpec(spec_name, description, config_type, lambda node, c: out.update(r=fn(node, c))), cfg)
+    return out.get("r")
+
+
+# ---- record ------------------------------------------------------------------------------------------------------
+def register_record(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "record",
+        help="record harvest streams to an MCAP file (embedded schemas, Foxglove channels)",
+        description="Subscribe to harvest streams and write them to MCAP: one channel per Zenoh key with the raw "
+        "payload bytes and the protobuf FileDescriptorSet as schema, zstd-compressed chunks, the deploy config and "
+        "software versions as metadata, and (unless --no-foxglove) Foxglove images, mask/picking-point annotations "
+        "and target transforms. Stops on Ctrl-C/SIGTERM and reports messages written and dropped. A killed "
+        "recorder leaves every completed chunk readable (harvest mcap-recover).",
+    )
+    p.add_argument(
+        "keys", nargs="*", metavar="KEY",
+        help="stream names (rgbd, masks, targets, ...) or key expressions (default: harvest/**)",
+    )  # fmt: skip
+    p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
+    p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
+    p.add_argument("--chunk-size", type=float, metavar="MB", help="chunk size in MiB (default 1)")
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), help="chunk compression (default zstd)")
+    p.add_argument("--flush-interval", type=float, metavar="S", help="close a chunk at least this often (default 1 s)")
+    p.add_argument("--split-size", type=float, metavar="MB", help="start a new file after this many MiB")
+    p.add_argument("--split-duration", type=float, metavar="S", help="start a new file after this many seconds")
+    p.add_argument("--no-foxglove", action="store_true", help="record only the raw streams")
+    p.add_argument("--deploy-config", action="append", metavar="FILE", help="store this deploy config file as metadata")
+    _common(p)
+    p.set_defaults(func=_record)
+
+
+def _record(args: argparse.Namespace) -> int:
+    from .config import RecordConfig
+    from .service import run_record
+
+    ov = [f"output={args.output}"]
+    if args.keys:
+        ov.append("keys=" + json.dumps(args.keys))
+    if args.force:
+        ov.append("overwrite=true")
+    if args.chunk_size:
+        ov.append(f"chunk_bytes={int(args.chunk_size * _MB)}")
+    if args.compression:
+        ov.append(f"compression={args.compression}")
+    if args.flush_interval:
+        ov.append(f"flush_interval_s={args.flush_interval}")
+    if args.split_size:
+        ov.append(f"split_bytes={int(args.split_size * _MB)}")
+    if args.split_duration:
+        ov.append(f"split_duration_s={args.split_duration}")
+    if args.no_foxglove:
+        ov.append("foxglove=false")
+    if args.deploy_config:
+        ov.append("deploy_config=" + json.dumps(args.deploy_config))
+    cfg = _load(RecordConfig, "record", args, ov)
+    report = _run("record", "record harvest streams to MCAP", RecordConfig, run_record, cfg)
+    if report is None:
+        return 1
+    d = report.to_dict()
+    if args.json:
+        print(json.dumps(d), flush=True)
+    else:
+        print(f"{'topic':<60} {'received':>9} {'written':>9} {'dropped':>8} {'MB':>9}")
+        for topic, t in d["topics"].items():
+            print(f"{topic:<60} {t['received']:>9} {t['written']:>9} {sum(t['dropped'].values()):>8} "
+                  f"{t['bytes'] / _MB:>9.2f}")  # fmt: skip
+        print(f"wrote {d['messages_written']} messages ({d['bytes_written'] / _MB:.1f} MiB), dropped "
+              f"{d['messages_dropped']}, in {d['duration_s']:.1f} s -> {', '.join(d['files'])}")  # fmt: skip
+    return 0
+
+
+# ---- replay ------------------------------------------------------------------------------------------------------
+def register_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="republish a recording on Zenoh with its original timing",
+        description="Republish the harvest streams of an MCAP recording on their original keys, with harvest's "
+        "typed publishers (same encoding and QoS as live), byte-equal payloads and the recorded spacing (log "
+        "time) divided by --rate. Foxglove channels are not replayed. A truncated or corrupt file is refused with "
+        "the reason; --allow-truncated plays the complete chunks of a killed recording.",
+    )
+    p.add_argument("input", metavar="FILE.mcap")
+    p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
+    p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
+    p.add_argument(
+        "--loop", nargs="?", type=int, const=0, metavar="N", help="play N times (no N: until stopped)"
+    )
+    p.add_argument("-t", "--topics", action="append", metavar="KEYEXPR", help="replay only these keys (repeatable)")
+    p.add_argument("-s", "--start", type=float, metavar="S", help="start this many seconds into the recording")
+    p.add_argument("--allow-truncated", action="store_true", help="play what a killed recorder left")
+    p.add_argument(
+        "--wait-for-subscribers", type=float, metavar="S",
+        help="before playing, wait up to S seconds until every replayed key has a subscriber",
+    )  # fmt: skip
+    _common(p)
+    p.set_defaults(func=_replay)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .config import ReplayConfig
+    from .service import run_replay
+
+    ov = [f"input={args.input}"]
+    if args.rate is not None:
+        ov.append(f"rate={args.rate}")
+    if args.fast:
+        ov.append("fast=true")
+    if args.loop is not None:
+        ov.append(f"loop={args.loop}")
+    if args.topics:
+        ov.append("topics=" + json.dumps(args.topics))
+    if args.start:
+        ov.append(f"start_s={args.start}")
+    if args.allow_truncated:
+        ov.append("allow_truncated=true")
+    if args.wait_for_subscribers:
+        ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
+    cfg = _load(ReplayConfig, "replay", args, ov)
+    with tqdm(unit="msg", desc="replay", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
+        report = _run("replay", "replay an MCAP recording", ReplayConfig,
+                      lambda node, c: run_replay(node, c, bar.update), cfg)  # fmt: skip
+    if report is None:
+        return 1
+    d = report.to_dict()
+    if args.json:
+        print(json.dumps(d), flush=True)
+    else:
+        for topic, n in sorted(d["published"].items()):
+            print(f"{topic:<60} {n:>9}")
+        late = d["lateness_ms"]
+        print(f"published {d['messages']} messages in {d['duration_s']:.2f} s ({d['loops']} loops); lateness "
+              f"median {late['median']:.2f} ms, p99 {late['p99']:.2f} ms, max {late['max']:.2f} ms")  # fmt: skip
+        for topic, why in sorted(d["skipped"].items()):
+            print(f"  not replayed: {topic} ({why})")
+    return 0
+
+
+# ---- reinfer -----------------------------------------------------------------------------------------------------
+def register_reinfer(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "reinfer",
+        help="run perception offline over a recording and compare the masks",
+        description="Run the perception Segmenter (harvest-record[reinfer]) over every recorded RGB-D frame, write "
+        "a copy of the recording whose mask stream holds the new masks (and their Foxglove outlines), and print how "
+        "well they agree with the recorded masks (IoU of instances matched per frame).",
+    )
+    p.add_argument("input", metavar="FILE.mcap")
+    p.add_argument("--model", required=True, metavar="PATH.onnx", help="ONNX model for the Segmenter")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.mcap")
+    p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
+    p.add_argument("--camera", default="", help="only frames of this camera id (default: all)")
+    p.add_argument("--iou-threshold", type=float, default=0.5, help="IoU for a match to count (default 0.5)")
+    p.add_argument("--no-foxglove", action="store_true", help="do not write Foxglove outlines of the new masks")
+    p.add_argument("--allow-truncated", action="store_true", help="read what a killed recorder left")
+    p.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="perception config override, e.g. --set conf_threshold=0.3"
+    )
+    p.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    p.set_defaults(func=_reinfer)
+
+
+def _reinfer(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from .reinfer import ReinferOptions, reinfer
+
+    opts = ReinferOptions(
+        model=args.model, output=args.output, overwrite=args.force, camera=args.camera,
+        iou_threshold=args.iou_threshold, foxglove=not args.no_foxglove, allow_truncated=args.allow_truncated,
+        overrides=list(args.set or []),
+    )  # fmt: skip
+    with tqdm(unit="frame", desc="reinfer", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
+        result = reinfer(args.input, opts, progress=bar.update)
+    d = result.to_dict()
+    if args.json:
+        print(json.dumps(d), flush=True)
+    else:
+        a = d["agreement"]
+        print(f"frames {d['frames']} (with recorded masks {a['frames_compared']}), new instances "
+              f"{d['instances_new']}, recorded {a['instances_recorded']}")  # fmt: skip
+        print(f"matched {a['matched']} at IoU >= {a['iou_threshold']}: precision {a['precision']:.3f} recall "
+              f"{a['recall']:.3f}; IoU of matches mean {a['iou_mean']:.3f} median {a['iou_median']:.3f} "
+              f"p10 {a['iou_p10']:.3f}; frame mean IoU {a['frame_iou_mean']:.3f}")  # fmt: skip
+        print(f"wrote {d['output']}")
+    return 0
+
+
+# ---- mcap-info / mcap-recover --------------------------------------------------------------------------------------
+def register_mcap_info(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "mcap-info",
+        help="describe and validate an MCAP recording",
+        description="Walk a recording record by record (CRC-checking every chunk): channels, schemas, message "
+        "counts, time span, metadata; says whether the file is complete or where it was cut. With --decode, also "
+        "decode every protobuf message with its embedded schema (mcap-protobuf-support).",
+    )
+    p.add_argument("input", metavar="FILE.mcap")
+    p.add_argument("--decode", action="store_true", help="decode every message with its embedded schema")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=_mcap_info)
+
+
+def _mcap_info(args: argparse.Namespace) -> int:
+    from .inspect import decode_all
+    from .reader import scan
+
+    info = scan(args.input)
+    d = info.to_dict()
+    if args.decode:
+        d["decoded"] = decode_all(args.input, allow_truncated=not info.complete)
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        state = "complete" if info.complete else f"TRUNCATED ({info.problem}; readable to byte {info.readable_bytes})"
+        print(f"{info.path}: {info.size_bytes / _MB:.2f} MiB, {state}")
+        print(f"profile {info.profile!r}, library {info.library!r}; {info.messages} messages in {info.chunks} "
+              f"chunks over {info.duration_s:.3f} s")  # fmt: skip
+        for topic, c in d["channels"].items():
+            print(f"  {topic:<64} {c['messages']:>8}  {c['schema'] or c['encoding']}")
+        for name, m in info.metadata.items():
+            print(f"  metadata {name}: {', '.join(sorted(m))}")
+        if args.decode:
+            print(f"decoded {d['decoded']['messages']} messages, {d['decoded']['failed']} failed")
+    if args.decode and d["decoded"]["failed"]:
+        return 1
+    return 0 if info.complete else 3
+
+
+def register_mcap_recover(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "mcap-recover",
+        help="rewrite the readable part of a truncated recording as a complete MCAP file",
+        description="Copy every message of the complete chunks of a truncated recording (a killed recorder) into "
+        "a new, indexed MCAP file with the same schemas, channels and metadata.",
+    )
+    p.add_argument("input", metavar="BROKEN.mcap")
+    p.add_argument("-o", "--output", required=True, metavar="FIXED.mcap")
+    p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
+    p.set_defaults(func=_mcap_recover)
+
+
+def _mcap_recover(args: argparse.Namespace) -> int:
+    from .inspect import recover
+
+    n = recover(args.input, args.output, overwrite=args.force)
+    print(f"recovered {n} messages -> {args.output}")
+    return 0

@@ -1,0 +1,113 @@
+"""Typed configs of the recorder and the replayer (validated in ``__post_init__``, errors name the field)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from harvest_core.config import ServiceConfig
+from harvest_core.errors import ConfigError
+from harvest_core.keys import STREAMS
+
+from .constants import (
+    COMPRESSIONS,
+    DEFAULT_CHUNK_BYTES,
+    DEFAULT_FLUSH_INTERVAL_S,
+    DEFAULT_JPEG_QUALITY,
+    DEFAULT_KEYS,
+    DEFAULT_QUEUE_BYTES,
+)
+
+MIN_CHUNK_BYTES = 4 << 10
+
+
+def resolve_key(key: str, robot: str) -> str:
+    """A stream name (``rgbd``, ``masks``...) becomes its key for ``robot`` (any camera/service); a key
+    expression is checked and kept."""
+    if key in STREAMS:
+        return STREAMS[key].key(robot, camera="*")
+    try:
+        return str(zenoh.KeyExpr(key))
+    except Exception as exc:  # zenoh raises ZError naming the problem
+        raise ConfigError("keys", f"'{key}' is neither a stream name ({', '.join(STREAMS)}) nor a key expression: {exc}") from None
+
+
+@dataclass
+class RecordConfig(ServiceConfig):
+    output: str = ""  # FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)
+    keys: list[str] = field(default_factory=lambda: list(DEFAULT_KEYS))
+    chunk_bytes: int = DEFAULT_CHUNK_BYTES
+    compression: str = "zstd"
+    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S
+    split_bytes: int = 0
+    split_duration_s: float = 0.0
+    foxglove: bool = True
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+    queue_bytes: int = DEFAULT_QUEUE_BYTES
+    deploy_config: list[str] = field(default_factory=list)  # files stored verbatim as metadata
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.output:
+            raise ConfigError("output", "required (-o FILE.mcap)")
+        if not self.output.endswith(".mcap"):
+            raise ConfigError("output", f"'{self.output}' must end in .mcap")
+        if Path(self.output).exists() and not self.overwrite:
+            raise ConfigError("output", f"{self.output} exists (use --force to overwrite)")
+        if not self.keys:
+            raise ConfigError("keys", "at least one key expression")
+        self.keys = [resolve_key(k, self.robot_id) for k in self.keys]
+        if self.chunk_bytes < MIN_CHUNK_BYTES:
+            raise ConfigError("chunk_bytes", f"must be >= {MIN_CHUNK_BYTES}")
+        if self.compression not in COMPRESSIONS:
+            raise ConfigError("compression", f"'{self.compression}' is not one of {', '.join(COMPRESSIONS)}")
+        if not self.flush_interval_s > 0:
+            raise ConfigError("flush_interval_s", "must be > 0")
+        if self.split_bytes < 0:
+            raise ConfigError("split_bytes", "must be >= 0 (0: no size rotation)")
+        if self.split_bytes and self.split_bytes < self.chunk_bytes:
+            raise ConfigError("split_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
+        if self.split_duration_s < 0:
+            raise ConfigError("split_duration_s", "must be >= 0 (0: no time rotation)")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError("jpeg_quality", "must be in 1..100")
+        if self.queue_bytes < self.chunk_bytes:
+            raise ConfigError("queue_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
+        for i, p in enumerate(self.deploy_config):
+            if not Path(p).is_file():
+                raise ConfigError(f"deploy_config[{i}]", f"no such file: {p}")
+
+
+@dataclass
+class ReplayConfig(ServiceConfig):
+    input: str = ""
+    rate: float = 1.0  # 2.0 = twice as fast
+    fast: bool = False  # ignore timing: publish as fast as the network takes it
+    loop: int = 1  # times to play the file; 0 = until stopped
+    topics: list[str] = field(default_factory=list)  # key expressions; empty = every harvest stream in the file
+    start_s: float = 0.0  # skip this much of the recording
+    allow_truncated: bool = False
+    wait_for_subscribers_s: float = 0.0  # wait (up to) this long for a subscriber on every replayed topic
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.input:
+            raise ConfigError("input", "required (FILE.mcap)")
+        if not Path(self.input).is_file():
+            raise ConfigError("input", f"no such file: {self.input}")
+        if not self.rate > 0:
+            raise ConfigError("rate", f"must be > 0, got {self.rate}")
+        if self.loop < 0:
+            raise ConfigError("loop", "must be >= 0 (0: forever)")
+        if self.start_s < 0:
+            raise ConfigError("start_s", "must be >= 0")
+        if self.wait_for_subscribers_s < 0:
+            raise ConfigError("wait_for_subscribers_s", "must be >= 0")
+        for i, k in enumerate(self.topics):
+            try:
+                zenoh.KeyExpr(k)
+            except Exception as exc:
+                raise ConfigError(f"topics[{i}]", f"'{k}' is not a key expression: {exc}") from None

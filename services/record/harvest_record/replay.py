@@ -1,0 +1,185 @@
+"""Replay a recording on Zenoh as if it were live.
+
+Each recorded topic that matches a harvest stream is republished on the same key with harvest_core's
+``TypedPublisher`` for that stream (same encoding, congestion control and priority as the live publisher), with
+the recorded payload bytes, at the recorded log-time spacing divided by ``rate``. Derived Foxglove channels and
+keys that are no harvest stream are not replayed (they are reported).
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from harvest_core.keys import Stream
+from harvest_core.pubsub import TypedPublisher
+from harvest_core.stats import StreamCounters
+
+from . import reader
+from .config import ReplayConfig
+from .errors import TopicError
+from .schemas import stream_for_topic
+
+log = logging.getLogger(__name__)
+
+_MATCH_POLL_S = 0.02
+LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
+
+
+@dataclass
+class ReplayPlan:
+    streams: dict[str, Stream]  # topic -> stream it is replayed as
+    skipped: dict[str, str]  # topic -> why it is not replayed
+
+
+def plan(cfg: ReplayConfig) -> ReplayPlan:
+    """Which topics of ``cfg.input`` are replayed; raises TopicError for a topic whose schema is wrong."""
+    selectors = [zenoh.KeyExpr(k) for k in cfg.topics]
+    streams: dict[str, Stream] = {}
+    skipped: dict[str, str] = {}
+    for ch in reader.channels(cfg.input, cfg.allow_truncated):
+        if selectors and not any(sel.intersects(zenoh.KeyExpr(ch.topic)) for sel in selectors):
+            skipped[ch.topic] = "not selected"
+            continue
+        st = stream_for_topic(ch.topic)
+        if st is None:
+            skipped[ch.topic] = "derived channel" if "/foxglove/" in ch.topic else "no harvest stream"
+            continue
+        expected = st.message.DESCRIPTOR.full_name
+        if ch.schema_name != expected:
+            raise TopicError(
+                f"{cfg.input}: topic {ch.topic} carries '{ch.schema_name or 'no schema'}', stream '{st.name}' "
+                f"carries {expected}; it cannot be replayed as that stream"
+            )
+        streams[ch.topic] = st
+    if not streams:
+        raise TopicError(f"{cfg.input}: nothing to replay (topics: {skipped or 'none'})")
+    return ReplayPlan(streams, skipped)
+
+
+@dataclass
+class ReplayReport:
+    published: Counter[str] = field(default_factory=Counter)
+    loops: int = 0
+    duration_s: float = 0.0
+    lateness_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENESS_WINDOW))  # publish - due
+    skipped: dict[str, str] = field(default_factory=dict)
+    unmatched: list[str] = field(default_factory=list)  # topics nobody subscribed to within the wait
+
+    def to_dict(self) -> dict:
+        late = sorted(self.lateness_ms)
+        return {
+            "published": dict(self.published),
+            "messages": sum(self.published.values()),
+            "loops": self.loops,
+            "duration_s": round(self.duration_s, 3),
+            "lateness_ms": {
+                "median": round(statistics.median(late), 3) if late else 0.0,
+                "p99": round(late[min(len(late) - 1, int(0.99 * len(late)))], 3) if late else 0.0,
+                "max": round(late[-1], 3) if late else 0.0,
+            },
+            "skipped": self.skipped,
+            "unmatched": self.unmatched,
+        }
+
+
+def wait_for_subscribers(session: zenoh.Session, topics: list[str], timeout_s: float, stop: threading.Event) -> list[str]:
+    """Wait until every topic has a matching subscriber (or the timeout); returns the unmatched topics."""
+    probes = {t: session.declare_publisher(t) for t in topics}
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not stop.is_set():
+            missing = [t for t, p in probes.items() if not p.matching_status.matching]
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            stop.wait(_MATCH_POLL_S)
+        return [t for t, p in probes.items() if not p.matching_status.matching]
+    finally:
+        for p in probes.values():
+            p.undeclare()
+
+
+class Replayer:
+    """Plays ``cfg.input`` on ``session`` until done or ``stop`` is set."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        cfg: ReplayConfig,
+        stop: threading.Event | None = None,
+        counters_for: Callable[[str], StreamCounters] | None = None,
+        progress: Callable[[int], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.session = session
+        self.cfg = cfg
+        self.stop = stop or threading.Event()
+        self.plan = plan(cfg)
+        self._counters_for = counters_for or (lambda k: StreamCounters(k))
+        self._progress = progress
+        self._clock = clock
+        self._publishers: dict[str, TypedPublisher] = {}
+
+    def _publisher(self, topic: str) -> TypedPublisher:
+        pub = self._publishers.get(topic)
+        if pub is None:
+            st = self.plan.streams[topic]
+            pub = TypedPublisher(self.session, topic, st.message, st.delivery, self._counters_for(topic))
+            self._publishers[topic] = pub
+        return pub
+
+    def run(self) -> ReplayReport:
+        rep = ReplayReport(skipped=dict(self.plan.skipped))
+        for topic in self.plan.streams:  # declared up front so the network sees them before the first sample
+            self._publisher(topic)
+        if self.cfg.wait_for_subscribers_s > 0:
+            rep.unmatched = wait_for_subscribers(
+                self.session, sorted(self.plan.streams), self.cfg.wait_for_subscribers_s, self.stop
+            )
+            if rep.unmatched:
+                log.warning("no subscriber after %.1f s on: %s", self.cfg.wait_for_subscribers_s, ", ".join(rep.unmatched))
+        span = reader.time_range(self.cfg.input, self.cfg.allow_truncated)
+        if span is None:
+            return rep
+        start_ns = span[0] + int(self.cfg.start_s * 1e9)
+        t_begin = self._clock()
+        try:
+            while not self.stop.is_set() and (self.cfg.loop == 0 or rep.loops < self.cfg.loop):
+                self._play_once(start_ns, rep)
+                if not self.stop.is_set():
+                    rep.loops += 1
+        finally:
+            rep.duration_s = self._clock() - t_begin
+            for pub in self._publishers.values():
+                pub.close()
+            self._publishers.clear()
+        return rep
+
+    def _play_once(self, start_ns: int, rep: ReplayReport) -> None:
+        first_log: int | None = None
+        t0 = 0.0
+        rate = self.cfg.rate
+        for msg in reader.iter_messages(
+            self.cfg.input, topics=self.plan.streams.keys(), start_ns=start_ns, allow_truncated=self.cfg.allow_truncated
+        ):
+            if self.stop.is_set():
+                return
+            now = self._clock()
+            if first_log is None:
+                first_log, t0 = msg.log_time_ns, now
+            if not self.cfg.fast:
+                due = t0 + (msg.log_time_ns - first_log) / 1e9 / rate
+                if due > now and self.stop.wait(due - now):
+                    return
+                rep.lateness_ms.append((self._clock() - due) * 1e3)
+            self._publisher(msg.topic).put_bytes(msg.data)
+            rep.published[msg.topic] += 1
+            if self._progress is not None:
+                self._progress(1)

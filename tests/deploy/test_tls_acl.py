@@ -1,0 +1,109 @@
+"""deploy/zenoh/router-tls-acl.json5: mutual TLS works, and the ACL lets only the operator command the arm."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import threading
+
+import pytest
+
+from harvest_core.session import ZenohSettings, open_session
+from tests.conftest import REPO, free_port
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates")
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("certs")
+    subprocess.run(
+        ["bash", str(REPO / "deploy/certs/make-certs.sh"), str(out), "localhost", "arm", "operator", "viewer"],
+        check=True,
+        capture_output=True,
+    )
+    return out
+
+
+def _tls_overrides(certs, cn: str | None) -> list[str]:
+    ov = [f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}"]
+    if cn is None:  # the router
+        ov += [
+            f"transport/link/tls/listen_certificate={json.dumps(str(certs / 'router.pem'))}",
+            f"transport/link/tls/listen_private_key={json.dumps(str(certs / 'router-key.pem'))}",
+        ]
+    else:
+        ov += [
+            f"transport/link/tls/connect_certificate={json.dumps(str(certs / f'{cn}.pem'))}",
+            f"transport/link/tls/connect_private_key={json.dumps(str(certs / f'{cn}-key.pem'))}",
+            "transport/link/tls/enable_mtls=true",
+        ]
+    return ov
+
+
+def test_only_operator_may_command_the_arm(certs):
+    endpoint = f"tls/localhost:{free_port()}"
+    router = open_session(
+        ZenohSettings(
+            mode="router",
+            connect=[],
+            listen=[endpoint],
+            config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
+            overrides=_tls_overrides(certs, None),
+        )
+    )
+    sessions = {
+        cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
+        for cn in ("arm", "operator", "viewer")
+    }
+    try:
+        got: list[bytes] = []
+        event = threading.Event()
+        key = "harvest/panda0/arm/command"
+        sub = sessions["arm"].declare_subscriber(key, lambda s: (got.append(s.payload.to_bytes()), event.set()))
+        # The operator's put arrives (retry: the subscription propagates asynchronously) ...
+        for _ in range(50):
+            sessions["viewer"].put(key, b"from viewer")
+            sessions["operator"].put(key, b"from operator")
+            if event.wait(0.1):
+                break
+        assert b"from operator" in got
+        # ... the viewer's never does (denied puts are dropped silently by the router).
+        got.clear()
+        event.clear()
+        for _ in range(10):
+            sessions["viewer"].put(key, b"from viewer")
+        sessions["operator"].put(key, b"marker")
+        assert event.wait(5.0)
+        assert b"from viewer" not in got
+        sub.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
+        router.close()
+
+
+def test_a_client_without_a_certificate_is_refused(certs):
+    from harvest_core.session import SessionError
+
+    endpoint = f"tls/localhost:{free_port()}"
+    router = open_session(
+        ZenohSettings(
+            mode="router",
+            connect=[],
+            listen=[endpoint],
+            config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
+            overrides=_tls_overrides(certs, None),
+        )
+    )
+    try:
+        with pytest.raises(SessionError, match="cannot join"):
+            open_session(
+                ZenohSettings(
+                    connect=[endpoint],
+                    overrides=[f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}"],
+                )
+            )
+    finally:
+        router.close()

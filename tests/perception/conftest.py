@@ -1,0 +1,37 @@
+"""Fixtures for the perception runtime tests (helpers in ``seg_models.py``)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from seg_models import Variant, export_variant, load_test_images  # noqa: E402
+
+
+def _export(v: Variant) -> Path:
+    try:
+        return export_variant(v)
+    except ImportError as exc:
+        pytest.skip(f"exporting a test model needs the [train] extra: {exc}")
+
+
+@pytest.fixture(scope="session")
+def model_320() -> Path:
+    """The default layout: 1 class, 32 coefficients, 320x320."""
+    return _export(Variant())
+
+
+@pytest.fixture(scope="session")
+def model_rect_nm64() -> Path:
+    """A layout far from the default: 3 classes, 64 coefficients (the GDA deep head), 256x416 input."""
+    return _export(Variant(nc=3, nm=64, imgsz=(256, 416), seed=1))
+
+
+@pytest.fixture(scope="session")
+def images() -> list[tuple[str, np.ndarray]]:
+    return load_test_images()

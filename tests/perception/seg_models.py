@@ -1,0 +1,169 @@
+"""Test models and images for the perception runtime tests.
+
+Models: the trained ONNX files of ``harvest_perception/models/`` when they exist; otherwise (and for the layout
+variants) YOLO-seg models built from Ultralytics' YAML and exported here, offline, once per machine: they are cached
+under the ignored ``runs/test-cache/perception/`` keyed by the Ultralytics version and the variant. A freshly built
+network gives the same near-zero output for every image (its BatchNorm statistics are the identity) and scores every
+anchor ~1e-4, so before export we estimate BatchNorm statistics on synthetic scenes and give the class convolutions
+seeded random weights and a calibrated bias: the model then gives a spread of scores, overlapping boxes and
+non-trivial masks that change with the image -- meaningless as fruit detections, but a real test of NMS and mask
+assembly.
+
+Exporting needs the ``[train]`` extra (torch, ultralytics, onnx): without it :func:`export_variant` raises
+ImportError and the conftest fixtures skip. ``benchmarks/bench_perception.py`` reuses this module.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[2]
+MODELS_DIR = REPO / "services/perception/harvest_perception/models"
+DATASET_TEST_IMAGES = REPO / "data/citrus-amodal/images/test"
+CACHE = Path(os.environ.get("HARVEST_TEST_CACHE", REPO / "runs/test-cache")) / "perception"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A YOLO-seg layout to export: classes, mask coefficients, input size (h, w), YAML family."""
+
+    nc: int = 1
+    nm: int = 32
+    imgsz: tuple[int, int] = (320, 320)
+    family: str = "11"  # Ultralytics cfg/models/<family>/yolo<family>-seg.yaml
+    seed: int = 0
+    keep_fraction: float = 0.02  # anchors scoring above 0.25 on synthetic scenes
+
+    @property
+    def name(self) -> str:
+        h, w = self.imgsz
+        return f"yolo{self.family}n-seg-nc{self.nc}-nm{self.nm}-{h}x{w}-s{self.seed}"
+
+
+def _offline_ultralytics(workdir: Path) -> None:
+    """Ultralytics offline: no font download, no pip, no hub (see docs/model.md)."""
+    import onnx  # noqa: F401  (ImportError without the train extra)
+    import torch  # noqa: F401
+    cfg_dir = workdir / "yolo-config"
+    settings = cfg_dir / "Ultralytics"
+    settings.mkdir(parents=True, exist_ok=True)
+    import matplotlib
+
+    font = Path(matplotlib.get_data_path()) / "fonts/ttf/DejaVuSans.ttf"
+    for name in ("Arial.ttf", "Arial.Unicode.ttf"):
+        if not (settings / name).exists():
+            shutil.copyfile(font, settings / name)
+    os.environ["YOLO_OFFLINE"] = "1"
+    os.environ["YOLO_AUTOINSTALL"] = "False"
+    os.environ.setdefault("YOLO_CONFIG_DIR", str(cfg_dir))
+
+
+def _give_untrained_model_a_spread(net, v: Variant) -> None:
+    """Make an untrained network's outputs depend on the image, with ~``v.keep_fraction`` anchors above 0.25.
+
+    BatchNorm statistics are estimated on synthetic scenes (so features propagate instead of collapsing), the class
+    convolutions get seeded random weights, and their bias is set so that the wanted fraction passes conf 0.25.
+    """
+    import torch
+
+    h, w = v.imgsz
+    batch = np.stack([synthetic_scene(h, w, seed=100 + i) for i in range(8)])
+    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255
+    gen = torch.Generator().manual_seed(v.seed)
+    head = net.model[-1]
+    with torch.no_grad():
+        for branch in head.cv3:  # the class-score branches, one per stride
+            conv = branch[-1]
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=gen) * 0.3 / conv.weight[0].numel() ** 0.5)
+            conv.bias.zero_()
+        for mod in net.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.reset_running_stats()
+                mod.momentum = None  # cumulative average over the calibration batch
+        net.train()
+        net(x)
+        net.eval()
+        det = net(x)[0][0]  # (B, 4 + nc + nm, anchors)
+        p = det[:, 4 : 4 + v.nc].amax(1).clamp(1e-6, 1 - 1e-6)
+        logits = torch.log(p / (1 - p)).flatten()
+        bias = float(np.log(0.25 / 0.75) - torch.quantile(logits, 1 - v.keep_fraction))
+        for branch in head.cv3:
+            branch[-1].bias.fill_(bias)
+
+
+def export_variant(v: Variant, cache: Path = CACHE) -> Path:
+    """Export (or reuse) the ONNX file of ``v``."""
+    _offline_ultralytics(cache)
+    import ultralytics
+
+    out = cache / ultralytics.__version__ / f"{v.name}.onnx"
+    if out.is_file():
+        return out
+    import torch
+    import yaml
+    from ultralytics import YOLO
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    src = Path(ultralytics.__file__).parent / f"cfg/models/{v.family}/yolo{v.family}-seg.yaml"
+    cfg = yaml.safe_load(src.read_text())
+    cfg["nc"], cfg["scale"] = v.nc, "n"
+    last = cfg["head"][-1]
+    assert last[2] == "Segment", last
+    last[3] = ["nc", v.nm, *last[3][2:]]
+    work = out.parent / f"{v.name}.work"
+    work.mkdir(exist_ok=True)
+    yaml_path = work / f"yolo{v.family}n-seg-{v.name}.yaml"
+    yaml_path.write_text(yaml.safe_dump(cfg))
+    torch.manual_seed(v.seed)
+    model = YOLO(str(yaml_path), task="segment")
+    _give_untrained_model_a_spread(model.model, v)
+    exported = Path(model.export(format="onnx", imgsz=list(v.imgsz), simplify=True, verbose=False))
+    shutil.move(str(exported), out)
+    shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
+def synthetic_scene(h: int, w: int, seed: int) -> np.ndarray:
+    """An RGB orchard-like image: foliage texture, orange discs, leaves over some of them."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = (60, 100 + rng.integers(0, 40), 50)
+    noise = rng.normal(0, 18, (h // 8 + 1, w // 8 + 1, 3))
+    img = np.clip(img + cv2.resize(noise, (w, h), interpolation=cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
+    for _ in range(rng.integers(3, 9)):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        r = int(rng.integers(min(h, w) // 16, min(h, w) // 6))
+        cv2.circle(img, c, r, (int(rng.integers(200, 255)), int(rng.integers(110, 170)), 20), -1, cv2.LINE_AA)
+    for _ in range(rng.integers(4, 12)):
+        c = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        axes = (int(rng.integers(10, w // 8)), int(rng.integers(5, h // 14)))
+        cv2.ellipse(img, c, axes, float(rng.uniform(0, 180)), 0, 360, (40, int(rng.integers(110, 160)), 40), -1)
+    return img
+
+
+def load_test_images(n: int = 6) -> list[tuple[str, np.ndarray]]:
+    """Dataset test images when the dataset exists (RGB), else synthetic scenes of several sizes."""
+    import cv2
+
+    files = sorted(DATASET_TEST_IMAGES.glob("*.jpg"))[:n] if DATASET_TEST_IMAGES.is_dir() else []
+    out = []
+    for f in files:
+        bgr = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if bgr is not None:
+            out.append((f.name, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
+    sizes = [(480, 640), (640, 480), (360, 640), (300, 301), (720, 1280), (123, 457)]
+    for i in range(max(0, n - len(out))):
+        h, w = sizes[i % len(sizes)]
+        out.append((f"synthetic_{i}_{w}x{h}.png", synthetic_scene(h, w, seed=i)))
+    return out
+
+
+def trained_models() -> list[Path]:
+    return sorted(MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []

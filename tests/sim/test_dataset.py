@@ -1,0 +1,75 @@
+"""Dataset layout and label consistency: YOLO amodal polygons, COCO amodal/visible masks, occlusion subsets."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from pycocotools import mask as mask_utils
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from harvest_sim.dataset import DatasetConfig, DatasetGenerator
+
+    out = tmp_path_factory.mktemp("citrus")
+    cfg = DatasetConfig(out_dir=out, seed=9, n_train=4, n_val=2, n_test=1, views_per_tree=4,
+                        subset_crops_per_class=2)
+    info = DatasetGenerator(cfg, progress=False).run()
+    return out, info
+
+
+def test_layout_and_ready(dataset):
+    root, info = dataset
+    doc = yaml.safe_load((root / "data.yaml").read_text())
+    assert doc["train"] == "images/train" and doc["val"] == "images/val" and doc["names"] == {0: "citrus"}
+    assert len(list((root / "images" / "train").glob("*.jpg"))) == 4
+    assert len(list((root / "labels" / "train").glob("*.txt"))) == 4
+    ready = json.loads((root / "READY").read_text())
+    assert ready["sha256"] == info["sha256"] and ready["counts"]["val"]["images"] == 2
+    assert (root / "contact_sheet.png").exists()
+
+
+def test_yolo_polygons_are_the_amodal_masks(dataset):
+    root, _ = dataset
+    coco = json.loads((root / "annotations_train.json").read_text())
+    by_file = {}
+    for img in coco["images"]:
+        by_file[img["file_name"]] = [a for a in coco["annotations"] if a["image_id"] == img["id"]]
+    checked = 0
+    for file_name, anns in by_file.items():
+        label = (root / file_name.replace("images/", "labels/", 1)).with_suffix(".txt")
+        lines = [ln.split() for ln in label.read_text().splitlines()]
+        assert len(lines) == len(anns)
+        for parts, ann in zip(lines, anns):
+            assert parts[0] == "0" and len(parts) % 2 == 1 and len(parts) >= 7
+            xy = np.array(parts[1:], float).reshape(-1, 2)
+            assert xy.min() >= 0.0 and xy.max() <= 1.0
+            poly = np.zeros((480, 640), np.uint8)
+            cv2.fillPoly(poly, [np.round(xy * [640, 480] * 4 - 2).astype(np.int32)], 1, shift=2)
+            amodal = mask_utils.decode(ann["segmentation"]).astype(bool)
+            visible = mask_utils.decode(ann["visible_segmentation"]).astype(bool)
+            iou = np.logical_and(poly, amodal).sum() / np.logical_or(poly, amodal).sum()
+            assert iou > 0.9 or amodal.sum() < 300
+            assert not np.any(visible & ~amodal)
+            assert ann["occlusion_ratio"] == pytest.approx(1 - visible.sum() / amodal.sum(), abs=1e-6)
+            checked += 1
+    assert checked > 0
+
+
+def test_occlusion_subsets(dataset):
+    root, info = dataset
+    for level in ("zero", "low", "medium", "high"):
+        sub = root / "occlusion" / level
+        doc = yaml.safe_load((sub / "data.yaml").read_text())
+        assert doc["val"] == "images"
+        coco = json.loads((sub / "annotations.json").read_text())
+        images = list((sub / "images").glob("*.jpg"))
+        assert len(images) == info["subsets"][level] == len(coco["images"])
+        assert cv2.imread(str(images[0])).shape == (256, 256, 3)
+        originals = [a for a in coco["annotations"]
+                     if not coco["images"][a["image_id"] - 1]["augmented"]]
+        assert originals and all(a["occlusion_level"] == level for a in originals)
