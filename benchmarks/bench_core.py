@@ -120,7 +120,7 @@ def main() -> int:
     def send_ours(seq: int) -> None:
         our_pub.put(encode_rgbd(rgb, depth, intr, time.time_ns(), seq, "bench"))
 
-    for i in range(args.frames):
+    for _ in range(args.frames):
         send_raw()
     for i in range(args.frames):
         send_ours(i)

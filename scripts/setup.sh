@@ -46,5 +46,6 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/localiser \
   -e services/arm \
   -e services/sim \
-  -e "services/record"
+  -e services/record \
+  -e services/bringup
 log "done: $("$VENV/bin/harvest" --version)"

@@ -101,6 +101,14 @@ def test_status_sees_start_and_sigkill_within_one_second(router_endpoint, client
                 events.put((time.time(), json.loads(line)))
 
     threading.Thread(target=pump, daemon=True).start()
+    try:
+        _status_events(client_session, events, router_endpoint)
+    finally:
+        watcher.terminate()
+        watcher.wait(timeout=5)
+
+
+def _status_events(client_session, events, router_endpoint) -> None:
     # The watcher is ready once its own session exists: probe with a short-lived token.
     probe = client_session.liveliness().declare_token("harvest/spine/alive/probe")
     t, ev = events.get(timeout=15)
@@ -127,8 +135,6 @@ def test_status_sees_start_and_sigkill_within_one_second(router_endpoint, client
     finally:
         service.kill()
         service.wait(timeout=5)
-        watcher.terminate()
-        watcher.wait(timeout=5)
 
 
 def test_status_lists_live_service_with_health(router_endpoint, echo_peer):

@@ -148,20 +148,23 @@ def synthetic_scene(h: int, w: int, seed: int) -> np.ndarray:
     return img
 
 
-def load_test_images(n: int = 6) -> list[tuple[str, np.ndarray]]:
-    """Dataset test images when the dataset exists (RGB), else synthetic scenes of several sizes."""
+SYNTHETIC_SIZES = [(480, 640), (640, 480), (360, 640), (300, 301), (720, 1280), (123, 457)]
+
+
+def load_test_images(n_dataset: int = 4, synthetic: bool = True) -> list[tuple[str, np.ndarray]]:
+    """Up to ``n_dataset`` dataset test images (RGB) when the dataset exists, plus synthetic scenes of awkward sizes
+    (portrait, odd, tiny, larger than the input) that exercise every letterbox and mask-upsampling branch."""
     import cv2
 
-    files = sorted(DATASET_TEST_IMAGES.glob("*.jpg"))[:n] if DATASET_TEST_IMAGES.is_dir() else []
+    files = sorted(DATASET_TEST_IMAGES.glob("*.jpg"))[:n_dataset] if DATASET_TEST_IMAGES.is_dir() else []
     out = []
     for f in files:
         bgr = cv2.imread(str(f), cv2.IMREAD_COLOR)
         if bgr is not None:
             out.append((f.name, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)))
-    sizes = [(480, 640), (640, 480), (360, 640), (300, 301), (720, 1280), (123, 457)]
-    for i in range(max(0, n - len(out))):
-        h, w = sizes[i % len(sizes)]
-        out.append((f"synthetic_{i}_{w}x{h}.png", synthetic_scene(h, w, seed=i)))
+    if synthetic or not out:
+        for i, (h, w) in enumerate(SYNTHETIC_SIZES):
+            out.append((f"synthetic_{i}_{w}x{h}.png", synthetic_scene(h, w, seed=i)))
     return out
 
 

@@ -268,7 +268,7 @@ class HarvestPrimitive:
                 while hist and hist[0][0] < elapsed - 0.1:
                     hist.pop(0)
                 settled = elapsed > 0.15 and max(w for _, w in hist) - min(w for _, w in hist) < 2e-4
-                done = abs(width - width_m) < 1e-3 or settled
+                done = not st.gripper_busy and (abs(width - width_m) < 1e-3 or settled)
             if done:
                 if expect_object and (not grasped or width < cfg.min_grasp_width_m):
                     raise GripperError(f"{label}: fingers closed to {width * 1000:.1f} mm without holding the "

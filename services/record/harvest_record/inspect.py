@@ -39,7 +39,7 @@ def decode_all(path: str | Path, allow_truncated: bool = False) -> dict:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     decoders: dict[int, object] = {}
-    for rec in _records(path, allow_truncated=True):
+    for rec in _records(path):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
@@ -75,7 +75,7 @@ def recover(src: str | Path, dst: str | Path, overwrite: bool = False) -> int:
     with open(dst, "wb") as f:
         w = McapWriter(f)
         w.start(profile=PROFILE, library=f"{LIBRARY}/{__version__} (recovered)")
-        for rec in _records(src, allow_truncated=True):
+        for rec in _records(src):
             if isinstance(rec, tuple):
                 log.info("%s: %s; recovered up to byte %d", src, rec[2], rec[3])
             elif isinstance(rec, Schema) and rec.id not in schema_ids:

@@ -44,6 +44,8 @@ class RawMessage:
     publish_time_ns: int
     sequence: int
     data: bytes
+    schema_encoding: str = ""
+    schema_data: bytes = b""
 
 
 @dataclass
@@ -161,7 +163,7 @@ def _parse(path: str, offset: int, opcode: int, body: bytes):
     return None
 
 
-def _records(path: str, allow_truncated: bool) -> Iterator[object]:
+def _records(path: str) -> Iterator[object]:
     """Every parsed record in file order (chunks opened), then a final ('end', complete, problem, offset)."""
     p = Path(path)
     if not p.is_file():
@@ -186,7 +188,7 @@ def scan(path: str | Path) -> RecordingInfo:
     """Walk the whole file (CRC-checking every chunk) and describe it; works on truncated files."""
     path = str(path)
     info = RecordingInfo(path, Path(path).stat().st_size if Path(path).is_file() else 0, complete=False)
-    for rec in _records(path, allow_truncated=True):
+    for rec in _records(path):
         if isinstance(rec, tuple):
             _, info.complete, info.problem, info.readable_bytes = rec
         elif isinstance(rec, Header):
@@ -300,31 +302,34 @@ def iter_messages(
             yield RawMessage(
                 channel.topic, schema.name if schema else "", channel.message_encoding, dict(channel.metadata),
                 msg.log_time, msg.publish_time, msg.sequence, msg.data,
+                schema.encoding if schema else "", schema.data if schema else b"",
             )  # fmt: skip
 
 
 def _iter_truncated(path: str, wanted: set[str] | None, start_ns: int | None) -> Iterator[RawMessage]:
-    schemas: dict[int, str] = {}
+    schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    for rec in _records(path, allow_truncated=True):
+    for rec in _records(path):
         if isinstance(rec, tuple):
             log.warning("%s: %s; read up to byte %d", path, rec[2], rec[3])
             return
         if isinstance(rec, Schema):
-            schemas[rec.id] = rec.name
+            schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
             if ch is None:
                 raise CorruptRecordingError(path, f"message on undeclared channel {rec.channel_id}")
+            sc = schemas.get(ch.schema_id)
             if wanted is not None and ch.topic not in wanted:
                 continue
             if start_ns is not None and rec.log_time < start_ns:
                 continue
             yield RawMessage(
-                ch.topic, schemas.get(ch.schema_id, ""), ch.message_encoding, dict(ch.metadata),
+                ch.topic, sc.name if sc else "", ch.message_encoding, dict(ch.metadata),
                 rec.log_time, rec.publish_time, rec.sequence, rec.data,
+                sc.encoding if sc else "", sc.data if sc else b"",
             )  # fmt: skip
 
 

@@ -57,6 +57,16 @@ class WriterOptions:
             raise RecordError("split sizes and durations must be >= 0")
 
 
+@dataclass(frozen=True)
+class RawSchema:
+    """A schema as stored in a recording (name, schema encoding, data) and its channel's message encoding."""
+
+    name: str
+    encoding: str
+    data: bytes
+    message_encoding: str
+
+
 @dataclass
 class FileStats:
     path: Path
@@ -154,12 +164,24 @@ class RecordingWriter:
             self._open_next()
 
     # ---- channels ----------------------------------------------------------------------------------------
-    def _channel(self, topic: str, message_type: type[Message] | None, channel_metadata: Mapping[str, str]) -> int:
+    def _channel(
+        self,
+        topic: str,
+        message_type: type[Message] | None,
+        channel_metadata: Mapping[str, str],
+        raw_schema: RawSchema | None = None,
+    ) -> int:
         channel_id = self._channels.get(topic)
         if channel_id is not None:
             return channel_id
         assert self._mcap is not None
-        if message_type is None:
+        if raw_schema is not None:  # copied from another recording, byte for byte
+            if raw_schema.name not in self._schemas:
+                self._schemas[raw_schema.name] = self._mcap.register_schema(
+                    name=raw_schema.name, encoding=raw_schema.encoding, data=raw_schema.data
+                )
+            schema_id, encoding = self._schemas[raw_schema.name], raw_schema.message_encoding
+        elif message_type is None:
             # Not a protobuf type we know: kept byte-exact on a schemaless channel.
             schema_id, encoding = 0, channel_metadata.get("zenoh.encoding", "application/octet-stream")
         else:
@@ -185,13 +207,18 @@ class RecordingWriter:
         message_type: type[Message] | None = None,
         channel_metadata: Mapping[str, str] | None = None,
         sequence: int = 0,
+        raw_schema: RawSchema | None = None,
     ) -> None:
-        """Append one message (raw payload bytes). Raises RecordError after close()."""
+        """Append one message (raw payload bytes). Raises RecordError after close().
+
+        The channel's schema is ``message_type``'s FileDescriptorSet, or ``raw_schema`` when copying from another
+        file; with neither the channel has no schema.
+        """
         if self._closed:
             raise RecordError(f"{self._base}: write after close")
         self._maybe_rotate(log_time_ns)
         assert self._mcap is not None
-        channel_id = self._channel(topic, message_type, channel_metadata or {})
+        channel_id = self._channel(topic, message_type, channel_metadata or {}, raw_schema)
         self._mcap.add_message(
             channel_id=channel_id,
             log_time=log_time_ns,

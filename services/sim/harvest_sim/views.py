@@ -44,6 +44,9 @@ class ViewRandomisation:
     camera_azimuth_jitter_deg: float = 35.0
     camera_elevation_deg: tuple[float, float] = (-20.0, 25.0)
     camera_roll_deg: float = 12.0
+    # The hand-eye convention (optical frame = panda_hand axes) makes the eye-in-hand image at the paper
+    # orientation show world-up to the image right: this share of views is rolled by -90 deg to match.
+    hand_roll_fraction: float = 0.5
     aim_jitter_px: float = 90.0
     sun_elevation_deg: tuple[float, float] = (15.0, 85.0)
     sun_intensity: tuple[float, float] = (0.3, 0.9)
@@ -56,6 +59,7 @@ class ViewRandomisation:
     def __post_init__(self) -> None:
         require_interval(self.leaf_keep_fraction, "randomisation.leaf_keep_fraction", 0.0, 1.0)
         require_interval(self.camera_distance_m, "randomisation.camera_distance_m", 0.1, 5.0)
+        require(0.0 <= self.hand_roll_fraction <= 1.0, "randomisation.hand_roll_fraction", "must be in [0, 1]")
         require(len(self.target_level_weights) == 4 and sum(self.target_level_weights) > 0,
                 "randomisation.target_level_weights", "must be 4 non-negative weights with a positive sum")
 
@@ -167,9 +171,12 @@ class ViewScene:
         # Aim off the fruit so that it is not always in the image centre.
         f = self.intrinsics.fx
         jitter = rng.normal(scale=rnd.aim_jitter_px, size=2) / f * d
-        t = look_at_optical(eye, fruit.centre, roll_rad=math.radians(rng.uniform(-1, 1) * rnd.camera_roll_deg))
+        roll = math.radians(rng.uniform(-1, 1) * rnd.camera_roll_deg)
+        if rng.random() < rnd.hand_roll_fraction:
+            roll -= math.pi / 2
+        t = look_at_optical(eye, fruit.centre, roll_rad=roll)
         target = fruit.centre + t[:3, 0] * jitter[0] + t[:3, 1] * jitter[1]
-        return look_at_optical(eye, target, roll_rad=math.radians(rng.uniform(-1, 1) * rnd.camera_roll_deg))
+        return look_at_optical(eye, target, roll_rad=roll)
 
     def _randomise_appearance(self, rng: np.random.Generator, eye: np.ndarray) -> None:
         rnd = self.rnd

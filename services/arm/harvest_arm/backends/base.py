@@ -23,6 +23,7 @@ class RobotState:
     gripper_width_m: float
     gripper_grasped: bool          # the fingers stopped on an object
     received_monotonic_s: float    # local monotonic time of arrival (deadman)
+    gripper_busy: bool = False     # a gripper command is still running (drivers that know it)
 
 
 class ArmBackend(ABC):

@@ -1,0 +1,146 @@
+"""The simulator over Zenoh: ``JointTrajectory`` on ``joint_trajectory``, ``GripperCommand`` on
+``gripper_command``, state from ``JointState`` on ``joint_state`` (stamped with sim time).
+
+The sim interpolates a trajectory in sim time from its receipt and replaces the one in progress; a single
+point at t = 0 holds a position (our stop). Trajectories are sent sampled at the control period, so the sim
+may run faster or slower than real time: only the deadman uses the local clock.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+
+import numpy as np
+
+from harvest_arm.backends.base import ArmBackend, RobotState
+from harvest_arm.errors import BackendError, NoRobotState
+from harvest_arm.kinematics import ARM_JOINTS
+from harvest_arm.planning import SampledTrajectory
+
+from harvest.v1 import joint_pb2
+
+
+def trajectory_message(traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
+                       ) -> joint_pb2.JointTrajectory:
+    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
+    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
+    msg.header.frame_id = "panda_link0"
+    for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations):
+        msg.points.add(time_from_start_s=float(t), position_rad=q.tolist(), velocity_rad_s=dq.tolist(),
+                       acceleration_rad_s2=ddq.tolist())
+    return msg
+
+
+def hold_message(q: np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
+                 ) -> joint_pb2.JointTrajectory:
+    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
+    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
+    msg.points.add(time_from_start_s=0.0, position_rad=list(map(float, q)), velocity_rad_s=[0.0] * 7)
+    return msg
+
+
+def state_from_message(msg: joint_pb2.JointState) -> RobotState:
+    """Arm joints in ``ARM_JOINTS`` order whatever the message's order; raises ValueError if missing."""
+    names = list(msg.names)
+    if len(msg.position_rad) != len(names):
+        raise ValueError(f"{len(names)} names but {len(msg.position_rad)} positions")
+    try:
+        idx = [names.index(n) for n in ARM_JOINTS]
+    except ValueError as exc:
+        raise ValueError(f"joint state lacks an arm joint: {exc}") from None
+    q = np.array([msg.position_rad[i] for i in idx])
+    dq = np.array([msg.velocity_rad_s[i] for i in idx]) if len(msg.velocity_rad_s) == len(names) else np.zeros(7)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        raise ValueError("non-finite joint state")
+    return RobotState(int(msg.header.stamp_ns), q, dq, float(msg.gripper_width_m), bool(msg.gripper_grasped),
+                      time.monotonic())
+
+
+class ZenohSimBackend(ArmBackend):
+    """Needs a ``harvest_core.service.ServiceNode`` (publishers/subscribers on the robot's keys)."""
+
+    name = "sim"
+
+    def __init__(self, node) -> None:
+        self.node = node
+        self._cond = threading.Condition()
+        self._latest: RobotState | None = None
+        self._seq = itertools.count()
+        self._gseq = itertools.count()
+        self._traj_ids = itertools.count(1)
+        self._traj_pub = self._grip_pub = self._sub = None
+        self.rejected_states = 0
+
+    def connect(self) -> None:
+        self._traj_pub = self.node.publisher("joint_trajectory")
+        self._grip_pub = self.node.publisher("gripper_command")
+        self._sub = self.node.subscriber("joint_state", on_message=self._on_state)
+
+    def disconnect(self) -> None:
+        if self._traj_pub is not None and self._latest is not None:
+            self.stop()
+
+    def _on_state(self, item) -> None:
+        try:
+            st = state_from_message(item.message)
+        except ValueError as exc:
+            self.rejected_states += 1
+            self.node.counters_for(item.key).on_dropped("bad_joint_state")
+            if self.rejected_states <= 5:
+                import logging
+
+                logging.getLogger(__name__).warning("dropped joint state: %s", exc)
+            return
+        with self._cond:
+            if self._latest is not None and st.stamp_ns < self._latest.stamp_ns:
+                self.node.counters_for(item.key).on_dropped("out_of_order")
+                return
+            self._latest = st
+            self._cond.notify_all()
+
+    def read_state(self, max_age_s: float | None = None) -> RobotState:
+        with self._cond:
+            st = self._latest
+        if st is None:
+            raise NoRobotState("no joint state received from the simulator")
+        if max_age_s is not None and time.monotonic() - st.received_monotonic_s > max_age_s:
+            raise NoRobotState(f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "
+                               f"(deadman {max_age_s:.3f} s)")
+        return st
+
+    def wait_state(self, newer_than_ns: int, timeout_s: float) -> RobotState:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.stamp_ns <= newer_than_ns:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
+                self._cond.wait(left)
+            return self._latest
+
+    def _stamp(self) -> int:
+        return self._latest.stamp_ns if self._latest is not None else 0
+
+    def send_trajectory(self, trajectory: SampledTrajectory) -> None:
+        if self._traj_pub is None:
+            raise BackendError("sim backend not connected")
+        self._traj_pub.put(trajectory_message(trajectory, self.node.robot, self._stamp(), next(self._seq),
+                                              next(self._traj_ids)))
+
+    def stop(self, q_hold: np.ndarray | None = None) -> None:
+        if self._traj_pub is None:
+            return
+        q = q_hold if q_hold is not None else (self._latest.q if self._latest is not None else None)
+        if q is None:
+            return
+        self._traj_pub.put(hold_message(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
+
+    def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
+        if self._grip_pub is None:
+            raise BackendError("sim backend not connected")
+        msg = joint_pb2.GripperCommand(width_m=width_m, speed_m_s=speed_m_s, force_n=force_n,
+                                       command_id=next(self._gseq))
+        msg.header.stamp_ns, msg.header.robot_id = self._stamp(), self.node.robot
+        self._grip_pub.put(msg)

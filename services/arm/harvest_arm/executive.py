@@ -1,0 +1,230 @@
+"""Command handling around the primitive, without Zenoh: one pick at a time, a bounded queue or explicit
+refusal while busy, immediate STOP / ESTOP / RESET, target resolution (best fresh target) at execution time,
+and every outcome reported as a ``harvest.v1.ArmResult``.
+
+The service feeds it commands, targets and publishes what ``publish`` receives; tests drive it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
+from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
+from harvest_arm.targets import Target, best_fresh_target, from_proto
+
+from harvest.v1 import arm_pb2, targets_pb2
+
+log = logging.getLogger(__name__)
+
+MOTION_COMMANDS = (arm_pb2.ARM_COMMAND_HARVEST, arm_pb2.ARM_COMMAND_HOME, arm_pb2.ARM_COMMAND_MOVE_JOINTS)
+_STOP = object()
+
+
+class ArmExecutive:
+    def __init__(self, primitive: HarvestPrimitive, publish: Callable[[arm_pb2.ArmResult], None],
+                 robot_id: str = "panda0") -> None:
+        self.primitive = primitive
+        self.cfg = primitive.cfg
+        self.publish = publish
+        self.robot_id = robot_id
+        self._queue: queue.Queue = queue.Queue(maxsize=max(self.cfg.queue_size, 1))
+        self._targets: targets_pb2.PickingTargets | None = None
+        self._lock = threading.Lock()
+        self._busy = threading.Event()
+        self.current_command_id = 0
+        self.last_failure = ""
+        self._seq = 0
+        self._worker: threading.Thread | None = None
+        primitive.on_step = self._on_step
+        self._current: arm_pb2.ArmCommand | None = None
+
+    # --- lifecycle ----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._worker = threading.Thread(target=self._work, name="arm-executive", daemon=True)
+        self._worker.start()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self.primitive.request_stop()
+        self._drain("service stopping")
+        self._queue.put(_STOP)
+        if self._worker is not None:
+            self._worker.join(timeout_s)
+
+    # --- inputs -------------------------------------------------------------------------------------------
+    def on_targets(self, msg: targets_pb2.PickingTargets) -> None:
+        with self._lock:
+            if self._targets is None or msg.header.stamp_ns >= self._targets.header.stamp_ns:
+                self._targets = msg
+
+    @property
+    def busy(self) -> bool:
+        return self._busy.is_set()
+
+    @property
+    def queued(self) -> int:
+        return self._queue.qsize()
+
+    def on_command(self, cmd: arm_pb2.ArmCommand) -> None:
+        t = cmd.type
+        if t == arm_pb2.ARM_COMMAND_ESTOP:
+            self.primitive.estop.trigger(f"ESTOP command {cmd.command_id}")
+            self._drain("e-stop", arm_pb2.FAILURE_ESTOP)
+            self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop latched")
+        elif t == arm_pb2.ARM_COMMAND_STOP:
+            self._drain("stopped", arm_pb2.FAILURE_ABORTED)
+            if self.busy:
+                self.primitive.request_stop()
+            else:
+                self._halt_idle()
+            self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="stop")
+        elif t == arm_pb2.ARM_COMMAND_RESET:
+            self.primitive.estop.reset()
+            self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop reset")
+        elif t in MOTION_COMMANDS:
+            self._submit(cmd)
+        else:
+            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_ABORTED,
+                         detail=f"unknown command type {t}")
+
+    def _halt_idle(self) -> None:
+        try:
+            self.primitive.backend.stop()
+        except ArmError as exc:
+            log.warning("stop while idle failed: %s", exc)
+
+    def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
+        if self.primitive.estop.active:
+            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_ESTOP,
+                         detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET")
+            return
+        busy = self.busy or self.queued > 0
+        if busy and (self.cfg.busy_policy == "refuse" or self.cfg.queue_size == 0):
+            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_BUSY,
+                         detail=f"busy with command {self.current_command_id}")
+            return
+        try:
+            self._queue.put_nowait(cmd)
+        except queue.Full:
+            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_BUSY,
+                         detail=f"queue full ({self.cfg.queue_size})")
+            return
+        if busy:
+            self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")
+
+    def _drain(self, why: str, failure: int = arm_pb2.FAILURE_ABORTED) -> None:
+        while True:
+            try:
+                cmd = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if cmd is not _STOP:
+                self._result(cmd.command_id, arm_pb2.RESULT_FAILED, failure=failure, detail=f"dropped from queue: {why}")
+
+    # --- worker -------------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            cmd = self._queue.get()
+            if cmd is _STOP:
+                return
+            self._busy.set()
+            self._current = cmd
+            self.current_command_id = cmd.command_id
+            try:
+                self._execute(cmd)
+            finally:
+                self._current = None
+                self._busy.clear()
+
+    def resolve_target(self, cmd: arm_pb2.ArmCommand) -> Target:
+        """The command's own target (checked for freshness) or the best fresh one received."""
+        now_ns = self.primitive.current_state().stamp_ns
+        default_ttl = int(self.cfg.default_ttl_s * 1e9)
+        if cmd.HasField("target"):
+            stamp = cmd.target_stamp_ns or cmd.header.stamp_ns
+            t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command")
+            t.check_fresh(now_ns)
+            return t
+        with self._lock:
+            msg = self._targets
+        return best_fresh_target(msg, now_ns, self.primitive.workspace, default_ttl)
+
+    def _execute(self, cmd: arm_pb2.ArmCommand) -> None:
+        self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED)
+        report = PickReport()
+        target_m = None
+        try:
+            if self.primitive.estop.active:
+                raise EStopped(f"e-stop latched ({self.primitive.estop.reason})")
+            if cmd.type == arm_pb2.ARM_COMMAND_HARVEST:
+                target = self.resolve_target(cmd)
+                target_m = target.position_m
+                log.info("command %d: harvesting target %d at %s (%s, age %.3f s)", cmd.command_id,
+                         target.instance_id, np.round(target_m, 3).tolist(), target.source,
+                         target.age_ns(self.primitive.current_state().stamp_ns) / 1e9)
+                self.primitive.pick(target_m, report)
+            elif cmd.type == arm_pb2.ARM_COMMAND_HOME:
+                self.primitive.go_home(report)
+            else:
+                q = np.array(cmd.joint_position_rad, dtype=float)
+                if q.shape != (7,):
+                    raise NoTarget(f"MOVE_JOINTS needs 7 joint positions, got {len(q)}")
+                report = self.primitive.move_joints(q)
+        except ArmError as exc:
+            self.last_failure = str(exc)
+            log.warning("command %d failed at %s: %s", cmd.command_id, self.primitive.step, exc)
+            self._result(cmd.command_id, arm_pb2.RESULT_FAILED, step=self.primitive.step, failure=exc.failure,
+                         detail=str(exc), report=report, target_m=target_m)
+            return
+        except Exception as exc:  # a bug must not leave the arm moving or the worker dead
+            self.primitive._halt()
+            log.exception("command %d crashed", cmd.command_id)
+            self._result(cmd.command_id, arm_pb2.RESULT_FAILED, step=self.primitive.step,
+                         failure=BackendError.failure, detail=f"internal error: {exc}", report=report)
+            return
+        finally:
+            self.primitive.step = "idle"
+        self._result(cmd.command_id, arm_pb2.RESULT_SUCCEEDED, report=report, target_m=target_m,
+                     detail=f"cycle {report.cycle_time_s:.2f} s, planning {report.planning_ms:.1f} ms")
+
+    def _on_step(self, ev: StepEvent) -> None:
+        if ev.ok and self._current is not None:
+            r = self._result(self._current.command_id, arm_pb2.RESULT_STEP_DONE, step=ev.step, send=False)
+            r.timings.add(step=ev.step, duration_s=ev.record.duration_s, planning_ms=ev.record.planning_ms)
+            self._send(r)
+
+    # --- results ------------------------------------------------------------------------------------------
+    def _result(self, command_id: int, kind: int, step: str = "", failure: int = arm_pb2.FAILURE_NONE,
+                detail: str = "", report: PickReport | None = None, target_m=None, send: bool = True
+                ) -> arm_pb2.ArmResult:
+        r = arm_pb2.ArmResult(command_id=command_id, kind=kind, step=step, failure=failure, detail=detail)
+        r.header.robot_id = self.robot_id
+        r.header.frame_id = "panda_link0"
+        try:
+            r.header.stamp_ns = self.primitive.backend.read_state().stamp_ns
+        except ArmError:
+            r.header.stamp_ns = 0
+        if report is not None:
+            for s in report.steps:
+                r.timings.add(step=s.step, duration_s=s.duration_s, planning_ms=s.planning_ms)
+            if report.plan is not None:
+                r.timings.add(step="plan", duration_s=0.0, planning_ms=report.plan.planning_ms)
+        if target_m is not None:
+            r.target_base_m.x, r.target_base_m.y, r.target_base_m.z = map(float, target_m)
+        if send:
+            self._send(r)
+        return r
+
+    def _send(self, r: arm_pb2.ArmResult) -> None:
+        with self._lock:
+            r.header.seq = self._seq
+            self._seq += 1
+        try:
+            self.publish(r)
+        except Exception:
+            log.exception("publishing a result failed")

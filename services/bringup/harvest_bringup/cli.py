@@ -1,0 +1,105 @@
+"""``harvest demo`` (launch everything, run trials, stop) and ``harvest experiment`` (trials on a running stack)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from importlib.resources import files
+from pathlib import Path
+
+log = logging.getLogger("harvest.demo")
+DEFAULT_MANIFEST = "manifests/demo.toml"
+
+
+def _add_trial_args(p: argparse.ArgumentParser, per_level: int) -> None:
+    p.add_argument("--levels", default="zero,low,medium,high", help="occlusion levels to test (comma list)")
+    p.add_argument("--trials-per-level", type=int, default=per_level, help=f"trials per level (default {per_level})")
+    p.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same scenes")
+    p.add_argument("--target-timeout", type=float, default=90.0, help="seconds to wait for a fresh target")
+    p.add_argument("--pick-timeout", type=float, default=240.0, help="seconds to wait for the arm's final result")
+    p.add_argument("-o", "--out", default="runs/demo", help="folder for results.json, results.md and the plot")
+
+
+def register_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="closed-loop harvest in simulation: all services as separate processes on loopback",
+        description="Start sim, perception, localiser and arm as separate processes (the Zenoh router runs "
+        "inside this command: nothing external needed), run harvesting trials at each occlusion level, print "
+        "the Table III summary, write results under --out, and stop everything.",
+    )
+    _add_trial_args(p, per_level=1)
+    p.add_argument("--manifest", help="launch manifest (default: the packaged demo manifest)")
+    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
+    p.add_argument("--time-scale", type=float, help="simulator speed relative to real time")
+    p.add_argument("--router", default="tcp/127.0.0.1:7447", help="endpoint of the in-process router")
+    p.set_defaults(func=_demo)
+
+
+def register_experiment(sub: argparse._SubParsersAction) -> None:
+    from harvest_core.session import add_zenoh_arguments
+
+    p = sub.add_parser(
+        "experiment",
+        help="the paper's harvesting experiment (Table III) against a running simulated stack",
+        description="Run harvesting trials against services already running (e.g. `harvest launch "
+        "deploy/launch/sim-stack.toml`): 54 trials per occlusion level by default, as in the paper.",
+    )
+    _add_trial_args(p, per_level=54)
+    p.add_argument("--robot", default="panda0")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=_experiment)
+
+
+def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
+    from .experiment import HarvestExperiment, as_dicts, summarise, to_markdown
+    from .plots import plot_results
+
+    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
+    exp = HarvestExperiment(session, robot)
+    try:
+        results = exp.run(levels, args.trials_per_level, args.seed, args.target_timeout, args.pick_timeout)
+    finally:
+        exp.close()
+    rows = summarise(results)
+    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"summary": rows, "trials": as_dicts(results)}, indent=2))
+    md = to_markdown(rows, results)
+    (out / "results.md").write_text(md)
+    plot_results(rows, out / "harvest_success.png")
+    print(md)
+    print(f"results in {out}/")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from harvest_core.commands import _stop_on_signals
+    from harvest_core.launch import Launcher, LaunchError, load_manifest
+
+    manifest_path = args.manifest or str(files("harvest_bringup") / DEFAULT_MANIFEST)
+    manifest = load_manifest(manifest_path, {"router_listen": [args.router], "log_dir": str(Path(args.out) / "logs")})
+    for proc in manifest.processes:
+        if proc.name == "perception" and args.model:
+            proc.cmd += ["--model", args.model]
+        if proc.name == "sim" and args.time_scale:
+            proc.cmd += ["--set", f"time_scale={args.time_scale}"]
+    stop = _stop_on_signals()
+    launcher = Launcher(manifest, stop)
+    try:
+        launcher.start()
+        return _run_trials(launcher.session, manifest.launch.robot_id, args)
+    except LaunchError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        launcher.stop()
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from harvest_core.session import ZenohSettings, open_session, settings_from_args
+
+    with open_session(settings_from_args(args, ZenohSettings())) as session:
+        return _run_trials(session, args.robot, args)

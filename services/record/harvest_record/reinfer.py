@@ -1,0 +1,216 @@
+"""Offline re-inference: run the perception Segmenter over a recording's frames and compare with its masks.
+
+The output is a copy of the recording in which ``harvest/<robot>/perception/masks`` holds the new masks (stamped
+and sequenced from their source frame, logged at frame receive time + inference time, so replaying it looks
+like a live run of the new model), the recorded masks move to ``.../perception/masks/recorded`` (with their
+Foxglove outlines), and the new masks get fresh Foxglove outlines. Needs ``harvest-record[reinfer]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harvest.v1 import camera_pb2, perception_pb2
+from harvest_core.errors import DecodeError
+from harvest_core.frames import decode_rgb
+from harvest_core.keys import STREAMS
+from harvest_core.masks import decode_mask
+
+from . import __version__, reader
+from .agreement import Agreement
+from .constants import CHANNEL_DERIVED_FROM, CHANNEL_STREAM, METADATA_REINFER
+from .errors import ReinferError
+from .foxglove import FoxgloveDeriver
+from .schemas import stream_for_topic
+from .writer import RawSchema, RecordingWriter
+
+log = logging.getLogger(__name__)
+
+RECORDED_SUFFIX = "recorded"  # the recorded masks are kept under <masks key>/recorded
+_HASH_BLOCK = 1 << 20
+
+
+@dataclass
+class ReinferOptions:
+    model: str
+    output: str
+    overwrite: bool = False
+    camera: str = ""  # only frames of this camera id; "" = all
+    iou_threshold: float = 0.5
+    foxglove: bool = True
+    allow_truncated: bool = False
+    overrides: list[str] = field(default_factory=list)  # SegmentOptions fields, "conf=0.3"
+
+    def __post_init__(self) -> None:
+        if not Path(self.model).is_file():
+            raise ReinferError(f"--model: no such file: {self.model}")
+        if not self.output.endswith(".mcap"):
+            raise ReinferError(f"--output: '{self.output}' must end in .mcap")
+        if Path(self.output).exists() and not self.overwrite:
+            raise ReinferError(f"--output: {self.output} exists (use --force to overwrite)")
+        if not 0 < self.iou_threshold <= 1:
+            raise ReinferError(f"--iou-threshold must be in (0, 1], got {self.iou_threshold}")
+
+
+@dataclass
+class ReinferResult:
+    output: str
+    model_id: str
+    frames: int = 0
+    instances_new: int = 0
+    mean_inference_ms: float = 0.0
+    agreement: Agreement = field(default_factory=Agreement)
+
+    def to_dict(self) -> dict:
+        return {
+            "output": self.output,
+            "model_id": self.model_id,
+            "frames": self.frames,
+            "instances_new": self.instances_new,
+            "mean_inference_ms": round(self.mean_inference_ms, 3),
+            "agreement": self.agreement.to_dict(),
+        }
+
+
+def _segmenter(opts: ReinferOptions):
+    try:
+        from harvest_perception.errors import PerceptionError
+        from harvest_perception.segment import SegmentOptions, Segmenter, to_message
+    except ImportError as exc:
+        raise ReinferError(f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}") from exc
+    names = {f.name: f for f in dataclasses.fields(SegmentOptions)}
+    kwargs = {}
+    for ov in opts.overrides:
+        key, sep, value = ov.partition("=")
+        if not sep or key not in names:
+            raise ReinferError(f"--set {ov}: expected FIELD=VALUE with FIELD one of {', '.join(names)}")
+        try:
+            kwargs[key] = tuple(int(v) for v in value.split(",") if v) if key == "classes" else type(
+                getattr(SegmentOptions(), key))(json.loads(value) if key == "agnostic_nms" else value)  # fmt: skip
+        except ValueError as exc:
+            raise ReinferError(f"--set {ov}: {exc}") from exc
+    try:
+        seg = Segmenter(opts.model, SegmentOptions(**kwargs))
+    except PerceptionError as exc:
+        raise ReinferError(f"--model {opts.model}: {exc}") from exc
+    return seg, to_message
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(_HASH_BLOCK):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _robot_of(topic: str) -> str:
+    return topic.split("/")[1]
+
+
+def _masks_of(msg: perception_pb2.InstanceMasks) -> list:
+    h, w = msg.image_height, msg.image_width
+    out = []
+    for inst in msg.instances:
+        try:
+            out.append(decode_mask(inst.amodal_mask, h, w))
+        except DecodeError as exc:
+            log.warning("frame seq %d: instance %d has an undecodable mask: %s", msg.header.seq, inst.instance_id, exc)
+    return out
+
+
+def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | None = None) -> ReinferResult:
+    """Re-run perception over ``src``; write ``opts.output``; return the agreement with the recorded masks."""
+    reader.check(src) if not opts.allow_truncated else None
+    seg, to_message = _segmenter(opts)
+    model_id = seg.info.model_id
+    result = ReinferResult(opts.output, model_id, agreement=Agreement(opts.iou_threshold))
+    masks_topics = {STREAMS["masks"].key(r) for r in ()}  # filled as robots appear
+    deriver = FoxgloveDeriver() if opts.foxglove else None
+    new_by_frame: dict[tuple[str, str, int], bytes] = {}
+    recorded_by_frame: dict[tuple[str, str, int], bytes] = {}
+    output_seq: dict[str, int] = {}
+    total_ms = 0.0
+    meta = {
+        METADATA_REINFER: {
+            "source": str(Path(src).resolve()),
+            "model": str(Path(opts.model).resolve()),
+            "model_sha256": _sha256(opts.model),
+            "model_id": model_id,
+            "segment_options": json.dumps(dataclasses.asdict(seg.options)),
+            "harvest_record_version": __version__,
+            "start_time_ns": str(time.time_ns()),
+        }
+    }
+    for name, data in reader.scan(src).metadata.items():
+        meta.setdefault(name, data)
+    with RecordingWriter(opts.output, metadata=meta) as out:
+        for m in reader.iter_messages(src, allow_truncated=opts.allow_truncated):
+            st = stream_for_topic(m.topic)
+            robot_masks = STREAMS["masks"].key(_robot_of(m.topic)) if m.topic.startswith("harvest/") else ""
+            if robot_masks and (m.topic == robot_masks or m.topic.startswith(robot_masks + "/")):
+                # The recorded masks (and what was derived from them) move aside; keep them for the comparison.
+                masks_topics.add(robot_masks)
+                new_topic = robot_masks + "/" + RECORDED_SUFFIX + m.topic[len(robot_masks) :]
+                if m.topic == robot_masks:
+                    rec = perception_pb2.InstanceMasks.FromString(m.data)
+                    recorded_by_frame[(_robot_of(m.topic), rec.camera_id, rec.header.seq)] = m.data
+                _copy(out, m, new_topic)
+                continue
+            _copy(out, m, m.topic)
+            if st is None or st.name != "rgbd":
+                continue
+            frame = camera_pb2.RgbdFrame.FromString(m.data)
+            if opts.camera and frame.camera_id != opts.camera:
+                continue
+            try:
+                rgb = decode_rgb(frame)
+            except DecodeError as exc:
+                log.warning("%s seq %d: skipped, %s", m.topic, frame.header.seq, exc)
+                continue
+            run = seg.run(rgb)
+            robot = _robot_of(m.topic)
+            key = STREAMS["masks"].key(robot)
+            seq = output_seq.get(key, 0)
+            output_seq[key] = seq + 1
+            msg = to_message(
+                run.instances, run.image_hw, model_id, run.timings, stamp_ns=frame.header.stamp_ns,
+                seq=frame.header.seq, frame_id=frame.header.frame_id, robot_id=frame.header.robot_id or robot,
+                camera_id=frame.camera_id, output_seq=seq,
+            )  # fmt: skip
+            payload = msg.SerializeToString()
+            log_time = m.log_time_ns + int(run.timings.total_ms * 1e6)
+            out.write(key, payload, log_time, frame.header.stamp_ns or None, perception_pb2.InstanceMasks,
+                      {CHANNEL_STREAM: "masks"})  # fmt: skip
+            if deriver is not None:
+                for d in deriver.derive(key, "masks", msg):
+                    out.write_message(d.topic, d.message, log_time, d.publish_time_ns or None, {CHANNEL_DERIVED_FROM: key})
+            new_by_frame[(robot, frame.camera_id, frame.header.seq)] = payload
+            result.frames += 1
+            result.instances_new += len(run.instances)
+            total_ms += run.timings.total_ms
+            if progress is not None:
+                progress(1)
+        if result.frames == 0:
+            raise ReinferError(f"{src}: no RGB-D frames{' of camera ' + opts.camera if opts.camera else ''} to segment")
+        for k in sorted(new_by_frame.keys() & recorded_by_frame.keys()):
+            rec = perception_pb2.InstanceMasks.FromString(recorded_by_frame[k])
+            new = perception_pb2.InstanceMasks.FromString(new_by_frame[k])
+            result.agreement.add_frame(_masks_of(rec), _masks_of(new))
+        result.mean_inference_ms = total_ms / result.frames
+        out.add_metadata(METADATA_REINFER + ".agreement", {k: str(v) for k, v in result.agreement.to_dict().items()})
+    if not recorded_by_frame:
+        log.warning("%s has no recorded masks to compare with", src)
+    return result
+
+
+def _copy(out: RecordingWriter, m: reader.RawMessage, topic: str) -> None:
+    schema = RawSchema(m.schema_name, m.schema_encoding, m.schema_data, m.message_encoding) if m.schema_name else None
+    out.write(topic, m.data, m.log_time_ns, m.publish_time_ns, None, m.channel_metadata, m.sequence, schema)

@@ -1,0 +1,245 @@
+"""``harvest run sim``: the harvesting scene on Zenoh.
+
+Publishes ``JointState`` (>= 100 Hz of sim time) and ``RgbdFrame`` (configurable rate), executes
+``JointTrajectory`` and ``GripperCommand``, answers ``sim/ground_truth`` and ``sim/reset``. All stamps are
+sim time (plus an offset that keeps them monotonic across resets). Real-time pacing by default;
+``time_scale`` runs faster (or slower) than real time, 0 as fast as possible. The scene is single-threaded:
+queries from Zenoh threads are handed to the sim loop and answered between physics steps.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+
+from harvest_core.config import ServiceConfig
+from harvest_core.errors import ConfigError
+from harvest_core.service import ServiceNode, ServiceSpec
+
+log = logging.getLogger(__name__)
+
+_LEVELS = ("zero", "low", "medium", "high")
+
+
+@dataclass
+class SimConfig(ServiceConfig):
+    seed: int = 0
+    camera_id: str = "wrist"
+    frame_rate_hz: float = 10.0
+    joint_state_rate_hz: float = 100.0
+    time_scale: float = 1.0            # 1 real time, 2 twice as fast, 0 as fast as possible
+    rgb_codec: str = "rgb8"            # rgb8 | jpeg | png
+    n_fruits: int = 6
+    occlusion_levels: list[str] = field(default_factory=list)  # per fruit: zero | low | medium | high
+    shadows: bool = False
+    depth_noise: bool = True
+    query_timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0.1 <= self.frame_rate_hz <= 120:
+            raise ConfigError("frame_rate_hz", f"must be in [0.1, 120], got {self.frame_rate_hz}")
+        if not 100 <= self.joint_state_rate_hz <= 1000:
+            raise ConfigError("joint_state_rate_hz", f"must be in [100, 1000], got {self.joint_state_rate_hz}")
+        if self.time_scale < 0:
+            raise ConfigError("time_scale", f"must be >= 0, got {self.time_scale}")
+        if self.rgb_codec not in ("rgb8", "jpeg", "png"):
+            raise ConfigError("rgb_codec", f"must be rgb8, jpeg or png, got {self.rgb_codec!r}")
+        if not 1 <= self.n_fruits <= 50:
+            raise ConfigError("n_fruits", f"must be in [1, 50], got {self.n_fruits}")
+        bad = [lv for lv in self.occlusion_levels if lv.lower() not in _LEVELS]
+        if bad:
+            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(_LEVELS)}")
+        if self.query_timeout_s <= 0:
+            raise ConfigError("query_timeout_s", "must be > 0")
+
+
+class Pacer:
+    """Holds sim time to wall time / time_scale (wall clock used for pacing only, never in physics)."""
+
+    def __init__(self, time_scale: float) -> None:
+        self.time_scale = time_scale
+        self.restart(0.0)
+
+    def restart(self, sim_time_s: float) -> None:
+        self._wall0 = time.monotonic()
+        self._sim0 = sim_time_s
+
+    def wait(self, sim_time_s: float, stop: threading.Event) -> None:
+        if self.time_scale <= 0:
+            return
+        due = self._wall0 + (sim_time_s - self._sim0) / self.time_scale
+        delay = due - time.monotonic()
+        if delay > 0:
+            stop.wait(delay)
+        elif delay < -0.5:  # far behind (rendering is slower than real time): do not try to catch up
+            self.restart(sim_time_s)
+
+    def real_time_factor(self, sim_time_s: float) -> float:
+        wall = time.monotonic() - self._wall0
+        return (sim_time_s - self._sim0) / wall if wall > 0 else 0.0
+
+
+class SimRuntime:
+    """The scene plus stream bookkeeping; every method runs on the sim thread."""
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        self.scene = None
+        self.time_offset_ns = 0
+        self.frame_seq = 0
+        self.js_seq = 0
+        self.reset(cfg.seed, [lv for lv in cfg.occlusion_levels])
+
+    def reset(self, seed: int, levels: list) -> dict[int, float]:
+        from harvest_sim.depth import DepthNoiseConfig
+        from harvest_sim.occlusion import OcclusionLevel
+        from harvest_sim.scene import HOME_VIEW_FRUIT_BOX, HarvestScene
+        from harvest_sim.tree import TreeConfig
+
+        if self.scene is not None:
+            self.time_offset_ns += self.scene.time_ns + int(self.scene.timestep_s * 1e9)
+            self.scene.close()
+        n = max(self.cfg.n_fruits, len(levels))
+        self.scene = HarvestScene.from_seed(
+            seed, tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX), shadows=self.cfg.shadows,
+            depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise))
+        requested = {i: OcclusionLevel.parse(lv) for i, lv in enumerate(levels) if lv not in (0, None, "")}
+        ratios = self.scene.apply_occlusion(requested) if requested else {}
+        log.info("scene reset: seed %d, %d fruits, occlusion %s", seed, self.scene.n_fruits,
+                 {i: round(r, 3) for i, r in ratios.items()})
+        return ratios
+
+    def stamp_ns(self) -> int:
+        return self.time_offset_ns + self.scene.time_ns
+
+
+def run(node: ServiceNode, cfg: SimConfig) -> None:
+    from harvest.v1 import health_pb2, sim_pb2
+    from harvest_core.frames import encode_rgbd
+    from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
+    from harvest_sim.messages import CommandError, ground_truth_msg, intrinsics_msg, joint_state_msg, \
+        trajectory_from_msg
+
+    rt = SimRuntime(cfg)
+    js_pub = node.publisher("joint_state")
+    rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
+    traj_sub = node.subscriber("joint_trajectory")
+    grip_sub = node.subscriber("gripper_command")
+    requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
+
+    def submit(kind: str):
+        def handler(req):
+            fut: Future = Future()
+            requests.put((kind, req, fut))
+            return fut.result(timeout=cfg.query_timeout_s)
+        return handler
+
+    gt_key, reset_key = sim_key(cfg.robot_id, SIM_GROUND_TRUTH), sim_key(cfg.robot_id, SIM_RESET)
+    node.queryable(gt_key, sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, submit("gt"))
+    node.queryable(reset_key, sim_pb2.SimResetRequest, sim_pb2.SimResetReply, submit("reset"))
+
+    def serve(kind: str, req) -> object:
+        if kind == "gt":
+            gt = rt.scene.ground_truth(include_masks=req.include_masks)
+            gt.stamp_ns = rt.stamp_ns()
+            return ground_truth_msg(gt, max(rt.frame_seq - 1, 0), cfg.robot_id, req.include_masks)
+        levels = [sim_pb2.OcclusionLevel.Name(v).removeprefix("OCCLUSION_").lower() if v else 0
+                  for v in req.fruit_occlusion]
+        try:
+            ratios = rt.reset(int(req.seed), levels)
+        except Exception as exc:  # a bad request must not kill the sim; the old scene may be gone
+            log.exception("reset failed")
+            rt.reset(cfg.seed, [])
+            return sim_pb2.SimResetReply(ok=False, detail=f"{type(exc).__name__}: {exc}")
+        pacer.restart(rt.scene.time_s)
+        gt = rt.scene.ground_truth(include_masks=False)
+        gt.stamp_ns = rt.stamp_ns()
+        return sim_pb2.SimResetReply(ok=True, detail=f"ratios {ratios}",
+                                     ground_truth=ground_truth_msg(gt, rt.frame_seq, cfg.robot_id, False))
+
+    dt = rt.scene.timestep_s
+    steps_per_js = max(1, int(round(1.0 / (cfg.joint_state_rate_hz * dt))))
+    frame_period_s = 1.0 / cfg.frame_rate_hz
+    next_frame_s = 0.0
+    pacer = Pacer(cfg.time_scale)
+    node.info["physics_dt_s"] = f"{dt:g}"
+    node.info["joint_state_rate_hz"] = f"{1.0 / (steps_per_js * dt):g}"
+    node.set_state(health_pb2.HEALTH_OK)
+    last_rtf_log = time.monotonic()
+    while not node.stopping:
+        while (item := traj_sub.recv(timeout=0.0)) is not None:
+            try:
+                rt.scene.set_trajectory(trajectory_from_msg(item.message))
+                node.counters_for(traj_sub.key).on_processed()
+            except (CommandError, ValueError) as exc:
+                node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
+                log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
+        while (item := grip_sub.recv(timeout=0.0)) is not None:
+            g = item.message
+            try:
+                rt.scene.set_gripper(g.width_m, g.speed_m_s, g.force_n)
+                node.counters_for(grip_sub.key).on_processed()
+            except ValueError as exc:
+                node.counters_for(grip_sub.key).on_dropped("bad_gripper_command")
+                log.warning("gripper command %d rejected: %s", g.command_id, exc)
+        while True:
+            try:
+                kind, req, fut = requests.get_nowait()
+            except queue.Empty:
+                break
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(serve(kind, req))
+                except Exception as exc:  # reported to the querier as an error reply
+                    fut.set_exception(exc)
+            if kind == "reset":
+                next_frame_s = rt.scene.time_s
+        rt.scene.step(steps_per_js)
+        js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
+        rt.js_seq += 1
+        if rt.scene.time_s + 1e-9 >= next_frame_s:
+            rgb, depth_mm, intr = rt.scene.render_rgbd()
+            rgbd_pub.put(encode_rgbd(rgb, depth_mm, intrinsics_msg(intr), rt.stamp_ns(), rt.frame_seq,
+                                     cfg.robot_id, cfg.camera_id, rgb_codec=cfg.rgb_codec))
+            rt.frame_seq += 1
+            next_frame_s += frame_period_s
+        pacer.wait(rt.scene.time_s, node.stop_event)
+        if time.monotonic() - last_rtf_log > 5.0:
+            last_rtf_log = time.monotonic()
+            node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
+            node.info["sim_time_s"] = f"{rt.scene.time_s:.3f}"
+    rt.scene.close()
+
+
+def _stamped(sample, stamp_ns: int):
+    sample.stamp_ns = stamp_ns
+    return sample
+
+
+def _add_arguments(parser) -> None:
+    parser.add_argument("--seed", type=int, help="scene seed")
+    parser.add_argument("--time-scale", type=float, help="sim seconds per wall second (0 = unpaced)")
+    parser.add_argument("--frame-rate", type=float, help="RGB-D frames per sim second")
+    parser.add_argument("--occlusion", help="comma-separated occlusion level per fruit, e.g. zero,low,high")
+
+
+def _overrides(args) -> list[str]:
+    out = []
+    if getattr(args, "seed", None) is not None:
+        out.append(f"seed={args.seed}")
+    if getattr(args, "time_scale", None) is not None:
+        out.append(f"time_scale={args.time_scale}")
+    if getattr(args, "frame_rate", None) is not None:
+        out.append(f"frame_rate_hz={args.frame_rate}")
+    if getattr(args, "occlusion", None):
+        out.append(f"occlusion_levels={args.occlusion}")
+    return out
+
+
+SPEC = ServiceSpec("sim", "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion", SimConfig, run,
+                   add_arguments=_add_arguments, overrides_from_args=_overrides)
