@@ -51,8 +51,9 @@ def _service_frame_s(scene, n: int, fps: float = 15.0) -> tuple[float, float]:
         rgb, depth, intr = scene.render_rgbd()
         t_render += time.perf_counter() - t0
         if camera_pb2 is not None:
-            msg = camera_pb2.RgbdFrame(width=intr.width, height=intr.height, rgb=rgb.tobytes(),
-                                       depth=depth.astype("<u2").tobytes())
+            msg = camera_pb2.RgbdFrame(
+                width=intr.width, height=intr.height, rgb=rgb.tobytes(), depth=depth.astype("<u2").tobytes()
+            )
             msg.SerializeToString()
     return (time.perf_counter() - t) / n, t_render / n
 
@@ -61,8 +62,9 @@ def _dataset_image_s(n: int) -> float:
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator
 
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = DatasetConfig(out_dir=Path(tmp), seed=1, n_train=n, n_val=0, n_test=0, views_per_tree=10,
-                            subset_crops_per_class=0)
+        cfg = DatasetConfig(
+            out_dir=Path(tmp), seed=1, n_train=n, n_val=0, n_test=0, views_per_tree=10, subset_crops_per_class=0
+        )
         gen = DatasetGenerator(cfg, progress=False)
         t = time.perf_counter()
         gen.generate_split("train", n)

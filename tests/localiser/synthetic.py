@@ -15,9 +15,9 @@ CAM = PinholeCamera(640, 480, 502.6, 502.6, 319.5, 239.5)
 @dataclass
 class Scene:
     depth_mm: np.ndarray
-    amodal: np.ndarray      # bool HxW, the whole fruit
-    visible: np.ndarray     # bool HxW, fruit pixels not hidden by the leaf
-    centre: np.ndarray      # optical frame, m
+    amodal: np.ndarray  # bool HxW, the whole fruit
+    visible: np.ndarray  # bool HxW, fruit pixels not hidden by the leaf
+    centre: np.ndarray  # optical frame, m
     radius: float
 
     def crop(self) -> MaskCrop:

@@ -44,7 +44,7 @@ def test_unoccluded_paper_gives_the_front_surface_and_robust_the_centre() -> Non
 def test_a_leaf_over_the_picking_pixel_fools_the_paper_strategy_but_not_the_robust_one() -> None:
     s = sphere_scene(leaf_z=0.36, leaf_cover_u=362, noise_mm=1.0)  # ~75 % hidden, picking pixel on the leaf
     paper, robust = run(s, "paper"), run(s, "robust")
-    assert paper.depth_m == pytest.approx(0.36, abs=0.003)   # the leaf
+    assert paper.depth_m == pytest.approx(0.36, abs=0.003)  # the leaf
     assert mm(paper.point_camera, s.front) > 40.0
     assert mm(robust.point_camera, s.centre) < 3.0
     true_occlusion = 1.0 - s.visible.sum() / s.amodal.sum()

@@ -39,7 +39,10 @@ def test_disc_between_pixels_gives_its_subpixel_centre() -> None:
     [
         ("clipped at the left border", disc(80, 100, 5.0, 40.0, 25.0)),
         ("clipped at a corner", disc(80, 100, 95.0, 75.0, 30.0)),
-        ("L shape", np.pad(np.ones((30, 30), bool), ((5, 25), (5, 25))) & ~np.pad(np.ones((20, 20), bool), ((5, 35), (15, 25)))),
+        (
+            "L shape",
+            np.pad(np.ones((30, 30), bool), ((5, 25), (5, 25))) & ~np.pad(np.ones((20, 20), bool), ((5, 35), (15, 25))),
+        ),
         ("crescent (concave)", disc(90, 90, 45.0, 45.0, 30.0) & ~disc(90, 90, 58.0, 45.0, 24.0)),
         ("two discs, the larger wins", disc(60, 120, 25.0, 30.0, 12.0) | disc(60, 120, 85.0, 30.0, 18.0)),
     ],

@@ -35,3 +35,16 @@ def model_rect_nm64() -> Path:
 @pytest.fixture(scope="session")
 def images() -> list[tuple[str, np.ndarray]]:
     return load_test_images()
+
+
+@pytest.fixture(scope="session")
+def ultralytics_offline():
+    """Ultralytics imported with its offline environment (no font or hub downloads), or the test skips."""
+    from seg_models import CACHE, _offline_ultralytics
+
+    try:
+        _offline_ultralytics(CACHE)
+        import ultralytics
+    except ImportError as exc:
+        pytest.skip(f"needs the [train] extra: {exc}")
+    return ultralytics

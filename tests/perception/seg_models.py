@@ -49,6 +49,7 @@ def _offline_ultralytics(workdir: Path) -> None:
     """Ultralytics offline: no font download, no pip, no hub (see docs/model.md)."""
     import onnx  # noqa: F401  (ImportError without the train extra)
     import torch  # noqa: F401
+
     cfg_dir = workdir / "yolo-config"
     settings = cfg_dir / "Ultralytics"
     settings.mkdir(parents=True, exist_ok=True)
@@ -170,3 +171,32 @@ def load_test_images(n_dataset: int = 4, synthetic: bool = True) -> list[tuple[s
 
 def trained_models() -> list[Path]:
     return sorted(MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
+
+
+def make_constant_onnx(
+    path: Path,
+    outputs: dict[str, np.ndarray | tuple[int, ...]],
+    input_shape: tuple | list = (1, 3, 64, 64),
+    metadata: dict[str, str] | None = None,
+    input_type: int | None = None,
+) -> Path:
+    """A tiny ONNX model whose outputs are constants: a known answer for the post-processing, or a bad layout.
+
+    An output given as a shape is filled with zeros. The input (``images``) is declared but not used.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes, outs = [], []
+    for name, value in outputs.items():
+        arr = np.zeros(value, np.float32) if isinstance(value, tuple) else np.asarray(value, np.float32)
+        nodes.append(helper.make_node("Constant", [], [name], value=numpy_helper.from_array(arr, name + "_value")))
+        outs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, list(arr.shape)))
+    inp = helper.make_tensor_value_info("images", input_type or TensorProto.FLOAT, list(input_shape))
+    graph = helper.make_graph(nodes, "constant-yolo-seg", [inp], outs)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 9
+    for key, value in (metadata or {}).items():
+        model.metadata_props.add(key=key, value=value)
+    onnx.save(model, str(path))
+    return path

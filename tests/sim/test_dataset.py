@@ -16,8 +16,7 @@ def dataset(tmp_path_factory):
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator
 
     out = tmp_path_factory.mktemp("citrus")
-    cfg = DatasetConfig(out_dir=out, seed=9, n_train=4, n_val=2, n_test=1, views_per_tree=4,
-                        subset_crops_per_class=2)
+    cfg = DatasetConfig(out_dir=out, seed=9, n_train=4, n_val=2, n_test=1, views_per_tree=4, subset_crops_per_class=2)
     info = DatasetGenerator(cfg, progress=False).run()
     return out, info
 
@@ -44,7 +43,7 @@ def test_yolo_polygons_are_the_amodal_masks(dataset):
         label = (root / file_name.replace("images/", "labels/", 1)).with_suffix(".txt")
         lines = [ln.split() for ln in label.read_text().splitlines()]
         assert len(lines) == len(anns)
-        for parts, ann in zip(lines, anns):
+        for parts, ann in zip(lines, anns, strict=True):
             assert parts[0] == "0" and len(parts) % 2 == 1 and len(parts) >= 7
             xy = np.array(parts[1:], float).reshape(-1, 2)
             assert xy.min() >= 0.0 and xy.max() <= 1.0
@@ -70,6 +69,5 @@ def test_occlusion_subsets(dataset):
         images = list((sub / "images").glob("*.jpg"))
         assert len(images) == info["subsets"][level] == len(coco["images"])
         assert cv2.imread(str(images[0])).shape == (256, 256, 3)
-        originals = [a for a in coco["annotations"]
-                     if not coco["images"][a["image_id"] - 1]["augmented"]]
+        originals = [a for a in coco["annotations"] if not coco["images"][a["image_id"] - 1]["augmented"]]
         assert originals and all(a["occlusion_level"] == level for a in originals)

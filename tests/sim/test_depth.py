@@ -25,22 +25,26 @@ def test_noise_grows_with_square_of_depth(z):
 
 def test_holes_at_discontinuities_grazing_and_range():
     depth = np.full((480, 640), 1.0, np.float32)
-    depth[:, 320:] = 0.6                    # a step edge
-    depth[:50] = np.inf                     # sky
-    depth[400:, :100] = 0.1                 # too close
+    depth[:, 320:] = 0.6  # a step edge
+    depth[:50] = np.inf  # sky
+    depth[400:, :100] = 0.1  # too close
     # A plane seen at ~85 deg: depth rises steeply along the rows.
     rows = np.arange(200, 260)[:, None]
     depth[200:260, :200] = 1.0 + (rows - 200) * 0.05
     out = apply_depth_noise(depth, INTR, DepthNoiseConfig(dropout_fraction=0.0), np.random.default_rng(0))
     assert (out[:50] == 0).all() and (out[400:, :100] == 0).all()
-    assert (out[100:190, 318:322] == 0).any(axis=1).all()   # edge band
-    assert (out[205:255, 20:180] == 0).mean() > 0.9           # grazing
+    assert (out[100:190, 318:322] == 0).any(axis=1).all()  # edge band
+    assert (out[205:255, 20:180] == 0).mean() > 0.9  # grazing
     assert (out[100:190, 100:300] > 0).mean() > 0.99
 
 
 def test_disabled_noise_is_exact_millimetres():
-    out = apply_depth_noise(np.full((4, 4), 0.7234, np.float32), INTR.scaled_crop(0, 0, 4, 4),
-                            DepthNoiseConfig(enabled=False), np.random.default_rng(0))
+    out = apply_depth_noise(
+        np.full((4, 4), 0.7234, np.float32),
+        INTR.scaled_crop(0, 0, 4, 4),
+        DepthNoiseConfig(enabled=False),
+        np.random.default_rng(0),
+    )
     assert out.dtype == np.uint16 and (out == 723).all()
 
 

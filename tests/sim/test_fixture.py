@@ -49,3 +49,45 @@ def test_gripper_closes_and_reports_width(fresh_scene):
     fresh_scene.step(int(0.8 / fresh_scene.timestep_s))
     assert abs(fresh_scene.gripper_width_m() - 0.02) < 0.003
     assert not fresh_scene.gripper_grasped()  # nothing between the fingers
+
+
+def test_gripper_encloses_grasps_and_pulls_fruit_off_its_fixture(fresh_scene):
+    """The paper's primitive in joint space: pre-grasp, approach along +x to the visible surface + 2 cm,
+    close, retract."""
+    from harvest_sim.kinematics import PAPER_TCP_ROTATION, solve_site_ik
+    from harvest_sim.robot import Q_MAX, Q_MIN
+    from harvest_sim.trajectory import JointTrajectory
+
+    s = fresh_scene
+    fruit = int(np.argmin([f.centre[0] for f in s.layout.fruits]))
+    centre = s.layout.fruits[fruit].centre
+    grasp = centre - [s.layout.fruits[fruit].radii[0] - 0.02, 0.0, 0.0]
+    saved = s.data.qpos.copy()
+    q_pre, e1 = solve_site_ik(
+        s.model,
+        s.data,
+        "tcp",
+        s._arm_qadr,
+        s._arm_dadr,
+        grasp - [0.12, 0, 0],
+        PAPER_TCP_ROTATION,
+        s.home_q,
+        Q_MIN,
+        Q_MAX,
+    )
+    q_grasp, e2 = solve_site_ik(
+        s.model, s.data, "tcp", s._arm_qadr, s._arm_dadr, grasp, PAPER_TCP_ROTATION, q_pre, Q_MIN, Q_MAX
+    )
+    s.data.qpos[:] = saved
+    assert max(e1, e2) < 1e-6
+    for q, seconds in ((q_pre, 1.5), (q_grasp, 1.0)):
+        s.set_trajectory(JointTrajectory.create([seconds - 0.3], [q]))
+        s.step(int(seconds / s.timestep_s))
+    assert s.fruit_attached(fruit)  # enclosing the fruit does not knock it off
+    s.set_gripper(0.0, speed_m_s=0.1, force_n=40.0)
+    s.step(int(1.0 / s.timestep_s))
+    assert s.gripper_grasped() and 0.05 < s.gripper_width_m() < 0.095
+    s.set_trajectory(JointTrajectory.create([0.8], [q_pre]))
+    s.step(int(1.2 / s.timestep_s))
+    assert not s.fruit_attached(fruit) and s.gripper_grasped()
+    assert np.linalg.norm(s.data.xpos[s._fruit_body[fruit]] - s.tcp_pose_base()[:3, 3]) < 0.05

@@ -67,6 +67,7 @@ def test_occluded_fruit_ratio_matches_scene_report(occluded_scene):
         assert abs(measured_visible_over_amodal - (1.0 - f.occlusion_ratio)) < 0.02
 
 
+@pytest.mark.slow
 def test_occlusion_control_lands_in_class():
     from harvest_sim.scene import HarvestScene
 

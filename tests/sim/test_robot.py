@@ -20,7 +20,7 @@ def pin_model():
 def _pin_hand(pin_model, q7: np.ndarray) -> np.ndarray:
     model, data = pin_model
     q = pin.neutral(model)
-    for name, value in zip(ARM_JOINTS, q7):
+    for name, value in zip(ARM_JOINTS, q7, strict=True):
         jid = model.getJointId(name)
         q[model.joints[jid].idx_q] = value
     pin.framesForwardKinematics(model, data, q)

@@ -93,7 +93,7 @@ class ArmConfig(ServiceConfig):
         self.basket_drop_m = _vec("basket_drop_m", self.basket_drop_m, 3)
         self.workspace_min_m = _vec("workspace_min_m", self.workspace_min_m, 3)
         self.workspace_max_m = _vec("workspace_max_m", self.workspace_max_m, 3)
-        if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m)):
+        if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
             raise ConfigError("workspace_max_m", "must be greater than workspace_min_m on every axis")
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction"):
             _fraction(name, getattr(self, name))

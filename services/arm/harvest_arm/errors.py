@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from harvest_core.errors import HarvestError
-
 from harvest.v1 import arm_pb2
+from harvest_core.errors import HarvestError
 
 
 class ArmError(HarvestError):

@@ -14,11 +14,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from harvest.v1 import arm_pb2, targets_pb2
 from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
-
-from harvest.v1 import arm_pb2, targets_pb2
 
 log = logging.getLogger(__name__)
 

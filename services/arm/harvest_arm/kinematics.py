@@ -23,10 +23,12 @@ from harvest_arm.limits import N_JOINTS, JointLimits
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 TCP_OFFSET_M = 0.1034
 PAPER_RPY_RAD = (-math.pi, -math.pi / 2, 0.0)
-# Distance from the shoulder (joint 2 axis, z = 0.333 m) beyond which no TCP position exists:
-# upper arm 0.316, forearm |(0.0825, 0.384)|, wrist to TCP |(0.088, 0.107 + 0.1034)|.
+# Distance from the shoulder (joint 2 axis, z = 0.333 m) beyond which no TCP position exists (triangle
+# inequality over rigid segments): shoulder-elbow |(0.316, 0.0825)|, elbow-wrist |(0.0825, 0.384)|,
+# wrist-TCP |(0.088, 0.107 + 0.1034)|; 1 mm slack.
 _SHOULDER = np.array([0.0, 0.0, 0.333])
-_MAX_REACH_M = 0.316 + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M)
+_MAX_REACH_M = (math.hypot(0.316, 0.0825) + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M)
+                + 1e-3)
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -47,7 +49,7 @@ def _share_dirs() -> list[Path]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def panda_urdf_path() -> Path:
     """``panda_description/urdf/panda.urdf`` of the installed example-robot-data (cmeel share folder)."""
     for d in _share_dirs():
@@ -127,7 +129,7 @@ class PandaKinematics:
         q = np.clip(q0, low, high)
         ep = er = math.inf
         it = 0
-        for it in range(1, max_iterations + 1):
+        for it in range(1, max_iterations + 1):  # noqa: B007 - returned after the loop
             pin.framesForwardKinematics(model, data, q)
             m = data.oMf[fid]
             e_pos = position - m.translation
@@ -151,12 +153,34 @@ class PandaKinematics:
             q = np.clip(q + dq, low, high)
         return q, ep, er, it
 
+    def _continuation(self, position: np.ndarray, rotation: np.ndarray, q0: np.ndarray) -> np.ndarray:
+        """Position first, then the orientation weight raised step by step: reaches the edges of the reachable
+        set (near full extension, near the base) where the plain 6-D solve from a random seed stalls."""
+        pin = self._pin
+        model, data, fid = self.model, self.data, self.tcp_frame
+        q = np.clip(q0, self.q_low, self.q_high)
+        eye6 = np.eye(6)
+        for w in (0.0, 0.1, 0.3, 1.0):
+            for _ in range(60):
+                pin.framesForwardKinematics(model, data, q)
+                m = data.oMf[fid]
+                e = np.concatenate([position - m.translation, w * pin.log3(rotation @ m.rotation.T)])
+                jac = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+                jac[3:] *= w
+                dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * eye6, e)
+                step = float(np.max(np.abs(dq)))
+                if step > 0.3:
+                    dq *= 0.3 / step
+                q = np.clip(q + dq, self.q_low, self.q_high)
+        return q
+
     def ik(self, position, rotation: np.ndarray, seed=None, *, tol_pos_m: float = 1e-4, tol_rot_rad: float = 1e-3,
            max_iterations: int = 200, restarts: int = 30, damping: float = 1e-6,
            unreachable_m: float = 5e-3) -> IKResult:
         """Joint positions putting the TCP at ``position`` with ``rotation`` (3x3, base frame).
 
-        Tries ``seed`` first, then random configurations within the limits (deterministic sequence).
+        Tries ``seed`` and the middle of the joint ranges first, then random configurations within the limits
+        (a deterministic sequence), each pre-solved by :meth:`_continuation`.
         Raises :class:`UnreachableError` when the best residual stays above ``unreachable_m``, else
         :class:`IKError` when it does not reach the tolerances."""
         position = np.asarray(position, dtype=float).reshape(3)
@@ -170,7 +194,10 @@ class PandaKinematics:
         best = None
         total_it = 0
         for k in range(restarts + 1):
-            q0 = seeds[k] if k < len(seeds) else rng.uniform(self.q_low, self.q_high)
+            if k < len(seeds):
+                q0 = seeds[k]
+            else:
+                q0 = self._continuation(position, rotation, rng.uniform(self.q_low, self.q_high))
             q, ep, er, it = self._solve(position, rotation, q0, max_iterations, tol_pos_m, tol_rot_rad, damping)
             total_it += it
             if best is None or ep + 0.1 * er < best[1] + 0.1 * best[2]:

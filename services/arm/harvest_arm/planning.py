@@ -70,7 +70,7 @@ class SampledTrajectory:
 
     def check(self, hard: JointLimits) -> None:
         """Every sample within the hard position/velocity limits (raises LimitViolation)."""
-        for q, dq in zip(self.positions, self.velocities):
+        for q, dq in zip(self.positions, self.velocities, strict=True):
             check_command(q, dq, hard)
 
 

@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvest.v1 import targets_pb2
 from harvest_arm.errors import NoTarget, StaleTarget
 from harvest_arm.safety import WorkspaceBox
-
-from harvest.v1 import targets_pb2
 
 
 @dataclass(frozen=True)

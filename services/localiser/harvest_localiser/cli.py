@@ -78,7 +78,9 @@ def _eval(args: argparse.Namespace) -> int:
     summaries = summarise(result.records)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "records.json").write_text(result.to_json())
-    plot_path = args.plot or ((args.report.parent / "localiser-eval.png") if args.report else args.out / "localiser-eval.png")
+    plot_path = args.plot or (
+        (args.report.parent / "localiser-eval.png") if args.report else args.out / "localiser-eval.png"
+    )
     plot(result.records, plot_path)
     tables = {s: markdown_table(summaries, s) for s in ("ground_truth", "model")}
     for source, table in tables.items():
@@ -97,8 +99,10 @@ def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path
 
     cfg = result.config
     command = "harvest eval-localiser " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    counts = {lv: sum(1 for r in result.records if r.source == "ground_truth" and r.strategy == "paper"
-                      and r.level == lv) for lv in LEVELS}
+    counts = {
+        lv: sum(1 for r in result.records if r.source == "ground_truth" and r.strategy == "paper" and r.level == lv)
+        for lv in LEVELS
+    }
     try:
         rel_plot = plot_path.resolve().relative_to(report_path.parent.resolve())
     except ValueError:
@@ -117,10 +121,14 @@ def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path
         f"- robust strategy settings: {loc.robust}",
         f"- model masks: {result.model_id or 'none (no model given or packaged)'}",
         "",
-        "Errors in millimetres in the base frame; 'centre' is the true fruit centre, 'front' the true front "
-        "surface point on the ray to the centre. The paper strategy aims at the front surface (the depth at the "
-        "picking pixel), the robust one at the centre. 'centre <= 20 mm' counts every fruit (rejected and "
-        "missed ones fail), 20 mm being the paper's forward grasp offset.",
+        "Errors in millimetres in the base frame. Each strategy yields a front-surface and a centre estimate: "
+        "the paper strategy's front is the back-projected depth at the picking pixel (what the paper uses and what "
+        "the service publishes for it) and its centre that point moved one apparent radius (EDT clearance x depth / "
+        "f) further along the ray; the robust strategy's centre is its sphere fit (what the service publishes for "
+        "it) and its front the sphere's near point on the fruit axis. 'centre' columns compare centre estimates "
+        "with the true fruit centre, 'front' columns front estimates with the true front surface (the point of "
+        "the fruit's ellipsoid nearest the camera on the ray to its centre). 'centre <= 20 mm' counts every fruit "
+        "(rejected and missed ones fail); 20 mm is the paper's forward grasp offset.",
         "",
         "## Ground-truth amodal masks",
         "",
@@ -128,8 +136,14 @@ def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path
         "",
     ]
     if tables.get("model"):
-        parts += ["## Model amodal masks", "", f"Model: `{result.model_id}`; instances matched to ground truth "
-                  f"at amodal-mask IoU >= {cfg.match_iou}; unmatched fruits count as `missed`.", "",
-                  tables["model"], ""]
+        parts += [
+            "## Model amodal masks",
+            "",
+            f"Model: `{result.model_id}`; instances matched to ground truth "
+            f"at amodal-mask IoU >= {cfg.match_iou}; unmatched fruits count as `missed`.",
+            "",
+            tables["model"],
+            "",
+        ]
     parts += ["## Plot", "", f"![3D error per occlusion level]({rel_plot})", ""]
     return "\n".join(parts)

@@ -43,13 +43,13 @@ class HandEyeConfig:
     def __post_init__(self) -> None:
         self.translation_m = tuple(float(v) for v in self.translation_m)
         self.quaternion_xyzw = tuple(float(v) for v in self.quaternion_xyzw)
-        _finite("hand_eye.translation_m", self.translation_m, 3)
-        _finite("hand_eye.quaternion_xyzw", self.quaternion_xyzw, 4)
+        _finite("translation_m", self.translation_m, 3)
+        _finite("quaternion_xyzw", self.quaternion_xyzw, 4)
         norm = math.sqrt(sum(v * v for v in self.quaternion_xyzw))
         if abs(norm - 1.0) > 1e-3:
-            raise ConfigError("hand_eye.quaternion_xyzw", f"must be a unit quaternion (x, y, z, w), norm is {norm:.6f}")
+            raise ConfigError("quaternion_xyzw", f"must be a unit quaternion (x, y, z, w), norm is {norm:.6f}")
         if max(abs(v) for v in self.translation_m) > 0.5:
-            raise ConfigError("hand_eye.translation_m", "a wrist camera further than 0.5 m from the hand is a unit error")
+            raise ConfigError("translation_m", "a wrist camera further than 0.5 m from the hand is a unit error")
 
     @property
     def t_hand_camera(self) -> np.ndarray:
@@ -66,11 +66,11 @@ class WorkspaceConfig:
     def __post_init__(self) -> None:
         self.min_m = tuple(float(v) for v in self.min_m)
         self.max_m = tuple(float(v) for v in self.max_m)
-        _finite("workspace.min_m", self.min_m, 3)
-        _finite("workspace.max_m", self.max_m, 3)
+        _finite("min_m", self.min_m, 3)
+        _finite("max_m", self.max_m, 3)
         for axis, lo, hi in zip("xyz", self.min_m, self.max_m, strict=True):
             if not lo < hi:
-                raise ConfigError("workspace.max_m", f"{axis}: max {hi} must exceed min {lo}")
+                raise ConfigError("max_m", f"{axis}: max {hi} must exceed min {lo}")
 
     def contains(self, p_base: np.ndarray) -> bool:
         p = np.asarray(p_base, dtype=float)[:3]
@@ -87,34 +87,37 @@ class PaperDepthConfig:
 
     def __post_init__(self) -> None:
         if not 0 <= self.hole_search_px <= 50:
-            raise ConfigError("paper.hole_search_px", f"must be in [0, 50], got {self.hole_search_px}")
+            raise ConfigError("hole_search_px", f"must be in [0, 50], got {self.hole_search_px}")
 
 
 @dataclass
 class RobustDepthConfig:
     """Our strategy: a sphere model fitted to the fruit's own visible surface inside the amodal mask."""
 
-    fruit_radius_min_m: float = 0.025     # citrus 50-110 mm across; a prior that rejects leaves and background
+    fruit_radius_min_m: float = 0.025  # citrus 50-110 mm across; a prior that rejects leaves and background
     fruit_radius_max_m: float = 0.055
-    band_m: float = 0.010                 # half-width of the centre-depth cluster (model misfit: fruit are not spheres)
-    noise_per_m: float = 0.0029           # depth sigma = noise_per_m * z^2 (D415: subpixel / (f * baseline))
-    core_fraction: float = 0.92           # use samples within this fraction of the angular radius (rim is ill-posed)
-    min_inliers: int = 12                 # fewer visible-surface samples than this: no depth
-    full_support_inliers: int = 150       # inliers at which the depth support counts as complete in the quality
+    band_m: float = 0.010  # half-width of the centre-depth cluster (model misfit: fruit are not spheres)
+    noise_per_m: float = 0.0029  # depth sigma = noise_per_m * z^2 (D415: subpixel / (f * baseline))
+    core_fraction: float = 0.92  # use samples within this fraction of the angular radius (rim is ill-posed)
+    min_inliers: int = 12  # fewer visible-surface samples than this: no depth
+    full_support_inliers: int = 150  # inliers at which the depth support counts as complete in the quality
+    max_samples: int = 4000  # mask pixels used at most (a regular subsample beyond)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.fruit_radius_min_m < self.fruit_radius_max_m <= 0.5:
-            raise ConfigError("robust.fruit_radius_min_m", "need 0 < fruit_radius_min_m < fruit_radius_max_m <= 0.5")
+            raise ConfigError("fruit_radius_min_m", "need 0 < fruit_radius_min_m < fruit_radius_max_m <= 0.5")
         if not 0.0 < self.band_m <= 0.2:
-            raise ConfigError("robust.band_m", f"must be in (0, 0.2], got {self.band_m}")
+            raise ConfigError("band_m", f"must be in (0, 0.2], got {self.band_m}")
         if not 0.0 <= self.noise_per_m <= 0.1:
-            raise ConfigError("robust.noise_per_m", f"must be in [0, 0.1], got {self.noise_per_m}")
+            raise ConfigError("noise_per_m", f"must be in [0, 0.1], got {self.noise_per_m}")
         if not 0.2 <= self.core_fraction <= 1.0:
-            raise ConfigError("robust.core_fraction", f"must be in [0.2, 1], got {self.core_fraction}")
+            raise ConfigError("core_fraction", f"must be in [0.2, 1], got {self.core_fraction}")
         if self.min_inliers < 3:
-            raise ConfigError("robust.min_inliers", f"must be >= 3, got {self.min_inliers}")
+            raise ConfigError("min_inliers", f"must be >= 3, got {self.min_inliers}")
+        if self.max_samples < 100:
+            raise ConfigError("max_samples", f"must be >= 100, got {self.max_samples}")
         if self.full_support_inliers < self.min_inliers:
-            raise ConfigError("robust.full_support_inliers", "must be >= robust.min_inliers")
+            raise ConfigError("full_support_inliers", "must be >= min_inliers")
 
 
 @dataclass
@@ -147,14 +150,14 @@ class LocaliserConfig(ServiceConfig):
     """The service: localisation settings plus streams, caches and the targets' time to live."""
 
     localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
-    camera_id: str = "*"               # rgbd stream(s) to cache: one camera id, or * for all
-    ttl_s: float = 2.0                 # targets are stale after stamp + ttl (robot clock)
+    camera_id: str = "*"  # rgbd stream(s) to cache: one camera id, or * for all
+    ttl_s: float = 2.0  # targets are stale after stamp + ttl (robot clock)
     max_targets: int = 16
-    frame_cache_size: int = 16         # recent frames kept by (camera, seq) for their depth
-    joint_history_size: int = 2000     # joint states kept (2 s at 1 kHz)
-    joint_window_s: float = 0.05       # the joint state used must lie within this of the capture stamp
-    pending_timeout_s: float = 0.5     # how long a mask may wait (wall clock) for its frame / a later joint state
-    urdf_path: str = ""                # empty: example-robot-data's panda_description/urdf/panda.urdf
+    frame_cache_size: int = 16  # recent frames kept by (camera, seq) for their depth
+    joint_history_size: int = 2000  # joint states kept (2 s at 1 kHz)
+    joint_window_s: float = 0.05  # the joint state used must lie within this of the capture stamp
+    pending_timeout_s: float = 0.5  # how long a mask may wait (wall clock) for its frame / a later joint state
+    urdf_path: str = ""  # empty: example-robot-data's panda_description/urdf/panda.urdf
     hand_frame: str = "panda_hand"
 
     def __post_init__(self) -> None:

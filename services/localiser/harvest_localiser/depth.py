@@ -38,12 +38,14 @@ _OUTLINE_INSET_PX = 0.5
 @dataclass(frozen=True)
 class DepthEstimate:
     strategy: str
-    depth_m: float                 # planar depth used (paper: at the picking pixel; robust: front surface)
-    point_camera: np.ndarray       # published point, optical frame (paper: surface point; robust: fruit centre)
-    radius_m: float                # fruit radius estimate (0 if unknown)
-    support: float                 # 0..1, how well the depth is supported
-    occlusion_estimate: float      # 0..1 from depth, -1 unknown
+    depth_m: float  # planar depth used (paper: at the picking pixel; robust: front surface)
+    point_camera: np.ndarray  # published point, optical frame (paper: surface point; robust: fruit centre)
+    radius_m: float  # fruit radius estimate (0 if unknown)
+    support: float  # 0..1, how well the depth is supported
+    occlusion_estimate: float  # 0..1 from depth, -1 unknown
     n_inliers: int = 0
+    front_camera: np.ndarray | None = None  # the fruit's front surface point (optical frame)
+    centre_camera: np.ndarray | None = None  # the fruit's centre (optical frame)
 
 
 @dataclass(frozen=True)
@@ -65,9 +67,7 @@ def _valid_range(z_m: np.ndarray, cfg: LocalisationConfig) -> np.ndarray:
     return (z_m >= cfg.min_depth_m) & (z_m <= cfg.max_depth_m)
 
 
-def paper_depth(
-    depth_mm: np.ndarray, pick: PickingPixel, cam: PinholeCamera, cfg: LocalisationConfig
-) -> DepthEstimate:
+def paper_depth(depth_mm: np.ndarray, pick: PickingPixel, cam: PinholeCamera, cfg: LocalisationConfig) -> DepthEstimate:
     """Depth at the picking pixel; a hole takes the median of the valid depths in the smallest window around it."""
     pcfg: PaperDepthConfig = cfg.paper
     h, w = depth_mm.shape
@@ -85,8 +85,10 @@ def paper_depth(
     if z is None:
         raise Rejected(NO_DEPTH, f"no valid depth within {pcfg.hole_search_px} px of ({ui}, {vi})")
     point = cam.back_project(np.array([pick.u, pick.v]), z)
+    # The paper stops at the surface; its centre is one apparent radius further along the ray (for comparison).
     radius = pick.clearance_px * z / cam.fx
-    return DepthEstimate("paper", z, point, radius, support, -1.0)
+    centre = point + radius * point / np.linalg.norm(point)
+    return DepthEstimate("paper", z, point, radius, support, -1.0, 0, point, centre)
 
 
 def _outline_px(m: MaskCrop) -> np.ndarray:
@@ -139,6 +141,9 @@ def robust_depth(
     rcfg: RobustDepthConfig = cfg.robust
     axis, alpha = fit_cone(m, cam)
     rows, cols = np.nonzero(m.crop)
+    if rows.size > rcfg.max_samples:  # a regular subsample: same statistics, bounded cost for near fruit
+        step = -(-rows.size // rcfg.max_samples)
+        rows, cols = rows[::step], cols[::step]
     u = cols + m.x0
     v = rows + m.y0
     z = depth_mm[v, u].astype(float) / 1000.0
@@ -156,7 +161,8 @@ def robust_depth(
     cand = np.sort(dist[(dist >= d_lo - half) & (dist <= d_hi + half)])
     if cand.size < rcfg.min_inliers:
         raise Rejected(
-            NO_DEPTH, f"no fruit surface: {cand.size} samples fit a {rcfg.fruit_radius_min_m}-{rcfg.fruit_radius_max_m} m fruit"
+            NO_DEPTH,
+            f"no fruit surface: {cand.size} samples fit a {rcfg.fruit_radius_min_m}-{rcfg.fruit_radius_max_m} m fruit",
         )
     width = 2.0 * np.maximum(rcfg.band_m, 3.0 * rcfg.noise_per_m * cand**2)
     counts = np.searchsorted(cand, cand + width, side="right") - np.arange(cand.size)
@@ -179,11 +185,15 @@ def robust_depth(
     front = (d - radius) * axis
     support = min(1.0, n_in / rcfg.full_support_inliers)
     occlusion = n_front / max(n_in + n_front, 1)
-    return DepthEstimate("robust", float(front[2]), centre, radius, support, occlusion, n_in)
+    return DepthEstimate("robust", float(front[2]), centre, radius, support, occlusion, n_in, front, centre)
 
 
 def estimate_depth(
-    depth_mm: np.ndarray, m: MaskCrop, pick: PickingPixel, cam: PinholeCamera, cfg: LocalisationConfig,
+    depth_mm: np.ndarray,
+    m: MaskCrop,
+    pick: PickingPixel,
+    cam: PinholeCamera,
+    cfg: LocalisationConfig,
     strategy: str | None = None,
 ) -> DepthEstimate:
     strategy = strategy or cfg.depth_strategy

@@ -45,10 +45,10 @@ SOURCES = ("ground_truth", "model")
 class EvalConfig:
     scenes: int = 40
     first_seed: int = 1000
-    model: str | None = None          # ONNX path for model masks; None: ground-truth masks only
+    model: str | None = None  # ONNX path for model masks; None: ground-truth masks only
     match_iou: float = 0.5
-    min_visible_px: int = 0           # ground-truth fruits with fewer visible pixels still count (high occlusion)
-    min_amodal_px: int = 200          # fruits smaller than this in the image are not evaluated
+    min_visible_px: int = 0  # ground-truth fruits with fewer visible pixels still count (high occlusion)
+    min_amodal_px: int = 200  # fruits smaller than this in the image are not evaluated
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
@@ -63,11 +63,12 @@ class Record:
     fruit: int
     level: str
     occlusion_ratio: float
-    source: str                 # ground_truth | model
-    strategy: str               # paper | robust
-    status: str                 # ok | <reject reason> | missed
-    err_centre_mm: float = math.nan
-    err_front_mm: float = math.nan
+    source: str  # ground_truth | model
+    strategy: str  # paper | robust
+    status: str  # ok | <reject reason> | missed
+    err_centre_mm: float = math.nan  # the strategy's centre estimate vs the true centre
+    err_front_mm: float = math.nan  # its front-surface estimate vs the true front surface
+    err_point_mm: float = math.nan  # the published point vs what it stands for (paper: front, robust: centre)
     mask_iou: float = math.nan
     occlusion_estimate: float = math.nan
 
@@ -79,8 +80,10 @@ class EvalResult:
     model_id: str = ""
 
     def to_json(self) -> str:
-        return json.dumps({"config": asdict(self.config), "model_id": self.model_id,
-                           "records": [asdict(r) for r in self.records]}, indent=1)
+        return json.dumps(
+            {"config": asdict(self.config), "model_id": self.model_id, "records": [asdict(r) for r in self.records]},
+            indent=1,
+        )
 
 
 def level_of(ratio: float) -> str:
@@ -97,11 +100,13 @@ def level_of(ratio: float) -> str:
 def front_surface(centre: np.ndarray, quat_xyzw: np.ndarray, radii: np.ndarray, eye: np.ndarray) -> np.ndarray:
     """Point of the ellipsoid nearest ``eye`` on the segment from ``eye`` to its centre (all base frame)."""
     x, y, z, w = quat_xyzw
-    r = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    r = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     a = r @ np.diag(1.0 / np.asarray(radii) ** 2) @ r.T
     d = centre - eye
     d = d / np.linalg.norm(d)
@@ -115,8 +120,9 @@ def mask_crop_of(mask: np.ndarray) -> MaskCrop:
     return MaskCrop(mask[y0:y1, x0:x1], int(x0), int(y0), mask.shape[1], mask.shape[0])
 
 
-def match_instances(pred: list[np.ndarray], scores: list[float], truth: list[np.ndarray],
-                    min_iou: float) -> dict[int, tuple[int, float]]:
+def match_instances(
+    pred: list[np.ndarray], scores: list[float], truth: list[np.ndarray], min_iou: float
+) -> dict[int, tuple[int, float]]:
     """Greedy by score: truth index -> (prediction index, IoU)."""
     out: dict[int, tuple[int, float]] = {}
     used: set[int] = set()
@@ -137,9 +143,18 @@ def match_instances(pred: list[np.ndarray], scores: list[float], truth: list[np.
     return out
 
 
-def _localise(mask: np.ndarray, score: float, depth: np.ndarray, cam: PinholeCamera, t_base_camera: np.ndarray,
-              cfg: LocalisationConfig, strategy: str, base: Record, centre: np.ndarray,
-              front: np.ndarray) -> Record:
+def _localise(
+    mask: np.ndarray,
+    score: float,
+    depth: np.ndarray,
+    cam: PinholeCamera,
+    t_base_camera: np.ndarray,
+    cfg: LocalisationConfig,
+    strategy: str,
+    base: Record,
+    centre: np.ndarray,
+    front: np.ndarray,
+) -> Record:
     rec = Record(**{**asdict(base), "strategy": strategy})
     try:
         t = localise_instance(mask_crop_of(mask), depth, cam, t_base_camera, cfg, score=score, strategy=strategy)
@@ -147,14 +162,16 @@ def _localise(mask: np.ndarray, score: float, depth: np.ndarray, cam: PinholeCam
         rec.status = exc.reason
         return rec
     rec.status = "ok"
-    rec.err_centre_mm = float(np.linalg.norm(t.point_base - centre) * 1e3)
-    rec.err_front_mm = float(np.linalg.norm(t.point_base - front) * 1e3)
+    rec.err_point_mm = float(np.linalg.norm(t.point_base - (front if strategy == "paper" else centre)) * 1e3)
+    rec.err_centre_mm = float(np.linalg.norm(t.centre_base - centre) * 1e3)
+    rec.err_front_mm = float(np.linalg.norm(t.front_base - front) * 1e3)
     rec.occlusion_estimate = t.occlusion_estimate
     return rec
 
 
-def evaluate_scene(seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: PandaKinematics,
-                   segmenter=None) -> list[Record]:
+def evaluate_scene(
+    seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: PandaKinematics, segmenter=None
+) -> list[Record]:
     from harvest_sim.scene import HarvestScene
 
     records: list[Record] = []
@@ -166,8 +183,11 @@ def evaluate_scene(seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: Pan
     # Our chain, as the service computes it: FK of the joint state, then the configured hand-eye transform.
     t_base_camera = kin.t_base_hand(q) @ loc.hand_eye.t_hand_camera
     eye = t_base_camera[:3, 3]
-    fruits = [f for f in gt.fruits if f.amodal_mask is not None and f.amodal_mask.sum() >= cfg.min_amodal_px
-              and f.occlusion_ratio >= 0]
+    fruits = [
+        f
+        for f in gt.fruits
+        if f.amodal_mask is not None and f.amodal_mask.sum() >= cfg.min_amodal_px and f.occlusion_ratio >= 0
+    ]
     predicted: list[np.ndarray] = []
     scores: list[float] = []
     if segmenter is not None:
@@ -178,11 +198,9 @@ def evaluate_scene(seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: Pan
     for k, f in enumerate(fruits):
         centre = np.asarray(f.position_base, dtype=float)
         front = front_surface(centre, f.quat_xyzw, f.radii_m, eye)
-        base = Record(seed, f.fruit_id, level_of(f.occlusion_ratio), float(f.occlusion_ratio), "ground_truth", "",
-                      "")
+        base = Record(seed, f.fruit_id, level_of(f.occlusion_ratio), float(f.occlusion_ratio), "ground_truth", "", "")
         for strategy in STRATEGIES:
-            records.append(_localise(f.amodal_mask, 1.0, depth, cam, t_base_camera, loc, strategy, base, centre,
-                                     front))
+            records.append(_localise(f.amodal_mask, 1.0, depth, cam, t_base_camera, loc, strategy, base, centre, front))
         if segmenter is None:
             continue
         mbase = Record(**{**asdict(base), "source": "model"})
@@ -192,8 +210,9 @@ def evaluate_scene(seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: Pan
         p, iou = matches[k]
         mbase.mask_iou = iou
         for strategy in STRATEGIES:
-            records.append(_localise(predicted[p], scores[p], depth, cam, t_base_camera, loc, strategy, mbase,
-                                     centre, front))
+            records.append(
+                _localise(predicted[p], scores[p], depth, cam, t_base_camera, loc, strategy, mbase, centre, front)
+            )
     return records
 
 
@@ -228,7 +247,7 @@ class Summary:
     centre_p90_mm: float
     front_median_mm: float
     front_p90_mm: float
-    within_20mm: float          # share of all fruits (misses and rejects count as failures) with centre error <= 20 mm
+    within_20mm: float  # share of all fruits (misses and rejects count as failures) with centre error <= 20 mm
     rejects: dict[str, int]
 
 
@@ -238,8 +257,11 @@ def summarise(records: Iterable[Record]) -> list[Summary]:
     for source in SOURCES:
         for strategy in STRATEGIES:
             for level in (*LEVELS, "all"):
-                sel = [r for r in recs if r.source == source and r.strategy == strategy
-                       and (level == "all" or r.level == level)]
+                sel = [
+                    r
+                    for r in recs
+                    if r.source == source and r.strategy == strategy and (level == "all" or r.level == level)
+                ]
                 if not sel:
                     continue
                 ok = [r for r in sel if r.status == "ok"]
@@ -249,9 +271,22 @@ def summarise(records: Iterable[Record]) -> list[Summary]:
                 for r in sel:
                     if r.status != "ok":
                         rejects[r.status] = rejects.get(r.status, 0) + 1
-                q = (lambda a, p: float(np.percentile(a, p)) if a.size else math.nan)  # noqa: E731
-                out.append(Summary(source, strategy, level, len(sel), len(ok), q(ec, 50), q(ec, 90), q(ef, 50),
-                                   q(ef, 90), float(np.count_nonzero(ec <= 20.0)) / len(sel), rejects))
+                q = lambda a, p: float(np.percentile(a, p)) if a.size else math.nan  # noqa: E731
+                out.append(
+                    Summary(
+                        source,
+                        strategy,
+                        level,
+                        len(sel),
+                        len(ok),
+                        q(ec, 50),
+                        q(ec, 90),
+                        q(ef, 50),
+                        q(ef, 90),
+                        float(np.count_nonzero(ec <= 20.0)) / len(sel),
+                        rejects,
+                    )
+                )
     return out
 
 
@@ -259,15 +294,19 @@ def markdown_table(summaries: list[Summary], source: str) -> str:
     rows = [s for s in summaries if s.source == source]
     if not rows:
         return ""
-    head = ("| occlusion | strategy | fruits | localised | centre median (mm) | centre p90 (mm) | "
-            "front median (mm) | front p90 (mm) | centre <= 20 mm | no target (reason: n) |")
+    head = (
+        "| occlusion | strategy | fruits | localised | centre median (mm) | centre p90 (mm) | "
+        "front median (mm) | front p90 (mm) | centre <= 20 mm | no target (reason: n) |"
+    )
     lines = [head, "|" + "---|" * 10]
     order = {lv: i for i, lv in enumerate((*LEVELS, "all"))}
     for s in sorted(rows, key=lambda s: (order[s.level], s.strategy)):
         rej = ", ".join(f"{k}: {v}" for k, v in sorted(s.rejects.items())) or "-"
-        lines.append(f"| {s.level} | {s.strategy} | {s.n} | {s.n_ok} | {s.centre_median_mm:.1f} | "
-                     f"{s.centre_p90_mm:.1f} | {s.front_median_mm:.1f} | {s.front_p90_mm:.1f} | "
-                     f"{100 * s.within_20mm:.0f} % | {rej} |")
+        lines.append(
+            f"| {s.level} | {s.strategy} | {s.n} | {s.n_ok} | {s.centre_median_mm:.1f} | "
+            f"{s.centre_p90_mm:.1f} | {s.front_median_mm:.1f} | {s.front_p90_mm:.1f} | "
+            f"{100 * s.within_20mm:.0f} % | {rej} |"
+        )
     return "\n".join(lines)
 
 
@@ -282,15 +321,27 @@ def plot(records: list[Record], path: Path) -> Path:
     fig, axes = plt.subplots(len(sources), 2, figsize=(11, 3.6 * len(sources)), squeeze=False)
     colours = {"paper": "#d95f02", "robust": "#1b9e77"}
     for row, source in enumerate(sources):
-        for col, (attr, title) in enumerate((("err_centre_mm", "error to the fruit centre"),
-                                             ("err_front_mm", "error to the front surface"))):
+        for col, (attr, title) in enumerate(
+            (
+                ("err_centre_mm", "centre estimate vs true centre"),
+                ("err_front_mm", "front-surface estimate vs true front"),
+            )
+        ):
             ax = axes[row][col]
             for k, strategy in enumerate(STRATEGIES):
-                data = [[getattr(r, attr) for r in records if r.source == source and r.strategy == strategy
-                         and r.level == lv and r.status == "ok"] or [math.nan] for lv in LEVELS]
+                data = [
+                    [
+                        getattr(r, attr)
+                        for r in records
+                        if r.source == source and r.strategy == strategy and r.level == lv and r.status == "ok"
+                    ]
+                    or [math.nan]
+                    for lv in LEVELS
+                ]
                 pos = np.arange(len(LEVELS)) * 3 + k
-                bp = ax.boxplot(data, positions=pos, widths=0.8, patch_artist=True, showfliers=True,
-                                flierprops={"markersize": 2})
+                bp = ax.boxplot(
+                    data, positions=pos, widths=0.8, patch_artist=True, showfliers=True, flierprops={"markersize": 2}
+                )
                 for patch in bp["boxes"]:
                     patch.set_facecolor(colours[strategy])
                     patch.set_alpha(0.7)

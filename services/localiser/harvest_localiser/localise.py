@@ -36,6 +36,8 @@ class Target:
     quality: float
     occlusion_estimate: float
     score: float
+    front_base: np.ndarray | None = None  # the strategy's estimate of the fruit's front surface, base frame
+    centre_base: np.ndarray | None = None  # and of its centre
 
     def to_proto(self) -> targets_pb2.PickingTarget:
         t = targets_pb2.PickingTarget(
@@ -97,6 +99,8 @@ def localise_instance(
         quality=quality(score, est, occlusion),
         occlusion_estimate=float(occlusion),
         score=float(score),
+        front_base=None if est.front_camera is None else transform_points(t_base_camera, est.front_camera),
+        centre_base=None if est.centre_camera is None else transform_points(t_base_camera, est.centre_camera),
     )
 
 
@@ -129,8 +133,16 @@ def localise_masks(
         try:
             crop = mask_crop(inst.amodal_mask, w, h)
             targets.append(
-                localise_instance(crop, depth_mm, cam, t_base_camera, cfg, inst.score, inst.instance_id,
-                                  inst.occlusion_ratio if inst.HasField("visible_mask") else -1.0)
+                localise_instance(
+                    crop,
+                    depth_mm,
+                    cam,
+                    t_base_camera,
+                    cfg,
+                    inst.score,
+                    inst.instance_id,
+                    inst.occlusion_ratio if inst.HasField("visible_mask") else -1.0,
+                )
             )
         except Rejected as exc:
             rejects[exc.reason] += 1

@@ -26,9 +26,9 @@ _TIE_PX = 1e-4
 
 @dataclass(frozen=True)
 class PickingPixel:
-    u: float              # column, pixel-centre coordinates of the full frame
-    v: float              # row
-    clearance_px: float   # distance to the nearest background pixel (the EDT maximum)
+    u: float  # column, pixel-centre coordinates of the full frame
+    v: float  # row
+    clearance_px: float  # distance to the nearest background pixel (the EDT maximum)
 
 
 def distance_transform(crop: np.ndarray, pad: tuple[bool, bool, bool, bool] = (True, True, True, True)) -> np.ndarray:

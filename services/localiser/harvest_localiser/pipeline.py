@@ -47,10 +47,10 @@ class Outcome:
     """What became of one InstanceMasks message."""
 
     masks_seq: int
-    message: targets_pb2.PickingTargets | None = None       # published targets (possibly empty)
+    message: targets_pb2.PickingTargets | None = None  # published targets (possibly empty)
     targets: list[Target] = field(default_factory=list)
     rejects: Counter[str] = field(default_factory=Counter)  # per instance, or the whole message with its count
-    dropped: str | None = None                               # reason the whole message yielded nothing
+    dropped: str | None = None  # reason the whole message yielded nothing
     joint_offset_ns: int = 0
     latency_s: float = 0.0
 

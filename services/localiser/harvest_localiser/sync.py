@@ -23,7 +23,7 @@ F = TypeVar("F")
 
 class Lookup(Enum):
     FOUND = "found"
-    WAIT = "wait"        # not here yet, may still come (newer than anything received)
+    WAIT = "wait"  # not here yet, may still come (newer than anything received)
     MISSING = "missing"  # will not come: evicted, never received, or outside the window
 
 
@@ -67,8 +67,8 @@ class FrameCache(Generic[F]):
 @dataclass(frozen=True)
 class JointSample:
     q: np.ndarray
-    stamp_ns: int        # the stamp asked for
-    offset_ns: int       # |stamp - nearest state used|
+    stamp_ns: int  # the stamp asked for
+    offset_ns: int  # |stamp - nearest state used|
     interpolated: bool
 
 

@@ -73,7 +73,8 @@ class ModelInfo:
         h, w = self.input_hw
         return (
             f"{self.model_id}: input {w}x{h}, {self.num_classes} classes, {self.num_masks} mask coefficients, "
-            f"protos {self.proto_hw[1]}x{self.proto_hw[0]}" + (", end-to-end (NMS in the graph)" if self.end2end else "")
+            f"protos {self.proto_hw[1]}x{self.proto_hw[0]}"
+            + (", end-to-end (NMS in the graph)" if self.end2end else "")
         )
 
 
@@ -175,8 +176,9 @@ def _validate(path: Path, session: Any) -> ModelInfo:
             )
         h, w = meta["imgsz"]
     elif "imgsz" in meta and meta["imgsz"] != (h, w):
-        log.warning("%s metadata imgsz %s differs from the input shape %dx%d; using the input shape", where,
-                    meta["imgsz"], h, w)
+        log.warning(
+            "%s metadata imgsz %s differs from the input shape %dx%d; using the input shape", where, meta["imgsz"], h, w
+        )
     if h % 32 or w % 32:
         log.warning("%s input %dx%d is not a multiple of 32", where, w, h)
 
@@ -186,8 +188,8 @@ def _validate(path: Path, session: Any) -> ModelInfo:
     if len(outputs) != 2 or set(by_rank) != {3, 4}:
         raise ModelLayoutError(
             f"{where} expected two outputs, detections [1, 4+nc+nm, anchors] and prototypes [1, nm, H/4, W/4], "
-            f"found {len(outputs)}: {found}" + (" (a detection-only model? export a -seg model)" if len(outputs) == 1
-                                               else "")
+            f"found {len(outputs)}: {found}"
+            + (" (a detection-only model? export a -seg model)" if len(outputs) == 1 else "")
         )
     det, proto = by_rank[3], by_rank[4]
     for o in (det, proto):
@@ -195,7 +197,9 @@ def _validate(path: Path, session: Any) -> ModelInfo:
             raise ModelLayoutError(f"{where} output '{o.name}' is {o.type}, expected a float tensor")
     nm = _dim(proto.shape[1])
     if nm is None or _dim(proto.shape[0]) not in (1, None):
-        raise ModelLayoutError(f"{where} prototypes '{proto.name}' are {_shape_str(proto.shape)}, expected [1, nm, H/4, W/4]")
+        raise ModelLayoutError(
+            f"{where} prototypes '{proto.name}' are {_shape_str(proto.shape)}, expected [1, nm, H/4, W/4]"
+        )
     if "nm" in meta and meta["nm"] != nm:
         raise ModelLayoutError(f"{where} metadata nm={meta['nm']} but prototypes '{proto.name}' have {nm} channels")
     mh, mw = _dim(proto.shape[2]) or h // 4, _dim(proto.shape[3]) or w // 4
@@ -218,7 +222,9 @@ def _validate(path: Path, session: Any) -> ModelInfo:
             raise ModelLayoutError(f"{where} an end-to-end model needs 'names' metadata to know its classes")
     else:
         if rows is None:
-            raise ModelLayoutError(f"{where} detections '{det.name}' {_shape_str(det.shape)} have a dynamic channel count")
+            raise ModelLayoutError(
+                f"{where} detections '{det.name}' {_shape_str(det.shape)} have a dynamic channel count"
+            )
         nc = rows - 4 - nm
         if nc < 1:
             raise ModelLayoutError(

@@ -21,12 +21,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .preprocess import LetterboxGeometry
 
 __all__ = [
-    "MAX_WH",
     "Detections",
     "MaskDecoder",
     "decode_detections",
@@ -34,9 +34,6 @@ __all__ = [
     "nms",
     "probability_to_logit",
 ]
-
-MAX_WH = 7680  # Ultralytics' per-class box offset for class-aware NMS
-
 
 @dataclass
 class Detections:
@@ -55,30 +52,27 @@ class Detections:
 
     @classmethod
     def empty(cls, nm: int) -> Detections:
-        return cls(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, nm), np.float32))
+        return cls(
+            np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int64), np.zeros((0, nm), np.float32)
+        )
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
-    """Greedy NMS (as torchvision's): indices of kept boxes, best first; IoU > threshold is suppressed."""
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, class_ids: np.ndarray | None = None) -> np.ndarray:
+    """Greedy NMS, best first; a box whose IoU with a kept one is ``> iou_threshold`` is suppressed.
+
+    OpenCV's ``NMSBoxes`` (``NMSBoxesBatched`` per class when ``class_ids`` is given) has torchvision's semantics
+    (score-sorted greedy, strict ``>``), computed in double precision; scores must be > 0 (they are: > conf >= 0).
+    """
     if boxes.shape[0] == 0:
         return np.zeros(0, np.int64)
-    x1, y1, x2, y2 = boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]
-    areas = (x2 - x1) * (y2 - y1)
-    order = np.argsort(-scores, kind="stable")
-    keep = []
-    thr = np.float32(iou_threshold)
-    while order.size:
-        i = order[0]
-        keep.append(i)
-        rest = order[1:]
-        if not rest.size:
-            break
-        w = np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest])
-        h = np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest])
-        inter = np.maximum(w, 0) * np.maximum(h, 0)
-        iou = inter / (areas[i] + areas[rest] - inter)
-        order = rest[~(iou > thr)]  # keeps NaN IoUs (zero-area pairs) as torchvision does
-    return np.asarray(keep, np.int64)
+    xywh = np.empty_like(boxes, dtype=np.float64)
+    xywh[:, :2] = boxes[:, :2]
+    xywh[:, 2:] = boxes[:, 2:] - boxes[:, :2]
+    if class_ids is None:
+        keep = cv2.dnn.NMSBoxes(xywh, scores, 0.0, iou_threshold)
+    else:
+        keep = cv2.dnn.NMSBoxesBatched(xywh, scores, class_ids.astype(np.int32), 0.0, iou_threshold)
+    return np.asarray(keep, np.int64).reshape(-1)
 
 
 def decode_detections(
@@ -116,17 +110,12 @@ def decode_detections(
     half_wh = x[:, 2:4] / 2
     boxes[:, :2] = x[:, :2] - half_wh
     boxes[:, 2:] = x[:, :2] + half_wh
-    if agnostic or nc == 1:
-        keep = nms(boxes, scores, iou)
-    else:
-        keep = nms(boxes + (class_ids[:, None] * MAX_WH).astype(np.float32), scores, iou)
+    keep = nms(boxes, scores, iou, None if agnostic or nc == 1 else class_ids)
     keep = keep[:max_det]
     return Detections(boxes[keep], scores[keep], class_ids[keep], np.ascontiguousarray(x[keep, 4 + nc :]))
 
 
-def decode_end2end(
-    det: np.ndarray, conf: float, max_det: int = 300, classes: np.ndarray | None = None
-) -> Detections:
+def decode_end2end(det: np.ndarray, conf: float, max_det: int = 300, classes: np.ndarray | None = None) -> Detections:
     """An end-to-end model's output0 without batch, ``[K, 6 + nm]`` rows of x1 y1 x2 y2 score class coeffs."""
     keep = det[:, 4] > conf
     if classes is not None and classes.size:
@@ -142,7 +131,9 @@ def probability_to_logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
 
-def _bilinear_matrix(in_size: int, out_size: int, scale: float, offset: int = 0, full_in: int | None = None) -> np.ndarray:
+def _bilinear_matrix(
+    in_size: int, out_size: int, scale: float, offset: int = 0, full_in: int | None = None
+) -> np.ndarray:
     """``out x full_in`` matrix of PyTorch's bilinear resize (align_corners=False) of ``in_size`` samples starting
     at ``offset`` of a ``full_in``-long axis: ``src = scale * (dst + 0.5) - 0.5``, clamped at 0, edge-replicated."""
     full_in = in_size if full_in is None else full_in
@@ -249,9 +240,12 @@ class MaskDecoder:
                 continue
             py0, py1 = int(ops.y_lo[y0]), int(ops.y_hi[y1 - 1])
             px0, px1 = int(ops.x_lo[x0]), int(ops.x_hi[x1 - 1])
-            patch = coeff @ protos[:, py0:py1, px0:px1].reshape(nm, -1)
+            # cv2.gemm, not numpy's matmul: single-threaded and predictable beside onnxruntime's threads (OpenBLAS
+            # threading on these small products is 10-20x slower on a loaded CPU).
+            patch = cv2.gemm(coeff[None], protos[:, py0:py1, px0:px1].reshape(nm, -1), 1.0, None, 0.0)
             patch = patch.reshape(py1 - py0, px1 - px0)
-            logits = ops.ry[y0:y1, py0:py1] @ patch @ ops.rx[x0:x1, px0:px1].T
+            rows = cv2.gemm(ops.ry[y0:y1, py0:py1], patch, 1.0, None, 0.0)
+            logits = cv2.gemm(rows, ops.rx[x0:x1, px0:px1], 1.0, None, 0.0, flags=cv2.GEMM_2_T)
             crop = logits > logit_threshold
             out.append((x0, y0, crop) if crop.any() else None)
         return out

@@ -95,5 +95,7 @@ class Letterbox:
             img = rgb
         top, left = g.pad_top, g.pad_left
         for c in range(3):  # per channel: strided uint8 read, contiguous float write, no temporaries
-            np.divide(img[:, :, c], self._scale, out=self.tensor[0, c, top : top + nh, left : left + nw], casting="unsafe")
+            np.divide(
+                img[:, :, c], self._scale, out=self.tensor[0, c, top : top + nh, left : left + nw], casting="unsafe"
+            )
         return self.tensor, g

@@ -174,6 +174,10 @@ def to_message(
         m.occlusion_ratio = -1.0
     if timings is not None:
         t = msg.timings
-        t.preprocess_ms, t.inference_ms, t.postprocess_ms = timings.preprocess_ms, timings.inference_ms, timings.postprocess_ms
+        t.preprocess_ms, t.inference_ms, t.postprocess_ms = (
+            timings.preprocess_ms,
+            timings.inference_ms,
+            timings.postprocess_ms,
+        )
         t.total_ms = timings.total_ms
     return msg

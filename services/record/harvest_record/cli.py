@@ -127,9 +127,7 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("input", metavar="FILE.mcap")
     p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
     p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
-    p.add_argument(
-        "--loop", nargs="?", type=int, const=0, metavar="N", help="play N times (no N: until stopped)"
-    )
+    p.add_argument("--loop", nargs="?", type=int, const=0, metavar="N", help="play N times (no N: until stopped)")
     p.add_argument("-t", "--topics", action="append", metavar="KEYEXPR", help="replay only these keys (repeatable)")
     p.add_argument("-s", "--start", type=float, metavar="S", help="start this many seconds into the recording")
     p.add_argument("--allow-truncated", action="store_true", help="play what a killed recorder left")
@@ -200,7 +198,10 @@ def register_reinfer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-foxglove", action="store_true", help="do not write Foxglove outlines of the new masks")
     p.add_argument("--allow-truncated", action="store_true", help="read what a killed recorder left")
     p.add_argument(
-        "--set", action="append", metavar="FIELD=VALUE", help="perception config override, e.g. --set conf_threshold=0.3"
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="perception config override, e.g. --set conf_threshold=0.3",
     )
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
     p.set_defaults(func=_reinfer)

@@ -31,7 +31,9 @@ def resolve_key(key: str, robot: str) -> str:
     try:
         return str(zenoh.KeyExpr(key))
     except Exception as exc:  # zenoh raises ZError naming the problem
-        raise ConfigError("keys", f"'{key}' is neither a stream name ({', '.join(STREAMS)}) nor a key expression: {exc}") from None
+        raise ConfigError(
+            "keys", f"'{key}' is neither a stream name ({', '.join(STREAMS)}) nor a key expression: {exc}"
+        ) from None
 
 
 @dataclass

@@ -18,14 +18,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.CircleAnnotation_pb2 import CircleAnnotation
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
-from foxglove_schemas_protobuf.TextAnnotation_pb2 import TextAnnotation
 from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp
 
@@ -197,7 +194,9 @@ def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = D
     base = targets.header.frame_id or DEFAULT_BASE_FRAME
     out = FrameTransforms()
     for t in targets.targets:
-        tf = out.transforms.add(timestamp=ts, parent_frame_id=base, child_frame_id=f"{TARGET_FRAME_PREFIX}{t.instance_id}")
+        tf = out.transforms.add(
+            timestamp=ts, parent_frame_id=base, child_frame_id=f"{TARGET_FRAME_PREFIX}{t.instance_id}"
+        )
         tf.translation.x, tf.translation.y, tf.translation.z = t.point_base_m.x, t.point_base_m.y, t.point_base_m.z
         tf.rotation.w = 1.0
     if len(targets.targets) >= KABSCH_MIN_POINTS:

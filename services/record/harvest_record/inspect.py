@@ -33,7 +33,9 @@ def decode_all(path: str | Path, allow_truncated: bool = False) -> dict:
     if not allow_truncated:
         check(path)
         with open(path, "rb") as f:
-            for schema, channel, message, _ in make_reader(f, decoder_factories=[factory]).iter_decoded_messages():
+            for schema, channel, _message, _decoded in make_reader(
+                f, decoder_factories=[factory]
+            ).iter_decoded_messages():
                 decoded[schema.name if schema else channel.message_encoding] += 1
         return {"messages": sum(decoded.values()), "failed": 0, "by_schema": dict(decoded), "failures": []}
     schemas: dict[int, Schema] = {}

@@ -219,7 +219,9 @@ def scan(path: str | Path) -> RecordingInfo:
 def _count_chunks(path: str) -> int:
     size = Path(path).stat().st_size
     with open(path, "rb") as f:
-        return sum(1 for item in _walk(path, f, size, read_bodies=False) if item[0] != "end" and item[1] == Opcode.CHUNK)
+        return sum(
+            1 for item in _walk(path, f, size, read_bodies=False) if item[0] != "end" and item[1] == Opcode.CHUNK
+        )
 
 
 def check(path: str | Path) -> None:
@@ -238,7 +240,7 @@ def check(path: str | Path) -> None:
         f.seek(max(size - len(MAGIC), 0))
         complete = size >= 2 * len(MAGIC) and f.read(len(MAGIC)) == MAGIC
         if not complete:
-            chunks, readable, problem = 0, len(MAGIC), ""
+            chunks, problem = 0, ""
             f.seek(0)
             for item in _walk(path, f, size, read_bodies=False):
                 if item[0] == "end":
@@ -291,7 +293,7 @@ def iter_messages(
         return
     with open(path, "rb") as f:
         reader = SeekingReader(f, validate_crcs=True)
-        it = reader.iter_messages(topics=sorted(wanted) if wanted is not None else None, start_time=start_ns)
+        it = reader.iter_messages(topics=sorted(wanted) if wanted is not None else None, starting_at=start_ns)
         while True:
             try:
                 schema, channel, msg = next(it)
@@ -366,7 +368,13 @@ def channels(path: str | Path, allow_truncated: bool = False) -> list[ChannelInf
         return list(scan(path).channels.values())
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
     return [
-        ChannelInfo(c.id, c.topic, summary.schemas[c.schema_id].name if c.schema_id else "", c.message_encoding,
-                    dict(c.metadata), counts.get(c.id, 0))  # fmt: skip
+        ChannelInfo(
+            c.id,
+            c.topic,
+            summary.schemas[c.schema_id].name if c.schema_id else "",
+            c.message_encoding,
+            dict(c.metadata),
+            counts.get(c.id, 0),
+        )  # fmt: skip
         for c in summary.channels.values()
     ]

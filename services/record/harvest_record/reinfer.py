@@ -82,25 +82,35 @@ class ReinferResult:
 def _segmenter(opts: ReinferOptions):
     try:
         from harvest_perception.errors import PerceptionError
-        from harvest_perception.segment import SegmentOptions, Segmenter, to_message
+        from harvest_perception.segment import Segmenter, SegmentOptions, to_message
     except ImportError as exc:
         raise ReinferError(f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}") from exc
-    names = {f.name: f for f in dataclasses.fields(SegmentOptions)}
+    defaults = SegmentOptions()
+    names = [f.name for f in dataclasses.fields(SegmentOptions)]
     kwargs = {}
     for ov in opts.overrides:
         key, sep, value = ov.partition("=")
         if not sep or key not in names:
             raise ReinferError(f"--set {ov}: expected FIELD=VALUE with FIELD one of {', '.join(names)}")
-        try:
-            kwargs[key] = tuple(int(v) for v in value.split(",") if v) if key == "classes" else type(
-                getattr(SegmentOptions(), key))(json.loads(value) if key == "agnostic_nms" else value)  # fmt: skip
-        except ValueError as exc:
-            raise ReinferError(f"--set {ov}: {exc}") from exc
+        kwargs[key] = _coerce(ov, value, getattr(defaults, key))
     try:
         seg = Segmenter(opts.model, SegmentOptions(**kwargs))
     except PerceptionError as exc:
         raise ReinferError(f"--model {opts.model}: {exc}") from exc
     return seg, to_message
+
+
+def _coerce(ov: str, value: str, default: object) -> object:
+    try:
+        if isinstance(default, bool):
+            if value.lower() not in ("true", "false"):
+                raise ValueError("expected true or false")
+            return value.lower() == "true"
+        if isinstance(default, tuple):
+            return tuple(int(v) for v in value.split(",") if v.strip())
+        return type(default)(value)
+    except ValueError as exc:
+        raise ReinferError(f"--set {ov}: {exc}") from exc
 
 
 def _sha256(path: str) -> str:
@@ -128,11 +138,11 @@ def _masks_of(msg: perception_pb2.InstanceMasks) -> list:
 
 def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | None = None) -> ReinferResult:
     """Re-run perception over ``src``; write ``opts.output``; return the agreement with the recorded masks."""
-    reader.check(src) if not opts.allow_truncated else None
+    if not opts.allow_truncated:
+        reader.check(src)
     seg, to_message = _segmenter(opts)
     model_id = seg.info.model_id
     result = ReinferResult(opts.output, model_id, agreement=Agreement(opts.iou_threshold))
-    masks_topics = {STREAMS["masks"].key(r) for r in ()}  # filled as robots appear
     deriver = FoxgloveDeriver() if opts.foxglove else None
     new_by_frame: dict[tuple[str, str, int], bytes] = {}
     recorded_by_frame: dict[tuple[str, str, int], bytes] = {}
@@ -157,7 +167,6 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
             robot_masks = STREAMS["masks"].key(_robot_of(m.topic)) if m.topic.startswith("harvest/") else ""
             if robot_masks and (m.topic == robot_masks or m.topic.startswith(robot_masks + "/")):
                 # The recorded masks (and what was derived from them) move aside; keep them for the comparison.
-                masks_topics.add(robot_masks)
                 new_topic = robot_masks + "/" + RECORDED_SUFFIX + m.topic[len(robot_masks) :]
                 if m.topic == robot_masks:
                     rec = perception_pb2.InstanceMasks.FromString(m.data)
@@ -191,7 +200,9 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
                       {CHANNEL_STREAM: "masks"})  # fmt: skip
             if deriver is not None:
                 for d in deriver.derive(key, "masks", msg):
-                    out.write_message(d.topic, d.message, log_time, d.publish_time_ns or None, {CHANNEL_DERIVED_FROM: key})
+                    out.write_message(
+                        d.topic, d.message, log_time, d.publish_time_ns or None, {CHANNEL_DERIVED_FROM: key}
+                    )
             new_by_frame[(robot, frame.camera_id, frame.header.seq)] = payload
             result.frames += 1
             result.instances_new += len(run.instances)

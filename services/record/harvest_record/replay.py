@@ -90,7 +90,9 @@ class ReplayReport:
         }
 
 
-def wait_for_subscribers(session: zenoh.Session, topics: list[str], timeout_s: float, stop: threading.Event) -> list[str]:
+def wait_for_subscribers(
+    session: zenoh.Session, topics: list[str], timeout_s: float, stop: threading.Event
+) -> list[str]:
     """Wait until every topic has a matching subscriber (or the timeout); returns the unmatched topics."""
     probes = {t: session.declare_publisher(t) for t in topics}
     deadline = time.monotonic() + timeout_s
@@ -144,7 +146,9 @@ class Replayer:
                 self.session, sorted(self.plan.streams), self.cfg.wait_for_subscribers_s, self.stop
             )
             if rep.unmatched:
-                log.warning("no subscriber after %.1f s on: %s", self.cfg.wait_for_subscribers_s, ", ".join(rep.unmatched))
+                log.warning(
+                    "no subscriber after %.1f s on: %s", self.cfg.wait_for_subscribers_s, ", ".join(rep.unmatched)
+                )
         span = reader.time_range(self.cfg.input, self.cfg.allow_truncated)
         if span is None:
             return rep

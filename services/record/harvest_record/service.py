@@ -103,7 +103,9 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
                 })  # fmt: skip
     if rec.error is not None:
         raise rec.error
-    log.info("wrote %d messages (%d dropped) to %s", report.total_written, report.total_dropped, ", ".join(report.files))
+    log.info(
+        "wrote %d messages (%d dropped) to %s", report.total_written, report.total_dropped, ", ".join(report.files)
+    )
     return report
 
 

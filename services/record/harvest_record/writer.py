@@ -235,8 +235,14 @@ class RecordingWriter:
         if self._pending >= self.options.chunk_bytes:
             self.flush()
 
-    def write_message(self, topic: str, message: Message, log_time_ns: int, publish_time_ns: int | None = None,
-                      channel_metadata: Mapping[str, str] | None = None) -> None:
+    def write_message(
+        self,
+        topic: str,
+        message: Message,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        channel_metadata: Mapping[str, str] | None = None,
+    ) -> None:
         """Serialize and append a protobuf message (derived channels)."""
         self.write(topic, message.SerializeToString(), log_time_ns, publish_time_ns, type(message), channel_metadata)
 

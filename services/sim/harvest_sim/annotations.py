@@ -41,9 +41,9 @@ class Instance:
     """One labelled fruit of one image."""
 
     fruit_id: int
-    polygon_px: np.ndarray    # (N, 2) continuous image coordinates, clipped to the image
-    amodal: np.ndarray        # bool HxW
-    visible: np.ndarray       # bool HxW
+    polygon_px: np.ndarray  # (N, 2) continuous image coordinates, clipped to the image
+    amodal: np.ndarray  # bool HxW
+    visible: np.ndarray  # bool HxW
     depth_m: float = float("nan")
 
     @property

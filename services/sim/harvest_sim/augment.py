@@ -36,8 +36,13 @@ class PaperAugmentation:
         """2x3 affine about the image centre: flips, then shear, then rotation."""
         c = np.array([[1, 0, (width - 1) / 2], [0, 1, (height - 1) / 2], [0, 0, 1]], dtype=float)
         c_inv = np.linalg.inv(c)
-        flip = np.diag([-1.0 if rng.random() < self.flip_probability else 1.0,
-                        -1.0 if rng.random() < self.flip_probability else 1.0, 1.0])
+        flip = np.diag(
+            [
+                -1.0 if rng.random() < self.flip_probability else 1.0,
+                -1.0 if rng.random() < self.flip_probability else 1.0,
+                1.0,
+            ]
+        )
         sx = math.tan(math.radians(rng.uniform(-self.shear_deg, self.shear_deg)))
         sy = math.tan(math.radians(rng.uniform(-self.shear_deg, self.shear_deg)))
         shear = np.array([[1, sx, 0], [sy, 1, 0], [0, 0, 1]], dtype=float)
@@ -45,13 +50,18 @@ class PaperAugmentation:
         rot = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
         return (c @ rot @ shear @ flip @ c_inv)[:2]
 
-    def apply(self, rng: np.random.Generator, rgb: np.ndarray,
-              masks: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(
+        self, rng: np.random.Generator, rgb: np.ndarray, masks: list[np.ndarray]
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
         h, w = rgb.shape[:2]
         m = self.sample_matrix(rng, w, h)
         out = cv2.warpAffine(rgb, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        warped = [cv2.warpAffine(k.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST,
-                                 borderMode=cv2.BORDER_CONSTANT).astype(bool) for k in masks]
+        warped = [
+            cv2.warpAffine(
+                k.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
+            ).astype(bool)
+            for k in masks
+        ]
         gain = 1.0 + rng.uniform(-self.exposure, self.exposure)
         out = np.clip(out.astype(np.float32) * gain + 0.5, 0, 255).astype(np.uint8)
         n_noise = int(rng.uniform(0.0, self.max_noise_fraction) * h * w)

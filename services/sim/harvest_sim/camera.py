@@ -69,8 +69,9 @@ class Intrinsics:
         return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
 
 
-def look_at_optical(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0),
-                    roll_rad: float = 0.0) -> np.ndarray:
+def look_at_optical(
+    eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), roll_rad: float = 0.0
+) -> np.ndarray:
     """4x4 t_world_camera of an optical frame at ``eye`` whose +z points at ``target``, image up ~ ``up``."""
     eye = np.asarray(eye, dtype=float)
     z = np.asarray(target, dtype=float) - eye
@@ -109,8 +110,9 @@ class EllipsoidNotInFront(ValueError):
     """The ellipsoid reaches behind the camera's near plane, so its image is not a bounded ellipse."""
 
 
-def ellipsoid_conic(center_cam: np.ndarray, rot_cam: np.ndarray, radii: np.ndarray,
-                    intrinsics: Intrinsics, near_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def ellipsoid_conic(
+    center_cam: np.ndarray, rot_cam: np.ndarray, radii: np.ndarray, intrinsics: Intrinsics, near_m: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     """Point conic C (x^T C x = 0 on the outline, negative inside) and dual conic C* of an ellipsoid.
 
     The ellipsoid is {p : (p - c)^T A (p - c) <= 1}, A = R diag(1/r^2) R^T, all in the optical frame.
@@ -171,13 +173,13 @@ def rasterize_conic(conic: np.ndarray, c_dual: np.ndarray, width: int, height: i
     a, b, c = conic[0, 0], conic[0, 1], conic[1, 1]
     d, e, f = conic[0, 2], conic[1, 2], conic[2, 2]
     val = a * u * u + 2 * b * u * v + c * v * v + 2 * d * u + 2 * e * v + f
-    mask[y0:y1 + 1, x0:x1 + 1] = val <= 0.0
+    mask[y0 : y1 + 1, x0 : x1 + 1] = val <= 0.0
     return mask
 
 
-def clip_polygon_to_rect(poly: np.ndarray, x_min: float, y_min: float, x_max: float,
-                         y_max: float) -> np.ndarray:
+def clip_polygon_to_rect(poly: np.ndarray, x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:
     """Sutherland-Hodgman clipping of a polygon (N, 2) to an axis-aligned rectangle."""
+
     def clip(points: list[np.ndarray], axis: int, bound: float, keep_less: bool) -> list[np.ndarray]:
         out: list[np.ndarray] = []
         n = len(points)
@@ -204,9 +206,9 @@ def clip_polygon_to_rect(poly: np.ndarray, x_min: float, y_min: float, x_max: fl
 class AmodalProjection:
     """The exact image of one ellipsoid: mask (pixel centres inside), polygon clipped to the image."""
 
-    mask: np.ndarray          # bool HxW
-    polygon_px: np.ndarray    # (N, 2) in continuous image coordinates [0, W] x [0, H] (pixel corner origin)
-    ellipse: Ellipse          # unclipped, pixel-centre coordinates
+    mask: np.ndarray  # bool HxW
+    polygon_px: np.ndarray  # (N, 2) in continuous image coordinates [0, W] x [0, H] (pixel corner origin)
+    ellipse: Ellipse  # unclipped, pixel-centre coordinates
     bbox: tuple[float, float, float, float]  # unclipped (u_min, v_min, u_max, v_max), pixel-centre coords
 
     @functools.cached_property
@@ -214,8 +216,14 @@ class AmodalProjection:
         return int(np.count_nonzero(self.mask))
 
 
-def project_ellipsoid(t_camera_world: np.ndarray, center_world: np.ndarray, rot_world: np.ndarray,
-                      radii: np.ndarray, intrinsics: Intrinsics, n_vertices: int = 72) -> AmodalProjection:
+def project_ellipsoid(
+    t_camera_world: np.ndarray,
+    center_world: np.ndarray,
+    rot_world: np.ndarray,
+    radii: np.ndarray,
+    intrinsics: Intrinsics,
+    n_vertices: int = 72,
+) -> AmodalProjection:
     """Amodal mask and polygon of an ellipsoid given in world coordinates."""
     r_cw = t_camera_world[:3, :3]
     c_cam = r_cw @ np.asarray(center_world, dtype=float) + t_camera_world[:3, 3]

@@ -19,10 +19,10 @@ def register_dataset(subparsers) -> None:
         "dataset",
         help="render the synthetic amodal citrus dataset (YOLO-seg + COCO, occlusion subsets)",
         description="Render the synthetic amodal citrus dataset with MuJoCo: images/{train,val,test} with "
-                    "AMODAL polygons in the Ultralytics YOLO-seg format, annotations_<split>.json (COCO, amodal "
-                    "+ visible RLE masks, occlusion ratio), the occlusion-sensitive subsets under occlusion/"
-                    "{zero,low,medium,high}/, a contact sheet and a READY file. Resumable: rerun the same "
-                    "command to continue an interrupted run.",
+        "AMODAL polygons in the Ultralytics YOLO-seg format, annotations_<split>.json (COCO, amodal "
+        "+ visible RLE masks, occlusion ratio), the occlusion-sensitive subsets under occlusion/"
+        "{zero,low,medium,high}/, a contact sheet and a READY file. Resumable: rerun the same "
+        "command to continue an interrupted run.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("data/citrus-amodal"), help="output folder")
@@ -34,8 +34,12 @@ def register_dataset(subparsers) -> None:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--hfov-deg", type=float, default=65.0, help="horizontal field of view (D415-like)")
     p.add_argument("--views-per-tree", type=int, default=10, help="views rendered per random tree")
-    p.add_argument("--subset-crops", type=int, default=20,
-                   help="base 256x256 crops per occlusion class (each tripled by augmentation)")
+    p.add_argument(
+        "--subset-crops",
+        type=int,
+        default=20,
+        help="base 256x256 crops per occlusion class (each tripled by augmentation)",
+    )
     p.add_argument("--crop-size", type=int, default=256)
     p.add_argument("--format", choices=["jpg", "png"], default="jpg", help="image file format")
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
@@ -47,16 +51,36 @@ def _run_dataset(args: argparse.Namespace) -> int:
     from harvest_sim.validation import ConfigError
 
     try:
-        cfg = DatasetConfig(out_dir=args.out, seed=args.seed, n_train=args.train, n_val=args.val,
-                            n_test=args.test, width=args.width, height=args.height, hfov_deg=args.hfov_deg,
-                            views_per_tree=args.views_per_tree, subset_crops_per_class=args.subset_crops,
-                            crop_size=args.crop_size, image_format=args.format)
+        cfg = DatasetConfig(
+            out_dir=args.out,
+            seed=args.seed,
+            n_train=args.train,
+            n_val=args.val,
+            n_test=args.test,
+            width=args.width,
+            height=args.height,
+            hfov_deg=args.hfov_deg,
+            views_per_tree=args.views_per_tree,
+            subset_crops_per_class=args.subset_crops,
+            crop_size=args.crop_size,
+            image_format=args.format,
+        )
     except ConfigError as exc:
         log.error("invalid dataset configuration: %s", exc)
         return 2
-    info = DatasetGenerator(cfg, progress=not args.no_progress).run()
-    print(json.dumps({"out": str(cfg.out_dir), "counts": info["counts"], "subsets": info["subsets"],
-                      "sha256": info["sha256"]}, indent=2))
+    from harvest_sim.dataset import DatasetVersionError
+
+    try:
+        info = DatasetGenerator(cfg, progress=not args.no_progress).run()
+    except DatasetVersionError as exc:
+        log.error("%s", exc)
+        return 2
+    print(
+        json.dumps(
+            {"out": str(cfg.out_dir), "counts": info["counts"], "subsets": info["subsets"], "sha256": info["sha256"]},
+            indent=2,
+        )
+    )
     return 0
 
 
@@ -68,8 +92,12 @@ def register_contact_sheet(subparsers) -> None:
     )
     p.add_argument("--root", type=Path, default=Path("data/citrus-amodal"), help="dataset folder")
     p.add_argument("--split", default="val", help="train, val or test")
-    p.add_argument("--annotations", type=Path, default=None,
-                   help="a COCO file to draw instead (e.g. occlusion/high/annotations.json)")
+    p.add_argument(
+        "--annotations",
+        type=Path,
+        default=None,
+        help="a COCO file to draw instead (e.g. occlusion/high/annotations.json)",
+    )
     p.add_argument("--images", type=int, default=12)
     p.add_argument("--out", type=Path, default=None, help="PNG path (default: <root>/contact_sheet_<split>.png)")
     p.set_defaults(func=_run_contact_sheet)

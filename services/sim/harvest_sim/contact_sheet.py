@@ -26,13 +26,28 @@ def draw_annotations(bgr: np.ndarray, annotations: list[dict]) -> np.ndarray:
         contours, _ = cv2.findContours(vis, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(out, contours, -1, VISIBLE_BGR, 1, cv2.LINE_AA)
         x, y, w, _ = a["bbox"]
-        cv2.putText(out, f"{100 * a['occlusion_ratio']:.0f}%", (int(x + w / 2) - 12, max(int(y) - 3, 10)),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            f"{100 * a['occlusion_ratio']:.0f}%",
+            (int(x + w / 2) - 12, max(int(y) - 3, 10)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            (255, 255, 255),
+            1,
+            cv2.LINE_AA,
+        )
     return out
 
 
-def contact_sheet(root: Path, split: str, out_path: Path, n_images: int = 12, columns: int = 4,
-                  scale: float = 0.5, annotations_file: Path | None = None) -> Path:
+def contact_sheet(
+    root: Path,
+    split: str,
+    out_path: Path,
+    n_images: int = 12,
+    columns: int = 4,
+    scale: float = 0.5,
+    annotations_file: Path | None = None,
+) -> Path:
     """Draw the first ``n_images`` of a split (or any COCO file of this dataset) into one PNG."""
     root = Path(root)
     coco = json.loads((annotations_file or root / f"annotations_{split}.json").read_text())
@@ -40,7 +55,7 @@ def contact_sheet(root: Path, split: str, out_path: Path, n_images: int = 12, co
     for a in coco["annotations"]:
         by_image.setdefault(a["image_id"], []).append(a)
     tiles = []
-    base = (annotations_file.parent if annotations_file else root)
+    base = annotations_file.parent if annotations_file else root
     for img in coco["images"][:n_images]:
         bgr = cv2.imread(str(base / img["file_name"]))
         if bgr is None:
@@ -54,7 +69,7 @@ def contact_sheet(root: Path, split: str, out_path: Path, n_images: int = 12, co
     sheet = np.zeros((rows * h, columns * w, 3), dtype=np.uint8)
     for k, t in enumerate(tiles):
         r, c = divmod(k, columns)
-        sheet[r * h:r * h + t.shape[0], c * w:c * w + t.shape[1]] = t
+        sheet[r * h : r * h + t.shape[0], c * w : c * w + t.shape[1]] = t
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out_path), sheet)

@@ -50,8 +50,8 @@ class DatasetConfig:
     height: int = 480
     hfov_deg: float = 65.0
     views_per_tree: int = 10
-    subset_crops_per_class: int = 20      # base crops per occlusion class; each is tripled
-    subset_copies: int = 3                # the crop itself + (copies - 1) augmented versions
+    subset_crops_per_class: int = 20  # base crops per occlusion class; each is tripled
+    subset_copies: int = 3  # the crop itself + (copies - 1) augmented versions
     crop_size: int = 256
     image_format: str = "jpg"
     jpeg_quality: int = 95
@@ -67,11 +67,17 @@ class DatasetConfig:
         require_range(self.views_per_tree, "dataset.views_per_tree", 1, 1000)
         require_range(self.subset_crops_per_class, "dataset.subset_crops_per_class", 0, 100000)
         require_range(self.subset_copies, "dataset.subset_copies", 1, 100)
-        require(self.image_format in ("jpg", "png"), "dataset.image_format",
-                f"must be 'jpg' or 'png', got {self.image_format!r}")
+        require(
+            self.image_format in ("jpg", "png"),
+            "dataset.image_format",
+            f"must be 'jpg' or 'png', got {self.image_format!r}",
+        )
         require_range(self.jpeg_quality, "dataset.jpeg_quality", 50, 100)
-        require(16 <= self.crop_size <= min(self.width, self.height), "dataset.crop_size",
-                f"must be in [16, {min(self.width, self.height)}], got {self.crop_size}")
+        require(
+            16 <= self.crop_size <= min(self.width, self.height),
+            "dataset.crop_size",
+            f"must be in [16, {min(self.width, self.height)}], got {self.crop_size}",
+        )
 
     @property
     def splits(self) -> dict[str, int]:
@@ -105,8 +111,15 @@ def view_instances(view: RenderedView, policy: LabelPolicy) -> list[Instance]:
     for f in view.fruits:
         if f.amodal is None or not policy.accepts(f.amodal_px, f.visible_px):
             continue
-        out.append(Instance(fruit_id=f.index, polygon_px=f.amodal.polygon_px, amodal=f.amodal.mask,
-                            visible=f.visible, depth_m=f.depth_m))
+        out.append(
+            Instance(
+                fruit_id=f.index,
+                polygon_px=f.amodal.polygon_px,
+                amodal=f.amodal.mask,
+                visible=f.visible,
+                depth_m=f.depth_m,
+            )
+        )
     return out
 
 
@@ -127,9 +140,13 @@ class _SampleWriter:
         _write_atomic(self.images / name, _encode_image(rgb, self.cfg.image_format, self.cfg.jpeg_quality))
         lines = [yolo_line(i.polygon_px, w, h) for i in instances if len(i.polygon_px) >= 3]
         _write_atomic(self.labels / f"{stem}.txt", ("\n".join(lines) + ("\n" if lines else "")).encode())
-        sidecar = {"file_name": str((self.images / name).relative_to(self.root)), "width": w, "height": h,
-                   **extra,
-                   "annotations": [coco_annotation(i, self.cfg.labels.zero_tolerance) for i in instances]}
+        sidecar = {
+            "file_name": str((self.images / name).relative_to(self.root)),
+            "width": w,
+            "height": h,
+            **extra,
+            "annotations": [coco_annotation(i, self.cfg.labels.zero_tolerance) for i in instances],
+        }
         _write_atomic(self.work / f"{stem}.json", json.dumps(sidecar).encode())
 
     def coco(self, description: str) -> dict:
@@ -140,8 +157,16 @@ class _SampleWriter:
             images.append({"id": img_id, **side})
             for a in anns:
                 annotations.append({"id": len(annotations) + 1, "image_id": img_id, **a})
-        return {"info": {"description": description, "version": GENERATOR_VERSION},
-                "images": images, "annotations": annotations, "categories": [COCO_CATEGORY]}
+        return {
+            "info": {"description": description, "version": GENERATOR_VERSION},
+            "images": images,
+            "annotations": annotations,
+            "categories": [COCO_CATEGORY],
+        }
+
+
+class DatasetVersionError(RuntimeError):
+    """The output folder holds a partial or complete dataset of another generator version or config."""
 
 
 class DatasetGenerator:
@@ -156,13 +181,21 @@ class DatasetGenerator:
     def _progress(self, total: int, desc: str, initial: int = 0):
         from tqdm import tqdm
 
-        return tqdm(total=total, desc=desc, initial=initial, disable=not self.progress, unit="img",
-                    dynamic_ncols=True, mininterval=2.0)
+        return tqdm(
+            total=total,
+            desc=desc,
+            initial=initial,
+            disable=not self.progress,
+            unit="img",
+            dynamic_ncols=True,
+            mininterval=2.0,
+        )
 
     def generate_split(self, split: str, n: int) -> None:
         cfg = self.cfg
-        writer = _SampleWriter(self.root, self.root / "images" / split, self.root / "labels" / split,
-                               self.root / ".work" / split, cfg)
+        writer = _SampleWriter(
+            self.root, self.root / "images" / split, self.root / "labels" / split, self.root / ".work" / split, cfg
+        )
         stems = [(i // cfg.views_per_tree, i % cfg.views_per_tree) for i in range(n)]
         name = lambda t, v: f"{split}_{t:04d}_{v:02d}"  # noqa: E731
         done = sum(writer.done(name(t, v)) for t, v in stems)
@@ -176,9 +209,12 @@ class DatasetGenerator:
                 try:
                     for v in todo:
                         view = scene.render_view(_rng(cfg.seed, code, tree, v, 1))
-                        writer.write(name(tree, v), view.rgb, view_instances(view, cfg.labels),
-                                     {"tree": tree, "view": v,
-                                      "t_world_camera": np.round(view.t_world_camera, 6).tolist()})
+                        writer.write(
+                            name(tree, v),
+                            view.rgb,
+                            view_instances(view, cfg.labels),
+                            {"tree": tree, "view": v, "t_world_camera": np.round(view.t_world_camera, 6).tolist()},
+                        )
                         bar.update(1)
                 finally:
                     scene.close()
@@ -186,8 +222,9 @@ class DatasetGenerator:
         _write_atomic(self.root / f"annotations_{split}.json", json.dumps(coco).encode())
 
     # --- occlusion-sensitive subsets --------------------------------------------------------------------
-    def _crop(self, view: RenderedView, fruit_index: int, rng: np.random.Generator,
-              level: OcclusionLevel) -> tuple[np.ndarray, list[Instance]] | None:
+    def _crop(
+        self, view: RenderedView, fruit_index: int, rng: np.random.Generator, level: OcclusionLevel
+    ) -> tuple[np.ndarray, list[Instance]] | None:
         cfg = self.cfg
         s = cfg.crop_size
         h, w = view.rgb.shape[:2]
@@ -205,20 +242,21 @@ class DatasetGenerator:
         for g in view.fruits:
             if g.amodal is None:
                 continue
-            amodal = g.amodal.mask[y0:y0 + s, x0:x0 + s]
-            visible = g.visible[y0:y0 + s, x0:x0 + s]
+            amodal = g.amodal.mask[y0 : y0 + s, x0 : x0 + s]
+            visible = g.visible[y0 : y0 + s, x0 : x0 + s]
             a_px, v_px = int(np.count_nonzero(amodal)), int(np.count_nonzero(visible))
             if not cfg.labels.accepts(a_px, v_px):
                 continue
             poly = clip_polygon_to_rect(g.amodal.polygon_px - [x0, y0], 0.0, 0.0, float(s), float(s))
-            inst = Instance(fruit_id=g.index, polygon_px=poly, amodal=amodal.copy(), visible=visible.copy(),
-                            depth_m=g.depth_m)
+            inst = Instance(
+                fruit_id=g.index, polygon_px=poly, amodal=amodal.copy(), visible=visible.copy(), depth_m=g.depth_m
+            )
             # Every labelled fruit in a crop must belong to the subset's class, so per-class metrics
             # measure that class only.
             if occlusion_level(inst.occlusion_ratio, cfg.labels.zero_tolerance) != level:
                 return None
             instances.append(inst)
-        return view.rgb[y0:y0 + s, x0:x0 + s].copy(), instances
+        return view.rgb[y0 : y0 + s, x0 : x0 + s].copy(), instances
 
     def generate_subsets(self) -> dict[str, int]:
         cfg = self.cfg
@@ -228,8 +266,16 @@ class DatasetGenerator:
             return {lv.label: len(list((base / lv.label / "images").glob("*"))) for lv in levels}
         # Small enough to regenerate whole: a partial subset from an interrupted run is discarded.
         shutil.rmtree(base, ignore_errors=True)
-        writers = {lv: _SampleWriter(base / lv.label, base / lv.label / "images", base / lv.label / "labels",
-                                     self.root / ".work" / "occlusion" / lv.label, cfg) for lv in levels}
+        writers = {
+            lv: _SampleWriter(
+                base / lv.label,
+                base / lv.label / "images",
+                base / lv.label / "labels",
+                self.root / ".work" / "occlusion" / lv.label,
+                cfg,
+            )
+            for lv in levels
+        }
         for wtr in writers.values():
             shutil.rmtree(wtr.work, ignore_errors=True)
             wtr.work.mkdir(parents=True)
@@ -279,8 +325,9 @@ class DatasetGenerator:
             _write_atomic(base / lv.label / "annotations.json", json.dumps(coco).encode())
         return {lv.label: counts[lv] * cfg.subset_copies for lv in levels}
 
-    def _write_crop_copies(self, writer: _SampleWriter, stem: str, crop: tuple[np.ndarray, list[Instance]],
-                           rng: np.random.Generator) -> None:
+    def _write_crop_copies(
+        self, writer: _SampleWriter, stem: str, crop: tuple[np.ndarray, list[Instance]], rng: np.random.Generator
+    ) -> None:
         rgb, instances = crop
         writer.write(f"{stem}_a0", rgb, instances, {"augmented": False})
         for k in range(1, self.cfg.subset_copies):
@@ -291,8 +338,15 @@ class DatasetGenerator:
                 amodal, visible = warped[2 * j], warped[2 * j + 1] & warped[2 * j]
                 if not np.any(amodal):
                     continue
-                aug.append(Instance(fruit_id=inst.fruit_id, polygon_px=mask_polygon(amodal), amodal=amodal,
-                                    visible=visible, depth_m=inst.depth_m))
+                aug.append(
+                    Instance(
+                        fruit_id=inst.fruit_id,
+                        polygon_px=mask_polygon(amodal),
+                        amodal=amodal,
+                        visible=visible,
+                        depth_m=inst.depth_m,
+                    )
+                )
             writer.write(f"{stem}_a{k}", aug_rgb, aug, {"augmented": True})
 
     # --- bookkeeping -------------------------------------------------------------------------------------
@@ -300,6 +354,7 @@ class DatasetGenerator:
         """Generate everything missing, then write data.yaml, the contact sheet and READY."""
         cfg = self.cfg
         self.root.mkdir(parents=True, exist_ok=True)
+        self._check_resume_compatible()
         ready = self.root / "READY"
         if ready.exists():
             ready.unlink()  # regenerate/verify: READY must only ever describe a complete dataset
@@ -323,6 +378,24 @@ class DatasetGenerator:
         _write_atomic(ready, json.dumps(info, indent=2).encode())
         return info
 
+    def _check_resume_compatible(self) -> None:
+        """Resuming is only sound with the same generator and config: otherwise images would mix."""
+        stamp = {"generator_version": GENERATOR_VERSION, "config": _jsonable(asdict(self.cfg))}
+        stamp["config"].pop("out_dir")
+        path = self.root / ".work" / "generator.json"
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old != stamp:
+                raise DatasetVersionError(
+                    f"{self.root} was started by {old.get('generator_version')} with another config; "
+                    "write to a new folder (or delete this one) instead of mixing datasets"
+                )
+            return
+        if (self.root / "images").exists():
+            raise DatasetVersionError(f"{self.root} holds images of an unknown generator; use a new folder")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(path, json.dumps(stamp, indent=2).encode())
+
     def counts(self) -> dict:
         out = {}
         for split in self.cfg.splits:
@@ -330,8 +403,11 @@ class DatasetGenerator:
             per_level = {lv.label: 0 for lv in OcclusionLevel}
             for a in coco["annotations"]:
                 per_level[a["occlusion_level"]] += 1
-            out[split] = {"images": len(coco["images"]), "instances": len(coco["annotations"]),
-                          "instances_per_occlusion_level": per_level}
+            out[split] = {
+                "images": len(coco["images"]),
+                "instances": len(coco["annotations"]),
+                "instances_per_occlusion_level": per_level,
+            }
         return out
 
 
@@ -355,8 +431,13 @@ def _write_yolo_yaml(root: Path, splits: dict[str, str]) -> None:
 def dataset_sha256(root: Path) -> str:
     """sha256 over (relative path, bytes) of every image and label file, in sorted path order."""
     h = hashlib.sha256()
-    files = [p for p in root.rglob("*") if p.is_file() and p.parent.name in ("images", "labels")
-             or (p.is_file() and p.parent.parent.name in ("images", "labels"))]
+    files = [
+        p
+        for p in root.rglob("*")
+        if p.is_file()
+        and p.parent.name in ("images", "labels")
+        or (p.is_file() and p.parent.parent.name in ("images", "labels"))
+    ]
     for p in sorted(set(files)):
         if ".work" in p.parts:
             continue

@@ -28,17 +28,20 @@ class DepthNoiseConfig:
     subpixel_px: float = 0.08
     min_depth_m: float = 0.16
     max_depth_m: float = 10.0
-    edge_jump_fraction: float = 0.04     # hole where neighbouring depths differ by more than 4 % of depth
-    edge_band_px: int = 2                # width of the hole band at a discontinuity
-    grazing_angle_deg: float = 78.0      # hole where the surface is seen more obliquely than this
+    edge_jump_fraction: float = 0.04  # hole where neighbouring depths differ by more than 4 % of depth
+    edge_band_px: int = 2  # width of the hole band at a discontinuity
+    grazing_angle_deg: float = 78.0  # hole where the surface is seen more obliquely than this
     dropout_fraction: float = 0.002
-    low_freq_fraction: float = 0.5       # share of the variance in a smooth (blurred) component
+    low_freq_fraction: float = 0.5  # share of the variance in a smooth (blurred) component
 
     def __post_init__(self) -> None:
         require_range(self.baseline_m, "depth_noise.baseline_m", 0.001, 1.0)
         require_range(self.subpixel_px, "depth_noise.subpixel_px", 0.0, 2.0)
-        require(0.0 < self.min_depth_m < self.max_depth_m <= 65.0, "depth_noise.min_depth_m/max_depth_m",
-                "need 0 < min < max <= 65 m (uint16 millimetres)")
+        require(
+            0.0 < self.min_depth_m < self.max_depth_m <= 65.0,
+            "depth_noise.min_depth_m/max_depth_m",
+            "need 0 < min < max <= 65 m (uint16 millimetres)",
+        )
         require_range(self.edge_jump_fraction, "depth_noise.edge_jump_fraction", 0.0, 1.0)
         require_range(self.edge_band_px, "depth_noise.edge_band_px", 0, 20)
         require_range(self.grazing_angle_deg, "depth_noise.grazing_angle_deg", 0.0, 90.0)
@@ -69,8 +72,9 @@ def _grazing_mask(depth: np.ndarray, intr: Intrinsics, max_angle_deg: float) -> 
     return (norm > 0) & (cos < np.cos(np.radians(max_angle_deg)))
 
 
-def apply_depth_noise(depth_m: np.ndarray, intr: Intrinsics, cfg: DepthNoiseConfig,
-                      rng: np.random.Generator) -> np.ndarray:
+def apply_depth_noise(
+    depth_m: np.ndarray, intr: Intrinsics, cfg: DepthNoiseConfig, rng: np.random.Generator
+) -> np.ndarray:
     """Clean planar depth (metres, inf = no surface) -> D415-like uint16 millimetres (0 = no data)."""
     depth = depth_m.astype(np.float32)
     valid = np.isfinite(depth) & (depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m)

@@ -13,8 +13,14 @@ import numpy as np
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (ROS convention)."""
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
@@ -39,9 +45,20 @@ def _rotation_error(r_current: np.ndarray, r_target: np.ndarray) -> np.ndarray:
     return axis / n * angle
 
 
-def solve_site_ik(model, data, site: str, qpos_adr: np.ndarray, dof_adr: np.ndarray, pos: np.ndarray,
-                  rot: np.ndarray, q_init: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
-                  iterations: int = 300, tol: float = 1e-7) -> tuple[np.ndarray, float]:
+def solve_site_ik(
+    model,
+    data,
+    site: str,
+    qpos_adr: np.ndarray,
+    dof_adr: np.ndarray,
+    pos: np.ndarray,
+    rot: np.ndarray,
+    q_init: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    iterations: int = 300,
+    tol: float = 1e-7,
+) -> tuple[np.ndarray, float]:
     """Damped least-squares IK of a site pose over the given joints; returns (q, final error norm).
 
     Leaves ``data`` at the solution (kinematics updated)."""
@@ -56,8 +73,7 @@ def solve_site_ik(model, data, site: str, qpos_adr: np.ndarray, dof_adr: np.ndar
         data.qpos[qpos_adr] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        e = np.concatenate([pos - data.site_xpos[sid],
-                            _rotation_error(data.site_xmat[sid].reshape(3, 3), rot)])
+        e = np.concatenate([pos - data.site_xpos[sid], _rotation_error(data.site_xmat[sid].reshape(3, 3), rot)])
         err_norm = float(np.linalg.norm(e))
         if err_norm < tol:
             break

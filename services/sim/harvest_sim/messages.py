@@ -16,9 +16,14 @@ class CommandError(ValueError):
 
 
 def joint_state_msg(s: JointStateSample, seq: int, robot_id: str) -> joint_pb2.JointState:
-    msg = joint_pb2.JointState(names=list(s.names), position_rad=s.position_rad.tolist(),
-                               velocity_rad_s=s.velocity_rad_s.tolist(), effort_nm=s.effort_nm.tolist(),
-                               gripper_width_m=s.gripper_width_m, gripper_grasped=s.gripper_grasped)
+    msg = joint_pb2.JointState(
+        names=list(s.names),
+        position_rad=s.position_rad.tolist(),
+        velocity_rad_s=s.velocity_rad_s.tolist(),
+        effort_nm=s.effort_nm.tolist(),
+        gripper_width_m=s.gripper_width_m,
+        gripper_grasped=s.gripper_grasped,
+    )
     msg.header.stamp_ns = s.stamp_ns
     msg.header.seq = seq
     msg.header.frame_id = "panda_link0"
@@ -55,8 +60,7 @@ def _pose(msg, t: np.ndarray) -> None:
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
 
 
-def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str,
-                     include_masks: bool) -> sim_pb2.GroundTruth:
+def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, include_masks: bool) -> sim_pb2.GroundTruth:
     from harvest_core.masks import encode_mask
 
     msg = sim_pb2.GroundTruth(frame_seq=frame_seq)
@@ -65,9 +69,13 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str,
     msg.header.robot_id = robot_id
     _pose(msg.camera_pose_base, gt.t_base_camera)
     for f in gt.fruits:
-        fs = msg.fruits.add(fruit_id=f.fruit_id, attached=f.attached, in_basket=f.in_basket,
-                            occlusion_ratio=f.occlusion_ratio,
-                            occlusion_level=int(f.occlusion_level) if f.occlusion_level else 0)
+        fs = msg.fruits.add(
+            fruit_id=f.fruit_id,
+            attached=f.attached,
+            in_basket=f.in_basket,
+            occlusion_ratio=f.occlusion_ratio,
+            occlusion_level=int(f.occlusion_level) if f.occlusion_level else 0,
+        )
         fs.pose_base.position.x, fs.pose_base.position.y, fs.pose_base.position.z = map(float, f.position_base)
         q = fs.pose_base.orientation
         q.x, q.y, q.z, q.w = map(float, f.quat_xyzw)
@@ -79,5 +87,12 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str,
 
 
 def intrinsics_msg(intr) -> camera_pb2.CameraIntrinsics:
-    return camera_pb2.CameraIntrinsics(width=intr.width, height=intr.height, fx=intr.fx, fy=intr.fy,
-                                       cx=intr.cx, cy=intr.cy, distortion_model=camera_pb2.DISTORTION_NONE)
+    return camera_pb2.CameraIntrinsics(
+        width=intr.width,
+        height=intr.height,
+        fx=intr.fx,
+        fy=intr.fy,
+        cx=intr.cx,
+        cy=intr.cy,
+        distortion_model=camera_pb2.DISTORTION_NONE,
+    )

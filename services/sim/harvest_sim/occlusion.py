@@ -85,9 +85,9 @@ class FruitView:
     """One fruit in one camera view."""
 
     index: int
-    amodal: AmodalProjection | None     # None when the fruit is behind the camera / outside the image
-    visible: np.ndarray | None           # bool HxW, subset of amodal.mask
-    depth_m: float                       # centre depth along the optical axis
+    amodal: AmodalProjection | None  # None when the fruit is behind the camera / outside the image
+    visible: np.ndarray | None  # bool HxW, subset of amodal.mask
+    depth_m: float  # centre depth along the optical axis
 
     @property
     def amodal_px(self) -> int:
@@ -156,13 +156,13 @@ class ViewMeter:
 class LeafShape:
     """Compiled vertices of a leaf mesh (geom frame) and the rotation from canonical leaf axes to it."""
 
-    vertices: np.ndarray        # (V, 3) in the geom frame
+    vertices: np.ndarray  # (V, 3) in the geom frame
     canonical_to_geom: np.ndarray  # 3x3: columns = length, width, normal axes in the geom frame
 
     @classmethod
     def from_model(cls, model, mesh_id: int) -> LeafShape:
         adr, n = model.mesh_vertadr[mesh_id], model.mesh_vertnum[mesh_id]
-        v = model.mesh_vert[adr:adr + n].astype(float)
+        v = model.mesh_vert[adr : adr + n].astype(float)
         centred = v - v.mean(axis=0)
         _, _, vt = np.linalg.svd(centred, full_matrices=False)
         axes = vt.T  # columns by decreasing spread: length, width, normal
@@ -187,9 +187,16 @@ class OcclusionController:
     bodies, so moving them means writing ``model.geom_pos/geom_quat`` and re-running kinematics.
     """
 
-    def __init__(self, model, meter: ViewMeter, removable_geom_ids: list[int], pool_geom_ids: list[int],
-                 hidden_pos: tuple[float, float, float], zero_tolerance: float = ZERO_TOLERANCE,
-                 min_camera_distance_m: float = 0.08) -> None:
+    def __init__(
+        self,
+        model,
+        meter: ViewMeter,
+        removable_geom_ids: list[int],
+        pool_geom_ids: list[int],
+        hidden_pos: tuple[float, float, float],
+        zero_tolerance: float = ZERO_TOLERANCE,
+        min_camera_distance_m: float = 0.08,
+    ) -> None:
         import mujoco
 
         self._mj = mujoco
@@ -219,8 +226,9 @@ class OcclusionController:
         self._mj.mj_kinematics(self.model, data)
 
     # --- planning ---------------------------------------------------------------------------------------
-    def _leaf_polygon_px(self, shape: LeafShape, pos: np.ndarray, rot: np.ndarray,
-                         t_camera_world: np.ndarray) -> np.ndarray | None:
+    def _leaf_polygon_px(
+        self, shape: LeafShape, pos: np.ndarray, rot: np.ndarray, t_camera_world: np.ndarray
+    ) -> np.ndarray | None:
         p_world = pos + shape.vertices @ rot.T
         p_cam = p_world @ t_camera_world[:3, :3].T + t_camera_world[:3, 3]
         if np.any(p_cam[:, 2] < 0.02):
@@ -228,8 +236,9 @@ class OcclusionController:
         uv = self.meter.intrinsics.project(p_cam)
         return cv2.convexHull(np.round(uv * 4).astype(np.int32))  # 2 bits of sub-pixel precision
 
-    def plan_leaf(self, view: FruitView, goal_ratio: float, t_world_camera: np.ndarray, geom_id: int,
-                  rng: np.random.Generator) -> Placement | None:
+    def plan_leaf(
+        self, view: FruitView, goal_ratio: float, t_world_camera: np.ndarray, geom_id: int, rng: np.random.Generator
+    ) -> Placement | None:
         """Best pose for pool leaf ``geom_id`` in front of ``view``'s fruit to approach ``goal_ratio``."""
         assert view.amodal is not None and view.visible is not None
         intr = self.meter.intrinsics
@@ -269,8 +278,9 @@ class OcclusionController:
             if poly is None:
                 continue
             canvas[:] = 0
-            cv2.fillConvexPoly(canvas, poly - np.array([x0 * 4, y0 * 4], dtype=np.int32), 1, lineType=cv2.LINE_8,
-                               shift=2)
+            cv2.fillConvexPoly(
+                canvas, poly - np.array([x0 * 4, y0 * 4], dtype=np.int32), 1, lineType=cv2.LINE_8, shift=2
+            )
             covered = int((canvas & vis).sum())
             pred = 1.0 - (vis_px - covered) / amodal_px
             err = abs(pred - goal_ratio)
@@ -289,11 +299,12 @@ class OcclusionController:
         seg = self.meter.last_segmentation
         assert seg is not None and view.amodal is not None
         ids, counts = np.unique(seg[view.amodal.mask], return_counts=True)
-        return {int(i): int(c) for i, c in zip(ids, counts) if int(i) in self.removable}
+        return {int(i): int(c) for i, c in zip(ids, counts, strict=True) if int(i) in self.removable}
 
     # --- the loop ---------------------------------------------------------------------------------------
-    def step_towards(self, data, view: FruitView, level: OcclusionLevel, t_world_camera: np.ndarray,
-                     rng: np.random.Generator) -> bool:
+    def step_towards(
+        self, data, view: FruitView, level: OcclusionLevel, t_world_camera: np.ndarray, rng: np.random.Generator
+    ) -> bool:
         """One correction for one fruit; returns False when nothing more can be done."""
         lo, hi = level_bounds(level, self.zero_tolerance)
         ratio = view.ratio
@@ -303,8 +314,11 @@ class OcclusionController:
                 return False
             # Remove the biggest occluder, unless the remaining excess is small and a smaller one suffices.
             excess_px = (ratio - (lo + hi) / 2 if level != OcclusionLevel.ZERO else ratio) * view.amodal_px
-            gid = min(occ, key=lambda g: abs(occ[g] - excess_px)) if level != OcclusionLevel.ZERO else max(
-                occ, key=occ.get)
+            gid = (
+                min(occ, key=lambda g: abs(occ[g] - excess_px))
+                if level != OcclusionLevel.ZERO
+                else max(occ, key=occ.get)
+            )
             self.hide(gid)
             return True
         if ratio <= lo:
@@ -320,9 +334,15 @@ class OcclusionController:
             return True
         return False
 
-    def control(self, data, targets: dict[int, OcclusionLevel], t_world_camera: np.ndarray,
-                rng: np.random.Generator, max_iterations: int = 12,
-                views: list[FruitView] | None = None) -> list[FruitView]:
+    def control(
+        self,
+        data,
+        targets: dict[int, OcclusionLevel],
+        t_world_camera: np.ndarray,
+        rng: np.random.Generator,
+        max_iterations: int = 12,
+        views: list[FruitView] | None = None,
+    ) -> list[FruitView]:
         """Drive each target fruit into its class; returns every fruit's view after the last render.
 
         ``views``: a measurement of the current state, when the caller already has one (saves a render).
@@ -330,8 +350,11 @@ class OcclusionController:
         if views is None:
             views = self.meter.measure(data, t_world_camera)
         for _ in range(max_iterations):
-            pending = [i for i, lvl in targets.items()
-                       if views[i].amodal is not None and not self.in_class(views[i].ratio, lvl)]
+            pending = [
+                i
+                for i, lvl in targets.items()
+                if views[i].amodal is not None and not self.in_class(views[i].ratio, lvl)
+            ]
             if not pending:
                 break
             progressed = False

@@ -25,8 +25,9 @@ def _ensure_gl_backend() -> None:
 class SceneRenderer:
     """Offscreen renderer bound to one model and one named camera."""
 
-    def __init__(self, model, camera: str, width: int, height: int, shadows: bool = False,
-                 max_geoms: int = 20000) -> None:
+    def __init__(
+        self, model, camera: str, width: int, height: int, shadows: bool = False, max_geoms: int = 20000
+    ) -> None:
         _ensure_gl_backend()
         import mujoco
 

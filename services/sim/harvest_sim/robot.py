@@ -25,12 +25,14 @@ import numpy as np
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("harvest_finger_left", "harvest_finger_right")
 TCP_OFFSET_M = 0.1034
-T_HAND_CAMERA = np.array([  # docs/conventions.md: optical frame in panda_hand
-    [1.0, 0.0, 0.0, 0.065],
-    [0.0, 1.0, 0.0, 0.0],
-    [0.0, 0.0, 1.0, 0.045],
-    [0.0, 0.0, 0.0, 1.0],
-])
+T_HAND_CAMERA = np.array(
+    [  # docs/conventions.md: optical frame in panda_hand
+        [1.0, 0.0, 0.0, 0.065],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.045],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
 # Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
@@ -38,8 +40,8 @@ Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 KP = np.array([4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0])
 KV = np.array([450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0])
 TORQUE_LIMIT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
-FINGER_MAX_M = 0.06        # per finger: 0.12 m total opening
-FINGER_KP = 800.0          # N/m; the force limit (commanded force) is what stops the fingers on a fruit
+FINGER_MAX_M = 0.06  # per finger: 0.12 m total opening
+FINGER_KP = 800.0  # N/m; the force limit (commanded force) is what stops the fingers on a fruit
 
 
 def _candidate_share_dirs() -> list[Path]:
@@ -50,14 +52,16 @@ def _candidate_share_dirs() -> list[Path]:
     return dirs
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def panda_urdf_path() -> Path:
     """Locate ``panda_description/urdf/panda.urdf`` of the installed example-robot-data."""
     try:  # the Python helper, where the wheel ships it
         import example_robot_data  # type: ignore[import-not-found]
 
-        return Path(example_robot_data.getModelPath("panda_description/urdf/panda.urdf")) / \
-            "panda_description/urdf/panda.urdf"
+        return (
+            Path(example_robot_data.getModelPath("panda_description/urdf/panda.urdf"))
+            / "panda_description/urdf/panda.urdf"
+        )
     except Exception:  # noqa: BLE001 - fall back to the cmeel share folder
         pass
     for d in _candidate_share_dirs():
@@ -80,7 +84,7 @@ def panda_urdf_text(urdf_path: Path | None = None) -> str:
 
 @dataclass(frozen=True)
 class GripperGeometry:
-    finger_base_z_m: float = 0.0584   # where the Franka fingers attach on panda_hand
+    finger_base_z_m: float = 0.0584  # where the Franka fingers attach on panda_hand
     pad_centre_z_m: float = 0.113
     pad_half_length_m: float = 0.045
     pad_half_width_m: float = 0.012
@@ -91,8 +95,14 @@ def _rpy_quat_wxyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
 
 
 def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
@@ -110,8 +120,9 @@ def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
         bodies[child].set("quat", " ".join(repr(float(v)) for v in _rpy_quat_wxyz(*rpy)))
 
 
-def panda_mjcf(intrinsics_fovy_deg: float, urdf_path: Path | None = None,
-               gripper: GripperGeometry = GripperGeometry()) -> ET.Element:
+def panda_mjcf(
+    intrinsics_fovy_deg: float, urdf_path: Path | None = None, gripper: GripperGeometry = GripperGeometry()
+) -> ET.Element:
     """MJCF document root of the Panda with servos, gravity compensation, wide gripper and hand camera."""
     import mujoco
 
@@ -143,34 +154,81 @@ def panda_mjcf(intrinsics_fovy_deg: float, urdf_path: Path | None = None,
             joint.set("damping", "1.0")
             joint.attrib.pop("actuatorfrcrange", None)
     ET.SubElement(bodies["panda_hand_tcp"], "site", name="tcp", size="0.005", rgba="1 0 0 0")
-    ET.SubElement(hand, "camera", name="hand_camera", pos=" ".join(map(str, T_HAND_CAMERA[:3, 3])),
-                  quat="0 1 0 0", fovy=f"{intrinsics_fovy_deg:.6f}")
+    ET.SubElement(
+        hand,
+        "camera",
+        name="hand_camera",
+        pos=" ".join(map(str, T_HAND_CAMERA[:3, 3])),
+        quat="0 1 0 0",
+        fovy=f"{intrinsics_fovy_deg:.6f}",
+    )
     for side, sign in (("left", 1.0), ("right", -1.0)):
         g = gripper
         finger = ET.SubElement(hand, "body", name=f"harvest_finger_{side}_link", pos=f"0 0 {g.finger_base_z_m}")
         ET.SubElement(finger, "inertial", pos="0 0 0.04", mass="0.05", diaginertia="2e-5 2e-5 1e-5")
-        ET.SubElement(finger, "joint", name=f"harvest_finger_{side}", type="slide", axis=f"0 {sign:g} 0",
-                      range=f"0 {FINGER_MAX_M}", damping="5", armature="0.01")
+        ET.SubElement(
+            finger,
+            "joint",
+            name=f"harvest_finger_{side}",
+            type="slide",
+            axis=f"0 {sign:g} 0",
+            range=f"0 {FINGER_MAX_M}",
+            damping="5",
+            armature="0.01",
+        )
         # Pad inner face at y = 0 when closed; the fruit sits between the two pads.
         pad_y = sign * g.pad_half_thickness_m
         pad_z = g.pad_centre_z_m - g.finger_base_z_m
-        ET.SubElement(finger, "geom", name=f"harvest_pad_{side}", type="box",
-                      size=f"{g.pad_half_width_m} {g.pad_half_thickness_m} {g.pad_half_length_m}",
-                      pos=f"0 {pad_y:.4f} {pad_z:.4f}", rgba="0.15 0.15 0.15 1", friction="1.5 0.02 0.001",
-                      condim="4", solref="0.004 1", priority="2")
+        ET.SubElement(
+            finger,
+            "geom",
+            name=f"harvest_pad_{side}",
+            type="box",
+            size=f"{g.pad_half_width_m} {g.pad_half_thickness_m} {g.pad_half_length_m}",
+            pos=f"0 {pad_y:.4f} {pad_z:.4f}",
+            rgba="0.15 0.15 0.15 1",
+            friction="1.5 0.02 0.001",
+            condim="4",
+            solref="0.004 1",
+            priority="2",
+        )
         arm_len = pad_z - g.pad_half_length_m
-        ET.SubElement(finger, "geom", name=f"harvest_finger_{side}_arm", type="box",
-                      size=f"{g.pad_half_width_m} 0.004 {arm_len / 2:.4f}",
-                      pos=f"0 {sign * 0.004:.4f} {arm_len / 2:.4f}", rgba="0.3 0.3 0.3 1", contype="0",
-                      conaffinity="0")
+        ET.SubElement(
+            finger,
+            "geom",
+            name=f"harvest_finger_{side}_arm",
+            type="box",
+            size=f"{g.pad_half_width_m} 0.004 {arm_len / 2:.4f}",
+            pos=f"0 {sign * 0.004:.4f} {arm_len / 2:.4f}",
+            rgba="0.3 0.3 0.3 1",
+            contype="0",
+            conaffinity="0",
+        )
     act = root.find("actuator")
     if act is None:
         act = ET.SubElement(root, "actuator")
-    for name, kp, kv, tau in zip(ARM_JOINTS, KP, KV, TORQUE_LIMIT):
-        ET.SubElement(act, "position", name=f"{name}_servo", joint=name, kp=f"{kp}", kv=f"{kv}",
-                      forcerange=f"{-tau} {tau}", forcelimited="true")
+    for name, kp, kv, tau in zip(ARM_JOINTS, KP, KV, TORQUE_LIMIT, strict=True):
+        ET.SubElement(
+            act,
+            "position",
+            name=f"{name}_servo",
+            joint=name,
+            kp=f"{kp}",
+            kv=f"{kv}",
+            forcerange=f"{-tau} {tau}",
+            forcelimited="true",
+        )
     for side in ("left", "right"):
-        ET.SubElement(act, "position", name=f"harvest_finger_{side}_servo", joint=f"harvest_finger_{side}",
-                      kp=f"{FINGER_KP}", kv="20", forcerange="-70 70", forcelimited="true",
-                      ctrlrange=f"0 {FINGER_MAX_M}", ctrllimited="true")
+        ET.SubElement(
+            act,
+            "position",
+            name=f"harvest_finger_{side}_servo",
+            joint=f"harvest_finger_{side}",
+            kp=f"{FINGER_KP}",
+            kv="20",
+            forcerange="-70 70",
+            forcelimited="true",
+            ctrlrange=f"0 {FINGER_MAX_M}",
+            ctrllimited="true",
+        )
     return root

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from harvest_sim.camera import Intrinsics, R_MUJOCOCAM_OPTICAL
+from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics
 from harvest_sim.depth import DepthNoiseConfig, apply_depth_noise
 from harvest_sim.kinematics import PAPER_TCP_ROTATION, solve_site_ik
 from harvest_sim.mjcf import BASKET_CENTRE, BASKET_HALF, HIDDEN_POS, SceneStyle, build_scene_xml
@@ -56,7 +56,7 @@ HOME_VIEW_FRUIT_BOX = Box3(x=(0.48, 0.72), y=(-0.16, 0.16), z=(0.50, 0.75))
 class CameraConfig:
     width: int = 640
     height: int = 480
-    hfov_deg: float = 65.0   # RealSense D415 depth FOV is 65 x 40 deg; colour 69 x 42 deg
+    hfov_deg: float = 65.0  # RealSense D415 depth FOV is 65 x 40 deg; colour 69 x 42 deg
 
     def __post_init__(self) -> None:
         require_range(self.width, "camera.width", 16, 4096)
@@ -91,8 +91,11 @@ class SceneConfig:
         require(len(self.home_tcp_m) == 3, "scene.home_tcp_m", "must be (x, y, z)")
         levels = tuple(OcclusionLevel.parse(lv) for lv in self.occlusion_levels)
         object.__setattr__(self, "occlusion_levels", levels)
-        require(len(levels) <= self.tree.n_fruits, "scene.occlusion_levels",
-                f"{len(levels)} levels for {self.tree.n_fruits} fruits")
+        require(
+            len(levels) <= self.tree.n_fruits,
+            "scene.occlusion_levels",
+            f"{len(levels)} levels for {self.tree.n_fruits} fruits",
+        )
 
 
 @dataclass
@@ -109,14 +112,14 @@ class JointStateSample:
 @dataclass
 class FruitTruth:
     fruit_id: int
-    position_base: np.ndarray     # (3,) m
-    quat_xyzw: np.ndarray         # (4,) REP 103 order
+    position_base: np.ndarray  # (3,) m
+    quat_xyzw: np.ndarray  # (4,) REP 103 order
     radii_m: np.ndarray
     attached: bool
     in_basket: bool
-    occlusion_ratio: float        # -1 when not in view
+    occlusion_ratio: float  # -1 when not in view
     occlusion_level: OcclusionLevel | None
-    amodal_mask: np.ndarray | None   # bool HxW in the current camera view
+    amodal_mask: np.ndarray | None  # bool HxW in the current camera view
     visible_mask: np.ndarray | None
 
 
@@ -153,18 +156,22 @@ class HarvestScene:
         self._finger_act = np.array([act(f"{n}_servo") for n in FINGER_JOINTS])
         geom = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
         n_fruits = len(self.layout.fruits)
-        self.fruit_handles = [FruitHandle(i, geom(f"fruit_{i}_geom"), (geom(f"fruit_{i}_geom"),
-                                                                        geom(f"fruit_{i}_calyx")))
-                              for i in range(n_fruits)]
-        self._fruit_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"fruit_{i}")
-                                     for i in range(n_fruits)])
-        self._fixture_eq = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"fixture_{i}")
-                                     for i in range(n_fruits)])
+        self.fruit_handles = [
+            FruitHandle(i, geom(f"fruit_{i}_geom"), (geom(f"fruit_{i}_geom"), geom(f"fruit_{i}_calyx")))
+            for i in range(n_fruits)
+        ]
+        self._fruit_body = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"fruit_{i}") for i in range(n_fruits)]
+        )
+        self._fixture_eq = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"fixture_{i}") for i in range(n_fruits)]
+        )
         self._pads = {geom("harvest_pad_left"), geom("harvest_pad_right")}
         self._pad_left, self._pad_right = geom("harvest_pad_left"), geom("harvest_pad_right")
         # Leaves and branches may be removed from a line of sight (artificial tree, visual-only geoms).
-        self._leaf_ids = [geom(f"leaf_{j}") for j in range(len(self.layout.leaf_pos))] + \
-            [geom(f"branch_{b}") for b in range(len(self.layout.branch_fromto))]
+        self._leaf_ids = [geom(f"leaf_{j}") for j in range(len(self.layout.leaf_pos))] + [
+            geom(f"branch_{b}") for b in range(len(self.layout.branch_fromto))
+        ]
         self._pool_ids = [geom(f"occluder_{k}") for k in range(cfg.style.n_occluder_leaves)]
         self.camera_name = "hand_camera"
         self._cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, self.camera_name)
@@ -174,24 +181,38 @@ class HarvestScene:
         self._controller: OcclusionController | None = None
         self._frame_index = 0
         self._over_force_steps = np.zeros(n_fruits, dtype=int)
-        self.home_q, err = solve_site_ik(m, self.data, "tcp", self._arm_qadr, self._arm_dadr,
-                                         np.asarray(cfg.home_tcp_m), PAPER_TCP_ROTATION, _HOME_IK_SEED,
-                                         Q_MIN, Q_MAX)
+        self.home_q, err = solve_site_ik(
+            m,
+            self.data,
+            "tcp",
+            self._arm_qadr,
+            self._arm_dadr,
+            np.asarray(cfg.home_tcp_m),
+            PAPER_TCP_ROTATION,
+            _HOME_IK_SEED,
+            Q_MIN,
+            Q_MAX,
+        )
         if err > 1e-5:
-            raise ValueError(f"scene.home_tcp_m: {cfg.home_tcp_m} not reachable with the paper orientation "
-                             f"(IK error {err:.2e})")
+            raise ValueError(
+                f"scene.home_tcp_m: {cfg.home_tcp_m} not reachable with the paper orientation (IK error {err:.2e})"
+            )
         self._reset_robot()
         if cfg.occlusion_levels:
             self.apply_occlusion(dict(enumerate(cfg.occlusion_levels)))
 
     # --- construction -------------------------------------------------------------------------------------
     @classmethod
-    def from_seed(cls, seed: int, occlusion_levels: Sequence[str | int | OcclusionLevel] = (),
-                  **overrides) -> HarvestScene:
+    def from_seed(
+        cls, seed: int, occlusion_levels: Sequence[str | int | OcclusionLevel] = (), **overrides
+    ) -> HarvestScene:
         cfg = SceneConfig(seed=seed, **overrides)
         if occlusion_levels:
-            tree = cfg.tree if cfg.tree.n_fruits >= len(occlusion_levels) else replace(
-                cfg.tree, n_fruits=len(occlusion_levels))
+            tree = (
+                cfg.tree
+                if cfg.tree.n_fruits >= len(occlusion_levels)
+                else replace(cfg.tree, n_fruits=len(occlusion_levels))
+            )
             cfg = replace(cfg, tree=tree, occlusion_levels=tuple(occlusion_levels))
         return cls(cfg)
 
@@ -318,9 +339,14 @@ class HarvestScene:
     def joint_state(self) -> JointStateSample:
         d = self.data
         return JointStateSample(
-            stamp_ns=self.time_ns, names=ARM_JOINTS, position_rad=d.qpos[self._arm_qadr].copy(),
-            velocity_rad_s=d.qvel[self._arm_dadr].copy(), effort_nm=d.actuator_force[self._arm_act].copy(),
-            gripper_width_m=self.gripper_width_m(), gripper_grasped=self.gripper_grasped())
+            stamp_ns=self.time_ns,
+            names=ARM_JOINTS,
+            position_rad=d.qpos[self._arm_qadr].copy(),
+            velocity_rad_s=d.qvel[self._arm_dadr].copy(),
+            effort_nm=d.actuator_force[self._arm_act].copy(),
+            gripper_width_m=self.gripper_width_m(),
+            gripper_grasped=self.gripper_grasped(),
+        )
 
     def tcp_pose_base(self) -> np.ndarray:
         t = np.eye(4)
@@ -340,8 +366,11 @@ class HarvestScene:
 
     def fruit_in_basket(self, i: int) -> bool:
         p = self.data.xpos[self._fruit_body[i]]
-        return bool(abs(p[0] - BASKET_CENTRE[0]) < BASKET_HALF[0] and abs(p[1] - BASKET_CENTRE[1]) < BASKET_HALF[1]
-                    and p[2] < 2 * BASKET_HALF[2])
+        return bool(
+            abs(p[0] - BASKET_CENTRE[0]) < BASKET_HALF[0]
+            and abs(p[1] - BASKET_CENTRE[1]) < BASKET_HALF[1]
+            and p[2] < 2 * BASKET_HALF[2]
+        )
 
     @property
     def n_fruits(self) -> int:
@@ -351,11 +380,13 @@ class HarvestScene:
     def _ensure_renderer(self) -> None:
         if self._renderer is None:
             intr = self.intrinsics
-            self._renderer = SceneRenderer(self.model, self.camera_name, intr.width, intr.height,
-                                           shadows=self.cfg.shadows)
+            self._renderer = SceneRenderer(
+                self.model, self.camera_name, intr.width, intr.height, shadows=self.cfg.shadows
+            )
             self._meter = ViewMeter(self.model, self._renderer, intr, self.fruit_handles)
-            self._controller = OcclusionController(self.model, self._meter, self._leaf_ids, self._pool_ids,
-                                                   HIDDEN_POS, min_camera_distance_m=0.1)
+            self._controller = OcclusionController(
+                self.model, self._meter, self._leaf_ids, self._pool_ids, HIDDEN_POS, min_camera_distance_m=0.1
+            )
 
     def render_rgbd(self) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """RGB uint8 HxWx3, depth uint16 mm HxW (D415-like noise, 0 = no data), intrinsics."""
@@ -379,13 +410,20 @@ class HarvestScene:
             w, x, y, z = self.data.xquat[b]
             v = views[i] if views is not None else None
             ratio = v.ratio if v is not None else -1.0
-            fruits.append(FruitTruth(
-                fruit_id=i, position_base=self.data.xpos[b].copy(), quat_xyzw=np.array([x, y, z, w]),
-                radii_m=self.model.geom_size[self.fruit_handles[i].geom_id].copy(),
-                attached=self.fruit_attached(i), in_basket=self.fruit_in_basket(i), occlusion_ratio=ratio,
-                occlusion_level=occlusion_level(ratio) if ratio >= 0 else None,
-                amodal_mask=None if v is None or v.amodal is None else v.amodal.mask,
-                visible_mask=None if v is None else v.visible))
+            fruits.append(
+                FruitTruth(
+                    fruit_id=i,
+                    position_base=self.data.xpos[b].copy(),
+                    quat_xyzw=np.array([x, y, z, w]),
+                    radii_m=self.model.geom_size[self.fruit_handles[i].geom_id].copy(),
+                    attached=self.fruit_attached(i),
+                    in_basket=self.fruit_in_basket(i),
+                    occlusion_ratio=ratio,
+                    occlusion_level=occlusion_level(ratio) if ratio >= 0 else None,
+                    amodal_mask=None if v is None or v.amodal is None else v.amodal.mask,
+                    visible_mask=None if v is None else v.visible,
+                )
+            )
         return GroundTruthSample(stamp_ns=self.time_ns, t_base_camera=self.camera_pose_base(), fruits=fruits)
 
     # --- occlusion control --------------------------------------------------------------------------------
@@ -398,8 +436,9 @@ class HarvestScene:
         for i in targets:
             require(0 <= i < self.n_fruits, "occlusion_levels", f"fruit {i} does not exist")
         rng = np.random.default_rng([self.cfg.seed, 5])
-        views = self._controller.control(self.data, targets, self.camera_pose_base(), rng,
-                                         max_iterations=self.cfg.occlusion_max_iterations)
+        views = self._controller.control(
+            self.data, targets, self.camera_pose_base(), rng, max_iterations=self.cfg.occlusion_max_iterations
+        )
         result = {i: views[i].ratio for i in targets}
         for i, lvl in targets.items():
             if views[i].amodal is None:

@@ -31,8 +31,8 @@ class SimConfig(ServiceConfig):
     camera_id: str = "wrist"
     frame_rate_hz: float = 10.0
     joint_state_rate_hz: float = 100.0
-    time_scale: float = 1.0            # 1 real time, 2 twice as fast, 0 as fast as possible
-    rgb_codec: str = "rgb8"            # rgb8 | jpeg | png
+    time_scale: float = 1.0  # 1 real time, 2 twice as fast, 0 as fast as possible
+    rgb_codec: str = "rgb8"  # rgb8 | jpeg | png
     n_fruits: int = 6
     occlusion_levels: list[str] = field(default_factory=list)  # per fruit: zero | low | medium | high
     shadows: bool = False
@@ -106,12 +106,19 @@ class SimRuntime:
             self.scene.close()
         n = max(self.cfg.n_fruits, len(levels))
         self.scene = HarvestScene.from_seed(
-            seed, tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX), shadows=self.cfg.shadows,
-            depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise))
+            seed,
+            tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX),
+            shadows=self.cfg.shadows,
+            depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise),
+        )
         requested = {i: OcclusionLevel.parse(lv) for i, lv in enumerate(levels) if lv not in (0, None, "")}
         ratios = self.scene.apply_occlusion(requested) if requested else {}
-        log.info("scene reset: seed %d, %d fruits, occlusion %s", seed, self.scene.n_fruits,
-                 {i: round(r, 3) for i, r in ratios.items()})
+        log.info(
+            "scene reset: seed %d, %d fruits, occlusion %s",
+            seed,
+            self.scene.n_fruits,
+            {i: round(r, 3) for i, r in ratios.items()},
+        )
         return ratios
 
     def stamp_ns(self) -> int:
@@ -122,8 +129,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest.v1 import health_pb2, sim_pb2
     from harvest_core.frames import encode_rgbd
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
-    from harvest_sim.messages import CommandError, ground_truth_msg, intrinsics_msg, joint_state_msg, \
-        trajectory_from_msg
+    from harvest_sim.messages import (
+        CommandError,
+        ground_truth_msg,
+        intrinsics_msg,
+        joint_state_msg,
+        trajectory_from_msg,
+    )
 
     rt = SimRuntime(cfg)
     js_pub = node.publisher("joint_state")
@@ -137,6 +149,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             fut: Future = Future()
             requests.put((kind, req, fut))
             return fut.result(timeout=cfg.query_timeout_s)
+
         return handler
 
     gt_key, reset_key = sim_key(cfg.robot_id, SIM_GROUND_TRUTH), sim_key(cfg.robot_id, SIM_RESET)
@@ -148,8 +161,9 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             gt = rt.scene.ground_truth(include_masks=req.include_masks)
             gt.stamp_ns = rt.stamp_ns()
             return ground_truth_msg(gt, max(rt.frame_seq - 1, 0), cfg.robot_id, req.include_masks)
-        levels = [sim_pb2.OcclusionLevel.Name(v).removeprefix("OCCLUSION_").lower() if v else 0
-                  for v in req.fruit_occlusion]
+        levels = [
+            sim_pb2.OcclusionLevel.Name(v).removeprefix("OCCLUSION_").lower() if v else 0 for v in req.fruit_occlusion
+        ]
         try:
             ratios = rt.reset(int(req.seed), levels)
         except Exception as exc:  # a bad request must not kill the sim; the old scene may be gone
@@ -157,10 +171,11 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             rt.reset(cfg.seed, [])
             return sim_pb2.SimResetReply(ok=False, detail=f"{type(exc).__name__}: {exc}")
         pacer.restart(rt.scene.time_s)
-        gt = rt.scene.ground_truth(include_masks=False)
+        gt = rt.scene.ground_truth(include_masks=True)  # ratios in the reply; masks only on request
         gt.stamp_ns = rt.stamp_ns()
-        return sim_pb2.SimResetReply(ok=True, detail=f"ratios {ratios}",
-                                     ground_truth=ground_truth_msg(gt, rt.frame_seq, cfg.robot_id, False))
+        return sim_pb2.SimResetReply(
+            ok=True, detail=f"ratios {ratios}", ground_truth=ground_truth_msg(gt, rt.frame_seq, cfg.robot_id, False)
+        )
 
     dt = rt.scene.timestep_s
     steps_per_js = max(1, int(round(1.0 / (cfg.joint_state_rate_hz * dt))))
@@ -204,8 +219,18 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         rt.js_seq += 1
         if rt.scene.time_s + 1e-9 >= next_frame_s:
             rgb, depth_mm, intr = rt.scene.render_rgbd()
-            rgbd_pub.put(encode_rgbd(rgb, depth_mm, intrinsics_msg(intr), rt.stamp_ns(), rt.frame_seq,
-                                     cfg.robot_id, cfg.camera_id, rgb_codec=cfg.rgb_codec))
+            rgbd_pub.put(
+                encode_rgbd(
+                    rgb,
+                    depth_mm,
+                    intrinsics_msg(intr),
+                    rt.stamp_ns(),
+                    rt.frame_seq,
+                    cfg.robot_id,
+                    cfg.camera_id,
+                    rgb_codec=cfg.rgb_codec,
+                )
+            )
             rt.frame_seq += 1
             next_frame_s += frame_period_s
         pacer.wait(rt.scene.time_s, node.stop_event)
@@ -241,5 +266,11 @@ def _overrides(args) -> list[str]:
     return out
 
 
-SPEC = ServiceSpec("sim", "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion", SimConfig, run,
-                   add_arguments=_add_arguments, overrides_from_args=_overrides)
+SPEC = ServiceSpec(
+    "sim",
+    "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion",
+    SimConfig,
+    run,
+    add_arguments=_add_arguments,
+    overrides_from_args=_overrides,
+)

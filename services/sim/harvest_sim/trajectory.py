@@ -19,9 +19,9 @@ class TrajectoryError(ValueError):
 
 @dataclass(frozen=True)
 class JointTrajectory:
-    times_s: np.ndarray         # (N,) strictly increasing, >= 0
-    positions: np.ndarray       # (N, J)
-    velocities: np.ndarray      # (N, J)
+    times_s: np.ndarray  # (N,) strictly increasing, >= 0
+    positions: np.ndarray  # (N, J)
+    velocities: np.ndarray  # (N, J)
 
     @classmethod
     def create(cls, times_s, positions, velocities=None, n_joints: int | None = None) -> JointTrajectory:

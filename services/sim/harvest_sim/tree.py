@@ -17,12 +17,14 @@ import numpy as np
 from harvest_sim.validation import require, require_interval, require_range
 
 # Fruit colour from green (unripe) through yellow to orange (ripe), linear RGB in [0, 1].
-_RIPENESS_STOPS = np.array([
-    [0.30, 0.50, 0.10],
-    [0.62, 0.66, 0.08],
-    [0.93, 0.62, 0.05],
-    [0.95, 0.42, 0.03],
-])
+_RIPENESS_STOPS = np.array(
+    [
+        [0.30, 0.50, 0.10],
+        [0.62, 0.66, 0.08],
+        [0.93, 0.62, 0.05],
+        [0.95, 0.42, 0.03],
+    ]
+)
 
 
 def fruit_colour(ripeness: float) -> np.ndarray:
@@ -41,8 +43,9 @@ class Box3:
     z: tuple[float, float]
 
     def contains(self, p: np.ndarray) -> bool:
-        return bool(self.x[0] <= p[0] <= self.x[1] and self.y[0] <= p[1] <= self.y[1]
-                    and self.z[0] <= p[2] <= self.z[1])
+        return bool(
+            self.x[0] <= p[0] <= self.x[1] and self.y[0] <= p[1] <= self.y[1] and self.z[0] <= p[2] <= self.z[1]
+        )
 
 
 # The Panda reaches these with the paper's fixed orientation (approach along base +x); see docs/sim.md.
@@ -63,7 +66,7 @@ class TreeConfig:
     n_leaf_meshes: int = 5
     n_fruits: int = 8
     fruit_diameter_m: tuple[float, float] = (0.06, 0.09)
-    fruit_oblateness: tuple[float, float] = (0.86, 0.98)   # polar / equatorial radius
+    fruit_oblateness: tuple[float, float] = (0.86, 0.98)  # polar / equatorial radius
     ripeness: tuple[float, float] = (0.0, 1.0)
     # "front": fruits on the robot-facing periphery inside ``fruit_box`` (harvesting); "all": anywhere on the
     # canopy surface (dataset variety).
@@ -71,8 +74,8 @@ class TreeConfig:
     fruit_box: Box3 = PANDA_FRUIT_BOX
     # Fruit centre relative to the canopy envelope, in equatorial radii (> 0: hanging outside the leaves).
     fruit_offset_radii: tuple[float, float] = (0.2, 0.9)
-    fruit_clearance_m: float = 0.025      # min gap between fruit surfaces
-    leaf_fruit_clearance_m: float = 0.03   # leaf centres keep this far from fruit surfaces
+    fruit_clearance_m: float = 0.025  # min gap between fruit surfaces
+    leaf_fruit_clearance_m: float = 0.03  # leaf centres keep this far from fruit surfaces
 
     def __post_init__(self) -> None:
         require_range(self.trunk_radius_m, "tree.trunk_radius_m", 0.005, 0.3)
@@ -86,32 +89,35 @@ class TreeConfig:
         require_interval(self.fruit_oblateness, "tree.fruit_oblateness", 0.5, 1.2)
         require_interval(self.ripeness, "tree.ripeness", 0.0, 1.0)
         require_interval(self.fruit_offset_radii, "tree.fruit_offset_radii", -5.0, 5.0)
-        require(self.fruit_region in ("front", "all"), "tree.fruit_region",
-                f"must be 'front' or 'all', got {self.fruit_region!r}")
+        require(
+            self.fruit_region in ("front", "all"),
+            "tree.fruit_region",
+            f"must be 'front' or 'all', got {self.fruit_region!r}",
+        )
 
 
 @dataclass
 class Fruit:
-    centre: np.ndarray        # (3,) base frame
-    quat_wxyz: np.ndarray     # (4,) orientation of the ellipsoid axes (MuJoCo order w, x, y, z)
-    radii: np.ndarray         # (3,) semi-axes, metres (z = polar axis)
-    rgb: np.ndarray           # (3,) peel colour
-    stem_top: np.ndarray      # (3,) where the fixture holds the fruit's stem
+    centre: np.ndarray  # (3,) base frame
+    quat_wxyz: np.ndarray  # (4,) orientation of the ellipsoid axes (MuJoCo order w, x, y, z)
+    radii: np.ndarray  # (3,) semi-axes, metres (z = polar axis)
+    rgb: np.ndarray  # (3,) peel colour
+    stem_top: np.ndarray  # (3,) where the fixture holds the fruit's stem
 
 
 @dataclass
 class TreeLayout:
     """Everything the scene builder needs; arrays so that the dataset can re-randomise cheaply."""
 
-    trunk_fromto: np.ndarray                      # (6,)
+    trunk_fromto: np.ndarray  # (6,)
     trunk_radius: float
-    branch_fromto: np.ndarray                     # (B, 6)
-    branch_radius: np.ndarray                     # (B,)
-    leaf_pos: np.ndarray                          # (L, 3)
-    leaf_quat: np.ndarray                         # (L, 4) wxyz; leaf mesh: length along x, normal along z
-    leaf_mesh: np.ndarray                         # (L,) index into leaf_mesh_sizes
-    leaf_rgb: np.ndarray                          # (L, 3)
-    leaf_mesh_sizes: np.ndarray                   # (M, 2) length, width in metres
+    branch_fromto: np.ndarray  # (B, 6)
+    branch_radius: np.ndarray  # (B,)
+    leaf_pos: np.ndarray  # (L, 3)
+    leaf_quat: np.ndarray  # (L, 4) wxyz; leaf mesh: length along x, normal along z
+    leaf_mesh: np.ndarray  # (L,) index into leaf_mesh_sizes
+    leaf_rgb: np.ndarray  # (L, 3)
+    leaf_mesh_sizes: np.ndarray  # (M, 2) length, width in metres
     fruits: list[Fruit] = field(default_factory=list)
 
 
@@ -137,11 +143,13 @@ def quat_from_matrix(r: np.ndarray) -> np.ndarray:
 
 def matrix_from_quat(q_wxyz: np.ndarray) -> np.ndarray:
     w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def frame_from_normal(normal: np.ndarray, spin_rad: float) -> np.ndarray:
@@ -232,12 +240,16 @@ def generate_tree(cfg: TreeConfig, rng: np.random.Generator) -> TreeLayout:
     # Twig from each fruit's fixture to the nearest branch so that fruits do not float.
     segs = [(a, b) for a, b, _ in branches] + [(trunk_base, trunk_top)]
     for f in fruits:
-        best = min((_closest_point_on_segment(f.stem_top, a, b) for a, b in segs),
-                   key=lambda q: float(np.linalg.norm(q - f.stem_top)))
+        best = min(
+            (_closest_point_on_segment(f.stem_top, a, b) for a, b in segs),
+            key=lambda q: float(np.linalg.norm(q - f.stem_top)),
+        )
         branches.append((f.stem_top, best, 0.004))
 
-    sizes = np.stack([np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes),
-                      np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes) * 0.45], axis=1)
+    sizes = np.stack(
+        [np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes), np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes) * 0.45],
+        axis=1,
+    )
     leaf_pos, leaf_quat, leaf_mesh, leaf_rgb = [], [], [], []
     attempts = 0
     while len(leaf_pos) < cfg.n_leaves and attempts < cfg.n_leaves * 20:

@@ -21,5 +21,8 @@ def require_range(value: float, field: str, low: float, high: float) -> None:
 def require_interval(values: Sequence[float], field: str, low: float, high: float) -> None:
     """A (min, max) pair inside [low, high] with min <= max."""
     require(len(values) == 2, field, f"must be a (min, max) pair, got {values!r}")
-    require(low <= values[0] <= values[1] <= high, field,
-            f"must satisfy {low} <= min <= max <= {high}, got {tuple(values)!r}")
+    require(
+        low <= values[0] <= values[1] <= high,
+        field,
+        f"must satisfy {low} <= min <= max <= {high}, got {tuple(values)!r}",
+    )

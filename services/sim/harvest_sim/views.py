@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from harvest_sim.camera import Intrinsics, R_MUJOCOCAM_OPTICAL, look_at_optical
+from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical
 from harvest_sim.mjcf import HIDDEN_POS, SceneStyle, build_scene_xml
 from harvest_sim.occlusion import (
     FruitHandle,
@@ -60,8 +60,11 @@ class ViewRandomisation:
         require_interval(self.leaf_keep_fraction, "randomisation.leaf_keep_fraction", 0.0, 1.0)
         require_interval(self.camera_distance_m, "randomisation.camera_distance_m", 0.1, 5.0)
         require(0.0 <= self.hand_roll_fraction <= 1.0, "randomisation.hand_roll_fraction", "must be in [0, 1]")
-        require(len(self.target_level_weights) == 4 and sum(self.target_level_weights) > 0,
-                "randomisation.target_level_weights", "must be 4 non-negative weights with a positive sum")
+        require(
+            len(self.target_level_weights) == 4 and sum(self.target_level_weights) > 0,
+            "randomisation.target_level_weights",
+            "must be 4 non-negative weights with a positive sum",
+        )
 
 
 def random_tree_config(rng: np.random.Generator, rnd: ViewRandomisation) -> TreeConfig:
@@ -89,15 +92,20 @@ def random_style(rng: np.random.Generator) -> SceneStyle:
     soil = np.array([0.42, 0.36, 0.27]) * rng.uniform(0.6, 1.2)
     grass = np.array([0.25, 0.38, 0.14]) * rng.uniform(0.6, 1.2)
     ground = soil if rng.random() < 0.5 else grass
-    return SceneStyle(backdrop=backdrop, sky_top_rgb=tuple(np.clip(sky_top, 0, 1)),
-                      sky_bottom_rgb=tuple(sky_bottom), ground_rgb=tuple(np.clip(ground, 0, 1)),
-                      wall_rgb=tuple(rng.uniform(0.55, 0.9) * np.ones(3)),
-                      backdrop_seed=int(rng.integers(1 << 31)), basket=False)
+    return SceneStyle(
+        backdrop=backdrop,
+        sky_top_rgb=tuple(np.clip(sky_top, 0, 1)),
+        sky_bottom_rgb=tuple(sky_bottom),
+        ground_rgb=tuple(np.clip(ground, 0, 1)),
+        wall_rgb=tuple(rng.uniform(0.55, 0.9) * np.ones(3)),
+        backdrop_seed=int(rng.integers(1 << 31)),
+        basket=False,
+    )
 
 
 @dataclass
 class RenderedView:
-    rgb: np.ndarray                      # uint8 HxWx3, camera post-processing applied
+    rgb: np.ndarray  # uint8 HxWx3, camera post-processing applied
     fruits: list[FruitView]
     t_world_camera: np.ndarray
     targets: dict[int, OcclusionLevel] = field(default_factory=dict)
@@ -106,8 +114,7 @@ class RenderedView:
 class ViewScene:
     """One compiled tree with its renderer, meter and occlusion controller."""
 
-    def __init__(self, layout: TreeLayout, style: SceneStyle, intrinsics: Intrinsics,
-                 rnd: ViewRandomisation) -> None:
+    def __init__(self, layout: TreeLayout, style: SceneStyle, intrinsics: Intrinsics, rnd: ViewRandomisation) -> None:
         import mujoco
 
         self._mj = mujoco
@@ -119,23 +126,30 @@ class ViewScene:
         self.data = mujoco.MjData(self.model)
         self.renderer = SceneRenderer(self.model, "view_cam", intrinsics.width, intrinsics.height)
         name2id = lambda name: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)  # noqa: E731
-        self.fruit_handles = [FruitHandle(i, name2id(f"fruit_{i}_geom"), (name2id(f"fruit_{i}_geom"),
-                                                                              name2id(f"fruit_{i}_calyx")))
-                              for i in range(len(layout.fruits))]
+        self.fruit_handles = [
+            FruitHandle(i, name2id(f"fruit_{i}_geom"), (name2id(f"fruit_{i}_geom"), name2id(f"fruit_{i}_calyx")))
+            for i in range(len(layout.fruits))
+        ]
         self.leaf_ids = [name2id(f"leaf_{j}") for j in range(len(layout.leaf_pos))]
         self.pool_ids = [name2id(f"occluder_{k}") for k in range(style.n_occluder_leaves)]
         self.meter = ViewMeter(self.model, self.renderer, intrinsics, self.fruit_handles)
         branch_ids = [name2id(f"branch_{b}") for b in range(len(layout.branch_fromto))]
-        self.controller = OcclusionController(self.model, self.meter, self.leaf_ids + branch_ids, self.pool_ids,
-                                              HIDDEN_POS)
+        self.controller = OcclusionController(
+            self.model, self.meter, self.leaf_ids + branch_ids, self.pool_ids, HIDDEN_POS
+        )
         self._base_geom_pos = self.model.geom_pos.copy()
         self._base_geom_quat = self.model.geom_quat.copy()
         self._base_mat_rgba = self.model.mat_rgba.copy()
         self._sun = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_LIGHT, "sun")
         self._cam = self.renderer.camera_id
         self._leaf_ids = np.array(self.leaf_ids, dtype=int)
-        self._peel_mats = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, f"peel_{i}")
-                                    for i in range(len(layout.fruits))], dtype=int)
+        self._peel_mats = np.array(
+            [
+                mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, f"peel_{i}")
+                for i in range(len(layout.fruits))
+            ],
+            dtype=int,
+        )
 
     @classmethod
     def random(cls, rng: np.random.Generator, intrinsics: Intrinsics, rnd: ViewRandomisation) -> ViewScene:
@@ -199,16 +213,21 @@ class ViewScene:
 
     def _choose_targets(self, views: list[FruitView], rng: np.random.Generator) -> dict[int, OcclusionLevel]:
         h, w = self.intrinsics.height, self.intrinsics.width
-        candidates = [v.index for v in views if v.amodal is not None and v.amodal_px >= 400
-                      and 0 <= v.amodal.ellipse.centre[0] < w and 0 <= v.amodal.ellipse.centre[1] < h]
+        candidates = [
+            v.index
+            for v in views
+            if v.amodal is not None
+            and v.amodal_px >= 400
+            and 0 <= v.amodal.ellipse.centre[0] < w
+            and 0 <= v.amodal.ellipse.centre[1] < h
+        ]
         rng.shuffle(candidates)
         n = int(rng.integers(self.rnd.targets_per_view[0], self.rnd.targets_per_view[1] + 1))
         p = np.asarray(self.rnd.target_level_weights, dtype=float)
         levels = rng.choice(4, size=len(candidates), p=p / p.sum()) + 1
-        return {i: OcclusionLevel(int(lv)) for i, lv in zip(candidates[:n], levels[:n])}
+        return {i: OcclusionLevel(int(lv)) for i, lv in zip(candidates[:n], levels[:n], strict=True)}
 
-    def render_view(self, rng: np.random.Generator,
-                    forced_level: OcclusionLevel | None = None) -> RenderedView:
+    def render_view(self, rng: np.random.Generator, forced_level: OcclusionLevel | None = None) -> RenderedView:
         """A random view; ``forced_level`` requests that class for the fruit nearest the image centre."""
         self._reset()
         t_wc = self._sample_camera(rng)
@@ -224,8 +243,9 @@ class ViewScene:
                 main = min(in_view, key=lambda v: float(np.linalg.norm(v.amodal.ellipse.centre - centre)))
                 targets[main.index] = forced_level
         if targets:
-            views = self.controller.control(self.data, targets, t_wc, rng, max_iterations=self.max_iterations,
-                                            views=views)
+            views = self.controller.control(
+                self.data, targets, t_wc, rng, max_iterations=self.max_iterations, views=views
+            )
         rgb, _ = self.renderer.render_rgb_depth(self.data, with_depth=False)
         return RenderedView(rgb=camera_postprocess(rgb, rng), fruits=views, t_world_camera=t_wc, targets=targets)
 

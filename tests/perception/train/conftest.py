@@ -10,8 +10,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import harvest_perception.train  # noqa: F401  (sets the offline environment before Ultralytics loads)
 from tiny_dataset import make_tiny_dataset
+
+import harvest_perception.train  # noqa: F401  (sets the offline environment before Ultralytics loads)
 
 IMGSZ = 64
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+
 from harvest_perception.train.architectures import TABLE_I
 from harvest_perception.train.complexity import model_complexity
 from harvest_perception.train.loss import AsymmetricSegmentationLoss

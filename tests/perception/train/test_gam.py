@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+
 from harvest_perception.train.modules import GAM, ChannelAttention, SpatialAttention
 
 

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+
 from harvest_perception.train.loss import AsymmetricSegmentationLoss, MaskLossConfig, asymmetric_bce_with_logits
 
 

@@ -69,6 +69,7 @@ def test_eval_report_and_model_card(offline_run, tiny_data, tmp_path):
     json_path, md_path = write_report(results, cfg.output, "harvest eval ...")
     assert "| M | P | R | @50 | @50:95 |" in md_path.read_text()
     assert len(json.loads(json_path.read_text())["results"]) == 4
+    assert (cfg.output / "mask_pr_curves.png").is_file() and len(pt.mask_pr_curve) == 101
     card = render_model_card(
         ModelCardInputs(model_id="m", onnx=onnx, run_dir=run, eval_json=json_path, eval_name="onnx")
     )

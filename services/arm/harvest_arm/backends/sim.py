@@ -14,12 +14,11 @@ import time
 
 import numpy as np
 
+from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.errors import BackendError, NoRobotState
 from harvest_arm.kinematics import ARM_JOINTS
 from harvest_arm.planning import SampledTrajectory
-
-from harvest.v1 import joint_pb2
 
 
 def trajectory_message(traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
@@ -27,7 +26,7 @@ def trajectory_message(traj: SampledTrajectory, robot_id: str, stamp_ns: int, se
     msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
     msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
     msg.header.frame_id = "panda_link0"
-    for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations):
+    for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations, strict=True):
         msg.points.add(time_from_start_s=float(t), position_rad=q.tolist(), velocity_rad_s=dq.tolist(),
                        acceleration_rad_s2=ddq.tolist())
     return msg

@@ -16,7 +16,7 @@ class PixelUV(_message.Message):
     def __init__(self, u: _Optional[float] = ..., v: _Optional[float] = ...) -> None: ...
 
 class PickingTarget(_message.Message):
-    __slots__ = ("instance_id", "picking_pixel", "depth_m", "point_camera_m", "point_base_m", "quality", "occlusion_estimate", "score", "depth_strategy", "fruit_radius_m")
+    __slots__ = ("instance_id", "picking_pixel", "depth_m", "point_camera_m", "point_base_m", "quality", "occlusion_estimate", "score", "depth_strategy", "fruit_radius_m", "centre_base_m")
     INSTANCE_ID_FIELD_NUMBER: _ClassVar[int]
     PICKING_PIXEL_FIELD_NUMBER: _ClassVar[int]
     DEPTH_M_FIELD_NUMBER: _ClassVar[int]
@@ -27,6 +27,7 @@ class PickingTarget(_message.Message):
     SCORE_FIELD_NUMBER: _ClassVar[int]
     DEPTH_STRATEGY_FIELD_NUMBER: _ClassVar[int]
     FRUIT_RADIUS_M_FIELD_NUMBER: _ClassVar[int]
+    CENTRE_BASE_M_FIELD_NUMBER: _ClassVar[int]
     instance_id: int
     picking_pixel: PixelUV
     depth_m: float
@@ -37,7 +38,8 @@ class PickingTarget(_message.Message):
     score: float
     depth_strategy: str
     fruit_radius_m: float
-    def __init__(self, instance_id: _Optional[int] = ..., picking_pixel: _Optional[_Union[PixelUV, _Mapping]] = ..., depth_m: _Optional[float] = ..., point_camera_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., point_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., quality: _Optional[float] = ..., occlusion_estimate: _Optional[float] = ..., score: _Optional[float] = ..., depth_strategy: _Optional[str] = ..., fruit_radius_m: _Optional[float] = ...) -> None: ...
+    centre_base_m: _header_pb2.Vector3
+    def __init__(self, instance_id: _Optional[int] = ..., picking_pixel: _Optional[_Union[PixelUV, _Mapping]] = ..., depth_m: _Optional[float] = ..., point_camera_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., point_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., quality: _Optional[float] = ..., occlusion_estimate: _Optional[float] = ..., score: _Optional[float] = ..., depth_strategy: _Optional[str] = ..., fruit_radius_m: _Optional[float] = ..., centre_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ...) -> None: ...
 
 class PickingTargets(_message.Message):
     __slots__ = ("header", "ttl_ns", "targets", "output_seq")

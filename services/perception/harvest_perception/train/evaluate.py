@@ -42,6 +42,7 @@ class EvalResult:
     params: int | None
     gflops_640: float | None
     plots_dir: str
+    mask_pr_curve: list[float]  # precision at recall 0, 0.01, ..., 1 (IoU 0.5, mean over classes)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -96,6 +97,20 @@ def count_images(data_yaml: Path, split: str) -> int:
     return total
 
 
+PR_POINTS = 101
+
+
+def _pr_curve(metric) -> list[float]:
+    """Ultralytics' interpolated PR curve (IoU 0.5) resampled on a 101-point recall grid."""
+    import numpy as np
+
+    px, prec = np.asarray(metric.px), np.asarray(metric.prec_values)
+    if prec.size == 0:
+        return [0.0] * PR_POINTS
+    grid = np.linspace(0.0, 1.0, PR_POINTS)
+    return [round(float(v), 5) for v in np.interp(grid, px, prec.mean(axis=0))]
+
+
 def _metrics(m) -> DetMetrics:
     return DetMetrics(float(m.mp), float(m.mr), float(m.map50), float(m.map))
 
@@ -138,6 +153,7 @@ def evaluate_one(
         params=size[0],
         gflops_640=size[1],
         plots_dir=str(metrics.save_dir),
+        mask_pr_curve=_pr_curve(metrics.seg),
     )
 
 

@@ -45,11 +45,16 @@ def markdown_tables(results: Iterable[EvalResult]) -> str:
 
 
 def write_report(results: list[EvalResult], output: Path, command: str) -> tuple[Path, Path]:
-    """Write ``results.json`` and ``results.md`` under ``output``."""
+    """Write ``results.json``, ``results.md`` and ``mask_pr_curves.png`` under ``output``."""
+    from harvest_perception.train.plots import plot_pr_curves
+
     output.mkdir(parents=True, exist_ok=True)
     json_path, md_path = output / "results.json", output / "results.md"
     json_path.write_text(
         json.dumps({"command": command, "counting": COUNTING, "results": [r.to_dict() for r in results]}, indent=2)
     )
-    md_path.write_text(f"# Evaluation\n\nCommand: `{command}`\n\n{markdown_tables(results)}")
+    plot = plot_pr_curves(results, output / "mask_pr_curves.png")
+    md_path.write_text(
+        f"# Evaluation\n\nCommand: `{command}`\n\n{markdown_tables(results)}\n![PR curves]({plot.name})\n"
+    )
     return json_path, md_path

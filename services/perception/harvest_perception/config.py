@@ -1,0 +1,97 @@
+"""Typed configuration of the perception service (``[perception]`` TOML table, ``HARVEST_PERCEPTION__*`` env)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harvest_core.config import ServiceConfig
+from harvest_core.errors import ConfigError
+
+from .model import PROVIDER_ALIASES
+from .segment import MASK_CODECS, SegmentOptions
+
+__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "PerceptionConfig", "resolve_model_path"]
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+DEFAULT_MODEL = "gda-yolo11n.onnx"  # shipped as package data once trained
+
+
+def resolve_model_path(model: str) -> Path:
+    """``model`` as given, or a file name under the packaged ``models/`` folder; '' means the default model."""
+    if not model:
+        return MODELS_DIR / DEFAULT_MODEL
+    path = Path(model).expanduser()
+    if not path.is_file() and not path.is_absolute() and (MODELS_DIR / model).is_file():
+        return MODELS_DIR / model
+    return path
+
+
+@dataclass
+class PerceptionConfig(ServiceConfig):
+    """Amodal segmentation of one camera's RGB-D stream."""
+
+    model: str = ""  # ONNX path, or a name under harvest_perception/models/; '' = the packaged GDA-YOLO11n
+    camera_id: str = "wrist"
+    providers: list[str] = field(default_factory=lambda: ["cpu"])  # cpu, cuda, tensorrt, openvino (in order)
+    intra_op_threads: int = 2  # onnxruntime threads inside an operator; 0 = onnxruntime's default (all cores)
+    conf: float = 0.25
+    iou: float = 0.7
+    max_det: int = 300
+    classes: list[int] = field(default_factory=list)  # keep only these class ids; empty = all
+    agnostic_nms: bool = False
+    mask_threshold: float = 0.5  # on the mask probability (sigmoid of the logit)
+    mask_codec: str = "bitpack"  # bitpack | rle
+    expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
+    expected_height: int = 0
+    max_frame_pixels: int = 4096 * 4096  # larger frames are dropped as wrong_size (protects memory)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.camera_id or "/" in self.camera_id or "*" in self.camera_id:
+            raise ConfigError("camera_id", f"'{self.camera_id}' must be a non-empty key chunk (no '/' or '*')")
+        if self.model:
+            path = resolve_model_path(self.model)
+            if not path.is_file():
+                raise ConfigError("model", f"no such ONNX file: {self.model}")
+        if not self.providers:
+            raise ConfigError("providers", "needs at least one execution provider (e.g. cpu)")
+        for p in self.providers:
+            if p.lower() not in PROVIDER_ALIASES and not p.endswith("ExecutionProvider"):
+                raise ConfigError(
+                    "providers", f"'{p}' is not one of {', '.join(sorted(PROVIDER_ALIASES))} or an onnxruntime name"
+                )
+        if self.intra_op_threads < 0:
+            raise ConfigError("intra_op_threads", "must be >= 0 (0 = onnxruntime's default)")
+        for name in ("conf", "iou"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(name, f"{getattr(self, name)} is not in [0, 1]")
+        if not 0.0 < self.mask_threshold < 1.0:
+            raise ConfigError("mask_threshold", f"{self.mask_threshold} is not in (0, 1)")
+        if self.max_det < 1:
+            raise ConfigError("max_det", "must be >= 1")
+        if any(c < 0 for c in self.classes):
+            raise ConfigError("classes", "class ids are >= 0")
+        if self.mask_codec not in MASK_CODECS:
+            raise ConfigError("mask_codec", f"'{self.mask_codec}' is not one of {', '.join(MASK_CODECS)}")
+        for name in ("expected_width", "expected_height"):
+            if getattr(self, name) < 0:
+                raise ConfigError(name, "must be >= 0 (0 = any)")
+        if (self.expected_width == 0) != (self.expected_height == 0):
+            raise ConfigError("expected_width", "set both expected_width and expected_height, or neither")
+        if self.max_frame_pixels < 1:
+            raise ConfigError("max_frame_pixels", "must be >= 1")
+
+    @property
+    def model_path(self) -> Path:
+        return resolve_model_path(self.model)
+
+    def segment_options(self) -> SegmentOptions:
+        return SegmentOptions(
+            conf=self.conf,
+            iou=self.iou,
+            max_det=self.max_det,
+            classes=tuple(self.classes),
+            agnostic_nms=self.agnostic_nms,
+            mask_threshold=self.mask_threshold,
+        )

@@ -1,0 +1,157 @@
+"""``harvest run perception``: amodal masks for every frame it can keep up with.
+
+Subscribes ``harvest/<robot>/camera/<camera>/rgbd`` (RgbdFrame) into a one-slot newest-wins channel, so when
+frames come faster than inference the newest is processed and the others are counted as ``superseded``; nothing
+queues without bound. Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and
+frame id, per-instance box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
+is counted (``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped. The model loads at start; a file
+that does not fit the YOLO-seg layout stops the start with a message saying what was found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections import deque
+
+from harvest.v1 import health_pb2
+from harvest_core.errors import ConfigError
+from harvest_core.service import ServiceNode, ServiceSpec
+
+from .config import DEFAULT_MODEL, MODELS_DIR, PerceptionConfig
+from .intake import FrameIntake, Rejected, SeqTracker
+from .segment import MASK_CODECS, Segmenter, to_message
+
+__all__ = ["SPEC", "run"]
+
+log = logging.getLogger(__name__)
+
+
+class _RateLimited:
+    """First few, then one in ``every``: a flood of bad frames cannot flood the log."""
+
+    def __init__(self, first: int = 5, every: int = 100) -> None:
+        self.first, self.every, self.n = first, every, 0
+
+    def __call__(self, msg: str, *args: object) -> None:
+        self.n += 1
+        if self.n <= self.first or self.n % self.every == 0:
+            log.warning(msg + " (bad frame %d)", *args, self.n)
+
+
+def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
+    path = cfg.model_path
+    if not path.is_file():
+        if not cfg.model:
+            raise ConfigError(
+                "model", f"no model given and the packaged default {MODELS_DIR / DEFAULT_MODEL} is not installed; "
+                "pass --model PATH"
+            )
+        raise ConfigError("model", f"no such ONNX file: {path}")
+    return Segmenter(path, cfg.segment_options(), providers=cfg.providers, intra_op_threads=cfg.intra_op_threads)
+
+
+def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
+    segmenter = build_segmenter(cfg)
+    info = segmenter.info
+    node.info.update(
+        model_id=info.model_id,
+        model_path=info.path,
+        model=info.describe(),
+        providers=",".join(segmenter.model.active_providers),
+    )
+    codec = MASK_CODECS[cfg.mask_codec]
+    expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
+    intake = FrameIntake(expected, cfg.max_frame_pixels)
+    seqs = SeqTracker()
+    warn_bad = _RateLimited()
+    frames = node.subscriber("rgbd", camera=cfg.camera_id, capacity=1)
+    masks = node.publisher("masks")
+    counters = frames.counters
+    recent_ms: deque[float] = deque(maxlen=100)
+    output_seq = 0
+    node.set_state(health_pb2.HEALTH_OK)
+    log.info("segmenting %s -> %s with %s", frames.key, masks.key, info.describe())
+    while not node.stopping:
+        item = frames.recv(timeout=0.1)
+        if item is None:
+            continue
+        frame = item.message
+        seqs.update(frame.header.seq)
+        rgb = intake.rgb(frame)
+        if isinstance(rgb, Rejected):
+            counters.on_dropped(rgb.reason)
+            warn_bad("dropped %s: %s", rgb.reason, rgb.detail)
+            continue
+        t0 = time.perf_counter()
+        try:
+            result = segmenter.run(rgb)
+        except Exception:  # a model/runtime failure on one frame must not stop the stream
+            counters.on_dropped("inference_error")
+            log.exception("segmentation of frame seq %d failed", frame.header.seq)
+            continue
+        msg = to_message(
+            result.instances,
+            result.image_hw,
+            info.model_id,
+            result.timings,
+            codec,
+            stamp_ns=frame.header.stamp_ns,
+            seq=frame.header.seq,
+            frame_id=frame.header.frame_id,
+            robot_id=cfg.robot_id,
+            camera_id=frame.camera_id or cfg.camera_id,
+            output_seq=output_seq,
+        )
+        masks.put(msg)
+        output_seq += 1
+        counters.on_processed()
+        recent_ms.append((time.perf_counter() - t0) * 1e3)
+        node.info["latency_ms_mean_last100"] = f"{sum(recent_ms) / len(recent_ms):.1f}"
+        superseded = counters.drop_reasons.get("superseded", 0)
+        node.info["frames_lost_upstream"] = str(max(seqs.gap_frames - superseded, 0))
+        node.info["source_restarts"] = str(seqs.restarts)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("perception")
+    g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
+    g.add_argument(
+        "--provider",
+        action="append",
+        metavar="NAME",
+        help="onnxruntime execution provider, repeatable, in preference order: cpu (default), cuda, tensorrt, "
+        "openvino; CPU is always the fallback",
+    )
+    g.add_argument("--threads", type=int, metavar="N", help="onnxruntime intra-op threads (default 2; 0 = all cores)")
+    g.add_argument("--conf", type=float, help="score threshold (default 0.25)")
+    g.add_argument("--iou", type=float, help="NMS IoU threshold (default 0.7)")
+    g.add_argument("--camera", metavar="ID", help="camera id of the frame stream (default wrist)")
+    g.add_argument("--mask-codec", choices=sorted(MASK_CODECS), help="mask encoding (default bitpack)")
+
+
+def overrides_from_args(args: argparse.Namespace) -> list[str]:
+    out = []
+    if args.model:
+        out.append(f"model={args.model}")
+    if args.provider:
+        out.append("providers=" + ",".join(args.provider))
+    for flag, field_ in (("threads", "intra_op_threads"), ("conf", "conf"), ("iou", "iou")):
+        if getattr(args, flag) is not None:
+            out.append(f"{field_}={getattr(args, flag)}")
+    if args.camera:
+        out.append(f"camera_id={args.camera}")
+    if args.mask_codec:
+        out.append(f"mask_codec={args.mask_codec}")
+    return out
+
+
+SPEC = ServiceSpec(
+    "perception",
+    "amodal instance segmentation (YOLO-seg ONNX on onnxruntime) of the RGB-D frame stream",
+    PerceptionConfig,
+    run,
+    add_arguments=add_arguments,
+    overrides_from_args=overrides_from_args,
+)

@@ -1,0 +1,159 @@
+"""Commands, queueing/refusal and target freshness, on the in-process simulator (no Zenoh)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("harvest_sim.scene")
+
+from harvest.v1 import arm_pb2, targets_pb2  # noqa: E402
+from harvest_arm.backends.inprocess import InProcessSimBackend  # noqa: E402
+from harvest_arm.config import ArmConfig  # noqa: E402
+from harvest_arm.errors import NoTarget, StaleTarget  # noqa: E402
+from harvest_arm.executive import ArmExecutive  # noqa: E402
+from harvest_arm.primitive import HarvestPrimitive  # noqa: E402
+from harvest_arm.safety import WorkspaceBox  # noqa: E402
+from harvest_arm.targets import best_fresh_target  # noqa: E402
+
+
+def _targets(stamp_ns, points, ttl_ns=1_000_000_000):
+    msg = targets_pb2.PickingTargets(ttl_ns=ttl_ns)
+    msg.header.stamp_ns = stamp_ns
+    for i, p in enumerate(points):
+        t = msg.targets.add(instance_id=i)
+        t.point_base_m.x, t.point_base_m.y, t.point_base_m.z = p
+    return msg
+
+
+BOX = WorkspaceBox.from_bounds([0.05, -0.75, 0.15], [0.9, 0.6, 1.0])
+
+
+def test_best_fresh_target_uses_the_robot_clock_and_skips_out_of_workspace():
+    msg = _targets(5_000_000_000, [(2.0, 0, 0.5), (0.6, 0.0, 0.6), (0.5, 0.1, 0.6)])
+    t = best_fresh_target(msg, now_ns=5_500_000_000, workspace=BOX, default_ttl_ns=1)
+    assert t.instance_id == 1
+    with pytest.raises(StaleTarget, match="1.001 s old"):
+        best_fresh_target(msg, now_ns=6_001_000_000, workspace=BOX, default_ttl_ns=1)
+    with pytest.raises(NoTarget, match="workspace"):
+        best_fresh_target(_targets(0, [(2.0, 0, 0.5)]), now_ns=0, workspace=BOX, default_ttl_ns=1)
+    with pytest.raises(NoTarget):
+        best_fresh_target(None, now_ns=0, workspace=BOX, default_ttl_ns=1)
+
+
+class Harness:
+    def __init__(self, kin, cfg: ArmConfig | None = None, seed: int = 5):
+        from harvest_sim.scene import HarvestScene
+
+        self.scene = HarvestScene.from_seed(seed, occlusion_levels=["zero"])
+        self.cfg = cfg or ArmConfig()
+        self.backend = InProcessSimBackend(self.scene, self.cfg.control_period_s)
+        self.backend.connect()
+        self.prim = HarvestPrimitive(self.cfg, self.backend, kinematics=kin)
+        self.results: list[arm_pb2.ArmResult] = []
+        self.done = threading.Condition()
+        self.exe = ArmExecutive(self.prim, self._publish)
+        self.exe.start()
+
+    def _publish(self, r):
+        with self.done:
+            self.results.append(r)
+            self.done.notify_all()
+
+    def wait_final(self, command_id, timeout_s=60.0) -> arm_pb2.ArmResult:
+        final = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
+        with self.done:
+            ok = self.done.wait_for(lambda: any(r.command_id == command_id and r.kind in final
+                                                for r in self.results), timeout_s)
+        assert ok, f"no final result for command {command_id}: {self.results}"
+        return next(r for r in self.results if r.command_id == command_id and r.kind in final)
+
+    def fruit_point(self, i=0):
+        f = self.scene.ground_truth(include_masks=False).fruits[i]
+        return f.position_base - f.radii_m[0] * self.prim.approach_axis
+
+    def close(self):
+        self.exe.close()
+
+
+def test_stale_command_target_is_never_executed(kin):
+    h = Harness(kin)
+    try:
+        h.scene.step(1000)                                    # robot clock at 2 s
+        cmd = arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST,
+                                 target_stamp_ns=500_000_000, target_ttl_ns=1_000_000_000)
+        cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = h.fruit_point()
+        h.exe.on_command(cmd)
+        r = h.wait_final(1)
+        assert r.kind == arm_pb2.RESULT_FAILED and r.failure == arm_pb2.FAILURE_STALE_TARGET
+        assert h.backend.sent == []                           # the arm never moved
+    finally:
+        h.close()
+
+
+def test_stale_stream_targets_are_ignored_and_fresh_ones_picked(kin):
+    h = Harness(kin)
+    try:
+        h.scene.step(1000)
+        h.exe.on_targets(_targets(0, [tuple(h.fruit_point())], ttl_ns=1_000_000_000))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST))
+        r = h.wait_final(2)
+        assert r.failure == arm_pb2.FAILURE_STALE_TARGET and h.backend.sent == []
+        h.exe.on_targets(_targets(h.scene.time_ns, [tuple(h.fruit_point())]))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST))
+        r = h.wait_final(3)
+        assert r.kind == arm_pb2.RESULT_SUCCEEDED, r.detail
+        steps = [x.step for x in h.results if x.command_id == 3 and x.kind == arm_pb2.RESULT_STEP_DONE]
+        assert steps == ["home", "pre_grasp", "approach", "grasp", "retreat", "transport", "release", "return_home"]
+        assert {t.step for t in r.timings} >= {"approach", "plan"}
+        assert h.scene.ground_truth(include_masks=False).fruits[0].in_basket
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("policy", ["refuse", "queue"])
+def test_a_command_while_busy_is_refused_or_queued_explicitly(kin, policy):
+    h = Harness(kin, ArmConfig(busy_policy=policy))
+    gate, started = threading.Event(), threading.Event()
+
+    def hold_first_motion(be):   # keep the worker busy until the second command has been submitted
+        started.set()
+        gate.wait(10.0)
+
+    h.backend.on_period = hold_first_motion
+    try:
+        q = h.prim.home_q + np.array([0.3, 0, 0, 0, 0, 0, 0])
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=10, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS,
+                                            joint_position_rad=q.tolist()))
+        assert started.wait(10.0)
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=11, type=arm_pb2.ARM_COMMAND_HOME))
+        first = [r for r in h.results if r.command_id == 11]
+        assert len(first) == 1
+        if policy == "refuse":
+            assert first[0].kind == arm_pb2.RESULT_REFUSED and first[0].failure == arm_pb2.FAILURE_BUSY
+        else:
+            assert first[0].kind == arm_pb2.RESULT_QUEUED
+        h.backend.on_period = None
+        gate.set()
+        assert h.wait_final(10).kind == arm_pb2.RESULT_SUCCEEDED
+        if policy == "queue":
+            assert h.wait_final(11).kind == arm_pb2.RESULT_SUCCEEDED
+    finally:
+        gate.set()
+        h.close()
+
+
+def test_estop_command_refuses_motion_until_reset(kin):
+    h = Harness(kin)
+    try:
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=20, type=arm_pb2.ARM_COMMAND_ESTOP))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=21, type=arm_pb2.ARM_COMMAND_HOME))
+        r = h.wait_final(21)
+        assert r.kind == arm_pb2.RESULT_REFUSED and r.failure == arm_pb2.FAILURE_ESTOP
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=22, type=arm_pb2.ARM_COMMAND_RESET))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=23, type=arm_pb2.ARM_COMMAND_HOME))
+        assert h.wait_final(23).kind == arm_pb2.RESULT_SUCCEEDED
+    finally:
+        h.close()

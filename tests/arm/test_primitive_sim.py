@@ -1,0 +1,125 @@
+"""The primitive on real MuJoCo physics: the harvest_sim scene stepped in-process (InProcessSimBackend)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("harvest_sim.scene")
+
+from harvest_arm.backends.inprocess import InProcessSimBackend  # noqa: E402
+from harvest_arm.config import ArmConfig  # noqa: E402
+from harvest_arm.errors import EStopped, NoRobotState, WorkspaceViolation  # noqa: E402
+from harvest_arm.primitive import PICK_STEPS, HarvestPrimitive  # noqa: E402
+
+
+def _scene(seed: int, **kw):
+    from harvest_sim.scene import HarvestScene
+
+    return HarvestScene.from_seed(seed, **kw)
+
+
+def _primitive(scene, kin, cfg: ArmConfig | None = None, **kw):
+    cfg = cfg or ArmConfig()
+    backend = InProcessSimBackend(scene, cfg.control_period_s)
+    backend.connect()
+    return HarvestPrimitive(cfg, backend, kinematics=kin, **kw), backend
+
+
+def picking_point(fruit, approach_axis) -> np.ndarray:
+    """What a perfect localiser reports: the visible surface point facing the robot (paper: the depth at the
+    picking pixel), i.e. the centre moved back by the radius along the approach axis."""
+    return fruit.position_base - fruit.radii_m[0] * approach_axis
+
+
+def test_home_matches_the_simulator_home(kin):
+    scene = _scene(0)
+    prim, _ = _primitive(scene, kin)
+    np.testing.assert_allclose(prim.home_q, scene.home_q, atol=1e-3)
+
+
+def test_estop_stops_a_moving_arm_within_one_control_period(kin):
+    scene = _scene(1)
+    prim, backend = _primitive(scene, kin)
+    q_goal = prim.home_q + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    log = {}
+
+    def on_period(be):
+        if "t_trigger" not in log and scene.time_s > 0.6:
+            log["t_trigger"] = scene.time_s
+            log["speed_at_trigger"] = float(np.max(np.abs(scene.joint_state().velocity_rad_s)))
+            prim.estop.trigger("test button")
+
+    real_stop = backend.stop
+
+    def stop(q_hold=None):
+        log.setdefault("t_stop", scene.time_s)
+        real_stop(q_hold)
+
+    backend.on_period = on_period
+    backend.stop = stop
+    with pytest.raises(EStopped, match="test button"):
+        prim.move_joints(q_goal)
+    assert log["speed_at_trigger"] > 0.3                       # it was really moving
+    assert log["t_stop"] - log["t_trigger"] <= prim.dt + 1e-9  # halted within one control period
+    q_stop = scene.joint_positions()
+    scene.step(500)                                             # 1 s later: standing still, close to there
+    assert float(np.max(np.abs(scene.joint_state().velocity_rad_s))) < 0.01
+    assert float(np.max(np.abs(scene.joint_positions() - q_stop))) < 0.05
+    assert float(np.max(np.abs(scene.joint_positions() - q_goal))) > 0.3
+    with pytest.raises(EStopped):                              # latched: no motion until reset
+        prim.move_joints(prim.home_q)
+    prim.estop.reset()
+    prim.move_joints(prim.home_q)
+    np.testing.assert_allclose(scene.joint_positions(), prim.home_q, atol=0.01)
+
+
+def test_deadman_stops_the_robot_when_states_stop_arriving(kin):
+    class FreezingBackend(InProcessSimBackend):
+        """The robot's state stream goes silent after 0.5 s (a cut cable, a hung driver)."""
+
+        def wait_state(self, newer_than_ns, timeout_s):
+            if self.scene.time_s > 0.5:
+                raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
+            return super().wait_state(newer_than_ns, timeout_s)
+
+    scene = _scene(2)
+    cfg = ArmConfig()
+    backend = FreezingBackend(scene, cfg.control_period_s)
+    backend.connect()
+    prim = HarvestPrimitive(cfg, backend, kinematics=kin)
+    with pytest.raises(NoRobotState):
+        prim.move_joints(prim.home_q + np.array([0.8, 0, 0, 0, 0, 0, 0]))
+    assert backend.stops == 1
+
+
+def test_out_of_workspace_target_never_moves_the_arm(kin):
+    scene = _scene(3)
+    prim, backend = _primitive(scene, kin)
+    with pytest.raises(WorkspaceViolation, match="target"):
+        prim.pick([1.5, 0.0, 0.5])
+    assert backend.sent == []
+
+
+@pytest.mark.slow
+def test_closed_loop_pick_from_ground_truth_succeeds_in_at_least_9_of_10_seeds(kin):
+    successes, failures = 0, []
+    for seed in range(10):
+        scene = _scene(100 + seed, occlusion_levels=["zero"])
+        prim, backend = _primitive(scene, kin)
+        fruit = scene.ground_truth(include_masks=False).fruits[0]
+        try:
+            report = prim.pick(picking_point(fruit, prim.approach_axis))
+        except Exception as exc:  # noqa: BLE001 - counted as a failed seed, with its reason
+            failures.append((seed, f"{type(exc).__name__}: {exc}"))
+            continue
+        scene.step(250)   # let the fruit settle in the basket
+        gt = scene.ground_truth(include_masks=False).fruits[0]
+        if not gt.attached and gt.in_basket:
+            successes += 1
+            assert [s.step for s in report.steps] == list(PICK_STEPS)
+            assert report.cycle_time_s > 0
+        else:
+            failures.append((seed, f"attached={gt.attached} in_basket={gt.in_basket}"))
+        scene.close()
+    assert successes >= 9, failures

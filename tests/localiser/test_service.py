@@ -1,0 +1,109 @@
+"""`harvest run localiser` in-process over a real Zenoh router: frames + joint states + masks -> targets."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from harvest.v1 import health_pb2, targets_pb2
+from harvest_core.keys import health_key, stream
+from harvest_core.pubsub import TypedPublisher
+from harvest_core.service import run_service
+from harvest_core.session import ZenohSettings
+from harvest_localiser.config import LocaliserConfig
+from harvest_localiser.service import SPEC
+
+from .synthetic import sphere_scene
+from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg
+
+pytestmark = pytest.mark.slow
+ROBOT = "testbot"
+
+
+def health(session, timeout: float = 2.0) -> health_pb2.Health | None:
+    for reply in session.get(health_key(ROBOT, "localiser"), timeout=timeout):
+        if reply.ok is not None:
+            return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
+    return None
+
+
+def wait_until(predicate, timeout: float = 10.0, step: float = 0.05):
+    deadline = time.monotonic() + timeout
+    event = threading.Event()
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        event.wait(step)
+    raise AssertionError("condition not met within timeout")
+
+
+@pytest.fixture
+def localiser(router_endpoint):
+    cfg = LocaliserConfig(robot_id=ROBOT, pending_timeout_s=0.1, zenoh=ZenohSettings(connect=[router_endpoint]))
+    stop = threading.Event()
+    thread = threading.Thread(target=run_service, args=(SPEC, cfg, stop), daemon=True)
+    thread.start()
+    yield cfg
+    stop.set()
+    thread.join(timeout=10)
+    assert not thread.is_alive(), "the service did not stop on its stop event"
+
+
+def test_service_publishes_targets_and_counts_missing_frames(localiser, client_session) -> None:
+    session = client_session
+    wait_until(lambda: (h := health(session, 0.5)) is not None and h.state == health_pb2.HEALTH_OK)
+    received: list[targets_pb2.PickingTargets] = []
+    got = threading.Event()
+
+    def on_target(sample) -> None:
+        received.append(targets_pb2.PickingTargets.FromString(sample.payload.to_bytes()))
+        got.set()
+
+    sub = session.declare_subscriber(stream("targets").key(ROBOT), on_target)
+    pubs = {
+        name: TypedPublisher(session, stream(name).key(ROBOT), stream(name).message, stream(name).delivery)
+        for name in ("rgbd", "joint_state", "masks")
+    }
+    s = sphere_scene(noise_mm=0.5)
+
+    def processed(name: str) -> int:
+        h = health(session, 0.5)
+        key = stream(name).key(ROBOT, camera=localiser.camera_id)  # the service caches every camera: */rgbd
+        return sum(st.processed for st in (h.streams if h else []) if st.key == key)
+
+    # Frames and joint states are best-effort (congestion DROP): publish until the service has cached them.
+    for name, msgs in (
+        ("joint_state", [joint_msg(HOME_Q, STAMP + dt * MS) for dt in (-10, 0, 10)]),
+        ("rgbd", [frame_msg(s.depth_mm)]),
+    ):
+
+        def delivered(name=name, msgs=msgs) -> bool:
+            for m in msgs:
+                pubs[name].put(m)
+            return processed(name) >= len(msgs)
+
+        wait_until(delivered, step=0.2)
+    pubs["masks"].put(masks_msg([s.amodal]))
+    assert got.wait(10.0), f"no targets within 10 s: {health(session)}"
+    [msg] = received
+    assert msg.header.stamp_ns == STAMP and len(msg.targets) == 1
+    assert 0.7 < msg.targets[0].point_base_m.x < 1.0
+
+    pubs["masks"].put(masks_msg([s.amodal, s.amodal], seq=3, stamp_ns=STAMP - 200 * MS))  # frame never seen
+    masks_key = stream("masks").key(ROBOT)
+
+    def no_frame_count() -> int:
+        h = health(session, 0.5)
+        stats = [st for st in (h.streams if h else []) if st.key == masks_key]
+        return stats[0].drop_reasons.get("no_frame", 0) if stats else 0
+
+    assert wait_until(lambda: no_frame_count() == 2)
+    sub.undeclare()
+    for p in pubs.values():
+        p.close()
+    assert len(received) == 1
+    assert np.isfinite(msg.targets[0].quality)

@@ -1,0 +1,66 @@
+"""Bounded frame cache and joint-state history with nearest-stamp lookup."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harvest_localiser.sync import FrameCache, JointHistory, Lookup
+
+MS = 1_000_000
+
+
+def test_frame_cache_is_bounded_and_tells_late_from_lost() -> None:
+    cache: FrameCache[str] = FrameCache(3)
+    for seq in range(5):
+        cache.put("wrist", seq, seq * 33 * MS, f"frame{seq}")
+    assert len(cache) == 3
+    assert cache.get("wrist", 4, 4 * 33 * MS) == (Lookup.FOUND, "frame4")
+    assert cache.get("wrist", 1, 33 * MS) == (Lookup.MISSING, None)  # evicted: will never come
+    assert cache.get("wrist", 5, 5 * 33 * MS) == (Lookup.WAIT, None)  # newer than anything: may still come
+    assert cache.get("other", 4, 4 * 33 * MS) == (Lookup.WAIT, None)  # nothing from that camera yet
+
+
+def test_frame_cache_checks_the_stamp() -> None:
+    cache: FrameCache[str] = FrameCache(4)
+    cache.put("wrist", 0, 100 * MS, "old run")
+    cache.put("wrist", 0, 900 * MS, "restarted camera")  # same seq again after a restart
+    assert cache.get("wrist", 0, 100 * MS) == (Lookup.MISSING, None)
+    assert cache.get("wrist", 0, 900 * MS) == (Lookup.FOUND, "restarted camera")
+
+
+def test_joint_history_interpolates_between_bracketing_states() -> None:
+    h = JointHistory(10)
+    h.add(0, np.zeros(7))
+    h.add(10 * MS, np.ones(7))
+    status, s = h.at(4 * MS, window_ns=20 * MS)
+    assert status is Lookup.FOUND and s.interpolated
+    assert s.q == pytest.approx(np.full(7, 0.4))
+    assert s.offset_ns == 4 * MS
+
+
+def test_joint_history_waits_for_a_later_state_then_uses_the_nearest() -> None:
+    h = JointHistory(10)
+    h.add(0, np.zeros(7))
+    assert h.at(5 * MS, window_ns=20 * MS)[0] is Lookup.WAIT
+    status, s = h.at(5 * MS, window_ns=20 * MS, final=True)
+    assert status is Lookup.FOUND and not s.interpolated and s.offset_ns == 5 * MS
+    assert h.at(50 * MS, window_ns=20 * MS, final=True)[0] is Lookup.MISSING  # outside the window
+
+
+def test_joint_history_rejects_a_stamp_outside_the_window_between_sparse_states() -> None:
+    h = JointHistory(10)
+    h.add(0, np.zeros(7))
+    h.add(1000 * MS, np.ones(7))
+    assert h.at(500 * MS, window_ns=20 * MS)[0] is Lookup.MISSING
+    status, s = h.at(990 * MS, window_ns=20 * MS)
+    assert status is Lookup.FOUND and s.q == pytest.approx(np.ones(7))
+
+
+def test_joint_history_is_bounded_and_sorted() -> None:
+    h = JointHistory(4)
+    for t in (5, 1, 3, 2, 4, 6):
+        h.add(t * MS, np.full(7, float(t)))
+    assert len(h) == 4
+    assert h.at(3 * MS, window_ns=1)[1].q[0] == 3.0
+    assert h.at(1 * MS, window_ns=1, final=True)[0] is Lookup.MISSING  # the oldest were dropped
