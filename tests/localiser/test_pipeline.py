@@ -73,8 +73,13 @@ def test_a_fruit_is_localised_in_the_base_frame(pipeline, kinematics) -> None:
     assert out.dropped is None and not out.rejects
     [t] = out.message.targets
     expected = transform_points(t_base_camera(kinematics), s.centre)
-    got = np.array([t.point_base_m.x, t.point_base_m.y, t.point_base_m.z])
+    got = np.array([t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z])
     assert np.linalg.norm(got - expected) < 0.002
+    # the published picking point is the front surface: the centre moved one radius back along the ray
+    centre = np.asarray(s.centre, float)
+    front = transform_points(t_base_camera(kinematics), centre - s.radius * centre / np.linalg.norm(centre))
+    got_front = np.array([t.point_base_m.x, t.point_base_m.y, t.point_base_m.z])
+    assert np.linalg.norm(got_front - front) < 0.002
     assert t.depth_strategy == "robust" and t.fruit_radius_m == pytest.approx(s.radius, abs=0.001)
     assert out.message.header.frame_id == "panda_link0" and out.message.header.stamp_ns == STAMP
     assert out.message.ttl_ns == 2_000_000_000
@@ -88,7 +93,7 @@ def test_the_joint_state_is_interpolated_at_the_capture_stamp(pipeline, kinemati
     pipeline.add_joint_state(joint_msg(HOME_Q - dq, STAMP - 10 * MS))
     pipeline.add_joint_state(joint_msg(HOME_Q + dq, STAMP + 10 * MS))
     [out] = pipeline.submit(masks_msg([s.amodal]), now=0.0)
-    got = out.message.targets[0].point_base_m
+    got = out.message.targets[0].centre_base_m
     expected = transform_points(t_base_camera(kinematics, HOME_Q), s.centre)  # the midpoint is HOME_Q
     assert np.linalg.norm([got.x - expected[0], got.y - expected[1], got.z - expected[2]]) < 0.002
 

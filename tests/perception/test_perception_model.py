@@ -32,7 +32,9 @@ def test_layout_read_from_the_file(tmp_path):
 
 
 def test_class_count_from_channels_without_names(tmp_path):
-    info = SegmentationModel(_model(tmp_path, outputs={"output0": (1, 4 + 5 + 32, 84), "output1": (1, 32, 16, 16)})).info
+    info = SegmentationModel(
+        _model(tmp_path, outputs={"output0": (1, 4 + 5 + 32, 84), "output1": (1, 32, 16, 16)})
+    ).info
     assert info.num_classes == 5 and info.names[4] == "4" and info.model_id == "m"
 
 
@@ -46,11 +48,17 @@ def test_dynamic_input_takes_imgsz_metadata(tmp_path):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"outputs": {"output0": (1, 37, 84)}}, r"expected two outputs.*found 1: output0 \[1, 37, 84\].*detection-only"),
+        (
+            {"outputs": {"output0": (1, 37, 84)}},
+            r"expected two outputs.*found 1: output0 \[1, 37, 84\].*detection-only",
+        ),
         ({"outputs": {"output0": (1, 37, 84), "output1": (1, 32, 16, 16), "extra": (1, 2, 3)}}, "found 3"),
         ({"outputs": {"output0": (1, 36, 84), "output1": (1, 32, 16, 16)}}, "36 channels; with nm=32 .* 0 classes"),
         (
-            {"outputs": {"output0": (1, 37, 84), "output1": (1, 32, 16, 16)}, "metadata": {"names": "{0: 'a', 1: 'b'}"}},
+            {
+                "outputs": {"output0": (1, 37, 84), "output1": (1, 32, 16, 16)},
+                "metadata": {"names": "{0: 'a', 1: 'b'}"},
+            },
             r"names 2 classes but detections 'output0' \[1, 37, 84\] hold 4 \+ 1 \+ 32",
         ),
         ({"outputs": {"output0": (1, 37, 84), "output1": (1, 32, 32, 32)}}, "prototypes are 32x32, expected a quarter"),
@@ -59,7 +67,10 @@ def test_dynamic_input_takes_imgsz_metadata(tmp_path):
         ({"metadata": {"nm": "64"}}, "metadata nm=64 but prototypes 'output1' have 32 channels"),
         ({"metadata": {"names": "not a literal {"}}, "neither JSON nor a Python literal"),
         (
-            {"outputs": {"output0": (1, 300, 6 + 16), "output1": (1, 32, 16, 16)}, "metadata": {"end2end": "True", "names": "{0: 'a'}"}},
+            {
+                "outputs": {"output0": (1, 300, 6 + 16), "output1": (1, 32, 16, 16)},
+                "metadata": {"end2end": "True", "names": "{0: 'a'}"},
+            },
             r"end-to-end detections 'output0' are \[1, 300, 22\], expected \[1, max_det, 6\+32\]",
         ),
     ],

@@ -34,9 +34,11 @@ def _reference_nms(boxes, scores, thr):
             xx1, yy1 = max(boxes[i, 0], boxes[j, 0]), max(boxes[i, 1], boxes[j, 1])
             xx2, yy2 = min(boxes[i, 2], boxes[j, 2]), min(boxes[i, 3], boxes[j, 3])
             inter = max(xx2 - xx1, 0) * max(yy2 - yy1, 0)
-            union = (boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1]) + (boxes[j, 2] - boxes[j, 0]) * (
-                boxes[j, 3] - boxes[j, 1]
-            ) - inter
+            union = (
+                (boxes[i, 2] - boxes[i, 0]) * (boxes[i, 3] - boxes[i, 1])
+                + (boxes[j, 2] - boxes[j, 0]) * (boxes[j, 3] - boxes[j, 1])
+                - inter
+            )
             if not inter / union > thr:
                 rest.append(j)
         order = rest
@@ -100,7 +102,9 @@ def test_end2end_rows():
     assert len(decode_end2end(det, conf=0.25, max_det=1)) == 1
 
 
-@pytest.mark.parametrize(("proto_len", "src_len", "f", "top", "content"), [(80, 480, 1, 0, 80), (80, 480, 4, 40, 240), (64, 123, 2, 10, 20)])
+@pytest.mark.parametrize(
+    ("proto_len", "src_len", "f", "top", "content"), [(80, 480, 1, 0, 80), (80, 480, 4, 40, 240), (64, 123, 2, 10, 20)]
+)
 def test_upsample_operator_rows_are_convex_combinations(proto_len, src_len, f, top, content):
     op = upsample_operator(proto_len, src_len, f, top, content)
     assert op.shape == (src_len, proto_len)
@@ -117,7 +121,7 @@ def test_mask_of_a_disc_prototype():
     src_hw = (480, 640)
     g = letterbox_geometry(src_hw, (320, 320))  # gain 0.5, pad_top 40; proto pixel = 4 input px = 8 source px
     box_src = np.array([[0, 0, 640, 480]], np.float32)
-    (x0, y0, crop), = MaskDecoder((mh, mw)).decode(proto, np.ones((1, 1), np.float32), box_src, src_hw)
+    ((x0, y0, crop),) = MaskDecoder((mh, mw)).decode(proto, np.ones((1, 1), np.float32), box_src, src_hw)
     full = np.zeros(src_hw, bool)
     full[y0 : y0 + crop.shape[0], x0 : x0 + crop.shape[1]] = crop
     # the disc's centre in source pixels: proto (40, 50) -> input (160 + 2, 200 + 2) - pad -> / gain
@@ -126,14 +130,18 @@ def test_mask_of_a_disc_prototype():
     disc = np.hypot(sx + 0.5 - cx, sy + 0.5 - cy) < 20 * 8
     iou = (full & disc).sum() / (full | disc).sum()
     assert iou > 0.97
-    (bx0, by0, bcrop), = MaskDecoder((mh, mw)).decode(proto, np.ones((1, 1), np.float32), np.array([[300.5, 0, 400, 480]], np.float32), src_hw)
+    ((bx0, by0, bcrop),) = MaskDecoder((mh, mw)).decode(
+        proto, np.ones((1, 1), np.float32), np.array([[300.5, 0, 400, 480]], np.float32), src_hw
+    )
     assert bx0 == 301 and bcrop.shape == (480, 99)  # pixels with 300.5 <= col < 400
 
 
 def test_empty_and_degenerate_boxes_give_none():
     proto = -np.ones((1, 16, 16), np.float32)
     dec = MaskDecoder((16, 16))
-    out = dec.decode(proto, np.ones((2, 1), np.float32), np.array([[0, 0, 50, 50], [10, 10, 10.0, 40]], np.float32), (64, 64))
+    out = dec.decode(
+        proto, np.ones((2, 1), np.float32), np.array([[0, 0, 50, 50], [10, 10, 10.0, 40]], np.float32), (64, 64)
+    )
     assert out == [None, None]
 
 
@@ -154,8 +162,13 @@ def test_masks_equal_ultralytics_process_mask_native(ultralytics_offline, src_hw
     coeffs = rng.standard_normal((12, nm)).astype(np.float32)
     h, w = src_hw
     xy = rng.uniform(-20, [w, h], (12, 2))
-    boxes = np.clip(np.concatenate([xy, xy + rng.uniform(4, [w / 2, h / 2], (12, 2))], 1), 0, [w, h, w, h]).astype(np.float32)
-    expected = process_mask_native(torch.from_numpy(protos), torch.from_numpy(coeffs), torch.from_numpy(boxes), src_hw).numpy() > 0
+    boxes = np.clip(np.concatenate([xy, xy + rng.uniform(4, [w / 2, h / 2], (12, 2))], 1), 0, [w, h, w, h]).astype(
+        np.float32
+    )
+    expected = (
+        process_mask_native(torch.from_numpy(protos), torch.from_numpy(coeffs), torch.from_numpy(boxes), src_hw).numpy()
+        > 0
+    )
     got = MaskDecoder((mh, mw)).decode(protos, coeffs, boxes, src_hw)
     for k, item in enumerate(got):
         if item is None:

@@ -70,7 +70,9 @@ def test_channel_order_is_kept():
     assert tensor[0, 0].min() == 1.0 and tensor[0, 1].max() == 0.0 and tensor[0, 2].max() == 0.0
 
 
-@pytest.mark.parametrize("bad", [np.zeros((10, 10), np.uint8), np.zeros((10, 10, 4), np.uint8), np.zeros((8, 8, 3), np.float32)])
+@pytest.mark.parametrize(
+    "bad", [np.zeros((10, 10), np.uint8), np.zeros((10, 10, 4), np.uint8), np.zeros((8, 8, 3), np.float32)]
+)
 def test_non_rgb_input_is_a_frame_error(bad):
     with pytest.raises(FrameError, match="HxWx3 uint8"):
         Letterbox((64, 64))(bad)

@@ -10,6 +10,7 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 import pytest
+from seg_models import make_constant_onnx, synthetic_scene
 
 from harvest.v1 import camera_pb2, health_pb2, perception_pb2
 from harvest_core import keys
@@ -23,7 +24,6 @@ from harvest_core.session import ZenohSettings
 from harvest_perception.config import PerceptionConfig
 from harvest_perception.segment import Segmenter
 from harvest_perception.service import SPEC
-from seg_models import make_constant_onnx, synthetic_scene
 
 ROBOT = "ptest"
 CAMERA = "wrist"
@@ -34,7 +34,9 @@ def _frame(rgb: np.ndarray, seq: int, codec: str = "rgb8") -> camera_pb2.RgbdFra
     h, w = rgb.shape[:2]
     depth = np.full((h, w), 800, np.uint16)
     intr = intrinsics_msg(w, h, 500.0, 500.0, w / 2, h / 2)
-    return encode_rgbd(rgb, depth, intr, stamp_ns=1_000_000 + seq, seq=seq, robot_id=ROBOT, camera_id=CAMERA, rgb_codec=codec)
+    return encode_rgbd(
+        rgb, depth, intr, stamp_ns=1_000_000 + seq, seq=seq, robot_id=ROBOT, camera_id=CAMERA, rgb_codec=codec
+    )
 
 
 def _wait(predicate: Callable[[], object], timeout: float, what: str):
@@ -66,7 +68,9 @@ class Running:
         self.stop = threading.Event()
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, daemon=True)
-        self.frames = TypedPublisher(session, keys.stream("rgbd").key(ROBOT, CAMERA), camera_pb2.RgbdFrame, Delivery.RELIABLE)
+        self.frames = TypedPublisher(
+            session, keys.stream("rgbd").key(ROBOT, CAMERA), camera_pb2.RgbdFrame, Delivery.RELIABLE
+        )
         self.masks = TypedSubscriber(
             session, keys.stream("masks").key(ROBOT), perception_pb2.InstanceMasks, Delivery.RELIABLE, capacity=1000
         )

@@ -11,9 +11,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
-from harvest_perception.segment import Instance, SegmentOptions, Segmenter
 from seg_models import load_test_images, trained_models
+
+from harvest_perception.segment import Instance, Segmenter, SegmentOptions
 
 pytestmark = pytest.mark.slow
 

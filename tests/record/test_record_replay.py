@@ -96,13 +96,18 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
     finally:
         collector.close()
     got = [i for i in collector.items if i[0] in pubs]
-    print("DEBUG", _summary(rep)["lateness_ms"], [(k[-6:], sent.index((k, d)) if (k, d) in sent else -1, round(t - got[0][2], 4)) for k, d, t in got[:8]], len(got), len(sent))
-    assert [(k, d) for k, d, _ in got] == sent  # byte-equal, in order, nothing else on these keys
+    # byte-equal and in order on every key (Zenoh orders per key; across keys of different priority, messages
+    # published closer together than the timing tolerance may swap, live as in replay)
+    for key in pubs:
+        assert [d for k, d, _ in got if k == key] == [d for k, d in sent if k == key]
+    assert len(got) == len(sent)  # nothing else on these keys
     assert collector.encodings >= {str(encoding_for(STREAMS["rgbd"].message))}
-    # timing: arrival offsets follow the recorded log-time offsets
-    t0_rec, t0_rx = recorded[0].log_time_ns, got[0][2]
-    errors = [abs((rx - t0_rx) - (m.log_time_ns - t0_rec) / 1e9) for (_, _, rx), m in zip(got, recorded, strict=True)]
-    assert max(errors) < TIMING_TOLERANCE_S, f"worst timing error {max(errors) * 1e3:.1f} ms"
+    # timing: arrival offsets follow the recorded log-time offsets, once the constant transport latency is removed
+    index = {(k, d): i for i, (k, d) in enumerate(sent)}
+    lag = [rx - recorded[index[(k, d)]].log_time_ns / 1e9 for k, d, rx in got]
+    base = sorted(lag)[len(lag) // 2]
+    worst = max(abs(v - base) for v in lag)
+    assert worst < TIMING_TOLERANCE_S, f"worst timing error {worst * 1e3:.1f} ms"
     rep_summary = _summary(rep)
     assert rep_summary["messages"] == len(sent)
     assert any("foxglove" in t for t in rep_summary["skipped"])  # derived channels are never replayed

@@ -33,9 +33,9 @@ def test_same_seed_gives_byte_identical_frames():
 def test_dataset_generator_is_deterministic_and_resumable(tmp_path):
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator, DatasetVersionError
 
-    def make(out):
+    def make(out, seed=4):
         cfg = DatasetConfig(
-            out_dir=out, seed=4, n_train=3, n_val=1, n_test=1, views_per_tree=2, subset_crops_per_class=1
+            out_dir=out, seed=seed, n_train=3, n_val=1, n_test=1, views_per_tree=2, subset_crops_per_class=1
         )
         return DatasetGenerator(cfg, progress=False).run()
 
@@ -46,6 +46,8 @@ def test_dataset_generator_is_deterministic_and_resumable(tmp_path):
     again = make(tmp_path / "a")
     other = make(tmp_path / "b")
     assert first["sha256"] == again["sha256"] == other["sha256"]
+    with pytest.raises(DatasetVersionError):  # another config must not resume into this folder
+        make(tmp_path / "a", seed=5)
     with pytest.raises(DatasetVersionError):  # another config must not resume into this folder
         make(tmp_path / "a", seed=5)
     ready = json.loads((tmp_path / "a" / "READY").read_text())

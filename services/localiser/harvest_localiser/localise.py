@@ -50,7 +50,14 @@ class Target:
             fruit_radius_m=self.depth.radius_m,
         )
         t.picking_pixel.u, t.picking_pixel.v = self.pick.u, self.pick.v
-        for vec, p in ((t.point_camera_m, self.point_camera), (t.point_base_m, self.point_base)):
+        # The contract (docs/conventions.md): point_* is the front-surface picking point for every strategy,
+        # the arm's approach aims at it; the centre estimate travels beside it.
+        front_camera = self.point_camera if self.depth.front_camera is None else self.depth.front_camera
+        front_base = self.point_base if self.front_base is None else self.front_base
+        vectors = [(t.point_camera_m, front_camera), (t.point_base_m, front_base)]
+        if self.centre_base is not None and self.depth.radius_m > 0:
+            vectors.append((t.centre_base_m, self.centre_base))
+        for vec, p in vectors:
             vec.x, vec.y, vec.z = (float(c) for c in p)
         return t
 

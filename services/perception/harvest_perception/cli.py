@@ -29,12 +29,16 @@ def register_segment(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("source", metavar="IMAGE|DIR", type=Path, help="an image or a folder of images")
-    p.add_argument("--model", metavar="PATH", default="", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
+    p.add_argument(
+        "--model", metavar="PATH", default="", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})"
+    )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/segment"), help="output folder (default runs/segment)")
     p.add_argument("--conf", type=float, default=0.25, help="score threshold (default 0.25)")
     p.add_argument("--iou", type=float, default=0.7, help="NMS IoU threshold (default 0.7)")
     p.add_argument("--max-det", type=int, default=300, help="most instances per image (default 300)")
-    p.add_argument("--provider", action="append", metavar="NAME", help="onnxruntime provider: cpu, cuda, tensorrt, openvino")
+    p.add_argument(
+        "--provider", action="append", metavar="NAME", help="onnxruntime provider: cpu, cuda, tensorrt, openvino"
+    )
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2; 0 = all cores)")
     p.add_argument("--recursive", action="store_true", help="search DIR recursively")
     p.add_argument("--no-overlay", action="store_true", help="write masks.json only")
@@ -67,6 +71,7 @@ def segment_command(args: argparse.Namespace) -> int:
     summary = segment_images(segmenter, images, args.out, overlays=not args.no_overlay)
     print(
         f"{summary.images} images, {summary.instances} instances, "
-        f"{summary.mean_ms:.1f} ms/image -> {summary.coco_path}" + ("" if args.no_overlay else f" and overlays in {args.out}")
+        f"{summary.mean_ms:.1f} ms/image -> {summary.coco_path}"
+        + ("" if args.no_overlay else f" and overlays in {args.out}")
     )
     return 0 if summary.failed == 0 else 1

@@ -43,7 +43,8 @@ class FrameIntake:
         intr = frame.intrinsics
         if intr.width and intr.height and (intr.width, intr.height) != (w, h):
             return Rejected(
-                "wrong_size", f"frame seq {frame.header.seq} is {w}x{h} but its intrinsics are {intr.width}x{intr.height}"
+                "wrong_size",
+                f"frame seq {frame.header.seq} is {w}x{h} but its intrinsics are {intr.width}x{intr.height}",
             )
         try:
             rgb = decode_rgb(frame)

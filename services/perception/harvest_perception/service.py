@@ -45,8 +45,9 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
     if not path.is_file():
         if not cfg.model:
             raise ConfigError(
-                "model", f"no model given and the packaged default {MODELS_DIR / DEFAULT_MODEL} is not installed; "
-                "pass --model PATH"
+                "model",
+                f"no model given and the packaged default {MODELS_DIR / DEFAULT_MODEL} is not installed; "
+                "pass --model PATH",
             )
         raise ConfigError("model", f"no such ONNX file: {path}")
     return Segmenter(path, cfg.segment_options(), providers=cfg.providers, intra_op_threads=cfg.intra_op_threads)

@@ -1,0 +1,95 @@
+"""A second, independent MCAP implementation reads our recordings: @mcap/core (TypeScript) + protobufjs.
+
+Needs Node >= 18 and ``npm ci --prefix tools/mcap-js`` (node_modules is not committed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from harvest_core.keys import STREAMS
+from harvest_core.pubsub import TypedPublisher
+from harvest_record import reader
+
+from .conftest import (
+    WAIT_S,
+    make_frame,
+    make_masks,
+    make_targets,
+    processed,
+    start_recorder,
+    wait_for,
+    wait_matching,
+)
+
+TOOL = Path(__file__).resolve().parents[2] / "tools/mcap-js"
+NODE = shutil.which("node")
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(NODE is None, reason="node is not installed"),
+    pytest.mark.skipif(
+        not (TOOL / "node_modules/@mcap/core").is_dir(), reason="run `npm ci --prefix tools/mcap-js` first"
+    ),
+]
+
+
+def js_validate(path: Path, *flags: str) -> tuple[int, dict]:
+    p = subprocess.run([NODE, str(TOOL / "validate.mjs"), str(path), *flags], capture_output=True, text=True,
+                       timeout=WAIT_S * 4)  # fmt: skip
+    return p.returncode, json.loads(p.stdout)
+
+
+def digest(payloads: list[bytes]) -> str:
+    hashes = sorted(hashlib.sha256(p).hexdigest() for p in payloads)
+    return hashlib.sha256("\n".join(hashes).encode()).hexdigest()
+
+
+def test_recorder_output_reads_identically_in_typescript(router, procs, tmp_path):
+    out = tmp_path / "js.mcap"
+    rec = start_recorder(procs, router, tmp_path, out, "rgbd", "masks", "targets", "--chunk-size", "0.25")
+    keys = {name: STREAMS[name].key("panda0", "wrist") for name in ("rgbd", "masks", "targets")}
+    for key in keys.values():
+        wait_matching(router.session, key)
+    pubs = {n: TypedPublisher(router.session, k, STREAMS[n].message, STREAMS[n].delivery) for n, k in keys.items()}
+    for i in range(40):
+        pubs["rgbd"].put(make_frame(i, 1_000 + i, w=160, h=120, codec="jpeg" if i % 2 else "rgb8"))
+        pubs["masks"].put(make_masks(i, 1_000 + i, w=160, h=120))
+        pubs["targets"].put(make_targets(i, 1_000 + i))
+    wait_for(lambda: processed(router.session, keys["targets"]) == 40, what="all targets written")
+    assert rec.terminate() == 0, rec.stderr()
+
+    rc, js = js_validate(out)
+    assert rc == 0, js
+    assert js["complete"] and js["decode_failures"] == 0
+    py: dict[str, list] = {}
+    for m in reader.iter_messages(out):
+        py.setdefault(m.topic, []).append(m)
+    assert set(js["channels"]) == set(py)
+    assert js["messages"] == js["decoded"] == sum(len(v) for v in py.values())
+    for topic, msgs in py.items():
+        ch = js["channels"][topic]
+        assert ch["messages"] == len(msgs)
+        assert ch["schema"] == msgs[0].schema_name
+        assert ch["digest"] == digest([m.data for m in msgs]), topic
+    for key in keys.values():
+        assert js["channels"][key]["seqs"] == list(range(40))  # protobufjs decoded the embedded schema
+    assert {"harvest.recording", "harvest.recording.summary"} <= set(js["metadata"])
+    assert any(t.endswith("/foxglove/image") for t in js["channels"])
+
+    # a cut file: the TypeScript stream reader and ours read the same complete records
+    data = out.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 3 // 5])
+    rc, js_cut = js_validate(cut, "--stream")
+    assert rc == 0 and not js_cut["complete"]
+    ours = [m for m in reader.iter_messages(cut, allow_truncated=True)]
+    assert js_cut["messages"] == len(ours) > 0
+    rc, js_indexed = js_validate(cut)
+    assert rc == 1 and "error" in js_indexed  # the indexed reader refuses a file without footer
