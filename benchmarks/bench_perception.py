@@ -39,6 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests/perception"))  # the test suite's offline model export and images
 
 LOG = logging.getLogger("bench_perception")
+_GAP_S = 0.05
 
 
 def _images(n: int) -> list[np.ndarray]:
@@ -54,7 +55,6 @@ def _median_ms(samples: list[float]) -> float:
 
 def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int, conf: float) -> dict:
     import cv2
-    import onnxruntime as ort
     import torch
 
     from harvest_perception.segment import SegmentOptions, Segmenter, to_message
@@ -62,10 +62,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
     torch.set_num_threads(max(threads, 1))
     opts = SegmentOptions(conf=conf)
     seg = Segmenter(path, opts, intra_op_threads=threads)
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    raw_session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    raw_session = seg.model.session  # the baseline: the very same session, called the plain way
     input_name = raw_session.get_inputs()[0].name
     from ultralytics import YOLO
 
@@ -79,17 +76,21 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
     raw, ours, ultra, stages, counts = [], [], [], [], []
     for _ in range(rounds):
         for im, x, bgr in zip(images, tensors, bgrs, strict=True):
+            # A pause before each timed call lets the previous call's spinning worker threads (onnxruntime's,
+            # torch's) go idle, so no measurement pays for another's spin-wait.
+            time.sleep(_GAP_S)
             t0 = time.perf_counter()
             raw_session.run(None, {input_name: x})
-            t1 = time.perf_counter()
+            raw.append(time.perf_counter() - t0)
+            time.sleep(_GAP_S)
+            t0 = time.perf_counter()
             result = seg.run(im)
             to_message(result.instances, result.image_hw, seg.info.model_id, result.timings).SerializeToString()
-            t2 = time.perf_counter()
+            ours.append(time.perf_counter() - t0)
+            time.sleep(_GAP_S)
+            t0 = time.perf_counter()
             yolo.predict(bgr, conf=conf, retina_masks=True, verbose=False)
-            t3 = time.perf_counter()
-            raw.append(t1 - t0)
-            ours.append(t2 - t1)
-            ultra.append(t3 - t2)
+            ultra.append(time.perf_counter() - t0)
             stages.append(result.timings)
             counts.append(len(result.instances))
     out = {

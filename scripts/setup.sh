@@ -48,4 +48,13 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/sim \
   -e services/record \
   -e services/bringup
+# The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
+if command -v npm >/dev/null; then
+  if [ ! -d tools/mcap-js/node_modules/@mcap/core ]; then
+    log "installing tools/mcap-js (npm ci)"
+    npm ci --prefix tools/mcap-js --no-audit --no-fund --loglevel=error
+  fi
+else
+  log "Node.js/npm not found: the @mcap/core cross-check in tests/record will be skipped (apt-get install -y nodejs npm)"
+fi
 log "done: $("$VENV/bin/harvest" --version)"

@@ -42,7 +42,7 @@ class Variant:
     @property
     def name(self) -> str:
         h, w = self.imgsz
-        return f"yolo{self.family}n-seg-nc{self.nc}-nm{self.nm}-{h}x{w}-s{self.seed}"
+        return f"yolo{self.family}n-seg-nc{self.nc}-nm{self.nm}-{h}x{w}-s{self.seed}-k{self.keep_fraction:g}"
 
 
 def _offline_ultralytics(workdir: Path) -> None:

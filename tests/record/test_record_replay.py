@@ -75,7 +75,10 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
     assert summary["messages_dropped"] == 0
 
     recorded = [m for m in reader.iter_messages(out) if m.topic in pubs]
-    assert [(m.topic, m.data) for m in recorded] == sent
+    for key in pubs:  # per-key order (see below for why not across keys)
+        assert [m.data for m in recorded if m.topic == key] == [d for k, d in sent if k == key]
+    assert len(recorded) == len(sent)
+    by_payload = {(m.topic, m.data): m for m in recorded}
     # Foxglove channels exist and are in sync with their sources
     info = reader.scan(out)
     topics = {c.topic: c for c in info.channels.values()}
@@ -103,8 +106,7 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
     assert len(got) == len(sent)  # nothing else on these keys
     assert collector.encodings >= {str(encoding_for(STREAMS["rgbd"].message))}
     # timing: arrival offsets follow the recorded log-time offsets, once the constant transport latency is removed
-    index = {(k, d): i for i, (k, d) in enumerate(sent)}
-    lag = [rx - recorded[index[(k, d)]].log_time_ns / 1e9 for k, d, rx in got]
+    lag = [rx - by_payload[(k, d)].log_time_ns / 1e9 for k, d, rx in got]
     base = sorted(lag)[len(lag) // 2]
     worst = max(abs(v - base) for v in lag)
     assert worst < TIMING_TOLERANCE_S, f"worst timing error {worst * 1e3:.1f} ms"

@@ -47,7 +47,7 @@ def _recording(path: Path, model: Path) -> list[perception_pb2.InstanceMasks]:
         for i in range(N_FRAMES):
             rgb = seg_models.synthetic_scene(240, 320, seed=i)
             depth = np.full((240, 320), 800, np.uint16)
-            t = 1_000_000_000 + i * 100_000_000
+            t = 1_000_000_000 + i * 1_000_000  # 1 ms apart: faster than the segmenter, frames queue as live
             frame = encode_rgbd(rgb, depth, intrinsics_msg(320, 240, 300, 300, 160, 120), t, i, "panda0")
             w.write(RGBD, frame.SerializeToString(), t, t, type(frame))
             run = seg.run(rgb)

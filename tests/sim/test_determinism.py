@@ -48,7 +48,5 @@ def test_dataset_generator_is_deterministic_and_resumable(tmp_path):
     assert first["sha256"] == again["sha256"] == other["sha256"]
     with pytest.raises(DatasetVersionError):  # another config must not resume into this folder
         make(tmp_path / "a", seed=5)
-    with pytest.raises(DatasetVersionError):  # another config must not resume into this folder
-        make(tmp_path / "a", seed=5)
     ready = json.loads((tmp_path / "a" / "READY").read_text())
     assert ready["counts"]["train"]["images"] == 3

@@ -91,3 +91,18 @@ def test_gripper_encloses_grasps_and_pulls_fruit_off_its_fixture(fresh_scene):
     s.step(int(1.2 / s.timestep_s))
     assert not s.fruit_attached(fruit) and s.gripper_grasped()
     assert np.linalg.norm(s.data.xpos[s._fruit_body[fruit]] - s.tcp_pose_base()[:3, 3]) < 0.05
+
+
+def test_released_fruit_dropped_over_basket_is_in_basket(fresh_scene):
+    from harvest_sim.mjcf import BASKET_CENTRE
+
+    s = fresh_scene
+    _pull(s, 2, 15.0, 0.2)
+    assert not s.fruit_attached(2) and not s.fruit_in_basket(2)
+    adr = s.model.jnt_qposadr[s.model.body_jntadr[s._fruit_body[2]]]
+    dof = s.model.jnt_dofadr[s.model.body_jntadr[s._fruit_body[2]]]
+    s.data.qpos[adr : adr + 3] = [BASKET_CENTRE[0], BASKET_CENTRE[1], 0.4]
+    s.data.qvel[dof : dof + 6] = 0.0
+    s.step(int(1.0 / s.timestep_s))
+    assert s.fruit_in_basket(2)
+    assert s.ground_truth(include_masks=False).fruits[2].in_basket

@@ -59,6 +59,7 @@ class ServiceNode:
         self.session = session
         self.stop_event = threading.Event()
         self.counters: dict[str, StreamCounters] = {}
+        self._counters_lock = threading.Lock()  # streams may appear from Zenoh threads while health iterates
         self.info: dict[str, str] = {}
         self._state = health_pb2.HEALTH_STARTING
         self._detail = ""
@@ -68,9 +69,10 @@ class ServiceNode:
 
     # ---- streams -------------------------------------------------------------------------------------
     def counters_for(self, key: str) -> StreamCounters:
-        if key not in self.counters:
-            self.counters[key] = StreamCounters(key)
-        return self.counters[key]
+        with self._counters_lock:
+            if key not in self.counters:
+                self.counters[key] = StreamCounters(key)
+            return self.counters[key]
 
     def publisher(self, stream_name: str, camera: str = DEFAULT_CAMERA) -> TypedPublisher:
         st = stream(stream_name)
@@ -151,7 +153,9 @@ class ServiceNode:
         msg.header.stamp_ns = time.time_ns()
         msg.header.seq = self._health_seq
         self._health_seq += 1
-        msg.streams.extend(c.to_proto() for c in self.counters.values())
+        with self._counters_lock:
+            counters = list(self.counters.values())
+        msg.streams.extend(c.to_proto() for c in counters)
         msg.info.update(self.info)
         return msg
 

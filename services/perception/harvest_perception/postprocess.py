@@ -11,9 +11,9 @@ Semantics follow Ultralytics 8.4 so that our results equal ``YOLO(model.onnx).pr
   at ``logit > 0`` (sigmoid > 0.5); keep pixels with ``x1 <= col < x2`` and ``y1 <= row < y2`` of the source box;
   drop instances whose mask is empty.
 
-Both bilinear steps are linear and separable, so we fold them into one matrix per axis (``R_y``: frame rows x
-prototype rows, ``R_x`` likewise) and evaluate ``R_y[rows] @ (c . P[patch]) @ R_x[cols]^T`` only on the box's
-pixels and the prototype patch they depend on. No full-frame float image is ever made.
+Both bilinear steps are linear and separable, so we fold them into one operator per axis (``R_y``: frame rows x
+prototype rows, at most 4 taps a row; ``R_x`` likewise) and evaluate ``R_y[rows] (c . P[patch]) R_x[cols]^T`` only
+on the box's pixels and the prototype patch they depend on. No full-frame float image is ever made.
 """
 
 from __future__ import annotations
@@ -161,31 +161,18 @@ def upsample_operator(proto_len: int, src_len: int, f: int, top: int, content: i
 
 @dataclass(frozen=True)
 class _Axis:
-    """One axis of the folded upsampling operator, as taps: frame pixel i = sum_k w[i, k] * proto[idx[i, k]]."""
+    """One axis of the folded upsampling operator and, per frame pixel, the prototype range it depends on."""
 
-    dense: np.ndarray  # (n, m) float32, the operator itself
-    idx: np.ndarray  # (n, 4) int64 prototype indices (unused taps repeat a used one with weight 0)
-    w: np.ndarray  # (n, 4) float32
+    dense: np.ndarray  # (n, m) float32
     lo: np.ndarray  # (n,) first prototype index with a non-zero weight
     hi: np.ndarray  # (n,) last + 1
-    group: np.ndarray  # (n,) id of the run of consecutive pixels sharing the same (lo, hi) support
-    group_lo: np.ndarray  # (groups,)
-    group_hi: np.ndarray
 
     @classmethod
     def from_dense(cls, op: np.ndarray) -> _Axis:
         nz = op != 0
         lo = nz.argmax(axis=1)
         hi = op.shape[1] - nz[:, ::-1].argmax(axis=1)
-        taps = int((hi - lo).max())
-        if taps > 4:
-            raise AssertionError(f"bilinear composite has {taps} taps")  # cannot happen: 2 x 2 taps at most
-        idx = np.minimum(lo[:, None] + np.arange(4)[None], hi[:, None] - 1)
-        w = np.take_along_axis(op, idx, axis=1) * (np.arange(4)[None] < (hi - lo)[:, None])
-        change = np.concatenate(([True], (lo[1:] != lo[:-1]) | (hi[1:] != hi[:-1])))
-        group = np.cumsum(change) - 1
-        starts = np.flatnonzero(change)
-        return cls(op.astype(np.float32), idx, w.astype(np.float32), lo, hi, group, lo[starts], hi[starts])
+        return cls(op.astype(np.float32), lo, hi)
 
 
 class MaskDecoder:
@@ -254,48 +241,17 @@ class MaskDecoder:
 def _box_mask(
     protos: np.ndarray, coeff: np.ndarray, ay: _Axis, ax: _Axis, y0: int, y1: int, x0: int, x1: int, thr: float
 ) -> np.ndarray:
-    """The thresholded mask over frame rows y0:y1, cols x0:x1, exactly ``(R_y P R_x^T) > thr`` but cheaper.
-
-    Each frame pixel is a convex combination of the prototype-resolution logits in its support block (at most 4 x 4
-    cells). Where that block is all above (or all at/below) the threshold, so is the pixel: those are decided from
-    the prototype patch, per run of pixels sharing a block; only pixels on mixed blocks -- the mask boundary -- are
-    interpolated, from their taps.
-    """
+    """``(R_y[y0:y1] (c . P) R_x[x0:x1]^T) > thr`` on the prototype patch the box depends on."""
     nm = protos.shape[0]
     py0, py1 = int(ay.lo[y0]), int(ay.hi[y1 - 1])
     px0, px1 = int(ax.lo[x0]), int(ax.hi[x1 - 1])
     # cv2.gemm, not numpy's matmul: single-threaded and predictable beside onnxruntime's threads (OpenBLAS threading
-    # on these small products is 10-20x slower on a loaded CPU).
+    # on these small products is 10-20x slower on a loaded CPU); measured faster than a banded 4-tap pass too.
     patch = cv2.gemm(coeff[None], protos[:, py0:py1, px0:px1].reshape(nm, -1), 1.0, None, 0.0)
     patch = patch.reshape(py1 - py0, px1 - px0)
-    above = patch > thr
-    integral = np.zeros((above.shape[0] + 1, above.shape[1] + 1), np.int32)
-    np.cumsum(np.cumsum(above, axis=0, dtype=np.int32), axis=1, out=integral[1:, 1:])
-    gy0, gy1 = int(ay.group[y0]), int(ay.group[y1 - 1]) + 1
-    gx0, gx1 = int(ax.group[x0]), int(ax.group[x1 - 1]) + 1
-    ylo, yhi = ay.group_lo[gy0:gy1, None] - py0, ay.group_hi[gy0:gy1, None] - py0
-    xlo, xhi = ax.group_lo[None, gx0:gx1] - px0, ax.group_hi[None, gx0:gx1] - px0
-    count = integral[yhi, xhi] - integral[ylo, xhi] - integral[yhi, xlo] + integral[ylo, xlo]
-    area = (yhi - ylo) * (xhi - xlo)
-    # pixels per group inside the crop (the first and last group may be cut by the crop)
-    ny = np.bincount(ay.group[y0:y1] - gy0, minlength=gy1 - gy0)
-    nx = np.bincount(ax.group[x0:x1] - gx0, minlength=gx1 - gx0)
-    state = np.where(count == area, 1, np.where(count == 0, 0, 2)).astype(np.uint8)  # 1 in, 0 out, 2 mixed
-    state = np.repeat(np.repeat(state, ny, axis=0), nx, axis=1)
-    mixed_r, mixed_c = np.nonzero(state == 2)
-    crop = state == 1
-    if mixed_r.size:
-        r = mixed_r + y0
-        c = mixed_c + x0
-        # interpolate rows first at the mixed pixels' rows only, then columns at the mixed pixels
-        rows_needed = np.unique(mixed_r)
-        rows = cv2.gemm(ay.dense[rows_needed + y0, py0:py1], patch, 1.0, None, 0.0)  # (k, pw)
-        row_of = np.searchsorted(rows_needed, mixed_r)
-        vals = np.zeros(r.size, np.float32)
-        for k in range(4):
-            vals += ax.w[c, k] * rows[row_of, ax.idx[c, k] - px0]
-        crop[mixed_r, mixed_c] = vals > thr
-    return crop
+    rows = cv2.gemm(ay.dense[y0:y1, py0:py1], patch, 1.0, None, 0.0)
+    logits = cv2.gemm(rows, ax.dense[x0:x1, px0:px1], 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    return logits > thr
 
 
 def source_boxes(det: Detections, geometry: LetterboxGeometry) -> np.ndarray:

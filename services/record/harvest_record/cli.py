@@ -161,6 +161,9 @@ def _replay(args: argparse.Namespace) -> int:
     if args.wait_for_subscribers:
         ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
     cfg = _load(ReplayConfig, "replay", args, ov)
+    from .replay import plan
+
+    plan(cfg)  # a broken file or unreplayable topic fails here, before joining the network
     with tqdm(unit="msg", desc="replay", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
         report = _run("replay", "replay an MCAP recording", ReplayConfig,
                       lambda node, c: run_replay(node, c, bar.update), cfg)  # fmt: skip

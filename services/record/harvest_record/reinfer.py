@@ -147,6 +147,7 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
     new_by_frame: dict[tuple[str, str, int], bytes] = {}
     recorded_by_frame: dict[tuple[str, str, int], bytes] = {}
     output_seq: dict[str, int] = {}
+    busy_until: dict[str, int] = {}  # per mask key: log time the (simulated sequential) segmenter is free
     total_ms = 0.0
     meta = {
         METADATA_REINFER: {
@@ -195,7 +196,9 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
                 camera_id=frame.camera_id, output_seq=seq,
             )  # fmt: skip
             payload = msg.SerializeToString()
-            log_time = m.log_time_ns + int(run.timings.total_ms * 1e6)
+            # a live service segments one frame at a time: a frame waits while the previous one is processed
+            log_time = max(m.log_time_ns, busy_until.get(key, 0)) + int(run.timings.total_ms * 1e6)
+            busy_until[key] = log_time
             out.write(key, payload, log_time, frame.header.stamp_ns or None, perception_pb2.InstanceMasks,
                       {CHANNEL_STREAM: "masks"})  # fmt: skip
             if deriver is not None:

@@ -19,6 +19,7 @@ from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import RecordConfig, ReplayConfig
 from .constants import METADATA_DEPLOY, METADATA_RECORDING, READY_LINE
+from .errors import RecordError
 from .recorder import RawQueue, Recorder, RecordReport
 from .replay import Replayer, ReplayReport
 from .writer import RecordingWriter, WriterOptions
@@ -101,8 +102,10 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
                     "dropped_by_topic": json.dumps(report.dropped),
                     "end_time_ns": str(time.time_ns()),
                 })  # fmt: skip
-    if rec.error is not None:
-        raise rec.error
+    if rec.error is not None:  # disk full, permissions: a clear error, the file holds what was written before
+        raise RecordError(
+            f"recording to {report.files[-1] if report.files else cfg.output} failed: {rec.error}"
+        ) from rec.error
     log.info(
         "wrote %d messages (%d dropped) to %s", report.total_written, report.total_dropped, ", ".join(report.files)
     )

@@ -429,19 +429,24 @@ def _write_yolo_yaml(root: Path, splits: dict[str, str]) -> None:
 
 
 def dataset_sha256(root: Path) -> str:
-    """sha256 over (relative path, bytes) of every image and label file, in sorted path order."""
+    """sha256 over (relative path, bytes) of every image and label file, in sorted path order.
+
+    Only ``.jpg/.png/.txt`` under ``images/`` and ``labels/`` count: trainers drop caches there (Ultralytics
+    writes ``labels/train.cache``), which must not change the dataset's identity."""
     h = hashlib.sha256()
-    files = [
-        p
-        for p in root.rglob("*")
-        if p.is_file()
-        and p.parent.name in ("images", "labels")
-        or (p.is_file() and p.parent.parent.name in ("images", "labels"))
-    ]
-    for p in sorted(set(files)):
-        if ".work" in p.parts:
-            continue
-        h.update(str(p.relative_to(root)).encode())
+    root = Path(root)
+    files = []
+    for p in root.rglob("*"):
+        rel = p.relative_to(root)
+        if (
+            p.suffix in (".jpg", ".png", ".txt")
+            and p.is_file()
+            and ".work" not in rel.parts
+            and ("images" in rel.parts or "labels" in rel.parts)
+        ):
+            files.append(rel)
+    for rel in sorted(files):
+        h.update(str(rel).encode())
         h.update(b"\0")
-        h.update(p.read_bytes())
+        h.update((root / rel).read_bytes())
     return h.hexdigest()
