@@ -17,7 +17,8 @@ def load(*overrides: str) -> LocaliserConfig:
 def test_defaults_follow_the_conventions() -> None:
     cfg = load()
     t = cfg.localisation.hand_eye.t_hand_camera
-    assert np.allclose(t[:3, :3], np.eye(3)) and np.allclose(t[:3, 3], [0.065, 0.0, 0.045])
+    rz90 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert np.allclose(t[:3, :3], rz90) and np.allclose(t[:3, 3], [0.065, 0.0, 0.045])
     assert cfg.localisation.depth_strategy == "robust"
 
 

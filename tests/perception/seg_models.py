@@ -37,12 +37,13 @@ class Variant:
     imgsz: tuple[int, int] = (320, 320)
     family: str = "11"  # Ultralytics cfg/models/<family>/yolo<family>-seg.yaml
     seed: int = 0
-    keep_fraction: float = 0.02  # anchors scoring above 0.25 on synthetic scenes
+    keep_fraction: float = 0.02  # anchors scoring above 0.25 on the calibration images
 
     @property
     def name(self) -> str:
         h, w = self.imgsz
-        return f"yolo{self.family}n-seg-nc{self.nc}-nm{self.nm}-{h}x{w}-s{self.seed}-k{self.keep_fraction:g}"
+        calib = "data" if DATASET_TEST_IMAGES.is_dir() else "synthetic"
+        return f"yolo{self.family}n-seg-nc{self.nc}-nm{self.nm}-{h}x{w}-s{self.seed}-k{self.keep_fraction:g}-{calib}"
 
 
 def _offline_ultralytics(workdir: Path) -> None:
@@ -67,14 +68,19 @@ def _offline_ultralytics(workdir: Path) -> None:
 def _give_untrained_model_a_spread(net, v: Variant) -> None:
     """Make an untrained network's outputs depend on the image, with ~``v.keep_fraction`` anchors above 0.25.
 
-    BatchNorm statistics are estimated on synthetic scenes (so features propagate instead of collapsing), the class
-    convolutions get seeded random weights, and their bias is set so that the wanted fraction passes conf 0.25.
+    BatchNorm statistics are estimated on calibration images -- the dataset's test images when present, else
+    synthetic scenes -- so features propagate instead of collapsing; the class convolutions get seeded random
+    weights, and their bias is set so that the wanted fraction passes conf 0.25 on those images.
     """
     import torch
 
+    from harvest_perception.preprocess import Letterbox
+
     h, w = v.imgsz
-    batch = np.stack([synthetic_scene(h, w, seed=100 + i) for i in range(8)])
-    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255
+    scenes = [im for _, im in load_test_images(8, synthetic=False)]  # the dataset when present
+    scenes = scenes or [synthetic_scene(480, 640, seed=100 + i) for i in range(8)]
+    letterbox = Letterbox((h, w))
+    x = torch.from_numpy(np.concatenate([letterbox(im)[0] for im in scenes]))  # exactly the inference input
     gen = torch.Generator().manual_seed(v.seed)
     head = net.model[-1]
     with torch.no_grad():

@@ -68,3 +68,10 @@ def test_servos_track_commanded_targets(scene):
     scene.set_trajectory(JointTrajectory.create([1.0], [scene.home_q]))
     scene.step(int(1.5 / scene.timestep_s))
     assert np.abs(scene.joint_positions() - scene.home_q).max() < 2e-3
+
+
+def test_home_image_is_upright(scene):
+    """At the paper orientation the eye-in-hand image has world up at the top (as the upright dataset views)."""
+    t = scene.camera_pose_base()
+    assert np.allclose(t[:3, 1], [0.0, 0.0, -1.0], atol=1e-3), "optical y (image down) must point down"
+    assert np.allclose(t[:3, 2], [1.0, 0.0, 0.0], atol=1e-3), "optical z looks along the approach axis"

@@ -2,7 +2,8 @@
 
 A service module exposes a :class:`ServiceSpec`; ``harvest run <name>`` loads its config, opens a session and
 calls ``spec.run(node, config)`` with a :class:`ServiceNode` that offers typed publishers/subscribers,
-queryables, a liveliness token ``harvest/<robot>/alive/<name>``, a health queryable
+queryables, a liveliness token ``harvest/<robot>/alive/<name>`` (declared when the service first reports
+OK: alive means ready), a health queryable
 ``harvest/<robot>/<name>/health`` (plus a periodic health stream) and a stop event set by SIGTERM/SIGINT.
 """
 
@@ -66,6 +67,8 @@ class ServiceNode:
         self._started = time.monotonic()
         self._closers: list[Callable[[], None]] = []
         self._health_seq = 0
+        self._token = None
+        self._presence = False
 
     # ---- streams -------------------------------------------------------------------------------------
     def counters_for(self, key: str) -> StreamCounters:
@@ -129,7 +132,13 @@ class ServiceNode:
 
     # ---- state ---------------------------------------------------------------------------------------
     def set_state(self, state: int, detail: str = "") -> None:
+        """Report the service's health. The first OK or DEGRADED declares the liveliness token: a service is
+        listed alive (``harvest status``, launch readiness) only once its subscriptions and queryables exist."""
         self._state, self._detail = state, detail
+        if state in (health_pb2.HEALTH_OK, health_pb2.HEALTH_DEGRADED) and self._token is None and self._presence:
+            self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+            self._closers.append(self._token.undeclare)
+            log.info("%s ready: liveliness %s", self.name, alive_key(self.robot, self.name))
 
     @property
     def stopping(self) -> bool:
@@ -176,8 +185,7 @@ class ServiceNode:
             self.session, health_stream_key(self.robot, self.name), health_pb2.Health, Delivery.LATEST
         )
         self._closers.append(self._health_pub.close)
-        token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
-        self._closers.append(token.undeclare)
+        self._presence = True
 
     def _health_loop(self) -> None:
         while not self.stop_event.wait(self.config.health_period_s):

@@ -38,7 +38,7 @@ class HandEyeConfig:
     """``t_hand_camera``: the camera optical frame in ``panda_hand`` (docs/conventions.md defaults)."""
 
     translation_m: tuple[float, float, float] = (0.065, 0.0, 0.045)
-    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))  # Rz(+90 deg)
 
     def __post_init__(self) -> None:
         self.translation_m = tuple(float(v) for v in self.translation_m)

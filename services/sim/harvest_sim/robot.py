@@ -26,13 +26,30 @@ ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("harvest_finger_left", "harvest_finger_right")
 TCP_OFFSET_M = 0.1034
 T_HAND_CAMERA = np.array(
-    [  # docs/conventions.md: optical frame in panda_hand
-        [1.0, 0.0, 0.0, 0.065],
-        [0.0, 1.0, 0.0, 0.0],
+    [  # docs/conventions.md: optical frame in panda_hand, Rz(+90 deg) so the image is upright at the paper pose
+        [0.0, -1.0, 0.0, 0.065],
+        [1.0, 0.0, 0.0, 0.0],
         [0.0, 0.0, 1.0, 0.045],
         [0.0, 0.0, 0.0, 1.0],
     ]
 )
+
+
+def _camera_quat_wxyz() -> str:
+    """MuJoCo camera orientation in the hand (MuJoCo cameras look along -z, y up: optical @ diag(1, -1, -1))."""
+    r = T_HAND_CAMERA[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+    w = 0.5 * np.sqrt(max(1e-12, 1.0 + r[0, 0] + r[1, 1] + r[2, 2]))
+    if w > 1e-3:
+        q = np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
+    else:  # 180-degree rotations: take the axis from the largest diagonal term
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        v = np.zeros(3)
+        v[i] = 0.5 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        v[j] = (r[j, i] + r[i, j]) / (4 * v[i])
+        v[k] = (r[k, i] + r[i, k]) / (4 * v[i])
+        q = np.array([(r[k, j] - r[j, k]) / (4 * v[i]), *v])
+    return " ".join(f"{c:.17g}" for c in q / np.linalg.norm(q))
 # Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
@@ -159,7 +176,7 @@ def panda_mjcf(
         "camera",
         name="hand_camera",
         pos=" ".join(map(str, T_HAND_CAMERA[:3, 3])),
-        quat="0 1 0 0",
+        quat=_camera_quat_wxyz(),
         fovy=f"{intrinsics_fovy_deg:.6f}",
     )
     for side, sign in (("left", 1.0), ("right", -1.0)):

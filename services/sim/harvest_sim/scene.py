@@ -49,7 +49,7 @@ _HOME_IK_SEED = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 3.14, 0.785])
 
 # Where the default harvest tree hangs its fruits: reachable with the paper orientation (pinocchio/MuJoCo IK,
 # tests/sim/test_robot.py) AND inside the hand camera's view from the home pose (camera at ~(0.29, 0, 0.67)).
-HOME_VIEW_FRUIT_BOX = Box3(x=(0.48, 0.72), y=(-0.16, 0.16), z=(0.50, 0.75))
+HOME_VIEW_FRUIT_BOX = Box3(x=(0.52, 0.72), y=(-0.16, 0.16), z=(0.56, 0.76))
 
 
 @dataclass(frozen=True)
