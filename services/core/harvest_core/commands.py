@@ -185,10 +185,10 @@ def _shorten_bytes(msg, d: dict) -> None:
         if fd.type == fd.TYPE_BYTES and fd.name in d:
             d[fd.name] = f"<{len(value)} bytes>"
         elif fd.type == fd.TYPE_MESSAGE and fd.name in d:
-            if fd.label == fd.LABEL_REPEATED and not fd.message_type.GetOptions().map_entry:
+            if fd.is_repeated and not fd.message_type.GetOptions().map_entry:
                 for sub_msg, sub_d in zip(value, d[fd.name], strict=False):
                     _shorten_bytes(sub_msg, sub_d)
-            elif fd.label != fd.LABEL_REPEATED:
+            elif not fd.is_repeated:
                 _shorten_bytes(value, d[fd.name])
 
 
