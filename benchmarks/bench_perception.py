@@ -57,7 +57,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
     import cv2
     import torch
 
-    from harvest_perception.segment import SegmentOptions, Segmenter, to_message
+    from harvest_perception.segment import Segmenter, SegmentOptions, to_message
 
     torch.set_num_threads(max(threads, 1))
     opts = SegmentOptions(conf=conf)
@@ -148,7 +148,7 @@ while True:
 """
 
 
-def bench_service(model: Path, seconds: float, threads: int, frame_rate: float) -> dict:
+def bench_service(model: Path, seconds: float, threads: int, frame_rate: float, source_kind: str = "auto") -> dict:
     import socket
 
     from harvest.v1 import health_pb2, perception_pb2
@@ -166,7 +166,9 @@ def bench_service(model: Path, seconds: float, threads: int, frame_rate: float) 
     harvest = shutil.which("harvest") or str(Path(sys.executable).with_name("harvest"))
     common = ["-e", endpoint, "--robot", robot, "--log-level", "WARNING"]
     have_sim = subprocess.run([harvest, "run", "sim", "--help"], capture_output=True).returncode == 0
-    if have_sim:
+    if source_kind == "sim" and not have_sim:
+        raise RuntimeError("harvest run sim is not installed (pip install ./services/sim)")
+    if have_sim and source_kind != "replay":
         source = ["harvest run sim", [harvest, "run", "sim", *common, "--frame-rate", str(frame_rate)]]
     else:
         code = PUBLISHER.format(tests=str(REPO / "tests/perception"), endpoint=endpoint, robot=robot, rate=frame_rate)
@@ -183,11 +185,13 @@ def bench_service(model: Path, seconds: float, threads: int, frame_rate: float) 
     ]
     client = open_session(ZenohSettings(connect=[endpoint]))
     arrivals: list[float] = []
+    sizes: set[tuple[int, int]] = set()
     lock = threading.Lock()
 
     def on_masks(item) -> None:
         with lock:
             arrivals.append(time.monotonic())
+            sizes.add((item.message.image_width, item.message.image_height))
 
     sub = TypedSubscriber(
         client, keys.stream("masks").key(robot), perception_pb2.InstanceMasks, Delivery.RELIABLE, on_message=on_masks
@@ -221,6 +225,7 @@ def bench_service(model: Path, seconds: float, threads: int, frame_rate: float) 
         received = s1.received - s0.received
         return {
             "source": source[0],
+            "frame_sizes": sorted(sizes),
             "masks_per_s": n / span,
             "frames_per_s_in": received / span,
             "superseded_frac": (s1.drop_reasons.get("superseded", 0) - s0.drop_reasons.get("superseded", 0))
@@ -248,9 +253,12 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (raw and ours)")
     parser.add_argument("--conf", type=float, default=0.25)
-    parser.add_argument("--keep-fraction", type=float, default=0.005, help="calibration of the exported head")
+    parser.add_argument("--keep-fraction", type=float, default=0.003, help="calibration of the exported head")
     parser.add_argument("--service-seconds", type=float, default=20.0)
     parser.add_argument("--frame-rate", type=float, default=30.0, help="frames/s the source offers the service")
+    parser.add_argument(
+        "--source", choices=["auto", "sim", "replay"], default="auto", help="frame source (auto: sim if installed)"
+    )
     parser.add_argument("--no-service", action="store_true")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -258,16 +266,19 @@ def main() -> int:
 
     models = args.model or [export_variant(Variant(imgsz=(s, s), keep_fraction=args.keep_fraction)) for s in args.sizes]
     images = _images(args.images)
-    print(f"{len(images)} images of {images[0].shape[1]}x{images[0].shape[0]}, {args.rounds} rounds, {args.threads} threads")
+    print(
+        f"{len(images)} images of {images[0].shape[1]}x{images[0].shape[0]}, {args.rounds} rounds, {args.threads} threads"
+    )
     rows = [bench_model(m, images, args.rounds, args.threads, args.conf) for m in models]
     print_table(rows)
     if not args.no_service:
         row = max(rows, key=lambda r: int(r["imgsz"].split("x")[0]))
         model = next(m for m in models if m.name == row["model"])
-        svc = bench_service(model, args.service_seconds, args.threads, args.frame_rate)
+        svc = bench_service(model, args.service_seconds, args.threads, args.frame_rate, args.source)
         offline_fps = 1e3 / row["ours_ms"]
         print(
-            f"\nservice ({svc['source']} at {args.frame_rate:g} frames/s offered, 640x480, model {row['imgsz']}): "
+            f"\nservice ({svc['source']} at {args.frame_rate:g} frames/s offered, frames "
+            f"{', '.join(f'{w}x{h}' for w, h in svc['frame_sizes'])}, model {row['imgsz']}): "
             f"{svc['masks_per_s']:.2f} masks/s from {svc['frames_per_s_in']:.1f} frames/s received, "
             f"{svc['superseded_frac'] * 100:.0f}% superseded, mean latency {svc['latency_ms']:.1f} ms; "
             f"{svc['masks_per_s'] / offline_fps:.2f}x the offline end-to-end rate ({offline_fps:.2f}/s)"

@@ -43,6 +43,16 @@ def test_best_fresh_target_uses_the_robot_clock_and_skips_out_of_workspace():
         best_fresh_target(None, now_ns=0, workspace=BOX, default_ttl_ns=1)
 
 
+def test_an_unreachable_best_target_does_not_hide_a_reachable_one(kin):
+    # inside the workspace box but 1.02 m from the shoulder (a false detection behind the tree)
+    msg = _targets(0, [(0.888, 0.314, 0.714), (0.6, 0.0, 0.6)])
+    assert best_fresh_target(msg, now_ns=0, workspace=BOX, default_ttl_ns=1).instance_id == 0
+    t = best_fresh_target(msg, now_ns=0, workspace=BOX, default_ttl_ns=1, reachable=kin.within_reach)
+    assert t.instance_id == 1
+    with pytest.raises(NoTarget, match="within reach"):
+        best_fresh_target(_targets(0, [(0.888, 0.314, 0.714)]), 0, BOX, 1, kin.within_reach)
+
+
 class Harness:
     def __init__(self, kin, cfg: ArmConfig | None = None, seed: int = 5):
         from harvest_sim.scene import HarvestScene

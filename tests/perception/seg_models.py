@@ -80,7 +80,7 @@ def _give_untrained_model_a_spread(net, v: Variant) -> None:
     scenes = [im for _, im in load_test_images(8, synthetic=False)]  # the dataset when present
     scenes = scenes or [synthetic_scene(480, 640, seed=100 + i) for i in range(8)]
     letterbox = Letterbox((h, w))
-    x = torch.from_numpy(np.concatenate([letterbox(im)[0] for im in scenes]))  # exactly the inference input
+    x = torch.from_numpy(np.concatenate([letterbox(im)[0].copy() for im in scenes]))  # the inference input
     gen = torch.Generator().manual_seed(v.seed)
     head = net.model[-1]
     with torch.no_grad():

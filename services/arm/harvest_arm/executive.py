@@ -151,7 +151,7 @@ class ArmExecutive:
             return t
         with self._lock:
             msg = self._targets
-        return best_fresh_target(msg, now_ns, self.primitive.workspace, default_ttl)
+        return best_fresh_target(msg, now_ns, self.primitive.workspace, default_ttl, self.primitive.kin.within_reach)
 
     def _execute(self, cmd: arm_pb2.ArmCommand) -> None:
         self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED)

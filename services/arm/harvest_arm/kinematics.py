@@ -110,6 +110,9 @@ class PandaKinematics:
         return self.fk(q)[:3, 3]
 
     # --- inverse kinematics -----------------------------------------------------------------------------
+    def within_reach(self, position) -> bool:
+        return float(np.linalg.norm(np.asarray(position, dtype=float) - _SHOULDER)) <= _MAX_REACH_M
+
     def reach_check(self, position) -> None:
         """Fast geometric refusal of points beyond the arm's reach (no iteration)."""
         d = float(np.linalg.norm(np.asarray(position, dtype=float) - _SHOULDER))

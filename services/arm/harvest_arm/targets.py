@@ -7,6 +7,7 @@ first (``harvest.v1.PickingTargets``); the first one inside the workspace box is
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,8 +46,9 @@ def from_proto(t: targets_pb2.PickingTarget, stamp_ns: int, ttl_ns: int, source:
 
 
 def best_fresh_target(msg: targets_pb2.PickingTargets | None, now_ns: int, workspace: WorkspaceBox,
-                      default_ttl_ns: int) -> Target:
-    """The first target of ``msg`` inside the workspace, if the set is fresh. Raises NoTarget / StaleTarget."""
+                      default_ttl_ns: int, reachable: Callable[[np.ndarray], bool] | None = None) -> Target:
+    """The first target of ``msg`` inside the workspace (and ``reachable``, when given: a false detection far
+    behind the tree must not hide a good fruit after it), if the set is fresh. Raises NoTarget / StaleTarget."""
     if msg is None or not msg.targets:
         raise NoTarget("no targets received")
     ttl = int(msg.ttl_ns) or default_ttl_ns
@@ -54,6 +56,8 @@ def best_fresh_target(msg: targets_pb2.PickingTargets | None, now_ns: int, works
     first.check_fresh(now_ns)
     for t in msg.targets:
         cand = from_proto(t, msg.header.stamp_ns, ttl, "targets")
-        if np.all(np.isfinite(cand.position_m)) and workspace.contains(cand.position_m):
+        if not (np.all(np.isfinite(cand.position_m)) and workspace.contains(cand.position_m)):
+            continue
+        if reachable is None or reachable(cand.position_m):
             return cand
-    raise NoTarget(f"none of {len(msg.targets)} targets lies inside the workspace box")
+    raise NoTarget(f"none of {len(msg.targets)} targets lies inside the workspace box and within reach")

@@ -47,7 +47,7 @@ class TrialResult:
     outcome: str  # picked | arm_failed | no_target | timeout
     failure: str  # the arm's FailureReason name, or ""
     detail: str
-    target_error_m: float  # |target - true fruit centre| of the target the arm took, nan if unknown
+    target_error_m: float  # |target - true front-surface point| of the target the arm took, nan if unknown
     cycle_s: float  # robot-clock seconds from command to final result
     wall_s: float
 
@@ -152,8 +152,11 @@ class HarvestExperiment:
             failure = arm_pb2.FailureReason.Name(result.failure) if result.failure else ""
             detail = result.detail
             cycle = sum(t.duration_s for t in result.timings)
+            # targets are front-surface picking points (docs/conventions.md): compare with the true one, the
+            # centre moved one radius back along the approach axis (base -x)
             p, c = result.target_base_m, fruit.pose_base.position
-            err = math.dist((p.x, p.y, p.z), (c.x, c.y, c.z)) if result.HasField("target_base_m") else math.nan
+            r = (fruit.radii_m.x + fruit.radii_m.y + fruit.radii_m.z) / 3.0
+            err = math.dist((p.x, p.y, p.z), (c.x - r, c.y, c.z)) if result.HasField("target_base_m") else math.nan
         return TrialResult(trial, seed, level, fruit.occlusion_ratio, picked, outcome, failure, detail, err, cycle,
                            time.monotonic() - t0)
 
