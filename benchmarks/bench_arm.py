@@ -56,20 +56,25 @@ def run(seeds: int) -> dict:
             t = time.perf_counter()
             plan_joint_move(prim.home_q, report.plan.q_pre_grasp, prim.limits, cfg.control_period_s)
             baseline_ms.append((time.perf_counter() - t) * 1e3)
-        rows.append({
-            "seed": seed, "success": bool(ok_motion and not gt.attached and gt.in_basket),
-            "planning_ms": report.planning_ms if report else float("nan"),
-            "up_front_plan_ms": report.plan.planning_ms if report and report.plan else float("nan"),
-            "cycle_s": report.cycle_time_s if report else float("nan"),
-            "sim_s": sim_s, "wall_s": wall_s,
-            "steps": {s.step: round(s.duration_s, 3) for s in report.steps} if report else {},
-        })
+        rows.append(
+            {
+                "seed": seed,
+                "success": bool(ok_motion and not gt.attached and gt.in_basket),
+                "planning_ms": report.planning_ms if report else float("nan"),
+                "up_front_plan_ms": report.plan.planning_ms if report and report.plan else float("nan"),
+                "cycle_s": report.cycle_time_s if report else float("nan"),
+                "sim_s": sim_s,
+                "wall_s": wall_s,
+                "steps": {s.step: round(s.duration_s, 3) for s in report.steps} if report else {},
+            }
+        )
         scene.close()
     ok = [r for r in rows if r["success"]]
     base = statistics.median(baseline_ms) if baseline_ms else float("nan")
     plan = statistics.median(r["planning_ms"] for r in ok) if ok else float("nan")
     return {
-        "picks": len(rows), "successes": len(ok),
+        "picks": len(rows),
+        "successes": len(ok),
         "planning_ms_median": plan,
         "planning_ms_max": max((r["planning_ms"] for r in ok), default=float("nan")),
         "baseline_joint_move_ms_median": base,
@@ -92,11 +97,15 @@ def main() -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     res = run(args.seeds)
     print(f"picks: {res['successes']}/{res['picks']} succeeded")
-    print(f"planning per pick: median {res['planning_ms_median']:.1f} ms (max {res['planning_ms_max']:.1f}), "
-          f"{res['planning_ratio_to_joint_move']:.1f}x one ruckig joint move "
-          f"({res['baseline_joint_move_ms_median']:.2f} ms)")
-    print(f"pick cycle: median {res['cycle_s_median']:.2f} sim s (min {res['cycle_s_min']:.2f}, "
-          f"max {res['cycle_s_max']:.2f}); wall/sim {res['wall_per_sim_s']:.3f}")
+    print(
+        f"planning per pick: median {res['planning_ms_median']:.1f} ms (max {res['planning_ms_max']:.1f}), "
+        f"{res['planning_ratio_to_joint_move']:.1f}x one ruckig joint move "
+        f"({res['baseline_joint_move_ms_median']:.2f} ms)"
+    )
+    print(
+        f"pick cycle: median {res['cycle_s_median']:.2f} sim s (min {res['cycle_s_min']:.2f}, "
+        f"max {res['cycle_s_max']:.2f}); wall/sim {res['wall_per_sim_s']:.3f}"
+    )
     print("median step durations (sim s): " + ", ".join(f"{k} {v:.2f}" for k, v in res["step_s_median"].items()))
     if args.json:
         with open(args.json, "w") as f:

@@ -14,17 +14,20 @@ def test_defaults_are_the_paper_primitive():
     assert c.backend == "sim"
 
 
-@pytest.mark.parametrize("override, field", [
-    ("velocity_fraction=0", "velocity_fraction"),
-    ("backend=ur5", "backend"),
-    ("basket_drop_m=[0.3,0.1]", "basket_drop_m"),
-    ("workspace_min_m=[1,0,0]", "workspace_max_m"),
-    ("gripper=serial", "serial_port"),
-    ("deadman_ms=-1", "deadman_ms"),
-    ("busy_policy=drop", "busy_policy"),
-    ("home_q_rad=[0,0,0]", "home_q_rad"),
-    ("nonsense=1", "nonsense"),
-])
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("velocity_fraction=0", "velocity_fraction"),
+        ("backend=ur5", "backend"),
+        ("basket_drop_m=[0.3,0.1]", "basket_drop_m"),
+        ("workspace_min_m=[1,0,0]", "workspace_max_m"),
+        ("gripper=serial", "serial_port"),
+        ("deadman_ms=-1", "deadman_ms"),
+        ("busy_policy=drop", "busy_policy"),
+        ("home_q_rad=[0,0,0]", "home_q_rad"),
+        ("nonsense=1", "nonsense"),
+    ],
+)
 def test_bad_values_name_the_field(override, field):
     with pytest.raises(ConfigError) as exc:
         load_config(ArmConfig, "arm", None, [override], environ={})

@@ -75,8 +75,9 @@ class Harness:
     def wait_final(self, command_id, timeout_s=60.0) -> arm_pb2.ArmResult:
         final = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
         with self.done:
-            ok = self.done.wait_for(lambda: any(r.command_id == command_id and r.kind in final
-                                                for r in self.results), timeout_s)
+            ok = self.done.wait_for(
+                lambda: any(r.command_id == command_id and r.kind in final for r in self.results), timeout_s
+            )
         assert ok, f"no final result for command {command_id}: {self.results}"
         return next(r for r in self.results if r.command_id == command_id and r.kind in final)
 
@@ -91,14 +92,15 @@ class Harness:
 def test_stale_command_target_is_never_executed(kin):
     h = Harness(kin)
     try:
-        h.scene.step(1000)                                    # robot clock at 2 s
-        cmd = arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST,
-                                 target_stamp_ns=500_000_000, target_ttl_ns=1_000_000_000)
+        h.scene.step(1000)  # robot clock at 2 s
+        cmd = arm_pb2.ArmCommand(
+            command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=500_000_000, target_ttl_ns=1_000_000_000
+        )
         cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = h.fruit_point()
         h.exe.on_command(cmd)
         r = h.wait_final(1)
         assert r.kind == arm_pb2.RESULT_FAILED and r.failure == arm_pb2.FAILURE_STALE_TARGET
-        assert h.backend.sent == []                           # the arm never moved
+        assert h.backend.sent == []  # the arm never moved
     finally:
         h.close()
 
@@ -128,15 +130,16 @@ def test_a_command_while_busy_is_refused_or_queued_explicitly(kin, policy):
     h = Harness(kin, ArmConfig(busy_policy=policy))
     gate, started = threading.Event(), threading.Event()
 
-    def hold_first_motion(be):   # keep the worker busy until the second command has been submitted
+    def hold_first_motion(be):  # keep the worker busy until the second command has been submitted
         started.set()
         gate.wait(10.0)
 
     h.backend.on_period = hold_first_motion
     try:
         q = h.prim.home_q + np.array([0.3, 0, 0, 0, 0, 0, 0])
-        h.exe.on_command(arm_pb2.ArmCommand(command_id=10, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS,
-                                            joint_position_rad=q.tolist()))
+        h.exe.on_command(
+            arm_pb2.ArmCommand(command_id=10, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS, joint_position_rad=q.tolist())
+        )
         assert started.wait(10.0)
         h.exe.on_command(arm_pb2.ArmCommand(command_id=11, type=arm_pb2.ARM_COMMAND_HOME))
         first = [r for r in h.results if r.command_id == 11]

@@ -17,11 +17,11 @@ def _planning_limits():
 
 def _assert_within(traj, limits):
     for q, dq in zip(traj.positions, traj.velocities, strict=True):
-        check_command(q, dq, FRANKA)                       # the hard safety check on every point sent
+        check_command(q, dq, FRANKA)  # the hard safety check on every point sent
         assert np.all(q >= limits.q_min - 1e-9) and np.all(q <= limits.q_max + 1e-9)
         assert np.all(np.abs(dq) <= limits.v_max * (1 + TOL))
     assert np.all(np.abs(traj.accelerations) <= limits.a_max * (1 + TOL))
-    ratios = limit_ratios(traj.times_s, traj.positions, limits)   # finite differences of what is sent
+    ratios = limit_ratios(traj.times_s, traj.positions, limits)  # finite differences of what is sent
     assert ratios["velocity"] <= 1 + TOL, ratios
     assert ratios["acceleration"] <= 1 + TOL, ratios
     assert ratios["jerk"] <= 1 + TOL, ratios
@@ -69,8 +69,9 @@ def test_cartesian_line_stays_on_the_line_with_fixed_orientation_within_limits(k
         target = rng.uniform([0.5, -0.15, 0.5], [0.7, 0.15, 0.72])
         q_pre = kin.ik(target - [0.15, 0, 0], paper_rotation, seed).q
         try:
-            traj = plan_cartesian_line(kin, q_pre, target + [0.02, 0, 0], paper_rotation, limits, DT,
-                                       CartesianLimits(0.1, 0.5, 5.0))
+            traj = plan_cartesian_line(
+                kin, q_pre, target + [0.02, 0, 0], paper_rotation, limits, DT, CartesianLimits(0.1, 0.5, 5.0)
+            )
         except PlanningError:
             continue
         planned += 1
@@ -80,7 +81,7 @@ def test_cartesian_line_stays_on_the_line_with_fixed_orientation_within_limits(k
         for q in traj.positions[:: max(1, len(traj) // 40)]:
             t = kin.fk(q)
             d = t[:3, 3] - p0
-            assert np.linalg.norm(d - (d @ axis) * axis) < 1e-3          # on the line
+            assert np.linalg.norm(d - (d @ axis) * axis) < 1e-3  # on the line
             np.testing.assert_allclose(t[:3, :3], paper_rotation, atol=2e-3)
         np.testing.assert_allclose(kin.tcp_position(traj.goal), target + [0.02, 0, 0], atol=1e-4)
     assert planned >= 10

@@ -60,14 +60,14 @@ def test_estop_stops_a_moving_arm_within_one_control_period(kin):
     backend.stop = stop
     with pytest.raises(EStopped, match="test button"):
         prim.move_joints(q_goal)
-    assert log["speed_at_trigger"] > 0.3                       # it was really moving
+    assert log["speed_at_trigger"] > 0.3  # it was really moving
     assert log["t_stop"] - log["t_trigger"] <= prim.dt + 1e-9  # halted within one control period
     q_stop = scene.joint_positions()
-    scene.step(500)                                             # 1 s later: standing still, close to there
+    scene.step(500)  # 1 s later: standing still, close to there
     assert float(np.max(np.abs(scene.joint_state().velocity_rad_s))) < 0.01
     assert float(np.max(np.abs(scene.joint_positions() - q_stop))) < 0.05
     assert float(np.max(np.abs(scene.joint_positions() - q_goal))) > 0.3
-    with pytest.raises(EStopped):                              # latched: no motion until reset
+    with pytest.raises(EStopped):  # latched: no motion until reset
         prim.move_joints(prim.home_q)
     prim.estop.reset()
     prim.move_joints(prim.home_q)
@@ -113,7 +113,7 @@ def test_closed_loop_pick_from_ground_truth_succeeds_in_at_least_9_of_10_seeds(k
         except Exception as exc:  # noqa: BLE001 - counted as a failed seed, with its reason
             failures.append((seed, f"{type(exc).__name__}: {exc}"))
             continue
-        scene.step(250)   # let the fruit settle in the basket
+        scene.step(250)  # let the fruit settle in the basket
         gt = scene.ground_truth(include_masks=False).fruits[0]
         if not gt.attached and gt.in_basket:
             successes += 1

@@ -14,7 +14,10 @@ from tests.integration.samples import samples
 
 def test_printable_shortens_bytes_in_nested_messages():
     d = message_to_printable(samples()["masks"])
-    assert d["instances"][0]["amodal_mask"]["data"].startswith("<") and "bytes>" in d["instances"][0]["amodal_mask"]["data"]
+    assert (
+        d["instances"][0]["amodal_mask"]["data"].startswith("<")
+        and "bytes>" in d["instances"][0]["amodal_mask"]["data"]
+    )
     assert d["header"]["robot_id"] == "spine"
     assert message_to_printable(samples()["rgbd"])["rgb"] == f"<{64 * 48 * 3} bytes>"
 

@@ -27,8 +27,12 @@ def wait_alive(session, robot: str, service: str, proc, timeout: float = 90.0) -
 
 def ground_truth(session, robot: str) -> sim_pb2.GroundTruth:
     req = sim_pb2.GroundTruthRequest()
-    for reply in session.get(sim_key(robot, SIM_GROUND_TRUTH), payload=req.SerializeToString(),
-                             encoding=encoding_for(sim_pb2.GroundTruthRequest), timeout=20.0):
+    for reply in session.get(
+        sim_key(robot, SIM_GROUND_TRUTH),
+        payload=req.SerializeToString(),
+        encoding=encoding_for(sim_pb2.GroundTruthRequest),
+        timeout=20.0,
+    ):
         assert reply.ok is not None, reply.err.payload.to_string()
         return decode(reply.ok.payload.to_bytes(), sim_pb2.GroundTruth)
     raise TimeoutError("no ground truth reply")
@@ -37,8 +41,9 @@ def ground_truth(session, robot: str) -> sim_pb2.GroundTruth:
 @pytest.fixture
 def sim_and_arm(router_endpoint, client_session):
     common = ["--connect", router_endpoint, "--robot", "loop"]
-    sim = spawn(HARVEST, "run", "sim", "--seed", "3", "--occlusion", "zero", "--set", "n_fruits=1",
-                "--frame-rate", "1", *common)
+    sim = spawn(
+        HARVEST, "run", "sim", "--seed", "3", "--occlusion", "zero", "--set", "n_fruits=1", "--frame-rate", "1", *common
+    )
     # the CPU sim stalls its joint stream while it renders a frame (~0.2-0.5 s here): a sim-sized deadman
     arm = spawn(HARVEST, "run", "arm", "--set", "deadman_ms=2000", *common)
     try:
@@ -63,8 +68,9 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
     cmd_stream, res_stream = stream("arm_command"), stream("arm_result")
     results = TypedSubscriber(client_session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
     pub = TypedPublisher(client_session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
-    cmd = arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns,
-                             target_ttl_ns=int(600e9))
+    cmd = arm_pb2.ArmCommand(
+        command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns, target_ttl_ns=int(600e9)
+    )
     # front-surface picking point (docs/conventions.md): the centre moved one radius back along the approach axis
     cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
     time.sleep(0.5)  # the arm's command subscription must reach the router (RELIABLE stream, one shot)
@@ -80,6 +86,8 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
         if item.message.kind in (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED):
             final = item.message
     assert final is not None, f"no final result; saw {steps}"
-    assert final.kind == arm_pb2.RESULT_SUCCEEDED, f"{arm_pb2.FailureReason.Name(final.failure)}: {final.detail} {steps}"
+    assert final.kind == arm_pb2.RESULT_SUCCEEDED, (
+        f"{arm_pb2.FailureReason.Name(final.failure)}: {final.detail} {steps}"
+    )
     after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
     assert after[fruit.fruit_id].in_basket, "the arm reported success but the fruit is not in the basket"

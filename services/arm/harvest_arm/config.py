@@ -32,50 +32,50 @@ def _fraction(name: str, value: float) -> None:
 class ArmConfig(ServiceConfig):
     """Everything the harvest primitive and its safety layer need. Lengths in metres, angles in radians."""
 
-    backend: str = "sim"                       # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
-    franka_ip: str = ""                        # robot address for backend = "franka"
-    control_period_s: float = 0.01             # trajectory sample period and safety-check period
+    backend: str = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
+    franka_ip: str = ""  # robot address for backend = "franka"
+    control_period_s: float = 0.01  # trajectory sample period and safety-check period
     # Home: given joints, or (when empty) the IK solution of home_tcp_m from home_seed_rad.
     home_q_rad: tuple[float, ...] = ()
-    home_tcp_m: tuple[float, float, float] = (0.35, 0.0, 0.60)      # = harvest_sim SceneConfig.home_tcp_m
+    home_tcp_m: tuple[float, float, float] = (0.35, 0.0, 0.60)  # = harvest_sim SceneConfig.home_tcp_m
     home_seed_rad: tuple[float, ...] = (0.0, -0.785, 0.0, -2.356, 0.0, 3.14, 0.785)
-    tcp_rpy_rad: tuple[float, float, float] = (-math.pi, -math.pi / 2, 0.0)   # paper's fixed orientation
-    pre_grasp_margin_m: float = 0.15           # pre-grasp waypoint: this far back along the approach axis
-    approach_offset_m: float = 0.02            # paper: +2 cm past the target along the approach axis
-    retreat_m: float = 0.15                    # linear pull back along the approach axis after the grasp
-    basket_drop_m: tuple[float, float, float] = (0.30, -0.50, 0.40)   # TCP position for the release
+    tcp_rpy_rad: tuple[float, float, float] = (-math.pi, -math.pi / 2, 0.0)  # paper's fixed orientation
+    pre_grasp_margin_m: float = 0.15  # pre-grasp waypoint: this far back along the approach axis
+    approach_offset_m: float = 0.02  # paper: +2 cm past the target along the approach axis
+    retreat_m: float = 0.15  # linear pull back along the approach axis after the grasp
+    basket_drop_m: tuple[float, float, float] = (0.30, -0.50, 0.40)  # TCP position for the release
     workspace_min_m: tuple[float, float, float] = (0.05, -0.75, 0.15)  # box for targets and every TCP setpoint
     workspace_max_m: tuple[float, float, float] = (0.90, 0.60, 1.00)
     # Planning limits as fractions of Franka's published limits.
     velocity_fraction: float = 0.4
     acceleration_fraction: float = 0.25
     jerk_fraction: float = 0.05
-    position_margin_rad: float = 0.01          # planned positions stay this far inside the joint limits
-    cartesian_velocity_m_s: float = 0.10       # linear approach / retreat
+    position_margin_rad: float = 0.01  # planned positions stay this far inside the joint limits
+    cartesian_velocity_m_s: float = 0.10  # linear approach / retreat
     cartesian_acceleration_m_s2: float = 0.5
     cartesian_jerk_m_s3: float = 5.0
     # Execution monitoring (robot clock).
     goal_tolerance_rad: float = 0.01
-    max_tracking_error_rad: float = 0.2        # |q - q_ref| beyond this stops the motion (collision, stall)
-    settle_timeout_s: float = 2.0              # after the trajectory's end, to reach the goal tolerance
-    deadman_ms: float = 250.0                  # no fresh robot state for this long (wall clock): stop
+    max_tracking_error_rad: float = 0.2  # |q - q_ref| beyond this stops the motion (collision, stall)
+    settle_timeout_s: float = 2.0  # after the trajectory's end, to reach the goal tolerance
+    deadman_ms: float = 250.0  # no fresh robot state for this long (wall clock): stop
     # Gripper.
-    gripper: str = "backend"                   # "backend" (sim / Franka hand) | "serial" (gripper_serial)
+    gripper: str = "backend"  # "backend" (sim / Franka hand) | "serial" (gripper_serial)
     serial_port: str = ""
     serial_baud: int = 115200
     gripper_open_m: float = 0.12
     gripper_close_m: float = 0.0
     gripper_speed_m_s: float = 0.1
     grasp_force_n: float = 40.0
-    min_grasp_width_m: float = 0.02            # closing below this means the fingers missed the fruit
+    min_grasp_width_m: float = 0.02  # closing below this means the fingers missed the fruit
     gripper_timeout_s: float = 3.0
-    release_dwell_s: float = 0.4               # wait after opening at the basket (robot clock)
+    release_dwell_s: float = 0.4  # wait after opening at the basket (robot clock)
     # Targets and commands.
-    default_ttl_s: float = 2.0                 # for a command's target given without a TTL
-    busy_policy: str = "queue"                 # a HARVEST/HOME while busy: "queue" | "refuse"
+    default_ttl_s: float = 2.0  # for a command's target given without a TTL
+    busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
-    estop_key: str = "e"                       # key on the service's terminal (a TTY) that latches the e-stop
-    state_period_s: float = 0.05               # ArmState publication period
+    estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
+    state_period_s: float = 0.05  # ArmState publication period
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -97,15 +97,34 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("workspace_max_m", "must be greater than workspace_min_m on every axis")
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction"):
             _fraction(name, getattr(self, name))
-        positive = ("pre_grasp_margin_m", "retreat_m", "cartesian_velocity_m_s", "cartesian_acceleration_m_s2",
-                    "cartesian_jerk_m_s3", "goal_tolerance_rad", "max_tracking_error_rad", "settle_timeout_s",
-                    "deadman_ms", "gripper_open_m", "gripper_speed_m_s", "grasp_force_n", "gripper_timeout_s",
-                    "default_ttl_s", "state_period_s", "serial_baud")
+        positive = (
+            "pre_grasp_margin_m",
+            "retreat_m",
+            "cartesian_velocity_m_s",
+            "cartesian_acceleration_m_s2",
+            "cartesian_jerk_m_s3",
+            "goal_tolerance_rad",
+            "max_tracking_error_rad",
+            "settle_timeout_s",
+            "deadman_ms",
+            "gripper_open_m",
+            "gripper_speed_m_s",
+            "grasp_force_n",
+            "gripper_timeout_s",
+            "default_ttl_s",
+            "state_period_s",
+            "serial_baud",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be > 0")
-        for name in ("approach_offset_m", "gripper_close_m", "min_grasp_width_m", "release_dwell_s",
-                     "position_margin_rad"):
+        for name in (
+            "approach_offset_m",
+            "gripper_close_m",
+            "min_grasp_width_m",
+            "release_dwell_s",
+            "position_margin_rad",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be >= 0")
         if self.gripper_close_m >= self.gripper_open_m:

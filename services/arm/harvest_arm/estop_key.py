@@ -14,8 +14,9 @@ log = logging.getLogger(__name__)
 
 
 class EStopKey:
-    def __init__(self, key: str, on_press: Callable[[str], None], stop_event: threading.Event,
-                 fd: int | None = None) -> None:
+    def __init__(
+        self, key: str, on_press: Callable[[str], None], stop_event: threading.Event, fd: int | None = None
+    ) -> None:
         self.key = key
         self.on_press = on_press
         self.stop_event = stop_event

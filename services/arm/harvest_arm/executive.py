@@ -26,8 +26,9 @@ _STOP = object()
 
 
 class ArmExecutive:
-    def __init__(self, primitive: HarvestPrimitive, publish: Callable[[arm_pb2.ArmResult], None],
-                 robot_id: str = "panda0") -> None:
+    def __init__(
+        self, primitive: HarvestPrimitive, publish: Callable[[arm_pb2.ArmResult], None], robot_id: str = "panda0"
+    ) -> None:
         self.primitive = primitive
         self.cfg = primitive.cfg
         self.publish = publish
@@ -88,8 +89,12 @@ class ArmExecutive:
         elif t in MOTION_COMMANDS:
             self._submit(cmd)
         else:
-            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_ABORTED,
-                         detail=f"unknown command type {t}")
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_REFUSED,
+                failure=arm_pb2.FAILURE_ABORTED,
+                detail=f"unknown command type {t}",
+            )
 
     def _halt_idle(self) -> None:
         try:
@@ -99,19 +104,31 @@ class ArmExecutive:
 
     def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
         if self.primitive.estop.active:
-            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_ESTOP,
-                         detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET")
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_REFUSED,
+                failure=arm_pb2.FAILURE_ESTOP,
+                detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET",
+            )
             return
         busy = self.busy or self.queued > 0
         if busy and (self.cfg.busy_policy == "refuse" or self.cfg.queue_size == 0):
-            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_BUSY,
-                         detail=f"busy with command {self.current_command_id}")
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_REFUSED,
+                failure=arm_pb2.FAILURE_BUSY,
+                detail=f"busy with command {self.current_command_id}",
+            )
             return
         try:
             self._queue.put_nowait(cmd)
         except queue.Full:
-            self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=arm_pb2.FAILURE_BUSY,
-                         detail=f"queue full ({self.cfg.queue_size})")
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_REFUSED,
+                failure=arm_pb2.FAILURE_BUSY,
+                detail=f"queue full ({self.cfg.queue_size})",
+            )
             return
         if busy:
             self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")
@@ -123,7 +140,9 @@ class ArmExecutive:
             except queue.Empty:
                 return
             if cmd is not _STOP:
-                self._result(cmd.command_id, arm_pb2.RESULT_FAILED, failure=failure, detail=f"dropped from queue: {why}")
+                self._result(
+                    cmd.command_id, arm_pb2.RESULT_FAILED, failure=failure, detail=f"dropped from queue: {why}"
+                )
 
     # --- worker -------------------------------------------------------------------------------------------
     def _work(self) -> None:
@@ -163,9 +182,14 @@ class ArmExecutive:
             if cmd.type == arm_pb2.ARM_COMMAND_HARVEST:
                 target = self.resolve_target(cmd)
                 target_m = target.position_m
-                log.info("command %d: harvesting target %d at %s (%s, age %.3f s)", cmd.command_id,
-                         target.instance_id, np.round(target_m, 3).tolist(), target.source,
-                         target.age_ns(self.primitive.current_state().stamp_ns) / 1e9)
+                log.info(
+                    "command %d: harvesting target %d at %s (%s, age %.3f s)",
+                    cmd.command_id,
+                    target.instance_id,
+                    np.round(target_m, 3).tolist(),
+                    target.source,
+                    target.age_ns(self.primitive.current_state().stamp_ns) / 1e9,
+                )
                 self.primitive.pick(target_m, report)
             elif cmd.type == arm_pb2.ARM_COMMAND_HOME:
                 self.primitive.go_home(report)
@@ -177,19 +201,37 @@ class ArmExecutive:
         except ArmError as exc:
             self.last_failure = str(exc)
             log.warning("command %d failed at %s: %s", cmd.command_id, self.primitive.step, exc)
-            self._result(cmd.command_id, arm_pb2.RESULT_FAILED, step=self.primitive.step, failure=exc.failure,
-                         detail=str(exc), report=report, target_m=target_m)
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_FAILED,
+                step=self.primitive.step,
+                failure=exc.failure,
+                detail=str(exc),
+                report=report,
+                target_m=target_m,
+            )
             return
         except Exception as exc:  # a bug must not leave the arm moving or the worker dead
             self.primitive._halt()
             log.exception("command %d crashed", cmd.command_id)
-            self._result(cmd.command_id, arm_pb2.RESULT_FAILED, step=self.primitive.step,
-                         failure=BackendError.failure, detail=f"internal error: {exc}", report=report)
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_FAILED,
+                step=self.primitive.step,
+                failure=BackendError.failure,
+                detail=f"internal error: {exc}",
+                report=report,
+            )
             return
         finally:
             self.primitive.step = "idle"
-        self._result(cmd.command_id, arm_pb2.RESULT_SUCCEEDED, report=report, target_m=target_m,
-                     detail=f"cycle {report.cycle_time_s:.2f} s, planning {report.planning_ms:.1f} ms")
+        self._result(
+            cmd.command_id,
+            arm_pb2.RESULT_SUCCEEDED,
+            report=report,
+            target_m=target_m,
+            detail=f"cycle {report.cycle_time_s:.2f} s, planning {report.planning_ms:.1f} ms",
+        )
 
     def _on_step(self, ev: StepEvent) -> None:
         if ev.ok and self._current is not None:
@@ -198,9 +240,17 @@ class ArmExecutive:
             self._send(r)
 
     # --- results ------------------------------------------------------------------------------------------
-    def _result(self, command_id: int, kind: int, step: str = "", failure: int = arm_pb2.FAILURE_NONE,
-                detail: str = "", report: PickReport | None = None, target_m=None, send: bool = True
-                ) -> arm_pb2.ArmResult:
+    def _result(
+        self,
+        command_id: int,
+        kind: int,
+        step: str = "",
+        failure: int = arm_pb2.FAILURE_NONE,
+        detail: str = "",
+        report: PickReport | None = None,
+        target_m=None,
+        send: bool = True,
+    ) -> arm_pb2.ArmResult:
         r = arm_pb2.ArmResult(command_id=command_id, kind=kind, step=step, failure=failure, detail=detail)
         r.header.robot_id = self.robot_id
         r.header.frame_id = "panda_link0"

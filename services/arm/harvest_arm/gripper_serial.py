@@ -60,8 +60,9 @@ def parse_reply(line: str) -> GripperReply:
 class SerialGripper:
     """Talks the line protocol above on a serial port (``serial_for_url`` form: a device path or URL)."""
 
-    def __init__(self, port: str, baud: int = 115200, on_estop: Callable[[str], None] | None = None,
-                 reply_timeout_s: float = 3.0) -> None:
+    def __init__(
+        self, port: str, baud: int = 115200, on_estop: Callable[[str], None] | None = None, reply_timeout_s: float = 3.0
+    ) -> None:
         self.port_name = port
         self.baud = baud
         self.on_estop = on_estop

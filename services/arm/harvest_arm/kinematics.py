@@ -27,14 +27,19 @@ PAPER_RPY_RAD = (-math.pi, -math.pi / 2, 0.0)
 # inequality over rigid segments): shoulder-elbow |(0.316, 0.0825)|, elbow-wrist |(0.0825, 0.384)|,
 # wrist-TCP |(0.088, 0.107 + 0.1034)|; 1 mm slack.
 _SHOULDER = np.array([0.0, 0.0, 0.333])
-_MAX_REACH_M = (math.hypot(0.316, 0.0825) + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M)
-                + 1e-3)
+_MAX_REACH_M = math.hypot(0.316, 0.0825) + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M) + 1e-3
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (ROS convention)."""
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
@@ -71,8 +76,9 @@ class IKResult:
 class PandaKinematics:
     """FK / Jacobian / IK of the 7 arm joints (fingers locked). Loads the URDF: create at service start."""
 
-    def __init__(self, limits: JointLimits, urdf_path: str | Path | None = None,
-                 position_margin_rad: float = 0.01) -> None:
+    def __init__(
+        self, limits: JointLimits, urdf_path: str | Path | None = None, position_margin_rad: float = 0.01
+    ) -> None:
         import pinocchio as pin
 
         self._pin = pin
@@ -86,7 +92,8 @@ class PandaKinematics:
         hand_frame = self.model.frames[hand]
         placement = hand_frame.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, TCP_OFFSET_M]))
         self.tcp_frame = self.model.addFrame(
-            pin.Frame("harvest_tcp", hand_frame.parentJoint, hand, placement, pin.FrameType.OP_FRAME))
+            pin.Frame("harvest_tcp", hand_frame.parentJoint, hand, placement, pin.FrameType.OP_FRAME)
+        )
         self.data = self.model.createData()
         self.limits = limits
         self.q_low = np.maximum(limits.q_min, self.model.lowerPositionLimit) + position_margin_rad
@@ -117,12 +124,22 @@ class PandaKinematics:
         """Fast geometric refusal of points beyond the arm's reach (no iteration)."""
         d = float(np.linalg.norm(np.asarray(position, dtype=float) - _SHOULDER))
         if d > _MAX_REACH_M:
-            raise UnreachableError(f"target {np.round(position, 3).tolist()} is {d:.3f} m from the shoulder, "
-                                   f"beyond the Panda's reach of {_MAX_REACH_M:.3f} m")
+            raise UnreachableError(
+                f"target {np.round(position, 3).tolist()} is {d:.3f} m from the shoulder, "
+                f"beyond the Panda's reach of {_MAX_REACH_M:.3f} m"
+            )
 
-    def _solve(self, position: np.ndarray, rotation: np.ndarray, q0: np.ndarray, max_iterations: int,
-               tol_pos: float, tol_rot: float, damping: float, null_space_gain: float | None = None
-               ) -> tuple[np.ndarray, float, float, int]:
+    def _solve(
+        self,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        q0: np.ndarray,
+        max_iterations: int,
+        tol_pos: float,
+        tol_rot: float,
+        damping: float,
+        null_space_gain: float | None = None,
+    ) -> tuple[np.ndarray, float, float, int]:
         pin = self._pin
         model, data, fid = self.model, self.data, self.tcp_frame
         low, high = self.q_low, self.q_high
@@ -147,8 +164,10 @@ class PandaKinematics:
             jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam * eye6)
             # Null-space motion away from the joint limits: clamping alone stalls DLS on a limit (joint 6 sits
             # near its upper limit in the paper orientation).
-            grad = 1e-3 * (1 / np.maximum(q - low, 1e-3) ** 2 - 1 / np.maximum(high - q, 1e-3) ** 2) \
+            grad = (
+                1e-3 * (1 / np.maximum(q - low, 1e-3) ** 2 - 1 / np.maximum(high - q, 1e-3) ** 2)
                 - 0.1 * (q - mid) / span**2
+            )
             dq = jinv @ e + (eye7 - jinv @ jac) @ (gain * grad)
             step = float(np.max(np.abs(dq)))
             if step > 0.3:  # trust region: keep the linearisation valid
@@ -177,9 +196,19 @@ class PandaKinematics:
                 q = np.clip(q + dq, self.q_low, self.q_high)
         return q
 
-    def ik(self, position, rotation: np.ndarray, seed=None, *, tol_pos_m: float = 1e-4, tol_rot_rad: float = 1e-3,
-           max_iterations: int = 200, restarts: int = 30, damping: float = 1e-6,
-           unreachable_m: float = 5e-3) -> IKResult:
+    def ik(
+        self,
+        position,
+        rotation: np.ndarray,
+        seed=None,
+        *,
+        tol_pos_m: float = 1e-4,
+        tol_rot_rad: float = 1e-3,
+        max_iterations: int = 200,
+        restarts: int = 30,
+        damping: float = 1e-6,
+        unreachable_m: float = 5e-3,
+    ) -> IKResult:
         """Joint positions putting the TCP at ``position`` with ``rotation`` (3x3, base frame).
 
         Tries ``seed`` and the middle of the joint ranges first, then random configurations within the limits
@@ -210,22 +239,43 @@ class PandaKinematics:
         q, ep, er = best
         where = f"target {np.round(position, 4).tolist()}"
         if ep > unreachable_m or er > 0.05:
-            raise UnreachableError(f"{where} not reachable within the joint limits with the required orientation "
-                                   f"(best residual {ep * 1000:.1f} mm, {math.degrees(er):.1f} deg "
-                                   f"after {restarts + 1} starts)")
+            raise UnreachableError(
+                f"{where} not reachable within the joint limits with the required orientation "
+                f"(best residual {ep * 1000:.1f} mm, {math.degrees(er):.1f} deg "
+                f"after {restarts + 1} starts)"
+            )
         raise IKError(f"{where}: IK did not converge (residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg)")
 
-    def ik_track(self, position, rotation: np.ndarray, seed, *, max_joint_step_rad: float = 0.2,
-                 tol_pos_m: float = 1e-5, tol_rot_rad: float = 1e-4, lost_m: float = 5e-4,
-                 lost_rad: float = 5e-3) -> np.ndarray:
+    def ik_track(
+        self,
+        position,
+        rotation: np.ndarray,
+        seed,
+        *,
+        max_joint_step_rad: float = 0.2,
+        tol_pos_m: float = 1e-5,
+        tol_rot_rad: float = 1e-4,
+        lost_m: float = 5e-4,
+        lost_rad: float = 5e-3,
+    ) -> np.ndarray:
         """IK for a point on a continuous path: from ``seed`` only, no restarts (a restart could jump to
         another branch). Raises :class:`IKError` on non-convergence or a jump larger than the step bound."""
         seed = np.asarray(seed, dtype=float).reshape(N_JOINTS)
-        q, ep, er, _ = self._solve(np.asarray(position, float), np.asarray(rotation, float), seed, 100,
-                                   tol_pos_m, tol_rot_rad, 1e-8, null_space_gain=0.0)
+        q, ep, er, _ = self._solve(
+            np.asarray(position, float),
+            np.asarray(rotation, float),
+            seed,
+            100,
+            tol_pos_m,
+            tol_rot_rad,
+            1e-8,
+            null_space_gain=0.0,
+        )
         if ep >= lost_m or er >= lost_rad:
-            raise IKError(f"path point {np.round(position, 4).tolist()} lost by IK tracking "
-                          f"(residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg); near a joint limit?")
+            raise IKError(
+                f"path point {np.round(position, 4).tolist()} lost by IK tracking "
+                f"(residual {ep * 1000:.2f} mm, {math.degrees(er):.2f} deg); near a joint limit?"
+            )
         jump = float(np.max(np.abs(q - seed)))
         if jump > max_joint_step_rad:
             raise IKError(f"path point {np.round(position, 4).tolist()} needs a joint jump of {jump:.3f} rad")

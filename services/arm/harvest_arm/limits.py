@@ -37,14 +37,20 @@ class JointLimits:
     def franka(cls) -> JointLimits:
         return cls(Q_MIN.copy(), Q_MAX.copy(), V_MAX.copy(), A_MAX.copy(), J_MAX.copy())
 
-    def scaled(self, velocity: float, acceleration: float, jerk: float, position_margin_rad: float = 0.0
-               ) -> JointLimits:
+    def scaled(
+        self, velocity: float, acceleration: float, jerk: float, position_margin_rad: float = 0.0
+    ) -> JointLimits:
         """Conservative limits for planning: fractions of v/a/j and positions shrunk by a margin."""
         for name, f in (("velocity", velocity), ("acceleration", acceleration), ("jerk", jerk)):
             if not 0.0 < f <= 1.0:
                 raise ValueError(f"{name} fraction {f} must be in (0, 1]")
-        return JointLimits(self.q_min + position_margin_rad, self.q_max - position_margin_rad,
-                           self.v_max * velocity, self.a_max * acceleration, self.j_max * jerk)
+        return JointLimits(
+            self.q_min + position_margin_rad,
+            self.q_max - position_margin_rad,
+            self.v_max * velocity,
+            self.a_max * acceleration,
+            self.j_max * jerk,
+        )
 
 
 FRANKA = JointLimits.franka()
@@ -63,8 +69,9 @@ def check_command(q, dq, limits: JointLimits = FRANKA, tolerance: float = 1e-9) 
     low = np.nonzero(q < limits.q_min - tolerance)[0]
     high = np.nonzero(q > limits.q_max + tolerance)[0]
     for i in (*low, *high):
-        raise LimitViolation(f"panda_joint{i + 1} position {q[i]:.4f} rad outside "
-                             f"[{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]")
+        raise LimitViolation(
+            f"panda_joint{i + 1} position {q[i]:.4f} rad outside [{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]"
+        )
     fast = np.nonzero(np.abs(dq) > limits.v_max + tolerance)[0]
     for i in fast:
         raise LimitViolation(f"panda_joint{i + 1} velocity {dq[i]:.4f} rad/s exceeds {limits.v_max[i]:.4f}")

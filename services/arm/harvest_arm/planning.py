@@ -35,10 +35,10 @@ class CartesianLimits:
 class SampledTrajectory:
     """Joint setpoints every ``dt`` (times from 0); what a backend sends to the robot."""
 
-    times_s: np.ndarray          # (N,)
-    positions: np.ndarray        # (N, 7)
-    velocities: np.ndarray       # (N, 7)
-    accelerations: np.ndarray    # (N, 7)
+    times_s: np.ndarray  # (N,)
+    positions: np.ndarray  # (N, 7)
+    velocities: np.ndarray  # (N, 7)
+    accelerations: np.ndarray  # (N, 7)
     planning_ms: float = 0.0
     label: str = ""
     meta: dict = field(default_factory=dict)
@@ -90,8 +90,12 @@ def _ruckig_profile(current_p, target_p, current_v, current_a, v_max, a_max, j_m
     inp.max_velocity = list(map(float, v_max))
     inp.max_acceleration = list(map(float, a_max))
     inp.max_jerk = list(map(float, j_max))
-    ts, ps, vs, as_ = [0.0], [list(inp.current_position)], [list(inp.current_velocity)], [
-        list(inp.current_acceleration)]
+    ts, ps, vs, as_ = (
+        [0.0],
+        [list(inp.current_position)],
+        [list(inp.current_velocity)],
+        [list(inp.current_acceleration)],
+    )
     max_steps = 1_000_000
     for _ in range(max_steps):
         res = otg.update(inp, out)
@@ -118,8 +122,10 @@ def plan_joint_move(q0, q_goal, limits: JointLimits, dt: float, dq0=None, label:
         bad = np.nonzero((q < limits.q_min - 1e-9) | (q > limits.q_max + 1e-9))[0]
         if len(bad):
             i = int(bad[0])
-            raise PlanningError(f"{label or 'joint move'}: {name} panda_joint{i + 1} = {q[i]:.4f} rad outside "
-                                f"[{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]")
+            raise PlanningError(
+                f"{label or 'joint move'}: {name} panda_joint{i + 1} = {q[i]:.4f} rad outside "
+                f"[{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]"
+            )
     dq0 = np.zeros(N_JOINTS) if dq0 is None else np.asarray(dq0, dtype=float)
     t, p, v, a = _ruckig_profile(q0, q_goal, dq0, np.zeros(N_JOINTS), limits.v_max, limits.a_max, limits.j_max, dt)
     # The final sample lands exactly on the goal (ruckig finishes within one period).
@@ -127,9 +133,17 @@ def plan_joint_move(q0, q_goal, limits: JointLimits, dt: float, dq0=None, label:
     return SampledTrajectory(t, p, v, a, (time.perf_counter() - t_wall) * 1e3, label)
 
 
-def plan_cartesian_line(kin: PandaKinematics, q0, p_goal, rotation: np.ndarray, limits: JointLimits, dt: float,
-                        cartesian: CartesianLimits = CartesianLimits(), label: str = "",
-                        max_retime: int = 6) -> SampledTrajectory:
+def plan_cartesian_line(
+    kin: PandaKinematics,
+    q0,
+    p_goal,
+    rotation: np.ndarray,
+    limits: JointLimits,
+    dt: float,
+    cartesian: CartesianLimits = CartesianLimits(),
+    label: str = "",
+    max_retime: int = 6,
+) -> SampledTrajectory:
     """Straight TCP line from FK(``q0``) to ``p_goal`` at fixed ``rotation``, starting and ending at rest."""
     t_wall = time.perf_counter()
     q0 = np.asarray(q0, dtype=float).reshape(N_JOINTS)
@@ -154,8 +168,9 @@ def plan_cartesian_line(kin: PandaKinematics, q0, p_goal, rotation: np.ndarray, 
         raise PlanningError(f"{label or 'line'}: path leaves the joint position limits at panda_joint{bad[1][0] + 1}")
     cart = cartesian
     for _ in range(max_retime):
-        ts, s, _, _ = _ruckig_profile([0.0], [length], [0.0], [0.0], [cart.velocity_m_s], [cart.acceleration_m_s2],
-                                      [cart.jerk_m_s3], dt)
+        ts, s, _, _ = _ruckig_profile(
+            [0.0], [length], [0.0], [0.0], [cart.velocity_m_s], [cart.acceleration_m_s2], [cart.jerk_m_s3], dt
+        )
         s = np.clip(s[:, 0], 0.0, length)
         s[-1] = length
         positions = np.stack([np.interp(s, s_grid, q_grid[:, j]) for j in range(N_JOINTS)], axis=1)
@@ -165,9 +180,14 @@ def plan_cartesian_line(kin: PandaKinematics, q0, p_goal, rotation: np.ndarray, 
             velocities = np.gradient(positions, ts, axis=0)
             velocities[0] = velocities[-1] = 0.0
             accelerations = np.gradient(velocities, ts, axis=0)
-            return SampledTrajectory(ts, positions, velocities, accelerations,
-                                     (time.perf_counter() - t_wall) * 1e3, label,
-                                     {"length_m": length, "cartesian_velocity_m_s": cart.velocity_m_s})
+            return SampledTrajectory(
+                ts,
+                positions,
+                velocities,
+                accelerations,
+                (time.perf_counter() - t_wall) * 1e3,
+                label,
+                {"length_m": length, "cartesian_velocity_m_s": cart.velocity_m_s},
+            )
         cart = cart.scaled(worst * 1.05)
-    raise PlanningError(f"{label or 'line'}: could not time the line within the joint limits "
-                        f"(limit ratios {ratios})")
+    raise PlanningError(f"{label or 'line'}: could not time the line within the joint limits (limit ratios {ratios})")

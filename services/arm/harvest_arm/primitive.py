@@ -50,8 +50,8 @@ PICK_STEPS = ("home", "pre_grasp", "approach", "grasp", "retreat", "transport", 
 @dataclass
 class StepRecord:
     step: str
-    duration_s: float = 0.0      # robot clock
-    planning_ms: float = 0.0     # wall clock
+    duration_s: float = 0.0  # robot clock
+    planning_ms: float = 0.0  # wall clock
 
 
 @dataclass
@@ -94,20 +94,28 @@ class HarvestPrimitive:
     """Plans and executes picks on one backend. Not re-entrant: one motion at a time (the service
     serialises commands); :meth:`request_stop` and the e-stop latch may be used from other threads."""
 
-    def __init__(self, cfg: ArmConfig, backend: ArmBackend, kinematics: PandaKinematics | None = None,
-                 estop: EStopLatch | None = None, serial_gripper=None,
-                 on_step: Callable[[StepEvent], None] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: ArmConfig,
+        backend: ArmBackend,
+        kinematics: PandaKinematics | None = None,
+        estop: EStopLatch | None = None,
+        serial_gripper=None,
+        on_step: Callable[[StepEvent], None] | None = None,
+    ) -> None:
         self.cfg = cfg
         self.backend = backend
         self.hard_limits: JointLimits = FRANKA
-        self.limits = FRANKA.scaled(cfg.velocity_fraction, cfg.acceleration_fraction, cfg.jerk_fraction,
-                                    cfg.position_margin_rad)
+        self.limits = FRANKA.scaled(
+            cfg.velocity_fraction, cfg.acceleration_fraction, cfg.jerk_fraction, cfg.position_margin_rad
+        )
         self.kin = kinematics or PandaKinematics(FRANKA, position_margin_rad=cfg.position_margin_rad)
         self.rotation = rpy_matrix(*cfg.tcp_rpy_rad)
         self.approach_axis = self.rotation[:, 2]
         self.workspace = WorkspaceBox.from_bounds(cfg.workspace_min_m, cfg.workspace_max_m)
-        self.cartesian = CartesianLimits(cfg.cartesian_velocity_m_s, cfg.cartesian_acceleration_m_s2,
-                                         cfg.cartesian_jerk_m_s3)
+        self.cartesian = CartesianLimits(
+            cfg.cartesian_velocity_m_s, cfg.cartesian_acceleration_m_s2, cfg.cartesian_jerk_m_s3
+        )
         self.estop = estop or EStopLatch()
         self.serial_gripper = serial_gripper
         self.on_step = on_step
@@ -145,8 +153,12 @@ class HarvestPrimitive:
         pre = target - self.cfg.pre_grasp_margin_m * a
         grasp = target + self.cfg.approach_offset_m * a
         retreat = grasp - self.cfg.retreat_m * a
-        for p, what in ((pre, "pre-grasp waypoint"), (grasp, "grasp point"), (retreat, "retreat point"),
-                        (self.cfg.basket_drop_m, "basket_drop_m")):
+        for p, what in (
+            (pre, "pre-grasp waypoint"),
+            (grasp, "grasp point"),
+            (retreat, "retreat point"),
+            (self.cfg.basket_drop_m, "basket_drop_m"),
+        ):
             self.workspace.check(p, what)
         seed = self.home_q if q_start is None else q_start
         # The grasp point first (the most demanding pose), then the pre-grasp waypoint seeded from it so the
@@ -157,8 +169,9 @@ class HarvestPrimitive:
         for c in candidates:
             try:
                 q_pre = self.kin.ik(pre, self.rotation, c, restarts=0 if c is q_grasp else 30).q
-                approach = plan_cartesian_line(self.kin, q_pre, grasp, self.rotation, self.limits, self.dt,
-                                               self.cartesian, label="approach")
+                approach = plan_cartesian_line(
+                    self.kin, q_pre, grasp, self.rotation, self.limits, self.dt, self.cartesian, label="approach"
+                )
                 break
             except (IKError, PlanningError) as exc:
                 errors.append(str(exc))
@@ -166,8 +179,7 @@ class HarvestPrimitive:
             raise IKError(f"no straight approach from the pre-grasp waypoint: {'; '.join(errors)}")
         self._check_path(approach)
         q_basket = self.kin.ik(self.cfg.basket_drop_m, self.rotation, approach.goal).q
-        return PickPlan(target, pre, grasp, retreat, q_pre, approach, q_basket,
-                        (time.perf_counter() - t_wall) * 1e3)
+        return PickPlan(target, pre, grasp, retreat, q_pre, approach, q_basket, (time.perf_counter() - t_wall) * 1e3)
 
     def _check_path(self, traj: SampledTrajectory) -> None:
         """Hard limits on every sample; the TCP of every sample inside the workspace box."""
@@ -175,8 +187,10 @@ class HarvestPrimitive:
         stride = max(1, len(traj) // 200)
         idx = list(range(0, len(traj), stride)) + [len(traj) - 1]
         for i in idx:
-            self.workspace.check(self.kin.tcp_position(traj.positions[i]),
-                                 f"{traj.label or 'trajectory'} TCP at t={traj.times_s[i]:.2f} s")
+            self.workspace.check(
+                self.kin.tcp_position(traj.positions[i]),
+                f"{traj.label or 'trajectory'} TCP at t={traj.times_s[i]:.2f} s",
+            )
 
     def _joint_move(self, q_goal, label: str, state: RobotState) -> SampledTrajectory:
         traj = plan_joint_move(state.q, q_goal, self.limits, self.dt, label=label)
@@ -231,14 +245,15 @@ class HarvestPrimitive:
             err = float(np.max(np.abs(st.q - ref)))
             if err > self.cfg.max_tracking_error_rad and elapsed < traj.duration_s:
                 self._halt()
-                raise Aborted(f"{traj.label}: tracking error {err:.3f} rad at t={elapsed:.2f} s "
-                              f"(collision or stall?)")
+                raise Aborted(f"{traj.label}: tracking error {err:.3f} rad at t={elapsed:.2f} s (collision or stall?)")
             if elapsed >= traj.duration_s and float(np.max(np.abs(st.q - traj.goal))) < self.cfg.goal_tolerance_rad:
                 return elapsed
             if elapsed > deadline:
                 self._halt()
-                raise MotionTimeout(f"{traj.label}: goal not reached {self.cfg.settle_timeout_s:.1f} s after the "
-                                    f"trajectory end (error {float(np.max(np.abs(st.q - traj.goal))):.3f} rad)")
+                raise MotionTimeout(
+                    f"{traj.label}: goal not reached {self.cfg.settle_timeout_s:.1f} s after the "
+                    f"trajectory end (error {float(np.max(np.abs(st.q - traj.goal))):.3f} rad)"
+                )
 
     def grip(self, width_m: float, label: str, expect_object: bool) -> float:
         """Move the fingers to ``width_m``; returns the robot-clock duration. With ``expect_object`` the fingers
@@ -271,12 +286,16 @@ class HarvestPrimitive:
                 done = not st.gripper_busy and (abs(width - width_m) < 1e-3 or settled)
             if done:
                 if expect_object and (not grasped or width < cfg.min_grasp_width_m):
-                    raise GripperError(f"{label}: fingers closed to {width * 1000:.1f} mm without holding the "
-                                       f"fruit (grasped={grasped})")
+                    raise GripperError(
+                        f"{label}: fingers closed to {width * 1000:.1f} mm without holding the "
+                        f"fruit (grasped={grasped})"
+                    )
                 return elapsed
             if elapsed > cfg.gripper_timeout_s:
-                raise GripperError(f"{label}: gripper did not finish within {cfg.gripper_timeout_s:.1f} s "
-                                   f"(width {width * 1000:.1f} mm)")
+                raise GripperError(
+                    f"{label}: gripper did not finish within {cfg.gripper_timeout_s:.1f} s "
+                    f"(width {width * 1000:.1f} mm)"
+                )
 
     def dwell(self, seconds: float) -> float:
         """Wait ``seconds`` of robot time, still monitoring the e-stop and the deadman."""
@@ -310,8 +329,9 @@ class HarvestPrimitive:
         return self.execute(traj)
 
     def _line_step(self, rec: StepRecord, p_goal, label: str) -> float:
-        traj = plan_cartesian_line(self.kin, self.current_state().q, p_goal, self.rotation, self.limits, self.dt,
-                                   self.cartesian, label=label)
+        traj = plan_cartesian_line(
+            self.kin, self.current_state().q, p_goal, self.rotation, self.limits, self.dt, self.cartesian, label=label
+        )
         rec.planning_ms += traj.planning_ms
         return self.execute(traj)
 

@@ -37,8 +37,10 @@ class WorkspaceBox:
     def check(self, p, what: str) -> None:
         if not self.contains(p):
             p = np.asarray(p, dtype=float)
-            raise WorkspaceViolation(f"{what} {np.round(p, 3).tolist()} outside the workspace box "
-                                     f"{np.round(self.low, 3).tolist()} .. {np.round(self.high, 3).tolist()}")
+            raise WorkspaceViolation(
+                f"{what} {np.round(p, 3).tolist()} outside the workspace box "
+                f"{np.round(self.low, 3).tolist()} .. {np.round(self.high, 3).tolist()}"
+            )
 
 
 class EStopLatch:

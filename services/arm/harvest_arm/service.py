@@ -31,8 +31,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
 
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
-    msg = arm_pb2.ArmState(step=primitive.step, command_id=executive.current_command_id,
-                           queued=executive.queued)
+    msg = arm_pb2.ArmState(step=primitive.step, command_id=executive.current_command_id, queued=executive.queued)
     msg.header.robot_id, msg.header.frame_id = node.robot, "panda_link0"
     try:
         st = backend.read_state(max_age_s=primitive.deadman_s)
@@ -67,11 +66,12 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     if cfg.gripper == "serial":
         from harvest_arm.gripper_serial import SerialGripper
 
-        serial = SerialGripper(cfg.serial_port, cfg.serial_baud, on_estop=estop.trigger,
-                               reply_timeout_s=cfg.gripper_timeout_s)
+        serial = SerialGripper(
+            cfg.serial_port, cfg.serial_baud, on_estop=estop.trigger, reply_timeout_s=cfg.gripper_timeout_s
+        )
         serial.open()
     backend.connect()
-    estop.add_listener(lambda _reason: backend.stop())   # halt at once, not at the next control tick
+    estop.add_listener(lambda _reason: backend.stop())  # halt at once, not at the next control tick
     primitive = HarvestPrimitive(cfg, backend, estop=estop, serial_gripper=serial)
     results = node.publisher("arm_result")
     states = node.publisher("arm_state")
@@ -119,5 +119,11 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
-SPEC = ServiceSpec("arm", "Panda harvest primitive (pinocchio IK, ruckig), sim/franka backends, safety",
-                   ArmConfig, run, add_arguments=_add_arguments, overrides_from_args=_overrides)
+SPEC = ServiceSpec(
+    "arm",
+    "Panda harvest primitive (pinocchio IK, ruckig), sim/franka backends, safety",
+    ArmConfig,
+    run,
+    add_arguments=_add_arguments,
+    overrides_from_args=_overrides,
+)

@@ -19,11 +19,11 @@ from harvest_arm.safety import WorkspaceBox
 
 @dataclass(frozen=True)
 class Target:
-    position_m: np.ndarray     # base frame
-    stamp_ns: int              # robot clock of the source frame
+    position_m: np.ndarray  # base frame
+    stamp_ns: int  # robot clock of the source frame
     ttl_ns: int
     instance_id: int = 0
-    source: str = "targets"    # "targets" stream or "command"
+    source: str = "targets"  # "targets" stream or "command"
 
     def age_ns(self, now_ns: int) -> int:
         return int(now_ns) - int(self.stamp_ns)
@@ -33,8 +33,10 @@ class Target:
 
     def check_fresh(self, now_ns: int) -> None:
         if self.is_stale(now_ns):
-            raise StaleTarget(f"target {self.instance_id} is {self.age_ns(now_ns) / 1e9:.3f} s old on the robot "
-                              f"clock, TTL {self.ttl_ns / 1e9:.3f} s")
+            raise StaleTarget(
+                f"target {self.instance_id} is {self.age_ns(now_ns) / 1e9:.3f} s old on the robot "
+                f"clock, TTL {self.ttl_ns / 1e9:.3f} s"
+            )
 
 
 def _vec(v) -> np.ndarray:
@@ -45,8 +47,13 @@ def from_proto(t: targets_pb2.PickingTarget, stamp_ns: int, ttl_ns: int, source:
     return Target(_vec(t.point_base_m), int(stamp_ns), int(ttl_ns), int(t.instance_id), source)
 
 
-def best_fresh_target(msg: targets_pb2.PickingTargets | None, now_ns: int, workspace: WorkspaceBox,
-                      default_ttl_ns: int, reachable: Callable[[np.ndarray], bool] | None = None) -> Target:
+def best_fresh_target(
+    msg: targets_pb2.PickingTargets | None,
+    now_ns: int,
+    workspace: WorkspaceBox,
+    default_ttl_ns: int,
+    reachable: Callable[[np.ndarray], bool] | None = None,
+) -> Target:
     """The first target of ``msg`` inside the workspace (and ``reachable``, when given: a false detection far
     behind the tree must not hide a good fruit after it), if the set is fresh. Raises NoTarget / StaleTarget."""
     if msg is None or not msg.targets:

@@ -125,7 +125,9 @@ class HarvestExperiment:
                 return r
         return None
 
-    def run_trial(self, trial: int, seed: int, level: str, target_timeout_s: float, pick_timeout_s: float) -> TrialResult:
+    def run_trial(
+        self, trial: int, seed: int, level: str, target_timeout_s: float, pick_timeout_s: float
+    ) -> TrialResult:
         t0 = time.monotonic()
         gt = self.reset(seed, level)
         if not gt.fruits:
@@ -133,8 +135,19 @@ class HarvestExperiment:
         fruit = gt.fruits[0]
         targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
         if targets is None:
-            return TrialResult(trial, seed, level, fruit.occlusion_ratio, False, "no_target", "", "no fresh target",
-                               math.nan, 0.0, time.monotonic() - t0)
+            return TrialResult(
+                trial,
+                seed,
+                level,
+                fruit.occlusion_ratio,
+                False,
+                "no_target",
+                "",
+                "no fresh target",
+                math.nan,
+                0.0,
+                time.monotonic() - t0,
+            )
         command_id = trial + 1
         cmd = arm_pb2.ArmCommand(command_id=command_id, type=arm_pb2.ARM_COMMAND_HARVEST)
         cmd.header.robot_id = self.robot
@@ -157,8 +170,19 @@ class HarvestExperiment:
             p, c = result.target_base_m, fruit.pose_base.position
             r = (fruit.radii_m.x + fruit.radii_m.y + fruit.radii_m.z) / 3.0
             err = math.dist((p.x, p.y, p.z), (c.x - r, c.y, c.z)) if result.HasField("target_base_m") else math.nan
-        return TrialResult(trial, seed, level, fruit.occlusion_ratio, picked, outcome, failure, detail, err, cycle,
-                           time.monotonic() - t0)
+        return TrialResult(
+            trial,
+            seed,
+            level,
+            fruit.occlusion_ratio,
+            picked,
+            outcome,
+            failure,
+            detail,
+            err,
+            cycle,
+            time.monotonic() - t0,
+        )
 
     def run(
         self,
@@ -173,8 +197,15 @@ class HarvestExperiment:
         for level in levels:
             for i in range(trials_per_level):
                 r = self.run_trial(k, seed + 1000 * i + k, level, target_timeout_s, pick_timeout_s)
-                log.info("trial %d (%s, occlusion %.0f%%): %s %s %s", k, level, 100 * r.occlusion_ratio, r.outcome,
-                         r.failure, r.detail)
+                log.info(
+                    "trial %d (%s, occlusion %.0f%%): %s %s %s",
+                    k,
+                    level,
+                    100 * r.occlusion_ratio,
+                    r.outcome,
+                    r.failure,
+                    r.detail,
+                )
                 results.append(r)
                 k += 1
         return results
@@ -189,30 +220,47 @@ def summarise(results: list[TrialResult]) -> list[dict]:
             continue
         picked = sum(r.picked for r in rs)
         errs = sorted(r.target_error_m for r in rs if not math.isnan(r.target_error_m))
-        rows.append({
-            "level": level,
-            "n_total": len(rs),
-            "n_picked": picked,
-            "H": picked / len(rs),
-            "median_target_error_mm": 1000 * errs[len(errs) // 2] if errs else math.nan,
-            "mean_cycle_s": sum(r.cycle_s for r in rs) / len(rs),
-        })
+        rows.append(
+            {
+                "level": level,
+                "n_total": len(rs),
+                "n_picked": picked,
+                "H": picked / len(rs),
+                "median_target_error_mm": 1000 * errs[len(errs) // 2] if errs else math.nan,
+                "mean_cycle_s": sum(r.cycle_s for r in rs) / len(rs),
+            }
+        )
     if results:
         picked = sum(r.picked for r in results)
-        rows.append({"level": "all", "n_total": len(results), "n_picked": picked, "H": picked / len(results),
-                     "median_target_error_mm": math.nan, "mean_cycle_s": sum(r.cycle_s for r in results) / len(results)})
+        rows.append(
+            {
+                "level": "all",
+                "n_total": len(results),
+                "n_picked": picked,
+                "H": picked / len(results),
+                "median_target_error_mm": math.nan,
+                "mean_cycle_s": sum(r.cycle_s for r in results) / len(results),
+            }
+        )
     return rows
 
 
 def to_markdown(rows: list[dict], results: list[TrialResult]) -> str:
-    lines = ["| occlusion | N_total | N_picked | H | median target error (mm) | mean cycle (s) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| occlusion | N_total | N_picked | H | median target error (mm) | mean cycle (s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['level']} | {r['n_total']} | {r['n_picked']} | {r['H']:.2f} | "
-                     f"{r['median_target_error_mm']:.1f} | {r['mean_cycle_s']:.1f} |")
+        lines.append(
+            f"| {r['level']} | {r['n_total']} | {r['n_picked']} | {r['H']:.2f} | "
+            f"{r['median_target_error_mm']:.1f} | {r['mean_cycle_s']:.1f} |"
+        )
     lines += ["", "| trial | level | seed | occlusion | outcome | failure | detail |", "|---|---|---|---|---|---|---|"]
     for t in results:
-        lines.append(f"| {t.trial} | {t.level} | {t.seed} | {100 * t.occlusion_ratio:.0f}% | {t.outcome} | "
-                     f"{t.failure} | {t.detail} |")
+        lines.append(
+            f"| {t.trial} | {t.level} | {t.seed} | {100 * t.occlusion_ratio:.0f}% | {t.outcome} | "
+            f"{t.failure} | {t.detail} |"
+        )
     return "\n".join(lines) + "\n"
 
 

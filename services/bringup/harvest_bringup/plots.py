@@ -15,8 +15,13 @@ def plot_results(rows: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     bars = ax.bar([r["level"] for r in levels], [100 * r["H"] for r in levels], color="#e8891c")
     for bar, r in zip(bars, levels, strict=True):
-        ax.annotate(f"{r['n_picked']}/{r['n_total']}", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
-                    ha="center", va="bottom", fontsize=9)
+        ax.annotate(
+            f"{r['n_picked']}/{r['n_total']}",
+            (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+            ha="center",
+            va="bottom",
+            fontsize=9,
+        )
     ax.set_ylim(0, 110)
     ax.set_ylabel("harvest success H (%)")
     ax.set_xlabel("occlusion level")

@@ -50,6 +50,8 @@ def _camera_quat_wxyz() -> str:
         v[k] = (r[k, i] + r[i, k]) / (4 * v[i])
         q = np.array([(r[k, j] - r[j, k]) / (4 * v[i]), *v])
     return " ".join(f"{c:.17g}" for c in q / np.linalg.norm(q))
+
+
 # Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])

@@ -17,13 +17,13 @@ from harvest_arm.planning import SampledTrajectory
 
 @dataclass(frozen=True)
 class RobotState:
-    stamp_ns: int                  # robot clock
-    q: np.ndarray                  # (7,) rad
-    dq: np.ndarray                 # (7,) rad/s
+    stamp_ns: int  # robot clock
+    q: np.ndarray  # (7,) rad
+    dq: np.ndarray  # (7,) rad/s
     gripper_width_m: float
-    gripper_grasped: bool          # the fingers stopped on an object
-    received_monotonic_s: float    # local monotonic time of arrival (deadman)
-    gripper_busy: bool = False     # a gripper command is still running (drivers that know it)
+    gripper_grasped: bool  # the fingers stopped on an object
+    received_monotonic_s: float  # local monotonic time of arrival (deadman)
+    gripper_busy: bool = False  # a gripper command is still running (drivers that know it)
 
 
 class ArmBackend(ABC):

@@ -79,8 +79,15 @@ class FrankaBackend(ArmBackend):
                 t += period.to_sec()
                 q = np.array(state.q)
                 with self._lock:
-                    self._latest = RobotState(time.time_ns(), q, np.array(state.dq), self._width, self._grasped,
-                                              time.monotonic(), self._hand_busy.is_set())
+                    self._latest = RobotState(
+                        time.time_ns(),
+                        q,
+                        np.array(state.dq),
+                        self._width,
+                        self._grasped,
+                        time.monotonic(),
+                        self._hand_busy.is_set(),
+                    )
                     if self._hold is None:
                         self._hold = q
                     if self._traj is not None:
@@ -123,8 +130,11 @@ class FrankaBackend(ArmBackend):
 
     def stop(self, q_hold: np.ndarray | None = None) -> None:
         with self._lock:
-            self._hold = np.asarray(q_hold, float) if q_hold is not None else (
-                self._latest.q if self._latest is not None else None)
+            self._hold = (
+                np.asarray(q_hold, float)
+                if q_hold is not None
+                else (self._latest.q if self._latest is not None else None)
+            )
             self._traj = None
 
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
@@ -134,7 +144,7 @@ class FrankaBackend(ArmBackend):
         def run() -> None:
             self._hand_busy.set()
             try:
-                if width_m < self._width:   # closing: grasp with force, any width down to width_m
+                if width_m < self._width:  # closing: grasp with force, any width down to width_m
                     ok = self.hand.grasp(width_m, speed_m_s, force_n, 0.005, 0.1)
                 else:
                     ok = self.hand.move(width_m, speed_m_s)

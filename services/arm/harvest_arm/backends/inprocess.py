@@ -24,9 +24,9 @@ class InProcessSimBackend(ArmBackend):
         self.scene = scene
         self.steps_per_period = max(1, int(round(control_period_s / scene.timestep_s)))
         self.connected = False
-        self.sent: list[SampledTrajectory] = []   # what was commanded, for inspection
+        self.sent: list[SampledTrajectory] = []  # what was commanded, for inspection
         self.stops = 0
-        self.on_period = None                      # optional hook called after each period (tests)
+        self.on_period = None  # optional hook called after each period (tests)
 
     def connect(self) -> None:
         self.connected = True
@@ -38,8 +38,14 @@ class InProcessSimBackend(ArmBackend):
 
     def _state(self) -> RobotState:
         s = self.scene.joint_state()
-        return RobotState(int(s.stamp_ns), np.asarray(s.position_rad, float), np.asarray(s.velocity_rad_s, float),
-                          float(s.gripper_width_m), bool(s.gripper_grasped), time.monotonic())
+        return RobotState(
+            int(s.stamp_ns),
+            np.asarray(s.position_rad, float),
+            np.asarray(s.velocity_rad_s, float),
+            float(s.gripper_width_m),
+            bool(s.gripper_grasped),
+            time.monotonic(),
+        )
 
     def read_state(self, max_age_s: float | None = None) -> RobotState:
         if not self.connected:
@@ -59,8 +65,9 @@ class InProcessSimBackend(ArmBackend):
         from harvest_sim.trajectory import JointTrajectory
 
         try:
-            self.scene.set_trajectory(JointTrajectory.create(trajectory.times_s, trajectory.positions,
-                                                             trajectory.velocities))
+            self.scene.set_trajectory(
+                JointTrajectory.create(trajectory.times_s, trajectory.positions, trajectory.velocities)
+            )
         except ValueError as exc:
             raise BackendError(f"sim refused the trajectory: {exc}") from exc
         self.sent.append(trajectory)

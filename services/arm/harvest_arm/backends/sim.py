@@ -21,19 +21,25 @@ from harvest_arm.kinematics import ARM_JOINTS
 from harvest_arm.planning import SampledTrajectory
 
 
-def trajectory_message(traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
-                       ) -> joint_pb2.JointTrajectory:
+def trajectory_message(
+    traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
+) -> joint_pb2.JointTrajectory:
     msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
     msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
     msg.header.frame_id = "panda_link0"
     for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations, strict=True):
-        msg.points.add(time_from_start_s=float(t), position_rad=q.tolist(), velocity_rad_s=dq.tolist(),
-                       acceleration_rad_s2=ddq.tolist())
+        msg.points.add(
+            time_from_start_s=float(t),
+            position_rad=q.tolist(),
+            velocity_rad_s=dq.tolist(),
+            acceleration_rad_s2=ddq.tolist(),
+        )
     return msg
 
 
-def hold_message(q: np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
-                 ) -> joint_pb2.JointTrajectory:
+def hold_message(
+    q: np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
+) -> joint_pb2.JointTrajectory:
     msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
     msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
     msg.points.add(time_from_start_s=0.0, position_rad=list(map(float, q)), velocity_rad_s=[0.0] * 7)
@@ -53,8 +59,9 @@ def state_from_message(msg: joint_pb2.JointState) -> RobotState:
     dq = np.array([msg.velocity_rad_s[i] for i in idx]) if len(msg.velocity_rad_s) == len(names) else np.zeros(7)
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
         raise ValueError("non-finite joint state")
-    return RobotState(int(msg.header.stamp_ns), q, dq, float(msg.gripper_width_m), bool(msg.gripper_grasped),
-                      time.monotonic())
+    return RobotState(
+        int(msg.header.stamp_ns), q, dq, float(msg.gripper_width_m), bool(msg.gripper_grasped), time.monotonic()
+    )
 
 
 class ZenohSimBackend(ArmBackend):
@@ -105,8 +112,10 @@ class ZenohSimBackend(ArmBackend):
         if st is None:
             raise NoRobotState("no joint state received from the simulator")
         if max_age_s is not None and time.monotonic() - st.received_monotonic_s > max_age_s:
-            raise NoRobotState(f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "
-                               f"(deadman {max_age_s:.3f} s)")
+            raise NoRobotState(
+                f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "
+                f"(deadman {max_age_s:.3f} s)"
+            )
         return st
 
     def wait_state(self, newer_than_ns: int, timeout_s: float) -> RobotState:
@@ -125,8 +134,9 @@ class ZenohSimBackend(ArmBackend):
     def send_trajectory(self, trajectory: SampledTrajectory) -> None:
         if self._traj_pub is None:
             raise BackendError("sim backend not connected")
-        self._traj_pub.put(trajectory_message(trajectory, self.node.robot, self._stamp(), next(self._seq),
-                                              next(self._traj_ids)))
+        self._traj_pub.put(
+            trajectory_message(trajectory, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids))
+        )
 
     def stop(self, q_hold: np.ndarray | None = None) -> None:
         if self._traj_pub is None:
@@ -139,7 +149,8 @@ class ZenohSimBackend(ArmBackend):
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
         if self._grip_pub is None:
             raise BackendError("sim backend not connected")
-        msg = joint_pb2.GripperCommand(width_m=width_m, speed_m_s=speed_m_s, force_n=force_n,
-                                       command_id=next(self._gseq))
+        msg = joint_pb2.GripperCommand(
+            width_m=width_m, speed_m_s=speed_m_s, force_n=force_n, command_id=next(self._gseq)
+        )
         msg.header.stamp_ns, msg.header.robot_id = self._stamp(), self.node.robot
         self._grip_pub.put(msg)
