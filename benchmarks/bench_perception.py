@@ -8,7 +8,8 @@ hits all three alike), medians over ``--rounds`` x images:
   raw         onnxruntime ``session.run`` on the prepared input tensor (a plain session, same thread count)
   ours        decoded RGB frame in -> ``Segmenter.run`` -> ``to_message`` -> serialized InstanceMasks out
   ultralytics ``YOLO(model.onnx).predict(bgr, retina_masks=True)``, the same masks in the source frame
-and the ratios ours/raw (our overhead) and ultralytics/ours (our speed-up).
+and the ratios ours/raw (our overhead), ultralytics/ours (our speed-up), and non-ort: within each of our calls, the
+time outside onnxruntime over the time inside it (the overhead without the call-to-call noise of a shared CPU).
 Models: ``--model`` files at their own input size, else a YOLO11n-seg built from YAML and exported at each size
 (untrained weights: the compute is that of the real model; the head is calibrated so that some anchors pass the
 threshold, ``--keep-fraction``, so NMS and masks do real work; see tests/perception/seg_models.py).
@@ -73,7 +74,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
         raw_session.run(None, {input_name: x})
         seg.run(im)
         yolo.predict(bgr, conf=conf, retina_masks=True, verbose=False)
-    raw, ours, ultra, stages, counts = [], [], [], [], []
+    raw, ours, ultra, stages, counts, outside = [], [], [], [], [], []
     for _ in range(rounds):
         for im, x, bgr in zip(images, tensors, bgrs, strict=True):
             # A pause before each timed call lets the previous call's spinning worker threads (onnxruntime's,
@@ -87,6 +88,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
             result = seg.run(im)
             to_message(result.instances, result.image_hw, seg.info.model_id, result.timings).SerializeToString()
             ours.append(time.perf_counter() - t0)
+            outside.append(ours[-1] * 1e3 / result.timings.inference_ms - 1)
             time.sleep(_GAP_S)
             t0 = time.perf_counter()
             yolo.predict(bgr, conf=conf, retina_masks=True, verbose=False)
@@ -105,6 +107,8 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
         "instances": statistics.mean(counts),
     }
     out["overhead"] = out["ours_ms"] / out["raw_ms"] - 1
+    # the same ratio within each call (everything but onnxruntime / onnxruntime): immune to load changes between calls
+    out["outside_inference"] = statistics.median(outside)
     out["speedup"] = out["ultra_ms"] / out["ours_ms"]
     return out
 
@@ -112,12 +116,13 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
 def print_table(rows: list[dict]) -> None:
     print(
         f"\n{'model':<38} {'input':>7} {'inst/img':>8} {'raw ort':>8} {'ours e2e':>9} {'ultralytics':>11} "
-        f"{'ours/raw':>9} {'ultra/ours':>10}   ours: pre / inf / post (ms)"
+        f"{'ours/raw':>9} {'ultra/ours':>10} {'non-ort':>8}   ours: pre / inf / post (ms)"
     )
     for r in rows:
         print(
             f"{r['model']:<38} {r['imgsz']:>7} {r['instances']:>8.1f} {r['raw_ms']:>6.1f}ms {r['ours_ms']:>7.1f}ms "
-            f"{r['ultra_ms']:>9.1f}ms {r['overhead'] * 100:>+8.1f}% {r['speedup']:>9.2f}x   "
+            f"{r['ultra_ms']:>9.1f}ms {r['overhead'] * 100:>+8.1f}% {r['speedup']:>9.2f}x "
+            f"{r['outside_inference'] * 100:>+7.1f}%   "
             f"{r['pre_ms']:.2f} / {r['inf_ms']:.1f} / {r['post_ms']:.2f}"
         )
 

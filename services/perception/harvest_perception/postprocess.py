@@ -3,8 +3,9 @@
 Semantics follow Ultralytics 8.4 so that our results equal ``YOLO(model.onnx).predict(..., retina_masks=True)``:
 
 - ``non_max_suppression``: candidates whose best class score is ``> conf``; one label per box (the best class);
-  at most ``max_nms`` candidates by score; class-aware NMS by offsetting boxes by ``class * 7680`` (unless
-  ``agnostic``), suppressing a box whose IoU with a kept one is ``> iou``; at most ``max_det`` kept.
+  at most ``max_nms`` candidates by score; NMS per class (unless ``agnostic``; Ultralytics offsets boxes by
+  ``class * 7680``, OpenCV's batched NMS does the same), suppressing a box whose IoU with a kept one is ``> iou``;
+  at most ``max_det`` kept.
 - masks as ``process_mask_native`` (the ``retina_masks=True`` path, the one whose masks are in the source frame):
   logits = coefficients x prototypes; bilinear upsampling of the prototypes by 1, 2 or 4 (the smallest factor that
   puts the letterbox padding on whole pixels); crop the padding; bilinear resize to the source frame; threshold
@@ -23,8 +24,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
-from .preprocess import LetterboxGeometry
 
 __all__ = [
     "Detections",
@@ -47,9 +46,6 @@ class Detections:
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
-
-    def take(self, idx: np.ndarray) -> Detections:
-        return Detections(self.boxes[idx], self.scores[idx], self.class_ids[idx], self.coeffs[idx])
 
     @classmethod
     def empty(cls, nm: int) -> Detections:
@@ -204,7 +200,9 @@ class MaskDecoder:
             pad_w, pad_h = (im1_w - max(round(w * g), 1)) / 2, (im1_h - max(round(h * g), 1)) / 2
             top, left = round(pad_h - 0.1), round(pad_w - 0.1)
             ch, cw = max(round(h * g), 1), max(round(w * g), 1)
-        return _Axis.from_dense(upsample_operator(mh, h, f, top, ch)), _Axis.from_dense(upsample_operator(mw, w, f, left, cw))
+        return _Axis.from_dense(upsample_operator(mh, h, f, top, ch)), _Axis.from_dense(
+            upsample_operator(mw, w, f, left, cw)
+        )
 
     @staticmethod
     def box_pixels(box: np.ndarray, src_hw: tuple[int, int]) -> tuple[int, int, int, int]:
@@ -252,8 +250,3 @@ def _box_mask(
     rows = cv2.gemm(ay.dense[y0:y1, py0:py1], patch, 1.0, None, 0.0)
     logits = cv2.gemm(rows, ax.dense[x0:x1, px0:px1], 1.0, None, 0.0, flags=cv2.GEMM_2_T)
     return logits > thr
-
-
-def source_boxes(det: Detections, geometry: LetterboxGeometry) -> np.ndarray:
-    """The detections' boxes mapped to source pixels (a copy)."""
-    return geometry.boxes_to_source(det.boxes.copy())

@@ -19,7 +19,7 @@ from .model import SegmentationModel
 from .postprocess import Detections, MaskDecoder, decode_detections, decode_end2end, probability_to_logit
 from .preprocess import Letterbox
 
-__all__ = ["MASK_CODECS", "Instance", "SegmentOptions", "Segmenter", "Timings", "to_message"]
+__all__ = ["MASK_CODECS", "Instance", "SegmentOptions", "SegmentResult", "Segmenter", "Timings", "to_message"]
 
 MASK_CODECS = {"bitpack": perception_pb2.MASK_CODEC_BITPACK, "rle": perception_pb2.MASK_CODEC_RLE}
 
@@ -72,10 +72,12 @@ class Timings:
 
 @dataclass
 class SegmentResult:
+    """One frame's instances, stage timings, source size, and the raw kept detections (input-pixel boxes)."""
+
     instances: list[Instance]
     timings: Timings
     image_hw: tuple[int, int]
-    detections: Detections = field(repr=False, default=None)  # type: ignore[assignment]
+    detections: Detections | None = field(repr=False, default=None)
 
 
 class Segmenter:
