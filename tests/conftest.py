@@ -10,6 +10,14 @@ from pathlib import Path
 
 import pytest
 
+# Mesa's llvmpipe (MuJoCo's EGL renderer) and triton (imported by torch._dynamo via torchvision/Ultralytics)
+# each carry their own LLVM: importing triton after an EGL context exists segfaults the process (reproduced
+# outside pytest). One pytest process runs both the sim and the training tests, so load triton first.
+try:
+    import triton  # noqa: F401
+except ImportError:
+    pass
+
 REPO = Path(__file__).resolve().parents[1]
 HARVEST = str(Path(sys.executable).with_name("harvest"))
 

@@ -75,3 +75,15 @@ def test_home_image_is_upright(scene):
     t = scene.camera_pose_base()
     assert np.allclose(t[:3, 1], [0.0, 0.0, -1.0], atol=1e-3), "optical y (image down) must point down"
     assert np.allclose(t[:3, 2], [1.0, 0.0, 0.0], atol=1e-3), "optical z looks along the approach axis"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_default_tree_hangs_all_its_fruits_in_view(seed):
+    from harvest_sim.scene import HarvestScene
+
+    scene = HarvestScene.from_seed(seed)
+    try:
+        assert scene.n_fruits == 6, "rejection sampling must fill the in-view, reachable fruit box"
+        assert all(v.amodal is not None for v in scene.measure_view())
+    finally:
+        scene.close()

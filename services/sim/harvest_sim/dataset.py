@@ -33,8 +33,8 @@ from harvest_sim.views import RenderedView, ViewRandomisation, ViewScene
 log = logging.getLogger(__name__)
 
 # Bumped whenever the same seed would render different bytes. 1: first release; 2: occluder-leaf pool
-# placements, fixed weld anchor, hand-camera roll.
-DATASET_FORMAT = 2
+# placements, fixed weld anchor, hand-camera roll; 3: upright eye-in-hand camera, no rolled views by default.
+DATASET_FORMAT = 3
 GENERATOR_VERSION = f"harvest-sim-dataset/{DATASET_FORMAT} (harvest-sim {__version__})"
 _SPLIT_CODES = {"train": 1, "val": 2, "test": 3, "occlusion": 4}
 

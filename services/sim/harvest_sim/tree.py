@@ -185,7 +185,7 @@ def _closest_point_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
 def _sample_fruits(cfg: TreeConfig, rng: np.random.Generator) -> list[Fruit]:
     fruits: list[Fruit] = []
     centre = np.asarray(cfg.canopy_centre_m)
-    for _ in range(cfg.n_fruits * 60):
+    for _ in range(cfg.n_fruits * 400):  # rejection sampling: the reachable, in-view box is small
         if len(fruits) >= cfg.n_fruits:
             break
         d = _random_direction(rng)

@@ -44,9 +44,9 @@ class ViewRandomisation:
     camera_azimuth_jitter_deg: float = 35.0
     camera_elevation_deg: tuple[float, float] = (-20.0, 25.0)
     camera_roll_deg: float = 12.0
-    # The hand-eye convention (optical frame = panda_hand axes) makes the eye-in-hand image at the paper
-    # orientation show world-up to the image right: this share of views is rolled by -90 deg to match.
-    hand_roll_fraction: float = 0.5
+    # Share of views rolled by -90 deg (a camera mounted sideways). The hand-eye convention mounts the
+    # eye-in-hand camera upright at the paper orientation (docs/conventions.md), so none by default.
+    hand_roll_fraction: float = 0.0
     aim_jitter_px: float = 90.0
     sun_elevation_deg: tuple[float, float] = (15.0, 85.0)
     sun_intensity: tuple[float, float] = (0.3, 0.9)
