@@ -82,3 +82,12 @@ def test_zenoh_config_builder(tmp_path):
     assert "tcp/127.0.0.1:1" in conf.get_json("connect/endpoints")
     with pytest.raises(ConfigError, match="zenoh.overrides"):
         build_config(ZenohSettings(overrides=["no/such/key=1"]))
+
+
+def test_to_toml_round_trips(tmp_path):
+    from harvest_core.config import to_toml
+
+    cfg = load_config(DemoConfig, "demo", None, ["names=x,y", "zenoh.mode=peer"], environ={})
+    path = tmp_path / "demo.toml"
+    path.write_text(to_toml(cfg, "demo"))
+    assert load_config(DemoConfig, "demo", path, environ={}) == cfg

@@ -13,7 +13,7 @@ import sys
 from importlib.metadata import entry_points
 
 from . import __version__
-from .config import LOG_LEVELS, load_config
+from .config import LOG_LEVELS, load_config, to_toml
 from .errors import ConfigError, HarvestError
 from .service import ServiceSpec, run_service
 from .session import add_zenoh_arguments, settings_from_args
@@ -54,6 +54,9 @@ def _run_handler(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         log.error("invalid configuration for %s: %s", spec.name, exc)
         return 2
+    if args.print_config:
+        print(to_toml(config, spec.name), end="")
+        return 0
     logging.getLogger().setLevel(config.log_level)
     try:
         run_service(spec, config)
@@ -70,6 +73,7 @@ def add_common_service_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--robot", help="robot id (key prefix harvest/<robot>/...)")
     p.add_argument("--log-level", choices=LOG_LEVELS)
+    p.add_argument("--print-config", action="store_true", help="print the validated config as TOML and exit")
     add_zenoh_arguments(p)
 
 

@@ -167,3 +167,38 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 def to_json(config: Any) -> str:
     return json.dumps(to_dict(config), indent=2, sort_keys=True, default=str)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if v is None:
+        return '""'
+    return json.dumps(str(v))
+
+
+def to_toml(config: Any, table: str) -> str:
+    """The config as a TOML file with one ``[table]`` (nested dataclasses as sub-tables) that load_config reads."""
+    tables: list[str] = []
+
+    def walk(obj: Any, name: str) -> None:
+        lines = [f"[{name}]"]
+        subs = []
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if dataclasses.is_dataclass(v):
+                subs.append((v, f"{name}.{f.name}"))
+            elif isinstance(v, dict):
+                continue
+            else:
+                lines.append(f"{f.name} = {_toml_value(v)}")
+        tables.append("\n".join(lines))
+        for v, n in subs:
+            walk(v, n)
+
+    walk(config, table)
+    return "\n\n".join(tables) + "\n"
