@@ -53,6 +53,17 @@ def test_an_unreachable_best_target_does_not_hide_a_reachable_one(kin):
         best_fresh_target(_targets(0, [(0.888, 0.314, 0.714)]), 0, BOX, 1, kin.within_reach)
 
 
+def test_the_approach_aims_at_the_front_point_along_the_approach_axis():
+    from harvest_arm.targets import aim_point
+
+    t = targets_pb2.PickingTarget(fruit_radius_m=0.04)
+    t.point_base_m.x, t.point_base_m.y, t.point_base_m.z = 0.55, -0.10, 0.75  # front point along the camera ray
+    assert np.allclose(aim_point(t, np.array([1.0, 0.0, 0.0])), [0.55, -0.10, 0.75])  # no centre: picking point
+    t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z = 0.59, -0.117, 0.757
+    assert np.allclose(aim_point(t, np.array([1.0, 0.0, 0.0])), [0.55, -0.117, 0.757])
+    assert np.allclose(aim_point(t), [0.55, -0.10, 0.75])
+
+
 class Harness:
     def __init__(self, kin, cfg: ArmConfig | None = None, seed: int = 5):
         from harvest_sim.scene import HarvestScene

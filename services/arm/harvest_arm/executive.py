@@ -165,12 +165,19 @@ class ArmExecutive:
         default_ttl = int(self.cfg.default_ttl_s * 1e9)
         if cmd.HasField("target"):
             stamp = cmd.target_stamp_ns or cmd.header.stamp_ns
-            t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command")
+            t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command", self.primitive.approach_axis)
             t.check_fresh(now_ns)
             return t
         with self._lock:
             msg = self._targets
-        return best_fresh_target(msg, now_ns, self.primitive.workspace, default_ttl, self.primitive.kin.within_reach)
+        return best_fresh_target(
+            msg,
+            now_ns,
+            self.primitive.workspace,
+            default_ttl,
+            self.primitive.kin.within_reach,
+            self.primitive.approach_axis,
+        )
 
     def _execute(self, cmd: arm_pb2.ArmCommand) -> None:
         self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED)

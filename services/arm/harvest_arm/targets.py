@@ -43,8 +43,23 @@ def _vec(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z], dtype=float)
 
 
-def from_proto(t: targets_pb2.PickingTarget, stamp_ns: int, ttl_ns: int, source: str) -> Target:
-    return Target(_vec(t.point_base_m), int(stamp_ns), int(ttl_ns), int(t.instance_id), source)
+def aim_point(t: targets_pb2.PickingTarget, approach_axis: np.ndarray | None = None) -> np.ndarray:
+    """Where the approach aims: the fruit's front point along the approach axis when the target carries a
+    centre estimate and radius (centre - r * axis), else its picking point (docs/conventions.md).
+
+    The picking point is the front surface along the camera ray; the camera sits above the fingers and sees a
+    fruit off its axis obliquely, so that point lies up to ~r * sin(angle) (15-20 mm) beside the fingers' line.
+    """
+    if approach_axis is not None and t.fruit_radius_m > 0 and t.HasField("centre_base_m"):
+        axis = np.asarray(approach_axis, dtype=float)
+        return _vec(t.centre_base_m) - t.fruit_radius_m * axis / np.linalg.norm(axis)
+    return _vec(t.point_base_m)
+
+
+def from_proto(
+    t: targets_pb2.PickingTarget, stamp_ns: int, ttl_ns: int, source: str, approach_axis: np.ndarray | None = None
+) -> Target:
+    return Target(aim_point(t, approach_axis), int(stamp_ns), int(ttl_ns), int(t.instance_id), source)
 
 
 def best_fresh_target(
@@ -53,16 +68,17 @@ def best_fresh_target(
     workspace: WorkspaceBox,
     default_ttl_ns: int,
     reachable: Callable[[np.ndarray], bool] | None = None,
+    approach_axis: np.ndarray | None = None,
 ) -> Target:
     """The first target of ``msg`` inside the workspace (and ``reachable``, when given: a false detection far
     behind the tree must not hide a good fruit after it), if the set is fresh. Raises NoTarget / StaleTarget."""
     if msg is None or not msg.targets:
         raise NoTarget("no targets received")
     ttl = int(msg.ttl_ns) or default_ttl_ns
-    first = from_proto(msg.targets[0], msg.header.stamp_ns, ttl, "targets")
+    first = from_proto(msg.targets[0], msg.header.stamp_ns, ttl, "targets", approach_axis)
     first.check_fresh(now_ns)
     for t in msg.targets:
-        cand = from_proto(t, msg.header.stamp_ns, ttl, "targets")
+        cand = from_proto(t, msg.header.stamp_ns, ttl, "targets", approach_axis)
         if not (np.all(np.isfinite(cand.position_m)) and workspace.contains(cand.position_m)):
             continue
         if reachable is None or reachable(cand.position_m):
