@@ -175,6 +175,21 @@ def load_test_images(n_dataset: int = 4, synthetic: bool = True) -> list[tuple[s
     return out
 
 
+def sim_images(n: int) -> list[tuple[str, np.ndarray]]:
+    """Eye-in-hand views of the simulated tree at the home pose (realistic input when the dataset is absent)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from harvest_sim.scene import HarvestScene
+
+    out = []
+    for seed in range(n):
+        scene = HarvestScene.from_seed(seed, occlusion_levels=["zero", "low", "medium", "high"][: 1 + seed % 4])
+        try:
+            out.append((f"sim_seed{seed}.png", scene.render_rgbd()[0]))
+        finally:
+            scene.close()
+    return out
+
+
 def trained_models() -> list[Path]:
     return sorted(MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
 

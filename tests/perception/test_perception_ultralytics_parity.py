@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from seg_models import load_test_images, trained_models
+from seg_models import DATASET_TEST_IMAGES, load_test_images, sim_images, trained_models
 
 from harvest_perception.segment import Instance, Segmenter, SegmentOptions
 
@@ -74,6 +74,7 @@ def test_nm64_three_classes_rectangular_input_matches_ultralytics(model_rect_nm6
 
 @pytest.mark.parametrize("model_path", trained_models(), ids=lambda p: p.name)
 def test_trained_model_matches_ultralytics(model_path, ultralytics_offline):
-    images = load_test_images(12, synthetic=False) or load_test_images(0)
-    for conf in (0.25, 0.05):
-        _check(model_path, images, SegmentOptions(conf=conf), ultralytics_offline)
+    # dataset test images when generated, else simulator renders (CI has no dataset): real fruit either way
+    images = load_test_images(12, synthetic=False) if DATASET_TEST_IMAGES.is_dir() else sim_images(4)
+    totals = [_check(model_path, images, SegmentOptions(conf=conf), ultralytics_offline) for conf in (0.25, 0.05)]
+    assert totals[0] >= 5, f"the trained model found only {totals[0]} fruit: the comparison would be vacuous"
