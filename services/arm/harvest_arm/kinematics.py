@@ -19,6 +19,7 @@ import numpy as np
 
 from harvest_arm.errors import IKError, UnreachableError
 from harvest_arm.limits import N_JOINTS, JointLimits
+from harvest_core.transforms import rpy_matrix  # noqa: F401  (re-exported)
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 TCP_OFFSET_M = 0.1034
@@ -28,22 +29,6 @@ PAPER_RPY_RAD = (-math.pi, -math.pi / 2, 0.0)
 # wrist-TCP |(0.088, 0.107 + 0.1034)|; 1 mm slack.
 _SHOULDER = np.array([0.0, 0.0, 0.333])
 _MAX_REACH_M = math.hypot(0.316, 0.0825) + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M) + 1e-3
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (ROS convention)."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 def _share_dirs() -> list[Path]:

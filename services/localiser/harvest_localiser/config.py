@@ -9,6 +9,7 @@ import numpy as np
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.transforms import transform_from
 
 STRATEGIES = ("paper", "robust")
 
@@ -16,21 +17,6 @@ STRATEGIES = ("paper", "robust")
 def _finite(name: str, values: tuple[float, ...], n: int) -> None:
     if len(values) != n or not all(math.isfinite(float(v)) for v in values):
         raise ConfigError(name, f"needs {n} finite numbers, got {values!r}")
-
-
-def transform_from(translation_m: tuple[float, ...], quaternion_xyzw: tuple[float, ...]) -> np.ndarray:
-    """4x4 homogeneous transform from a translation and a unit quaternion (x, y, z, w)."""
-    x, y, z, w = (float(v) for v in quaternion_xyzw)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    t = np.eye(4)
-    t[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
-    t[:3, 3] = translation_m
-    return t
 
 
 @dataclass

@@ -334,7 +334,7 @@ def _fruits(world: ET.Element, equality: ET.Element, layout: TreeLayout) -> None
 
 
 def _rot(q: np.ndarray) -> np.ndarray:
-    from harvest_sim.tree import matrix_from_quat
+    from harvest_core.transforms import matrix_from_quat_wxyz as matrix_from_quat
 
     return matrix_from_quat(q)
 

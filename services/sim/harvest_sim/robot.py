@@ -37,19 +37,10 @@ T_HAND_CAMERA = np.array(
 
 def _camera_quat_wxyz() -> str:
     """MuJoCo camera orientation in the hand (MuJoCo cameras look along -z, y up: optical @ diag(1, -1, -1))."""
-    r = T_HAND_CAMERA[:3, :3] @ np.diag([1.0, -1.0, -1.0])
-    w = 0.5 * np.sqrt(max(1e-12, 1.0 + r[0, 0] + r[1, 1] + r[2, 2]))
-    if w > 1e-3:
-        q = np.array([w, (r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w), (r[1, 0] - r[0, 1]) / (4 * w)])
-    else:  # 180-degree rotations: take the axis from the largest diagonal term
-        i = int(np.argmax(np.diag(r)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        v = np.zeros(3)
-        v[i] = 0.5 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
-        v[j] = (r[j, i] + r[i, j]) / (4 * v[i])
-        v[k] = (r[k, i] + r[i, k]) / (4 * v[i])
-        q = np.array([(r[k, j] - r[j, k]) / (4 * v[i]), *v])
-    return " ".join(f"{c:.17g}" for c in q / np.linalg.norm(q))
+    from harvest_core.transforms import quat_wxyz_from_matrix
+
+    q = quat_wxyz_from_matrix(T_HAND_CAMERA[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
+    return " ".join(f"{c:.17g}" for c in q)
 
 
 # Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
