@@ -87,3 +87,23 @@ def test_default_tree_hangs_all_its_fruits_in_view(seed):
         assert all(v.amodal is not None for v in scene.measure_view())
     finally:
         scene.close()
+
+
+def test_trajectory_starts_at_the_senders_stamp(scene):
+    """A trajectory that arrives late is followed from the sender's start time, not from its arrival: the
+    robot tracks the same reference the arm monitors (tracking errors came from this delivery lag)."""
+    from harvest_sim.trajectory import JointTrajectory
+
+    scene.step(int(0.5 / scene.timestep_s))  # sim time past the lag below
+    q0 = scene.joint_positions()
+    traj = JointTrajectory.create([0.0, 1.0], [q0, q0 + 0.2])
+    late = 0.3
+    scene.set_trajectory(traj, start_time_s=scene.time_s - late)
+    scene.step(1)
+    expected, _ = traj.sample(late, q0)  # the servo target of the step just taken
+    assert np.allclose(scene.data.ctrl[scene._arm_act], expected, atol=1e-9)
+    # a start in the future (or from before a reset) falls back to "now"
+    scene.set_trajectory(traj, start_time_s=scene.time_s + 5.0)
+    scene.step(1)
+    expected, _ = traj.sample(0.0, q0)
+    assert np.allclose(scene.data.ctrl[scene._arm_act], expected, atol=1e-9)

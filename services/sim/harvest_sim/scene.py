@@ -261,15 +261,18 @@ class HarvestScene:
         """Hold the arm at ``q`` (7 joint positions, rad)."""
         self.set_trajectory(JointTrajectory.hold(np.asarray(q, dtype=float)))
 
-    def set_trajectory(self, trajectory: JointTrajectory) -> None:
-        """Replace the trajectory in progress; its time 0 is now (sim time)."""
+    def set_trajectory(self, trajectory: JointTrajectory, start_time_s: float | None = None) -> None:
+        """Replace the trajectory in progress. Its time 0 is ``start_time_s`` (sim time: the sender's stamp, so
+        the robot follows the reference the sender tracks, however late the message arrived), or now."""
         if trajectory.positions.shape[1] != len(ARM_JOINTS):
             raise ValueError(f"trajectory has {trajectory.positions.shape[1]} joints, expected {len(ARM_JOINTS)}")
         if np.any(trajectory.positions < Q_MIN - 1e-9) or np.any(trajectory.positions > Q_MAX + 1e-9):
             raise ValueError("trajectory outside the Panda joint limits")
         self._trajectory_start_q = self.data.qpos[self._arm_qadr].copy()
         self._trajectory = trajectory
-        self._trajectory_start_s = self.time_s
+        now = self.time_s
+        # a start in the past (delivery delay) is honoured; one in the future or before this scene is not
+        self._trajectory_start_s = now if start_time_s is None or not 0.0 <= start_time_s <= now else start_time_s
 
     def set_gripper(self, width_m: float, speed_m_s: float = 0.1, force_n: float = 40.0) -> None:
         """Move the fingers towards ``width_m`` (0-0.12 m) at ``speed_m_s``, pushing with at most ``force_n``."""

@@ -189,7 +189,9 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     while not node.stopping:
         while (item := traj_sub.recv(timeout=0.0)) is not None:
             try:
-                rt.scene.set_trajectory(trajectory_from_msg(item.message))
+                stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
+                start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
+                rt.scene.set_trajectory(trajectory_from_msg(item.message), start_s)
                 node.counters_for(traj_sub.key).on_processed()
             except (CommandError, ValueError) as exc:
                 node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
