@@ -42,7 +42,8 @@ def _tls_overrides(certs, cn: str | None) -> list[str]:
     return ov
 
 
-def test_only_operator_may_command_the_arm(certs):
+def _acl_router(certs):
+    """A router on a free port running deploy/zenoh/router-tls-acl.json5 with the test certificates."""
     endpoint = f"tls/localhost:{free_port()}"
     router = open_session(
         ZenohSettings(
@@ -53,6 +54,11 @@ def test_only_operator_may_command_the_arm(certs):
             overrides=_tls_overrides(certs, None),
         )
     )
+    return endpoint, router
+
+
+def test_only_operator_may_command_the_arm(certs):
+    endpoint, router = _acl_router(certs)
     sessions = {
         cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
         for cn in ("arm", "operator", "viewer")
@@ -87,16 +93,7 @@ def test_only_operator_may_command_the_arm(certs):
 def test_a_client_without_a_certificate_is_refused(certs):
     from harvest_core.session import SessionError
 
-    endpoint = f"tls/localhost:{free_port()}"
-    router = open_session(
-        ZenohSettings(
-            mode="router",
-            connect=[],
-            listen=[endpoint],
-            config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
-            overrides=_tls_overrides(certs, None),
-        )
-    )
+    endpoint, router = _acl_router(certs)
     try:
         with pytest.raises(SessionError, match="cannot join"):
             open_session(

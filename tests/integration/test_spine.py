@@ -12,7 +12,7 @@ import pytest
 
 from harvest_core.keys import STREAMS, alive_key
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
-from tests.conftest import HARVEST, spawn
+from tests.conftest import HARVEST, spawn, subprocess_env
 from tests.integration.samples import samples
 
 pytestmark = pytest.mark.integration
@@ -145,7 +145,7 @@ def test_status_lists_live_service_with_health(router_endpoint, echo_peer):
         capture_output=True,
         text=True,
         timeout=30,
-        env=__import__("tests.conftest", fromlist=["x"]).subprocess_env(),
+        env=subprocess_env(),
     )
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)

@@ -76,7 +76,7 @@ def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from harvest_core.commands import _stop_on_signals
+    from harvest_core.commands import stop_on_signals
     from harvest_core.launch import Launcher, LaunchError, load_manifest
 
     manifest_path = args.manifest or str(files("harvest_bringup") / DEFAULT_MANIFEST)
@@ -86,7 +86,7 @@ def _demo(args: argparse.Namespace) -> int:
             proc.cmd += ["--model", args.model]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     launcher = Launcher(manifest, stop)
     try:
         launcher.start()

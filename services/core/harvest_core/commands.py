@@ -11,7 +11,7 @@ import time
 
 import zenoh
 
-from .keys import DEFAULT_CAMERA, QUERYABLES, STREAMS, alive_pattern, health_key, robot_and_service_from_alive
+from .keys import DEFAULT_CAMERA, STREAMS, alive_pattern, health_key, robot_and_service_from_alive
 from .session import (
     DEFAULT_ENDPOINT,
     ZenohSettings,
@@ -24,7 +24,7 @@ from .session import (
 log = logging.getLogger("harvest")
 
 
-def _stop_on_signals() -> threading.Event:
+def stop_on_signals() -> threading.Event:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -48,7 +48,7 @@ def _router(args: argparse.Namespace) -> int:
     settings = router_settings(args.listen)
     settings.config_file = args.zenoh_config or ""
     settings.__post_init__()
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     with open_session(settings) as session:
         log.info("zenoh router %s listening on %s", session.info.zid(), ", ".join(settings.listen))
         while not stop.wait(0.5):
@@ -90,7 +90,7 @@ def _status(args: argparse.Namespace) -> int:
     settings = settings_from_args(args, ZenohSettings())
     with open_session(settings) as session:
         if args.watch:
-            stop = _stop_on_signals()
+            stop = stop_on_signals()
 
             def on_change(sample) -> None:
                 robot, service = robot_and_service_from_alive(sample.key_expr)
@@ -197,7 +197,7 @@ def _echo(args: argparse.Namespace) -> int:
 
     st = STREAMS[args.stream]
     settings = settings_from_args(args, ZenohSettings())
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     n = 0
     last = time.monotonic()
     with open_session(settings) as session:
@@ -224,9 +224,6 @@ def _echo(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["register_router", "register_status", "register_echo", "QUERYABLES"]
-
-
 # ---- launch ------------------------------------------------------------------------------------------
 def register_launch(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -250,4 +247,4 @@ def _launch(args: argparse.Namespace) -> int:
     if args.check:
         print(json.dumps(asdict(manifest), indent=2))
         return 0
-    return run_manifest(manifest, _stop_on_signals())
+    return run_manifest(manifest, stop_on_signals())
