@@ -68,6 +68,13 @@ def test_occlusion_subsets(dataset):
         coco = json.loads((sub / "annotations.json").read_text())
         images = list((sub / "images").glob("*.jpg"))
         assert len(images) == info["subsets"][level] == len(coco["images"])
-        assert cv2.imread(str(images[0])).shape == (256, 256, 3)
+        # The 256 px crop sits unscaled in the centre of a 640 px grey canvas (the frame's long side), so the
+        # model's 640 -> 320 input scale gives its fruits the training-frame size.
+        img = cv2.imread(str(images[0]))
+        assert img.shape == (640, 640, 3)
+        assert np.all(np.abs(img[:150].astype(int) - 114) <= 3) and np.all(np.abs(img[-150:].astype(int) - 114) <= 3)
+        for a in coco["annotations"]:
+            x, y, w, h = a["bbox"]
+            assert 192 - 1 <= x and x + w <= 448 + 1 and 192 - 1 <= y and y + h <= 448 + 1
         originals = [a for a in coco["annotations"] if not coco["images"][a["image_id"] - 1]["augmented"]]
         assert originals and all(a["occlusion_level"] == level for a in originals)

@@ -41,6 +41,20 @@ def register_dataset(subparsers) -> None:
         help="base 256x256 crops per occlusion class (each tripled by augmentation)",
     )
     p.add_argument("--crop-size", type=int, default=256)
+    p.add_argument(
+        "--subset-canvas",
+        type=int,
+        default=0,
+        help="grey square canvas the subset crops are pasted on, unscaled (0: the frame's long side, so their "
+        "fruits keep the training scale at the model input; --crop-size value: no canvas)",
+    )
+    p.add_argument(
+        "--domain",
+        default="all",
+        help="domain-randomisation factors: 'all', 'none', a list ('sun,jpeg') or 'all,-flare'; known: "
+        "sun, backlight, fruit_colour, leaf_colour, specular, flare, blur, exposure, white_balance, "
+        "colour_grading, noise, jpeg (see docs/domain-randomisation.md)",
+    )
     p.add_argument("--format", choices=["jpg", "png"], default="jpg", help="image file format")
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
     p.set_defaults(func=_run_dataset)
@@ -48,7 +62,9 @@ def register_dataset(subparsers) -> None:
 
 def _run_dataset(args: argparse.Namespace) -> int:
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator
+    from harvest_sim.domain import DomainRandomisation
     from harvest_sim.validation import ConfigError
+    from harvest_sim.views import ViewRandomisation
 
     try:
         cfg = DatasetConfig(
@@ -63,7 +79,9 @@ def _run_dataset(args: argparse.Namespace) -> int:
             views_per_tree=args.views_per_tree,
             subset_crops_per_class=args.subset_crops,
             crop_size=args.crop_size,
+            subset_canvas_px=args.subset_canvas,
             image_format=args.format,
+            randomisation=ViewRandomisation(domain=DomainRandomisation(factors=args.domain)),
         )
     except ConfigError as exc:
         log.error("invalid dataset configuration: %s", exc)
@@ -100,11 +118,24 @@ def register_contact_sheet(subparsers) -> None:
     )
     p.add_argument("--images", type=int, default=12)
     p.add_argument("--out", type=Path, default=None, help="PNG path (default: <root>/contact_sheet_<split>.png)")
+    p.add_argument(
+        "--domain-factors",
+        action="store_true",
+        help="render the domain-randomisation sheet instead: a few views, each with no factor, every single "
+        "factor alone, and all factors (no dataset needed)",
+    )
+    p.add_argument("--seed", type=int, default=3, help="with --domain-factors: the scene seed")
     p.set_defaults(func=_run_contact_sheet)
 
 
 def _run_contact_sheet(args: argparse.Namespace) -> int:
-    from harvest_sim.contact_sheet import contact_sheet
+    from harvest_sim.contact_sheet import contact_sheet, domain_contact_sheet
+
+    if args.domain_factors:
+        out = args.out or Path("docs/domain-randomisation.png")
+        domain_contact_sheet(out, seed=args.seed)
+        print(out)
+        return 0
 
     out = args.out or args.root / f"contact_sheet_{args.split}.png"
     contact_sheet(args.root, args.split, out, n_images=args.images, annotations_file=args.annotations)

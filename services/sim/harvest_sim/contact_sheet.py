@@ -75,3 +75,48 @@ def contact_sheet(
     cv2.imwrite(str(out_path), sheet)
     log.info("contact sheet written to %s", out_path)
     return out_path
+
+
+def domain_contact_sheet(out_path: Path, seed: int = 3, n_views: int = 2, scale: float = 0.35) -> Path:
+    """Each domain-randomisation factor alone on the same views: none, every factor, all (docs/).
+
+    The probabilistic factors (backlight, flare) are forced on so that their tile shows them.
+    """
+    from dataclasses import replace
+
+    from harvest_sim.camera import Intrinsics
+    from harvest_sim.domain import FACTORS, DomainRandomisation
+    from harvest_sim.views import ViewRandomisation, ViewScene
+
+    rnd = ViewRandomisation()
+    intr = Intrinsics.from_hfov(640, 480, 65.0)
+    columns = ["none", *FACTORS, "all"]
+    tiles = []
+    scene = ViewScene.random(np.random.default_rng([seed, 0]), intr, rnd)
+    try:
+        for v in range(n_views):
+            for name in columns:
+                factors = {"none": "none", "all": "all"}.get(name, name)
+                scene.rnd = replace(
+                    rnd,
+                    domain=DomainRandomisation(factors=factors, backlight_probability=1.0, flare_probability=1.0),
+                )
+                view = scene.render_view(np.random.default_rng([seed, 1, v]))
+                tile = cv2.resize(view.rgb[..., ::-1], None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+                cv2.rectangle(tile, (0, 0), (tile.shape[1], 16), (0, 0, 0), -1)
+                cv2.putText(tile, name, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+                tiles.append(tile)
+    finally:
+        scene.close()
+    per_row = 7
+    h, w = tiles[0].shape[:2]
+    rows = (len(tiles) + per_row - 1) // per_row
+    sheet = np.zeros((rows * h, per_row * w, 3), dtype=np.uint8)
+    for k, t in enumerate(tiles):
+        r, c = divmod(k, per_row)
+        sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = t
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out_path), sheet)
+    log.info("domain-randomisation sheet written to %s", out_path)
+    return out_path

@@ -33,8 +33,9 @@ from harvest_sim.views import RenderedView, ViewRandomisation, ViewScene
 log = logging.getLogger(__name__)
 
 # Bumped whenever the same seed would render different bytes. 1: first release; 2: occluder-leaf pool
-# placements, fixed weld anchor, hand-camera roll; 3: upright eye-in-hand camera, no rolled views by default.
-DATASET_FORMAT = 3
+# placements, fixed weld anchor, hand-camera roll; 3: upright eye-in-hand camera, no rolled views by default;
+# 4: domain randomisation (harvest_sim.domain), subset crops on a frame-sized canvas (training fruit scale).
+DATASET_FORMAT = 4
 GENERATOR_VERSION = f"harvest-sim-dataset/{DATASET_FORMAT} (harvest-sim {__version__})"
 _SPLIT_CODES = {"train": 1, "val": 2, "test": 3, "occlusion": 4}
 
@@ -53,6 +54,10 @@ class DatasetConfig:
     subset_crops_per_class: int = 20  # base crops per occlusion class; each is tripled
     subset_copies: int = 3  # the crop itself + (copies - 1) augmented versions
     crop_size: int = 256
+    # Subset crops are pasted, at their native scale, on a grey square canvas this large (0: the frame's long
+    # side), so that a model whose input is the frame's size sees their fruits at the scale it was trained
+    # on; the first subsets were upscaled 256 -> 320 instead, 2.5x the training scale. crop_size = no canvas.
+    subset_canvas_px: int = 0
     image_format: str = "jpg"
     jpeg_quality: int = 95
     labels: LabelPolicy = field(default_factory=LabelPolicy)
@@ -78,6 +83,15 @@ class DatasetConfig:
             "dataset.crop_size",
             f"must be in [16, {min(self.width, self.height)}], got {self.crop_size}",
         )
+        require(
+            self.subset_canvas_px == 0 or self.crop_size <= self.subset_canvas_px <= 4096,
+            "dataset.subset_canvas_px",
+            f"must be 0 (the frame's long side) or in [crop_size, 4096], got {self.subset_canvas_px}",
+        )
+
+    @property
+    def canvas_px(self) -> int:
+        return self.subset_canvas_px or max(self.width, self.height)
 
     @property
     def splits(self) -> dict[str, int]:
@@ -329,7 +343,7 @@ class DatasetGenerator:
         self, writer: _SampleWriter, stem: str, crop: tuple[np.ndarray, list[Instance]], rng: np.random.Generator
     ) -> None:
         rgb, instances = crop
-        writer.write(f"{stem}_a0", rgb, instances, {"augmented": False})
+        writer.write(f"{stem}_a0", *self._on_canvas(rgb, instances), {"augmented": False})
         for k in range(1, self.cfg.subset_copies):
             masks = [m for inst in instances for m in (inst.amodal, inst.visible)]
             aug_rgb, warped = self.cfg.augmentation.apply(rng, rgb, masks)
@@ -347,7 +361,34 @@ class DatasetGenerator:
                         depth_m=inst.depth_m,
                     )
                 )
-            writer.write(f"{stem}_a{k}", aug_rgb, aug, {"augmented": True})
+            writer.write(f"{stem}_a{k}", *self._on_canvas(aug_rgb, aug), {"augmented": True})
+
+    def _on_canvas(self, rgb: np.ndarray, instances: list[Instance]) -> tuple[np.ndarray, list[Instance]]:
+        """Paste a crop, unscaled, in the centre of a grey canvas (Ultralytics' letterbox grey, 114)."""
+        n = self.cfg.canvas_px
+        h, w = rgb.shape[:2]
+        if n <= max(h, w):
+            return rgb, instances
+        y0, x0 = (n - h) // 2, (n - w) // 2
+        canvas = np.full((n, n, 3), 114, np.uint8)
+        canvas[y0 : y0 + h, x0 : x0 + w] = rgb
+
+        def pad(mask: np.ndarray) -> np.ndarray:
+            out = np.zeros((n, n), mask.dtype)
+            out[y0 : y0 + h, x0 : x0 + w] = mask
+            return out
+
+        moved = [
+            Instance(
+                fruit_id=inst.fruit_id,
+                polygon_px=np.asarray(inst.polygon_px, float) + [x0, y0],
+                amodal=pad(inst.amodal),
+                visible=pad(inst.visible),
+                depth_m=inst.depth_m,
+            )
+            for inst in instances
+        ]
+        return canvas, moved
 
     # --- bookkeeping -------------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -416,6 +457,8 @@ def _jsonable(obj):
         return {k: _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
+    if isinstance(obj, (set, frozenset)):
+        return sorted(_jsonable(v) for v in obj)
     if isinstance(obj, Path):
         return str(obj)
     return obj

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical
+from harvest_sim.domain import DomainRandomisation, FactorStreams, SceneHandles, postprocess_image, randomise_scene
 from harvest_sim.mjcf import HIDDEN_POS, SceneStyle, build_scene_xml
 from harvest_sim.occlusion import (
     FruitHandle,
@@ -55,6 +56,8 @@ class ViewRandomisation:
     # Occlusion classes requested for target fruits; natural canopy occlusion adds low/medium/high, so the
     # default request leans towards zero to keep the four classes balanced.
     target_level_weights: tuple[float, float, float, float] = (0.4, 0.3, 0.2, 0.1)
+    # Appearance factors aimed at real orchard photos (harvest_sim.domain), each switchable.
+    domain: DomainRandomisation = field(default_factory=DomainRandomisation)
 
     def __post_init__(self) -> None:
         require_interval(self.leaf_keep_fraction, "randomisation.leaf_keep_fraction", 0.0, 1.0)
@@ -150,6 +153,18 @@ class ViewScene:
             ],
             dtype=int,
         )
+        mat = lambda name: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, name)  # noqa: E731
+        self._dr_handles = SceneHandles(
+            sun_light=self._sun,
+            leaf_geoms=np.array(self.leaf_ids + self.pool_ids, dtype=int),
+            leaf_material=mat("leaf"),
+            bark_material=mat("bark"),
+            peel_materials=self._peel_mats,
+            base_geom_rgba=self.model.geom_rgba.copy(),
+            base_mat_rgba=self._base_mat_rgba,
+            base_mat_specular=self.model.mat_specular.copy(),
+            base_mat_shininess=self.model.mat_shininess.copy(),
+        )
 
     @classmethod
     def random(cls, rng: np.random.Generator, intrinsics: Intrinsics, rnd: ViewRandomisation) -> ViewScene:
@@ -192,7 +207,8 @@ class ViewScene:
         target = fruit.centre + t[:3, 0] * jitter[0] + t[:3, 1] * jitter[1]
         return look_at_optical(eye, target, roll_rad=roll)
 
-    def _randomise_appearance(self, rng: np.random.Generator, eye: np.ndarray) -> None:
+    def _randomise_appearance(self, rng: np.random.Generator, t_wc: np.ndarray) -> FactorStreams:
+        eye = t_wc[:3, 3]
         rnd = self.rnd
         m = self.model
         keep = rng.uniform(*rnd.leaf_keep_fraction)
@@ -210,6 +226,20 @@ class ViewScene:
         m.vis.headlight.diffuse[:] = rng.uniform(0.1, 0.4)
         mats = self._peel_mats
         m.mat_rgba[mats, :3] = np.clip(self._base_mat_rgba[mats, :3] * rng.uniform(0.93, 1.07, (len(mats), 3)), 0, 1)
+        # The draws above keep the generator's stream as before; the domain factors draw from their own.
+        streams = FactorStreams(rng)
+        tinted = m.mat_rgba.copy()
+        randomise_scene(
+            rnd.domain,
+            m,
+            replace(self._dr_handles, base_mat_rgba=tinted),
+            streams,
+            eye,
+            t_wc[:3, 2],
+            m.light_dir[self._sun].copy(),
+            m.light_diffuse[self._sun].copy(),
+        )
+        return streams
 
     def _choose_targets(self, views: list[FruitView], rng: np.random.Generator) -> dict[int, OcclusionLevel]:
         h, w = self.intrinsics.height, self.intrinsics.width
@@ -232,7 +262,7 @@ class ViewScene:
         self._reset()
         t_wc = self._sample_camera(rng)
         self._set_camera(t_wc)
-        self._randomise_appearance(rng, t_wc[:3, 3])
+        streams = self._randomise_appearance(rng, t_wc)
         self._mj.mj_forward(self.model, self.data)
         views = self.meter.measure(self.data, t_wc)
         targets = self._choose_targets(views, rng)
@@ -247,16 +277,5 @@ class ViewScene:
                 self.data, targets, t_wc, rng, max_iterations=self.max_iterations, views=views
             )
         rgb, _ = self.renderer.render_rgb_depth(self.data, with_depth=False)
-        return RenderedView(rgb=camera_postprocess(rgb, rng), fruits=views, t_world_camera=t_wc, targets=targets)
-
-
-def camera_postprocess(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """What a colour camera adds to a clean render: lens blur, exposure/gamma, white balance, sensor noise."""
-    img = rgb.astype(np.float32)
-    sigma = rng.uniform(0.45, 0.9)
-    img = cv2.GaussianBlur(img, (0, 0), sigma)
-    gain = rng.uniform(0.88, 1.12) * rng.uniform(0.96, 1.04, 3)
-    gamma = rng.uniform(0.9, 1.1)
-    img = 255.0 * np.power(np.clip(img * gain / 255.0, 0, 1), gamma)
-    img += rng.normal(scale=rng.uniform(0.8, 2.5), size=img.shape).astype(np.float32)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        rgb = postprocess_image(self.rnd.domain, rgb, streams)
+        return RenderedView(rgb=rgb, fruits=views, t_world_camera=t_wc, targets=targets)

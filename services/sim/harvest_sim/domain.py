@@ -1,0 +1,246 @@
+"""Domain randomisation aimed at real orchard photos, one switchable factor at a time.
+
+Real handheld orchard photos (``../shared/real-citrus``) differ from a clean MuJoCo render in ways a
+detector trained on renders is sensitive to: hard sunlight from any side, backlight with veiling glare and
+lens flare, deep-orange saturated fruit, yellow-green sunlit leaves, shiny leaf cuticles, camera exposure and
+white balance, motion blur, sensor noise and JPEG compression. Each is a factor here, switchable by name, so
+that its effect on the real-photo check can be measured with the others held fixed.
+
+Every factor draws from its own random stream (seeded from one draw of the view's generator), so switching
+one factor off changes no other factor's values: the contact sheet and the per-factor ablation compare like
+with like.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from harvest_sim.tree import fruit_colour
+from harvest_sim.validation import require
+
+SCENE_FACTORS = ("sun", "backlight", "fruit_colour", "leaf_colour", "specular")
+IMAGE_FACTORS = ("flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg")
+FACTORS = SCENE_FACTORS + IMAGE_FACTORS
+FACTOR_HELP = {
+    "sun": "sun direction (any azimuth, 10-85 deg), intensity 0.35-1.3 and colour temperature",
+    "backlight": "p 0.25: the sun behind the tree, facing the camera (leaf edges lit, fruit in shade)",
+    "fruit_colour": "peel from green to deep orange, skewed ripe, brightness jitter",
+    "leaf_colour": "canopy hue/brightness per tree and per leaf, yellow-green young leaves",
+    "specular": "leaf and peel specular strength and shininess (waxy cuticle highlights)",
+    "flare": "p 0.3: sun glow, veiling glare and flare ghosts along the line through the image centre",
+    "blur": "lens blur sigma 0.3-1.4 px, p 0.2 motion blur 3-9 px",
+    "exposure": "exposure -0.8..+0.7 EV, gamma 0.85-1.15, clipped highlights",
+    "white_balance": "per-channel gains 0.85-1.15",
+    "colour_grading": "saturation x0.85-1.5 and contrast x0.85-1.3 (phone-camera processing)",
+    "noise": "sensor noise sigma 0.5-6 (8-bit levels), signal-dependent",
+    "jpeg": "JPEG compression, quality 30-95",
+}
+
+
+def parse_factors(spec: str | Iterable[str], field_name: str = "domain.factors") -> frozenset[str]:
+    """``"all"``, ``"none"``, ``"sun,jpeg"`` or ``"all,-flare"`` -> a validated set of factor names."""
+    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec) if s.strip()]
+    out: set[str] = set()
+    for it in items:
+        if it == "all":
+            out |= set(FACTORS)
+        elif it == "none":
+            out.clear()
+        elif it.startswith("-"):
+            require(it[1:] in FACTORS, field_name, f"unknown factor {it[1:]!r}; known: {', '.join(FACTORS)}")
+            out.discard(it[1:])
+        else:
+            require(it in FACTORS, field_name, f"unknown factor {it!r}; known: {', '.join(FACTORS)}")
+            out.add(it)
+    return frozenset(out)
+
+
+@dataclass(frozen=True)
+class DomainRandomisation:
+    """Which factors are on (default: all). ``off`` = a clean render, as the first dataset version."""
+
+    factors: frozenset[str] = field(default_factory=lambda: frozenset(FACTORS))
+    backlight_probability: float = 0.25
+    flare_probability: float = 0.3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "factors", parse_factors(self.factors))
+        require(0.0 <= self.backlight_probability <= 1.0, "domain.backlight_probability", "must be in [0, 1]")
+        require(0.0 <= self.flare_probability <= 1.0, "domain.flare_probability", "must be in [0, 1]")
+
+    def on(self, name: str) -> bool:
+        return name in self.factors
+
+
+class FactorStreams:
+    """One independent generator per factor, all derived from a single draw of the view's generator."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._seed = int(rng.integers(1 << 62))
+
+    def __call__(self, name: str) -> np.random.Generator:
+        return np.random.default_rng([self._seed, FACTORS.index(name)])
+
+
+@dataclass
+class SceneHandles:
+    """MuJoCo ids the scene-level factors change (filled by the view scene)."""
+
+    sun_light: int
+    leaf_geoms: np.ndarray
+    leaf_material: int
+    bark_material: int
+    peel_materials: np.ndarray
+    base_geom_rgba: np.ndarray  # model.geom_rgba at compile time
+    base_mat_rgba: np.ndarray
+    base_mat_specular: np.ndarray
+    base_mat_shininess: np.ndarray
+
+
+def randomise_scene(
+    dr: DomainRandomisation,
+    model,
+    h: SceneHandles,
+    streams: FactorStreams,
+    eye: np.ndarray,
+    look_dir: np.ndarray,
+    default_sun_dir: np.ndarray,
+    default_sun_rgb: np.ndarray,
+) -> dict:
+    """Apply the scene-level factors to ``model`` (restored to its base values first). Returns what was drawn."""
+    m = model
+    m.geom_rgba[h.leaf_geoms] = h.base_geom_rgba[h.leaf_geoms]
+    m.mat_rgba[:] = h.base_mat_rgba
+    m.mat_specular[:] = h.base_mat_specular
+    m.mat_shininess[:] = h.base_mat_shininess
+    drawn: dict = {}
+    sun_dir, sun_rgb = np.asarray(default_sun_dir, float), np.asarray(default_sun_rgb, float)
+    if dr.on("sun"):
+        r = streams("sun")
+        el = math.radians(r.uniform(10.0, 85.0))
+        az = r.uniform(0, 2 * math.pi)
+        sun_dir = -np.array([math.cos(az) * math.cos(el), math.sin(az) * math.cos(el), math.sin(el)])
+        warm = r.uniform(-0.08, 0.22)  # morning/evening sun is warm; overcast slightly blue
+        sun_rgb = r.uniform(0.35, 1.3) * np.array([1 + warm, 1.0 + 0.3 * warm, 1 - warm])
+        drawn["sun_elevation_deg"] = math.degrees(el)
+    if dr.on("backlight"):
+        r = streams("backlight")
+        if r.random() < dr.backlight_probability:
+            # The sun in front of the camera, low, slightly off the optical axis: light travels towards it.
+            d = np.asarray(look_dir, float)
+            d = d / (np.linalg.norm(d) + 1e-9)
+            side = np.cross(d, [0.0, 0.0, 1.0])
+            side /= np.linalg.norm(side) + 1e-9
+            towards_sun = d * r.uniform(0.6, 1.0) + side * r.uniform(-0.5, 0.5) + [0, 0, r.uniform(0.2, 0.9)]
+            sun_dir = -towards_sun / np.linalg.norm(towards_sun)
+            sun_rgb = r.uniform(0.9, 1.4) * np.array([1.1, 1.0, 0.85])
+            drawn["backlit"] = True
+    m.light_dir[h.sun_light] = sun_dir
+    m.light_diffuse[h.sun_light] = sun_rgb
+    if dr.on("fruit_colour"):
+        r = streams("fruit_colour")
+        n = len(h.peel_materials)
+        ripeness = np.where(r.random(n) < 0.8, r.beta(3.0, 1.0, n), r.random(n))
+        rgb = np.array([fruit_colour(float(t)) for t in ripeness]).reshape(n, 3)
+        rgb *= r.uniform(0.8, 1.15, (n, 1)) * r.uniform(0.94, 1.06, (n, 3))
+        m.mat_rgba[h.peel_materials, :3] = np.clip(rgb, 0, 1)
+    if dr.on("leaf_colour"):
+        r = streams("leaf_colour")
+        ids = h.leaf_geoms
+        base = h.base_geom_rgba[ids, :3]
+        tree_tint = np.array([r.uniform(0.75, 1.6), r.uniform(0.8, 1.35), r.uniform(0.6, 1.3)])
+        per_leaf = r.uniform(0.75, 1.3, (len(ids), 1))
+        rgb = base * tree_tint * per_leaf
+        young = r.random(len(ids)) < r.uniform(0.0, 0.25)  # pale yellow-green new growth
+        rgb[young] = rgb[young] * 0.5 + np.array([0.35, 0.5, 0.12]) * 0.5
+        m.geom_rgba[ids, :3] = np.clip(rgb, 0.01, 1)
+        m.mat_rgba[h.bark_material, :3] = np.clip(
+            h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1
+        )
+    if dr.on("specular"):
+        r = streams("specular")
+        m.mat_specular[h.leaf_material] = r.uniform(0.1, 0.9)
+        m.mat_shininess[h.leaf_material] = r.uniform(0.2, 0.95)
+        m.mat_specular[h.peel_materials] = r.uniform(0.1, 0.7)
+        m.mat_shininess[h.peel_materials] = r.uniform(0.2, 0.8)
+    return drawn
+
+
+# --- image-level factors -----------------------------------------------------------------------------------
+def _flare(img: np.ndarray, r: np.random.Generator) -> np.ndarray:
+    h, w = img.shape[:2]
+    # Sun position: in or just outside the upper part of the frame.
+    sx, sy = r.uniform(-0.2, 1.2) * w, r.uniform(-0.3, 0.45) * h
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    d2 = (xx - sx) ** 2 + (yy - sy) ** 2
+    s = r.uniform(0.08, 0.3) * max(h, w)
+    glow = np.exp(-d2 / (2 * s * s))[..., None] * r.uniform(120, 260) * np.array([1.0, 0.97, 0.88], np.float32)
+    veil = r.uniform(10, 60)  # veiling glare lifts the blacks and lowers contrast everywhere
+    out = img * r.uniform(0.75, 0.95) + glow + veil
+    # Ghosts: discs along the line from the sun through the image centre.
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    for _ in range(int(r.integers(2, 6))):
+        t = r.uniform(0.4, 1.9)
+        gx, gy = sx + (cx - sx) * t, sy + (cy - sy) * t
+        rad = r.uniform(0.015, 0.08) * max(h, w)
+        ghost = np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * rad * rad))[..., None]
+        out = out + ghost * r.uniform(15, 60) * r.uniform(0.7, 1.0, 3).astype(np.float32)
+    # A thin streak through the sun (a phone lens' starburst).
+    if r.random() < 0.5:
+        ang = r.uniform(0, math.pi)
+        dist = np.abs((xx - sx) * math.sin(ang) - (yy - sy) * math.cos(ang))
+        out = out + (np.exp(-dist / r.uniform(1.5, 4.0)) * np.exp(-np.sqrt(d2) / (0.6 * max(h, w))))[..., None] * 120
+    return out
+
+
+def _motion_kernel(r: np.random.Generator) -> np.ndarray:
+    n = int(r.integers(3, 10))
+    k = np.zeros((n, n), np.float32)
+    k[n // 2, :] = 1.0
+    rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), r.uniform(0, 180), 1.0)
+    k = cv2.warpAffine(k, rot, (n, n))
+    return k / max(k.sum(), 1e-6)
+
+
+def postprocess_image(dr: DomainRandomisation, rgb: np.ndarray, streams: FactorStreams) -> np.ndarray:
+    """Apply the image-level factors in camera order: optics, exposure, processing, sensor noise, codec."""
+    img = rgb.astype(np.float32)
+    if dr.on("flare"):
+        r = streams("flare")
+        if r.random() < dr.flare_probability:
+            img = _flare(img, r)
+    if dr.on("blur"):
+        r = streams("blur")
+        img = cv2.GaussianBlur(img, (0, 0), r.uniform(0.3, 1.4))
+        if r.random() < 0.2:
+            img = cv2.filter2D(img, -1, _motion_kernel(r))
+    if dr.on("exposure"):
+        r = streams("exposure")
+        gain = 2.0 ** r.uniform(-0.8, 0.7)
+        img = 255.0 * np.power(np.clip(img * gain / 255.0, 0, 1), r.uniform(0.85, 1.15))
+    if dr.on("white_balance"):
+        r = streams("white_balance")
+        img = img * r.uniform(0.85, 1.15, 3).astype(np.float32)
+    if dr.on("colour_grading"):
+        r = streams("colour_grading")
+        mean = img.mean(axis=(0, 1), keepdims=True)
+        img = (img - mean) * r.uniform(0.85, 1.3) + mean
+        grey = img.mean(axis=2, keepdims=True)
+        img = grey + (img - grey) * r.uniform(0.85, 1.5)
+    if dr.on("noise"):
+        r = streams("noise")
+        sigma = r.uniform(0.5, 6.0)
+        shot = np.sqrt(np.clip(img, 0, 255) / 255.0) * 0.7 + 0.3
+        img = img + r.normal(scale=sigma, size=img.shape).astype(np.float32) * shot
+    out = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    if dr.on("jpeg"):
+        r = streams("jpeg")
+        ok, buf = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(r.integers(30, 96))])
+        if ok:
+            out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+    return out

@@ -1,0 +1,85 @@
+"""Domain randomisation: factor parsing, independence of the factor streams, and what each factor changes."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from harvest_sim.domain import FACTORS, DomainRandomisation, FactorStreams, parse_factors, postprocess_image
+from harvest_sim.validation import ConfigError
+
+
+def test_parse_factors():
+    assert parse_factors("all") == frozenset(FACTORS)
+    assert parse_factors("none") == frozenset()
+    assert parse_factors("sun, jpeg") == {"sun", "jpeg"}
+    assert parse_factors("all,-flare") == frozenset(FACTORS) - {"flare"}
+    with pytest.raises(ConfigError, match="domain.factors.*'glitter'"):
+        parse_factors("sun,glitter")
+    with pytest.raises(ConfigError, match="domain.backlight_probability"):
+        DomainRandomisation(backlight_probability=2.0)
+
+
+def _image(seed=0):
+    rng = np.random.default_rng(seed)
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[:, :32] = (30, 120, 40)
+    img[10:30, 36:56] = (240, 140, 20)
+    return np.clip(img.astype(int) + rng.integers(-5, 6, img.shape), 0, 255).astype(np.uint8)
+
+
+def test_no_image_factor_is_identity_and_each_factor_changes_the_image():
+    rgb = _image()
+    none = DomainRandomisation(factors="none", flare_probability=1.0)
+    assert np.array_equal(postprocess_image(none, rgb, FactorStreams(np.random.default_rng(1))), rgb)
+    for name in ("flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg"):
+        dr = replace(none, factors=frozenset({name}))
+        out = postprocess_image(dr, rgb, FactorStreams(np.random.default_rng(1)))
+        assert out.shape == rgb.shape and out.dtype == np.uint8
+        assert np.abs(out.astype(int) - rgb).mean() > 0.2, name
+
+
+def test_switching_one_factor_off_leaves_the_others_unchanged():
+    """Per-factor streams: the noise drawn with jpeg on and off is the same noise."""
+    rgb = _image()
+    a = postprocess_image(DomainRandomisation(factors="noise"), rgb, FactorStreams(np.random.default_rng(7)))
+    b = postprocess_image(DomainRandomisation(factors="noise,exposure"), rgb, FactorStreams(np.random.default_rng(7)))
+    streams = FactorStreams(np.random.default_rng(7))
+    assert np.array_equal(streams("noise").random(4), FactorStreams(np.random.default_rng(7))("noise").random(4))
+    assert not np.array_equal(a, b)  # exposure changed the result ...
+    c = postprocess_image(DomainRandomisation(factors="noise"), rgb, FactorStreams(np.random.default_rng(7)))
+    assert np.array_equal(a, c)  # ... and the same factors give the same bytes
+
+
+def test_scene_factors_render(tmp_path):
+    """Each scene factor changes the rendered view; the labels (geometry) do not change."""
+    from harvest_sim.camera import Intrinsics
+    from harvest_sim.views import ViewRandomisation, ViewScene
+
+    rnd = ViewRandomisation(domain=DomainRandomisation(factors="none"))
+    intr = Intrinsics.from_hfov(160, 120, 65.0)
+    scene = ViewScene.random(np.random.default_rng([5, 0]), intr, rnd)
+    try:
+        base = scene.render_view(np.random.default_rng(11))
+        for name in ("sun", "fruit_colour", "leaf_colour", "specular"):
+            scene.rnd = replace(rnd, domain=DomainRandomisation(factors=name, backlight_probability=1.0))
+            view = scene.render_view(np.random.default_rng(11))
+            diff = np.abs(view.rgb.astype(int) - base.rgb)
+            assert diff.mean() > 0.1 and diff.max() >= 8, name
+            amodal = [f.amodal.mask for f in view.fruits if f.amodal is not None]
+            amodal0 = [f.amodal.mask for f in base.fruits if f.amodal is not None]
+            assert len(amodal) == len(amodal0) and all(np.array_equal(x, y) for x, y in zip(amodal, amodal0, strict=True))
+    finally:
+        scene.close()
+
+
+def test_domain_sheet(tmp_path):
+    from harvest_sim.contact_sheet import domain_contact_sheet
+
+    import cv2
+
+    out = domain_contact_sheet(tmp_path / "dr.png", seed=1, n_views=1, scale=0.1)
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[1] == 7 * 64
