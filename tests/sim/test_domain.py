@@ -70,15 +70,17 @@ def test_scene_factors_render(tmp_path):
             assert diff.mean() > 0.1 and diff.max() >= 8, name
             amodal = [f.amodal.mask for f in view.fruits if f.amodal is not None]
             amodal0 = [f.amodal.mask for f in base.fruits if f.amodal is not None]
-            assert len(amodal) == len(amodal0) and all(np.array_equal(x, y) for x, y in zip(amodal, amodal0, strict=True))
+            assert len(amodal) == len(amodal0) and all(
+                np.array_equal(x, y) for x, y in zip(amodal, amodal0, strict=True)
+            )
     finally:
         scene.close()
 
 
 def test_domain_sheet(tmp_path):
-    from harvest_sim.contact_sheet import domain_contact_sheet
-
     import cv2
+
+    from harvest_sim.contact_sheet import domain_contact_sheet
 
     out = domain_contact_sheet(tmp_path / "dr.png", seed=1, n_views=1, scale=0.1)
     img = cv2.imread(str(out))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .config import DEFAULT_MODEL
 
-__all__ = ["register_segment", "segment_command"]
+__all__ = ["photo_check_command", "register_photo_check", "register_segment", "segment_command"]
 
 log = logging.getLogger(__name__)
 
@@ -75,3 +75,98 @@ def segment_command(args: argparse.Namespace) -> int:
         + ("" if args.no_overlay else f" and overlays in {args.out}")
     )
     return 0 if summary.failed == 0 else 1
+
+
+PHOTO_CHECK_DESCRIPTION = """\
+The real-photo check: box recall and precision (IoU 0.5) of one or more ONNX models on photos with fruit boxes.
+Each photo is resized so that its median labelled fruit is as wide as the training fruits are in a training
+frame (--fruit-px, or measured from a dataset's COCO file with --train-coco), cut into overlapping frame-sized
+tiles, segmented, and merged across tiles with NMS. Labels: NAME.json sidecars ({"width", "height", "boxes":
+[[x1, y1, x2, y2], ...]}, as ../shared/real-citrus), a YOLO folder (images/ + labels/, boxes or polygons:
+Roboflow and CVAT exports) or a COCO json. Writes --out/photo_check.json, photo_check.md and
+photo_check_pr.png (with --overlays, one annotated JPEG per photo: white labels, green hits, red misses).
+"""
+
+
+def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "photo-check",
+        help="real-photo check: box recall/precision of ONNX models on labelled photos (tiled, fruit-size matched)",
+        description=PHOTO_CHECK_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("photos", type=Path, help="folder of photos with labels, or a COCO json file")
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="PATH",
+        help=f"ONNX model (repeatable; default: the packaged {DEFAULT_MODEL})",
+    )
+    p.add_argument("--fruit-px", type=float, default=None, help="training fruit width in a 640x480 frame, px")
+    p.add_argument(
+        "--train-coco",
+        type=Path,
+        default=Path("data/citrus-amodal-v2/annotations_train.json"),
+        help="measure --fruit-px as the median fruit width of this COCO file (default: dataset v2's train split)",
+    )
+    p.add_argument("--conf", type=float, default=0.25, help="operating confidence (default 0.25)")
+    p.add_argument("--overlap", type=float, default=0.25, help="tile overlap (default 0.25)")
+    p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
+    p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=photo_check_command)
+
+
+def photo_check_command(args: argparse.Namespace) -> int:
+    import json
+
+    from .config import MODELS_DIR
+    from .photo_check import PhotoCheckConfig, load_labelled_photos, plot_pr, run_photo_check, train_fruit_px
+
+    try:
+        if args.fruit_px is not None:
+            fruit_px = args.fruit_px
+        elif args.train_coco.is_file():
+            fruit_px = train_fruit_px(args.train_coco)
+        else:
+            log.error(
+                "photo-check: give --fruit-px, or --train-coco pointing at a dataset's COCO file (%s is missing)",
+                args.train_coco,
+            )
+            return 2
+        cfg = PhotoCheckConfig(fruit_px=fruit_px, conf=args.conf, overlap=args.overlap)
+        photos = load_labelled_photos(args.photos)
+    except (ValueError, FileNotFoundError) as exc:
+        log.error("photo-check: %s", exc)
+        return 2
+    models = args.model or [str(MODELS_DIR / DEFAULT_MODEL)]
+    results = []
+    for m in models:
+        if not Path(m).is_file():
+            log.error("photo-check: --model %s does not exist", m)
+            return 2
+        results.append(
+            run_photo_check(
+                m,
+                photos,
+                cfg,
+                progress=not args.no_progress,
+                overlay_dir=args.out / Path(m).stem if args.overlays else None,
+            )
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "photo_check.json").write_text(json.dumps([r.to_json() for r in results], indent=2))
+    lines = [
+        f"Real-photo check: {len(photos)} photos, {results[0].labels} labelled fruits, training fruit width "
+        f"{fruit_px:.1f} px in a 640x480 frame, operating confidence {cfg.conf}, box IoU >= {cfg.iou_match}.",
+        "",
+        "| model | recall | precision | best recall at P >= 0.5 | AP@50 |",
+        "|---|---|---|---|---|",
+    ]
+    for r in results:
+        best = "-" if r.best_recall_at_min_precision is None else f"{r.best_recall_at_min_precision:.3f}"
+        lines.append(f"| {Path(r.model).name} | {r.recall:.3f} | {r.precision:.3f} | {best} | {r.ap50:.3f} |")
+    (args.out / "photo_check.md").write_text("\n".join(lines) + "\n")
+    plot_pr(results, args.out / "photo_check_pr.png")
+    print("\n".join(lines))
+    return 0

@@ -159,9 +159,7 @@ def randomise_scene(
         young = r.random(len(ids)) < r.uniform(0.0, 0.25)  # pale yellow-green new growth
         rgb[young] = rgb[young] * 0.5 + np.array([0.35, 0.5, 0.12]) * 0.5
         m.geom_rgba[ids, :3] = np.clip(rgb, 0.01, 1)
-        m.mat_rgba[h.bark_material, :3] = np.clip(
-            h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1
-        )
+        m.mat_rgba[h.bark_material, :3] = np.clip(h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1)
     if dr.on("specular"):
         r = streams("specular")
         m.mat_specular[h.leaf_material] = r.uniform(0.1, 0.9)

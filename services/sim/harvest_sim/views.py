@@ -13,7 +13,6 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical

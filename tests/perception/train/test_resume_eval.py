@@ -74,3 +74,81 @@ def test_eval_report_and_model_card(offline_run, tiny_data, tmp_path):
         ModelCardInputs(model_id="m", onnx=onnx, run_dir=run, eval_json=json_path, eval_name="onnx")
     )
     assert run.joinpath("harvest_run.json").is_file() and "sha256:" in card and "| low | test |" in card
+
+
+def test_portable_checkpoint_resumes_in_a_new_run_directory(tiny_data, tmp_path):
+    """The committed portable.pt (no optimizer state) continues a run on another machine: a fresh folder."""
+    import shutil
+
+    import torch
+
+    from harvest_perception.train.config import TrainConfig
+    from harvest_perception.train.trainer import PORTABLE, resume_training, run_training
+
+    def stop_after_first_epoch(trainer):
+        if trainer.epoch == 0:
+            raise Interrupted
+
+    cfg = TrainConfig(
+        model="yolo11n-seg.yaml",
+        data=tiny_data,
+        model_id="b-port",
+        epochs=2,
+        imgsz=IMGSZ,
+        threads=1,
+        plots=False,
+        project=tmp_path / "machine-a",
+        close_mosaic=0,
+    )
+    with pytest.raises(Interrupted):
+        run_training(cfg, callbacks={"on_fit_epoch_end": stop_after_first_epoch})
+    portable = tmp_path / "machine-a" / "b-port" / "weights" / PORTABLE
+    last = portable.with_name("last.pt")
+    ckpt = torch.load(portable, map_location="cpu", weights_only=False)
+    assert ckpt["optimizer"] is None and ckpt["epoch"] == 0 and ckpt["ema"] is not None
+    assert portable.stat().st_size < 0.6 * last.stat().st_size
+    committed = tmp_path / "repo" / "b-port.pt"
+    committed.parent.mkdir()
+    shutil.copy(portable, committed)
+    shutil.rmtree(tmp_path / "machine-a")  # the new machine has only the committed file and the data
+    run = resume_training(committed, threads=1, data=tiny_data, save_dir=tmp_path / "machine-b" / "b-port")
+    assert run == (tmp_path / "machine-b" / "b-port").resolve()
+    assert _epochs_logged(run) == [2]
+    assert (run / "weights" / PORTABLE).is_file()
+
+
+def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
+    """`--weights` starts from a checkpoint: the first batch's weights are the checkpoint's, not random."""
+    import torch
+
+    from harvest_perception.train.config import TrainConfig
+    from harvest_perception.train.trainer import run_training
+
+    src = offline_run[0] / "weights" / "best.pt"
+    seen = {}
+
+    def grab(trainer):
+        if "w" not in seen:
+            seen["w"] = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+
+    cfg = TrainConfig(
+        model="gda-yolo11n-seg.yaml",
+        data=tiny_data,
+        model_id="ft",
+        epochs=1,
+        imgsz=IMGSZ,
+        threads=1,
+        plots=False,
+        project=tmp_path,
+        close_mosaic=0,
+        weights=src,
+        lr0=1e-9,
+    )
+    run = run_training(cfg, callbacks={"on_train_start": grab})
+    ref = torch.load(src, map_location="cpu", weights_only=False)["ema"].float().state_dict()
+    key = next(k for k in ref if k.endswith("conv.weight"))
+    assert torch.allclose(seen["w"][key].float(), ref[key], atol=1e-3)
+    info = json.loads((run / "harvest_run.json").read_text())
+    assert info["init_weights"] == str(src)
+    with pytest.raises(ValueError, match="TrainConfig.weights"):
+        TrainConfig(weights=tmp_path / "x.onnx")

@@ -55,7 +55,12 @@ def register_train(subparsers) -> None:
         default="GDA",
         help="Table I row (B, G-v1, ..., GDA), model id (gda-yolo11n, yolo11n) or a model YAML",
     )
-    p.add_argument("--data", type=Path, default=Path("data/citrus-amodal/data.yaml"), help="Ultralytics data.yaml")
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="Ultralytics data.yaml (default: data/citrus-amodal-v2/data.yaml; with --resume: the checkpoint's)",
+    )
     p.add_argument("--model-id", default=None, help="run name and exported model id (default: from --model)")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--imgsz", type=int, default=640, help="square training size, a multiple of 32")
@@ -78,7 +83,21 @@ def register_train(subparsers) -> None:
         type=Path,
         default=None,
         metavar="RUN",
-        help="resume an interrupted run (its directory or weights/last.pt); other options are ignored",
+        help="resume an interrupted run (its directory, weights/last.pt or a committed portable.pt); "
+        "--data, --workers, --threads and --save-dir apply, other options come from the checkpoint",
+    )
+    p.add_argument(
+        "--weights",
+        type=Path,
+        default=None,
+        help="start from this checkpoint's weights instead of from scratch (fine-tuning on your own photos: "
+        "a committed models/*.pt); the schedule starts anew",
+    )
+    p.add_argument(
+        "--save-dir",
+        type=Path,
+        default=None,
+        help="with --resume: the run directory to continue in (default: the checkpoint's own)",
     )
     p.set_defaults(func=_train)
 
@@ -89,12 +108,14 @@ def _train(args: argparse.Namespace) -> int:
     from harvest_perception.train.trainer import resume_training, run_training
 
     if args.resume is not None:
-        run = resume_training(args.resume, workers=args.workers, threads=args.threads)
+        run = resume_training(
+            args.resume, workers=args.workers, threads=args.threads, data=args.data, save_dir=args.save_dir
+        )
     else:
         model_id = args.model_id or {"GDA": "gda-yolo11n", "B": "yolo11n"}.get(args.model, Path(args.model).stem)
         cfg = TrainConfig(
             model=_resolve_model(args.model),
-            data=args.data,
+            data=args.data or Path("data/citrus-amodal-v2/data.yaml"),
             model_id=model_id,
             epochs=args.epochs,
             imgsz=args.imgsz,
@@ -112,6 +133,7 @@ def _train(args: argparse.Namespace) -> int:
             cache=args.cache,
             project=args.project,
             exist_ok=args.exist_ok,
+            weights=args.weights,
         )
         run = run_training(cfg)
     LOG.info("run directory: %s", run)

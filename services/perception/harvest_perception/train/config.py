@@ -27,7 +27,7 @@ class TrainConfig:
     weight decay 5e-4, batch 8, 100 epochs. Loss gains, schedule and augmentation stay Ultralytics' defaults."""
 
     model: str = "gda-yolo11n-seg.yaml"
-    data: Path = Path("data/citrus-amodal/data.yaml")
+    data: Path = Path("data/citrus-amodal-v2/data.yaml")
     model_id: str = "gda-yolo11n"
     epochs: int = 100
     imgsz: int = 640
@@ -48,9 +48,14 @@ class TrainConfig:
     plots: bool = True
     fraction: float = 1.0
     cache: bool = False  # keep decoded, resized training images in RAM
+    weights: Path | None = None  # start from this checkpoint's weights (fine-tuning); None: from scratch
 
     def __post_init__(self) -> None:
         self.data = Path(self.data)
+        if self.weights is not None:
+            self.weights = Path(self.weights)
+            if self.weights.suffix != ".pt":
+                raise ValueError(f"TrainConfig.weights must be a .pt checkpoint, got {self.weights}")
         self.project = Path(self.project)
         _positive(self, "epochs", "batch", "lr0", "patience", "fraction")
         _imgsz(self)

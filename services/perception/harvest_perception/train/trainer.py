@@ -20,10 +20,38 @@ from harvest_perception.train.config import TrainConfig
 from harvest_perception.train.dataset_hash import dataset_hash
 from harvest_perception.train.model import GDASegmentationModel, load_model_config
 
-__all__ = ["RUN_INFO", "GDASegmentationTrainer", "resume_training", "run_training"]
+__all__ = [
+    "PORTABLE",
+    "RUN_INFO",
+    "GDASegmentationTrainer",
+    "resume_training",
+    "run_training",
+    "write_portable_checkpoint",
+]
 
 LOG = logging.getLogger(__name__)
 RUN_INFO = "harvest_run.json"  # written beside Ultralytics' args.yaml in the run directory
+# weights/portable.pt: last.pt without optimizer and scaler state (~6 MB instead of ~20 MB), written after
+# every epoch. Small enough to commit, so a training spread over several machines continues from it
+# (EMA weights, epoch, best fitness, early-stopping state and args survive; SGD momentum restarts at zero).
+PORTABLE = "portable.pt"
+
+
+def write_portable_checkpoint(src: Path, dst: Path) -> Path:
+    """Copy an Ultralytics checkpoint without its optimizer/scaler state (resumable, a third of the size)."""
+    ckpt = torch.load(src, map_location="cpu", weights_only=False)
+    ckpt["optimizer"] = None
+    ckpt["scaler"] = None
+    ckpt.pop("git", None)  # the machine's checkout, not the model's lineage
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_suffix(".tmp")
+    torch.save(ckpt, tmp)
+    tmp.replace(dst)
+    return dst
+
+
+def _portable_callback(trainer) -> None:
+    write_portable_checkpoint(Path(trainer.last), Path(trainer.wdir) / PORTABLE)
 
 
 class GDASegmentationTrainer(SegmentationTrainer):
@@ -62,7 +90,6 @@ def _overrides(cfg: TrainConfig) -> dict[str, Any]:
         "lr0": cfg.lr0,
         "momentum": cfg.momentum,
         "weight_decay": cfg.weight_decay,
-        "pretrained": False,
         "amp": False,
         "seed": cfg.seed,
         "deterministic": True,
@@ -78,6 +105,8 @@ def _overrides(cfg: TrainConfig) -> dict[str, Any]:
         "fraction": cfg.fraction,
         "cache": "ram" if cfg.cache else False,
         "val": True,
+        # Fine-tuning: the architecture comes from the YAML, matching weights from this checkpoint.
+        "pretrained": str(cfg.weights) if cfg.weights is not None else False,
     }
 
 
@@ -90,7 +119,10 @@ def run_training(cfg: TrainConfig, callbacks: Mapping[str, Callable[[Any], None]
         raise FileNotFoundError(f"TrainConfig.data: {cfg.data} does not exist")
     _set_threads(cfg.threads)
     data_hash = dataset_hash(cfg.data)
+    if cfg.weights is not None and not cfg.weights.is_file():
+        raise FileNotFoundError(f"TrainConfig.weights: {cfg.weights} does not exist")
     trainer = GDASegmentationTrainer(overrides=_overrides(cfg))
+    trainer.add_callback("on_model_save", _portable_callback)
     for event, callback in (callbacks or {}).items():
         trainer.add_callback(event, callback)
     save_dir = Path(trainer.save_dir)
@@ -100,6 +132,7 @@ def run_training(cfg: TrainConfig, callbacks: Mapping[str, Callable[[Any], None]
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
         "model_yaml": str(load_model_config(cfg.model)["yaml_file"]),
         "data_hash": data_hash,
+        "init_weights": str(cfg.weights) if cfg.weights is not None else None,
         "command": shlex.join(["harvest", *sys.argv[1:]]) if sys.argv[1:2] == ["train"] else shlex.join(sys.argv),
         "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "torch": torch.__version__,
@@ -110,17 +143,33 @@ def run_training(cfg: TrainConfig, callbacks: Mapping[str, Callable[[Any], None]
     return save_dir
 
 
-def resume_training(run: Path, workers: int | None = None, threads: int | None = None) -> Path:
-    """Resume an interrupted run from its ``weights/last.pt`` (or a given checkpoint)."""
+def resume_training(
+    run: Path,
+    workers: int | None = None,
+    threads: int | None = None,
+    data: Path | None = None,
+    save_dir: Path | None = None,
+) -> Path:
+    """Resume an interrupted run from its ``weights/last.pt``, or from any checkpoint, e.g. a committed
+    ``portable.pt`` on another machine (then ``data`` and ``save_dir`` say where things are here)."""
     run = Path(run)
     last = run if run.suffix == ".pt" else run / "weights" / "last.pt"
+    if not last.is_file() and run.suffix != ".pt" and (run / "weights" / PORTABLE).is_file():
+        last = run / "weights" / PORTABLE
     if not last.is_file():
         raise FileNotFoundError(f"no checkpoint to resume at {last}")
     _set_threads(threads)
     overrides: dict[str, Any] = {"resume": str(last), "model": str(last)}
     if workers is not None:
         overrides["workers"] = workers
+    if data is not None:
+        if not Path(data).is_file():
+            raise FileNotFoundError(f"resume data: {data} does not exist")
+        overrides["data"] = str(data)
+    if save_dir is not None:
+        overrides["save_dir"] = str(Path(save_dir).resolve())
     trainer = GDASegmentationTrainer(overrides=overrides)
+    trainer.add_callback("on_model_save", _portable_callback)
     info_path = Path(trainer.save_dir) / RUN_INFO
     if info_path.is_file():
         info = json.loads(info_path.read_text())

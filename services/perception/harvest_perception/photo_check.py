@@ -1,0 +1,380 @@
+"""The real-photo check: does a model trained on our renders find real fruit?
+
+Photos with fruit boxes (or polygons) are resized so that their median labelled fruit has the size the
+training fruits have in a training frame, cut into frame-sized overlapping tiles (the model sees each tile as
+it saw a training frame), segmented, merged across tiles with NMS, and matched one-to-one to the labels at
+box IoU >= 0.5, best score first. Reported: recall and precision at the operating confidence, the whole
+precision-recall curve, the best recall at precision >= 0.5, and AP@50.
+
+Labels load from three layouts: our sidecar JSON (``NAME.json``: ``{"width", "height", "boxes": [[x1, y1, x2,
+y2], ...]}``, as in ``../shared/real-citrus``), YOLO (``images/`` + ``labels/`` with ``c cx cy w h`` boxes or
+``c x1 y1 x2 y2 ...`` polygons, as Roboflow and CVAT export them) and COCO (a json with ``bbox`` or
+``segmentation``). Pure numpy/OpenCV around the ONNX segmenter: no torch.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .postprocess import nms
+from .segment import Segmenter, SegmentOptions
+
+__all__ = [
+    "LabelledPhoto",
+    "PhotoCheckConfig",
+    "PhotoCheckResult",
+    "load_labelled_photos",
+    "match_boxes",
+    "run_photo_check",
+]
+
+log = logging.getLogger(__name__)
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
+
+
+@dataclass
+class LabelledPhoto:
+    path: Path
+    boxes: np.ndarray  # (N, 4) x1 y1 x2 y2 in the photo's pixels
+
+
+@dataclass(frozen=True)
+class PhotoCheckConfig:
+    # Median fruit width (px) in a training frame of frame_px x frame_px*3/4 (dataset v2: its train split).
+    fruit_px: float = 60.0
+    frame_w: int = 640
+    frame_h: int = 480
+    overlap: float = 0.25  # tile overlap, share of the tile
+    conf: float = 0.25  # operating point reported as "recall / precision"
+    sweep_conf: float = 0.01  # detections kept for the PR curve
+    iou_match: float = 0.5
+    iou_merge: float = 0.5  # NMS across tiles
+    min_precision: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.fruit_px > 4:
+            raise ValueError(f"PhotoCheckConfig.fruit_px must be > 4 px, got {self.fruit_px}")
+        if not 0 <= self.overlap < 0.9:
+            raise ValueError(f"PhotoCheckConfig.overlap must be in [0, 0.9), got {self.overlap}")
+        if not 0 < self.sweep_conf <= self.conf < 1:
+            raise ValueError(f"PhotoCheckConfig: need 0 < sweep_conf <= conf < 1, got {self.sweep_conf}, {self.conf}")
+        if not 0 < self.iou_match <= 1 or not 0 < self.iou_merge <= 1:
+            raise ValueError("PhotoCheckConfig.iou_match and iou_merge must be in (0, 1]")
+
+
+@dataclass
+class PhotoCheckResult:
+    model: str
+    photos: int
+    labels: int
+    recall: float
+    precision: float
+    best_recall_at_min_precision: float | None
+    ap50: float
+    per_photo: list[dict] = field(default_factory=list)
+    curve: dict = field(default_factory=dict)  # conf, recall, precision lists
+    config: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+# --- labels ---------------------------------------------------------------------------------------------------
+def _poly_box(xy: np.ndarray) -> list[float]:
+    return [float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max())]
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{path}: not a readable image")
+    return img.shape[1], img.shape[0]
+
+
+def _yolo_boxes(label: Path, w: int, h: int) -> np.ndarray:
+    boxes = []
+    for n, line in enumerate(label.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        try:
+            vals = np.array(parts[1:], float)
+        except ValueError as exc:
+            raise ValueError(f"{label}:{n}: not numbers: {line[:60]!r}") from exc
+        if vals.size == 4:
+            cx, cy, bw, bh = vals
+            boxes.append([(cx - bw / 2) * w, (cy - bh / 2) * h, (cx + bw / 2) * w, (cy + bh / 2) * h])
+        elif vals.size >= 6 and vals.size % 2 == 0:
+            boxes.append(_poly_box(vals.reshape(-1, 2) * [w, h]))
+        else:
+            raise ValueError(f"{label}:{n}: expected 'class cx cy w h' or a polygon, got {len(parts)} fields")
+    return np.array(boxes, float).reshape(-1, 4)
+
+
+def load_labelled_photos(root: Path) -> list[LabelledPhoto]:
+    """Photos and fruit boxes from a folder (sidecar JSON or YOLO layout) or a COCO json file."""
+    root = Path(root)
+    if root.is_file() and root.suffix == ".json":
+        return _load_coco(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"photo check: {root} is neither a folder nor a COCO json file")
+    coco = sorted(root.glob("*.json"))
+    coco = [p for p in coco if "annotations" in json.loads(p.read_text() or "{}")]
+    if coco:
+        return [ph for c in coco for ph in _load_coco(c)]
+    images = sorted(p for p in root.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    photos = []
+    for img in images:
+        sidecar = img.with_suffix(".json")
+        yolo = Path(str(img.with_suffix(".txt")).replace(f"{Path('/images/')}", f"{Path('/labels/')}"))
+        if sidecar.is_file():
+            doc = json.loads(sidecar.read_text())
+            boxes = np.array(doc.get("boxes", []), float).reshape(-1, 4)
+        elif "images" in img.parts and yolo.is_file():
+            w, h = _image_size(img)
+            boxes = _yolo_boxes(yolo, w, h)
+        else:
+            continue
+        photos.append(LabelledPhoto(img, boxes))
+    if not photos:
+        raise ValueError(f"photo check: no labelled photos under {root} (sidecar JSON, YOLO or COCO)")
+    return photos
+
+
+def _load_coco(path: Path) -> list[LabelledPhoto]:
+    doc = json.loads(path.read_text())
+    by_image: dict[int, list[list[float]]] = {}
+    for a in doc.get("annotations", []):
+        if a.get("bbox"):
+            x, y, w, h = a["bbox"]
+            box = [x, y, x + w, y + h]
+        elif isinstance(a.get("segmentation"), list) and a["segmentation"]:
+            box = _poly_box(np.concatenate([np.array(s, float).reshape(-1, 2) for s in a["segmentation"]]))
+        else:
+            continue
+        by_image.setdefault(a["image_id"], []).append(box)
+    photos = []
+    for img in doc.get("images", []):
+        file = Path(img["file_name"])
+        for candidate in (path.parent / file, path.parent / "images" / file.name, path.parent / file.name):
+            if candidate.is_file():
+                photos.append(LabelledPhoto(candidate, np.array(by_image.get(img["id"], []), float).reshape(-1, 4)))
+                break
+        else:
+            log.warning("COCO image %s not found beside %s; skipped", file, path)
+    return photos
+
+
+# --- matching -------------------------------------------------------------------------------------------------
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix of (N, 4) and (M, 4) x1 y1 x2 y2 boxes."""
+    if a.size == 0 or b.size == 0:
+        return np.zeros((len(a), len(b)))
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = lambda r: (r[:, 2] - r[:, 0]) * (r[:, 3] - r[:, 1])  # noqa: E731
+    return inter / (area(a)[:, None] + area(b)[None, :] - inter + 1e-12)
+
+
+def match_boxes(pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, iou: float) -> np.ndarray:
+    """Greedy one-to-one matching, best score first: True where a prediction hits an unmatched label."""
+    order = np.argsort(-scores, kind="stable")
+    ious = box_iou(pred, gt)
+    taken = np.zeros(len(gt), bool)
+    hit = np.zeros(len(pred), bool)
+    for i in order:
+        if not len(gt):
+            break
+        cand = np.where(~taken & (ious[i] >= iou))[0]
+        if cand.size:
+            j = cand[np.argmax(ious[i, cand])]
+            taken[j] = True
+            hit[i] = True
+    return hit
+
+
+def pr_curve(scores: np.ndarray, hits: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    order = np.argsort(-scores, kind="stable")
+    tp = np.cumsum(hits[order])
+    fp = np.cumsum(~hits[order])
+    recall = tp / max(n_labels, 1)
+    precision = tp / np.maximum(tp + fp, 1)
+    return scores[order], recall, precision
+
+
+def average_precision(recall: np.ndarray, precision: np.ndarray) -> float:
+    """101-point interpolated AP (COCO's), the area under the monotone PR envelope."""
+    if recall.size == 0:
+        return 0.0
+    env = np.maximum.accumulate(precision[::-1])[::-1]
+    pts = np.linspace(0, 1, 101)
+    idx = np.searchsorted(recall, pts, side="left")
+    return float(np.mean([env[i] if i < len(env) else 0.0 for i in idx]))
+
+
+# --- tiling ---------------------------------------------------------------------------------------------------
+def tile_origins(length: int, tile: int, overlap: float) -> list[int]:
+    if length <= tile:
+        return [0]
+    step = max(1, int(tile * (1 - overlap)))
+    n = math.ceil((length - tile) / step) + 1
+    return [min(i * step, length - tile) for i in range(n)]
+
+
+def detect_tiled(segmenter: Segmenter, rgb: np.ndarray, cfg: PhotoCheckConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes and scores over frame-sized tiles of an already-rescaled photo, merged by NMS."""
+    h, w = rgb.shape[:2]
+    boxes, scores = [], []
+    for y0 in tile_origins(h, cfg.frame_h, cfg.overlap):
+        for x0 in tile_origins(w, cfg.frame_w, cfg.overlap):
+            tile = rgb[y0 : y0 + cfg.frame_h, x0 : x0 + cfg.frame_w]
+            th, tw = tile.shape[:2]
+            if th < cfg.frame_h or tw < cfg.frame_w:  # pad the photo's edge like the training frames' size
+                pad = np.full((cfg.frame_h, cfg.frame_w, 3), 114, np.uint8)
+                pad[:th, :tw] = tile
+                tile = pad
+            for inst in segmenter.segment(np.ascontiguousarray(tile)):
+                x1, y1, x2, y2 = inst.box
+                # A fruit cut by an inner tile edge is found whole by the neighbouring tile: keep that one.
+                edge = 2.0
+                cut = (
+                    (x0 > 0 and x1 <= edge)
+                    or (y0 > 0 and y1 <= edge)
+                    or (x0 + cfg.frame_w < w and x2 >= cfg.frame_w - edge)
+                    or (y0 + cfg.frame_h < h and y2 >= cfg.frame_h - edge)
+                )
+                s = inst.score * (0.5 if cut else 1.0)
+                boxes.append([min(x1 + x0, w), min(y1 + y0, h), min(x2 + x0, w), min(y2 + y0, h)])
+                scores.append(s)
+    if not boxes:
+        return np.zeros((0, 4)), np.zeros(0)
+    b, s = np.array(boxes, float), np.array(scores, float)
+    keep = nms(b, s, cfg.iou_merge)
+    return b[keep], s[keep]
+
+
+def run_photo_check(
+    model: str | Path,
+    photos: Iterable[LabelledPhoto],
+    cfg: PhotoCheckConfig | None = None,
+    progress: bool = True,
+    overlay_dir: Path | None = None,
+) -> PhotoCheckResult:
+    cfg = cfg or PhotoCheckConfig()
+    photos = list(photos)
+    segmenter = Segmenter(model, SegmentOptions(conf=cfg.sweep_conf, max_det=300))
+    all_scores, all_hits, per_photo = [], [], []
+    n_labels = 0
+    it: Iterable[LabelledPhoto] = photos
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(photos, desc="photo check", unit="photo")
+    for ph in it:
+        bgr = cv2.imread(str(ph.path))
+        if bgr is None:
+            raise ValueError(f"{ph.path}: not a readable image")
+        gt = ph.boxes
+        widths = gt[:, 2] - gt[:, 0] if len(gt) else np.array([cfg.fruit_px])
+        scale = cfg.fruit_px / float(np.median(widths))
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=interp)
+        boxes, scores = detect_tiled(segmenter, small, cfg)
+        boxes = boxes / scale
+        hits = match_boxes(boxes, scores, gt, cfg.iou_match)
+        op = scores >= cfg.conf
+        tp = int(np.count_nonzero(hits & op))
+        per_photo.append(
+            {
+                "photo": ph.path.name,
+                "labels": len(gt),
+                "scale": round(scale, 4),
+                "detections": int(np.count_nonzero(op)),
+                "true_positives": tp,
+                "recall": tp / max(len(gt), 1),
+                "precision": tp / max(int(np.count_nonzero(op)), 1),
+            }
+        )
+        if overlay_dir is not None:
+            _overlay(bgr, gt, boxes[op], hits[op], overlay_dir / f"{ph.path.stem}_check.jpg")
+        all_scores.append(scores)
+        all_hits.append(hits)
+        n_labels += len(gt)
+    scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
+    hits = np.concatenate(all_hits) if all_hits else np.zeros(0, bool)
+    conf, recall, precision = pr_curve(scores, hits, n_labels)
+    op = scores >= cfg.conf
+    tp = int(np.count_nonzero(hits & op))
+    ok = precision >= cfg.min_precision
+    best = float(recall[ok].max()) if ok.any() else None
+    # A thinned curve is enough for plots (every 1 % of recall).
+    keep = np.unique(np.searchsorted(recall, np.linspace(0, recall[-1] if recall.size else 0, 101)))
+    keep = keep[keep < len(recall)]
+    return PhotoCheckResult(
+        model=str(model),
+        photos=len(photos),
+        labels=n_labels,
+        recall=tp / max(n_labels, 1),
+        precision=tp / max(int(np.count_nonzero(op)), 1),
+        best_recall_at_min_precision=best,
+        ap50=average_precision(recall, precision),
+        per_photo=per_photo,
+        curve={
+            "conf": conf[keep].round(4).tolist(),
+            "recall": recall[keep].round(4).tolist(),
+            "precision": precision[keep].round(4).tolist(),
+        },
+        config=asdict(cfg),
+    )
+
+
+def _overlay(bgr: np.ndarray, gt: np.ndarray, boxes: np.ndarray, hits: np.ndarray, out: Path) -> None:
+    img = bgr.copy()
+    for b in gt:
+        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (255, 255, 255), 2)
+    for b, hit in zip(boxes, hits, strict=True):
+        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (0, 200, 0) if hit else (0, 0, 255), 2)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), img)
+
+
+def train_fruit_px(coco_json: Path) -> float:
+    """Median amodal box width (px) of the fruits of a dataset split's COCO file."""
+    doc = json.loads(Path(coco_json).read_text())
+    widths = [a["bbox"][2] for a in doc["annotations"]]
+    if not widths:
+        raise ValueError(f"{coco_json}: no annotations")
+    return float(np.median(widths))
+
+
+def plot_pr(results: list[PhotoCheckResult], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for r in results:
+        ax.plot(r.curve["recall"], r.curve["precision"], label=f"{Path(r.model).stem} (AP50 {r.ap50:.2f})")
+        ax.plot([r.recall], [r.precision], "o", color=ax.lines[-1].get_color())
+    ax.axhline(0.5, color="grey", lw=0.8, ls="--")
+    ax.axvline(0.6, color="grey", lw=0.8, ls="--")
+    ax.set(xlabel="recall (IoU 0.5)", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title="real-photo check")
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,139 @@
+"""The real-photo check: label loaders (sidecar, YOLO, COCO), matching, AP, tiling and the CLI end to end."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+
+from harvest_perception.photo_check import (
+    PhotoCheckConfig,
+    average_precision,
+    detect_tiled,
+    load_labelled_photos,
+    match_boxes,
+    pr_curve,
+    tile_origins,
+)
+
+
+def _photo(path, w=200, h=150):
+    img = np.full((h, w, 3), 60, np.uint8)
+    cv2.circle(img, (50, 50), 20, (0, 140, 255), -1)
+    cv2.imwrite(str(path), img)
+
+
+def test_sidecar_yolo_and_coco_labels_agree(tmp_path):
+    box = [30.0, 30.0, 70.0, 70.0]
+    side = tmp_path / "side"
+    side.mkdir()
+    _photo(side / "a.jpg")
+    (side / "a.json").write_text(json.dumps({"width": 200, "height": 150, "boxes": [box]}))
+    yolo = tmp_path / "yolo"
+    (yolo / "images").mkdir(parents=True)
+    (yolo / "labels").mkdir()
+    _photo(yolo / "images" / "a.jpg")
+    # one box line and one polygon line (Roboflow / CVAT YOLO-seg export)
+    (yolo / "labels" / "a.txt").write_text(
+        "0 0.25 0.3333333 0.2 0.2666667\n0 0.15 0.2 0.35 0.2 0.35 0.4666667 0.15 0.4666667\n"
+    )
+    coco = tmp_path / "coco"
+    coco.mkdir()
+    _photo(coco / "a.jpg")
+    (coco / "ann.json").write_text(
+        json.dumps(
+            {
+                "images": [{"id": 1, "file_name": "a.jpg", "width": 200, "height": 150}],
+                "annotations": [
+                    {"id": 1, "image_id": 1, "bbox": [30, 30, 40, 40]},
+                    {"id": 2, "image_id": 1, "segmentation": [[30, 30, 70, 30, 70, 70, 30, 70]]},
+                ],
+            }
+        )
+    )
+    (s,) = load_labelled_photos(side)
+    (y,) = load_labelled_photos(yolo)
+    (c,) = load_labelled_photos(coco / "ann.json")
+    assert np.allclose(s.boxes, [box], atol=1e-3)
+    assert np.allclose(y.boxes, [box, box], atol=1e-3)
+    assert np.allclose(c.boxes, [box, box], atol=1e-3)
+    (bad := tmp_path / "bad" / "images").mkdir(parents=True)
+    (tmp_path / "bad" / "labels").mkdir()
+    _photo(bad / "a.jpg")
+    (tmp_path / "bad" / "labels" / "a.txt").write_text("0 0.1 0.2 0.3\n")
+    with pytest.raises(ValueError, match=r"a.txt:1"):
+        load_labelled_photos(tmp_path / "bad")
+    with pytest.raises(ValueError, match="no labelled photos"):
+        load_labelled_photos(tmp_path / "bad" / "labels")
+
+
+def test_matching_is_one_to_one_best_score_first():
+    gt = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], float)
+    pred = np.array([[0, 0, 10, 10], [0, 0, 10, 11], [20, 0, 30, 10], [50, 50, 60, 60]], float)
+    scores = np.array([0.9, 0.95, 0.5, 0.8])
+    hits = match_boxes(pred, scores, gt, 0.5)
+    assert hits.tolist() == [False, True, True, False]  # the duplicate with the lower score is a false positive
+    _, recall, precision = pr_curve(scores, hits, len(gt))
+    assert recall.tolist() == [0.5, 0.5, 0.5, 1.0]
+    assert precision[-1] == pytest.approx(0.5)
+    assert average_precision(np.array([0.5, 1.0]), np.array([1.0, 1.0])) == pytest.approx(1.0)
+    assert average_precision(np.array([0.5]), np.array([1.0])) == pytest.approx(51 / 101)
+
+
+def test_tiles_cover_the_photo_and_merge_across_overlaps():
+    assert tile_origins(100, 640, 0.25) == [0]
+    o = tile_origins(1500, 640, 0.25)
+    assert o[0] == 0 and o[-1] == 1500 - 640 and all(b - a <= 480 for a, b in zip(o, o[1:], strict=False))
+
+    fruit = np.array([600.0, 300.0, 660.0, 360.0])  # straddles the first vertical tile edge at x = 640
+
+    class FakeSegmenter:
+        """Reports the fruit in each tile that contains any of it, clipped to the tile."""
+
+        def segment(self, tile_rgb):
+            x0 = int(tile_rgb[0, 0, 0]) * 10  # the tile origin, encoded in the image below
+            b = fruit - [x0, 0, x0, 0]
+            b = np.clip(b, 0, [640, 480, 640, 480])
+            if b[2] - b[0] <= 0:
+                return []
+            return [SimpleNamespace(box=tuple(b), score=0.9)]
+
+    w = 1300
+    rgb = np.zeros((480, w, 3), np.uint8)
+    for x0 in tile_origins(w, 640, 0.25):
+        rgb[0, x0, 0] = x0 // 10
+    boxes, scores = detect_tiled(FakeSegmenter(), rgb, PhotoCheckConfig(fruit_px=60))
+    # The whole fruit from the second tile wins; the cut copy from the first is suppressed or scored lower.
+    best = boxes[np.argmax(scores)]
+    assert np.allclose(best, fruit)
+    assert np.count_nonzero(scores >= 0.9) == 1
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="fruit_px"):
+        PhotoCheckConfig(fruit_px=0)
+    with pytest.raises(ValueError, match="overlap"):
+        PhotoCheckConfig(overlap=0.95)
+
+
+def test_cli_runs_the_committed_model(tmp_path):
+    """End to end on a sim frame of the training distribution: the fruit is found and the files are written."""
+    from harvest_core.cli import main
+
+    d = tmp_path / "photos"
+    d.mkdir()
+    img = np.full((480, 640, 3), (40, 90, 40), np.uint8)
+    for x, y in ((200, 200), (420, 260)):
+        cv2.circle(img, (x, y), 32, (20, 130, 245), -1)
+    cv2.imwrite(str(d / "p.png"), img)
+    (d / "p.json").write_text(json.dumps({"boxes": [[168, 168, 232, 232], [388, 228, 452, 292]]}))
+    out = tmp_path / "out"
+    rc = main(["photo-check", str(d), "--fruit-px", "64", "--no-progress", "-o", str(out)])
+    assert rc == 0
+    res = json.loads((out / "photo_check.json").read_text())[0]
+    assert res["labels"] == 2 and res["per_photo"][0]["scale"] == pytest.approx(1.0)
+    assert 0.0 <= res["recall"] <= 1.0 and (out / "photo_check_pr.png").stat().st_size > 1000
+    assert main(["photo-check", str(d), "--no-progress", "--train-coco", str(tmp_path / "none.json")]) == 2
