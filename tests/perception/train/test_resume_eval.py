@@ -145,10 +145,17 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
         lr0=1e-9,
     )
     run = run_training(cfg, callbacks={"on_train_start": grab})
-    ref = torch.load(src, map_location="cpu", weights_only=False)["ema"].float().state_dict()
+    ck = torch.load(src, map_location="cpu", weights_only=False)
+    ref = (ck.get("ema") or ck["model"]).float().state_dict()
     key = next(k for k in ref if k.endswith("conv.weight"))
     assert torch.allclose(seen["w"][key].float(), ref[key], atol=1e-3)
     info = json.loads((run / "harvest_run.json").read_text())
     assert info["init_weights"] == str(src)
+    from harvest_perception.train.config import ExportConfig
+    from harvest_perception.train.export import export_onnx, read_onnx_metadata
+
+    onnx = export_onnx(ExportConfig(weights=run / "weights" / "best.pt", output=tmp_path / "ft.onnx", model_id="ft"))
+    lineage = json.loads(read_onnx_metadata(onnx)["lineage"])
+    assert lineage["from"] == "best.pt" and len(lineage["from_sha256"]) == 64 and lineage["epochs"] == 1
     with pytest.raises(ValueError, match="TrainConfig.weights"):
         TrainConfig(weights=tmp_path / "x.onnx")

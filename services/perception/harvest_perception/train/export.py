@@ -35,6 +35,22 @@ def _data_hash(cfg: ExportConfig, train_args: dict[str, Any]) -> str:
     raise ValueError(f"cannot tell which dataset {cfg.weights} was trained on; pass ExportConfig.data")
 
 
+def _lineage(cfg: ExportConfig, train_args: dict[str, Any]) -> str:
+    """Where the weights came from: from scratch, or fine-tuned from which checkpoint (name and sha256)."""
+    import hashlib
+
+    run_info = cfg.weights.parent.parent / RUN_INFO
+    info = json.loads(run_info.read_text()) if run_info.is_file() else {}
+    init = info.get("init_weights") or (
+        train_args.get("pretrained") if isinstance(train_args.get("pretrained"), str) else None
+    )
+    out: dict[str, Any] = {"from": "scratch" if not init else Path(init).name, "command": info.get("command")}
+    if init and Path(init).is_file():
+        out["from_sha256"] = hashlib.sha256(Path(init).read_bytes()).hexdigest()
+    out["epochs"] = info.get("config", {}).get("epochs", train_args.get("epochs"))
+    return json.dumps(out)
+
+
 def _write_metadata(path: Path, extra: dict[str, str]) -> None:
     import onnx
 
@@ -85,6 +101,7 @@ def export_onnx(cfg: ExportConfig) -> Path:
             "params": str(complexity.params),
             "gflops": f"{complexity.gflops_640:.3f}",
             "opset": str(cfg.opset),
+            "lineage": _lineage(cfg, train_args),
         },
     )
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
