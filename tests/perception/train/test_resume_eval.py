@@ -159,3 +159,57 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
     assert lineage["from"] == "best.pt" and len(lineage["from_sha256"]) == 64 and lineage["epochs"] == 1
     with pytest.raises(ValueError, match="TrainConfig.weights"):
         TrainConfig(weights=tmp_path / "x.onnx")
+
+
+def test_coco_exports_convert_to_yolo_seg(tiny_data, tmp_path):
+    """A Roboflow-style COCO export (train/ and valid/ with _annotations.coco.json) converts to YOLO-seg."""
+    import shutil
+
+    import cv2
+    import numpy as np
+    import yaml
+
+    from harvest_perception.train.datasets import prepare_data
+
+    root = tmp_path / "roboflow"
+    for split, sub in (("train", "train"), ("val", "valid")):
+        (root / sub).mkdir(parents=True)
+        images, anns = [], []
+        for k, img in enumerate(sorted((tiny_data.parent / "images" / split).glob("*.png"))):
+            shutil.copy(img, root / sub / img.name)
+            h, w = cv2.imread(str(img)).shape[:2]
+            images.append({"id": k, "file_name": img.name, "width": w, "height": h})
+            lab = (tiny_data.parent / "labels" / split / img.name).with_suffix(".txt")
+            for j, line in enumerate(lab.read_text().splitlines()):
+                xy = np.array(line.split()[1:], float).reshape(-1, 2) * [w, h]
+                anns.append(
+                    {
+                        "id": 100 * k + j,
+                        "image_id": k,
+                        "category_id": 1,
+                        "segmentation": [xy.ravel().tolist()],
+                        "bbox": [*xy.min(0).tolist(), *(xy.max(0) - xy.min(0)).tolist()],
+                        "iscrowd": 0,
+                    }
+                )
+        # Roboflow's unused super-category 0 must not become a class
+        cats = [
+            {"id": 0, "name": "fruits", "supercategory": "none"},
+            {"id": 1, "name": "orange", "supercategory": "fruits"},
+        ]
+        (root / sub / "_annotations.coco.json").write_text(
+            json.dumps({"images": images, "annotations": anns, "categories": cats})
+        )
+    data = prepare_data(root, tmp_path / "cache")
+    doc = yaml.safe_load(data.read_text())
+    assert doc["names"] == {0: "orange"} and doc["val"] == "images/val"
+    src = sorted((tiny_data.parent / "labels" / "train").glob("*.txt"))[0]
+    conv = sorted((data.parent / "labels" / "train").glob(f"{src.stem}_*.txt"))[0]
+    a = np.array(src.read_text().split()[1:], float)
+    b = np.array(conv.read_text().split()[1:], float)
+    assert np.allclose(a[: len(b)], b, atol=1e-5)
+    assert prepare_data(root, tmp_path / "cache") == data  # converted once
+    with pytest.raises(ValueError, match="TrainConfig.data"):
+        prepare_data(
+            tmp_path / "cache" / "nothing-here" if (tmp_path / "cache" / "nothing-here").mkdir() is None else None
+        )

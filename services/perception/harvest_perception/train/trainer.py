@@ -115,6 +115,9 @@ def run_training(cfg: TrainConfig, callbacks: Mapping[str, Callable[[Any], None]
 
     ``callbacks`` maps Ultralytics trainer events (``on_fit_epoch_end`` ...) to extra callbacks.
     """
+    from harvest_perception.train.datasets import prepare_data
+
+    cfg.data = prepare_data(cfg.data, cfg.project.parent / "data")  # a yaml as is; COCO exports converted once
     if not cfg.data.is_file():
         raise FileNotFoundError(f"TrainConfig.data: {cfg.data} does not exist")
     _set_threads(cfg.threads)
