@@ -25,7 +25,7 @@ def register_dataset(subparsers) -> None:
         "command to continue an interrupted run.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("data/citrus-amodal"), help="output folder")
+    p.add_argument("--out", type=Path, default=Path("data/citrus-amodal-v2"), help="output folder")
     p.add_argument("--seed", type=int, default=0, help="master seed (same seed, same bytes)")
     p.add_argument("--train", type=int, default=700, help="train images (paper: 700)")
     p.add_argument("--val", type=int, default=200, help="val images (paper: 200)")
@@ -108,7 +108,7 @@ def register_contact_sheet(subparsers) -> None:
         help="draw dataset images with amodal (yellow) and visible (cyan) outlines into one PNG",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--root", type=Path, default=Path("data/citrus-amodal"), help="dataset folder")
+    p.add_argument("--root", type=Path, default=Path("data/citrus-amodal-v2"), help="dataset folder")
     p.add_argument("--split", default="val", help="train, val or test")
     p.add_argument(
         "--annotations",
