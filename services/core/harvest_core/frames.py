@@ -86,16 +86,70 @@ def encode_rgbd(
     return frame
 
 
-def decode_rgb(frame: camera_pb2.RgbdFrame) -> np.ndarray:
-    """HxWx3 uint8 RGB. Raises DecodeError when the payload does not fit the declared size or codec."""
-    h, w = frame.height, frame.width
+# Largest frame any decoder here allocates for (a 4K sensor is 8.3 Mpx); larger declarations are refused
+# before any work, so a forged header cannot make a service allocate gigabytes.
+MAX_FRAME_PIXELS = 4096 * 4096
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def image_header_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR or a JPEG's SOF header, without decoding any pixels."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            raise DecodeError("PNG without an IHDR header")
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"\xff\xd8":
+        i, n = 2, len(data)
+        while i + 4 <= n:
+            if data[i] != 0xFF:
+                raise DecodeError(f"JPEG marker expected at byte {i}")
+            marker = data[i + 1]
+            if marker == 0xFF:  # fill byte
+                i += 1
+                continue
+            if marker in (0x01, *range(0xD0, 0xD8)):  # standalone markers carry no length
+                i += 2
+                continue
+            length = int.from_bytes(data[i + 2 : i + 4], "big")
+            if marker in _JPEG_SOF:
+                if i + 9 > n:
+                    break
+                return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(data[i + 5 : i + 7], "big")
+            if marker == 0xDA or length < 2:  # start of scan before any frame header: malformed
+                break
+            i += 2 + length
+        raise DecodeError("JPEG without a frame (SOF) header")
+    raise DecodeError("payload is neither PNG nor JPEG")
+
+
+def _check_declared(h: int, w: int) -> None:
     if h == 0 or w == 0:
         raise DecodeError("frame has zero width or height")
+    if h * w > MAX_FRAME_PIXELS:
+        raise DecodeError(f"frame declares {w}x{h}, over the {MAX_FRAME_PIXELS}-pixel limit")
+
+
+def _check_header(data: bytes, h: int, w: int, what: str) -> None:
+    hw, hh = image_header_size(data)
+    if (hw, hh) != (w, h):
+        raise DecodeError(f"{what} image header says {hw}x{hh}, the frame declares {w}x{h}")
+
+
+def decode_rgb(frame: camera_pb2.RgbdFrame) -> np.ndarray:
+    """HxWx3 uint8 RGB. Raises DecodeError when the payload does not fit the declared size or codec.
+
+    Sizes are checked before any allocation: the declared size against ``MAX_FRAME_PIXELS``, and for JPEG/PNG
+    the size in the image header against the declared one, before the image is decoded.
+    """
+    h, w = frame.height, frame.width
+    _check_declared(h, w)
     if frame.rgb_encoding == camera_pb2.RGB_ENCODING_RGB8:
         if len(frame.rgb) != h * w * 3:
             raise DecodeError(f"rgb8 payload is {len(frame.rgb)} bytes, {w}x{h}x3 needs {h * w * 3}")
         return np.frombuffer(frame.rgb, np.uint8).reshape(h, w, 3)
     if frame.rgb_encoding in (camera_pb2.RGB_ENCODING_JPEG, camera_pb2.RGB_ENCODING_PNG):
+        _check_header(frame.rgb, h, w, "rgb")
         cv2 = _cv2()
         bgr = cv2.imdecode(np.frombuffer(frame.rgb, np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
@@ -107,13 +161,15 @@ def decode_rgb(frame: camera_pb2.RgbdFrame) -> np.ndarray:
 
 
 def decode_depth(frame: camera_pb2.RgbdFrame) -> np.ndarray:
-    """HxW uint16 millimetres (0 = no data)."""
+    """HxW uint16 millimetres (0 = no data). Sizes checked before allocation, as in :func:`decode_rgb`."""
     h, w = frame.height, frame.width
+    _check_declared(h, w)
     if frame.depth_encoding == camera_pb2.DEPTH_ENCODING_U16LE_MM:
         if len(frame.depth) != h * w * 2:
             raise DecodeError(f"depth payload is {len(frame.depth)} bytes, {w}x{h} uint16 needs {h * w * 2}")
         return np.frombuffer(frame.depth, "<u2").reshape(h, w).astype(np.uint16, copy=False)
     if frame.depth_encoding == camera_pb2.DEPTH_ENCODING_PNG16_MM:
+        _check_header(frame.depth, h, w, "depth")
         cv2 = _cv2()
         d = cv2.imdecode(np.frombuffer(frame.depth, np.uint8), cv2.IMREAD_UNCHANGED)
         if d is None or d.dtype != np.uint16 or d.shape != (h, w):

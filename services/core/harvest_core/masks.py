@@ -47,9 +47,15 @@ def encode_mask(
     return msg
 
 
-def decode_crop(msg: perception_pb2.CompactMask) -> np.ndarray:
-    """The h x w boolean crop."""
+# No mask crop or frame larger than this is ever decoded (a 4096 x 4096 frame); checked before allocating.
+MAX_MASK_PIXELS = 4096 * 4096
+
+
+def decode_crop(msg: perception_pb2.CompactMask, max_pixels: int = MAX_MASK_PIXELS) -> np.ndarray:
+    """The h x w boolean crop. Declared sizes are checked against the payload and ``max_pixels`` first."""
     n = msg.width * msg.height
+    if n > max_pixels:
+        raise DecodeError(f"mask crop declares {msg.width}x{msg.height}, over the {max_pixels}-pixel limit")
     if msg.codec == perception_pb2.MASK_CODEC_BITPACK:
         if len(msg.data) != (n + 7) // 8:
             raise DecodeError(
@@ -60,6 +66,8 @@ def decode_crop(msg: perception_pb2.CompactMask) -> np.ndarray:
     if msg.codec == perception_pb2.MASK_CODEC_RLE:
         if len(msg.data) % 4:
             raise DecodeError("RLE mask data is not a whole number of uint32 runs")
+        if len(msg.data) // 4 > n + 1:  # more runs than pixels (+ the leading zero run) cannot be valid
+            raise DecodeError(f"RLE mask has {len(msg.data) // 4} runs for {n} pixels")
         runs = np.frombuffer(msg.data, "<u4").astype(np.int64)
         if runs.sum() != n:
             raise DecodeError(f"RLE runs cover {runs.sum()} pixels, crop has {n}")
@@ -68,11 +76,15 @@ def decode_crop(msg: perception_pb2.CompactMask) -> np.ndarray:
     raise DecodeError(f"unknown mask codec {msg.codec}")
 
 
-def decode_mask(msg: perception_pb2.CompactMask, height: int, width: int) -> np.ndarray:
-    """The full-frame HxW boolean mask."""
-    crop = decode_crop(msg)
+def decode_mask(
+    msg: perception_pb2.CompactMask, height: int, width: int, max_pixels: int = MAX_MASK_PIXELS
+) -> np.ndarray:
+    """The full-frame HxW boolean mask; the frame and crop sizes are checked before anything is allocated."""
+    if height <= 0 or width <= 0 or height * width > max_pixels:
+        raise DecodeError(f"mask frame {width}x{height} is empty or over the {max_pixels}-pixel limit")
     if msg.x + msg.width > width or msg.y + msg.height > height:
         raise DecodeError(f"mask crop {msg.x},{msg.y} {msg.width}x{msg.height} exceeds the {width}x{height} frame")
+    crop = decode_crop(msg, max_pixels)
     out = np.zeros((height, width), bool)
     out[msg.y : msg.y + msg.height, msg.x : msg.x + msg.width] = crop
     return out

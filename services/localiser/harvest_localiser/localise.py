@@ -112,12 +112,13 @@ def localise_instance(
 
 
 def mask_crop(msg: perception_pb2.CompactMask, width: int, height: int) -> MaskCrop:
+    # Bounds first: a crop that cannot fit the depth frame is refused before anything is allocated for it.
+    if msg.x + msg.width > width or msg.y + msg.height > height:
+        raise Rejected(BAD_MASK, f"crop {msg.x},{msg.y} {msg.width}x{msg.height} exceeds the {width}x{height} frame")
     try:
         crop = decode_crop(msg)
     except DecodeError as exc:
         raise Rejected(BAD_MASK, str(exc)) from None
-    if msg.x + msg.width > width or msg.y + msg.height > height:
-        raise Rejected(BAD_MASK, f"crop {msg.x},{msg.y} {msg.width}x{msg.height} exceeds the {width}x{height} frame")
     return MaskCrop(crop, int(msg.x), int(msg.y), width, height)
 
 
