@@ -181,3 +181,53 @@ def test_estop_command_refuses_motion_until_reset(kin):
         assert h.wait_final(23).kind == arm_pb2.RESULT_SUCCEEDED
     finally:
         h.close()
+
+
+def test_a_forged_future_target_set_neither_moves_the_arm_nor_shadows_real_targets(kin):
+    """The attack: one PickingTargets stamped 2^63 with a 1 ns TTL made the arm ignore 20 s of real targets
+    (it kept the largest stamp) and then move to the forged point (a negative age counted as fresh)."""
+    h = Harness(kin)
+    try:
+        h.scene.step(1000)
+        forged = _targets((1 << 63) - 1, [(0.5, 0.0, 0.6)], ttl_ns=1)
+        h.exe.on_targets(forged)
+        assert h.exe.rejected_targets["future_stamp"] == 1
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HARVEST))
+        r = h.wait_final(4)
+        assert r.kind == arm_pb2.RESULT_FAILED and r.failure == arm_pb2.FAILURE_NO_TARGET and h.backend.sent == []
+        # a real set after the forged one is taken and picked
+        h.exe.on_targets(_targets(h.scene.time_ns, [tuple(h.fruit_point())]))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=5, type=arm_pb2.ARM_COMMAND_HARVEST))
+        assert h.wait_final(5).kind == arm_pb2.RESULT_SUCCEEDED
+    finally:
+        h.close()
+
+
+def test_a_future_stamped_command_target_is_refused(kin):
+    h = Harness(kin)
+    try:
+        h.scene.step(1000)
+        cmd = arm_pb2.ArmCommand(
+            command_id=6, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=h.scene.time_ns + 5_000_000_000
+        )
+        cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = h.fruit_point()
+        h.exe.on_command(cmd)
+        r = h.wait_final(6)
+        assert r.failure == arm_pb2.FAILURE_STALE_TARGET and "in the future" in r.detail and h.backend.sent == []
+    finally:
+        h.close()
+
+
+def test_joint_state_order_rules():
+    from harvest_arm.backends.base import RobotState
+    from harvest_arm.backends.sim import state_order_problem
+
+    q = np.zeros(7)
+    last = RobotState(1_000_000_000, q, q, 0.0, False, 100.0)
+    after = lambda stamp, mono: RobotState(stamp, q, q, 0.0, False, mono)  # noqa: E731
+    assert state_order_problem(None, after(5, 0.0)) is None
+    assert state_order_problem(last, after(1_010_000_000, 100.01)) is None
+    assert state_order_problem(last, after(999_000_000, 100.01)) == "out_of_order"
+    assert state_order_problem(last, after((1 << 63) - 1, 100.01)) == "future_stamp"
+    # an unpaced simulator may run a few times faster than the wall clock
+    assert state_order_problem(last, after(1_000_000_000 + 3_000_000_000, 101.0)) is None

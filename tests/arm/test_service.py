@@ -52,3 +52,43 @@ def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_r
         t.join(10.0)
         router.close()
     assert not t.is_alive()
+
+
+def test_estop_is_never_lost_behind_a_command_flood():
+    """The attack: an ESTOP sent during a burst of junk on arm/command was dropped as queue_full 5 times of 5."""
+    port = _free_port()
+    router = open_session(ZenohSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    stop = threading.Event()
+    cfg = ArmConfig(zenoh=ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), deadman_ms=100, state_period_s=0.5)
+    t = threading.Thread(target=run_service, args=(SPEC, cfg, stop))
+    try:
+        states = TypedSubscriber(router, "harvest/panda0/arm/state", arm_pb2.ArmState, Delivery.LATEST)
+        results = TypedSubscriber(
+            router, "harvest/panda0/arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, capacity=100_000
+        )
+        commands = TypedPublisher(router, "harvest/panda0/arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        t.start()
+        assert states.recv(timeout=20.0) is not None
+        for round_ in range(5):
+            estop_id = 1_000_000 + round_
+            for i in range(3000):
+                if i == 1500:
+                    commands.put(arm_pb2.ArmCommand(command_id=estop_id, type=arm_pb2.ARM_COMMAND_ESTOP))
+                commands.put(arm_pb2.ArmCommand(command_id=i, type=arm_pb2.ARM_COMMAND_HOME))
+            acked = None
+            while acked is None:
+                r = results.recv(timeout=10.0)
+                assert r is not None, f"round {round_}: no acknowledgement of the ESTOP"
+                if r.message.command_id == estop_id:
+                    acked = r.message
+            assert acked.kind == arm_pb2.RESULT_ACCEPTED and "e-stop latched" in acked.detail
+            st = states.recv(timeout=5.0)
+            while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED:
+                st = states.recv(timeout=5.0)
+            assert st is not None
+            commands.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
+    finally:
+        stop.set()
+        t.join(10.0)
+        router.close()
+    assert not t.is_alive()

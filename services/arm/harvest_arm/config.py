@@ -72,6 +72,10 @@ class ArmConfig(ServiceConfig):
     release_dwell_s: float = 0.4  # wait after opening at the basket (robot clock)
     # Targets and commands.
     default_ttl_s: float = 2.0  # for a command's target given without a TTL
+    max_ttl_s: float = 10.0  # longer TTLs are clamped: no message stays valid for ever
+    # Stamps further ahead of the robot clock than this are refused (a forged or mis-synchronised source);
+    # the localiser stamps targets with the source frame's capture stamp, which is never ahead of the robot.
+    clock_tolerance_s: float = 0.2
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
@@ -112,6 +116,8 @@ class ArmConfig(ServiceConfig):
             "grasp_force_n",
             "gripper_timeout_s",
             "default_ttl_s",
+            "max_ttl_s",
+            "clock_tolerance_s",
             "state_period_s",
             "serial_baud",
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -27,9 +28,15 @@ _STOP = object()
 
 class ArmExecutive:
     def __init__(
-        self, primitive: HarvestPrimitive, publish: Callable[[arm_pb2.ArmResult], None], robot_id: str = "panda0"
+        self,
+        primitive: HarvestPrimitive,
+        publish: Callable[[arm_pb2.ArmResult], None],
+        robot_id: str = "panda0",
+        on_target_rejected: Callable[[str], None] | None = None,
     ) -> None:
         self.primitive = primitive
+        self.on_target_rejected = on_target_rejected
+        self.rejected_targets: Counter[str] = Counter()
         self.cfg = primitive.cfg
         self.publish = publish
         self.robot_id = robot_id
@@ -58,9 +65,30 @@ class ArmExecutive:
 
     # --- inputs -------------------------------------------------------------------------------------------
     def on_targets(self, msg: targets_pb2.PickingTargets) -> None:
+        """Keep the latest target set that arrived, unless its stamp is ahead of the robot clock.
+
+        Never "the largest stamp": one forged far-future set would otherwise shadow every real one after it.
+        """
+        try:
+            now_ns = self.primitive.backend.read_state().stamp_ns
+        except ArmError:
+            now_ns = None  # no robot state yet: freshness is checked again when a pick resolves its target
+        tol_ns = int(self.cfg.clock_tolerance_s * 1e9)
+        if now_ns is not None and msg.header.stamp_ns - now_ns > tol_ns:
+            self._reject_targets(
+                "future_stamp",
+                f"targets stamped {(msg.header.stamp_ns - now_ns) / 1e9:.3f} s ahead of the robot clock",
+            )
+            return
         with self._lock:
-            if self._targets is None or msg.header.stamp_ns >= self._targets.header.stamp_ns:
-                self._targets = msg
+            self._targets = msg
+
+    def _reject_targets(self, reason: str, detail: str) -> None:
+        self.rejected_targets[reason] += 1
+        if self.rejected_targets[reason] <= 5 or self.rejected_targets[reason] % 100 == 0:
+            log.warning("ignored targets (%s, %d so far): %s", reason, self.rejected_targets[reason], detail)
+        if self.on_target_rejected is not None:
+            self.on_target_rejected(reason)
 
     @property
     def busy(self) -> bool:
@@ -165,8 +193,9 @@ class ArmExecutive:
         default_ttl = int(self.cfg.default_ttl_s * 1e9)
         if cmd.HasField("target"):
             stamp = cmd.target_stamp_ns or cmd.header.stamp_ns
-            t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command", self.primitive.approach_axis)
-            t.check_fresh(now_ns)
+            ttl = min(cmd.target_ttl_ns or default_ttl, int(self.cfg.max_ttl_s * 1e9))
+            t = from_proto(cmd.target, stamp, ttl, "command", self.primitive.approach_axis)
+            t.check_fresh(now_ns, int(self.cfg.clock_tolerance_s * 1e9))
             return t
         with self._lock:
             msg = self._targets
@@ -177,6 +206,8 @@ class ArmExecutive:
             default_ttl,
             self.primitive.kin.within_reach,
             self.primitive.approach_axis,
+            future_tolerance_ns=int(self.cfg.clock_tolerance_s * 1e9),
+            max_ttl_ns=int(self.cfg.max_ttl_s * 1e9),
         )
 
     def _execute(self, cmd: arm_pb2.ArmCommand) -> None:

@@ -15,6 +15,8 @@ import logging
 from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
+from harvest_core.channels import FifoChannel
+from harvest_core.keys import stream
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -76,8 +78,28 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     results = node.publisher("arm_result")
     states = node.publisher("arm_state")
     executive = ArmExecutive(primitive, results.put, node.robot)
-    node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
-    commands = node.subscriber("arm_command")
+    targets = node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
+    executive.on_target_rejected = node.counters_for(targets.key).on_dropped
+    # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
+    # ahead of any queue, so a flood of other commands can never delay or drop it. The rest queue in order.
+    pending: FifoChannel = FifoChannel(1024)
+    estops = {"n": 0}
+    counters = node.counters_for(stream("arm_command").key(node.robot))
+
+    def on_command(item) -> None:
+        if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
+            counters.on_malformed("empty")
+            return
+        if item.message.type == arm_pb2.ARM_COMMAND_ESTOP:
+            executive.on_command(item.message)
+            estops["n"] += 1
+            node.info["estops"] = estops["n"]
+            counters.on_processed()
+            return
+        if not pending.put(item):
+            counters.on_dropped("queue_full")
+
+    node.subscriber("arm_command", on_message=on_command)
     key = EStopKey(cfg.estop_key, estop.trigger, node.stop_event)
     node.info["backend"] = cfg.backend
     node.info["gripper"] = cfg.gripper
@@ -87,10 +109,15 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
     try:
         while not node.stopping:
-            item = commands.recv(timeout=cfg.state_period_s)
+            item = pending.get(timeout=cfg.state_period_s)
             if item is not None:
-                executive.on_command(item.message)
-                node.counters_for(commands.key).on_processed()
+                try:
+                    executive.on_command(item.message)
+                except Exception:  # one bad command must not end the service
+                    counters.on_dropped("handler_error")
+                    log.exception("command %d failed in its handler", item.message.command_id)
+                else:
+                    counters.on_processed()
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
             if st.mode == arm_pb2.ARM_MODE_FAULT:

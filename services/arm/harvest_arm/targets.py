@@ -31,7 +31,14 @@ class Target:
     def is_stale(self, now_ns: int) -> bool:
         return self.age_ns(now_ns) > self.ttl_ns
 
-    def check_fresh(self, now_ns: int) -> None:
+    def check_fresh(self, now_ns: int, future_tolerance_ns: int | None = None) -> None:
+        """Raise StaleTarget when older than the TTL, or stamped further ahead of the robot clock than the
+        tolerance (a negative age is not "fresh": it is a clock that cannot be trusted)."""
+        if future_tolerance_ns is not None and -self.age_ns(now_ns) > future_tolerance_ns:
+            raise StaleTarget(
+                f"target {self.instance_id} is stamped {-self.age_ns(now_ns) / 1e9:.3f} s in the future of the "
+                f"robot clock (tolerance {future_tolerance_ns / 1e9:.3f} s)"
+            )
         if self.is_stale(now_ns):
             raise StaleTarget(
                 f"target {self.instance_id} is {self.age_ns(now_ns) / 1e9:.3f} s old on the robot "
@@ -69,14 +76,18 @@ def best_fresh_target(
     default_ttl_ns: int,
     reachable: Callable[[np.ndarray], bool] | None = None,
     approach_axis: np.ndarray | None = None,
+    future_tolerance_ns: int | None = None,
+    max_ttl_ns: int | None = None,
 ) -> Target:
     """The first target of ``msg`` inside the workspace (and ``reachable``, when given: a false detection far
     behind the tree must not hide a good fruit after it), if the set is fresh. Raises NoTarget / StaleTarget."""
     if msg is None or not msg.targets:
         raise NoTarget("no targets received")
     ttl = int(msg.ttl_ns) or default_ttl_ns
+    if max_ttl_ns is not None:
+        ttl = min(ttl, max_ttl_ns)
     first = from_proto(msg.targets[0], msg.header.stamp_ns, ttl, "targets", approach_axis)
-    first.check_fresh(now_ns)
+    first.check_fresh(now_ns, future_tolerance_ns)
     for t in msg.targets:
         cand = from_proto(t, msg.header.stamp_ns, ttl, "targets", approach_axis)
         if not (np.all(np.isfinite(cand.position_m)) and workspace.contains(cand.position_m)):

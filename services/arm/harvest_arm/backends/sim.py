@@ -64,6 +64,25 @@ def state_from_message(msg: joint_pb2.JointState) -> RobotState:
     )
 
 
+# The robot clock advances at most this many times faster than the wall clock (an unpaced simulator), plus
+# a tolerance: a state stamped further ahead is a forged or broken clock. Accepting it would make every
+# real state after it look out of order: the arm would be blind until restarted.
+MAX_CLOCK_RATE = 4.0
+STAMP_JUMP_TOLERANCE_NS = 500_000_000
+
+
+def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
+    """Why ``st`` must not replace ``last`` (a counter reason), or None when it may."""
+    if last is None:
+        return None
+    if st.stamp_ns < last.stamp_ns:
+        return "out_of_order"
+    wall_ns = max(0.0, st.received_monotonic_s - last.received_monotonic_s) * 1e9
+    if st.stamp_ns - last.stamp_ns > MAX_CLOCK_RATE * wall_ns + STAMP_JUMP_TOLERANCE_NS:
+        return "future_stamp"
+    return None
+
+
 class ZenohSimBackend(ArmBackend):
     """Needs a ``harvest_core.service.ServiceNode`` (publishers/subscribers on the robot's keys)."""
 
@@ -100,8 +119,9 @@ class ZenohSimBackend(ArmBackend):
                 logging.getLogger(__name__).warning("dropped joint state: %s", exc)
             return
         with self._cond:
-            if self._latest is not None and st.stamp_ns < self._latest.stamp_ns:
-                self.node.counters_for(item.key).on_dropped("out_of_order")
+            reason = state_order_problem(self._latest, st)
+            if reason is not None:
+                self.node.counters_for(item.key).on_dropped(reason)
                 return
             self._latest = st
             self._cond.notify_all()
