@@ -72,7 +72,7 @@ def test_service_publishes_targets_and_counts_missing_frames(localiser, client_s
 
     def processed(name: str) -> int:
         h = health(session, 0.5)
-        key = stream(name).key(ROBOT, camera=localiser.camera_id)  # the service caches every camera: */rgbd
+        key = stream(name).key(ROBOT, camera=localiser.camera_id)  # the configured camera: wrist/rgbd
         return sum(st.processed for st in (h.streams if h else []) if st.key == key)
 
     # Frames and joint states are best-effort (congestion DROP): publish until the service has cached them.

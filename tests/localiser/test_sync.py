@@ -21,6 +21,18 @@ def test_frame_cache_is_bounded_and_tells_late_from_lost() -> None:
     assert cache.get("other", 4, 4 * 33 * MS) == (Lookup.WAIT, None)  # nothing from that camera yet
 
 
+def test_a_flooding_camera_cannot_evict_another_cameras_frames() -> None:
+    """The attack: tiny frames flooded on camera/evil/rgbd evicted the wrist frames: zero targets."""
+    cache: FrameCache[str] = FrameCache(3, max_cameras=2)
+    cache.put("wrist", 7, 7 * MS, "wrist7")
+    for seq in range(10_000):
+        cache.put("evil", seq, seq * MS, "junk")
+    assert cache.get("wrist", 7, 7 * MS) == (Lookup.FOUND, "wrist7")
+    assert len(cache) == 4
+    assert cache.put("third", 0, 0, "x") is False  # beyond max_cameras: refused, nothing evicted
+    assert cache.get("wrist", 7, 7 * MS) == (Lookup.FOUND, "wrist7")
+
+
 def test_frame_cache_checks_the_stamp() -> None:
     cache: FrameCache[str] = FrameCache(4)
     cache.put("wrist", 0, 100 * MS, "old run")

@@ -136,7 +136,9 @@ class LocaliserConfig(ServiceConfig):
     """The service: localisation settings plus streams, caches and the targets' time to live."""
 
     localisation: LocalisationConfig = field(default_factory=LocalisationConfig)
-    camera_id: str = "*"  # rgbd stream(s) to cache: one camera id, or * for all
+    # The rgbd stream whose frames are cached: the configured camera (not every camera: another camera's flood
+    # would compete for the cache); "*" caches every camera, each in its own cache.
+    camera_id: str = "wrist"
     ttl_s: float = 2.0  # targets are stale after stamp + ttl (robot clock)
     max_targets: int = 16
     frame_cache_size: int = 16  # recent frames kept by (camera, seq) for their depth

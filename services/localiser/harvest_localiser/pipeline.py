@@ -85,7 +85,8 @@ class LocaliserPipeline:
         light = camera_pb2.RgbdFrame()
         light.CopyFrom(frame)
         light.ClearField("rgb")  # only the depth is needed; do not hold frames' colour in memory
-        self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam))
+        if not self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam)):
+            raise Rejected(BAD_FRAME, f"too many camera ids; frames of '{frame.camera_id}' are not cached")
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
         self.joints.add(js.header.stamp_ns, arm_positions(list(js.names), list(js.position_rad)))

@@ -28,34 +28,46 @@ class Lookup(Enum):
 
 
 class FrameCache(Generic[F]):
-    """The ``capacity`` most recent frames, keyed by (camera_id, seq), stamp-checked on lookup."""
+    """The ``capacity`` most recent frames **of each camera**, keyed by (camera_id, seq), stamp-checked on lookup.
 
-    def __init__(self, capacity: int) -> None:
+    Per camera, so that a busy (or hostile) camera id can never evict another camera's frames; at most
+    ``max_cameras`` cameras are tracked and frames of further ones are refused (``put`` returns False).
+    """
+
+    def __init__(self, capacity: int, max_cameras: int = 8) -> None:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
+        if max_cameras < 1:
+            raise ValueError("max_cameras must be >= 1")
         self.capacity = capacity
-        self._frames: OrderedDict[tuple[str, int], tuple[int, F]] = OrderedDict()
+        self.max_cameras = max_cameras
+        self._frames: dict[str, OrderedDict[int, tuple[int, F]]] = {}
         self._newest: dict[str, tuple[int, int]] = {}  # camera -> (seq, stamp_ns) of the newest frame
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
         with self._lock:
-            return len(self._frames)
+            return sum(len(f) for f in self._frames.values())
 
-    def put(self, camera_id: str, seq: int, stamp_ns: int, frame: F) -> None:
+    def put(self, camera_id: str, seq: int, stamp_ns: int, frame: F) -> bool:
         with self._lock:
-            key = (camera_id, seq)
-            self._frames.pop(key, None)
-            self._frames[key] = (stamp_ns, frame)
-            while len(self._frames) > self.capacity:
-                self._frames.popitem(last=False)
+            frames = self._frames.get(camera_id)
+            if frames is None:
+                if len(self._frames) >= self.max_cameras:
+                    return False
+                frames = self._frames[camera_id] = OrderedDict()
+            frames.pop(seq, None)
+            frames[seq] = (stamp_ns, frame)
+            while len(frames) > self.capacity:
+                frames.popitem(last=False)
             newest = self._newest.get(camera_id)
             if newest is None or stamp_ns >= newest[1]:
                 self._newest[camera_id] = (seq, stamp_ns)
+            return True
 
     def get(self, camera_id: str, seq: int, stamp_ns: int) -> tuple[Lookup, F | None]:
         with self._lock:
-            item = self._frames.get((camera_id, seq))
+            item = self._frames.get(camera_id, {}).get(seq)
             if item is not None and item[0] == stamp_ns:
                 return Lookup.FOUND, item[1]
             newest = self._newest.get(camera_id)
