@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from harvest.v1 import perception_pb2
 from harvest_core.keys import STREAMS
 from harvest_core.pubsub import TypedPublisher, encoding_for
 from harvest_record import reader
@@ -239,3 +240,28 @@ def test_replay_of_broken_files_fails_clearly(router, procs, tmp_path, content, 
     assert "Traceback" not in err
     missing = spawn(["replay", str(tmp_path / "nope.mcap"), "-e", router.endpoint], tmp_path, "replay-missing")
     assert missing.wait(WAIT_S) == 2 and "no such file" in missing.stderr()
+
+
+def test_replay_never_moves_a_robot_unless_asked(tmp_path):
+    """A live arm executed a replayed HARVEST: actuation streams are skipped unless --actuation is given."""
+    from harvest.v1 import arm_pb2, joint_pb2
+    from harvest_record.config import ReplayConfig
+    from harvest_record.replay import plan
+
+    path = tmp_path / "with-commands.mcap"
+    actuation = {
+        "harvest/panda0/arm/command": arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST),
+        "harvest/panda0/arm/joint_trajectory": joint_pb2.JointTrajectory(),
+        "harvest/panda0/arm/gripper_command": joint_pb2.GripperCommand(width_m=0.0),
+    }
+    with RecordingWriter(path, WriterOptions()) as w:
+        t = 5_000_000_000
+        w.write(MASKS, make_masks(0, t).SerializeToString(), t, t, perception_pb2.InstanceMasks)
+        for key, msg in actuation.items():
+            w.write(key, msg.SerializeToString(), t, t, type(msg))
+    safe = plan(ReplayConfig(input=str(path)))
+    assert set(safe.streams) == {MASKS}
+    for key in actuation:
+        assert "--actuation" in safe.skipped[key]
+    asked = plan(ReplayConfig(input=str(path), actuation=True))
+    assert set(asked.streams) == {MASKS, *actuation}

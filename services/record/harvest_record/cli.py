@@ -122,9 +122,15 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
         description="Republish the harvest streams of an MCAP recording on their original keys, with harvest's "
         "typed publishers (same encoding and QoS as live), byte-equal payloads and the recorded spacing (log "
         "time) divided by --rate. Foxglove channels are not replayed. A truncated or corrupt file is refused with "
-        "the reason; --allow-truncated plays the complete chunks of a killed recording.",
+        "the reason; --allow-truncated plays the complete chunks of a killed recording. Streams that move a robot "
+        "(arm/command, arm/joint_trajectory, arm/gripper_command) are skipped unless --actuation is given.",
     )
     p.add_argument("input", metavar="FILE.mcap")
+    p.add_argument(
+        "--actuation",
+        action="store_true",
+        help="also replay arm commands, joint trajectories and gripper commands (they move a live robot)",
+    )
     p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
     p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
     p.add_argument("--loop", nargs="?", type=int, const=0, metavar="N", help="play N times (no N: until stopped)")
@@ -158,6 +164,8 @@ def _replay(args: argparse.Namespace) -> int:
         ov.append(f"start_s={args.start}")
     if args.allow_truncated:
         ov.append("allow_truncated=true")
+    if args.actuation:
+        ov.append("actuation=true")
     if args.wait_for_subscribers:
         ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
     cfg = _load(ReplayConfig, "replay", args, ov)

@@ -93,6 +93,9 @@ class ReplayConfig(ServiceConfig):
     start_s: float = 0.0  # skip this much of the recording
     allow_truncated: bool = False
     wait_for_subscribers_s: float = 0.0  # wait (up to) this long for a subscriber on every replayed topic
+    # Streams that move a robot (arm commands, joint trajectories, gripper commands) are never replayed unless
+    # this is set: a recording replayed beside a live arm must not make it move.
+    actuation: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -30,6 +30,8 @@ from .schemas import stream_for_topic
 log = logging.getLogger(__name__)
 
 _MATCH_POLL_S = 0.02
+# Streams whose messages make a robot move; replayed only with ReplayConfig.actuation.
+ACTUATION_STREAMS = frozenset({"arm_command", "joint_trajectory", "gripper_command"})
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
 
@@ -51,6 +53,9 @@ def plan(cfg: ReplayConfig) -> ReplayPlan:
         st = stream_for_topic(ch.topic)
         if st is None:
             skipped[ch.topic] = "derived channel" if "/foxglove/" in ch.topic else "no harvest stream"
+            continue
+        if st.name in ACTUATION_STREAMS and not cfg.actuation:
+            skipped[ch.topic] = "moves the robot (replayed only with --actuation)"
             continue
         expected = st.message.DESCRIPTOR.full_name
         if ch.schema_name != expected:
