@@ -91,3 +91,32 @@ def test_to_toml_round_trips(tmp_path):
     path = tmp_path / "demo.toml"
     path.write_text(to_toml(cfg, "demo"))
     assert load_config(DemoConfig, "demo", path, environ={}) == cfg
+
+
+def test_zenoh_config_file_beats_builtin_defaults_and_explicit_values_beat_the_file(tmp_path):
+    """`--zenoh-config FILE` lost to the defaults: a TLS router listened on tcp/127.0.0.1:7447 (issue 14)."""
+    import json
+
+    from harvest_core.session import router_settings
+
+    f = tmp_path / "client.json5"
+    f.write_text(
+        '{ mode: "peer", connect: { endpoints: ["tls/robot-pc:7448"] }, scouting: { multicast: { enabled: true } } }'
+    )
+    conf = build_config(ZenohSettings(config_file=str(f)))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tls/robot-pc:7448"]
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is True
+    explicit = build_config(ZenohSettings(config_file=str(f), mode="router", connect=["tcp/10.0.0.2:7447"]))
+    assert json.loads(explicit.get_json("connect/endpoints")) == ["tcp/10.0.0.2:7447"]
+    assert json.loads(explicit.get_json("mode")) == "router"
+    # without a file, the defaults apply as before
+    plain = build_config(ZenohSettings())
+    assert json.loads(plain.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+
+    r = tmp_path / "router.json5"
+    r.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:17448"] } }')
+    s = router_settings(None, str(r))
+    assert s.listen == [] and json.loads(build_config(s).get_json("listen/endpoints")) == ["tcp/127.0.0.1:17448"]
+    assert router_settings(["tcp/127.0.0.1:9"], str(r)).listen == ["tcp/127.0.0.1:9"]
+    assert router_settings().listen == ["tcp/127.0.0.1:7447"]

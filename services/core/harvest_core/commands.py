@@ -45,12 +45,11 @@ def register_router(sub: argparse._SubParsersAction) -> None:
 
 
 def _router(args: argparse.Namespace) -> int:
-    settings = router_settings(args.listen)
-    settings.config_file = args.zenoh_config or ""
-    settings.__post_init__()
+    settings = router_settings(args.listen, args.zenoh_config or "")
     stop = stop_on_signals()
     with open_session(settings) as session:
-        log.info("zenoh router %s listening on %s", session.info.zid(), ", ".join(settings.listen))
+        where = ", ".join(settings.listen) or f"the endpoints of {settings.config_file}"
+        log.info("zenoh router %s listening on %s", session.info.zid(), where)
         while not stop.wait(0.5):
             pass
     return 0

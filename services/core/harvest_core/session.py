@@ -46,6 +46,15 @@ class ZenohSettings:
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
+    """The session config: the JSON5 file (if any), then our settings, then the KEY=JSON5 overrides.
+
+    A value the file sets wins over our *built-in default* for it (mode, connect, listen, multicast scouting):
+    a TLS router file's ``listen: tls/...`` must not be replaced by the default ``tcp/127.0.0.1:7447``. A value
+    given explicitly (one that differs from the default: a flag, a TOML entry, an environment variable) wins
+    over the file.
+    """
+    defaults = ZenohSettings()
+    blank = zenoh.Config()
     if settings.config_file:
         try:
             conf = zenoh.Config.from_file(settings.config_file)
@@ -53,12 +62,20 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
             raise ConfigError("zenoh.config_file", f"{settings.config_file}: {exc}") from exc
     else:
         conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(settings.mode))
-    if settings.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+
+    def file_sets(key: str) -> bool:
+        return bool(settings.config_file) and conf.get_json(key) != blank.get_json(key)
+
+    def put(key: str, value, default) -> None:
+        if value != default or not file_sets(key):
+            conf.insert_json5(key, json.dumps(value))
+
+    put("mode", settings.mode, defaults.mode)
+    if settings.connect or not file_sets("connect/endpoints"):
+        put("connect/endpoints", settings.connect, defaults.connect)
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    put("scouting/multicast/enabled", settings.multicast_scouting, defaults.multicast_scouting)
     for ov in settings.overrides:
         key, value = ov.split("=", 1)
         try:
@@ -68,9 +85,20 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     return conf
 
 
-def router_settings(listen: list[str] | None = None) -> ZenohSettings:
-    """A router that peers and clients on this machine connect to (``harvest router``, the demo)."""
-    return ZenohSettings(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT])
+def router_settings(listen: list[str] | None = None, config_file: str = "") -> ZenohSettings:
+    """A router that peers and clients on this machine connect to (``harvest router``, the demo).
+
+    It listens on ``listen``, else on the config file's endpoints, else on ``DEFAULT_ENDPOINT``.
+    """
+    if not listen and config_file:
+        blank = zenoh.Config().get_json("listen/endpoints")
+        try:
+            from_file = zenoh.Config.from_file(config_file).get_json("listen/endpoints")
+        except Exception as exc:
+            raise ConfigError("zenoh.config_file", f"{config_file}: {exc}") from exc
+        if from_file != blank:
+            return ZenohSettings(mode="router", connect=[], listen=[], config_file=config_file)
+    return ZenohSettings(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT], config_file=config_file)
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
