@@ -36,3 +36,35 @@ def test_echo_prints_the_mask_stream_from_another_process(router_endpoint, clien
     line = json.loads(out.strip().splitlines()[0])
     assert line["key"] == "harvest/spine/perception/masks"
     assert line["message"]["model_id"] == "gda-yolo11n"
+
+
+def test_echo_health_hears_every_service_and_survives_a_closed_pipe(router_endpoint, client_session):
+    """`harvest echo health` subscribed to health/wrist and waited for ever; `echo | head` printed a
+    BrokenPipe traceback."""
+    import shlex
+    import subprocess
+    import threading
+
+    from harvest.v1 import health_pb2
+    from harvest_core.keys import health_stream_key
+
+    st = stream("health")
+    pub = TypedPublisher(client_session, health_stream_key("spine", "localiser"), st.message, st.delivery)
+    done = threading.Event()
+
+    def publish() -> None:
+        while not done.is_set():
+            pub.put(health_pb2.Health(service="localiser", state=health_pb2.HEALTH_OK))
+            time.sleep(0.1)
+
+    t = threading.Thread(target=publish, daemon=True)
+    t.start()
+    cmd = f"{shlex.quote(str(HARVEST))} echo health --robot spine --json -e {router_endpoint} | head -n 1"
+    try:
+        proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=60)
+    finally:
+        done.set()
+        t.join(5)
+    assert proc.returncode == 0
+    assert json.loads(proc.stdout.strip())["key"] == "harvest/spine/health/localiser"
+    assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr[-2000:]

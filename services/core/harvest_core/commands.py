@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 
@@ -159,7 +161,11 @@ def register_echo(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("stream", choices=sorted(STREAMS), help="stream name")
     p.add_argument("--robot", default="*", help="robot id (default: any)")
-    p.add_argument("--camera", default=DEFAULT_CAMERA, help="camera id for camera streams, service for health")
+    p.add_argument(
+        "--camera",
+        default=None,
+        help=f"camera id for camera streams (default {DEFAULT_CAMERA}); service name for health (default: every service)",
+    )
     p.add_argument("-n", "--count", type=int, default=0, help="exit after N messages (default: run until Ctrl-C)")
     p.add_argument(
         "--timeout", type=float, default=0.0, help="exit with status 1 if nothing arrives for this many seconds"
@@ -192,35 +198,47 @@ def _shorten_bytes(msg, d: dict) -> None:
 
 
 def _echo(args: argparse.Namespace) -> int:
-    from .pubsub import Received, TypedSubscriber
+    from .pubsub import TypedSubscriber
 
     st = STREAMS[args.stream]
     settings = settings_from_args(args, ZenohSettings())
     stop = stop_on_signals()
-    n = 0
-    last = time.monotonic()
+    camera = args.camera or ("*" if args.stream == "health" else DEFAULT_CAMERA)
     with open_session(settings) as session:
-        sub = TypedSubscriber(session, st.key(args.robot, args.camera), st.message, st.delivery, capacity=64)
-        while not stop.is_set():
-            item: Received | None = sub.recv(timeout=0.2)
-            if item is None:
-                if args.timeout and time.monotonic() - last > args.timeout:
-                    log.error("no message on %s for %.1f s", sub.key, args.timeout)
-                    return 1
-                continue
-            last = time.monotonic()
-            d = message_to_printable(item.message, args.full)
-            if args.json:
-                print(json.dumps({"key": item.key, "message": d}), flush=True)
-            else:
-                print(f"--- {item.key} ({item.size_bytes} bytes)\n{json.dumps(d, indent=2)}", flush=True)
-            n += 1
-            if args.count and n >= args.count:
-                break
+        sub = TypedSubscriber(session, st.key(args.robot, camera), st.message, st.delivery, capacity=64)
+        try:
+            timed_out = not _echo_loop(args, sub, stop)
+        except BrokenPipeError:
+            # `harvest echo ... | head`: the reader left; that is the end of the output, not an error.
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            timed_out = False
         sub.close()
         if sub.counters.malformed:
             log.warning("%d malformed payloads dropped", sub.counters.malformed)
-    return 0
+    return 1 if timed_out else 0
+
+
+def _echo_loop(args: argparse.Namespace, sub, stop) -> bool:
+    """Print messages until the count or the stop signal (True), or until ``--timeout`` passes silent (False)."""
+    n = 0
+    last = time.monotonic()
+    while not stop.is_set():
+        item = sub.recv(timeout=0.2)
+        if item is None:
+            if args.timeout and time.monotonic() - last > args.timeout:
+                log.error("no message on %s for %.1f s", sub.key, args.timeout)
+                return False
+            continue
+        last = time.monotonic()
+        d = message_to_printable(item.message, args.full)
+        if args.json:
+            print(json.dumps({"key": item.key, "message": d}), flush=True)
+        else:
+            print(f"--- {item.key} ({item.size_bytes} bytes)\n{json.dumps(d, indent=2)}", flush=True)
+        n += 1
+        if args.count and n >= args.count:
+            break
+    return True
 
 
 # ---- launch ------------------------------------------------------------------------------------------
