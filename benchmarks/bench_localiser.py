@@ -48,7 +48,7 @@ def main() -> int:
     from harvest_core.masks import decode_crop, encode_mask
     from harvest_localiser.config import LocalisationConfig
     from harvest_localiser.depth import fit_cone
-    from harvest_localiser.kinematics import PandaKinematics
+    from harvest_localiser.kinematics import HandKinematics
     from harvest_localiser.localise import localise_instance, mask_crop
     from harvest_localiser.picking import picking_pixel_crop
     from tests.localiser.synthetic import CAM, sphere_scene
@@ -65,7 +65,7 @@ def main() -> int:
     )
     msg = encode_mask(scene.amodal)
     crop = mask_crop(msg, CAM.width, CAM.height)
-    kin = PandaKinematics()
+    kin = HandKinematics()
     q = np.array([0.0, -1.1373, 0.0, -2.9926, 0.0, 3.4261, 0.7853])
     cfg = LocalisationConfig()
     t_base_camera = kin.t_base_hand(q) @ cfg.hand_eye.t_hand_camera

@@ -47,7 +47,7 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/arm \
   -e services/sim \
   -e services/record \
-  -e services/bringup
+  -e "services/bringup[eval]"
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
 if command -v npm >/dev/null; then
   if [ ! -d tools/mcap-js/node_modules/@mcap/core ]; then

@@ -16,7 +16,7 @@ HEAVY = {"torch", "ultralytics", "mujoco", "pinocchio", "onnxruntime", "cv2", "r
 SERVICES = {
     "harvest_core": (["harvest_core.cli", "harvest_core.service", "harvest_core.commands"], set()),
     "harvest_perception": (["harvest_perception.service", "harvest_perception.cli"], {"onnxruntime", "cv2"}),
-    "harvest_localiser": (["harvest_localiser.service", "harvest_localiser.cli"], {"pinocchio", "cv2"}),
+    "harvest_localiser": (["harvest_localiser.service"], {"pinocchio", "cv2"}),
     "harvest_arm": (["harvest_arm.service"], {"pinocchio", "ruckig", "serial"}),
     "harvest_sim": (["harvest_sim.service", "harvest_sim.cli"], {"mujoco", "cv2", "pinocchio"}),
     "harvest_record": (["harvest_record.cli"], {"mcap", "cv2"}),

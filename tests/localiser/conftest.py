@@ -1,16 +1,12 @@
-"""Localiser tests: headless GL for the simulator-backed tests (set before MuJoCo is first imported)."""
+"""Localiser tests: one hand-kinematics model per session (loads the URDF)."""
 
 from __future__ import annotations
 
-import os
-
 import pytest
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @pytest.fixture(scope="session")
 def kinematics():
-    from harvest_localiser.kinematics import PandaKinematics
+    from harvest_localiser.kinematics import HandKinematics
 
-    return PandaKinematics()
+    return HandKinematics()

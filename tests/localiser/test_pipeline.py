@@ -8,6 +8,7 @@ import pytest
 from harvest.v1 import joint_pb2, perception_pb2
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.masks import encode_mask
+from harvest_core.robot import ARM_JOINTS
 from harvest_localiser.camera import transform_points
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.errors import (
@@ -20,7 +21,6 @@ from harvest_localiser.errors import (
     OUT_OF_WORKSPACE,
     Rejected,
 )
-from harvest_localiser.kinematics import ARM_JOINTS
 from harvest_localiser.pipeline import LocaliserPipeline
 
 from .synthetic import CAM, sphere_scene

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from harvest_bringup.localiser_eval import front_surface, mask_crop_of
 
 from harvest_localiser.camera import PinholeCamera, transform_points
 from harvest_localiser.config import LocalisationConfig
-from harvest_localiser.evaluation import front_surface, mask_crop_of
 from harvest_localiser.localise import localise_instance
 
 pytest.importorskip("harvest_sim.scene")

@@ -177,7 +177,6 @@ def load_test_images(n_dataset: int = 4, synthetic: bool = True) -> list[tuple[s
 
 def sim_images(n: int) -> list[tuple[str, np.ndarray]]:
     """Eye-in-hand views of the simulated tree at the home pose (realistic input when the dataset is absent)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from harvest_sim.scene import HarvestScene
 
     out = []

@@ -8,13 +8,13 @@ import pytest
 
 from harvest.v1 import camera_pb2
 from harvest_core.masks import decode_mask
+from harvest_core.transforms import matrix_from_quat_xyzw, quat_xyzw_from_matrix
 from harvest_record.foxglove import (
     FoxgloveDeriver,
     camera_calibration,
     compressed_image,
     mask_annotations,
     picking_annotations,
-    quaternion_xyzw,
     rigid_transform,
     target_transforms,
 )
@@ -105,14 +105,7 @@ def test_kabsch_and_quaternion_on_random_poses(seed):
     r_est, t_est, residual = rigid_transform(src, src @ r.T + t)
     assert residual < 1e-9
     np.testing.assert_allclose(r_est, r, atol=1e-9)
-    x, y, z, w = quaternion_xyzw(r)
-    # rebuild R from q and compare
-    rq = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
-    np.testing.assert_allclose(rq, r, atol=1e-9)
+    np.testing.assert_allclose(matrix_from_quat_xyzw(quat_xyzw_from_matrix(r)), r, atol=1e-9)
 
 
 def test_deriver_routes_by_stream_and_tracks_the_camera_frame():

@@ -3,11 +3,7 @@ rendering cost ~1 s on llvmpipe, so tests share scenes where they do not mutate 
 
 from __future__ import annotations
 
-import os
-
 import pytest
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @pytest.fixture(scope="module")

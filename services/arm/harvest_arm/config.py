@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, N_JOINTS, PAPER_RPY_RAD
 
 BACKENDS = ("sim", "franka")
 GRIPPERS = ("backend", "serial")
@@ -37,9 +38,9 @@ class ArmConfig(ServiceConfig):
     control_period_s: float = 0.01  # trajectory sample period and safety-check period
     # Home: given joints, or (when empty) the IK solution of home_tcp_m from home_seed_rad.
     home_q_rad: tuple[float, ...] = ()
-    home_tcp_m: tuple[float, float, float] = (0.35, 0.0, 0.60)  # = harvest_sim SceneConfig.home_tcp_m
-    home_seed_rad: tuple[float, ...] = (0.0, -0.785, 0.0, -2.356, 0.0, 3.14, 0.785)
-    tcp_rpy_rad: tuple[float, float, float] = (-math.pi, -math.pi / 2, 0.0)  # paper's fixed orientation
+    home_tcp_m: tuple[float, float, float] = HOME_TCP_M
+    home_seed_rad: tuple[float, ...] = HOME_SEED_RAD
+    tcp_rpy_rad: tuple[float, float, float] = PAPER_RPY_RAD  # paper's fixed orientation
     pre_grasp_margin_m: float = 0.15  # pre-grasp waypoint: this far back along the approach axis
     approach_offset_m: float = 0.02  # paper: +2 cm past the target along the approach axis
     retreat_m: float = 0.15  # linear pull back along the approach axis after the grasp
@@ -86,9 +87,9 @@ class ArmConfig(ServiceConfig):
         if not 1e-4 <= self.control_period_s <= 0.1:
             raise ConfigError("control_period_s", f"{self.control_period_s} must be in [1e-4, 0.1] s")
         if self.home_q_rad:
-            self.home_q_rad = _vec("home_q_rad", self.home_q_rad, 7)
+            self.home_q_rad = _vec("home_q_rad", self.home_q_rad, N_JOINTS)
         self.home_tcp_m = _vec("home_tcp_m", self.home_tcp_m, 3)
-        self.home_seed_rad = _vec("home_seed_rad", self.home_seed_rad, 7)
+        self.home_seed_rad = _vec("home_seed_rad", self.home_seed_rad, N_JOINTS)
         self.tcp_rpy_rad = _vec("tcp_rpy_rad", self.tcp_rpy_rad, 3)
         self.basket_drop_m = _vec("basket_drop_m", self.basket_drop_m, 3)
         self.workspace_min_m = _vec("workspace_min_m", self.workspace_min_m, 3)

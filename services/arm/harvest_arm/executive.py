@@ -18,6 +18,7 @@ from harvest.v1 import arm_pb2, targets_pb2
 from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
+from harvest_core.robot import BASE_FRAME
 
 log = logging.getLogger(__name__)
 
@@ -260,7 +261,7 @@ class ArmExecutive:
     ) -> arm_pb2.ArmResult:
         r = arm_pb2.ArmResult(command_id=command_id, kind=kind, step=step, failure=failure, detail=detail)
         r.header.robot_id = self.robot_id
-        r.header.frame_id = "panda_link0"
+        r.header.frame_id = BASE_FRAME
         try:
             r.header.stamp_ns = self.primitive.backend.read_state().stamp_ns
         except ArmError:

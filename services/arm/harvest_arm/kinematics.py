@@ -9,9 +9,7 @@ restart reaches raises :class:`UnreachableError`; one that comes close but does 
 
 from __future__ import annotations
 
-import functools
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,34 +17,14 @@ import numpy as np
 
 from harvest_arm.errors import IKError, UnreachableError
 from harvest_arm.limits import N_JOINTS, JointLimits
+from harvest_core.robot import ARM_JOINTS, PAPER_RPY_RAD, TCP_OFFSET_M, PandaModel  # noqa: F401
 from harvest_core.transforms import rpy_matrix  # noqa: F401  (re-exported)
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-TCP_OFFSET_M = 0.1034
-PAPER_RPY_RAD = (-math.pi, -math.pi / 2, 0.0)
 # Distance from the shoulder (joint 2 axis, z = 0.333 m) beyond which no TCP position exists (triangle
 # inequality over rigid segments): shoulder-elbow |(0.316, 0.0825)|, elbow-wrist |(0.0825, 0.384)|,
 # wrist-TCP |(0.088, 0.107 + 0.1034)|; 1 mm slack.
 _SHOULDER = np.array([0.0, 0.0, 0.333])
 _MAX_REACH_M = math.hypot(0.316, 0.0825) + math.hypot(0.0825, 0.384) + math.hypot(0.088, 0.107 + TCP_OFFSET_M) + 1e-3
-
-
-def _share_dirs() -> list[Path]:
-    out = []
-    for base in dict.fromkeys([sys.prefix, *sys.path]):
-        if base:
-            out += [Path(base) / "cmeel.prefix" / "share", Path(base) / "share"]
-    return out
-
-
-@functools.cache
-def panda_urdf_path() -> Path:
-    """``panda_description/urdf/panda.urdf`` of the installed example-robot-data (cmeel share folder)."""
-    for d in _share_dirs():
-        p = d / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
-        if p.is_file():
-            return p
-    raise FileNotFoundError("panda_description/urdf/panda.urdf not found: install example-robot-data")
 
 
 @dataclass(frozen=True)
@@ -58,28 +36,13 @@ class IKResult:
     restarts: int
 
 
-class PandaKinematics:
+class PandaKinematics(PandaModel):
     """FK / Jacobian / IK of the 7 arm joints (fingers locked). Loads the URDF: create at service start."""
 
     def __init__(
         self, limits: JointLimits, urdf_path: str | Path | None = None, position_margin_rad: float = 0.01
     ) -> None:
-        import pinocchio as pin
-
-        self._pin = pin
-        full = pin.buildModelFromUrdf(str(urdf_path or panda_urdf_path()))
-        lock = [full.getJointId(n) for n in full.names if n.startswith("panda_finger_joint")]
-        self.model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
-        names = tuple(self.model.names[1:])
-        if names != ARM_JOINTS:
-            raise ValueError(f"URDF joints {names} are not {ARM_JOINTS}")
-        hand = self.model.getFrameId("panda_hand")
-        hand_frame = self.model.frames[hand]
-        placement = hand_frame.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, TCP_OFFSET_M]))
-        self.tcp_frame = self.model.addFrame(
-            pin.Frame("harvest_tcp", hand_frame.parentJoint, hand, placement, pin.FrameType.OP_FRAME)
-        )
-        self.data = self.model.createData()
+        super().__init__(urdf_path)  # RobotModelError when the URDF is missing or not the Panda's
         self.limits = limits
         self.q_low = np.maximum(limits.q_min, self.model.lowerPositionLimit) + position_margin_rad
         self.q_high = np.minimum(limits.q_max, self.model.upperPositionLimit) - position_margin_rad
@@ -88,15 +51,7 @@ class PandaKinematics:
     # --- forward kinematics -----------------------------------------------------------------------------
     def fk(self, q) -> np.ndarray:
         """4x4 pose of the TCP in the base frame (``t_base_tcp``)."""
-        pin = self._pin
-        q = np.asarray(q, dtype=float)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[self.tcp_frame].homogeneous.copy()
-
-    def frame_pose(self, q, frame: str) -> np.ndarray:
-        pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return self.data.oMf[self.model.getFrameId(frame)].homogeneous.copy()
+        return self.frame_pose(q, self.tcp_frame)
 
     def tcp_position(self, q) -> np.ndarray:
         return self.fk(q)[:3, 3]

@@ -1,9 +1,6 @@
 """Franka Panda joint limits and the pure safety check applied to every command sent to the robot.
 
-Published limits (Franka Control Interface documentation, "Robot and interface specifications"): position
-limits as in the URDF, velocity 2.175 rad/s (joints 1-4) and 2.61 rad/s (5-7), acceleration
-[15, 7.5, 10, 12.5, 15, 20, 20] rad/s^2, jerk [7500, 3750, 5000, 6250, 7500, 10000, 10000] rad/s^3.
-Planning uses conservative fractions of these (:meth:`JointLimits.scaled`); :func:`check_command` checks the
+The published limits themselves live in :mod:`harvest_core.robot`. Planning uses conservative fractions of these (:meth:`JointLimits.scaled`); :func:`check_command` checks the
 full published position/velocity limits, which no command may ever leave.
 """
 
@@ -14,13 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest_arm.errors import LimitViolation
-
-N_JOINTS = 7
-Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-V_MAX = np.array([2.175] * 4 + [2.61] * 3)
-A_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
-J_MAX = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+from harvest_core.robot import A_MAX, ARM_JOINTS, J_MAX, N_JOINTS, Q_MAX, Q_MIN, V_MAX
 
 
 @dataclass(frozen=True)
@@ -70,11 +61,11 @@ def check_command(q, dq, limits: JointLimits = FRANKA, tolerance: float = 1e-9) 
     high = np.nonzero(q > limits.q_max + tolerance)[0]
     for i in (*low, *high):
         raise LimitViolation(
-            f"panda_joint{i + 1} position {q[i]:.4f} rad outside [{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]"
+            f"{ARM_JOINTS[i]} position {q[i]:.4f} rad outside [{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]"
         )
     fast = np.nonzero(np.abs(dq) > limits.v_max + tolerance)[0]
     for i in fast:
-        raise LimitViolation(f"panda_joint{i + 1} velocity {dq[i]:.4f} rad/s exceeds {limits.v_max[i]:.4f}")
+        raise LimitViolation(f"{ARM_JOINTS[i]} velocity {dq[i]:.4f} rad/s exceeds {limits.v_max[i]:.4f}")
 
 
 def limit_ratios(times_s: np.ndarray, positions: np.ndarray, limits: JointLimits) -> dict[str, float]:

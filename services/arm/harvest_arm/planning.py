@@ -19,6 +19,7 @@ import numpy as np
 from harvest_arm.errors import PlanningError
 from harvest_arm.kinematics import PandaKinematics
 from harvest_arm.limits import N_JOINTS, JointLimits, check_command, limit_ratios
+from harvest_core.robot import ARM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ def plan_joint_move(q0, q_goal, limits: JointLimits, dt: float, dq0=None, label:
         if len(bad):
             i = int(bad[0])
             raise PlanningError(
-                f"{label or 'joint move'}: {name} panda_joint{i + 1} = {q[i]:.4f} rad outside "
+                f"{label or 'joint move'}: {name} {ARM_JOINTS[i]} = {q[i]:.4f} rad outside "
                 f"[{limits.q_min[i]:.4f}, {limits.q_max[i]:.4f}]"
             )
     dq0 = np.zeros(N_JOINTS) if dq0 is None else np.asarray(dq0, dtype=float)
@@ -165,7 +166,7 @@ def plan_cartesian_line(
         q_grid[i] = q
     bad = np.nonzero((q_grid < limits.q_min - 1e-9) | (q_grid > limits.q_max + 1e-9))
     if len(bad[0]):
-        raise PlanningError(f"{label or 'line'}: path leaves the joint position limits at panda_joint{bad[1][0] + 1}")
+        raise PlanningError(f"{label or 'line'}: path leaves the joint position limits at {ARM_JOINTS[bad[1][0]]}")
     cart = cartesian
     for _ in range(max_retime):
         ts, s, _, _ = _ruckig_profile(

@@ -15,6 +15,7 @@ import logging
 from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
+from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -32,7 +33,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
     msg = arm_pb2.ArmState(step=primitive.step, command_id=executive.current_command_id, queued=executive.queued)
-    msg.header.robot_id, msg.header.frame_id = node.robot, "panda_link0"
+    msg.header.robot_id, msg.header.frame_id = node.robot, BASE_FRAME
     try:
         st = backend.read_state(max_age_s=primitive.deadman_s)
         msg.header.stamp_ns = st.stamp_ns

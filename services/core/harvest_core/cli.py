@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     for ep in sorted(entry_points(group="harvest.commands"), key=lambda e: e.name):
         try:
             register = ep.load()
-        except ImportError as exc:
+        except (ImportError, AttributeError) as exc:  # missing deps, or a stale install's entry point
             log.debug("command %s unavailable: %s", ep.name, exc)
             continue
         register(sub)

@@ -18,6 +18,38 @@ def bounding_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
 
 
+def iou_matrix(a: list[np.ndarray], b: list[np.ndarray]) -> np.ndarray:
+    """IoU of every pair of full-frame boolean masks (len(a) x len(b))."""
+    if not a or not b:
+        return np.zeros((len(a), len(b)))
+    fa = np.stack([m.ravel() for m in a]).astype(np.float32)
+    fb = np.stack([m.ravel() for m in b]).astype(np.float32)
+    inter = fa @ fb.T
+    union = fa.sum(1)[:, None] + fb.sum(1)[None, :] - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
+
+
+def greedy_pairs(iou: np.ndarray, min_iou: float = 0.0) -> list[tuple[int, int, float]]:
+    """One-to-one (i, j, iou) pairs by descending IoU; only IoU > 0 and >= ``min_iou``."""
+    pairs: list[tuple[int, int, float]] = []
+    if iou.size == 0:
+        return pairs
+    used_i: set[int] = set()
+    used_j: set[int] = set()
+    for flat in np.argsort(-iou, axis=None, kind="stable"):
+        i, j = (int(k) for k in np.unravel_index(flat, iou.shape))
+        v = float(iou[i, j])
+        if v <= 0 or v < min_iou:
+            break
+        if i in used_i or j in used_j:
+            continue
+        used_i.add(i)
+        used_j.add(j)
+        pairs.append((i, j, v))
+    return pairs
+
+
 def _rle(flat: np.ndarray) -> np.ndarray:
     """Run lengths of a flat bool array, starting with a run of zeros (possibly empty)."""
     changes = np.flatnonzero(np.diff(flat.astype(np.int8))) + 1

@@ -42,6 +42,18 @@ def quat_wxyz_from_matrix(r: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def quat_xyzw_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> unit quaternion (x, y, z, w), the wire order (REP 103)."""
+    w, x, y, z = quat_wxyz_from_matrix(r)
+    return float(x), float(y), float(z), float(w)
+
+
+def matrix_from_quat_xyzw(q_xyzw) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) -> rotation matrix."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return matrix_from_quat_wxyz((w, x, y, z))
+
+
 def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:
     w, x, y, z = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
     return np.array(

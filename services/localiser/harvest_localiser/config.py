@@ -9,6 +9,7 @@ import numpy as np
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.robot import HAND_EYE_QUATERNION_XYZW, HAND_EYE_TRANSLATION_M, HAND_FRAME
 from harvest_core.transforms import transform_from
 
 STRATEGIES = ("paper", "robust")
@@ -23,8 +24,8 @@ def _finite(name: str, values: tuple[float, ...], n: int) -> None:
 class HandEyeConfig:
     """``t_hand_camera``: the camera optical frame in ``panda_hand`` (docs/conventions.md defaults)."""
 
-    translation_m: tuple[float, float, float] = (0.065, 0.0, 0.045)
-    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))  # Rz(+90 deg)
+    translation_m: tuple[float, float, float] = HAND_EYE_TRANSLATION_M
+    quaternion_xyzw: tuple[float, float, float, float] = HAND_EYE_QUATERNION_XYZW  # Rz(+90 deg)
 
     def __post_init__(self) -> None:
         self.translation_m = tuple(float(v) for v in self.translation_m)
@@ -144,7 +145,7 @@ class LocaliserConfig(ServiceConfig):
     joint_window_s: float = 0.05  # the joint state used must lie within this of the capture stamp
     pending_timeout_s: float = 0.5  # how long a mask may wait (wall clock) for its frame / a later joint state
     urdf_path: str = ""  # empty: example-robot-data's panda_description/urdf/panda.urdf
-    hand_frame: str = "panda_hand"
+    hand_frame: str = HAND_FRAME
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -22,7 +22,7 @@ from harvest_core.frames import decode_depth
 from .camera import PinholeCamera
 from .config import LocaliserConfig
 from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, LocaliserError, Rejected
-from .kinematics import PandaKinematics, arm_positions
+from .kinematics import HandKinematics, arm_positions
 from .localise import Target, localise_masks, targets_msg
 from .sync import FrameCache, JointHistory, Lookup
 
@@ -63,9 +63,9 @@ class _Pending:
 
 
 class LocaliserPipeline:
-    def __init__(self, cfg: LocaliserConfig, kinematics: PandaKinematics | None = None) -> None:
+    def __init__(self, cfg: LocaliserConfig, kinematics: HandKinematics | None = None) -> None:
         self.cfg = cfg
-        self.kinematics = kinematics or PandaKinematics(cfg.urdf_path or None, cfg.hand_frame)
+        self.kinematics = kinematics or HandKinematics(cfg.urdf_path or None, cfg.hand_frame)
         self.t_hand_camera = cfg.localisation.hand_eye.t_hand_camera
         self.frames: FrameCache[CachedFrame] = FrameCache(cfg.frame_cache_size)
         self.joints = JointHistory(cfg.joint_history_size)
@@ -88,7 +88,7 @@ class LocaliserPipeline:
         self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam))
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
-        self.joints.add(js.header.stamp_ns, arm_positions(list(js.names), list(js.position_rad)))
+        self.joints.add(js.header.stamp_ns, arm_positions(js))
 
     # ---- mask messages -------------------------------------------------------------------------------
     def submit(self, masks: perception_pb2.InstanceMasks, now: float | None = None) -> list[Outcome]:

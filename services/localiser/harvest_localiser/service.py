@@ -24,10 +24,10 @@ log = logging.getLogger(__name__)
 
 
 def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
-    from .kinematics import PandaKinematics
+    from .kinematics import HandKinematics
     from .pipeline import LocaliserPipeline
 
-    pipeline = LocaliserPipeline(cfg, PandaKinematics(cfg.urdf_path or None, cfg.hand_frame))  # URDF loads here
+    pipeline = LocaliserPipeline(cfg, HandKinematics(cfg.urdf_path or None, cfg.hand_frame))  # URDF loads here
     node.info["depth_strategy"] = cfg.localisation.depth_strategy
     node.info["t_hand_camera"] = repr(cfg.localisation.hand_eye.t_hand_camera.round(6).tolist())
 

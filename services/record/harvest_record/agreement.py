@@ -14,36 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
-def iou_matrix(a: list[np.ndarray], b: list[np.ndarray]) -> np.ndarray:
-    """IoU of every pair of full-frame boolean masks (len(a) x len(b))."""
-    if not a or not b:
-        return np.zeros((len(a), len(b)))
-    fa = np.stack([m.ravel() for m in a]).astype(np.float32)
-    fb = np.stack([m.ravel() for m in b]).astype(np.float32)
-    inter = fa @ fb.T
-    union = fa.sum(1)[:, None] + fb.sum(1)[None, :] - inter
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(union > 0, inter / union, 0.0)
-
-
-def greedy_pairs(iou: np.ndarray) -> list[tuple[int, int, float]]:
-    """One-to-one (i, j, iou) pairs by descending IoU, IoU > 0 only."""
-    pairs: list[tuple[int, int, float]] = []
-    if iou.size == 0:
-        return pairs
-    used_i, used_j = set(), set()
-    for flat in np.argsort(-iou, axis=None, kind="stable"):
-        i, j = np.unravel_index(flat, iou.shape)
-        v = float(iou[i, j])
-        if v <= 0:
-            break
-        if i in used_i or j in used_j:
-            continue
-        used_i.add(i)
-        used_j.add(j)
-        pairs.append((int(i), int(j), v))
-    return pairs
+from harvest_core.masks import greedy_pairs, iou_matrix  # noqa: F401  (re-exported)
 
 
 @dataclass

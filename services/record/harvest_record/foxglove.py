@@ -29,6 +29,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from harvest.v1 import camera_pb2, perception_pb2, targets_pb2
 from harvest_core.frames import decode_rgb
 from harvest_core.masks import decode_crop
+from harvest_core.transforms import quat_xyzw_from_matrix
 
 from .constants import DEFAULT_JPEG_QUALITY, FOXGLOVE_ANNOTATIONS, FOXGLOVE_CALIBRATION, FOXGLOVE_IMAGE, FOXGLOVE_TF
 
@@ -163,27 +164,6 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nd
     return r, t, residual
 
 
-def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    m = r
-    tr = np.trace(m)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
-
-
 def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = DEFAULT_CAMERA_FRAME) -> FrameTransforms:
     """Each target as a frame under the base frame; the camera under the base frame when >= 3 targets fix it.
 
@@ -207,7 +187,7 @@ def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = D
             if residual <= KABSCH_MAX_RESIDUAL_M:
                 tf = out.transforms.add(timestamp=ts, parent_frame_id=base, child_frame_id=camera_frame)
                 tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in p)
-                q = quaternion_xyzw(r)
+                q = quat_xyzw_from_matrix(r)
                 tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
     return out
 

@@ -9,7 +9,6 @@ Foxglove outlines), and the new masks get fresh Foxglove outlines. Needs ``harve
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import time
@@ -18,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from harvest.v1 import camera_pb2, perception_pb2
+from harvest_core.digest import file_sha256
 from harvest_core.errors import DecodeError
 from harvest_core.frames import decode_rgb
 from harvest_core.keys import STREAMS
@@ -34,7 +34,6 @@ from .writer import RawSchema, RecordingWriter
 log = logging.getLogger(__name__)
 
 RECORDED_SUFFIX = "recorded"  # the recorded masks are kept under <masks key>/recorded
-_HASH_BLOCK = 1 << 20
 
 
 @dataclass
@@ -113,14 +112,6 @@ def _coerce(ov: str, value: str, default: object) -> object:
         raise ReinferError(f"--set {ov}: {exc}") from exc
 
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(_HASH_BLOCK):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _robot_of(topic: str) -> str:
     return topic.split("/")[1]
 
@@ -153,7 +144,7 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
         METADATA_REINFER: {
             "source": str(Path(src).resolve()),
             "model": str(Path(opts.model).resolve()),
-            "model_sha256": _sha256(opts.model),
+            "model_sha256": file_sha256(opts.model),
             "model_id": model_id,
             "segment_options": json.dumps(dataclasses.asdict(seg.options)),
             "harvest_record_version": __version__,

@@ -9,7 +9,8 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from harvest_sim.occlusion import ZERO_TOLERANCE, occlusion_level
+from harvest_core.masks import bounding_box
+from harvest_core.occlusion import ZERO_TOLERANCE, occlusion_level
 from harvest_sim.validation import require, require_range
 
 COCO_CATEGORY = {"id": 1, "name": "citrus", "supercategory": "fruit"}  # YOLO class 0
@@ -81,10 +82,8 @@ def rle(mask: np.ndarray) -> dict:
 
 
 def bbox_xywh(mask: np.ndarray) -> list[float]:
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [0.0, 0.0, 0.0, 0.0]
-    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1), float(ys.max() - ys.min() + 1)]
+    """COCO ``bbox`` (x, y, w, h) as floats; zeros for an empty mask."""
+    return [float(v) for v in bounding_box(mask) or (0, 0, 0, 0)]
 
 
 def coco_annotation(inst: Instance, zero_tolerance: float = ZERO_TOLERANCE) -> dict:

@@ -10,9 +10,10 @@ import math
 
 import numpy as np
 
+from harvest_core.robot import PAPER_RPY_RAD
 from harvest_core.transforms import rpy_matrix  # noqa: F401  (re-exported)
 
-PAPER_TCP_ROTATION = rpy_matrix(-math.pi, -math.pi / 2, 0.0)
+PAPER_TCP_ROTATION = rpy_matrix(*PAPER_RPY_RAD)
 
 
 def _rotation_error(r_current: np.ndarray, r_target: np.ndarray) -> np.ndarray:

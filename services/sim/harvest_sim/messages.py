@@ -4,59 +4,46 @@ from __future__ import annotations
 
 import numpy as np
 
-from harvest.v1 import camera_pb2, joint_pb2, perception_pb2, sim_pb2
-from harvest_sim.robot import ARM_JOINTS
+from harvest.v1 import joint_pb2, perception_pb2, sim_pb2
+from harvest_core import joints
+from harvest_core.errors import HarvestError
+from harvest_core.frames import intrinsics_msg as _intrinsics_msg
+from harvest_core.robot import BASE_FRAME, N_JOINTS
+from harvest_core.transforms import quat_wxyz_from_matrix
 from harvest_sim.scene import GroundTruthSample, JointStateSample
 from harvest_sim.trajectory import JointTrajectory, TrajectoryError
-from harvest_sim.tree import quat_from_matrix
 
 
-class CommandError(ValueError):
+class CommandError(HarvestError, ValueError):
     """A command message cannot be executed (wrong joints, malformed points); the reason says why."""
 
 
 def joint_state_msg(s: JointStateSample, seq: int, robot_id: str) -> joint_pb2.JointState:
-    msg = joint_pb2.JointState(
-        names=list(s.names),
-        position_rad=s.position_rad.tolist(),
-        velocity_rad_s=s.velocity_rad_s.tolist(),
-        effort_nm=s.effort_nm.tolist(),
+    return joints.joint_state_msg(
+        s.position_rad,
+        s.velocity_rad_s,
+        s.stamp_ns,
+        seq,
+        robot_id,
+        effort_nm=s.effort_nm,
         gripper_width_m=s.gripper_width_m,
         gripper_grasped=s.gripper_grasped,
+        names=s.names,
     )
-    msg.header.stamp_ns = s.stamp_ns
-    msg.header.seq = seq
-    msg.header.frame_id = "panda_link0"
-    msg.header.robot_id = robot_id
-    return msg
 
 
 def trajectory_from_msg(msg: joint_pb2.JointTrajectory) -> JointTrajectory:
-    """Reorder to panda_joint1..7; missing velocities mean zero (stop at the waypoint)."""
-    names = list(msg.names) or list(ARM_JOINTS)
-    if sorted(names) != sorted(ARM_JOINTS):
-        raise CommandError(f"trajectory joints {names} are not {list(ARM_JOINTS)}")
-    if not msg.points:
-        raise CommandError("trajectory has no points")
-    order = [names.index(n) for n in ARM_JOINTS]
-    times, q, qd = [], [], []
-    for k, p in enumerate(msg.points):
-        if len(p.position_rad) != len(names):
-            raise CommandError(f"point {k}: {len(p.position_rad)} positions for {len(names)} joints")
-        if p.velocity_rad_s and len(p.velocity_rad_s) != len(names):
-            raise CommandError(f"point {k}: {len(p.velocity_rad_s)} velocities for {len(names)} joints")
-        times.append(p.time_from_start_s)
-        q.append([p.position_rad[i] for i in order])
-        qd.append([p.velocity_rad_s[i] for i in order] if p.velocity_rad_s else [0.0] * len(order))
+    """Reorder to panda_joint1..7 (harvest_core.joints rules); missing velocities mean zero (stop there)."""
     try:
-        return JointTrajectory.create(times, q, qd, n_joints=len(ARM_JOINTS))
-    except TrajectoryError as exc:
+        times, q, qd = joints.parse_trajectory(msg)
+        return JointTrajectory.create(times, q, qd, n_joints=N_JOINTS)
+    except (joints.JointMessageError, TrajectoryError) as exc:
         raise CommandError(str(exc)) from exc
 
 
 def _pose(msg, t: np.ndarray) -> None:
     msg.position.x, msg.position.y, msg.position.z = (float(v) for v in t[:3, 3])
-    w, x, y, z = quat_from_matrix(t[:3, :3])
+    w, x, y, z = quat_wxyz_from_matrix(t[:3, :3])
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
 
 
@@ -65,7 +52,7 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
 
     msg = sim_pb2.GroundTruth(frame_seq=frame_seq)
     msg.header.stamp_ns = gt.stamp_ns
-    msg.header.frame_id = "panda_link0"
+    msg.header.frame_id = BASE_FRAME
     msg.header.robot_id = robot_id
     _pose(msg.camera_pose_base, gt.t_base_camera)
     for f in gt.fruits:
@@ -86,13 +73,6 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
     return msg
 
 
-def intrinsics_msg(intr) -> camera_pb2.CameraIntrinsics:
-    return camera_pb2.CameraIntrinsics(
-        width=intr.width,
-        height=intr.height,
-        fx=intr.fx,
-        fy=intr.fy,
-        cx=intr.cx,
-        cy=intr.cy,
-        distortion_model=camera_pb2.DISTORTION_NONE,
-    )
+def intrinsics_msg(intr):
+    """harvest.v1.CameraIntrinsics of a sim :class:`harvest_sim.camera.Intrinsics` (no distortion)."""
+    return _intrinsics_msg(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)

@@ -2,8 +2,7 @@
 and leaf placement between the camera and a fruit until a requested occlusion class is reached.
 
 Occlusion ratio (paper, Section III-A): 1 - visible pixels / amodal pixels, both inside the image. Classes:
-zero (<= ``zero_tolerance``, default 1 %: a 2 mm stem crossing a fruit is "fully visible" to an annotator),
-low (up to 20 %), medium (20-50 %), high (over 50 %).
+the levels and their thresholds are :mod:`harvest_core.occlusion`.
 
 Control loop (measured by rendering, planned by geometry): render the segmentation once, then for each target
 fruit either remove the leaves covering it (ratio too high) or pick a leaf from the occluder pool and place it
@@ -14,7 +13,6 @@ inside the class range. Re-render and repeat until the measured ratio is in rang
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 from dataclasses import dataclass
@@ -22,35 +20,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from harvest_core.occlusion import (  # noqa: F401  (re-exported)
+    ZERO_TOLERANCE,
+    OcclusionLevel,
+    level_bounds,
+    occlusion_level,
+)
+from harvest_core.transforms import quat_wxyz_from_matrix as quat_from_matrix
 from harvest_sim.camera import AmodalProjection, EllipsoidNotInFront, Intrinsics, project_ellipsoid
-from harvest_sim.tree import frame_from_normal, quat_from_matrix
+from harvest_sim.tree import frame_from_normal
 
 log = logging.getLogger(__name__)
 
 
-class OcclusionLevel(enum.IntEnum):
-    """Values equal harvest.v1.OcclusionLevel."""
-
-    ZERO = 1
-    LOW = 2
-    MEDIUM = 3
-    HIGH = 4
-
-    @property
-    def label(self) -> str:
-        return self.name.lower()
-
-    @classmethod
-    def parse(cls, value: str | int | OcclusionLevel) -> OcclusionLevel:
-        if isinstance(value, str):
-            try:
-                return cls[value.upper()]
-            except KeyError:
-                raise ValueError(f"unknown occlusion level {value!r}; use zero, low, medium or high") from None
-        return cls(int(value))
-
-
-ZERO_TOLERANCE = 0.01
 # Goal ratios are drawn from inside each class so that small render/plan mismatches stay in class.
 _GOAL_RANGES = {
     OcclusionLevel.ZERO: (0.0, 0.0),
@@ -58,26 +40,6 @@ _GOAL_RANGES = {
     OcclusionLevel.MEDIUM: (0.27, 0.44),
     OcclusionLevel.HIGH: (0.58, 0.78),
 }
-
-
-def level_bounds(level: OcclusionLevel, zero_tolerance: float = ZERO_TOLERANCE) -> tuple[float, float]:
-    """(exclusive low, inclusive high) ratio bounds of a class; zero is [0, tolerance]."""
-    return {
-        OcclusionLevel.ZERO: (-1.0, zero_tolerance),
-        OcclusionLevel.LOW: (zero_tolerance, 0.20),
-        OcclusionLevel.MEDIUM: (0.20, 0.50),
-        OcclusionLevel.HIGH: (0.50, 1.0),
-    }[level]
-
-
-def occlusion_level(ratio: float, zero_tolerance: float = ZERO_TOLERANCE) -> OcclusionLevel:
-    if ratio <= zero_tolerance:
-        return OcclusionLevel.ZERO
-    if ratio <= 0.20:
-        return OcclusionLevel.LOW
-    if ratio <= 0.50:
-        return OcclusionLevel.MEDIUM
-    return OcclusionLevel.HIGH
 
 
 @dataclass

@@ -2,24 +2,17 @@
 
 Why not ``mujoco.Renderer``: it renders depth and segmentation in separate passes and recreates buffers on
 every call; the sim needs RGB and depth of the *same* pass (aligned like a D415 with align-to-colour) and a
-cheap geom-id image for visible masks. MUJOCO_GL selects EGL or OSMesa; both are CPU-only here.
+cheap geom-id image for visible masks. MUJOCO_GL selects EGL (the default, set in ``harvest_sim/__init__``) or
+OSMesa; both are CPU-only here.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 
 import numpy as np
 
 log = logging.getLogger(__name__)
-
-
-def _ensure_gl_backend() -> None:
-    # Headless by default; respect an explicit choice (e.g. osmesa where EGL is missing).
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    if os.environ["MUJOCO_GL"] == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
 class SceneRenderer:
@@ -28,7 +21,6 @@ class SceneRenderer:
     def __init__(
         self, model, camera: str, width: int, height: int, shadows: bool = False, max_geoms: int = 20000
     ) -> None:
-        _ensure_gl_backend()
         import mujoco
 
         self._mj = mujoco

@@ -13,72 +13,40 @@ two slide joints of 0-60 mm each (0-120 mm opening), 90 mm long padded fingers s
 
 from __future__ import annotations
 
-import functools
 import re
-import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("harvest_finger_left", "harvest_finger_right")
-TCP_OFFSET_M = 0.1034
-T_HAND_CAMERA = np.array(
-    [  # docs/conventions.md: optical frame in panda_hand, Rz(+90 deg) so the image is upright at the paper pose
-        [0.0, -1.0, 0.0, 0.065],
-        [1.0, 0.0, 0.0, 0.0],
-        [0.0, 0.0, 1.0, 0.045],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
+from harvest_core.robot import (  # noqa: F401  (Q_MIN, Q_MAX, TCP_OFFSET_M re-exported for the scene and tests)
+    ARM_JOINTS,
+    HAND_FRAME,
+    Q_MAX,
+    Q_MIN,
+    T_HAND_CAMERA,
+    TAU_MAX,
+    TCP_OFFSET_M,
+    panda_urdf_path,
 )
+from harvest_core.transforms import quat_wxyz_from_matrix, rpy_matrix
+
+FINGER_JOINTS = ("harvest_finger_left", "harvest_finger_right")
 
 
 def _camera_quat_wxyz() -> str:
     """MuJoCo camera orientation in the hand (MuJoCo cameras look along -z, y up: optical @ diag(1, -1, -1))."""
-    from harvest_core.transforms import quat_wxyz_from_matrix
-
     q = quat_wxyz_from_matrix(T_HAND_CAMERA[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
     return " ".join(f"{c:.17g}" for c in q)
 
 
-# Franka's published limits (URDF agrees): position [rad], velocity [rad/s], torque [Nm].
-Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 # Joint PD gains of the position servos (stiff enough to track within ~1 mrad under gravity compensation).
 KP = np.array([4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0])
 KV = np.array([450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0])
-TORQUE_LIMIT = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+TORQUE_LIMIT = TAU_MAX
 FINGER_MAX_M = 0.06  # per finger: 0.12 m total opening
 FINGER_KP = 800.0  # N/m; the force limit (commanded force) is what stops the fingers on a fruit
-
-
-def _candidate_share_dirs() -> list[Path]:
-    dirs = []
-    for base in {sys.prefix, *sys.path}:
-        if base:
-            dirs += [Path(base) / "cmeel.prefix" / "share", Path(base) / "share"]
-    return dirs
-
-
-@functools.cache
-def panda_urdf_path() -> Path:
-    """Locate ``panda_description/urdf/panda.urdf`` of the installed example-robot-data."""
-    try:  # the Python helper, where the wheel ships it
-        import example_robot_data  # type: ignore[import-not-found]
-
-        return (
-            Path(example_robot_data.getModelPath("panda_description/urdf/panda.urdf"))
-            / "panda_description/urdf/panda.urdf"
-        )
-    except Exception:  # noqa: BLE001 - fall back to the cmeel share folder
-        pass
-    for d in _candidate_share_dirs():
-        p = d / "example-robot-data" / "robots" / "panda_description" / "urdf" / "panda.urdf"
-        if p.exists():
-            return p
-    raise FileNotFoundError("panda_description/urdf/panda.urdf not found: install example-robot-data")
 
 
 def panda_urdf_text(urdf_path: Path | None = None) -> str:
@@ -101,20 +69,6 @@ class GripperGeometry:
     pad_half_thickness_m: float = 0.005
 
 
-def _rpy_quat_wxyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-
-
 def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
     """MjSpec.to_xml prints 6 significant digits (1e-6 rad errors); rewrite body poses from the URDF."""
     urdf = ET.fromstring(urdf_text)
@@ -127,7 +81,7 @@ def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
         xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
         rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
         bodies[child].set("pos", " ".join(repr(v) for v in xyz))
-        bodies[child].set("quat", " ".join(repr(float(v)) for v in _rpy_quat_wxyz(*rpy)))
+        bodies[child].set("quat", " ".join(repr(float(v)) for v in quat_wxyz_from_matrix(rpy_matrix(*rpy))))
 
 
 def panda_mjcf(
@@ -141,7 +95,7 @@ def panda_mjcf(
     root = ET.fromstring(spec.to_xml())
     _restore_full_precision(root, urdf_text)
     bodies = {b.get("name"): b for b in root.iter("body")}
-    hand = bodies["panda_hand"]
+    hand = bodies[HAND_FRAME]
     for name in ("panda_leftfinger", "panda_rightfinger"):
         hand.remove(bodies[name])
     eq = root.find("equality")
@@ -152,10 +106,10 @@ def panda_mjcf(
             body.set("gravcomp", "1")
         for geom in body.findall("geom"):
             if geom.get("contype") == "0":  # visual copy
-                geom.set("rgba", "0.92 0.92 0.92 1" if body.get("name") != "panda_hand" else "0.2 0.2 0.2 1")
+                geom.set("rgba", "0.92 0.92 0.92 1" if body.get("name") != HAND_FRAME else "0.2 0.2 0.2 1")
             else:  # collision copy: only the hand collides (the paper's workspace is kept free of obstacles)
                 geom.set("group", "3")
-                if body.get("name") != "panda_hand":
+                if body.get("name") != HAND_FRAME:
                     geom.set("contype", "0")
                     geom.set("conaffinity", "0")
     for joint in root.iter("joint"):

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics
 from harvest_sim.depth import DepthNoiseConfig, apply_depth_noise
 from harvest_sim.kinematics import PAPER_TCP_ROTATION, solve_site_ik
@@ -44,7 +45,7 @@ from harvest_sim.validation import require, require_range
 log = logging.getLogger(__name__)
 
 # Seed for the home IK: Franka's ready pose pitched by 90 deg at joint 6, which is the paper orientation.
-_HOME_IK_SEED = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 3.14, 0.785])
+_HOME_IK_SEED = np.array(HOME_SEED_RAD)
 
 
 # Where the default harvest tree hangs its fruits: reachable with the paper orientation (pinocchio/MuJoCo IK,
@@ -79,7 +80,7 @@ class SceneConfig:
     timestep_s: float = 0.002
     fixture_release_force_n: float = 6.0
     fixture_release_time_s: float = 0.02
-    home_tcp_m: tuple[float, float, float] = (0.35, 0.0, 0.60)
+    home_tcp_m: tuple[float, float, float] = HOME_TCP_M
     # Requested occlusion class per fruit (fruit 0, 1, ...), applied in the home camera view.
     occlusion_levels: tuple[OcclusionLevel, ...] = ()
     occlusion_max_iterations: int = 16

@@ -18,11 +18,10 @@ from dataclasses import dataclass, field
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.occlusion import LEVEL_NAMES
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
-
-_LEVELS = ("zero", "low", "medium", "high")
 
 
 @dataclass
@@ -51,9 +50,9 @@ class SimConfig(ServiceConfig):
             raise ConfigError("rgb_codec", f"must be rgb8, jpeg or png, got {self.rgb_codec!r}")
         if not 1 <= self.n_fruits <= 50:
             raise ConfigError("n_fruits", f"must be in [1, 50], got {self.n_fruits}")
-        bad = [lv for lv in self.occlusion_levels if lv.lower() not in _LEVELS]
+        bad = [lv for lv in self.occlusion_levels if lv.lower() not in LEVEL_NAMES]
         if bad:
-            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(_LEVELS)}")
+            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(LEVEL_NAMES)}")
         if self.query_timeout_s <= 0:
             raise ConfigError("query_timeout_s", "must be > 0")
 

@@ -17,50 +17,30 @@ import numpy as np
 from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.errors import BackendError, NoRobotState
-from harvest_arm.kinematics import ARM_JOINTS
 from harvest_arm.planning import SampledTrajectory
+from harvest_core import joints
 
 
 def trajectory_message(
     traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
 ) -> joint_pb2.JointTrajectory:
-    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
-    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
-    msg.header.frame_id = "panda_link0"
-    for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations, strict=True):
-        msg.points.add(
-            time_from_start_s=float(t),
-            position_rad=q.tolist(),
-            velocity_rad_s=dq.tolist(),
-            acceleration_rad_s2=ddq.tolist(),
-        )
-    return msg
-
-
-def hold_message(
-    q: np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
-) -> joint_pb2.JointTrajectory:
-    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
-    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
-    msg.points.add(time_from_start_s=0.0, position_rad=list(map(float, q)), velocity_rad_s=[0.0] * 7)
-    return msg
+    return joints.trajectory_msg(
+        traj.times_s,
+        traj.positions,
+        traj.velocities,
+        robot_id,
+        stamp_ns,
+        seq,
+        trajectory_id,
+        accelerations=traj.accelerations,
+    )
 
 
 def state_from_message(msg: joint_pb2.JointState) -> RobotState:
-    """Arm joints in ``ARM_JOINTS`` order whatever the message's order; raises ValueError if missing."""
-    names = list(msg.names)
-    if len(msg.position_rad) != len(names):
-        raise ValueError(f"{len(names)} names but {len(msg.position_rad)} positions")
-    try:
-        idx = [names.index(n) for n in ARM_JOINTS]
-    except ValueError as exc:
-        raise ValueError(f"joint state lacks an arm joint: {exc}") from None
-    q = np.array([msg.position_rad[i] for i in idx])
-    dq = np.array([msg.velocity_rad_s[i] for i in idx]) if len(msg.velocity_rad_s) == len(names) else np.zeros(7)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-        raise ValueError("non-finite joint state")
+    """Arm joints in ``ARM_JOINTS`` order (harvest_core.joints rules); raises ValueError if unreadable."""
+    s = joints.parse_joint_state(msg)
     return RobotState(
-        int(msg.header.stamp_ns), q, dq, float(msg.gripper_width_m), bool(msg.gripper_grasped), time.monotonic()
+        s.stamp_ns, s.position_rad, s.velocity_rad_s, s.gripper_width_m, s.gripper_grasped, time.monotonic()
     )
 
 
@@ -144,7 +124,7 @@ class ZenohSimBackend(ArmBackend):
         q = q_hold if q_hold is not None else (self._latest.q if self._latest is not None else None)
         if q is None:
             return
-        self._traj_pub.put(hold_message(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
+        self._traj_pub.put(joints.hold_msg(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
 
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
         if self._grip_pub is None:

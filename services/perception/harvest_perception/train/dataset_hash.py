@@ -8,6 +8,8 @@ from pathlib import Path
 
 import yaml
 
+from harvest_core.digest import file_sha256
+
 __all__ = ["dataset_hash"]
 
 
@@ -37,5 +39,5 @@ def dataset_hash(data_yaml: Path) -> str:
     digest = hashlib.sha256()
     for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix != ".cache"):
         digest.update(path.relative_to(root).as_posix().encode())
-        digest.update(hashlib.sha256(path.read_bytes()).digest())
+        digest.update(bytes.fromhex(file_sha256(path)))
     return f"sha256:{digest.hexdigest()}"

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from harvest_localiser.evaluation import (
+from harvest_bringup.localiser_eval import (
     EvalConfig,
     Record,
     front_surface,
@@ -39,7 +38,7 @@ def test_levels_follow_the_sim_classes() -> None:
     ]  # fmt: skip
 
 
-def test_matching_is_greedy_by_score_and_needs_the_iou() -> None:
+def test_matching_is_one_to_one_by_iou_and_needs_the_threshold() -> None:
     a = np.zeros((10, 10), bool)
     a[2:6, 2:6] = True
     b = np.zeros((10, 10), bool)
@@ -47,8 +46,8 @@ def test_matching_is_greedy_by_score_and_needs_the_iou() -> None:
     shifted = np.roll(a, 1, axis=1)  # IoU 12/20 with a
     tiny = np.zeros((10, 10), bool)
     tiny[2, 2] = True
-    m = match_instances([tiny, shifted, a], [0.9, 0.5, 0.8], [a, b], 0.5)
-    assert m == {0: (2, 1.0)}  # a goes to the better-scored exact mask; b has no match; tiny is below the IoU
+    m = match_instances([tiny, shifted, a], [a, b], 0.5)
+    assert m == {0: (2, 1.0)}  # a goes to the exact mask, not the shifted one; b has no match; tiny is below the IoU
 
 
 def test_summary_counts_rejects_and_misses_as_failures() -> None:
@@ -88,7 +87,8 @@ class TruthSegmenter:
 @pytest.mark.slow
 def test_model_masks_are_matched_localised_and_misses_counted(kinematics, monkeypatch) -> None:
     pytest.importorskip("harvest_sim.scene")
-    from harvest_localiser import evaluation
+    from harvest_bringup import localiser_eval as evaluation
+
     from harvest_localiser.config import LocalisationConfig
     from harvest_sim.scene import HarvestScene
 
@@ -121,7 +121,8 @@ def test_an_exported_onnx_model_runs_through_the_evaluation(kinematics) -> None:
     path = packaged if packaged.is_file() else (models[0] if models else None)
     if path is None:
         pytest.skip("no exported segmentation model (the perception tests export one into runs/test-cache)")
-    from harvest_localiser import evaluation
+    from harvest_bringup import localiser_eval as evaluation
+
     from harvest_localiser.config import LocalisationConfig
 
     recs = evaluation.evaluate_scene(

@@ -8,7 +8,7 @@ fruit in view is localised from
 
 * its ground-truth amodal mask, and
 * the matching instance of a segmentation model (``--model``; IoU >= 0.5 with the ground-truth amodal mask,
-  greedy by score), when a model is given: fruits the model misses are counted per level.
+  one-to-one greedy by IoU), when a model is given: fruits the model misses are counted per level.
 
 Errors are measured in the base frame against the true fruit centre and against the true front surface (the
 point of the fruit's ellipsoid nearest the camera on the ray through its centre). Instances are binned by the
@@ -21,23 +21,25 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .camera import PinholeCamera
-from .config import STRATEGIES, LocalisationConfig
-from .depth import MaskCrop
-from .errors import Rejected
-from .kinematics import PandaKinematics
-from .localise import localise_instance
+from harvest_core.masks import bounding_box, greedy_pairs, iou_matrix
+from harvest_core.occlusion import LEVEL_NAMES, occlusion_level
+from harvest_core.transforms import matrix_from_quat_xyzw
+from harvest_localiser.camera import PinholeCamera
+from harvest_localiser.config import STRATEGIES, LocalisationConfig
+from harvest_localiser.depth import MaskCrop
+from harvest_localiser.errors import Rejected
+from harvest_localiser.kinematics import HandKinematics
+from harvest_localiser.localise import localise_instance
 
 log = logging.getLogger(__name__)
 
-LEVELS = ("zero", "low", "medium", "high")
+LEVELS = LEVEL_NAMES
 SOURCES = ("ground_truth", "model")
 
 
@@ -87,26 +89,13 @@ class EvalResult:
 
 
 def level_of(ratio: float) -> str:
-    """The sim's occlusion classes (harvest_sim.occlusion.occlusion_level), as names."""
-    if ratio <= 0.01:
-        return "zero"
-    if ratio <= 0.20:
-        return "low"
-    if ratio <= 0.50:
-        return "medium"
-    return "high"
+    """The occlusion level of a measured ratio, as its name (harvest_core.occlusion)."""
+    return occlusion_level(ratio).label
 
 
 def front_surface(centre: np.ndarray, quat_xyzw: np.ndarray, radii: np.ndarray, eye: np.ndarray) -> np.ndarray:
     """Point of the ellipsoid nearest ``eye`` on the segment from ``eye`` to its centre (all base frame)."""
-    x, y, z, w = quat_xyzw
-    r = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    r = matrix_from_quat_xyzw(quat_xyzw)
     a = r @ np.diag(1.0 / np.asarray(radii) ** 2) @ r.T
     d = centre - eye
     d = d / np.linalg.norm(d)
@@ -114,33 +103,17 @@ def front_surface(centre: np.ndarray, quat_xyzw: np.ndarray, radii: np.ndarray, 
 
 
 def mask_crop_of(mask: np.ndarray) -> MaskCrop:
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    return MaskCrop(mask[y0:y1, x0:x1], int(x0), int(y0), mask.shape[1], mask.shape[0])
+    box = bounding_box(mask)
+    if box is None:
+        raise ValueError("empty mask")
+    x0, y0, w, h = box
+    return MaskCrop(mask[y0 : y0 + h, x0 : x0 + w], x0, y0, mask.shape[1], mask.shape[0])
 
 
-def match_instances(
-    pred: list[np.ndarray], scores: list[float], truth: list[np.ndarray], min_iou: float
-) -> dict[int, tuple[int, float]]:
-    """Greedy by score: truth index -> (prediction index, IoU)."""
-    out: dict[int, tuple[int, float]] = {}
-    used: set[int] = set()
-    for p in np.argsort(-np.asarray(scores, dtype=float)):
-        best, best_iou = -1, min_iou
-        for t, tm in enumerate(truth):
-            if t in out:
-                continue
-            inter = np.count_nonzero(pred[p] & tm)
-            if inter == 0:
-                continue
-            iou = inter / np.count_nonzero(pred[p] | tm)
-            if iou >= best_iou:
-                best, best_iou = t, iou
-        if best >= 0 and int(p) not in used:
-            out[best] = (int(p), float(best_iou))
-            used.add(int(p))
-    return out
+def match_instances(pred: list[np.ndarray], truth: list[np.ndarray], min_iou: float) -> dict[int, tuple[int, float]]:
+    """One-to-one by descending amodal-mask IoU (harvest_core.masks.greedy_pairs): truth index ->
+    (prediction index, IoU), pairs with IoU >= ``min_iou`` only."""
+    return {t: (p, iou) for t, p, iou in greedy_pairs(iou_matrix(truth, pred), min_iou)}
 
 
 def _localise(
@@ -170,7 +143,7 @@ def _localise(
 
 
 def evaluate_scene(
-    seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: PandaKinematics, segmenter=None
+    seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: HandKinematics, segmenter=None
 ) -> list[Record]:
     from harvest_sim.scene import HarvestScene
 
@@ -194,7 +167,7 @@ def evaluate_scene(
         for inst in segmenter.segment(rgb):
             predicted.append(inst.full_mask(intr.height, intr.width))
             scores.append(inst.score)
-    matches = match_instances(predicted, scores, [f.amodal_mask for f in fruits], cfg.match_iou)
+    matches = match_instances(predicted, [f.amodal_mask for f in fruits], cfg.match_iou)
     for k, f in enumerate(fruits):
         centre = np.asarray(f.position_base, dtype=float)
         front = front_surface(centre, f.quat_xyzw, f.radii_m, eye)
@@ -217,11 +190,10 @@ def evaluate_scene(
 
 
 def run_evaluation(cfg: EvalConfig, loc: LocalisationConfig | None = None, progress: bool = True) -> EvalResult:
-    os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo is first imported
     from tqdm import tqdm
 
     loc = loc or LocalisationConfig()
-    kin = PandaKinematics()
+    kin = HandKinematics()
     segmenter = None
     result = EvalResult(cfg)
     if cfg.model:

@@ -51,9 +51,9 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
 
 def _eval(args: argparse.Namespace) -> int:
     from harvest_core.config import load_config
+    from harvest_localiser.config import LocaliserConfig
 
-    from .config import LocaliserConfig
-    from .evaluation import EvalConfig, markdown_table, plot, run_evaluation, summarise
+    from .localiser_eval import EvalConfig, markdown_table, plot, run_evaluation, summarise
 
     loc = load_config(LocaliserConfig, "localiser", args.config, args.set).localisation
     model: str | None
@@ -95,7 +95,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path: Path, loc) -> str:
-    from .evaluation import LEVELS
+    from .localiser_eval import LEVELS
 
     cfg = result.config
     command = "harvest eval-localiser " + " ".join(shlex.quote(a) for a in sys.argv[2:])
