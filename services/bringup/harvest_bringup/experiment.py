@@ -20,16 +20,12 @@ import zenoh
 from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
 from harvest_core.errors import HarvestError
 from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key, stream
+from harvest_core.occlusion import OcclusionLevel
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 
 log = logging.getLogger(__name__)
 
-LEVELS = {
-    "zero": sim_pb2.OCCLUSION_ZERO,
-    "low": sim_pb2.OCCLUSION_LOW,
-    "medium": sim_pb2.OCCLUSION_MEDIUM,
-    "high": sim_pb2.OCCLUSION_HIGH,
-}
+LEVELS = {lv.label: int(lv) for lv in OcclusionLevel}  # name -> harvest.v1 OcclusionLevel
 FINAL = {arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED}
 
 

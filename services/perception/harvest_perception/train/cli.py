@@ -12,6 +12,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from harvest_core.occlusion import LEVEL_NAMES
+
 __all__ = ["register_arch", "register_eval", "register_export", "register_model_card", "register_train"]
 
 LOG = logging.getLogger(__name__)
@@ -165,7 +167,7 @@ def _export(args: argparse.Namespace) -> int:
 def _subsets(root: Path | None, named: list[tuple[str, Path]]) -> dict[str, Path]:
     subsets: dict[str, Path] = {}
     if root is not None:
-        order = ["zero", "low", "medium", "high"]
+        order = list(LEVEL_NAMES)
         found = sorted(
             (p.parent for p in root.glob("*/data.yaml")),
             key=lambda p: (order.index(p.name) if p.name in order else len(order), p.name),
