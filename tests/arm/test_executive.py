@@ -181,3 +181,31 @@ def test_estop_command_refuses_motion_until_reset(kin):
         assert h.wait_final(23).kind == arm_pb2.RESULT_SUCCEEDED
     finally:
         h.close()
+
+
+@pytest.mark.parametrize("n", [0, 6, 8])
+def test_move_joints_of_the_wrong_length_is_refused_as_a_bad_command(kin, n):
+    h = Harness(kin)
+    try:
+        cmd = arm_pb2.ArmCommand(command_id=30, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS, joint_position_rad=[0.0] * n)
+        h.exe.on_command(cmd)
+        r = h.wait_final(30)
+        assert (r.kind, r.failure) == (arm_pb2.RESULT_REFUSED, arm_pb2.FAILURE_BAD_COMMAND)
+        assert r.detail == f"MOVE_JOINTS needs 7 joint positions, got {n}"
+        assert [x.kind for x in h.results if x.command_id == 30] == [arm_pb2.RESULT_REFUSED]  # never accepted
+    finally:
+        h.close()
+
+
+def test_an_unknown_command_type_is_refused_as_a_bad_command(kin):
+    h = Harness(kin)
+    try:
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=31, type=99))
+        r = h.wait_final(31)
+        assert (r.kind, r.failure, r.detail) == (
+            arm_pb2.RESULT_REFUSED,
+            arm_pb2.FAILURE_BAD_COMMAND,
+            "unknown command type 99",
+        )
+    finally:
+        h.close()

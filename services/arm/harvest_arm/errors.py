@@ -84,6 +84,12 @@ class NoTarget(ArmError):
     failure = arm_pb2.FAILURE_NO_TARGET
 
 
+class BadCommand(ArmError):
+    """The command itself is malformed (unknown type, MOVE_JOINTS without seven positions)."""
+
+    failure = arm_pb2.FAILURE_BAD_COMMAND
+
+
 class BackendError(ArmError):
     """The robot backend failed (connection, driver error)."""
 

@@ -15,10 +15,10 @@ from collections.abc import Callable
 import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
-from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
+from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
-from harvest_core.robot import BASE_FRAME
+from harvest_core.robot import BASE_FRAME, N_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +93,7 @@ class ArmExecutive:
             self._result(
                 cmd.command_id,
                 arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ABORTED,
+                failure=BadCommand.failure,
                 detail=f"unknown command type {t}",
             )
 
@@ -104,6 +104,14 @@ class ArmExecutive:
             log.warning("stop while idle failed: %s", exc)
 
     def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
+        if cmd.type == arm_pb2.ARM_COMMAND_MOVE_JOINTS and len(cmd.joint_position_rad) != N_JOINTS:
+            self._result(
+                cmd.command_id,
+                arm_pb2.RESULT_REFUSED,
+                failure=BadCommand.failure,
+                detail=f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
+            )
+            return
         if self.primitive.estop.active:
             self._result(
                 cmd.command_id,
@@ -203,8 +211,8 @@ class ArmExecutive:
                 self.primitive.go_home(report)
             else:
                 q = np.array(cmd.joint_position_rad, dtype=float)
-                if q.shape != (7,):
-                    raise NoTarget(f"MOVE_JOINTS needs 7 joint positions, got {len(q)}")
+                if q.shape != (N_JOINTS,):  # refused in _submit; kept for direct callers of _execute
+                    raise BadCommand(f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(q)}")
                 report = self.primitive.move_joints(q)
         except ArmError as exc:
             self.last_failure = str(exc)

@@ -67,6 +67,7 @@ class ServiceNode:
         self._started = time.monotonic()
         self._closers: list[Callable[[], None]] = []
         self._health_seq = 0
+        self._health_lock = threading.Lock()  # health replies come from concurrent queryable threads
         self._token = None
         self._presence = False
 
@@ -160,8 +161,9 @@ class ServiceNode:
         )
         msg.header.robot_id = self.robot
         msg.header.stamp_ns = time.time_ns()
-        msg.header.seq = self._health_seq
-        self._health_seq += 1
+        with self._health_lock:
+            msg.header.seq = self._health_seq
+            self._health_seq += 1
         with self._counters_lock:
             counters = list(self.counters.values())
         msg.streams.extend(c.to_proto() for c in counters)

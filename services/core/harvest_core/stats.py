@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 from harvest.v1 import health_pb2
 
@@ -21,14 +21,16 @@ class StreamCounters:
         self.malformed = 0
         self.drop_reasons: Counter[str] = Counter()
         self._window_s = rate_window_s
-        self._arrivals: list[float] = []
+        self._arrivals: deque[float] = deque()
 
     def _arrive(self) -> None:
+        """Record an arrival and forget those older than the window: amortised O(1) (called under the lock,
+        on Zenoh's callback thread, for every message)."""
         now = time.monotonic()
         self._arrivals.append(now)
         cutoff = now - self._window_s
-        if self._arrivals[0] < cutoff:
-            self._arrivals = [t for t in self._arrivals if t >= cutoff]
+        while self._arrivals[0] < cutoff:
+            self._arrivals.popleft()
 
     def on_received(self) -> None:
         with self._lock:

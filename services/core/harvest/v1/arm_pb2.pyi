@@ -34,6 +34,7 @@ class FailureReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     FAILURE_NO_TARGET: _ClassVar[FailureReason]
     FAILURE_LIMITS: _ClassVar[FailureReason]
     FAILURE_NO_ROBOT_STATE: _ClassVar[FailureReason]
+    FAILURE_BAD_COMMAND: _ClassVar[FailureReason]
 
 class ResultKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -73,6 +74,7 @@ FAILURE_ESTOP: FailureReason
 FAILURE_NO_TARGET: FailureReason
 FAILURE_LIMITS: FailureReason
 FAILURE_NO_ROBOT_STATE: FailureReason
+FAILURE_BAD_COMMAND: FailureReason
 RESULT_UNSPECIFIED: ResultKind
 RESULT_ACCEPTED: ResultKind
 RESULT_QUEUED: ResultKind
