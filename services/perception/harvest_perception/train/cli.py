@@ -7,16 +7,45 @@ Ultralytics) happen inside the handlers so ``harvest --help`` stays fast.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import shlex
 import sys
 from pathlib import Path
 
+from harvest_core.errors import HarvestError
 from harvest_core.occlusion import LEVEL_NAMES
 
 __all__ = ["register_arch", "register_eval", "register_export", "register_model_card", "register_train"]
 
 LOG = logging.getLogger(__name__)
+
+
+# Top-level modules of the [train] extra (pyproject.toml); the runtime service needs none of them.
+TRAIN_EXTRA_MODULES = frozenset({"torch", "torchvision", "ultralytics", "onnx", "onnxslim", "yaml", "matplotlib"})
+
+
+class TrainExtraMissing(HarvestError):
+    """A training command was run where the [train] extra is not installed; the message says what to install."""
+
+
+def needs_train_extra(handler):
+    """Turn a missing [train] package into one line naming the extra to install, instead of a traceback."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except ModuleNotFoundError as exc:
+            top = (exc.name or "").split(".")[0]
+            if top not in TRAIN_EXTRA_MODULES:
+                raise
+            raise TrainExtraMissing(
+                f"harvest {args.command} needs the [train] extra ({top} is not installed): "
+                "pip install -c requirements/constraints.txt './services/perception[train]'"
+            ) from None
+
+    return run
 
 
 def _setup_logging() -> None:
@@ -82,7 +111,7 @@ def register_train(subparsers) -> None:
         metavar="RUN",
         help="resume an interrupted run (its directory or weights/last.pt); other options are ignored",
     )
-    p.set_defaults(func=_train)
+    p.set_defaults(func=needs_train_extra(_train))
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -138,7 +167,7 @@ def register_export(subparsers) -> None:
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--no-simplify", action="store_true", help="skip onnxslim")
     p.add_argument("--data", type=Path, default=None, help="data.yaml to hash (default: the training run's)")
-    p.set_defaults(func=_export)
+    p.set_defaults(func=needs_train_extra(_export))
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -202,7 +231,7 @@ def register_eval(subparsers) -> None:
     p.add_argument("--imgsz", type=int, default=None, help="default: the size each model was trained/exported at")
     p.add_argument("--batch", type=int, default=8, help="batch for .pt models (.onnx runs at batch 1)")
     p.add_argument("--output", type=Path, default=Path("runs/eval"))
-    p.set_defaults(func=_eval)
+    p.set_defaults(func=needs_train_extra(_eval))
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -238,7 +267,7 @@ def register_arch(subparsers) -> None:
         description="Build every Table I YAML and print fused params / GFLOPs at 640 beside the paper's figures.",
     )
     p.add_argument("--markdown", type=Path, default=None, help="also write the table to this file")
-    p.set_defaults(func=_arch)
+    p.set_defaults(func=needs_train_extra(_arch))
 
 
 def _arch(args: argparse.Namespace) -> int:
@@ -278,7 +307,7 @@ def register_model_card(subparsers) -> None:
     p.add_argument("--model-id", default=None, help="default: the ONNX file stem")
     p.add_argument("--notes", default="", help="free text appended under Notes")
     p.add_argument("--output", type=Path, default=None, help="default: the ONNX path with .md")
-    p.set_defaults(func=_model_card)
+    p.set_defaults(func=needs_train_extra(_model_card))
 
 
 def _model_card(args: argparse.Namespace) -> int:
