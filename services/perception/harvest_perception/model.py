@@ -303,10 +303,6 @@ class SegmentationModel:
             binding.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
         return binding
 
-    def new_input(self) -> np.ndarray:
-        h, w = self.info.input_hw
-        return np.zeros((1, 3, h, w), self.info.input_dtype)
-
     def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         info = self.info
         if self._binding is not None:

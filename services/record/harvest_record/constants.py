@@ -21,7 +21,6 @@ CHANNEL_STREAM = "harvest.stream"
 CHANNEL_DERIVED_FROM = "harvest.derived_from"  # Foxglove channels: the topic they were computed from
 
 # Derived Foxglove channels: <source key>/<suffix>.
-FOXGLOVE_PREFIX = "foxglove"
 FOXGLOVE_IMAGE = "foxglove/image"  # foxglove.CompressedImage
 FOXGLOVE_CALIBRATION = "foxglove/calibration"  # foxglove.CameraCalibration
 FOXGLOVE_ANNOTATIONS = "foxglove/annotations"  # foxglove.ImageAnnotations (mask outlines, picking points)

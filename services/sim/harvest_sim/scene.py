@@ -168,7 +168,6 @@ class HarvestScene:
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"fixture_{i}") for i in range(n_fruits)]
         )
         self._pads = {geom("harvest_pad_left"), geom("harvest_pad_right")}
-        self._pad_left, self._pad_right = geom("harvest_pad_left"), geom("harvest_pad_right")
         # Leaves and branches may be removed from a line of sight (artificial tree, visual-only geoms).
         self._leaf_ids = [geom(f"leaf_{j}") for j in range(len(self.layout.leaf_pos))] + [
             geom(f"branch_{b}") for b in range(len(self.layout.branch_fromto))
