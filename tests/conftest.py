@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -21,11 +20,7 @@ except ImportError:
 REPO = Path(__file__).resolve().parents[1]
 HARVEST = str(Path(sys.executable).with_name("harvest"))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.helpers import free_port  # noqa: E402
 
 
 @pytest.fixture

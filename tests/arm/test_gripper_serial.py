@@ -3,12 +3,12 @@ firmware side of the line protocol documented in harvest_arm.gripper_serial."""
 
 import os
 import threading
-import time
 
 import pytest
 
 from harvest_arm.errors import GripperError
 from harvest_arm.gripper_serial import SerialGripper, format_move, parse_reply
+from tests.helpers import wait_until
 
 
 class DevicePeer:
@@ -72,13 +72,7 @@ def pty_pair():
 
 
 def _wait_reply(g: SerialGripper, timeout_s: float = 2.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        r = g.poll()
-        if r is not None:
-            return r
-        time.sleep(0.005)
-    raise AssertionError("no reply")
+    return wait_until(g.poll, timeout_s, "a gripper reply", poll=0.005)
 
 
 def test_grasp_on_an_object_reports_its_width(pty_pair):

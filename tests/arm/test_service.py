@@ -1,7 +1,6 @@
 """The arm service over real Zenoh (router on a free port): starts, reports FAULT while no robot state
 arrives, refuses motion for lack of state with a reason, and stops cleanly."""
 
-import socket
 import threading
 
 from harvest.v1 import arm_pb2
@@ -11,18 +10,11 @@ from harvest_core.keys import Delivery
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings, open_session
-
-
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from tests.helpers import free_port
 
 
 def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_reason():
-    port = _free_port()
+    port = free_port()
     router = open_session(ZenohSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
     stop = threading.Event()
     cfg = ArmConfig(zenoh=ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), deadman_ms=100)

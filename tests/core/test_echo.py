@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import time
 
 from harvest_core.commands import message_to_printable
 from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher
 from tests.conftest import HARVEST, spawn
+from tests.helpers import wait_matching
 from tests.integration.samples import samples
 
 
@@ -27,11 +27,9 @@ def test_echo_prints_the_mask_stream_from_another_process(router_endpoint, clien
     proc = spawn(HARVEST, "echo", "masks", "--robot", "spine", "-n", "1", "--json", "-e", router_endpoint)
     pub = TypedPublisher(client_session, st.key("spine"), st.message, st.delivery)
     msg = samples()["masks"]
-    deadline = time.monotonic() + 30
-    while proc.poll() is None and time.monotonic() < deadline:
-        pub.put(msg)
-        time.sleep(0.2)
-    out, err = proc.communicate(timeout=10)
+    wait_matching(client_session, st.key("spine"))  # the echo process has subscribed: one message is enough
+    pub.put(msg)
+    out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     line = json.loads(out.strip().splitlines()[0])
     assert line["key"] == "harvest/spine/perception/masks"

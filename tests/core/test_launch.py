@@ -6,7 +6,8 @@ import pytest
 
 from harvest_core.errors import ConfigError
 from harvest_core.launch import Launcher, LaunchError, manifest_from_dict
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO
+from tests.helpers import free_port
 
 
 def _manifest(extra: dict | None = None, procs: list | None = None):

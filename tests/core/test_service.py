@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 
 from harvest.v1 import health_pb2
@@ -9,6 +8,7 @@ from harvest_core.config import ServiceConfig
 from harvest_core.keys import alive_key
 from harvest_core.service import ServiceSpec, run_service
 from harvest_core.session import ZenohSettings
+from tests.helpers import wait_until
 
 
 @dataclass
@@ -38,12 +38,9 @@ def test_liveliness_means_ready(router_endpoint, client_session):
     key = alive_key("svc", "slow")
     try:
         assert loading.wait(10)
-        time.sleep(0.2)
-        assert not _alive(client_session, key), "alive before it is ready"
+        assert not _alive(client_session, key), "alive before it is ready"  # the query itself waits 0.5 s
         go.set()
-        deadline = time.monotonic() + 5
-        while not _alive(client_session, key):
-            assert time.monotonic() < deadline, "never became alive"
+        wait_until(lambda: _alive(client_session, key), 5.0, "the service alive once ready")
     finally:
         stop.set()
         go.set()

@@ -10,7 +10,8 @@ import threading
 import pytest
 
 from harvest_core.session import ZenohSettings, open_session
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO
+from tests.helpers import free_port
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates")
 

@@ -8,21 +8,12 @@ import numpy as np
 import pytest
 
 from harvest.v1 import arm_pb2, sim_pb2
-from harvest_core.keys import SIM_GROUND_TRUTH, alive_key, sim_key, stream
+from harvest_core.keys import SIM_GROUND_TRUTH, sim_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from tests.conftest import HARVEST, spawn
+from tests.helpers import wait_alive, wait_matching
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-
-
-def wait_alive(session, robot: str, service: str, proc, timeout: float = 90.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, f"{service} exited: {proc.stderr.read()[-3000:]}"
-        if any(r.ok is not None for r in session.liveliness().get(alive_key(robot, service), timeout=0.5)):
-            return
-        time.sleep(0.1)
-    raise TimeoutError(f"{service} not alive after {timeout} s")
 
 
 def ground_truth(session, robot: str) -> sim_pb2.GroundTruth:
@@ -47,8 +38,8 @@ def sim_and_arm(router_endpoint, client_session):
     # the CPU sim stalls its joint stream while it renders a frame (~0.2-0.5 s here): a sim-sized deadman
     arm = spawn(HARVEST, "run", "arm", "--set", "deadman_ms=2000", *common)
     try:
-        wait_alive(client_session, "loop", "sim", sim)
-        wait_alive(client_session, "loop", "arm", arm)
+        wait_alive(client_session, "loop", "sim", timeout=90.0, proc=sim)
+        wait_alive(client_session, "loop", "arm", timeout=90.0, proc=arm)
         yield sim, arm
     finally:
         for p in (arm, sim):
@@ -73,7 +64,7 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
     )
     # front-surface picking point (docs/conventions.md): the centre moved one radius back along the approach axis
     cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
-    time.sleep(0.5)  # the arm's command subscription must reach the router (RELIABLE stream, one shot)
+    wait_matching(client_session, cmd_stream.key("loop"))  # one-shot command: the arm must have subscribed
     pub.put(cmd)
     final = None
     deadline = time.monotonic() + 240

@@ -10,28 +10,20 @@ import time
 
 import pytest
 
-from harvest_core.keys import STREAMS, alive_key
+from harvest_core.keys import STREAMS
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from tests.conftest import HARVEST, spawn, subprocess_env
+from tests.helpers import wait_alive
 from tests.integration.samples import samples
 
 pytestmark = pytest.mark.integration
-
-
-def _wait_alive(session, key: str, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5)):
-            return
-        time.sleep(0.05)
-    raise TimeoutError(f"{key} never became alive")
 
 
 @pytest.fixture
 def echo_peer(router_endpoint, client_session):
     proc = spawn(sys.executable, "-m", "tests.integration.spine_echo", router_endpoint)
     try:
-        _wait_alive(client_session, alive_key("spine", "spine-echo"))
+        wait_alive(client_session, "spine", "spine-echo", timeout=10.0)
         yield proc
     finally:
         proc.terminate()

@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
 
 from harvest.v1 import health_pb2, targets_pb2
-from harvest_core.keys import health_key, stream
+from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.service import SPEC
+from tests.helpers import query_health, wait_until
 
 from .synthetic import sphere_scene
 from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg
@@ -24,21 +24,7 @@ ROBOT = "testbot"
 
 
 def health(session, timeout: float = 2.0) -> health_pb2.Health | None:
-    for reply in session.get(health_key(ROBOT, "localiser"), timeout=timeout):
-        if reply.ok is not None:
-            return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
-    return None
-
-
-def wait_until(predicate, timeout: float = 10.0, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    event = threading.Event()
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        event.wait(step)
-    raise AssertionError("condition not met within timeout")
+    return query_health(session, ROBOT, "localiser", timeout)
 
 
 @pytest.fixture
@@ -86,7 +72,7 @@ def test_service_publishes_targets_and_counts_missing_frames(localiser, client_s
                 pubs[name].put(m)
             return processed(name) >= len(msgs)
 
-        wait_until(delivered, step=0.2)
+        wait_until(delivered, poll=0.2, what="a delivered target")
     pubs["masks"].put(masks_msg([s.amodal]))
     assert got.wait(10.0), f"no targets within 10 s: {health(session)}"
     [msg] = received

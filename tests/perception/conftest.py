@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from seg_models import Variant, export_variant, load_test_images  # noqa: E402
+from tests.perception.seg_models import Variant, export_variant, load_test_images  # noqa: E402
 
 
 def _export(v: Variant) -> Path:
@@ -40,7 +37,7 @@ def images() -> list[tuple[str, np.ndarray]]:
 @pytest.fixture(scope="session")
 def ultralytics_offline():
     """Ultralytics imported with its offline environment (no font or hub downloads), or the test skips."""
-    from seg_models import CACHE, _offline_ultralytics
+    from tests.perception.seg_models import CACHE, _offline_ultralytics
 
     try:
         _offline_ultralytics(CACHE)

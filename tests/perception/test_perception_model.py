@@ -10,7 +10,7 @@ from harvest_perception.errors import ModelLayoutError, ModelLoadError, Provider
 from harvest_perception.model import SegmentationModel, parse_metadata, resolve_providers
 
 pytest.importorskip("onnx")
-from seg_models import make_constant_onnx  # noqa: E402
+from tests.perception.seg_models import make_constant_onnx  # noqa: E402
 
 
 def _model(tmp_path: Path, name: str = "m.onnx", **kw) -> Path:

@@ -42,7 +42,8 @@ SCRIPT = textwrap.dedent(
 
 def test_runtime_works_with_torch_and_ultralytics_blocked(model_320, tmp_path):
     import cv2
-    from seg_models import synthetic_scene
+
+    from tests.perception.seg_models import synthetic_scene
 
     image = tmp_path / "scene.png"
     cv2.imwrite(str(image), synthetic_scene(240, 320, seed=1))

@@ -7,11 +7,11 @@ import json
 import cv2
 import numpy as np
 import pytest
-from seg_models import synthetic_scene
 
 from harvest_core.cli import main as harvest_main
 from harvest_perception.offline import coco_rle
 from harvest_perception.segment import Segmenter
+from tests.perception.seg_models import synthetic_scene
 
 
 def _rle_decode(rle: dict) -> np.ndarray:

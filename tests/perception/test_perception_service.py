@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
-from collections.abc import Callable
 
 import cv2
 import numpy as np
 import pytest
-from seg_models import make_constant_onnx, synthetic_scene
 
 from harvest.v1 import camera_pb2, health_pb2, perception_pb2
 from harvest_core import keys
@@ -24,6 +21,8 @@ from harvest_core.session import ZenohSettings
 from harvest_perception.config import PerceptionConfig
 from harvest_perception.segment import Segmenter
 from harvest_perception.service import SPEC
+from tests.helpers import query_health, wait_until
+from tests.perception.seg_models import make_constant_onnx, synthetic_scene
 
 ROBOT = "ptest"
 CAMERA = "wrist"
@@ -39,25 +38,12 @@ def _frame(rgb: np.ndarray, seq: int, codec: str = "rgb8") -> camera_pb2.RgbdFra
     )
 
 
-def _wait(predicate: Callable[[], object], timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout}s waiting for {what}")
-
-
 def _health(session) -> health_pb2.Health | None:
-    for reply in session.get(keys.health_key(ROBOT, "perception"), timeout=2.0):
-        if reply.ok is not None:
-            return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
-    return None
+    return query_health(session, ROBOT, "perception")
 
 
 def _rgbd_stats(session) -> health_pb2.StreamStats:
-    health = _wait(lambda: _health(session), 10, "the health reply")
+    health = wait_until(lambda: _health(session), 10, "the health reply")
     key = keys.stream("rgbd").key(ROBOT, CAMERA)
     return next(s for s in health.streams if s.key == key)
 
@@ -83,7 +69,7 @@ class Running:
 
     def start(self):
         self.thread.start()
-        _wait(lambda: (h := _health(self.session)) and h.state == health_pb2.HEALTH_OK, 30, "the service to be OK")
+        wait_until(lambda: (h := _health(self.session)) and h.state == health_pb2.HEALTH_OK, 30, "the service to be OK")
         return self
 
     def next_masks(self, timeout: float = 30.0) -> perception_pb2.InstanceMasks:
@@ -147,9 +133,11 @@ def test_bad_frames_are_counted_and_the_service_goes_on(service):
     for frame, reason, n in ((short, "wrong_size", 1), (other_size, "wrong_size", 2), (bad_jpeg, "undecodable", 1)):
         service.frames.put(frame)
         sent += 1
-        _wait(lambda r=reason, n=n: _rgbd_stats(service.session).drop_reasons.get(r, 0) >= n, 10, f"{reason} counted")
+        wait_until(
+            lambda r=reason, n=n: _rgbd_stats(service.session).drop_reasons.get(r, 0) >= n, 10, f"{reason} counted"
+        )
     service.session.put(keys.stream("rgbd").key(ROBOT, CAMERA), b"\x08\x96\x01 not a protobuf \xff\xff")
-    _wait(lambda: _rgbd_stats(service.session).malformed >= 1, 10, "the malformed payload counted")
+    wait_until(lambda: _rgbd_stats(service.session).malformed >= 1, 10, "the malformed payload counted")
     service.frames.put(_frame(rgb, seq=4))
     msg = service.next_masks()
     assert msg.header.seq == 4 and len(msg.instances) > 0
@@ -166,7 +154,7 @@ def test_backpressure_processes_the_newest_and_counts_the_rest(service):
     while not seqs or seqs[-1] != 129:
         seqs.append(service.next_masks().header.seq)
     assert seqs == sorted(seqs) and len(seqs) < 30  # newest first, never a backlog
-    stats = _wait(lambda: (s := _rgbd_stats(service.session)).processed == len(seqs) and s, 10, "stats to settle")
+    stats = wait_until(lambda: (s := _rgbd_stats(service.session)).processed == len(seqs) and s, 10, "stats to settle")
     superseded = stats.drop_reasons.get("superseded", 0)
     assert stats.received == 30 and superseded == 30 - len(seqs) > 0
     assert stats.dropped == superseded

@@ -11,9 +11,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from seg_models import DATASET_TEST_IMAGES, load_test_images, sim_images, trained_models
 
 from harvest_perception.segment import Instance, Segmenter, SegmentOptions
+from tests.perception.seg_models import DATASET_TEST_IMAGES, load_test_images, sim_images, trained_models
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,15 +18,9 @@ import zenoh
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.session import ZenohSettings, open_session
 from harvest_record.constants import READY_LINE
+from tests.helpers import WAIT_S, free_port, wait_until
 
 HARVEST = str(Path(sys.executable).with_name("harvest"))
-WAIT_S = 30.0  # generous: the CI machine is shared with a training job
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -45,16 +38,6 @@ def router() -> Iterator[Router]:
         yield Router(endpoint, session)
     finally:
         session.close()
-
-
-def wait_for(predicate, timeout: float = WAIT_S, what: str = "condition", poll: float = 0.02):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 @dataclass
@@ -108,17 +91,8 @@ def start_recorder(procs: list[Proc], router: Router, tmp: Path, out: Path, *arg
             raise AssertionError(f"recorder exited {p.popen.returncode}:\n{p.stderr()}")
         return READY_LINE in p.stderr()
 
-    wait_for(ready, what="the recorder's ready line")
+    wait_until(ready, what="the recorder's ready line")
     return p
-
-
-def wait_matching(session: zenoh.Session, key: str, timeout: float = WAIT_S) -> None:
-    """Until a subscriber for ``key`` is known to ``session`` (no fixed sleeps)."""
-    probe = session.declare_publisher(key)
-    try:
-        wait_for(lambda: probe.matching_status.matching, timeout, f"a subscriber on {key}")
-    finally:
-        probe.undeclare()
 
 
 def make_frame(seq: int, stamp_ns: int, w: int = 64, h: int = 48, codec: str = "rgb8", robot: str = "panda0"):

@@ -16,16 +16,14 @@ import pytest
 from harvest_core.keys import STREAMS
 from harvest_core.pubsub import TypedPublisher
 from harvest_record import reader
+from tests.helpers import WAIT_S, wait_matching, wait_until
 
 from .conftest import (
-    WAIT_S,
     make_frame,
     make_masks,
     make_targets,
     processed,
     start_recorder,
-    wait_for,
-    wait_matching,
 )
 
 TOOL = Path(__file__).resolve().parents[2] / "tools/mcap-js"
@@ -62,7 +60,7 @@ def test_recorder_output_reads_identically_in_typescript(router, procs, tmp_path
         pubs["rgbd"].put(make_frame(i, 1_000 + i, w=160, h=120, codec="jpeg" if i % 2 else "rgb8"))
         pubs["masks"].put(make_masks(i, 1_000 + i, w=160, h=120))
         pubs["targets"].put(make_targets(i, 1_000 + i))
-    wait_for(lambda: processed(router.session, keys["targets"]) == 40, what="all targets written")
+    wait_until(lambda: processed(router.session, keys["targets"]) == 40, what="all targets written")
     assert rec.terminate() == 0, rec.stderr()
 
     rc, js = js_validate(out)

@@ -13,9 +13,9 @@ from harvest_core.keys import STREAMS
 from harvest_core.pubsub import TypedPublisher, encoding_for
 from harvest_record import reader
 from harvest_record.writer import RecordingWriter, WriterOptions
+from tests.helpers import WAIT_S, wait_matching, wait_until
 
 from .conftest import (
-    WAIT_S,
     Collector,
     make_frame,
     make_masks,
@@ -23,8 +23,6 @@ from .conftest import (
     processed,
     spawn,
     start_recorder,
-    wait_for,
-    wait_matching,
 )
 
 pytestmark = pytest.mark.integration
@@ -68,7 +66,7 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
             sent.append((key, data))
             time.sleep(0.004)  # messages of one frame arrive apart, as from separate services
         time.sleep(gaps[i % len(gaps)])
-    wait_for(lambda: processed(router.session, MASKS) == 30, what="the recorder to write every mask message")
+    wait_until(lambda: processed(router.session, MASKS) == 30, what="the recorder to write every mask message")
     assert rec.terminate() == 0, rec.stderr()
     summary = _summary(rec)
     assert summary["topics"][RGBD]["written"] == 30 and summary["topics"][MASKS]["written"] == 30
@@ -96,7 +94,7 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
                     tmp_path, "replay")  # fmt: skip
         procs.append(rep)
         assert rep.wait(WAIT_S * 2) == 0, rep.stderr()
-        wait_for(lambda: len([i for i in collector.items if i[0] in pubs]) >= len(sent), what="replayed messages")
+        wait_until(lambda: len([i for i in collector.items if i[0] in pubs]) >= len(sent), what="replayed messages")
     finally:
         collector.close()
     got = [i for i in collector.items if i[0] in pubs]
@@ -163,7 +161,7 @@ def test_recorder_killed_with_sigkill_leaves_complete_chunks_readable(router, pr
     sent = [make_masks(i, 1_000 + i, w=320, h=240, n=6).SerializeToString() for i in range(300)]
     for data in sent:
         pub.put_bytes(data)
-    wait_for(lambda: processed(router.session, MASKS) == len(sent), what="the recorder to take every message")
+    wait_until(lambda: processed(router.session, MASKS) == len(sent), what="the recorder to take every message")
     rec.popen.send_signal(signal.SIGKILL)
     rec.popen.wait(WAIT_S)
 
@@ -204,7 +202,7 @@ def test_full_rate_recording_loses_nothing_it_reports_written(router, procs, tmp
         delay = t0 + (i + 1) * period - time.monotonic()
         if delay > 0:
             time.sleep(delay)  # pacing the publisher at 30 Hz, not synchronisation
-    wait_for(lambda: processed(router.session, MASKS) == len(masks), what="every mask message written")
+    wait_until(lambda: processed(router.session, MASKS) == len(masks), what="every mask message written")
     assert rec.terminate() == 0, rec.stderr()
     s = _summary(rec)
     in_file = {}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +16,12 @@ from harvest_record import reader
 from harvest_record.errors import ReinferError
 from harvest_record.reinfer import ReinferOptions, reinfer
 from harvest_record.writer import RecordingWriter
+from tests.helpers import WAIT_S
 
-from .conftest import HARVEST, WAIT_S
+from .conftest import HARVEST
 
 segment = pytest.importorskip("harvest_perception.segment", reason="harvest-perception is not installed")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "perception"))
-seg_models = pytest.importorskip("seg_models")
+seg_models = pytest.importorskip("tests.perception.seg_models")
 
 RGBD = STREAMS["rgbd"].key("panda0", "wrist")
 MASKS = STREAMS["masks"].key("panda0")

@@ -3,21 +3,13 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-
-def _wait(predicate, timeout: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
+from tests.helpers import wait_until  # noqa: E402
 
 
 @pytest.fixture
@@ -65,7 +57,7 @@ def test_streams_commands_and_queries(sim_service, client_session):
 
     s1 = client_session.declare_subscriber(stream("joint_state").key(robot), on_js)
     s2 = client_session.declare_subscriber(stream("rgbd").key(robot, sim_service.camera_id), on_frame)
-    assert _wait(lambda: len(frames) >= 3 and len(states) >= 50)
+    wait_until(lambda: len(frames) >= 3 and len(states) >= 50, what="3 frames and 50 joint states")
     with lock:
         js = list(states)
         fr = list(frames)
@@ -97,14 +89,14 @@ def test_streams_commands_and_queries(sim_service, client_session):
     pub = client_session.declare_publisher(stream("joint_trajectory").key(robot))
     pub.put(b"\x08\xff\xff garbage")  # malformed: counted and dropped, the sim keeps running
     pub.put(traj.SerializeToString(), encoding=encoding_for(joint_pb2.JointTrajectory))
-    assert _wait(lambda: abs(states[-1].position_rad[0] - (q0[0] + 0.2)) < 2e-3)
+    wait_until(lambda: abs(states[-1].position_rad[0] - (q0[0] + 0.2)) < 2e-3, what="joint 1 at the target")
 
     req = sim_pb2.SimResetRequest(seed=5, fruit_occlusion=[sim_pb2.OCCLUSION_HIGH])
     replies = list(client_session.get(sim_key(robot, SIM_RESET), payload=req.SerializeToString(), timeout=30.0))
     reply = sim_pb2.SimResetReply.FromString(replies[0].ok.payload.to_bytes())
     assert reply.ok and reply.ground_truth.fruits[0].occlusion_ratio > 0.5
     n = len(states)
-    assert _wait(lambda: len(states) > n + 10)
+    wait_until(lambda: len(states) > n + 10, what="10 more joint states")
     assert states[-1].header.stamp_ns > stamps[-1]  # stamps stay monotonic across the reset
     s1.undeclare()
     s2.undeclare()

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import socket
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from tiny_dataset import make_tiny_dataset
-
 import harvest_perception.train  # noqa: F401  (sets the offline environment before Ultralytics loads)
+from tests.perception.train.tiny_dataset import make_tiny_dataset
 
 IMGSZ = 64
 

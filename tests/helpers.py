@@ -1,0 +1,73 @@
+"""Helpers every test shares: a free loopback port, waiting on a condition with a timeout (never a fixed
+sleep), liveliness and the health queryable of a service."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from typing import TypeVar
+
+from harvest.v1 import health_pb2
+from harvest_core.keys import alive_key, health_key
+
+T = TypeVar("T")
+WAIT_S = 30.0  # generous: the CI machine is shared with a training job
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on (the OS picks it)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(
+    predicate: Callable[[], T],
+    timeout: float = WAIT_S,
+    what: str = "condition",
+    poll: float = 0.02,
+    proc: subprocess.Popen | None = None,
+) -> T:
+    """The first truthy value of ``predicate()``, polled every ``poll`` s; AssertionError naming ``what`` after
+    ``timeout`` s, or at once when ``proc`` (a service under test) has exited."""
+    deadline = time.monotonic() + timeout
+    tick = threading.Event()
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            err = proc.stderr.read()[-3000:] if proc.stderr else ""
+            raise AssertionError(f"process exited ({proc.returncode}) while waiting for {what}: {err}")
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        tick.wait(poll)
+
+
+def is_alive(session, robot: str, service: str) -> bool:
+    return any(r.ok is not None for r in session.liveliness().get(alive_key(robot, service), timeout=0.5))
+
+
+def wait_alive(session, robot: str, service: str, timeout: float = WAIT_S, proc=None) -> None:
+    """Until the service's liveliness token is visible (it declares it once ready)."""
+    wait_until(lambda: is_alive(session, robot, service), timeout, f"{service} alive", poll=0.05, proc=proc)
+
+
+def query_health(session, robot: str, service: str, timeout: float = 2.0) -> health_pb2.Health | None:
+    """The service's Health reply, or None when it does not answer within ``timeout``."""
+    for reply in session.get(health_key(robot, service), timeout=timeout):
+        if reply.ok is not None:
+            return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
+    return None
+
+
+def wait_matching(session, key: str, timeout: float = WAIT_S) -> None:
+    """Until a subscriber for ``key`` is known to ``session``: what a one-shot publication needs first."""
+    probe = session.declare_publisher(key)
+    try:
+        wait_until(lambda: probe.matching_status.matching, timeout, f"a subscriber on {key}")
+    finally:
+        probe.undeclare()
