@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -74,23 +77,42 @@ def test_estop_stops_a_moving_arm_within_one_control_period(kin):
     np.testing.assert_allclose(scene.joint_positions(), prim.home_q, atol=0.01)
 
 
-def test_deadman_stops_the_robot_when_states_stop_arriving(kin):
+def test_deadman_stops_the_robot_deadman_ms_after_the_states_stop(kin):
     class FreezingBackend(InProcessSimBackend):
-        """The robot's state stream goes silent after 0.5 s (a cut cable, a hung driver)."""
+        """The robot's state stream goes silent after 0.5 s of motion (a cut cable, a hung driver): a wait for a
+        fresh state then blocks for its whole timeout, as on a real stream, before the deadman fires."""
+
+        def __init__(self, *args) -> None:
+            super().__init__(*args)
+            self.frozen_at = self.stopped_at = None
+            self.timeouts: list[float] = []
 
         def wait_state(self, newer_than_ns, timeout_s):
+            self.timeouts.append(timeout_s)
             if self.scene.time_s > 0.5:
+                if self.frozen_at is None:
+                    self.frozen_at = time.monotonic()
+                threading.Event().wait(timeout_s)  # nothing arrives
                 raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
             return super().wait_state(newer_than_ns, timeout_s)
 
+        def stop(self, q_hold=None):
+            self.stopped_at = time.monotonic()
+            super().stop(q_hold)
+
     scene = _scene(2)
-    cfg = ArmConfig()
+    cfg = ArmConfig(deadman_ms=150.0)
     backend = FreezingBackend(scene, cfg.control_period_s)
     backend.connect()
     prim = HarvestPrimitive(cfg, backend, kinematics=kin)
-    with pytest.raises(NoRobotState):
+    with pytest.raises(NoRobotState, match="150 ms"):
         prim.move_joints(prim.home_q + np.array([0.8, 0, 0, 0, 0, 0, 0]))
+    assert set(backend.timeouts) == {0.15}  # every wait for a state is bounded by the deadman
     assert backend.stops == 1
+    # stopped once the deadman expired, and promptly after it (not at the end of the trajectory)
+    assert 0.15 <= backend.stopped_at - backend.frozen_at < 0.15 + 0.25
+    scene.step(500)  # 1 s later: the hold holds
+    assert float(np.max(np.abs(scene.joint_state().velocity_rad_s))) < 0.01
 
 
 def test_out_of_workspace_target_never_moves_the_arm(kin):

@@ -113,14 +113,10 @@ def test_model_masks_are_matched_localised_and_misses_counted(kinematics, monkey
 
 
 @pytest.mark.slow
-def test_an_exported_onnx_model_runs_through_the_evaluation(kinematics) -> None:
+def test_the_packaged_model_runs_through_the_evaluation(kinematics) -> None:
     pytest.importorskip("harvest_sim.scene")
     segment = pytest.importorskip("harvest_perception.segment")
-    models = sorted((REPO / "runs/test-cache/perception").glob("*/yolo11n-seg-nc1-*.onnx"))
-    packaged = REPO / "services/perception/harvest_perception/models/gda-yolo11n.onnx"
-    path = packaged if packaged.is_file() else (models[0] if models else None)
-    if path is None:
-        pytest.skip("no exported segmentation model (the perception tests export one into runs/test-cache)")
+    path = REPO / "services/perception/harvest_perception/models/gda-yolo11n.onnx"  # committed: no other test's files
     from harvest_bringup import localiser_eval as evaluation
 
     from harvest_localiser.config import LocalisationConfig
@@ -129,4 +125,12 @@ def test_an_exported_onnx_model_runs_through_the_evaluation(kinematics) -> None:
         1000, EvalConfig(scenes=1, model=str(path)), LocalisationConfig(), kinematics, segment.Segmenter(path)
     )
     model = [r for r in recs if r.source == "model"]
-    assert model and all(r.status in {"ok", "missed", "no_depth", "out_of_workspace", "low_score"} for r in model)
+    truth = [r for r in recs if r.source == "ground_truth"]
+    assert [(r.fruit, r.strategy) for r in model] == [(r.fruit, r.strategy) for r in truth] != []
+    assert {r.status for r in model} <= {"ok", "missed"}  # in this scene every matched fruit is localised
+    matched = [r for r in model if r.status == "ok"]
+    assert matched and all(r.mask_iou >= 0.5 for r in matched)
+    assert all(math.isnan(r.mask_iou) for r in model if r.status == "missed")
+    # an unoccluded fruit: the model's amodal mask is nearly the truth and the robust centre within 5 mm
+    zero = [r for r in matched if r.level == "zero" and r.strategy == "robust"]
+    assert zero and all(r.mask_iou > 0.9 and r.err_centre_mm < 5.0 for r in zero)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -79,7 +81,12 @@ def test_ring_plateau_is_broken_deterministically_on_the_mask() -> None:
     ring = disc(101, 101, 50.0, 50.0, 40.0) & ~disc(101, 101, 50.0, 50.0, 20.0)
     first = picking_pixel(ring)
     assert all(picking_pixel(ring.copy()) == first for _ in range(3))
-    assert ring[int(first[1]), int(first[0])]
+    u, v, clearance = first
+    # Every pixel of the mid-circle (radius 30) is an argmax; the centroid (the hole) is not in the mask, so the
+    # tie-break takes the argmax pixel nearest it: a whole pixel of the ring, midway between its two edges.
+    assert u == int(u) and v == int(v) and ring[int(v), int(u)]
+    assert math.hypot(u - 50.0, v - 50.0) == pytest.approx(30.0, abs=0.5)
+    assert 10.0 <= clearance <= 10.5  # half the ring width, plus the distance to the nearest background pixel
 
 
 def test_empty_and_full_masks_are_rejected() -> None:

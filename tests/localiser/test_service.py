@@ -12,12 +12,13 @@ from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings
+from harvest_localiser.camera import transform_points
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.service import SPEC
 from tests.helpers import query_health, wait_until
 
 from .synthetic import sphere_scene
-from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg
+from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg, t_base_camera
 
 pytestmark = pytest.mark.slow
 ROBOT = "testbot"
@@ -39,7 +40,7 @@ def localiser(router_endpoint):
     assert not thread.is_alive(), "the service did not stop on its stop event"
 
 
-def test_service_publishes_targets_and_counts_missing_frames(localiser, client_session) -> None:
+def test_service_publishes_targets_and_counts_missing_frames(localiser, client_session, kinematics) -> None:
     session = client_session
     wait_until(lambda: (h := health(session, 0.5)) is not None and h.state == health_pb2.HEALTH_OK)
     received: list[targets_pb2.PickingTargets] = []
@@ -77,7 +78,16 @@ def test_service_publishes_targets_and_counts_missing_frames(localiser, client_s
     assert got.wait(10.0), f"no targets within 10 s: {health(session)}"
     [msg] = received
     assert msg.header.stamp_ns == STAMP and len(msg.targets) == 1
-    assert 0.7 < msg.targets[0].point_base_m.x < 1.0
+    # The same target as the pipeline in-process: the sphere's centre and front surface in the base frame.
+    [t] = msg.targets
+    centre = np.asarray(s.centre, float)
+    t_bc = t_base_camera(kinematics)
+    expected_centre = transform_points(t_bc, centre)
+    expected_front = transform_points(t_bc, centre - s.radius * centre / np.linalg.norm(centre))
+    got_centre = np.array([t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z])
+    got_front = np.array([t.point_base_m.x, t.point_base_m.y, t.point_base_m.z])
+    assert np.linalg.norm(got_centre - expected_centre) < 0.003
+    assert np.linalg.norm(got_front - expected_front) < 0.003
 
     pubs["masks"].put(masks_msg([s.amodal, s.amodal], seq=3, stamp_ns=STAMP - 200 * MS))  # frame never seen
     masks_key = stream("masks").key(ROBOT)

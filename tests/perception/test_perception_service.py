@@ -183,5 +183,10 @@ def test_png_frames_are_decoded(service, model_320):
     frame = _frame(rgb, seq=9, codec="png")  # lossless, so the result equals segmenting rgb
     service.frames.put(frame)
     msg = service.next_masks()
-    assert msg.header.seq == 9 and len(msg.instances) == len(Segmenter(model_320).segment(rgb))
+    expected = Segmenter(model_320).segment(rgb)
+    assert msg.header.seq == 9 and len(msg.instances) == len(expected) > 0
+    for got, want in zip(msg.instances, expected, strict=True):  # the same instances, mask for mask
+        assert got.score == pytest.approx(want.score, abs=1e-6)
+        assert (got.box.x_min, got.box.y_min, got.box.x_max, got.box.y_max) == pytest.approx(want.box, abs=1e-3)
+        np.testing.assert_array_equal(decode_mask(got.amodal_mask, 480, 640), want.full_mask(480, 640))
     assert cv2.imdecode(np.frombuffer(frame.rgb, np.uint8), cv2.IMREAD_COLOR) is not None

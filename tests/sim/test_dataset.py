@@ -52,7 +52,7 @@ def test_yolo_polygons_are_the_amodal_masks(dataset):
             amodal = mask_utils.decode(ann["segmentation"]).astype(bool)
             visible = mask_utils.decode(ann["visible_segmentation"]).astype(bool)
             iou = np.logical_and(poly, amodal).sum() / np.logical_or(poly, amodal).sum()
-            assert iou > 0.9 or amodal.sum() < 300
+            assert iou > 0.9, f"{file_name}: polygon IoU {iou:.3f} with the amodal mask ({amodal.sum()} px)"
             assert not np.any(visible & ~amodal)
             assert ann["occlusion_ratio"] == pytest.approx(1 - visible.sum() / amodal.sum(), abs=1e-6)
             checked += 1

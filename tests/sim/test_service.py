@@ -42,6 +42,8 @@ def test_streams_commands_and_queries(sim_service, client_session):
     from harvest_core.frames import decode_depth, decode_rgb
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key, stream
     from harvest_core.pubsub import encoding_for
+    from harvest_core.robot import ARM_JOINTS
+    from tests.helpers import query_health
 
     robot = sim_service.robot_id
     states, frames = [], []
@@ -79,22 +81,27 @@ def test_streams_commands_and_queries(sim_service, client_session):
     )
     gt = sim_pb2.GroundTruth.FromString(replies[0].ok.payload.to_bytes())
     assert len(gt.fruits) == 6 and all(fr.attached for fr in gt.fruits)
-    assert gt.fruits[0].occlusion_level == sim_pb2.OCCLUSION_LOW or gt.fruits[0].occlusion_ratio < 0
+    # fruit 0 was requested at low occlusion in the home view: in view, and measured in the low class
+    assert gt.fruits[0].occlusion_level == sim_pb2.OCCLUSION_LOW and 0.01 < gt.fruits[0].occlusion_ratio <= 0.20
     assert any(fr.amodal_mask.width > 0 for fr in gt.fruits)
 
     # A trajectory in sim time: move joint 1 by 0.2 rad in 0.5 s.
     q0 = np.array(js[-1].position_rad)
-    traj = joint_pb2.JointTrajectory(names=[f"panda_joint{i}" for i in range(1, 8)], trajectory_id=1)
+    traj = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=1)
     traj.points.add(time_from_start_s=0.5, position_rad=(q0 + [0.2, 0, 0, 0, 0, 0, 0]).tolist())
     pub = client_session.declare_publisher(stream("joint_trajectory").key(robot))
     pub.put(b"\x08\xff\xff garbage")  # malformed: counted and dropped, the sim keeps running
     pub.put(traj.SerializeToString(), encoding=encoding_for(joint_pb2.JointTrajectory))
     wait_until(lambda: abs(states[-1].position_rad[0] - (q0[0] + 0.2)) < 2e-3, what="joint 1 at the target")
+    health = query_health(client_session, robot, "sim", timeout=5.0)
+    [traj_stats] = [st for st in health.streams if st.key == stream("joint_trajectory").key(robot)]
+    assert (traj_stats.received, traj_stats.malformed) == (2, 1)  # the garbage counted, the trajectory run
 
     req = sim_pb2.SimResetRequest(seed=5, fruit_occlusion=[sim_pb2.OCCLUSION_HIGH])
     replies = list(client_session.get(sim_key(robot, SIM_RESET), payload=req.SerializeToString(), timeout=30.0))
     reply = sim_pb2.SimResetReply.FromString(replies[0].ok.payload.to_bytes())
-    assert reply.ok and reply.ground_truth.fruits[0].occlusion_ratio > 0.5
+    assert reply.ok and reply.ground_truth.fruits[0].occlusion_level == sim_pb2.OCCLUSION_HIGH
+    assert reply.ground_truth.fruits[0].occlusion_ratio > 0.5
     n = len(states)
     wait_until(lambda: len(states) > n + 10, what="10 more joint states")
     assert states[-1].header.stamp_ns > stamps[-1]  # stamps stay monotonic across the reset
