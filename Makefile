@@ -18,9 +18,10 @@ $(VENV)/.setup-done: scripts/setup.sh requirements/constraints.txt $(wildcard se
 
 setup: $(VENV)/.setup-done  ## create .venv and install everything (apt packages too when root)
 
-lint: setup  ## ruff lint + format check
+lint: setup  ## ruff lint + format check, mypy (core, localiser, arm: [tool.mypy] in pyproject.toml)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 format: setup  ## apply ruff fixes and formatting
 	$(VENV)/bin/ruff check --fix .

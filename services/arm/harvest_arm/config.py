@@ -24,6 +24,11 @@ def _vec(name: str, value, n: int) -> tuple[float, ...]:
     return out
 
 
+def _xyz(name: str, value) -> tuple[float, float, float]:
+    x, y, z = _vec(name, value, 3)
+    return x, y, z
+
+
 def _fraction(name: str, value: float) -> None:
     if not 0.0 < value <= 1.0:
         raise ConfigError(name, f"{value} must be in (0, 1]")
@@ -88,12 +93,12 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("control_period_s", f"{self.control_period_s} must be in [1e-4, 0.1] s")
         if self.home_q_rad:
             self.home_q_rad = _vec("home_q_rad", self.home_q_rad, N_JOINTS)
-        self.home_tcp_m = _vec("home_tcp_m", self.home_tcp_m, 3)
+        self.home_tcp_m = _xyz("home_tcp_m", self.home_tcp_m)
         self.home_seed_rad = _vec("home_seed_rad", self.home_seed_rad, N_JOINTS)
-        self.tcp_rpy_rad = _vec("tcp_rpy_rad", self.tcp_rpy_rad, 3)
-        self.basket_drop_m = _vec("basket_drop_m", self.basket_drop_m, 3)
-        self.workspace_min_m = _vec("workspace_min_m", self.workspace_min_m, 3)
-        self.workspace_max_m = _vec("workspace_max_m", self.workspace_max_m, 3)
+        self.tcp_rpy_rad = _xyz("tcp_rpy_rad", self.tcp_rpy_rad)
+        self.basket_drop_m = _xyz("basket_drop_m", self.basket_drop_m)
+        self.workspace_min_m = _xyz("workspace_min_m", self.workspace_min_m)
+        self.workspace_max_m = _xyz("workspace_max_m", self.workspace_max_m)
         if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
             raise ConfigError("workspace_max_m", "must be greater than workspace_min_m on every axis")
         for name in ("velocity_fraction", "acceleration_fraction", "jerk_fraction"):

@@ -9,7 +9,7 @@ from harvest_core.errors import HarvestError
 class ArmError(HarvestError):
     """Root of the arm service's errors. ``failure`` is the matching ``harvest.v1.FailureReason``."""
 
-    failure: int = arm_pb2.FAILURE_ABORTED
+    failure: arm_pb2.FailureReason = arm_pb2.FAILURE_ABORTED
 
 
 class IKError(ArmError):

@@ -22,7 +22,7 @@ class EStopKey:
         self.stop_event = stop_event
         self.fd = fd
         self._thread: threading.Thread | None = None
-        self._saved = None
+        self._saved: list | None = None
 
     def start(self) -> bool:
         if not self.key:
@@ -45,17 +45,19 @@ class EStopKey:
         return True
 
     def _loop(self) -> None:
+        fd = self.fd
+        assert fd is not None  # set by start() before the thread runs
         while not self.stop_event.is_set():
-            ready, _, _ = select.select([self.fd], [], [], 0.05)
+            ready, _, _ = select.select([fd], [], [], 0.05)
             if ready:
-                ch = os.read(self.fd, 1).decode(errors="ignore")
+                ch = os.read(fd, 1).decode(errors="ignore")
                 if ch == self.key:
                     self.on_press(f"key '{self.key}' pressed on the service terminal")
 
     def close(self) -> None:
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        if self._saved is not None:
+        if self._saved is not None and self.fd is not None:
             import termios
 
             termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)

@@ -142,7 +142,7 @@ class ArmExecutive:
         if busy:
             self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")
 
-    def _drain(self, why: str, failure: int = arm_pb2.FAILURE_ABORTED) -> None:
+    def _drain(self, why: str, failure: arm_pb2.FailureReason = arm_pb2.FAILURE_ABORTED) -> None:
         while True:
             try:
                 cmd = self._queue.get_nowait()
@@ -259,9 +259,9 @@ class ArmExecutive:
     def _result(
         self,
         command_id: int,
-        kind: int,
+        kind: arm_pb2.ResultKind,
         step: str = "",
-        failure: int = arm_pb2.FAILURE_NONE,
+        failure: arm_pb2.FailureReason = arm_pb2.FAILURE_NONE,
         detail: str = "",
         report: PickReport | None = None,
         target_m=None,

@@ -25,6 +25,7 @@ import queue
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from harvest_arm.errors import GripperError
 
@@ -70,7 +71,7 @@ class SerialGripper:
         self.malformed = 0
         self._replies: queue.Queue[str] = queue.Queue()
         self._pending: float | None = None
-        self._serial = None
+        self._serial: Any = None  # a pyserial port once opened
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self._write_lock = threading.Lock()

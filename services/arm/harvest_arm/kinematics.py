@@ -163,7 +163,7 @@ class PandaKinematics(PandaModel):
         seeds = [] if seed is None else [np.asarray(seed, dtype=float).reshape(N_JOINTS)]
         seeds.append((self.q_low + self.q_high) / 2)
         rng = np.random.default_rng(20240607)  # same restart sequence on every call: reproducible results
-        best = None
+        best: tuple[np.ndarray, float, float] | None = None
         total_it = 0
         for k in range(restarts + 1):
             if k < len(seeds):
@@ -176,6 +176,7 @@ class PandaKinematics(PandaModel):
                 best = (q, ep, er)
             if ep < tol_pos_m and er < tol_rot_rad:
                 return IKResult(q, ep, er, total_it, k)
+        assert best is not None  # restarts + 1 >= 1 solves ran
         q, ep, er = best
         where = f"target {np.round(position, 4).tolist()}"
         if ep > unreachable_m or er > 0.05:

@@ -8,6 +8,7 @@ import logging
 import signal
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -103,11 +104,11 @@ def _status(args: argparse.Namespace) -> int:
                 pass
             sub.undeclare()
             return 0
-        rows = []
+        rows: list[dict[str, Any]] = []
         for reply in session.liveliness().get(alive_pattern(args.robot), timeout=args.timeout):
             if reply.ok is None:
                 continue
-            robot, service = robot_and_service_from_alive(reply.ok.key_expr)
+            robot, service = robot_and_service_from_alive(str(reply.ok.key_expr))
             h = _health_of(session, robot, service, args.timeout)
             rows.append(
                 {

@@ -54,7 +54,7 @@ def _field_types(cls: type) -> dict[str, Any]:
 def _coerce(value: Any, tp: Any, name: str) -> Any:
     """Turn a TOML/env/CLI value into ``tp``; strings are parsed (env and CLI give strings)."""
     origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
             raise ConfigError(name, f"expected a table, got {value!r}")
         return _build(tp, value, name + ".")

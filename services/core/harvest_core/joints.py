@@ -121,7 +121,7 @@ def hold_msg(
     q: Sequence[float] | np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
 ) -> joint_pb2.JointTrajectory:
     """Hold ``q``: the single-point trajectory that is our stop."""
-    return trajectory_msg([0.0], [q], [[0.0] * N_JOINTS], robot_id, stamp_ns, seq, trajectory_id)
+    return trajectory_msg([0.0], [list(map(float, q))], [[0.0] * N_JOINTS], robot_id, stamp_ns, seq, trajectory_id)
 
 
 def parse_trajectory(msg: joint_pb2.JointTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

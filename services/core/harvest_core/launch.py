@@ -123,8 +123,8 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen] = {}
         self.restarts: dict[str, int] = {}
         self._logs: dict[str, Any] = {}
-        self.router = None
-        self.session = None
+        self.router: Any = None  # zenoh sessions, opened by start()
+        self.session: Any = None
         self.endpoint = manifest.launch.router_listen[0]
 
     def __enter__(self) -> Launcher:

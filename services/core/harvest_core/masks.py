@@ -61,7 +61,9 @@ def _rle(flat: np.ndarray) -> np.ndarray:
 
 
 def encode_mask(
-    mask: np.ndarray, codec: int = perception_pb2.MASK_CODEC_BITPACK, crop: tuple[int, int, int, int] | None = None
+    mask: np.ndarray,
+    codec: perception_pb2.MaskCodec = perception_pb2.MASK_CODEC_BITPACK,
+    crop: tuple[int, int, int, int] | None = None,
 ) -> perception_pb2.CompactMask:
     """Encode an HxW boolean mask, cropped to ``crop`` (x, y, w, h) or to its own bounding box."""
     mask = np.asarray(mask).astype(bool, copy=False)

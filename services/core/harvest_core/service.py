@@ -14,6 +14,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -53,8 +54,9 @@ class ServiceSpec:
 class ServiceNode:
     """The Zenoh side of a running service, handed to ``ServiceSpec.run``."""
 
-    def __init__(self, name: str, config: ServiceConfig, session: zenoh.Session) -> None:
+    def __init__(self, name: str, config: ServiceConfig, session: zenoh.Session, version: str = __version__) -> None:
         self.name = name
+        self.version = version  # the service's own package version, reported in Health
         self.config = config
         self.robot = config.robot_id
         self.session = session
@@ -62,13 +64,13 @@ class ServiceNode:
         self.counters: dict[str, StreamCounters] = {}
         self._counters_lock = threading.Lock()  # streams may appear from Zenoh threads while health iterates
         self.info: dict[str, str] = {}
-        self._state = health_pb2.HEALTH_STARTING
+        self._state: health_pb2.HealthState = health_pb2.HEALTH_STARTING
         self._detail = ""
         self._started = time.monotonic()
         self._closers: list[Callable[[], None]] = []
         self._health_seq = 0
         self._health_lock = threading.Lock()  # health replies come from concurrent queryable threads
-        self._token = None
+        self._token: zenoh.LivelinessToken | None = None
         self._presence = False
 
     # ---- streams -------------------------------------------------------------------------------------
@@ -132,13 +134,14 @@ class ServiceNode:
         self._closers.append(q.undeclare)
 
     # ---- state ---------------------------------------------------------------------------------------
-    def set_state(self, state: int, detail: str = "") -> None:
+    def set_state(self, state: health_pb2.HealthState, detail: str = "") -> None:
         """Report the service's health. The first OK or DEGRADED declares the liveliness token: a service is
         listed alive (``harvest status``, launch readiness) only once its subscriptions and queryables exist."""
         self._state, self._detail = state, detail
         if state in (health_pb2.HEALTH_OK, health_pb2.HEALTH_DEGRADED) and self._token is None and self._presence:
-            self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
-            self._closers.append(self._token.undeclare)
+            token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+            self._token = token
+            self._closers.append(token.undeclare)
             log.info("%s ready: liveliness %s", self.name, alive_key(self.robot, self.name))
 
     @property
@@ -151,7 +154,7 @@ class ServiceNode:
     def health(self) -> health_pb2.Health:
         msg = health_pb2.Health(
             service=self.name,
-            version=__version__,
+            version=self.version,
             state=self._state,
             uptime_s=time.monotonic() - self._started,
             pid=os.getpid(),
@@ -217,6 +220,12 @@ def install_signal_handlers(stop_event: threading.Event) -> None:
     signal.signal(signal.SIGINT, handler)
 
 
+def service_version(spec: ServiceSpec) -> str:
+    """``__version__`` of the package that defines the service (harvest_perception, ...), else core's."""
+    package = sys.modules.get(spec.run.__module__.split(".")[0])
+    return str(getattr(package, "__version__", __version__))
+
+
 def run_service(
     spec: ServiceSpec,
     config: ServiceConfig,
@@ -227,7 +236,7 @@ def run_service(
     log.info("starting %s with config:\n%s", spec.name, to_json(config))
     own_session = session is None
     session = session or open_session(config.zenoh)
-    node = ServiceNode(spec.name, config, session)
+    node = ServiceNode(spec.name, config, session, version=service_version(spec))
     if stop_event is not None:
         node.stop_event = stop_event
     install_signal_handlers(node.stop_event)

@@ -20,6 +20,11 @@ def _finite(name: str, values: tuple[float, ...], n: int) -> None:
         raise ConfigError(name, f"needs {n} finite numbers, got {values!r}")
 
 
+def _xyz(values: tuple[float, ...]) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
 @dataclass
 class HandEyeConfig:
     """``t_hand_camera``: the camera optical frame in ``panda_hand`` (docs/conventions.md defaults)."""
@@ -28,10 +33,11 @@ class HandEyeConfig:
     quaternion_xyzw: tuple[float, float, float, float] = HAND_EYE_QUATERNION_XYZW  # Rz(+90 deg)
 
     def __post_init__(self) -> None:
-        self.translation_m = tuple(float(v) for v in self.translation_m)
-        self.quaternion_xyzw = tuple(float(v) for v in self.quaternion_xyzw)
         _finite("translation_m", self.translation_m, 3)
         _finite("quaternion_xyzw", self.quaternion_xyzw, 4)
+        tx, ty, tz = (float(v) for v in self.translation_m)
+        qx, qy, qz, qw = (float(v) for v in self.quaternion_xyzw)
+        self.translation_m, self.quaternion_xyzw = (tx, ty, tz), (qx, qy, qz, qw)
         norm = math.sqrt(sum(v * v for v in self.quaternion_xyzw))
         if abs(norm - 1.0) > 1e-3:
             raise ConfigError("quaternion_xyzw", f"must be a unit quaternion (x, y, z, w), norm is {norm:.6f}")
@@ -51,10 +57,10 @@ class WorkspaceConfig:
     max_m: tuple[float, float, float] = (1.05, 0.8, 1.4)
 
     def __post_init__(self) -> None:
-        self.min_m = tuple(float(v) for v in self.min_m)
-        self.max_m = tuple(float(v) for v in self.max_m)
         _finite("min_m", self.min_m, 3)
         _finite("max_m", self.max_m, 3)
+        self.min_m = _xyz(self.min_m)
+        self.max_m = _xyz(self.max_m)
         for axis, lo, hi in zip("xyz", self.min_m, self.max_m, strict=True):
             if not lo < hi:
                 raise ConfigError("max_m", f"{axis}: max {hi} must exceed min {lo}")

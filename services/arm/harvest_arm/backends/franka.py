@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,8 @@ class FrankaBackend(ArmBackend):
         self._thread: threading.Thread | None = None
         self._width, self._grasped = 0.0, False
         self._hand_busy = threading.Event()
-        self.robot = self.hand = None
+        self.robot: Any = None  # pylibfranka Robot and Gripper, created by connect()
+        self.hand: Any = None
         self.error: str = ""
 
     def connect(self) -> None:
