@@ -2,6 +2,9 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 HARVEST := $(VENV)/bin/harvest
+BUF := tools/buf/node_modules/.bin/buf
+# The contract as last released; `buf breaking` compares schemas/ with it (see CHANGELOG.md).
+PROTO_RELEASE := schemas/releases/harvest-v1-0.1.0.binpb
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1
@@ -18,10 +21,13 @@ $(VENV)/.setup-done: scripts/setup.sh requirements/constraints.txt $(wildcard se
 
 setup: $(VENV)/.setup-done  ## create .venv and install everything (apt packages too when root)
 
-lint: setup  ## ruff lint + format check, mypy (core, localiser, arm: [tool.mypy] in pyproject.toml)
+lint: setup  ## ruff, mypy (core, localiser, arm), buf lint + buf breaking against the last release
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
+	@test -x $(BUF) || { echo "buf missing: npm ci --prefix tools/buf (make setup does it when npm exists)"; exit 1; }
+	$(BUF) lint
+	$(BUF) breaking --against $(PROTO_RELEASE)
 
 format: setup  ## apply ruff fixes and formatting
 	$(VENV)/bin/ruff check --fix .

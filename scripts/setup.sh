@@ -54,7 +54,11 @@ if command -v npm >/dev/null; then
     log "installing tools/mcap-js (npm ci)"
     npm ci --prefix tools/mcap-js --no-audit --no-fund --loglevel=error
   fi
+  if [ ! -x tools/buf/node_modules/.bin/buf ]; then
+    log "installing tools/buf (npm ci): buf lint / buf breaking for make lint"
+    npm ci --prefix tools/buf --no-audit --no-fund --loglevel=error
+  fi
 else
-  log "Node.js/npm not found: the @mcap/core cross-check in tests/record will be skipped (apt-get install -y nodejs npm)"
+  log "Node.js/npm not found: the @mcap/core cross-check in tests/record will be skipped and make lint cannot run buf (apt-get install -y nodejs npm)"
 fi
 log "done: $("$VENV/bin/harvest" --version)"

@@ -39,3 +39,38 @@ def test_generated_code_matches_proto_files(tmp_path: Path):
 def test_every_message_declares_package_harvest_v1():
     for proto in (REPO / "schemas/harvest/v1").glob("*.proto"):
         assert "package harvest.v1;" in proto.read_text(), proto
+
+
+BUF = REPO / "tools/buf/node_modules/.bin/buf"
+RELEASE = REPO / "schemas/releases/harvest-v1-0.1.0.binpb"
+
+
+def _buf(*args: str) -> subprocess.CompletedProcess:
+    if not BUF.exists():
+        import pytest
+
+        pytest.skip("buf not installed: npm ci --prefix tools/buf")
+    return subprocess.run([str(BUF), *args], cwd=REPO, capture_output=True, text=True, timeout=120)
+
+
+def test_the_contract_passes_buf_lint_and_keeps_the_release_wire_and_json():
+    lint = _buf("lint")
+    assert lint.returncode == 0, lint.stdout + lint.stderr
+    breaking = _buf("breaking", "--against", str(RELEASE.relative_to(REPO)))
+    assert breaking.returncode == 0, breaking.stdout + breaking.stderr
+
+
+def test_buf_breaking_catches_a_renumbered_field(tmp_path: Path):
+    import shutil
+
+    shutil.copytree(REPO / "schemas", tmp_path / "schemas", ignore=shutil.ignore_patterns("releases"))
+    proto = tmp_path / "schemas/harvest/v1/targets.proto"
+    proto.write_text(proto.read_text().replace("Vector3 point_base_m = 5;", "Vector3 point_base_m = 12;"))
+    _buf("--version")  # skips without buf
+    out = subprocess.run(
+        [str(BUF), "breaking", str(tmp_path / "schemas"), "--against", str(RELEASE)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0 and "point_base_m" in out.stdout, out.stdout + out.stderr

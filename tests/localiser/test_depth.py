@@ -35,8 +35,8 @@ def test_cone_fit_recovers_the_fruit_direction_and_angular_radius() -> None:
 def test_unoccluded_paper_gives_the_front_surface_and_robust_the_centre() -> None:
     s = sphere_scene(noise_mm=1.0)
     paper, robust = run(s, "paper"), run(s, "robust")
-    assert mm(paper.point_camera, s.front) < 2.0
-    assert mm(robust.point_camera, s.centre) < 2.0
+    assert mm(paper.front_camera, s.front) < 2.0
+    assert mm(robust.centre_camera, s.centre) < 2.0
     assert robust.radius_m == pytest.approx(s.radius, abs=0.001)
     assert robust.occlusion_estimate < 0.02
 
@@ -45,8 +45,8 @@ def test_a_leaf_over_the_picking_pixel_fools_the_paper_strategy_but_not_the_robu
     s = sphere_scene(leaf_z=0.36, leaf_cover_u=362, noise_mm=1.0)  # ~75 % hidden, picking pixel on the leaf
     paper, robust = run(s, "paper"), run(s, "robust")
     assert paper.depth_m == pytest.approx(0.36, abs=0.003)  # the leaf
-    assert mm(paper.point_camera, s.front) > 40.0
-    assert mm(robust.point_camera, s.centre) < 3.0
+    assert mm(paper.front_camera, s.front) > 40.0
+    assert mm(robust.centre_camera, s.centre) < 3.0
     true_occlusion = 1.0 - s.visible.sum() / s.amodal.sum()
     assert robust.occlusion_estimate == pytest.approx(true_occlusion, abs=0.08)
 
@@ -54,7 +54,7 @@ def test_a_leaf_over_the_picking_pixel_fools_the_paper_strategy_but_not_the_robu
 def test_clipped_fruit_at_the_image_border_keeps_its_centre() -> None:
     s = sphere_scene(centre=(-0.33, 0.0, 0.5), radius=0.04)  # centre beyond the left border
     assert s.amodal[:, 0].any()
-    assert mm(run(s, "robust").point_camera, s.centre) < 3.0
+    assert mm(run(s, "robust").centre_camera, s.centre) < 3.0
 
 
 def test_depth_holes_are_survived() -> None:
@@ -64,8 +64,8 @@ def test_depth_holes_are_survived() -> None:
     u, v = int(round(pick.u)), int(round(pick.v))
     s.depth_mm[v - 3 : v + 4, u - 3 : u + 4] = 0  # a hole right at the picking pixel
     paper, robust = run(s, "paper"), run(s, "robust")
-    assert paper.support < 1.0 and mm(paper.point_camera, s.front) < 3.0
-    assert mm(robust.point_camera, s.centre) < 3.0
+    assert paper.support < 1.0 and mm(paper.front_camera, s.front) < 3.0
+    assert mm(robust.centre_camera, s.centre) < 3.0
 
 
 def test_no_valid_depth_near_the_picking_pixel_is_rejected() -> None:

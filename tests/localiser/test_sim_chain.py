@@ -90,5 +90,5 @@ def test_an_unoccluded_fruit_is_localised_at_its_centre(kinematics, moved_scene)
     paper = localise_instance(mask_crop_of(fruit.amodal_mask), depth, cam, t_base_camera, cfg, strategy="paper")
     front = front_surface(fruit.position_base, fruit.quat_xyzw, fruit.radii_m, t_base_camera[:3, 3])
     # Citrus are ellipsoids, the robust model a sphere: a few millimetres of model error remain.
-    assert np.linalg.norm(robust.point_base - fruit.position_base) < 0.006
-    assert np.linalg.norm(paper.point_base - front) < 0.015
+    assert np.linalg.norm(robust.centre_base - fruit.position_base) < 0.006
+    assert np.linalg.norm(paper.front_base - front) < 0.015

@@ -68,9 +68,8 @@ class Record:
     source: str  # ground_truth | model
     strategy: str  # paper | robust
     status: str  # ok | <reject reason> | missed
-    err_centre_mm: float = math.nan  # the strategy's centre estimate vs the true centre
-    err_front_mm: float = math.nan  # its front-surface estimate vs the true front surface
-    err_point_mm: float = math.nan  # the published point vs what it stands for (paper: front, robust: centre)
+    err_centre_mm: float = math.nan  # the strategy's centre estimate (PickingTarget.centre_base_m) vs the true centre
+    err_front_mm: float = math.nan  # its front-surface picking point (PickingTarget.point_base_m) vs the true front
     mask_iou: float = math.nan
     occlusion_estimate: float = math.nan
 
@@ -135,7 +134,6 @@ def _localise(
         rec.status = exc.reason
         return rec
     rec.status = "ok"
-    rec.err_point_mm = float(np.linalg.norm(t.point_base - (front if strategy == "paper" else centre)) * 1e3)
     rec.err_centre_mm = float(np.linalg.norm(t.centre_base - centre) * 1e3)
     rec.err_front_mm = float(np.linalg.norm(t.front_base - front) * 1e3)
     rec.occlusion_estimate = t.occlusion_estimate

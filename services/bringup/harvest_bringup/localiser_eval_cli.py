@@ -122,10 +122,11 @@ def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path
         f"- model masks: {result.model_id or 'none (no model given or packaged)'}",
         "",
         "Errors in millimetres in the base frame. Each strategy yields a front-surface and a centre estimate: "
-        "the paper strategy's front is the back-projected depth at the picking pixel (what the paper uses and what "
-        "the service publishes for it) and its centre that point moved one apparent radius (EDT clearance x depth / "
-        "f) further along the ray; the robust strategy's centre is its sphere fit (what the service publishes for "
-        "it) and its front the sphere's near point on the fruit axis. 'centre' columns compare centre estimates "
+        "the paper strategy's front is the back-projected depth at the picking pixel (what the paper uses) and its "
+        "centre that point moved one apparent radius (EDT clearance x depth / f) further along the ray; the robust "
+        "strategy's centre is its sphere fit and its front the sphere's near point on the fruit axis. The service "
+        "publishes the front estimate as `PickingTarget.point_base_m` and the centre as `centre_base_m`, for both "
+        "strategies (CHANGELOG.md). 'centre' columns compare centre estimates "
         "with the true fruit centre, 'front' columns front estimates with the true front surface (the point of "
         "the fruit's ellipsoid nearest the camera on the ray to its centre). 'centre <= 20 mm' counts every fruit "
         "(rejected and missed ones fail); 20 mm is the paper's forward grasp offset.",

@@ -39,13 +39,12 @@ _OUTLINE_INSET_PX = 0.5
 class DepthEstimate:
     strategy: str
     depth_m: float  # planar depth used (paper: at the picking pixel; robust: front surface)
-    point_camera: np.ndarray  # published point, optical frame (paper: surface point; robust: fruit centre)
+    front_camera: np.ndarray  # the fruit's front surface point, optical frame: the published picking point
+    centre_camera: np.ndarray  # the fruit's centre, optical frame (paper: front + one apparent radius)
     radius_m: float  # fruit radius estimate (0 if unknown)
     support: float  # 0..1, how well the depth is supported
     occlusion_estimate: float  # 0..1 from depth, -1 unknown
     n_inliers: int = 0
-    front_camera: np.ndarray | None = None  # the fruit's front surface point (optical frame)
-    centre_camera: np.ndarray | None = None  # the fruit's centre (optical frame)
 
 
 @dataclass(frozen=True)
@@ -88,7 +87,7 @@ def paper_depth(depth_mm: np.ndarray, pick: PickingPixel, cam: PinholeCamera, cf
     # The paper stops at the surface; its centre is one apparent radius further along the ray (for comparison).
     radius = pick.clearance_px * z / cam.fx
     centre = point + radius * point / np.linalg.norm(point)
-    return DepthEstimate("paper", z, point, radius, support, -1.0, 0, point, centre)
+    return DepthEstimate("paper", z, point, centre, radius, support, -1.0)
 
 
 def _outline_px(m: MaskCrop) -> np.ndarray:
@@ -185,7 +184,7 @@ def robust_depth(
     front = (d - radius) * axis
     support = min(1.0, n_in / rcfg.full_support_inliers)
     occlusion = n_front / max(n_in + n_front, 1)
-    return DepthEstimate("robust", float(front[2]), centre, radius, support, occlusion, n_in, front, centre)
+    return DepthEstimate("robust", float(front[2]), front, centre, radius, support, occlusion, n_in)
 
 
 def estimate_depth(

@@ -27,16 +27,19 @@ from .picking import PickingPixel, picking_pixel_crop
 
 @dataclass(frozen=True)
 class Target:
+    """One localised fruit. ``front_*``: the front-surface picking point (what ``PickingTarget.point_*_m``
+    carries for every strategy, where the arm aims); ``centre_*``: the fruit's centre estimate."""
+
     instance_id: int
     pick: PickingPixel
     depth: DepthEstimate
-    point_camera: np.ndarray
-    point_base: np.ndarray
+    front_camera: np.ndarray
+    front_base: np.ndarray
+    centre_camera: np.ndarray
+    centre_base: np.ndarray
     quality: float
     occlusion_estimate: float
     score: float
-    front_base: np.ndarray | None = None  # the strategy's estimate of the fruit's front surface, base frame
-    centre_base: np.ndarray | None = None  # and of its centre
 
     def to_proto(self) -> targets_pb2.PickingTarget:
         t = targets_pb2.PickingTarget(
@@ -49,12 +52,10 @@ class Target:
             fruit_radius_m=self.depth.radius_m,
         )
         t.picking_pixel.u, t.picking_pixel.v = self.pick.u, self.pick.v
-        # The contract (docs/conventions.md): point_* is the front-surface picking point for every strategy,
-        # the arm's approach aims at it; the centre estimate travels beside it.
-        front_camera = self.point_camera if self.depth.front_camera is None else self.depth.front_camera
-        front_base = self.point_base if self.front_base is None else self.front_base
-        vectors = [(t.point_camera_m, front_camera), (t.point_base_m, front_base)]
-        if self.centre_base is not None and self.depth.radius_m > 0:
+        # The contract (targets.proto, docs/conventions.md): point_* is the front-surface picking point for
+        # every strategy, the arm's approach aims at it; the centre estimate travels beside it.
+        vectors = [(t.point_camera_m, self.front_camera), (t.point_base_m, self.front_base)]
+        if self.depth.radius_m > 0:
             vectors.append((t.centre_base_m, self.centre_base))
         for vec, p in vectors:
             vec.x, vec.y, vec.z = (float(c) for c in p)
@@ -69,7 +70,7 @@ def quality(score: float, est: DepthEstimate, occlusion: float) -> float:
 
 def priority_key(t: Target) -> tuple[float, float]:
     """Harvest priority, best first: quality, then the nearer fruit (less to disturb on the way)."""
-    return (-round(t.quality, 3), float(np.linalg.norm(t.point_camera)))
+    return (-round(t.quality, 3), float(np.linalg.norm(t.front_camera)))
 
 
 def localise_instance(
@@ -90,23 +91,24 @@ def localise_instance(
         raise Rejected(EMPTY_MASK, f"{mask.area_px} px < min_mask_px {cfg.min_mask_px}")
     pick = picking_pixel_crop(mask.crop, mask.x0, mask.y0, (mask.width, mask.height))
     est = estimate_depth(depth_mm, mask, pick, cam, cfg, strategy)
-    if not np.all(np.isfinite(est.point_camera)) or est.point_camera[2] <= 0:
+    front, centre = np.asarray(est.front_camera, dtype=float), np.asarray(est.centre_camera, dtype=float)
+    if not (np.all(np.isfinite(front)) and np.all(np.isfinite(centre))) or front[2] <= 0:
         raise Rejected(NO_DEPTH, "depth estimate is not in front of the camera")
-    p_base = transform_points(t_base_camera, est.point_camera)
-    if not cfg.workspace.contains(p_base):
-        raise Rejected(OUT_OF_WORKSPACE, f"point {np.round(p_base, 3).tolist()} m in the base frame")
+    front_base = transform_points(t_base_camera, front)
+    if not cfg.workspace.contains(front_base):
+        raise Rejected(OUT_OF_WORKSPACE, f"point {np.round(front_base, 3).tolist()} m in the base frame")
     occlusion = occlusion_ratio if occlusion_ratio >= 0 else est.occlusion_estimate
     return Target(
         instance_id=instance_id,
         pick=pick,
         depth=est,
-        point_camera=np.asarray(est.point_camera, dtype=float),
-        point_base=p_base,
+        front_camera=front,
+        front_base=front_base,
+        centre_camera=centre,
+        centre_base=transform_points(t_base_camera, centre),
         quality=quality(score, est, occlusion),
         occlusion_estimate=float(occlusion),
         score=float(score),
-        front_base=None if est.front_camera is None else transform_points(t_base_camera, est.front_camera),
-        centre_base=None if est.centre_camera is None else transform_points(t_base_camera, est.centre_camera),
     )
 
 
