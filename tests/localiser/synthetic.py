@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvest_localiser.camera import PinholeCamera
+from harvest_core.camera import PinholeCamera
 from harvest_localiser.depth import MaskCrop
 
 CAM = PinholeCamera(640, 480, 502.6, 502.6, 319.5, 239.5)

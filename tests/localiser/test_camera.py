@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from harvest.v1 import camera_pb2
+from harvest_core.camera import CameraModelError, PinholeCamera
 from harvest_core.frames import intrinsics_msg
-from harvest_localiser.camera import PinholeCamera, transform_points
-from harvest_localiser.errors import LocaliserError
+from harvest_core.transforms import transform_points
 
 
 @pytest.fixture
@@ -43,7 +43,7 @@ def test_principal_point_back_projects_onto_the_optical_axis() -> None:
 def test_from_msg_reads_the_frame_intrinsics() -> None:
     cam = PinholeCamera.from_msg(intrinsics_msg(640, 480, 600.0, 601.0, 320.0, 240.0, [0.1, 0.0, 0.0, 0.0, 0.0]))
     assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.distortion) == (600.0, 601.0, 320.0, 240.0, (0.1, 0.0, 0.0, 0.0, 0.0))
-    with pytest.raises(LocaliserError, match="fx"):
+    with pytest.raises(CameraModelError, match="fx"):
         PinholeCamera.from_msg(camera_pb2.CameraIntrinsics(width=640, height=480, fx=0.0, fy=1.0))
 
 

@@ -9,7 +9,7 @@ from harvest.v1 import joint_pb2, perception_pb2
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.masks import encode_mask
 from harvest_core.robot import ARM_JOINTS
-from harvest_localiser.camera import transform_points
+from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.errors import (
     BAD_JOINT_STATE,

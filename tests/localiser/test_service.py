@@ -12,7 +12,7 @@ from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings
-from harvest_localiser.camera import transform_points
+from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.service import SPEC
 from tests.helpers import query_health, wait_until

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from harvest_bringup.localiser_eval import front_surface, mask_crop_of
 
-from harvest_localiser.camera import PinholeCamera, transform_points
+from harvest_core.camera import PinholeCamera
+from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocalisationConfig
 from harvest_localiser.localise import localise_instance
 

@@ -90,12 +90,10 @@ class ArmExecutive:
         elif t in MOTION_COMMANDS:
             self._submit(cmd)
         else:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=BadCommand.failure,
-                detail=f"unknown command type {t}",
-            )
+            self._refuse(cmd, BadCommand.failure, f"unknown command type {t}")
+
+    def _refuse(self, cmd: arm_pb2.ArmCommand, failure: arm_pb2.FailureReason, detail: str) -> None:
+        self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=failure, detail=detail)
 
     def _halt_idle(self) -> None:
         try:
@@ -105,39 +103,23 @@ class ArmExecutive:
 
     def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
         if cmd.type == arm_pb2.ARM_COMMAND_MOVE_JOINTS and len(cmd.joint_position_rad) != N_JOINTS:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=BadCommand.failure,
-                detail=f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
+            self._refuse(
+                cmd,
+                BadCommand.failure,
+                f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
             )
             return
         if self.primitive.estop.active:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ESTOP,
-                detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_ESTOP, f"e-stop latched ({self.primitive.estop.reason}); send RESET")
             return
         busy = self.busy or self.queued > 0
         if busy and (self.cfg.busy_policy == "refuse" or self.cfg.queue_size == 0):
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"busy with command {self.current_command_id}",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"busy with command {self.current_command_id}")
             return
         try:
             self._queue.put_nowait(cmd)
         except queue.Full:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"queue full ({self.cfg.queue_size})",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"queue full ({self.cfg.queue_size})")
             return
         if busy:
             self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")

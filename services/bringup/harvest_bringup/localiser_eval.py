@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from harvest_core.camera import PinholeCamera
 from harvest_core.masks import bounding_box, greedy_pairs, iou_matrix
 from harvest_core.occlusion import LEVEL_NAMES, occlusion_level
 from harvest_core.transforms import matrix_from_quat_xyzw
-from harvest_localiser.camera import PinholeCamera
 from harvest_localiser.config import STRATEGIES, LocalisationConfig
 from harvest_localiser.depth import MaskCrop
 from harvest_localiser.errors import Rejected

@@ -6,6 +6,7 @@ import numpy as np
 
 from harvest.v1 import camera_pb2
 
+from .camera import PinholeCamera
 from .errors import DecodeError
 
 RGB_CODECS = {
@@ -29,15 +30,12 @@ def _cv2():
 def intrinsics_msg(
     width: int, height: int, fx: float, fy: float, cx: float, cy: float, distortion: list[float] | None = None
 ) -> camera_pb2.CameraIntrinsics:
-    msg = camera_pb2.CameraIntrinsics(width=width, height=height, fx=fx, fy=fy, cx=cx, cy=cy)
-    if distortion:
-        msg.distortion_model = camera_pb2.DISTORTION_PLUMB_BOB
-        msg.distortion.extend(distortion)
-    return msg
+    """harvest.v1.CameraIntrinsics (:class:`harvest_core.camera.PinholeCamera` validates the numbers)."""
+    return PinholeCamera(width, height, fx, fy, cx, cy, tuple(distortion or ())).to_msg()
 
 
 def k_matrix(intr: camera_pb2.CameraIntrinsics) -> np.ndarray:
-    return np.array([[intr.fx, 0.0, intr.cx], [0.0, intr.fy, intr.cy], [0.0, 0.0, 1.0]])
+    return PinholeCamera.from_msg(intr).k
 
 
 def encode_rgbd(

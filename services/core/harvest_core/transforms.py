@@ -65,6 +65,12 @@ def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:
     )
 
 
+def transform_points(t_to_from: np.ndarray, p_from: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (..., 3) points."""
+    p = np.asarray(p_from, dtype=float)
+    return p @ t_to_from[:3, :3].T + t_to_from[:3, 3]
+
+
 def transform_from(translation_m, quaternion_xyzw) -> np.ndarray:
     """4x4 homogeneous transform from a translation and a unit quaternion (x, y, z, w)."""
     x, y, z, w = (float(v) for v in quaternion_xyzw)

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import PinholeCamera
+from harvest_core.camera import PinholeCamera
+
 from .config import LocalisationConfig, PaperDepthConfig, RobustDepthConfig
 from .errors import NO_DEPTH, Rejected
 from .picking import PickingPixel

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest.v1 import perception_pb2, targets_pb2
+from harvest_core.camera import PinholeCamera
 from harvest_core.errors import DecodeError
 from harvest_core.masks import decode_crop
 from harvest_core.robot import BASE_FRAME
+from harvest_core.transforms import transform_points
 
-from .camera import PinholeCamera, transform_points
 from .config import LocalisationConfig
 from .depth import DepthEstimate, MaskCrop, estimate_depth
 from .errors import BAD_MASK, EMPTY_MASK, LOW_SCORE, NO_DEPTH, OUT_OF_WORKSPACE, Rejected

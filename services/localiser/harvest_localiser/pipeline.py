@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.v1 import camera_pb2, joint_pb2, perception_pb2, targets_pb2
+from harvest_core.camera import CameraModelError, PinholeCamera
 from harvest_core.errors import DecodeError
 from harvest_core.frames import decode_depth
 
-from .camera import PinholeCamera
 from .config import LocaliserConfig
-from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, LocaliserError, Rejected
+from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, Rejected
 from .kinematics import HandKinematics, arm_positions
 from .localise import Target, localise_masks, targets_msg
 from .sync import FrameCache, JointHistory, Lookup
@@ -78,7 +78,7 @@ class LocaliserPipeline:
         """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame."""
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
-        except LocaliserError as exc:
+        except CameraModelError as exc:
             raise Rejected(BAD_FRAME, str(exc)) from None
         if (cam.width, cam.height) != (frame.width, frame.height):
             raise Rejected(BAD_FRAME, f"intrinsics {cam.width}x{cam.height} != frame {frame.width}x{frame.height}")

@@ -1,4 +1,4 @@
-"""Pinhole camera model and the exact image of an ellipsoid (a conic), used for amodal ground truth.
+"""The exact image of an ellipsoid under the pinhole model (:class:`harvest_core.camera.PinholeCamera`) (a conic), used for amodal ground truth.
 
 Pixel coordinates follow OpenCV: the centre of pixel (row v, column u) is at (u, v); the image spans
 [-0.5, W - 0.5] x [-0.5, H - 0.5]. MuJoCo renders with a symmetric frustum, so its principal point is
@@ -17,56 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvest_sim.validation import require, require_range
+from harvest_core.camera import PinholeCamera
 
 # MuJoCo cameras look along their -z with y up; OpenCV optical frames look along +z with y down.
 R_MUJOCOCAM_OPTICAL = np.diag([1.0, -1.0, -1.0])
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels (OpenCV convention, no distortion: the sim renders an ideal lens)."""
-
-    width: int = 640
-    height: int = 480
-    fx: float = 502.6
-    fy: float = 502.6
-    cx: float = 319.5
-    cy: float = 239.5
-
-    def __post_init__(self) -> None:
-        require(self.width > 0, "intrinsics.width", f"must be positive, got {self.width}")
-        require(self.height > 0, "intrinsics.height", f"must be positive, got {self.height}")
-        require(self.fx > 0 and self.fy > 0, "intrinsics.fx/fy", "focal lengths must be positive")
-
-    @classmethod
-    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> Intrinsics:
-        """Square pixels, centred principal point: what a MuJoCo camera with the matching fovy renders."""
-        require_range(hfov_deg, "camera.hfov_deg", 10.0, 150.0)
-        f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-        return cls(width=width, height=height, fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
-
-    @property
-    def fovy_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))
-
-    @property
-    def hfov_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.width / 2.0) / self.fx))
-
-    @property
-    def k(self) -> np.ndarray:
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def scaled_crop(self, x0: int, y0: int, width: int, height: int) -> Intrinsics:
-        """Intrinsics of a crop of this image (for the occlusion-subset crops)."""
-        return Intrinsics(width=width, height=height, fx=self.fx, fy=self.fy, cx=self.cx - x0, cy=self.cy - y0)
-
-    def project(self, p_camera: np.ndarray) -> np.ndarray:
-        """(..., 3) points in the optical frame -> (..., 2) pixel coordinates."""
-        p = np.asarray(p_camera, dtype=float)
-        z = p[..., 2]
-        return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], axis=-1)
+# The sim's camera model is the one every service uses (an ideal lens: no distortion).
+Intrinsics = PinholeCamera
 
 
 def look_at_optical(

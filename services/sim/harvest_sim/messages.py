@@ -7,7 +7,6 @@ import numpy as np
 from harvest.v1 import joint_pb2, perception_pb2, sim_pb2
 from harvest_core import joints
 from harvest_core.errors import HarvestError
-from harvest_core.frames import intrinsics_msg as _intrinsics_msg
 from harvest_core.robot import BASE_FRAME, N_JOINTS
 from harvest_core.transforms import quat_wxyz_from_matrix
 from harvest_sim.scene import GroundTruthSample, JointStateSample
@@ -71,8 +70,3 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
             fs.amodal_mask.CopyFrom(encode_mask(f.amodal_mask, perception_pb2.MASK_CODEC_BITPACK))
             fs.visible_mask.CopyFrom(encode_mask(f.visible_mask, perception_pb2.MASK_CODEC_BITPACK))
     return msg
-
-
-def intrinsics_msg(intr):
-    """harvest.v1.CameraIntrinsics of a sim :class:`harvest_sim.camera.Intrinsics` (no distortion)."""
-    return _intrinsics_msg(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)

@@ -131,7 +131,6 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest_sim.messages import (
         CommandError,
         ground_truth_msg,
-        intrinsics_msg,
         joint_state_msg,
         trajectory_from_msg,
     )
@@ -224,7 +223,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 encode_rgbd(
                     rgb,
                     depth_mm,
-                    intrinsics_msg(intr),
+                    intr.to_msg(),
                     rt.stamp_ns(),
                     rt.frame_seq,
                     cfg.robot_id,
