@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from harvest_core.config import load_config
+from harvest_core.config import add_config_arguments, load_config, overrides_from_flags
 from harvest_core.errors import ConfigError
 from harvest_perception.config import MODELS_DIR, PerceptionConfig, resolve_model_path
 from harvest_perception.service import SPEC, add_arguments, overrides_from_args
@@ -53,10 +53,12 @@ def test_service_flags_become_overrides(model_320):
 
     p = argparse.ArgumentParser()
     add_arguments(p)
+    add_config_arguments(p, PerceptionConfig, SPEC.flag_aliases)
     args = p.parse_args(
         ["--model", str(model_320), "--provider", "cuda", "--provider", "cpu", "--threads", "4", "--conf", "0.3"]
     )
-    assert overrides_from_args(args) == [f"model={model_320}", "providers=cuda,cpu", "intra_op_threads=4", "conf=0.3"]
+    assert overrides_from_args(args) == [f"model={model_320}", "providers=cuda,cpu"]
+    assert overrides_from_flags(args) == ["conf=0.3", "intra_op_threads=4"]  # generated from the typed fields
     assert SPEC.name == "perception" and SPEC.config_type is PerceptionConfig
 
 

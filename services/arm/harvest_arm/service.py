@@ -107,14 +107,11 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", choices=("sim", "franka"), help="robot backend (config field backend)")
     parser.add_argument("--serial-port", help="serial gripper port; implies gripper=serial")
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
     out = []
-    if getattr(args, "backend", None):
-        out.append(f"backend={args.backend}")
     if getattr(args, "serial_port", None):
         out += [f"serial_port={args.serial_port}", "gripper=serial"]
     return out

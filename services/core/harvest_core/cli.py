@@ -13,7 +13,7 @@ import sys
 from importlib.metadata import entry_points
 
 from . import __version__
-from .config import LOG_LEVELS, load_config, to_toml
+from .config import LOG_LEVELS, add_config_arguments, load_config, overrides_from_flags, to_toml
 from .errors import ConfigError, HarvestError
 from .service import ServiceSpec, run_service
 from .session import add_zenoh_arguments, settings_from_args
@@ -48,6 +48,7 @@ def _run_handler(args: argparse.Namespace) -> int:
         overrides.append(f"log_level={args.log_level}")
     if spec.overrides_from_args is not None:
         overrides.extend(spec.overrides_from_args(args))
+    overrides.extend(overrides_from_flags(args))
     try:
         config = load_config(spec.config_type, spec.name, args.config, overrides)
         config.zenoh = settings_from_args(args, config.zenoh)
@@ -91,6 +92,7 @@ def _register_run(sub: argparse._SubParsersAction) -> None:
         add_common_service_args(sp)
         if spec.add_arguments is not None:
             spec.add_arguments(sp)
+        add_config_arguments(sp, spec.config_type, spec.flag_aliases)
         sp.set_defaults(func=_run_handler, spec=spec)
 
 

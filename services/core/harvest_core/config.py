@@ -7,6 +7,7 @@ own fields and raises :class:`ConfigError` naming the field. Nested dataclasses 
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
@@ -159,6 +160,72 @@ def load_config(
         key, value = ov.split("=", 1)
         _set_path(tree, key.strip().split("."), value)
     return _build(cls, tree)
+
+
+# ---- CLI flags generated from the typed fields ------------------------------------------------------------
+FLAG_DEST = "config_field:"  # argparse dest prefix of a generated flag: FLAG_DEST + "a.b"
+
+
+def config_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted path, type, default) of every leaf field; nested dataclasses are walked, ``zenoh`` is not (its
+    flags are harvest_core.session's)."""
+    out: list[tuple[str, Any, Any]] = []
+    types_ = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        tp, path = types_[f.name], prefix + f.name
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+            if tp is not ZenohSettings:
+                out += config_fields(tp, path + ".")
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = None
+        out.append((path, tp, default))
+    return out
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin in (list, tuple):
+        return "LIST"
+    if origin in (typing.Union, types.UnionType):
+        return _type_name(next(a for a in typing.get_args(tp) if a is not type(None)))
+    return {bool: "BOOL", int: "INT", float: "FLOAT"}.get(tp, "TEXT")
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, aliases: Mapping[str, str] | None = None) -> None:
+    """A flag per config field: ``--field-name`` (``--table.field-name`` when nested), plus the given
+    ``aliases`` (flag name without dashes -> field path). Flags the parser has already are left to it.
+    Values are parsed like environment values (``_coerce``): lists as ``a,b`` or JSON, booleans true/false."""
+    by_path: dict[str, list[str]] = {}
+    for alias, path in (aliases or {}).items():
+        by_path.setdefault(path, []).append("--" + alias)
+    known = {path for path, _, _ in config_fields(cls)}
+    unknown = sorted(set(by_path) - known)
+    if unknown:
+        raise ConfigError(unknown[0], "flag alias for an unknown config field")
+    group = parser.add_argument_group(
+        "config fields", "each overrides --config and HARVEST_<SERVICE>__<FIELD>; --set FIELD=VALUE does the same"
+    )
+    taken = set(parser._option_string_actions)
+    for path, tp, default in config_fields(cls):
+        names = [n for n in ["--" + path.replace("_", "-"), *by_path.get(path, [])] if n not in taken]
+        if not names:
+            continue
+        shown = ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default
+        group.add_argument(
+            *names, dest=FLAG_DEST + path, metavar=_type_name(tp), default=None, help=f"{path} (default {shown!s})"
+        )
+
+
+def overrides_from_flags(args: argparse.Namespace) -> list[str]:
+    """``field=value`` overrides for the generated flags that were given, for :func:`load_config`."""
+    return [
+        f"{k[len(FLAG_DEST) :]}={v}" for k, v in sorted(vars(args).items()) if k.startswith(FLAG_DEST) and v is not None
+    ]
 
 
 def to_dict(config: Any) -> dict[str, Any]:

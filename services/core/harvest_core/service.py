@@ -17,8 +17,8 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import zenoh
@@ -46,7 +46,11 @@ class ServiceSpec:
     description: str
     config_type: type[ServiceConfig]
     run: Callable[[ServiceNode, Any], None]
-    # Service-specific CLI flags: adds arguments, and maps parsed args to "field=value" overrides.
+    # `harvest run <name>` has a flag per config field (harvest_core.config.add_config_arguments); short names
+    # for some: flag (without dashes) -> field path, e.g. {"strategy": "localisation.depth_strategy"}.
+    flag_aliases: Mapping[str, str] = field(default_factory=dict)
+    # Flags that are more than a field's value (one flag setting two fields): adds arguments, and maps parsed
+    # args to "field=value" overrides.
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
     overrides_from_args: Callable[[argparse.Namespace], list[str]] | None = None
 

@@ -10,14 +10,13 @@ Counts      per stream on the health queryable: no_frame, no_joint_state, bad_fr
 
 from __future__ import annotations
 
-import argparse
 import logging
 
 from harvest.v1 import health_pb2
 from harvest_core.keys import stream
 from harvest_core.service import ServiceNode, ServiceSpec
 
-from .config import STRATEGIES, LocaliserConfig
+from .config import LocaliserConfig
 from .errors import Rejected
 
 log = logging.getLogger(__name__)
@@ -73,25 +72,10 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         node.info["pending"] = str(pipeline.pending)
 
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--strategy", choices=STRATEGIES, help="depth strategy (localisation.depth_strategy)")
-    p.add_argument("--camera", help="camera id whose frames to cache (camera_id), * for all")
-
-
-def _overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if getattr(args, "strategy", None):
-        out.append(f"localisation.depth_strategy={args.strategy}")
-    if getattr(args, "camera", None):
-        out.append(f"camera_id={args.camera}")
-    return out
-
-
 SPEC = ServiceSpec(
     "localiser",
     "picking points in the robot base frame from amodal masks, depth and joint state",
     LocaliserConfig,
     run,
-    add_arguments=_add_arguments,
-    overrides_from_args=_overrides,
+    flag_aliases={"strategy": "localisation.depth_strategy", "camera": "camera_id"},
 )

@@ -116,6 +116,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags that are more than one field's value; every other field has its generated flag."""
     g = p.add_argument_group("perception")
     g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
     g.add_argument(
@@ -125,11 +126,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="onnxruntime execution provider, repeatable, in preference order: cpu (default), cuda, tensorrt, "
         "openvino; CPU is always the fallback",
     )
-    g.add_argument("--threads", type=int, metavar="N", help="onnxruntime intra-op threads (default 2; 0 = all cores)")
-    g.add_argument("--conf", type=float, help="score threshold (default 0.25)")
-    g.add_argument("--iou", type=float, help="NMS IoU threshold (default 0.7)")
-    g.add_argument("--camera", metavar="ID", help="camera id of the frame stream (default wrist)")
-    g.add_argument("--mask-codec", choices=sorted(MASK_CODECS), help="mask encoding (default bitpack)")
 
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
@@ -138,13 +134,6 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
         out.append(f"model={args.model}")
     if args.provider:
         out.append("providers=" + ",".join(args.provider))
-    for flag, field_ in (("threads", "intra_op_threads"), ("conf", "conf"), ("iou", "iou")):
-        if getattr(args, flag) is not None:
-            out.append(f"{field_}={getattr(args, flag)}")
-    if args.camera:
-        out.append(f"camera_id={args.camera}")
-    if args.mask_codec:
-        out.append(f"mask_codec={args.mask_codec}")
     return out
 
 
@@ -155,4 +144,5 @@ SPEC = ServiceSpec(
     run,
     add_arguments=add_arguments,
     overrides_from_args=overrides_from_args,
+    flag_aliases={"threads": "intra_op_threads", "camera": "camera_id"},
 )

@@ -246,31 +246,10 @@ def _stamped(sample, stamp_ns: int):
     return sample
 
 
-def _add_arguments(parser) -> None:
-    parser.add_argument("--seed", type=int, help="scene seed")
-    parser.add_argument("--time-scale", type=float, help="sim seconds per wall second (0 = unpaced)")
-    parser.add_argument("--frame-rate", type=float, help="RGB-D frames per sim second")
-    parser.add_argument("--occlusion", help="comma-separated occlusion level per fruit, e.g. zero,low,high")
-
-
-def _overrides(args) -> list[str]:
-    out = []
-    if getattr(args, "seed", None) is not None:
-        out.append(f"seed={args.seed}")
-    if getattr(args, "time_scale", None) is not None:
-        out.append(f"time_scale={args.time_scale}")
-    if getattr(args, "frame_rate", None) is not None:
-        out.append(f"frame_rate_hz={args.frame_rate}")
-    if getattr(args, "occlusion", None):
-        out.append(f"occlusion_levels={args.occlusion}")
-    return out
-
-
 SPEC = ServiceSpec(
     "sim",
     "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion",
     SimConfig,
     run,
-    add_arguments=_add_arguments,
-    overrides_from_args=_overrides,
+    flag_aliases={"frame-rate": "frame_rate_hz", "occlusion": "occlusion_levels"},
 )

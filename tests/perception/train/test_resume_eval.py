@@ -6,7 +6,8 @@ import csv
 import json
 
 import pytest
-from conftest import IMGSZ
+
+from tests.perception.train.conftest import IMGSZ
 
 
 class Interrupted(Exception):

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import IMGSZ
+
+from tests.perception.train.conftest import IMGSZ
 
 
 def test_one_training_iteration_runs_without_network(offline_run):
