@@ -101,7 +101,7 @@ def test_bad_inputs_fail_clearly(models, tmp_path):
         reinfer(str(src), ReinferOptions(model=str(models[0]), output=str(tmp_path / "o.mcap")))
     with pytest.raises(ReinferError, match="--model"):
         ReinferOptions(model=str(tmp_path / "missing.onnx"), output=str(tmp_path / "o2.mcap"))
-    with pytest.raises(ReinferError, match="--set"):
+    with pytest.raises(ReinferError, match="--set: config field 'nope': unknown field"):
         reinfer(str(src), ReinferOptions(model=str(models[0]), output=str(tmp_path / "o3.mcap"), overrides=["nope=1"]))
     bad_model = tmp_path / "bad.onnx"
     bad_model.write_bytes(b"not onnx")

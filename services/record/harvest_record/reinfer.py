@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from harvest.v1 import camera_pb2, perception_pb2
+from harvest_core.config import load_config
 from harvest_core.digest import file_sha256
-from harvest_core.errors import DecodeError
+from harvest_core.errors import ConfigError, DecodeError
 from harvest_core.frames import decode_rgb
 from harvest_core.keys import STREAMS
 from harvest_core.masks import decode_mask
@@ -84,32 +85,15 @@ def _segmenter(opts: ReinferOptions):
         from harvest_perception.segment import Segmenter, SegmentOptions, to_message
     except ImportError as exc:
         raise ReinferError(f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}") from exc
-    defaults = SegmentOptions()
-    names = [f.name for f in dataclasses.fields(SegmentOptions)]
-    kwargs = {}
-    for ov in opts.overrides:
-        key, sep, value = ov.partition("=")
-        if not sep or key not in names:
-            raise ReinferError(f"--set {ov}: expected FIELD=VALUE with FIELD one of {', '.join(names)}")
-        kwargs[key] = _coerce(ov, value, getattr(defaults, key))
+    try:  # the typed loader every service uses: unknown or malformed fields are named
+        options = load_config(SegmentOptions, "reinfer", None, list(opts.overrides), environ={})
+    except ConfigError as exc:
+        raise ReinferError(f"--set: {exc}") from None
     try:
-        seg = Segmenter(opts.model, SegmentOptions(**kwargs))
+        seg = Segmenter(opts.model, options)
     except PerceptionError as exc:
         raise ReinferError(f"--model {opts.model}: {exc}") from exc
     return seg, to_message
-
-
-def _coerce(ov: str, value: str, default: object) -> object:
-    try:
-        if isinstance(default, bool):
-            if value.lower() not in ("true", "false"):
-                raise ValueError("expected true or false")
-            return value.lower() == "true"
-        if isinstance(default, tuple):
-            return tuple(int(v) for v in value.split(",") if v.strip())
-        return type(default)(value)
-    except ValueError as exc:
-        raise ReinferError(f"--set {ov}: {exc}") from exc
 
 
 def _robot_of(topic: str) -> str:

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from harvest_core.errors import ConfigError as _HarvestConfigError
 
-class ConfigError(ValueError):
-    """A configuration value is invalid; the message starts with the field name."""
+
+class ConfigError(_HarvestConfigError, ValueError):
+    """A configuration value is invalid (a harvest_core ConfigError naming the field; a ValueError too, for the
+    scene's callers that validate user input)."""
 
 
 def require(condition: bool, field: str, message: str) -> None:
     if not condition:
-        raise ConfigError(f"{field}: {message}")
+        raise ConfigError(field, message)
 
 
 def require_range(value: float, field: str, low: float, high: float) -> None:
