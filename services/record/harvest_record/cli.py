@@ -204,7 +204,7 @@ def register_reinfer(sub: argparse._SubParsersAction) -> None:
         "--set",
         action="append",
         metavar="FIELD=VALUE",
-        help="perception config override, e.g. --set conf_threshold=0.3",
+        help="Segmenter option (harvest_perception.segment.SegmentOptions), e.g. --set conf=0.3",
     )
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
     p.set_defaults(func=_reinfer)
