@@ -4,7 +4,6 @@ import math
 from importlib.resources import files
 
 from harvest_bringup.experiment import TrialResult, summarise, to_markdown
-
 from harvest_core.cli import discover_services
 from harvest_core.launch import load_manifest
 from tests.conftest import REPO

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from harvest_bringup.localiser_eval import (
     EvalConfig,
     Record,
@@ -88,7 +89,6 @@ class TruthSegmenter:
 def test_model_masks_are_matched_localised_and_misses_counted(kinematics, monkeypatch) -> None:
     pytest.importorskip("harvest_sim.scene")
     from harvest_bringup import localiser_eval as evaluation
-
     from harvest_localiser.config import LocalisationConfig
     from harvest_sim.scene import HarvestScene
 
@@ -118,7 +118,6 @@ def test_the_packaged_model_runs_through_the_evaluation(kinematics) -> None:
     segment = pytest.importorskip("harvest_perception.segment")
     path = REPO / "services/perception/harvest_perception/models/gda-yolo11n.onnx"  # committed: no other test's files
     from harvest_bringup import localiser_eval as evaluation
-
     from harvest_localiser.config import LocalisationConfig
 
     recs = evaluation.evaluate_scene(
@@ -134,3 +133,20 @@ def test_the_packaged_model_runs_through_the_evaluation(kinematics) -> None:
     # an unoccluded fruit: the model's amodal mask is nearly the truth and the robust centre within 5 mm
     zero = [r for r in matched if r.level == "zero" and r.strategy == "robust"]
     assert zero and all(r.mask_iou > 0.9 and r.err_centre_mm < 5.0 for r in zero)
+
+
+def test_the_eval_command_flags_are_generated_from_its_typed_config() -> None:
+    import argparse
+
+    from harvest_bringup.localiser_eval_cli import register_eval
+    from harvest_core.config import load_config, overrides_from_flags
+    from harvest_core.errors import ConfigError
+
+    parser = argparse.ArgumentParser()
+    register_eval(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["eval-localiser", "--scenes", "3", "--match-iou", "0.7", "--min-amodal-px", "50"])
+    cfg = load_config(EvalConfig, "eval_localiser", None, overrides_from_flags(args), environ={})
+    assert (cfg.scenes, cfg.first_seed, cfg.match_iou, cfg.min_amodal_px) == (3, 1000, 0.7, 50)
+    bad = parser.parse_args(["eval-localiser", "--scenes", "0", "--model", "none"])
+    with pytest.raises(ConfigError, match="config field 'scenes': 0 must be >= 1"):
+        bad.func(bad)

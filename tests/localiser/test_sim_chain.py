@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from harvest_bringup.localiser_eval import front_surface, mask_crop_of
 
+from harvest_bringup.localiser_eval import front_surface, mask_crop_of
 from harvest_core.camera import PinholeCamera
 from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocalisationConfig

@@ -37,26 +37,12 @@ from harvest_localiser.errors import Rejected
 from harvest_localiser.kinematics import HandKinematics
 from harvest_localiser.localise import localise_instance
 
+from .localiser_eval_config import EvalConfig
+
 log = logging.getLogger(__name__)
 
 LEVELS = LEVEL_NAMES
 SOURCES = ("ground_truth", "model")
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    scenes: int = 40
-    first_seed: int = 1000
-    model: str | None = None  # ONNX path for model masks; None: ground-truth masks only
-    match_iou: float = 0.5
-    min_visible_px: int = 0  # ground-truth fruits with fewer visible pixels still count (high occlusion)
-    min_amodal_px: int = 200  # fruits smaller than this in the image are not evaluated
-
-    def __post_init__(self) -> None:
-        if self.scenes < 1:
-            raise ValueError("scenes must be >= 1")
-        if not 0.0 < self.match_iou <= 1.0:
-            raise ValueError("match_iou must be in (0, 1]")
 
 
 @dataclass

@@ -32,8 +32,6 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "source, a box plot, and the raw records as JSON. Needs harvest-sim (and harvest-perception for "
         "--model).",
     )
-    p.add_argument("--scenes", type=int, default=40, help="number of simulator scenes (default 40)")
-    p.add_argument("--first-seed", type=int, default=1000, help="seed of the first scene (default 1000)")
     p.add_argument(
         "--model",
         default="auto",
@@ -46,14 +44,20 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="localiser config (its [localiser] table)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a localiser config field")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from harvest_core.config import add_config_arguments
+
+    from .localiser_eval_config import EvalConfig
+
+    add_config_arguments(p, EvalConfig)  # --scenes, --first-seed, --match-iou, ... from the typed fields
     p.set_defaults(func=_eval)
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from harvest_core.config import load_config
+    from harvest_core.config import load_config, overrides_from_flags
     from harvest_localiser.config import LocaliserConfig
 
-    from .localiser_eval import EvalConfig, markdown_table, plot, run_evaluation, summarise
+    from .localiser_eval import markdown_table, plot, run_evaluation, summarise
+    from .localiser_eval_config import EvalConfig
 
     loc = load_config(LocaliserConfig, "localiser", args.config, args.set).localisation
     model: str | None
@@ -69,11 +73,8 @@ def _eval(args: argparse.Namespace) -> int:
             log.error("--model: no such file %s", args.model)
             return 2
         model = args.model
-    try:
-        cfg = EvalConfig(scenes=args.scenes, first_seed=args.first_seed, model=model)
-    except ValueError as exc:
-        log.error("%s", exc)
-        return 2
+    overrides = [*overrides_from_flags(args), f"model={model or ''}"]
+    cfg = load_config(EvalConfig, "eval_localiser", None, overrides, environ={})  # ConfigError: exit 2
     result = run_evaluation(cfg, loc, progress=not args.no_progress)
     summaries = summarise(result.records)
     args.out.mkdir(parents=True, exist_ok=True)
