@@ -3,42 +3,29 @@
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
 
 from harvest.v1 import health_pb2, targets_pb2
-from harvest_core.keys import health_key, stream
+from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings
+from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.service import SPEC
+from tests.helpers import query_health, wait_until
 
 from .synthetic import sphere_scene
-from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg
+from .test_pipeline import HOME_Q, MS, STAMP, frame_msg, joint_msg, masks_msg, t_base_camera
 
 pytestmark = pytest.mark.slow
 ROBOT = "testbot"
 
 
 def health(session, timeout: float = 2.0) -> health_pb2.Health | None:
-    for reply in session.get(health_key(ROBOT, "localiser"), timeout=timeout):
-        if reply.ok is not None:
-            return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
-    return None
-
-
-def wait_until(predicate, timeout: float = 10.0, step: float = 0.05):
-    deadline = time.monotonic() + timeout
-    event = threading.Event()
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        event.wait(step)
-    raise AssertionError("condition not met within timeout")
+    return query_health(session, ROBOT, "localiser", timeout)
 
 
 @pytest.fixture
@@ -53,7 +40,7 @@ def localiser(router_endpoint):
     assert not thread.is_alive(), "the service did not stop on its stop event"
 
 
-def test_service_publishes_targets_and_counts_missing_frames(localiser, client_session) -> None:
+def test_service_publishes_targets_and_counts_missing_frames(localiser, client_session, kinematics) -> None:
     session = client_session
     wait_until(lambda: (h := health(session, 0.5)) is not None and h.state == health_pb2.HEALTH_OK)
     received: list[targets_pb2.PickingTargets] = []
@@ -86,12 +73,21 @@ def test_service_publishes_targets_and_counts_missing_frames(localiser, client_s
                 pubs[name].put(m)
             return processed(name) >= len(msgs)
 
-        wait_until(delivered, step=0.2)
+        wait_until(delivered, poll=0.2, what="a delivered target")
     pubs["masks"].put(masks_msg([s.amodal]))
     assert got.wait(10.0), f"no targets within 10 s: {health(session)}"
     [msg] = received
     assert msg.header.stamp_ns == STAMP and len(msg.targets) == 1
-    assert 0.7 < msg.targets[0].point_base_m.x < 1.0
+    # The same target as the pipeline in-process: the sphere's centre and front surface in the base frame.
+    [t] = msg.targets
+    centre = np.asarray(s.centre, float)
+    t_bc = t_base_camera(kinematics)
+    expected_centre = transform_points(t_bc, centre)
+    expected_front = transform_points(t_bc, centre - s.radius * centre / np.linalg.norm(centre))
+    got_centre = np.array([t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z])
+    got_front = np.array([t.point_base_m.x, t.point_base_m.y, t.point_base_m.z])
+    assert np.linalg.norm(got_centre - expected_centre) < 0.003
+    assert np.linalg.norm(got_front - expected_front) < 0.003
 
     pubs["masks"].put(masks_msg([s.amodal, s.amodal], seq=3, stamp_ns=STAMP - 200 * MS))  # frame never seen
     masks_key = stream("masks").key(ROBOT)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest_localiser.camera import PinholeCamera, transform_points
+from harvest_bringup.localiser_eval import front_surface, mask_crop_of
+from harvest_core.camera import PinholeCamera
+from harvest_core.transforms import transform_points
 from harvest_localiser.config import LocalisationConfig
-from harvest_localiser.evaluation import front_surface, mask_crop_of
 from harvest_localiser.localise import localise_instance
 
 pytest.importorskip("harvest_sim.scene")
@@ -90,5 +91,5 @@ def test_an_unoccluded_fruit_is_localised_at_its_centre(kinematics, moved_scene)
     paper = localise_instance(mask_crop_of(fruit.amodal_mask), depth, cam, t_base_camera, cfg, strategy="paper")
     front = front_surface(fruit.position_base, fruit.quat_xyzw, fruit.radii_m, t_base_camera[:3, 3])
     # Citrus are ellipsoids, the robust model a sphere: a few millimetres of model error remain.
-    assert np.linalg.norm(robust.point_base - fruit.position_base) < 0.006
-    assert np.linalg.norm(paper.point_base - front) < 0.015
+    assert np.linalg.norm(robust.centre_base - fruit.position_base) < 0.006
+    assert np.linalg.norm(paper.front_base - front) < 0.015

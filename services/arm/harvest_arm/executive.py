@@ -16,9 +16,10 @@ from collections.abc import Callable
 import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
-from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
+from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
+from harvest_core.robot import BASE_FRAME, N_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -117,12 +118,10 @@ class ArmExecutive:
         elif t in MOTION_COMMANDS:
             self._submit(cmd)
         else:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ABORTED,
-                detail=f"unknown command type {t}",
-            )
+            self._refuse(cmd, BadCommand.failure, f"unknown command type {t}")
+
+    def _refuse(self, cmd: arm_pb2.ArmCommand, failure: arm_pb2.FailureReason, detail: str) -> None:
+        self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=failure, detail=detail)
 
     def _halt_idle(self) -> None:
         try:
@@ -131,37 +130,29 @@ class ArmExecutive:
             log.warning("stop while idle failed: %s", exc)
 
     def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
-        if self.primitive.estop.active:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ESTOP,
-                detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET",
+        if cmd.type == arm_pb2.ARM_COMMAND_MOVE_JOINTS and len(cmd.joint_position_rad) != N_JOINTS:
+            self._refuse(
+                cmd,
+                BadCommand.failure,
+                f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
             )
+            return
+        if self.primitive.estop.active:
+            self._refuse(cmd, arm_pb2.FAILURE_ESTOP, f"e-stop latched ({self.primitive.estop.reason}); send RESET")
             return
         busy = self.busy or self.queued > 0
         if busy and (self.cfg.busy_policy == "refuse" or self.cfg.queue_size == 0):
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"busy with command {self.current_command_id}",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"busy with command {self.current_command_id}")
             return
         try:
             self._queue.put_nowait(cmd)
         except queue.Full:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"queue full ({self.cfg.queue_size})",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"queue full ({self.cfg.queue_size})")
             return
         if busy:
             self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")
 
-    def _drain(self, why: str, failure: int = arm_pb2.FAILURE_ABORTED) -> None:
+    def _drain(self, why: str, failure: arm_pb2.FailureReason = arm_pb2.FAILURE_ABORTED) -> None:
         while True:
             try:
                 cmd = self._queue.get_nowait()
@@ -233,8 +224,8 @@ class ArmExecutive:
                 self.primitive.go_home(report)
             else:
                 q = np.array(cmd.joint_position_rad, dtype=float)
-                if q.shape != (7,):
-                    raise NoTarget(f"MOVE_JOINTS needs 7 joint positions, got {len(q)}")
+                if q.shape != (N_JOINTS,):  # refused in _submit; kept for direct callers of _execute
+                    raise BadCommand(f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(q)}")
                 report = self.primitive.move_joints(q)
         except ArmError as exc:
             self.last_failure = str(exc)
@@ -281,9 +272,9 @@ class ArmExecutive:
     def _result(
         self,
         command_id: int,
-        kind: int,
+        kind: arm_pb2.ResultKind,
         step: str = "",
-        failure: int = arm_pb2.FAILURE_NONE,
+        failure: arm_pb2.FailureReason = arm_pb2.FAILURE_NONE,
         detail: str = "",
         report: PickReport | None = None,
         target_m=None,
@@ -291,7 +282,7 @@ class ArmExecutive:
     ) -> arm_pb2.ArmResult:
         r = arm_pb2.ArmResult(command_id=command_id, kind=kind, step=step, failure=failure, detail=detail)
         r.header.robot_id = self.robot_id
-        r.header.frame_id = "panda_link0"
+        r.header.frame_id = BASE_FRAME
         try:
             r.header.stamp_ns = self.primitive.backend.read_state().stamp_ns
         except ArmError:

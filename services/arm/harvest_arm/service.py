@@ -17,6 +17,7 @@ from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
 from harvest_core.channels import FifoChannel
 from harvest_core.keys import stream
+from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -34,7 +35,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
     msg = arm_pb2.ArmState(step=primitive.step, command_id=executive.current_command_id, queued=executive.queued)
-    msg.header.robot_id, msg.header.frame_id = node.robot, "panda_link0"
+    msg.header.robot_id, msg.header.frame_id = node.robot, BASE_FRAME
     try:
         st = backend.read_state(max_age_s=primitive.deadman_s)
         msg.header.stamp_ns = st.stamp_ns
@@ -93,7 +94,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         if item.message.type == arm_pb2.ARM_COMMAND_ESTOP:
             executive.on_command(item.message)
             estops["n"] += 1
-            node.info["estops"] = estops["n"]
+            node.info["estops"] = str(estops["n"])
             counters.on_processed()
             return
         if not pending.put(item):
@@ -133,14 +134,11 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", choices=("sim", "franka"), help="robot backend (config field backend)")
     parser.add_argument("--serial-port", help="serial gripper port; implies gripper=serial")
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
     out = []
-    if getattr(args, "backend", None):
-        out.append(f"backend={args.backend}")
     if getattr(args, "serial_port", None):
         out += [f"serial_port={args.serial_port}", "gripper=serial"]
     return out

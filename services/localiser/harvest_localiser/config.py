@@ -9,6 +9,7 @@ import numpy as np
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.robot import HAND_EYE_QUATERNION_XYZW, HAND_EYE_TRANSLATION_M, HAND_FRAME
 from harvest_core.transforms import transform_from
 
 STRATEGIES = ("paper", "robust")
@@ -19,18 +20,24 @@ def _finite(name: str, values: tuple[float, ...], n: int) -> None:
         raise ConfigError(name, f"needs {n} finite numbers, got {values!r}")
 
 
+def _xyz(values: tuple[float, ...]) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
 @dataclass
 class HandEyeConfig:
     """``t_hand_camera``: the camera optical frame in ``panda_hand`` (docs/conventions.md defaults)."""
 
-    translation_m: tuple[float, float, float] = (0.065, 0.0, 0.045)
-    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))  # Rz(+90 deg)
+    translation_m: tuple[float, float, float] = HAND_EYE_TRANSLATION_M
+    quaternion_xyzw: tuple[float, float, float, float] = HAND_EYE_QUATERNION_XYZW  # Rz(+90 deg)
 
     def __post_init__(self) -> None:
-        self.translation_m = tuple(float(v) for v in self.translation_m)
-        self.quaternion_xyzw = tuple(float(v) for v in self.quaternion_xyzw)
         _finite("translation_m", self.translation_m, 3)
         _finite("quaternion_xyzw", self.quaternion_xyzw, 4)
+        tx, ty, tz = (float(v) for v in self.translation_m)
+        qx, qy, qz, qw = (float(v) for v in self.quaternion_xyzw)
+        self.translation_m, self.quaternion_xyzw = (tx, ty, tz), (qx, qy, qz, qw)
         norm = math.sqrt(sum(v * v for v in self.quaternion_xyzw))
         if abs(norm - 1.0) > 1e-3:
             raise ConfigError("quaternion_xyzw", f"must be a unit quaternion (x, y, z, w), norm is {norm:.6f}")
@@ -50,10 +57,10 @@ class WorkspaceConfig:
     max_m: tuple[float, float, float] = (1.05, 0.8, 1.4)
 
     def __post_init__(self) -> None:
-        self.min_m = tuple(float(v) for v in self.min_m)
-        self.max_m = tuple(float(v) for v in self.max_m)
         _finite("min_m", self.min_m, 3)
         _finite("max_m", self.max_m, 3)
+        self.min_m = _xyz(self.min_m)
+        self.max_m = _xyz(self.max_m)
         for axis, lo, hi in zip("xyz", self.min_m, self.max_m, strict=True):
             if not lo < hi:
                 raise ConfigError("max_m", f"{axis}: max {hi} must exceed min {lo}")
@@ -146,7 +153,7 @@ class LocaliserConfig(ServiceConfig):
     joint_window_s: float = 0.05  # the joint state used must lie within this of the capture stamp
     pending_timeout_s: float = 0.5  # how long a mask may wait (wall clock) for its frame / a later joint state
     urdf_path: str = ""  # empty: example-robot-data's panda_description/urdf/panda.urdf
-    hand_frame: str = "panda_hand"
+    hand_frame: str = HAND_FRAME
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -67,7 +67,8 @@ class FrameCache(Generic[F]):
 
     def get(self, camera_id: str, seq: int, stamp_ns: int) -> tuple[Lookup, F | None]:
         with self._lock:
-            item = self._frames.get(camera_id, {}).get(seq)
+            frames = self._frames.get(camera_id)
+            item = frames.get(seq) if frames is not None else None
             if item is not None and item[0] == stamp_ns:
                 return Lookup.FOUND, item[1]
             newest = self._newest.get(camera_id)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harvest_localiser.evaluation import (
+from harvest_bringup.localiser_eval import (
     EvalConfig,
     Record,
     front_surface,
@@ -39,7 +39,7 @@ def test_levels_follow_the_sim_classes() -> None:
     ]  # fmt: skip
 
 
-def test_matching_is_greedy_by_score_and_needs_the_iou() -> None:
+def test_matching_is_one_to_one_by_iou_and_needs_the_threshold() -> None:
     a = np.zeros((10, 10), bool)
     a[2:6, 2:6] = True
     b = np.zeros((10, 10), bool)
@@ -47,8 +47,8 @@ def test_matching_is_greedy_by_score_and_needs_the_iou() -> None:
     shifted = np.roll(a, 1, axis=1)  # IoU 12/20 with a
     tiny = np.zeros((10, 10), bool)
     tiny[2, 2] = True
-    m = match_instances([tiny, shifted, a], [0.9, 0.5, 0.8], [a, b], 0.5)
-    assert m == {0: (2, 1.0)}  # a goes to the better-scored exact mask; b has no match; tiny is below the IoU
+    m = match_instances([tiny, shifted, a], [a, b], 0.5)
+    assert m == {0: (2, 1.0)}  # a goes to the exact mask, not the shifted one; b has no match; tiny is below the IoU
 
 
 def test_summary_counts_rejects_and_misses_as_failures() -> None:
@@ -88,7 +88,7 @@ class TruthSegmenter:
 @pytest.mark.slow
 def test_model_masks_are_matched_localised_and_misses_counted(kinematics, monkeypatch) -> None:
     pytest.importorskip("harvest_sim.scene")
-    from harvest_localiser import evaluation
+    from harvest_bringup import localiser_eval as evaluation
     from harvest_localiser.config import LocalisationConfig
     from harvest_sim.scene import HarvestScene
 
@@ -113,19 +113,40 @@ def test_model_masks_are_matched_localised_and_misses_counted(kinematics, monkey
 
 
 @pytest.mark.slow
-def test_an_exported_onnx_model_runs_through_the_evaluation(kinematics) -> None:
+def test_the_packaged_model_runs_through_the_evaluation(kinematics) -> None:
     pytest.importorskip("harvest_sim.scene")
     segment = pytest.importorskip("harvest_perception.segment")
-    models = sorted((REPO / "runs/test-cache/perception").glob("*/yolo11n-seg-nc1-*.onnx"))
-    packaged = REPO / "services/perception/harvest_perception/models/gda-yolo11n.onnx"
-    path = packaged if packaged.is_file() else (models[0] if models else None)
-    if path is None:
-        pytest.skip("no exported segmentation model (the perception tests export one into runs/test-cache)")
-    from harvest_localiser import evaluation
+    path = REPO / "services/perception/harvest_perception/models/gda-yolo11n.onnx"  # committed: no other test's files
+    from harvest_bringup import localiser_eval as evaluation
     from harvest_localiser.config import LocalisationConfig
 
     recs = evaluation.evaluate_scene(
         1000, EvalConfig(scenes=1, model=str(path)), LocalisationConfig(), kinematics, segment.Segmenter(path)
     )
     model = [r for r in recs if r.source == "model"]
-    assert model and all(r.status in {"ok", "missed", "no_depth", "out_of_workspace", "low_score"} for r in model)
+    truth = [r for r in recs if r.source == "ground_truth"]
+    assert [(r.fruit, r.strategy) for r in model] == [(r.fruit, r.strategy) for r in truth] != []
+    assert {r.status for r in model} <= {"ok", "missed"}  # in this scene every matched fruit is localised
+    matched = [r for r in model if r.status == "ok"]
+    assert matched and all(r.mask_iou >= 0.5 for r in matched)
+    assert all(math.isnan(r.mask_iou) for r in model if r.status == "missed")
+    # an unoccluded fruit: the model's amodal mask is nearly the truth and the robust centre within 5 mm
+    zero = [r for r in matched if r.level == "zero" and r.strategy == "robust"]
+    assert zero and all(r.mask_iou > 0.9 and r.err_centre_mm < 5.0 for r in zero)
+
+
+def test_the_eval_command_flags_are_generated_from_its_typed_config() -> None:
+    import argparse
+
+    from harvest_bringup.localiser_eval_cli import register_eval
+    from harvest_core.config import load_config, overrides_from_flags
+    from harvest_core.errors import ConfigError
+
+    parser = argparse.ArgumentParser()
+    register_eval(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["eval-localiser", "--scenes", "3", "--match-iou", "0.7", "--min-amodal-px", "50"])
+    cfg = load_config(EvalConfig, "eval_localiser", None, overrides_from_flags(args), environ={})
+    assert (cfg.scenes, cfg.first_seed, cfg.match_iou, cfg.min_amodal_px) == (3, 1000, 0.7, 50)
+    bad = parser.parse_args(["eval-localiser", "--scenes", "0", "--model", "none"])
+    with pytest.raises(ConfigError, match="config field 'scenes': 0 must be >= 1"):
+        bad.func(bad)
