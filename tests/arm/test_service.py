@@ -2,6 +2,7 @@
 arrives, refuses motion for lack of state with a reason, and stops cleanly."""
 
 import threading
+import time
 
 from harvest.v1 import arm_pb2
 from harvest_arm.config import ArmConfig
@@ -74,10 +75,11 @@ def test_estop_is_never_lost_behind_a_command_flood():
                 if r.message.command_id == estop_id:
                     acked = r.message
             assert acked.kind == arm_pb2.RESULT_ACCEPTED and "e-stop latched" in acked.detail
+            deadline = time.monotonic() + 20.0
             st = states.recv(timeout=5.0)
-            while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED:
+            while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED and time.monotonic() < deadline:
                 st = states.recv(timeout=5.0)
-            assert st is not None
+            assert st is not None and st.message.mode == arm_pb2.ARM_MODE_ESTOPPED
             commands.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
     finally:
         stop.set()

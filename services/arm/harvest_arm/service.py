@@ -82,7 +82,10 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     targets = node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
     executive.on_target_rejected = node.counters_for(targets.key).on_dropped
     # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
-    # ahead of any queue, so a flood of other commands can never delay or drop it. The rest queue in order.
+    # ahead of any queue, so a flood of other commands can never delay or drop it. Commands that arrived before
+    # it and still wait are discarded (refused with FAILURE_ESTOP), so nothing sent before an e-stop runs after
+    # its reset; RESET is handled there too, so ESTOP and RESET always apply in their arrival order. The rest
+    # queue in order.
     pending: FifoChannel = FifoChannel(1024)
     estops = {"n": 0}
     counters = node.counters_for(stream("arm_command").key(node.robot))
@@ -91,10 +94,18 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
             counters.on_malformed("empty")
             return
-        if item.message.type == arm_pb2.ARM_COMMAND_ESTOP:
+        kind = item.message.type
+        if kind == arm_pb2.ARM_COMMAND_ESTOP:
             executive.on_command(item.message)
             estops["n"] += 1
             node.info["estops"] = str(estops["n"])
+            counters.on_processed()
+            while (old := pending.get(timeout=0)) is not None:
+                executive.refuse(old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
+                counters.on_dropped("estop_discarded")
+            return
+        if kind == arm_pb2.ARM_COMMAND_RESET:
+            executive.on_command(item.message)
             counters.on_processed()
             return
         if not pending.put(item):
