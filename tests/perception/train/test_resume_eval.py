@@ -19,28 +19,34 @@ def _epochs_logged(run) -> list[int]:
         return [int(float(row["epoch"].strip() if "epoch" in row else row[" epoch"])) for row in csv.DictReader(f)]
 
 
-def test_interrupted_run_resumes_to_completion(tiny_data, tmp_path):
+def _interrupted_after_one_of_two_epochs(tiny_data, project, model_id: str) -> None:
+    """A B-model run of 2 epochs that stops (raises) after its first epoch, as a killed job would."""
     from harvest_perception.train.config import TrainConfig
-    from harvest_perception.train.trainer import resume_training, run_training
+    from harvest_perception.train.trainer import run_training
 
     def stop_after_first_epoch(trainer):
         if trainer.epoch == 0:
             raise Interrupted
 
     cfg = TrainConfig(
-        model="B",
+        model="yolo11n-seg.yaml",
         data=tiny_data,
-        model_id="b-tiny",
+        model_id=model_id,
         epochs=2,
         imgsz=IMGSZ,
         threads=1,
         plots=False,
-        project=tmp_path,
+        project=project,
         close_mosaic=0,
     )
-    cfg.model = "yolo11n-seg.yaml"
     with pytest.raises(Interrupted):
         run_training(cfg, callbacks={"on_fit_epoch_end": stop_after_first_epoch})
+
+
+def test_interrupted_run_resumes_to_completion(tiny_data, tmp_path):
+    from harvest_perception.train.trainer import resume_training
+
+    _interrupted_after_one_of_two_epochs(tiny_data, tmp_path, "b-tiny")
     run = tmp_path / "b-tiny"
     assert _epochs_logged(run) == [1]
     resume_training(run, threads=1)
@@ -83,26 +89,9 @@ def test_portable_checkpoint_resumes_in_a_new_run_directory(tiny_data, tmp_path)
 
     import torch
 
-    from harvest_perception.train.config import TrainConfig
-    from harvest_perception.train.trainer import PORTABLE, resume_training, run_training
+    from harvest_perception.train.trainer import PORTABLE, resume_training
 
-    def stop_after_first_epoch(trainer):
-        if trainer.epoch == 0:
-            raise Interrupted
-
-    cfg = TrainConfig(
-        model="yolo11n-seg.yaml",
-        data=tiny_data,
-        model_id="b-port",
-        epochs=2,
-        imgsz=IMGSZ,
-        threads=1,
-        plots=False,
-        project=tmp_path / "machine-a",
-        close_mosaic=0,
-    )
-    with pytest.raises(Interrupted):
-        run_training(cfg, callbacks={"on_fit_epoch_end": stop_after_first_epoch})
+    _interrupted_after_one_of_two_epochs(tiny_data, tmp_path / "machine-a", "b-port")
     portable = tmp_path / "machine-a" / "b-port" / "weights" / PORTABLE
     last = portable.with_name("last.pt")
     ckpt = torch.load(portable, map_location="cpu", weights_only=False)
