@@ -57,6 +57,11 @@ def samples() -> dict[str, Message]:
     inst.visible_mask.CopyFrom(encode_mask(mask, perception_pb2.MASK_CODEC_RLE))
     masks.timings.preprocess_ms, masks.timings.inference_ms, masks.timings.postprocess_ms = 1.0, 20.0, 2.0
     out["masks"] = masks
+    truth = perception_pb2.InstanceMasks()
+    truth.CopyFrom(masks)
+    truth.model_id = "sim-ground-truth"
+    truth.instances[0].score = 1.0
+    out["sim_masks"] = truth
 
     targets = targets_pb2.PickingTargets(ttl_ns=2_000_000_000, output_seq=5)
     _header(targets, 5)

@@ -19,7 +19,18 @@ def _add_trial_args(p: argparse.ArgumentParser, per_level: int) -> None:
     p.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same scenes")
     p.add_argument("--target-timeout", type=float, default=90.0, help="seconds to wait for a fresh target")
     p.add_argument("--pick-timeout", type=float, default=240.0, help="seconds to wait for the arm's final result")
-    p.add_argument("-o", "--out", default="runs/demo", help="folder for results.json, results.md and the plot")
+    p.add_argument(
+        "--perception",
+        choices=("model", "oracle"),
+        default="model",
+        help="model (default): the ONNX model; oracle: the simulator's ground-truth masks (simulation only)",
+    )
+    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
+    p.add_argument("-o", "--out", default="runs/demo", help="base folder: each run writes <out>/<time>/")
+    p.add_argument(
+        "--run-dir",
+        help="write this run exactly here; if it holds a trials.jsonl of the same run, resume after its last trial",
+    )
 
 
 def register_demo(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +43,6 @@ def register_demo(sub: argparse._SubParsersAction) -> None:
     )
     _add_trial_args(p, per_level=1)
     p.add_argument("--manifest", help="launch manifest (default: the packaged demo manifest)")
-    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
     p.add_argument("--time-scale", type=float, help="simulator speed relative to real time")
     p.add_argument("--router", default="tcp/127.0.0.1:7447", help="endpoint of the in-process router")
     p.set_defaults(func=_demo)
@@ -53,21 +63,54 @@ def register_experiment(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_experiment)
 
 
+def _run_dir(args: argparse.Namespace) -> Path:
+    if args.run_dir:
+        return Path(args.run_dir)
+    return Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+
+
 def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
-    from .experiment import HarvestExperiment, as_dicts, summarise, to_markdown
+    from .experiment import ExperimentError, HarvestExperiment
     from .plots import plot_results
+    from .records import TrialLog, results_json, summarise, timing_split, to_markdown
 
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
-    exp = HarvestExperiment(session, robot)
+    out = _run_dir(args)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "levels": levels,
+        "trials_per_level": args.trials_per_level,
+        "seed": args.seed,
+        "perception": args.perception,
+        "model": args.model or "",
+    }
+    run_file = out / "run.json"
+    if run_file.is_file():
+        before = json.loads(run_file.read_text())
+        if {k: before.get(k) for k in meta} != meta:
+            log.error("%s holds another run (%s); use a new --run-dir to start this one", out, before)
+            return 2
+    run_file.write_text(json.dumps(meta, indent=2))
+    trials = TrialLog(out / "trials.jsonl")
+    done = trials.load()
+    if done:
+        log.info("resuming %s: %d trials already recorded", out, len(done))
+    exp = HarvestExperiment(session, robot, perception=args.perception)
     try:
-        results = exp.run(levels, args.trials_per_level, args.seed, args.target_timeout, args.pick_timeout)
+        found = exp.check_stack(args.model)
+        meta["perception_config"] = found["perception"]
+        records = exp.run(
+            levels, args.trials_per_level, args.seed, args.target_timeout, args.pick_timeout, done, trials.append
+        )
+    except ExperimentError as exc:
+        log.error("%s", exc)
+        return 2
     finally:
         exp.close()
-    rows = summarise(results)
-    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"summary": rows, "trials": as_dicts(results)}, indent=2))
-    md = to_markdown(rows, results)
+    rows = summarise(records)
+    timing = timing_split(records)
+    (out / "results.json").write_text(results_json(rows, records, meta, timing))
+    md = to_markdown(rows, records, timing)
     (out / "results.md").write_text(md)
     plot_results(rows, out / "harvest_success.png")
     print(md)
@@ -81,8 +124,19 @@ def _demo(args: argparse.Namespace) -> int:
 
     manifest_path = args.manifest or str(files("harvest_bringup") / DEFAULT_MANIFEST)
     manifest = load_manifest(manifest_path, {"router_listen": [args.router], "log_dir": str(Path(args.out) / "logs")})
+    if args.perception == "oracle" and not any(p.service == "sim" for p in manifest.processes):
+        log.error(
+            "--perception oracle republishes the simulator's ground-truth masks, and %s starts no simulator: "
+            "the oracle exists only in simulation",
+            manifest_path,
+        )
+        return 2
     for proc in manifest.processes:
-        if proc.name == "perception" and args.model:
+        if proc.service == "sim" and args.perception == "oracle" and "--gt-masks" not in proc.cmd:
+            proc.cmd += ["--gt-masks"]
+        if proc.name == "perception" and args.perception == "oracle":
+            proc.cmd += ["--mode", "oracle"]
+        elif proc.name == "perception" and args.model:
             proc.cmd += ["--model", args.model]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]

@@ -1,26 +1,40 @@
 """The harvesting experiment of the paper (Section IV, Table III) against the simulator, over Zenoh only.
 
-Each trial resets the simulated tree with one target fruit at a requested occlusion level, waits for the
-localiser's first fresh targets, asks the arm to harvest the best one (``ARM_COMMAND_HARVEST`` without a
+Before the first trial :meth:`HarvestExperiment.check_stack` checks the stack it is given: a simulator must
+answer (resets and ground truth need it), it must present one fruit per trial (``n_fruits = 1``), the running
+perception must be in the requested mode (``model`` or ``oracle``) and the oracle needs the simulator's
+ground-truth masks. A mismatch is refused with the fix, instead of trials that fail for the wrong reason.
+
+Each trial resets the simulated tree with one target fruit at a requested occlusion level (a scene whose fruit
+is out of view or outside the class is re-drawn with another seed, at most ``scene_attempts`` times), waits for
+the localiser's first fresh targets, asks the arm to harvest the best one (``ARM_COMMAND_HARVEST`` without a
 target: the arm chooses among fresh targets itself), waits for the final result and asks the simulator whether
-the fruit ended in the basket. H = N_picked / N_total per occlusion level (paper eq. 11).
+the fruit ended in the basket. H = N_picked / N_total per occlusion level (paper eq. 11). Every trial becomes a
+:class:`~harvest_bringup.records.TrialRecord` (mask IoU in the target's frame, picking-point / centre / aim
+errors, the TCP's offset from the fruit when the fingers closed, the fixture force, step timings, one failure
+class), appended to ``trials.jsonl`` as it ends so an interrupted run resumes.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import threading
 import time
-from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
 
+import numpy as np
 import zenoh
 
 from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
 from harvest_core.errors import HarvestError
-from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key, stream
+from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, config_key, sim_key, stream
+from harvest_core.masks import decode_mask
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
+
+from .records import DETECTION_IOU, TrialRecord, classify
 
 log = logging.getLogger(__name__)
 
@@ -30,53 +44,96 @@ LEVELS = {
     "medium": sim_pb2.OCCLUSION_MEDIUM,
     "high": sim_pb2.OCCLUSION_HIGH,
 }
+# (exclusive low, inclusive high) occlusion ratio of each class (harvest_sim.occlusion.level_bounds)
+LEVEL_BOUNDS = {"zero": (-1.0, 0.01), "low": (0.01, 0.20), "medium": (0.20, 0.50), "high": (0.50, 1.0)}
+PERCEPTION_MODES = ("model", "oracle")
 FINAL = {arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED}
+APPROACH_AXIS = np.array([1.0, 0.0, 0.0])  # the paper orientation {-pi, -pi/2, 0}: approach along base +x
 
 
 class ExperimentError(HarvestError):
     """The stack did not answer as the experiment needs (simulator query failed, ...)."""
 
 
-@dataclass
-class TrialResult:
-    trial: int
-    seed: int
-    level: str
-    occlusion_ratio: float  # measured by the simulator in the home view
-    picked: bool
-    outcome: str  # picked | arm_failed | no_target | timeout
-    failure: str  # the arm's FailureReason name, or ""
-    detail: str
-    target_error_m: float  # |target - true front-surface point| of the target the arm took, nan if unknown
-    cycle_s: float  # robot-clock seconds from command to final result
-    wall_s: float
+class StackMismatch(ExperimentError):
+    """The running stack is not the one the experiment was asked to measure; the message says how to fix it."""
+
+
+def trial_seed(base: int, index_in_level: int, k: int) -> int:
+    """Seed of trial ``k`` (the ``index_in_level``-th of its level): the same base seed, the same scenes."""
+    return base + 1000 * index_in_level + k
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = int(np.count_nonzero(a | b))
+    return int(np.count_nonzero(a & b)) / union if union else 0.0
+
+
+class _BySeq:
+    """The newest ``n`` messages of a stream by header seq (frames' masks and ground truth)."""
+
+    def __init__(self, n: int = 64) -> None:
+        self._n = n
+        self._items: OrderedDict[int, object] = OrderedDict()
+        self._lock = threading.Lock()
+        self.latest = None
+
+    def put(self, item) -> None:
+        msg = item.message
+        with self._lock:
+            self._items[msg.header.seq] = msg
+            self._items.move_to_end(msg.header.seq)
+            while len(self._items) > self._n:
+                self._items.popitem(last=False)
+            self.latest = msg
+
+    def get(self, seq: int):
+        with self._lock:
+            return self._items.get(seq)
+
+    def newest_after(self, stamp_ns: int):
+        with self._lock:
+            m = self.latest
+        return m if m is not None and m.header.stamp_ns > stamp_ns else None
 
 
 class HarvestExperiment:
     """Drives trials through the public streams and queryables; knows nothing of the services' insides."""
 
-    def __init__(self, session: zenoh.Session, robot: str, query_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self, session: zenoh.Session, robot: str, perception: str = "model", query_timeout_s: float = 30.0
+    ) -> None:
+        if perception not in PERCEPTION_MODES:
+            raise ValueError(f"perception must be one of {PERCEPTION_MODES}, got {perception!r}")
         self.session = session
         self.robot = robot
+        self.perception = perception
         self.query_timeout_s = query_timeout_s
+        self.scene_attempts = 3
         cmd = stream("arm_command")
         self._command = TypedPublisher(session, cmd.key(robot), cmd.message, cmd.delivery)
         res = stream("arm_result")
         self._results = TypedSubscriber(session, res.key(robot), res.message, res.delivery, capacity=1024)
         self._targets_lock = threading.Lock()
-        self._latest_targets: targets_pb2.PickingTargets | None = None
+        self._targets_hist: list[targets_pb2.PickingTargets] = []
         tg = stream("targets")
         self._targets = TypedSubscriber(session, tg.key(robot), tg.message, tg.delivery, on_message=self._on_targets)
+        self._masks, self._truth = _BySeq(), _BySeq()
+        ms, gt = stream("masks"), stream("sim_masks")
+        self._masks_sub = TypedSubscriber(session, ms.key(robot), ms.message, ms.delivery, on_message=self._masks.put)
+        self._truth_sub = TypedSubscriber(session, gt.key(robot), gt.message, gt.delivery, on_message=self._truth.put)
+        self._command_id = int(time.time()) % 1_000_000 * 1000  # unique across resumed runs on one arm
 
     def _on_targets(self, item) -> None:
         with self._targets_lock:
-            self._latest_targets = item.message
+            self._targets_hist.append(item.message)
+            del self._targets_hist[:-20]
 
     def close(self) -> None:
-        for s in (self._command, self._results, self._targets):
+        for s in (self._command, self._results, self._targets, self._masks_sub, self._truth_sub):
             s.close()
 
-    # ---- simulator queries ---------------------------------------------------------------------------
+    # ---- queries ---------------------------------------------------------------------------------------
     def _query(self, which: str, request, reply_type):
         replies = self.session.get(
             sim_key(self.robot, which),
@@ -90,6 +147,45 @@ class HarvestExperiment:
             raise ExperimentError(f"{which}: {reply.err.payload.to_string()}")
         raise ExperimentError(f"no reply from {sim_key(self.robot, which)} within {self.query_timeout_s} s")
 
+    def service_config(self, service: str, timeout_s: float = 5.0) -> dict | None:
+        for reply in self.session.get(config_key(self.robot, service), timeout=timeout_s):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_string())
+        return None
+
+    def check_stack(self, model: str | None = None) -> dict:
+        """Refuse a stack that cannot give meaningful trials (see the module docstring); returns what it found."""
+        sim = self.service_config("sim")
+        if sim is None:
+            raise StackMismatch(
+                f"no simulator answered {config_key(self.robot, 'sim')}: the experiment resets the scene and reads "
+                "its ground truth, so it runs in simulation only (start the stack with `harvest demo` or "
+                "`harvest launch deploy/launch/sim-stack.toml`)"
+            )
+        if sim.get("n_fruits") != 1:
+            raise StackMismatch(
+                f"the simulator presents {sim.get('n_fruits')} fruits per scene; the experiment needs one target "
+                "fruit per trial (paper Section IV): start the sim with `--set n_fruits=1`"
+            )
+        per = self.service_config("perception")
+        if per is None:
+            raise StackMismatch(f"no perception service answered {config_key(self.robot, 'perception')}")
+        mode = per.get("mode", "model")
+        if mode != self.perception:
+            raise StackMismatch(
+                f"asked for --perception {self.perception} but the running perception is in mode '{mode}': "
+                f"restart it with `harvest run perception --mode {self.perception}`"
+            )
+        if self.perception == "oracle" and not sim.get("gt_masks", False):
+            raise StackMismatch(
+                "oracle perception needs the simulator's ground-truth masks: start the sim with --gt-masks"
+            )
+        if model and self.perception == "model" and not str(per.get("model", "")).endswith(model.split("/")[-1]):
+            raise StackMismatch(f"asked for --model {model} but the running perception uses {per.get('model')!r}")
+        if not sim.get("gt_masks", False):
+            log.warning("the simulator does not publish ground-truth masks (--gt-masks): mask IoU is not scored")
+        return {"sim": sim, "perception": per}
+
     def reset(self, seed: int, level: str) -> sim_pb2.GroundTruth:
         req = sim_pb2.SimResetRequest(seed=seed)
         req.fruit_occlusion.append(LEVELS[level])
@@ -101,18 +197,38 @@ class HarvestExperiment:
     def ground_truth(self) -> sim_pb2.GroundTruth:
         return self._query(SIM_GROUND_TRUTH, sim_pb2.GroundTruthRequest(), sim_pb2.GroundTruth)
 
-    # ---- one trial -----------------------------------------------------------------------------------
+    def scene(self, seed: int, level: str) -> tuple[sim_pb2.GroundTruth, int]:
+        """Reset to a scene with exactly one fruit, in view, inside the requested class (re-drawn if not)."""
+        lo, hi = LEVEL_BOUNDS[level]
+        problems = []
+        for attempt in range(self.scene_attempts):
+            gt = self.reset(seed + 7919 * attempt, level)
+            if len(gt.fruits) != 1:
+                raise StackMismatch(
+                    f"the simulator reset to {len(gt.fruits)} fruits; the experiment needs exactly one per trial "
+                    "(start the sim with --set n_fruits=1)"
+                )
+            ratio = gt.fruits[0].occlusion_ratio
+            if ratio >= 0 and lo < ratio <= hi:
+                return gt, attempt + 1
+            problems.append("not in view" if ratio < 0 else f"{100 * ratio:.0f} %")
+            log.warning("seed %d: %s occlusion requested, scene has %s: re-drawn", seed, level, problems[-1])
+        raise ExperimentError(f"no {level} scene for seed {seed} in {self.scene_attempts} draws: {problems}")
+
+    # ---- waits -------------------------------------------------------------------------------------------
     def _wait_targets(self, after_stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._targets_lock:
-                t = self._latest_targets
+                t = self._targets_hist[-1] if self._targets_hist else None
             if t is not None and t.header.stamp_ns > after_stamp_ns and len(t.targets) > 0:
                 return t
-            time.sleep(0.05)
+            time.sleep(0.02)
         return None
 
-    def _wait_result(self, command_id: int, timeout_s: float) -> arm_pb2.ArmResult | None:
+    def _wait_result(
+        self, command_id: int, timeout_s: float, on_step: Callable[[str], None] | None = None
+    ) -> arm_pb2.ArmResult | None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             item = self._results.recv(timeout=0.2)
@@ -120,69 +236,146 @@ class HarvestExperiment:
                 continue
             r = item.message
             if r.kind == arm_pb2.RESULT_STEP_DONE:
-                log.info("  step %-12s done", r.step)
+                log.debug("  step %-12s done", r.step)
+                if on_step is not None:
+                    on_step(r.step)
             if r.kind in FINAL:
                 return r
         return None
 
+    # ---- scoring -----------------------------------------------------------------------------------------
+    def _chosen_target(self, aim: np.ndarray, after_stamp_ns: int):
+        """The target (and its message) whose aim point is the arm's: the arm resolved it itself."""
+        with self._targets_lock:
+            hist = [m for m in self._targets_hist if m.header.stamp_ns > after_stamp_ns]
+        best, best_d = None, math.inf
+        for m in hist:
+            for t in m.targets:
+                d = float(np.linalg.norm(_aim_of(t) - aim))
+                if d < best_d:
+                    best, best_d = (m, t), d
+        return best
+
+    def _score_masks(self, rec: TrialRecord, seq: int | None, instance_id: int | None, fruit_id: int, after_ns: int):
+        masks = self._masks.get(seq) if seq is not None else self._masks.newest_after(after_ns)
+        if masks is None:
+            return
+        rec.model_id = masks.model_id
+        rec.n_instances = len(masks.instances)
+        truth = self._truth.get(masks.header.seq)
+        if truth is None:
+            return
+        gt = next((i for i in truth.instances if i.instance_id == fruit_id), None)
+        if gt is None:
+            return
+        h, w = masks.image_height, masks.image_width
+        gt_mask = decode_mask(gt.amodal_mask, h, w)
+        ious = {i.instance_id: iou(decode_mask(i.amodal_mask, h, w), gt_mask) for i in masks.instances}
+        if instance_id is not None and instance_id in ious:
+            rec.mask_iou = ious[instance_id]
+            rec.detected = rec.mask_iou >= DETECTION_IOU
+        else:
+            rec.mask_iou = max(ious.values(), default=0.0)
+            rec.detected = rec.mask_iou >= DETECTION_IOU
+
+    # ---- one trial -----------------------------------------------------------------------------------------
     def run_trial(
         self, trial: int, seed: int, level: str, target_timeout_s: float, pick_timeout_s: float
-    ) -> TrialResult:
+    ) -> TrialRecord:
         t0 = time.monotonic()
-        gt = self.reset(seed, level)
-        if not gt.fruits:
-            raise ExperimentError("the simulator reset to a scene without fruit")
+        gt, attempts = self.scene(seed, level)
         fruit = gt.fruits[0]
+        c = _vec(fruit.pose_base.position)
+        r_fruit = (fruit.radii_m.x + fruit.radii_m.y + fruit.radii_m.z) / 3.0
+        cam = _vec(gt.camera_pose_base.position)
+        t_reset = time.monotonic()
+        rec = TrialRecord(
+            trial=trial,
+            seed=seed,
+            level=level,
+            occlusion_ratio=fruit.occlusion_ratio,
+            perception=self.perception,
+            model_id="",
+            outcome="",
+            failure_class=None,
+            arm_failure="",
+            detail="",
+            reset_s=t_reset - t0,
+            scene_attempts=attempts,
+        )
         targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
+        t_target = time.monotonic()
+        rec.first_target_s = t_target - t_reset
         if targets is None:
-            return TrialResult(
-                trial,
-                seed,
-                level,
-                fruit.occlusion_ratio,
-                False,
-                "no_target",
-                "",
-                "no fresh target",
-                math.nan,
-                0.0,
-                time.monotonic() - t0,
-            )
-        command_id = trial + 1
+            rec.outcome, rec.detail = "no_target", f"no fresh target within {target_timeout_s:g} s"
+            self._score_masks(rec, None, None, fruit.fruit_id, gt.header.stamp_ns)
+            return self._finish(rec, t0)
+        self._command_id += 1
+        command_id = self._command_id
         cmd = arm_pb2.ArmCommand(command_id=command_id, type=arm_pb2.ARM_COMMAND_HARVEST)
         cmd.header.robot_id = self.robot
         cmd.header.seq = trial
+        closing: dict = {}
+
+        def on_step(step: str) -> None:
+            if step == "approach":  # the fingers close next: where is the TCP relative to the fruit?
+                try:
+                    g = self.ground_truth()
+                except ExperimentError as exc:
+                    log.warning("ground truth at the grasp: %s", exc)
+                    return
+                closing["tcp"] = _vec(g.tcp_pose_base.position)
+                closing["centre"] = _vec(g.fruits[0].pose_base.position)
+
         self._command.put(cmd)
-        result = self._wait_result(command_id, pick_timeout_s)
+        result = self._wait_result(command_id, pick_timeout_s, on_step)
+        t_result = time.monotonic()
+        rec.motion_s = t_result - t_target
         after = self.ground_truth()
         done = {f.fruit_id: f for f in after.fruits}
-        picked = fruit.fruit_id in done and done[fruit.fruit_id].in_basket
+        end = done.get(fruit.fruit_id)
+        rec.picked = bool(end is not None and end.in_basket)
+        if end is not None:
+            rec.fixture_peak_force_n = end.fixture_peak_force_n
+            rec.fixture_released = not end.attached
+            rec.released_at_s = end.released_at_s if end.released_at_s >= 0 else None
+        if "tcp" in closing:
+            off = closing["tcp"] - closing["centre"]
+            rec.aim_offset_mm = [round(1000 * float(v), 2) for v in off]
+            rec.aim_lateral_mm = 1000 * float(np.linalg.norm(off - APPROACH_AXIS * off.dot(APPROACH_AXIS)))
         if result is None:
-            outcome, failure, detail, cycle = "timeout", "", f"no final arm result in {pick_timeout_s} s", 0.0
-            err = math.nan
+            rec.outcome, rec.detail = "timeout", f"no final arm result in {pick_timeout_s:g} s"
+            self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
+            return self._finish(rec, t0, t_result)
+        rec.outcome = "picked" if rec.picked else "arm_failed"
+        rec.arm_failure = arm_pb2.FailureReason.Name(result.failure) if result.failure else ""
+        rec.detail = result.detail
+        rec.step_s = {t.step: round(t.duration_s, 3) for t in result.timings if t.step != "plan"}
+        rec.cycle_s = sum(rec.step_s.values())
+        chosen = None
+        if result.HasField("target_base_m"):
+            aim = _vec(result.target_base_m)
+            rec.aim_error_mm = 1000 * float(np.linalg.norm(aim - (c - r_fruit * APPROACH_AXIS)))
+            chosen = self._chosen_target(aim, gt.header.stamp_ns)
+        if chosen is not None:
+            msg, tg = chosen
+            p = _vec(tg.point_base_m)
+            rec.picking_point_error_mm = 1000 * _surface_error(cam, p, c, r_fruit)
+            if tg.fruit_radius_m > 0 and tg.HasField("centre_base_m"):
+                rec.centre_error_mm = 1000 * float(np.linalg.norm(_vec(tg.centre_base_m) - c))
+            self._score_masks(rec, msg.header.seq, tg.instance_id, fruit.fruit_id, gt.header.stamp_ns)
         else:
-            outcome = "picked" if picked else "arm_failed"
-            failure = arm_pb2.FailureReason.Name(result.failure) if result.failure else ""
-            detail = result.detail
-            cycle = sum(t.duration_s for t in result.timings)
-            # targets are front-surface picking points (docs/conventions.md): compare with the true one, the
-            # centre moved one radius back along the approach axis (base -x)
-            p, c = result.target_base_m, fruit.pose_base.position
-            r = (fruit.radii_m.x + fruit.radii_m.y + fruit.radii_m.z) / 3.0
-            err = math.dist((p.x, p.y, p.z), (c.x - r, c.y, c.z)) if result.HasField("target_base_m") else math.nan
-        return TrialResult(
-            trial,
-            seed,
-            level,
-            fruit.occlusion_ratio,
-            picked,
-            outcome,
-            failure,
-            detail,
-            err,
-            cycle,
-            time.monotonic() - t0,
-        )
+            self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
+        return self._finish(rec, t0, t_result)
+
+    @staticmethod
+    def _finish(rec: TrialRecord, t0: float, t_result: float | None = None) -> TrialRecord:
+        now = time.monotonic()
+        rec.wall_s = now - t0
+        if t_result is not None:
+            rec.settle_s = now - t_result
+        rec.failure_class = classify(rec)
+        return rec
 
     def run(
         self,
@@ -191,78 +384,61 @@ class HarvestExperiment:
         seed: int,
         target_timeout_s: float = 60.0,
         pick_timeout_s: float = 180.0,
-    ) -> list[TrialResult]:
-        results = []
+        done: Iterable[TrialRecord] = (),
+        on_record: Callable[[TrialRecord], None] | None = None,
+    ) -> list[TrialRecord]:
+        """All trials; those in ``done`` (same trial index and seed) are kept, not run again."""
+        finished = {(r.trial, r.seed): r for r in done}
+        records = []
         k = 0
         for level in levels:
             for i in range(trials_per_level):
-                r = self.run_trial(k, seed + 1000 * i + k, level, target_timeout_s, pick_timeout_s)
+                s = trial_seed(seed, i, k)
+                if (k, s) in finished:
+                    records.append(finished[(k, s)])
+                    k += 1
+                    continue
+                rec = self.run_trial(k, s, level, target_timeout_s, pick_timeout_s)
                 log.info(
-                    "trial %d (%s, occlusion %.0f%%): %s %s %s",
+                    "trial %d (%s, occlusion %.0f%%): %s %s %s %s",
                     k,
                     level,
-                    100 * r.occlusion_ratio,
-                    r.outcome,
-                    r.failure,
-                    r.detail,
+                    100 * (rec.occlusion_ratio or 0.0),
+                    rec.outcome,
+                    rec.failure_class or "",
+                    rec.arm_failure,
+                    rec.detail,
                 )
-                results.append(r)
+                if on_record is not None:
+                    on_record(rec)
+                records.append(rec)
                 k += 1
-        return results
+        return records
 
 
-def summarise(results: list[TrialResult]) -> list[dict]:
-    """Table III rows: per occlusion level, N_total, N_picked, H."""
-    rows = []
-    for level in LEVELS:
-        rs = [r for r in results if r.level == level]
-        if not rs:
-            continue
-        picked = sum(r.picked for r in rs)
-        errs = sorted(r.target_error_m for r in rs if not math.isnan(r.target_error_m))
-        rows.append(
-            {
-                "level": level,
-                "n_total": len(rs),
-                "n_picked": picked,
-                "H": picked / len(rs),
-                "median_target_error_mm": 1000 * errs[len(errs) // 2] if errs else math.nan,
-                "mean_cycle_s": sum(r.cycle_s for r in rs) / len(rs),
-            }
-        )
-    if results:
-        picked = sum(r.picked for r in results)
-        rows.append(
-            {
-                "level": "all",
-                "n_total": len(results),
-                "n_picked": picked,
-                "H": picked / len(results),
-                "median_target_error_mm": math.nan,
-                "mean_cycle_s": sum(r.cycle_s for r in results) / len(results),
-            }
-        )
-    return rows
+def _vec(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
 
 
-def to_markdown(rows: list[dict], results: list[TrialResult]) -> str:
-    lines = [
-        "| occlusion | N_total | N_picked | H | median target error (mm) | mean cycle (s) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['level']} | {r['n_total']} | {r['n_picked']} | {r['H']:.2f} | "
-            f"{r['median_target_error_mm']:.1f} | {r['mean_cycle_s']:.1f} |"
-        )
-    lines += ["", "| trial | level | seed | occlusion | outcome | failure | detail |", "|---|---|---|---|---|---|---|"]
-    for t in results:
-        lines.append(
-            f"| {t.trial} | {t.level} | {t.seed} | {100 * t.occlusion_ratio:.0f}% | {t.outcome} | "
-            f"{t.failure} | {t.detail} |"
-        )
-    return "\n".join(lines) + "\n"
+def _aim_of(t: targets_pb2.PickingTarget) -> np.ndarray:
+    """The arm's aim point for a target (harvest_arm.targets: centre - r * axis when a centre is known)."""
+    if t.fruit_radius_m > 0 and t.HasField("centre_base_m"):
+        return _vec(t.centre_base_m) - t.fruit_radius_m * APPROACH_AXIS
+    return _vec(t.point_base_m)
 
 
-def as_dicts(results: list[TrialResult]) -> list[dict]:
-    return [asdict(r) for r in results]
+def _surface_error(cam: np.ndarray, p: np.ndarray, c: np.ndarray, r: float) -> float:
+    """Distance from the picking point ``p`` to the true fruit's front surface on the camera ray through ``p``
+    (the depth error at the picking pixel); where that ray misses the fruit, the distance to its surface."""
+    d = p - cam
+    n = float(np.linalg.norm(d))
+    if n == 0:
+        return float(abs(np.linalg.norm(p - c) - r))
+    d /= n
+    oc = cam - c
+    b = float(d.dot(oc))
+    disc = b * b - (float(oc.dot(oc)) - r * r)
+    if disc < 0:
+        return float(abs(np.linalg.norm(p - c) - r))
+    hit = cam + (-b - math.sqrt(disc)) * d
+    return float(np.linalg.norm(p - hit))

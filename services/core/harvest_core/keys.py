@@ -51,6 +51,13 @@ _STREAMS = [
     ),
     Stream("gripper_command", "arm/gripper_command", joint_pb2.GripperCommand, Delivery.RELIABLE, "gripper width"),
     Stream("masks", "perception/masks", perception_pb2.InstanceMasks, Delivery.RELIABLE, "amodal instance masks"),
+    Stream(
+        "sim_masks",
+        "sim/masks",
+        perception_pb2.InstanceMasks,
+        Delivery.RELIABLE,
+        "simulator ground-truth amodal + visible masks per frame (instance_id = fruit id)",
+    ),
     Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),

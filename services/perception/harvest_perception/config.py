@@ -11,10 +11,11 @@ from harvest_core.errors import ConfigError
 from .model import PROVIDER_ALIASES
 from .segment import MASK_CODECS, SegmentOptions
 
-__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "PerceptionConfig", "resolve_model_path"]
+__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "PERCEPTION_MODES", "PerceptionConfig", "resolve_model_path"]
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = "gda-yolo11n.onnx"  # shipped as package data once trained
+PERCEPTION_MODES = ("model", "oracle")
 
 
 def resolve_model_path(model: str) -> Path:
@@ -31,6 +32,10 @@ def resolve_model_path(model: str) -> Path:
 class PerceptionConfig(ServiceConfig):
     """Amodal segmentation of one camera's RGB-D stream."""
 
+    # model: run the ONNX model on camera frames; oracle (simulation only): republish the simulator's
+    # ground-truth masks (harvest_perception/oracle.py)
+    mode: str = "model"
+    oracle_wait_s: float = 10.0  # oracle: how long to look for a simulator before refusing to start
     model: str = ""  # ONNX path, or a name under harvest_perception/models/; '' = the packaged GDA-YOLO11n
     camera_id: str = "wrist"
     providers: list[str] = field(default_factory=lambda: ["cpu"])  # cpu, cuda, tensorrt, openvino (in order)
@@ -50,6 +55,10 @@ class PerceptionConfig(ServiceConfig):
         super().__post_init__()
         if not self.camera_id or "/" in self.camera_id or "*" in self.camera_id:
             raise ConfigError("camera_id", f"'{self.camera_id}' must be a non-empty key chunk (no '/' or '*')")
+        if self.mode not in PERCEPTION_MODES:
+            raise ConfigError("mode", f"'{self.mode}' is not one of {', '.join(PERCEPTION_MODES)}")
+        if self.oracle_wait_s <= 0:
+            raise ConfigError("oracle_wait_s", "must be > 0")
         if self.model:
             path = resolve_model_path(self.model)
             if not path.is_file():

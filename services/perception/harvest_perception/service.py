@@ -54,6 +54,11 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
 
 
 def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
+    if cfg.mode == "oracle":
+        from .oracle import run_oracle
+
+        run_oracle(node, cfg)
+        return
     segmenter = build_segmenter(cfg)
     info = segmenter.info
     node.info.update(
@@ -117,6 +122,11 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("perception")
+    g.add_argument(
+        "--mode",
+        choices=("model", "oracle"),
+        help="model (default): the ONNX model on camera frames; oracle: the simulator's ground-truth masks",
+    )
     g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
     g.add_argument(
         "--provider",
@@ -134,6 +144,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
     out = []
+    if getattr(args, "mode", None):
+        out.append(f"mode={args.mode}")
     if args.model:
         out.append(f"model={args.model}")
     if args.provider:

@@ -68,6 +68,9 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
     msg.header.frame_id = "panda_link0"
     msg.header.robot_id = robot_id
     _pose(msg.camera_pose_base, gt.t_base_camera)
+    if gt.t_base_tcp is not None:
+        _pose(msg.tcp_pose_base, gt.t_base_tcp)
+    msg.gripper_width_m = gt.gripper_width_m
     for f in gt.fruits:
         fs = msg.fruits.add(
             fruit_id=f.fruit_id,
@@ -75,6 +78,8 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
             in_basket=f.in_basket,
             occlusion_ratio=f.occlusion_ratio,
             occlusion_level=int(f.occlusion_level) if f.occlusion_level else 0,
+            fixture_peak_force_n=f.fixture_peak_force_n,
+            released_at_s=f.released_at_s,
         )
         fs.pose_base.position.x, fs.pose_base.position.y, fs.pose_base.position.z = map(float, f.position_base)
         q = fs.pose_base.orientation
@@ -96,3 +101,35 @@ def intrinsics_msg(intr) -> camera_pb2.CameraIntrinsics:
         cy=intr.cy,
         distortion_model=camera_pb2.DISTORTION_NONE,
     )
+
+
+GT_MODEL_ID = "sim-ground-truth"
+
+
+def truth_masks_msg(views, capture, robot_id: str, camera_id: str) -> perception_pb2.InstanceMasks:
+    """Ground-truth masks of one frame as ``InstanceMasks``: one instance per fruit with visible pixels,
+    ``instance_id`` = fruit id, score 1.0, amodal and visible masks, occlusion ratio; header = the frame's."""
+    from harvest_core.masks import bounding_box, encode_mask
+
+    intr = capture.intrinsics
+    msg = perception_pb2.InstanceMasks(
+        camera_id=camera_id, image_width=intr.width, image_height=intr.height, model_id=GT_MODEL_ID
+    )
+    msg.header.stamp_ns = capture.stamp_ns
+    msg.header.seq = capture.seq
+    msg.header.frame_id = f"{camera_id}_optical"
+    msg.header.robot_id = robot_id
+    for v in views:
+        if v.amodal is None or v.visible_px == 0:
+            continue
+        box = bounding_box(v.amodal.mask)
+        if box is None:
+            continue
+        x, y, w, h = box
+        inst = msg.instances.add(
+            instance_id=v.index, score=1.0, class_id=0, class_name="citrus", occlusion_ratio=float(v.ratio)
+        )
+        inst.box.x_min, inst.box.y_min, inst.box.x_max, inst.box.y_max = x, y, x + w, y + h
+        inst.amodal_mask.CopyFrom(encode_mask(v.amodal.mask, perception_pb2.MASK_CODEC_BITPACK, crop=box))
+        inst.visible_mask.CopyFrom(encode_mask(v.visible, perception_pb2.MASK_CODEC_BITPACK, crop=box))
+    return msg

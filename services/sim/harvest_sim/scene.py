@@ -121,6 +121,8 @@ class FruitTruth:
     occlusion_level: OcclusionLevel | None
     amodal_mask: np.ndarray | None  # bool HxW in the current camera view
     visible_mask: np.ndarray | None
+    fixture_peak_force_n: float = 0.0  # largest force the fixture carried so far
+    released_at_s: float = -1.0  # sim time the fixture let go, -1 while attached
 
 
 @dataclass
@@ -128,6 +130,8 @@ class GroundTruthSample:
     stamp_ns: int
     t_base_camera: np.ndarray
     fruits: list[FruitTruth]
+    t_base_tcp: np.ndarray | None = None
+    gripper_width_m: float = 0.0
 
 
 class HarvestScene:
@@ -181,6 +185,8 @@ class HarvestScene:
         self._controller: OcclusionController | None = None
         self._frame_index = 0
         self._over_force_steps = np.zeros(n_fruits, dtype=int)
+        self._peak_force_n = np.zeros(n_fruits)
+        self._released_at_s = np.full(n_fruits, -1.0)
         self.home_q, err = solve_site_ik(
             m,
             self.data,
@@ -310,9 +316,11 @@ class HarvestScene:
                 continue
             rows = eq_rows[d.efc_id[eq_rows] == eq][:3]
             force = float(np.linalg.norm(d.efc_force[rows])) if len(rows) else 0.0
+            self._peak_force_n[i] = max(self._peak_force_n[i], force)
             self._over_force_steps[i] = self._over_force_steps[i] + 1 if force > self.cfg.fixture_release_force_n else 0
             if self._over_force_steps[i] >= need:
                 d.eq_active[eq] = 0
+                self._released_at_s[i] = self.time_s
                 log.info("fruit %d released from its fixture at t=%.3f s (%.1f N)", i, self.time_s, force)
 
     # --- state --------------------------------------------------------------------------------------------
@@ -395,10 +403,25 @@ class HarvestScene:
         """RGB uint8 HxWx3, depth uint16 mm HxW (D415-like noise, 0 = no data), intrinsics."""
         self._ensure_renderer()
         rgb, depth_m = self._renderer.render_rgb_depth(self.data)
-        rng = np.random.default_rng([self.cfg.seed, 3, self._frame_index])
-        self._frame_index += 1
+        rng = np.random.default_rng(list(self.next_noise_seed()))
         depth_mm = apply_depth_noise(depth_m, self.intrinsics, self.cfg.depth_noise, rng)
         return rgb, depth_mm, self.intrinsics
+
+    def snapshot(self):
+        """A private copy of the MuJoCo state (``mj_copyData``): what a frame worker renders from."""
+        d = self._mj.MjData(self.model)
+        self._mj.mj_copyData(d, self.model, self.data)
+        return d
+
+    def next_noise_seed(self) -> tuple[int, int, int]:
+        """The depth-noise seed of the next frame (the same sequence as :meth:`render_rgbd` uses)."""
+        seed = (self.cfg.seed, 3, self._frame_index)
+        self._frame_index += 1
+        return seed
+
+    @property
+    def camera_id(self) -> int:
+        return self._cam_id
 
     def measure_view(self) -> list[FruitView]:
         self._ensure_renderer()
@@ -425,9 +448,17 @@ class HarvestScene:
                     occlusion_level=occlusion_level(ratio) if ratio >= 0 else None,
                     amodal_mask=None if v is None or v.amodal is None else v.amodal.mask,
                     visible_mask=None if v is None else v.visible,
+                    fixture_peak_force_n=float(self._peak_force_n[i]),
+                    released_at_s=float(self._released_at_s[i]),
                 )
             )
-        return GroundTruthSample(stamp_ns=self.time_ns, t_base_camera=self.camera_pose_base(), fruits=fruits)
+        return GroundTruthSample(
+            stamp_ns=self.time_ns,
+            t_base_camera=self.camera_pose_base(),
+            fruits=fruits,
+            t_base_tcp=self.tcp_pose_base(),
+            gripper_width_m=self.gripper_width_m(),
+        )
 
     # --- occlusion control --------------------------------------------------------------------------------
     def apply_occlusion(self, levels: dict[int, OcclusionLevel | str | int]) -> dict[int, float]:

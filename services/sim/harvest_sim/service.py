@@ -5,6 +5,14 @@ Publishes ``JointState`` (>= 100 Hz of sim time) and ``RgbdFrame`` (configurable
 sim time (plus an offset that keeps them monotonic across resets). Real-time pacing by default;
 ``time_scale`` runs faster (or slower) than real time, 0 as fast as possible. The scene is single-threaded:
 queries from Zenoh threads are handed to the sim loop and answered between physics steps.
+
+Frames render off the physics thread (:mod:`harvest_sim.frame_worker`): at a frame's capture time the loop
+copies the state and hands it to the render thread, so ``arm/joint_state`` keeps its rate while a frame
+renders. Paced, a capture that finds the renderer busy is retried on the next step (the frame is late, the
+joint stream is not); unpaced (``time_scale`` 0) the loop waits for the renderer, so the number of frames per
+sim second stays as configured. With ``gt_masks`` every frame's ground-truth amodal and visible masks go out
+on ``harvest/<robot>/sim/masks`` (InstanceMasks, ``instance_id`` = fruit id, score 1.0) with the frame's stamp
+and seq.
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ class SimConfig(ServiceConfig):
     shadows: bool = False
     depth_noise: bool = True
     query_timeout_s: float = 10.0
+    # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
+    # oracle perception republishes, and what `harvest experiment` scores masks against).
+    gt_masks: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -129,17 +140,40 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest.v1 import health_pb2, sim_pb2
     from harvest_core.frames import encode_rgbd
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
+    from harvest_sim.frame_worker import Capture, FrameWorker, RenderedFrame
     from harvest_sim.messages import (
         CommandError,
         ground_truth_msg,
         intrinsics_msg,
         joint_state_msg,
         trajectory_from_msg,
+        truth_masks_msg,
     )
 
     rt = SimRuntime(cfg)
     js_pub = node.publisher("joint_state")
     rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
+    truth_pub = node.publisher("sim_masks") if cfg.gt_masks else None
+
+    def publish_frame(fr: RenderedFrame) -> None:
+        cap = fr.capture
+        rgbd_pub.put(
+            encode_rgbd(
+                fr.rgb,
+                fr.depth_mm,
+                intrinsics_msg(cap.intrinsics),
+                cap.stamp_ns,
+                cap.seq,
+                cfg.robot_id,
+                cfg.camera_id,
+                rgb_codec=cfg.rgb_codec,
+            )
+        )
+        if truth_pub is not None and fr.views is not None:
+            truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
+
+    worker = FrameWorker(publish_frame)
+    scene_id = 0
     traj_sub = node.subscriber("joint_trajectory")
     grip_sub = node.subscriber("gripper_command")
     requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
@@ -216,30 +250,43 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                     fut.set_exception(exc)
             if kind == "reset":
                 next_frame_s = rt.scene.time_s
+                scene_id += 1
         rt.scene.step(steps_per_js)
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         rt.js_seq += 1
         if rt.scene.time_s + 1e-9 >= next_frame_s:
-            rgb, depth_mm, intr = rt.scene.render_rgbd()
-            rgbd_pub.put(
-                encode_rgbd(
-                    rgb,
-                    depth_mm,
-                    intrinsics_msg(intr),
-                    rt.stamp_ns(),
-                    rt.frame_seq,
-                    cfg.robot_id,
-                    cfg.camera_id,
-                    rgb_codec=cfg.rgb_codec,
-                )
+            if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
+                worker.wait_idle()
+            sc = rt.scene
+            cap = Capture(
+                scene_id=scene_id,
+                model=sc.model,
+                data=None,
+                camera_name=sc.camera_name,
+                camera_id=sc.camera_id,
+                intrinsics=sc.intrinsics,
+                shadows=sc.cfg.shadows,
+                fruit_handles=sc.fruit_handles,
+                noise_cfg=sc.cfg.depth_noise,
+                noise_seed=(),
+                stamp_ns=rt.stamp_ns(),
+                seq=rt.frame_seq,
+                with_truth=truth_pub is not None,
             )
-            rt.frame_seq += 1
-            next_frame_s += frame_period_s
+            if not worker.busy:
+                cap.data, cap.noise_seed = sc.snapshot(), sc.next_noise_seed()
+                if worker.submit(cap):
+                    rt.frame_seq += 1
+                    # the next capture is due one period after this one (late captures do not pile up)
+                    next_frame_s = max(next_frame_s + frame_period_s, sc.time_s + 0.5 * frame_period_s)
         pacer.wait(rt.scene.time_s, node.stop_event)
         if time.monotonic() - last_rtf_log > 5.0:
             last_rtf_log = time.monotonic()
             node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
             node.info["sim_time_s"] = f"{rt.scene.time_s:.3f}"
+            node.info["frames_rendered"] = str(worker.frames)
+            node.info["render_failures"] = str(worker.failures)
+    worker.close()
     rt.scene.close()
 
 
@@ -253,6 +300,9 @@ def _add_arguments(parser) -> None:
     parser.add_argument("--time-scale", type=float, help="sim seconds per wall second (0 = unpaced)")
     parser.add_argument("--frame-rate", type=float, help="RGB-D frames per sim second")
     parser.add_argument("--occlusion", help="comma-separated occlusion level per fruit, e.g. zero,low,high")
+    parser.add_argument(
+        "--gt-masks", action="store_true", help="publish ground-truth masks per frame on sim/masks (oracle perception)"
+    )
 
 
 def _overrides(args) -> list[str]:
@@ -265,6 +315,8 @@ def _overrides(args) -> list[str]:
         out.append(f"frame_rate_hz={args.frame_rate}")
     if getattr(args, "occlusion", None):
         out.append(f"occlusion_levels={args.occlusion}")
+    if getattr(args, "gt_masks", False):
+        out.append("gt_masks=true")
     return out
 
 

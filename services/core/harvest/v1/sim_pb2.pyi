@@ -23,7 +23,7 @@ OCCLUSION_MEDIUM: OcclusionLevel
 OCCLUSION_HIGH: OcclusionLevel
 
 class FruitState(_message.Message):
-    __slots__ = ("fruit_id", "pose_base", "radii_m", "attached", "in_basket", "occlusion_ratio", "occlusion_level", "amodal_mask", "visible_mask")
+    __slots__ = ("fruit_id", "pose_base", "radii_m", "attached", "in_basket", "occlusion_ratio", "occlusion_level", "amodal_mask", "visible_mask", "fixture_peak_force_n", "released_at_s")
     FRUIT_ID_FIELD_NUMBER: _ClassVar[int]
     POSE_BASE_FIELD_NUMBER: _ClassVar[int]
     RADII_M_FIELD_NUMBER: _ClassVar[int]
@@ -33,6 +33,8 @@ class FruitState(_message.Message):
     OCCLUSION_LEVEL_FIELD_NUMBER: _ClassVar[int]
     AMODAL_MASK_FIELD_NUMBER: _ClassVar[int]
     VISIBLE_MASK_FIELD_NUMBER: _ClassVar[int]
+    FIXTURE_PEAK_FORCE_N_FIELD_NUMBER: _ClassVar[int]
+    RELEASED_AT_S_FIELD_NUMBER: _ClassVar[int]
     fruit_id: int
     pose_base: _header_pb2.Pose
     radii_m: _header_pb2.Vector3
@@ -42,7 +44,9 @@ class FruitState(_message.Message):
     occlusion_level: OcclusionLevel
     amodal_mask: _perception_pb2.CompactMask
     visible_mask: _perception_pb2.CompactMask
-    def __init__(self, fruit_id: _Optional[int] = ..., pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., radii_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., attached: _Optional[bool] = ..., in_basket: _Optional[bool] = ..., occlusion_ratio: _Optional[float] = ..., occlusion_level: _Optional[_Union[OcclusionLevel, str]] = ..., amodal_mask: _Optional[_Union[_perception_pb2.CompactMask, _Mapping]] = ..., visible_mask: _Optional[_Union[_perception_pb2.CompactMask, _Mapping]] = ...) -> None: ...
+    fixture_peak_force_n: float
+    released_at_s: float
+    def __init__(self, fruit_id: _Optional[int] = ..., pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., radii_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., attached: _Optional[bool] = ..., in_basket: _Optional[bool] = ..., occlusion_ratio: _Optional[float] = ..., occlusion_level: _Optional[_Union[OcclusionLevel, str]] = ..., amodal_mask: _Optional[_Union[_perception_pb2.CompactMask, _Mapping]] = ..., visible_mask: _Optional[_Union[_perception_pb2.CompactMask, _Mapping]] = ..., fixture_peak_force_n: _Optional[float] = ..., released_at_s: _Optional[float] = ...) -> None: ...
 
 class GroundTruthRequest(_message.Message):
     __slots__ = ("include_masks",)
@@ -51,16 +55,20 @@ class GroundTruthRequest(_message.Message):
     def __init__(self, include_masks: _Optional[bool] = ...) -> None: ...
 
 class GroundTruth(_message.Message):
-    __slots__ = ("header", "fruits", "camera_pose_base", "frame_seq")
+    __slots__ = ("header", "fruits", "camera_pose_base", "frame_seq", "tcp_pose_base", "gripper_width_m")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     FRUITS_FIELD_NUMBER: _ClassVar[int]
     CAMERA_POSE_BASE_FIELD_NUMBER: _ClassVar[int]
     FRAME_SEQ_FIELD_NUMBER: _ClassVar[int]
+    TCP_POSE_BASE_FIELD_NUMBER: _ClassVar[int]
+    GRIPPER_WIDTH_M_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     fruits: _containers.RepeatedCompositeFieldContainer[FruitState]
     camera_pose_base: _header_pb2.Pose
     frame_seq: int
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., fruits: _Optional[_Iterable[_Union[FruitState, _Mapping]]] = ..., camera_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., frame_seq: _Optional[int] = ...) -> None: ...
+    tcp_pose_base: _header_pb2.Pose
+    gripper_width_m: float
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., fruits: _Optional[_Iterable[_Union[FruitState, _Mapping]]] = ..., camera_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., frame_seq: _Optional[int] = ..., tcp_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., gripper_width_m: _Optional[float] = ...) -> None: ...
 
 class SimResetRequest(_message.Message):
     __slots__ = ("seed", "fruit_occlusion")
