@@ -135,7 +135,7 @@ def _demo(args: argparse.Namespace) -> int:
         if proc.service == "sim" and args.perception == "oracle" and "--gt-masks" not in proc.cmd:
             proc.cmd += ["--gt-masks"]
         if proc.name == "perception" and args.perception == "oracle":
-            proc.cmd += ["--mode", "oracle"]
+            proc.cmd += ["--oracle"]
         elif proc.name == "perception" and args.model:
             proc.cmd += ["--model", args.model]
         if proc.name == "sim" and args.time_scale:

@@ -174,7 +174,7 @@ class HarvestExperiment:
         if mode != self.perception:
             raise StackMismatch(
                 f"asked for --perception {self.perception} but the running perception is in mode '{mode}': "
-                f"restart it with `harvest run perception --mode {self.perception}`"
+                f"restart it with `harvest run perception{' --oracle' if self.perception == 'oracle' else ''}`"
             )
         if self.perception == "oracle" and not sim.get("gt_masks", False):
             raise StackMismatch(

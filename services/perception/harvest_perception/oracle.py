@@ -1,6 +1,6 @@
 """Oracle perception (simulation only): the simulator's ground-truth masks on the perception stream.
 
-``harvest run perception --mode oracle`` subscribes ``harvest/<robot>/sim/masks`` (the simulator's amodal and
+``harvest run perception --oracle`` subscribes ``harvest/<robot>/sim/masks`` (the simulator's amodal and
 visible masks of each frame, published with ``gt_masks`` on) and republishes every message on
 ``harvest/<robot>/perception/masks``: the same ``InstanceMasks`` message, the frame's stamp and seq, score 1.0,
 ``model_id`` ``oracle``, its own ``output_seq`` and timings. Every downstream service runs unchanged, so a
@@ -46,7 +46,7 @@ def check_simulator(session, robot: str, timeout_s: float) -> dict:
         raise OracleUnavailable(
             f"perception mode 'oracle' republishes the simulator's ground-truth masks, and no simulator is alive "
             f"({alive_key(robot, 'sim')} not seen within {timeout_s:g} s). The oracle exists only in simulation; "
-            "on a real robot run perception with --mode model."
+            "on a real robot run perception without --oracle."
         )
     cfg = None
     for reply in session.get(config_key(robot, "sim"), timeout=max(1.0, deadline - time.monotonic())):

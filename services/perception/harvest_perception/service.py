@@ -123,9 +123,9 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("perception")
     g.add_argument(
-        "--mode",
-        choices=("model", "oracle"),
-        help="model (default): the ONNX model on camera frames; oracle: the simulator's ground-truth masks",
+        "--oracle",
+        action="store_true",
+        help="mode=oracle (simulation only): republish the simulator's ground-truth masks instead of the model's",
     )
     g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
     g.add_argument(
@@ -144,8 +144,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
     out = []
-    if getattr(args, "mode", None):
-        out.append(f"mode={args.mode}")
+    if getattr(args, "oracle", False):
+        out.append("mode=oracle")
     if args.model:
         out.append(f"model={args.model}")
     if args.provider:
