@@ -118,7 +118,7 @@ class HarvestExperiment:
         self._targets_hist: list[targets_pb2.PickingTargets] = []
         tg = stream("targets")
         self._targets = TypedSubscriber(session, tg.key(robot), tg.message, tg.delivery, on_message=self._on_targets)
-        self._masks, self._truth = _BySeq(), _BySeq()
+        self._masks, self._truth = _BySeq(400), _BySeq(400)
         ms, gt = stream("masks"), stream("sim_masks")
         self._masks_sub = TypedSubscriber(session, ms.key(robot), ms.message, ms.delivery, on_message=self._masks.put)
         self._truth_sub = TypedSubscriber(session, gt.key(robot), gt.message, gt.delivery, on_message=self._truth.put)
@@ -127,7 +127,7 @@ class HarvestExperiment:
     def _on_targets(self, item) -> None:
         with self._targets_lock:
             self._targets_hist.append(item.message)
-            del self._targets_hist[:-20]
+            del self._targets_hist[:-400]
 
     def close(self) -> None:
         for s in (self._command, self._results, self._targets, self._masks_sub, self._truth_sub):
