@@ -44,8 +44,8 @@ def sim_and_arm(router_endpoint, client_session):
     sim = spawn(
         HARVEST, "run", "sim", "--seed", "3", "--occlusion", "zero", "--set", "n_fruits=1", "--frame-rate", "1", *common
     )
-    # the CPU sim stalls its joint stream while it renders a frame (~0.2-0.5 s here): a sim-sized deadman
-    arm = spawn(HARVEST, "run", "arm", "--set", "deadman_ms=2000", *common)
+    # the real-hardware deadman (250 ms, the default): the sim renders off its physics thread
+    arm = spawn(HARVEST, "run", "arm", *common)
     try:
         wait_alive(client_session, "loop", "sim", sim)
         wait_alive(client_session, "loop", "arm", arm)

@@ -1,0 +1,92 @@
+"""The simulator's joint stream keeps its rate while frames render, under the full stack on this machine.
+
+Sim (5 frames/s with ground-truth masks), perception (the committed model), localiser and arm run as separate
+processes, as in `harvest demo`; a client measures the arrival gaps of ``arm/joint_state`` over wall time while
+frames keep arriving. The largest gap must stay under 3 control periods (30 ms), far inside the arm's 250 ms
+deadman.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from harvest_core.keys import stream
+from tests.conftest import HARVEST, spawn
+from tests.integration.test_closed_loop import wait_alive
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+CONTROL_PERIOD_S = 0.010
+WINDOW_S = 15.0
+
+
+@pytest.fixture
+def full_stack(router_endpoint, client_session):
+    common = ["--connect", router_endpoint, "--robot", "gap"]
+    sim_cmd = ("run", "sim", "--seed", "4", "--occlusion", "medium", "--set", "n_fruits=1", "--frame-rate", "5")
+    procs = {"sim": spawn(HARVEST, *sim_cmd, "--gt-masks", *common)}
+    try:
+        wait_alive(client_session, "gap", "sim", procs["sim"])
+        for name in ("perception", "localiser", "arm"):
+            procs[name] = spawn(HARVEST, "run", name, *common)
+            wait_alive(client_session, "gap", name, procs[name])
+        yield procs
+    finally:
+        for p in procs.values():
+            p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(timeout=15)
+            except Exception:
+                p.kill()
+
+
+def test_joint_stream_never_pauses_while_frames_render(client_session, full_stack):
+    arrivals: list[float] = []
+    frames: list[float] = []
+    masks: list[float] = []
+    lock = threading.Lock()
+    recording = threading.Event()
+
+    def on_js(sample):
+        if recording.is_set():
+            t = time.monotonic()
+            with lock:
+                arrivals.append(t)
+
+    def on(bucket):
+        def cb(_sample):
+            if recording.is_set():
+                with lock:
+                    bucket.append(time.monotonic())
+
+        return cb
+
+    subs = [
+        client_session.declare_subscriber(stream("joint_state").key("gap"), on_js),
+        client_session.declare_subscriber(stream("rgbd").key("gap"), on(frames)),
+        client_session.declare_subscriber(stream("masks").key("gap"), on(masks)),
+    ]
+    time.sleep(2.0)  # let the stack settle after the last start
+    recording.set()
+    time.sleep(WINDOW_S)
+    recording.clear()
+    for s in subs:
+        s.undeclare()
+    with lock:
+        t = np.array(arrivals)
+    gaps = np.diff(t)
+    largest = float(gaps.max())
+    print(
+        f"joint states {len(t)} in {WINDOW_S:.0f} s ({len(t) / WINDOW_S:.1f}/s), frames {len(frames)}, "
+        f"masks {len(masks)}; gap median {1e3 * np.median(gaps):.1f} ms, p99 {1e3 * np.percentile(gaps, 99):.1f} "
+        f"ms, max {1e3 * largest:.1f} ms"
+    )
+    assert len(frames) >= 0.5 * 5 * WINDOW_S, f"only {len(frames)} frames rendered: the test measured no rendering"
+    assert len(masks) >= 1, "perception published nothing: the stack was not under full load"
+    assert len(t) >= 0.8 * 100 * WINDOW_S, f"{len(t)} joint states in {WINDOW_S} s: the stream is below 100 Hz"
+    assert largest < 3 * CONTROL_PERIOD_S, f"joint stream paused {1e3 * largest:.1f} ms while frames rendered"
