@@ -119,6 +119,11 @@ def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
+    return _with_stack(args, _run_trials)
+
+
+def _with_stack(args: argparse.Namespace, body) -> int:
+    """Launch the demo stack (``--manifest``), run ``body(session, robot, args)``, stop everything."""
     from harvest_core.commands import stop_on_signals
     from harvest_core.launch import Launcher, LaunchError, load_manifest
 
@@ -144,7 +149,7 @@ def _demo(args: argparse.Namespace) -> int:
     launcher = Launcher(manifest, stop)
     try:
         launcher.start()
-        return _run_trials(launcher.session, manifest.launch.robot_id, args)
+        return body(launcher.session, manifest.launch.robot_id, args)
     except LaunchError as exc:
         log.error("%s", exc)
         return 1
@@ -157,3 +162,56 @@ def _experiment(args: argparse.Namespace) -> int:
 
     with open_session(settings_from_args(args, ZenohSettings())) as session:
         return _run_trials(session, args.robot, args)
+
+
+def register_run_tree(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run-tree",
+        help="harvest whole trees in simulation: every reachable fruit, one after the other",
+        description="Launch the demo stack, then on each of --trees seeded trees with --fruits fruits pick every "
+        "reachable fruit in view one after the other (re-perceiving after each pick, least occluded first), until "
+        "no fresh untried target remains. Prints fruits picked per minute (sim and wall) and the share picked.",
+    )
+    p.add_argument("--trees", type=int, default=5, help="number of trees (seeds --seed, --seed+1, ...)")
+    p.add_argument("--fruits", type=int, default=6, help="fruits per tree")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--perception", choices=("model", "oracle"), default="model")
+    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
+    p.add_argument("--target-timeout", type=float, default=20.0, help="seconds to wait for fresh targets")
+    p.add_argument("--pick-timeout", type=float, default=240.0)
+    p.add_argument("--manifest", help="launch manifest (default: the packaged demo manifest)")
+    p.add_argument("--time-scale", type=float, help="simulator speed relative to real time")
+    p.add_argument("--router", default="tcp/127.0.0.1:7447", help="endpoint of the in-process router")
+    p.add_argument("-o", "--out", default="runs/tree", help="base folder: each run writes <out>/<time>/")
+    p.set_defaults(func=lambda args: _with_stack(args, _run_trees))
+
+
+def _run_trees(session, robot: str, args: argparse.Namespace) -> int:
+    from .experiment import ExperimentError, HarvestExperiment
+    from .tree import TreeHarvest, summary_markdown
+
+    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    exp = HarvestExperiment(session, robot, perception=args.perception)
+    results = []
+    try:
+        found = exp.service_config("perception") or {}
+        if found.get("mode", "model") != args.perception:
+            log.error("the running perception is in mode %r, not %r", found.get("mode"), args.perception)
+            return 2
+        runner = TreeHarvest(exp)
+        for k in range(args.trees):
+            r = runner.run(args.seed + k, args.fruits, args.target_timeout, args.pick_timeout)
+            results.append(r)
+            with (out / "trees.jsonl").open("a") as f:
+                f.write(json.dumps(r.to_dict()) + "\n")
+    except ExperimentError as exc:
+        log.error("%s", exc)
+        return 2
+    finally:
+        exp.close()
+    md = summary_markdown(results)
+    (out / "results.md").write_text(md)
+    print(md)
+    print(f"results in {out}/")
+    return 0

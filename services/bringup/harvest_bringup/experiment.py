@@ -129,6 +129,30 @@ class HarvestExperiment:
             self._targets_hist.append(item.message)
             del self._targets_hist[:-400]
 
+    def latest_targets(self, after_stamp_ns: int = 0) -> targets_pb2.PickingTargets | None:
+        """The newest PickingTargets whose frame is newer than ``after_stamp_ns`` (possibly with no targets)."""
+        with self._targets_lock:
+            t = self._targets_hist[-1] if self._targets_hist else None
+        return t if t is not None and t.header.stamp_ns > after_stamp_ns else None
+
+    def harvest(
+        self, target: targets_pb2.PickingTarget | None, targets: targets_pb2.PickingTargets | None, seq: int
+    ) -> int:
+        """Send ARM_COMMAND_HARVEST (with ``target`` from ``targets``, or none: the arm chooses); its command id."""
+        self._command_id += 1
+        cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_HARVEST)
+        cmd.header.robot_id = self.robot
+        cmd.header.seq = seq
+        if target is not None and targets is not None:
+            cmd.target.CopyFrom(target)
+            cmd.target_stamp_ns = targets.header.stamp_ns
+            cmd.target_ttl_ns = targets.ttl_ns
+        self._command.put(cmd)
+        return self._command_id
+
+    def wait_result(self, command_id: int, timeout_s: float, on_step=None) -> arm_pb2.ArmResult | None:
+        return self._wait_result(command_id, timeout_s, on_step)
+
     def close(self) -> None:
         for s in (self._command, self._results, self._targets, self._masks_sub, self._truth_sub):
             s.close()
@@ -186,9 +210,11 @@ class HarvestExperiment:
             log.warning("the simulator does not publish ground-truth masks (--gt-masks): mask IoU is not scored")
         return {"sim": sim, "perception": per}
 
-    def reset(self, seed: int, level: str) -> sim_pb2.GroundTruth:
+    def reset(self, seed: int, level: str | None, n_fruits: int = 1) -> sim_pb2.GroundTruth:
+        """Reset with fruit 0 at ``level`` (None: uncontrolled) and at least ``n_fruits`` fruits."""
         req = sim_pb2.SimResetRequest(seed=seed)
-        req.fruit_occlusion.append(LEVELS[level])
+        req.fruit_occlusion.append(LEVELS[level] if level else sim_pb2.OCCLUSION_UNSPECIFIED)
+        req.fruit_occlusion.extend([sim_pb2.OCCLUSION_UNSPECIFIED] * (n_fruits - 1))
         reply = self._query(SIM_RESET, req, sim_pb2.SimResetReply)
         if not reply.ok:
             raise ExperimentError(f"sim reset refused: {reply.detail}")
@@ -310,11 +336,6 @@ class HarvestExperiment:
             rec.outcome, rec.detail = "no_target", f"no fresh target within {target_timeout_s:g} s"
             self._score_masks(rec, None, None, fruit.fruit_id, gt.header.stamp_ns)
             return self._finish(rec, t0)
-        self._command_id += 1
-        command_id = self._command_id
-        cmd = arm_pb2.ArmCommand(command_id=command_id, type=arm_pb2.ARM_COMMAND_HARVEST)
-        cmd.header.robot_id = self.robot
-        cmd.header.seq = trial
         closing: dict = {}
 
         def on_step(step: str) -> None:
@@ -327,7 +348,7 @@ class HarvestExperiment:
                 closing["tcp"] = _vec(g.tcp_pose_base.position)
                 closing["centre"] = _vec(g.fruits[0].pose_base.position)
 
-        self._command.put(cmd)
+        command_id = self.harvest(None, None, trial)
         result = self._wait_result(command_id, pick_timeout_s, on_step)
         t_result = time.monotonic()
         rec.motion_s = t_result - t_target

@@ -34,6 +34,8 @@ class Stream:
     message: type[Message]
     delivery: Delivery
     description: str
+    # Control-loop streams go out at Zenoh's real-time priority, ahead of camera frames in every queue.
+    realtime: bool = False
 
     def key(self, robot: str = DEFAULT_ROBOT, camera: str = DEFAULT_CAMERA) -> str:
         return f"{ROOT}/{robot}/" + self.suffix.format(camera=camera)
@@ -41,7 +43,7 @@ class Stream:
 
 _STREAMS = [
     Stream("rgbd", "camera/{camera}/rgbd", camera_pb2.RgbdFrame, Delivery.LATEST, "aligned RGB-D frames"),
-    Stream("joint_state", "arm/joint_state", joint_pb2.JointState, Delivery.LATEST, "robot joint state"),
+    Stream("joint_state", "arm/joint_state", joint_pb2.JointState, Delivery.LATEST, "robot joint state", realtime=True),
     Stream(
         "joint_trajectory",
         "arm/joint_trajectory",

@@ -73,12 +73,15 @@ class TypedPublisher(Generic[M]):
         message_type: type[M],
         delivery: Delivery,
         counters: StreamCounters | None = None,
+        realtime: bool = False,
     ) -> None:
         self.key = key
         self.message_type = message_type
         self.counters = counters or StreamCounters(key)
         cc = zenoh.CongestionControl.DROP if delivery is Delivery.LATEST else zenoh.CongestionControl.BLOCK
         prio = zenoh.Priority.DATA if delivery is Delivery.LATEST else zenoh.Priority.INTERACTIVE_HIGH
+        if realtime:  # robot state: never queued behind frames
+            prio = zenoh.Priority.REAL_TIME
         self._pub = session.declare_publisher(
             key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio
         )

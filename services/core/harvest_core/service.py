@@ -80,7 +80,7 @@ class ServiceNode:
     def publisher(self, stream_name: str, camera: str = DEFAULT_CAMERA) -> TypedPublisher:
         st = stream(stream_name)
         key = st.key(self.robot, camera)
-        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key))
+        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key), realtime=st.realtime)
         self._closers.append(pub.close)
         return pub
 

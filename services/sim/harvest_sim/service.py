@@ -220,6 +220,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     node.info["joint_state_rate_hz"] = f"{1.0 / (steps_per_js * dt):g}"
     node.set_state(health_pb2.HEALTH_OK)
     last_rtf_log = time.monotonic()
+    last_js_wall, js_gap_max = time.monotonic(), 0.0
     while not node.stopping:
         while (item := traj_sub.recv(timeout=0.0)) is not None:
             try:
@@ -238,11 +239,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             except ValueError as exc:
                 node.counters_for(grip_sub.key).on_dropped("bad_gripper_command")
                 log.warning("gripper command %d rejected: %s", g.command_id, exc)
+        served = 0
         while True:
             try:
                 kind, req, fut = requests.get_nowait()
             except queue.Empty:
                 break
+            served += kind == "reset" or bool(getattr(req, "include_masks", False))
             if fut.set_running_or_notify_cancel():
                 try:
                     fut.set_result(serve(kind, req))
@@ -254,6 +257,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         rt.scene.step(steps_per_js)
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         rt.js_seq += 1
+        now = time.monotonic()
+        if served == 0:  # resets and mask queries are pauses by design; the stream is judged between them
+            gap = now - last_js_wall
+            js_gap_max = max(js_gap_max, gap)
+            if gap > 0.1:
+                log.warning("joint stream paused %.0f ms (wall) at sim t=%.3f s", 1e3 * gap, rt.scene.time_s)
+        last_js_wall = now
         if rt.scene.time_s + 1e-9 >= next_frame_s:
             if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
                 worker.wait_idle()
@@ -284,6 +294,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             last_rtf_log = time.monotonic()
             node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
             node.info["sim_time_s"] = f"{rt.scene.time_s:.3f}"
+            node.info["joint_state_gap_max_ms"] = f"{1e3 * js_gap_max:.1f}"
             node.info["frames_rendered"] = str(worker.frames)
             node.info["render_failures"] = str(worker.failures)
     worker.close()

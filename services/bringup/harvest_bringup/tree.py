@@ -1,0 +1,153 @@
+"""Beyond the paper: harvest a whole tree (``harvest run-tree``).
+
+On a tree with many fruits, pick every reachable fruit in view one after the other: after each pick the arm is
+home again and the next target comes from a frame captured after the pick (re-perceived, so a fruit that moved
+or a leaf that swung is seen as it is now). The next fruit is chosen among the fresh targets by occlusion
+(least occluded first, the localiser's ``occlusion_estimate``) and the localiser's quality; a target the arm
+refused or missed is not tried again (a fruit within ``retry_radius_m`` of a failed aim point is skipped), so
+the run always ends: it stops when no fresh, untried target remains (or after ``max_picks``).
+
+Reported per tree: fruits, fruits in view at the start (all fruits hang inside the reachable, camera-visible
+box, so "in view" is the reachable set), fruits in the basket, sim and wall seconds, and fruits per minute.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from harvest.v1 import arm_pb2, targets_pb2
+
+from .experiment import HarvestExperiment, _aim_of
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TreeResult:
+    seed: int
+    perception: str
+    n_fruits: int
+    n_in_view: int  # at the start, in the home view: the reachable fruits
+    n_picked: int  # in the basket at the end
+    attempts: int
+    failures: list[str] = field(default_factory=list)  # FailureReason names (or outcome) of failed attempts
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def share_picked(self) -> float | None:
+        return self.n_picked / self.n_in_view if self.n_in_view else None
+
+    @property
+    def per_min_sim(self) -> float | None:
+        return 60.0 * self.n_picked / self.sim_s if self.sim_s > 0 else None
+
+    @property
+    def per_min_wall(self) -> float | None:
+        return 60.0 * self.n_picked / self.wall_s if self.wall_s > 0 else None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.update(share_picked=self.share_picked, per_min_sim=self.per_min_sim, per_min_wall=self.per_min_wall)
+        return d
+
+
+def choose(targets: targets_pb2.PickingTargets, failed: list[np.ndarray], retry_radius_m: float):
+    """The next target: untried, least occluded first (unknown occlusion last), then highest quality."""
+    fresh = [t for t in targets.targets if all(np.linalg.norm(_aim_of(t) - f) > retry_radius_m for f in failed)]
+    if not fresh:
+        return None
+
+    def key(t):
+        occ = t.occlusion_estimate if t.occlusion_estimate >= 0 else 1.0
+        return (round(occ, 1), -t.quality)
+
+    return min(fresh, key=key)
+
+
+class TreeHarvest:
+    def __init__(self, exp: HarvestExperiment, retry_radius_m: float = 0.03, max_picks: int = 30) -> None:
+        self.exp = exp
+        self.retry_radius_m = retry_radius_m
+        self.max_picks = max_picks
+
+    def _fresh_targets(self, after_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
+        """The first targets message from a frame after ``after_ns`` (it may hold no target)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            t = self.exp.latest_targets(after_ns)
+            if t is not None and (t.targets or time.monotonic() > deadline - 0.5 * timeout_s):
+                return t
+            time.sleep(0.05)
+        return self.exp.latest_targets(after_ns)
+
+    def run(self, seed: int, n_fruits: int, target_timeout_s: float = 20.0, pick_timeout_s: float = 240.0):
+        t0 = time.monotonic()
+        gt = self.exp.reset(seed, None, n_fruits)
+        start_ns = gt.header.stamp_ns
+        in_view = sum(1 for f in gt.fruits if f.occlusion_ratio >= 0)
+        res = TreeResult(seed, self.exp.perception, len(gt.fruits), in_view, 0, 0)
+        failed: list[np.ndarray] = []
+        after_ns = start_ns
+        end_ns = start_ns
+        while res.attempts < self.max_picks:
+            targets = self._fresh_targets(after_ns, target_timeout_s)
+            target = choose(targets, failed, self.retry_radius_m) if targets is not None else None
+            if target is None:
+                log.info("tree %d: no fresh untried target: done", seed)
+                break
+            res.attempts += 1
+            cid = self.exp.harvest(target, targets, res.attempts)
+            result = self.exp.wait_result(cid, pick_timeout_s)
+            if result is None:
+                res.failures.append("timeout")
+                failed.append(_aim_of(target))
+                break
+            end_ns = max(end_ns, result.header.stamp_ns)
+            after_ns = result.header.stamp_ns
+            if result.kind != arm_pb2.RESULT_SUCCEEDED:
+                res.failures.append(arm_pb2.FailureReason.Name(result.failure))
+                failed.append(_aim_of(target))
+                log.info("tree %d attempt %d: %s %s", seed, res.attempts, res.failures[-1], result.detail)
+            else:
+                log.info("tree %d attempt %d: picked (%s)", seed, res.attempts, result.detail)
+        after = self.exp.ground_truth()
+        res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.sim_s = (end_ns - start_ns) / 1e9
+        res.wall_s = time.monotonic() - t0
+        return res
+
+
+def summary_markdown(results: list[TreeResult]) -> str:
+    def f(v, spec=".1f"):
+        return "-" if v is None else format(v, spec)
+
+    lines = [
+        "| tree (seed) | perception | fruits | in view | picked | share | attempts | failures | sim s | wall s | "
+        "picked/min (sim) | picked/min (wall) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r.seed} | {r.perception} | {r.n_fruits} | {r.n_in_view} | {r.n_picked} | {f(r.share_picked, '.2f')} | "
+            f"{r.attempts} | {', '.join(x.removeprefix('FAILURE_').lower() for x in r.failures) or '-'} | "
+            f"{r.sim_s:.1f} | {r.wall_s:.1f} | {f(r.per_min_sim)} | {f(r.per_min_wall)} |"
+        )
+    if results:
+        view = sum(r.n_in_view for r in results)
+        picked = sum(r.n_picked for r in results)
+        sim = sum(r.sim_s for r in results)
+        wall = sum(r.wall_s for r in results)
+        lines.append(
+            f"| all | {results[0].perception} | {sum(r.n_fruits for r in results)} | {view} | {picked} | "
+            f"{f(picked / view if view else None, '.2f')} | {sum(r.attempts for r in results)} | | {sim:.1f} | "
+            f"{wall:.1f} | {f(60 * picked / sim if sim else None)} | {f(60 * picked / wall if wall else None)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["TreeHarvest", "TreeResult", "choose", "summary_markdown"]
