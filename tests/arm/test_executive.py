@@ -181,3 +181,20 @@ def test_estop_command_refuses_motion_until_reset(kin):
         assert h.wait_final(23).kind == arm_pb2.RESULT_SUCCEEDED
     finally:
         h.close()
+
+
+def test_a_command_that_overtakes_its_targets_waits_for_them(kin):
+    h = Harness(kin)
+    try:
+        h.scene.step(1000)
+        h.exe.on_targets(_targets(h.scene.time_ns, []))  # the frame before: nothing in view
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HARVEST))
+        threading.Timer(0.3, lambda: h.exe.on_targets(_targets(h.scene.time_ns, [tuple(h.fruit_point())]))).start()
+        r = h.wait_final(4)
+        assert r.kind == arm_pb2.RESULT_SUCCEEDED, r.detail
+        h.exe.on_targets(_targets(h.scene.time_ns, []))
+        h.exe.on_command(arm_pb2.ArmCommand(command_id=5, type=arm_pb2.ARM_COMMAND_HARVEST))
+        r = h.wait_final(5)  # nothing newer within target_wait_s: no target
+        assert r.failure == arm_pb2.FAILURE_NO_TARGET
+    finally:
+        h.close()

@@ -72,6 +72,9 @@ class ArmConfig(ServiceConfig):
     release_dwell_s: float = 0.4  # wait after opening at the basket (robot clock)
     # Targets and commands.
     default_ttl_s: float = 2.0  # for a command's target given without a TTL
+    # A HARVEST without a target whose newest targets hold none usable waits this long (wall clock) for newer
+    # ones: the command may overtake the targets it was sent for (they travel different routes).
+    target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
@@ -119,6 +122,7 @@ class ArmConfig(ServiceConfig):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be > 0")
         for name in (
+            "target_wait_s",
             "approach_offset_m",
             "gripper_close_m",
             "min_grasp_width_m",

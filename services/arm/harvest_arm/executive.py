@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -168,16 +169,29 @@ class ArmExecutive:
             t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command", self.primitive.approach_axis)
             t.check_fresh(now_ns)
             return t
-        with self._lock:
-            msg = self._targets
-        return best_fresh_target(
-            msg,
-            now_ns,
-            self.primitive.workspace,
-            default_ttl,
-            self.primitive.kin.within_reach,
-            self.primitive.approach_axis,
-        )
+        deadline = time.monotonic() + self.cfg.target_wait_s
+        while True:
+            with self._lock:
+                msg = self._targets
+            try:
+                return best_fresh_target(
+                    msg,
+                    now_ns,
+                    self.primitive.workspace,
+                    default_ttl,
+                    self.primitive.kin.within_reach,
+                    self.primitive.approach_axis,
+                )
+            except NoTarget:
+                # the command may have overtaken the targets it was sent for: wait for a newer message
+                while time.monotonic() < deadline:
+                    with self._lock:
+                        if self._targets is not msg:
+                            break
+                    time.sleep(0.01)
+                else:
+                    raise
+            now_ns = self.primitive.current_state().stamp_ns
 
     def _execute(self, cmd: arm_pb2.ArmCommand) -> None:
         self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED)
