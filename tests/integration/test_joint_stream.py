@@ -45,6 +45,17 @@ def full_stack(router_endpoint, client_session):
                 p.kill()
 
 
+def sim_info(session) -> dict:
+    from harvest.v1 import health_pb2
+    from harvest_core.keys import health_key
+    from harvest_core.pubsub import decode
+
+    for reply in session.get(health_key("gap", "sim"), timeout=5.0):
+        if reply.ok is not None:
+            return dict(decode(reply.ok.payload.to_bytes(), health_pb2.Health).info)
+    return {}
+
+
 def test_joint_stream_never_pauses_while_frames_render(client_session, full_stack):
     arrivals: list[float] = []
     frames: list[float] = []
@@ -81,10 +92,12 @@ def test_joint_stream_never_pauses_while_frames_render(client_session, full_stac
         t = np.array(arrivals)
     gaps = np.diff(t)
     largest = float(gaps.max())
+    publish_gap = sim_info(client_session).get("joint_state_gap_max_ms", "?")
     print(
         f"joint states {len(t)} in {WINDOW_S:.0f} s ({len(t) / WINDOW_S:.1f}/s), frames {len(frames)}, "
-        f"masks {len(masks)}; gap median {1e3 * np.median(gaps):.1f} ms, p99 {1e3 * np.percentile(gaps, 99):.1f} "
-        f"ms, max {1e3 * largest:.1f} ms"
+        f"masks {len(masks)}; arrival gap median {1e3 * np.median(gaps):.1f} ms, p99 "
+        f"{1e3 * np.percentile(gaps, 99):.1f} ms, p99.9 {1e3 * np.percentile(gaps, 99.9):.1f} ms, max "
+        f"{1e3 * largest:.1f} ms; largest publish gap in the sim since start {publish_gap} ms"
     )
     assert len(frames) >= 0.5 * 5 * WINDOW_S, f"only {len(frames)} frames rendered: the test measured no rendering"
     assert len(masks) >= 1, "perception published nothing: the stack was not under full load"

@@ -7,6 +7,10 @@ its own GL context and renderer, renders RGB + depth (and, when asked, the groun
 the same state for the oracle perception), and calls the publish callback. MuJoCo releases the GIL while it
 renders, so the physics loop keeps its rate.
 
+The render thread runs ``nice`` steps below the physics thread (Linux per-thread priority, inherited by
+llvmpipe's worker threads): on a loaded CPU the physics thread wins. A new scene's renderer is built inside the
+reset (:meth:`FrameWorker.prepare`), whose pause is by design, not at the first frame after it.
+
 One frame is in flight at a time: :meth:`FrameWorker.submit` refuses a new capture while the previous one is
 still rendering (the caller retries on its next step, so a frame is captured late rather than queued). The
 frame's stamp is its capture time, never its publish time.
@@ -15,9 +19,10 @@ frame's stamp is its capture time, never its publish time.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -67,8 +72,9 @@ def camera_pose(data, camera_id: int) -> np.ndarray:
 class FrameWorker:
     """Renders captures in a daemon thread and hands each result to ``publish`` (called on that thread)."""
 
-    def __init__(self, publish: Callable[[RenderedFrame], None]) -> None:
+    def __init__(self, publish: Callable[[RenderedFrame], None], nice: int = 0) -> None:
         self._publish = publish
+        self._nice = nice
         self._cond = threading.Condition()
         self._pending: Capture | None = None
         self._busy = False
@@ -95,6 +101,15 @@ class FrameWorker:
             self._cond.notify_all()
             return True
 
+    def prepare(self, capture: Capture, timeout_s: float = 60.0) -> None:
+        """Build the renderer for a new scene now and wait for it (call it inside a reset, which pauses the
+        physics anyway: building a GL context holds the GIL for 0.2-0.5 s, which would pause the joint stream)."""
+        self.wait_idle(timeout_s)
+        with self._cond:
+            self._pending = replace(capture, data=None)
+            self._cond.notify_all()
+        self.wait_idle(timeout_s)
+
     def wait_idle(self, timeout_s: float | None = None) -> bool:
         with self._cond:
             return self._cond.wait_for(lambda: not self._busy and self._pending is None, timeout_s)
@@ -107,6 +122,12 @@ class FrameWorker:
 
     # ---- render thread ---------------------------------------------------------------------------------
     def _loop(self) -> None:
+        if self._nice:  # rendering is best effort; the physics thread (joint stream) comes first
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self._nice)
+            except (AttributeError, OSError) as exc:
+                log.warning("could not lower the render thread's priority: %s", exc)
         try:
             while True:
                 with self._cond:
@@ -115,6 +136,9 @@ class FrameWorker:
                         return
                     cap, self._pending, self._busy = self._pending, None, True
                 try:
+                    if cap.data is None:  # prepare(): the renderer only
+                        self._ensure_renderer(cap)
+                        continue
                     self._publish(self._render(cap))
                     self.frames += 1
                 except Exception:  # one bad frame must not end the stream
@@ -132,7 +156,7 @@ class FrameWorker:
             self._renderer.close()
             self._renderer = None
 
-    def _render(self, cap: Capture) -> RenderedFrame:
+    def _ensure_renderer(self, cap: Capture) -> None:
         from harvest_sim.render import SceneRenderer
 
         if self._scene_id != cap.scene_id:
@@ -141,6 +165,9 @@ class FrameWorker:
             self._renderer = SceneRenderer(cap.model, cap.camera_name, intr.width, intr.height, shadows=cap.shadows)
             self._meter = ViewMeter(cap.model, self._renderer, intr, cap.fruit_handles)
             self._scene_id = cap.scene_id
+
+    def _render(self, cap: Capture) -> RenderedFrame:
+        self._ensure_renderer(cap)
         rgb, depth_m = self._renderer.render_rgb_depth(cap.data)
         depth_mm = apply_depth_noise(depth_m, cap.intrinsics, cap.noise_cfg, np.random.default_rng(cap.noise_seed))
         t_base_camera = camera_pose(cap.data, cap.camera_id)

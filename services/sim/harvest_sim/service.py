@@ -49,6 +49,8 @@ class SimConfig(ServiceConfig):
     # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
     # oracle perception republishes, and what `harvest experiment` scores masks against).
     gt_masks: bool = False
+    # The render thread runs this many nice steps below the physics thread (0 = same priority).
+    render_nice: int = 10
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -172,8 +174,31 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         if truth_pub is not None and fr.views is not None:
             truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
 
-    worker = FrameWorker(publish_frame)
+    worker = FrameWorker(publish_frame, nice=cfg.render_nice)
     scene_id = 0
+
+    def capture(with_data: bool) -> Capture:
+        sc = rt.scene
+        cap = Capture(
+            scene_id=scene_id,
+            model=sc.model,
+            data=None,
+            camera_name=sc.camera_name,
+            camera_id=sc.camera_id,
+            intrinsics=sc.intrinsics,
+            shadows=sc.cfg.shadows,
+            fruit_handles=sc.fruit_handles,
+            noise_cfg=sc.cfg.depth_noise,
+            noise_seed=(),
+            stamp_ns=rt.stamp_ns(),
+            seq=rt.frame_seq,
+            with_truth=truth_pub is not None,
+        )
+        if with_data:
+            cap.data, cap.noise_seed = sc.snapshot(), sc.next_noise_seed()
+        return cap
+
+    worker.prepare(capture(False))
     traj_sub = node.subscriber("joint_trajectory")
     grip_sub = node.subscriber("gripper_command")
     requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
@@ -254,6 +279,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             if kind == "reset":
                 next_frame_s = rt.scene.time_s
                 scene_id += 1
+                worker.prepare(capture(False))  # inside the reset's pause, not at the next frame
         rt.scene.step(steps_per_js)
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         rt.js_seq += 1
@@ -267,28 +293,10 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         if rt.scene.time_s + 1e-9 >= next_frame_s:
             if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
                 worker.wait_idle()
-            sc = rt.scene
-            cap = Capture(
-                scene_id=scene_id,
-                model=sc.model,
-                data=None,
-                camera_name=sc.camera_name,
-                camera_id=sc.camera_id,
-                intrinsics=sc.intrinsics,
-                shadows=sc.cfg.shadows,
-                fruit_handles=sc.fruit_handles,
-                noise_cfg=sc.cfg.depth_noise,
-                noise_seed=(),
-                stamp_ns=rt.stamp_ns(),
-                seq=rt.frame_seq,
-                with_truth=truth_pub is not None,
-            )
-            if not worker.busy:
-                cap.data, cap.noise_seed = sc.snapshot(), sc.next_noise_seed()
-                if worker.submit(cap):
-                    rt.frame_seq += 1
-                    # the next capture is due one period after this one (late captures do not pile up)
-                    next_frame_s = max(next_frame_s + frame_period_s, sc.time_s + 0.5 * frame_period_s)
+            if not worker.busy and worker.submit(capture(True)):
+                rt.frame_seq += 1
+                # the next capture is due one period after this one (late captures do not pile up)
+                next_frame_s = max(next_frame_s + frame_period_s, rt.scene.time_s + 0.5 * frame_period_s)
         pacer.wait(rt.scene.time_s, node.stop_event)
         if time.monotonic() - last_rtf_log > 5.0:
             last_rtf_log = time.monotonic()
