@@ -10,6 +10,7 @@ and ``gripper_command`` and subscribes ``joint_state``. E-stop sources: the ESTO
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 
 from harvest.v1 import arm_pb2, health_pb2
@@ -83,6 +84,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     node.info["gripper"] = cfg.gripper
     node.info["estop_key"] = cfg.estop_key if key.start() else "off (stdin is not a terminal)"
     executive.start()
+    gc.collect()  # the start-up heap out of the collector's reach: no full-GC pauses on the
+    gc.freeze()  # thread that timestamps robot states (deadman)
     node.set_state(health_pb2.HEALTH_OK)
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
     try:

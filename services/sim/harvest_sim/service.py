@@ -17,6 +17,7 @@ and seq.
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import threading
@@ -243,6 +244,8 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     pacer = Pacer(cfg.time_scale)
     node.info["physics_dt_s"] = f"{dt:g}"
     node.info["joint_state_rate_hz"] = f"{1.0 / (steps_per_js * dt):g}"
+    freeze_heap()
+    gc.callbacks.append(_log_slow_gc)
     node.set_state(health_pb2.HEALTH_OK)
     last_rtf_log = time.monotonic()
     last_js_wall, js_gap_max = time.monotonic(), 0.0
@@ -280,6 +283,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 next_frame_s = rt.scene.time_s
                 scene_id += 1
                 worker.prepare(capture(False))  # inside the reset's pause, not at the next frame
+                freeze_heap()
         rt.scene.step(steps_per_js)
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         rt.js_seq += 1
@@ -307,6 +311,26 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             node.info["render_failures"] = str(worker.failures)
     worker.close()
     rt.scene.close()
+
+
+def freeze_heap() -> None:
+    """Collect, then move every object alive now out of the collector's reach (``gc.freeze``): a full
+    collection of the start-up heap (mujoco, numpy, zenoh: 60k+ objects) takes 15-75 ms here, 100+ ms on a
+    loaded CPU, and it runs on whichever thread allocates, i.e. it pauses the joint stream."""
+    gc.collect()
+    gc.freeze()
+
+
+_gc_started = [0.0]
+
+
+def _log_slow_gc(phase: str, info: dict) -> None:
+    if phase == "start":
+        _gc_started[0] = time.perf_counter()
+    elif info.get("generation") == 2:
+        ms = (time.perf_counter() - _gc_started[0]) * 1e3
+        if ms > 20:
+            log.warning("full garbage collection took %.0f ms", ms)
 
 
 def _stamped(sample, stamp_ns: int):
