@@ -8,6 +8,7 @@ deadman.
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 
@@ -83,9 +84,15 @@ def test_joint_stream_never_pauses_while_frames_render(client_session, full_stac
         client_session.declare_subscriber(stream("masks").key("gap"), on(masks)),
     ]
     time.sleep(2.0)  # let the stack settle after the last start
-    recording.set()
-    time.sleep(WINDOW_S)
-    recording.clear()
+    # the observer must not pause either: no garbage collection in this (pytest-sized) process while recording
+    gc.collect()
+    gc.disable()
+    try:
+        recording.set()
+        time.sleep(WINDOW_S)
+        recording.clear()
+    finally:
+        gc.enable()
     for s in subs:
         s.undeclare()
     with lock:
