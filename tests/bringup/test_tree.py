@@ -41,3 +41,68 @@ def test_run_tree_is_a_harvest_command():
     register_run_tree(p.add_subparsers(dest="command"))
     args = p.parse_args(["run-tree", "--perception", "oracle", "--trees", "2"])
     assert (args.perception, args.trees, args.fruits) == ("oracle", 2, 6)
+
+
+class _FakeStack:
+    """The HarvestExperiment surface TreeHarvest uses: a tree of fruits at x; the arm picks all but one."""
+
+    perception = "oracle"
+
+    def __init__(self, xs, miss_x):
+        self.left = list(xs)
+        self.miss_x = miss_x
+        self.now_ns = 1_000
+        self.in_basket = 0
+        self.commands = []
+
+    def reset(self, seed, level, n_fruits):
+        from harvest.v1 import sim_pb2
+
+        gt = sim_pb2.GroundTruth()
+        gt.header.stamp_ns = self.now_ns
+        for i in range(n_fruits):
+            gt.fruits.add(fruit_id=i, occlusion_ratio=0.1)
+        return gt
+
+    def latest_targets(self, after_ns=0):
+        self.now_ns += 100
+        msg = targets(*[(x, 0.1, 0.5) for x in self.left])
+        msg.header.stamp_ns = self.now_ns
+        return msg
+
+    def harvest(self, target, targets_msg, seq):
+        self.commands.append(target.centre_base_m.x)
+        return seq
+
+    def wait_result(self, cid, timeout_s, on_step=None):
+        from harvest.v1 import arm_pb2
+
+        x = self.commands[-1]
+        r = arm_pb2.ArmResult(command_id=cid)
+        self.now_ns += 10_000_000_000
+        r.header.stamp_ns = self.now_ns
+        if abs(x - self.miss_x) < 1e-9:
+            r.kind, r.failure = arm_pb2.RESULT_FAILED, arm_pb2.FAILURE_GRIPPER
+        else:
+            r.kind = arm_pb2.RESULT_SUCCEEDED
+            self.left.remove(x)
+            self.in_basket += 1
+        return r
+
+    def ground_truth(self):
+        from harvest.v1 import sim_pb2
+
+        gt = sim_pb2.GroundTruth()
+        for i in range(4):
+            gt.fruits.add(fruit_id=i, in_basket=i < self.in_basket)
+        return gt
+
+
+def test_tree_run_picks_every_fruit_once_and_never_retries_a_failed_one():
+    from harvest_bringup.tree import TreeHarvest
+
+    stack = _FakeStack([0.60, 0.65, 0.70, 0.75], miss_x=0.65)
+    res = TreeHarvest(stack).run(seed=1, n_fruits=4, target_timeout_s=1.0)
+    assert (res.n_fruits, res.n_in_view, res.n_picked, res.attempts) == (4, 4, 3, 4)
+    assert res.failures == ["FAILURE_GRIPPER"] and stack.commands.count(0.65) == 1
+    assert res.share_picked == 0.75 and abs(res.sim_s - 40.0) < 1e-3

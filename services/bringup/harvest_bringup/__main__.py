@@ -1,0 +1,31 @@
+"""``python -m harvest_bringup demo|experiment|run-tree``: the bring-up commands without the ``harvest`` entry
+points (the same functions ``harvest demo`` / ``harvest experiment`` / ``harvest run-tree`` call)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from harvest_core.cli import setup_logging
+from harvest_core.errors import HarvestError
+
+from .cli import register_demo, register_experiment, register_run_tree
+
+
+def main(argv: list[str] | None = None) -> int:
+    setup_logging()
+    parser = argparse.ArgumentParser(prog="python -m harvest_bringup")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for register in (register_demo, register_experiment, register_run_tree):
+        register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HarvestError as exc:
+        parser.exit(2, f"{exc}\n")
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
