@@ -58,6 +58,14 @@ def rec(k: int = 0, level: str = "zero", **kw) -> TrialRecord:
         ({"picked": False, "outcome": "arm_failed", "arm_failure": "FAILURE_UNREACHABLE"}, "planning"),
         ({"picked": False, "outcome": "arm_failed", "arm_failure": "FAILURE_IK"}, "planning"),
         ({"picked": False, "outcome": "arm_failed", "arm_failure": "FAILURE_GRIPPER"}, "grasp"),
+        (
+            {"picked": False, "arm_failure": "FAILURE_GRIPPER", "aim_error_mm": 12.0, "aim_offset_mm": [-15, 11.0, 2]},
+            "localisation",
+        ),
+        (
+            {"picked": False, "arm_failure": "FAILURE_GRIPPER", "aim_error_mm": 12.0, "aim_offset_mm": [-15, 2.0, 11]},
+            "grasp",
+        ),
         ({"picked": False, "outcome": "arm_failed", "fixture_released": False}, "grasp"),
         ({"picked": False, "outcome": "arm_failed", "fixture_released": True}, "transport"),
         ({"picked": False, "outcome": "arm_failed", "arm_failure": "FAILURE_TIMEOUT"}, "timeout"),

@@ -1,15 +1,16 @@
-"""``python -m harvest_bringup demo|experiment|run-tree``: the bring-up commands without the ``harvest`` entry
+"""``python -m harvest_bringup demo|experiment|run-tree|report``: the bring-up commands without the ``harvest`` entry
 points (the same functions ``harvest demo`` / ``harvest experiment`` / ``harvest run-tree`` call)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from harvest_core.cli import setup_logging
 from harvest_core.errors import HarvestError
 
-from .cli import register_demo, register_experiment, register_run_tree
+from .cli import register_demo, register_experiment, register_run_tree, report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,6 +19,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for register in (register_demo, register_experiment, register_run_tree):
         register(sub)
+    rp = sub.add_parser("report", help="re-make results.md/json of a run from its trials.jsonl")
+    rp.add_argument("run_dir", type=Path)
+    rp.set_defaults(func=lambda a: print(report(a.run_dir)) or 0)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

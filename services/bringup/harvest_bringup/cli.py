@@ -72,7 +72,7 @@ def _run_dir(args: argparse.Namespace) -> Path:
 def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
     from .experiment import ExperimentError, HarvestExperiment
     from .plots import plot_results
-    from .records import TrialLog, results_json, summarise, timing_split, to_markdown
+    from .records import TrialLog, classify, results_json, summarise, timing_split, to_markdown
 
     levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
     out = _run_dir(args)
@@ -107,6 +107,8 @@ def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
         return 2
     finally:
         exp.close()
+    for r in records:  # resumed records are classified by this version too
+        r.failure_class = classify(r)
     rows = summarise(records)
     timing = timing_split(records)
     (out / "results.json").write_text(results_json(rows, records, meta, timing))
@@ -215,3 +217,18 @@ def _run_trees(session, robot: str, args: argparse.Namespace) -> int:
     print(md)
     print(f"results in {out}/")
     return 0
+
+
+def report(run_dir: Path) -> str:
+    """Re-make results.md / results.json of a run from its trials.jsonl (classes by this version)."""
+    from .records import TrialLog, classify, results_json, summarise, timing_split, to_markdown
+
+    records = TrialLog(run_dir / "trials.jsonl").load()
+    for r in records:
+        r.failure_class = classify(r)
+    meta = json.loads((run_dir / "run.json").read_text()) if (run_dir / "run.json").is_file() else {}
+    rows, timing = summarise(records), timing_split(records)
+    md = to_markdown(rows, records, timing)
+    (run_dir / "results.md").write_text(md)
+    (run_dir / "results.json").write_text(results_json(rows, records, meta, timing))
+    return md

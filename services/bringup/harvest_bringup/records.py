@@ -10,7 +10,7 @@ Failure classes (first that applies):
 | class | when |
 |---|---|
 | ``detection`` | no valid mask of the target fruit: nothing detected, or the chosen instance is not the fruit (IoU < 0.5) |
-| ``localisation`` | a mask of the fruit, but mask or depth put the target off the fruit (aim error > 20 mm, or no target) |
+| ``localisation`` | a mask of the fruit, but mask or depth put the target off the fruit (aim error > 20 mm, a missed grasp with aim error and closing-axis offset > 9 mm (the grasp's capture range), or no target) |
 | ``planning`` | the arm refused the target: unreachable, IK, joint limits, workspace |
 | ``grasp`` | the target was right but the fingers missed, or the fruit slipped / stayed on its fixture |
 | ``transport`` | released from the fixture and held, but not in the basket at the end (dropped on the way) |
@@ -29,6 +29,11 @@ LEVEL_ORDER = ("zero", "low", "medium", "high")
 FAILURE_CLASSES = ("detection", "localisation", "grasp", "planning", "transport", "timeout")
 DETECTION_IOU = 0.5  # the chosen instance is the target fruit when its amodal IoU reaches this
 LOCALISATION_TOLERANCE_M = 0.020  # aim point farther than this from the true one: the target was off the fruit
+# Measured capture range of the grasp along the fingers' closing axis (base y in the paper orientation): with
+# the TCP more than this beside the fruit's centre one finger pushes the fruit off its fixture before the other
+# touches it and the fruit squirts out (docs/experiment.md: every miss had |y| >= 9.7 mm, every pick <= 8.3 mm).
+GRASP_CAPTURE_M = 0.009
+CLOSING_AXIS = 1  # index of the closing axis in aim_offset_mm (base y)
 
 # ArmResult failure names (harvest.v1.FailureReason) -> class
 _PLANNING = {"FAILURE_UNREACHABLE", "FAILURE_IK", "FAILURE_LIMITS", "FAILURE_OUT_OF_WORKSPACE", "FAILURE_NO_TARGET"}
@@ -103,6 +108,13 @@ def classify(r: TrialRecord) -> str | None:
         return "detection" if r.detected is None else "localisation"
     if r.aim_error_mm is not None and r.aim_error_mm > 1000 * LOCALISATION_TOLERANCE_M:
         return "localisation"
+    if (
+        r.arm_failure == "FAILURE_GRIPPER"
+        and r.aim_offset_mm is not None
+        and abs(r.aim_offset_mm[CLOSING_AXIS]) > 1000 * GRASP_CAPTURE_M
+        and (r.aim_error_mm or 0.0) > 1000 * GRASP_CAPTURE_M
+    ):
+        return "localisation"  # the target put the fingers outside their capture range
     if r.arm_failure in _PLANNING:
         return "planning"
     if r.arm_failure in _TIMEOUT:
