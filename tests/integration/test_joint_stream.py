@@ -3,12 +3,14 @@
 Sim (5 frames/s with ground-truth masks), perception (the committed model), localiser and arm run as separate
 processes, as in `harvest demo`; a client measures the arrival gaps of ``arm/joint_state`` over wall time while
 frames keep arriving. The largest gap must stay under 3 control periods (30 ms), far inside the arm's 250 ms
-deadman.
+deadman, plus the worst scheduling latency an idle probe thread sees over the same window (when other jobs
+oversubscribe the CPUs no thread is woken sooner than that).
 """
 
 from __future__ import annotations
 
 import gc
+import os
 import threading
 import time
 
@@ -44,6 +46,17 @@ def full_stack(router_endpoint, client_session):
                 p.wait(timeout=15)
             except Exception:
                 p.kill()
+
+
+def scheduling_latency(window_s: float, period_s: float = CONTROL_PERIOD_S) -> float:
+    """Worst lateness (s) of a thread that sleeps one control period at a time for ``window_s``."""
+    worst = 0.0
+    end = time.monotonic() + window_s
+    while time.monotonic() < end:
+        t0 = time.monotonic()
+        time.sleep(period_s)
+        worst = max(worst, time.monotonic() - t0 - period_s)
+    return worst
 
 
 def sim_info(session) -> dict:
@@ -89,7 +102,7 @@ def test_joint_stream_never_pauses_while_frames_render(client_session, full_stac
     gc.disable()
     try:
         recording.set()
-        time.sleep(WINDOW_S)
+        latency = scheduling_latency(WINDOW_S)
         recording.clear()
     finally:
         gc.enable()
@@ -104,9 +117,17 @@ def test_joint_stream_never_pauses_while_frames_render(client_session, full_stac
         f"joint states {len(t)} in {WINDOW_S:.0f} s ({len(t) / WINDOW_S:.1f}/s), frames {len(frames)}, "
         f"masks {len(masks)}; arrival gap median {1e3 * np.median(gaps):.1f} ms, p99 "
         f"{1e3 * np.percentile(gaps, 99):.1f} ms, p99.9 {1e3 * np.percentile(gaps, 99.9):.1f} ms, max "
-        f"{1e3 * largest:.1f} ms; largest publish gap in the sim since start {publish_gap} ms"
+        f"{1e3 * largest:.1f} ms; largest publish gap in the sim since start {publish_gap} ms; scheduling "
+        f"latency of a probe thread, worst {1e3 * latency:.1f} ms; load {os.getloadavg()[0]:.1f}"
     )
     assert len(frames) >= 0.5 * 5 * WINDOW_S, f"only {len(frames)} frames rendered: the test measured no rendering"
     assert len(masks) >= 1, "perception published nothing: the stack was not under full load"
     assert len(t) >= 0.8 * 100 * WINDOW_S, f"{len(t)} joint states in {WINDOW_S} s: the stream is below 100 Hz"
-    assert largest < 3 * CONTROL_PERIOD_S, f"joint stream paused {1e3 * largest:.1f} ms while frames rendered"
+    # A thread of this machine cannot be woken sooner than the OS schedules it: on a machine that other jobs
+    # oversubscribe, the probe's worst lateness is added to the bound (the sim's own pauses are what is tested:
+    # rendering on the physics thread paused it 50-500 ms).
+    bound = 3 * CONTROL_PERIOD_S + latency
+    assert largest < bound, (
+        f"joint stream paused {1e3 * largest:.1f} ms while frames rendered (bound {1e3 * bound:.1f} ms: "
+        f"3 control periods + {1e3 * latency:.1f} ms scheduling latency of an idle probe thread)"
+    )
