@@ -7,8 +7,8 @@ or a leaf that swung is seen as it is now). The next fruit is chosen among the f
 refused or missed is not tried again (a fruit within ``retry_radius_m`` of a failed aim point is skipped), so
 the run always ends: it stops when no fresh, untried target remains (or after ``max_picks``).
 
-Reported per tree: fruits, fruits in view at the start (all fruits hang inside the reachable, camera-visible
-box, so "in view" is the reachable set), fruits in the basket, sim and wall seconds, and fruits per minute.
+Reported per tree: fruits, fruits in view at the start (some of the fruit visible; all fruits hang inside the
+reachable box, so "in view" is the reachable set), fruits in the basket, sim and wall seconds, and fruits per minute.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ class TreeResult:
     n_picked: int  # in the basket at the end
     attempts: int
     failures: list[str] = field(default_factory=list)  # FailureReason names (or outcome) of failed attempts
+    start_ratios: list[float] = field(default_factory=list)  # per fruit at the start, -1 out of view
     sim_s: float = 0.0
     wall_s: float = 0.0
 
@@ -89,8 +90,10 @@ class TreeHarvest:
         t0 = time.monotonic()
         gt = self.exp.reset(seed, None, n_fruits)
         start_ns = gt.header.stamp_ns
-        in_view = sum(1 for f in gt.fruits if f.occlusion_ratio >= 0)
+        # in view = some of it visible (a fruit entirely behind leaves or another fruit is not a target yet)
+        in_view = sum(1 for f in gt.fruits if 0 <= f.occlusion_ratio < 0.99)
         res = TreeResult(seed, self.exp.perception, len(gt.fruits), in_view, 0, 0)
+        res.start_ratios = [round(f.occlusion_ratio, 3) for f in gt.fruits]
         failed: list[np.ndarray] = []
         after_ns = start_ns
         end_ns = start_ns
