@@ -36,6 +36,7 @@ class TreeResult:
     attempts: int
     failures: list[str] = field(default_factory=list)  # FailureReason names (or outcome) of failed attempts
     start_ratios: list[float] = field(default_factory=list)  # per fruit at the start, -1 out of view
+    n_knocked_off: int = 0  # off their fixture at the end but not in the basket (dropped or pushed off)
     sim_s: float = 0.0
     wall_s: float = 0.0
 
@@ -120,6 +121,7 @@ class TreeHarvest:
                 log.info("tree %d attempt %d: picked (%s)", seed, res.attempts, result.detail)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
         res.sim_s = (end_ns - start_ns) / 1e9
         res.wall_s = time.monotonic() - t0
         return res
