@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+
 from harvest_bringup.experiment import HarvestExperiment, trial_seed
 from harvest_bringup.records import (
     FAILURE_CLASSES,

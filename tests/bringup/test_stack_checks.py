@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from harvest_bringup.experiment import HarvestExperiment, StackMismatch
 
+from harvest_bringup.experiment import HarvestExperiment, StackMismatch
 from harvest_core.keys import alive_key, config_key
 
 zenoh = pytest.importorskip("zenoh")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from harvest_bringup.tree import TreeResult, choose, summary_markdown
 
 from harvest.v1 import targets_pb2
+from harvest_bringup.tree import TreeResult, choose, summary_markdown
 
 
 def targets(*specs) -> targets_pb2.PickingTargets:
@@ -28,7 +28,10 @@ def test_choose_least_occluded_then_quality_and_skips_failed_aims():
 
 
 def test_tree_summary():
-    rs = [TreeResult(0, "oracle", 6, 6, 5, 6, ["FAILURE_GRIPPER"], 80.0, 100.0), TreeResult(1, "oracle", 6, 0, 0, 0)]
+    rs = [
+        TreeResult(0, "oracle", 6, 6, 5, 6, ["FAILURE_GRIPPER"], sim_s=80.0, wall_s=100.0),
+        TreeResult(1, "oracle", 6, 0, 0, 0),
+    ]
     md = summary_markdown(rs)
     assert "| 0 | oracle | 6 | 6 | 5 | 0.83 | 6 | gripper | 80.0 | 100.0 | 3.8 | 3.0 |" in md
     assert "nan" not in md.lower()

@@ -11,14 +11,16 @@ import logging
 import queue
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
-from harvest_arm.errors import ArmError, BackendError, EStopped, NoTarget
+from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped, NoTarget
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
+from harvest_core.robot import BASE_FRAME, N_JOINTS
 
 log = logging.getLogger(__name__)
 
@@ -28,9 +30,15 @@ _STOP = object()
 
 class ArmExecutive:
     def __init__(
-        self, primitive: HarvestPrimitive, publish: Callable[[arm_pb2.ArmResult], None], robot_id: str = "panda0"
+        self,
+        primitive: HarvestPrimitive,
+        publish: Callable[[arm_pb2.ArmResult], None],
+        robot_id: str = "panda0",
+        on_target_rejected: Callable[[str], None] | None = None,
     ) -> None:
         self.primitive = primitive
+        self.on_target_rejected = on_target_rejected
+        self.rejected_targets: Counter[str] = Counter()
         self.cfg = primitive.cfg
         self.publish = publish
         self.robot_id = robot_id
@@ -59,9 +67,30 @@ class ArmExecutive:
 
     # --- inputs -------------------------------------------------------------------------------------------
     def on_targets(self, msg: targets_pb2.PickingTargets) -> None:
+        """Keep the latest target set that arrived, unless its stamp is ahead of the robot clock.
+
+        Never "the largest stamp": one forged far-future set would otherwise shadow every real one after it.
+        """
+        try:
+            now_ns = self.primitive.backend.read_state().stamp_ns
+        except ArmError:
+            now_ns = None  # no robot state yet: freshness is checked again when a pick resolves its target
+        tol_ns = int(self.cfg.clock_tolerance_s * 1e9)
+        if now_ns is not None and msg.header.stamp_ns - now_ns > tol_ns:
+            self._reject_targets(
+                "future_stamp",
+                f"targets stamped {(msg.header.stamp_ns - now_ns) / 1e9:.3f} s ahead of the robot clock",
+            )
+            return
         with self._lock:
-            if self._targets is None or msg.header.stamp_ns >= self._targets.header.stamp_ns:
-                self._targets = msg
+            self._targets = msg
+
+    def _reject_targets(self, reason: str, detail: str) -> None:
+        self.rejected_targets[reason] += 1
+        if self.rejected_targets[reason] <= 5 or self.rejected_targets[reason] % 100 == 0:
+            log.warning("ignored targets (%s, %d so far): %s", reason, self.rejected_targets[reason], detail)
+        if self.on_target_rejected is not None:
+            self.on_target_rejected(reason)
 
     @property
     def busy(self) -> bool:
@@ -90,12 +119,10 @@ class ArmExecutive:
         elif t in MOTION_COMMANDS:
             self._submit(cmd)
         else:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ABORTED,
-                detail=f"unknown command type {t}",
-            )
+            self._refuse(cmd, BadCommand.failure, f"unknown command type {t}")
+
+    def _refuse(self, cmd: arm_pb2.ArmCommand, failure: arm_pb2.FailureReason, detail: str) -> None:
+        self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=failure, detail=detail)
 
     def _halt_idle(self) -> None:
         try:
@@ -104,37 +131,29 @@ class ArmExecutive:
             log.warning("stop while idle failed: %s", exc)
 
     def _submit(self, cmd: arm_pb2.ArmCommand) -> None:
-        if self.primitive.estop.active:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_ESTOP,
-                detail=f"e-stop latched ({self.primitive.estop.reason}); send RESET",
+        if cmd.type == arm_pb2.ARM_COMMAND_MOVE_JOINTS and len(cmd.joint_position_rad) != N_JOINTS:
+            self._refuse(
+                cmd,
+                BadCommand.failure,
+                f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
             )
+            return
+        if self.primitive.estop.active:
+            self._refuse(cmd, arm_pb2.FAILURE_ESTOP, f"e-stop latched ({self.primitive.estop.reason}); send RESET")
             return
         busy = self.busy or self.queued > 0
         if busy and (self.cfg.busy_policy == "refuse" or self.cfg.queue_size == 0):
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"busy with command {self.current_command_id}",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"busy with command {self.current_command_id}")
             return
         try:
             self._queue.put_nowait(cmd)
         except queue.Full:
-            self._result(
-                cmd.command_id,
-                arm_pb2.RESULT_REFUSED,
-                failure=arm_pb2.FAILURE_BUSY,
-                detail=f"queue full ({self.cfg.queue_size})",
-            )
+            self._refuse(cmd, arm_pb2.FAILURE_BUSY, f"queue full ({self.cfg.queue_size})")
             return
         if busy:
             self._result(cmd.command_id, arm_pb2.RESULT_QUEUED, detail=f"{self.queued} in queue")
 
-    def _drain(self, why: str, failure: int = arm_pb2.FAILURE_ABORTED) -> None:
+    def _drain(self, why: str, failure: arm_pb2.FailureReason = arm_pb2.FAILURE_ABORTED) -> None:
         while True:
             try:
                 cmd = self._queue.get_nowait()
@@ -166,8 +185,9 @@ class ArmExecutive:
         default_ttl = int(self.cfg.default_ttl_s * 1e9)
         if cmd.HasField("target"):
             stamp = cmd.target_stamp_ns or cmd.header.stamp_ns
-            t = from_proto(cmd.target, stamp, cmd.target_ttl_ns or default_ttl, "command", self.primitive.approach_axis)
-            t.check_fresh(now_ns)
+            ttl = min(cmd.target_ttl_ns or default_ttl, int(self.cfg.max_ttl_s * 1e9))
+            t = from_proto(cmd.target, stamp, ttl, "command", self.primitive.approach_axis)
+            t.check_fresh(now_ns, int(self.cfg.clock_tolerance_s * 1e9))
             return t
         deadline = time.monotonic() + self.cfg.target_wait_s
         while True:
@@ -181,6 +201,8 @@ class ArmExecutive:
                     default_ttl,
                     self.primitive.kin.within_reach,
                     self.primitive.approach_axis,
+                    future_tolerance_ns=int(self.cfg.clock_tolerance_s * 1e9),
+                    max_ttl_ns=int(self.cfg.max_ttl_s * 1e9),
                 )
             except NoTarget:
                 # the command may have overtaken the targets it was sent for: wait for a newer message
@@ -216,8 +238,8 @@ class ArmExecutive:
                 self.primitive.go_home(report)
             else:
                 q = np.array(cmd.joint_position_rad, dtype=float)
-                if q.shape != (7,):
-                    raise NoTarget(f"MOVE_JOINTS needs 7 joint positions, got {len(q)}")
+                if q.shape != (N_JOINTS,):  # refused in _submit; kept for direct callers of _execute
+                    raise BadCommand(f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(q)}")
                 report = self.primitive.move_joints(q)
         except ArmError as exc:
             self.last_failure = str(exc)
@@ -264,9 +286,9 @@ class ArmExecutive:
     def _result(
         self,
         command_id: int,
-        kind: int,
+        kind: arm_pb2.ResultKind,
         step: str = "",
-        failure: int = arm_pb2.FAILURE_NONE,
+        failure: arm_pb2.FailureReason = arm_pb2.FAILURE_NONE,
         detail: str = "",
         report: PickReport | None = None,
         target_m=None,
@@ -274,7 +296,7 @@ class ArmExecutive:
     ) -> arm_pb2.ArmResult:
         r = arm_pb2.ArmResult(command_id=command_id, kind=kind, step=step, failure=failure, detail=detail)
         r.header.robot_id = self.robot_id
-        r.header.frame_id = "panda_link0"
+        r.header.frame_id = BASE_FRAME
         try:
             r.header.stamp_ns = self.primitive.backend.read_state().stamp_ns
         except ArmError:

@@ -32,20 +32,16 @@ from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
 from harvest_core.errors import HarvestError
 from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, config_key, sim_key, stream
 from harvest_core.masks import decode_mask
+from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 
 from .records import DETECTION_IOU, TrialRecord, classify
 
 log = logging.getLogger(__name__)
 
-LEVELS = {
-    "zero": sim_pb2.OCCLUSION_ZERO,
-    "low": sim_pb2.OCCLUSION_LOW,
-    "medium": sim_pb2.OCCLUSION_MEDIUM,
-    "high": sim_pb2.OCCLUSION_HIGH,
-}
-# (exclusive low, inclusive high) occlusion ratio of each class (harvest_sim.occlusion.level_bounds)
-LEVEL_BOUNDS = {"zero": (-1.0, 0.01), "low": (0.01, 0.20), "medium": (0.20, 0.50), "high": (0.50, 1.0)}
+LEVELS = {lv.label: int(lv) for lv in OcclusionLevel}  # name -> harvest.v1 OcclusionLevel
+# (exclusive low, inclusive high) occlusion ratio of each class
+LEVEL_BOUNDS = {lv.label: level_bounds(lv) for lv in OcclusionLevel}
 PERCEPTION_MODES = ("model", "oracle")
 FINAL = {arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED}
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])  # the paper orientation {-pi, -pi/2, 0}: approach along base +x
