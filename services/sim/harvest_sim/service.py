@@ -308,6 +308,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             node.info["frames_rendered"] = str(worker.frames)
             node.info["render_failures"] = str(worker.failures)
     gc.callbacks.remove(_log_slow_gc)
+    gc.unfreeze()
     worker.close()
     rt.scene.close()
 
