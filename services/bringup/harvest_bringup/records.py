@@ -31,7 +31,7 @@ DETECTION_IOU = 0.5  # the chosen instance is the target fruit when its amodal I
 LOCALISATION_TOLERANCE_M = 0.020  # aim point farther than this from the true one: the target was off the fruit
 # Measured capture range of the grasp along the fingers' closing axis (base y in the paper orientation): with
 # the TCP more than this beside the fruit's centre one finger pushes the fruit off its fixture before the other
-# touches it and the fruit squirts out (docs/experiment.md: every miss had |y| >= 9.7 mm, every pick <= 8.3 mm).
+# touches it and the fruit squirts out (docs/experiment.md: picks <= 8.9 mm, misses on the fruit's mask >= 9.7 mm).
 GRASP_CAPTURE_M = 0.009
 CLOSING_AXIS = 1  # index of the closing axis in aim_offset_mm (base y)
 
