@@ -19,7 +19,7 @@ import pytest
 
 from harvest_core.keys import stream
 from tests.conftest import HARVEST, spawn
-from tests.integration.test_closed_loop import wait_alive
+from tests.helpers import query_health, wait_alive
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -33,10 +33,10 @@ def full_stack(router_endpoint, client_session):
     sim_cmd = ("run", "sim", "--seed", "4", "--occlusion", "medium", "--set", "n_fruits=1", "--frame-rate", "5")
     procs = {"sim": spawn(HARVEST, *sim_cmd, "--gt-masks", *common)}
     try:
-        wait_alive(client_session, "gap", "sim", procs["sim"])
+        wait_alive(client_session, "gap", "sim", proc=procs["sim"])
         for name in ("perception", "localiser", "arm"):
             procs[name] = spawn(HARVEST, "run", name, *common)
-            wait_alive(client_session, "gap", name, procs[name])
+            wait_alive(client_session, "gap", name, proc=procs[name])
         yield procs
     finally:
         for p in procs.values():
@@ -60,14 +60,8 @@ def scheduling_latency(window_s: float, period_s: float = CONTROL_PERIOD_S) -> f
 
 
 def sim_info(session) -> dict:
-    from harvest.v1 import health_pb2
-    from harvest_core.keys import health_key
-    from harvest_core.pubsub import decode
-
-    for reply in session.get(health_key("gap", "sim"), timeout=5.0):
-        if reply.ok is not None:
-            return dict(decode(reply.ok.payload.to_bytes(), health_pb2.Health).info)
-    return {}
+    h = query_health(session, "gap", "sim", timeout=5.0)
+    return dict(h.info) if h is not None else {}
 
 
 def test_joint_stream_never_pauses_while_frames_render(client_session, full_stack):
