@@ -7,8 +7,9 @@ its own GL context and renderer, renders RGB + depth (and, when asked, the groun
 the same state for the oracle perception), and calls the publish callback. MuJoCo releases the GIL while it
 renders, so the physics loop keeps its rate.
 
-The render thread runs ``nice`` steps below the physics thread (Linux per-thread priority, inherited by
-llvmpipe's worker threads): on a loaded CPU the physics thread wins. A new scene's renderer is built inside the
+The render thread can run ``nice`` steps below the physics thread (Linux per-thread priority, inherited by
+llvmpipe's worker threads); the sim leaves it at 0, because a descheduled render thread that holds the GIL stalls
+the physics thread (priority inversion). A new scene's renderer is built inside the
 reset (:meth:`FrameWorker.prepare`), whose pause is by design, not at the first frame after it.
 
 One frame is in flight at a time: :meth:`FrameWorker.submit` refuses a new capture while the previous one is

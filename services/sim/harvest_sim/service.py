@@ -49,8 +49,10 @@ class SimConfig(ServiceConfig):
     # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
     # oracle perception republishes, and what `harvest experiment` scores masks against).
     gt_masks: bool = False
-    # The render thread runs this many nice steps below the physics thread (0 = same priority).
-    render_nice: int = 10
+    # The render thread runs this many nice steps below the physics thread. 0 (same priority) by default: when
+    # a deprioritised render thread is descheduled while it holds the GIL the physics thread waits for it
+    # (priority inversion); measured: largest joint-state gap 35 ms at 0 vs 46 ms at 10, same load.
+    render_nice: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
