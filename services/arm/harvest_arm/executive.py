@@ -10,13 +10,14 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
-from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped
+from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped, NoTarget
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto
 from harvest_core.robot import BASE_FRAME, N_JOINTS
@@ -192,18 +193,31 @@ class ArmExecutive:
             t = from_proto(cmd.target, stamp, ttl, "command", self.primitive.approach_axis)
             t.check_fresh(now_ns, int(self.cfg.clock_tolerance_s * 1e9))
             return t
-        with self._lock:
-            msg = self._targets
-        return best_fresh_target(
-            msg,
-            now_ns,
-            self.primitive.workspace,
-            default_ttl,
-            self.primitive.kin.within_reach,
-            self.primitive.approach_axis,
-            future_tolerance_ns=int(self.cfg.clock_tolerance_s * 1e9),
-            max_ttl_ns=int(self.cfg.max_ttl_s * 1e9),
-        )
+        deadline = time.monotonic() + self.cfg.target_wait_s
+        while True:
+            with self._lock:
+                msg = self._targets
+            try:
+                return best_fresh_target(
+                    msg,
+                    now_ns,
+                    self.primitive.workspace,
+                    default_ttl,
+                    self.primitive.kin.within_reach,
+                    self.primitive.approach_axis,
+                    future_tolerance_ns=int(self.cfg.clock_tolerance_s * 1e9),
+                    max_ttl_ns=int(self.cfg.max_ttl_s * 1e9),
+                )
+            except NoTarget:
+                # the command may have overtaken the targets it was sent for: wait for a newer message
+                while time.monotonic() < deadline:
+                    with self._lock:
+                        if self._targets is not msg:
+                            break
+                    time.sleep(0.01)
+                else:
+                    raise
+            now_ns = self.primitive.current_state().stamp_ns
 
     def _execute(self, cmd: arm_pb2.ArmCommand) -> None:
         self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED)

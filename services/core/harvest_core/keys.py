@@ -34,6 +34,8 @@ class Stream:
     message: type[Message]
     delivery: Delivery
     description: str
+    # Control-loop streams go out at Zenoh's real-time priority, ahead of camera frames in every queue.
+    realtime: bool = False
 
     def key(self, robot: str = DEFAULT_ROBOT, camera: str = DEFAULT_CAMERA) -> str:
         return f"{ROOT}/{robot}/" + self.suffix.format(camera=camera)
@@ -41,7 +43,7 @@ class Stream:
 
 _STREAMS = [
     Stream("rgbd", "camera/{camera}/rgbd", camera_pb2.RgbdFrame, Delivery.LATEST, "aligned RGB-D frames"),
-    Stream("joint_state", "arm/joint_state", joint_pb2.JointState, Delivery.LATEST, "robot joint state"),
+    Stream("joint_state", "arm/joint_state", joint_pb2.JointState, Delivery.LATEST, "robot joint state", realtime=True),
     Stream(
         "joint_trajectory",
         "arm/joint_trajectory",
@@ -51,6 +53,13 @@ _STREAMS = [
     ),
     Stream("gripper_command", "arm/gripper_command", joint_pb2.GripperCommand, Delivery.RELIABLE, "gripper width"),
     Stream("masks", "perception/masks", perception_pb2.InstanceMasks, Delivery.RELIABLE, "amodal instance masks"),
+    Stream(
+        "sim_masks",
+        "sim/masks",
+        perception_pb2.InstanceMasks,
+        Delivery.RELIABLE,
+        "simulator ground-truth amodal + visible masks per frame (instance_id = fruit id)",
+    ),
     Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),

@@ -54,6 +54,11 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
 
 
 def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
+    if cfg.mode == "oracle":
+        from .oracle import run_oracle
+
+        run_oracle(node, cfg)
+        return
     segmenter = build_segmenter(cfg)
     info = segmenter.info
     node.info.update(
@@ -118,6 +123,11 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags that are more than one field's value; every other field has its generated flag."""
     g = p.add_argument_group("perception")
+    g.add_argument(
+        "--oracle",
+        action="store_true",
+        help="mode=oracle (simulation only): republish the simulator's ground-truth masks instead of the model's",
+    )
     g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
     g.add_argument(
         "--provider",
@@ -130,6 +140,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def overrides_from_args(args: argparse.Namespace) -> list[str]:
     out = []
+    if getattr(args, "oracle", False):
+        out.append("mode=oracle")
     if args.model:
         out.append(f"model={args.model}")
     if args.provider:

@@ -5,10 +5,19 @@ Publishes ``JointState`` (>= 100 Hz of sim time) and ``RgbdFrame`` (configurable
 sim time (plus an offset that keeps them monotonic across resets). Real-time pacing by default;
 ``time_scale`` runs faster (or slower) than real time, 0 as fast as possible. The scene is single-threaded:
 queries from Zenoh threads are handed to the sim loop and answered between physics steps.
+
+Frames render off the physics thread (:mod:`harvest_sim.frame_worker`): at a frame's capture time the loop
+copies the state and hands it to the render thread, so ``arm/joint_state`` keeps its rate while a frame
+renders. Paced, a capture that finds the renderer busy is retried on the next step (the frame is late, the
+joint stream is not); unpaced (``time_scale`` 0) the loop waits for the renderer, so the number of frames per
+sim second stays as configured. With ``gt_masks`` every frame's ground-truth amodal and visible masks go out
+on ``harvest/<robot>/sim/masks`` (InstanceMasks, ``instance_id`` = fruit id, score 1.0) with the frame's stamp
+and seq.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import threading
@@ -37,6 +46,13 @@ class SimConfig(ServiceConfig):
     shadows: bool = False
     depth_noise: bool = True
     query_timeout_s: float = 10.0
+    # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
+    # oracle perception republishes, and what `harvest experiment` scores masks against).
+    gt_masks: bool = False
+    # The render thread runs this many nice steps below the physics thread. 0 (same priority) by default: when
+    # a deprioritised render thread is descheduled while it holds the GIL the physics thread waits for it
+    # (priority inversion); measured: largest joint-state gap 35 ms at 0 vs 46 ms at 10, same load.
+    render_nice: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -128,16 +144,62 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest.v1 import health_pb2, sim_pb2
     from harvest_core.frames import encode_rgbd
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
+    from harvest_sim.frame_worker import Capture, FrameWorker, RenderedFrame
     from harvest_sim.messages import (
         CommandError,
         ground_truth_msg,
         joint_state_msg,
         trajectory_from_msg,
+        truth_masks_msg,
     )
 
     rt = SimRuntime(cfg)
     js_pub = node.publisher("joint_state")
     rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
+    truth_pub = node.publisher("sim_masks") if cfg.gt_masks else None
+
+    def publish_frame(fr: RenderedFrame) -> None:
+        cap = fr.capture
+        rgbd_pub.put(
+            encode_rgbd(
+                fr.rgb,
+                fr.depth_mm,
+                cap.intrinsics.to_msg(),
+                cap.stamp_ns,
+                cap.seq,
+                cfg.robot_id,
+                cfg.camera_id,
+                rgb_codec=cfg.rgb_codec,
+            )
+        )
+        if truth_pub is not None and fr.views is not None:
+            truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
+
+    worker = FrameWorker(publish_frame, nice=cfg.render_nice)
+    scene_id = 0
+
+    def capture(with_data: bool) -> Capture:
+        sc = rt.scene
+        cap = Capture(
+            scene_id=scene_id,
+            model=sc.model,
+            data=None,
+            camera_name=sc.camera_name,
+            camera_id=sc.camera_id,
+            intrinsics=sc.intrinsics,
+            shadows=sc.cfg.shadows,
+            fruit_handles=sc.fruit_handles,
+            noise_cfg=sc.cfg.depth_noise,
+            noise_seed=(),
+            stamp_ns=rt.stamp_ns(),
+            seq=rt.frame_seq,
+            with_truth=truth_pub is not None,
+        )
+        if with_data:
+            cap.data, cap.noise_seed = sc.snapshot(), sc.next_noise_seed()
+        return cap
+
+    worker.prepare(capture(False))
     traj_sub = node.subscriber("joint_trajectory")
     grip_sub = node.subscriber("gripper_command")
     requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
@@ -182,8 +244,11 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     pacer = Pacer(cfg.time_scale)
     node.info["physics_dt_s"] = f"{dt:g}"
     node.info["joint_state_rate_hz"] = f"{1.0 / (steps_per_js * dt):g}"
+    freeze_heap()
+    gc.callbacks.append(_log_slow_gc)
     node.set_state(health_pb2.HEALTH_OK)
     last_rtf_log = time.monotonic()
+    last_js_wall, js_gap_max = time.monotonic(), 0.0
     while not node.stopping:
         while (item := traj_sub.recv(timeout=0.0)) is not None:
             try:
@@ -202,11 +267,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             except ValueError as exc:
                 node.counters_for(grip_sub.key).on_dropped("bad_gripper_command")
                 log.warning("gripper command %d rejected: %s", g.command_id, exc)
+        served = 0
         while True:
             try:
                 kind, req, fut = requests.get_nowait()
             except queue.Empty:
                 break
+            served += kind == "reset" or bool(getattr(req, "include_masks", False))
             if fut.set_running_or_notify_cancel():
                 try:
                     fut.set_result(serve(kind, req))
@@ -214,31 +281,58 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                     fut.set_exception(exc)
             if kind == "reset":
                 next_frame_s = rt.scene.time_s
+                scene_id += 1
+                worker.prepare(capture(False))  # inside the reset's pause, not at the next frame
+                freeze_heap()
         rt.scene.step(steps_per_js)
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         rt.js_seq += 1
+        now = time.monotonic()
+        if served == 0:  # resets and mask queries are pauses by design; the stream is judged between them
+            gap = now - last_js_wall
+            js_gap_max = max(js_gap_max, gap)
+            if gap > 0.1:
+                log.warning("joint stream paused %.0f ms (wall) at sim t=%.3f s", 1e3 * gap, rt.scene.time_s)
+        last_js_wall = now
         if rt.scene.time_s + 1e-9 >= next_frame_s:
-            rgb, depth_mm, intr = rt.scene.render_rgbd()
-            rgbd_pub.put(
-                encode_rgbd(
-                    rgb,
-                    depth_mm,
-                    intr.to_msg(),
-                    rt.stamp_ns(),
-                    rt.frame_seq,
-                    cfg.robot_id,
-                    cfg.camera_id,
-                    rgb_codec=cfg.rgb_codec,
-                )
-            )
-            rt.frame_seq += 1
-            next_frame_s += frame_period_s
+            if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
+                worker.wait_idle()
+            if not worker.busy and worker.submit(capture(True)):
+                rt.frame_seq += 1
+                # the next capture is due one period after this one (late captures do not pile up)
+                next_frame_s = max(next_frame_s + frame_period_s, rt.scene.time_s + 0.5 * frame_period_s)
         pacer.wait(rt.scene.time_s, node.stop_event)
         if time.monotonic() - last_rtf_log > 5.0:
             last_rtf_log = time.monotonic()
             node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
             node.info["sim_time_s"] = f"{rt.scene.time_s:.3f}"
+            node.info["joint_state_gap_max_ms"] = f"{1e3 * js_gap_max:.1f}"
+            node.info["frames_rendered"] = str(worker.frames)
+            node.info["render_failures"] = str(worker.failures)
+    gc.callbacks.remove(_log_slow_gc)
+    gc.unfreeze()
+    worker.close()
     rt.scene.close()
+
+
+def freeze_heap() -> None:
+    """Collect, then move every object alive now out of the collector's reach (``gc.freeze``): a full
+    collection of the start-up heap (mujoco, numpy, zenoh: 60k+ objects) takes 15-75 ms here, 100+ ms on a
+    loaded CPU, and it runs on whichever thread allocates, i.e. it pauses the joint stream."""
+    gc.collect()
+    gc.freeze()
+
+
+_gc_started = [0.0]
+
+
+def _log_slow_gc(phase: str, info: dict) -> None:
+    if phase == "start":
+        _gc_started[0] = time.perf_counter()
+    elif info.get("generation") == 2:
+        ms = (time.perf_counter() - _gc_started[0]) * 1e3
+        if ms > 20:
+            log.warning("full garbage collection took %.0f ms", ms)
 
 
 def _stamped(sample, stamp_ns: int):
@@ -246,10 +340,23 @@ def _stamped(sample, stamp_ns: int):
     return sample
 
 
+def _add_arguments(parser) -> None:
+    """The flag that is more than a field's value; every field also has its generated flag."""
+    parser.add_argument(
+        "--gt-masks", action="store_true", help="publish ground-truth masks per frame on sim/masks (oracle perception)"
+    )
+
+
+def _overrides(args) -> list[str]:
+    return ["gt_masks=true"] if getattr(args, "gt_masks", False) else []
+
+
 SPEC = ServiceSpec(
     "sim",
     "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion",
     SimConfig,
     run,
+    add_arguments=_add_arguments,
+    overrides_from_args=_overrides,
     flag_aliases={"frame-rate": "frame_rate_hz", "occlusion": "occlusion_levels"},
 )
