@@ -124,7 +124,7 @@ class ArmExecutive:
     def _refuse(self, cmd: arm_pb2.ArmCommand, failure: arm_pb2.FailureReason, detail: str) -> None:
         self._result(cmd.command_id, arm_pb2.RESULT_REFUSED, failure=failure, detail=detail)
 
-    def refuse(self, command_id: int, failure: int, detail: str) -> None:
+    def refuse(self, command_id: int, failure: arm_pb2.FailureReason, detail: str) -> None:
         """Report a command as refused without running it (e.g. discarded by an e-stop before it was handled)."""
         self._result(command_id, arm_pb2.RESULT_REFUSED, failure=failure, detail=detail)
 
