@@ -93,7 +93,7 @@ def test_json_has_null_never_nan_and_tables_never_print_nan():
     json.loads(doc)
     md = to_markdown(rows, rs, timing_split(rs))
     assert "nan" not in md.lower()
-    assert "| high (30-30 %) | 1 | 0 | 0.00 | 1 | 0 | 0 | 0 | 0 | 0 |" in md
+    assert "| high (30-30 %) | 1 | 0 | 0.00 | 0.00-0.79 | 1 | 0 | 0 | 0 | 0 | 0 |" in md
 
 
 def test_summary_is_table_three_with_classes_per_level():

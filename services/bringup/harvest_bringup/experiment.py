@@ -31,7 +31,7 @@ import zenoh
 from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
 from harvest_core.errors import HarvestError
 from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, config_key, sim_key, stream
-from harvest_core.masks import decode_mask
+from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 
@@ -58,11 +58,6 @@ class StackMismatch(ExperimentError):
 def trial_seed(base: int, index_in_level: int, k: int) -> int:
     """Seed of trial ``k`` (the ``index_in_level``-th of its level): the same base seed, the same scenes."""
     return base + 1000 * index_in_level + k
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = int(np.count_nonzero(a | b))
-    return int(np.count_nonzero(a & b)) / union if union else 0.0
 
 
 class _BySeq:
@@ -292,7 +287,10 @@ class HarvestExperiment:
             return
         h, w = masks.image_height, masks.image_width
         gt_mask = decode_mask(gt.amodal_mask, h, w)
-        ious = {i.instance_id: iou(decode_mask(i.amodal_mask, h, w), gt_mask) for i in masks.instances}
+        ious = {
+            i.instance_id: float(iou_matrix([decode_mask(i.amodal_mask, h, w)], [gt_mask])[0, 0])
+            for i in masks.instances
+        }
         if instance_id is not None and instance_id in ious:
             rec.mask_iou = ious[instance_id]
             rec.detected = rec.mask_iou >= DETECTION_IOU

@@ -25,6 +25,8 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from harvest_bringup.stats import wilson_interval
+
 LEVEL_ORDER = ("zero", "low", "medium", "high")
 FAILURE_CLASSES = ("detection", "localisation", "grasp", "planning", "transport", "timeout")
 DETECTION_IOU = 0.5  # the chosen instance is the target fruit when its amodal IoU reaches this
@@ -186,6 +188,7 @@ def summarise(records: list[TrialRecord]) -> list[dict]:
                 "n_total": len(rs),
                 "n_picked": picked,
                 "H": picked / len(rs),
+                "H_ci95": list(wilson_interval(picked, len(rs))),
                 "occlusion_min": min(ratios) if ratios else None,
                 "occlusion_max": max(ratios) if ratios else None,
                 "failures": {c: sum(r.failure_class == c for r in rs) for c in FAILURE_CLASSES},
@@ -218,8 +221,9 @@ def _fmt(v, spec: str = ".1f") -> str:
 def to_markdown(rows: list[dict], records: list[TrialRecord], timing: dict | None = None) -> str:
     classes = " | ".join(FAILURE_CLASSES)
     lines = [
-        f"| occlusion | N_total | N_picked | H | {classes} | mask IoU | centre err (mm) | aim err (mm) | cycle (s) |",
-        "|---|---|---|---|" + "---|" * len(FAILURE_CLASSES) + "---|---|---|---|",
+        f"| occlusion | N_total | N_picked | H | H 95 % (Wilson) | {classes} | mask IoU | centre err (mm) | "
+        "aim err (mm) | cycle (s) |",
+        "|---|---|---|---|---|" + "---|" * len(FAILURE_CLASSES) + "---|---|---|---|",
     ]
     for r in rows:
         level = r["level"]
@@ -227,7 +231,8 @@ def to_markdown(rows: list[dict], records: list[TrialRecord], timing: dict | Non
             level += f" ({100 * r['occlusion_min']:.0f}-{100 * r['occlusion_max']:.0f} %)"
         counts = " | ".join(str(r["failures"][c]) for c in FAILURE_CLASSES)
         lines.append(
-            f"| {level} | {r['n_total']} | {r['n_picked']} | {r['H']:.2f} | {counts} | "
+            f"| {level} | {r['n_total']} | {r['n_picked']} | {r['H']:.2f} | "
+            f"{r['H_ci95'][0]:.2f}-{r['H_ci95'][1]:.2f} | {counts} | "
             f"{_fmt(r['median_mask_iou'], '.3f')} | {_fmt(r['median_centre_error_mm'])} | "
             f"{_fmt(r['median_aim_error_mm'])} | {_fmt(r['mean_cycle_s'])} |"
         )
