@@ -1,0 +1,90 @@
+"""What every frame source offers: open, read the newest aligned capture, close.
+
+A source knows nothing of Zenoh. :class:`Capture` is one aligned RGB-D pair with the intrinsics of the colour
+image (depth is registered to it) and the capture stamp on the robot clock, in nanoseconds.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest.v1 import camera_pb2
+
+DISTORTION_MODELS = {
+    "none": camera_pb2.DISTORTION_NONE,
+    "plumb_bob": camera_pb2.DISTORTION_PLUMB_BOB,
+    "brown_conrady": camera_pb2.DISTORTION_BROWN_CONRADY,
+    "inverse_brown_conrady": camera_pb2.DISTORTION_INVERSE_BROWN_CONRADY,
+}
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the colour image (pixels) and its distortion (k1, k2, p1, p2, k3)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    model: str = "none"
+    coeffs: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.model not in DISTORTION_MODELS:
+            raise ValueError(f"unknown distortion model {self.model!r}; use one of {', '.join(DISTORTION_MODELS)}")
+
+    def to_msg(self) -> camera_pb2.CameraIntrinsics:
+        msg = camera_pb2.CameraIntrinsics(
+            width=self.width, height=self.height, fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy
+        )
+        msg.distortion_model = DISTORTION_MODELS[self.model]
+        if self.model != "none":
+            msg.distortion.extend(float(c) for c in self.coeffs)
+        return msg
+
+
+@dataclass
+class Capture:
+    """One aligned capture: HxWx3 uint8 RGB, HxW uint16 depth in millimetres (0 = no data)."""
+
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+    intrinsics: Intrinsics
+    stamp_ns: int  # capture time on the robot clock
+    device_frame: int = 0  # the device's own frame counter (gaps = frames the device or we dropped)
+    info: dict[str, str] = field(default_factory=dict)
+
+
+class FrameSource(abc.ABC):
+    """A camera or a stand-in for one. Not thread-safe: one reader."""
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Find and start the device. Raises :class:`~harvest_camera.errors.DeviceNotFound` or CameraError."""
+
+    @abc.abstractmethod
+    def read(self, timeout_s: float) -> Capture:
+        """The newest complete capture (older queued ones are discarded: newest wins).
+
+        Raises :class:`~harvest_camera.errors.FrameTimeout` when none arrives within ``timeout_s``.
+        """
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Stop streaming and release the device; safe to call twice or after a failed open."""
+
+    @property
+    def description(self) -> str:
+        return type(self).__name__
+
+    def __enter__(self) -> FrameSource:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
