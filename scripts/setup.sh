@@ -9,8 +9,8 @@ PY=${PYTHON:-python3}
 
 log() { printf '\033[1;32m[setup]\033[0m %s\n' "$*"; }
 
-# --- system packages (EGL / OSMesa for MuJoCo's offscreen renderer) -----------------------------------
-APT_PKGS="libegl1 libopengl0 libgl1-mesa-dri libosmesa6"
+# --- system packages (EGL / OSMesa for MuJoCo's offscreen renderer, libusb for pyrealsense2) -----------------------------------
+APT_PKGS="libegl1 libopengl0 libgl1-mesa-dri libosmesa6 libusb-1.0-0"  # libusb: pyrealsense2
 missing=""
 for p in $APT_PKGS; do
   dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
@@ -47,7 +47,8 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/arm \
   -e services/sim \
   -e services/record \
-  -e services/bringup
+  -e services/bringup \
+  -e "services/camera[realsense]"
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
 if command -v npm >/dev/null; then
   if [ ! -d tools/mcap-js/node_modules/@mcap/core ]; then

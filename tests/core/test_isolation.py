@@ -11,7 +11,7 @@ import pytest
 
 from tests.conftest import REPO, subprocess_env
 
-HEAVY = {"torch", "ultralytics", "mujoco", "pinocchio", "onnxruntime", "cv2", "ruckig", "serial", "mcap"}
+HEAVY = {"torch", "ultralytics", "mujoco", "pinocchio", "onnxruntime", "cv2", "ruckig", "serial", "mcap", "pyrealsense2"}
 # package -> (its modules to import, heavy modules it may use at run time)
 SERVICES = {
     "harvest_core": (["harvest_core.cli", "harvest_core.service", "harvest_core.commands"], set()),
@@ -20,6 +20,8 @@ SERVICES = {
     "harvest_arm": (["harvest_arm.service"], {"pinocchio", "ruckig", "serial"}),
     "harvest_sim": (["harvest_sim.service", "harvest_sim.cli"], {"mujoco", "cv2", "pinocchio"}),
     "harvest_record": (["harvest_record.cli"], {"mcap", "cv2"}),
+    # pyrealsense2 is imported only when the realsense backend opens, so even the service imports without it
+    "harvest_camera": (["harvest_camera.service"], {"cv2"}),
 }
 DIST_DIRS = {
     "harvest_core": "core",
@@ -28,6 +30,7 @@ DIST_DIRS = {
     "harvest_arm": "arm",
     "harvest_sim": "sim",
     "harvest_record": "record",
+    "harvest_camera": "camera",
 }
 # What each distribution may not depend on at run time (extras are allowed to).
 FORBIDDEN_DEPS = {"torch", "torchvision", "ultralytics", "ultralytics-opencv-headless", "mujoco"}

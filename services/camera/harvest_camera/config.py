@@ -66,7 +66,7 @@ class CameraConfig(ServiceConfig):
             raise ConfigError("backend", f"'{self.backend}' is not one of {', '.join(BACKENDS)}")
         if not self.camera_id or "/" in self.camera_id or "*" in self.camera_id:
             raise ConfigError("camera_id", f"'{self.camera_id}' must be a non-empty key chunk")
-        if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
+        if not (8 <= self.width <= 4096 and 8 <= self.height <= 4096):
             raise ConfigError("width", f"{self.width}x{self.height} is not a camera resolution")
         if not 1 <= self.fps <= 300:
             raise ConfigError("fps", f"must be in [1, 300], got {self.fps}")

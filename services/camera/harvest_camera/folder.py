@@ -105,7 +105,9 @@ class FolderSource(FrameSource):
         if bgr is None or depth is None:
             raise CameraError(f"{rgb_path.name}: unreadable PNG")
         if depth.dtype != np.uint16 or depth.ndim != 2:
-            raise CameraError(f"{depth_path}: depth must be a 16-bit single-channel PNG, got {depth.dtype} {depth.shape}")
+            raise CameraError(
+                f"{depth_path}: depth must be a 16-bit single-channel PNG, got {depth.dtype} {depth.shape}"
+            )
         intr = self.intrinsics
         if bgr.shape[:2] != depth.shape or depth.shape != (intr.height, intr.width):
             raise CameraError(

@@ -36,8 +36,7 @@ def _rs():
         import pyrealsense2 as rs
     except ImportError as exc:
         raise CameraError(
-            "the realsense backend needs pyrealsense2 (pip install harvest-camera[realsense]); "
-            f"import failed: {exc}"
+            f"the realsense backend needs pyrealsense2 (pip install harvest-camera[realsense]); import failed: {exc}"
         ) from exc
     return rs
 
@@ -131,7 +130,9 @@ class RealSenseSource(FrameSource):
             v = p.as_video_stream_profile()
             if (v.width(), v.height()) == (c.width, c.height):
                 return p
-        raise CameraError(f"{sensor.get_info(_rs().camera_info.name)} has no {stream} {fmt} {c.width}x{c.height}@{c.fps}")
+        raise CameraError(
+            f"{sensor.get_info(_rs().camera_info.name)} has no {stream} {fmt} {c.width}x{c.height}@{c.fps}"
+        )
 
     def _apply_settings(self, dev, depth_sensor, colour_sensor) -> None:
         rs = _rs()
@@ -188,8 +189,14 @@ class RealSenseSource(FrameSource):
         self.intrinsics = _intrinsics(colour_profile)
         self.settings["device"] = f"{_info(dev, rs.camera_info.name)} serial {serial}"
         self.settings["firmware"] = _info(dev, rs.camera_info.firmware_version)
-        log.info("opened %s: %dx%d@%d, %s", self.settings["device"], self.cfg.width, self.cfg.height, self.cfg.fps,
-                 {k: v for k, v in self.settings.items() if k not in ("device",)})
+        log.info(
+            "opened %s: %dx%d@%d, %s",
+            self.settings["device"],
+            self.cfg.width,
+            self.cfg.height,
+            self.cfg.fps,
+            {k: v for k, v in self.settings.items() if k not in ("device",)},
+        )
 
     # ---- read ----------------------------------------------------------------------------------------
     @staticmethod
@@ -246,8 +253,9 @@ class RealSenseSource(FrameSource):
         rgb = np.array(np.asanyarray(colour_frame.get_data()), dtype=np.uint8, copy=True)
         if rgb.shape != (self.cfg.height, self.cfg.width, 3) or depth_mm.shape != rgb.shape[:2]:
             raise CameraError(f"unexpected frame shapes rgb {rgb.shape} depth {depth_mm.shape}")
-        return Capture(rgb, depth_mm, self.intrinsics, stamp, int(colour_frame.get_frame_number()),
-                       {"stamp_source": source})
+        return Capture(
+            rgb, depth_mm, self.intrinsics, stamp, int(colour_frame.get_frame_number()), {"stamp_source": source}
+        )
 
     # ---- close ---------------------------------------------------------------------------------------
     def close(self) -> None:

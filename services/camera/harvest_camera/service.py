@@ -24,8 +24,11 @@ from .source import FrameSource
 
 log = logging.getLogger(__name__)
 
-_HEALTH = {State.STARTING: health_pb2.HEALTH_STARTING, State.OK: health_pb2.HEALTH_OK,
-           State.DEGRADED: health_pb2.HEALTH_DEGRADED}
+_HEALTH = {
+    State.STARTING: health_pb2.HEALTH_STARTING,
+    State.OK: health_pb2.HEALTH_OK,
+    State.DEGRADED: health_pb2.HEALTH_DEGRADED,
+}
 
 
 def make_source(cfg: CameraConfig) -> FrameSource:
@@ -46,6 +49,7 @@ def run_with_source(node: ServiceNode, cfg: CameraConfig, source: FrameSource) -
     node.info["backend"] = cfg.backend
     node.info["source"] = source.description
     seq = 0
+    throttled = 0
     reported = None
     try:
         while not node.stopping:
@@ -61,8 +65,9 @@ def run_with_source(node: ServiceNode, cfg: CameraConfig, source: FrameSource) -
                 for k, v in getattr(source, "settings", {}).items():
                     node.info[k] = v
             if cap is None:
-                if runner.throttled:
-                    node.info["throttled"] = str(runner.throttled)
+                while throttled < runner.throttled:  # read but not published (publish_rate_hz)
+                    counters.on_dropped("throttled")
+                    throttled += 1
                 continue
             frame = encode_rgbd(
                 cap.rgb,
