@@ -1,0 +1,122 @@
+"""Hand-eye calibration in simulation: the Panda moves its wrist camera through a set of poses in front of a
+ChArUco board textured on a plane of the MuJoCo cell (harvest-sim, imported here only)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .board import BoardNotFound, CharucoSpec, detect
+from .handeye import METHODS, HandEyeSolution, error_to, solve
+
+log = logging.getLogger(__name__)
+
+# Nominal mount (docs/conventions.md), used only to aim the camera at the board when planning poses.
+NOMINAL_CAMERA_IN_HAND_M = np.array([0.065, 0.0, 0.045])
+TCP_OFFSET_M = 0.1034
+PAPER_R = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])  # rpy (-pi, -pi/2, 0)
+
+
+def _rx(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@dataclass(frozen=True)
+class PosePlan:
+    """Views of the board: the camera aimed at ``board_centre_m`` from ``distance_m``, tilted and rolled."""
+
+    board_centre_m: tuple[float, float, float] = (0.95, 0.0, 0.80)
+    n_poses: int = 15
+    distance_m: tuple[float, float] = (0.40, 0.55)
+    tilt_deg: float = 20.0  # about the camera's x and y (the approach axis swings by up to this)
+    roll_deg: float = 30.0  # about the approach axis
+    seed: int = 0
+
+    def tcp_poses(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        rng = np.random.default_rng(self.seed)
+        c = np.asarray(self.board_centre_m)
+        out = []
+        for i in range(self.n_poses):
+            # the first view is straight on; then spread tilts and rolls (distinct rotation axes matter)
+            a, b = np.radians(rng.uniform(-self.tilt_deg, self.tilt_deg, 2)) if i else (0.0, 0.0)
+            r = math.radians(rng.uniform(-self.roll_deg, self.roll_deg)) if i else 0.0
+            rot = PAPER_R @ _rx(a) @ _ry(b) @ _rz(r)
+            d = rng.uniform(*self.distance_m)
+            cam = c - d * rot[:, 2]
+            hand = cam - rot @ NOMINAL_CAMERA_IN_HAND_M
+            out.append((hand + rot @ np.array([0.0, 0.0, TCP_OFFSET_M]), rot))
+        return out
+
+
+@dataclass
+class SimCalibration:
+    solutions: list[HandEyeSolution]
+    truth: np.ndarray  # the simulator's mount
+    views_used: int
+    views_skipped: list[str] = field(default_factory=list)
+    reprojection_px: float = 0.0  # mean RMS board reprojection error over the views used
+
+    @property
+    def best(self) -> HandEyeSolution:
+        return self.solutions[0]
+
+    def errors(self) -> dict[str, tuple[float, float]]:
+        return {s.method: error_to(s.t_hand_camera, self.truth) for s in self.solutions}
+
+
+def calibrate_in_sim(
+    plan: PosePlan = PosePlan(),
+    spec: CharucoSpec = CharucoSpec(),
+    methods: tuple[str, ...] = METHODS,
+    width: int = 640,
+    height: int = 480,
+    save_views: str | None = None,
+) -> SimCalibration:
+    from harvest_sim.calibration_scene import CalibrationScene
+    from harvest_sim.camera import Intrinsics
+
+    img, m_per_px = spec.image()
+    size = (img.shape[1] * m_per_px, img.shape[0] * m_per_px)
+    intr = Intrinsics.from_hfov(width, height, 65.0)
+    hands, boards, skipped, rms = [], [], [], []
+    with CalibrationScene(img, size, plan.board_centre_m, intr) as scene:
+        k = intr.k
+        poses = plan.tcp_poses()
+        for i, (pos, rot) in enumerate(poses):
+            scene.move_tcp(poses[0][0], poses[0][1])  # from the straight-on view: each IK walk starts alike
+            err = scene.move_tcp(pos, rot)
+            if err > 1e-5:
+                skipped.append(f"view {i}: unreachable (IK error {err:.1e})")
+                continue
+            rgb = scene.render_rgb()
+            if save_views:
+                import cv2
+
+                cv2.imwrite(f"{save_views}/view_{i:02d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            try:
+                pose = detect(rgb, spec, k)
+            except BoardNotFound as exc:
+                skipped.append(f"view {i}: {exc}")
+                continue
+            hands.append(scene.t_base_hand())
+            boards.append(pose.t_camera_board)
+            rms.append(pose.reprojection_px)
+        truth = scene.t_hand_camera
+    for s in skipped:
+        log.info("%s", s)
+    solutions = solve(hands, boards, methods)
+    return SimCalibration(solutions, truth, len(hands), skipped, float(np.mean(rms)) if rms else 0.0)
