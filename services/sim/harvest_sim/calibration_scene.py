@@ -72,16 +72,32 @@ class CalibrationScene:
                 asset = ET.SubElement(root, "asset")
             ET.SubElement(asset, "texture", name="board_tex", type="2d", file=str(png))
             ET.SubElement(
-                asset, "material", name="board_mat", texture="board_tex", texrepeat="1 1", texuniform="false",
-                specular="0", shininess="0", reflectance="0",
+                asset,
+                "material",
+                name="board_mat",
+                texture="board_tex",
+                texrepeat="1 1",
+                texuniform="false",
+                specular="0",
+                shininess="0",
+                reflectance="0",
             )
             world = root.find("worldbody")
             ET.SubElement(world, "geom", name="floor", type="plane", size="4 4 0.1", rgba="0.45 0.42 0.38 1")
             # Plane normal (+z local) towards the robot (-x); texture u along -y (world), v along +z.
-            body = ET.SubElement(world, "body", name="calibration_board", pos=_fmt(board_centre_m),
-                                 xyaxes="0 -1 0 0 0 1")
-            ET.SubElement(body, "geom", name="board", type="plane", size=_fmt((size_m[0] / 2, size_m[1] / 2, 0.01)),
-                          material="board_mat", contype="0", conaffinity="0")
+            body = ET.SubElement(
+                world, "body", name="calibration_board", pos=_fmt(board_centre_m), xyaxes="0 -1 0 0 0 1"
+            )
+            ET.SubElement(
+                body,
+                "geom",
+                name="board",
+                type="plane",
+                size=_fmt((size_m[0] / 2, size_m[1] / 2, 0.01)),
+                material="board_mat",
+                contype="0",
+                conaffinity="0",
+            )
             self.model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -122,8 +138,16 @@ class CalibrationScene:
         for k in range(1, n + 1):
             s = k / n
             q, err = solve_site_ik(
-                self.model, self.data, "tcp", self._qadr, self._dadr,
-                start[:3, 3] + s * (pos - start[:3, 3]), start[:3, :3] @ _exp_so3(s * rvec), self.q, Q_MIN, Q_MAX,
+                self.model,
+                self.data,
+                "tcp",
+                self._qadr,
+                self._dadr,
+                start[:3, 3] + s * (pos - start[:3, 3]),
+                start[:3, :3] @ _exp_so3(s * rvec),
+                self.q,
+                Q_MIN,
+                Q_MAX,
             )
             self.set_q(q)
         return err

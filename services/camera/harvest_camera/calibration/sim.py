@@ -78,6 +78,43 @@ class SimCalibration:
         return {s.method: error_to(s.t_hand_camera, self.truth) for s in self.solutions}
 
 
+@dataclass
+class SimViews:
+    """Rendered wrist-camera views of the board with the hand pose of each (forward kinematics)."""
+
+    images: list[np.ndarray]
+    t_base_hand: list[np.ndarray]
+    indices: list[int]  # pose index in the plan of each view
+    skipped: list[str]
+    truth: np.ndarray  # the simulator's t_hand_camera
+    k: np.ndarray  # the simulator camera's (distortion-free) camera matrix
+
+
+def render_views(
+    plan: PosePlan = PosePlan(), spec: CharucoSpec = CharucoSpec(), width: int = 640, height: int = 480
+) -> SimViews:
+    from harvest_sim.calibration_scene import CalibrationScene
+    from harvest_sim.camera import Intrinsics
+
+    img, m_per_px = spec.image()
+    size = (img.shape[1] * m_per_px, img.shape[0] * m_per_px)
+    intr = Intrinsics.from_hfov(width, height, 65.0)
+    out = SimViews([], [], [], [], np.eye(4), intr.k)
+    with CalibrationScene(img, size, plan.board_centre_m, intr) as scene:
+        poses = plan.tcp_poses()
+        for i, (pos, rot) in enumerate(poses):
+            scene.move_tcp(poses[0][0], poses[0][1])  # from the straight-on view: each IK walk starts alike
+            err = scene.move_tcp(pos, rot)
+            if err > 1e-5:
+                out.skipped.append(f"view {i}: unreachable (IK error {err:.1e})")
+                continue
+            out.images.append(scene.render_rgb())
+            out.t_base_hand.append(scene.t_base_hand())
+            out.indices.append(i)
+        out.truth = scene.t_hand_camera
+    return out
+
+
 def calibrate_in_sim(
     plan: PosePlan = PosePlan(),
     spec: CharucoSpec = CharucoSpec(),
@@ -86,37 +123,23 @@ def calibrate_in_sim(
     height: int = 480,
     save_views: str | None = None,
 ) -> SimCalibration:
-    from harvest_sim.calibration_scene import CalibrationScene
-    from harvest_sim.camera import Intrinsics
+    views = render_views(plan, spec, width, height)
+    hands, boards, rms = [], [], []
+    skipped = list(views.skipped)
+    for i, rgb, hand in zip(views.indices, views.images, views.t_base_hand, strict=True):
+        if save_views:
+            import cv2
 
-    img, m_per_px = spec.image()
-    size = (img.shape[1] * m_per_px, img.shape[0] * m_per_px)
-    intr = Intrinsics.from_hfov(width, height, 65.0)
-    hands, boards, skipped, rms = [], [], [], []
-    with CalibrationScene(img, size, plan.board_centre_m, intr) as scene:
-        k = intr.k
-        poses = plan.tcp_poses()
-        for i, (pos, rot) in enumerate(poses):
-            scene.move_tcp(poses[0][0], poses[0][1])  # from the straight-on view: each IK walk starts alike
-            err = scene.move_tcp(pos, rot)
-            if err > 1e-5:
-                skipped.append(f"view {i}: unreachable (IK error {err:.1e})")
-                continue
-            rgb = scene.render_rgb()
-            if save_views:
-                import cv2
-
-                cv2.imwrite(f"{save_views}/view_{i:02d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            try:
-                pose = detect(rgb, spec, k)
-            except BoardNotFound as exc:
-                skipped.append(f"view {i}: {exc}")
-                continue
-            hands.append(scene.t_base_hand())
-            boards.append(pose.t_camera_board)
-            rms.append(pose.reprojection_px)
-        truth = scene.t_hand_camera
+            cv2.imwrite(f"{save_views}/view_{i:02d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        try:
+            pose = detect(rgb, spec, views.k)
+        except BoardNotFound as exc:
+            skipped.append(f"view {i}: {exc}")
+            continue
+        hands.append(hand)
+        boards.append(pose.t_camera_board)
+        rms.append(pose.reprojection_px)
     for s in skipped:
         log.info("%s", s)
     solutions = solve(hands, boards, methods)
-    return SimCalibration(solutions, truth, len(hands), skipped, float(np.mean(rms)) if rms else 0.0)
+    return SimCalibration(solutions, views.truth, len(hands), skipped, float(np.mean(rms)) if rms else 0.0)
