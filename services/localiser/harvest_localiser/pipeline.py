@@ -20,6 +20,7 @@ from harvest_core.errors import DecodeError
 from harvest_core.frames import decode_depth
 
 from .camera import PinholeCamera
+from .clock import ClockMonitor
 from .config import LocaliserConfig
 from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, LocaliserError, Rejected
 from .kinematics import PandaKinematics, arm_positions
@@ -72,6 +73,7 @@ class LocaliserPipeline:
         self._pending: deque[_Pending] = deque()
         self._output_seq = 0
         self._window_ns = int(cfg.joint_window_s * 1e9)
+        self.clock = ClockMonitor()  # frame stamps against the robot clock (joint states) at arrival
 
     # ---- inputs (Zenoh callback threads) -------------------------------------------------------------
     def add_frame(self, frame: camera_pb2.RgbdFrame) -> None:
@@ -86,9 +88,11 @@ class LocaliserPipeline:
         light.CopyFrom(frame)
         light.ClearField("rgb")  # only the depth is needed; do not hold frames' colour in memory
         self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam))
+        self.clock.on_frame(frame.header.stamp_ns)
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
         self.joints.add(js.header.stamp_ns, arm_positions(list(js.names), list(js.position_rad)))
+        self.clock.on_joint_state(js.header.stamp_ns)
 
     # ---- mask messages -------------------------------------------------------------------------------
     def submit(self, masks: perception_pb2.InstanceMasks, now: float | None = None) -> list[Outcome]:

@@ -6,6 +6,9 @@ Publishes   harvest/<robot>/localiser/targets (PickingTargets, one message per m
             and joint state were found; targets ordered by harvest priority).
 Counts      per stream on the health queryable: no_frame, no_joint_state, bad_frame, bad_joint_state, and per
             instance bad_mask, empty_mask, low_score, no_depth, out_of_workspace.
+Info        clock_offset_ms: median of (frame stamp - robot clock at the frame's arrival, estimated from the
+            newest joint state); about minus the capture latency when the clocks agree. clock_warning when
+            frames are stamped ahead of the robot clock (> joint_window_s) or lag it by > 0.5 s.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
                 node.info["last_latency_ms"] = f"{o.latency_s * 1e3:.1f}"
                 node.info["last_joint_offset_ms"] = f"{o.joint_offset_ns / 1e6:.2f}"
 
+    clock_state = "unknown"
     node.set_state(health_pb2.HEALTH_OK)
     log.info("localiser ready: strategy %s, frames %s", cfg.localisation.depth_strategy, frames.key)
     while not node.stopping:
@@ -71,6 +75,22 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         elif pipeline.pending:
             publish(pipeline.poll())
         node.info["pending"] = str(pipeline.pending)
+        clock_state = _report_clock(node, pipeline.clock, cfg.joint_window_s, clock_state)
+
+
+def _report_clock(node: ServiceNode, clock, tolerance_s: float, previous: str) -> str:
+    """Publish the measured frame-vs-robot clock offset; log once per change when the clocks disagree."""
+    offset = clock.offset_ns
+    if offset is not None:
+        node.info["clock_offset_ms"] = f"{offset / 1e6:.1f}"
+    state, sentence = clock.verdict(tolerance_s)
+    if sentence:
+        node.info["clock_warning"] = sentence
+    else:
+        node.info.pop("clock_warning", None)
+    if state != previous and sentence:
+        log.warning("%s", sentence)
+    return state
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
