@@ -68,8 +68,9 @@ def test_newest_wins_when_the_reader_is_slow(vcam) -> None:
     with RealSenseSource(_cfg(queue_size=4), devices=vcam.devices) as src:
         src.read(2.0)
         time.sleep(0.3)  # ~9 framesets arrive meanwhile
+        injected = vcam.injected
         cap = src.read(2.0)
-        assert vcam.injected - cap.device_frame <= 3
+        assert cap.device_frame >= injected - 3  # one of the newest, not the oldest still queued (~9 back)
         assert src.discarded >= 1
 
 

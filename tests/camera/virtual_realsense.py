@@ -20,11 +20,12 @@ COEFFS = [0.05, -0.02, 0.001, 0.0005, 0.0]
 DEPTH_MM = 800  # a wall 0.8 m away
 
 
-def _stream(kind, uid, fmt, bpp, fps):
+def _stream(kind, uid, fmt, bpp, fps, w, h):
     v = rs.video_stream()
-    v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt = kind, 0, uid, W, H, fps, bpp, fmt
+    v.type, v.index, v.uid, v.width, v.height, v.fps, v.bpp, v.fmt = kind, 0, uid, w, h, fps, bpp, fmt
     i = rs.intrinsics()
-    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = W, H, FX, FY, CX, CY
+    s = w / W
+    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = w, h, FX * s, FY * s, (CX + 0.5) * s - 0.5, (CY + 0.5) * s - 0.5
     i.model = rs.distortion.brown_conrady
     i.coeffs = COEFFS
     v.intrinsics = i
@@ -32,8 +33,11 @@ def _stream(kind, uid, fmt, bpp, fps):
 
 
 class VirtualRealSense:
-    def __init__(self, serial: str = "822512060001", fps: int = FPS, depth_units: float = 0.001) -> None:
+    def __init__(
+        self, serial: str = "822512060001", fps: int = FPS, depth_units: float = 0.001, width: int = W, height: int = H
+    ) -> None:
         self.serial = serial
+        self.width, self.height = width, height
         self.fps = fps
         self.depth_units = depth_units
         self.plugged = False
@@ -50,9 +54,11 @@ class VirtualRealSense:
         dev.register_info(rs.camera_info.firmware_version, "5.16.0.1")
         self.depth_sensor = dev.add_sensor("Stereo Module")
         self.colour_sensor = dev.add_sensor("RGB Camera")
-        self.depth_profile = self.depth_sensor.add_video_stream(_stream(rs.stream.depth, 0, rs.format.z16, 2, self.fps))
+        self.depth_profile = self.depth_sensor.add_video_stream(
+            _stream(rs.stream.depth, 0, rs.format.z16, 2, self.fps, self.width, self.height)
+        )
         self.colour_profile = self.colour_sensor.add_video_stream(
-            _stream(rs.stream.color, 1, rs.format.rgb8, 3, self.fps)
+            _stream(rs.stream.color, 1, rs.format.rgb8, 3, self.fps, self.width, self.height)
         )
         self.depth_sensor.add_read_only_option(rs.option.depth_units, self.depth_units)
         e = rs.extrinsics()
@@ -70,19 +76,22 @@ class VirtualRealSense:
         n = 0
         period = 1.0 / self.fps
         raw = int(round(DEPTH_MM * 0.001 / self.depth_units))
-        while not self._stop.wait(period):
+        w, h = self.width, self.height
+        depth = np.full((h, w), raw, np.uint16)
+        depth[:4, :] = 0  # a band without data
+        colour = np.zeros((h, w, 3), np.uint8)
+        colour[..., 1] = (np.arange(w) % 256).astype(np.uint8)[None, :]
+        next_due = time.monotonic()
+        while not self._stop.wait(max(0.0, next_due - time.monotonic())):
+            next_due += period
             ts = time.time() * 1000.0 - self.stamp_lag_ms
-            depth = np.full((H, W), raw, np.uint16)
-            depth[:4, :] = 0  # a band without data
-            colour = np.zeros((H, W, 3), np.uint8)
             colour[..., 0] = n % 256
-            colour[..., 1] = np.arange(W, dtype=np.uint8)[None, :]
             for sensor, profile, pixels, bpp in (
                 (self.depth_sensor, self.depth_profile, depth, 2),
                 (self.colour_sensor, self.colour_profile, colour, 3),
             ):
                 f = rs.software_video_frame()
-                f.pixels, f.bpp, f.stride = pixels, bpp, bpp * W
+                f.pixels, f.bpp, f.stride = pixels.copy(), bpp, bpp * w
                 f.timestamp, f.domain, f.frame_number = ts, rs.timestamp_domain.global_time, n
                 f.profile = profile.as_video_stream_profile()
                 if bpp == 2:
