@@ -44,7 +44,7 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/core \
   -e "services/perception[train]" \
   -e services/localiser \
-  -e services/arm \
+  -e "services/arm[franka]" \
   -e services/sim \
   -e services/record \
   -e services/bringup \

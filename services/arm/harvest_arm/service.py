@@ -3,7 +3,8 @@
 Subscribes ``targets`` (PickingTargets) and ``arm_command`` (ArmCommand); publishes ``arm_result``
 (ArmResult: accepted / queued / refused / step done with timings / succeeded / failed with a reason) and
 ``arm_state`` (ArmState, every ``state_period_s``). The ``sim`` backend also publishes ``joint_trajectory``
-and ``gripper_command`` and subscribes ``joint_state``. E-stop sources: the ESTOP command, the terminal key
+and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the robot itself and the
+service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`). E-stop sources: the ESTOP command, the terminal key
 (``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at once and latches until RESET.
 """
 
@@ -72,6 +73,13 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         serial.open()
     backend.connect()
     estop.add_listener(lambda _reason: backend.stop())  # halt at once, not at the next control tick
+    relay = None
+    if getattr(backend, "publishes_joint_state", False):  # a backend that owns the robot (franka)
+        from harvest_arm.joint_relay import JointStateRelay
+
+        relay = JointStateRelay(
+            lambda: backend.read_state(max_age_s=cfg.deadman_ms / 1000.0), node.publisher("joint_state").put, node.robot
+        ).start()
     primitive = HarvestPrimitive(cfg, backend, estop=estop, serial_gripper=serial)
     results = node.publisher("arm_result")
     states = node.publisher("arm_state")
@@ -100,6 +108,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     finally:
         executive.close()
         key.close()
+        if relay is not None:
+            relay.close()
         backend.disconnect()
         if serial is not None:
             serial.close()

@@ -1,0 +1,267 @@
+"""The franka backend's real code paths against a pylibfranka stand-in (tests/arm/fake_pylibfranka.py) with
+the pinned version's API surface: the 1 kHz loop, a whole pick, joint states over Zenoh, libfranka errors and
+reflexes mapped to failure reasons, recovery, deadman, e-stop and workspace checks."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from harvest.v1 import arm_pb2, joint_pb2
+from harvest_arm.backends.franka_errors import KNOWN, franka_error
+from harvest_arm.config import ArmConfig
+from harvest_arm.errors import Aborted, BackendError, EStopped, LimitViolation, NoRobotState, WorkspaceViolation
+
+from . import fake_pylibfranka as fake
+
+IP = "172.16.0.2"
+TARGET = np.array([0.60, 0.05, 0.55])  # a fruit's front point in front of the robot
+
+
+@pytest.fixture
+def unit(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pylibfranka", fake)
+    u = fake.ControlUnit(IP)
+    monkeypatch.setitem(fake.CONTROL_UNITS, IP, u)
+    return u
+
+
+@pytest.fixture
+def franka(unit, kin):
+    from harvest_arm.backends.franka import FrankaBackend
+    from harvest_arm.primitive import HarvestPrimitive
+
+    backend = FrankaBackend(IP)
+    backend.connect()
+    prim = HarvestPrimitive(ArmConfig(backend="franka", franka_ip=IP), backend, kinematics=kin)
+    yield prim, backend, unit
+    backend.disconnect()
+
+
+def _wait(predicate, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    ev = threading.Event()
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        ev.wait(0.01)
+    raise AssertionError("condition not met within timeout")
+
+
+# ---- the stand-in is the pinned pylibfranka, as far as the backend can tell ------------------------------
+USED = {
+    "Robot": [
+        "read_once",
+        "start_joint_position_control",
+        "automatic_error_recovery",
+        "stop",
+        "set_collision_behavior",
+    ],
+    "ActiveControlBase": ["readOnce", "writeOnce"],
+    "Gripper": ["read_once", "grasp", "move", "homing", "stop"],
+    "GripperState": ["width", "max_width", "is_grasped"],
+    "RobotState": ["q", "dq", "q_d", "robot_mode", "current_errors", "last_motion_errors", "time"],
+    "Duration": ["to_sec"],
+    "JointPositions": ["q", "motion_finished"],
+}
+
+
+def test_stand_in_matches_the_pinned_pylibfranka() -> None:
+    real = pytest.importorskip("pylibfranka")
+    from tests.conftest import REPO
+
+    pin = [
+        line
+        for line in (REPO / "requirements/constraints.txt").read_text().splitlines()
+        if line.startswith("pylibfranka==")
+    ]
+    assert pin == [f"pylibfranka=={real.__version__}"] and fake.__version__ == real.__version__
+    for cls, members in USED.items():
+        for m in members:
+            assert hasattr(getattr(real, cls), m), f"pylibfranka.{cls}.{m} is gone"
+            assert hasattr(getattr(fake, cls), m) or m in (
+                "q",
+                "motion_finished",
+                "width",
+                "max_width",
+                "is_grasped",
+                "dq",
+                "q_d",
+                "robot_mode",
+                "current_errors",
+                "last_motion_errors",
+                "time",
+            )
+    for name in ("JointImpedance",):
+        assert hasattr(real.ControllerMode, name) and hasattr(fake.ControllerMode, name)
+    for name in ("kEnforce", "kIgnore"):
+        assert hasattr(real.RealtimeConfig, name) and hasattr(fake.RealtimeConfig, name)
+    for name in ("Idle", "Move", "Reflex", "UserStopped", "AutomaticErrorRecovery"):
+        assert hasattr(real.RobotMode, name) and hasattr(fake.RobotMode, name)
+    for exc in (
+        "ControlException",
+        "NetworkException",
+        "CommandException",
+        "InvalidOperationException",
+        "RealtimeException",
+        "FrankaException",
+    ):
+        assert issubclass(getattr(real, exc), Exception) and issubclass(getattr(fake, exc), Exception)
+    errors = real.Errors()
+    for name in set(fake.ERROR_NAMES) | set(KNOWN):
+        assert hasattr(errors, name), f"pylibfranka.Errors has no {name}"
+    assert len(real.JointPositions([0.0] * 7).q) == 7
+
+
+# ---- the 1 kHz loop and a pick ---------------------------------------------------------------------------
+@pytest.mark.slow
+def test_a_pick_runs_at_1khz_on_the_stand_in(franka) -> None:
+    prim, backend, unit = franka
+    t0, n0 = time.monotonic(), backend.control_periods
+    report = prim.pick(TARGET)
+    wall = time.monotonic() - t0
+    rate = (backend.control_periods - n0) / wall
+    assert [s.step for s in report.steps] == [
+        "home",
+        "pre_grasp",
+        "approach",
+        "grasp",
+        "retreat",
+        "transport",
+        "release",
+        "return_home",
+    ]
+    assert rate > 500, f"control loop at {rate:.0f} Hz"  # 1 kHz nominal; a loaded CI box may lose ticks
+    np.testing.assert_allclose(unit.q, prim.home_q, atol=prim.cfg.goal_tolerance_rad)
+    assert not backend.failures and unit.recoveries == 0
+    st = backend.read_state(0.1)
+    assert abs(time.time_ns() - st.stamp_ns) < 0.1e9  # stamped on the UTC robot clock
+
+
+# ---- libfranka errors and reflexes -----------------------------------------------------------------------
+def _move_with(prim, unit, error: str, after_s: float = 0.3):
+    threading.Timer(after_s, unit.inject, args=(error,)).start()
+    q_goal = prim.home_q + np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    prim.move_joints(q_goal)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("error", "exc", "reason", "words"),
+    [
+        ("joint_reflex", Aborted, arm_pb2.FAILURE_ABORTED, "collision reflex"),
+        ("cartesian_reflex", Aborted, arm_pb2.FAILURE_ABORTED, "collision reflex"),
+        ("joint_motion_generator_velocity_limits_violation", LimitViolation, arm_pb2.FAILURE_LIMITS, "limit reflex"),
+        ("power_limit_violation", LimitViolation, arm_pb2.FAILURE_LIMITS, "limit reflex"),
+        ("communication_constraints_violation", NoRobotState, arm_pb2.FAILURE_NO_ROBOT_STATE, "connection lost"),
+        ("user_stop", EStopped, arm_pb2.FAILURE_ESTOP, "user stop"),
+    ],
+)
+def test_reflexes_map_to_failure_reasons_and_recover(franka, error, exc, reason, words) -> None:
+    prim, backend, unit = franka
+    with pytest.raises(exc, match=words) as info:
+        _move_with(prim, unit, error)
+    assert info.value.failure == reason
+    if error == "user_stop":  # recovery waits for the button; the arm holds meanwhile
+        assert unit.mode == fake.RobotMode.UserStopped
+    _wait(lambda: unit.recoveries == 1 and unit.controlling)
+    prim.move_joints(prim.home_q)  # holding again, and commands work after the recovery
+    np.testing.assert_allclose(unit.q, prim.home_q, atol=prim.cfg.goal_tolerance_rad)
+
+
+@pytest.mark.slow
+def test_deadman_when_the_state_stream_freezes(franka) -> None:
+    prim, backend, unit = franka
+    prim.move_joints(prim.home_q)
+    threading.Timer(0.3, unit.freeze).start()
+    t0 = time.monotonic()
+    with pytest.raises(NoRobotState):
+        prim.move_joints(prim.home_q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5]))
+    assert time.monotonic() - t0 < 0.3 + prim.deadman_s + 0.5
+    unit.freeze(False)
+
+
+@pytest.mark.slow
+def test_network_loss_is_no_robot_state(franka) -> None:
+    prim, backend, unit = franka
+    threading.Timer(0.3, unit.cut).start()
+    with pytest.raises(NoRobotState, match="connection lost|no fresh"):
+        prim.move_joints(prim.home_q + np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(NoRobotState):
+        _wait(lambda: backend.read_state(max_age_s=0.2) is None, timeout=1.0)
+
+
+@pytest.mark.slow
+def test_estop_holds_the_arm_within_a_control_period(franka) -> None:
+    prim, backend, unit = franka
+    prim.move_joints(prim.home_q)
+    threading.Timer(0.4, prim.estop.trigger, args=("test button",)).start()
+    with pytest.raises(EStopped):
+        prim.move_joints(prim.home_q + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    q_stop = np.array(unit.q)
+    time.sleep(0.3)
+    np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
+    assert float(np.max(np.abs(np.array(unit.q) - prim.home_q))) > 0.05  # it had moved and stopped midway
+
+
+def test_workspace_violation_before_anything_moves(franka) -> None:
+    prim, backend, unit = franka
+    q0 = list(unit.q)
+    with pytest.raises(WorkspaceViolation):
+        prim.pick(np.array([1.5, 0.0, 0.5]))
+    assert unit.q == q0
+
+
+def test_no_control_unit_is_a_backend_error(unit) -> None:
+    from harvest_arm.backends.franka import FrankaBackend
+
+    with pytest.raises(BackendError, match="10.9.9.9"):
+        FrankaBackend("10.9.9.9").connect()
+
+
+def test_error_mapping_reads_the_state_flags() -> None:
+    state = fake.ControlUnit("x").state()
+    state.last_motion_errors = fake.Errors({"tau_j_range_violation"})
+    err = franka_error(fake.ControlException("libfranka: Move command aborted: motion aborted by reflex!"), state)
+    assert isinstance(err, LimitViolation) and "tau_j_range_violation" in str(err)
+    assert isinstance(franka_error(fake.NetworkException("UDP receive: Timeout")), NoRobotState)
+    assert type(franka_error(fake.CommandException("rejected"))) is BackendError
+
+
+# ---- the service publishes the robot's joint states ------------------------------------------------------
+@pytest.mark.slow
+def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_session) -> None:
+    from harvest_arm.service import SPEC
+    from harvest_core.keys import stream
+    from harvest_core.service import run_service
+    from harvest_core.session import ZenohSettings
+
+    cfg = ArmConfig(robot_id="testbot", backend="franka", franka_ip=IP, zenoh=ZenohSettings(connect=[router_endpoint]))
+    got: list[joint_pb2.JointState] = []
+    sub = client_session.declare_subscriber(
+        stream("joint_state").key("testbot"),
+        lambda s: got.append(joint_pb2.JointState.FromString(s.payload.to_bytes())),
+    )
+    stop = threading.Event()
+    thread = threading.Thread(target=run_service, args=(SPEC, cfg, stop), daemon=True)
+    thread.start()
+    try:
+        _wait(lambda: len(got) >= 10, timeout=20.0)
+        n0, t0 = len(got), time.monotonic()
+        time.sleep(1.0)
+        rate = (len(got) - n0) / (time.monotonic() - t0)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        sub.undeclare()
+    assert rate >= 100, f"joint states at {rate:.0f} Hz"
+    js = got[-1]
+    assert list(js.names) == [f"panda_joint{i}" for i in range(1, 8)]
+    np.testing.assert_allclose(js.position_rad, unit.q, atol=1e-3)
+    stamps = [m.header.stamp_ns for m in got]
+    assert stamps == sorted(stamps) and abs(time.time_ns() - stamps[-1]) < 1e9
+    assert [m.header.seq for m in got[:5]] == list(range(5))
