@@ -37,7 +37,10 @@ def franka(unit, kin):
 
     backend = FrankaBackend(IP)
     backend.connect()
-    prim = HarvestPrimitive(ArmConfig(backend="franka", franka_ip=IP), backend, kinematics=kin)
+    # A 1 s deadman: this CI box (2 shared cores) can starve the Python 1 kHz thread for a few hundred ms;
+    # on the robot PC the default 250 ms applies (docs/hardware.md, real-time needs).
+    cfg = ArmConfig(backend="franka", franka_ip=IP, deadman_ms=1000.0)
+    prim = HarvestPrimitive(cfg, backend, kinematics=kin)
     yield prim, backend, unit
     backend.disconnect()
 
