@@ -129,3 +129,26 @@ def test_sim_intrinsics_recover_the_camera_matrix() -> None:
     kk = np.array([[i.fx, 0, i.cx], [0, i.fy, i.cy], [0, 0, 1]])
     und = cv2.undistortPoints(pts, kk, np.array(i.coeffs), P=kk)
     assert np.abs(und - pts).max() < 0.5
+
+
+@pytest.mark.slow
+def test_recorded_views_give_the_same_answer_from_joint_angles(tmp_path) -> None:
+    """The robot path: images + joint states on disk, FK by the localiser's pinocchio model, same solver."""
+    pytest.importorskip("mujoco")
+    import json
+
+    from harvest_camera.calibration.sim import PosePlan, calibrate_in_sim, render_views
+    from harvest_camera.calibration.views import calibrate_from_folder
+
+    plan = PosePlan(n_poses=10, seed=1)
+    sim = calibrate_in_sim(plan, save_views=str(tmp_path))
+    from_files = calibrate_from_folder(tmp_path)
+    assert from_files.views_used == sim.views_used
+    np.testing.assert_allclose(from_files.best.t_hand_camera, sim.best.t_hand_camera, atol=1e-6)
+    views = render_views(plan)  # the same poses: rewrite every view's pose as joint angles
+    for i, q in zip(views.indices, views.qs, strict=True):
+        (tmp_path / f"view_{i:02d}.json").write_text(json.dumps({"q": q.tolist()}))
+    from_q = calibrate_from_folder(tmp_path)
+    mm, deg = error_to(from_q.best.t_hand_camera, sim.truth)
+    assert mm < 2.0 and deg < 0.5
+    np.testing.assert_allclose(from_q.best.t_hand_camera, sim.best.t_hand_camera, atol=1e-5)

@@ -37,46 +37,50 @@ def _hand_eye(args) -> int:
     from .sim import PosePlan, calibrate_in_sim
     from .writeback import write_hand_eye
 
-    if not args.sim:
+    if not args.sim and not args.views:
         print(
-            "harvest calibrate hand-eye: only --sim is implemented; on the real robot the same solver "
-            "(harvest_camera.calibration.handeye.solve) needs the arm driven through the poses (docs/camera.md)",
+            "harvest calibrate hand-eye: give --sim (the MuJoCo cell) or --views DIR (recorded images + hand "
+            "poses, docs/camera.md); driving the real arm through the poses is not automated yet",
             file=sys.stderr,
         )
         return 2
     methods = tuple(args.methods.split(",")) if args.methods else METHODS
     t0 = time.monotonic()
-    result = calibrate_in_sim(
-        PosePlan(n_poses=args.poses, seed=args.seed), _spec(args), methods, save_views=args.save_views
-    )
+    if args.views:
+        from .views import calibrate_from_folder
+
+        result = calibrate_from_folder(args.views, _spec(args), methods)
+        errors = {}
+        source = f"--views {args.views}"
+    else:
+        result = calibrate_in_sim(
+            PosePlan(n_poses=args.poses, seed=args.seed), _spec(args), methods, save_views=args.save_views
+        )
+        errors = result.errors()
+        source = "--sim"
     elapsed = time.monotonic() - t0
     rows = []
     for s in result.solutions:
-        mm, deg = result.errors()[s.method]
-        rows.append(
-            {
-                "method": s.method,
-                "residual_mm": round(s.residual_mm, 3),
-                "residual_deg": round(s.residual_deg, 4),
-                "error_mm": round(mm, 3),
-                "error_deg": round(deg, 4),
-            }
-        )
+        row = {"method": s.method, "residual_mm": round(s.residual_mm, 3), "residual_deg": round(s.residual_deg, 4)}
+        if s.method in errors:
+            row["error_mm"], row["error_deg"] = (round(v, 4 if i else 3) for i, v in enumerate(errors[s.method]))
+        rows.append(row)
     print(
         f"{result.views_used} views used ({len(result.views_skipped)} skipped), board reprojection "
         f"{result.reprojection_px:.3f} px RMS, {elapsed:.1f} s"
     )
-    print(f"{'method':<11} {'residual mm':>11} {'residual deg':>12} {'vs sim mm':>9} {'vs sim deg':>10}")
+    head = f"{'method':<11} {'residual mm':>11} {'residual deg':>12}"
+    print(head + (f" {'vs sim mm':>9} {'vs sim deg':>10}" if errors else ""))
     for r in rows:
-        print(
-            f"{r['method']:<11} {r['residual_mm']:>11.3f} {r['residual_deg']:>12.4f} {r['error_mm']:>9.3f} "
-            f"{r['error_deg']:>10.4f}"
-        )
+        line = f"{r['method']:<11} {r['residual_mm']:>11.3f} {r['residual_deg']:>12.4f}"
+        if "error_mm" in r:
+            line += f" {r['error_mm']:>9.3f} {r['error_deg']:>10.4f}"
+        print(line)
     best = result.best
     print("best:", best.method, "t_hand_camera =", best.t_hand_camera.round(6).tolist())
     if args.write:
         note = (
-            f"harvest calibrate hand-eye --sim {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}: "
+            f"harvest calibrate hand-eye {source} {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}: "
             f"{best.method}, {result.views_used} views, residual {best.residual_mm:.3f} mm / "
             f"{best.residual_deg:.4f} deg"
         )
@@ -130,7 +134,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     he.add_argument("--methods", help="comma-separated subset of tsai,park,horaud,andreff,daniilidis")
     he.add_argument("--write", metavar="FILE.toml", help="write the best solution into this localiser config")
     he.add_argument("--json", metavar="FILE.json", help="also write the per-method table as JSON")
-    he.add_argument("--save-views", metavar="DIR", help="save the rendered views (PNG)")
+    he.add_argument("--views", metavar="DIR", help="recorded views: view_<i>.png + view_<i>.json + intrinsics.json")
+    he.add_argument("--save-views", metavar="DIR", help="with --sim: save the views in the --views layout")
     _board_args(he)
     he.set_defaults(func=_hand_eye)
     it = kinds.add_parser("intrinsics", help="camera matrix + distortion from images of a ChArUco board")

@@ -84,6 +84,7 @@ class SimViews:
 
     images: list[np.ndarray]
     t_base_hand: list[np.ndarray]
+    qs: list[np.ndarray]  # the arm configuration of each view
     indices: list[int]  # pose index in the plan of each view
     skipped: list[str]
     truth: np.ndarray  # the simulator's t_hand_camera
@@ -99,7 +100,7 @@ def render_views(
     img, m_per_px = spec.image()
     size = (img.shape[1] * m_per_px, img.shape[0] * m_per_px)
     intr = Intrinsics.from_hfov(width, height, 65.0)
-    out = SimViews([], [], [], [], np.eye(4), intr.k)
+    out = SimViews([], [], [], [], [], np.eye(4), intr.k)
     with CalibrationScene(img, size, plan.board_centre_m, intr) as scene:
         poses = plan.tcp_poses()
         for i, (pos, rot) in enumerate(poses):
@@ -110,6 +111,7 @@ def render_views(
                 continue
             out.images.append(scene.render_rgb())
             out.t_base_hand.append(scene.t_base_hand())
+            out.qs.append(scene.q.copy())
             out.indices.append(i)
         out.truth = scene.t_hand_camera
     return out
@@ -126,11 +128,21 @@ def calibrate_in_sim(
     views = render_views(plan, spec, width, height)
     hands, boards, rms = [], [], []
     skipped = list(views.skipped)
+    if save_views:
+        import json
+        from pathlib import Path
+
+        from .views import write_view
+
+        out = Path(save_views)
+        out.mkdir(parents=True, exist_ok=True)
+        k = views.k
+        (out / "intrinsics.json").write_text(
+            json.dumps({"width": width, "height": height, "fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2]})
+        )
     for i, rgb, hand in zip(views.indices, views.images, views.t_base_hand, strict=True):
         if save_views:
-            import cv2
-
-            cv2.imwrite(f"{save_views}/view_{i:02d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            write_view(out, i, rgb, hand)
         try:
             pose = detect(rgb, spec, views.k)
         except BoardNotFound as exc:
