@@ -25,7 +25,11 @@ ROBOT = "testbot"
 
 
 def health(session, timeout: float = 1.0) -> health_pb2.Health | None:
-    for reply in session.get(health_key(ROBOT, "camera"), timeout=timeout):
+    return health_of(session, "camera", timeout)
+
+
+def health_of(session, service: str, timeout: float = 1.0) -> health_pb2.Health | None:
+    for reply in session.get(health_key(ROBOT, service), timeout=timeout):
         if reply.ok is not None:
             return health_pb2.Health.FromString(reply.ok.payload.to_bytes())
     return None
@@ -157,3 +161,45 @@ def test_folder_service_publishes_the_folder_and_stops_after_it(tmp_path, router
         assert f.intrinsics.distortion_model == camera_pb2.DISTORTION_PLUMB_BOB
     stamps = [f.header.stamp_ns for f in frames.items]
     assert all(0.03e9 < b - a < 0.2e9 for a, b in zip(stamps, stamps[1:], strict=False))  # replayed at ~20 fps
+
+
+def test_the_localiser_takes_the_camera_stream_as_it_takes_the_simulator_s(
+    tmp_path, router_endpoint, client_session
+) -> None:
+    """Same key, message and delivery: the localiser caches the camera's frames (no bad_frame)."""
+    from harvest_localiser.config import LocaliserConfig
+    from harvest_localiser.service import SPEC as LOCALISER
+
+    rng = np.random.default_rng(1)
+    pairs = [(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), np.full((48, 64), 700, np.uint16))] * 2
+    write_folder(tmp_path / "seq", pairs, Intrinsics(64, 48, 60.0, 60.0, 31.5, 23.5))
+    zs = ZenohSettings(connect=[router_endpoint])
+    cam_cfg = CameraConfig(
+        robot_id=ROBOT, backend="folder", fps=20, folder=FolderConfig(str(tmp_path / "seq")), zenoh=zs
+    )
+    loc_cfg = LocaliserConfig(robot_id=ROBOT, zenoh=zs)
+    stops = []
+    try:
+        stops.append(_serve(LOCALISER, loc_cfg))
+        key = stream("rgbd").key(ROBOT, "*")
+
+        def cached() -> int:
+            for reply in client_session.get(health_key(ROBOT, "localiser"), timeout=1.0):
+                if reply.ok is not None:
+                    h = health_pb2.Health.FromString(reply.ok.payload.to_bytes())
+                    st = [s for s in h.streams if s.key == key]
+                    if st and st[0].drop_reasons.get("bad_frame", 0):
+                        raise AssertionError(f"localiser rejected camera frames: {st[0]}")
+                    return st[0].processed if st else 0
+            return 0
+
+        wait_until(
+            lambda: (h := health_of(client_session, "localiser")) is not None and h.state == health_pb2.HEALTH_OK
+        )
+        stops.append(_serve(SPEC, cam_cfg))
+        wait_until(lambda: cached() >= 5, timeout=30.0)
+    finally:
+        for stop, _ in stops:
+            stop.set()
+        for _, thread in stops:
+            thread.join(timeout=10)

@@ -49,7 +49,7 @@ class FolderConfig:
 class CameraConfig(ServiceConfig):
     backend: str = "realsense"
     camera_id: str = "wrist"
-    width: int = 640
+    width: int = 640  # realsense mode (the folder backend takes its size from intrinsics.json)
     height: int = 480
     fps: int = 30  # device rate (realsense) or replay rate (folder)
     publish_rate_hz: float = 0.0  # 0: publish every frame; else at most this many per second (newest wins)
