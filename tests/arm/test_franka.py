@@ -146,9 +146,17 @@ def test_a_pick_runs_at_1khz_on_the_stand_in(franka) -> None:
 
 
 # ---- libfranka errors and reflexes -----------------------------------------------------------------------
-def _move_with(prim, unit, error: str, after_s: float = 0.3):
-    threading.Timer(after_s, unit.inject, args=(error,)).start()
-    q_goal = prim.home_q + np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+def _move_with(prim, unit, error: str, after_s: float = 0.15):
+    """Inject ``error`` ``after_s`` into the motion (once the trajectory is running on the robot)."""
+    backend = prim.backend
+
+    def trigger() -> None:
+        _wait(lambda: backend._traj is not None, timeout=10.0)
+        time.sleep(after_s)
+        unit.inject(error)
+
+    threading.Thread(target=trigger, daemon=True).start()
+    q_goal = prim.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # ~2 s: the reflex comes mid-motion
     prim.move_joints(q_goal)
 
 
@@ -209,6 +217,16 @@ def test_estop_holds_the_arm_within_a_control_period(franka) -> None:
     time.sleep(0.3)
     np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
     assert float(np.max(np.abs(np.array(unit.q) - prim.home_q))) > 0.05  # it had moved and stopped midway
+
+
+def test_a_reflex_while_holding_refuses_the_next_motion(franka) -> None:
+    prim, backend, unit = franka
+    unit.inject("joint_reflex")  # while holding: nobody is waiting for a state of a motion
+    _wait(lambda: not backend._controlling)
+    with pytest.raises(Aborted, match="collision reflex"):  # reported to the next command, not swallowed
+        prim.move_joints(prim.home_q)
+    _wait(lambda: unit.recoveries == 1 and backend._controlling)
+    prim.move_joints(prim.home_q)
 
 
 def test_workspace_violation_before_anything_moves(franka) -> None:

@@ -11,7 +11,8 @@ import pytest
 
 from tests.conftest import REPO, subprocess_env
 
-HEAVY = {"torch", "ultralytics", "mujoco", "pinocchio", "onnxruntime", "cv2", "ruckig", "serial", "mcap", "pyrealsense2"}
+HEAVY = {"torch", "ultralytics", "mujoco", "pinocchio", "onnxruntime", "cv2", "ruckig", "serial", "mcap"}
+HEAVY |= {"pyrealsense2"}  # harvest_camera's realsense backend
 # package -> (its modules to import, heavy modules it may use at run time)
 SERVICES = {
     "harvest_core": (["harvest_core.cli", "harvest_core.service", "harvest_core.commands"], set()),

@@ -69,6 +69,7 @@ class FrankaBackend(ArmBackend):
         self._failure_raised = True
         self.failures: list[str] = []  # every mapped failure, for health and tests
         self.control_periods = 0
+        self._controlling = False  # libfranka's loop is running (False after an error, until recovered)
         self.robot = self.hand = None
         self.error: str = ""
 
@@ -127,6 +128,7 @@ class FrankaBackend(ArmBackend):
         """libfranka's 1 kHz loop; returns on disconnect, raises what libfranka raises."""
         plf = self._plf
         ctrl = self.robot.start_joint_position_control(plf.ControllerMode.JointImpedance)
+        self._controlling = True
         t = 0.0
         first = True
         while self._running.is_set():
@@ -152,6 +154,7 @@ class FrankaBackend(ArmBackend):
         except Exception:  # the connection may be gone too
             pass
         err = franka_error(exc, state)
+        self._controlling = False
         with self._lock:
             self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
             self._traj, self._hold = None, None
@@ -195,6 +198,12 @@ class FrankaBackend(ArmBackend):
             self._failure_raised = True
             raise self._failure
 
+    def _raise_failure_any(self) -> None:
+        """Inside the lock: an unreported failure, whichever motion it ended (e.g. a reflex while holding)."""
+        if self._failure is not None and not self._failure_raised:
+            self._failure_raised = True
+            raise self._failure
+
     def read_state(self, max_age_s: float | None = None) -> RobotState:
         with self._lock:
             st = self._latest
@@ -219,6 +228,10 @@ class FrankaBackend(ArmBackend):
     def send_trajectory(self, trajectory: SampledTrajectory) -> None:
         if not self._running.is_set():
             raise BackendError(f"Franka backend not connected {self.error}".strip())
+        if not self._controlling:  # a reflex while holding, not recovered yet: refuse rather than not move
+            with self._lock:
+                self._raise_failure_any()
+            raise BackendError(f"Franka is recovering from an error, not controlling: {self.error}")
         with self._lock:
             self._motion += 1
             self._traj, self._traj_t0 = trajectory, None
