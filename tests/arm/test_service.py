@@ -1,7 +1,6 @@
 """The arm service over real Zenoh (router on a free port): starts, reports FAULT while no robot state
 arrives, refuses motion for lack of state with a reason, and stops cleanly."""
 
-import socket
 import threading
 
 from harvest.v1 import arm_pb2
@@ -11,18 +10,11 @@ from harvest_core.keys import Delivery
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings, open_session
-
-
-def _free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from tests.helpers import free_port
 
 
 def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_reason():
-    port = _free_port()
+    port = free_port()
     router = open_session(ZenohSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
     stop = threading.Event()
     cfg = ArmConfig(zenoh=ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), deadman_ms=100)
@@ -47,6 +39,46 @@ def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_r
             if final is not None:
                 break
         assert final is not None and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE
+    finally:
+        stop.set()
+        t.join(10.0)
+        router.close()
+    assert not t.is_alive()
+
+
+def test_estop_is_never_lost_behind_a_command_flood():
+    """The attack: an ESTOP sent during a burst of junk on arm/command was dropped as queue_full 5 times of 5."""
+    port = free_port()
+    router = open_session(ZenohSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    stop = threading.Event()
+    cfg = ArmConfig(zenoh=ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), deadman_ms=100, state_period_s=0.5)
+    t = threading.Thread(target=run_service, args=(SPEC, cfg, stop))
+    try:
+        states = TypedSubscriber(router, "harvest/panda0/arm/state", arm_pb2.ArmState, Delivery.LATEST)
+        results = TypedSubscriber(
+            router, "harvest/panda0/arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, capacity=100_000
+        )
+        commands = TypedPublisher(router, "harvest/panda0/arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        t.start()
+        assert states.recv(timeout=20.0) is not None
+        for round_ in range(5):
+            estop_id = 1_000_000 + round_
+            for i in range(3000):
+                if i == 1500:
+                    commands.put(arm_pb2.ArmCommand(command_id=estop_id, type=arm_pb2.ARM_COMMAND_ESTOP))
+                commands.put(arm_pb2.ArmCommand(command_id=i, type=arm_pb2.ARM_COMMAND_HOME))
+            acked = None
+            while acked is None:
+                r = results.recv(timeout=10.0)
+                assert r is not None, f"round {round_}: no acknowledgement of the ESTOP"
+                if r.message.command_id == estop_id:
+                    acked = r.message
+            assert acked.kind == arm_pb2.RESULT_ACCEPTED and "e-stop latched" in acked.detail
+            st = states.recv(timeout=5.0)
+            while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED:
+                st = states.recv(timeout=5.0)
+            assert st is not None
+            commands.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
     finally:
         stop.set()
         t.join(10.0)

@@ -95,7 +95,7 @@ def test_write_back_replaces_only_the_hand_eye_table(tmp_path) -> None:
 def test_sim_hand_eye_within_2mm_and_half_a_degree(tmp_path) -> None:
     pytest.importorskip("mujoco")
     from harvest_camera.calibration.sim import calibrate_in_sim
-    from harvest_sim.robot import T_HAND_CAMERA
+    from harvest_core.robot import T_HAND_CAMERA
 
     result = calibrate_in_sim()
     assert np.allclose(result.truth, T_HAND_CAMERA, atol=1e-9)  # the scene's mount is the sim's mount

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +16,12 @@ from harvest_record import reader
 from harvest_record.errors import ReinferError
 from harvest_record.reinfer import ReinferOptions, reinfer
 from harvest_record.writer import RecordingWriter
+from tests.helpers import WAIT_S
 
-from .conftest import HARVEST, WAIT_S
+from .conftest import HARVEST
 
 segment = pytest.importorskip("harvest_perception.segment", reason="harvest-perception is not installed")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "perception"))
-seg_models = pytest.importorskip("seg_models")
+seg_models = pytest.importorskip("tests.perception.seg_models")
 
 RGBD = STREAMS["rgbd"].key("panda0", "wrist")
 MASKS = STREAMS["masks"].key("panda0")
@@ -102,7 +101,7 @@ def test_bad_inputs_fail_clearly(models, tmp_path):
         reinfer(str(src), ReinferOptions(model=str(models[0]), output=str(tmp_path / "o.mcap")))
     with pytest.raises(ReinferError, match="--model"):
         ReinferOptions(model=str(tmp_path / "missing.onnx"), output=str(tmp_path / "o2.mcap"))
-    with pytest.raises(ReinferError, match="--set"):
+    with pytest.raises(ReinferError, match="--set: config field 'nope': unknown field"):
         reinfer(str(src), ReinferOptions(model=str(models[0]), output=str(tmp_path / "o3.mcap"), overrides=["nope=1"]))
     bad_model = tmp_path / "bad.onnx"
     bad_model.write_bytes(b"not onnx")

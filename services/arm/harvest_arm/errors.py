@@ -9,7 +9,7 @@ from harvest_core.errors import HarvestError
 class ArmError(HarvestError):
     """Root of the arm service's errors. ``failure`` is the matching ``harvest.v1.FailureReason``."""
 
-    failure: int = arm_pb2.FAILURE_ABORTED
+    failure: arm_pb2.FailureReason = arm_pb2.FAILURE_ABORTED
 
 
 class IKError(ArmError):
@@ -82,6 +82,12 @@ class NoTarget(ArmError):
     """No (fresh, in-workspace) target is available."""
 
     failure = arm_pb2.FAILURE_NO_TARGET
+
+
+class BadCommand(ArmError):
+    """The command itself is malformed (unknown type, MOVE_JOINTS without seven positions)."""
+
+    failure = arm_pb2.FAILURE_BAD_COMMAND
 
 
 class BackendError(ArmError):

@@ -15,25 +15,15 @@ from collections.abc import Callable
 from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import RobotState
 from harvest_arm.errors import ArmError
+from harvest_core.joints import joint_state_msg as encode_joint_state
 
 log = logging.getLogger(__name__)
 
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-
 
 def joint_state_msg(st: RobotState, seq: int, robot_id: str) -> joint_pb2.JointState:
-    msg = joint_pb2.JointState(
-        names=list(ARM_JOINTS),
-        position_rad=[float(v) for v in st.q],
-        velocity_rad_s=[float(v) for v in st.dq],
-        gripper_width_m=float(st.gripper_width_m),
-        gripper_grasped=bool(st.gripper_grasped),
+    return encode_joint_state(
+        st.q, st.dq, st.stamp_ns, seq, robot_id, gripper_width_m=st.gripper_width_m, gripper_grasped=st.gripper_grasped
     )
-    msg.header.stamp_ns = int(st.stamp_ns)
-    msg.header.seq = seq
-    msg.header.frame_id = "panda_link0"
-    msg.header.robot_id = robot_id
-    return msg
 
 
 class JointStateRelay:

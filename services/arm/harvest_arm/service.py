@@ -16,6 +16,9 @@ import logging
 from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
+from harvest_core.channels import FifoChannel
+from harvest_core.keys import stream
+from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -33,7 +36,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
     msg = arm_pb2.ArmState(step=primitive.step, command_id=executive.current_command_id, queued=executive.queued)
-    msg.header.robot_id, msg.header.frame_id = node.robot, "panda_link0"
+    msg.header.robot_id, msg.header.frame_id = node.robot, BASE_FRAME
     try:
         st = backend.read_state(max_age_s=primitive.deadman_s)
         msg.header.stamp_ns = st.stamp_ns
@@ -84,8 +87,28 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     results = node.publisher("arm_result")
     states = node.publisher("arm_state")
     executive = ArmExecutive(primitive, results.put, node.robot)
-    node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
-    commands = node.subscriber("arm_command")
+    targets = node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
+    executive.on_target_rejected = node.counters_for(targets.key).on_dropped
+    # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
+    # ahead of any queue, so a flood of other commands can never delay or drop it. The rest queue in order.
+    pending: FifoChannel = FifoChannel(1024)
+    estops = {"n": 0}
+    counters = node.counters_for(stream("arm_command").key(node.robot))
+
+    def on_command(item) -> None:
+        if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
+            counters.on_malformed("empty")
+            return
+        if item.message.type == arm_pb2.ARM_COMMAND_ESTOP:
+            executive.on_command(item.message)
+            estops["n"] += 1
+            node.info["estops"] = str(estops["n"])
+            counters.on_processed()
+            return
+        if not pending.put(item):
+            counters.on_dropped("queue_full")
+
+    node.subscriber("arm_command", on_message=on_command)
     key = EStopKey(cfg.estop_key, estop.trigger, node.stop_event)
     node.info["backend"] = cfg.backend
     node.info["gripper"] = cfg.gripper
@@ -95,10 +118,15 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
     try:
         while not node.stopping:
-            item = commands.recv(timeout=cfg.state_period_s)
+            item = pending.get(timeout=cfg.state_period_s)
             if item is not None:
-                executive.on_command(item.message)
-                node.counters_for(commands.key).on_processed()
+                try:
+                    executive.on_command(item.message)
+                except Exception:  # one bad command must not end the service
+                    counters.on_dropped("handler_error")
+                    log.exception("command %d failed in its handler", item.message.command_id)
+                else:
+                    counters.on_processed()
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
             if st.mode == arm_pb2.ARM_MODE_FAULT:
@@ -116,14 +144,11 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backend", choices=("sim", "franka"), help="robot backend (config field backend)")
     parser.add_argument("--serial-port", help="serial gripper port; implies gripper=serial")
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
     out = []
-    if getattr(args, "backend", None):
-        out.append(f"backend={args.backend}")
     if getattr(args, "serial_port", None):
         out += [f"serial_port={args.serial_port}", "gripper=serial"]
     return out

@@ -17,7 +17,7 @@ from harvest.v1 import health_pb2
 from harvest_core.frames import encode_rgbd
 from harvest_core.service import ServiceNode, ServiceSpec
 
-from .config import BACKENDS, CameraConfig
+from .config import CameraConfig
 from .errors import SourceExhausted
 from .runner import CameraRunner, State
 from .source import FrameSource
@@ -95,26 +95,12 @@ def run(node: ServiceNode, cfg: CameraConfig) -> None:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", choices=BACKENDS, help="realsense (default) or folder")
-    p.add_argument("--serial", help="RealSense serial number (realsense.serial)")
     p.add_argument("--folder", help="folder of rgb/*.png + depth/*.png + intrinsics.json (selects the folder backend)")
-    p.add_argument("--camera", help="camera id in the stream key (camera_id)")
-    p.add_argument("--fps", type=int, help="device / replay rate")
 
 
 def _overrides(args: argparse.Namespace) -> list[str]:
-    out = []
-    if getattr(args, "folder", None):
-        out += ["backend=folder", f"folder.path={args.folder}"]
-    if getattr(args, "backend", None):
-        out.append(f"backend={args.backend}")
-    if getattr(args, "serial", None):
-        out.append(f"realsense.serial={args.serial}")
-    if getattr(args, "camera", None):
-        out.append(f"camera_id={args.camera}")
-    if getattr(args, "fps", None):
-        out.append(f"fps={args.fps}")
-    return out
+    folder = getattr(args, "folder", None)
+    return ["backend=folder", f"folder.path={folder}"] if folder else []
 
 
 SPEC = ServiceSpec(
@@ -122,6 +108,7 @@ SPEC = ServiceSpec(
     "RGB-D camera (RealSense D415 or a folder of PNGs) as the rgbd stream",
     CameraConfig,
     run,
+    flag_aliases={"serial": "realsense.serial", "camera": "camera_id", "preset": "realsense.preset"},
     add_arguments=_add_arguments,
     overrides_from_args=_overrides,
 )

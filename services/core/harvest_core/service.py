@@ -14,10 +14,11 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import zenoh
@@ -45,7 +46,11 @@ class ServiceSpec:
     description: str
     config_type: type[ServiceConfig]
     run: Callable[[ServiceNode, Any], None]
-    # Service-specific CLI flags: adds arguments, and maps parsed args to "field=value" overrides.
+    # `harvest run <name>` has a flag per config field (harvest_core.config.add_config_arguments); short names
+    # for some: flag (without dashes) -> field path, e.g. {"strategy": "localisation.depth_strategy"}.
+    flag_aliases: Mapping[str, str] = field(default_factory=dict)
+    # Flags that are more than a field's value (one flag setting two fields): adds arguments, and maps parsed
+    # args to "field=value" overrides.
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
     overrides_from_args: Callable[[argparse.Namespace], list[str]] | None = None
 
@@ -53,8 +58,9 @@ class ServiceSpec:
 class ServiceNode:
     """The Zenoh side of a running service, handed to ``ServiceSpec.run``."""
 
-    def __init__(self, name: str, config: ServiceConfig, session: zenoh.Session) -> None:
+    def __init__(self, name: str, config: ServiceConfig, session: zenoh.Session, version: str = __version__) -> None:
         self.name = name
+        self.version = version  # the service's own package version, reported in Health
         self.config = config
         self.robot = config.robot_id
         self.session = session
@@ -62,12 +68,13 @@ class ServiceNode:
         self.counters: dict[str, StreamCounters] = {}
         self._counters_lock = threading.Lock()  # streams may appear from Zenoh threads while health iterates
         self.info: dict[str, str] = {}
-        self._state = health_pb2.HEALTH_STARTING
+        self._state: health_pb2.HealthState = health_pb2.HEALTH_STARTING
         self._detail = ""
         self._started = time.monotonic()
         self._closers: list[Callable[[], None]] = []
         self._health_seq = 0
-        self._token = None
+        self._health_lock = threading.Lock()  # health replies come from concurrent queryable threads
+        self._token: zenoh.LivelinessToken | None = None
         self._presence = False
 
     # ---- streams -------------------------------------------------------------------------------------
@@ -131,13 +138,14 @@ class ServiceNode:
         self._closers.append(q.undeclare)
 
     # ---- state ---------------------------------------------------------------------------------------
-    def set_state(self, state: int, detail: str = "") -> None:
+    def set_state(self, state: health_pb2.HealthState, detail: str = "") -> None:
         """Report the service's health. The first OK or DEGRADED declares the liveliness token: a service is
         listed alive (``harvest status``, launch readiness) only once its subscriptions and queryables exist."""
         self._state, self._detail = state, detail
         if state in (health_pb2.HEALTH_OK, health_pb2.HEALTH_DEGRADED) and self._token is None and self._presence:
-            self._token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
-            self._closers.append(self._token.undeclare)
+            token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
+            self._token = token
+            self._closers.append(token.undeclare)
             log.info("%s ready: liveliness %s", self.name, alive_key(self.robot, self.name))
 
     @property
@@ -150,7 +158,7 @@ class ServiceNode:
     def health(self) -> health_pb2.Health:
         msg = health_pb2.Health(
             service=self.name,
-            version=__version__,
+            version=self.version,
             state=self._state,
             uptime_s=time.monotonic() - self._started,
             pid=os.getpid(),
@@ -160,8 +168,9 @@ class ServiceNode:
         )
         msg.header.robot_id = self.robot
         msg.header.stamp_ns = time.time_ns()
-        msg.header.seq = self._health_seq
-        self._health_seq += 1
+        with self._health_lock:
+            msg.header.seq = self._health_seq
+            self._health_seq += 1
         with self._counters_lock:
             counters = list(self.counters.values())
         msg.streams.extend(c.to_proto() for c in counters)
@@ -215,6 +224,12 @@ def install_signal_handlers(stop_event: threading.Event) -> None:
     signal.signal(signal.SIGINT, handler)
 
 
+def service_version(spec: ServiceSpec) -> str:
+    """``__version__`` of the package that defines the service (harvest_perception, ...), else core's."""
+    package = sys.modules.get(spec.run.__module__.split(".")[0])
+    return str(getattr(package, "__version__", __version__))
+
+
 def run_service(
     spec: ServiceSpec,
     config: ServiceConfig,
@@ -225,7 +240,7 @@ def run_service(
     log.info("starting %s with config:\n%s", spec.name, to_json(config))
     own_session = session is None
     session = session or open_session(config.zenoh)
-    node = ServiceNode(spec.name, config, session)
+    node = ServiceNode(spec.name, config, session, version=service_version(spec))
     if stop_event is not None:
         node.stop_event = stop_event
     install_signal_handlers(node.stop_event)

@@ -38,8 +38,20 @@ def quat_wxyz_from_matrix(r: np.ndarray) -> np.ndarray:
     else:
         s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
         q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    return q / np.linalg.norm(q)
+    out = np.array(q)
+    return out / np.linalg.norm(out)
+
+
+def quat_xyzw_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix -> unit quaternion (x, y, z, w), the wire order (REP 103)."""
+    w, x, y, z = quat_wxyz_from_matrix(r)
+    return float(x), float(y), float(z), float(w)
+
+
+def matrix_from_quat_xyzw(q_xyzw) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) -> rotation matrix."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return matrix_from_quat_wxyz((w, x, y, z))
 
 
 def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:
@@ -51,6 +63,12 @@ def matrix_from_quat_wxyz(q_wxyz) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def transform_points(t_to_from: np.ndarray, p_from: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (..., 3) points."""
+    p = np.asarray(p_from, dtype=float)
+    return p @ t_to_from[:3, :3].T + t_to_from[:3, 3]
 
 
 def transform_from(translation_m, quaternion_xyzw) -> np.ndarray:

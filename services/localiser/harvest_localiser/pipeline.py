@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.v1 import camera_pb2, joint_pb2, perception_pb2, targets_pb2
+from harvest_core.camera import CameraModelError, PinholeCamera
 from harvest_core.errors import DecodeError
 from harvest_core.frames import decode_depth
 
-from .camera import PinholeCamera
 from .clock import ClockMonitor
 from .config import LocaliserConfig
-from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, LocaliserError, Rejected
-from .kinematics import PandaKinematics, arm_positions
+from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, Rejected
+from .kinematics import HandKinematics, arm_positions
 from .localise import Target, localise_masks, targets_msg
 from .sync import FrameCache, JointHistory, Lookup
 
@@ -64,9 +64,9 @@ class _Pending:
 
 
 class LocaliserPipeline:
-    def __init__(self, cfg: LocaliserConfig, kinematics: PandaKinematics | None = None) -> None:
+    def __init__(self, cfg: LocaliserConfig, kinematics: HandKinematics | None = None) -> None:
         self.cfg = cfg
-        self.kinematics = kinematics or PandaKinematics(cfg.urdf_path or None, cfg.hand_frame)
+        self.kinematics = kinematics or HandKinematics(cfg.urdf_path or None, cfg.hand_frame)
         self.t_hand_camera = cfg.localisation.hand_eye.t_hand_camera
         self.frames: FrameCache[CachedFrame] = FrameCache(cfg.frame_cache_size)
         self.joints = JointHistory(cfg.joint_history_size)
@@ -80,18 +80,19 @@ class LocaliserPipeline:
         """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame."""
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
-        except LocaliserError as exc:
+        except CameraModelError as exc:
             raise Rejected(BAD_FRAME, str(exc)) from None
         if (cam.width, cam.height) != (frame.width, frame.height):
             raise Rejected(BAD_FRAME, f"intrinsics {cam.width}x{cam.height} != frame {frame.width}x{frame.height}")
         light = camera_pb2.RgbdFrame()
         light.CopyFrom(frame)
         light.ClearField("rgb")  # only the depth is needed; do not hold frames' colour in memory
-        self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam))
+        if not self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam)):
+            raise Rejected(BAD_FRAME, f"too many camera ids; frames of '{frame.camera_id}' are not cached")
         self.clock.on_frame(frame.header.stamp_ns)
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
-        self.joints.add(js.header.stamp_ns, arm_positions(list(js.names), list(js.position_rad)))
+        self.joints.add(js.header.stamp_ns, arm_positions(js))
         self.clock.on_joint_state(js.header.stamp_ns)
 
     # ---- mask messages -------------------------------------------------------------------------------

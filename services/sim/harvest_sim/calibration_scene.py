@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from harvest_core.robot import ARM_JOINTS, HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, Q_MAX, Q_MIN
+from harvest_core.transforms import rpy_matrix
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics
-from harvest_sim.robot import ARM_JOINTS, Q_MAX, Q_MIN, panda_mjcf
-
-_PAPER_R = ((0.0, 0.0, 1.0), (0.0, -1.0, 0.0), (1.0, 0.0, 0.0))  # rpy (-pi, -pi/2, 0): approach along +x
-_IK_SEED = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 3.14, 0.785])
+from harvest_sim.robot import panda_mjcf
 
 
 def _fmt(values) -> str:
@@ -107,9 +106,9 @@ class CalibrationScene:
         self._hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "panda_hand")
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "hand_camera")
         self._renderer = SceneRenderer(m, "hand_camera", intr.width, intr.height)
-        self.q = _IK_SEED.copy()
+        self.q = np.array(HOME_SEED_RAD)
         self.set_q(self.q)
-        self.move_tcp(np.array([0.35, 0.0, 0.60]), np.array(_PAPER_R))  # the service's home pose
+        self.move_tcp(np.array(HOME_TCP_M), rpy_matrix(*PAPER_RPY_RAD))  # the service's home pose
 
     def set_q(self, q: np.ndarray) -> None:
         self.q = np.asarray(q, dtype=float).copy()

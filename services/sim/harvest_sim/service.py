@@ -18,11 +18,10 @@ from dataclasses import dataclass, field
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.occlusion import LEVEL_NAMES
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
-
-_LEVELS = ("zero", "low", "medium", "high")
 
 
 @dataclass
@@ -51,9 +50,9 @@ class SimConfig(ServiceConfig):
             raise ConfigError("rgb_codec", f"must be rgb8, jpeg or png, got {self.rgb_codec!r}")
         if not 1 <= self.n_fruits <= 50:
             raise ConfigError("n_fruits", f"must be in [1, 50], got {self.n_fruits}")
-        bad = [lv for lv in self.occlusion_levels if lv.lower() not in _LEVELS]
+        bad = [lv for lv in self.occlusion_levels if lv.lower() not in LEVEL_NAMES]
         if bad:
-            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(_LEVELS)}")
+            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(LEVEL_NAMES)}")
         if self.query_timeout_s <= 0:
             raise ConfigError("query_timeout_s", "must be > 0")
 
@@ -132,7 +131,6 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest_sim.messages import (
         CommandError,
         ground_truth_msg,
-        intrinsics_msg,
         joint_state_msg,
         trajectory_from_msg,
     )
@@ -225,7 +223,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 encode_rgbd(
                     rgb,
                     depth_mm,
-                    intrinsics_msg(intr),
+                    intr.to_msg(),
                     rt.stamp_ns(),
                     rt.frame_seq,
                     cfg.robot_id,
@@ -248,31 +246,10 @@ def _stamped(sample, stamp_ns: int):
     return sample
 
 
-def _add_arguments(parser) -> None:
-    parser.add_argument("--seed", type=int, help="scene seed")
-    parser.add_argument("--time-scale", type=float, help="sim seconds per wall second (0 = unpaced)")
-    parser.add_argument("--frame-rate", type=float, help="RGB-D frames per sim second")
-    parser.add_argument("--occlusion", help="comma-separated occlusion level per fruit, e.g. zero,low,high")
-
-
-def _overrides(args) -> list[str]:
-    out = []
-    if getattr(args, "seed", None) is not None:
-        out.append(f"seed={args.seed}")
-    if getattr(args, "time_scale", None) is not None:
-        out.append(f"time_scale={args.time_scale}")
-    if getattr(args, "frame_rate", None) is not None:
-        out.append(f"frame_rate_hz={args.frame_rate}")
-    if getattr(args, "occlusion", None):
-        out.append(f"occlusion_levels={args.occlusion}")
-    return out
-
-
 SPEC = ServiceSpec(
     "sim",
     "MuJoCo Panda + eye-in-hand RGB-D + citrus tree with controlled occlusion",
     SimConfig,
     run,
-    add_arguments=_add_arguments,
-    overrides_from_args=_overrides,
+    flag_aliases={"frame-rate": "frame_rate_hz", "occlusion": "occlusion_levels"},
 )

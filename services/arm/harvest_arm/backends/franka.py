@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -70,7 +71,9 @@ class FrankaBackend(ArmBackend):
         self.failures: list[str] = []  # every mapped failure, for health and tests
         self.control_periods = 0
         self._controlling = False  # libfranka's loop is running (False after an error, until recovered)
-        self.robot = self.hand = None
+        self.robot: Any = None  # pylibfranka Robot and Gripper, created by connect()
+        self.hand: Any = None
+        self._plf: Any = None
         self.error: str = ""
 
     # ---- connection ----------------------------------------------------------------------------------

@@ -17,51 +17,50 @@ import numpy as np
 from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.errors import BackendError, NoRobotState
-from harvest_arm.kinematics import ARM_JOINTS
 from harvest_arm.planning import SampledTrajectory
+from harvest_core import joints
 
 
 def trajectory_message(
     traj: SampledTrajectory, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
 ) -> joint_pb2.JointTrajectory:
-    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
-    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
-    msg.header.frame_id = "panda_link0"
-    for t, q, dq, ddq in zip(traj.times_s, traj.positions, traj.velocities, traj.accelerations, strict=True):
-        msg.points.add(
-            time_from_start_s=float(t),
-            position_rad=q.tolist(),
-            velocity_rad_s=dq.tolist(),
-            acceleration_rad_s2=ddq.tolist(),
-        )
-    return msg
-
-
-def hold_message(
-    q: np.ndarray, robot_id: str, stamp_ns: int, seq: int, trajectory_id: int
-) -> joint_pb2.JointTrajectory:
-    msg = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=trajectory_id)
-    msg.header.stamp_ns, msg.header.seq, msg.header.robot_id = stamp_ns, seq, robot_id
-    msg.points.add(time_from_start_s=0.0, position_rad=list(map(float, q)), velocity_rad_s=[0.0] * 7)
-    return msg
+    return joints.trajectory_msg(
+        traj.times_s,
+        traj.positions,
+        traj.velocities,
+        robot_id,
+        stamp_ns,
+        seq,
+        trajectory_id,
+        accelerations=traj.accelerations,
+    )
 
 
 def state_from_message(msg: joint_pb2.JointState) -> RobotState:
-    """Arm joints in ``ARM_JOINTS`` order whatever the message's order; raises ValueError if missing."""
-    names = list(msg.names)
-    if len(msg.position_rad) != len(names):
-        raise ValueError(f"{len(names)} names but {len(msg.position_rad)} positions")
-    try:
-        idx = [names.index(n) for n in ARM_JOINTS]
-    except ValueError as exc:
-        raise ValueError(f"joint state lacks an arm joint: {exc}") from None
-    q = np.array([msg.position_rad[i] for i in idx])
-    dq = np.array([msg.velocity_rad_s[i] for i in idx]) if len(msg.velocity_rad_s) == len(names) else np.zeros(7)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-        raise ValueError("non-finite joint state")
+    """Arm joints in ``ARM_JOINTS`` order (harvest_core.joints rules); raises ValueError if unreadable."""
+    s = joints.parse_joint_state(msg)
     return RobotState(
-        int(msg.header.stamp_ns), q, dq, float(msg.gripper_width_m), bool(msg.gripper_grasped), time.monotonic()
+        s.stamp_ns, s.position_rad, s.velocity_rad_s, s.gripper_width_m, s.gripper_grasped, time.monotonic()
     )
+
+
+# The robot clock advances at most this many times faster than the wall clock (an unpaced simulator), plus
+# a tolerance: a state stamped further ahead is a forged or broken clock. Accepting it would make every
+# real state after it look out of order: the arm would be blind until restarted.
+MAX_CLOCK_RATE = 4.0
+STAMP_JUMP_TOLERANCE_NS = 500_000_000
+
+
+def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
+    """Why ``st`` must not replace ``last`` (a counter reason), or None when it may."""
+    if last is None:
+        return None
+    if st.stamp_ns < last.stamp_ns:
+        return "out_of_order"
+    wall_ns = max(0.0, st.received_monotonic_s - last.received_monotonic_s) * 1e9
+    if st.stamp_ns - last.stamp_ns > MAX_CLOCK_RATE * wall_ns + STAMP_JUMP_TOLERANCE_NS:
+        return "future_stamp"
+    return None
 
 
 class ZenohSimBackend(ArmBackend):
@@ -100,8 +99,9 @@ class ZenohSimBackend(ArmBackend):
                 logging.getLogger(__name__).warning("dropped joint state: %s", exc)
             return
         with self._cond:
-            if self._latest is not None and st.stamp_ns < self._latest.stamp_ns:
-                self.node.counters_for(item.key).on_dropped("out_of_order")
+            reason = state_order_problem(self._latest, st)
+            if reason is not None:
+                self.node.counters_for(item.key).on_dropped(reason)
                 return
             self._latest = st
             self._cond.notify_all()
@@ -144,7 +144,7 @@ class ZenohSimBackend(ArmBackend):
         q = q_hold if q_hold is not None else (self._latest.q if self._latest is not None else None)
         if q is None:
             return
-        self._traj_pub.put(hold_message(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
+        self._traj_pub.put(joints.hold_msg(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
 
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
         if self._grip_pub is None:

@@ -9,15 +9,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harvest_core.robot import HAND_EYE_TRANSLATION_M, PAPER_RPY_RAD, TCP_OFFSET_M
+from harvest_core.transforms import rpy_matrix
+
 from .board import BoardNotFound, CharucoSpec, detect
 from .handeye import METHODS, HandEyeSolution, error_to, solve
 
 log = logging.getLogger(__name__)
 
 # Nominal mount (docs/conventions.md), used only to aim the camera at the board when planning poses.
-NOMINAL_CAMERA_IN_HAND_M = np.array([0.065, 0.0, 0.045])
-TCP_OFFSET_M = 0.1034
-PAPER_R = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])  # rpy (-pi, -pi/2, 0)
+NOMINAL_CAMERA_IN_HAND_M = np.array(HAND_EYE_TRANSLATION_M)
+PAPER_R = rpy_matrix(*PAPER_RPY_RAD)  # approach along base +x, TCP x up
 
 
 def _rx(a: float) -> np.ndarray:

@@ -32,8 +32,6 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
         "source, a box plot, and the raw records as JSON. Needs harvest-sim (and harvest-perception for "
         "--model).",
     )
-    p.add_argument("--scenes", type=int, default=40, help="number of simulator scenes (default 40)")
-    p.add_argument("--first-seed", type=int, default=1000, help="seed of the first scene (default 1000)")
     p.add_argument(
         "--model",
         default="auto",
@@ -46,14 +44,20 @@ def register_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="localiser config (its [localiser] table)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a localiser config field")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from harvest_core.config import add_config_arguments
+
+    from .localiser_eval_config import EvalConfig
+
+    add_config_arguments(p, EvalConfig)  # --scenes, --first-seed, --match-iou, ... from the typed fields
     p.set_defaults(func=_eval)
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from harvest_core.config import load_config
+    from harvest_core.config import load_config, overrides_from_flags
+    from harvest_localiser.config import LocaliserConfig
 
-    from .config import LocaliserConfig
-    from .evaluation import EvalConfig, markdown_table, plot, run_evaluation, summarise
+    from .localiser_eval import markdown_table, plot, run_evaluation, summarise
+    from .localiser_eval_config import EvalConfig
 
     loc = load_config(LocaliserConfig, "localiser", args.config, args.set).localisation
     model: str | None
@@ -69,11 +73,8 @@ def _eval(args: argparse.Namespace) -> int:
             log.error("--model: no such file %s", args.model)
             return 2
         model = args.model
-    try:
-        cfg = EvalConfig(scenes=args.scenes, first_seed=args.first_seed, model=model)
-    except ValueError as exc:
-        log.error("%s", exc)
-        return 2
+    overrides = [*overrides_from_flags(args), f"model={model or ''}"]
+    cfg = load_config(EvalConfig, "eval_localiser", None, overrides, environ={})  # ConfigError: exit 2
     result = run_evaluation(cfg, loc, progress=not args.no_progress)
     summaries = summarise(result.records)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -95,7 +96,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path: Path, loc) -> str:
-    from .evaluation import LEVELS
+    from .localiser_eval import LEVELS
 
     cfg = result.config
     command = "harvest eval-localiser " + " ".join(shlex.quote(a) for a in sys.argv[2:])
@@ -122,10 +123,11 @@ def report_markdown(result, tables: dict[str, str], plot_path: Path, report_path
         f"- model masks: {result.model_id or 'none (no model given or packaged)'}",
         "",
         "Errors in millimetres in the base frame. Each strategy yields a front-surface and a centre estimate: "
-        "the paper strategy's front is the back-projected depth at the picking pixel (what the paper uses and what "
-        "the service publishes for it) and its centre that point moved one apparent radius (EDT clearance x depth / "
-        "f) further along the ray; the robust strategy's centre is its sphere fit (what the service publishes for "
-        "it) and its front the sphere's near point on the fruit axis. 'centre' columns compare centre estimates "
+        "the paper strategy's front is the back-projected depth at the picking pixel (what the paper uses) and its "
+        "centre that point moved one apparent radius (EDT clearance x depth / f) further along the ray; the robust "
+        "strategy's centre is its sphere fit and its front the sphere's near point on the fruit axis. The service "
+        "publishes the front estimate as `PickingTarget.point_base_m` and the centre as `centre_base_m`, for both "
+        "strategies (CHANGELOG.md). 'centre' columns compare centre estimates "
         "with the true fruit centre, 'front' columns front estimates with the true front surface (the point of "
         "the fruit's ellipsoid nearest the camera on the ray to its centre). 'centre <= 20 mm' counts every fruit "
         "(rejected and missed ones fail); 20 mm is the paper's forward grasp offset.",
