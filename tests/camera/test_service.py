@@ -181,7 +181,7 @@ def test_the_localiser_takes_the_camera_stream_as_it_takes_the_simulator_s(
     stops = []
     try:
         stops.append(_serve(LOCALISER, loc_cfg))
-        key = stream("rgbd").key(ROBOT, "*")
+        key = stream("rgbd").key(ROBOT, loc_cfg.camera_id)
 
         def cached() -> int:
             for reply in client_session.get(health_key(ROBOT, "localiser"), timeout=1.0):

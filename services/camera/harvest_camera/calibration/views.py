@@ -75,9 +75,9 @@ def calibrate_from_folder(
             continue
         meta = json.loads(meta_path.read_text())
         if "t_base_hand" not in meta and fk is None:
-            from harvest_localiser.kinematics import PandaKinematics
+            from harvest_localiser.kinematics import HandKinematics
 
-            fk = PandaKinematics().t_base_hand
+            fk = HandKinematics().t_base_hand
         img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
         try:
             pose = detect(img, spec, k, dist)
