@@ -21,7 +21,7 @@ $(VENV)/.setup-done: scripts/setup.sh requirements/constraints.txt $(wildcard se
 
 setup: $(VENV)/.setup-done  ## create .venv and install everything (apt packages too when root)
 
-lint: setup  ## ruff, mypy (core, localiser, arm), buf lint + buf breaking against the last release
+lint: setup  ## ruff, mypy (core, localiser, arm, camera), buf lint + buf breaking against the last release
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy

@@ -95,6 +95,11 @@ class FolderSource(FrameSource):
         self._index = 0
         self._next_due = time.monotonic()
 
+    def _intr(self) -> Intrinsics:
+        if self.intrinsics is None:
+            raise FrameTimeout("source is not open")
+        return self.intrinsics
+
     def __len__(self) -> int:
         return len(self._pairs)
 
@@ -108,7 +113,7 @@ class FolderSource(FrameSource):
             raise CameraError(
                 f"{depth_path}: depth must be a 16-bit single-channel PNG, got {depth.dtype} {depth.shape}"
             )
-        intr = self.intrinsics
+        intr = self._intr()
         if bgr.shape[:2] != depth.shape or depth.shape != (intr.height, intr.width):
             raise CameraError(
                 f"{rgb_path.name}: rgb {bgr.shape[1]}x{bgr.shape[0]}, depth {depth.shape[1]}x{depth.shape[0]}, "
@@ -133,7 +138,7 @@ class FolderSource(FrameSource):
         index = self._index
         self._index += 1
         rgb, depth = self._load(*self._pairs[index])
-        return Capture(rgb, depth, self.intrinsics, self._clock_ns(), index, {"stamp_source": "read"})
+        return Capture(rgb, depth, self._intr(), self._clock_ns(), index, {"stamp_source": "read"})
 
     def close(self) -> None:
         self._pairs = []

@@ -95,9 +95,9 @@ class RealSenseSource(FrameSource):
         self._devices = devices or _default_devices
         self._clock_ns = clock_ns
         self._sensors: list[Any] = []
-        self._sync = None
-        self._align = None
-        self._device = None
+        self._sync: Any = None
+        self._align: Any = None
+        self._device: Any = None
         self.intrinsics: Intrinsics | None = None
         self.serial = ""
         self.settings: dict[str, str] = {}
@@ -240,6 +240,8 @@ class RealSenseSource(FrameSource):
 
     def _read(self, timeout_s: float) -> Capture:
         fs = self._wait(timeout_s)
+        if self._align is None or self.intrinsics is None:
+            raise FrameTimeout("source is not open")
         aligned = self._align.process(fs)
         depth_frame = aligned.get_depth_frame()
         colour_frame = aligned.get_color_frame()

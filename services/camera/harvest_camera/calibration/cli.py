@@ -34,7 +34,8 @@ def _spec(args):
 
 def _hand_eye(args) -> int:
     from .handeye import METHODS
-    from .sim import PosePlan, calibrate_in_sim
+    from .sim import PosePlan, SimCalibration, calibrate_in_sim
+    from .views import FolderCalibration, calibrate_from_folder
     from .writeback import write_hand_eye
 
     if not args.sim and not args.views:
@@ -46,11 +47,10 @@ def _hand_eye(args) -> int:
         return 2
     methods = tuple(args.methods.split(",")) if args.methods else METHODS
     t0 = time.monotonic()
+    result: FolderCalibration | SimCalibration
+    errors: dict[str, tuple[float, float]] = {}
     if args.views:
-        from .views import calibrate_from_folder
-
         result = calibrate_from_folder(args.views, _spec(args), methods)
-        errors = {}
         source = f"--views {args.views}"
     else:
         result = calibrate_in_sim(

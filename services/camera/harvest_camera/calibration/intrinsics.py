@@ -24,7 +24,9 @@ def calibrate_intrinsics(images: list[np.ndarray], spec: CharucoSpec, min_corner
 
     board = spec.board()
     detector = cv2.aruco.CharucoDetector(board)
-    obj_pts, img_pts, size = [], [], None
+    obj_pts: list[np.ndarray] = []
+    img_pts: list[np.ndarray] = []
+    size = (0, 0)
     for img in images:
         gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         size = (gray.shape[1], gray.shape[0])

@@ -79,6 +79,9 @@ def calibrate_from_folder(
 
             fk = HandKinematics().t_base_hand
         img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            skipped.append(f"{png.name}: unreadable")
+            continue
         try:
             pose = detect(img, spec, k, dist)
         except BoardNotFound as exc:
