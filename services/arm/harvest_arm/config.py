@@ -82,6 +82,9 @@ class ArmConfig(ServiceConfig):
     # Stamps further ahead of the robot clock than this are refused (a forged or mis-synchronised source);
     # the localiser stamps targets with the source frame's capture stamp, which is never ahead of the robot.
     clock_tolerance_s: float = 0.2
+    # A HARVEST without a target whose newest targets hold none usable waits this long (wall clock) for newer
+    # ones: the command may overtake the targets it was sent for (they travel different routes).
+    target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
@@ -131,6 +134,7 @@ class ArmConfig(ServiceConfig):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be > 0")
         for name in (
+            "target_wait_s",
             "approach_offset_m",
             "gripper_close_m",
             "min_grasp_width_m",

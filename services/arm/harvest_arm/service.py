@@ -11,6 +11,7 @@ service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 
 from harvest.v1 import arm_pb2, health_pb2
@@ -90,7 +91,10 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     targets = node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
     executive.on_target_rejected = node.counters_for(targets.key).on_dropped
     # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
-    # ahead of any queue, so a flood of other commands can never delay or drop it. The rest queue in order.
+    # ahead of any queue, so a flood of other commands can never delay or drop it. Commands that arrived before
+    # it and still wait are discarded (refused with FAILURE_ESTOP), so nothing sent before an e-stop runs after
+    # its reset; RESET is handled there too, so ESTOP and RESET always apply in their arrival order. The rest
+    # queue in order.
     pending: FifoChannel = FifoChannel(1024)
     estops = {"n": 0}
     counters = node.counters_for(stream("arm_command").key(node.robot))
@@ -99,10 +103,18 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
             counters.on_malformed("empty")
             return
-        if item.message.type == arm_pb2.ARM_COMMAND_ESTOP:
+        kind = item.message.type
+        if kind == arm_pb2.ARM_COMMAND_ESTOP:
             executive.on_command(item.message)
             estops["n"] += 1
             node.info["estops"] = str(estops["n"])
+            counters.on_processed()
+            while (old := pending.get(timeout=0)) is not None:
+                executive.refuse(old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
+                counters.on_dropped("estop_discarded")
+            return
+        if kind == arm_pb2.ARM_COMMAND_RESET:
+            executive.on_command(item.message)
             counters.on_processed()
             return
         if not pending.put(item):
@@ -114,6 +126,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     node.info["gripper"] = cfg.gripper
     node.info["estop_key"] = cfg.estop_key if key.start() else "off (stdin is not a terminal)"
     executive.start()
+    gc.collect()  # the start-up heap out of the collector's reach: no full-GC pauses on the
+    gc.freeze()  # thread that timestamps robot states (deadman)
     node.set_state(health_pb2.HEALTH_OK)
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
     try:
