@@ -276,3 +276,20 @@ def test_an_unknown_command_type_is_refused_as_a_bad_command(kin):
         )
     finally:
         h.close()
+
+
+def test_a_nan_anywhere_in_a_command_is_refused_as_a_bad_command(kin):
+    h = Harness(kin)
+    try:
+        cmd = arm_pb2.ArmCommand(
+            command_id=40, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS, joint_position_rad=[0.0] * 6 + [float("nan")]
+        )
+        h.exe.on_command(cmd)
+        r = h.wait_final(40)
+        assert (r.kind, r.failure) == (arm_pb2.RESULT_REFUSED, arm_pb2.FAILURE_BAD_COMMAND) and "non-finite" in r.detail
+        cmd = arm_pb2.ArmCommand(command_id=41, type=arm_pb2.ARM_COMMAND_HARVEST)
+        cmd.target.point_base_m.x = float("inf")
+        h.exe.on_command(cmd)
+        assert h.wait_final(41).failure == arm_pb2.FAILURE_BAD_COMMAND and h.backend.sent == []
+    finally:
+        h.close()

@@ -142,6 +142,13 @@ class ArmExecutive:
                 f"MOVE_JOINTS needs {N_JOINTS} joint positions, got {len(cmd.joint_position_rad)}",
             )
             return
+        numbers = [*cmd.joint_position_rad, cmd.target_ttl_ns]
+        if cmd.HasField("target"):
+            p = cmd.target.point_base_m
+            numbers += [p.x, p.y, p.z]
+        if not all(np.isfinite(numbers)):  # a NaN must never reach the planner or ruckig
+            self._refuse(cmd, BadCommand.failure, "non-finite number in the command")
+            return
         if self.primitive.estop.active:
             self._refuse(cmd, arm_pb2.FAILURE_ESTOP, f"e-stop latched ({self.primitive.estop.reason}); send RESET")
             return

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.occlusion import LEVEL_NAMES
+from harvest_core.robot import A_MAX, Q_MAX, Q_MIN, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -254,7 +255,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             try:
                 stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
                 start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
-                rt.scene.set_trajectory(trajectory_from_msg(item.message), start_s)
+                traj = trajectory_from_msg(item.message)
+                # The robot side enforces its own limits, on the interpolated curve: nothing a commander
+                # sends may drive the arm past the Panda's position, velocity or acceleration limits.
+                why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, rt.scene.joint_state().position_rad)
+                if why is not None:
+                    raise CommandError(f"outside the Panda's limits: {why}")
+                rt.scene.set_trajectory(traj, start_s)
                 node.counters_for(traj_sub.key).on_processed()
             except (CommandError, ValueError) as exc:
                 node.counters_for(traj_sub.key).on_dropped("bad_trajectory")

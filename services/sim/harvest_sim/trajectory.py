@@ -62,6 +62,52 @@ class JointTrajectory:
         k = int(np.searchsorted(t, t_s, side="right")) - 1
         return _hermite(t[k], t[k + 1], q[k], v[k], q[k + 1], v[k + 1], t_s)
 
+    def limit_violation(
+        self,
+        q_min: np.ndarray,
+        q_max: np.ndarray,
+        v_max: np.ndarray,
+        a_max: np.ndarray,
+        start_q: np.ndarray | None = None,
+        samples_per_segment: int = 16,
+        position_tol_rad: float = 0.005,
+        velocity_tol: float = 0.05,
+        acceleration_tol: float = 1.0,
+    ) -> str | None:
+        """Why the *interpolated* motion leaves the robot's limits (None when it does not).
+
+        Checked on the curve the robot will follow, not on the waypoints only: a Hermite segment between two
+        in-limit waypoints with large velocities overshoots (waypoints within limits at 200-300 rad/s ran 0.19 rad
+        past them). Velocities may exceed the limits by ``velocity_tol`` (a share), accelerations by
+        ``acceleration_tol`` (the interpolation of a jerk-limited profile overshoots its acceleration a little).
+        """
+        t = self.times_s
+        knots = [0.0, *t.tolist()] if (t[0] > 0 and start_q is not None) else t.tolist()
+        ts = np.unique(
+            np.concatenate([np.linspace(a, b, samples_per_segment + 1) for a, b in zip(knots, knots[1:], strict=False)])
+            if len(knots) > 1
+            else np.array(knots)
+        )
+        qs, vs = zip(*(self.sample(float(x), start_q) for x in ts), strict=True)
+        q, v = np.array(qs), np.array(vs)
+        lo, hi = q < q_min - position_tol_rad, q > q_max + position_tol_rad
+        if lo.any() or hi.any():
+            i, j = np.argwhere(lo | hi)[0]
+            return (
+                f"joint {j + 1} reaches {q[i, j]:.3f} rad at t={ts[i]:.3f} s, limits [{q_min[j]:.3f}, {q_max[j]:.3f}]"
+            )
+        fast = np.abs(v) > v_max * (1 + velocity_tol)
+        if fast.any():
+            i, j = np.argwhere(fast)[0]
+            return f"joint {j + 1} moves at {v[i, j]:.2f} rad/s at t={ts[i]:.3f} s, limit {v_max[j]:.2f} rad/s"
+        if len(ts) > 2:
+            a = np.diff(v, axis=0) / np.diff(ts)[:, None]
+            hard = np.abs(a) > a_max * (1 + acceleration_tol)
+            if hard.any():
+                i, j = np.argwhere(hard)[0]
+                return f"joint {j + 1} accelerates at {a[i, j]:.1f} rad/s^2 at t={ts[i]:.3f} s, limit {a_max[j]:.1f}"
+        return None
+
 
 def _hermite(t0, t1, q0, v0, q1, v1, t) -> tuple[np.ndarray, np.ndarray]:
     h = t1 - t0
