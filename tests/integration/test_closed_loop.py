@@ -82,3 +82,47 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
     )
     after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
     assert after[fruit.fruit_id].in_basket, "the arm reported success but the fruit is not in the basket"
+
+
+def test_the_robot_stops_when_its_commander_dies_mid_motion(client_session, sim_and_arm):
+    """The attack: the arm service killed 0.3 s into an approach, and the robot finished it unsupervised."""
+    import signal
+
+    from harvest.v1 import joint_pb2
+    from tests.helpers import query_health
+
+    sim, arm = sim_and_arm
+    gt = ground_truth(client_session, "loop")
+    [fruit] = gt.fruits
+    c = fruit.pose_base.position
+    radius = float(np.mean([fruit.radii_m.x, fruit.radii_m.y, fruit.radii_m.z]))
+    cmd_stream, res_stream, js = stream("arm_command"), stream("arm_result"), stream("joint_state")
+    results = TypedSubscriber(client_session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
+    states = TypedSubscriber(client_session, js.key("loop"), joint_pb2.JointState, js.delivery)
+    pub = TypedPublisher(client_session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
+    cmd = arm_pb2.ArmCommand(
+        command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns, target_ttl_ns=int(600e9)
+    )
+    cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
+    wait_matching(client_session, cmd_stream.key("loop"))
+    pub.put(cmd)
+    deadline = time.monotonic() + 120
+    moving = False
+    while time.monotonic() < deadline and not moving:  # wait until the arm is on its way to the fruit
+        item = results.recv(timeout=0.5)
+        moving = item is not None and item.message.kind == arm_pb2.RESULT_STEP_DONE and item.message.step == "home"
+    assert moving, "the pick never started"
+    time.sleep(0.3)
+    arm.send_signal(signal.SIGKILL)
+    arm.wait(timeout=10)
+    time.sleep(1.0)  # the liveliness token goes within milliseconds; the servos settle
+    first = last = states.recv(timeout=5.0)
+    time.sleep(1.0)
+    while (newer := states.recv(timeout=0.0)) is not None:
+        last = newer
+    assert first is not None and last is not None
+    assert np.max(np.abs(np.array(last.message.position_rad) - np.array(first.message.position_rad))) < 2e-3
+    h = query_health(client_session, "loop", "sim", timeout=5.0)
+    assert h is not None and h.info["stops_on_lost_commander"] == "1"
+    after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
+    assert not after[fruit.fruit_id].in_basket

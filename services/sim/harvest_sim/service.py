@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
+from harvest_core.keys import alive_key
 from harvest_core.occlusion import LEVEL_NAMES
 from harvest_core.robot import A_MAX, Q_MAX, Q_MIN, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
@@ -250,7 +251,24 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     node.set_state(health_pb2.HEALTH_OK)
     last_rtf_log = time.monotonic()
     last_js_wall, js_gap_max = time.monotonic(), 0.0
+    # Commander watchdog: when the arm service's liveliness token disappears (killed, frozen past its lease,
+    # or the router gone) the robot stops where it is instead of finishing a trajectory unsupervised.
+    commander_lost = threading.Event()
+    import zenoh
+
+    def on_commander(sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            commander_lost.set()
+
+    commander_sub = node.session.liveliness().declare_subscriber(alive_key(cfg.robot_id, "arm"), on_commander)
+    stops_on_lost_commander = 0
     while not node.stopping:
+        if commander_lost.is_set():
+            commander_lost.clear()
+            rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
+            stops_on_lost_commander += 1
+            node.info["stops_on_lost_commander"] = str(stops_on_lost_commander)
+            log.warning("the arm service disappeared: holding the robot where it is")
         while (item := traj_sub.recv(timeout=0.0)) is not None:
             try:
                 stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
@@ -316,6 +334,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             node.info["joint_state_gap_max_ms"] = f"{1e3 * js_gap_max:.1f}"
             node.info["frames_rendered"] = str(worker.frames)
             node.info["render_failures"] = str(worker.failures)
+    commander_sub.undeclare()
     gc.callbacks.remove(_log_slow_gc)
     gc.unfreeze()
     worker.close()
