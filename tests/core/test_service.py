@@ -46,3 +46,45 @@ def test_liveliness_means_ready(router_endpoint, client_session):
         go.set()
         th.join(10)
     assert not _alive(client_session, key)
+
+
+def test_a_service_waits_for_a_late_router_and_logs_losing_and_regaining_it(caplog):
+    """Boot order: the service started before its router exited at once; a lost link logged nothing."""
+    import logging
+
+    from harvest_core.session import open_session, router_settings
+    from tests.helpers import free_port
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    ran = threading.Event()
+    nodes = []
+
+    def run(node, cfg):
+        node.set_state(health_pb2.HEALTH_OK)
+        nodes.append(node)
+        ran.set()
+        node.stop_event.wait(60)
+
+    cfg = SlowConfig(robot_id="boot", health_period_s=0.2, zenoh=ZenohSettings(connect=[endpoint]))
+    stop = threading.Event()
+    caplog.set_level(logging.INFO, logger="harvest_core")
+    th = threading.Thread(target=run_service, args=(ServiceSpec("late", "t", SlowConfig, run), cfg, stop))
+    th.start()
+    router = None
+    try:
+        wait_until(lambda: "no zenoh router" in caplog.text, 10.0, "the service to report it is waiting")
+        assert th.is_alive() and not ran.is_set()
+        router = open_session(router_settings([endpoint]))
+        assert ran.wait(30), "the service did not start once its router came up"
+        wait_until(lambda: nodes[0].info.get("router_link") == "up", 10.0, "the health loop to see the router")
+        router.close()
+        wait_until(lambda: "router link lost" in caplog.text, 20.0, "the lost link to be logged")
+        router = open_session(router_settings([endpoint]))
+        wait_until(lambda: "router link regained" in caplog.text, 30.0, "the regained link to be logged")
+    finally:
+        stop.set()
+        th.join(15)
+        if router is not None:
+            router.close()
+    assert not th.is_alive()

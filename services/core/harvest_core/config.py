@@ -35,6 +35,8 @@ class ServiceConfig:
     robot_id: str = DEFAULT_ROBOT
     log_level: str = "INFO"
     health_period_s: float = 1.0
+    # At start, wait this long for the router (it may boot later than the service); < 0: for ever, 0: fail.
+    router_wait_s: float = -1.0
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
 
     def __post_init__(self) -> None:

@@ -197,11 +197,30 @@ class ServiceNode:
         self._presence = True
 
     def _health_loop(self) -> None:
+        linked: bool | None = None
         while not self.stop_event.wait(self.config.health_period_s):
+            if self.config.zenoh.mode == "client":
+                linked = self._check_router_link(linked)
             try:
                 self._health_pub.put(self.health())
             except Exception:  # health is best effort; never take the service down
                 log.debug("health publish failed", exc_info=True)
+
+    def _check_router_link(self, was: bool | None) -> bool:
+        """Log when a client loses its router and when it has it back (Zenoh reconnects by itself)."""
+        try:
+            now = bool(list(self.session.info.routers_zid()))
+        except Exception:
+            log.debug("router link check failed", exc_info=True)
+            return bool(was)
+        if was is not None and now != was:
+            if now:
+                log.info("router link regained")
+            else:
+                log.warning("router link lost: nothing is sent or received until it returns")
+            self.info["router_link_changes"] = str(int(self.info.get("router_link_changes", "0")) + 1)
+        self.info["router_link"] = "up" if now else "down"
+        return now
 
     def close(self) -> None:
         for closer in reversed(self._closers):
@@ -239,7 +258,7 @@ def run_service(
     """Run ``spec`` until it returns or a stop is requested. The config is logged once."""
     log.info("starting %s with config:\n%s", spec.name, to_json(config))
     own_session = session is None
-    session = session or open_session(config.zenoh)
+    session = session or open_session(config.zenoh, stop_event, wait_s=config.router_wait_s)
     node = ServiceNode(spec.name, config, session, version=service_version(spec))
     if stop_event is not None:
         node.stop_event = stop_event

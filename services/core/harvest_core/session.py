@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
 from .errors import ConfigError, HarvestError
+
+log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
@@ -30,6 +35,9 @@ class ZenohSettings:
     multicast_scouting: bool = False
     config_file: str = ""  # JSON5 overlay in zenohd's format
     overrides: list[str] = field(default_factory=list)  # "KEY=JSON5", e.g. "transport/shared_memory/enabled=false"
+    # How long a client waits for its router at start (boot order: the router may come up later): 0 fails at
+    # once (tools), < 0 waits for ever (services, see ServiceConfig), logging every attempt.
+    connect_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -135,12 +143,34 @@ class SessionError(HarvestError):
     """The Zenoh session could not be opened (no router reachable in client mode, bad TLS, ...)."""
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    try:
-        return zenoh.open(build_config(settings))
-    except zenoh.ZError as exc:
-        where = ", ".join(settings.connect) or "(no connect endpoints)"
-        raise SessionError(
-            f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. "
-            "Is a router running there (`harvest router`)?"
-        ) from exc
+def open_session(
+    settings: ZenohSettings, stop: threading.Event | None = None, wait_s: float | None = None
+) -> zenoh.Session:
+    """Open the session; while no router answers, retry for ``wait_s`` (default ``settings.connect_wait_s``;
+    for ever when < 0), logging each attempt, so that a service may start before its router (boot order)."""
+    conf = build_config(settings)
+    where = ", ".join(settings.connect) or "(no connect endpoints)"
+    wait_s = settings.connect_wait_s if wait_s is None else wait_s
+    deadline = None if wait_s < 0 else time.monotonic() + wait_s
+    delay, attempt = 0.5, 0
+    while True:
+        attempt += 1
+        try:
+            session = zenoh.open(conf)
+            if attempt > 1:
+                log.info("joined the zenoh network via %s after %d attempts", where, attempt)
+            return session
+        except zenoh.ZError as exc:
+            left = None if deadline is None else deadline - time.monotonic()
+            if (left is not None and left <= 0) or (stop is not None and stop.is_set()):
+                raise SessionError(
+                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. "
+                    "Is a router running there (`harvest router`)?"
+                ) from exc
+            log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
+            wait = delay if left is None else min(delay, max(left, 0.0))
+            if stop is not None:
+                stop.wait(wait)
+            else:
+                time.sleep(wait)
+            delay = min(delay * 2, 5.0)
