@@ -293,3 +293,17 @@ def test_a_nan_anywhere_in_a_command_is_refused_as_a_bad_command(kin):
         assert h.wait_final(41).failure == arm_pb2.FAILURE_BAD_COMMAND and h.backend.sent == []
     finally:
         h.close()
+
+
+def test_a_restarted_robot_clock_is_followed_once_confirmed_but_one_stale_state_is_not():
+    from harvest_arm.backends.base import RobotState
+    from harvest_arm.backends.sim import ClockRestartDetector, state_order_problem
+
+    q = np.zeros(7)
+    det = ClockRestartDetector()
+    last = RobotState(50_000_000_000, q, q, 0.0, False, 100.0)
+    stale = RobotState(1_000_000_000, q, q, 0.0, False, 100.01)  # one replayed old state
+    assert state_order_problem(last, stale) == "out_of_order" and not det.confirms(stale)
+    det.clear()  # a good state in between clears the run
+    confirmed = [det.confirms(RobotState(i * 10_000_000, q, q, 0.0, False, 101.0 + i * 0.01)) for i in range(40)]
+    assert confirmed.index(True) in (30, 31)  # 5 states and 0.3 s of wall time on the new timeline

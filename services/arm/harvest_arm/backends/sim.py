@@ -63,6 +63,33 @@ def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
     return None
 
 
+# A robot clock that went back (a restarted simulator, a replay that loops) is followed once this many states
+# over this much wall time agree on the new timeline; a single stale or replayed state is still dropped.
+RESTART_CONFIRM_STATES = 5
+RESTART_CONFIRM_S = 0.3
+
+
+class ClockRestartDetector:
+    """Accepts a backwards jump of the robot clock only when a consistent run of states confirms it."""
+
+    def __init__(self) -> None:
+        self._run: list[RobotState] = []
+
+    def clear(self) -> None:
+        self._run.clear()
+
+    def confirms(self, st: RobotState) -> bool:
+        """Feed a state refused as out of order; True once the new timeline is confirmed."""
+        if self._run and state_order_problem(self._run[-1], st) is not None:
+            self._run.clear()
+        self._run.append(st)
+        span = self._run[-1].received_monotonic_s - self._run[0].received_monotonic_s
+        if len(self._run) >= RESTART_CONFIRM_STATES and span >= RESTART_CONFIRM_S:
+            self._run.clear()
+            return True
+        return False
+
+
 class ZenohSimBackend(ArmBackend):
     """Needs a ``harvest_core.service.ServiceNode`` (publishers/subscribers on the robot's keys)."""
 
@@ -77,6 +104,7 @@ class ZenohSimBackend(ArmBackend):
         self._traj_ids = itertools.count(1)
         self._traj_pub = self._grip_pub = self._sub = None
         self.rejected_states = 0
+        self._restart = ClockRestartDetector()
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -100,6 +128,15 @@ class ZenohSimBackend(ArmBackend):
             return
         with self._cond:
             reason = state_order_problem(self._latest, st)
+            if reason == "out_of_order" and self._restart.confirms(st):
+                import logging
+
+                back_s = (self._latest.stamp_ns - st.stamp_ns) / 1e9 if self._latest is not None else 0.0
+                logging.getLogger(__name__).warning("robot clock restarted: stamps went back %.3f s", back_s)
+                self.node.counters_for(item.key).on_dropped("clock_restart")  # counted: the state itself is taken
+                reason = None
+            elif reason is None:
+                self._restart.clear()
             if reason is not None:
                 self.node.counters_for(item.key).on_dropped(reason)
                 return
