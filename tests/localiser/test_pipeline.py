@@ -84,6 +84,14 @@ def test_a_fruit_is_localised_in_the_base_frame(pipeline, kinematics) -> None:
     assert out.message.header.frame_id == "panda_link0" and out.message.header.stamp_ns == STAMP
     assert out.message.ttl_ns == 2_000_000_000
     assert 0.8 < t.quality <= 1.0
+    # the camera pose the targets were computed with travels with them (Foxglove draws the camera from it)
+    from harvest_core.transforms import matrix_from_quat_xyzw
+
+    pose = out.message.camera_pose_base
+    o = pose.orientation
+    t_bc = t_base_camera(kinematics)
+    assert np.allclose([pose.position.x, pose.position.y, pose.position.z], t_bc[:3, 3], atol=1e-9)
+    assert np.allclose(matrix_from_quat_xyzw((o.x, o.y, o.z, o.w)), t_bc[:3, :3], atol=1e-9)
 
 
 def test_the_joint_state_is_interpolated_at_the_capture_stamp(pipeline, kinematics) -> None:

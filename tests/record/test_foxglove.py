@@ -88,6 +88,17 @@ def test_picking_points_and_target_frames_recover_the_camera_pose():
     assert q == pytest.approx((0.0, 0.0, 2**-0.5, 2**-0.5), abs=1e-9)
 
 
+def test_the_camera_frame_comes_from_the_targets_camera_pose_even_with_one_target():
+    """The camera appeared only when three or more targets fixed it: never with the demo's one fruit."""
+    one = make_targets(0, 1, n=1)
+    p = one.camera_pose_base
+    p.position.x, p.position.y, p.position.z = 0.29, 0.0, 0.665
+    p.orientation.w = 1.0
+    by_child = {t.child_frame_id: t for t in target_transforms(one).transforms}
+    cam = by_child["camera_optical"]
+    assert (cam.translation.x, cam.translation.z, cam.rotation.w) == (0.29, 0.665, 1.0)
+
+
 def test_camera_pose_is_not_guessed_from_too_few_or_inconsistent_targets():
     two = make_targets(0, 1, n=2)
     assert {t.child_frame_id for t in target_transforms(two).transforms} == {"target_0", "target_1"}

@@ -149,6 +149,8 @@ class LocaliserPipeline:
         targets, rejects = localise_masks(
             p.masks, depth, frame.camera, t_base_camera, self.cfg.localisation, self.cfg.max_targets
         )
-        msg = targets_msg(targets, hdr.stamp_ns, hdr.seq, self.cfg.robot_id, self.cfg.ttl_s, self._output_seq)
+        msg = targets_msg(
+            targets, hdr.stamp_ns, hdr.seq, self.cfg.robot_id, self.cfg.ttl_s, self._output_seq, t_base_camera
+        )
         self._output_seq += 1
         return Outcome(hdr.seq, msg, targets, rejects, None, joint.offset_ns, now - p.received)

@@ -165,7 +165,8 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = DEFAULT_CAMERA_FRAME) -> FrameTransforms:
-    """Each target as a frame under the base frame; the camera under the base frame when >= 3 targets fix it.
+    """Each target as a frame under the base frame; the camera under the base frame from the message's
+    ``camera_pose_base`` (recordings before 0.2.0: when >= 3 targets fix it).
 
     The localiser gives every target in both frames (point_base = t_base_camera @ point_camera), so three
     non-collinear targets determine t_base_camera; it is published only if it explains them to 1 mm.
@@ -179,7 +180,13 @@ def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = D
         )
         tf.translation.x, tf.translation.y, tf.translation.z = t.point_base_m.x, t.point_base_m.y, t.point_base_m.z
         tf.rotation.w = 1.0
-    if len(targets.targets) >= KABSCH_MIN_POINTS:
+    if targets.HasField("camera_pose_base"):  # since 0.2.0 the localiser says where the camera was
+        pose = targets.camera_pose_base
+        tf = out.transforms.add(timestamp=ts, parent_frame_id=base, child_frame_id=camera_frame)
+        tf.translation.x, tf.translation.y, tf.translation.z = pose.position.x, pose.position.y, pose.position.z
+        o = pose.orientation
+        tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = o.x, o.y, o.z, o.w
+    elif len(targets.targets) >= KABSCH_MIN_POINTS:  # older recordings: fit it from >= 3 targets
         cam = np.array([[t.point_camera_m.x, t.point_camera_m.y, t.point_camera_m.z] for t in targets.targets])
         bas = np.array([[t.point_base_m.x, t.point_base_m.y, t.point_base_m.z] for t in targets.targets])
         if np.linalg.matrix_rank(cam - cam.mean(axis=0), tol=1e-6) >= 2:

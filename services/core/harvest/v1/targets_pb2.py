@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from harvest.v1 import header_pb2 as harvest_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18harvest/v1/targets.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\"\x1f\n\x07PixelUV\x12\t\n\x01u\x18\x01 \x01(\x01\x12\t\n\x01v\x18\x02 \x01(\x01\"\xd1\x02\n\rPickingTarget\x12\x13\n\x0binstance_id\x18\x01 \x01(\r\x12*\n\rpicking_pixel\x18\x02 \x01(\x0b\x32\x13.harvest.v1.PixelUV\x12\x0f\n\x07\x64\x65pth_m\x18\x03 \x01(\x01\x12+\n\x0epoint_camera_m\x18\x04 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12)\n\x0cpoint_base_m\x18\x05 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12\x0f\n\x07quality\x18\x06 \x01(\x02\x12\x1a\n\x12occlusion_estimate\x18\x07 \x01(\x02\x12\r\n\x05score\x18\x08 \x01(\x02\x12\x16\n\x0e\x64\x65pth_strategy\x18\t \x01(\t\x12\x16\n\x0e\x66ruit_radius_m\x18\n \x01(\x01\x12*\n\rcentre_base_m\x18\x0b \x01(\x0b\x32\x13.harvest.v1.Vector3\"\x84\x01\n\x0ePickingTargets\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12\x0e\n\x06ttl_ns\x18\x02 \x01(\x04\x12*\n\x07targets\x18\x03 \x03(\x0b\x32\x19.harvest.v1.PickingTarget\x12\x12\n\noutput_seq\x18\x04 \x01(\x04\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x18harvest/v1/targets.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\"\x1f\n\x07PixelUV\x12\t\n\x01u\x18\x01 \x01(\x01\x12\t\n\x01v\x18\x02 \x01(\x01\"\xd1\x02\n\rPickingTarget\x12\x13\n\x0binstance_id\x18\x01 \x01(\r\x12*\n\rpicking_pixel\x18\x02 \x01(\x0b\x32\x13.harvest.v1.PixelUV\x12\x0f\n\x07\x64\x65pth_m\x18\x03 \x01(\x01\x12+\n\x0epoint_camera_m\x18\x04 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12)\n\x0cpoint_base_m\x18\x05 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12\x0f\n\x07quality\x18\x06 \x01(\x02\x12\x1a\n\x12occlusion_estimate\x18\x07 \x01(\x02\x12\r\n\x05score\x18\x08 \x01(\x02\x12\x16\n\x0e\x64\x65pth_strategy\x18\t \x01(\t\x12\x16\n\x0e\x66ruit_radius_m\x18\n \x01(\x01\x12*\n\rcentre_base_m\x18\x0b \x01(\x0b\x32\x13.harvest.v1.Vector3\"\xb0\x01\n\x0ePickingTargets\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12\x0e\n\x06ttl_ns\x18\x02 \x01(\x04\x12*\n\x07targets\x18\x03 \x03(\x0b\x32\x19.harvest.v1.PickingTarget\x12\x12\n\noutput_seq\x18\x04 \x01(\x04\x12*\n\x10\x63\x61mera_pose_base\x18\x05 \x01(\x0b\x32\x10.harvest.v1.Poseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -37,5 +37,5 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_PICKINGTARGET']._serialized_start=99
   _globals['_PICKINGTARGET']._serialized_end=436
   _globals['_PICKINGTARGETS']._serialized_start=439
-  _globals['_PICKINGTARGETS']._serialized_end=571
+  _globals['_PICKINGTARGETS']._serialized_end=615
 # @@protoc_insertion_point(module_scope)

@@ -42,13 +42,15 @@ class PickingTarget(_message.Message):
     def __init__(self, instance_id: _Optional[int] = ..., picking_pixel: _Optional[_Union[PixelUV, _Mapping]] = ..., depth_m: _Optional[float] = ..., point_camera_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., point_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., quality: _Optional[float] = ..., occlusion_estimate: _Optional[float] = ..., score: _Optional[float] = ..., depth_strategy: _Optional[str] = ..., fruit_radius_m: _Optional[float] = ..., centre_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ...) -> None: ...
 
 class PickingTargets(_message.Message):
-    __slots__ = ("header", "ttl_ns", "targets", "output_seq")
+    __slots__ = ("header", "ttl_ns", "targets", "output_seq", "camera_pose_base")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     TTL_NS_FIELD_NUMBER: _ClassVar[int]
     TARGETS_FIELD_NUMBER: _ClassVar[int]
     OUTPUT_SEQ_FIELD_NUMBER: _ClassVar[int]
+    CAMERA_POSE_BASE_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     ttl_ns: int
     targets: _containers.RepeatedCompositeFieldContainer[PickingTarget]
     output_seq: int
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., ttl_ns: _Optional[int] = ..., targets: _Optional[_Iterable[_Union[PickingTarget, _Mapping]]] = ..., output_seq: _Optional[int] = ...) -> None: ...
+    camera_pose_base: _header_pb2.Pose
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., ttl_ns: _Optional[int] = ..., targets: _Optional[_Iterable[_Union[PickingTarget, _Mapping]]] = ..., output_seq: _Optional[int] = ..., camera_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ...) -> None: ...
