@@ -31,6 +31,7 @@ def test_every_leaf_field_gets_a_flag_and_flags_become_overrides() -> None:
         "robot_id",
         "log_level",
         "health_period_s",
+        "router_wait_s",
         "rate_hz",
         "enabled",
         "inner.gain",

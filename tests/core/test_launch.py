@@ -37,7 +37,7 @@ def _manifest(extra: dict | None = None, procs: list | None = None):
 
 def test_bad_manifest_names_the_field():
     with pytest.raises(ConfigError, match="process.x.restart"):
-        manifest_from_dict(_manifest(procs=[{"name": "x", "cmd": ["true"], "restart": "always"}]))
+        manifest_from_dict(_manifest(procs=[{"name": "x", "cmd": ["true"], "restart": "sometimes"}]))
     with pytest.raises(ConfigError, match="process.x.cmd"):
         manifest_from_dict(_manifest(procs=[{"name": "x", "cmd": []}]))
     with pytest.raises(ConfigError, match="launch.colour"):
@@ -65,3 +65,77 @@ def test_a_process_that_dies_before_ready_fails_the_launch(tmp_path):
     )
     with pytest.raises(LaunchError, match="status 3"):
         Launcher(m).__enter__()
+
+
+def _quick(name: str, code: int, **kw) -> dict:
+    return {
+        "name": name,
+        "cmd": [sys.executable, "-c", f"raise SystemExit({code})"],
+        "connect": False,
+        "service": "-",
+        **kw,
+    }
+
+
+def test_exit_0_finishes_a_process_without_tearing_the_stack_down(tmp_path):
+    """`harvest launch` stopped everything when one process exited 0 (a one-shot job)."""
+    import time
+
+    m = manifest_from_dict(
+        _manifest(
+            {"log_dir": str(tmp_path)}, procs=[_quick("job", 0), _quick("daemon", 0, restart="always", max_restarts=-1)]
+        )
+    )
+    m.launch.restart_backoff_s = 0.0
+    with Launcher(m) as launcher:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and launcher.restarts.get("daemon", 0) < 3:
+            launcher.check()
+            time.sleep(0.05)
+        assert launcher.finished == {"job"}
+        assert launcher.restarts["daemon"] >= 3  # restart = "always" restarts on exit 0 too, unbounded here
+
+
+def test_a_failing_process_without_restarts_fails_the_launch_after_it_started(tmp_path):
+    import time
+
+    m = manifest_from_dict(
+        _manifest({"log_dir": str(tmp_path)}, procs=[_quick("bad", 2, restart="on-failure", max_restarts=1)])
+    )
+    m.launch.restart_backoff_s = 0.0
+    with Launcher(m) as launcher:
+        with pytest.raises(LaunchError, match="bad exited with status 2"):
+            for _ in range(400):
+                launcher.check()
+                time.sleep(0.05)
+        assert launcher.restarts["bad"] == 1
+
+
+def test_host_subsets_and_an_external_router(tmp_path, router_endpoint):
+    """One manifest per robot: each host starts its own processes against another machine's router."""
+    procs = [_quick("a", 0, host="arm-pc"), _quick("p", 0, host="edge"), _quick("both", 0)]
+    m = manifest_from_dict(
+        _manifest({"log_dir": str(tmp_path), "router_connect": [router_endpoint]}, procs=procs), host="edge"
+    )
+    assert [p.name for p in m.processes] == ["p", "both"]
+    with pytest.raises(ConfigError, match="--host"):
+        manifest_from_dict(_manifest(procs=procs), host="nowhere")
+    with Launcher(m) as launcher:
+        assert launcher.router is None and launcher.endpoint == router_endpoint  # hosts no router of its own
+
+
+def test_child_output_is_rotated(tmp_path):
+    import time
+
+    noisy = {"name": "noisy", "cmd": [sys.executable, "-c", "import sys\nfor i in range(3000): print('x' * 60, i)"],
+             "connect": False, "service": "-"}  # fmt: skip
+    m = manifest_from_dict(
+        _manifest({"log_dir": str(tmp_path), "log_max_bytes": 20000, "log_backups": 2}, procs=[noisy])
+    )
+    with Launcher(m) as launcher:
+        launcher.procs["noisy"].wait(20)
+        time.sleep(0.5)
+    logs = sorted(p.name for p in tmp_path.glob("noisy.log*"))
+    assert logs == ["noisy.log", "noisy.log.1", "noisy.log.2"]
+    assert all(p.stat().st_size <= 20000 + 100 for p in tmp_path.glob("noisy.log*"))
+    assert "2999" in (tmp_path / "noisy.log").read_text()

@@ -253,6 +253,13 @@ def register_launch(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("manifest", help="launch manifest (TOML)")
     p.add_argument("--check", action="store_true", help="validate the manifest and print it, start nothing")
+    p.add_argument("--host", default="", help="start only this host's processes (and those without a host)")
+    p.add_argument(
+        "--router-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="use the router at ENDPOINT (another machine's) instead of hosting one",
+    )
     p.set_defaults(func=_launch)
 
 
@@ -261,7 +268,8 @@ def _launch(args: argparse.Namespace) -> int:
 
     from .launch import load_manifest, run_manifest
 
-    manifest = load_manifest(args.manifest)
+    overrides = {"router_connect": args.router_connect} if args.router_connect else None
+    manifest = load_manifest(args.manifest, overrides, host=args.host)
     if args.check:
         print(json.dumps(asdict(manifest), indent=2))
         return 0

@@ -12,12 +12,16 @@ Manifest::
     name = "sim"                                # also the service whose liveliness marks it ready
     cmd = ["harvest", "run", "sim"]
     env = { MUJOCO_GL = "egl" }
-    restart = "never"                           # or "on-failure" (bounded by max_restarts)
+    restart = "never"                           # "on-failure" or "always" (bounded by max_restarts)
+    host = "arm-pc"                             # optional: `harvest launch --host arm-pc` starts only these
 
-Each process gets ``--connect <router>`` appended when ``connect = true`` (default). The launcher waits for
-each service's liveliness token before starting the next one, logs each process's output to
-``<log_dir>/<name>.log``, and on SIGTERM / Ctrl-C (or when a process it cannot restart exits) stops them all:
-SIGTERM first, SIGKILL after ``stop_grace_s``.
+Each process gets ``--connect <router>`` appended when ``connect = true`` (default). The launcher hosts the
+router on ``router_listen``, or, with ``router_connect`` (another machine's router, e.g. the arm computer's),
+hosts none and connects its processes there: one manifest for the whole robot, each host launching its
+subset. It waits for each service's liveliness token before starting the next one, writes each process's
+output to ``<log_dir>/<name>.log`` rotated at ``log_max_bytes`` (``log_backups`` kept), and on SIGTERM /
+Ctrl-C, or when a process it cannot restart fails, stops them all: SIGTERM first, SIGKILL after
+``stop_grace_s``. A process that exits 0 with ``restart = "never"`` has finished; the others go on.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from .keys import DEFAULT_ROBOT, alive_key
 from .session import ZenohSettings, open_session
 
 log = logging.getLogger(__name__)
-RESTART_POLICIES = ("never", "on-failure")
+RESTART_POLICIES = ("never", "on-failure", "always")
 
 
 class LaunchError(HarvestError):
@@ -56,7 +60,8 @@ class ProcessSpec:
     service: str = ""  # liveliness name; defaults to ``name``; "-" = do not wait for liveliness
     connect: bool = True
     restart: str = "never"
-    max_restarts: int = 3
+    max_restarts: int = 3  # < 0: no bound (with "always": a supervised daemon)
+    host: str = ""  # which machine runs it (`harvest launch --host`); "" = every host
 
     def __post_init__(self) -> None:
         if not self.cmd:
@@ -71,9 +76,13 @@ class LaunchSpec:
     name: str = "harvest"
     robot_id: str = DEFAULT_ROBOT
     router_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    router_connect: list[str] = field(default_factory=list)  # use this router instead of hosting one
     ready_timeout_s: float = 60.0
     stop_grace_s: float = 5.0
     log_dir: str = "runs/launch"
+    log_max_bytes: int = 10_000_000  # per process log file, then rotated
+    log_backups: int = 3
+    restart_backoff_s: float = 1.0  # doubled per consecutive restart, at most 30 s
 
 
 @dataclass
@@ -82,16 +91,16 @@ class Manifest:
     processes: list[ProcessSpec]
 
 
-def load_manifest(path: str | Path, overrides: dict[str, Any] | None = None) -> Manifest:
+def load_manifest(path: str | Path, overrides: dict[str, Any] | None = None, host: str = "") -> Manifest:
     path = Path(path)
     try:
         tree = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(str(path), str(exc)) from exc
-    return manifest_from_dict(tree, overrides)
+    return manifest_from_dict(tree, overrides, host)
 
 
-def manifest_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = None) -> Manifest:
+def manifest_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = None, host: str = "") -> Manifest:
     launch_tree = dict(tree.get("launch", {}))
     launch_tree.update(overrides or {})
     launch = _build(LaunchSpec, launch_tree, "launch.")
@@ -103,7 +112,41 @@ def manifest_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = 
     names = [p.name for p in procs]
     if len(set(names)) != len(names):
         raise ConfigError("process.name", f"duplicate names in {names}")
+    if host:
+        hosts = {p.host for p in procs if p.host}
+        if host not in hosts:
+            raise ConfigError("--host", f"'{host}' runs no process of this manifest; hosts: {sorted(hosts) or 'none'}")
+        procs = [p for p in procs if p.host in ("", host)]
+    if launch.log_max_bytes < 1000 or launch.log_backups < 0:
+        raise ConfigError("launch.log_max_bytes", "need log_max_bytes >= 1000 and log_backups >= 0")
     return Manifest(launch, procs)
+
+
+class _RotatingSink:
+    """Copies a child's output (a pipe) into a size-rotated log file, on its own thread."""
+
+    def __init__(self, path: Path, max_bytes: int, backups: int) -> None:
+        import logging.handlers
+
+        self.handler = logging.handlers.RotatingFileHandler(path, maxBytes=max_bytes, backupCount=backups)
+        self.handler.setFormatter(logging.Formatter("%(message)s"))
+        self.handler.terminator = ""
+        self._thread: threading.Thread | None = None
+
+    def follow(self, pipe) -> None:
+        def pump() -> None:
+            for line in iter(pipe.readline, b""):
+                rec = logging.LogRecord("child", logging.INFO, "", 0, line.decode(errors="replace"), None, None)
+                self.handler.emit(rec)
+            pipe.close()
+
+        self._thread = threading.Thread(target=pump, name=f"log-{self.handler.baseFilename}", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.handler.close()
 
 
 def _resolve(cmd: list[str]) -> list[str]:
@@ -125,7 +168,10 @@ class Launcher:
         self._logs: dict[str, Any] = {}
         self.router: Any = None  # zenoh sessions, opened by start()
         self.session: Any = None
-        self.endpoint = manifest.launch.router_listen[0]
+        self.finished: set[str] = set()  # exited 0 with restart = "never"
+        self._restart_at: dict[str, float] = {}
+        L = manifest.launch
+        self.endpoint = L.router_connect[0] if L.router_connect else L.router_listen[0]
 
     def __enter__(self) -> Launcher:
         self.start()
@@ -136,10 +182,15 @@ class Launcher:
 
     def start(self) -> None:
         L = self.manifest.launch
-        self.router = open_session(ZenohSettings(mode="router", connect=[], listen=list(L.router_listen)))
-        self.session = open_session(ZenohSettings(connect=[self.endpoint]))
+        if L.router_connect:
+            self.session = open_session(ZenohSettings(connect=list(L.router_connect)), self.stop_event, wait_s=-1)
+            where = f"the router at {', '.join(L.router_connect)}"
+        else:
+            self.router = open_session(ZenohSettings(mode="router", connect=[], listen=list(L.router_listen)))
+            self.session = open_session(ZenohSettings(connect=[self.endpoint]))
+            where = f"its own router on {', '.join(L.router_listen)}"
         Path(L.log_dir).mkdir(parents=True, exist_ok=True)
-        log.info("launch '%s': router on %s, logs in %s", L.name, ", ".join(L.router_listen), L.log_dir)
+        log.info("launch '%s': %d processes, %s, logs in %s", L.name, len(self.manifest.processes), where, L.log_dir)
         try:
             for spec in self.manifest.processes:
                 self._spawn(spec)
@@ -155,10 +206,16 @@ class Launcher:
         env = dict(os.environ)
         env.update(spec.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        logf = open(Path(self.manifest.launch.log_dir) / f"{spec.name}.log", "a")  # noqa: SIM115 - closed in stop()
-        self._logs[spec.name] = logf
+        L = self.manifest.launch
+        old = self._logs.pop(spec.name, None)
+        if old is not None:
+            old.close()
+        sink = _RotatingSink(Path(L.log_dir) / f"{spec.name}.log", L.log_max_bytes, L.log_backups)
+        self._logs[spec.name] = sink
         log.info("starting %s: %s", spec.name, " ".join(cmd))
-        self.procs[spec.name] = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        sink.follow(proc.stdout)
+        self.procs[spec.name] = proc
 
     def is_alive(self, robot: str, service: str, timeout: float = 0.5) -> bool:
         return any(r.ok is not None for r in self.session.liveliness().get(alive_key(robot, service), timeout=timeout))
@@ -182,17 +239,31 @@ class Launcher:
             raise LaunchError(f"{spec.name} not alive after {self.manifest.launch.ready_timeout_s} s")
 
     def check(self) -> None:
-        """Restart or fail on exited processes (call periodically)."""
+        """Restart, retire or fail on exited processes (call periodically)."""
         for spec in self.manifest.processes:
+            if spec.name in self.finished:
+                continue
             code = self.procs[spec.name].poll()
             if code is None:
                 continue
             n = self.restarts.get(spec.name, 0)
-            if spec.restart == "on-failure" and code != 0 and n < spec.max_restarts:
+            wants = spec.restart == "always" or (spec.restart == "on-failure" and code != 0)
+            if wants and (spec.max_restarts < 0 or n < spec.max_restarts):
+                now = time.monotonic()
+                due = self._restart_at.setdefault(
+                    spec.name, now + min(30.0, self.manifest.launch.restart_backoff_s * 2**n)
+                )
+                if now < due:
+                    continue
+                del self._restart_at[spec.name]
                 self.restarts[spec.name] = n + 1
-                log.warning("%s exited with %d; restart %d/%d", spec.name, code, n + 1, spec.max_restarts)
+                bound = "unbounded" if spec.max_restarts < 0 else str(spec.max_restarts)
+                log.warning("%s exited with %d; restart %d/%s", spec.name, code, n + 1, bound)
                 self._spawn(spec)
                 self._wait_ready(spec)
+            elif code == 0 and spec.restart == "never":
+                log.info("%s finished (exit 0); the others go on", spec.name)
+                self.finished.add(spec.name)
             else:
                 raise LaunchError(f"{spec.name} exited with status {code}")
 
