@@ -42,7 +42,7 @@ fi
 log "installing services (editable) and dev tools"
 $PIP install -q $C -r requirements/dev.txt \
   -e services/core \
-  -e "services/perception[train]" \
+  -e "services/perception[train,openvino]" \
   -e services/localiser \
   -e "services/arm[franka]" \
   -e services/sim \

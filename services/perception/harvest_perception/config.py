@@ -40,6 +40,11 @@ class PerceptionConfig(ServiceConfig):
     camera_id: str = "wrist"
     providers: list[str] = field(default_factory=lambda: ["cpu"])  # cpu, cuda, tensorrt, openvino (in order)
     intra_op_threads: int = 2  # onnxruntime threads inside an operator; 0 = onnxruntime's default (all cores)
+    # Inference runtime: onnxruntime (providers above) or openvino (pip install 'harvest-perception[openvino]'),
+    # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
+    backend: str = "onnxruntime"
+    openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
+    openvino_precision: str = "f32"  # f32 | bf16 | f16
     conf: float = 0.25
     iou: float = 0.7
     max_det: int = 300
@@ -63,6 +68,10 @@ class PerceptionConfig(ServiceConfig):
             path = resolve_model_path(self.model)
             if not path.is_file():
                 raise ConfigError("model", f"no such ONNX file: {self.model}")
+        if self.backend not in ("onnxruntime", "openvino"):
+            raise ConfigError("backend", f"'{self.backend}' is not one of onnxruntime, openvino")
+        if self.openvino_precision not in ("f32", "bf16", "f16"):
+            raise ConfigError("openvino_precision", f"'{self.openvino_precision}' is not one of f32, bf16, f16")
         if not self.providers:
             raise ConfigError("providers", "needs at least one execution provider (e.g. cpu)")
         for p in self.providers:

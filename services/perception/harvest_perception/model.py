@@ -315,3 +315,59 @@ class SegmentationModel:
         if det.dtype != np.float32:
             det, proto = det.astype(np.float32), proto.astype(np.float32)
         return det[0], proto[0]
+
+
+OPENVINO_PRECISIONS = ("f32", "bf16", "f16")
+
+
+class OpenVINOModel(SegmentationModel):
+    """The same validated model run by OpenVINO (``pip install 'harvest-perception[openvino]'``).
+
+    The ONNX file is validated exactly as for onnxruntime (same metadata, same output layout), then compiled by
+    OpenVINO for ``device`` (CPU, GPU, NPU) at ``precision``: ``f32``, or ``bf16`` / ``f16`` (faster on CPUs
+    and GPUs that have them; measure the accuracy of each precision before trusting it, docs/perception.md).
+    ``run`` has the onnxruntime model's contract: float32 ``(detections, protos)`` without the batch axis.
+    """
+
+    def __init__(self, path: str | Path, device: str = "CPU", precision: str = "f32", threads: int = 0) -> None:  # noqa: D107 - documented on the class
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelLoadError(f"model file not found: {self.path}")
+        if precision not in OPENVINO_PRECISIONS:
+            raise ModelLoadError(f"openvino precision '{precision}' is not one of {', '.join(OPENVINO_PRECISIONS)}")
+        try:
+            import openvino as ov
+        except ImportError as exc:
+            raise ModelLoadError(
+                "the openvino backend needs OpenVINO: pip install 'harvest-perception[openvino]'"
+            ) from exc
+        try:  # validation only (metadata, layout): the CPU provider, no inference
+            meta_session = ort.InferenceSession(str(self.path), providers=["CPUExecutionProvider"])
+        except Exception as exc:
+            raise ModelLoadError(f"cannot load {self.path}: {type(exc).__name__}: {exc}") from exc
+        self.info = _validate(self.path, meta_session)
+        del meta_session
+        core = ov.Core()
+        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+        if threads:
+            config["INFERENCE_NUM_THREADS"] = int(threads)
+        try:
+            self.compiled = core.compile_model(core.read_model(str(self.path)), device, config)
+        except Exception as exc:
+            raise ModelLoadError(f"openvino cannot compile {self.path} for {device}: {exc}") from exc
+        self.request = self.compiled.create_infer_request()
+        self.active_providers = [f"OpenVINO:{device}:{precision}"]
+        self._binding = None
+        self.session = None
+        log.info("loaded %s on %s", self.info.describe(), self.active_providers[0])
+
+    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        info = self.info
+        self.request.infer({info.input_name: np.ascontiguousarray(x)})
+        det = self.request.get_tensor(info.detections_name).data
+        proto = self.request.get_tensor(info.protos_name).data
+        if det.dtype != np.float32:
+            det, proto = det.astype(np.float32), proto.astype(np.float32)
+        return det[0], proto[0]

@@ -50,6 +50,15 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
                 "pass --model PATH",
             )
         raise ConfigError("model", f"no such ONNX file: {path}")
+    if cfg.backend == "openvino":
+        from .errors import ModelLoadError
+        from .model import OpenVINOModel
+
+        try:
+            model = OpenVINOModel(path, cfg.openvino_device, cfg.openvino_precision, cfg.intra_op_threads)
+        except ModelLoadError as exc:
+            raise ConfigError("backend", str(exc)) from exc
+        return Segmenter(model, cfg.segment_options())
     return Segmenter(path, cfg.segment_options(), providers=cfg.providers, intra_op_threads=cfg.intra_op_threads)
 
 
