@@ -88,3 +88,41 @@ def test_a_service_waits_for_a_late_router_and_logs_losing_and_regaining_it(capl
         if router is not None:
             router.close()
     assert not th.is_alive()
+
+
+def test_harvest_streams_lists_publishers_subscribers_and_rates(router_endpoint, client_session):
+    """There was no way to list the live streams or their rates (issue 17)."""
+    import json
+    import subprocess
+
+    from harvest.v1 import camera_pb2
+    from harvest_core.keys import stream
+    from tests.conftest import HARVEST
+
+    def run(node, cfg):
+        pub = node.publisher("rgbd")
+        node.subscriber("masks")
+        node.set_state(health_pb2.HEALTH_OK)
+        while not node.stop_event.wait(0.02):
+            pub.put(camera_pb2.RgbdFrame(width=1, height=1))
+
+    cfg = SlowConfig(robot_id="str", health_period_s=0.2, zenoh=ZenohSettings(connect=[router_endpoint]))
+    stop = threading.Event()
+    th = threading.Thread(target=run_service, args=(ServiceSpec("cam", "t", SlowConfig, run), cfg, stop))
+    th.start()
+    try:
+        wait_until(lambda: _alive(client_session, alive_key("str", "cam")), 10.0, "the service alive")
+        out = subprocess.run(
+            [HARVEST, "streams", "--robot", "str", "--json", "-e", router_endpoint],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        stop.set()
+        th.join(10)
+    assert out.returncode == 0, out.stderr
+    table = json.loads(out.stdout)
+    rgbd, masks = stream("rgbd").key("str"), stream("masks").key("str")
+    assert "str/cam" in table[rgbd]["publishers"] and table[rgbd]["published"] > 0
+    assert "str/cam" in table[masks]["subscribers"]

@@ -151,6 +151,61 @@ def _status(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- streams -----------------------------------------------------------------------------------------
+def register_streams(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "streams",
+        help="list the live streams: who publishes and who subscribes each key, and at what rate",
+        description="Ask every live service for its health and list each Zenoh key it publishes or subscribes, "
+        "with the publishers, the subscribers, the message rate each reports, and what was dropped.",
+    )
+    p.add_argument("--robot", default="*", help="robot id filter (default: all)")
+    p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for replies (default 1.0)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=_streams)
+
+
+def stream_table(healths: list[tuple[str, Any]]) -> dict[str, dict[str, Any]]:
+    """key -> publishers / subscribers (service: rate Hz), received / published / dropped / malformed totals."""
+    table: dict[str, dict[str, Any]] = {}
+    for service, h in healths:
+        for st in h.streams:
+            row = table.setdefault(
+                st.key,
+                {"publishers": {}, "subscribers": {}, "published": 0, "received": 0, "dropped": 0, "malformed": 0},
+            )
+            side = "publishers" if st.published else "subscribers"
+            row[side][service] = round(st.rate_hz, 1)
+            for k in ("published", "received", "dropped", "malformed"):
+                row[k] += getattr(st, k)
+    return dict(sorted(table.items()))
+
+
+def _streams(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args, ZenohSettings())
+    with open_session(settings) as session:
+        healths = []
+        for reply in session.liveliness().get(alive_pattern(args.robot), timeout=args.timeout):
+            if reply.ok is None:
+                continue
+            robot, service = robot_and_service_from_alive(str(reply.ok.key_expr))
+            h = _health_of(session, robot, service, args.timeout)
+            if h is not None:
+                healths.append((f"{robot}/{service}", h))
+    table = stream_table(healths)
+    if args.json:
+        print(json.dumps(table, indent=2))
+    elif not table:
+        print("no live streams")
+    else:
+        for key, r in table.items():
+            pubs = ", ".join(f"{s} {hz} Hz" for s, hz in r["publishers"].items()) or "-"
+            subs = ", ".join(f"{s} {hz} Hz" for s, hz in r["subscribers"].items()) or "-"
+            print(f"{key}\n    pub: {pubs}\n    sub: {subs}\n    dropped {r['dropped']}, malformed {r['malformed']}")
+    return 0
+
+
 # ---- echo --------------------------------------------------------------------------------------------
 def register_echo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
