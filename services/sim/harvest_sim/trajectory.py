@@ -81,31 +81,53 @@ class JointTrajectory:
         past them). Velocities may exceed the limits by ``velocity_tol`` (a share), accelerations by
         ``acceleration_tol`` (the interpolation of a jerk-limited profile overshoots its acceleration a little).
         """
-        t = self.times_s
-        knots = [0.0, *t.tolist()] if (t[0] > 0 and start_q is not None) else t.tolist()
-        ts = np.unique(
-            np.concatenate([np.linspace(a, b, samples_per_segment + 1) for a, b in zip(knots, knots[1:], strict=False)])
-            if len(knots) > 1
-            else np.array(knots)
-        )
-        qs, vs = zip(*(self.sample(float(x), start_q) for x in ts), strict=True)
-        q, v = np.array(qs), np.array(vs)
-        lo, hi = q < q_min - position_tol_rad, q > q_max + position_tol_rad
-        if lo.any() or hi.any():
-            i, j = np.argwhere(lo | hi)[0]
-            return (
-                f"joint {j + 1} reaches {q[i, j]:.3f} rad at t={ts[i]:.3f} s, limits [{q_min[j]:.3f}, {q_max[j]:.3f}]"
+        t, q, v = self.times_s, self.positions, self.velocities
+        if t[0] > 0 and start_q is not None:  # the first segment runs from where the robot is, at rest
+            t = np.concatenate(([0.0], t))
+            q = np.vstack([np.asarray(start_q, float)[None, :], q])
+            v = np.vstack([np.zeros((1, q.shape[1])), v])
+        if len(t) < 2:
+            seg = None
+        else:
+            # Every segment at once (numpy, no Python loop): this runs on the simulator's physics thread.
+            h = np.diff(t)[:, None, None]  # (K, 1, 1)
+            sv = np.linspace(0.0, 1.0, samples_per_segment + 1)[None, :, None]  # (1, m, 1)
+            q0, q1, v0, v1 = q[:-1, None, :], q[1:, None, :], v[:-1, None, :], v[1:, None, :]
+            h00, h10, h01, h11 = (
+                2 * sv**3 - 3 * sv**2 + 1,
+                sv**3 - 2 * sv**2 + sv,
+                -2 * sv**3 + 3 * sv**2,
+                sv**3 - sv**2,
             )
-        fast = np.abs(v) > v_max * (1 + velocity_tol)
+            d00, d10, d01, d11 = 6 * sv**2 - 6 * sv, 3 * sv**2 - 4 * sv + 1, -6 * sv**2 + 6 * sv, 3 * sv**2 - 2 * sv
+            e00, e10, e01, e11 = 12 * sv - 6, 6 * sv - 4, -12 * sv + 6, 6 * sv - 2
+            pos = h00 * q0 + h10 * h * v0 + h01 * q1 + h11 * h * v1
+            vel = (d00 * q0 + d10 * h * v0 + d01 * q1 + d11 * h * v1) / h
+            acc = (e00 * q0 + e10 * h * v0 + e01 * q1 + e11 * h * v1) / h**2
+            times = t[:-1, None] + sv[..., 0] * np.diff(t)[:, None]
+            seg = (pos.reshape(-1, q.shape[1]), vel.reshape(-1, q.shape[1]), acc.reshape(-1, q.shape[1]), times.ravel())
+        if seg is None:
+            pos, vel, acc, times = q, np.zeros_like(q), None, t
+        else:
+            pos, vel, acc, times = seg
+        bad = (pos < q_min - position_tol_rad) | (pos > q_max + position_tol_rad)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            return (
+                f"joint {j + 1} reaches {pos[i, j]:.3f} rad at t={times[i]:.3f} s, "
+                f"limits [{q_min[j]:.3f}, {q_max[j]:.3f}]"
+            )
+        fast = np.abs(vel) > v_max * (1 + velocity_tol)
         if fast.any():
             i, j = np.argwhere(fast)[0]
-            return f"joint {j + 1} moves at {v[i, j]:.2f} rad/s at t={ts[i]:.3f} s, limit {v_max[j]:.2f} rad/s"
-        if len(ts) > 2:
-            a = np.diff(v, axis=0) / np.diff(ts)[:, None]
-            hard = np.abs(a) > a_max * (1 + acceleration_tol)
+            return f"joint {j + 1} moves at {vel[i, j]:.2f} rad/s at t={times[i]:.3f} s, limit {v_max[j]:.2f} rad/s"
+        if acc is not None:
+            hard = np.abs(acc) > a_max * (1 + acceleration_tol)
             if hard.any():
                 i, j = np.argwhere(hard)[0]
-                return f"joint {j + 1} accelerates at {a[i, j]:.1f} rad/s^2 at t={ts[i]:.3f} s, limit {a_max[j]:.1f}"
+                return (
+                    f"joint {j + 1} accelerates at {acc[i, j]:.1f} rad/s^2 at t={times[i]:.3f} s, limit {a_max[j]:.1f}"
+                )
         return None
 
 
