@@ -74,6 +74,17 @@ def register_status(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_status)
 
 
+def _live_services(session, robot_pattern: str, timeout: float) -> list[tuple[str, str, Any]]:
+    """(robot, service, Health or None) of every service whose liveliness token is up."""
+    out = []
+    for reply in session.liveliness().get(alive_pattern(robot_pattern), timeout=timeout):
+        if reply.ok is None:
+            continue
+        robot, service = robot_and_service_from_alive(str(reply.ok.key_expr))
+        out.append((robot, service, _health_of(session, robot, service, timeout)))
+    return out
+
+
 def _health_of(session, robot: str, service: str, timeout: float):
     from harvest.v1 import health_pb2
 
@@ -106,11 +117,7 @@ def _status(args: argparse.Namespace) -> int:
             sub.undeclare()
             return 0
         rows: list[dict[str, Any]] = []
-        for reply in session.liveliness().get(alive_pattern(args.robot), timeout=args.timeout):
-            if reply.ok is None:
-                continue
-            robot, service = robot_and_service_from_alive(str(reply.ok.key_expr))
-            h = _health_of(session, robot, service, args.timeout)
+        for robot, service, h in _live_services(session, args.robot, args.timeout):
             rows.append(
                 {
                     "robot": robot,
@@ -185,14 +192,7 @@ def stream_table(healths: list[tuple[str, Any]]) -> dict[str, dict[str, Any]]:
 def _streams(args: argparse.Namespace) -> int:
     settings = settings_from_args(args, ZenohSettings())
     with open_session(settings) as session:
-        healths = []
-        for reply in session.liveliness().get(alive_pattern(args.robot), timeout=args.timeout):
-            if reply.ok is None:
-                continue
-            robot, service = robot_and_service_from_alive(str(reply.ok.key_expr))
-            h = _health_of(session, robot, service, args.timeout)
-            if h is not None:
-                healths.append((f"{robot}/{service}", h))
+        healths = [(f"{r}/{s}", h) for r, s, h in _live_services(session, args.robot, args.timeout) if h is not None]
     table = stream_table(healths)
     if args.json:
         print(json.dumps(table, indent=2))
