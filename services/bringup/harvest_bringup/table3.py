@@ -14,7 +14,7 @@ import json
 import logging
 from pathlib import Path
 
-from harvest_bringup.records import FAILURE_CLASSES, LEVEL_ORDER, TrialLog, TrialRecord
+from harvest_bringup.records import FAILURE_CLASSES, LEVEL_ORDER, TrialLog, TrialRecord, classify
 from harvest_bringup.stats import mcnemar_exact, r_squared, wilson_interval
 
 __all__ = ["PAPER_H", "build_table3", "main", "register_table3"]
@@ -203,7 +203,10 @@ def _run(args: argparse.Namespace) -> int:
         path = Path(d) / "trials.jsonl"
         if not path.is_file():
             raise SystemExit(f"--run {name}: no trials.jsonl in {d}")
-        runs[name] = TrialLog(path).load()
+        records = TrialLog(path).load()
+        for r in records:  # recorded runs are classified by this version's rules, like `report`
+            r.failure_class = classify(r)
+        runs[name] = records
     maps = {n: _subset_map(args.eval, e) for n, e in _pairs(args.eval_name, "--eval-name").items()}
     t = build_table3(runs, maps)
     args.out.mkdir(parents=True, exist_ok=True)
