@@ -203,3 +203,14 @@ def test_coco_exports_convert_to_yolo_seg(tiny_data, tmp_path):
         prepare_data(
             tmp_path / "cache" / "nothing-here" if (tmp_path / "cache" / "nothing-here").mkdir() is None else None
         )
+
+
+def test_training_time_adds_resumed_segments():
+    """results.csv's time column restarts at zero when a run resumes; the card must not report only the last
+    segment (a 40-epoch run resumed at epoch 36 was shown as 2 min of training)."""
+    from harvest_perception.train.model_card import training_seconds
+
+    assert training_seconds([]) == 0.0
+    assert training_seconds([100.0, 200.0, 300.0]) == 300.0
+    assert training_seconds([100.0, 8935.0, 136.0, 400.0]) == 8935.0 + 400.0
+    assert training_seconds([50.0, 10.0, 5.0, 20.0]) == 50.0 + 10.0 + 20.0

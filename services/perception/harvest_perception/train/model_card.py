@@ -10,7 +10,7 @@ from pathlib import Path
 from harvest_perception.train.complexity import COUNTING
 from harvest_perception.train.trainer import RUN_INFO
 
-__all__ = ["ModelCardInputs", "render_model_card"]
+__all__ = ["ModelCardInputs", "render_model_card", "training_seconds"]
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,18 @@ def _training_summary(run_dir: Path) -> tuple[int, float, dict[str, str]]:
         rows = [{k.strip(): v.strip() for k, v in row.items()} for row in csv.DictReader(f)]
     if not rows:
         return 0, 0.0, {}
-    return int(float(rows[-1]["epoch"])), float(rows[-1].get("time", 0.0)), rows[-1]
+    return int(float(rows[-1]["epoch"])), training_seconds([float(r.get("time") or 0.0) for r in rows]), rows[-1]
+
+
+def training_seconds(times_s: list[float]) -> float:
+    """Total training time from results.csv's cumulative ``time`` column. A resumed run restarts that clock
+    (a resume from a local last.pt starts again from zero), so each drop starts a new segment that is added."""
+    total, segment_end = 0.0, 0.0
+    for t in times_s:
+        if t < segment_end:
+            total += segment_end
+        segment_end = t
+    return total + segment_end
 
 
 def render_model_card(inp: ModelCardInputs) -> str:
