@@ -14,7 +14,7 @@ import os
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -103,6 +103,10 @@ def _coerce(value: Any, tp: Any, name: str) -> Any:
         if not isinstance(value, (str, int, float)):
             raise ConfigError(name, f"expected a string, got {value!r}")
         return str(value)
+    if tp is Path:
+        if not isinstance(value, (str, Path)):
+            raise ConfigError(name, f"expected a path, got {value!r}")
+        return Path(value)
     return value
 
 
@@ -112,6 +116,10 @@ def _build(cls: type[C], values: Mapping[str, Any], prefix: str = "") -> C:
     if unknown:
         raise ConfigError(prefix + sorted(unknown)[0], f"unknown field; known: {', '.join(sorted(types_))}")
     kwargs = {k: _coerce(v, types_[k], prefix + k) for k, v in values.items()}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        if required and f.init and f.name not in kwargs:
+            raise ConfigError(prefix + f.name, "is required")
     try:
         return cls(**kwargs)
     except ConfigError as exc:
@@ -139,8 +147,10 @@ def load_config(
     toml_path: str | Path | None = None,
     overrides: list[str] | None = None,
     environ: Mapping[str, str] | None = None,
+    base: Mapping[str, Any] | None = None,
 ) -> C:
-    """Defaults < TOML file < environment < ``overrides`` (``"a.b=value"``). Raises ConfigError."""
+    """Defaults < ``base`` (values a tool computed, e.g. from positional arguments) < TOML file < environment <
+    ``overrides`` (``"a.b=value"``). Raises ConfigError."""
     tree: dict[str, Any] = {}
     if toml_path:
         path = Path(toml_path)
@@ -151,6 +161,7 @@ def load_config(
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("--config", f"{path}: {exc}") from exc
         tree = tree.get(service, tree) if isinstance(tree.get(service), dict) else tree
+    tree = {**(base or {}), **tree}
     env = os.environ if environ is None else environ
     prefix = env_prefix(service)
     for key, value in sorted(env.items()):
@@ -195,13 +206,39 @@ def _type_name(tp: Any) -> str:
         return "LIST"
     if origin in (typing.Union, types.UnionType):
         return _type_name(next(a for a in typing.get_args(tp) if a is not type(None)))
-    return {bool: "BOOL", int: "INT", float: "FLOAT"}.get(tp, "TEXT")
+    return {bool: "BOOL", int: "INT", float: "FLOAT", Path: "PATH"}.get(tp, "TEXT")
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, aliases: Mapping[str, str] | None = None) -> None:
+def field_help(cls: type, path: str) -> str:
+    """The ``help`` metadata of a (dotted) field, or ""."""
+    head, _, rest = path.partition(".")
+    f = {f.name: f for f in dataclasses.fields(cls)}[head]
+    if rest:
+        return field_help(_field_types(cls)[head], rest)
+    return str(f.metadata.get("help", ""))
+
+
+def _is_required(cls: type, path: str) -> bool:
+    head, _, rest = path.partition(".")
+    f = {f.name: f for f in dataclasses.fields(cls)}[head]
+    if rest:
+        return _is_required(_field_types(cls)[head], rest)
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+def add_config_arguments(
+    parser: argparse.ArgumentParser,
+    cls: type,
+    aliases: Mapping[str, str] | None = None,
+    exclude: Collection[str] = (),
+    title: str = "config fields",
+    description: str | None = "each overrides --config and HARVEST_<SERVICE>__<FIELD>; --set FIELD=VALUE does the same",
+) -> None:
     """A flag per config field: ``--field-name`` (``--table.field-name`` when nested), plus the given
-    ``aliases`` (flag name without dashes -> field path). Flags the parser has already are left to it.
-    Values are parsed like environment values (``_coerce``): lists as ``a,b`` or JSON, booleans true/false."""
+    ``aliases`` (flag name without dashes -> field path). Flags the parser has already, and the ``exclude``d
+    field paths, are left to it. A field's ``help`` metadata is its flag's help. Values are parsed like
+    environment values (``_coerce``): lists as ``a,b`` or JSON, booleans true/false (a bare boolean flag means
+    true)."""
     by_path: dict[str, list[str]] = {}
     for alias, path in (aliases or {}).items():
         by_path.setdefault(path, []).append("--" + alias)
@@ -209,17 +246,28 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, aliases: Ma
     unknown = sorted(set(by_path) - known)
     if unknown:
         raise ConfigError(unknown[0], "flag alias for an unknown config field")
-    group = parser.add_argument_group(
-        "config fields", "each overrides --config and HARVEST_<SERVICE>__<FIELD>; --set FIELD=VALUE does the same"
-    )
+    group = parser.add_argument_group(title, description)
     taken = set(parser._option_string_actions)
     for path, tp, default in config_fields(cls):
+        if path in exclude:
+            continue
         names = [n for n in ["--" + path.replace("_", "-"), *by_path.get(path, [])] if n not in taken]
         if not names:
             continue
         shown = ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default
+        text = field_help(cls, path)
+        if _is_required(cls, path):
+            text = f"{text or path} (required)"
+        elif "default" not in text:
+            text = f"{text or path} (default {shown!s})"
+        extra: dict[str, Any] = {"nargs": "?", "const": "true"} if tp is bool else {}
         group.add_argument(
-            *names, dest=FLAG_DEST + path, metavar=_type_name(tp), default=None, help=f"{path} (default {shown!s})"
+            *names,
+            dest=FLAG_DEST + path,
+            metavar=_type_name(tp),
+            default=None,
+            help=text,
+            **extra,
         )
 
 

@@ -147,7 +147,9 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
     onnx = export_onnx(ExportConfig(weights=run / "weights" / "best.pt", output=tmp_path / "ft.onnx", model_id="ft"))
     lineage = json.loads(read_onnx_metadata(onnx)["lineage"])
     assert lineage["from"] == "best.pt" and len(lineage["from_sha256"]) == 64 and lineage["epochs"] == 1
-    with pytest.raises(ValueError, match="TrainConfig.weights"):
+    from harvest_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="'weights'"):
         TrainConfig(weights=tmp_path / "x.onnx")
 
 
@@ -199,7 +201,9 @@ def test_coco_exports_convert_to_yolo_seg(tiny_data, tmp_path):
     b = np.array(conv.read_text().split()[1:], float)
     assert np.allclose(a[: len(b)], b, atol=1e-5)
     assert prepare_data(root, tmp_path / "cache") == data  # converted once
-    with pytest.raises(ValueError, match="TrainConfig.data"):
+    from harvest_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="config field 'data'"):
         prepare_data(
             tmp_path / "cache" / "nothing-here" if (tmp_path / "cache" / "nothing-here").mkdir() is None else None
         )

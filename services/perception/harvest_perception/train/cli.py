@@ -13,7 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from harvest_core.errors import HarvestError
+from harvest_core.errors import ConfigError, HarvestError
 from harvest_core.occlusion import LEVEL_NAMES
 
 __all__ = ["register_arch", "register_eval", "register_export", "register_model_card", "register_train"]
@@ -72,43 +72,49 @@ def _resolve_model(name: str) -> str:
 # --- train -------------------------------------------------------------------------------------------------------
 
 
+_LAYERS = "defaults < --config FILE.toml < HARVEST_{0}__<FIELD> < --set FIELD=VALUE < these flags"
+
+
+def _config_flags(p: argparse.ArgumentParser, cls: type, service: str, exclude: set[str]) -> None:
+    """--config / --set and one flag per typed field (harvest_core.config generates them, as for services)."""
+    from harvest_core.config import add_config_arguments
+
+    p.add_argument("-c", "--config", metavar="FILE.toml", help=f"a TOML file: its [{service}] table or top level")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
+    add_config_arguments(
+        p, cls, exclude=exclude, title=f"{cls.__name__} fields", description=_LAYERS.format(service.upper())
+    )
+
+
+def _load(cls: type, service: str, args: argparse.Namespace, base: dict | None = None, extra: tuple = ()):
+    from harvest_core.config import load_config, overrides_from_flags
+
+    return load_config(cls, service, args.config, [*args.set, *overrides_from_flags(args), *extra], base=base)
+
+
+def _given(args: argparse.Namespace, field_name: str) -> bool:
+    """Whether a field was set by a flag or --set (not by a default)."""
+    from harvest_core.config import FLAG_DEST
+
+    flagged = getattr(args, FLAG_DEST + field_name, None) is not None
+    return flagged or any(s.split("=", 1)[0].strip() == field_name for s in args.set)
+
+
 def register_train(subparsers) -> None:
+    from harvest_perception.train.config import TrainConfig
+
     p = subparsers.add_parser(
         "train",
         help="train GDA-YOLO11 / YOLO11n-seg offline (paper hyper-parameters by default)",
         description="Train an amodal segmentation model from scratch with Ultralytics, fully offline. Defaults are "
         "the paper's: SGD, lr0 0.01, momentum 0.937, weight decay 5e-4, batch 8, 100 epochs. Writes "
         "PROJECT/MODEL_ID/{weights/best.pt,weights/last.pt,results.csv,results.png,...}.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--model",
-        default="GDA",
-        help="Table I row (B, G-v1, ..., GDA), model id (gda-yolo11n, yolo11n) or a model YAML",
-    )
-    p.add_argument(
-        "--data",
-        type=Path,
         default=None,
-        help="Ultralytics data.yaml (default: data/citrus-amodal-v2/data.yaml; with --resume: the checkpoint's)",
+        help="Table I row (B, G-v1, ..., GDA), model id (gda-yolo11n, yolo11n) or a model YAML (default: GDA)",
     )
-    p.add_argument("--model-id", default=None, help="run name and exported model id (default: from --model)")
-    p.add_argument("--epochs", type=int, default=100)
-    p.add_argument("--imgsz", type=int, default=640, help="square training size, a multiple of 32")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--lr0", type=float, default=0.01)
-    p.add_argument("--momentum", type=float, default=0.937)
-    p.add_argument("--weight-decay", type=float, default=5e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=0, help="dataloader workers")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: Ultralytics' choice)")
-    p.add_argument("--close-mosaic", type=int, default=10, help="last epochs without mosaic augmentation")
-    p.add_argument("--patience", type=int, default=100, help="early-stopping patience in epochs")
-    p.add_argument("--save-period", type=int, default=-1, help="also keep a checkpoint every N epochs")
-    p.add_argument("--fraction", type=float, default=1.0, help="fraction of the training set to use")
-    p.add_argument("--cache", action="store_true", help="cache decoded training images in RAM")
-    p.add_argument("--project", type=Path, default=Path("runs/train"))
-    p.add_argument("--exist-ok", action="store_true", help="reuse PROJECT/MODEL_ID instead of a numbered new dir")
     p.add_argument(
         "--resume",
         type=Path,
@@ -118,18 +124,12 @@ def register_train(subparsers) -> None:
         "--data, --workers, --threads and --save-dir apply, other options come from the checkpoint",
     )
     p.add_argument(
-        "--weights",
-        type=Path,
-        default=None,
-        help="start from this checkpoint's weights instead of from scratch (fine-tuning on your own photos: "
-        "a committed models/*.pt); the schedule starts anew",
-    )
-    p.add_argument(
         "--save-dir",
         type=Path,
         default=None,
         help="with --resume: the run directory to continue in (default: the checkpoint's own)",
     )
+    _config_flags(p, TrainConfig, "train", exclude={"model"})
     p.set_defaults(func=needs_train_extra(_train))
 
 
@@ -138,34 +138,17 @@ def _train(args: argparse.Namespace) -> int:
     from harvest_perception.train.config import TrainConfig
     from harvest_perception.train.trainer import resume_training, run_training
 
+    extra: list[str] = []
+    if args.model is not None:
+        extra.append(f"model={_resolve_model(args.model)}")
+        if not _given(args, "model_id"):
+            extra.append(f"model_id={ {'GDA': 'gda-yolo11n', 'B': 'yolo11n'}.get(args.model, Path(args.model).stem) }")
+    cfg = _load(TrainConfig, "train", args, extra=tuple(extra))
     if args.resume is not None:
-        run = resume_training(
-            args.resume, workers=args.workers, threads=args.threads, data=args.data, save_dir=args.save_dir
-        )
+        data = cfg.data if _given(args, "data") else None
+        run = resume_training(args.resume, workers=cfg.workers, threads=cfg.threads, data=data, save_dir=args.save_dir)
     else:
-        model_id = args.model_id or {"GDA": "gda-yolo11n", "B": "yolo11n"}.get(args.model, Path(args.model).stem)
-        cfg = TrainConfig(
-            model=_resolve_model(args.model),
-            data=args.data or Path("data/citrus-amodal-v2/data.yaml"),
-            model_id=model_id,
-            epochs=args.epochs,
-            imgsz=args.imgsz,
-            batch=args.batch,
-            lr0=args.lr0,
-            momentum=args.momentum,
-            weight_decay=args.weight_decay,
-            seed=args.seed,
-            workers=args.workers,
-            threads=args.threads,
-            close_mosaic=args.close_mosaic,
-            patience=args.patience,
-            save_period=args.save_period,
-            fraction=args.fraction,
-            cache=args.cache,
-            project=args.project,
-            exist_ok=args.exist_ok,
-            weights=args.weights,
-        )
+        LOG.info("training config: %s", cfg)
         run = run_training(cfg)
     LOG.info("run directory: %s", run)
     return 0
@@ -175,20 +158,17 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def register_export(subparsers) -> None:
+    from harvest_perception.train.config import ExportConfig
+
     p = subparsers.add_parser(
         "export",
         help="export a trained checkpoint to ONNX with the perception service's metadata",
         description="Export weights/best.pt to ONNX (fixed 1x3xHxW input, Ultralytics output layout) and add "
         "metadata: names, imgsz, nm, model_id, data_hash, params, gflops.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("weights", type=Path, help="checkpoint, e.g. runs/train/gda-yolo11n/weights/best.pt")
-    p.add_argument("--output", type=Path, required=True, help="destination .onnx")
-    p.add_argument("--model-id", required=True, help="model id written into the metadata")
-    p.add_argument("--imgsz", type=int, default=None, help="input size (default: the training size)")
-    p.add_argument("--opset", type=int, default=17)
-    p.add_argument("--no-simplify", action="store_true", help="skip onnxslim")
-    p.add_argument("--data", type=Path, default=None, help="data.yaml to hash (default: the training run's)")
+    p.add_argument("--no-simplify", action="store_true", help="skip onnxslim (the same as --simplify false)")
+    _config_flags(p, ExportConfig, "export", exclude={"weights"})
     p.set_defaults(func=needs_train_extra(_export))
 
 
@@ -197,17 +177,8 @@ def _export(args: argparse.Namespace) -> int:
     from harvest_perception.train.config import ExportConfig
     from harvest_perception.train.export import export_onnx
 
-    out = export_onnx(
-        ExportConfig(
-            weights=args.weights,
-            output=args.output,
-            model_id=args.model_id,
-            imgsz=args.imgsz,
-            opset=args.opset,
-            simplify=not args.no_simplify,
-            data=args.data,
-        )
-    )
+    extra = ("simplify=false",) if args.no_simplify else ()
+    out = export_onnx(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra))
     LOG.info("wrote %s", out)
     return 0
 
@@ -224,19 +195,20 @@ def _subsets(root: Path | None, named: list[tuple[str, Path]]) -> dict[str, Path
             key=lambda p: (order.index(p.name) if p.name in order else len(order), p.name),
         )
         if not found:
-            raise FileNotFoundError(f"--subsets-root {root}: no */data.yaml found")
+            raise ConfigError("subsets_root", f"{root}: no */data.yaml found")
         subsets.update({p.name: p / "data.yaml" for p in found})
     subsets.update(dict(named))
     return subsets
 
 
 def register_eval(subparsers) -> None:
+    from harvest_perception.train.config import EvalConfig
+
     p = subparsers.add_parser(
         "eval",
         help="P, R, mAP@50, mAP@50:95 of amodal masks and boxes, speed, params, GFLOPs",
         description="Evaluate models (.pt or .onnx) on a test set and each occlusion subset; print the paper's "
         "table layout and write OUTPUT/results.{json,md} plus PR-curve plots per run.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--model",
@@ -246,13 +218,9 @@ def register_eval(subparsers) -> None:
         metavar="NAME=PATH",
         help="model to evaluate (repeat for several)",
     )
-    p.add_argument("--data", type=Path, required=True, help="data.yaml of the test set")
-    p.add_argument("--split", default="test", help="split of --data (subsets: this split if defined, else test/val)")
     p.add_argument("--subsets-root", type=Path, default=None, help="directory of occlusion subsets, each */data.yaml")
     p.add_argument("--subset", type=_named_path, action="append", default=[], metavar="NAME=DATA_YAML")
-    p.add_argument("--imgsz", type=int, default=None, help="default: the size each model was trained/exported at")
-    p.add_argument("--batch", type=int, default=8, help="batch for .pt models (.onnx runs at batch 1)")
-    p.add_argument("--output", type=Path, default=Path("runs/eval"))
+    _config_flags(p, EvalConfig, "eval", exclude={"models", "subsets"})
     p.set_defaults(func=needs_train_extra(_eval))
 
 
@@ -262,15 +230,8 @@ def _eval(args: argparse.Namespace) -> int:
     from harvest_perception.train.evaluate import evaluate_all
     from harvest_perception.train.report import markdown_tables, write_report
 
-    cfg = EvalConfig(
-        models=dict(args.model),
-        data=args.data,
-        subsets=_subsets(args.subsets_root, args.subset),
-        split=args.split,
-        imgsz=args.imgsz,
-        batch=args.batch,
-        output=args.output,
-    )
+    base = {"models": dict(args.model), "subsets": _subsets(args.subsets_root, args.subset)}
+    cfg = _load(EvalConfig, "eval", args, base=base)
     results = evaluate_all(cfg)
     command = shlex.join(["harvest", *sys.argv[1:]]) if "eval" in sys.argv[1:2] else shlex.join(sys.argv)
     json_path, md_path = write_report(results, cfg.output, command)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harvest_core.errors import ConfigError
+
 __all__ = ["coco_to_yolo_seg", "prepare_data"]
 
 LOG = logging.getLogger(__name__)
@@ -112,11 +114,9 @@ def prepare_data(data: Path, cache_root: Path = Path("runs/data")) -> Path:
             if found:
                 splits = {"train": found[0]}
     else:
-        raise FileNotFoundError(f"TrainConfig.data: {data} does not exist")
+        raise ConfigError("data", f"{data} does not exist")
     if "train" not in splits:
-        raise ValueError(
-            f"TrainConfig.data: {data} is neither a data.yaml, a YOLO export with data.yaml, nor a COCO export"
-        )
+        raise ConfigError("data", f"{data} is neither a data.yaml, a YOLO export with data.yaml, nor a COCO export")
     digest = hashlib.sha256("".join(p.read_text() for p in splits.values()).encode()).hexdigest()[:12]
     out = cache_root / f"{data.stem}-{digest}"
     yaml_path = out / "data.yaml"

@@ -16,6 +16,7 @@ import torch
 from ultralytics.models.yolo.segment import SegmentationTrainer
 from ultralytics.utils import RANK
 
+from harvest_core.errors import ConfigError
 from harvest_perception.train.config import TrainConfig
 from harvest_perception.train.dataset_hash import dataset_hash
 from harvest_perception.train.model import GDASegmentationModel, load_model_config
@@ -119,7 +120,7 @@ def run_training(cfg: TrainConfig, callbacks: Mapping[str, Callable[[Any], None]
 
     cfg.data = prepare_data(cfg.data, cfg.project.parent / "data")  # a yaml as is; COCO exports converted once
     if not cfg.data.is_file():
-        raise FileNotFoundError(f"TrainConfig.data: {cfg.data} does not exist")
+        raise ConfigError("data", f"{cfg.data} does not exist")
     _set_threads(cfg.threads)
     data_hash = dataset_hash(cfg.data)
     if cfg.weights is not None and not cfg.weights.is_file():
