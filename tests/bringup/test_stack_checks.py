@@ -77,6 +77,54 @@ def test_accepts_the_stack_it_was_asked_for(client_session, experiment):
         fake.close()
 
 
+def test_refuses_a_localiser_with_another_depth_strategy(client_session, experiment):
+    """The paper-depth row of Table III must not silently run on the robust localiser."""
+    configs = {
+        "sim": {"n_fruits": 1, "gt_masks": True},
+        "perception": {"mode": "model"},
+        "localiser": {"localisation": {"depth_strategy": "robust"}},
+    }
+    fake = FakeServices(client_session, "chk", configs)
+    try:
+        with pytest.raises(StackMismatch, match="--depth-strategy paper but the running localiser uses 'robust'"):
+            experiment("model").check_stack(depth_strategy="paper")
+        assert experiment("model").check_stack(depth_strategy="robust")["perception"]["mode"] == "model"
+    finally:
+        fake.close()
+
+
+@pytest.mark.parametrize(
+    ("argv", "field"),
+    [
+        (["--levels", "zero,extreme"], "levels"),
+        (["--trials-per-level", "0"], "trials_per_level"),
+        (["--perception", "magic"], "perception"),
+        (["--perception", "oracle", "--model", "x.onnx"], "model"),
+        (["--depth-strategy", "median"], "depth_strategy"),
+        (["--pick-timeout", "-1"], "pick_timeout_s"),
+    ],
+)
+def test_a_bad_trial_flag_exits_2_naming_the_field(argv, field, tmp_path, caplog):
+    from harvest_core.cli import main
+
+    assert main(["experiment", *argv, "--run-dir", str(tmp_path / "r")]) == 2
+    assert f"config field '{field}'" in caplog.text and not (tmp_path / "r").exists()
+
+
+def test_trial_flags_env_and_toml_reach_the_experiment_config(tmp_path, monkeypatch):
+    from harvest_bringup.cli import _config
+    from harvest_bringup.trial_config import ExperimentConfig
+    from harvest_core.cli import build_parser
+
+    toml = tmp_path / "exp.toml"
+    toml.write_text('[experiment]\nlevels = ["zero", "high"]\nseed = 100\n')
+    monkeypatch.setenv("HARVEST_EXPERIMENT__SEED", "7")
+    args = build_parser().parse_args(["experiment", "-c", str(toml), "--depth-strategy", "paper", "-o", "x"])
+    cfg = _config(ExperimentConfig, "experiment", args)
+    assert (cfg.levels, cfg.seed, cfg.trials_per_level, cfg.depth_strategy) == (("zero", "high"), 7, 54, "paper")
+    assert str(cfg.out) == "x" and cfg.robot == "panda0"
+
+
 def test_demo_refuses_oracle_when_the_manifest_starts_no_simulator(tmp_path, caplog):
     from harvest_core.cli import main
 

@@ -42,8 +42,12 @@ def test_run_tree_is_a_harvest_command():
 
     p = argparse.ArgumentParser()
     register_run_tree(p.add_subparsers(dest="command"))
-    args = p.parse_args(["run-tree", "--perception", "oracle", "--trees", "2"])
-    assert (args.perception, args.trees, args.fruits) == ("oracle", 2, 6)
+    args = p.parse_args(["run-tree", "--perception", "oracle", "--trees", "2", "--target-timeout", "5"])
+    from harvest_bringup.cli import _config
+    from harvest_bringup.trial_config import TreeConfig
+
+    cfg = _config(TreeConfig, "run-tree", args)
+    assert (cfg.perception, cfg.trees, cfg.fruits, cfg.target_timeout_s) == ("oracle", 2, 6, 5.0)
 
 
 class _FakeStack:

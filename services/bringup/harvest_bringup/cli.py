@@ -13,27 +13,32 @@ log = logging.getLogger("harvest.demo")
 DEFAULT_MANIFEST = "manifests/demo.toml"
 
 
-def _add_trial_args(p: argparse.ArgumentParser, per_level: int) -> None:
-    p.add_argument("--levels", default="zero,low,medium,high", help="occlusion levels to test (comma list)")
-    p.add_argument("--trials-per-level", type=int, default=per_level, help=f"trials per level (default {per_level})")
-    p.add_argument("--seed", type=int, default=0, help="base seed: the same seed gives the same scenes")
-    p.add_argument("--target-timeout", type=float, default=90.0, help="seconds to wait for a fresh target")
-    p.add_argument("--pick-timeout", type=float, default=240.0, help="seconds to wait for the arm's final result")
-    p.add_argument(
-        "--perception",
-        choices=("model", "oracle"),
-        default="model",
-        help="model (default): the ONNX model; oracle: the simulator's ground-truth masks (simulation only)",
-    )
-    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
-    p.add_argument("-o", "--out", default="runs/demo", help="base folder: each run writes <out>/<time>/")
-    p.add_argument(
-        "--run-dir",
-        help="write this run exactly here; if it holds a trials.jsonl of the same run, resume after its last trial",
-    )
+def _config_flags(p: argparse.ArgumentParser, cls: type, tool: str) -> None:
+    """--config / --set and one flag per typed field (harvest_core.config generates them, as for services)."""
+    from harvest_core.config import FLAG_DEST, add_config_arguments
+
+    from .trial_config import FLAG_ALIASES
+
+    p.add_argument("-c", "--config", metavar="FILE.toml", help=f"a TOML file: its [{tool}] table or top level")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
+    if any(f == "out" for f in cls.__dataclass_fields__):
+        p.add_argument("-o", dest=FLAG_DEST + "out", metavar="PATH", help="the same as --out")
+    aliases = {k: v for k, v in FLAG_ALIASES.items() if v in cls.__dataclass_fields__}
+    layers = f"defaults < --config FILE.toml < HARVEST_{tool.upper().replace('-', '_')}__<FIELD> < --set < flags"
+    add_config_arguments(p, cls, aliases, title=f"{cls.__name__} fields", description=layers)
+
+
+def _config(cls: type, tool: str, args: argparse.Namespace):
+    from harvest_core.config import load_config, overrides_from_flags
+
+    cfg = load_config(cls, tool.replace("-", "_"), args.config, [*args.set, *overrides_from_flags(args)])
+    log.info("%s config: %s", tool, cfg)
+    return cfg
 
 
 def register_demo(sub: argparse._SubParsersAction) -> None:
+    from .trial_config import DemoConfig
+
     p = sub.add_parser(
         "demo",
         help="closed-loop harvest in simulation: all services as separate processes on loopback",
@@ -41,15 +46,14 @@ def register_demo(sub: argparse._SubParsersAction) -> None:
         "inside this command: nothing external needed), run harvesting trials at each occlusion level, print "
         "the Table III summary, write results under --out, and stop everything.",
     )
-    _add_trial_args(p, per_level=1)
-    p.add_argument("--manifest", help="launch manifest (default: the packaged demo manifest)")
-    p.add_argument("--time-scale", type=float, help="simulator speed relative to real time")
-    p.add_argument("--router", default="tcp/127.0.0.1:7447", help="endpoint of the in-process router")
+    _config_flags(p, DemoConfig, "demo")
     p.set_defaults(func=_demo)
 
 
 def register_experiment(sub: argparse._SubParsersAction) -> None:
     from harvest_core.session import add_zenoh_arguments
+
+    from .trial_config import ExperimentConfig
 
     p = sub.add_parser(
         "experiment",
@@ -57,33 +61,34 @@ def register_experiment(sub: argparse._SubParsersAction) -> None:
         description="Run harvesting trials against services already running (e.g. `harvest launch "
         "deploy/launch/sim-stack.toml`): 54 trials per occlusion level by default, as in the paper.",
     )
-    _add_trial_args(p, per_level=54)
-    p.add_argument("--robot", default="panda0")
+    _config_flags(p, ExperimentConfig, "experiment")
     add_zenoh_arguments(p)
     p.set_defaults(func=_experiment)
 
 
-def _run_dir(args: argparse.Namespace) -> Path:
-    if args.run_dir:
-        return Path(args.run_dir)
-    return Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+def _run_dir(cfg) -> Path:
+    if cfg.run_dir:
+        return Path(cfg.run_dir)
+    return Path(cfg.out) / time.strftime("%Y%m%d-%H%M%S")
 
 
-def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
+def _run_trials(session, robot: str, cfg) -> int:
     from .experiment import ExperimentError, HarvestExperiment
     from .plots import plot_results
     from .records import TrialLog, classify, results_json, summarise, timing_split, to_markdown
 
-    levels = [lv.strip() for lv in args.levels.split(",") if lv.strip()]
-    out = _run_dir(args)
+    levels = list(cfg.levels)
+    out = _run_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {
+    meta: dict = {
         "levels": levels,
-        "trials_per_level": args.trials_per_level,
-        "seed": args.seed,
-        "perception": args.perception,
-        "model": args.model or "",
+        "trials_per_level": cfg.trials_per_level,
+        "seed": cfg.seed,
+        "perception": cfg.perception,
+        "model": cfg.model,
     }
+    if cfg.depth_strategy:  # only when set, so that runs recorded before the field existed still resume
+        meta["depth_strategy"] = cfg.depth_strategy
     run_file = out / "run.json"
     if run_file.is_file():
         before = json.loads(run_file.read_text())
@@ -95,12 +100,12 @@ def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
     done = trials.load()
     if done:
         log.info("resuming %s: %d trials already recorded", out, len(done))
-    exp = HarvestExperiment(session, robot, perception=args.perception)
+    exp = HarvestExperiment(session, robot, perception=cfg.perception)
     try:
-        found = exp.check_stack(args.model)
+        found = exp.check_stack(cfg.model or None, depth_strategy=cfg.depth_strategy or None)
         meta["perception_config"] = found["perception"]
         records = exp.run(
-            levels, args.trials_per_level, args.seed, args.target_timeout, args.pick_timeout, done, trials.append
+            levels, cfg.trials_per_level, cfg.seed, cfg.target_timeout_s, cfg.pick_timeout_s, done, trials.append
         )
     except ExperimentError as exc:
         log.error("%s", exc)
@@ -121,11 +126,13 @@ def _run_trials(session, robot: str, args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    return _with_stack(args, _run_trials)
+    from .trial_config import DemoConfig
+
+    return _with_stack(_config(DemoConfig, "demo", args), _run_trials)
 
 
-def _with_stack(args: argparse.Namespace, body) -> int:
-    """Launch the demo stack (``--manifest``), run ``body(session, robot, args)``, stop everything."""
+def _with_stack(args, body) -> int:
+    """Launch the demo stack (``manifest``), run ``body(session, robot, cfg)``, stop everything."""
     from harvest_core.commands import stop_on_signals
     from harvest_core.launch import Launcher, LaunchError, load_manifest
 
@@ -147,6 +154,8 @@ def _with_stack(args: argparse.Namespace, body) -> int:
             proc.cmd += ["--model", args.model]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
+        if proc.service == "localiser" and args.depth_strategy:
+            proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
     stop = stop_on_signals()
     launcher = Launcher(manifest, stop)
     try:
@@ -162,11 +171,16 @@ def _with_stack(args: argparse.Namespace, body) -> int:
 def _experiment(args: argparse.Namespace) -> int:
     from harvest_core.session import ZenohSettings, open_session, settings_from_args
 
+    from .trial_config import ExperimentConfig
+
+    cfg = _config(ExperimentConfig, "experiment", args)
     with open_session(settings_from_args(args, ZenohSettings())) as session:
-        return _run_trials(session, args.robot, args)
+        return _run_trials(session, cfg.robot, cfg)
 
 
 def register_run_tree(sub: argparse._SubParsersAction) -> None:
+    from .trial_config import TreeConfig
+
     p = sub.add_parser(
         "run-tree",
         help="harvest whole trees in simulation: every reachable fruit, one after the other",
@@ -174,18 +188,8 @@ def register_run_tree(sub: argparse._SubParsersAction) -> None:
         "reachable fruit in view one after the other (re-perceiving after each pick, least occluded first), until "
         "no fresh untried target remains. Prints fruits picked per minute (sim and wall) and the share picked.",
     )
-    p.add_argument("--trees", type=int, default=5, help="number of trees (seeds --seed, --seed+1, ...)")
-    p.add_argument("--fruits", type=int, default=6, help="fruits per tree")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--perception", choices=("model", "oracle"), default="model")
-    p.add_argument("--model", help="ONNX model for perception (default: the committed gda-yolo11n)")
-    p.add_argument("--target-timeout", type=float, default=20.0, help="seconds to wait for fresh targets")
-    p.add_argument("--pick-timeout", type=float, default=240.0)
-    p.add_argument("--manifest", help="launch manifest (default: the packaged demo manifest)")
-    p.add_argument("--time-scale", type=float, help="simulator speed relative to real time")
-    p.add_argument("--router", default="tcp/127.0.0.1:7447", help="endpoint of the in-process router")
-    p.add_argument("-o", "--out", default="runs/tree", help="base folder: each run writes <out>/<time>/")
-    p.set_defaults(func=lambda args: _with_stack(args, _run_trees))
+    _config_flags(p, TreeConfig, "run-tree")
+    p.set_defaults(func=lambda args: _with_stack(_config(TreeConfig, "run-tree", args), _run_trees))
 
 
 def _run_trees(session, robot: str, args: argparse.Namespace) -> int:
@@ -203,7 +207,7 @@ def _run_trees(session, robot: str, args: argparse.Namespace) -> int:
             return 2
         runner = TreeHarvest(exp)
         for k in range(args.trees):
-            r = runner.run(args.seed + k, args.fruits, args.target_timeout, args.pick_timeout)
+            r = runner.run(args.seed + k, args.fruits, args.target_timeout_s, args.pick_timeout_s)
             results.append(r)
             with (out / "trees.jsonl").open("a") as f:
                 f.write(json.dumps(r.to_dict()) + "\n")

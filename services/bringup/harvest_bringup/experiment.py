@@ -168,7 +168,7 @@ class HarvestExperiment:
                 return json.loads(reply.ok.payload.to_string())
         return None
 
-    def check_stack(self, model: str | None = None) -> dict:
+    def check_stack(self, model: str | None = None, depth_strategy: str | None = None) -> dict:
         """Refuse a stack that cannot give meaningful trials (see the module docstring); returns what it found."""
         sim = self.service_config("sim")
         if sim is None:
@@ -197,6 +197,14 @@ class HarvestExperiment:
             )
         if model and self.perception == "model" and not str(per.get("model", "")).endswith(model.split("/")[-1]):
             raise StackMismatch(f"asked for --model {model} but the running perception uses {per.get('model')!r}")
+        if depth_strategy:
+            loc = self.service_config("localiser") or {}
+            running = loc.get("localisation", {}).get("depth_strategy")
+            if running != depth_strategy:
+                raise StackMismatch(
+                    f"asked for --depth-strategy {depth_strategy} but the running localiser uses {running!r}: "
+                    f"restart it with `harvest run localiser --strategy {depth_strategy}`"
+                )
         if not sim.get("gt_masks", False):
             log.warning("the simulator does not publish ground-truth masks (--gt-masks): mask IoU is not scored")
         return {"sim": sim, "perception": per}

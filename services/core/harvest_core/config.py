@@ -254,6 +254,8 @@ def add_config_arguments(
         names = [n for n in ["--" + path.replace("_", "-"), *by_path.get(path, [])] if n not in taken]
         if not names:
             continue
+        if isinstance(default, (set, frozenset)):
+            default = sorted(default)
         shown = ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default
         text = field_help(cls, path)
         if _is_required(cls, path):

@@ -13,6 +13,18 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
+DEFAULT_OUT = "data/citrus-amodal-v2"
+DATASET_FLAG_ALIASES = {
+    "out": "out_dir",
+    "train": "n_train",
+    "val": "n_val",
+    "test": "n_test",
+    "subset-crops": "subset_crops_per_class",
+    "subset-canvas": "subset_canvas_px",
+    "format": "image_format",
+    "domain": "randomisation.domain.factors",
+}
+
 
 def register_dataset(subparsers) -> None:
     p = subparsers.add_parser(
@@ -23,69 +35,42 @@ def register_dataset(subparsers) -> None:
         "+ visible RLE masks, occlusion ratio), the occlusion-sensitive subsets under occlusion/"
         "{zero,low,medium,high}/, a contact sheet and a READY file. Resumable: rerun the same "
         "command to continue an interrupted run.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("data/citrus-amodal-v2"), help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="master seed (same seed, same bytes)")
-    p.add_argument("--train", type=int, default=700, help="train images (paper: 700)")
-    p.add_argument("--val", type=int, default=200, help="val images (paper: 200)")
-    p.add_argument("--test", type=int, default=100, help="test images (paper: 100)")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
-    p.add_argument("--hfov-deg", type=float, default=65.0, help="horizontal field of view (D415-like)")
-    p.add_argument("--views-per-tree", type=int, default=10, help="views rendered per random tree")
-    p.add_argument(
-        "--subset-crops",
-        type=int,
-        default=20,
-        help="base 256x256 crops per occlusion class (each tripled by augmentation)",
-    )
-    p.add_argument("--crop-size", type=int, default=256)
-    p.add_argument(
-        "--subset-canvas",
-        type=int,
-        default=0,
-        help="grey square canvas the subset crops are pasted on, unscaled (0: the frame's long side, so their "
-        "fruits keep the training scale at the model input; --crop-size value: no canvas)",
-    )
-    p.add_argument(
-        "--domain",
-        default="all",
-        help="domain-randomisation factors: 'all', 'none', a list ('sun,jpeg') or 'all,-flare'; known: "
-        "sun, backlight, fruit_colour, leaf_colour, specular, flare, blur, exposure, white_balance, "
-        "colour_grading, noise, jpeg (see docs/domain-randomisation.md)",
-    )
-    p.add_argument("--format", choices=["jpg", "png"], default="jpg", help="image file format")
+    p.add_argument("-c", "--config", metavar="FILE.toml", help="a TOML file: its [dataset] table or top level")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
+    from harvest_core.config import add_config_arguments
+    from harvest_sim.dataset import DatasetConfig
+
+    # Every DatasetConfig field (nested: labels.*, randomisation.*, randomisation.domain.*, augmentation.*) is a
+    # flag; the short names below are the ones the docs use.
+    add_config_arguments(
+        p,
+        DatasetConfig,
+        DATASET_FLAG_ALIASES,
+        title="DatasetConfig fields",
+        description="defaults < --config FILE.toml < HARVEST_DATASET__<FIELD> < --set FIELD=VALUE < these flags",
+    )
     p.set_defaults(func=_run_dataset)
 
 
 def _run_dataset(args: argparse.Namespace) -> int:
+    from harvest_core.config import load_config, overrides_from_flags
+    from harvest_core.errors import ConfigError
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator
-    from harvest_sim.domain import DomainRandomisation
-    from harvest_sim.validation import ConfigError
-    from harvest_sim.views import ViewRandomisation
 
     try:
-        cfg = DatasetConfig(
-            out_dir=args.out,
-            seed=args.seed,
-            n_train=args.train,
-            n_val=args.val,
-            n_test=args.test,
-            width=args.width,
-            height=args.height,
-            hfov_deg=args.hfov_deg,
-            views_per_tree=args.views_per_tree,
-            subset_crops_per_class=args.subset_crops,
-            crop_size=args.crop_size,
-            subset_canvas_px=args.subset_canvas,
-            image_format=args.format,
-            randomisation=ViewRandomisation(domain=DomainRandomisation(factors=args.domain)),
+        cfg = load_config(
+            DatasetConfig,
+            "dataset",
+            args.config,
+            [*args.set, *overrides_from_flags(args)],
+            base={"out_dir": DEFAULT_OUT},
         )
     except ConfigError as exc:
         log.error("invalid dataset configuration: %s", exc)
         return 2
+    log.info("dataset config: %s", cfg)
     from harvest_sim.dataset import DatasetVersionError
 
     try:

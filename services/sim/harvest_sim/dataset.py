@@ -42,23 +42,31 @@ _SPLIT_CODES = {"train": 1, "val": 2, "test": 3, "occlusion": 4}
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    out_dir: Path
-    seed: int = 0
-    n_train: int = 700
-    n_val: int = 200
-    n_test: int = 100
+    out_dir: Path = field(metadata={"help": "output folder (default data/citrus-amodal-v2)"})
+    seed: int = field(default=0, metadata={"help": "master seed (same seed, same bytes)"})
+    n_train: int = field(default=700, metadata={"help": "train images (paper: 700)"})
+    n_val: int = field(default=200, metadata={"help": "val images (paper: 200)"})
+    n_test: int = field(default=100, metadata={"help": "test images (paper: 100)"})
     width: int = 640
     height: int = 480
-    hfov_deg: float = 65.0
-    views_per_tree: int = 10
-    subset_crops_per_class: int = 20  # base crops per occlusion class; each is tripled
-    subset_copies: int = 3  # the crop itself + (copies - 1) augmented versions
+    hfov_deg: float = field(default=65.0, metadata={"help": "horizontal field of view (D415-like)"})
+    views_per_tree: int = field(default=10, metadata={"help": "views rendered per random tree"})
+    subset_crops_per_class: int = field(
+        default=20, metadata={"help": "base crops per occlusion class (each tripled by augmentation)"}
+    )
+    subset_copies: int = field(default=3, metadata={"help": "the crop itself + (copies - 1) augmented versions"})
     crop_size: int = 256
     # Subset crops are pasted, at their native scale, on a grey square canvas this large (0: the frame's long
     # side), so that a model whose input is the frame's size sees their fruits at the scale it was trained
     # on; the first subsets were upscaled 256 -> 320 instead, 2.5x the training scale. crop_size = no canvas.
-    subset_canvas_px: int = 0
-    image_format: str = "jpg"
+    subset_canvas_px: int = field(
+        default=0,
+        metadata={
+            "help": "grey square canvas the subset crops are pasted on, unscaled (0: the frame's long side, so "
+            "their fruits keep the training scale at the model input; the crop size: no canvas)"
+        },
+    )
+    image_format: str = field(default="jpg", metadata={"help": "image file format: jpg or png"})
     jpeg_quality: int = 95
     labels: LabelPolicy = field(default_factory=LabelPolicy)
     randomisation: ViewRandomisation = field(default_factory=ViewRandomisation)

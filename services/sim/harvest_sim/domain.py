@@ -64,7 +64,13 @@ def parse_factors(spec: str | Iterable[str], field_name: str = "domain.factors")
 class DomainRandomisation:
     """Which factors are on (default: all). ``off`` = a clean render, as the first dataset version."""
 
-    factors: frozenset[str] = field(default_factory=lambda: frozenset(FACTORS))
+    factors: frozenset[str] = field(
+        default_factory=lambda: frozenset(FACTORS),
+        metadata={
+            "help": "domain-randomisation factors: 'all' (default), 'none', a list ('sun,jpeg') or 'all,-flare'; "
+            "known: " + ", ".join(FACTORS) + " (see docs/domain-randomisation.md)"
+        },
+    )
     backlight_probability: float = 0.25
     flare_probability: float = 0.3
 

@@ -1,0 +1,120 @@
+"""Typed configs of ``harvest demo``, ``harvest experiment`` and ``harvest run-tree``: their flags are generated
+from these fields (``harvest_core.config.add_config_arguments``), as the services' are, and each value is
+validated here, naming its field."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harvest_core.errors import ConfigError
+from harvest_core.occlusion import LEVEL_NAMES
+
+__all__ = ["DemoConfig", "ExperimentConfig", "StackConfig", "TreeConfig", "TrialConfig", "FLAG_ALIASES"]
+
+PERCEPTION_MODES = ("model", "oracle")
+DEPTH_STRATEGIES = ("", "robust", "paper")
+# Short flag names the docs and earlier versions use, beside the generated --target-timeout-s etc.
+FLAG_ALIASES = {"target-timeout": "target_timeout_s", "pick-timeout": "pick_timeout_s"}
+
+
+def _h(default: Any, text: str) -> Any:
+    return field(default=default, metadata={"help": text})
+
+
+@dataclass
+class StackConfig:
+    """How `harvest demo` / `run-tree` launch the stack (every service its own process, router in-process)."""
+
+    manifest: str = _h("", "launch manifest (default: the packaged demo manifest)")
+    time_scale: float | None = _h(None, "simulator speed relative to real time (none: the manifest's)")
+    router: str = _h("tcp/127.0.0.1:7447", "endpoint of the in-process router")
+
+    def _check_stack(self) -> None:
+        if self.time_scale is not None and not self.time_scale > 0:
+            raise ConfigError("time_scale", f"must be > 0, got {self.time_scale}")
+
+
+@dataclass
+class _PerceptionChoice:
+    perception: str = _h("model", "model: the ONNX model; oracle: the simulator's ground-truth masks (sim only)")
+    model: str = _h("", "ONNX model for perception (default: the committed gda-yolo11n)")
+    depth_strategy: str = _h(
+        "",
+        "the localiser's depth strategy for this run: robust or paper (default: the localiser's own config, "
+        "robust); recorded in run.json",
+    )
+
+    def _check_perception(self) -> None:
+        if self.perception not in PERCEPTION_MODES:
+            raise ConfigError("perception", f"'{self.perception}' is not one of {', '.join(PERCEPTION_MODES)}")
+        if self.perception == "oracle" and self.model:
+            raise ConfigError("model", "--model and --perception oracle exclude each other")
+        if self.model and not Path(self.model).is_file():
+            raise ConfigError("model", f"no such file: {self.model}")
+        if self.depth_strategy not in DEPTH_STRATEGIES:
+            raise ConfigError("depth_strategy", f"'{self.depth_strategy}' is not one of robust, paper")
+
+
+@dataclass
+class TrialConfig(_PerceptionChoice):
+    """Seeded harvesting trials per occlusion level (the paper's Table III protocol)."""
+
+    levels: tuple[str, ...] = _h(LEVEL_NAMES, "occlusion levels to test (comma list)")
+    trials_per_level: int = _h(1, "trials per level")
+    seed: int = _h(0, "base seed: the same seed gives the same scenes")
+    target_timeout_s: float = _h(90.0, "seconds to wait for a fresh target")
+    pick_timeout_s: float = _h(240.0, "seconds to wait for the arm's final result")
+    out: Path = _h(Path("runs/demo"), "base folder: each run writes <out>/<time>/")
+    run_dir: Path | None = _h(
+        None, "write this run exactly here; if it holds a trials.jsonl of the same run, resume after its last trial"
+    )
+
+    def __post_init__(self) -> None:
+        self._check_perception()
+        bad = [lv for lv in self.levels if lv not in LEVEL_NAMES]
+        if bad or not self.levels:
+            raise ConfigError("levels", f"{list(self.levels)} must be a non-empty list of {', '.join(LEVEL_NAMES)}")
+        if self.trials_per_level < 1:
+            raise ConfigError("trials_per_level", f"must be >= 1, got {self.trials_per_level}")
+        if self.seed < 0:
+            raise ConfigError("seed", f"must be >= 0, got {self.seed}")
+        for name in ("target_timeout_s", "pick_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class DemoConfig(StackConfig, TrialConfig):
+    """`harvest demo`: launch the stack, run trials, stop."""
+
+    def __post_init__(self) -> None:
+        TrialConfig.__post_init__(self)
+        self._check_stack()
+
+
+@dataclass
+class ExperimentConfig(TrialConfig):
+    """`harvest experiment`: trials against a stack that is already running."""
+
+    trials_per_level: int = _h(54, "trials per level (the paper: 54)")
+    robot: str = _h("panda0", "robot id of the running stack")
+
+
+@dataclass
+class TreeConfig(StackConfig, _PerceptionChoice):
+    """`harvest run-tree`: pick every reachable fruit of seeded trees."""
+
+    trees: int = _h(5, "number of trees (seeds --seed, --seed+1, ...)")
+    fruits: int = _h(6, "fruits per tree")
+    seed: int = 0
+    target_timeout_s: float = _h(20.0, "seconds to wait for fresh targets")
+    pick_timeout_s: float = _h(240.0, "seconds to wait for the arm's final result")
+    out: Path = _h(Path("runs/tree"), "base folder: each run writes <out>/<time>/")
+
+    def __post_init__(self) -> None:
+        self._check_perception()
+        self._check_stack()
+        if self.trees < 1 or self.fruits < 1:
+            raise ConfigError("trees" if self.trees < 1 else "fruits", "must be >= 1")
