@@ -67,3 +67,14 @@ def test_help_describes_the_outputs(capsys):
         harvest_main(["segment", "--help"])
     text = capsys.readouterr().out
     assert "masks.json" in text and "COCO" in text and "--model" in text
+
+
+def test_segment_takes_the_service_config_and_names_a_bad_field(tmp_path, model_320, caplog):
+    """`harvest segment` reads the perception service's own TOML (flags generated from PerceptionConfig)."""
+    toml = tmp_path / "perception.toml"
+    toml.write_text("[perception]\nconf = 1.5\n")
+    assert harvest_main(["segment", str(tmp_path), "--model", str(model_320), "--config", str(toml)]) == 2
+    assert "config field 'conf'" in caplog.text
+    caplog.clear()
+    assert harvest_main(["segment", str(tmp_path), "--model", str(model_320), "--max-det", "many"]) == 2
+    assert "config field 'max_det'" in caplog.text

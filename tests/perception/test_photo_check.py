@@ -113,10 +113,14 @@ def test_tiles_cover_the_photo_and_merge_across_overlaps():
 
 
 def test_config_errors_name_the_field():
-    with pytest.raises(ValueError, match="fruit_px"):
+    from harvest_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="'fruit_px'"):
         PhotoCheckConfig(fruit_px=0)
-    with pytest.raises(ValueError, match="overlap"):
+    with pytest.raises(ConfigError, match="'overlap'"):
         PhotoCheckConfig(overlap=0.95)
+    with pytest.raises(ConfigError, match="'min_precision'"):
+        PhotoCheckConfig(min_precision=0)
 
 
 def test_cli_runs_the_committed_model(tmp_path):

@@ -12,6 +12,12 @@ __all__ = ["photo_check_command", "register_photo_check", "register_segment", "s
 
 log = logging.getLogger(__name__)
 
+# PerceptionConfig fields that only the Zenoh service uses: `harvest segment` has no flags for them
+SERVICE_ONLY_FIELDS = frozenset(
+    {"robot_id", "log_level", "health_period_s", "router_wait_s", "mode", "oracle_wait_s", "camera_id"}
+    | {"expected_width", "expected_height", "mask_codec"}
+)
+
 DESCRIPTION = """\
 Segment images offline with the same pipeline as the service and write, into --out:
   <image stem>.png   the image with each instance's amodal mask, contour, box and score drawn on it
@@ -29,37 +35,37 @@ def register_segment(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("source", metavar="IMAGE|DIR", type=Path, help="an image or a folder of images")
-    p.add_argument(
-        "--model", metavar="PATH", default="", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})"
-    )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/segment"), help="output folder (default runs/segment)")
-    p.add_argument("--conf", type=float, default=0.25, help="score threshold (default 0.25)")
-    p.add_argument("--iou", type=float, default=0.7, help="NMS IoU threshold (default 0.7)")
-    p.add_argument("--max-det", type=int, default=300, help="most instances per image (default 300)")
-    p.add_argument(
-        "--provider", action="append", metavar="NAME", help="onnxruntime provider: cpu, cuda, tensorrt, openvino"
-    )
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2; 0 = all cores)")
+    p.add_argument("-c", "--config", metavar="FILE.toml", help="a perception service config (its [perception] table)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
     p.add_argument("--recursive", action="store_true", help="search DIR recursively")
     p.add_argument("--no-overlay", action="store_true", help="write masks.json only")
+    from harvest_core.config import add_config_arguments
+
+    from .config import PerceptionConfig
+
+    # The model fields of the service's own config, so that offline segmentation runs as the deployed service
+    add_config_arguments(
+        p,
+        PerceptionConfig,
+        {"threads": "intra_op_threads", "provider": "providers"},
+        exclude=SERVICE_ONLY_FIELDS,
+        title="PerceptionConfig fields",
+        description="defaults < --config FILE.toml < HARVEST_PERCEPTION__<FIELD> < --set < flags",
+    )
     p.set_defaults(func=segment_command)
 
 
 def segment_command(args: argparse.Namespace) -> int:
-    from harvest_core.config import load_config
+    from harvest_core.config import load_config, overrides_from_flags
     from harvest_core.errors import ConfigError
 
     from .config import PerceptionConfig
     from .offline import find_images, segment_images
     from .service import build_segmenter
 
-    overrides = [f"conf={args.conf}", f"iou={args.iou}", f"max_det={args.max_det}", f"intra_op_threads={args.threads}"]
-    if args.model:
-        overrides.append(f"model={args.model}")
-    if args.provider:
-        overrides.append("providers=" + ",".join(args.provider))
     try:
-        cfg = load_config(PerceptionConfig, "perception", None, overrides, environ={})
+        cfg = load_config(PerceptionConfig, "perception", args.config, [*args.set, *overrides_from_flags(args)])
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
@@ -109,16 +115,29 @@ def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
         default=Path("data/citrus-amodal-v2/annotations_train.json"),
         help="measure --fruit-px as the median fruit width of this COCO file (default: dataset v2's train split)",
     )
-    p.add_argument("--conf", type=float, default=0.25, help="operating confidence (default 0.25)")
-    p.add_argument("--overlap", type=float, default=0.25, help="tile overlap (default 0.25)")
     p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
     p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
+    from harvest_core.config import add_config_arguments
+
+    from .photo_check import PhotoCheckConfig
+
+    add_config_arguments(
+        p,
+        PhotoCheckConfig,
+        exclude={"fruit_px"},
+        title="PhotoCheckConfig fields",
+        description="defaults < HARVEST_PHOTO_CHECK__<FIELD> < --set < flags",
+    )
     p.set_defaults(func=photo_check_command)
 
 
 def photo_check_command(args: argparse.Namespace) -> int:
     import json
+
+    from harvest_core.config import load_config, overrides_from_flags
+    from harvest_core.errors import ConfigError
 
     from .config import MODELS_DIR
     from .photo_check import PhotoCheckConfig, load_labelled_photos, plot_pr, run_photo_check, train_fruit_px
@@ -134,9 +153,10 @@ def photo_check_command(args: argparse.Namespace) -> int:
                 args.train_coco,
             )
             return 2
-        cfg = PhotoCheckConfig(fruit_px=fruit_px, conf=args.conf, overlap=args.overlap)
+        overrides = [*args.set, *overrides_from_flags(args), f"fruit_px={fruit_px}"]
+        cfg = load_config(PhotoCheckConfig, "photo_check", None, overrides)
         photos = load_labelled_photos(args.photos)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, ConfigError) as exc:
         log.error("photo-check: %s", exc)
         return 2
     models = args.model or [str(MODELS_DIR / DEFAULT_MODEL)]

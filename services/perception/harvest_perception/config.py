@@ -36,18 +36,26 @@ class PerceptionConfig(ServiceConfig):
     # ground-truth masks (harvest_perception/oracle.py)
     mode: str = "model"
     oracle_wait_s: float = 10.0  # oracle: how long to look for a simulator before refusing to start
-    model: str = ""  # ONNX path, or a name under harvest_perception/models/; '' = the packaged GDA-YOLO11n
+    model: str = field(
+        default="",
+        metadata={"help": "ONNX path, or a name under harvest_perception/models/ (default: the packaged GDA-YOLO11n)"},
+    )
     camera_id: str = "wrist"
-    providers: list[str] = field(default_factory=lambda: ["cpu"])  # cpu, cuda, tensorrt, openvino (in order)
-    intra_op_threads: int = 2  # onnxruntime threads inside an operator; 0 = onnxruntime's default (all cores)
+    providers: list[str] = field(
+        default_factory=lambda: ["cpu"],
+        metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino"},
+    )
+    intra_op_threads: int = field(
+        default=2, metadata={"help": "inference threads (0: the runtime's default, all cores)"}
+    )
     # Inference runtime: onnxruntime (providers above) or openvino (pip install 'harvest-perception[openvino]'),
     # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
-    backend: str = "onnxruntime"
+    backend: str = field(default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"})
     openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
     openvino_precision: str = "f32"  # f32 | bf16 | f16
-    conf: float = 0.25
-    iou: float = 0.7
-    max_det: int = 300
+    conf: float = field(default=0.25, metadata={"help": "score threshold"})
+    iou: float = field(default=0.7, metadata={"help": "NMS IoU threshold"})
+    max_det: int = field(default=300, metadata={"help": "most instances per image"})
     classes: list[int] = field(default_factory=list)  # keep only these class ids; empty = all
     agnostic_nms: bool = False
     mask_threshold: float = 0.5  # on the mask probability (sigmoid of the logit)

@@ -24,6 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from harvest_core.errors import ConfigError
+
 from .postprocess import nms
 from .segment import Segmenter, SegmentOptions
 
@@ -50,24 +52,25 @@ class LabelledPhoto:
 class PhotoCheckConfig:
     # Median fruit width (px) in a training frame of frame_px x frame_px*3/4 (dataset v2: its train split).
     fruit_px: float = 60.0
-    frame_w: int = 640
-    frame_h: int = 480
-    overlap: float = 0.25  # tile overlap, share of the tile
-    conf: float = 0.25  # operating point reported as "recall / precision"
-    sweep_conf: float = 0.01  # detections kept for the PR curve
-    iou_match: float = 0.5
-    iou_merge: float = 0.5  # NMS across tiles
-    min_precision: float = 0.5
+    frame_w: int = field(default=640, metadata={"help": "training frame width, px (tiles are this large)"})
+    frame_h: int = field(default=480, metadata={"help": "training frame height, px"})
+    overlap: float = field(default=0.25, metadata={"help": "tile overlap, share of the tile"})
+    conf: float = field(default=0.25, metadata={"help": "operating confidence reported as recall / precision"})
+    sweep_conf: float = field(default=0.01, metadata={"help": "lowest confidence kept for the PR curve"})
+    iou_match: float = field(default=0.5, metadata={"help": "box IoU that counts as a hit"})
+    iou_merge: float = field(default=0.5, metadata={"help": "NMS IoU across tiles"})
+    min_precision: float = field(default=0.5, metadata={"help": "precision floor of 'best recall at P >= ...'"})
 
     def __post_init__(self) -> None:
         if not self.fruit_px > 4:
-            raise ValueError(f"PhotoCheckConfig.fruit_px must be > 4 px, got {self.fruit_px}")
+            raise ConfigError("fruit_px", f"must be > 4 px, got {self.fruit_px}")
         if not 0 <= self.overlap < 0.9:
-            raise ValueError(f"PhotoCheckConfig.overlap must be in [0, 0.9), got {self.overlap}")
+            raise ConfigError("overlap", f"must be in [0, 0.9), got {self.overlap}")
         if not 0 < self.sweep_conf <= self.conf < 1:
-            raise ValueError(f"PhotoCheckConfig: need 0 < sweep_conf <= conf < 1, got {self.sweep_conf}, {self.conf}")
-        if not 0 < self.iou_match <= 1 or not 0 < self.iou_merge <= 1:
-            raise ValueError("PhotoCheckConfig.iou_match and iou_merge must be in (0, 1]")
+            raise ConfigError("sweep_conf", f"need 0 < sweep_conf <= conf < 1, got {self.sweep_conf}, {self.conf}")
+        for name in ("iou_match", "iou_merge", "min_precision"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError(name, f"must be in (0, 1], got {getattr(self, name)}")
 
 
 @dataclass
