@@ -2,7 +2,11 @@
 pycocotools, through the service's own Segmenter (letterbox, NMS, mask decoding), on a dataset's test split and
 its occlusion subsets. onnxruntime f32 is the reference; differences are what a precision costs.
 
-    python benchmarks/eval_backends.py [--data data/citrus-amodal-v2] [--model PATH] [--threads 2]
+    python benchmarks/eval_backends.py [--data data/citrus-amodal-v2] [--model PATH] [--threads 2] [--conf 0.01]
+
+Kept fast enough for 2 cores: at most 100 instances per image (COCOeval scores only the 100 best anyway, so
+mAP is unchanged) and a confidence floor of 0.01 (the PR curve below it adds almost nothing to AP: the
+difference to 0.001 is measured once and printed in docs/perception.md).
 """
 
 from __future__ import annotations
@@ -56,23 +60,27 @@ def main() -> int:
     p.add_argument("--data", type=Path, default=ROOT / "data/citrus-amodal-v2")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--conf", type=float, default=0.01, help="confidence floor of the PR curve")
+    p.add_argument("--sets", default="test,zero,low,medium,high", help="which sets (comma list)")
+    p.add_argument("--precisions", default="f32,bf16,f16", help="OpenVINO precisions to compare")
     p.add_argument("--out", type=Path, default=None, help="also write the table as JSON here")
     args = p.parse_args()
     sets = {"test": args.data / "annotations_test.json"}
     sets |= {lv: args.data / "occlusion" / lv / "annotations.json" for lv in ("zero", "low", "medium", "high")}
-    sets = {k: v for k, v in sets.items() if v.is_file()}
+    wanted = [k.strip() for k in args.sets.split(",") if k.strip()]
+    sets = {k: v for k, v in sets.items() if v.is_file() and k in wanted}
     if not sets:
         raise SystemExit(f"no COCO files under {args.data} (render it with `harvest dataset`)")
-    opts = SegmentOptions(conf=0.001, max_det=300)
+    opts = SegmentOptions(conf=args.conf, max_det=100)  # COCOeval's maxDets
     backends = {"onnxruntime f32": lambda: SegmentationModel(args.model, intra_op_threads=args.threads)}
-    for prec in ("f32", "bf16", "f16"):
+    for prec in [q.strip() for q in args.precisions.split(",") if q.strip()]:
         backends[f"openvino {prec}"] = lambda prec=prec: OpenVINOModel(args.model, "CPU", prec, args.threads)
     table = {}
     for name, make in backends.items():
         seg = Segmenter(make(), opts)
         table[name] = {k: coco_map(seg, v) for k, v in sets.items()}
     ref = table["onnxruntime f32"]
-    print(f"{args.model.name} on {args.data.name}: amodal mask mAP@50 / mAP@50:95 (pycocotools, conf 0.001)")
+    print(f"{args.model.name} on {args.data.name}: amodal mask mAP@50 / mAP@50:95 (pycocotools, conf {args.conf})")
     print(f"{'backend':<18}" + "".join(f"{k:>16}" for k in sets))
     for name, row in table.items():
         cells = "".join(f"{row[k][0]:>8.3f}/{row[k][1]:.3f}" for k in sets)
