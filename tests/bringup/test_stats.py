@@ -83,4 +83,10 @@ def test_table3_from_runs_and_eval(tmp_path):
     assert main(["--run", f"gda={tmp_path / 'gda'}", "--run", f"yolo11n={tmp_path / 'yolo11n'}", "--eval", str(eval_json),
                  "--eval-name", "gda=g", "-o", str(out)]) == 0  # fmt: skip
     assert json.loads((out / "table3.json").read_text())["models"]["gda"]["rows"][2]["map50"] == 0.5
+    # one results.json per model (each evaluated on its own) is the same as one file with both
+    other = tmp_path / "results-b.json"
+    other.write_text(json.dumps({"results": [{"model": "b", "dataset": lv, "mask": maps[lv]} for lv in levels]}))
+    assert main(["--run", f"gda={tmp_path / 'gda'}", "--run", f"yolo11n={tmp_path / 'yolo11n'}", "--eval", str(eval_json),
+                 "--eval", str(other), "--eval-name", "gda=g", "--eval-name", "yolo11n=b", "-o", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "table3.json").read_text())["models"]["yolo11n"]["r2_map50_H"] is not None
     assert (out / "table3_h_vs_occlusion.png").stat().st_size > 1000 and (out / "table3_r2.png").is_file()

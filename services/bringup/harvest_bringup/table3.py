@@ -29,11 +29,16 @@ PAPER_H = {
 PAPER_R2 = 0.986  # GDA-YOLO11, subset mAP@50 vs H
 
 
-def _subset_map(eval_json: Path | None, eval_name: str | None) -> dict[str, dict]:
+def _subset_map(eval_json: Path | list[Path] | None, eval_name: str | None) -> dict[str, dict]:
+    """Per-subset mask metrics of ``eval_name`` from one or more `harvest eval` results.json files."""
     if eval_json is None or eval_name is None:
         return {}
-    doc = json.loads(Path(eval_json).read_text())
-    return {r["dataset"]: r["mask"] for r in doc["results"] if r["model"] == eval_name}
+    paths = [eval_json] if isinstance(eval_json, (str, Path)) else eval_json
+    out: dict[str, dict] = {}
+    for path in paths:
+        doc = json.loads(Path(path).read_text())
+        out.update({r["dataset"]: r["mask"] for r in doc["results"] if r["model"] == eval_name})
+    return out
 
 
 def build_table3(
@@ -182,7 +187,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "--run", action="append", metavar="NAME=DIR", required=True,
         help="an experiment run dir with trials.jsonl; NAME gda / yolo11n shows the paper's numbers beside it",
     )  # fmt: skip
-    p.add_argument("--eval", type=Path, help="harvest eval results.json with the occlusion subsets")
+    p.add_argument(
+        "--eval", type=Path, action="append",
+        help="harvest eval results.json with the occlusion subsets (repeatable: one per model is fine)",
+    )  # fmt: skip
     p.add_argument("--eval-name", action="append", metavar="NAME=EVAL_MODEL", help="which eval model a run used")
     p.add_argument("-o", "--out", type=Path, default=Path("runs/table3"), help="output folder (md, json, png)")
 
