@@ -20,9 +20,10 @@ DATA=data/citrus-amodal-v2
 [ -f "$RUN/weights/best.pt" ] || { echo "no $RUN/weights/best.pt: train first" >&2; exit 1; }
 mkdir -p "$OUT"
 
-$H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID"
-$H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" --output "$OUT/eval"
-$H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
+# each step is skipped when its output exists (rerun with a fresh runs/finish-v2/<id> to redo)
+[ -f "$OUT/$ID.onnx" ] || $H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID"
+[ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" --output "$OUT/eval"
+[ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
 
 # Better than v1 on dataset v2's test set? (mask mAP@50; the subsets are reported, not used to choose)
 better=$($PY - "$ID" "$OUT/eval/results.json" training/v2/eval-v1-models-on-v2.json <<'EOF'
@@ -31,7 +32,8 @@ model_id, new_path, old_path = sys.argv[1:]
 def test_map50(path, name):
     rows = [r for r in json.load(open(path))["results"] if r["model"] == name and r["dataset"] == "test"]
     return rows[0]["mask"]["map50"]
-new, old = test_map50(new_path, model_id), test_map50(old_path, model_id)
+v1_name = {"gda-yolo11n": "gda-v1", "yolo11n": "b-v1"}[model_id]  # the names in eval-v1-models-on-v2.json
+new, old = test_map50(new_path, model_id), test_map50(old_path, v1_name)
 print("yes" if new > old else "no", file=sys.stdout)
 print(f"{model_id}: v2 test mask mAP@50 {new:.3f} vs v1 {old:.3f}", file=sys.stderr)
 EOF

@@ -1,6 +1,6 @@
 task: segment
 mode: train
-model: /work/main/services/perception/harvest_perception/train/cfg/yolo11n-seg.yaml
+model: runs/train-v2/yolo11n/weights/last.pt
 data: data/citrus-amodal-v2/data.yaml
 epochs: 40
 time: null
@@ -25,7 +25,7 @@ single_cls: false
 rect: false
 cos_lr: false
 close_mosaic: 4
-resume: false
+resume: runs/train-v2/yolo11n/weights/last.pt
 amp: false
 fraction: 1.0
 profile: false
