@@ -139,3 +139,17 @@ def test_child_output_is_rotated(tmp_path):
     assert logs == ["noisy.log", "noisy.log.1", "noisy.log.2"]
     assert all(p.stat().st_size <= 20000 + 100 for p in tmp_path.glob("noisy.log*"))
     assert "2999" in (tmp_path / "noisy.log").read_text()
+
+
+def test_a_process_runs_at_its_manifest_nice(tmp_path):
+    """The robot side gets the CPU first on a busy machine: `nice` per process (relative to the launcher)."""
+    import os
+
+    sleeper = {"name": "robot", "cmd": [sys.executable, "-c", "import time; time.sleep(30)"], "connect": False,
+               "service": "-", "nice": 3}  # fmt: skip
+    with pytest.raises(ConfigError, match="process.bad.nice"):
+        manifest_from_dict(_manifest(procs=[{"name": "bad", "cmd": ["true"], "nice": 40}]))
+    m = manifest_from_dict(_manifest({"log_dir": str(tmp_path)}, procs=[sleeper]))
+    with Launcher(m) as launcher:
+        pid = launcher.procs["robot"].pid
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 3)

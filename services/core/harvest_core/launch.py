@@ -62,13 +62,32 @@ class ProcessSpec:
     restart: str = "never"
     max_restarts: int = 3  # < 0: no bound (with "always": a supervised daemon)
     host: str = ""  # which machine runs it (`harvest launch --host`); "" = every host
+    # Scheduling priority of the process (os.setpriority): the robot side (sim physics, arm) below 0 so that a
+    # busy machine starves perception before it starves the joint stream the arm's 250 ms deadman watches.
+    # Below 0 needs CAP_SYS_NICE (root); without it the process runs at 0 and a warning says so.
+    nice: int = 0
 
     def __post_init__(self) -> None:
         if not self.cmd:
             raise ConfigError(f"process.{self.name}.cmd", "must not be empty")
+        if not -20 <= self.nice <= 19:
+            raise ConfigError(f"process.{self.name}.nice", f"must be in [-20, 19], got {self.nice}")
         if self.restart not in RESTART_POLICIES:
             raise ConfigError(f"process.{self.name}.restart", f"'{self.restart}' is not one of {RESTART_POLICIES}")
         self.service = self.service or self.name
+
+
+def set_nice(pid: int, nice: int, name: str) -> bool:
+    """Set a started process's priority (threads it starts later inherit it); False, logged, when not allowed."""
+    nice = max(-20, min(19, nice))
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+        return True
+    except PermissionError:
+        log.warning("%s: no permission to set nice %d (needs CAP_SYS_NICE): it runs at the default", name, nice)
+    except ProcessLookupError:
+        pass
+    return False
 
 
 @dataclass
@@ -216,6 +235,8 @@ class Launcher:
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         sink.follow(proc.stdout)
         self.procs[spec.name] = proc
+        if spec.nice:
+            set_nice(proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + spec.nice, spec.name)
 
     def is_alive(self, robot: str, service: str, timeout: float = 0.5) -> bool:
         return any(r.ok is not None for r in self.session.liveliness().get(alive_key(robot, service), timeout=timeout))
