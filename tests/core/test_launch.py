@@ -153,3 +153,19 @@ def test_a_process_runs_at_its_manifest_nice(tmp_path):
     with Launcher(m) as launcher:
         pid = launcher.procs["robot"].pid
         assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 3)
+
+
+def test_the_router_can_be_its_own_process(tmp_path):
+    """`router_process = true`: the launcher starts `harvest router` as a child (at `router_nice`) and the
+    services reach each other through it; stopping the launch stops the router too."""
+    import os
+
+    tree = _manifest({"log_dir": str(tmp_path), "router_process": True, "router_nice": 2})
+    tree["process"][0]["cmd"].append(tree["launch"]["router_listen"][0])
+    m = manifest_from_dict(tree)
+    with Launcher(m) as launcher:
+        assert launcher.router is None and "router" in launcher.procs
+        assert launcher.is_alive("spine", "spine-echo")
+        router = launcher.procs["router"]
+        assert os.getpriority(os.PRIO_PROCESS, router.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 2)
+    assert router.poll() is not None, "the launcher must stop its router process"

@@ -102,6 +102,10 @@ class LaunchSpec:
     log_max_bytes: int = 10_000_000  # per process log file, then rotated
     log_backups: int = 3
     restart_backoff_s: float = 1.0  # doubled per consecutive restart, at most 30 s
+    # Host the router as its own process (`harvest router`) instead of inside the launcher: the launcher's own
+    # Python work (e.g. `harvest demo` scoring masks) then never sits in the path of the robot's streams.
+    router_process: bool = False
+    router_nice: int = 0  # the router process's nice, relative to the launcher (see ProcessSpec.nice)
 
 
 @dataclass
@@ -204,6 +208,18 @@ class Launcher:
         if L.router_connect:
             self.session = open_session(ZenohSettings(connect=list(L.router_connect)), self.stop_event, wait_s=-1)
             where = f"the router at {', '.join(L.router_connect)}"
+        elif L.router_process:
+            Path(L.log_dir).mkdir(parents=True, exist_ok=True)
+            listen = [arg for ep in L.router_listen for arg in ("-l", ep)]
+            spec = ProcessSpec(name="router", cmd=["harvest", "router", *listen], service="-", connect=False)
+            spec.nice = L.router_nice
+            self._spawn(spec)
+            try:
+                self.session = open_session(ZenohSettings(connect=[self.endpoint]), self.stop_event, wait_s=30.0)
+            except BaseException:
+                self.stop()
+                raise
+            where = f"a router process on {', '.join(L.router_listen)}"
         else:
             self.router = open_session(ZenohSettings(mode="router", connect=[], listen=list(L.router_listen)))
             self.session = open_session(ZenohSettings(connect=[self.endpoint]))
