@@ -72,7 +72,7 @@ def _run_dir(cfg) -> Path:
     return Path(cfg.out) / time.strftime("%Y%m%d-%H%M%S")
 
 
-def _run_trials(session, robot: str, cfg) -> int:
+def _run_trials(session, robot: str, cfg, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
     from .plots import plot_results
     from .records import TrialLog, classify, results_json, summarise, timing_split, to_markdown
@@ -105,7 +105,14 @@ def _run_trials(session, robot: str, cfg) -> int:
         found = exp.check_stack(cfg.model or None, depth_strategy=cfg.depth_strategy or None)
         meta["perception_config"] = found["perception"]
         records = exp.run(
-            levels, cfg.trials_per_level, cfg.seed, cfg.target_timeout_s, cfg.pick_timeout_s, done, trials.append
+            levels,
+            cfg.trials_per_level,
+            cfg.seed,
+            cfg.target_timeout_s,
+            cfg.pick_timeout_s,
+            done,
+            trials.append,
+            stop=stop,
         )
     except ExperimentError as exc:
         log.error("%s", exc)
@@ -160,7 +167,7 @@ def _with_stack(args, body) -> int:
     launcher = Launcher(manifest, stop)
     try:
         launcher.start()
-        return body(launcher.session, manifest.launch.robot_id, args)
+        return body(launcher.session, manifest.launch.robot_id, args, stop)
     except LaunchError as exc:
         log.error("%s", exc)
         return 1
@@ -169,13 +176,15 @@ def _with_stack(args, body) -> int:
 
 
 def _experiment(args: argparse.Namespace) -> int:
+    from harvest_core.commands import stop_on_signals
     from harvest_core.session import ZenohSettings, open_session, settings_from_args
 
     from .trial_config import ExperimentConfig
 
     cfg = _config(ExperimentConfig, "experiment", args)
+    stop = stop_on_signals()
     with open_session(settings_from_args(args, ZenohSettings())) as session:
-        return _run_trials(session, cfg.robot, cfg)
+        return _run_trials(session, cfg.robot, cfg, stop)
 
 
 def register_run_tree(sub: argparse._SubParsersAction) -> None:
@@ -192,7 +201,7 @@ def register_run_tree(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=lambda args: _with_stack(_config(TreeConfig, "run-tree", args), _run_trees))
 
 
-def _run_trees(session, robot: str, args: argparse.Namespace) -> int:
+def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
     from .tree import TreeHarvest, summary_markdown
 

@@ -114,6 +114,7 @@ class HarvestExperiment:
         self._masks_sub = TypedSubscriber(session, ms.key(robot), ms.message, ms.delivery, on_message=self._masks.put)
         self._truth_sub = TypedSubscriber(session, gt.key(robot), gt.message, gt.delivery, on_message=self._truth.put)
         self._command_id = int(time.time()) % 1_000_000 * 1000  # unique across resumed runs on one arm
+        self._stop = threading.Event()  # set by run()'s caller on Ctrl-C: waits end, the trial is abandoned
 
     def _on_targets(self, item) -> None:
         with self._targets_lock:
@@ -243,7 +244,7 @@ class HarvestExperiment:
     # ---- waits -------------------------------------------------------------------------------------------
     def _wait_targets(self, after_stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self._stop.is_set():
             with self._targets_lock:
                 t = self._targets_hist[-1] if self._targets_hist else None
             if t is not None and t.header.stamp_ns > after_stamp_ns and len(t.targets) > 0:
@@ -255,7 +256,7 @@ class HarvestExperiment:
         self, command_id: int, timeout_s: float, on_step: Callable[[str], None] | None = None
     ) -> arm_pb2.ArmResult | None:
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self._stop.is_set():
             item = self._results.recv(timeout=0.2)
             if item is None or item.message.command_id != command_id:
                 continue
@@ -409,11 +410,15 @@ class HarvestExperiment:
         pick_timeout_s: float = 180.0,
         done: Iterable[TrialRecord] = (),
         on_record: Callable[[TrialRecord], None] | None = None,
+        stop: threading.Event | None = None,
     ) -> list[TrialRecord]:
-        """All trials; those in ``done`` (same trial index and seed) are kept, not run again."""
+        """All trials; those in ``done`` (same trial index and seed) are kept, not run again. When ``stop`` is
+        set (Ctrl-C, SIGTERM) the trial in progress is abandoned unrecorded and the trials so far are returned:
+        the same command resumes there."""
         finished = {(r.trial, r.seed): r for r in done}
         records = []
         k = 0
+        self._stop = stop or threading.Event()
         for level in levels:
             for i in range(trials_per_level):
                 s = trial_seed(seed, i, k)
@@ -421,7 +426,13 @@ class HarvestExperiment:
                     records.append(finished[(k, s)])
                     k += 1
                     continue
+                if self._stop.is_set():
+                    log.info("stopped before trial %d: rerun the same command to resume from there", k)
+                    return records
                 rec = self.run_trial(k, s, level, target_timeout_s, pick_timeout_s)
+                if self._stop.is_set():
+                    log.info("stopped during trial %d: not recorded (rerun the same command to resume)", k)
+                    return records
                 log.info(
                     "trial %d (%s, occlusion %.0f%%): %s %s %s %s",
                     k,

@@ -80,6 +80,7 @@ class Pacer:
 
     def __init__(self, time_scale: float) -> None:
         self.time_scale = time_scale
+        self.last_delay_s = 0.0  # what the last wait asked for (a pause report tells oversleeping from pacing)
         self.restart(0.0)
 
     def restart(self, sim_time_s: float) -> None:
@@ -91,6 +92,7 @@ class Pacer:
             return
         due = self._wall0 + (sim_time_s - self._sim0) / self.time_scale
         delay = due - time.monotonic()
+        self.last_delay_s = max(0.0, delay)
         if delay > 0:
             stop.wait(delay)
         elif delay < -0.5:  # far behind (rendering is slower than real time): do not try to catch up
@@ -147,6 +149,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest_core.frames import encode_rgbd
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
     from harvest_sim.frame_worker import Capture, FrameWorker, RenderedFrame
+    from harvest_sim.loop_timing import LoopTiming
     from harvest_sim.messages import (
         CommandError,
         ground_truth_msg,
@@ -262,6 +265,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
 
     commander_sub = node.session.liveliness().declare_subscriber(alive_key(cfg.robot_id, "arm"), on_commander)
     stops_on_lost_commander = 0
+    timing, pace_asked_s = LoopTiming(), 0.0
     while not node.stopping:
         if commander_lost.is_set():
             commander_lost.clear()
@@ -284,6 +288,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             except (CommandError, ValueError) as exc:
                 node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
                 log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
+        timing.mark("commands")
         while (item := grip_sub.recv(timeout=0.0)) is not None:
             g = item.message
             try:
@@ -309,16 +314,26 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 scene_id += 1
                 worker.prepare(capture(False))  # inside the reset's pause, not at the next frame
                 freeze_heap()
+        timing.mark("requests")
         rt.scene.step(steps_per_js)
+        timing.mark("step")
         js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
+        timing.mark("publish")
         rt.js_seq += 1
         now = time.monotonic()
         if served == 0:  # resets and mask queries are pauses by design; the stream is judged between them
             gap = now - last_js_wall
             js_gap_max = max(js_gap_max, gap)
             if gap > 0.1:
-                log.warning("joint stream paused %.0f ms (wall) at sim t=%.3f s", 1e3 * gap, rt.scene.time_s)
+                log.warning(
+                    "joint stream paused %.0f ms (wall) at sim t=%.3f s: %s; the pacer asked for %.0f ms",
+                    1e3 * gap,
+                    rt.scene.time_s,
+                    timing.explain(),
+                    1e3 * pace_asked_s,
+                )
         last_js_wall = now
+        timing.start()  # the next window runs from this publish to the next, as the gap does
         if rt.scene.time_s + 1e-9 >= next_frame_s:
             if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
                 worker.wait_idle()
@@ -326,7 +341,10 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 rt.frame_seq += 1
                 # the next capture is due one period after this one (late captures do not pile up)
                 next_frame_s = max(next_frame_s + frame_period_s, rt.scene.time_s + 0.5 * frame_period_s)
+        timing.mark("frame")
         pacer.wait(rt.scene.time_s, node.stop_event)
+        pace_asked_s = pacer.last_delay_s
+        timing.mark("pace")
         if time.monotonic() - last_rtf_log > 5.0:
             last_rtf_log = time.monotonic()
             node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
