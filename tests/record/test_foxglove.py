@@ -95,7 +95,7 @@ def test_the_camera_frame_comes_from_the_targets_camera_pose_even_with_one_targe
     p.position.x, p.position.y, p.position.z = 0.29, 0.0, 0.665
     p.orientation.w = 1.0
     by_child = {t.child_frame_id: t for t in target_transforms(one).transforms}
-    cam = by_child["camera_optical"]
+    cam = by_child["wrist_optical"]
     assert (cam.translation.x, cam.translation.z, cam.rotation.w) == (0.29, 0.665, 1.0)
 
 
@@ -104,7 +104,7 @@ def test_camera_pose_is_not_guessed_from_too_few_or_inconsistent_targets():
     assert {t.child_frame_id for t in target_transforms(two).transforms} == {"target_0", "target_1"}
     bad = make_targets(0, 1, n=4)
     bad.targets[3].point_base_m.x += 0.05  # not a rigid image of the camera points
-    assert "camera_optical" not in {t.child_frame_id for t in target_transforms(bad).transforms}
+    assert "wrist_optical" not in {t.child_frame_id for t in target_transforms(bad).transforms}
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -123,7 +123,7 @@ def test_deriver_routes_by_stream_and_tracks_the_camera_frame():
     d = FoxgloveDeriver()
     frame = make_frame(0, 1)
     topics = [x.topic for x in d.derive("harvest/p/camera/wrist/rgbd", "rgbd", frame)]
-    assert topics == ["harvest/p/camera/wrist/rgbd/foxglove/image", "harvest/p/camera/wrist/rgbd/foxglove/calibration"]
+    assert topics == [f"harvest/p/camera/wrist/rgbd/foxglove/{t}" for t in ("image", "calibration", "depth")]
     tf = d.derive("harvest/p/localiser/targets", "targets", make_targets(0, 1))[1].message
     assert "wrist_optical" in {t.child_frame_id for t in tf.transforms}
     assert d.derive("harvest/p/arm/state", "arm_state", camera_pb2.RgbdFrame()) == []

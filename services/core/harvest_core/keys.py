@@ -60,6 +60,13 @@ _STREAMS = [
         Delivery.RELIABLE,
         "simulator ground-truth amodal + visible masks per frame (instance_id = fruit id)",
     ),
+    Stream(
+        "sim_truth",
+        "sim/truth",
+        sim_pb2.GroundTruth,
+        Delivery.LATEST,
+        "simulator ground truth at each frame capture: fruit poses and radii, camera and TCP poses (no masks)",
+    ),
     Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),

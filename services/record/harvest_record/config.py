@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
-from harvest_core.keys import STREAMS
+from harvest_core.keys import DEFAULT_CAMERA, STREAMS
+from harvest_core.robot import HAND_EYE_QUATERNION_XYZW, HAND_EYE_TRANSLATION_M
+from harvest_core.transforms import transform_from
 
 from .constants import (
     COMPRESSIONS,
@@ -37,6 +41,44 @@ def resolve_key(key: str, robot: str) -> str:
 
 
 @dataclass
+class FoxgloveViewConfig:
+    """What the Foxglove channels show (recordings and ``harvest foxglove`` alike).
+
+    The hand-eye transform places the camera optical frame in ``panda_hand``: give the robot's calibration
+    (the localiser's ``[localiser.localisation.hand_eye]``); the default is the simulator's mount."""
+
+    camera_id: str = DEFAULT_CAMERA  # the camera frame is "<camera_id>_optical" until a frame names it
+    hand_eye_translation_m: tuple[float, float, float] = HAND_EYE_TRANSLATION_M
+    hand_eye_quaternion_xyzw: tuple[float, float, float, float] = HAND_EYE_QUATERNION_XYZW
+    robot: bool = True  # link transforms and the arm drawing from joint states (Pinocchio)
+    depth: bool = True  # depth as foxglove.RawImage 16UC1
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+
+    def __post_init__(self) -> None:
+        if not self.camera_id:
+            raise ConfigError("foxglove_view.camera_id", "must not be empty")
+        if len(self.hand_eye_translation_m) != 3 or not all(map(math.isfinite, self.hand_eye_translation_m)):
+            raise ConfigError("foxglove_view.hand_eye_translation_m", "needs 3 finite numbers")
+        q = self.hand_eye_quaternion_xyzw
+        if len(q) != 4 or not all(map(math.isfinite, q)) or abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-3:
+            raise ConfigError("foxglove_view.hand_eye_quaternion_xyzw", f"must be a unit quaternion (x, y, z, w): {q}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError("foxglove_view.jpeg_quality", "must be in 1..100")
+
+    @property
+    def t_hand_camera(self) -> np.ndarray:
+        return transform_from(self.hand_eye_translation_m, self.hand_eye_quaternion_xyzw)
+
+    def deriver_options(self):
+        from .foxglove import DeriverOptions
+
+        return DeriverOptions(
+            jpeg_quality=self.jpeg_quality, depth=self.depth, robot=self.robot, t_hand_camera=self.t_hand_camera,
+            camera_frame=f"{self.camera_id}_optical",
+        )  # fmt: skip
+
+
+@dataclass
 class RecordConfig(ServiceConfig):
     output: str = ""  # FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)
     keys: list[str] = field(default_factory=lambda: list(DEFAULT_KEYS))
@@ -46,7 +88,7 @@ class RecordConfig(ServiceConfig):
     split_bytes: int = 0
     split_duration_s: float = 0.0
     foxglove: bool = True
-    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+    foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
     queue_bytes: int = DEFAULT_QUEUE_BYTES
     deploy_config: list[str] = field(default_factory=list)  # files stored verbatim as metadata
     overwrite: bool = False
@@ -74,8 +116,6 @@ class RecordConfig(ServiceConfig):
             raise ConfigError("split_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
         if self.split_duration_s < 0:
             raise ConfigError("split_duration_s", "must be >= 0 (0: no time rotation)")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ConfigError("jpeg_quality", "must be in 1..100")
         if self.queue_bytes < self.chunk_bytes:
             raise ConfigError("queue_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
         for i, p in enumerate(self.deploy_config):

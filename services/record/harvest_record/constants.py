@@ -24,7 +24,11 @@ CHANNEL_DERIVED_FROM = "harvest.derived_from"  # Foxglove channels: the topic th
 FOXGLOVE_IMAGE = "foxglove/image"  # foxglove.CompressedImage
 FOXGLOVE_CALIBRATION = "foxglove/calibration"  # foxglove.CameraCalibration
 FOXGLOVE_ANNOTATIONS = "foxglove/annotations"  # foxglove.ImageAnnotations (mask outlines, picking points)
-FOXGLOVE_TF = "foxglove/tf"  # foxglove.FrameTransforms of the targets (and the camera when solvable)
+FOXGLOVE_TF = "foxglove/tf"  # foxglove.FrameTransforms: the link tree (joint_state), the targets (targets)
+FOXGLOVE_DEPTH = "foxglove/depth"  # foxglove.RawImage 16UC1 (rgbd)
+FOXGLOVE_SCENE = "foxglove/scene"  # foxglove.SceneUpdate: estimated fruits (targets), true fruits (sim truth)
+FOXGLOVE_ROBOT = "foxglove/robot"  # foxglove.SceneUpdate: the mesh-less arm, locked to the link frames
+FOXGLOVE_ROBOT_DESCRIPTION = "foxglove/robot_description"  # JSON {"data": URDF} (schema std_msgs/String)
 
 # Defaults.
 DEFAULT_KEYS = ("harvest/**",)

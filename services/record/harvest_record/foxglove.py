@@ -1,19 +1,26 @@
-"""Foxglove-native messages derived from harvest messages, so a recording opens meaningfully in Foxglove.
+"""Foxglove-native messages derived from harvest messages, so a recording (or `harvest foxglove`, live) opens
+meaningfully in Foxglove. :class:`FoxgloveDeriver` is the one conversion both use.
 
 Pure functions of decoded messages (no Zenoh, no files):
-- ``RgbdFrame`` -> ``foxglove.CompressedImage`` (the JPEG/PNG as sent, or rgb8 encoded to JPEG) and
-  ``foxglove.CameraCalibration`` from the intrinsics;
-- ``InstanceMasks`` -> ``foxglove.ImageAnnotations``: each amodal mask's outline (OpenCV contours) and a label;
-- ``PickingTargets`` -> ``foxglove.ImageAnnotations`` (picking pixels) and ``foxglove.FrameTransforms``
-  (each target in the base frame; the camera too when three or more targets pin it down).
+- ``RgbdFrame`` -> ``foxglove.CompressedImage`` (the JPEG/PNG as sent, or rgb8 encoded to JPEG),
+  ``foxglove.CameraCalibration`` from the intrinsics and the depth as ``foxglove.RawImage`` 16UC1;
+- ``InstanceMasks`` -> ``foxglove.ImageAnnotations``: each amodal mask's outline (OpenCV contours) with a
+  translucent fill, and a label;
+- ``PickingTargets`` -> ``foxglove.ImageAnnotations`` (picking pixels), ``foxglove.FrameTransforms`` (each target
+  in the base frame; the camera from ``camera_pose_base`` while no joint states give it) and a
+  ``foxglove.SceneUpdate`` of fruit spheres, picking points and approach axes (:mod:`.foxglove_scene`);
+- ``JointState`` -> ``foxglove.FrameTransforms`` of the whole link tree and the camera (forward kinematics and
+  the hand-eye transform), with the arm drawing and its URDF once a second;
+- ``GroundTruth`` (``sim/truth``) -> ``foxglove.SceneUpdate`` of the true fruits.
 
-Annotations carry the source frame's capture stamp, so Foxglove pairs them with the image they belong to.
+Everything carries the source message's stamp, so Foxglove pairs annotations with their image and interpolates
+the transforms at the image's capture time.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -24,23 +31,36 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from google.protobuf.message import Message
-from google.protobuf.timestamp_pb2 import Timestamp
 
 from harvest.v1 import camera_pb2, perception_pb2, targets_pb2
 from harvest_core.frames import decode_rgb
 from harvest_core.masks import decode_crop
+from harvest_core.robot import T_HAND_CAMERA
 from harvest_core.transforms import quat_xyzw_from_matrix
 
-from .constants import DEFAULT_JPEG_QUALITY, FOXGLOVE_ANNOTATIONS, FOXGLOVE_CALIBRATION, FOXGLOVE_IMAGE, FOXGLOVE_TF
+from .constants import (
+    DEFAULT_JPEG_QUALITY,
+    FOXGLOVE_ANNOTATIONS,
+    FOXGLOVE_CALIBRATION,
+    FOXGLOVE_DEPTH,
+    FOXGLOVE_IMAGE,
+    FOXGLOVE_ROBOT,
+    FOXGLOVE_ROBOT_DESCRIPTION,
+    FOXGLOVE_SCENE,
+    FOXGLOVE_TF,
+)
+from .foxglove_scene import PAPER_APPROACH_AXIS, JsonMessage, RobotView, depth_image, targets_scene, truth_scene
+from .timestamps import timestamp
 
 log = logging.getLogger(__name__)
 
-DEFAULT_CAMERA_FRAME = "camera_optical"
+DEFAULT_CAMERA_FRAME = "wrist_optical"  # the default camera's (harvest_core.frames: "<camera_id>_optical")
 DEFAULT_BASE_FRAME = "base"
 TARGET_FRAME_PREFIX = "target_"
 PICKING_POINT_DIAMETER_PX = 10.0
 OUTLINE_THICKNESS_PX = 2.0
 LABEL_FONT_PX = 12.0
+MASK_FILL_ALPHA = 0.35  # translucent: the fruit stays visible under its mask
 KABSCH_MIN_POINTS = 3
 KABSCH_MAX_RESIDUAL_M = 1e-3  # a camera pose that does not explain the targets to 1 mm is not published
 
@@ -51,10 +71,6 @@ _PALETTE = [
 ]  # fmt: skip
 _WHITE = Color(r=1.0, g=1.0, b=1.0, a=1.0)
 _SHADOW = Color(r=0.0, g=0.0, b=0.0, a=0.6)
-
-
-def timestamp(stamp_ns: int) -> Timestamp:
-    return Timestamp(seconds=stamp_ns // 1_000_000_000, nanos=stamp_ns % 1_000_000_000)
 
 
 def color_for(instance_id: int, alpha: float = 1.0) -> Color:
@@ -106,7 +122,7 @@ def mask_outlines(mask_crop: np.ndarray, x0: int, y0: int) -> list[np.ndarray]:
 
 
 def mask_annotations(masks: perception_pb2.InstanceMasks) -> ImageAnnotations:
-    """Amodal mask outlines (line loops) and ``#id score`` labels of every instance."""
+    """Amodal masks as translucent filled outlines (line loops) and ``#id score`` labels of every instance."""
     ts = timestamp(masks.header.stamp_ns)
     ann = ImageAnnotations()
     for inst in masks.instances:
@@ -121,6 +137,7 @@ def mask_annotations(masks: perception_pb2.InstanceMasks) -> ImageAnnotations:
                 timestamp=ts,
                 type=PointsAnnotation.LINE_LOOP if len(contour) > 2 else PointsAnnotation.POINTS,
                 outline_color=color_for(inst.instance_id),
+                fill_color=color_for(inst.instance_id, MASK_FILL_ALPHA),
                 thickness=OUTLINE_THICKNESS_PX,
             )
             for u, v in contour:
@@ -203,33 +220,82 @@ def target_transforms(targets: targets_pb2.PickingTargets, camera_frame: str = D
 @dataclass(frozen=True)
 class Derived:
     topic: str
-    message: Message
+    message: Message | JsonMessage
     publish_time_ns: int
 
 
+@dataclass(frozen=True)
+class DeriverOptions:
+    """What to derive. ``robot`` needs Pinocchio and the Panda URDF (the ``kinematics`` extra); without them the
+    link transforms and the arm drawing are skipped with one warning."""
+
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+    depth: bool = True
+    robot: bool = True
+    t_hand_camera: np.ndarray = field(default_factory=lambda: T_HAND_CAMERA.copy())
+    camera_frame: str = DEFAULT_CAMERA_FRAME
+    approach_axis_base: tuple[float, float, float] = PAPER_APPROACH_AXIS
+    static_period_ns: int = 1_000_000_000  # the arm drawing and URDF again this often: a late viewer gets them
+
+
 class FoxgloveDeriver:
-    """Turns a decoded harvest message into the Foxglove messages derived from it (stateful: camera frame id)."""
+    """Turns a decoded harvest message into the Foxglove messages derived from it. One instance per recording or
+    live bridge: it remembers the camera frame, whether link transforms are flowing, and when the static robot
+    messages went out."""
 
-    STREAMS = ("rgbd", "masks", "targets")
+    STREAMS = ("rgbd", "masks", "targets", "joint_state", "sim_truth")
 
-    def __init__(self, jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> None:
-        self.jpeg_quality = jpeg_quality
-        self.camera_frame = DEFAULT_CAMERA_FRAME
+    def __init__(self, options: DeriverOptions | int | None = None) -> None:
+        if isinstance(options, int):  # the jpeg quality alone (older callers)
+            options = DeriverOptions(jpeg_quality=options)
+        self.options = options or DeriverOptions()
+        self.jpeg_quality = self.options.jpeg_quality
+        self.camera_frame = self.options.camera_frame
+        self.robot: RobotView | None = None
+        if self.options.robot:
+            try:
+                self.robot = RobotView(self.options.t_hand_camera, self.camera_frame)
+            except ImportError as exc:  # the record service installs without Pinocchio
+                log.warning("no link transforms or arm drawing (%s): pip install 'harvest-record[kinematics]'", exc)
+        self._joint_tf = False
+        self._last_static_ns: int | None = None
 
     def derive(self, topic: str, stream_name: str, message: Message) -> list[Derived]:
         stamp = message.header.stamp_ns
         if stream_name == "rgbd":
             if message.header.frame_id:
                 self.camera_frame = message.header.frame_id
-            return [
+                if self.robot is not None:
+                    self.robot.camera_frame = self.camera_frame
+            out = [
                 Derived(f"{topic}/{FOXGLOVE_IMAGE}", compressed_image(message, self.jpeg_quality), stamp),
                 Derived(f"{topic}/{FOXGLOVE_CALIBRATION}", camera_calibration(message), stamp),
             ]
+            if self.options.depth and message.depth:
+                out.append(Derived(f"{topic}/{FOXGLOVE_DEPTH}", depth_image(message), stamp))
+            return out
         if stream_name == "masks":
             return [Derived(f"{topic}/{FOXGLOVE_ANNOTATIONS}", mask_annotations(message), stamp)]
         if stream_name == "targets":
+            tf = target_transforms(message, self.camera_frame)
+            if self._joint_tf:  # the camera frame belongs to the link tree (one parent per frame)
+                keep = [t for t in tf.transforms if t.child_frame_id != self.camera_frame]
+                del tf.transforms[:]
+                tf.transforms.extend(keep)
             return [
                 Derived(f"{topic}/{FOXGLOVE_ANNOTATIONS}", picking_annotations(message), stamp),
-                Derived(f"{topic}/{FOXGLOVE_TF}", target_transforms(message, self.camera_frame), stamp),
+                Derived(f"{topic}/{FOXGLOVE_TF}", tf, stamp),
+                Derived(f"{topic}/{FOXGLOVE_SCENE}", targets_scene(message, self.options.approach_axis_base), stamp),
             ]
+        if stream_name == "joint_state" and self.robot is not None:
+            out = [Derived(f"{topic}/{FOXGLOVE_TF}", self.robot.transforms(message), stamp)]
+            self._joint_tf = True
+            last = self._last_static_ns
+            if last is None or not 0 <= stamp - last < self.options.static_period_ns:
+                self._last_static_ns = stamp
+                out.append(Derived(f"{topic}/{FOXGLOVE_ROBOT}", self.robot.model_scene(stamp), stamp))
+                out.append(Derived(f"{topic}/{FOXGLOVE_ROBOT_DESCRIPTION}", self.robot.description(), stamp))
+            return out
+        if stream_name == "sim_truth":
+            return [Derived(f"{topic}/{FOXGLOVE_SCENE}", truth_scene(message), stamp)]
         return []

@@ -33,7 +33,7 @@ from .constants import (
     DROP_DERIVED_ERROR,
     DROP_QUEUE_FULL,
 )
-from .foxglove import Derived, FoxgloveDeriver
+from .foxglove import Derived, DeriverOptions, FoxgloveDeriver
 from .schemas import message_type_for, stream_for_topic
 from .wire import has_harvest_header, header_stamp_ns
 
@@ -145,7 +145,7 @@ class Recorder:
         keys: Iterable[str],
         writer,
         foxglove: bool = True,
-        jpeg_quality: int = 85,
+        deriver_options: DeriverOptions | None = None,
         queue: RawQueue | None = None,
         derived_capacity: int = DEFAULT_DERIVED_QUEUE,
         counters_for: Callable[[str], StreamCounters] | None = None,
@@ -161,7 +161,7 @@ class Recorder:
         self._closing = threading.Event()
         self.error: BaseException | None = None
         self._started = 0.0
-        self._deriver = FoxgloveDeriver(jpeg_quality) if foxglove else None
+        self._deriver = FoxgloveDeriver(deriver_options) if foxglove else None
         self._derived_in: LatestChannel | None = None
         self._derived_out: deque[tuple[Derived, int, str]] = deque()
         self._derived_thread: threading.Thread | None = None
@@ -251,7 +251,7 @@ class Recorder:
         while self._derived_out:
             derived, log_time, source = self._derived_out.popleft()
             meta = {CHANNEL_DERIVED_FROM: source}
-            self.writer.write_message(derived.topic, derived.message, log_time, derived.publish_time_ns or None, meta)
+            self.writer.write_derived(derived.topic, derived.message, log_time, derived.publish_time_ns or None, meta)
             self.counters(derived.topic).on_processed()
 
     def _write_loop(self) -> None:

@@ -28,7 +28,7 @@ from . import __version__, reader
 from .agreement import Agreement
 from .constants import CHANNEL_DERIVED_FROM, CHANNEL_STREAM, METADATA_REINFER
 from .errors import ReinferError
-from .foxglove import FoxgloveDeriver
+from .foxglove import DeriverOptions, FoxgloveDeriver
 from .schemas import stream_for_topic
 from .writer import RawSchema, RecordingWriter
 
@@ -118,7 +118,7 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
     seg, to_message = _segmenter(opts)
     model_id = seg.info.model_id
     result = ReinferResult(opts.output, model_id, agreement=Agreement(opts.iou_threshold))
-    deriver = FoxgloveDeriver() if opts.foxglove else None
+    deriver = FoxgloveDeriver(DeriverOptions(robot=False)) if opts.foxglove else None  # masks only
     new_by_frame: dict[tuple[str, str, int], bytes] = {}
     recorded_by_frame: dict[tuple[str, str, int], bytes] = {}
     output_seq: dict[str, int] = {}
@@ -178,7 +178,7 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
                       {CHANNEL_STREAM: "masks"})  # fmt: skip
             if deriver is not None:
                 for d in deriver.derive(key, "masks", msg):
-                    out.write_message(
+                    out.write_derived(
                         d.topic, d.message, log_time, d.publish_time_ns or None, {CHANNEL_DERIVED_FROM: key}
                     )
             new_by_frame[(robot, frame.camera_id, frame.header.seq)] = payload

@@ -78,7 +78,7 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
     )
     with RecordingWriter(cfg.output, options, recording_metadata(cfg)) as writer:
         rec = Recorder(
-            node.session, cfg.keys, writer, foxglove=cfg.foxglove, jpeg_quality=cfg.jpeg_quality,
+            node.session, cfg.keys, writer, foxglove=cfg.foxglove, deriver_options=cfg.foxglove_view.deriver_options(),
             queue=RawQueue(cfg.queue_bytes), counters_for=node.counters_for,
         )  # fmt: skip
         rec.start()

@@ -30,6 +30,7 @@ from .constants import (
     PROFILE,
 )
 from .errors import RecordError
+from .foxglove_scene import JsonMessage
 from .schemas import file_descriptor_set
 
 log = logging.getLogger(__name__)
@@ -245,6 +246,32 @@ class RecordingWriter:
     ) -> None:
         """Serialize and append a protobuf message (derived channels)."""
         self.write(topic, message.SerializeToString(), log_time_ns, publish_time_ns, type(message), channel_metadata)
+
+    def write_json(
+        self,
+        topic: str,
+        message: JsonMessage,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        channel_metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        """Append a JSON message on a channel whose schema is its JSON schema (derived channels)."""
+        schema = RawSchema(message.schema_name, "jsonschema", message.schema_bytes(), "json")
+        self.write(topic, message.encode(), log_time_ns, publish_time_ns, None, channel_metadata, raw_schema=schema)
+
+    def write_derived(
+        self,
+        topic: str,
+        message: Message | JsonMessage,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        channel_metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        """A derived (Foxglove) message, protobuf or JSON."""
+        if isinstance(message, JsonMessage):
+            self.write_json(topic, message, log_time_ns, publish_time_ns, channel_metadata)
+        else:
+            self.write_message(topic, message, log_time_ns, publish_time_ns, channel_metadata)
 
     def flush(self) -> None:
         """Close the chunk in progress and push it to the OS, so a killed process leaves it readable."""

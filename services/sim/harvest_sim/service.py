@@ -12,7 +12,8 @@ renders. Paced, a capture that finds the renderer busy is retried on the next st
 joint stream is not); unpaced (``time_scale`` 0) the loop waits for the renderer, so the number of frames per
 sim second stays as configured. With ``gt_masks`` every frame's ground-truth amodal and visible masks go out
 on ``harvest/<robot>/sim/masks`` (InstanceMasks, ``instance_id`` = fruit id, score 1.0) with the frame's stamp
-and seq.
+and seq. With ``truth_stream`` (default) each captured frame's ground truth without masks (fruit poses and
+radii, camera and TCP poses) goes out on ``harvest/<robot>/sim/truth`` with the frame's stamp and seq.
 """
 
 from __future__ import annotations
@@ -51,6 +52,9 @@ class SimConfig(ServiceConfig):
     # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
     # oracle perception republishes, and what `harvest experiment` scores masks against).
     gt_masks: bool = False
+    # Publish the ground truth without masks (fruit poses and radii, camera and TCP poses) with every frame on
+    # harvest/<robot>/sim/truth: what recordings and `harvest foxglove` draw beside the estimated fruits.
+    truth_stream: bool = True
     # The render thread runs this many nice steps below the physics thread. 0 (same priority) by default: when
     # a deprioritised render thread is descheduled while it holds the GIL the physics thread waits for it
     # (priority inversion); measured: largest joint-state gap 35 ms at 0 vs 46 ms at 10, same load.
@@ -159,6 +163,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     js_pub = node.publisher("joint_state")
     rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
     truth_pub = node.publisher("sim_masks") if cfg.gt_masks else None
+    gt_pub = node.publisher("sim_truth") if cfg.truth_stream else None
 
     def publish_frame(fr: RenderedFrame) -> None:
         cap = fr.capture
@@ -322,7 +327,14 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         if rt.scene.time_s + 1e-9 >= next_frame_s:
             if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
                 worker.wait_idle()
-            if not worker.busy and worker.submit(capture(True)):
+            cap = None if worker.busy else capture(True)
+            if cap is not None and worker.submit(cap):
+                if gt_pub is not None:  # no masks: fruit poses only, cheap enough for the physics thread
+                    gt = rt.scene.ground_truth(include_masks=False)
+                    gt.stamp_ns = cap.stamp_ns
+                    truth = ground_truth_msg(gt, cap.seq, cfg.robot_id, False)
+                    truth.header.seq = cap.seq
+                    gt_pub.put(truth)
                 rt.frame_seq += 1
                 # the next capture is due one period after this one (late captures do not pile up)
                 next_frame_s = max(next_frame_s + frame_period_s, rt.scene.time_s + 0.5 * frame_period_s)

@@ -1,0 +1,204 @@
+"""Foxglove 3D channels: link transforms by forward kinematics, the mesh-less arm and its URDF, fruit markers,
+the simulator's true fruits, depth, translucent masks, and the JSON channel in a recording."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from harvest.v1 import sim_pb2
+from harvest_core.frames import decode_depth
+from harvest_core.joints import joint_state_msg
+from harvest_core.robot import HOME_SEED_RAD, T_HAND_CAMERA, PandaModel
+from harvest_core.robot_links import PandaLinkTree, rpy_from_matrix
+from harvest_core.transforms import rpy_matrix, transform_from
+from harvest_record import reader
+from harvest_record.foxglove import DeriverOptions, FoxgloveDeriver, mask_annotations
+from harvest_record.foxglove_scene import (
+    LEVEL_COLORS,
+    TRUTH_COLOR,
+    RobotView,
+    depth_image,
+    targets_scene,
+    truth_scene,
+)
+from harvest_record.writer import RecordingWriter
+
+from .conftest import make_frame, make_masks, make_targets
+
+pytest.importorskip("pinocchio")
+
+Q = np.array([0.3, -0.5, 0.2, -2.0, 0.1, 1.9, 0.6])
+
+
+def _t(tf) -> np.ndarray:
+    r, p = tf.rotation, tf.translation
+    return transform_from((p.x, p.y, p.z), (r.x, r.y, r.z, r.w))
+
+
+def _chain(transforms, frame: str, root: str = "panda_link0") -> np.ndarray:
+    """Compose the published tree from ``root`` down to ``frame``."""
+    parent = {t.child_frame_id: t for t in transforms}
+    out = np.eye(4)
+    while frame != root:
+        tf = parent[frame]
+        out = _t(tf) @ out
+        frame = tf.parent_frame_id
+    return out
+
+
+@pytest.fixture(scope="module")
+def view() -> RobotView:
+    return RobotView(T_HAND_CAMERA, "wrist_optical")
+
+
+def test_link_transforms_compose_to_the_arms_own_forward_kinematics(view):
+    js = joint_state_msg(Q, np.zeros(7), 123, 1, "panda0", gripper_width_m=0.06)
+    tfs = view.transforms(js).transforms
+    children = {t.child_frame_id for t in tfs}
+    assert {f"panda_link{i}" for i in range(1, 9)} | {"panda_hand", "panda_leftfinger", "panda_rightfinger"} <= children
+    assert all(t.timestamp.nanos == 123 for t in tfs)
+    model = PandaModel()  # the arm's reduced model: an independent FK path
+    np.testing.assert_allclose(_chain(tfs, "panda_hand"), model.frame_pose(Q, "panda_hand"), atol=1e-9)
+    np.testing.assert_allclose(
+        _chain(tfs, "wrist_optical"), model.frame_pose(Q, "panda_hand") @ T_HAND_CAMERA, atol=1e-9
+    )
+    fingers = _chain(tfs, "panda_leftfinger")[:3, 3] - _chain(tfs, "panda_rightfinger")[:3, 3]
+    assert np.linalg.norm(fingers) == pytest.approx(0.06, abs=1e-9)  # each finger at half the opening
+
+
+def test_joint_names_order_the_positions(view):
+    names = [f"panda_joint{i}" for i in (7, 6, 5, 4, 3, 2, 1)]
+    shuffled = joint_state_msg(Q[::-1], np.zeros(7), 5, 1, "panda0", names=names)
+    a = _chain(view.transforms(shuffled).transforms, "panda_hand")
+    b = _chain(view.transforms(joint_state_msg(Q, np.zeros(7), 5, 1, "panda0")).transforms, "panda_hand")
+    np.testing.assert_allclose(a, b, atol=1e-12)
+
+
+def test_arm_drawing_is_locked_to_link_frames(view):
+    scene = view.model_scene(7)
+    tree = view.tree
+    frames = {e.frame_id for e in scene.entities}
+    assert frames <= set(tree.links) | {"wrist_optical"}
+    assert {"panda_link0", "panda_link4", "panda_hand", "wrist_optical"} <= frames
+    assert all(e.frame_locked for e in scene.entities)
+    n = sum(len(e.cylinders) + len(e.spheres) + len(e.cubes) for e in scene.entities)
+    assert n == len(tree.shapes()) + 1  # + the camera body
+
+
+def test_meshless_urdf_has_the_same_kinematics_and_no_meshes(view, tmp_path):
+    urdf = view.description()
+    assert urdf.schema_name == "std_msgs/String"
+    text = json.loads(urdf.encode())["data"]
+    root = ET.fromstring(text)
+    assert root.find(".//mesh") is None and root.find(".//collision") is None
+    assert root.find(".//cylinder") is not None and root.find(".//box") is not None
+    path = tmp_path / "meshless.urdf"
+    path.write_text(text)
+    a, b = PandaLinkTree(path), view.tree
+    assert a.parent == b.parent
+    for name, pose in a.link_poses(Q, 0.05).items():
+        np.testing.assert_allclose(pose, b.link_poses(Q, 0.05)[name], atol=1e-12)
+
+
+@pytest.mark.parametrize("rpy", [(0.1, -0.4, 2.0), (-np.pi, -np.pi / 2, 0.0), (0.0, 0.0, -1.5708)])
+def test_urdf_rpy_inverts_the_rotation(rpy):
+    r = rpy_matrix(*rpy)
+    np.testing.assert_allclose(rpy_matrix(*rpy_from_matrix(r)), r, atol=1e-9)
+
+
+def test_targets_scene_spheres_points_and_approach_axes():
+    targets = make_targets(0, 10, n=3)
+    for k, occ in enumerate((0.0, 0.35, 0.8)):
+        t = targets.targets[k]
+        t.occlusion_estimate, t.fruit_radius_m = occ, 0.03 + 0.01 * k
+        t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z = (
+            t.point_base_m.x + t.fruit_radius_m, t.point_base_m.y, t.point_base_m.z,
+        )  # fmt: skip
+    axis = (1.0, 0.0, 0.0)
+    scene = targets_scene(targets, axis)
+    assert [d.type for d in scene.deletions] == [1]  # ALL: the previous targets go
+    assert len(scene.entities) == 3
+    for t, ent, level in zip(targets.targets, scene.entities, (1, 3, 4), strict=True):
+        assert ent.frame_id == "panda_link0" and ent.lifetime.ToNanoseconds() == targets.ttl_ns
+        fruit, pick = ent.spheres
+        assert (fruit.pose.position.x, fruit.size.x) == pytest.approx((t.centre_base_m.x, 2 * t.fruit_radius_m))
+        assert (pick.pose.position.x, pick.pose.position.y) == pytest.approx((t.point_base_m.x, t.point_base_m.y))
+        assert (fruit.color.r, fruit.color.g, fruit.color.b) == pytest.approx(LEVEL_COLORS[level])
+        [arrow] = ent.arrows
+        tip = arrow.pose.position.x + arrow.shaft_length + arrow.head_length
+        assert tip == pytest.approx(t.point_base_m.x)  # the arrow ends at the picking point, along +x here
+        assert (arrow.pose.position.y, arrow.pose.position.z) == pytest.approx((t.point_base_m.y, t.point_base_m.z))
+
+
+def test_truth_scene_draws_every_fruit_in_the_truth_colour():
+    gt = sim_pb2.GroundTruth()
+    gt.header.stamp_ns, gt.header.frame_id = 99, "panda_link0"
+    for i in range(3):
+        f = gt.fruits.add(fruit_id=i, attached=i != 1)
+        f.pose_base.position.x, f.pose_base.orientation.w = 0.5 + 0.1 * i, 1.0
+        f.radii_m.x = f.radii_m.y = f.radii_m.z = 0.035
+    scene = truth_scene(gt)
+    assert [e.id for e in scene.entities] == ["truth/0", "truth/1", "truth/2"]
+    for i, e in enumerate(scene.entities):
+        [s] = e.spheres
+        assert s.pose.position.x == pytest.approx(0.5 + 0.1 * i) and s.size.x == pytest.approx(0.07)
+        assert (s.color.r, s.color.g, s.color.b, s.color.a) == pytest.approx(TRUTH_COLOR)
+
+
+def test_depth_is_16uc1_millimetres():
+    frame = make_frame(3, 5, w=40, h=30)
+    img = depth_image(frame)
+    assert (img.encoding, img.width, img.height, img.step) == ("16UC1", 40, 30, 80)
+    np.testing.assert_array_equal(np.frombuffer(img.data, "<u2").reshape(30, 40), decode_depth(frame))
+
+
+def test_masks_are_filled_translucently():
+    ann = mask_annotations(make_masks(0, 1, n=2))
+    assert all(0.0 < p.fill_color.a < 1.0 and p.outline_color.a == 1.0 for p in ann.points)
+
+
+def test_deriver_link_tree_owns_the_camera_and_statics_repeat_each_period():
+    d = FoxgloveDeriver(DeriverOptions(static_period_ns=1_000_000_000))
+    key = "harvest/p/arm/joint_state"
+    topics = [x.topic for x in d.derive(key, "joint_state", joint_state_msg(Q, np.zeros(7), 10, 0, "p"))]
+    assert topics == [f"{key}/foxglove/{t}" for t in ("tf", "robot", "robot_description")]
+    later = [x.topic for x in d.derive(key, "joint_state", joint_state_msg(Q, np.zeros(7), 500_000_010, 1, "p"))]
+    assert later == [f"{key}/foxglove/tf"]
+    again = d.derive(key, "joint_state", joint_state_msg(Q, np.zeros(7), 1_000_000_010, 2, "p"))
+    assert len(again) == 3
+    one = make_targets(0, 1, n=1)
+    one.camera_pose_base.orientation.w = 1.0
+    tf = d.derive("harvest/p/localiser/targets", "targets", one)[1].message
+    assert {t.child_frame_id for t in tf.transforms} == {"target_0"}  # the camera comes from the link tree
+
+
+def test_deriver_without_robot_keeps_the_targets_camera():
+    d = FoxgloveDeriver(DeriverOptions(robot=False))
+    assert d.derive("harvest/p/arm/joint_state", "joint_state", joint_state_msg(Q, np.zeros(7), 1, 0, "p")) == []
+    one = make_targets(0, 1, n=1)
+    one.camera_pose_base.orientation.w = 1.0
+    tf = d.derive("harvest/p/localiser/targets", "targets", one)[1].message
+    assert "wrist_optical" in {t.child_frame_id for t in tf.transforms}
+
+
+def test_json_channel_round_trips_through_a_recording(view, tmp_path):
+    path = tmp_path / "urdf.mcap"
+    with RecordingWriter(path) as w:
+        w.write_derived("harvest/p/arm/joint_state/foxglove/robot_description", view.description(), 5)
+        w.write_derived("harvest/p/arm/joint_state/foxglove/robot", view.model_scene(5), 5)
+    msgs = {m.topic: m for m in reader.iter_messages(path)}
+    urdf = msgs["harvest/p/arm/joint_state/foxglove/robot_description"]
+    assert urdf.schema_name == "std_msgs/String"
+    assert json.loads(urdf.data)["data"].startswith("<robot")
+    assert msgs["harvest/p/arm/joint_state/foxglove/robot"].schema_name == "foxglove.SceneUpdate"
+
+
+def test_home_pose_camera_looks_along_base_x(view):
+    """At the paper's home pose the optical axis (camera z) points forward, along base +x (docs/conventions.md)."""
+    tfs = view.transforms(joint_state_msg(HOME_SEED_RAD, np.zeros(7), 1, 0, "p")).transforms
+    z = _chain(tfs, "wrist_optical")[:3, 2]
+    assert z[0] > 0.99
