@@ -46,7 +46,7 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/localiser \
   -e "services/arm[franka]" \
   -e services/sim \
-  -e services/record \
+  -e "services/record[kinematics,live]" \
   -e "services/bringup[eval]" \
   -e "services/camera[realsense]"
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).

@@ -20,7 +20,7 @@ SERVICES = {
     "harvest_localiser": (["harvest_localiser.service"], {"pinocchio", "cv2"}),
     "harvest_arm": (["harvest_arm.service"], {"pinocchio", "ruckig", "serial"}),
     "harvest_sim": (["harvest_sim.service", "harvest_sim.cli"], {"mujoco", "cv2", "pinocchio"}),
-    "harvest_record": (["harvest_record.cli"], {"mcap", "cv2"}),
+    "harvest_record": (["harvest_record.cli", "harvest_record.bridge"], {"mcap", "cv2", "pinocchio"}),
     # pyrealsense2 is imported only when the realsense backend opens, so even the service imports without it
     "harvest_camera": (["harvest_camera.service"], {"cv2"}),
 }

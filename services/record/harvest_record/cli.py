@@ -1,4 +1,4 @@
-"""``harvest record``, ``replay``, ``reinfer``, ``mcap-info`` and ``mcap-recover``.
+"""``harvest record``, ``replay``, ``reinfer``, ``mcap-info``, ``mcap-recover`` and ``foxglove``.
 
 Parsers only; the handlers import the heavy modules when they run, so ``harvest --help`` stays fast.
 """
@@ -44,6 +44,44 @@ def _run(spec_name: str, description: str, config_type, fn, cfg):
     out: dict = {}
     run_service(ServiceSpec(spec_name, description, config_type, lambda node, c: out.update(r=fn(node, c))), cfg)
     return out.get("r")
+
+
+# ---- foxglove (live bridge) --------------------------------------------------------------------------------------
+def register_foxglove(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "foxglove",
+        help="live Foxglove WebSocket server of the harvest streams (the channels of a recording)",
+        description="Serve the live Zenoh streams to Foxglove over WebSocket (foxglove-sdk): each harvest stream "
+        "as a protobuf channel with its embedded schema, plus the Foxglove channels a recording has (images, depth, "
+        "mask and picking-point annotations, link transforms, the arm, fruit markers). Open Foxglove, connect to "
+        "ws://HOST:PORT and load deploy/foxglove/harvest-layout.json. Stops on Ctrl-C/SIGTERM.",
+    )
+    p.add_argument(
+        "keys", nargs="*", metavar="KEY",
+        help="stream names (rgbd, masks, targets, ...) or key expressions (default: harvest/**)",
+    )  # fmt: skip
+    p.add_argument("--host", help="address to listen on (default 127.0.0.1; 0.0.0.0 exposes the robot)")
+    p.add_argument("--port", type=int, help="WebSocket port (default 8765; 0: any free port, logged)")
+    p.add_argument("--no-raw", action="store_true", help="only the Foxglove channels, not the harvest messages")
+    _common(p)
+    p.set_defaults(func=_foxglove)
+
+
+def _foxglove(args: argparse.Namespace) -> int:
+    from .bridge import BridgeConfig, run_bridge
+
+    ov = []
+    if args.keys:
+        ov.append("keys=" + json.dumps(args.keys))
+    if args.host:
+        ov.append(f"host={args.host}")
+    if args.port is not None:
+        ov.append(f"port={args.port}")
+    if args.no_raw:
+        ov.append("raw=false")
+    cfg = _load(BridgeConfig, "foxglove", args, ov)
+    _run("foxglove", "live Foxglove WebSocket bridge", BridgeConfig, run_bridge, cfg)
+    return 0
 
 
 # ---- record ------------------------------------------------------------------------------------------------------

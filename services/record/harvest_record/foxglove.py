@@ -4,8 +4,8 @@ meaningfully in Foxglove. :class:`FoxgloveDeriver` is the one conversion both us
 Pure functions of decoded messages (no Zenoh, no files):
 - ``RgbdFrame`` -> ``foxglove.CompressedImage`` (the JPEG/PNG as sent, or rgb8 encoded to JPEG),
   ``foxglove.CameraCalibration`` from the intrinsics and the depth as ``foxglove.RawImage`` 16UC1;
-- ``InstanceMasks`` -> ``foxglove.ImageAnnotations``: each amodal mask's outline (OpenCV contours) with a
-  translucent fill, and a label;
+- ``InstanceMasks`` (perception, or the simulator's ``sim/masks``) -> ``foxglove.ImageAnnotations``: each amodal
+  mask's outline (OpenCV contours) with a translucent fill, and a label;
 - ``PickingTargets`` -> ``foxglove.ImageAnnotations`` (picking pixels), ``foxglove.FrameTransforms`` (each target
   in the base frame; the camera from ``camera_pose_base`` while no joint states give it) and a
   ``foxglove.SceneUpdate`` of fruit spheres, picking points and approach axes (:mod:`.foxglove_scene`);
@@ -243,7 +243,7 @@ class FoxgloveDeriver:
     live bridge: it remembers the camera frame, whether link transforms are flowing, and when the static robot
     messages went out."""
 
-    STREAMS = ("rgbd", "masks", "targets", "joint_state", "sim_truth")
+    STREAMS = ("rgbd", "masks", "sim_masks", "targets", "joint_state", "sim_truth")
 
     def __init__(self, options: DeriverOptions | int | None = None) -> None:
         if isinstance(options, int):  # the jpeg quality alone (older callers)
@@ -274,7 +274,7 @@ class FoxgloveDeriver:
             if self.options.depth and message.depth:
                 out.append(Derived(f"{topic}/{FOXGLOVE_DEPTH}", depth_image(message), stamp))
             return out
-        if stream_name == "masks":
+        if stream_name in ("masks", "sim_masks"):  # the model's masks, or the simulator's true ones
             return [Derived(f"{topic}/{FOXGLOVE_ANNOTATIONS}", mask_annotations(message), stamp)]
         if stream_name == "targets":
             tf = target_transforms(message, self.camera_frame)

@@ -1,0 +1,87 @@
+"""`harvest foxglove` on a running stack: a WebSocket client on loopback subscribes and receives a camera image, a
+mask annotation and the link transforms, with the recording's channel names and encodings."""
+
+from __future__ import annotations
+
+import socket
+import sys
+
+import pytest
+
+from harvest_core.keys import STREAMS
+from tests.conftest import HARVEST, spawn
+from tests.helpers import WAIT_S, free_port, wait_alive, wait_until
+
+pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+pytest.importorskip("pinocchio")
+
+pytestmark = [pytest.mark.integration]
+
+ROBOT = "fx"
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.fixture
+def stack(router_endpoint, client_session):
+    common = ["--connect", router_endpoint, "--robot", ROBOT]
+    sim = ("run", "sim", "--seed", "3", "--set", "n_fruits=1", "--frame-rate", "5", "--gt-masks")
+    port = free_port()
+    procs = [spawn(HARVEST, *sim, *common)]
+    try:
+        # python -m: the command exists even where the `harvest` entry points predate it
+        procs.append(spawn(sys.executable, "-m", "harvest_record", "foxglove", "--port", str(port), *common))
+        wait_until(lambda: _listening(port), what="the bridge's WebSocket port", proc=procs[1])
+        wait_alive(client_session, ROBOT, "sim", proc=procs[0])
+        yield port
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except Exception:
+                p.kill()
+
+
+def test_client_receives_image_mask_annotation_and_transforms(stack):
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+
+    from harvest.v1 import joint_pb2
+
+    from .fgclient import FoxgloveClient
+
+    rgbd = STREAMS["rgbd"].key(ROBOT, "wrist")
+    truth_masks = STREAMS["sim_masks"].key(ROBOT)
+    js = STREAMS["joint_state"].key(ROBOT)
+    want = {f"{rgbd}/foxglove/image", f"{truth_masks}/foxglove/annotations", f"{js}/foxglove/tf", js}
+    got: dict[str, tuple[str, str, bytes]] = {}
+    with FoxgloveClient(f"ws://127.0.0.1:{stack}") as client:
+        for ch, _log_time, payload in client.messages(WAIT_S):
+            if ch.topic in want and ch.topic not in got:
+                got[ch.topic] = (ch.encoding, ch.schema_name, payload)
+            if set(got) == want:
+                break
+    assert set(got) == want, f"missing {want - set(got)}"
+    enc, schema, data = got[f"{rgbd}/foxglove/image"]
+    assert (enc, schema) == ("protobuf", "foxglove.CompressedImage")
+    img = CompressedImage.FromString(data)
+    assert img.format == "jpeg" and img.data[:2] == b"\xff\xd8" and img.frame_id == "wrist_optical"
+    enc, schema, data = got[f"{truth_masks}/foxglove/annotations"]
+    assert schema == "foxglove.ImageAnnotations"
+    ann = ImageAnnotations.FromString(data)
+    assert ann.points and len(ann.points[0].points) >= 3 and 0 < ann.points[0].fill_color.a < 1
+    enc, schema, data = got[f"{js}/foxglove/tf"]
+    assert schema == "foxglove.FrameTransforms"
+    children = {t.child_frame_id for t in FrameTransforms.FromString(data).transforms}
+    assert {"panda_link1", "panda_hand", "panda_leftfinger", "wrist_optical"} <= children
+    enc, schema, data = got[js]  # the harvest message itself, as recorded
+    assert (enc, schema) == ("protobuf", "harvest.v1.JointState")
+    assert len(joint_pb2.JointState.FromString(data).position_rad) >= 7
