@@ -51,7 +51,7 @@ $PIP install -q $C -r requirements/dev.txt \
   -e "services/camera[realsense]"
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
 if command -v npm >/dev/null; then
-  if [ ! -d tools/mcap-js/node_modules/@mcap/core ]; then
+  if [ ! -d tools/mcap-js/node_modules/@foxglove/schemas ]; then  # @foxglove/schemas: added later
     log "installing tools/mcap-js (npm ci)"
     npm ci --prefix tools/mcap-js --no-audit --no-fund --loglevel=error
   fi

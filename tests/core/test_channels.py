@@ -3,7 +3,7 @@ from __future__ import annotations
 import threading
 import time
 
-from harvest_core.channels import FifoChannel, LatestChannel
+from harvest_core.channels import FifoChannel, KeyedLatestChannel, LatestChannel
 from harvest_core.stats import StreamCounters
 
 
@@ -34,3 +34,16 @@ def test_get_wakes_on_put_and_close():
     t = time.monotonic()
     assert ch.get(5.0) is None
     assert time.monotonic() - t < 4.0
+
+
+def test_keyed_latest_supersedes_only_within_a_key():
+    dropped: list[str] = []
+    ch: KeyedLatestChannel[str] = KeyedLatestChannel(2, dropped.append)
+    ch.put("frames", "f0")
+    for i in range(50):  # a fast stream floods the channel
+        ch.put("joints", f"j{i}")
+    ch.put("frames", "f1")
+    assert dropped == ["joints"] * 48
+    assert [ch.get(0.0) for _ in range(5)] == ["f0", "j48", "j49", "f1", None]  # arrival order across keys
+    ch.close()
+    assert ch.get(5.0) is None  # closed and empty: no wait

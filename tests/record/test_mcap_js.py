@@ -91,3 +91,56 @@ def test_recorder_output_reads_identically_in_typescript(router, procs, tmp_path
     assert js_cut["messages"] == len(ours) > 0
     rc, js_indexed = js_validate(cut)
     assert rc == 1 and "error" in js_indexed  # the indexed reader refuses a file without footer
+
+
+def test_foxglove_channels_decode_with_the_foxglove_schema_package(tmp_path):
+    """Every Foxglove channel a recording gets (images, depth, filled masks, link tree, arm, fruits, truth, URDF)
+    decodes with @foxglove/schemas' own definitions, not the schema we embedded."""
+    if not (TOOL / "node_modules/@foxglove/schemas").is_dir():
+        pytest.skip("run `npm ci --prefix tools/mcap-js` first (@foxglove/schemas)")
+    pytest.importorskip("pinocchio")
+    import numpy as np
+
+    from harvest.v1 import sim_pb2
+    from harvest_core.joints import joint_state_msg
+    from harvest_core.robot import HOME_SEED_RAD
+    from harvest_record.foxglove import FoxgloveDeriver
+    from harvest_record.writer import RecordingWriter
+
+    gt = sim_pb2.GroundTruth()
+    gt.header.stamp_ns, gt.header.frame_id = 1_000, "panda_link0"
+    fruit = gt.fruits.add(fruit_id=4)
+    fruit.pose_base.position.x, fruit.pose_base.orientation.w = 0.6, 1.0
+    fruit.radii_m.x = fruit.radii_m.y = fruit.radii_m.z = 0.035
+    targets = make_targets(0, 1_000, n=2)
+    targets.camera_pose_base.orientation.w = 1.0
+    inputs = [
+        ("harvest/p/arm/joint_state", "joint_state", joint_state_msg(HOME_SEED_RAD, np.zeros(7), 1_000, 0, "p")),
+        ("harvest/p/camera/wrist/rgbd", "rgbd", make_frame(0, 1_000, w=160, h=120)),
+        ("harvest/p/perception/masks", "masks", make_masks(0, 1_000, w=160, h=120)),
+        ("harvest/p/localiser/targets", "targets", targets),
+        ("harvest/p/sim/truth", "sim_truth", gt),
+    ]
+    out = tmp_path / "fox.mcap"
+    deriver = FoxgloveDeriver()
+    with RecordingWriter(out) as w:
+        for topic, stream, msg in inputs:
+            for d in deriver.derive(topic, stream, msg):
+                w.write_derived(d.topic, d.message, 1_000)
+    p = subprocess.run([NODE, str(TOOL / "foxglove.mjs"), str(out)], capture_output=True, text=True, timeout=WAIT_S)
+    assert p.returncode == 0, p.stdout + p.stderr
+    js = json.loads(p.stdout)
+    ch = js["channels"]
+    assert all(c["decoded"] == c["messages"] == 1 for c in ch.values()), ch
+    tf = ch["harvest/p/arm/joint_state/foxglove/tf"]
+    assert {"panda_link1", "panda_link7", "panda_hand", "panda_leftfinger", "wrist_optical"} <= set(tf["children"])
+    robot = ch["harvest/p/arm/joint_state/foxglove/robot"]
+    assert robot["frame_locked"] == len(robot["entity_ids"]) and robot["cylinders"] >= 5
+    assert ch["harvest/p/arm/joint_state/foxglove/robot_description"]["schema"] == "std_msgs/String"
+    scene = ch["harvest/p/localiser/targets/foxglove/scene"]
+    assert scene["entity_ids"] == ["targets/0", "targets/1"] and scene["spheres"] == 4 and scene["arrows"] == 2
+    assert ch["harvest/p/sim/truth/foxglove/scene"]["entity_ids"] == ["truth/4"]
+    depth = ch["harvest/p/camera/wrist/rgbd/foxglove/depth"]
+    assert depth["encodings"] == ["16UC1"] and depth["size"] == [160, 120, 320] and depth["data_ok"]
+    assert 0 < ch["harvest/p/perception/masks/foxglove/annotations"]["fill_alpha"] < 1
+    assert ch["harvest/p/camera/wrist/rgbd/foxglove/image"]["formats"] == ["jpeg"]

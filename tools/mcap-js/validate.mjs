@@ -11,24 +11,12 @@ import { createHash } from "node:crypto";
 import { open } from "node:fs/promises";
 
 import { McapIndexedReader, McapStreamReader } from "@mcap/core";
-import { decompress as zstdDecompress } from "fzstd";
-import lz4 from "lz4js";
 import protobuf from "protobufjs";
 import descriptor from "protobufjs/ext/descriptor/index.js";
 
-const READ_BLOCK = 1 << 20;
+import { decompressHandlers } from "./decompress.mjs";
 
-const decompressHandlers = {
-  zstd: (buffer, size) => {
-    const out = zstdDecompress(buffer, new Uint8Array(Number(size)));
-    return out;
-  },
-  lz4: (buffer, size) => {
-    const out = new Uint8Array(Number(size));
-    const n = lz4.decompressFrame(buffer, out);
-    return out.subarray(0, n);
-  },
-};
+const READ_BLOCK = 1 << 20;
 
 function sha256(bytes) {
   return createHash("sha256").update(bytes).digest("hex");

@@ -7,7 +7,7 @@ the channels and encodings of a recording, so Foxglove connects to a running rob
   (images, depth, annotations, link transforms, the arm, fruit markers).
 
 Threads: the Zenoh callback logs the raw bytes (the SDK queues them per client, dropping the oldest for a slow
-one) and hands the streams with a Foxglove view to a small newest-wins queue; one thread decodes and derives.
+one) and hands the streams with a Foxglove view to a small newest-wins queue per topic; one thread decodes and derives.
 When the derive thread falls behind, the superseded messages are counted (``foxglove_behind``), as in the
 recorder. The SDK is imported when the bridge starts (the ``live`` extra), never at import.
 """
@@ -24,7 +24,7 @@ import zenoh
 from google.protobuf.message import Message
 
 from harvest.v1 import health_pb2
-from harvest_core.channels import LatestChannel
+from harvest_core.channels import KeyedLatestChannel
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.service import ServiceNode, ServiceSpec
@@ -118,7 +118,7 @@ class Bridge:
         self.cfg = cfg
         self.channels = channels
         self.deriver = FoxgloveDeriver(cfg.foxglove_view.deriver_options())
-        self._derived_in: LatestChannel[tuple[Incoming, type[Message], str]] = LatestChannel(
+        self._derived_in: KeyedLatestChannel[tuple[Incoming, type[Message], str]] = KeyedLatestChannel(
             cfg.derived_queue, lambda _r: node.counters_for("foxglove").on_dropped(DROP_DERIVED_BEHIND)
         )
         self._types: dict[str, tuple[type[Message] | None, str]] = {}
@@ -157,7 +157,7 @@ class Bridge:
             self.channels.log_protobuf(topic, mtype, item.payload, item.log_time_ns, {CHANNEL_STREAM: stream_name})
         counters.on_processed()
         if stream_name in FoxgloveDeriver.STREAMS:
-            self._derived_in.put((item, mtype, stream_name))
+            self._derived_in.put(topic, (item, mtype, stream_name))
 
     # ---- derive thread ------------------------------------------------------------------------------------------
     def _derive_loop(self) -> None:

@@ -3,8 +3,9 @@
 The receive callback only timestamps and enqueues the payload bytes (it never decodes), so Zenoh's threads
 are never held up by disk or compression. A message is counted ``written`` only once the writer has accepted
 it, ``dropped`` (reason ``queue_full``) when the raw queue was full; received = written + dropped + queued.
-Foxglove channels are computed on a third thread from a small newest-wins queue: when it falls behind, the
-skipped derivations are counted (``foxglove_behind``) and the raw recording is unaffected.
+Foxglove channels are computed on a third thread from a small newest-wins queue per topic (so 100 Hz joint states
+never supersede a camera frame): when it falls behind, the skipped derivations are counted (``foxglove_behind``)
+and the raw recording is unaffected.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from dataclasses import dataclass, field
 import zenoh
 from google.protobuf.message import Message
 
-from harvest_core.channels import LatestChannel
+from harvest_core.channels import KeyedLatestChannel
 from harvest_core.stats import StreamCounters
 
 from .constants import (
@@ -162,11 +163,11 @@ class Recorder:
         self.error: BaseException | None = None
         self._started = 0.0
         self._deriver = FoxgloveDeriver(deriver_options) if foxglove else None
-        self._derived_in: LatestChannel | None = None
+        self._derived_in: KeyedLatestChannel | None = None
         self._derived_out: deque[tuple[Derived, int, str]] = deque()
         self._derived_thread: threading.Thread | None = None
         if self._deriver is not None:
-            self._derived_in = LatestChannel(derived_capacity, self._on_derived_superseded)
+            self._derived_in = KeyedLatestChannel(derived_capacity, self._on_derived_superseded)
         self._writer_thread = threading.Thread(target=self._write_loop, name="record-writer", daemon=True)
         self._derive_stop = threading.Event()  # set by the writer once the raw queue is drained
         self._counter_lock = threading.Lock()
@@ -245,7 +246,7 @@ class Recorder:
         self.writer.write(item.topic, item.payload, item.log_time_ns, publish, info.message_type, info.metadata)
         self.counters(item.topic).on_processed()
         if self._derived_in is not None and info.stream_name in FoxgloveDeriver.STREAMS:
-            self._derived_in.put(item)
+            self._derived_in.put(item.topic, item)  # per topic: joint states never push out a frame
 
     def _drain_derived(self) -> None:
         while self._derived_out:
