@@ -61,7 +61,9 @@ def test_client_receives_image_mask_annotation_and_transforms(stack):
     rgbd = STREAMS["rgbd"].key(ROBOT, "wrist")
     truth_masks = STREAMS["sim_masks"].key(ROBOT)
     js = STREAMS["joint_state"].key(ROBOT)
+    truth = STREAMS["sim_truth"].key(ROBOT)
     want = {f"{rgbd}/foxglove/image", f"{truth_masks}/foxglove/annotations", f"{js}/foxglove/tf", js}
+    want |= {f"{truth}/foxglove/scene", f"{js}/foxglove/robot"}
     got: dict[str, tuple[str, str, bytes]] = {}
     with FoxgloveClient(f"ws://127.0.0.1:{stack}") as client:
         for ch, _log_time, payload in client.messages(WAIT_S):
@@ -82,6 +84,12 @@ def test_client_receives_image_mask_annotation_and_transforms(stack):
     assert schema == "foxglove.FrameTransforms"
     children = {t.child_frame_id for t in FrameTransforms.FromString(data).transforms}
     assert {"panda_link1", "panda_hand", "panda_leftfinger", "wrist_optical"} <= children
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    fruits = SceneUpdate.FromString(got[f"{truth}/foxglove/scene"][2]).entities
+    assert [e.id for e in fruits] == ["truth/0"] and fruits[0].spheres[0].size.x > 0.02  # the sim's one fruit
+    arm = SceneUpdate.FromString(got[f"{js}/foxglove/robot"][2]).entities
+    assert all(e.frame_locked for e in arm) and {"panda_link0", "panda_hand"} <= {e.frame_id for e in arm}
     enc, schema, data = got[js]  # the harvest message itself, as recorded
     assert (enc, schema) == ("protobuf", "harvest.v1.JointState")
     assert len(joint_pb2.JointState.FromString(data).position_rad) >= 7
