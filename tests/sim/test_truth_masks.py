@@ -30,20 +30,23 @@ def test_ground_truth_masks_follow_the_frames(router_endpoint, client_session):
         occlusion_levels=["medium"],
         gt_masks=True,
     )
-    fr, ms = stream("rgbd"), stream("sim_masks")
+    fr, ms, gt = stream("rgbd"), stream("sim_masks"), stream("sim_truth")
     frames = TypedSubscriber(client_session, fr.key("gt"), fr.message, fr.delivery, capacity=64)
     truth = TypedSubscriber(client_session, ms.key("gt"), ms.message, ms.delivery, capacity=64)
+    poses = TypedSubscriber(client_session, gt.key("gt"), gt.message, gt.delivery, capacity=64)
     stop = threading.Event()
     th = threading.Thread(target=run_service, args=(SPEC, cfg, stop), daemon=True)
     th.start()
     try:
-        got_f, got_t = {}, {}
+        got_f, got_t, got_p = {}, {}, {}
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(set(got_f) & set(got_t)) < 3:
             if (f := frames.recv(timeout=0.1)) is not None:
                 got_f[f.message.header.seq] = f.message
             if (t := truth.recv(timeout=0.1)) is not None:
                 got_t[t.message.header.seq] = t.message
+            while (p := poses.recv(timeout=0.0)) is not None:
+                got_p[p.message.header.seq] = p.message
         common = sorted(set(got_f) & set(got_t))
         assert len(common) >= 3, f"frames {sorted(got_f)}, truth {sorted(got_t)}"
         for seq in common:
@@ -56,6 +59,14 @@ def test_ground_truth_masks_follow_the_frames(router_endpoint, client_session):
             visible = decode_mask(inst.visible_mask, t.image_height, t.image_width)
             assert not (visible & ~amodal).any()
             assert abs((1 - visible.sum() / amodal.sum()) - inst.occlusion_ratio) < 1e-6
+        # sim/truth: the fruit poses of each captured frame, with its stamp and seq, no masks
+        both = sorted(set(got_f) & set(got_p))
+        assert len(both) >= 2, f"frames {sorted(got_f)}, truth poses {sorted(got_p)}"
+        for seq in both:
+            p = got_p[seq]
+            assert p.header.stamp_ns == got_f[seq].header.stamp_ns and p.frame_seq == seq
+            [fruit] = p.fruits
+            assert fruit.radii_m.x > 0 and not fruit.HasField("amodal_mask")
     finally:
         stop.set()
         th.join(timeout=20)
