@@ -35,7 +35,7 @@ from google.protobuf.message import Message
 from harvest.v1 import camera_pb2, perception_pb2, targets_pb2
 from harvest_core.frames import decode_rgb
 from harvest_core.masks import decode_crop
-from harvest_core.robot import T_HAND_CAMERA
+from harvest_core.robot import T_HAND_CAMERA, RobotModelError
 from harvest_core.transforms import quat_xyzw_from_matrix
 
 from .constants import (
@@ -255,7 +255,7 @@ class FoxgloveDeriver:
         if self.options.robot:
             try:
                 self.robot = RobotView(self.options.t_hand_camera, self.camera_frame)
-            except ImportError as exc:  # the record service installs without Pinocchio
+            except (ImportError, RobotModelError) as exc:  # installed without Pinocchio / the Panda URDF
                 log.warning("no link transforms or arm drawing (%s): pip install 'harvest-record[kinematics]'", exc)
         self._joint_tf = False
         self._last_static_ns: int | None = None
