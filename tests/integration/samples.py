@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from google.protobuf.message import Message
 
-from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, targets_pb2
+from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.masks import encode_mask
 
@@ -62,6 +62,13 @@ def samples() -> dict[str, Message]:
     truth.model_id = "sim-ground-truth"
     truth.instances[0].score = 1.0
     out["sim_masks"] = truth
+    poses = sim_pb2.GroundTruth(frame_seq=4)
+    _header(poses, 4)
+    fruit = poses.fruits.add(fruit_id=0, attached=True, occlusion_ratio=-1.0)
+    fruit.pose_base.position.x, fruit.pose_base.orientation.w = 0.6, 1.0
+    fruit.radii_m.x = fruit.radii_m.y = fruit.radii_m.z = 0.035
+    poses.camera_pose_base.orientation.w = 1.0
+    out["sim_truth"] = poses
 
     targets = targets_pb2.PickingTargets(ttl_ns=2_000_000_000, output_seq=5)
     _header(targets, 5)
