@@ -46,12 +46,12 @@ $PIP install -q $C -r requirements/dev.txt \
   -e services/localiser \
   -e "services/arm[franka]" \
   -e services/sim \
-  -e services/record \
+  -e "services/record[kinematics,live]" \
   -e "services/bringup[eval]" \
   -e "services/camera[realsense]"
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
 if command -v npm >/dev/null; then
-  if [ ! -d tools/mcap-js/node_modules/@mcap/core ]; then
+  if [ ! -d tools/mcap-js/node_modules/@foxglove/schemas ]; then  # @foxglove/schemas: added later
     log "installing tools/mcap-js (npm ci)"
     npm ci --prefix tools/mcap-js --no-audit --no-fund --loglevel=error
   fi

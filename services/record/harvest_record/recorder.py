@@ -3,8 +3,9 @@
 The receive callback only timestamps and enqueues the payload bytes (it never decodes), so Zenoh's threads
 are never held up by disk or compression. A message is counted ``written`` only once the writer has accepted
 it, ``dropped`` (reason ``queue_full``) when the raw queue was full; received = written + dropped + queued.
-Foxglove channels are computed on a third thread from a small newest-wins queue: when it falls behind, the
-skipped derivations are counted (``foxglove_behind``) and the raw recording is unaffected.
+Foxglove channels are computed on a third thread from a small newest-wins queue per topic (so 100 Hz joint states
+never supersede a camera frame): when it falls behind, the skipped derivations are counted (``foxglove_behind``)
+and the raw recording is unaffected.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from dataclasses import dataclass, field
 import zenoh
 from google.protobuf.message import Message
 
-from harvest_core.channels import LatestChannel
+from harvest_core.channels import KeyedLatestChannel
 from harvest_core.stats import StreamCounters
 
 from .constants import (
@@ -33,7 +34,7 @@ from .constants import (
     DROP_DERIVED_ERROR,
     DROP_QUEUE_FULL,
 )
-from .foxglove import Derived, FoxgloveDeriver
+from .foxglove import Derived, DeriverOptions, FoxgloveDeriver
 from .schemas import message_type_for, stream_for_topic
 from .wire import has_harvest_header, header_stamp_ns
 
@@ -145,7 +146,7 @@ class Recorder:
         keys: Iterable[str],
         writer,
         foxglove: bool = True,
-        jpeg_quality: int = 85,
+        deriver_options: DeriverOptions | None = None,
         queue: RawQueue | None = None,
         derived_capacity: int = DEFAULT_DERIVED_QUEUE,
         counters_for: Callable[[str], StreamCounters] | None = None,
@@ -161,12 +162,12 @@ class Recorder:
         self._closing = threading.Event()
         self.error: BaseException | None = None
         self._started = 0.0
-        self._deriver = FoxgloveDeriver(jpeg_quality) if foxglove else None
-        self._derived_in: LatestChannel | None = None
+        self._deriver = FoxgloveDeriver(deriver_options) if foxglove else None
+        self._derived_in: KeyedLatestChannel | None = None
         self._derived_out: deque[tuple[Derived, int, str]] = deque()
         self._derived_thread: threading.Thread | None = None
         if self._deriver is not None:
-            self._derived_in = LatestChannel(derived_capacity, self._on_derived_superseded)
+            self._derived_in = KeyedLatestChannel(derived_capacity, self._on_derived_superseded)
         self._writer_thread = threading.Thread(target=self._write_loop, name="record-writer", daemon=True)
         self._derive_stop = threading.Event()  # set by the writer once the raw queue is drained
         self._counter_lock = threading.Lock()
@@ -245,13 +246,13 @@ class Recorder:
         self.writer.write(item.topic, item.payload, item.log_time_ns, publish, info.message_type, info.metadata)
         self.counters(item.topic).on_processed()
         if self._derived_in is not None and info.stream_name in FoxgloveDeriver.STREAMS:
-            self._derived_in.put(item)
+            self._derived_in.put(item.topic, item)  # per topic: joint states never push out a frame
 
     def _drain_derived(self) -> None:
         while self._derived_out:
             derived, log_time, source = self._derived_out.popleft()
             meta = {CHANNEL_DERIVED_FROM: source}
-            self.writer.write_message(derived.topic, derived.message, log_time, derived.publish_time_ns or None, meta)
+            self.writer.write_derived(derived.topic, derived.message, log_time, derived.publish_time_ns or None, meta)
             self.counters(derived.topic).on_processed()
 
     def _write_loop(self) -> None:
