@@ -11,11 +11,12 @@ from harvest_core.cli import build_parser, main
 
 
 def _cfg(argv: list[str], environ: dict[str, str] | None = None):
+    from harvest_core.cli import parse_args
     from harvest_core.config import load_config, overrides_from_flags
     from harvest_sim.cli import DEFAULT_OUT
     from harvest_sim.dataset import DatasetConfig
 
-    args = build_parser().parse_args(["dataset", *argv])
+    args = parse_args(build_parser(), ["dataset", *argv])
     return load_config(
         DatasetConfig,
         "dataset",

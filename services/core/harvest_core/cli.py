@@ -114,10 +114,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse, letting a command whose flags need heavy imports build its full parser only when it runs: such a
+    command registers a light stub with ``set_defaults(parse_later=FACTORY)``; its own arguments (``--help``
+    too) are then parsed by ``FACTORY()``, so that `harvest --help` imports nothing heavy."""
+    args, extra = parser.parse_known_args(argv)
+    later = getattr(args, "parse_later", None)
+    if later is None:
+        if extra:
+            parser.error("unrecognized arguments: " + " ".join(extra))
+        return args
+    full = later().parse_args(extra)
+    full.func, full.command = args.func, args.command
+    return full
+
+
+def deferred_command(subparsers, name: str, help: str, factory, func) -> argparse.ArgumentParser:
+    """Register ``name`` whose parser ``factory()`` (prog, description, flags) is built when it runs."""
+    p = subparsers.add_parser(name, help=help, add_help=False, description=f"run `harvest {name} --help`")
+    p.set_defaults(func=func, parse_later=factory)
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
     setup_logging()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     try:
         return int(args.func(args) or 0)
     except HarvestError as exc:

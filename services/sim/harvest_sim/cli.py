@@ -26,10 +26,22 @@ DATASET_FLAG_ALIASES = {
 }
 
 
+DATASET_HELP = "render the synthetic amodal citrus dataset (YOLO-seg + COCO, occlusion subsets)"
+
+
 def register_dataset(subparsers) -> None:
-    p = subparsers.add_parser(
-        "dataset",
-        help="render the synthetic amodal citrus dataset (YOLO-seg + COCO, occlusion subsets)",
+    # The flags come from DatasetConfig, whose modules import OpenCV and MuJoCo: built only when it runs
+    from harvest_core.cli import deferred_command
+
+    deferred_command(subparsers, "dataset", DATASET_HELP, dataset_parser, _run_dataset)
+
+
+def dataset_parser() -> argparse.ArgumentParser:
+    from harvest_core.config import add_config_arguments
+    from harvest_sim.dataset import DatasetConfig
+
+    p = argparse.ArgumentParser(
+        prog="harvest dataset",
         description="Render the synthetic amodal citrus dataset with MuJoCo: images/{train,val,test} with "
         "AMODAL polygons in the Ultralytics YOLO-seg format, annotations_<split>.json (COCO, amodal "
         "+ visible RLE masks, occlusion ratio), the occlusion-sensitive subsets under occlusion/"
@@ -39,9 +51,6 @@ def register_dataset(subparsers) -> None:
     p.add_argument("-c", "--config", metavar="FILE.toml", help="a TOML file: its [dataset] table or top level")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
-    from harvest_core.config import add_config_arguments
-    from harvest_sim.dataset import DatasetConfig
-
     # Every DatasetConfig field (nested: labels.*, randomisation.*, randomisation.domain.*, augmentation.*) is a
     # flag; the short names below are the ones the docs use.
     add_config_arguments(
@@ -51,7 +60,7 @@ def register_dataset(subparsers) -> None:
         title="DatasetConfig fields",
         description="defaults < --config FILE.toml < HARVEST_DATASET__<FIELD> < --set FIELD=VALUE < these flags",
     )
-    p.set_defaults(func=_run_dataset)
+    return p
 
 
 def _run_dataset(args: argparse.Namespace) -> int:
@@ -134,7 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     register_dataset(sub)
     register_contact_sheet(sub)
-    args = parser.parse_args(argv)
+    from harvest_core.cli import parse_args
+
+    args = parse_args(parser, argv)
     return args.func(args)
 
 
