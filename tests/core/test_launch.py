@@ -169,3 +169,25 @@ def test_the_router_can_be_its_own_process(tmp_path):
         router = launcher.procs["router"]
         assert os.getpriority(os.PRIO_PROCESS, router.pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 2)
     assert router.poll() is not None, "the launcher must stop its router process"
+
+
+def test_a_process_runs_under_its_realtime_priority(tmp_path, caplog):
+    """`realtime_priority` starts the robot side under SCHED_RR (chrt), ahead of every normal process; where the
+    launcher may not (no CAP_SYS_NICE) it starts normally and says so."""
+    import os
+
+    from harvest_core.launch import realtime_allowed
+
+    with pytest.raises(ConfigError, match="process.bad.realtime_priority"):
+        manifest_from_dict(_manifest(procs=[{"name": "bad", "cmd": ["true"], "realtime_priority": 100}]))
+    sleeper = {"name": "robot", "cmd": [sys.executable, "-c", "import time; time.sleep(30)"], "connect": False,
+               "service": "-", "realtime_priority": 7}  # fmt: skip
+    m = manifest_from_dict(_manifest({"log_dir": str(tmp_path)}, procs=[sleeper]))
+    allowed = realtime_allowed(7, "probe")
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER, "the permission probe must restore the launcher's policy"
+    with Launcher(m) as launcher:
+        pid = launcher.procs["robot"].pid
+        if allowed:
+            assert os.sched_getscheduler(pid) == os.SCHED_RR and os.sched_getparam(pid).sched_priority == 7
+        else:
+            assert os.sched_getscheduler(pid) == os.SCHED_OTHER and "realtime_priority 7" in caplog.text

@@ -66,8 +66,16 @@ class ProcessSpec:
     # busy machine starves perception before it starves the joint stream the arm's 250 ms deadman watches.
     # Below 0 needs CAP_SYS_NICE (root); without it the process runs at 0 and a warning says so.
     nice: int = 0
+    # 1-99: run it under the real-time round-robin policy at this priority (`chrt -r`), ahead of every normal
+    # process, as robot control stacks do (libfranka's 1 kHz loop asks for the same). 0: the normal policy.
+    # Needs CAP_SYS_NICE; without it the process starts normally and a warning says so.
+    realtime_priority: int = 0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError(
+                f"process.{self.name}.realtime_priority", f"must be in [0, 99], got {self.realtime_priority}"
+            )
         if not self.cmd:
             raise ConfigError(f"process.{self.name}.cmd", "must not be empty")
         if not -20 <= self.nice <= 19:
@@ -90,6 +98,24 @@ def set_nice(pid: int, nice: int, name: str) -> bool:
     return False
 
 
+def realtime_allowed(priority: int, name: str) -> bool:
+    """Whether this process may start a child under SCHED_RR at ``priority``; False, logged, when not."""
+    if shutil.which("chrt") is None:
+        log.warning("%s: realtime_priority %d asked, but chrt (util-linux) is missing: normal policy", name, priority)
+        return False
+    try:
+        os.sched_param(priority)
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))  # probe on this thread, then undo
+        os.sched_setscheduler(0, old[0], old[1])
+        return True
+    except PermissionError:
+        log.warning("%s: no permission for realtime_priority %d (needs CAP_SYS_NICE): normal policy", name, priority)
+    except OSError as exc:
+        log.warning("%s: realtime_priority %d refused (%s): normal policy", name, priority, exc)
+    return False
+
+
 @dataclass
 class LaunchSpec:
     name: str = "harvest"
@@ -106,6 +132,7 @@ class LaunchSpec:
     # Python work (e.g. `harvest demo` scoring masks) then never sits in the path of the robot's streams.
     router_process: bool = False
     router_nice: int = 0  # the router process's nice, relative to the launcher (see ProcessSpec.nice)
+    router_realtime_priority: int = 0  # see ProcessSpec.realtime_priority
 
 
 @dataclass
@@ -212,7 +239,7 @@ class Launcher:
             Path(L.log_dir).mkdir(parents=True, exist_ok=True)
             listen = [arg for ep in L.router_listen for arg in ("-l", ep)]
             spec = ProcessSpec(name="router", cmd=["harvest", "router", *listen], service="-", connect=False)
-            spec.nice = L.router_nice
+            spec.nice, spec.realtime_priority = L.router_nice, L.router_realtime_priority
             self._spawn(spec)
             try:
                 self.session = open_session(ZenohSettings(connect=[self.endpoint]), self.stop_event, wait_s=30.0)
@@ -236,6 +263,8 @@ class Launcher:
 
     def _spawn(self, spec: ProcessSpec) -> None:
         cmd = _resolve(list(spec.cmd))
+        if spec.realtime_priority and realtime_allowed(spec.realtime_priority, spec.name):
+            cmd = ["chrt", "--rr", str(spec.realtime_priority), *cmd]  # threads it starts inherit the policy
         if spec.connect:
             cmd += ["--connect", self.endpoint]
         env = dict(os.environ)
