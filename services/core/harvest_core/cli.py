@@ -1,6 +1,7 @@
 """The ``harvest`` command line.
 
-Subcommands come from the installed distributions through entry points (``harvest.commands``), services for
+Core's own subcommands (router, status, streams, topics, hz, echo, launch) are registered here; the other
+packages' come from the installed distributions through entry points (``harvest.commands``), services for
 ``harvest run`` from ``harvest.services``, so an edge device with only perception installed has only what it
 can run.
 """
@@ -96,6 +97,16 @@ def _register_run(sub: argparse._SubParsersAction) -> None:
         sp.set_defaults(func=_run_handler, spec=spec)
 
 
+def core_commands() -> list:
+    """Core's own subcommands, registered directly (not through entry points): they live beside this CLI, so a
+    checkout whose installed entry points predate one still has it."""
+    from .commands import register_echo, register_launch, register_router, register_status, register_streams
+    from .introspect import register_hz, register_topics
+
+    return [register_router, register_status, register_streams, register_topics, register_hz, register_echo,
+            register_launch]  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="harvest",
@@ -104,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"harvest {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _register_run(sub)
+    for register_core in core_commands():
+        register_core(sub)
     for ep in sorted(entry_points(group="harvest.commands"), key=lambda e: e.name):
+        if ep.name in sub.choices:  # a core command still listed by an older install's entry points
+            continue
         try:
             register = ep.load()
         except (ImportError, AttributeError) as exc:  # missing deps, or a stale install's entry point

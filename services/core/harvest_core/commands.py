@@ -1,8 +1,9 @@
-"""Core subcommands: ``harvest router``, ``harvest status``, ``harvest echo``."""
+"""Core subcommands: ``harvest router``, ``harvest status``, ``harvest streams``, ``harvest echo``, ``harvest launch``."""
 
 from __future__ import annotations
 
 import argparse
+import base64
 import json
 import logging
 import os
@@ -10,11 +11,24 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
-from .keys import DEFAULT_CAMERA, STREAMS, alive_pattern, health_key, robot_and_service_from_alive
+from .channels import KeyedLatestChannel
+from .errors import DecodeError, HarvestError
+from .keys import (
+    DEFAULT_CAMERA,
+    STREAMS,
+    Stream,
+    alive_pattern,
+    health_key,
+    robot_and_service_from_alive,
+    stream_for_key,
+    stream_pattern,
+)
+from .pubsub import decode
 from .session import (
     DEFAULT_ENDPOINT,
     ZenohSettings,
@@ -25,6 +39,12 @@ from .session import (
 )
 
 log = logging.getLogger("harvest")
+
+
+def discard_stdout() -> None:
+    """After a BrokenPipeError on stdout (the reader of a pipe left): send the rest, and the interpreter's flush
+    at exit, to /dev/null so no traceback follows."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def stop_on_signals() -> threading.Event:
@@ -63,7 +83,8 @@ def register_status(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "status",
         help="list live services (liveliness) with their health",
-        description="List the services alive on the network (from their liveliness tokens) and their health. "
+        description="List the services alive on the network (from their liveliness tokens) and their health: "
+        "state, the reason of a DEGRADED or ERROR state, uptime, host and per-stream counters. "
         "With --watch, print a line each time a service appears (+) or disappears (-).",
     )
     p.add_argument("--robot", default="*", help="robot id filter (default: all)")
@@ -74,7 +95,7 @@ def register_status(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_status)
 
 
-def _live_services(session, robot_pattern: str, timeout: float) -> list[tuple[str, str, Any]]:
+def live_services(session, robot_pattern: str, timeout: float) -> list[tuple[str, str, Any]]:
     """(robot, service, Health or None) of every service whose liveliness token is up."""
     out = []
     for reply in session.liveliness().get(alive_pattern(robot_pattern), timeout=timeout):
@@ -98,8 +119,6 @@ def _health_of(session, robot: str, service: str, timeout: float):
 
 
 def _status(args: argparse.Namespace) -> int:
-    from harvest.v1 import health_pb2
-
     settings = settings_from_args(args, ZenohSettings())
     with open_session(settings) as session:
         if args.watch:
@@ -116,46 +135,70 @@ def _status(args: argparse.Namespace) -> int:
                 pass
             sub.undeclare()
             return 0
-        rows: list[dict[str, Any]] = []
-        for robot, service, h in _live_services(session, args.robot, args.timeout):
-            rows.append(
-                {
-                    "robot": robot,
-                    "service": service,
-                    "state": health_pb2.HealthState.Name(h.state).removeprefix("HEALTH_") if h else "?",
-                    "uptime_s": round(h.uptime_s, 1) if h else None,
-                    "host": h.hostname if h else "",
-                    "pid": h.pid if h else None,
-                    "streams": {
-                        s.key: {
-                            "received": s.received,
-                            "published": s.published,
-                            "malformed": s.malformed,
-                            "dropped": s.dropped,
-                            "rate_hz": round(s.rate_hz, 1),
-                        }
-                        for s in h.streams
-                    }
-                    if h
-                    else {},
-                }
-            )
-        rows.sort(key=lambda r: (r["robot"], r["service"]))
+        rows = status_rows(live_services(session, args.robot, args.timeout))
         if args.json:
             print(json.dumps(rows, indent=2))
         elif not rows:
             print("no live services")
         else:
-            for r in rows:
-                print(
-                    f"{r['robot']}/{r['service']:<12} {r['state']:<9} up {r['uptime_s']}s  {r['host']} pid {r['pid']}"
-                )
-                for key, s in r["streams"].items():
-                    print(
-                        f"    {key:<40} rx {s['received']:>7} tx {s['published']:>7} bad {s['malformed']:>4} "
-                        f"drop {s['dropped']:>5} {s['rate_hz']:>6} Hz"
-                    )
+            print(format_status(rows))
     return 0
+
+
+def health_reason(h) -> str:
+    """Why a service is not OK: its own words, or (a service that predates reasons) what its counters say."""
+    from .stats import NEEDS_REASON, default_reason
+
+    if h.detail:
+        return h.detail
+    return default_reason(h.streams) if h.state in NEEDS_REASON else ""
+
+
+def status_rows(services: list[tuple[str, str, Any]]) -> list[dict[str, Any]]:
+    """One row per (robot, service, Health or None), sorted; ``reason`` is never empty for DEGRADED/ERROR."""
+    from harvest.v1 import health_pb2
+
+    rows: list[dict[str, Any]] = []
+    for robot, service, h in services:
+        rows.append(
+            {
+                "robot": robot,
+                "service": service,
+                "state": health_pb2.HealthState.Name(h.state).removeprefix("HEALTH_") if h else "?",
+                "reason": health_reason(h) if h else "no health reply",
+                "uptime_s": round(h.uptime_s, 1) if h else None,
+                "host": h.hostname if h else "",
+                "pid": h.pid if h else None,
+                "streams": {
+                    s.key: {
+                        "received": s.received,
+                        "published": s.published,
+                        "malformed": s.malformed,
+                        "dropped": s.dropped,
+                        "rate_hz": round(s.rate_hz, 1),
+                    }
+                    for s in h.streams
+                }
+                if h
+                else {},
+            }
+        )
+    rows.sort(key=lambda r: (r["robot"], r["service"]))
+    return rows
+
+
+def format_status(rows: list[dict[str, Any]]) -> str:
+    lines = []
+    for r in rows:
+        lines.append(f"{r['robot']}/{r['service']:<12} {r['state']:<9} up {r['uptime_s']}s  {r['host']} pid {r['pid']}")
+        if r["reason"]:
+            lines.append(f"    reason: {r['reason']}")
+        for key, s in r["streams"].items():
+            lines.append(
+                f"    {key:<40} rx {s['received']:>7} tx {s['published']:>7} bad {s['malformed']:>4} "
+                f"drop {s['dropped']:>5} {s['rate_hz']:>6} Hz"
+            )
+    return "\n".join(lines)
 
 
 # ---- streams -----------------------------------------------------------------------------------------
@@ -192,7 +235,7 @@ def stream_table(healths: list[tuple[str, Any]]) -> dict[str, dict[str, Any]]:
 def _streams(args: argparse.Namespace) -> int:
     settings = settings_from_args(args, ZenohSettings())
     with open_session(settings) as session:
-        healths = [(f"{r}/{s}", h) for r, s, h in _live_services(session, args.robot, args.timeout) if h is not None]
+        healths = [(f"{r}/{s}", h) for r, s, h in live_services(session, args.robot, args.timeout) if h is not None]
     table = stream_table(healths)
     if args.json:
         print(json.dumps(table, indent=2))
@@ -207,29 +250,89 @@ def _streams(args: argparse.Namespace) -> int:
 
 
 # ---- echo --------------------------------------------------------------------------------------------
-def register_echo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "echo",
-        help="print decoded messages of a stream as they arrive",
-        description="Subscribe to a harvest stream and print each decoded message (bytes fields shown as their "
-        "length unless --full). Streams: "
-        + ", ".join(f"{s.name} ({s.message.DESCRIPTOR.name})" for s in STREAMS.values()),
-    )
-    p.add_argument("stream", choices=sorted(STREAMS), help="stream name")
-    p.add_argument("--robot", default="*", help="robot id (default: any)")
+_STREAM_HELP = "a stream name ({names}) or a key expression, wildcards allowed (harvest/*/arm/**)"
+
+
+def add_stream_arguments(p: argparse.ArgumentParser) -> None:
+    """STREAM, --robot and --camera: how `harvest echo` and `harvest hz` name what they subscribe to."""
+    p.add_argument("stream", metavar="STREAM", help=_STREAM_HELP.format(names=", ".join(sorted(STREAMS))))
+    p.add_argument("--robot", default="*", help="robot id for a stream name (default: any)")
     p.add_argument(
         "--camera",
         default=None,
         help=f"camera id for camera streams (default {DEFAULT_CAMERA}); service name for health (default: every service)",
     )
+
+
+def key_expression_for(stream_arg: str, robot: str = "*", camera: str | None = None) -> str:
+    """The key expression a STREAM argument means: a registry name with robot and camera filled in, or the
+    argument itself when it is a key expression. Raises :class:`HarvestError` for neither."""
+    if stream_arg in STREAMS:
+        camera = camera or ("*" if stream_arg == "health" else DEFAULT_CAMERA)
+        return STREAMS[stream_arg].key(robot, camera)
+    if "/" not in stream_arg and "*" not in stream_arg:
+        raise HarvestError(f"'{stream_arg}' is neither a stream ({', '.join(sorted(STREAMS))}) nor a key expression")
+    try:
+        return str(zenoh.KeyExpr(stream_arg))
+    except zenoh.ZError as exc:
+        raise HarvestError(f"'{stream_arg}' is not a valid key expression: {exc}") from None
+
+
+def contract_streams_in(key_expr: str) -> list[Stream]:
+    """The registry streams that ``key_expr`` can match (empty: it names nothing of the contract)."""
+    ke = zenoh.KeyExpr(key_expr)
+    return [st for st in STREAMS.values() if ke.intersects(zenoh.KeyExpr(stream_pattern(st)))]
+
+
+def register_echo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "echo",
+        help="print decoded messages of a stream, or of every key a key expression matches, as they arrive",
+        description="Subscribe to a harvest stream, or to a key expression (wildcards allowed: harvest/*/arm/**), "
+        "and print each message decoded as the type the stream registry gives its key (bytes fields shown as "
+        "their length unless --full); a key outside the contract prints its size and encoding. --raw prints the "
+        "payload bytes (base64) undecoded. Streams: "
+        + ", ".join(f"{s.name} ({s.message.DESCRIPTOR.name})" for s in STREAMS.values()),
+    )
+    add_stream_arguments(p)
     p.add_argument("-n", "--count", type=int, default=0, help="exit after N messages (default: run until Ctrl-C)")
     p.add_argument(
         "--timeout", type=float, default=0.0, help="exit with status 1 if nothing arrives for this many seconds"
     )
     p.add_argument("--full", action="store_true", help="print bytes fields in full (base64)")
+    p.add_argument("--raw", action="store_true", help="print each payload's bytes (base64), not decoded")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     add_zenoh_arguments(p)
     p.set_defaults(func=_echo)
+
+
+@dataclass(frozen=True)
+class RawSample:
+    key: str
+    payload: bytes
+    encoding: str
+
+
+def echo_record(sample: RawSample, raw: bool = False, full: bool = False) -> dict[str, Any]:
+    """What `harvest echo` prints for one sample: key, size, and the message decoded as the registry's type
+    for its key (``message``), or ``error`` (malformed), or ``unknown`` (a key outside the contract), or with
+    ``raw`` the payload's bytes as ``payload_b64``."""
+    out: dict[str, Any] = {"key": sample.key, "size_bytes": len(sample.payload)}
+    st = stream_for_key(sample.key)
+    out["type"] = st.message.DESCRIPTOR.full_name if st else "unknown"
+    if raw:
+        out["encoding"] = sample.encoding
+        out["payload_b64"] = base64.b64encode(sample.payload).decode()
+        return out
+    if st is None:
+        out["encoding"] = sample.encoding
+        out["unknown"] = "not a key of the harvest contract; --raw prints its bytes"
+        return out
+    try:
+        out["message"] = message_to_printable(decode(sample.payload, st.message, sample.encoding), full)
+    except DecodeError as exc:
+        out["error"] = str(exc)
+    return out
 
 
 def message_to_printable(msg, full: bool = False) -> dict:
@@ -254,47 +357,76 @@ def _shorten_bytes(msg, d: dict) -> None:
 
 
 def _echo(args: argparse.Namespace) -> int:
-    from .pubsub import TypedSubscriber
-
-    st = STREAMS[args.stream]
+    key_expr = key_expression_for(args.stream, args.robot, args.camera)
+    if not contract_streams_in(key_expr):
+        log.warning("%s matches no stream of the contract: its messages print undecoded", key_expr)
     settings = settings_from_args(args, ZenohSettings())
     stop = stop_on_signals()
-    camera = args.camera or ("*" if args.stream == "health" else DEFAULT_CAMERA)
+    superseded = [0]
+
+    def on_drop(_key: str) -> None:
+        superseded[0] += 1
+
+    # newest 64 per key: a slow terminal on a camera stream loses frames, never the slow streams beside it
+    channel: KeyedLatestChannel[RawSample] = KeyedLatestChannel(64, on_drop)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        channel.put(key, RawSample(key, sample.payload.to_bytes(), str(sample.encoding)))
+
     with open_session(settings) as session:
-        sub = TypedSubscriber(session, st.key(args.robot, camera), st.message, st.delivery, capacity=64)
+        sub = session.declare_subscriber(key_expr, on_sample)
+        log.debug("echo subscribed to %s", key_expr)
         try:
-            timed_out = not _echo_loop(args, sub, stop)
+            timed_out, malformed = _echo_loop(args, key_expr, channel, stop)
         except BrokenPipeError:
             # `harvest echo ... | head`: the reader left; that is the end of the output, not an error.
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            timed_out = False
-        sub.close()
-        if sub.counters.malformed:
-            log.warning("%d malformed payloads dropped", sub.counters.malformed)
+            discard_stdout()
+            timed_out, malformed = False, 0
+        sub.undeclare()
+        channel.close()
+    if malformed:
+        log.warning("%d malformed payloads (not the registry's type for their key)", malformed)
+    if superseded[0]:
+        log.warning("%d messages superseded before they were printed", superseded[0])
     return 1 if timed_out else 0
 
 
-def _echo_loop(args: argparse.Namespace, sub, stop) -> bool:
-    """Print messages until the count or the stop signal (True), or until ``--timeout`` passes silent (False)."""
-    n = 0
+def _echo_loop(args: argparse.Namespace, key_expr: str, channel, stop) -> tuple[bool, int]:
+    """Print messages until the count or the stop signal, or until ``--timeout`` passes silent: (timed out,
+    malformed payloads)."""
+    n = malformed = 0
     last = time.monotonic()
     while not stop.is_set():
-        item = sub.recv(timeout=0.2)
-        if item is None:
+        sample = channel.get(timeout=0.2)
+        if sample is None:
             if args.timeout and time.monotonic() - last > args.timeout:
-                log.error("no message on %s for %.1f s", sub.key, args.timeout)
-                return False
+                log.error("no message on %s for %.1f s", key_expr, args.timeout)
+                return True, malformed
             continue
         last = time.monotonic()
-        d = message_to_printable(item.message, args.full)
+        rec = echo_record(sample, args.raw, args.full)
+        if "error" in rec:
+            malformed += 1
         if args.json:
-            print(json.dumps({"key": item.key, "message": d}), flush=True)
+            print(json.dumps(rec), flush=True)
         else:
-            print(f"--- {item.key} ({item.size_bytes} bytes)\n{json.dumps(d, indent=2)}", flush=True)
+            print(_echo_text(rec), flush=True)
         n += 1
         if args.count and n >= args.count:
             break
-    return True
+    return False, malformed
+
+
+def _echo_text(rec: dict[str, Any]) -> str:
+    head = f"--- {rec['key']} ({rec['type']}, {rec['size_bytes']} bytes)"
+    if "payload_b64" in rec:
+        return f"{head} {rec['encoding']}\n{rec['payload_b64']}"
+    if "unknown" in rec:
+        return f"{head} {rec['encoding']}: {rec['unknown']}"
+    if "error" in rec:
+        return f"{head} malformed: {rec['error']}"
+    return f"{head}\n{json.dumps(rec['message'], indent=2)}"
 
 
 # ---- launch ------------------------------------------------------------------------------------------

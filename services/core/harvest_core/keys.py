@@ -84,6 +84,25 @@ def stream(name: str) -> Stream:
         raise KeyError(f"unknown stream '{name}'; known: {', '.join(sorted(STREAMS))}") from None
 
 
+def stream_for_key(key: str) -> Stream | None:
+    """The registry's stream whose template a concrete key (``harvest/panda0/camera/wrist/rgbd``) fills, or None
+    for a key outside the contract. ``{camera}`` fills one chunk, as the robot id does."""
+    chunks = str(key).split("/")
+    if len(chunks) < 3 or chunks[0] != ROOT:
+        return None
+    rest = chunks[2:]
+    for st in _STREAMS:
+        template = st.suffix.split("/")
+        if len(template) == len(rest) and all(t == "{camera}" or t == c for t, c in zip(template, rest, strict=True)):
+            return st
+    return None
+
+
+def stream_pattern(st: Stream, robot: str = "*") -> str:
+    """The key expression of every instance of ``st`` (any camera / service) on ``robot``."""
+    return f"{ROOT}/{robot}/" + st.suffix.format(camera="*")
+
+
 def alive_key(robot: str, service: str) -> str:
     """Liveliness token of a running service."""
     return f"{ROOT}/{robot}/alive/{service}"

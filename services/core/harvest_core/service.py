@@ -32,7 +32,7 @@ from .errors import DecodeError
 from .keys import DEFAULT_CAMERA, Delivery, alive_key, config_key, health_key, health_stream_key, stream
 from .pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from .session import open_session
-from .stats import StreamCounters
+from .stats import NEEDS_REASON, StreamCounters, default_reason
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger(__name__)
@@ -138,10 +138,21 @@ class ServiceNode:
         self._closers.append(q.undeclare)
 
     # ---- state ---------------------------------------------------------------------------------------
-    def set_state(self, state: health_pb2.HealthState, detail: str = "") -> None:
-        """Report the service's health. The first OK or DEGRADED declares the liveliness token: a service is
-        listed alive (``harvest status``, launch readiness) only once its subscriptions and queryables exist."""
-        self._state, self._detail = state, detail
+    def set_state(self, state: health_pb2.HealthState, reason: str = "") -> None:
+        """Report the service's health; DEGRADED and ERROR need a ``reason`` (why, in words). The first OK or
+        DEGRADED declares the liveliness token: a service is listed alive (``harvest status``, launch readiness)
+        only once its subscriptions and queryables exist.
+
+        A DEGRADED/ERROR without a reason is a bug in the service: it is logged, and the health carries what the
+        counters say instead (:func:`harvest_core.stats.default_reason`), so `harvest status` always shows why."""
+        reason = reason.strip()
+        if state in NEEDS_REASON and not reason and (state, reason) != (self._state, self._detail):
+            log.warning(
+                "%s set %s without a reason; health reports the stream counters instead",
+                self.name,
+                health_pb2.HealthState.Name(state),
+            )
+        self._state, self._detail = state, reason
         if state in (health_pb2.HEALTH_OK, health_pb2.HEALTH_DEGRADED) and self._token is None and self._presence:
             token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
             self._token = token
@@ -164,7 +175,6 @@ class ServiceNode:
             pid=os.getpid(),
             hostname=socket.gethostname(),
             config_json=to_json(self.config),
-            detail=self._detail,
         )
         msg.header.robot_id = self.robot
         msg.header.stamp_ns = time.time_ns()
@@ -175,6 +185,8 @@ class ServiceNode:
             counters = list(self.counters.values())
         msg.streams.extend(c.to_proto() for c in counters)
         msg.info.update(self.info)
+        # derived at each report, not when the state was set: the counters keep moving
+        msg.detail = self._detail or (default_reason(msg.streams) if msg.state in NEEDS_REASON else "")
         return msg
 
     # ---- lifecycle -----------------------------------------------------------------------------------

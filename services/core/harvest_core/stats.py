@@ -5,8 +5,12 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Iterable
 
 from harvest.v1 import health_pb2
+
+# States that say something is wrong: the Health a service reports in them always has a ``detail`` (the reason).
+NEEDS_REASON = frozenset({health_pb2.HEALTH_DEGRADED, health_pb2.HEALTH_ERROR})
 
 
 class StreamCounters:
@@ -83,3 +87,19 @@ class StreamCounters:
             )
             msg.drop_reasons.update(dict(self.drop_reasons))
         return msg
+
+
+def default_reason(streams: Iterable[health_pb2.StreamStats], most: int = 3) -> str:
+    """What the counters say went wrong, for a DEGRADED/ERROR state reported without a reason: the streams that
+    dropped or refused payloads, most dropped first, with their drop reasons."""
+    troubled = sorted(
+        (s for s in streams if s.dropped or s.malformed), key=lambda s: s.dropped + s.malformed, reverse=True
+    )
+    if not troubled:
+        return "no reason given; no stream counted drops or malformed payloads"
+    parts = []
+    for s in troubled[:most]:
+        why = ", ".join(f"{r} {n}" for r, n in sorted(s.drop_reasons.items(), key=lambda kv: -kv[1]))
+        parts.append(f"{s.key}: {s.dropped} dropped, {s.malformed} malformed" + (f" ({why})" if why else ""))
+    more = f"; {len(troubled) - most} more streams" if len(troubled) > most else ""
+    return "no reason given; " + "; ".join(parts) + more
