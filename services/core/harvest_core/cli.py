@@ -162,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `harvest topics | head`: the reader has what it wanted
+        from .commands import discard_stdout
+
+        discard_stdout()
+        return 0
 
 
 if __name__ == "__main__":
