@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Callable
 from importlib.metadata import entry_points
 
 from . import __version__
@@ -97,7 +98,7 @@ def _register_run(sub: argparse._SubParsersAction) -> None:
         sp.set_defaults(func=_run_handler, spec=spec)
 
 
-def core_commands() -> list:
+def core_commands() -> list[Callable[[argparse._SubParsersAction], None]]:
     """Core's own subcommands, registered directly (not through entry points): they live beside this CLI, so a
     checkout whose installed entry points predate one still has it."""
     from .commands import register_echo, register_launch, register_router, register_status, register_streams
