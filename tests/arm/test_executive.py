@@ -307,3 +307,64 @@ def test_a_restarted_robot_clock_is_followed_once_confirmed_but_one_stale_state_
     det.clear()  # a good state in between clears the run
     confirmed = [det.confirms(RobotState(i * 10_000_000, q, q, 0.0, False, 101.0 + i * 0.01)) for i in range(40)]
     assert confirmed.index(True) in (30, 31)  # 5 states and 0.3 s of wall time on the new timeline
+
+
+def test_after_a_freeze_the_live_stream_is_followed_and_the_stale_backlog_is_not_trusted():
+    """Found by the frozen-commander test: resumed after 2.5 s, the arm took a backlog of old states, refused the
+    live stream as a jump ahead, and planned its next move from the stale (fresh-looking) state: the robot was
+    0.25 rad elsewhere. Now: the stale state is distrusted within 50 ms and the live timeline followed once
+    confirmed; one forged future state among real ones changes nothing."""
+    import time as _time
+
+    from harvest.v1 import joint_pb2
+    from harvest_arm.backends.sim import ZenohSimBackend
+    from harvest_arm.errors import NoRobotState
+    from harvest_core import joints
+    from harvest_core.pubsub import Received
+    from harvest_core.stats import StreamCounters
+
+    class Node:
+        robot = "panda0"
+        counters = StreamCounters("harvest/panda0/arm/joint_state")
+
+        def counters_for(self, key):
+            return self.counters
+
+    backend = ZenohSimBackend(Node())
+
+    def feed(stamp_ns: int) -> None:
+        msg = joint_pb2.JointState(names=list(joints.ARM_JOINTS), position_rad=[0.0] * 7, velocity_rad_s=[0.0] * 7)
+        msg.header.stamp_ns = stamp_ns
+        backend._on_state(Received(msg, Node.counters.key, msg.ByteSize()))
+
+    t_ns = 10_000_000_000
+    for _ in range(5):  # live, 100 Hz
+        t_ns += 10_000_000
+        feed(t_ns)
+        _time.sleep(0.01)
+    feed(1 << 62)  # one forged far-future state among real ones
+    for _ in range(10):
+        t_ns += 10_000_000
+        feed(t_ns)
+        _time.sleep(0.01)
+        assert backend.read_state(max_age_s=0.25).stamp_ns == t_ns
+    assert Node.counters.drop_reasons["future_stamp"] == 1
+    for _ in range(20):  # resumed from a freeze: the backlog arrives at once ...
+        t_ns += 10_000_000
+        feed(t_ns)
+    t_ns += 2_500_000_000  # ... then the live stream, 2.5 s ahead
+    distrusted_after = confirmed_after = None
+    t0 = _time.monotonic()
+    while _time.monotonic() - t0 < 2.0 and confirmed_after is None:
+        t_ns += 10_000_000
+        feed(t_ns)
+        try:
+            if backend.read_state(max_age_s=0.25).stamp_ns == t_ns:
+                confirmed_after = _time.monotonic() - t0
+        except NoRobotState as exc:
+            assert "disagrees with the last one accepted" in str(exc)
+            distrusted_after = distrusted_after or _time.monotonic() - t0
+        _time.sleep(0.01)
+    assert distrusted_after is not None and distrusted_after < 0.15
+    assert confirmed_after is not None and 0.3 <= confirmed_after < 0.6
+    assert Node.counters.drop_reasons["clock_jump"] == 1

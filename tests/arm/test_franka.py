@@ -219,6 +219,44 @@ def test_estop_holds_the_arm_within_a_control_period(franka) -> None:
     assert float(np.max(np.abs(np.array(unit.q) - prim.home_q))) > 0.05  # it had moved and stopped midway
 
 
+@pytest.mark.slow
+def test_the_robot_holds_when_the_service_loop_stops_beating(franka) -> None:
+    """A frozen commander whose process still runs (its monitor thread, the 1 kHz loop) must not let the robot
+    play on: the in-process watchdog holds it when the service loop's beats stop."""
+    prim, backend, unit = franka
+    beating = threading.Event()
+    beating.set()
+    done = threading.Event()
+
+    def service_loop() -> None:  # what the arm service's main loop does every heartbeat period
+        while not done.is_set():
+            if beating.is_set():
+                backend.watchdog.beat()
+            done.wait(0.02)
+
+    threading.Thread(target=service_loop, daemon=True).start()
+    try:
+        prim.move_joints(prim.home_q)
+        threading.Timer(0.4, beating.clear).start()  # the loop freezes 0.4 s into a ~2 s move
+        t0 = time.monotonic()
+        with pytest.raises(Aborted, match="robot-side watchdog: no heartbeat from the arm service loop"):
+            prim.move_joints(prim.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        assert time.monotonic() - t0 < 0.4 + backend.watchdog.period_s + 0.5
+        q_stop = np.array(unit.q)
+        time.sleep(0.3)
+        np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
+        assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
+        assert backend.watchdog_stops == 1
+        with pytest.raises(Aborted, match="waiting for the service loop"):  # nothing moves until it beats
+            prim.move_joints(prim.home_q)
+        beating.set()
+        _wait(lambda: not backend.watchdog.tripped)
+        prim.move_joints(prim.home_q)
+        np.testing.assert_allclose(unit.q, prim.home_q, atol=prim.cfg.goal_tolerance_rad)
+    finally:
+        done.set()
+
+
 def test_a_reflex_while_holding_refuses_the_next_motion(franka) -> None:
     prim, backend, unit = franka
     unit.inject("joint_reflex")  # while holding: nobody is waiting for a state of a motion

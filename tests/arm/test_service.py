@@ -60,6 +60,7 @@ def test_estop_is_never_lost_behind_a_command_flood():
             router, "harvest/panda0/arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, capacity=100_000
         )
         commands = TypedPublisher(router, "harvest/panda0/arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        resets = TypedPublisher(router, "harvest/panda0/arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE)
         t.start()
         assert states.recv(timeout=20.0) is not None
         for round_ in range(5):
@@ -80,9 +81,110 @@ def test_estop_is_never_lost_behind_a_command_flood():
             while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED and time.monotonic() < deadline:
                 st = states.recv(timeout=5.0)
             assert st is not None and st.message.mode == arm_pb2.ARM_MODE_ESTOPPED
-            commands.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
+            resets.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
     finally:
         stop.set()
         t.join(10.0)
         router.close()
     assert not t.is_alive()
+
+
+class ArmOverZenoh:
+    """The arm service in a thread against a router in this process (no robot: motion fails for lack of state)."""
+
+    def __init__(self, **cfg) -> None:
+        port = free_port()
+        self.router = open_session(ZenohSettings(mode="router", connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+        self.stop = threading.Event()
+        config = ArmConfig(zenoh=ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"]), deadman_ms=100, **cfg)
+        self.thread = threading.Thread(target=run_service, args=(SPEC, config, self.stop))
+        r = self.router
+        self.states = TypedSubscriber(r, "harvest/panda0/arm/state", arm_pb2.ArmState, Delivery.LATEST)
+        self.results = TypedSubscriber(r, "harvest/panda0/arm/result", arm_pb2.ArmResult, Delivery.RELIABLE)
+        self.commands = TypedPublisher(r, "harvest/panda0/arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        self.resets = TypedPublisher(r, "harvest/panda0/arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        self.thread.start()
+        assert self.states.recv(timeout=20.0) is not None
+
+    def result_of(self, command_id: int, timeout_s: float = 10.0) -> arm_pb2.ArmResult:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            r = self.results.recv(timeout=0.5)
+            if r is not None and r.message.command_id == command_id:
+                return r.message
+        raise AssertionError(f"no result of command {command_id}")
+
+    def mode(self, wanted: int, timeout_s: float = 10.0) -> int:
+        deadline = time.monotonic() + timeout_s
+        mode = None
+        while time.monotonic() < deadline and mode != wanted:
+            st = self.states.recv(timeout=1.0)
+            mode = st.message.mode if st is not None else mode
+        return mode
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10.0)
+        self.router.close()
+        assert not self.thread.is_alive()
+
+
+def test_reset_needs_its_own_key_so_command_permission_cannot_clear_an_estop():
+    """RESET on arm/command (what every commander may write) is refused; only arm/reset (its own ACL
+    permission, deploy/zenoh/router-tls-acl.json5) clears the latch."""
+    arm = ArmOverZenoh()
+    try:
+        from tests.helpers import wait_matching
+
+        wait_matching(arm.router, "harvest/panda0/arm/reset")
+        arm.commands.put(arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_ESTOP))
+        assert arm.result_of(1).detail == "e-stop latched"
+        assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED
+        arm.commands.put(arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_RESET))
+        refused = arm.result_of(2)
+        assert refused.kind == arm_pb2.RESULT_REFUSED and refused.failure == arm_pb2.FAILURE_BAD_COMMAND
+        assert "harvest/panda0/arm/reset" in refused.detail
+        assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED  # still latched
+        arm.resets.put(arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HOME))  # only RESET there
+        assert arm.result_of(3).kind == arm_pb2.RESULT_REFUSED
+        arm.resets.put(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_RESET))
+        done = arm.result_of(4)
+        assert done.kind == arm_pb2.RESULT_ACCEPTED and done.detail == "e-stop reset"
+        assert arm.mode(arm_pb2.ARM_MODE_FAULT) == arm_pb2.ARM_MODE_FAULT  # unlatched (no robot: FAULT)
+    finally:
+        arm.close()
+
+
+def test_a_final_result_published_while_the_client_was_away_can_be_queried():
+    """The arm's final result published during a router outage was lost for good; now it stays queryable on
+    harvest/<robot>/arm/result/final (by command id, 0 = the newest)."""
+    from harvest_core.pubsub import decode, encoding_for
+
+    arm = ArmOverZenoh()
+    try:
+        arm.results.close()  # the client goes away: nobody receives what the arm publishes now
+        key = "harvest/panda0/arm/result/final"
+
+        def query(command_id: int):
+            req = arm_pb2.ArmResultQuery(command_id=command_id)
+            for reply in arm.router.get(
+                key, payload=req.SerializeToString(), encoding=encoding_for(arm_pb2.ArmResultQuery), timeout=5.0
+            ):
+                if reply.ok is not None:
+                    return decode(reply.ok.payload.to_bytes(), arm_pb2.ArmResult)
+                return reply.err.payload.to_string()
+            return None
+
+        assert "no final result of any command" in query(0)
+        for command_id in (11, 12):
+            arm.commands.put(arm_pb2.ArmCommand(command_id=command_id, type=arm_pb2.ARM_COMMAND_HOME))
+        from tests.helpers import wait_until
+
+        final = wait_until(lambda: (r := query(12)) is not None and not isinstance(r, str) and r, 20.0, "result 12")
+        assert final.kind == arm_pb2.RESULT_FAILED and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE
+        first = query(11)
+        assert not isinstance(first, str) and first.command_id == 11 and first.kind == arm_pb2.RESULT_FAILED
+        assert query(0).command_id == 12  # the newest
+        assert "no final result of command 99" in query(99)
+    finally:
+        arm.close()

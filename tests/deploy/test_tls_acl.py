@@ -20,7 +20,16 @@ pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl
 def certs(tmp_path_factory):
     out = tmp_path_factory.mktemp("certs")
     subprocess.run(
-        ["bash", str(REPO / "deploy/certs/make-certs.sh"), str(out), "localhost", "arm", "operator", "viewer"],
+        [
+            "bash",
+            str(REPO / "deploy/certs/make-certs.sh"),
+            str(out),
+            "localhost",
+            "arm",
+            "operator",
+            "supervisor",
+            "viewer",
+        ],
         check=True,
         capture_output=True,
     )
@@ -85,6 +94,51 @@ def test_only_operator_may_command_the_arm(certs):
         assert event.wait(5.0)
         assert b"from viewer" not in got
         sub.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
+        router.close()
+
+
+def _delivered(sessions, receiver: str, key: str, denied: str, allowed: str) -> list[bytes]:
+    """What ``receiver`` gets on ``key`` when ``denied`` and ``allowed`` both put there (allowed last, as a
+    marker that everything before it was routed)."""
+    got: list[bytes] = []
+    event = threading.Event()
+    sub = sessions[receiver].declare_subscriber(key, lambda s: (got.append(s.payload.to_bytes()), event.set()))
+    try:
+        for _ in range(50):  # the subscription propagates asynchronously
+            sessions[allowed].put(key, b"probe")
+            if event.wait(0.1):
+                break
+        got.clear()
+        event.clear()
+        for _ in range(10):
+            sessions[denied].put(key, f"from {denied}".encode())
+        sessions[allowed].put(key, f"from {allowed}".encode())
+        assert event.wait(5.0)
+        return list(got)
+    finally:
+        sub.undeclare()
+
+
+def test_reset_of_an_estop_needs_its_own_permission(certs):
+    """The operator may command the arm, ESTOP included, but RESET (harvest/<robot>/arm/reset; the arm refuses
+    RESET on arm/command) only the supervisor."""
+    endpoint, router = _acl_router(certs)
+    sessions = {
+        cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
+        for cn in ("arm", "operator", "supervisor", "viewer")
+    }
+    try:
+        reset = _delivered(sessions, "arm", "harvest/panda0/arm/reset", denied="operator", allowed="supervisor")
+        assert b"from supervisor" in reset and b"from operator" not in reset
+        command = _delivered(sessions, "arm", "harvest/panda0/arm/command", denied="viewer", allowed="operator")
+        assert b"from operator" in command and b"from viewer" not in command
+        command = _delivered(sessions, "arm", "harvest/panda0/arm/command", denied="viewer", allowed="supervisor")
+        assert b"from supervisor" in command
+        beats = _delivered(sessions, "supervisor", "harvest/panda0/heartbeat/arm", denied="operator", allowed="arm")
+        assert b"from arm" in beats and b"from operator" not in beats  # nobody else can keep the watchdog quiet
     finally:
         for s in sessions.values():
             s.close()

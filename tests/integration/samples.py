@@ -79,6 +79,10 @@ def samples() -> dict[str, Message]:
     cmd.joint_position_rad.extend([0.0] * 7)
     out["arm_command"] = cmd
 
+    reset = arm_pb2.ArmCommand(command_id=12, type=arm_pb2.ARM_COMMAND_RESET)
+    _header(reset, 6)
+    out["arm_reset"] = reset
+
     res = arm_pb2.ArmResult(command_id=11, kind=arm_pb2.RESULT_FAILED, step="approach")
     _header(res, 7)
     res.failure = arm_pb2.FAILURE_UNREACHABLE
@@ -95,5 +99,9 @@ def samples() -> dict[str, Message]:
     health.streams.add(key="k", received=3, malformed=1).drop_reasons["superseded"] = 2
     health.info["model"] = "gda"
     out["health"] = health
+
+    beat = health_pb2.Heartbeat(service="arm", period_s=0.05)
+    _header(beat, 10)
+    out["heartbeat"] = beat
     assert isinstance(out["rgbd"], camera_pb2.RgbdFrame)
     return out

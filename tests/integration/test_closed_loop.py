@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -126,3 +127,75 @@ def test_the_robot_stops_when_its_commander_dies_mid_motion(client_session, sim_
     assert h is not None and h.info["stops_on_lost_commander"] == "1"
     after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
     assert not after[fruit.fruit_id].in_basket
+
+
+def _final(results, command_id: int, timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        item = results.recv(timeout=0.5)
+        if item is not None and item.message.command_id == command_id and item.message.kind in FINAL_KINDS:
+            return item.message
+    return None
+
+
+FINAL_KINDS = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
+
+
+def test_the_robot_stops_when_its_commander_freezes_mid_motion(client_session, sim_and_arm):
+    """A frozen arm service (SIGSTOP) keeps its liveliness token for its whole lease (10 s): the robot played
+    on. Its heartbeat stops, and the simulator holds the robot within the watchdog period; once the service
+    runs again the interrupted pick fails and the next command works."""
+    import signal
+
+    from harvest.v1 import joint_pb2
+    from tests.helpers import is_alive, query_health
+
+    sim, arm = sim_and_arm
+    gt = ground_truth(client_session, "loop")
+    [fruit] = gt.fruits
+    c = fruit.pose_base.position
+    radius = float(np.mean([fruit.radii_m.x, fruit.radii_m.y, fruit.radii_m.z]))
+    cmd_stream, res_stream, js = stream("arm_command"), stream("arm_result"), stream("joint_state")
+    results = TypedSubscriber(client_session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
+    states = TypedSubscriber(client_session, js.key("loop"), joint_pb2.JointState, js.delivery)
+    pub = TypedPublisher(client_session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
+    cmd = arm_pb2.ArmCommand(
+        command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns, target_ttl_ns=int(600e9)
+    )
+    cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
+    wait_matching(client_session, cmd_stream.key("loop"))
+    pub.put(cmd)
+    deadline = time.monotonic() + 120
+    moving = False
+    while time.monotonic() < deadline and not moving:
+        item = results.recv(timeout=0.5)
+        moving = item is not None and item.message.kind == arm_pb2.RESULT_STEP_DONE and item.message.step == "home"
+    assert moving, "the pick never started"
+    time.sleep(0.3)
+    arm.send_signal(signal.SIGSTOP)
+    try:
+        watchdog_s = 0.5  # SimConfig.commander_watchdog_s
+        time.sleep(watchdog_s + 1.0)
+        assert is_alive(client_session, "loop", "arm"), "the frozen service's token should still be up"
+        first = last = states.recv(timeout=5.0)
+        time.sleep(1.0)
+        while (newer := states.recv(timeout=0.0)) is not None:
+            last = newer
+        assert first is not None and last is not None
+        assert np.max(np.abs(np.array(last.message.position_rad) - np.array(first.message.position_rad))) < 2e-3
+        h = query_health(client_session, "loop", "sim", timeout=5.0)
+        assert h is not None and h.info["stops_on_lost_commander"] == "1", dict(h.info) if h else None
+        why = h.info["last_stop_reason"]
+        assert why.startswith("no heartbeat from arm for "), why
+        silence_s = float(why.removeprefix("no heartbeat from arm for ").split(" s")[0])
+        assert watchdog_s <= silence_s < watchdog_s + 0.25, why  # the stop latency
+        logging.getLogger(__name__).info("watchdog stop: %s", why)
+    finally:
+        arm.send_signal(signal.SIGCONT)
+    interrupted = _final(results, 3, 30.0)
+    assert interrupted is not None and interrupted.kind == arm_pb2.RESULT_FAILED, interrupted
+    after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
+    assert not after[fruit.fruit_id].in_basket
+    pub.put(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HOME))  # beating again: it moves
+    home = _final(results, 4, 60.0)
+    assert home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED, home

@@ -242,7 +242,7 @@ def test_replay_of_broken_files_fails_clearly(router, procs, tmp_path, content, 
 
 def test_replay_never_moves_a_robot_unless_asked(tmp_path):
     """A live arm executed a replayed HARVEST: actuation streams are skipped unless --actuation is given."""
-    from harvest.v1 import arm_pb2, joint_pb2
+    from harvest.v1 import arm_pb2, health_pb2, joint_pb2
     from harvest_record.config import ReplayConfig
     from harvest_record.replay import plan
 
@@ -251,6 +251,9 @@ def test_replay_never_moves_a_robot_unless_asked(tmp_path):
         "harvest/panda0/arm/command": arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST),
         "harvest/panda0/arm/joint_trajectory": joint_pb2.JointTrajectory(),
         "harvest/panda0/arm/gripper_command": joint_pb2.GripperCommand(width_m=0.0),
+        "harvest/panda0/arm/reset": arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_RESET),
+        # a replayed heartbeat would keep a robot's watchdog satisfied for a commander that is gone
+        "harvest/panda0/heartbeat/arm": health_pb2.Heartbeat(service="arm", period_s=0.05),
     }
     with RecordingWriter(path, WriterOptions()) as w:
         t = 5_000_000_000

@@ -41,3 +41,15 @@ def test_a_planned_motion_within_the_limits_passes():
     v = np.outer(ds, np.r_[1.0, np.zeros(6)])
     assert _check(JointTrajectory.create(t, q, v)) is None
     assert _check(JointTrajectory.hold(HOME)) is None
+
+
+def test_a_trajectory_started_long_ago_is_refused_but_a_hold_never_is():
+    """Found by the frozen-commander test: a commander resumed from a freeze stamped its next trajectory with
+    its last (stale) state; the sim honoured the past start and jumped the robot along the curve."""
+    from harvest_sim.trajectory import start_delay_problem
+
+    assert start_delay_problem(None, 10.0, 2.0, 0.25) is None  # unstamped: time 0 is receipt
+    assert start_delay_problem(9.9, 10.0, 2.0, 0.25) is None  # ordinary delivery delay: honoured
+    why = start_delay_problem(7.5, 10.0, 2.0, 0.25)
+    assert why is not None and "2.500 s in the past" in why
+    assert start_delay_problem(0.0, 10.0, 0.0, 0.25) is None  # a hold: stopping is never refused

@@ -89,6 +89,12 @@ class ArmConfig(ServiceConfig):
     queue_size: int = 4
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
     state_period_s: float = 0.05  # ArmState publication period
+    # Heartbeat on harvest/<robot>/heartbeat/arm from the service loop, skipped while a motion's monitor has
+    # stalled (no state handled for longer than the deadman): the robot side's watchdog (sim
+    # commander_watchdog_s) stops the robot without it. The franka backend runs that watchdog itself, in its
+    # 1 kHz loop, with watchdog_s.
+    heartbeat_period_s: float = 0.05
+    watchdog_s: float = 0.5
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -128,6 +134,8 @@ class ArmConfig(ServiceConfig):
             "max_ttl_s",
             "clock_tolerance_s",
             "state_period_s",
+            "heartbeat_period_s",
+            "watchdog_s",
             "serial_baud",
         )
         for name in positive:
@@ -153,5 +161,7 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("busy_policy", f"'{self.busy_policy}' is not one of {', '.join(BUSY_POLICIES)}")
         if not 0 <= self.queue_size <= 1000:
             raise ConfigError("queue_size", f"{self.queue_size} must be in [0, 1000]")
+        if self.watchdog_s < 2 * self.heartbeat_period_s:
+            raise ConfigError("watchdog_s", f"{self.watchdog_s} must allow two beats ({self.heartbeat_period_s} s)")
         if len(self.estop_key) > 1:
             raise ConfigError("estop_key", "must be one character (or empty to disable)")

@@ -11,7 +11,7 @@ import logging
 import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable
 
 import numpy as np
@@ -25,6 +25,8 @@ from harvest_core.robot import BASE_FRAME, N_JOINTS
 log = logging.getLogger(__name__)
 
 MOTION_COMMANDS = (arm_pb2.ARM_COMMAND_HARVEST, arm_pb2.ARM_COMMAND_HOME, arm_pb2.ARM_COMMAND_MOVE_JOINTS)
+FINAL_KINDS = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
+KEPT_FINAL_RESULTS = 256  # final results kept for clients that were away when they were published
 _STOP = object()
 
 
@@ -52,6 +54,7 @@ class ArmExecutive:
         self._worker: threading.Thread | None = None
         primitive.on_step = self._on_step
         self._current: arm_pb2.ArmCommand | None = None
+        self._finals: OrderedDict[int, arm_pb2.ArmResult] = OrderedDict()  # command id -> its final result
 
     # --- lifecycle ----------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -323,10 +326,22 @@ class ArmExecutive:
             self._send(r)
         return r
 
+    def final_result(self, command_id: int = 0) -> arm_pb2.ArmResult | None:
+        """The final result of ``command_id`` (0: the newest one), as published; None if unknown or forgotten."""
+        with self._lock:
+            if command_id == 0:
+                return next(reversed(self._finals.values()), None)
+            return self._finals.get(command_id)
+
     def _send(self, r: arm_pb2.ArmResult) -> None:
         with self._lock:
             r.header.seq = self._seq
             self._seq += 1
+            if r.kind in FINAL_KINDS:  # kept even when the publish below fails (a router outage)
+                self._finals.pop(r.command_id, None)
+                self._finals[r.command_id] = r
+                while len(self._finals) > KEPT_FINAL_RESULTS:
+                    self._finals.popitem(last=False)
         try:
             self.publish(r)
         except Exception:

@@ -123,6 +123,8 @@ class HarvestPrimitive:
         self.dt = cfg.control_period_s
         self.deadman_s = cfg.deadman_ms / 1000.0
         self.step = "idle"
+        self._monitoring_since_s: float | None = None  # monotonic start of the trajectory being monitored
+        self._monitored_s = 0.0  # monotonic time the monitor last handled a state
         self.home_q = self._solve_home()
 
     # --- set-up -------------------------------------------------------------------------------------------
@@ -215,10 +217,21 @@ class HarvestPrimitive:
 
     def _next_state(self, last_ns: int) -> RobotState:
         try:
-            return self.backend.wait_state(last_ns, self.deadman_s)
+            st = self.backend.wait_state(last_ns, self.deadman_s)
         except NoRobotState:
             self._halt()
             raise
+        self._monitored_s = time.monotonic()
+        return st
+
+    def monitor_stall_s(self) -> float:
+        """How long the monitor of the trajectory in progress has gone without handling a state (0 when no
+        trajectory is being monitored). The service stops its heartbeat while this exceeds the deadman: the
+        robot would otherwise play on under a stuck monitor."""
+        since = self._monitoring_since_s
+        if since is None:
+            return 0.0
+        return time.monotonic() - max(since, self._monitored_s)
 
     def current_state(self) -> RobotState:
         try:
@@ -232,7 +245,14 @@ class HarvestPrimitive:
         self._check_interrupts()
         self._check_path(traj)
         start = self.current_state()
-        self.backend.send_trajectory(traj)
+        self._monitoring_since_s = time.monotonic()
+        try:
+            self.backend.send_trajectory(traj)
+            return self._monitor(traj, start)
+        finally:
+            self._monitoring_since_s = None
+
+    def _monitor(self, traj: SampledTrajectory, start: RobotState) -> float:
         t0, last = start.stamp_ns, start.stamp_ns
         deadline = traj.duration_s + self.cfg.settle_timeout_s
         while True:

@@ -1,8 +1,9 @@
 """The arm service: Zenoh wiring around :class:`~harvest_arm.executive.ArmExecutive`.
 
-Subscribes ``targets`` (PickingTargets) and ``arm_command`` (ArmCommand); publishes ``arm_result``
-(ArmResult: accepted / queued / refused / step done with timings / succeeded / failed with a reason) and
-``arm_state`` (ArmState, every ``state_period_s``). The ``sim`` backend also publishes ``joint_trajectory``
+Subscribes ``targets`` (PickingTargets), ``arm_command`` (ArmCommand) and ``arm_reset`` (ArmCommand RESET,
+its own key for its own permission); publishes ``arm_result`` (ArmResult: accepted / queued / refused / step
+done with timings / succeeded / failed with a reason), ``arm_state`` (ArmState, every ``state_period_s``) and
+``heartbeat`` (the robot side's watchdog); answers ``arm/result/final`` (the final result of a command). The ``sim`` backend also publishes ``joint_trajectory``
 and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the robot itself and the
 service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`). E-stop sources: the ESTOP command, the terminal key
 (``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at once and latches until RESET.
@@ -13,12 +14,15 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import threading
+import time
 
 from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
 from harvest_core.channels import FifoChannel
-from harvest_core.keys import stream
+from harvest_core.errors import QueryRefused
+from harvest_core.keys import ARM_FINAL_RESULT, queryable_key, stream
 from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 
@@ -32,7 +36,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
         return ZenohSimBackend(node)
     from harvest_arm.backends.franka import FrankaBackend
 
-    return FrankaBackend(cfg.franka_ip, use_hand=cfg.gripper == "backend")
+    return FrankaBackend(cfg.franka_ip, use_hand=cfg.gripper == "backend", watchdog_s=cfg.watchdog_s)
 
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
@@ -57,6 +61,17 @@ def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.
         msg.mode = arm_pb2.ARM_MODE_IDLE
         msg.detail = msg.detail or executive.last_failure
     return msg
+
+
+def _final_of(executive):
+    def answer(query: arm_pb2.ArmResultQuery) -> arm_pb2.ArmResult:
+        r = executive.final_result(query.command_id)
+        if r is None:
+            which = f"command {query.command_id}" if query.command_id else "any command"
+            raise QueryRefused(f"no final result of {which} (not finished, unknown, or forgotten)")
+        return r
+
+    return answer
 
 
 def run(node: ServiceNode, cfg: ArmConfig) -> None:
@@ -93,11 +108,14 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
     # ahead of any queue, so a flood of other commands can never delay or drop it. Commands that arrived before
     # it and still wait are discarded (refused with FAILURE_ESTOP), so nothing sent before an e-stop runs after
-    # its reset; RESET is handled there too, so ESTOP and RESET always apply in their arrival order. The rest
-    # queue in order.
+    # its reset. RESET comes only on its own key (arm/reset: the access-control config grants it apart from
+    # ordinary commands) and is handled on its callback thread too, under the same lock as ESTOP, so the two
+    # always apply whole and in their arrival order. The rest queue in order.
     pending: FifoChannel = FifoChannel(1024)
     estops = {"n": 0}
+    safety_lock = threading.Lock()
     counters = node.counters_for(stream("arm_command").key(node.robot))
+    reset_counters = node.counters_for(stream("arm_reset").key(node.robot))
 
     def on_command(item) -> None:
         if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
@@ -105,34 +123,66 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             return
         kind = item.message.type
         if kind == arm_pb2.ARM_COMMAND_ESTOP:
-            executive.on_command(item.message)
-            estops["n"] += 1
-            node.info["estops"] = str(estops["n"])
-            counters.on_processed()
-            while (old := pending.get(timeout=0)) is not None:
-                executive.refuse(old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
-                counters.on_dropped("estop_discarded")
+            with safety_lock:
+                executive.on_command(item.message)
+                estops["n"] += 1
+                node.info["estops"] = str(estops["n"])
+                counters.on_processed()
+                while (old := pending.get(timeout=0)) is not None:
+                    executive.refuse(
+                        old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop"
+                    )
+                    counters.on_dropped("estop_discarded")
             return
         if kind == arm_pb2.ARM_COMMAND_RESET:
-            executive.on_command(item.message)
-            counters.on_processed()
+            counters.on_dropped("reset_not_permitted")
+            executive.refuse(
+                item.message.command_id,
+                arm_pb2.FAILURE_BAD_COMMAND,
+                f"RESET is accepted only on {reset_counters.key} (its own permission)",
+            )
             return
         if not pending.put(item):
             counters.on_dropped("queue_full")
 
+    def on_reset(item) -> None:
+        if item.size_bytes == 0:
+            reset_counters.on_malformed("empty")
+            return
+        if item.message.type != arm_pb2.ARM_COMMAND_RESET:
+            reset_counters.on_dropped("not_reset")
+            executive.refuse(item.message.command_id, arm_pb2.FAILURE_BAD_COMMAND, "only RESET on this key")
+            return
+        with safety_lock:
+            executive.on_command(item.message)
+        reset_counters.on_processed()
+
     node.subscriber("arm_command", on_message=on_command)
+    node.subscriber("arm_reset", on_message=on_reset)
+    # The final result of a command stays queryable: a client away when it was published (router outage,
+    # restart) asks for it instead of waiting for ever.
+    node.queryable(
+        queryable_key(node.robot, ARM_FINAL_RESULT), arm_pb2.ArmResultQuery, arm_pb2.ArmResult, _final_of(executive)
+    )
     key = EStopKey(cfg.estop_key, estop.trigger, node.stop_event)
     node.info["backend"] = cfg.backend
     node.info["gripper"] = cfg.gripper
     node.info["estop_key"] = cfg.estop_key if key.start() else "off (stdin is not a terminal)"
+    heartbeat = node.heartbeat(cfg.heartbeat_period_s)
+    if backend.watchdog is not None:  # a backend that runs the robot-side watchdog in this process (franka)
+        heartbeat.add_listener(backend.watchdog.beat)
+    heartbeat.beat(force=True)  # before any command runs: the robot side accepts the first trajectory
     executive.start()
     gc.collect()  # the start-up heap out of the collector's reach: no full-GC pauses on the
     gc.freeze()  # thread that timestamps robot states (deadman)
     node.set_state(health_pb2.HEALTH_OK)
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
+    tick_s = min(cfg.state_period_s, cfg.heartbeat_period_s)
+    next_state_s = 0.0
+    withheld = 0
     try:
         while not node.stopping:
-            item = pending.get(timeout=cfg.state_period_s)
+            item = pending.get(timeout=tick_s)
             if item is not None:
                 try:
                     executive.on_command(item.message)
@@ -141,6 +191,20 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
                     log.exception("command %d failed in its handler", item.message.command_id)
                 else:
                     counters.on_processed()
+            # Beat only while the motion in progress is monitored: a stuck monitor must let the robot side stop
+            # the robot, even though this loop (and the liveliness token) still run.
+            stall_s = primitive.monitor_stall_s()
+            if stall_s <= primitive.deadman_s:
+                heartbeat.beat()
+            else:
+                withheld += 1
+                node.info["heartbeats_withheld"] = str(withheld)
+                if withheld == 1 or withheld % 100 == 0:
+                    log.error("motion monitor stalled for %.3f s: heartbeat withheld", stall_s)
+            now_s = time.monotonic()
+            if now_s < next_state_s:
+                continue
+            next_state_s = now_s + cfg.state_period_s
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
             if st.mode == arm_pb2.ARM_MODE_FAULT:

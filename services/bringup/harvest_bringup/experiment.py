@@ -30,7 +30,15 @@ import zenoh
 
 from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
 from harvest_core.errors import HarvestError
-from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, config_key, sim_key, stream
+from harvest_core.keys import (
+    ARM_FINAL_RESULT,
+    SIM_GROUND_TRUTH,
+    SIM_RESET,
+    config_key,
+    queryable_key,
+    sim_key,
+    stream,
+)
 from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
@@ -257,6 +265,23 @@ class HarvestExperiment:
                 if on_step is not None:
                     on_step(r.step)
             if r.kind in FINAL:
+                return r
+        return self.final_result(command_id)
+
+    def final_result(self, command_id: int) -> arm_pb2.ArmResult | None:
+        """The arm's final result of ``command_id`` from its queryable: for a result published while this client
+        was away (a router outage drops what it missed); None if the arm has none."""
+        request = arm_pb2.ArmResultQuery(command_id=command_id)
+        replies = self.session.get(
+            queryable_key(self.robot, ARM_FINAL_RESULT),
+            payload=request.SerializeToString(),
+            encoding=encoding_for(arm_pb2.ArmResultQuery),
+            timeout=min(self.query_timeout_s, 5.0),
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                r = decode(reply.ok.payload.to_bytes(), arm_pb2.ArmResult)
+                log.warning("command %d: final result missed on the stream, recovered by query", command_id)
                 return r
         return None
 

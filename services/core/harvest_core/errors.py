@@ -15,3 +15,7 @@ class ConfigError(HarvestError):
 
 class DecodeError(HarvestError):
     """A payload could not be decoded as the message type its key expression carries."""
+
+
+class QueryRefused(HarvestError):
+    """A query handler's answer "no" (e.g. nothing known under that id): an error reply, not a handler bug."""

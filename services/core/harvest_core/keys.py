@@ -62,9 +62,22 @@ _STREAMS = [
     ),
     Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
+    # RESET of a latched e-stop has its own key so that the access-control config can grant it apart from
+    # ordinary commands (deploy/zenoh/router-tls-acl.json5); the arm refuses RESET on arm/command.
+    Stream("arm_reset", "arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE, "RESET of a latched e-stop"),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),
     Stream("arm_state", "arm/state", arm_pb2.ArmState, Delivery.LATEST, "arm state machine"),
     Stream("health", "health/{camera}", health_pb2.Health, Delivery.LATEST, "periodic health of a service"),
+    # A lost beat is only a missed beat (the watchdog allows several), so DROP under congestion; real-time
+    # priority keeps the beats ahead of camera frames in every queue.
+    Stream(
+        "heartbeat",
+        "heartbeat/{camera}",
+        health_pb2.Heartbeat,
+        Delivery.LATEST,
+        "a commander's control loop runs (robot-side watchdogs)",
+        realtime=True,
+    ),
 ]
 
 STREAMS: dict[str, Stream] = {s.name: s for s in _STREAMS}
@@ -100,17 +113,29 @@ def health_stream_key(robot: str, service: str) -> str:
     return STREAMS["health"].key(robot, camera=service)
 
 
-# Simulator queryables (request message -> reply message).
+def heartbeat_key(robot: str, service: str) -> str:
+    """Heartbeats of ``service`` (:class:`harvest.v1.health_pb2.Heartbeat`)."""
+    return STREAMS["heartbeat"].key(robot, camera=service)
+
+
+# Queryables (request message -> reply message), relative to harvest/<robot>/.
 SIM_GROUND_TRUTH = "sim/ground_truth"
 SIM_RESET = "sim/reset"
+# The final result of a command, for a client that was away when it was published.
+ARM_FINAL_RESULT = "arm/result/final"
 QUERYABLES: dict[str, tuple[type[Message], type[Message]]] = {
     SIM_GROUND_TRUTH: (sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth),
     SIM_RESET: (sim_pb2.SimResetRequest, sim_pb2.SimResetReply),
+    ARM_FINAL_RESULT: (arm_pb2.ArmResultQuery, arm_pb2.ArmResult),
 }
 
 
-def sim_key(robot: str, which: str) -> str:
+def queryable_key(robot: str, which: str) -> str:
+    """Key of one of :data:`QUERYABLES` for ``robot``."""
     return f"{ROOT}/{robot}/{which}"
+
+
+sim_key = queryable_key  # the simulator's queryables (the older name)
 
 
 def robot_and_service_from_alive(key: str) -> tuple[str, str]:

@@ -28,7 +28,8 @@ from harvest.v1 import health_pb2
 
 from . import __version__
 from .config import ServiceConfig, to_json
-from .errors import DecodeError
+from .errors import DecodeError, QueryRefused
+from .heartbeat import HeartbeatSender, HeartbeatWatchdog
 from .keys import DEFAULT_CAMERA, Delivery, alive_key, config_key, health_key, health_stream_key, stream
 from .pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from .session import open_session
@@ -112,7 +113,8 @@ class ServiceNode:
         reply_type: type[M],
         handler: Callable[[Any], M],
     ) -> None:
-        """Answer queries on ``key``: the request is decoded from the query payload (empty = default)."""
+        """Answer queries on ``key``: the request is decoded from the query payload (empty = default). A handler
+        raising :class:`QueryRefused` answers with its message as an error reply."""
         counters = self.counters_for(key)
 
         def on_query(query: zenoh.Query) -> None:
@@ -126,6 +128,10 @@ class ServiceNode:
                 return
             try:
                 reply = handler(request)
+            except QueryRefused as exc:
+                counters.on_dropped("refused")
+                query.reply_err(str(exc))
+                return
             except Exception as exc:
                 counters.on_dropped("handler_error")
                 log.exception("query handler for %s failed", key)
@@ -136,6 +142,26 @@ class ServiceNode:
 
         q = self.session.declare_queryable(key, on_query)
         self._closers.append(q.undeclare)
+
+    # ---- heartbeats ----------------------------------------------------------------------------------
+    def heartbeat(self, period_s: float) -> HeartbeatSender:
+        """A sender of this service's heartbeats (``harvest/<robot>/heartbeat/<name>``); call ``beat()`` from
+        the loop whose progress proves the service is in control, not from a thread of its own."""
+        pub = self.publisher("heartbeat", camera=self.name)
+        return HeartbeatSender(self.name, self.robot, period_s, pub.put)
+
+    def watch_commander(self, service: str, period_s: float) -> HeartbeatWatchdog:
+        """A watchdog fed by ``service``'s heartbeats and tripped at once when its liveliness token goes."""
+        watchdog = HeartbeatWatchdog(service, period_s)
+        self.subscriber("heartbeat", camera=service, on_message=lambda _item: watchdog.beat())
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                watchdog.lose(f"the liveliness token of {service} disappeared")
+
+        sub = self.session.liveliness().declare_subscriber(alive_key(self.robot, service), on_alive)
+        self._closers.append(sub.undeclare)
+        return watchdog
 
     # ---- state ---------------------------------------------------------------------------------------
     def set_state(self, state: health_pb2.HealthState, detail: str = "") -> None:

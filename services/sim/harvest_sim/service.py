@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
-from harvest_core.keys import alive_key
 from harvest_core.occlusion import LEVEL_NAMES
 from harvest_core.robot import A_MAX, Q_MAX, Q_MIN, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
@@ -55,6 +54,15 @@ class SimConfig(ServiceConfig):
     # a deprioritised render thread is descheduled while it holds the GIL the physics thread waits for it
     # (priority inversion); measured: largest joint-state gap 35 ms at 0 vs 46 ms at 10, same load.
     render_nice: int = 0
+    # Robot-side watchdog: the service that commands this robot, and how long it may go without a heartbeat
+    # (or lose its liveliness token) before the robot is held where it is. Armed by the first beat, so the
+    # simulator alone (datasets, tests that send trajectories themselves) is not affected.
+    commander_service: str = "arm"
+    commander_watchdog_s: float = 0.5
+    # A trajectory stamped more than this (sim time) before now is refused: played, it would jump the robot
+    # along the curve. The arm stamps trajectories with its newest state, at most its deadman (0.25 s) old,
+    # plus delivery; twice that leaves room for a loaded machine.
+    max_trajectory_delay_s: float = 0.5
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -73,6 +81,12 @@ class SimConfig(ServiceConfig):
             raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(LEVEL_NAMES)}")
         if self.query_timeout_s <= 0:
             raise ConfigError("query_timeout_s", "must be > 0")
+        if not 0.02 <= self.commander_watchdog_s <= 10.0:
+            raise ConfigError("commander_watchdog_s", f"must be in [0.02, 10] s, got {self.commander_watchdog_s}")
+        if self.max_trajectory_delay_s <= 0:
+            raise ConfigError("max_trajectory_delay_s", f"must be > 0, got {self.max_trajectory_delay_s}")
+        if not self.commander_service:
+            raise ConfigError("commander_service", "must name a service")
 
 
 class Pacer:
@@ -154,6 +168,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         trajectory_from_msg,
         truth_masks_msg,
     )
+    from harvest_sim.trajectory import start_delay_problem
 
     rt = SimRuntime(cfg)
     js_pub = node.publisher("joint_state")
@@ -251,29 +266,30 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     node.set_state(health_pb2.HEALTH_OK)
     last_rtf_log = time.monotonic()
     last_js_wall, js_gap_max = time.monotonic(), 0.0
-    # Commander watchdog: when the arm service's liveliness token disappears (killed, frozen past its lease,
-    # or the router gone) the robot stops where it is instead of finishing a trajectory unsupervised.
-    commander_lost = threading.Event()
-    import zenoh
-
-    def on_commander(sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            commander_lost.set()
-
-    commander_sub = node.session.liveliness().declare_subscriber(alive_key(cfg.robot_id, "arm"), on_commander)
-    stops_on_lost_commander = 0
+    # Commander watchdog: when the arm service stops beating (frozen, stalled) or its liveliness token
+    # disappears (killed, the router gone), the robot stops where it is instead of finishing a trajectory
+    # unsupervised, and refuses trajectories until the commander beats again.
+    watchdog = node.watch_commander(cfg.commander_service, cfg.commander_watchdog_s)
+    node.info["commander_watchdog_s"] = f"{cfg.commander_watchdog_s:g}"
     while not node.stopping:
-        if commander_lost.is_set():
-            commander_lost.clear()
+        if (why := watchdog.check()) is not None:
             rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
-            stops_on_lost_commander += 1
-            node.info["stops_on_lost_commander"] = str(stops_on_lost_commander)
-            log.warning("the arm service disappeared: holding the robot where it is")
+            node.info["stops_on_lost_commander"] = str(watchdog.trips)
+            node.info["last_stop_reason"] = why
+            log.warning("commander lost (%s): holding the robot where it is", why)
         while (item := traj_sub.recv(timeout=0.0)) is not None:
+            if watchdog.tripped:  # sent before the loss, or by a commander that has not beaten since
+                node.counters_for(traj_sub.key).on_dropped("commander_lost")
+                continue
             try:
                 stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
                 start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
                 traj = trajectory_from_msg(item.message)
+                late = start_delay_problem(start_s, rt.scene.time_s, traj.duration_s, cfg.max_trajectory_delay_s)
+                if late is not None:
+                    node.counters_for(traj_sub.key).on_dropped("stale_trajectory")
+                    log.warning("trajectory %d rejected: %s", item.message.trajectory_id, late)
+                    continue
                 # The robot side enforces its own limits, on the interpolated curve: nothing a commander
                 # sends may drive the arm past the Panda's position, velocity or acceleration limits.
                 why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, rt.scene.joint_state().position_rad)
@@ -285,6 +301,9 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
                 log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
         while (item := grip_sub.recv(timeout=0.0)) is not None:
+            if watchdog.tripped:
+                node.counters_for(grip_sub.key).on_dropped("commander_lost")
+                continue
             g = item.message
             try:
                 rt.scene.set_gripper(g.width_m, g.speed_m_s, g.force_n)
@@ -334,7 +353,6 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             node.info["joint_state_gap_max_ms"] = f"{1e3 * js_gap_max:.1f}"
             node.info["frames_rendered"] = str(worker.frames)
             node.info["render_failures"] = str(worker.failures)
-    commander_sub.undeclare()
     gc.callbacks.remove(_log_slow_gc)
     gc.unfreeze()
     worker.close()

@@ -17,6 +17,20 @@ class TrajectoryError(ValueError):
     """A trajectory is malformed (wrong size, non-increasing times, non-finite values)."""
 
 
+def start_delay_problem(start_s: float | None, now_s: float, duration_s: float, max_delay_s: float) -> str | None:
+    """Why a trajectory whose time 0 is ``start_s`` (the sender's robot-clock stamp) must not be played at
+    ``now_s``, or None. A start in the past is honoured so the robot follows the reference its sender tracks,
+    but one started long ago would make the robot jump from where it is to the middle of the curve (a sender
+    that planned from a stale state, e.g. a commander just resumed from a freeze, or a forged stamp). Holds
+    (duration 0) are always played: stopping is never refused."""
+    if start_s is None or duration_s <= 0:
+        return None
+    late_s = now_s - start_s
+    if late_s > max_delay_s:
+        return f"starts {late_s:.3f} s in the past of the robot clock (at most {max_delay_s:g} s)"
+    return None
+
+
 @dataclass(frozen=True)
 class JointTrajectory:
     times_s: np.ndarray  # (N,) strictly increasing, >= 0

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest_arm.planning import SampledTrajectory
+from harvest_core.heartbeat import HeartbeatWatchdog
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,9 @@ class ArmBackend(ABC):
     """A robot arm with a parallel gripper, commanded by sampled joint trajectories."""
 
     name: str = "backend"
+    # A backend that owns the robot in this process (franka) watches the service loop's heartbeat itself and
+    # stops the robot without it; backends whose robot side is elsewhere (the simulator) leave it None.
+    watchdog: HeartbeatWatchdog | None = None
 
     @abstractmethod
     def connect(self) -> None:

@@ -16,6 +16,10 @@ stop), the error is mapped to our failure reason (:mod:`franka_errors`), raised 
 for a state of the motion in progress, and the thread switches to reading states with ``read_once``; after
 ``RECOVERY_DELAY_S`` it calls ``automatic_error_recovery`` and restarts control holding the measured position
 (no motion until the next trajectory). libfranka's own reflexes stay active underneath our checks.
+
+The robot-side watchdog runs in that loop too: the service loop beats :attr:`FrankaBackend.watchdog` (with its
+Zenoh heartbeat); while a trajectory plays, no beat for ``watchdog_s`` holds the measured position, fails the
+motion (``FAILURE_ABORTED "robot-side watchdog: ..."``) and refuses trajectories until the loop beats again.
 """
 
 from __future__ import annotations
@@ -29,8 +33,9 @@ import numpy as np
 
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.backends.franka_errors import franka_error
-from harvest_arm.errors import ArmError, BackendError, NoRobotState
+from harvest_arm.errors import Aborted, ArmError, BackendError, NoRobotState
 from harvest_arm.planning import SampledTrajectory
+from harvest_core.heartbeat import HeartbeatWatchdog
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +56,13 @@ class FrankaBackend(ArmBackend):
     name = "franka"
     publishes_joint_state = True  # the service relays read_state() as arm/joint_state
 
-    def __init__(self, robot_ip: str, use_hand: bool = True, realtime: bool = True) -> None:
+    def __init__(self, robot_ip: str, use_hand: bool = True, realtime: bool = True, watchdog_s: float = 0.5) -> None:
         self.robot_ip = robot_ip
+        # The robot-side watchdog, in the 1 kHz loop: the service loop beats it (ArmConfig.heartbeat_period_s);
+        # no beat for watchdog_s while a trajectory plays holds the robot (armed by the first beat).
+        self._watchdog = HeartbeatWatchdog("the arm service loop", watchdog_s)
+        self.watchdog = self._watchdog
+        self.watchdog_stops = 0
         self.use_hand = use_hand
         self.realtime = realtime
         self._lock = threading.Condition()
@@ -142,6 +152,8 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 if first or self._hold is None:
                     self._hold, first = q, False
+                if self._traj is not None and (why := self._watchdog.check()) is not None:
+                    self._watchdog_stop(q, why)
                 if self._traj is not None:
                     if self._traj_t0 is None:
                         self._traj_t0 = t
@@ -149,6 +161,16 @@ class FrankaBackend(ArmBackend):
                 else:
                     q_cmd = self._hold
             ctrl.writeOnce(plf.JointPositions(np.asarray(q_cmd, dtype=float).tolist()))
+
+    def _watchdog_stop(self, q: np.ndarray, why: str) -> None:
+        """Inside the lock: hold the measured position; the motion in progress fails with the reason."""
+        self._traj, self._hold = None, q
+        err = Aborted(f"robot-side watchdog: {why}")
+        self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
+        self.failures.append(str(err))
+        self.watchdog_stops += 1
+        self._lock.notify_all()
+        log.error("franka: %s; holding position", err)
 
     def _fail(self, exc: BaseException) -> None:
         state = None
@@ -235,6 +257,8 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 self._raise_failure_any()
             raise BackendError(f"Franka is recovering from an error, not controlling: {self.error}")
+        if self._watchdog.tripped:  # the loop that would monitor this motion has not beaten since the stop
+            raise Aborted(f"robot-side watchdog: {self._watchdog.last_reason}; waiting for the service loop")
         with self._lock:
             self._motion += 1
             self._traj, self._traj_t0 = trajectory, None

@@ -67,10 +67,13 @@ def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
 # over this much wall time agree on the new timeline; a single stale or replayed state is still dropped.
 RESTART_CONFIRM_STATES = 5
 RESTART_CONFIRM_S = 0.3
+# Refused states for this long with none taken: the newest taken state is no longer the robot's (read_state
+# raises). Five joint-state periods: a forged state among real ones is followed by a good one within one.
+SUSPECT_AFTER_S = 0.05
 
 
 class ClockRestartDetector:
-    """Accepts a backwards jump of the robot clock only when a consistent run of states confirms it."""
+    """Accepts a jump of the robot clock (back or ahead) only when a consistent run of states confirms it."""
 
     def __init__(self) -> None:
         self._run: list[RobotState] = []
@@ -79,7 +82,7 @@ class ClockRestartDetector:
         self._run.clear()
 
     def confirms(self, st: RobotState) -> bool:
-        """Feed a state refused as out of order; True once the new timeline is confirmed."""
+        """Feed a refused state; True once the new timeline is confirmed."""
         if self._run and state_order_problem(self._run[-1], st) is not None:
             self._run.clear()
         self._run.append(st)
@@ -105,6 +108,7 @@ class ZenohSimBackend(ArmBackend):
         self._traj_pub = self._grip_pub = self._sub = None
         self.rejected_states = 0
         self._restart = ClockRestartDetector()
+        self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -128,26 +132,43 @@ class ZenohSimBackend(ArmBackend):
             return
         with self._cond:
             reason = state_order_problem(self._latest, st)
-            if reason == "out_of_order" and self._restart.confirms(st):
+            # A consistent run on another timeline is followed once confirmed: behind (a restarted simulator, a
+            # looping replay) or ahead (this service was frozen or cut off, and the stream went on without it).
+            if reason is not None and self._restart.confirms(st):
                 import logging
 
-                back_s = (self._latest.stamp_ns - st.stamp_ns) / 1e9 if self._latest is not None else 0.0
-                logging.getLogger(__name__).warning("robot clock restarted: stamps went back %.3f s", back_s)
-                self.node.counters_for(item.key).on_dropped("clock_restart")  # counted: the state itself is taken
+                jump_s = (st.stamp_ns - self._latest.stamp_ns) / 1e9 if self._latest is not None else 0.0
+                logging.getLogger(__name__).warning("robot clock jumped %+.3f s: following it", jump_s)
+                # counted: the state itself is taken
+                self.node.counters_for(item.key).on_dropped("clock_restart" if jump_s < 0 else "clock_jump")
                 reason = None
             elif reason is None:
                 self._restart.clear()
             if reason is not None:
                 self.node.counters_for(item.key).on_dropped(reason)
+                if self._refused_since_s is None:
+                    self._refused_since_s = st.received_monotonic_s
                 return
             self._latest = st
+            self._refused_since_s = None
             self._cond.notify_all()
+
+    def _suspect(self) -> str | None:
+        """Why the newest accepted state cannot be trusted although it arrived recently: every state since has
+        been refused for a while (after a freeze this service took a backlog of old states, then the live
+        stream looks like a jump ahead). One forged state among real ones never makes it suspect."""
+        since = self._refused_since_s
+        if since is not None and time.monotonic() - since > SUSPECT_AFTER_S:
+            return f"every joint state for {time.monotonic() - since:.3f} s disagrees with the last one accepted"
+        return None
 
     def read_state(self, max_age_s: float | None = None) -> RobotState:
         with self._cond:
             st = self._latest
         if st is None:
             raise NoRobotState("no joint state received from the simulator")
+        if (why := self._suspect()) is not None:
+            raise NoRobotState(why)
         if max_age_s is not None and time.monotonic() - st.received_monotonic_s > max_age_s:
             raise NoRobotState(
                 f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "

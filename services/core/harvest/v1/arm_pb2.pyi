@@ -154,3 +154,9 @@ class ArmState(_message.Message):
     tcp_base_m: _header_pb2.Vector3
     detail: str
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., mode: _Optional[_Union[ArmMode, str]] = ..., step: _Optional[str] = ..., command_id: _Optional[int] = ..., queued: _Optional[int] = ..., tcp_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., detail: _Optional[str] = ...) -> None: ...
+
+class ArmResultQuery(_message.Message):
+    __slots__ = ("command_id",)
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    command_id: int
+    def __init__(self, command_id: _Optional[int] = ...) -> None: ...

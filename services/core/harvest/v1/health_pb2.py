@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from harvest.v1 import header_pb2 as harvest_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17harvest/v1/health.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\"\xfb\x01\n\x0bStreamStats\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x10\n\x08received\x18\x02 \x01(\x04\x12\x11\n\tprocessed\x18\x03 \x01(\x04\x12\x11\n\tpublished\x18\x04 \x01(\x04\x12\x11\n\tmalformed\x18\x05 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x06 \x01(\x04\x12>\n\x0c\x64rop_reasons\x18\x07 \x03(\x0b\x32(.harvest.v1.StreamStats.DropReasonsEntry\x12\x0f\n\x07rate_hz\x18\x08 \x01(\x01\x1a\x32\n\x10\x44ropReasonsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\"\xcf\x02\n\x06Health\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x0f\n\x07version\x18\x03 \x01(\t\x12&\n\x05state\x18\x04 \x01(\x0e\x32\x17.harvest.v1.HealthState\x12\x10\n\x08uptime_s\x18\x05 \x01(\x01\x12\x0b\n\x03pid\x18\x06 \x01(\r\x12\x10\n\x08hostname\x18\x07 \x01(\t\x12(\n\x07streams\x18\x08 \x03(\x0b\x32\x17.harvest.v1.StreamStats\x12*\n\x04info\x18\t \x03(\x0b\x32\x1c.harvest.v1.Health.InfoEntry\x12\x13\n\x0b\x63onfig_json\x18\n \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x0b \x01(\t\x1a+\n\tInfoEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01*\x85\x01\n\x0bHealthState\x12\x16\n\x12HEALTH_UNSPECIFIED\x10\x00\x12\x13\n\x0fHEALTH_STARTING\x10\x01\x12\r\n\tHEALTH_OK\x10\x02\x12\x13\n\x0fHEALTH_DEGRADED\x10\x03\x12\x10\n\x0cHEALTH_ERROR\x10\x04\x12\x13\n\x0fHEALTH_STOPPING\x10\x05\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17harvest/v1/health.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\"\xfb\x01\n\x0bStreamStats\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\x10\n\x08received\x18\x02 \x01(\x04\x12\x11\n\tprocessed\x18\x03 \x01(\x04\x12\x11\n\tpublished\x18\x04 \x01(\x04\x12\x11\n\tmalformed\x18\x05 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x06 \x01(\x04\x12>\n\x0c\x64rop_reasons\x18\x07 \x03(\x0b\x32(.harvest.v1.StreamStats.DropReasonsEntry\x12\x0f\n\x07rate_hz\x18\x08 \x01(\x01\x1a\x32\n\x10\x44ropReasonsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x04:\x02\x38\x01\"\xcf\x02\n\x06Health\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x0f\n\x07version\x18\x03 \x01(\t\x12&\n\x05state\x18\x04 \x01(\x0e\x32\x17.harvest.v1.HealthState\x12\x10\n\x08uptime_s\x18\x05 \x01(\x01\x12\x0b\n\x03pid\x18\x06 \x01(\r\x12\x10\n\x08hostname\x18\x07 \x01(\t\x12(\n\x07streams\x18\x08 \x03(\x0b\x32\x17.harvest.v1.StreamStats\x12*\n\x04info\x18\t \x03(\x0b\x32\x1c.harvest.v1.Health.InfoEntry\x12\x13\n\x0b\x63onfig_json\x18\n \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x0b \x01(\t\x1a+\n\tInfoEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\"R\n\tHeartbeat\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x10\n\x08period_s\x18\x03 \x01(\x01*\x85\x01\n\x0bHealthState\x12\x16\n\x12HEALTH_UNSPECIFIED\x10\x00\x12\x13\n\x0fHEALTH_STARTING\x10\x01\x12\r\n\tHEALTH_OK\x10\x02\x12\x13\n\x0fHEALTH_DEGRADED\x10\x03\x12\x10\n\x0cHEALTH_ERROR\x10\x04\x12\x13\n\x0fHEALTH_STOPPING\x10\x05\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -36,8 +36,8 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_STREAMSTATS_DROPREASONSENTRY']._serialized_options = b'8\001'
   _globals['_HEALTH_INFOENTRY']._loaded_options = None
   _globals['_HEALTH_INFOENTRY']._serialized_options = b'8\001'
-  _globals['_HEALTHSTATE']._serialized_start=657
-  _globals['_HEALTHSTATE']._serialized_end=790
+  _globals['_HEALTHSTATE']._serialized_start=741
+  _globals['_HEALTHSTATE']._serialized_end=874
   _globals['_STREAMSTATS']._serialized_start=65
   _globals['_STREAMSTATS']._serialized_end=316
   _globals['_STREAMSTATS_DROPREASONSENTRY']._serialized_start=266
@@ -46,4 +46,6 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_HEALTH']._serialized_end=654
   _globals['_HEALTH_INFOENTRY']._serialized_start=611
   _globals['_HEALTH_INFOENTRY']._serialized_end=654
+  _globals['_HEARTBEAT']._serialized_start=656
+  _globals['_HEARTBEAT']._serialized_end=738
 # @@protoc_insertion_point(module_scope)

@@ -82,3 +82,13 @@ class Health(_message.Message):
     config_json: str
     detail: str
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., version: _Optional[str] = ..., state: _Optional[_Union[HealthState, str]] = ..., uptime_s: _Optional[float] = ..., pid: _Optional[int] = ..., hostname: _Optional[str] = ..., streams: _Optional[_Iterable[_Union[StreamStats, _Mapping]]] = ..., info: _Optional[_Mapping[str, str]] = ..., config_json: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
+
+class Heartbeat(_message.Message):
+    __slots__ = ("header", "service", "period_s")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SERVICE_FIELD_NUMBER: _ClassVar[int]
+    PERIOD_S_FIELD_NUMBER: _ClassVar[int]
+    header: _header_pb2.Header
+    service: str
+    period_s: float
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., period_s: _Optional[float] = ...) -> None: ...
