@@ -137,6 +137,8 @@ def test_reset_of_an_estop_needs_its_own_permission(certs):
         assert b"from operator" in command and b"from viewer" not in command
         command = _delivered(sessions, "arm", "harvest/panda0/arm/command", denied="viewer", allowed="supervisor")
         assert b"from supervisor" in command
+        estop = _delivered(sessions, "arm", "harvest/panda0/arm/estop", denied="viewer", allowed="operator")
+        assert b"from operator" in estop and b"from viewer" not in estop
         beats = _delivered(sessions, "supervisor", "harvest/panda0/heartbeat/arm", denied="operator", allowed="arm")
         assert b"from arm" in beats and b"from operator" not in beats  # nobody else can keep the watchdog quiet
     finally:

@@ -83,6 +83,10 @@ def samples() -> dict[str, Message]:
     _header(reset, 6)
     out["arm_reset"] = reset
 
+    estop = arm_pb2.ArmCommand(command_id=13, type=arm_pb2.ARM_COMMAND_ESTOP)
+    _header(estop, 6)
+    out["arm_estop"] = estop
+
     res = arm_pb2.ArmResult(command_id=11, kind=arm_pb2.RESULT_FAILED, step="approach")
     _header(res, 7)
     res.failure = arm_pb2.FAILURE_UNREACHABLE

@@ -252,6 +252,7 @@ def test_replay_never_moves_a_robot_unless_asked(tmp_path):
         "harvest/panda0/arm/joint_trajectory": joint_pb2.JointTrajectory(),
         "harvest/panda0/arm/gripper_command": joint_pb2.GripperCommand(width_m=0.0),
         "harvest/panda0/arm/reset": arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_RESET),
+        "harvest/panda0/arm/estop": arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_ESTOP),
         # a replayed heartbeat would keep a robot's watchdog satisfied for a commander that is gone
         "harvest/panda0/heartbeat/arm": health_pb2.Heartbeat(service="arm", period_s=0.05),
     }

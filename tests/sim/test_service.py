@@ -89,6 +89,7 @@ def test_streams_commands_and_queries(sim_service, client_session):
     q0 = np.array(js[-1].position_rad)
     traj = joint_pb2.JointTrajectory(names=list(ARM_JOINTS), trajectory_id=1)
     traj.points.add(time_from_start_s=0.5, position_rad=(q0 + [0.2, 0, 0, 0, 0, 0, 0]).tolist())
+    traj.header.robot_id, traj.header.stamp_ns = robot, states[-1].header.stamp_ns  # for this robot, on its clock
     pub = client_session.declare_publisher(stream("joint_trajectory").key(robot))
     pub.put(b"\x08\xff\xff garbage")  # malformed: counted and dropped, the sim keeps running
     pub.put(traj.SerializeToString(), encoding=encoding_for(joint_pb2.JointTrajectory))

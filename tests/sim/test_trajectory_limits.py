@@ -43,13 +43,20 @@ def test_a_planned_motion_within_the_limits_passes():
     assert _check(JointTrajectory.hold(HOME)) is None
 
 
-def test_a_trajectory_started_long_ago_is_refused_but_a_hold_never_is():
+def test_commands_name_their_robot_and_carry_a_fresh_robot_clock_stamp():
     """Found by the frozen-commander test: a commander resumed from a freeze stamped its next trajectory with
-    its last (stale) state; the sim honoured the past start and jumped the robot along the curve."""
-    from harvest_sim.trajectory import start_delay_problem
+    its last (stale) state; the sim honoured the past start and jumped the robot along the curve. And a
+    payload that parses as a default GripperCommand closed the gripper."""
+    from harvest_sim.trajectory import command_problem
 
-    assert start_delay_problem(None, 10.0, 2.0, 0.25) is None  # unstamped: time 0 is receipt
-    assert start_delay_problem(9.9, 10.0, 2.0, 0.25) is None  # ordinary delivery delay: honoured
-    why = start_delay_problem(7.5, 10.0, 2.0, 0.25)
-    assert why is not None and "2.500 s in the past" in why
-    assert start_delay_problem(0.0, 10.0, 0.0, 0.25) is None  # a hold: stopping is never refused
+    now = 10_000_000_000
+
+    def check(robot="r", stamp=now):
+        why = command_problem(robot, stamp, "r", now, future_tolerance_s=0.2, max_delay_s=0.5)
+        return None if why is None else why[0]
+
+    assert check() is None and check(stamp=now - 100_000_000) is None  # ordinary delivery delay: honoured
+    assert check(robot="") == "wrong_robot" and check(robot="other") == "wrong_robot"
+    assert check(stamp=0) == "unstamped"
+    assert check(stamp=1 << 63) == "future_stamp" and check(stamp=now + 100_000_000) is None
+    assert check(stamp=now - 2_500_000_000) == "stale_command"

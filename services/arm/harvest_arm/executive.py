@@ -37,8 +37,10 @@ class ArmExecutive:
         publish: Callable[[arm_pb2.ArmResult], None],
         robot_id: str = "panda0",
         on_target_rejected: Callable[[str], None] | None = None,
+        publish_urgent: Callable[[arm_pb2.ArmResult], None] | None = None,
     ) -> None:
         self.primitive = primitive
+        self.publish_urgent = publish_urgent or publish  # e-stop / reset acknowledgements
         self.on_target_rejected = on_target_rejected
         self.rejected_targets: Counter[str] = Counter()
         self.cfg = primitive.cfg
@@ -69,8 +71,8 @@ class ArmExecutive:
             self._worker.join(timeout_s)
 
     # --- inputs -------------------------------------------------------------------------------------------
-    def on_targets(self, msg: targets_pb2.PickingTargets) -> None:
-        """Keep the latest target set that arrived, unless its stamp is ahead of the robot clock.
+    def on_targets(self, msg: targets_pb2.PickingTargets) -> bool:
+        """Keep the latest target set that arrived, unless its stamp is ahead of the robot clock (False).
 
         Never "the largest stamp": one forged far-future set would otherwise shadow every real one after it.
         """
@@ -84,9 +86,10 @@ class ArmExecutive:
                 "future_stamp",
                 f"targets stamped {(msg.header.stamp_ns - now_ns) / 1e9:.3f} s ahead of the robot clock",
             )
-            return
+            return False
         with self._lock:
             self._targets = msg
+        return True
 
     def _reject_targets(self, reason: str, detail: str) -> None:
         self.rejected_targets[reason] += 1
@@ -107,8 +110,8 @@ class ArmExecutive:
         t = cmd.type
         if t == arm_pb2.ARM_COMMAND_ESTOP:
             self.primitive.estop.trigger(f"ESTOP command {cmd.command_id}")
+            self._send(self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop latched", send=False), True)
             self._drain("e-stop", arm_pb2.FAILURE_ESTOP)
-            self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop latched")
         elif t == arm_pb2.ARM_COMMAND_STOP:
             self._drain("stopped", arm_pb2.FAILURE_ABORTED)
             if self.busy:
@@ -118,7 +121,7 @@ class ArmExecutive:
             self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="stop")
         elif t == arm_pb2.ARM_COMMAND_RESET:
             self.primitive.estop.reset()
-            self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop reset")
+            self._send(self._result(cmd.command_id, arm_pb2.RESULT_ACCEPTED, detail="e-stop reset", send=False), True)
         elif t in MOTION_COMMANDS:
             self._submit(cmd)
         else:
@@ -333,7 +336,7 @@ class ArmExecutive:
                 return next(reversed(self._finals.values()), None)
             return self._finals.get(command_id)
 
-    def _send(self, r: arm_pb2.ArmResult) -> None:
+    def _send(self, r: arm_pb2.ArmResult, urgent: bool = False) -> None:
         with self._lock:
             r.header.seq = self._seq
             self._seq += 1
@@ -343,6 +346,6 @@ class ArmExecutive:
                 while len(self._finals) > KEPT_FINAL_RESULTS:
                     self._finals.popitem(last=False)
         try:
-            self.publish(r)
+            (self.publish_urgent if urgent else self.publish)(r)
         except Exception:
             log.exception("publishing a result failed")

@@ -1,7 +1,8 @@
 """The arm service: Zenoh wiring around :class:`~harvest_arm.executive.ArmExecutive`.
 
-Subscribes ``targets`` (PickingTargets), ``arm_command`` (ArmCommand) and ``arm_reset`` (ArmCommand RESET,
-its own key for its own permission); publishes ``arm_result`` (ArmResult: accepted / queued / refused / step
+Subscribes ``targets`` (PickingTargets), ``arm_command`` (ArmCommand), ``arm_estop`` (ArmCommand ESTOP at
+real-time priority, ahead of any command flood) and ``arm_reset`` (ArmCommand RESET, its own key for its own
+permission); publishes ``arm_result`` (ArmResult: accepted / queued / refused / step
 done with timings / succeeded / failed with a reason), ``arm_state`` (ArmState, every ``state_period_s``) and
 ``heartbeat`` (the robot side's watchdog); answers ``arm/result/final`` (the final result of a command). The ``sim`` backend also publishes ``joint_trajectory``
 and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the robot itself and the
@@ -25,6 +26,7 @@ from harvest_core.errors import QueryRefused
 from harvest_core.keys import ARM_FINAL_RESULT, queryable_key, stream
 from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
+from harvest_core.stats import StreamCounters
 
 log = logging.getLogger(__name__)
 
@@ -101,10 +103,18 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         ).start()
     primitive = HarvestPrimitive(cfg, backend, estop=estop, serial_gripper=serial)
     results = node.publisher("arm_result")
+    # e-stop and reset acknowledgements at real-time priority: never queued behind a flood of ordinary results
+    urgent_results = node.publisher("arm_result", realtime=True)
     states = node.publisher("arm_state")
-    executive = ArmExecutive(primitive, results.put, node.robot)
-    targets = node.subscriber("targets", on_message=lambda r: executive.on_targets(r.message))
-    executive.on_target_rejected = node.counters_for(targets.key).on_dropped
+    executive = ArmExecutive(primitive, results.put, node.robot, publish_urgent=urgent_results.put)
+    target_counters = node.counters_for(stream("targets").key(node.robot))
+
+    def on_targets(item) -> None:
+        if executive.on_targets(item.message):
+            target_counters.on_processed()
+
+    node.subscriber("targets", on_message=on_targets)
+    executive.on_target_rejected = target_counters.on_dropped
     # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
     # ahead of any queue, so a flood of other commands can never delay or drop it. Commands that arrived before
     # it and still wait are discarded (refused with FAILURE_ESTOP), so nothing sent before an e-stop runs after
@@ -116,23 +126,22 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     safety_lock = threading.Lock()
     counters = node.counters_for(stream("arm_command").key(node.robot))
     reset_counters = node.counters_for(stream("arm_reset").key(node.robot))
+    estop_counters = node.counters_for(stream("arm_estop").key(node.robot))
 
-    def on_command(item) -> None:
-        if item.size_bytes == 0:  # an empty payload decodes as a default message: it is not a command
-            counters.on_malformed("empty")
-            return
+    def latch(item, on: StreamCounters) -> None:
+        with safety_lock:
+            executive.on_command(item.message)
+            estops["n"] += 1
+            node.info["estops"] = str(estops["n"])
+            on.on_processed()
+            while (old := pending.get(timeout=0)) is not None:
+                executive.refuse(old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
+                counters.on_dropped("estop_discarded")
+
+    def on_command(item) -> None:  # empty payloads never get here (harvest_core.pubsub)
         kind = item.message.type
         if kind == arm_pb2.ARM_COMMAND_ESTOP:
-            with safety_lock:
-                executive.on_command(item.message)
-                estops["n"] += 1
-                node.info["estops"] = str(estops["n"])
-                counters.on_processed()
-                while (old := pending.get(timeout=0)) is not None:
-                    executive.refuse(
-                        old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop"
-                    )
-                    counters.on_dropped("estop_discarded")
+            latch(item, counters)
             return
         if kind == arm_pb2.ARM_COMMAND_RESET:
             counters.on_dropped("reset_not_permitted")
@@ -145,10 +154,14 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         if not pending.put(item):
             counters.on_dropped("queue_full")
 
-    def on_reset(item) -> None:
-        if item.size_bytes == 0:
-            reset_counters.on_malformed("empty")
+    def on_estop(item) -> None:
+        if item.message.type != arm_pb2.ARM_COMMAND_ESTOP:
+            estop_counters.on_dropped("not_estop")
+            executive.refuse(item.message.command_id, arm_pb2.FAILURE_BAD_COMMAND, "only ESTOP on this key")
             return
+        latch(item, estop_counters)
+
+    def on_reset(item) -> None:
         if item.message.type != arm_pb2.ARM_COMMAND_RESET:
             reset_counters.on_dropped("not_reset")
             executive.refuse(item.message.command_id, arm_pb2.FAILURE_BAD_COMMAND, "only RESET on this key")
@@ -159,6 +172,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     node.subscriber("arm_command", on_message=on_command)
     node.subscriber("arm_reset", on_message=on_reset)
+    node.subscriber("arm_estop", on_message=on_estop)
     # The final result of a command stays queryable: a client away when it was published (router outage,
     # restart) asks for it instead of waiting for ever.
     node.queryable(

@@ -25,6 +25,15 @@ from .session import (
 )
 
 log = logging.getLogger("harvest")
+# Health info entries `harvest status` prints under a service (all of them are in --json): the safety counters.
+SAFETY_INFO = (
+    "estops",
+    "stops_on_lost_commander",
+    "last_stop_reason",
+    "heartbeats_withheld",
+    "commander_watchdog_s",
+    "router_link",
+)
 
 
 def stop_on_signals() -> threading.Event:
@@ -133,11 +142,14 @@ def _status(args: argparse.Namespace) -> int:
                             "malformed": s.malformed,
                             "dropped": s.dropped,
                             "rate_hz": round(s.rate_hz, 1),
+                            # why: what was refused, by reason (future_stamp, bad_trajectory, queue_full, ...)
+                            "drop_reasons": {r: n for r, n in sorted(s.drop_reasons.items()) if n},
                         }
                         for s in h.streams
                     }
                     if h
                     else {},
+                    "info": dict(sorted(h.info.items())) if h else {},
                 }
             )
         rows.sort(key=lambda r: (r["robot"], r["service"]))
@@ -151,10 +163,14 @@ def _status(args: argparse.Namespace) -> int:
                     f"{r['robot']}/{r['service']:<12} {r['state']:<9} up {r['uptime_s']}s  {r['host']} pid {r['pid']}"
                 )
                 for key, s in r["streams"].items():
+                    why = ", ".join(f"{k} {n}" for k, n in s["drop_reasons"].items())
                     print(
                         f"    {key:<40} rx {s['received']:>7} tx {s['published']:>7} bad {s['malformed']:>4} "
-                        f"drop {s['dropped']:>5} {s['rate_hz']:>6} Hz"
+                        f"drop {s['dropped']:>5} {s['rate_hz']:>6} Hz" + (f"  ({why})" if why else "")
                     )
+                safety = {k: v for k, v in r["info"].items() if k in SAFETY_INFO}
+                if safety:
+                    print("    " + "  ".join(f"{k} {v}" for k, v in safety.items()))
     return 0
 
 

@@ -65,6 +65,16 @@ _STREAMS = [
     # RESET of a latched e-stop has its own key so that the access-control config can grant it apart from
     # ordinary commands (deploy/zenoh/router-tls-acl.json5); the arm refuses RESET on arm/command.
     Stream("arm_reset", "arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE, "RESET of a latched e-stop"),
+    # ESTOP also has its own key, at real-time priority: routers forward it ahead of anything queued at a lower
+    # priority, so a flood on arm/command (or of camera frames) cannot delay it. ESTOP on arm/command works too.
+    Stream(
+        "arm_estop",
+        "arm/estop",
+        arm_pb2.ArmCommand,
+        Delivery.RELIABLE,
+        "emergency stop, ahead of every other command",
+        realtime=True,
+    ),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),
     Stream("arm_state", "arm/state", arm_pb2.ArmState, Delivery.LATEST, "arm state machine"),
     Stream("health", "health/{camera}", health_pb2.Health, Delivery.LATEST, "periodic health of a service"),

@@ -1,7 +1,8 @@
 """Typed publish / subscribe over Zenoh for harvest.v1 messages.
 
-A payload that does not decode as the stream's message type is counted and logged (rate-limited) and the
-subscriber keeps going; it never raises into Zenoh's callback thread.
+A payload that does not decode as the stream's message type, or is empty (which would decode as a default
+message), is counted and logged (rate-limited) and the subscriber keeps going; it never raises into Zenoh's
+callback thread.
 """
 
 from __future__ import annotations
@@ -127,6 +128,10 @@ class TypedSubscriber(Generic[M]):
     def _callback(self, sample: zenoh.Sample) -> None:
         self.counters.on_received()
         payload = sample.payload.to_bytes()
+        if not payload:  # decodes as a default message (a GripperCommand to close, ...): never a message
+            self.counters.on_malformed("empty")
+            self._log_bad("dropped empty payload on %s", str(sample.key_expr))
+            return
         try:
             msg = decode(payload, self.message_type, str(sample.encoding))
         except DecodeError as exc:

@@ -85,10 +85,12 @@ class ServiceNode:
                 self.counters[key] = StreamCounters(key)
             return self.counters[key]
 
-    def publisher(self, stream_name: str, camera: str = DEFAULT_CAMERA) -> TypedPublisher:
+    def publisher(self, stream_name: str, camera: str = DEFAULT_CAMERA, realtime: bool | None = None) -> TypedPublisher:
+        """``realtime`` overrides the stream's priority (e.g. e-stop acknowledgements among ordinary results)."""
         st = stream(stream_name)
         key = st.key(self.robot, camera)
-        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key), realtime=st.realtime)
+        rt = st.realtime if realtime is None else realtime
+        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key), realtime=rt)
         self._closers.append(pub.close)
         return pub
 

@@ -69,10 +69,14 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
     log.info("localiser ready: strategy %s, frames %s", cfg.localisation.depth_strategy, frames.key)
     while not node.stopping:
         item = masks.recv(timeout=0.02 if pipeline.pending else 0.1)
-        if item is not None:
-            publish(pipeline.submit(item.message))
-        elif pipeline.pending:
-            publish(pipeline.poll())
+        try:
+            if item is not None:
+                publish(pipeline.submit(item.message))
+            elif pipeline.pending:
+                publish(pipeline.poll())
+        except Exception:  # one message must never end the service: counted, logged, the loop goes on
+            counters.on_dropped("handler_error")
+            log.exception("handling a mask message failed")
         node.info["pending"] = str(pipeline.pending)
         clock_state = _report_clock(node, pipeline.clock, cfg.joint_window_s, clock_state)
 

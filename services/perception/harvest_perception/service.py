@@ -94,7 +94,12 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
             continue
         frame = item.message
         seqs.update(frame.header.seq)
-        rgb = intake.rgb(frame)
+        try:
+            rgb = intake.rgb(frame)
+        except Exception:  # a decoder bug on one frame must not stop the stream
+            counters.on_dropped("handler_error")
+            log.exception("decoding frame seq %d failed", frame.header.seq)
+            continue
         if isinstance(rgb, Rejected):
             counters.on_dropped(rgb.reason)
             warn_bad("dropped %s: %s", rgb.reason, rgb.detail)

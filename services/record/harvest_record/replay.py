@@ -32,7 +32,9 @@ log = logging.getLogger(__name__)
 _MATCH_POLL_S = 0.02
 # Streams whose messages make a robot move (or keep it moving: a replayed heartbeat would satisfy a robot's
 # watchdog for a commander that is gone); replayed only with ReplayConfig.actuation.
-ACTUATION_STREAMS = frozenset({"arm_command", "arm_reset", "joint_trajectory", "gripper_command", "heartbeat"})
+ACTUATION_STREAMS = frozenset(
+    {"arm_command", "arm_estop", "arm_reset", "joint_trajectory", "gripper_command", "heartbeat"}
+)
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
 

@@ -59,10 +59,12 @@ class SimConfig(ServiceConfig):
     # simulator alone (datasets, tests that send trajectories themselves) is not affected.
     commander_service: str = "arm"
     commander_watchdog_s: float = 0.5
-    # A trajectory stamped more than this (sim time) before now is refused: played, it would jump the robot
-    # along the curve. The arm stamps trajectories with its newest state, at most its deadman (0.25 s) old,
-    # plus delivery; twice that leaves room for a loaded machine.
-    max_trajectory_delay_s: float = 0.5
+    # Commands (trajectories, gripper) stamped more than max_command_delay_s (sim time) before now are refused:
+    # played, a late trajectory would jump the robot along its curve. The arm stamps them with its newest
+    # state, at most its deadman (0.25 s) old, plus delivery; twice that leaves room for a loaded machine.
+    # Stamped more than clock_tolerance_s ahead of the sim's clock: refused as forged or mis-synchronised.
+    max_command_delay_s: float = 0.5
+    clock_tolerance_s: float = 0.2
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -83,8 +85,9 @@ class SimConfig(ServiceConfig):
             raise ConfigError("query_timeout_s", "must be > 0")
         if not 0.02 <= self.commander_watchdog_s <= 10.0:
             raise ConfigError("commander_watchdog_s", f"must be in [0.02, 10] s, got {self.commander_watchdog_s}")
-        if self.max_trajectory_delay_s <= 0:
-            raise ConfigError("max_trajectory_delay_s", f"must be > 0, got {self.max_trajectory_delay_s}")
+        for name in ("max_command_delay_s", "clock_tolerance_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
         if not self.commander_service:
             raise ConfigError("commander_service", "must name a service")
 
@@ -168,7 +171,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         trajectory_from_msg,
         truth_masks_msg,
     )
-    from harvest_sim.trajectory import start_delay_problem
+    from harvest_sim.trajectory import command_problem
 
     rt = SimRuntime(cfg)
     js_pub = node.publisher("joint_state")
@@ -283,13 +286,28 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 continue
             try:
                 stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
-                start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
                 traj = trajectory_from_msg(item.message)
-                late = start_delay_problem(start_s, rt.scene.time_s, traj.duration_s, cfg.max_trajectory_delay_s)
-                if late is not None:
-                    node.counters_for(traj_sub.key).on_dropped("stale_trajectory")
-                    log.warning("trajectory %d rejected: %s", item.message.trajectory_id, late)
+                refused = command_problem(
+                    item.message.header.robot_id,
+                    stamp,
+                    cfg.robot_id,
+                    rt.stamp_ns(),
+                    cfg.clock_tolerance_s,
+                    cfg.max_command_delay_s,
+                )
+                if refused is not None and refused[0] != "wrong_robot" and traj.duration_s <= 0:
+                    # A stop is never refused, but a stale one holds where the robot is: its position is where
+                    # the robot was (found by the frozen-commander test: a resumed arm's stale hold pulled the
+                    # robot 0.4 rad back along its path).
+                    rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
+                    node.counters_for(traj_sub.key).on_dropped("hold_here")
+                    log.warning("hold %d %s: holding where the robot is", item.message.trajectory_id, refused[1])
                     continue
+                if refused is not None:
+                    node.counters_for(traj_sub.key).on_dropped(refused[0])
+                    log.warning("trajectory %d refused: %s", item.message.trajectory_id, refused[1])
+                    continue
+                start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
                 # The robot side enforces its own limits, on the interpolated curve: nothing a commander
                 # sends may drive the arm past the Panda's position, velocity or acceleration limits.
                 why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, rt.scene.joint_state().position_rad)
@@ -305,6 +323,18 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 node.counters_for(grip_sub.key).on_dropped("commander_lost")
                 continue
             g = item.message
+            refused = command_problem(
+                g.header.robot_id,
+                g.header.stamp_ns,
+                cfg.robot_id,
+                rt.stamp_ns(),
+                cfg.clock_tolerance_s,
+                cfg.max_command_delay_s,
+            )
+            if refused is not None:
+                node.counters_for(grip_sub.key).on_dropped(refused[0])
+                log.warning("gripper command %d refused: %s", g.command_id, refused[1])
+                continue
             try:
                 rt.scene.set_gripper(g.width_m, g.speed_m_s, g.force_n)
                 node.counters_for(grip_sub.key).on_processed()

@@ -17,17 +17,33 @@ class TrajectoryError(ValueError):
     """A trajectory is malformed (wrong size, non-increasing times, non-finite values)."""
 
 
-def start_delay_problem(start_s: float | None, now_s: float, duration_s: float, max_delay_s: float) -> str | None:
-    """Why a trajectory whose time 0 is ``start_s`` (the sender's robot-clock stamp) must not be played at
-    ``now_s``, or None. A start in the past is honoured so the robot follows the reference its sender tracks,
-    but one started long ago would make the robot jump from where it is to the middle of the curve (a sender
-    that planned from a stale state, e.g. a commander just resumed from a freeze, or a forged stamp). Holds
-    (duration 0) are always played: stopping is never refused."""
-    if start_s is None or duration_s <= 0:
-        return None
-    late_s = now_s - start_s
-    if late_s > max_delay_s:
-        return f"starts {late_s:.3f} s in the past of the robot clock (at most {max_delay_s:g} s)"
+def command_problem(
+    robot_id: str,
+    stamp_ns: int,
+    this_robot: str,
+    now_ns: int,
+    future_tolerance_s: float,
+    max_delay_s: float,
+) -> tuple[str, str] | None:
+    """(counter reason, detail) why a command (trajectory or gripper) with this header must not be executed at
+    robot time ``now_ns``, or None.
+
+    A command names its robot and carries the sender's robot-clock stamp (a trajectory's time 0). Refused: one
+    for another robot, an unstamped one (what a garbage payload that happens to parse looks like), one stamped
+    ahead of the robot clock (forged or mis-synchronised), and one stamped long ago: played, a trajectory started
+    seconds in the past would make the robot jump from where it is to the middle of the curve (a sender that
+    planned from a stale state, a replay). What a refused *hold* means is the caller's: stopping is never
+    refused, but a stale hold must not move the robot back to where it was.
+    """
+    if robot_id != this_robot:
+        return "wrong_robot", f"addressed to robot {robot_id!r}, this is {this_robot!r}"
+    if stamp_ns == 0:
+        return "unstamped", "no header.stamp_ns (the sender's robot clock)"
+    ahead_s = (stamp_ns - now_ns) / 1e9
+    if ahead_s > future_tolerance_s:
+        return "future_stamp", f"stamped {ahead_s:.3f} s ahead of the robot clock (at most {future_tolerance_s:g} s)"
+    if -ahead_s > max_delay_s:
+        return "stale_command", f"stamped {-ahead_s:.3f} s in the past of the robot clock (at most {max_delay_s:g} s)"
     return None
 
 
