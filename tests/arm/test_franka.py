@@ -324,3 +324,34 @@ def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_s
     stamps = [m.header.stamp_ns for m in got]
     assert stamps == sorted(stamps) and abs(time.time_ns() - stamps[-1]) < 1e9
     assert [m.header.seq for m in got[:5]] == list(range(5))
+
+
+def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> None:
+    """The franka backend checks the curve it plays (linear between samples) like the simulator does."""
+    from harvest_arm.planning import SampledTrajectory
+
+    prim, backend, unit = franka
+    q0 = np.array(unit.q)
+    t = np.arange(10) * 0.01
+
+    def traj(positions) -> SampledTrajectory:
+        z = np.zeros_like(positions)
+        return SampledTrajectory(t[: len(positions)], positions, z, z, label="forged")
+
+    fast = q0 + np.outer(t, np.r_[10.0, np.zeros(6)])  # 10 rad/s on joint 1: 4.6x the limit
+    with pytest.raises(LimitViolation, match="velocity 4.60x"):
+        backend.send_trajectory(traj(fast))
+    away = np.tile(q0 + np.r_[0.5, np.zeros(6)], (10, 1))  # a first sample 0.5 rad away: a jump
+    with pytest.raises(LimitViolation, match="starts 0.500 rad"):
+        backend.send_trajectory(traj(away))
+    outside = np.tile(q0, (10, 1))
+    outside[:, 3] = 0.5  # joint 4 must stay below -0.0698
+    with pytest.raises(LimitViolation, match="outside"):
+        backend.send_trajectory(traj(outside))
+    nan = np.tile(q0, (10, 1))
+    nan[5, 2] = float("nan")
+    with pytest.raises(LimitViolation, match="non-finite"):
+        backend.send_trajectory(traj(nan))
+    time.sleep(0.1)
+    np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
+    assert backend._traj is None

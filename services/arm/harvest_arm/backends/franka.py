@@ -33,13 +33,35 @@ import numpy as np
 
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.backends.franka_errors import franka_error
-from harvest_arm.errors import Aborted, ArmError, BackendError, NoRobotState
+from harvest_arm.errors import Aborted, ArmError, BackendError, LimitViolation, NoRobotState
+from harvest_arm.limits import FRANKA, limit_ratios
 from harvest_arm.planning import SampledTrajectory
 from harvest_core.heartbeat import HeartbeatWatchdog
 
 log = logging.getLogger(__name__)
 
 RECOVERY_DELAY_S = 0.5  # after a reflex: let the failure be reported, then recover and hold
+MAX_START_OFFSET_RAD = 0.05  # a trajectory must start this close to the measured position (played from t = 0)
+
+
+def trajectory_violation(traj: SampledTrajectory, q_now: np.ndarray | None) -> str | None:
+    """Why the robot must not play ``traj`` as this backend plays it (linear between samples, from its first
+    sample at once), or None: positions outside the Panda's limits, finite-difference velocity or acceleration
+    above them, a first sample away from where the robot is (a jump), a non-finite number."""
+    q = np.asarray(traj.positions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != len(FRANKA.q_min) or not np.all(np.isfinite(q)):
+        return "malformed or non-finite positions"
+    if np.any(q < FRANKA.q_min - 1e-9) or np.any(q > FRANKA.q_max + 1e-9):
+        return "a position outside the Panda's joint limits"
+    if q_now is not None and float(np.max(np.abs(q[0] - q_now))) > MAX_START_OFFSET_RAD:
+        return f"starts {float(np.max(np.abs(q[0] - q_now))):.3f} rad from the measured position"
+    ratios = limit_ratios(traj.times_s, q, FRANKA)
+    for what in ("velocity", "acceleration"):
+        if ratios[what] > 1.0 + 1e-6:
+            return f"{what} {ratios[what]:.2f}x the Panda's limit"
+    return None
+
+
 IDLE_READ_PERIOD_S = 0.002
 CONNECT_TIMEOUT_S = 2.0  # state reads while not controlling (after an error)
 
@@ -257,6 +279,12 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 self._raise_failure_any()
             raise BackendError(f"Franka is recovering from an error, not controlling: {self.error}")
+        # The robot side enforces the Panda's limits on the curve it plays, whatever the planner believed.
+        why = trajectory_violation(trajectory, self._latest.q if self._latest is not None else None)
+        if why is not None:
+            raise LimitViolation(
+                f"trajectory {trajectory.label or ''} refused by the robot side: {why}".replace("  ", " ")
+            )
         if self._watchdog.tripped:  # the loop that would monitor this motion has not beaten since the stop
             raise Aborted(f"robot-side watchdog: {self._watchdog.last_reason}; waiting for the service loop")
         with self._lock:
