@@ -1,13 +1,14 @@
 """The arm service: Zenoh wiring around :class:`~harvest_arm.executive.ArmExecutive`.
 
-Subscribes ``targets`` (PickingTargets), ``arm_command`` (ArmCommand), ``arm_estop`` (ArmCommand ESTOP at
-real-time priority, ahead of any command flood) and ``arm_reset`` (ArmCommand RESET, its own key for its own
-permission); publishes ``arm_result`` (ArmResult: accepted / queued / refused / step
-done with timings / succeeded / failed with a reason), ``arm_state`` (ArmState, every ``state_period_s``) and
-``heartbeat`` (the robot side's watchdog); answers ``arm/result/final`` (the final result of a command). The ``sim`` backend also publishes ``joint_trajectory``
-and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the robot itself and the
-service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`). E-stop sources: the ESTOP command, the terminal key
-(``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at once and latches until RESET.
+Subscribes ``targets`` (PickingTargets), ``arm_command`` (ArmCommand), ``arm_estop`` (ArmCommand ESTOP, at
+real-time priority) and ``arm_reset`` (ArmCommand RESET: its own key, for its own permission). Publishes
+``arm_result`` (ArmResult: accepted / queued / refused / step done with timings / succeeded / failed with a
+reason), ``arm_state`` (ArmState, every ``state_period_s``) and ``heartbeat`` (for the robot side's watchdog);
+answers ``arm/result/final`` (the final result of a command). The ``sim`` backend also publishes
+``joint_trajectory`` and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the
+robot itself and the service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`).
+E-stop sources: ESTOP on ``arm_command`` or ``arm_estop``, the terminal key (``estop_key``), the serial
+gripper's ``ESTOP`` line; each halts the robot at once and latches until RESET on ``arm_reset``.
 """
 
 from __future__ import annotations
