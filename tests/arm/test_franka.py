@@ -219,6 +219,44 @@ def test_estop_holds_the_arm_within_a_control_period(franka) -> None:
     assert float(np.max(np.abs(np.array(unit.q) - prim.home_q))) > 0.05  # it had moved and stopped midway
 
 
+@pytest.mark.slow
+def test_the_robot_holds_when_the_service_loop_stops_beating(franka) -> None:
+    """A frozen commander whose process still runs (its monitor thread, the 1 kHz loop) must not let the robot
+    play on: the in-process watchdog holds it when the service loop's beats stop."""
+    prim, backend, unit = franka
+    beating = threading.Event()
+    beating.set()
+    done = threading.Event()
+
+    def service_loop() -> None:  # what the arm service's main loop does every heartbeat period
+        while not done.is_set():
+            if beating.is_set():
+                backend.watchdog.beat()
+            done.wait(0.02)
+
+    threading.Thread(target=service_loop, daemon=True).start()
+    try:
+        prim.move_joints(prim.home_q)
+        threading.Timer(0.4, beating.clear).start()  # the loop freezes 0.4 s into a ~2 s move
+        t0 = time.monotonic()
+        with pytest.raises(Aborted, match="robot-side watchdog: no heartbeat from the arm service loop"):
+            prim.move_joints(prim.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        assert time.monotonic() - t0 < 0.4 + backend.watchdog.period_s + 0.5
+        q_stop = np.array(unit.q)
+        time.sleep(0.3)
+        np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
+        assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
+        assert backend.watchdog_stops == 1
+        with pytest.raises(Aborted, match="waiting for the service loop"):  # nothing moves until it beats
+            prim.move_joints(prim.home_q)
+        beating.set()
+        _wait(lambda: not backend.watchdog.tripped)
+        prim.move_joints(prim.home_q)
+        np.testing.assert_allclose(unit.q, prim.home_q, atol=prim.cfg.goal_tolerance_rad)
+    finally:
+        done.set()
+
+
 def test_a_reflex_while_holding_refuses_the_next_motion(franka) -> None:
     prim, backend, unit = franka
     unit.inject("joint_reflex")  # while holding: nobody is waiting for a state of a motion
@@ -286,3 +324,34 @@ def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_s
     stamps = [m.header.stamp_ns for m in got]
     assert stamps == sorted(stamps) and abs(time.time_ns() - stamps[-1]) < 1e9
     assert [m.header.seq for m in got[:5]] == list(range(5))
+
+
+def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> None:
+    """The franka backend checks the curve it plays (linear between samples) like the simulator does."""
+    from harvest_arm.planning import SampledTrajectory
+
+    prim, backend, unit = franka
+    q0 = np.array(unit.q)
+    t = np.arange(10) * 0.01
+
+    def traj(positions) -> SampledTrajectory:
+        z = np.zeros_like(positions)
+        return SampledTrajectory(t[: len(positions)], positions, z, z, label="forged")
+
+    fast = q0 + np.outer(t, np.r_[10.0, np.zeros(6)])  # 10 rad/s on joint 1: 4.6x the limit
+    with pytest.raises(LimitViolation, match="velocity 4.60x"):
+        backend.send_trajectory(traj(fast))
+    away = np.tile(q0 + np.r_[0.5, np.zeros(6)], (10, 1))  # a first sample 0.5 rad away: a jump
+    with pytest.raises(LimitViolation, match="starts 0.500 rad"):
+        backend.send_trajectory(traj(away))
+    outside = np.tile(q0, (10, 1))
+    outside[:, 3] = 0.5  # joint 4 must stay below -0.0698
+    with pytest.raises(LimitViolation, match="outside"):
+        backend.send_trajectory(traj(outside))
+    nan = np.tile(q0, (10, 1))
+    nan[5, 2] = float("nan")
+    with pytest.raises(LimitViolation, match="non-finite"):
+        backend.send_trajectory(traj(nan))
+    time.sleep(0.1)
+    np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
+    assert backend._traj is None

@@ -41,3 +41,22 @@ def test_a_planned_motion_within_the_limits_passes():
     v = np.outer(ds, np.r_[1.0, np.zeros(6)])
     assert _check(JointTrajectory.create(t, q, v)) is None
     assert _check(JointTrajectory.hold(HOME)) is None
+
+
+def test_commands_name_their_robot_and_carry_a_fresh_robot_clock_stamp():
+    """Found by the frozen-commander test: a commander resumed from a freeze stamped its next trajectory with
+    its last (stale) state; the sim honoured the past start and jumped the robot along the curve. And a
+    payload that parses as a default GripperCommand closed the gripper."""
+    from harvest_sim.trajectory import command_problem
+
+    now = 10_000_000_000
+
+    def check(robot="r", stamp=now):
+        why = command_problem(robot, stamp, "r", now, future_tolerance_s=0.2, max_delay_s=0.5)
+        return None if why is None else why[0]
+
+    assert check() is None and check(stamp=now - 100_000_000) is None  # ordinary delivery delay: honoured
+    assert check(robot="") == "wrong_robot" and check(robot="other") == "wrong_robot"
+    assert check(stamp=0) == "unstamped"
+    assert check(stamp=1 << 63) == "future_stamp" and check(stamp=now + 100_000_000) is None
+    assert check(stamp=now - 2_500_000_000) == "stale_command"
