@@ -307,3 +307,34 @@ def test_a_restarted_robot_clock_is_followed_once_confirmed_but_one_stale_state_
     det.clear()  # a good state in between clears the run
     confirmed = [det.confirms(RobotState(i * 10_000_000, q, q, 0.0, False, 101.0 + i * 0.01)) for i in range(40)]
     assert confirmed.index(True) in (30, 31)  # 5 states and 0.3 s of wall time on the new timeline
+
+
+def test_the_sim_backend_follows_a_robot_clock_that_jumped_ahead_once_confirmed(monkeypatch):
+    """A replay restamped to the wall clock after a sim-time session: before, every state was future_stamp."""
+    import types
+    from collections import Counter
+
+    from harvest_arm.backends import sim
+    from harvest_core import joints
+
+    wall = [100.0]
+    monkeypatch.setattr(sim, "time", types.SimpleNamespace(monotonic=lambda: wall[0]))
+    drops: Counter[str] = Counter()
+    node = types.SimpleNamespace(counters_for=lambda key: types.SimpleNamespace(on_dropped=lambda reason: drops.update([reason])))
+    backend = sim.ZenohSimBackend(node)
+    q = np.zeros(7)
+
+    def feed(stamp_ns: int) -> None:
+        msg = joints.joint_state_msg(q, np.zeros(7), stamp_ns, 0, "panda0", gripper_width_m=0.04)
+        backend._on_state(types.SimpleNamespace(message=msg, key="harvest/panda0/arm/joint_state"))
+        wall[0] += 0.01
+
+    feed(10_000_000_000)  # sim time
+    far = 1_700_000_000_000_000_000  # wall-clock stamps
+    feed(far)  # one forged future state is refused, and the sim's next state clears the run
+    feed(10_010_000_000)
+    assert backend.read_state().stamp_ns == 10_010_000_000
+    for i in range(40):
+        feed(far + i * 10_000_000)
+    assert backend.read_state().stamp_ns == far + 39 * 10_000_000
+    assert drops["clock_restart"] == 1 and 5 <= drops["future_stamp"] <= 32

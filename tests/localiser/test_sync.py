@@ -76,3 +76,27 @@ def test_joint_history_is_bounded_and_sorted() -> None:
     assert len(h) == 4
     assert h.at(3 * MS, window_ns=1)[1].q[0] == 3.0
     assert h.at(1 * MS, window_ns=1, final=True)[0] is Lookup.MISSING  # the oldest were dropped
+
+
+def test_joint_history_follows_a_clock_that_went_back_once_confirmed() -> None:
+    """A replay looping without restamping: before, the new states were trimmed at once (no_joint_state)."""
+    from harvest_localiser.sync import RESTART_CONFIRM_STATES
+
+    h = JointHistory(4)
+    for t in range(10_000, 10_040, 10):  # a full history on the old timeline
+        h.add(t * MS, np.zeros(7))
+    assert not h.add(5 * MS, np.full(7, 9.0))  # one stale state is ignored...
+    assert not h.add(10_050 * MS, np.zeros(7))  # ...and the old timeline goes on
+    assert h.at(5 * MS, window_ns=MS, final=True)[0] is Lookup.MISSING
+    confirmed = [h.add(t * MS, np.full(7, float(t))) for t in range(10, 10 + 10 * RESTART_CONFIRM_STATES, 10)]
+    assert confirmed == [False] * (RESTART_CONFIRM_STATES - 1) + [True] and h.restarts == 1
+    status, s = h.at(25 * MS, window_ns=10 * MS)
+    assert status is Lookup.FOUND and s.q[0] == pytest.approx(25.0)  # interpolated on the new timeline
+    assert h.at(10_030 * MS, window_ns=MS, final=True)[0] is Lookup.MISSING  # the old one is gone
+
+
+def test_frame_cache_follows_a_camera_clock_that_went_back() -> None:
+    c: FrameCache[str] = FrameCache(4)
+    c.put("wrist", 9, 50_000 * MS, "old")
+    c.put("wrist", 0, 10 * MS, "new timeline")
+    assert c.get("wrist", 1, 20 * MS)[0] is Lookup.WAIT  # a mask of the next frame may wait for it

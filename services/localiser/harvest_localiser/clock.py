@@ -28,6 +28,12 @@ class ClockMonitor:
         self._joint: tuple[int, float] | None = None  # (newest stamp, local arrival time)
         self._lock = threading.Lock()
 
+    def reset(self) -> None:
+        """Forget the robot clock and the offsets measured on it (the robot clock restarted)."""
+        with self._lock:
+            self._joint = None
+            self._offsets.clear()
+
     def on_joint_state(self, stamp_ns: int) -> None:
         with self._lock:
             if self._joint is None or stamp_ns >= self._joint[0]:

@@ -92,7 +92,10 @@ class LocaliserPipeline:
         self.clock.on_frame(frame.header.stamp_ns)
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
-        self.joints.add(js.header.stamp_ns, arm_positions(js))
+        if self.joints.add(js.header.stamp_ns, arm_positions(js)):
+            # A replay played again or looping, or a restarted simulator: the old timeline is gone.
+            log.warning("robot clock went back (joint state stamp %d): joint history restarted", js.header.stamp_ns)
+            self.clock.reset()
         self.clock.on_joint_state(js.header.stamp_ns)
 
     # ---- mask messages -------------------------------------------------------------------------------

@@ -9,6 +9,8 @@ Counts      per stream on the health queryable: no_frame, no_joint_state, bad_fr
 Info        clock_offset_ms: median of (frame stamp - robot clock at the frame's arrival, estimated from the
             newest joint state); about minus the capture latency when the clocks agree. clock_warning when
             frames are stamped ahead of the robot clock (> joint_window_s) or lag it by > 0.5 s.
+            clock_restarts: times the joint-state stamps went back > 1 s and the joint history restarted on
+            the new timeline (a replay played again or looping without restamping, a restarted simulator).
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         elif pipeline.pending:
             publish(pipeline.poll())
         node.info["pending"] = str(pipeline.pending)
+        node.info["clock_restarts"] = str(pipeline.joints.restarts)
         clock_state = _report_clock(node, pipeline.clock, cfg.joint_window_s, clock_state)
 
 

@@ -5,6 +5,11 @@ frames (depth and intrinsics only) by (camera, seq) and checks the stamp, so a r
 begins again at 0 is never joined with an old frame. :class:`JointHistory` keeps recent joint states and
 answers the arm configuration at a capture stamp: linear interpolation between the two states that bracket
 it, or the nearest one within the window. Both are filled from Zenoh callback threads, hence the locks.
+
+A robot clock that jumps back by more than ``RESTART_GAP_NS`` (a replay played again or looping without
+restamping, a restarted simulator) starts a new timeline: the history follows it once ``RESTART_CONFIRM_STATES``
+consecutive states agree on it. Before, the new states sorted to the front of the full history and were trimmed
+at once, so every mask after the jump was dropped as ``no_joint_state``. A single stale state is still ignored.
 """
 
 from __future__ import annotations
@@ -19,6 +24,10 @@ from typing import Generic, TypeVar
 import numpy as np
 
 F = TypeVar("F")
+
+# Far beyond any reordering in transit (milliseconds), far below any clock restart worth following.
+RESTART_GAP_NS = 1_000_000_000
+RESTART_CONFIRM_STATES = 5
 
 
 class Lookup(Enum):
@@ -61,7 +70,8 @@ class FrameCache(Generic[F]):
             while len(frames) > self.capacity:
                 frames.popitem(last=False)
             newest = self._newest.get(camera_id)
-            if newest is None or stamp_ns >= newest[1]:
+            # A clock that went back restarts "newest" too, else masks of the new timeline could never WAIT.
+            if newest is None or stamp_ns >= newest[1] or stamp_ns < newest[1] - RESTART_GAP_NS:
                 self._newest[camera_id] = (seq, stamp_ns)
             return True
 
@@ -94,32 +104,55 @@ class JointHistory:
         self.capacity = capacity
         self._stamps: list[int] = []
         self._qs: list[np.ndarray] = []
+        self._restart_run: list[tuple[int, np.ndarray]] = []  # states on a timeline behind the history's
+        self.restarts = 0
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
         with self._lock:
             return len(self._stamps)
 
-    def add(self, stamp_ns: int, q: np.ndarray) -> None:
+    def add(self, stamp_ns: int, q: np.ndarray) -> bool:
+        """Keep a state; True when it confirmed a clock restart (the history now holds only the new timeline)."""
         q = np.asarray(q, dtype=float)
         with self._lock:
-            if self._stamps and stamp_ns >= self._stamps[-1]:
-                i = len(self._stamps)
-            else:  # out of order (or a robot clock reset): keep the list sorted
-                i = bisect.bisect_right(self._stamps, stamp_ns)
-            if i > 0 and self._stamps[i - 1] == stamp_ns:
-                self._qs[i - 1] = q
-                return
-            self._stamps.insert(i, stamp_ns)
-            self._qs.insert(i, q)
-            if len(self._stamps) > self.capacity:
-                del self._stamps[: len(self._stamps) - self.capacity]
-                del self._qs[: len(self._qs) - self.capacity]
+            if self._stamps and stamp_ns < self._stamps[-1] - RESTART_GAP_NS:
+                return self._on_restart_candidate(stamp_ns, q)
+            self._restart_run.clear()  # the current timeline goes on: what went back was stale
+            self._insert(stamp_ns, q)
+            return False
+
+    def _on_restart_candidate(self, stamp_ns: int, q: np.ndarray) -> bool:
+        run = self._restart_run
+        if run and stamp_ns <= run[-1][0]:
+            run.clear()  # not one consistent timeline
+        run.append((stamp_ns, q))
+        if len(run) < RESTART_CONFIRM_STATES:
+            return False
+        self._stamps, self._qs = [s for s, _ in run], [v for _, v in run]
+        run.clear()
+        self.restarts += 1
+        return True
+
+    def _insert(self, stamp_ns: int, q: np.ndarray) -> None:
+        if self._stamps and stamp_ns >= self._stamps[-1]:
+            i = len(self._stamps)
+        else:  # out of order (or a robot clock reset): keep the list sorted
+            i = bisect.bisect_right(self._stamps, stamp_ns)
+        if i > 0 and self._stamps[i - 1] == stamp_ns:
+            self._qs[i - 1] = q
+            return
+        self._stamps.insert(i, stamp_ns)
+        self._qs.insert(i, q)
+        if len(self._stamps) > self.capacity:
+            del self._stamps[: len(self._stamps) - self.capacity]
+            del self._qs[: len(self._qs) - self.capacity]
 
     def clear(self) -> None:
         with self._lock:
             self._stamps.clear()
             self._qs.clear()
+            self._restart_run.clear()
 
     def at(self, stamp_ns: int, window_ns: int, final: bool = False) -> tuple[Lookup, JointSample | None]:
         """The configuration at ``stamp_ns``.

@@ -63,8 +63,10 @@ def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
     return None
 
 
-# A robot clock that went back (a restarted simulator, a replay that loops) is followed once this many states
-# over this much wall time agree on the new timeline; a single stale or replayed state is still dropped.
+# A robot clock that went back (a restarted simulator, a replay that loops) or jumped ahead (a replay restamped
+# to the wall clock after a sim-time session) is followed once this many states over this much wall time agree
+# on the new timeline; a single stale, replayed or forged state is still dropped. The run is fed only with
+# refused states and cleared by every accepted one, so it cannot confirm while the current source still talks.
 RESTART_CONFIRM_STATES = 5
 RESTART_CONFIRM_S = 0.3
 
@@ -79,7 +81,7 @@ class ClockRestartDetector:
         self._run.clear()
 
     def confirms(self, st: RobotState) -> bool:
-        """Feed a state refused as out of order; True once the new timeline is confirmed."""
+        """Feed a state refused as out of order or future-stamped; True once the new timeline is confirmed."""
         if self._run and state_order_problem(self._run[-1], st) is not None:
             self._run.clear()
         self._run.append(st)
@@ -128,11 +130,13 @@ class ZenohSimBackend(ArmBackend):
             return
         with self._cond:
             reason = state_order_problem(self._latest, st)
-            if reason == "out_of_order" and self._restart.confirms(st):
+            if reason in ("out_of_order", "future_stamp") and self._restart.confirms(st):
                 import logging
 
                 back_s = (self._latest.stamp_ns - st.stamp_ns) / 1e9 if self._latest is not None else 0.0
-                logging.getLogger(__name__).warning("robot clock restarted: stamps went back %.3f s", back_s)
+                logging.getLogger(__name__).warning(
+                    "robot clock restarted: stamps went %s %.3f s", "back" if back_s > 0 else "ahead", abs(back_s)
+                )
                 self.node.counters_for(item.key).on_dropped("clock_restart")  # counted: the state itself is taken
                 reason = None
             elif reason is None:
