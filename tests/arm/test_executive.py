@@ -320,7 +320,9 @@ def test_the_sim_backend_follows_a_robot_clock_that_jumped_ahead_once_confirmed(
     wall = [100.0]
     monkeypatch.setattr(sim, "time", types.SimpleNamespace(monotonic=lambda: wall[0]))
     drops: Counter[str] = Counter()
-    node = types.SimpleNamespace(counters_for=lambda key: types.SimpleNamespace(on_dropped=lambda reason: drops.update([reason])))
+    node = types.SimpleNamespace(
+        counters_for=lambda key: types.SimpleNamespace(on_dropped=lambda reason: drops.update([reason]))
+    )
     backend = sim.ZenohSimBackend(node)
     q = np.zeros(7)
 

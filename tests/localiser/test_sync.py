@@ -88,8 +88,12 @@ def test_joint_history_follows_a_clock_that_went_back_once_confirmed() -> None:
     assert not h.add(5 * MS, np.full(7, 9.0))  # one stale state is ignored...
     assert not h.add(10_050 * MS, np.zeros(7))  # ...and the old timeline goes on
     assert h.at(5 * MS, window_ns=MS, final=True)[0] is Lookup.MISSING
-    confirmed = [h.add(t * MS, np.full(7, float(t))) for t in range(10, 10 + 10 * RESTART_CONFIRM_STATES, 10)]
-    assert confirmed == [False] * (RESTART_CONFIRM_STATES - 1) + [True] and h.restarts == 1
+    assert h.add(10 * MS, np.full(7, 10.0)) is False
+    # a mask of the new timeline that comes before the restart is confirmed waits for it (was: no_joint_state)
+    assert h.at(10 * MS, window_ns=MS)[0] is Lookup.WAIT
+    assert h.at(10 * MS, window_ns=MS, final=True)[0] is Lookup.MISSING
+    confirmed = [h.add(t * MS, np.full(7, float(t))) for t in range(20, 10 + 10 * RESTART_CONFIRM_STATES, 10)]
+    assert confirmed == [False] * (RESTART_CONFIRM_STATES - 2) + [True] and h.restarts == 1
     status, s = h.at(25 * MS, window_ns=10 * MS)
     assert status is Lookup.FOUND and s.q[0] == pytest.approx(25.0)  # interpolated on the new timeline
     assert h.at(10_030 * MS, window_ns=MS, final=True)[0] is Lookup.MISSING  # the old one is gone

@@ -90,7 +90,7 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
 
     collector = Collector(router.session, "harvest/panda0/**")
     try:
-        rep = spawn(["replay", str(out), "-e", router.endpoint, "--wait-for-subscribers", "20", "--json",
+        rep = spawn(["replay", str(out), "-e", router.endpoint, "--wait-for-subscribers", "20", "--json", "--keep-stamps",
                      "-t", "harvest/*/camera/**", "-t", "harvest/*/perception/masks", "-t", "harvest/*/localiser/*"],
                     tmp_path, "replay")  # fmt: skip
         procs.append(rep)
@@ -134,7 +134,7 @@ def test_replay_selection_start_offset_rate_and_loop(router, procs, tmp_path):
     sent = _synthetic_recording(path)
     collector = Collector(router.session, "harvest/**")
     try:
-        rep = spawn(["replay", str(path), "-e", router.endpoint, "--wait-for-subscribers", "20", "--json",
+        rep = spawn(["replay", str(path), "-e", router.endpoint, "--wait-for-subscribers", "20", "--json", "--keep-stamps",
                      "-t", "harvest/*/perception/masks", "--start", "0.5", "--rate", "4", "--loop", "2"],
                     tmp_path, "replay")  # fmt: skip
         procs.append(rep)

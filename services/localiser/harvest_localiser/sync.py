@@ -164,6 +164,8 @@ class JointHistory:
         with self._lock:
             if not self._stamps:
                 return (Lookup.MISSING if final else Lookup.WAIT), None
+            if self._restart_run and stamp_ns < self._stamps[-1] - RESTART_GAP_NS and not final:
+                return Lookup.WAIT, None  # on the timeline a restart run is confirming: its states are coming
             i = bisect.bisect_left(self._stamps, stamp_ns)
             if i < len(self._stamps) and self._stamps[i] == stamp_ns:
                 return Lookup.FOUND, JointSample(self._qs[i].copy(), stamp_ns, 0, False)

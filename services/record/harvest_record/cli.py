@@ -123,13 +123,20 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
         "typed publishers (same encoding and QoS as live), byte-equal payloads and the recorded spacing (log "
         "time) divided by --rate. Foxglove channels are not replayed. A truncated or corrupt file is refused with "
         "the reason; --allow-truncated plays the complete chunks of a killed recording. Streams that move a robot "
-        "(arm/command, arm/joint_trajectory, arm/gripper_command) are skipped unless --actuation is given.",
+        "(arm/command, arm/joint_trajectory, arm/gripper_command) are skipped unless --actuation is given. Stamps "
+        "are moved onto the current clock (one offset per pass, later passes of --loop after earlier ones) so that "
+        "running services accept the replay; --keep-stamps publishes the recorded bytes unchanged.",
     )
     p.add_argument("input", metavar="FILE.mcap")
     p.add_argument(
         "--actuation",
         action="store_true",
         help="also replay arm commands, joint trajectories and gripper commands (they move a live robot)",
+    )
+    p.add_argument(
+        "--keep-stamps",
+        action="store_true",
+        help="publish the recorded stamps (byte-equal payloads); running services may refuse them as old",
     )
     p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
     p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
@@ -166,6 +173,8 @@ def _replay(args: argparse.Namespace) -> int:
         ov.append("allow_truncated=true")
     if args.actuation:
         ov.append("actuation=true")
+    if args.keep_stamps:
+        ov.append("keep_stamps=true")
     if args.wait_for_subscribers:
         ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
     cfg = _load(ReplayConfig, "replay", args, ov)
@@ -186,6 +195,8 @@ def _replay(args: argparse.Namespace) -> int:
         late = d["lateness_ms"]
         print(f"published {d['messages']} messages in {d['duration_s']:.2f} s ({d['loops']} loops); lateness "
               f"median {late['median']:.2f} ms, p99 {late['p99']:.2f} ms, max {late['max']:.2f} ms")  # fmt: skip
+        if d["restamp_offsets_s"]:
+            print(f"stamps moved by {', '.join(f'{o:+.3f}' for o in d['restamp_offsets_s'])} s (one per pass)")
         for topic, why in sorted(d["skipped"].items()):
             print(f"  not replayed: {topic} ({why})")
     return 0

@@ -96,6 +96,9 @@ class ReplayConfig(ServiceConfig):
     # Streams that move a robot (arm commands, joint trajectories, gripper commands) are never replayed unless
     # this is set: a recording replayed beside a live arm must not make it move.
     actuation: bool = False
+    # Stamps are moved onto the current clock (replay.py, restamp.py) unless this is set: services running beside
+    # the replay refuse stamps from the past (the arm: out_of_order; the localiser: no_joint_state).
+    keep_stamps: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

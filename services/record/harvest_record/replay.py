@@ -3,7 +3,8 @@
 Each recorded topic that matches a harvest stream is republished on the same key with harvest_core's
 ``TypedPublisher`` for that stream (same encoding, congestion control and priority as the live publisher), with
 the recorded payload bytes, at the recorded log-time spacing divided by ``rate``. Derived Foxglove channels and
-keys that are no harvest stream are not replayed (they are reported).
+keys that are no harvest stream are not replayed (they are reported). Unless ``keep_stamps`` is set, every stamp is
+moved onto the current clock first (``restamp.py``), so that running services accept the replay, loop after loop.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from harvest_core.stats import StreamCounters
 from . import reader
 from .config import ReplayConfig
 from .errors import TopicError
+from .restamp import Restamper
 from .schemas import stream_for_topic
 
 log = logging.getLogger(__name__)
@@ -77,6 +79,7 @@ class ReplayReport:
     lateness_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENESS_WINDOW))  # publish - due
     skipped: dict[str, str] = field(default_factory=dict)
     unmatched: list[str] = field(default_factory=list)  # topics nobody subscribed to within the wait
+    restamp_offsets_ns: list[int] = field(default_factory=list)  # added to every stamp, one per pass
 
     def to_dict(self) -> dict:
         late = sorted(self.lateness_ms)
@@ -92,6 +95,7 @@ class ReplayReport:
             },
             "skipped": self.skipped,
             "unmatched": self.unmatched,
+            "restamp_offsets_s": [round(o / 1e9, 6) for o in self.restamp_offsets_ns],
         }
 
 
@@ -133,6 +137,7 @@ class Replayer:
         self._progress = progress
         self._clock = clock
         self._publishers: dict[str, TypedPublisher] = {}
+        self._restamper = None if cfg.keep_stamps else Restamper()
 
     def _publisher(self, topic: str) -> TypedPublisher:
         pub = self._publishers.get(topic)
@@ -161,11 +166,15 @@ class Replayer:
         t_begin = self._clock()
         try:
             while not self.stop.is_set() and (self.cfg.loop == 0 or rep.loops < self.cfg.loop):
+                if self._restamper is not None:
+                    self._restamper.start_pass()
                 self._play_once(start_ns, rep)
                 if not self.stop.is_set():
                     rep.loops += 1
         finally:
             rep.duration_s = self._clock() - t_begin
+            if self._restamper is not None:
+                rep.restamp_offsets_ns = list(self._restamper.offsets_ns)
             for pub in self._publishers.values():
                 pub.close()
             self._publishers.clear()
@@ -188,7 +197,10 @@ class Replayer:
                 if due > now and self.stop.wait(due - now):
                     return
                 rep.lateness_ms.append((self._clock() - due) * 1e3)
-            self._publisher(msg.topic).put_bytes(msg.data)
+            data = msg.data
+            if self._restamper is not None:
+                data = self._restamper.apply(self.plan.streams[msg.topic].message, data)
+            self._publisher(msg.topic).put_bytes(data)
             rep.published[msg.topic] += 1
             if self._progress is not None:
                 self._progress(1)
