@@ -139,3 +139,20 @@ def test_child_output_is_rotated(tmp_path):
     assert logs == ["noisy.log", "noisy.log.1", "noisy.log.2"]
     assert all(p.stat().st_size <= 20000 + 100 for p in tmp_path.glob("noisy.log*"))
     assert "2999" in (tmp_path / "noisy.log").read_text()
+
+
+def test_connected_processes_get_the_launch_robot_unless_they_name_one(tmp_path):
+    """`harvest launch MANIFEST --robot panda1` runs the same stack in another robot's key space."""
+    argv = [sys.executable, "-c", "import sys; print('ARGV', sys.argv[1:])"]
+    procs = [
+        {"name": "plain", "cmd": argv, "service": "-", "restart": "never"},
+        {"name": "own", "cmd": [*argv, "--robot", "mine"], "service": "-", "restart": "never"},
+    ]
+    m = manifest_from_dict(_manifest({"log_dir": str(tmp_path), "robot_id": "panda1"}, procs=procs))
+    with Launcher(m) as launcher:
+        for p in launcher.procs.values():
+            p.wait(20)
+    plain = (tmp_path / "plain.log").read_text()
+    own = (tmp_path / "own.log").read_text()
+    assert f"'--connect', '{launcher.endpoint}', '--robot', 'panda1']" in plain
+    assert "'--robot', 'mine', '--connect'" in own and "panda1" not in own

@@ -315,6 +315,19 @@ def register_launch(sub: argparse._SubParsersAction) -> None:
         metavar="ENDPOINT",
         help="use the router at ENDPOINT (another machine's) instead of hosting one",
     )
+    p.add_argument(
+        "--router-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="host the router on ENDPOINT instead of the manifest's router_listen (e.g. tcp/0.0.0.0:7447, so "
+        "that another host's launch can connect)",
+    )
+    p.add_argument(
+        "--robot",
+        default="",
+        metavar="ID",
+        help="launch the manifest for this robot: its robot_id, and --robot ID given to every process it connects",
+    )
     p.set_defaults(func=_launch)
 
 
@@ -323,7 +336,13 @@ def _launch(args: argparse.Namespace) -> int:
 
     from .launch import load_manifest, run_manifest
 
-    overrides = {"router_connect": args.router_connect} if args.router_connect else None
+    overrides: dict = {}
+    if args.router_connect:
+        overrides["router_connect"] = args.router_connect
+    if args.router_listen:
+        overrides["router_listen"] = args.router_listen
+    if args.robot:
+        overrides["robot_id"] = args.robot
     manifest = load_manifest(args.manifest, overrides, host=args.host)
     if args.check:
         print(json.dumps(asdict(manifest), indent=2))

@@ -15,7 +15,9 @@ Manifest::
     restart = "never"                           # "on-failure" or "always" (bounded by max_restarts)
     host = "arm-pc"                             # optional: `harvest launch --host arm-pc` starts only these
 
-Each process gets ``--connect <router>`` appended when ``connect = true`` (default). The launcher hosts the
+Each process gets ``--connect <router>`` and ``--robot <robot_id>`` appended when ``connect = true`` (default;
+``--robot`` only when its command names no robot), so ``harvest launch MANIFEST --robot panda1`` starts the same
+stack for another robot, in its own key space, on the same network. The launcher hosts the
 router on ``router_listen``, or, with ``router_connect`` (another machine's router, e.g. the arm computer's),
 hosts none and connects its processes there: one manifest for the whole robot, each host launching its
 subset. It waits for each service's liveliness token before starting the next one, writes each process's
@@ -203,6 +205,8 @@ class Launcher:
         cmd = _resolve(list(spec.cmd))
         if spec.connect:
             cmd += ["--connect", self.endpoint]
+            if "--robot" not in cmd:
+                cmd += ["--robot", self.manifest.launch.robot_id]
         env = dict(os.environ)
         env.update(spec.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
