@@ -96,12 +96,45 @@ def test_a_client_without_a_certificate_is_refused(certs):
 
     endpoint, router = _acl_router(certs)
     try:
-        with pytest.raises(SessionError, match="cannot join"):
+        # Zenoh says only "Unable to connect", as for a router that is down: the error names the certificates
+        with pytest.raises(SessionError, match="accepts connections but refuses the zenoh session: check the TLS"):
             open_session(
                 ZenohSettings(
                     connect=[endpoint],
                     overrides=[f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}"],
                 )
             )
+    finally:
+        router.close()
+
+
+def test_a_router_that_is_down_is_told_apart_from_one_that_refuses(certs, caplog):
+    """Boot order (router not up yet) and TLS misconfiguration are logged differently while a service waits."""
+    import logging
+
+    from harvest_core.session import SessionError
+    from tests.helpers import wait_until
+
+    with pytest.raises(SessionError, match="Is a router running there"):
+        open_session(ZenohSettings(connect=[f"tls/localhost:{free_port()}"]))
+    endpoint, router = _acl_router(certs)
+    stop, errors = threading.Event(), []
+
+    def service_start() -> None:  # a service without its certificate waits for ever (router_wait_s = -1)
+        try:
+            open_session(ZenohSettings(connect=[endpoint]), stop, -1).close()
+        except SessionError as exc:
+            errors.append(exc)
+
+    waiter = threading.Thread(target=service_start, daemon=True)
+    try:
+        with caplog.at_level(logging.WARNING, logger="harvest_core.session"):
+            waiter.start()
+            wait_until(lambda: len(caplog.records) >= 2, timeout=10, what="two refused attempts")
+            stop.set()
+            waiter.join(10)
+        lines = [r.getMessage() for r in caplog.records]
+        assert all("refuses the zenoh session: check the TLS certificates" in line for line in lines), lines
+        assert len(errors) == 1  # it gave up only when stopped
     finally:
         router.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -143,6 +144,34 @@ class SessionError(HarvestError):
     """The Zenoh session could not be opened (no router reachable in client mode, bad TLS, ...)."""
 
 
+def listening(endpoint: str, timeout_s: float = 0.3) -> bool | None:
+    """Whether something accepts a TCP connection at a ``tcp/`` or ``tls/`` endpoint (None: cannot tell)."""
+    proto, _, rest = endpoint.partition("/")
+    host, sep, port = rest.split("#")[0].split("?")[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not sep or not port.isdigit():
+        return None
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def _why_not_joined(settings: ZenohSettings) -> str:
+    """Zenoh says only "Unable to connect" whether the router is down or refused us: tell the two apart."""
+    answering = [e for e in settings.connect if listening(e)]
+    if not answering:
+        return "no zenoh router there yet"
+    tls = any(e.startswith("tls/") for e in answering)
+    hint = (
+        "check the TLS certificates (root_ca_certificate, connect_certificate / connect_private_key, "
+        "enable_mtls) against the router's CA, and the router's log"
+        if tls
+        else "is it a zenoh router, and does it expect tls/ instead of tcp/? see the router's log"
+    )
+    return f"{', '.join(answering)} accepts connections but refuses the zenoh session: {hint}"
+
+
 def open_session(
     settings: ZenohSettings, stop: threading.Event | None = None, wait_s: float | None = None
 ) -> zenoh.Session:
@@ -162,12 +191,21 @@ def open_session(
             return session
         except zenoh.ZError as exc:
             left = None if deadline is None else deadline - time.monotonic()
+            why = _why_not_joined(settings) if settings.mode == "client" else ""
             if (left is not None and left <= 0) or (stop is not None and stop.is_set()):
+                hint = (
+                    why
+                    if why and not why.startswith("no zenoh router")
+                    else "Is a router running there (`harvest router`)?"
+                )
                 raise SessionError(
-                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. "
-                    "Is a router running there (`harvest router`)?"
+                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. {hint}"
                 ) from exc
-            log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
+            if why and not why.startswith("no zenoh router"):
+                # a misconfiguration waits in vain: say so on every attempt, not "not up yet"
+                log.warning("cannot join via %s (attempt %d): %s; retrying in %.1f s", where, attempt, why, delay)
+            else:
+                log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
             wait = delay if left is None else min(delay, max(left, 0.0))
             if stop is not None:
                 stop.wait(wait)
