@@ -120,3 +120,20 @@ def test_zenoh_config_file_beats_builtin_defaults_and_explicit_values_beat_the_f
     assert s.listen == [] and json.loads(build_config(s).get_json("listen/endpoints")) == ["tcp/127.0.0.1:17448"]
     assert router_settings(["tcp/127.0.0.1:9"], str(r)).listen == ["tcp/127.0.0.1:9"]
     assert router_settings().listen == ["tcp/127.0.0.1:7447"]
+
+
+def test_sessions_retry_a_lost_router_every_second_unless_the_file_or_a_flag_says_otherwise(tmp_path):
+    import json
+
+    from harvest_core.session import RECONNECT_RETRY
+
+    assert json.loads(build_config(ZenohSettings()).get_json("connect/retry")) == RECONNECT_RETRY
+    f = tmp_path / "slow.json5"
+    f.write_text("{ connect: { retry: { period_init_ms: 2000, period_max_ms: 8000, period_increase_factor: 2 } } }")
+    assert (
+        json.loads(build_config(ZenohSettings(config_file=str(f))).get_json("connect/retry"))["period_max_ms"] == 8000
+    )
+    flag = ZenohSettings(
+        overrides=["connect/retry={period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"]
+    )
+    assert json.loads(build_config(flag).get_json("connect/retry"))["period_max_ms"] == 500

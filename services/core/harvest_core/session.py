@@ -23,6 +23,10 @@ from .errors import ConfigError, HarvestError
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# How often a session retries a lost router (or a peered router). Zenoh's own default backs off 1 s doubling to
+# 4 s: a router back after a 3.5 s outage was rejoined 3.5 s after it listened again; with this, 1.3 s
+# (docs/fault-table.md). The cost is one TCP connect a second while the router is down.
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
 
 
@@ -85,6 +89,8 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     put("scouting/multicast/enabled", settings.multicast_scouting, defaults.multicast_scouting)
+    if not file_sets("connect/retry"):
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     for ov in settings.overrides:
         key, value = ov.split("=", 1)
         try:
