@@ -1,5 +1,6 @@
 """A recording replayed into a running localiser process: restamped, looped, and replayed again with its own
-stamps (time going backwards) — targets come out of every pass (issue 14)."""
+stamps (time going backwards) — targets come out of every pass; a key the localiser publishes is refused
+(issue 14)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from tests.helpers import WAIT_S, query_health, wait_alive, wait_until
 from tests.localiser.synthetic import sphere_scene
 from tests.localiser.test_pipeline import HOME_Q, frame_msg, masks_msg
 
-from .conftest import Collector, spawn
+from .conftest import Collector, make_targets, spawn
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -116,6 +117,20 @@ def test_replay_into_a_running_localiser_restamped_looped_and_with_recorded_stam
     masks, frames = stats("masks"), stats("rgbd")
     frames_lost = 4 * n_masks - frames.received
     assert dict(masks.drop_reasons) == ({"no_frame": frames_lost} if frames_lost else {})
+
+    # 3. a key that a live service publishes (the localiser's targets) is refused unless forced
+    theirs = tmp_path / "targets.mcap"
+    with RecordingWriter(theirs, WriterOptions()) as w:
+        for i in range(3):
+            msg = make_targets(i, T0_NS + i * 100 * MS)
+            w.write(STREAMS["targets"].key(ROBOT), msg.SerializeToString(), T0_NS + i * 100 * MS, None, type(msg))
+    refused = spawn(["replay", str(theirs), "-e", router.endpoint], tmp_path, "replay-refused")
+    procs.append(refused)
+    assert refused.wait(WAIT_S) == 2
+    assert "live publishers already hold" in refused.stderr() and "panda0/localiser" in refused.stderr()
+    forced = spawn(["replay", str(theirs), "-e", router.endpoint, "--force-live"], tmp_path, "replay-forced")
+    procs.append(forced)
+    assert forced.wait(WAIT_S) == 0, forced.stderr()
     targets.close()
     assert loc.terminate() == 0, loc.stderr()
     assert "joint history restarted" in loc.stderr()

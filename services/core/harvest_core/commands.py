@@ -85,6 +85,16 @@ def _live_services(session, robot_pattern: str, timeout: float) -> list[tuple[st
     return out
 
 
+def live_publishers(session, timeout: float = 1.0, exclude_pid: int | None = None) -> dict[str, list[str]]:
+    """key -> the live services ("robot/service") whose health says they publish it (``exclude_pid``: not us)."""
+    healths = [
+        (f"{r}/{s}", h)
+        for r, s, h in _live_services(session, "*", timeout)
+        if h is not None and (exclude_pid is None or h.pid != exclude_pid)
+    ]
+    return {key: sorted(row["publishers"]) for key, row in stream_table(healths).items() if row["publishers"]}
+
+
 def _health_of(session, robot: str, service: str, timeout: float):
     from harvest.v1 import health_pb2
 

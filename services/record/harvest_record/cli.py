@@ -125,7 +125,8 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
         "the reason; --allow-truncated plays the complete chunks of a killed recording. Streams that move a robot "
         "(arm/command, arm/joint_trajectory, arm/gripper_command) are skipped unless --actuation is given. Stamps "
         "are moved onto the current clock (one offset per pass, later passes of --loop after earlier ones) so that "
-        "running services accept the replay; --keep-stamps publishes the recorded bytes unchanged.",
+        "running services accept the replay; --keep-stamps publishes the recorded bytes unchanged. A key that a live "
+        "service already publishes is refused unless --force-live.",
     )
     p.add_argument("input", metavar="FILE.mcap")
     p.add_argument(
@@ -137,6 +138,11 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
         "--keep-stamps",
         action="store_true",
         help="publish the recorded stamps (byte-equal payloads); running services may refuse them as old",
+    )
+    p.add_argument(
+        "--force-live",
+        action="store_true",
+        help="replay even on keys that a live service already publishes (refused by default)",
     )
     p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
     p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
@@ -175,6 +181,8 @@ def _replay(args: argparse.Namespace) -> int:
         ov.append("actuation=true")
     if args.keep_stamps:
         ov.append("keep_stamps=true")
+    if args.force_live:
+        ov.append("force_live=true")
     if args.wait_for_subscribers:
         ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
     cfg = _load(ReplayConfig, "replay", args, ov)

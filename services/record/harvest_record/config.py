@@ -99,6 +99,9 @@ class ReplayConfig(ServiceConfig):
     # Stamps are moved onto the current clock (replay.py, restamp.py) unless this is set: services running beside
     # the replay refuse stamps from the past (the arm: out_of_order; the localiser: no_joint_state).
     keep_stamps: bool = False
+    # A key that a live service publishes (its health says so) is refused unless this is set: replayed and live
+    # messages interleaved on one key make two timelines that no subscriber can follow.
+    force_live: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

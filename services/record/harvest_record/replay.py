@@ -10,6 +10,7 @@ moved onto the current clock first (``restamp.py``), so that running services ac
 from __future__ import annotations
 
 import logging
+import os
 import statistics
 import threading
 import time
@@ -34,6 +35,7 @@ log = logging.getLogger(__name__)
 _MATCH_POLL_S = 0.02
 # Streams whose messages make a robot move; replayed only with ReplayConfig.actuation.
 ACTUATION_STREAMS = frozenset({"arm_command", "joint_trajectory", "gripper_command"})
+LIVE_CHECK_TIMEOUT_S = 1.0  # for the services' liveliness and health replies
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
 
@@ -147,8 +149,26 @@ class Replayer:
             self._publishers[topic] = pub
         return pub
 
+    def check_no_live_publisher(self) -> None:
+        """Raise TopicError when a live service publishes a key this replay would publish: two timelines
+        interleaved on one key (a live simulator's joint states and replayed ones) confuse every subscriber."""
+        from harvest_core.commands import live_publishers
+
+        live = live_publishers(self.session, LIVE_CHECK_TIMEOUT_S, exclude_pid=os.getpid())
+        busy = {t: live[t] for t in sorted(self.plan.streams) if t in live}
+        if busy:
+            held = "; ".join(f"{t} by {', '.join(who)}" for t, who in busy.items())
+            raise TopicError(
+                f"live publishers already hold keys this replay would publish ({held}): stop them, leave the keys "
+                "out with -t, or pass --force-live"
+            )
+
     def run(self) -> ReplayReport:
         rep = ReplayReport(skipped=dict(self.plan.skipped))
+        if self.cfg.force_live:
+            log.warning("--force-live: replaying beside any live publisher of the same keys")
+        else:
+            self.check_no_live_publisher()
         for topic in self.plan.streams:  # declared up front so the network sees them before the first sample
             self._publisher(topic)
         if self.cfg.wait_for_subscribers_s > 0:
