@@ -163,16 +163,16 @@ def listening(endpoint: str, timeout_s: float = 0.3) -> bool | None:
         return False
 
 
-def _why_not_joined(settings: ZenohSettings) -> str:
-    """Zenoh says only "Unable to connect" whether the router is down or refused us: tell the two apart."""
+def refusal(settings: ZenohSettings) -> str | None:
+    """Why a client could not join when something listens at its endpoints (None: nothing does, the router is
+    not up). Zenoh says only "Unable to connect" in both cases; a TLS misconfiguration waits in vain."""
     answering = [e for e in settings.connect if listening(e)]
     if not answering:
-        return "no zenoh router there yet"
-    tls = any(e.startswith("tls/") for e in answering)
+        return None
     hint = (
         "check the TLS certificates (root_ca_certificate, connect_certificate / connect_private_key, "
         "enable_mtls) against the router's CA, and the router's log"
-        if tls
+        if any(e.startswith("tls/") for e in answering)
         else "is it a zenoh router, and does it expect tls/ instead of tcp/? see the router's log"
     )
     return f"{', '.join(answering)} accepts connections but refuses the zenoh session: {hint}"
@@ -197,18 +197,13 @@ def open_session(
             return session
         except zenoh.ZError as exc:
             left = None if deadline is None else deadline - time.monotonic()
-            why = _why_not_joined(settings) if settings.mode == "client" else ""
+            why = refusal(settings) if settings.mode == "client" else None
             if (left is not None and left <= 0) or (stop is not None and stop.is_set()):
-                hint = (
-                    why
-                    if why and not why.startswith("no zenoh router")
-                    else "Is a router running there (`harvest router`)?"
-                )
+                hint = why or "Is a router running there (`harvest router`)?"
                 raise SessionError(
                     f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. {hint}"
                 ) from exc
-            if why and not why.startswith("no zenoh router"):
-                # a misconfiguration waits in vain: say so on every attempt, not "not up yet"
+            if why:
                 log.warning("cannot join via %s (attempt %d): %s; retrying in %.1f s", where, attempt, why, delay)
             else:
                 log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
