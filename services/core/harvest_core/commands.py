@@ -115,6 +115,16 @@ def live_services(session, robot_pattern: str, timeout: float) -> list[tuple[str
     return out
 
 
+def live_publishers(session, timeout: float = 1.0, exclude_pid: int | None = None) -> dict[str, list[str]]:
+    """key -> the live services ("robot/service") whose health says they publish it (``exclude_pid``: not us)."""
+    healths = [
+        (f"{r}/{s}", h)
+        for r, s, h in live_services(session, "*", timeout)
+        if h is not None and (exclude_pid is None or h.pid != exclude_pid)
+    ]
+    return {key: sorted(row["publishers"]) for key, row in stream_table(healths).items() if row["publishers"]}
+
+
 def _health_of(session, robot: str, service: str, timeout: float):
     from harvest.v1 import health_pb2
 
@@ -463,6 +473,19 @@ def register_launch(sub: argparse._SubParsersAction) -> None:
         metavar="ENDPOINT",
         help="use the router at ENDPOINT (another machine's) instead of hosting one",
     )
+    p.add_argument(
+        "--router-listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="host the router on ENDPOINT instead of the manifest's router_listen (e.g. tcp/0.0.0.0:7447, so "
+        "that another host's launch can connect)",
+    )
+    p.add_argument(
+        "--robot",
+        default="",
+        metavar="ID",
+        help="launch the manifest for this robot: its robot_id, and --robot ID given to every process it connects",
+    )
     p.set_defaults(func=_launch)
 
 
@@ -471,7 +494,13 @@ def _launch(args: argparse.Namespace) -> int:
 
     from .launch import load_manifest, run_manifest
 
-    overrides = {"router_connect": args.router_connect} if args.router_connect else None
+    overrides: dict = {}
+    if args.router_connect:
+        overrides["router_connect"] = args.router_connect
+    if args.router_listen:
+        overrides["router_listen"] = args.router_listen
+    if args.robot:
+        overrides["robot_id"] = args.robot
     manifest = load_manifest(args.manifest, overrides, host=args.host)
     if args.check:
         print(json.dumps(asdict(manifest), indent=2))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -22,6 +23,10 @@ from .errors import ConfigError, HarvestError
 log = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# How often a session retries a lost router (or a peered router). Zenoh's own default backs off 1 s doubling to
+# 4 s: a router back after a 3.5 s outage was rejoined 3.5 s after it listened again; with this, 1.3 s
+# (docs/fault-table.md). The cost is one TCP connect a second while the router is down.
+RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
 
 
@@ -84,6 +89,8 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     put("scouting/multicast/enabled", settings.multicast_scouting, defaults.multicast_scouting)
+    if not file_sets("connect/retry"):
+        conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
     for ov in settings.overrides:
         key, value = ov.split("=", 1)
         try:
@@ -143,6 +150,34 @@ class SessionError(HarvestError):
     """The Zenoh session could not be opened (no router reachable in client mode, bad TLS, ...)."""
 
 
+def listening(endpoint: str, timeout_s: float = 0.3) -> bool | None:
+    """Whether something accepts a TCP connection at a ``tcp/`` or ``tls/`` endpoint (None: cannot tell)."""
+    proto, _, rest = endpoint.partition("/")
+    host, sep, port = rest.split("#")[0].split("?")[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not sep or not port.isdigit():
+        return None
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def refusal(settings: ZenohSettings) -> str | None:
+    """Why a client could not join when something listens at its endpoints (None: nothing does, the router is
+    not up). Zenoh says only "Unable to connect" in both cases; a TLS misconfiguration waits in vain."""
+    answering = [e for e in settings.connect if listening(e)]
+    if not answering:
+        return None
+    hint = (
+        "check the TLS certificates (root_ca_certificate, connect_certificate / connect_private_key, "
+        "enable_mtls) against the router's CA, and the router's log"
+        if any(e.startswith("tls/") for e in answering)
+        else "is it a zenoh router, and does it expect tls/ instead of tcp/? see the router's log"
+    )
+    return f"{', '.join(answering)} accepts connections but refuses the zenoh session: {hint}"
+
+
 def open_session(
     settings: ZenohSettings, stop: threading.Event | None = None, wait_s: float | None = None
 ) -> zenoh.Session:
@@ -162,12 +197,16 @@ def open_session(
             return session
         except zenoh.ZError as exc:
             left = None if deadline is None else deadline - time.monotonic()
+            why = refusal(settings) if settings.mode == "client" else None
             if (left is not None and left <= 0) or (stop is not None and stop.is_set()):
+                hint = why or "Is a router running there (`harvest router`)?"
                 raise SessionError(
-                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. "
-                    "Is a router running there (`harvest router`)?"
+                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. {hint}"
                 ) from exc
-            log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
+            if why:
+                log.warning("cannot join via %s (attempt %d): %s; retrying in %.1f s", where, attempt, why, delay)
+            else:
+                log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
             wait = delay if left is None else min(delay, max(left, 0.0))
             if stop is not None:
                 stop.wait(wait)

@@ -3,12 +3,14 @@
 Each recorded topic that matches a harvest stream is republished on the same key with harvest_core's
 ``TypedPublisher`` for that stream (same encoding, congestion control and priority as the live publisher), with
 the recorded payload bytes, at the recorded log-time spacing divided by ``rate``. Derived Foxglove channels and
-keys that are no harvest stream are not replayed (they are reported).
+keys that are no harvest stream are not replayed (they are reported). Unless ``keep_stamps`` is set, every stamp is
+moved onto the current clock first (``restamp.py``), so that running services accept the replay, loop after loop.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import statistics
 import threading
 import time
@@ -25,6 +27,7 @@ from harvest_core.stats import StreamCounters
 from . import reader
 from .config import ReplayConfig
 from .errors import TopicError
+from .restamp import Restamper
 from .schemas import stream_for_topic
 
 log = logging.getLogger(__name__)
@@ -35,6 +38,7 @@ _MATCH_POLL_S = 0.02
 ACTUATION_STREAMS = frozenset(
     {"arm_command", "arm_estop", "arm_reset", "joint_trajectory", "gripper_command", "heartbeat"}
 )
+LIVE_CHECK_TIMEOUT_S = 1.0  # for the services' liveliness and health replies
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
 
@@ -80,6 +84,7 @@ class ReplayReport:
     lateness_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENESS_WINDOW))  # publish - due
     skipped: dict[str, str] = field(default_factory=dict)
     unmatched: list[str] = field(default_factory=list)  # topics nobody subscribed to within the wait
+    restamp_offsets_ns: list[int] = field(default_factory=list)  # added to every stamp, one per pass
 
     def to_dict(self) -> dict:
         late = sorted(self.lateness_ms)
@@ -95,6 +100,7 @@ class ReplayReport:
             },
             "skipped": self.skipped,
             "unmatched": self.unmatched,
+            "restamp_offsets_s": [round(o / 1e9, 6) for o in self.restamp_offsets_ns],
         }
 
 
@@ -136,6 +142,7 @@ class Replayer:
         self._progress = progress
         self._clock = clock
         self._publishers: dict[str, TypedPublisher] = {}
+        self._restamper = None if cfg.keep_stamps else Restamper()
 
     def _publisher(self, topic: str) -> TypedPublisher:
         pub = self._publishers.get(topic)
@@ -145,8 +152,26 @@ class Replayer:
             self._publishers[topic] = pub
         return pub
 
+    def check_no_live_publisher(self) -> None:
+        """Raise TopicError when a live service publishes a key this replay would publish: two timelines
+        interleaved on one key (a live simulator's joint states and replayed ones) confuse every subscriber."""
+        from harvest_core.commands import live_publishers
+
+        live = live_publishers(self.session, LIVE_CHECK_TIMEOUT_S, exclude_pid=os.getpid())
+        busy = {t: live[t] for t in sorted(self.plan.streams) if t in live}
+        if busy:
+            held = "; ".join(f"{t} by {', '.join(who)}" for t, who in busy.items())
+            raise TopicError(
+                f"live publishers already hold keys this replay would publish ({held}): stop them, leave the keys "
+                "out with -t, or pass --force-live"
+            )
+
     def run(self) -> ReplayReport:
         rep = ReplayReport(skipped=dict(self.plan.skipped))
+        if self.cfg.force_live:
+            log.warning("--force-live: replaying beside any live publisher of the same keys")
+        else:
+            self.check_no_live_publisher()
         for topic in self.plan.streams:  # declared up front so the network sees them before the first sample
             self._publisher(topic)
         if self.cfg.wait_for_subscribers_s > 0:
@@ -164,11 +189,15 @@ class Replayer:
         t_begin = self._clock()
         try:
             while not self.stop.is_set() and (self.cfg.loop == 0 or rep.loops < self.cfg.loop):
+                if self._restamper is not None:
+                    self._restamper.start_pass()
                 self._play_once(start_ns, rep)
                 if not self.stop.is_set():
                     rep.loops += 1
         finally:
             rep.duration_s = self._clock() - t_begin
+            if self._restamper is not None:
+                rep.restamp_offsets_ns = list(self._restamper.offsets_ns)
             for pub in self._publishers.values():
                 pub.close()
             self._publishers.clear()
@@ -191,7 +220,10 @@ class Replayer:
                 if due > now and self.stop.wait(due - now):
                     return
                 rep.lateness_ms.append((self._clock() - due) * 1e3)
-            self._publisher(msg.topic).put_bytes(msg.data)
+            data = msg.data
+            if self._restamper is not None:
+                data = self._restamper.apply(self.plan.streams[msg.topic].message, data)
+            self._publisher(msg.topic).put_bytes(data)
             rep.published[msg.topic] += 1
             if self._progress is not None:
                 self._progress(1)

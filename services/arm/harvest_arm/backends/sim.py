@@ -63,8 +63,10 @@ def state_order_problem(last: RobotState | None, st: RobotState) -> str | None:
     return None
 
 
-# A robot clock that went back (a restarted simulator, a replay that loops) is followed once this many states
-# over this much wall time agree on the new timeline; a single stale or replayed state is still dropped.
+# A robot clock that went back (a restarted simulator, a replay that loops) or jumped ahead (a replay restamped
+# to the wall clock after a sim-time session) is followed once this many states over this much wall time agree
+# on the new timeline; a single stale, replayed or forged state is still dropped. The run is fed only with
+# refused states and cleared by every accepted one, so it cannot confirm while the current source still talks.
 RESTART_CONFIRM_STATES = 5
 RESTART_CONFIRM_S = 0.3
 # Refused states for this long with none taken: the newest taken state is no longer the robot's (read_state
