@@ -89,6 +89,11 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     }
     if cfg.depth_strategy:  # only when set, so that runs recorded before the field existed still resume
         meta["depth_strategy"] = cfg.depth_strategy
+    if cfg.views > 1:  # likewise: a single-view run's run.json is what it was before --views
+        from dataclasses import asdict
+
+        meta["views"] = cfg.views
+        meta["nbv"] = json.loads(json.dumps(asdict(cfg.nbv)))  # tuples as lists: as run.json reads back
     run_file = out / "run.json"
     if run_file.is_file():
         before = json.loads(run_file.read_text())
@@ -104,6 +109,7 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     try:
         found = exp.check_stack(cfg.model or None, depth_strategy=cfg.depth_strategy or None)
         meta["perception_config"] = found["perception"]
+        exp.enable_views(cfg.views, cfg.nbv)
         records = exp.run(
             levels,
             cfg.trials_per_level,

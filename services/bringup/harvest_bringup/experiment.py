@@ -35,7 +35,9 @@ from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 
+from .look import LookAgain, LookOutcome, look_reason
 from .records import DETECTION_IOU, TrialRecord, classify
+from .trial_config import NbvConfig
 
 log = logging.getLogger(__name__)
 
@@ -115,6 +117,15 @@ class HarvestExperiment:
         self._truth_sub = TypedSubscriber(session, gt.key(robot), gt.message, gt.delivery, on_message=self._truth.put)
         self._command_id = int(time.time()) % 1_000_000 * 1000  # unique across resumed runs on one arm
         self._stop = threading.Event()  # set by run()'s caller on Ctrl-C: waits end, the trial is abandoned
+        self.look: LookAgain | None = None  # set by enable_views(): a second look before the pick
+
+    def enable_views(self, views: int, cfg: NbvConfig) -> None:
+        """Up to ``views`` views per fruit (docs/next-best-view.md); 1 keeps the paper's single view."""
+        if self.look is not None:
+            self.look.close()
+            self.look = None
+        if views > 1:
+            self.look = LookAgain(self, cfg, views)
 
     def _on_targets(self, item) -> None:
         with self._targets_lock:
@@ -128,19 +139,46 @@ class HarvestExperiment:
         return t if t is not None and t.header.stamp_ns > after_stamp_ns else None
 
     def harvest(
-        self, target: targets_pb2.PickingTarget | None, targets: targets_pb2.PickingTargets | None, seq: int
+        self,
+        target: targets_pb2.PickingTarget | None,
+        targets: targets_pb2.PickingTargets | None,
+        seq: int,
+        stamp_ns: int = 0,
     ) -> int:
-        """Send ARM_COMMAND_HARVEST (with ``target`` from ``targets``, or none: the arm chooses); its command id."""
+        """Send ARM_COMMAND_HARVEST (with ``target`` from ``targets``, or none: the arm chooses); its command id.
+        ``stamp_ns``: the target's robot-clock stamp when it is not its message's (a fusion of several views)."""
         self._command_id += 1
         cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_HARVEST)
         cmd.header.robot_id = self.robot
         cmd.header.seq = seq
         if target is not None and targets is not None:
             cmd.target.CopyFrom(target)
-            cmd.target_stamp_ns = targets.header.stamp_ns
+            cmd.target_stamp_ns = stamp_ns or targets.header.stamp_ns
             cmd.target_ttl_ns = targets.ttl_ns
         self._command.put(cmd)
         return self._command_id
+
+    def move_joints(self, q, seq: int) -> int:
+        """Send ARM_COMMAND_MOVE_JOINTS (the arm plans and checks the move like any other); its command id."""
+        self._command_id += 1
+        cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS)
+        cmd.header.robot_id, cmd.header.seq = self.robot, seq
+        cmd.joint_position_rad.extend(float(v) for v in q)
+        self._command.put(cmd)
+        return self._command_id
+
+    def go_home(self, seq: int, timeout_s: float) -> arm_pb2.ArmResult | None:
+        self._command_id += 1
+        cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_HOME)
+        cmd.header.robot_id, cmd.header.seq = self.robot, seq
+        self._command.put(cmd)
+        return self._wait_result(self._command_id, timeout_s)
+
+    def wait_targets_after(self, stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
+        """The first targets with a target from a frame newer than ``stamp_ns``; else the newest such message
+        without one (the view saw nothing), or None when no frame newer than ``stamp_ns`` was localised."""
+        found = self._wait_targets(stamp_ns, timeout_s)
+        return found if found is not None else self.latest_targets(stamp_ns)
 
     def wait_result(self, command_id: int, timeout_s: float, on_step=None) -> arm_pb2.ArmResult | None:
         return self._wait_result(command_id, timeout_s, on_step)
@@ -148,6 +186,8 @@ class HarvestExperiment:
     def close(self) -> None:
         for s in (self._command, self._results, self._targets, self._masks_sub, self._truth_sub):
             s.close()
+        if self.look is not None:
+            self.look.close()
 
     # ---- queries ---------------------------------------------------------------------------------------
     def _query(self, which: str, request, reply_type):
@@ -252,6 +292,24 @@ class HarvestExperiment:
             time.sleep(0.02)
         return None
 
+    def _wait_first_targets(
+        self, after_stamp_ns: int, timeout_s: float, missing_wait_s: float
+    ) -> targets_pb2.PickingTargets | None:
+        """With views to spare: a target, or the newest empty targets once ``missing_wait_s`` passed since the
+        first targets message after ``after_stamp_ns`` (the localiser runs, it just finds nothing)."""
+        deadline = time.monotonic() + timeout_s
+        first_seen: float | None = None
+        while time.monotonic() < deadline and not self._stop.is_set():
+            t = self.latest_targets(after_stamp_ns)
+            if t is not None:
+                if len(t.targets) > 0:
+                    return t
+                first_seen = first_seen or time.monotonic()
+                if time.monotonic() - first_seen >= missing_wait_s:
+                    return t
+            time.sleep(0.02)
+        return None
+
     def _wait_result(
         self, command_id: int, timeout_s: float, on_step: Callable[[str], None] | None = None
     ) -> arm_pb2.ArmResult | None:
@@ -332,9 +390,26 @@ class HarvestExperiment:
             reset_s=t_reset - t0,
             scene_attempts=attempts,
         )
-        targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
+        look = None
+        if self.look is None:
+            targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
+        else:
+            targets = self._wait_first_targets(gt.header.stamp_ns, target_timeout_s, self.look.cfg.missing_wait_s)
         t_target = time.monotonic()
         rec.first_target_s = t_target - t_reset
+        if targets is not None and self.look is not None:
+            reason = look_reason(targets.targets[0] if targets.targets else None, self.look.cfg)
+            if reason is not None:
+                look = self.look.run(targets, reason, trial)
+                self._record_look(rec, look)
+                if look.target is None:
+                    rec.outcome, rec.detail = "no_target", f"no target of the fruit in {rec.views_taken} views"
+                    self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
+                    if self.go_home(trial, self.look.cfg.move_timeout_s) is None:
+                        log.warning("trial %d: no result of the HOME after the views", trial)
+                    return self._finish(rec, t0)
+            elif not targets.targets:
+                targets = None
         if targets is None:
             rec.outcome, rec.detail = "no_target", f"no fresh target within {target_timeout_s:g} s"
             self._score_masks(rec, None, None, fruit.fruit_id, gt.header.stamp_ns)
@@ -351,10 +426,14 @@ class HarvestExperiment:
                 closing["tcp"] = _vec(g.tcp_pose_base.position)
                 closing["centre"] = _vec(g.fruits[0].pose_base.position)
 
-        command_id = self.harvest(None, None, trial)
+        t_command = time.monotonic()
+        if look is not None:
+            command_id = self.harvest(look.target, look.targets, trial, look.stamp_ns)
+        else:
+            command_id = self.harvest(None, None, trial)
         result = self._wait_result(command_id, pick_timeout_s, on_step)
         t_result = time.monotonic()
-        rec.motion_s = t_result - t_target
+        rec.motion_s = t_result - t_command
         after = self.ground_truth()
         done = {f.fruit_id: f for f in after.fruits}
         end = done.get(fruit.fruit_id)
@@ -381,6 +460,10 @@ class HarvestExperiment:
             aim = _vec(result.target_base_m)
             rec.aim_error_mm = 1000 * float(np.linalg.norm(aim - (c - r_fruit * APPROACH_AXIS)))
             chosen = self._chosen_target(aim, gt.header.stamp_ns)
+        if look is not None and look.target is not None and look.targets is not None:
+            chosen = (look.targets, look.target)  # the fused target, scored in its source view's frame
+            if look.camera_m is not None:
+                cam = look.camera_m
         if chosen is not None:
             msg, tg = chosen
             p = _vec(tg.point_base_m)
@@ -391,6 +474,16 @@ class HarvestExperiment:
         else:
             self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
         return self._finish(rec, t0, t_result)
+
+    @staticmethod
+    def _record_look(rec: TrialRecord, look: LookOutcome) -> None:
+        rec.look_reason = look.reason
+        rec.views = look.views
+        rec.views_taken = sum(v.get("outcome") in ("seen", "no_target") for v in look.views)
+        rec.target_view = look.source_view
+        rec.fused_views = look.fused_views or None
+        rec.fusion_spread_mm = look.spread_mm
+        rec.look_s = look.look_s
 
     @staticmethod
     def _finish(rec: TrialRecord, t0: float, t_result: float | None = None) -> TrialRecord:

@@ -76,6 +76,14 @@ class TrialRecord:
     settle_s: float | None = None  # wall: final result to the end of the trial (ground-truth queries)
     wall_s: float | None = None
     scene_attempts: int = 1
+    # next-best-view (docs/next-best-view.md); the defaults are a single-view trial
+    views_taken: int = 1  # views the fruit was perceived from (1: the first only)
+    look_reason: str | None = None  # why it looked again: missing, low_score, low_quality, occluded
+    target_view: int | None = None  # the view the picked target came from (0: the first), when it looked
+    fused_views: list[int] | None = None  # the views whose estimates were fused into the target
+    fusion_spread_mm: float | None = None  # weighted RMS of the fused views' centres about the fused one
+    look_s: float | None = None  # wall: planning, moving to and perceiving from the extra views
+    views: list[dict] = field(default_factory=list)  # one entry per view (docs/next-best-view.md)
 
     def to_json(self) -> str:
         return json.dumps(_clean(asdict(self)), allow_nan=False)

@@ -11,7 +11,7 @@ from typing import Any
 from harvest_core.errors import ConfigError
 from harvest_core.occlusion import LEVEL_NAMES
 
-__all__ = ["DemoConfig", "ExperimentConfig", "StackConfig", "TreeConfig", "TrialConfig", "FLAG_ALIASES"]
+__all__ = ["DemoConfig", "ExperimentConfig", "NbvConfig", "StackConfig", "TreeConfig", "TrialConfig", "FLAG_ALIASES"]
 
 PERCEPTION_MODES = ("model", "oracle")
 DEPTH_STRATEGIES = ("", "robust", "paper")
@@ -58,6 +58,50 @@ class _PerceptionChoice:
 
 
 @dataclass
+class NbvConfig:
+    """When and how a trial looks again (``--views`` > 1): docs/next-best-view.md."""
+
+    min_score: float = _h(0.5, "look again when the best target's detection score is below this")
+    min_quality: float = _h(0.4, "... or its quality (score x depth support x sqrt(1 - occlusion)) is below this")
+    max_occlusion: float = _h(0.5, "... or its occlusion estimate is above this")
+    missing_wait_s: float = _h(4.0, "with no target this long after the first targets message: look again")
+    angles_deg: tuple[float, ...] = _h((25.0, 40.0), "turns of the viewing direction around the fruit (comma list)")
+    standoff_m: float = _h(0.0, "camera-to-fruit-centre distance of the views (0: the first view's, clamped)")
+    min_standoff_m: float = _h(0.25, "nearest standoff (the fingers stay clear of the fruit)")
+    max_standoff_m: float = _h(0.55, "farthest standoff")
+    min_separation_deg: float = _h(15.0, "views at least this far apart in direction (and from the first view)")
+    prior_radius_m: float = _h(0.04, "fruit radius assumed where no target gives one (a missing target)")
+    match_radius_m: float = _h(0.06, "a view's target is the fruit when its centre is this close to the expected")
+    agree_m: float = _h(0.025, "views whose centres agree this closely are fused; the others are left out")
+    view_timeout_s: float = _h(4.0, "seconds to wait for a target from a view the camera reached")
+    move_timeout_s: float = _h(60.0, "seconds to wait for the arm to reach a view")
+    stop_when_clear: bool = _h(True, "stop looking once a view's target passes the thresholds above")
+
+    def __post_init__(self) -> None:
+        for name in ("min_score", "min_quality", "max_occlusion"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"nbv.{name}", f"must be in [0, 1], got {getattr(self, name)}")
+        if not self.angles_deg or not all(0.0 < a < 90.0 for a in self.angles_deg):
+            raise ConfigError("nbv.angles_deg", f"{list(self.angles_deg)} must be non-empty, each in (0, 90)")
+        if self.standoff_m < 0:
+            raise ConfigError("nbv.standoff_m", f"must be >= 0, got {self.standoff_m}")
+        if not 0 < self.min_standoff_m <= self.max_standoff_m:
+            raise ConfigError("nbv.max_standoff_m", "must be >= nbv.min_standoff_m > 0")
+        for name in (
+            "missing_wait_s",
+            "prior_radius_m",
+            "match_radius_m",
+            "agree_m",
+            "view_timeout_s",
+            "move_timeout_s",
+        ):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"nbv.{name}", f"must be > 0, got {getattr(self, name)}")
+        if self.min_separation_deg < 0:
+            raise ConfigError("nbv.min_separation_deg", f"must be >= 0, got {self.min_separation_deg}")
+
+
+@dataclass
 class TrialConfig(_PerceptionChoice):
     """Seeded harvesting trials per occlusion level (the paper's Table III protocol)."""
 
@@ -70,9 +114,13 @@ class TrialConfig(_PerceptionChoice):
     run_dir: Path | None = _h(
         None, "write this run exactly here; if it holds a trials.jsonl of the same run, resume after its last trial"
     )
+    views: int = _h(1, "views per fruit at most: 1 picks from the first view (the paper); N > 1 may look again")
+    nbv: NbvConfig = field(default_factory=NbvConfig)
 
     def __post_init__(self) -> None:
         self._check_perception()
+        if not 1 <= self.views <= 9:
+            raise ConfigError("views", f"must be in [1, 9], got {self.views}")
         bad = [lv for lv in self.levels if lv not in LEVEL_NAMES]
         if bad or not self.levels:
             raise ConfigError("levels", f"{list(self.levels)} must be a non-empty list of {', '.join(LEVEL_NAMES)}")

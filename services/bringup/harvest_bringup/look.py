@@ -1,0 +1,300 @@
+"""A second look before the pick (next-best-view, docs/next-best-view.md): the Zenoh side of it.
+
+When the first view's best target is missing, unsure or highly occluded (:class:`~.trial_config.NbvConfig`),
+:class:`LookAgain` plans camera poses around the expected fruit (``views.py``: candidates, reachability by the
+arm's own IK, limits and workspace box), orders them by the exposure the first depth image predicts
+(``exposure.py``), moves the arm there with ``ARM_COMMAND_MOVE_JOINTS`` (planned, limit-checked and monitored
+by the arm like every motion), takes the localiser's targets from a frame captured after the arm arrived, and
+fuses the fruit's estimates across the views (``fusion.py``). The result is the target the trial then sends
+with ``ARM_COMMAND_HARVEST``, and one record per view. No new protocol: streams and commands that exist.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from harvest.v1 import arm_pb2, targets_pb2
+from harvest_core.camera import PinholeCamera
+from harvest_core.frames import decode_depth
+from harvest_core.keys import stream
+from harvest_core.pubsub import TypedSubscriber
+from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, T_HAND_CAMERA
+from harvest_core.transforms import matrix_from_quat_xyzw, rpy_matrix, transform_from
+
+from .exposure import DepthView, predicted_exposure
+from .fusion import ViewEstimate, fuse
+from .trial_config import NbvConfig
+from .views import PandaReach, ViewCandidate, candidates_around, choose_views
+
+if TYPE_CHECKING:
+    from .experiment import HarvestExperiment
+
+log = logging.getLogger(__name__)
+
+
+def look_reason(best: targets_pb2.PickingTarget | None, cfg: NbvConfig) -> str | None:
+    """Why the first view is not enough (``missing``, ``low_score``, ``low_quality``, ``occluded``), or None."""
+    if best is None:
+        return "missing"
+    if best.score < cfg.min_score:
+        return "low_score"
+    if best.quality < cfg.min_quality:
+        return "low_quality"
+    if best.occlusion_estimate > cfg.max_occlusion:
+        return "occluded"
+    return None
+
+
+def _vec(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def _pose(p) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = matrix_from_quat_xyzw([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+    t[:3, 3] = _vec(p.position)
+    return t
+
+
+def _estimate(view: int, t: targets_pb2.PickingTarget) -> ViewEstimate | None:
+    if not (t.fruit_radius_m > 0 and t.HasField("centre_base_m")):
+        return None
+    occ = float(t.occlusion_estimate) if t.occlusion_estimate >= 0 else None
+    return ViewEstimate(view, _vec(t.centre_base_m), float(t.fruit_radius_m), occ, float(t.quality), float(t.score))
+
+
+def _r(x, nd: int = 4):
+    return None if x is None else round(float(x), nd)
+
+
+@dataclass
+class LookOutcome:
+    """What the look gave the trial: the target to pick (None: no view saw the fruit) and the record."""
+
+    reason: str
+    target: targets_pb2.PickingTarget | None = None
+    targets: targets_pb2.PickingTargets | None = None  # the message the target came from (its frame)
+    stamp_ns: int = 0  # the newest frame the fused target uses: its freshness on the robot clock
+    source_view: int | None = None
+    fused_views: list[int] = field(default_factory=list)
+    spread_mm: float | None = None
+    views: list[dict] = field(default_factory=list)
+    camera_m: np.ndarray | None = None  # the source view's camera position (scoring the picking point)
+    look_s: float = 0.0
+
+
+class LookAgain:
+    """Plans, takes and fuses extra views for one trial at a time over the experiment's session."""
+
+    def __init__(self, exp: HarvestExperiment, cfg: NbvConfig, views: int) -> None:
+        self.exp, self.cfg, self.max_views = exp, cfg, views
+        arm = exp.service_config("arm") or {}
+        loc = exp.service_config("localiser") or {}
+        if not arm:
+            log.warning("the arm did not answer its config query: the views use the default workspace box")
+        hand_eye = loc.get("localisation", {}).get("hand_eye", {})
+        # the localiser's hand-eye: the camera it localises with is the camera the views move
+        self.t_hand_camera = (
+            transform_from(hand_eye["translation_m"], hand_eye["quaternion_xyzw"])
+            if hand_eye.get("translation_m") and hand_eye.get("quaternion_xyzw")
+            else T_HAND_CAMERA
+        )
+        rot = rpy_matrix(*arm.get("tcp_rpy_rad", PAPER_RPY_RAD))
+        reach = PandaReach(
+            arm.get("workspace_min_m", (0.05, -0.75, 0.15)),
+            arm.get("workspace_max_m", (0.90, 0.60, 1.00)),
+            position_margin_rad=float(arm.get("position_margin_rad", 0.01)),
+        )
+        kin = reach.kin
+        if arm.get("home_q_rad"):
+            reach.seed_q = np.asarray(arm["home_q_rad"], dtype=float)
+        else:  # as the arm solves its home (primitive._solve_home)
+            home = kin.ik(arm.get("home_tcp_m", HOME_TCP_M), rot, arm.get("home_seed_rad", HOME_SEED_RAD), restarts=0)  # type: ignore[attr-defined]
+            reach.seed_q = home.q
+        self.reach = reach
+        self._frames: dict[int, object] = {}
+        rg = stream("rgbd")
+        self._frames_sub = TypedSubscriber(
+            exp.session,
+            rg.key(exp.robot, loc.get("camera_id", "wrist") or "wrist"),
+            rg.message,
+            rg.delivery,
+            on_message=self._on_frame,
+        )
+
+    def close(self) -> None:
+        self._frames_sub.close()
+
+    def _on_frame(self, item) -> None:
+        m = item.message
+        self._frames[m.header.seq] = m
+        for old in sorted(self._frames)[:-30]:
+            del self._frames[old]
+
+    # ---- pieces --------------------------------------------------------------------------------------------
+    def depth_view(self, msg: targets_pb2.PickingTargets) -> DepthView | None:
+        frame = self._frames.get(msg.header.seq)
+        if frame is None or not msg.HasField("camera_pose_base"):
+            return None
+        cam = PinholeCamera.from_msg(frame.intrinsics)  # type: ignore[attr-defined]
+        return DepthView.from_mm(decode_depth(frame), cam, _pose(msg.camera_pose_base))  # type: ignore[arg-type]
+
+    def _prior_centre(self, dv: DepthView) -> np.ndarray:
+        """No target: the canopy on the optical axis (median depth of the image's middle ninth), one prior
+        radius further in. The experiment's scenes keep the fruit in the first view."""
+        h, w = dv.depth_m.shape
+        mid = dv.depth_m[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
+        z = float(np.median(mid[mid > 0])) if np.any(mid > 0) else 0.4
+        p_cam = dv.camera.back_project(np.array([(w - 1) / 2, (h - 1) / 2]), z + self.cfg.prior_radius_m)
+        return dv.t_base_camera[:3, :3] @ p_cam + dv.t_base_camera[:3, 3]
+
+    def _match(self, msg, centre: np.ndarray, exact: bool) -> targets_pb2.PickingTarget | None:
+        """The view's target of the expected fruit: the nearest centre within ``match_radius_m``; with only
+        a prior (``exact`` False) the view's best target."""
+        if not msg or not msg.targets:
+            return None
+        if not exact:
+            return msg.targets[0]
+        best, best_d = None, self.cfg.match_radius_m
+        for t in msg.targets:
+            p = _vec(t.centre_base_m) if t.HasField("centre_base_m") else _vec(t.point_base_m)
+            d = float(np.linalg.norm(p - centre))
+            if d <= best_d:
+                best, best_d = t, d
+        return best
+
+    def _truth_occlusion(self) -> float | None:
+        from .experiment import ExperimentError
+
+        try:
+            g = self.exp.ground_truth()
+        except ExperimentError as exc:
+            log.warning("ground truth at a view: %s", exc)
+            return None
+        return _r(g.fruits[0].occlusion_ratio) if len(g.fruits) == 1 else None
+
+    # ---- the look --------------------------------------------------------------------------------------------
+    def run(self, first: targets_pb2.PickingTargets | None, reason: str, seq: int) -> LookOutcome:
+        t0 = time.monotonic()
+        out = LookOutcome(reason)
+        cfg = self.cfg
+        best = first.targets[0] if first is not None and first.targets else None
+        dv = self.depth_view(first) if first is not None else None
+        est0 = _estimate(0, best) if best is not None else None
+        rec0: dict = {
+            "view": 0,
+            "outcome": "seen" if best is not None else "no_target",
+            "yaw_deg": 0.0,
+            "pitch_deg": 0.0,
+        }
+        if first is not None and first.HasField("camera_pose_base"):
+            rec0["camera_base_m"] = [_r(v) for v in _vec(first.camera_pose_base.position)]
+        out.views.append(rec0)
+        if dv is None:
+            rec0["detail"] = "no depth image or camera pose of the first view: no views planned"
+            out.look_s = time.monotonic() - t0
+            return self._finish(out, [(est0, best, first)] if est0 else [])
+        exact = est0 is not None
+        centre = est0.centre_m if est0 else self._prior_centre(dv)
+        radius = est0.radius_m if est0 else cfg.prior_radius_m
+        cam0 = dv.t_base_camera[:3, 3]
+        standoff = cfg.standoff_m or float(np.linalg.norm(centre - cam0))
+        standoff = float(np.clip(standoff, cfg.min_standoff_m, cfg.max_standoff_m))
+        rec0.update(self._view_fields(best, est0, predicted_exposure(dv, centre, radius, cam0)))
+        rec0["expected_centre_base_m"] = [_r(v) for v in centre]
+        found = [(est0, best, first)] if est0 is not None else []
+        cands = candidates_around(centre, cam0, standoff, cfg.angles_deg, self.t_hand_camera)
+        t_plan = time.perf_counter()
+        chosen = choose_views(
+            cands,
+            self.max_views - 1,
+            lambda c: predicted_exposure(dv, centre, radius, c.camera_position_m),
+            self.reach,
+            dv.t_base_camera[:3, 2],
+            cfg.min_separation_deg,
+        )
+        log.info(
+            "looking again (%s): %d of %d candidate views chosen in %.0f ms, predicted exposure %s (first %.2f)",
+            reason,
+            len(chosen),
+            len(cands),
+            1000 * (time.perf_counter() - t_plan),
+            [round(c.exposure or 0.0, 2) for c in chosen],
+            rec0.get("predicted_exposure") or 0.0,
+        )
+        rec0["candidates"] = len(cands)
+        rec0["unreachable"] = sum(bool(c.refused) for c in cands)
+        for k, cand in enumerate(chosen, start=1):
+            rec, est, tg, msg = self._take(k, cand, centre, exact, seq)
+            out.views.append(rec)
+            if est is not None:
+                found.append((est, tg, msg))
+                if cfg.stop_when_clear and look_reason(tg, cfg) is None:
+                    break
+        out.look_s = time.monotonic() - t0
+        return self._finish(out, found)
+
+    def _view_fields(self, tg, est: ViewEstimate | None, exposure: float | None) -> dict:
+        d: dict = {"predicted_exposure": _r(exposure, 3)}
+        if tg is not None:
+            d.update(
+                score=_r(tg.score, 3),
+                quality=_r(tg.quality, 3),
+                occlusion_estimate=_r(tg.occlusion_estimate, 3) if tg.occlusion_estimate >= 0 else None,
+                instance_id=int(tg.instance_id),
+            )
+        if est is not None:
+            d.update(centre_base_m=[_r(v) for v in est.centre_m], radius_m=_r(est.radius_m))
+        return d
+
+    def _take(self, k: int, cand: ViewCandidate, centre: np.ndarray, exact: bool, seq: int):
+        rec: dict = {
+            "view": k,
+            "yaw_deg": cand.yaw_deg,
+            "pitch_deg": cand.pitch_deg,
+            "camera_base_m": [_r(v) for v in cand.camera_position_m],
+            "predicted_exposure": _r(cand.exposure, 3),
+        }
+        t_move = time.monotonic()
+        cid = self.exp.move_joints(cand.q, seq)  # type: ignore[arg-type]
+        result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
+        rec["move_s"] = _r(time.monotonic() - t_move, 3)
+        if result is None or result.kind != arm_pb2.RESULT_SUCCEEDED:
+            why = "no result" if result is None else f"{arm_pb2.FailureReason.Name(result.failure)} {result.detail}"
+            rec["outcome"], rec["detail"] = "move_failed", why
+            log.warning("view %d: the arm did not get there: %s", k, why)
+            return rec, None, None, None
+        # a frame captured after the arm stood still there (the result's stamp is the robot clock)
+        msg = self.exp.wait_targets_after(result.header.stamp_ns, self.cfg.view_timeout_s)
+        rec["true_occlusion"] = self._truth_occlusion()  # the simulator's, at this view: evaluation only
+        tg = self._match(msg, centre, exact)
+        est = _estimate(k, tg) if tg is not None else None
+        rec["outcome"] = "seen" if est is not None else "no_target"
+        if msg is not None:
+            rec["n_targets"] = len(msg.targets)
+        rec.update(self._view_fields(tg, est, cand.exposure))
+        return rec, est, tg, msg
+
+    def _finish(self, out: LookOutcome, found: list) -> LookOutcome:
+        if not found:
+            return out
+        fused = fuse([f[0] for f in found], self.cfg.agree_m)
+        by_view = {f[0].view: f for f in found}
+        _, tg, msg = by_view[fused.source_view]
+        target = targets_pb2.PickingTarget()
+        target.CopyFrom(tg)
+        target.centre_base_m.x, target.centre_base_m.y, target.centre_base_m.z = map(float, fused.centre_m)
+        target.fruit_radius_m = float(fused.radius_m)
+        out.target, out.targets = target, msg
+        out.stamp_ns = max(by_view[v][2].header.stamp_ns for v in fused.views_used)
+        out.source_view = fused.source_view
+        out.fused_views = list(fused.views_used)
+        out.spread_mm = round(1000 * fused.spread_m, 2)
+        if msg.HasField("camera_pose_base"):
+            out.camera_m = _vec(msg.camera_pose_base.position)
+        return out
