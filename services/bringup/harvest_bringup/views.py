@@ -4,8 +4,8 @@ Pure (numpy; :class:`PandaReach` builds the arm's pinocchio model when it is con
 candidate keeps the camera at ``standoff_m`` from the expected fruit centre, its optical axis through the
 centre and the image upright (optical -y as close to base +z as the direction allows: the wrist turns as
 little as possible from the paper's home orientation). Directions are the first view's direction turned by
-``angle`` about base z (yaw) and about the horizontal axis across it (pitch), in eight compass directions per
-angle. :func:`choose_views` orders them by predicted exposure and keeps the reachable ones far enough apart.
+``angle`` in eight compass directions: about the vertical (yaw), the horizontal axis across it (pitch) and
+the four diagonals. :func:`choose_views` orders them by predicted exposure and keeps the reachable ones far enough apart.
 """
 
 from __future__ import annotations
@@ -70,8 +70,8 @@ def t_tcp_camera(t_hand_camera: np.ndarray = T_HAND_CAMERA) -> np.ndarray:
 class ViewCandidate:
     """One camera pose around the fruit and what is known of it."""
 
-    yaw_deg: float  # turn of the viewing direction from the first view's, about base z
-    pitch_deg: float  # ... about the horizontal axis across it (positive: the camera rises, looks down)
+    yaw_deg: float  # the turn of the viewing direction from the first view's: its part about the vertical
+    pitch_deg: float  # ... and about the horizontal axis across it (positive: the camera rises, looks down)
     t_base_camera: np.ndarray
     t_base_tcp: np.ndarray
     exposure: float | None = None  # predicted share of the fruit's projected area in view (exposure.py)
@@ -101,16 +101,16 @@ def candidates_around(
     if float(np.linalg.norm(across)) < 1e-6:
         across = np.array([0.0, 1.0, 0.0])
     across = _unit(across, "pitch axis")
+    up = np.cross(across, v0)  # world up made perpendicular to the first direction
     cam_tcp = np.linalg.inv(t_tcp_camera(t_hand_camera))
     out = []
     for angle in angles_deg:
         for dy, dp in _COMPASS:
-            yaw, pitch = angle * dy, angle * dp
-            ry = rotation_about(UP, math.radians(yaw))
-            # pitch about the turned horizontal axis; a positive pitch tilts the direction downwards
-            v = rotation_about(ry @ across, math.radians(pitch)) @ (ry @ v0)
+            # one rotation by exactly ``angle``: about ``up`` (yaw) and about ``-across`` (pitch: a positive
+            # pitch tilts the direction down, the camera rises)
+            v = rotation_about(dy * up - dp * across, math.radians(angle)) @ v0
             t_cam = look_at(c - standoff_m * v, c)
-            out.append(ViewCandidate(round(yaw, 3), round(pitch, 3), t_cam, t_cam @ cam_tcp))
+            out.append(ViewCandidate(round(angle * dy, 3), round(angle * dp, 3), t_cam, t_cam @ cam_tcp))
     return out
 
 
