@@ -180,6 +180,10 @@ class HarvestExperiment:
         found = self._wait_targets(stamp_ns, timeout_s)
         return found if found is not None else self.latest_targets(stamp_ns)
 
+    def truth_masks(self, seq: int):
+        """The simulator's ground-truth masks of frame ``seq`` (``--gt-masks``), or None."""
+        return self._truth.get(seq)
+
     def wait_result(self, command_id: int, timeout_s: float, on_step=None) -> arm_pb2.ArmResult | None:
         return self._wait_result(command_id, timeout_s, on_step)
 
@@ -394,6 +398,7 @@ class HarvestExperiment:
         if self.look is None:
             targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
         else:
+            self.look.watch_frames()
             targets = self._wait_first_targets(gt.header.stamp_ns, target_timeout_s, self.look.cfg.missing_wait_s)
         t_target = time.monotonic()
         rec.first_target_s = t_target - t_reset
@@ -410,6 +415,8 @@ class HarvestExperiment:
                     return self._finish(rec, t0)
             elif not targets.targets:
                 targets = None
+        if self.look is not None:
+            self.look.stop_frames()
         if targets is None:
             rec.outcome, rec.detail = "no_target", f"no fresh target within {target_timeout_s:g} s"
             self._score_masks(rec, None, None, fruit.fruit_id, gt.header.stamp_ns)

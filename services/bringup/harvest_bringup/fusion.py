@@ -64,7 +64,7 @@ def fuse(estimates: Sequence[ViewEstimate], agree_m: float = 0.025) -> FusedEsti
         centre,
         radius,
         source,
-        tuple(estimates[i].view for i in idx),
+        tuple(estimates[int(i)].view for i in idx),
         tuple(e.view for e, u in zip(estimates, used, strict=True) if not u),
         spread,
     )

@@ -118,17 +118,27 @@ class LookAgain:
             reach.seed_q = home.q
         self.reach = reach
         self._frames: dict[int, object] = {}
-        rg = stream("rgbd")
-        self._frames_sub = TypedSubscriber(
-            exp.session,
-            rg.key(exp.robot, loc.get("camera_id", "wrist") or "wrist"),
-            rg.message,
-            rg.delivery,
-            on_message=self._on_frame,
-        )
+        self._frames_key = stream("rgbd").key(exp.robot, loc.get("camera_id", "wrist") or "wrist")
+        self._frames_sub: TypedSubscriber | None = None
+
+    def watch_frames(self) -> None:
+        """Keep the newest frames from now on (the first view's depth image), until :meth:`stop_frames`.
+
+        Only around the decision: one more subscriber of the 1.5 MB frames costs the router and the machine
+        CPU that the robot side needs during the motion (docs/experiment.md, the joint stream)."""
+        if self._frames_sub is None:
+            rg = stream("rgbd")
+            self._frames_sub = TypedSubscriber(
+                self.exp.session, self._frames_key, rg.message, rg.delivery, on_message=self._on_frame
+            )
+
+    def stop_frames(self) -> None:
+        if self._frames_sub is not None:
+            self._frames_sub.close()
+            self._frames_sub = None
 
     def close(self) -> None:
-        self._frames_sub.close()
+        self.stop_frames()
 
     def _on_frame(self, item) -> None:
         m = item.message
@@ -143,6 +153,20 @@ class LookAgain:
             return None
         cam = PinholeCamera.from_msg(frame.intrinsics)  # type: ignore[attr-defined]
         return DepthView.from_mm(decode_depth(frame), cam, _pose(msg.camera_pose_base))  # type: ignore[arg-type]
+
+    def _first_with_depth(self, first, timeout_s: float = 3.0):
+        """``first`` and its depth image; when its frame did not reach us (the frames subscriber is declared
+        at the trial's start), a later targets message of the same still view whose frame did."""
+        dv = self.depth_view(first) if first is not None else None
+        deadline = time.monotonic() + timeout_s
+        while dv is None and first is not None and time.monotonic() < deadline:
+            newer = self.exp.latest_targets(first.header.stamp_ns)
+            if newer is not None and (newer.targets or not first.targets):
+                dv = self.depth_view(newer)
+                if dv is not None:
+                    return newer, dv
+            time.sleep(0.05)
+        return first, dv
 
     def _prior_centre(self, dv: DepthView) -> np.ndarray:
         """No target: the canopy on the optical axis (median depth of the image's middle ninth), one prior
@@ -168,23 +192,23 @@ class LookAgain:
                 best, best_d = t, d
         return best
 
-    def _truth_occlusion(self) -> float | None:
-        from .experiment import ExperimentError
-
-        try:
-            g = self.exp.ground_truth()
-        except ExperimentError as exc:
-            log.warning("ground truth at a view: %s", exc)
+    def _truth_occlusion(self, msg: targets_pb2.PickingTargets | None) -> float | None:
+        """The simulator's occlusion ratio of the fruit in the view's frame (its ground-truth masks, when it
+        publishes them): evaluation only, never used to decide."""
+        truth = self.exp.truth_masks(msg.header.seq) if msg is not None else None
+        if truth is None or len(truth.instances) != 1:
             return None
-        return _r(g.fruits[0].occlusion_ratio) if len(g.fruits) == 1 else None
+        return _r(truth.instances[0].occlusion_ratio)
 
     # ---- the look --------------------------------------------------------------------------------------------
     def run(self, first: targets_pb2.PickingTargets | None, reason: str, seq: int) -> LookOutcome:
         t0 = time.monotonic()
         out = LookOutcome(reason)
         cfg = self.cfg
+        first, dv = self._first_with_depth(first)
         best = first.targets[0] if first is not None and first.targets else None
-        dv = self.depth_view(first) if first is not None else None
+        self.stop_frames()
+        self._frames.clear()
         est0 = _estimate(0, best) if best is not None else None
         rec0: dict = {
             "view": 0,
@@ -206,6 +230,7 @@ class LookAgain:
         standoff = cfg.standoff_m or float(np.linalg.norm(centre - cam0))
         standoff = float(np.clip(standoff, cfg.min_standoff_m, cfg.max_standoff_m))
         rec0.update(self._view_fields(best, est0, predicted_exposure(dv, centre, radius, cam0)))
+        rec0["true_occlusion"] = self._truth_occlusion(first)
         rec0["expected_centre_base_m"] = [_r(v) for v in centre]
         found = [(est0, best, first)] if est0 is not None else []
         cands = candidates_around(centre, cam0, standoff, cfg.angles_deg, self.t_hand_camera)
@@ -261,7 +286,7 @@ class LookAgain:
             "predicted_exposure": _r(cand.exposure, 3),
         }
         t_move = time.monotonic()
-        cid = self.exp.move_joints(cand.q, seq)  # type: ignore[arg-type]
+        cid = self.exp.move_joints(cand.q, seq)
         result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
         rec["move_s"] = _r(time.monotonic() - t_move, 3)
         if result is None or result.kind != arm_pb2.RESULT_SUCCEEDED:
@@ -271,7 +296,7 @@ class LookAgain:
             return rec, None, None, None
         # a frame captured after the arm stood still there (the result's stamp is the robot clock)
         msg = self.exp.wait_targets_after(result.header.stamp_ns, self.cfg.view_timeout_s)
-        rec["true_occlusion"] = self._truth_occlusion()  # the simulator's, at this view: evaluation only
+        rec["true_occlusion"] = self._truth_occlusion(msg)
         tg = self._match(msg, centre, exact)
         est = _estimate(k, tg) if tg is not None else None
         rec["outcome"] = "seen" if est is not None else "no_target"

@@ -215,6 +215,11 @@ def timing_split(records: list[TrialRecord]) -> dict:
     """Mean wall seconds per trial by phase and trials per minute (the experiment benchmark)."""
     phases = ("reset_s", "first_target_s", "motion_s", "settle_s", "wall_s")
     out = {p: _mean(getattr(r, p) for r in records) for p in phases}
+    looked = [r for r in records if r.views_taken > 1 or r.look_reason]
+    if looked:  # next-best-view: the seconds a second look costs, over the trials that looked
+        out["looked"] = len(looked)
+        out["look_s"] = _mean(r.look_s for r in looked)
+        out["views_per_look"] = _mean(float(r.views_taken) for r in looked)
     wall = sum(r.wall_s for r in records if r.wall_s)
     out["trials_per_minute"] = 60.0 * len(records) / wall if wall > 0 else None
     return out
@@ -252,6 +257,12 @@ def to_markdown(rows: list[dict], records: list[TrialRecord], timing: dict | Non
             f"| mean | {_fmt(timing['reset_s'])} | {_fmt(timing['first_target_s'])} | {_fmt(timing['motion_s'])} | "
             f"{_fmt(timing['settle_s'])} | {_fmt(timing['wall_s'])} | {_fmt(timing['trials_per_minute'], '.2f')} |",
         ]
+        if timing.get("looked"):
+            lines += [
+                "",
+                f"Looked again (next-best-view) in {timing['looked']} trials: {_fmt(timing['views_per_look'])} views "
+                f"each, {_fmt(timing['look_s'])} s per look (wall).",
+            ]
     lines += [
         "",
         "| trial | level | seed | occlusion | outcome | class | IoU | centre err | aim err | aim lateral | "
