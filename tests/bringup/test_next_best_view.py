@@ -4,6 +4,7 @@ thresholds that decide to look again, and the typed config."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -277,3 +278,68 @@ def test_views_flag_and_nbv_fields_come_from_the_typed_config():
     assert cfg.views == 3 and cfg.nbv.angles_deg == (20.0, 35.0) and cfg.nbv.max_occlusion == 0.4
     assert DemoConfig().views == 1, "one view is the paper's protocol and the default"
     assert math.isclose(NbvConfig().max_occlusion, 0.5)
+
+
+# ---- from views to the pick's target, and the record -----------------------------------------------------------
+def _targets(seq: int, stamp_ns: int, centre, occ: float, quality: float, instance: int):
+    msg = targets_pb2.PickingTargets(ttl_ns=2_000_000_000)
+    msg.header.seq, msg.header.stamp_ns = seq, stamp_ns
+    t = msg.targets.add(instance_id=instance, quality=quality, occlusion_estimate=occ, score=1.0, fruit_radius_m=0.03)
+    t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z = centre
+    msg.camera_pose_base.position.x = 0.3 + seq  # tells the views apart
+    return msg
+
+
+def test_the_look_sends_the_clearest_views_target_with_the_fused_centre():
+    from harvest_bringup.look import LookAgain, LookOutcome, _estimate
+
+    look = object.__new__(LookAgain)  # _finish needs only the config: no session here
+    look.cfg = NbvConfig()
+    first = _targets(10, 1_000, (0.60, 0.0, 0.50), 0.65, 0.55, 7)
+    second = _targets(25, 9_000, (0.602, 0.001, 0.50), 0.02, 0.98, 3)
+    found = [
+        (_estimate(0, first.targets[0]), first.targets[0], first),
+        (_estimate(1, second.targets[0]), second.targets[0], second),
+    ]
+    out = look._finish(LookOutcome("occluded"), found)
+    assert out.source_view == 1 and out.fused_views == [0, 1]
+    assert out.target is not None and out.target.instance_id == 3 and out.targets is second
+    assert out.stamp_ns == 9_000, "as fresh as the newest view it uses"
+    c = _vec3(out.target.centre_base_m)
+    assert 0.601 < c[0] < 0.602, "between the views, nearer the clearer one"
+    assert out.camera_m is not None and out.camera_m[0] == pytest.approx(25.3)
+    assert look._finish(LookOutcome("missing"), []).target is None
+
+
+def _vec3(v):
+    return np.array([v.x, v.y, v.z])
+
+
+def test_records_keep_the_views_and_the_summary_gives_the_look_time():
+    from harvest_bringup.records import TrialRecord, timing_split, to_markdown
+
+    rec = TrialRecord(0, 100, "high", 0.6, "oracle", "oracle", "picked", None, "", "", picked=True, wall_s=20.0)
+    rec.views_taken, rec.look_reason, rec.target_view, rec.fused_views, rec.look_s = 2, "occluded", 1, [0, 1], 3.5
+    rec.views = [{"view": 0, "occlusion_estimate": 0.6}, {"view": 1, "occlusion_estimate": 0.01}]
+    back = TrialRecord.from_dict(json.loads(rec.to_json()))
+    assert back == rec
+    old = TrialRecord.from_dict({k: v for k, v in json.loads(rec.to_json()).items() if "view" not in k})
+    assert old.views_taken == 1 and old.views == [] and old.target_view is None  # records from before --views
+    plain = TrialRecord(1, 101, "zero", 0.0, "oracle", "oracle", "picked", None, "", "", picked=True, wall_s=12.0)
+    timing = timing_split([rec, plain])
+    assert timing["looked"] == 1 and timing["look_s"] == 3.5 and timing["views_per_look"] == 2.0
+    assert "Looked again (next-best-view) in 1 trials" in to_markdown([], [rec, plain], timing)
+    assert "looked" not in timing_split([plain])
+
+
+def test_a_missing_target_is_expected_on_the_optical_axis_behind_the_canopy():
+    from harvest_bringup.look import LookAgain
+
+    look = object.__new__(LookAgain)
+    look.cfg = NbvConfig(prior_radius_m=0.04)
+    t0 = look_at(HOME_CAM, FRUIT_C)
+    wall = np.full((CAM.height, CAM.width), 0.5)
+    wall[:5] = 0.0  # holes do not count
+    c = look._prior_centre(DepthView(wall, CAM, t0))
+    axis = t0[:3, 2]
+    assert np.allclose(c, HOME_CAM + 0.54 * axis, atol=2e-3)
