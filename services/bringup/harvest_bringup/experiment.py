@@ -407,7 +407,11 @@ class HarvestExperiment:
             if reason is not None:
                 look = self.look.run(targets, reason, trial)
                 self._record_look(rec, look)
-                if look.target is None:
+                if not look.planned:  # no views to take: the trial goes on as with one view
+                    look = None
+                    if not targets.targets:
+                        targets = None
+                elif look.target is None:
                     rec.outcome, rec.detail = "no_target", f"no target of the fruit in {rec.views_taken} views"
                     self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
                     if self.go_home(trial, self.look.cfg.move_timeout_s) is None:
@@ -491,6 +495,7 @@ class HarvestExperiment:
         rec.fused_views = look.fused_views or None
         rec.fusion_spread_mm = look.spread_mm
         rec.look_s = look.look_s
+        rec.target_refreshed = look.refreshed
 
     @staticmethod
     def _finish(rec: TrialRecord, t0: float, t_result: float | None = None) -> TrialRecord:

@@ -86,6 +86,9 @@ class LookOutcome:
     views: list[dict] = field(default_factory=list)
     camera_m: np.ndarray | None = None  # the source view's camera position (scoring the picking point)
     look_s: float = 0.0
+    robot_stamp_ns: int = 0  # robot clock at the end of the last move
+    refreshed: bool = False  # the target was re-observed from the first view (the fused one was stale)
+    planned: bool = True  # False: no views could be planned (no depth image of the first view)
 
 
 class LookAgain:
@@ -204,6 +207,7 @@ class LookAgain:
     def run(self, first: targets_pb2.PickingTargets | None, reason: str, seq: int) -> LookOutcome:
         t0 = time.monotonic()
         out = LookOutcome(reason)
+        self._robot_stamp_ns = 0
         cfg = self.cfg
         first, dv = self._first_with_depth(first)
         best = first.targets[0] if first is not None and first.targets else None
@@ -222,8 +226,14 @@ class LookAgain:
         if dv is None:
             rec0["detail"] = "no depth image or camera pose of the first view: no views planned"
             out.look_s = time.monotonic() - t0
-            return self._finish(out, [(est0, best, first)] if est0 else [])
-        exact = est0 is not None
+            out.planned = False
+            return out  # nothing gained: the trial picks as with one view
+        if est0 is not None and not self.reach.inside(est0.centre_m):
+            # a "fruit" the arm could never pick (behind the tree: a false detection) is no place to look at
+            rec0["detail"] = "first target outside the workspace box: views around the prior instead"
+            est0 = None
+        # an unsure first target is a weak expectation: each view's best target is taken, not only one near it
+        exact = est0 is not None and reason == "occluded"
         centre = est0.centre_m if est0 else self._prior_centre(dv)
         radius = est0.radius_m if est0 else cfg.prior_radius_m
         cam0 = dv.t_base_camera[:3, 3]
@@ -233,6 +243,7 @@ class LookAgain:
         rec0["true_occlusion"] = self._truth_occlusion(first)
         rec0["expected_centre_base_m"] = [_r(v) for v in centre]
         found = [(est0, best, first)] if est0 is not None else []
+        rec0["fused"] = est0 is not None
         cands = candidates_around(centre, cam0, standoff, cfg.angles_deg, self.t_hand_camera)
         t_plan = time.perf_counter()
         chosen = choose_views(
@@ -261,8 +272,41 @@ class LookAgain:
                 found.append((est, tg, msg))
                 if cfg.stop_when_clear and look_reason(tg, cfg) is None:
                     break
+        out = self._finish(out, found)
+        out.robot_stamp_ns = self._robot_stamp_ns
+        if out.target is not None and self._stale(out):
+            self._refresh(out, seq)
         out.look_s = time.monotonic() - t0
-        return self._finish(out, found)
+        return out
+
+    def _stale(self, out: LookOutcome) -> bool:
+        """Would the arm refuse the fused target as older than its TTL? (Only older views agreed on it.)"""
+        assert out.targets is not None
+        margin_ns = int(1e9)  # the HARVEST command's way to the arm and its start
+        return out.stamp_ns + int(out.targets.ttl_ns) < out.robot_stamp_ns + margin_ns
+
+    def _refresh(self, out: LookOutcome, seq: int) -> None:
+        """Back to the first view and its fresh targets: the one that matches the fused centre is sent, with the
+        fused centre and radius. The arm never gets a target older than its TTL; with none, no target."""
+        assert out.target is not None
+        centre = _vec(out.target.centre_base_m)
+        home = self.exp.go_home(seq, self.cfg.move_timeout_s)
+        msg = None
+        if home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED:
+            msg = self.exp.wait_targets_after(home.header.stamp_ns, self.cfg.view_timeout_s)
+        tg = self._match(msg, centre, exact=True)
+        log.info("the fused target went stale (views %s): %s", out.fused_views, "re-observed" if tg else "lost")
+        if tg is None or msg is None:
+            out.target = out.targets = None
+            return
+        fused = out.target
+        out.target = targets_pb2.PickingTarget()
+        out.target.CopyFrom(tg)
+        out.target.centre_base_m.CopyFrom(fused.centre_base_m)
+        out.target.fruit_radius_m = fused.fruit_radius_m
+        out.targets, out.stamp_ns, out.refreshed = msg, msg.header.stamp_ns, True
+        if msg.HasField("camera_pose_base"):
+            out.camera_m = _vec(msg.camera_pose_base.position)
 
     def _view_fields(self, tg, est: ViewEstimate | None, exposure: float | None) -> dict:
         d: dict = {"predicted_exposure": _r(exposure, 3)}
@@ -289,6 +333,8 @@ class LookAgain:
         cid = self.exp.move_joints(cand.q, seq)
         result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
         rec["move_s"] = _r(time.monotonic() - t_move, 3)
+        if result is not None:
+            self._robot_stamp_ns = max(self._robot_stamp_ns, int(result.header.stamp_ns))
         if result is None or result.kind != arm_pb2.RESULT_SUCCEEDED:
             why = "no result" if result is None else f"{arm_pb2.FailureReason.Name(result.failure)} {result.detail}"
             rec["outcome"], rec["detail"] = "move_failed", why

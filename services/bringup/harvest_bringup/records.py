@@ -83,6 +83,7 @@ class TrialRecord:
     fused_views: list[int] | None = None  # the views whose estimates were fused into the target
     fusion_spread_mm: float | None = None  # weighted RMS of the fused views' centres about the fused one
     look_s: float | None = None  # wall: planning, moving to and perceiving from the extra views
+    target_refreshed: bool = False  # the fused target was older than its TTL: re-observed from the first view
     views: list[dict] = field(default_factory=list)  # one entry per view (docs/next-best-view.md)
 
     def to_json(self) -> str:
