@@ -343,3 +343,30 @@ def test_a_missing_target_is_expected_on_the_optical_axis_behind_the_canopy():
     c = look._prior_centre(DepthView(wall, CAM, t0))
     axis = t0[:3, 2]
     assert np.allclose(c, HOME_CAM + 0.54 * axis, atol=2e-3)
+
+
+def test_the_command_carries_the_newest_frame_of_the_fused_fruit_and_a_stale_fusion_is_seen():
+    from harvest_bringup.look import LookAgain, LookOutcome, _estimate
+
+    class Exp:
+        newest: targets_pb2.PickingTargets | None = None
+
+        def latest_targets(self, after_stamp_ns: int = 0):
+            n = self.newest
+            return n if n is not None and n.header.stamp_ns > after_stamp_ns else None
+
+    look = object.__new__(LookAgain)
+    look.cfg, look.exp = NbvConfig(), Exp()
+    view = _targets(25, 9_000, (0.602, 0.001, 0.50), 0.02, 0.98, 3)
+    out = look._finish(LookOutcome("occluded"), [(_estimate(1, view.targets[0]), view.targets[0], view)])
+    out.robot_stamp_ns = 8_000
+    assert look.freshest(out) == (out.target, 9_000), "nothing newer: the fused target as it is"
+    look.exp.newest = _targets(31, 2_009_000, (0.603, 0.0, 0.50), 0.02, 0.97, 5)
+    t, stamp = look.freshest(out)
+    assert stamp == 2_009_000 and t.instance_id == 5
+    assert _vec3(t.centre_base_m) == pytest.approx(_vec3(out.target.centre_base_m)), "the fused centre is kept"
+    look.exp.newest = _targets(32, 3_009_000, (0.70, 0.1, 0.50), 0.02, 0.97, 6)  # another object
+    assert look.freshest(out)[1] == 9_000
+    assert not look._stale(out)
+    out.robot_stamp_ns = 9_000 + 2_000_000_000  # 2 s on: older than its TTL less the margin
+    assert look._stale(out)

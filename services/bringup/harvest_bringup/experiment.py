@@ -438,8 +438,9 @@ class HarvestExperiment:
                 closing["centre"] = _vec(g.fruits[0].pose_base.position)
 
         t_command = time.monotonic()
-        if look is not None:
-            command_id = self.harvest(look.target, look.targets, trial, look.stamp_ns)
+        if look is not None and self.look is not None:
+            target, stamp_ns = self.look.freshest(look)
+            command_id = self.harvest(target, look.targets, trial, stamp_ns)
         else:
             command_id = self.harvest(None, None, trial)
         result = self._wait_result(command_id, pick_timeout_s, on_step)

@@ -279,6 +279,22 @@ class LookAgain:
         out.look_s = time.monotonic() - t0
         return out
 
+    def freshest(self, out: LookOutcome) -> tuple[targets_pb2.PickingTarget, int]:
+        """The target to send and its stamp: the fused one, re-stamped by the newest frame from where the arm
+        stands now that shows the same fruit (perception lags: the view's first frame may be seconds old by
+        the time the command leaves); else the fused one as it is."""
+        assert out.target is not None
+        fused = out.target
+        newest = self.exp.latest_targets(max(out.stamp_ns, out.robot_stamp_ns))
+        tg = self._match(newest, _vec(fused.centre_base_m), exact=True)
+        if tg is None or newest is None:
+            return fused, out.stamp_ns
+        t = targets_pb2.PickingTarget()
+        t.CopyFrom(tg)
+        t.centre_base_m.CopyFrom(fused.centre_base_m)
+        t.fruit_radius_m = fused.fruit_radius_m
+        return t, int(newest.header.stamp_ns)
+
     def _stale(self, out: LookOutcome) -> bool:
         """Would the arm refuse the fused target as older than its TTL? (Only older views agreed on it.)"""
         assert out.targets is not None
