@@ -76,6 +76,15 @@ class TrialRecord:
     settle_s: float | None = None  # wall: final result to the end of the trial (ground-truth queries)
     wall_s: float | None = None
     scene_attempts: int = 1
+    # next-best-view (docs/next-best-view.md); the defaults are a single-view trial
+    views_taken: int = 1  # views the fruit was perceived from (1: the first only)
+    look_reason: str | None = None  # why it looked again: missing, low_score, low_quality, occluded
+    target_view: int | None = None  # the view the picked target came from (0: the first), when it looked
+    fused_views: list[int] | None = None  # the views whose estimates were fused into the target
+    fusion_spread_mm: float | None = None  # weighted RMS of the fused views' centres about the fused one
+    look_s: float | None = None  # wall: planning, moving to and perceiving from the extra views
+    target_refreshed: bool = False  # the fused target was older than its TTL: re-observed from the first view
+    views: list[dict] = field(default_factory=list)  # one entry per view (docs/next-best-view.md)
 
     def to_json(self) -> str:
         return json.dumps(_clean(asdict(self)), allow_nan=False)
@@ -207,6 +216,11 @@ def timing_split(records: list[TrialRecord]) -> dict:
     """Mean wall seconds per trial by phase and trials per minute (the experiment benchmark)."""
     phases = ("reset_s", "first_target_s", "motion_s", "settle_s", "wall_s")
     out = {p: _mean(getattr(r, p) for r in records) for p in phases}
+    looked = [r for r in records if r.views_taken > 1 or r.look_reason]
+    if looked:  # next-best-view: the seconds a second look costs, over the trials that looked
+        out["looked"] = len(looked)
+        out["look_s"] = _mean(r.look_s for r in looked)
+        out["views_per_look"] = _mean(float(r.views_taken) for r in looked)
     wall = sum(r.wall_s for r in records if r.wall_s)
     out["trials_per_minute"] = 60.0 * len(records) / wall if wall > 0 else None
     return out
@@ -244,6 +258,12 @@ def to_markdown(rows: list[dict], records: list[TrialRecord], timing: dict | Non
             f"| mean | {_fmt(timing['reset_s'])} | {_fmt(timing['first_target_s'])} | {_fmt(timing['motion_s'])} | "
             f"{_fmt(timing['settle_s'])} | {_fmt(timing['wall_s'])} | {_fmt(timing['trials_per_minute'], '.2f')} |",
         ]
+        if timing.get("looked"):
+            lines += [
+                "",
+                f"Looked again (next-best-view) in {timing['looked']} trials: {_fmt(timing['views_per_look'])} views "
+                f"each, {_fmt(timing['look_s'])} s per look (wall).",
+            ]
     lines += [
         "",
         "| trial | level | seed | occlusion | outcome | class | IoU | centre err | aim err | aim lateral | "
