@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from harvest_core.keys import stream
+from harvest_core.launch import realtime_allowed
 from tests.conftest import HARVEST, spawn
 from tests.helpers import query_health, wait_alive
 
@@ -33,11 +34,13 @@ WINDOW_S = 15.0
 def full_stack(router_endpoint, client_session):
     common = ["--connect", router_endpoint, "--robot", "gap"]
     sim_cmd = ("run", "sim", "--seed", "4", "--occlusion", "medium", "--set", "n_fruits=1", "--frame-rate", "5")
-    procs = {"sim": spawn(HARVEST, *sim_cmd, "--gt-masks", *common)}
+    # The robot side as the demo manifest runs it: sim and arm under the real-time policy where allowed
+    rt = ["chrt", "--rr", "10"] if realtime_allowed(10, "joint-stream test") else []
+    procs = {"sim": spawn(*rt, HARVEST, *sim_cmd, "--gt-masks", *common)}
     try:
         wait_alive(client_session, "gap", "sim", proc=procs["sim"])
         for name in ("perception", "localiser", "arm"):
-            procs[name] = spawn(HARVEST, "run", name, *common)
+            procs[name] = spawn(*(rt if name == "arm" else []), HARVEST, "run", name, *common)
             wait_alive(client_session, "gap", name, proc=procs[name])
         yield procs
     finally:
