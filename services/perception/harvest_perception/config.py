@@ -8,7 +8,7 @@ from pathlib import Path
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 
-from .model import PROVIDER_ALIASES
+from .model import OPENVINO_PRECISIONS, PROVIDER_ALIASES
 from .segment import MASK_CODECS, SegmentOptions
 
 __all__ = ["DEFAULT_MODEL", "MODELS_DIR", "PERCEPTION_MODES", "PerceptionConfig", "resolve_model_path"]
@@ -52,7 +52,8 @@ class PerceptionConfig(ServiceConfig):
     # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
     backend: str = field(default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"})
     openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
-    openvino_precision: str = "f32"  # f32 | bf16 | f16
+    # f32 | bf16 | f16 | int8 (int8: the NAME.int8.onnx that `harvest export --int8` writes beside the model)
+    openvino_precision: str = "f32"
     conf: float = field(default=0.25, metadata={"help": "score threshold"})
     iou: float = field(default=0.7, metadata={"help": "NMS IoU threshold"})
     max_det: int = field(default=300, metadata={"help": "most instances per image"})
@@ -78,8 +79,10 @@ class PerceptionConfig(ServiceConfig):
                 raise ConfigError("model", f"no such ONNX file: {self.model}")
         if self.backend not in ("onnxruntime", "openvino"):
             raise ConfigError("backend", f"'{self.backend}' is not one of onnxruntime, openvino")
-        if self.openvino_precision not in ("f32", "bf16", "f16"):
-            raise ConfigError("openvino_precision", f"'{self.openvino_precision}' is not one of f32, bf16, f16")
+        if self.openvino_precision not in OPENVINO_PRECISIONS:
+            raise ConfigError(
+                "openvino_precision", f"'{self.openvino_precision}' is not one of {', '.join(OPENVINO_PRECISIONS)}"
+            )
         if not self.providers:
             raise ConfigError("providers", "needs at least one execution provider (e.g. cpu)")
         for p in self.providers:

@@ -29,8 +29,12 @@ from .errors import ModelLayoutError, ModelLoadError, ProviderError
 
 __all__ = [
     "PROVIDER_ALIASES",
+    "INT8_SUFFIX",
+    "OPENVINO_PRECISIONS",
     "ModelInfo",
+    "OpenVINOModel",
     "SegmentationModel",
+    "int8_path",
     "parse_metadata",
     "resolve_providers",
 ]
@@ -66,6 +70,14 @@ class ModelInfo:
     protos_name: str = "output1"
     metadata: dict[str, str] = field(default_factory=dict)
 
+    @property
+    def precision(self) -> str:
+        """``int8`` for a quantised file (``harvest export --int8`` writes the ``precision`` metadata), else the
+        input's float type: ``f32`` or ``f16``."""
+        if self.metadata.get("precision"):
+            return self.metadata["precision"]
+        return "f16" if np.dtype(self.input_dtype) == np.float16 else "f32"
+
     def class_name(self, class_id: int) -> str:
         return self.names.get(class_id, str(class_id))
 
@@ -75,6 +87,7 @@ class ModelInfo:
             f"{self.model_id}: input {w}x{h}, {self.num_classes} classes, {self.num_masks} mask coefficients, "
             f"protos {self.proto_hw[1]}x{self.proto_hw[0]}"
             + (", end-to-end (NMS in the graph)" if self.end2end else "")
+            + (f", {self.precision}" if self.precision != "f32" else "")
         )
 
 
@@ -317,7 +330,15 @@ class SegmentationModel:
         return det[0], proto[0]
 
 
-OPENVINO_PRECISIONS = ("f32", "bf16", "f16")
+OPENVINO_PRECISIONS = ("f32", "bf16", "f16", "int8")
+INT8_SUFFIX = ".int8.onnx"  # harvest export --int8 writes NAME.int8.onnx beside NAME.onnx
+
+
+def int8_path(f32_path: Path) -> Path:
+    """``models/yolo11n.onnx`` -> ``models/yolo11n.int8.onnx``; an INT8 path is returned as it is."""
+    if f32_path.name.endswith(INT8_SUFFIX):
+        return f32_path
+    return f32_path.with_name(f32_path.name.removesuffix(".onnx") + INT8_SUFFIX)
 
 
 class OpenVINOModel(SegmentationModel):
@@ -333,10 +354,17 @@ class OpenVINOModel(SegmentationModel):
         import onnxruntime as ort
 
         self.path = Path(path)
-        if not self.path.is_file():
-            raise ModelLoadError(f"model file not found: {self.path}")
         if precision not in OPENVINO_PRECISIONS:
             raise ModelLoadError(f"openvino precision '{precision}' is not one of {', '.join(OPENVINO_PRECISIONS)}")
+        if precision == "int8":
+            self.path = int8_path(self.path)
+            if not self.path.is_file():
+                raise ModelLoadError(
+                    f"openvino precision int8 needs the quantised {self.path.name} beside {Path(path).name}: "
+                    f"harvest export {path} --int8"
+                )
+        if not self.path.is_file():
+            raise ModelLoadError(f"model file not found: {self.path}")
         try:
             import openvino as ov
         except ImportError as exc:
@@ -349,8 +377,15 @@ class OpenVINOModel(SegmentationModel):
             raise ModelLoadError(f"cannot load {self.path}: {type(exc).__name__}: {exc}") from exc
         self.info = _validate(self.path, meta_session)
         del meta_session
+        if precision == "int8" and self.info.precision != "int8":
+            raise ModelLoadError(f"{self.path} has no precision=int8 metadata: not written by harvest export --int8")
+        if self.info.precision == "int8":
+            precision = "int8"  # an INT8 file given as the model runs as what it is
         core = ov.Core()
-        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+        # int8: the quantised convolutions run in int8 whatever the hint; the float remainder (SiLU, head
+        # decoding) in f32, as onnxruntime runs it
+        hint = "f32" if precision == "int8" else precision
+        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": hint, "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
         try:

@@ -75,6 +75,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         model_path=info.path,
         model=info.describe(),
         providers=",".join(segmenter.model.active_providers),
+        model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
     )
     codec = MASK_CODECS[cfg.mask_codec]
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None

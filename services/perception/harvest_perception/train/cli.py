@@ -162,11 +162,17 @@ def register_export(subparsers) -> None:
 
     p = subparsers.add_parser(
         "export",
-        help="export a trained checkpoint to ONNX with the perception service's metadata",
+        help="export a trained checkpoint to ONNX with the perception service's metadata (--int8: and its INT8 model)",
         description="Export weights/best.pt to ONNX (fixed 1x3xHxW input, Ultralytics output layout) and add "
-        "metadata: names, imgsz, nm, model_id, data_hash, params, gflops.",
+        "metadata: names, imgsz, nm, model_id, data_hash, params, gflops. With --int8 also write NAME.int8.onnx "
+        "beside it: static INT8 quantisation (onnxruntime QDQ, per-channel weights) calibrated on dataset images, "
+        "the same metadata plus precision=int8. Given an exported .onnx with --int8, only quantise it.",
     )
-    p.add_argument("weights", type=Path, help="checkpoint, e.g. runs/train/gda-yolo11n/weights/best.pt")
+    p.add_argument(
+        "weights",
+        type=Path,
+        help="checkpoint, e.g. runs/train/gda-yolo11n/weights/best.pt, or an exported .onnx (with --int8)",
+    )
     p.add_argument("--no-simplify", action="store_true", help="skip onnxslim (the same as --simplify false)")
     _config_flags(p, ExportConfig, "export", exclude={"weights"})
     p.set_defaults(func=needs_train_extra(_export))
@@ -175,11 +181,11 @@ def register_export(subparsers) -> None:
 def _export(args: argparse.Namespace) -> int:
     _setup_logging()
     from harvest_perception.train.config import ExportConfig
-    from harvest_perception.train.export import export_onnx
+    from harvest_perception.train.export import export_models
 
     extra = ("simplify=false",) if args.no_simplify else ()
-    out = export_onnx(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra))
-    LOG.info("wrote %s", out)
+    for out in export_models(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra)):
+        LOG.info("wrote %s", out)
     return 0
 
 

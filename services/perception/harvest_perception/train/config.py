@@ -91,28 +91,48 @@ class TrainConfig:
 
 @dataclass
 class ExportConfig:
-    """ONNX export of a trained checkpoint with the metadata the perception service reads."""
+    """ONNX export of a trained checkpoint with the metadata the perception service reads, and optionally its INT8
+    model. ``weights`` may also be an exported ``.onnx``: then only the INT8 model is written (``int8`` true)."""
 
     weights: Path
-    output: Path = field(metadata={"help": "destination .onnx"})
-    model_id: str = field(metadata={"help": "model id written into the metadata"})
+    output: Path | None = _h(None, "destination .onnx (required for a .pt; an .onnx is its own)")
+    model_id: str = _h("", "model id written into the metadata (required for a .pt; an .onnx keeps its own)")
     imgsz: int | None = _h(None, "input size (none: the size it was trained at)")
     opset: int = 17
     simplify: bool = _h(True, "simplify the graph with onnxslim")
     data: Path | None = _h(None, "data.yaml whose hash goes into the metadata (none: the training run's)")
+    int8: bool = _h(False, "also write NAME.int8.onnx beside NAME.onnx: static INT8 quantisation, QDQ, calibrated")
+    calibration_images: int = _h(64, "with --int8: how many images calibrate the activation ranges")
+    calibration_data: Path = _h(
+        Path("data/citrus-amodal-v2/images/train"), "with --int8: folder of calibration images (.jpg/.png)"
+    )
 
     def __post_init__(self) -> None:
-        self.weights, self.output = Path(self.weights), Path(self.output)
-        if self.weights.suffix != ".pt":
-            raise ConfigError("weights", f"must be a .pt checkpoint, got {self.weights}")
+        self.weights = Path(self.weights)
+        self.calibration_data = Path(self.calibration_data)
+        if self.weights.suffix not in (".pt", ".onnx"):
+            raise ConfigError("weights", f"must be a .pt checkpoint or an exported .onnx, got {self.weights}")
+        if self.weights.suffix == ".onnx":
+            if not self.int8:
+                raise ConfigError("int8", f"an .onnx ({self.weights}) is already exported: add --int8 to quantise it")
+            if self.output is not None and Path(self.output) != self.weights:
+                raise ConfigError("output", "an .onnx is quantised beside itself: leave --output out")
+            self.output = self.weights
+        if self.output is None:
+            raise ConfigError("output", "a .pt needs a destination .onnx")
+        self.output = Path(self.output)
         if self.output.suffix != ".onnx":
             raise ConfigError("output", f"must end in .onnx, got {self.output}")
         if self.imgsz is not None:
             _imgsz(self)
         if not 11 <= self.opset <= 21:
             raise ConfigError("opset", f"must be in [11, 21] (onnxruntime 1.31 runs these), got {self.opset}")
-        if not self.model_id:
+        if not self.model_id and self.weights.suffix == ".pt":
             raise ConfigError("model_id", "must not be empty")
+        if self.int8:
+            _positive(self, "calibration_images")
+            if not self.calibration_data.is_dir():
+                raise ConfigError("calibration_data", f"{self.calibration_data} is not a folder of images")
 
 
 @dataclass

@@ -17,7 +17,7 @@ from harvest_perception.train.config import ExportConfig
 from harvest_perception.train.dataset_hash import dataset_hash
 from harvest_perception.train.trainer import RUN_INFO
 
-__all__ = ["REQUIRED_METADATA", "export_onnx", "read_onnx_metadata"]
+__all__ = ["REQUIRED_METADATA", "export_models", "export_onnx", "read_onnx_metadata"]
 
 LOG = logging.getLogger(__name__)
 REQUIRED_METADATA = ("names", "imgsz", "nm", "model_id", "data_hash", "task", "stride")
@@ -79,6 +79,9 @@ def export_onnx(cfg: ExportConfig) -> Path:
 
     if not cfg.weights.is_file():
         raise FileNotFoundError(f"ExportConfig.weights: {cfg.weights} does not exist")
+    if cfg.weights.suffix != ".pt":
+        raise ValueError(f"ExportConfig.weights: {cfg.weights} is not a .pt checkpoint")
+    assert cfg.output is not None  # ExportConfig sets it for a .pt
     yolo = YOLO(str(cfg.weights), task="segment")
     train_args = dict(getattr(yolo.model, "args", None) or {})
     imgsz = cfg.imgsz or int(train_args.get("imgsz", 640))
@@ -109,3 +112,18 @@ def export_onnx(cfg: ExportConfig) -> Path:
         shutil.move(str(exported), cfg.output)
     LOG.info("exported %s -> %s (imgsz %d, nm %d, %s)", cfg.weights, cfg.output, imgsz, head.nm, data_hash)
     return cfg.output
+
+
+def export_models(cfg: ExportConfig) -> list[Path]:
+    """``harvest export``: the float ONNX of a ``.pt`` (skipped when ``weights`` is an exported ``.onnx``), then
+    with ``cfg.int8`` its INT8 model beside it. Returns the paths written."""
+    from harvest_perception.train.quantize import calibration_images, quantize_int8
+
+    written = [] if cfg.weights.suffix == ".onnx" else [export_onnx(cfg)]
+    if cfg.int8:
+        assert cfg.output is not None
+        if not cfg.output.is_file():
+            raise FileNotFoundError(f"ExportConfig.weights: {cfg.output} does not exist")
+        images = calibration_images(cfg.calibration_data, cfg.calibration_images)
+        written.append(quantize_int8(cfg.output, images).path)
+    return written
