@@ -190,7 +190,9 @@ def sim_images(n: int) -> list[tuple[str, np.ndarray]]:
 
 
 def trained_models() -> list[Path]:
-    return sorted(MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
+    """The committed float models (their INT8 files are checked against them in test_backend_parity.py)."""
+    files = sorted(MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
+    return [f for f in files if not f.name.endswith(".int8.onnx")]
 
 
 def make_constant_onnx(

@@ -290,9 +290,12 @@ def register_model_card(subparsers) -> None:
         "every evaluated set, params, GFLOPs and the exact commands.",
     )
     p.add_argument("--onnx", type=Path, required=True)
-    p.add_argument("--run", type=Path, required=True, help="training run directory")
+    p.add_argument("--run", type=Path, default=None, help="training run directory (not for an INT8 model)")
     p.add_argument("--eval-json", type=Path, required=True, help="results.json written by `harvest eval`")
     p.add_argument("--eval-name", required=True, help="NAME the model had in `harvest eval --model NAME=PATH`")
+    p.add_argument(
+        "--baseline-name", default="", help="INT8 card: NAME of its float model in the same eval, for the deltas"
+    )
     p.add_argument("--model-id", default=None, help="default: the ONNX file stem")
     p.add_argument("--notes", default="", help="free text appended under Notes")
     p.add_argument("--output", type=Path, default=None, help="default: the ONNX path with .md")
@@ -310,8 +313,9 @@ def _model_card(args: argparse.Namespace) -> int:
         eval_json=args.eval_json,
         eval_name=args.eval_name,
         notes=args.notes,
+        baseline_name=args.baseline_name,
     )
-    out = args.output or args.onnx.with_suffix(".md")
+    out = args.output or args.onnx.with_suffix(".md")  # yolo11n.int8.onnx -> yolo11n.int8.md
     out.write_text(render_model_card(inp))
     LOG.info("wrote %s", out)
     return 0

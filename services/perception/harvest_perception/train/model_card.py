@@ -17,16 +17,17 @@ __all__ = ["ModelCardInputs", "render_model_card", "training_seconds"]
 class ModelCardInputs:
     model_id: str
     onnx: Path
-    run_dir: Path
+    run_dir: Path | None  # the training run; None for an INT8 model (its float model's card has the training)
     eval_json: Path
     eval_name: str  # the NAME the model had in `harvest eval --model NAME=PATH`
     notes: str = ""
+    baseline_name: str = ""  # INT8 card: the NAME of the float model in the same `harvest eval` run
 
     def __post_init__(self) -> None:
         for field_name in ("onnx", "eval_json"):
             if not Path(getattr(self, field_name)).is_file():
                 raise FileNotFoundError(f"ModelCardInputs.{field_name}: {getattr(self, field_name)} does not exist")
-        if not (Path(self.run_dir) / RUN_INFO).is_file():
+        if self.run_dir is not None and not (Path(self.run_dir) / RUN_INFO).is_file():
             raise FileNotFoundError(f"ModelCardInputs.run_dir: {self.run_dir} has no {RUN_INFO}")
 
 
@@ -50,15 +51,99 @@ def training_seconds(times_s: list[float]) -> float:
     return total + segment_end
 
 
+def _results(evaluation: dict, path: Path, name: str) -> list[dict]:
+    results = [r for r in evaluation["results"] if r["model"] == name]
+    if not results:
+        raise ValueError(f"{path} has no results for model {name!r}")
+    return results
+
+
+def _render_int8_card(inp: ModelCardInputs, meta: dict[str, str], evaluation: dict, results: list[dict]) -> str:
+    """The card of a ``harvest export --int8`` model: how it was quantised and its own metrics, beside its float
+    model's from the same evaluation run when ``baseline_name`` names it. Training facts are the float card's."""
+    quant = json.loads(meta.get("quantization", "{}"))
+    float_name = quant.get("float_model", "?")
+    base = (
+        {(r["dataset"], r["split"]): r for r in _results(evaluation, inp.eval_json, inp.baseline_name)}
+        if (inp.baseline_name)
+        else {}
+    )
+    lines = [
+        f"# Model card: {inp.model_id}",
+        "",
+        (
+            f"- File: `{inp.onnx.name}`, the INT8 model of `{float_name}` (training, data and architecture: "
+            f"`{float_name.removesuffix('.onnx')}.md`); same input, outputs and metadata (model_id "
+            f"`{meta.get('model_id', '?')}`, nm = {meta.get('nm', '?')}), plus `precision` = int8 and `quantization`"
+        ),
+        f"- Quantisation: {quant.get('method', '?')}; quantised ops {', '.join(quant.get('ops', []))}; the head's "
+        "box/score decoding left float",
+        f"- Calibration: {quant.get('calibration_images', '?')} images from `{quant.get('calibration_data', '?')}` "
+        "(training split, spread evenly), letterboxed as the perception service does",
+        f"- Size on disk: {inp.onnx.stat().st_size / 1e6:.1f} MB",
+        f"- Training data hash (of the float model): `{meta.get('data_hash', '?')}`",
+        "- Runs on onnxruntime (`--model NAME.int8.onnx`) and OpenVINO (`--set backend=openvino --set "
+        "openvino_precision=int8`)",
+        "",
+        "## Metrics (amodal masks; boxes in brackets)" + (f"; Δ = INT8 - f32 `{inp.baseline_name}`" if base else ""),
+        "",
+    ]
+    if base:
+        lines += [
+            "| data | split | images | P | R | mAP@50 | Δ mAP@50 | mAP@50:95 | Δ mAP@50:95 | box mAP@50:95 | T (ms) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+    else:
+        lines += [
+            "| data | split | images | P | R | mAP@50 | mAP@50:95 | box mAP@50:95 | T (ms) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+    for r in results:
+        m, b = r["mask"], r["box"]
+        f = base.get((r["dataset"], r["split"]))
+        delta = (
+            [f"{m['map50'] - f['mask']['map50']:+.3f}", f"{m['map50_95'] - f['mask']['map50_95']:+.3f}"] if f else []
+        )
+        cells = [r["dataset"], r["split"], str(r["images"]), f"{m['precision']:.3f}", f"{m['recall']:.3f}"]
+        cells += (
+            [f"{m['map50']:.3f}", *delta[:1], f"{m['map50_95']:.3f}", *delta[1:]]
+            if base
+            else [
+                f"{m['map50']:.3f}",
+                f"{m['map50_95']:.3f}",
+            ]
+        )
+        cells += [f"({b['map50_95']:.3f})", f"{r['inference_ms']:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "T: onnxruntime CPU inference per image inside Ultralytics' validator (batch 1), on a shared 2-core machine;",
+        "speed per backend and precision: docs/backends.md.",
+        "",
+        "## Commands",
+        "",
+        "```",
+        f"harvest export {float_name} --int8 --calibration-images {quant.get('calibration_images', '?')} "
+        f"--calibration-data {quant.get('calibration_data', '?')}",
+        evaluation["command"],
+        "```",
+    ]
+    if inp.notes:
+        lines += ["", "## Notes", "", inp.notes]
+    return "\n".join(lines) + "\n"
+
+
 def render_model_card(inp: ModelCardInputs) -> str:
     from harvest_perception.train.export import read_onnx_metadata
 
     meta = read_onnx_metadata(inp.onnx)
-    run = json.loads((inp.run_dir / RUN_INFO).read_text())
     evaluation = json.loads(inp.eval_json.read_text())
-    results = [r for r in evaluation["results"] if r["model"] == inp.eval_name]
-    if not results:
-        raise ValueError(f"{inp.eval_json} has no results for model {inp.eval_name!r}")
+    results = _results(evaluation, inp.eval_json, inp.eval_name)
+    if meta.get("precision") == "int8":
+        return _render_int8_card(inp, meta, evaluation, results)
+    if inp.run_dir is None:
+        raise ValueError(f"{inp.onnx} is a float model: its card needs the training run directory")
+    run = json.loads((inp.run_dir / RUN_INFO).read_text())
     epochs_done, seconds, _ = _training_summary(inp.run_dir)
     cfg = run["config"]
     lines = [
