@@ -4,9 +4,9 @@ Input: dataset test images with fruit when the dataset is rendered, else eye-in-
 the reference must find fruit there, so the comparison is never vacuous. Per committed model, against
 onnxruntime f32 on the same file (the int8 rows: the ``NAME.int8.onnx`` beside it), for every reference instance
 scoring >= ``CONFIDENT``: a matching instance (same class, box IoU >= 0.5) must exist, and over the matched ones
-the largest box-corner difference (in source pixels), the largest score difference and the smallest mask IoU must
+the largest box-corner difference (over the box size), the largest score difference and the smallest mask IoU must
 stay within the precision's tolerance below. Instances near the score threshold may appear or vanish with
-rounding, hence the confident subset and ``MIN_MATCHED`` for the lossy precisions.
+rounding, hence the confident subset and the ``matched`` fraction of each tolerance.
 """
 
 from __future__ import annotations
@@ -37,21 +37,24 @@ OPTS = SegmentOptions(conf=0.25)
 
 @dataclass(frozen=True)
 class Tolerance:
-    box_px: float  # largest |corner difference| of matched boxes, source pixels
+    box: float  # largest |corner difference| of matched boxes over the reference box's longer side
     score: float  # largest |score difference|
     mask_iou: float  # smallest IoU of matched masks (full frame)
     matched: float  # smallest fraction of confident reference instances matched
 
 
-# f32 on OpenVINO computes the same graph (only summation order differs); bf16 keeps 8 mantissa bits, f16 10;
-# int8 rounds every convolution's input and weights. Measured on the committed models (docs/backends.md): these
-# bounds hold with about 2x margin.
+# f32 on OpenVINO computes the same graph (only the summation order differs); f16 keeps 10 mantissa bits, bf16 8;
+# int8 rounds every convolution's input and weights. Largest differences measured on both committed models, on
+# 6 dataset test images and on 3 simulator views (docs/backends.md), f32 / f16 / bf16 / int8: box corners 2e-6 /
+# 0.5 % / 2.7 % / 13.8 % of the box (int8's worst: the amodal extent of a heavily hidden fruit; the next is 6 %),
+# scores 1e-6 / 0.001 / 0.014 / 0.06, smallest mask IoU 1.0 / 0.98 / 0.95 / 0.91, every confident instance
+# matched. The bounds leave about 2x.
 TOLERANCE = {
-    "openvino f32": Tolerance(box_px=0.1, score=1e-3, mask_iou=0.99, matched=1.0),
-    "openvino bf16": Tolerance(box_px=6.0, score=0.06, mask_iou=0.85, matched=0.9),
-    "openvino f16": Tolerance(box_px=2.0, score=0.02, mask_iou=0.95, matched=1.0),
-    "onnxruntime int8": Tolerance(box_px=8.0, score=0.1, mask_iou=0.8, matched=0.9),
-    "openvino int8": Tolerance(box_px=8.0, score=0.1, mask_iou=0.8, matched=0.9),
+    "openvino f32": Tolerance(box=1e-4, score=1e-4, mask_iou=0.99, matched=1.0),
+    "openvino f16": Tolerance(box=0.01, score=0.005, mask_iou=0.95, matched=0.95),
+    "openvino bf16": Tolerance(box=0.06, score=0.03, mask_iou=0.9, matched=0.9),
+    "onnxruntime int8": Tolerance(box=0.25, score=0.12, mask_iou=0.85, matched=0.9),
+    "openvino int8": Tolerance(box=0.25, score=0.12, mask_iou=0.85, matched=0.9),
 }
 
 
@@ -67,7 +70,7 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class Agreement:
     confident: int = 0
     matched: int = 0
-    box_px: float = 0.0
+    box: float = 0.0
     score: float = 0.0
     mask_iou: float = 1.0
 
@@ -84,7 +87,8 @@ class Agreement:
                 continue
             o = other[j]
             self.matched += 1
-            self.box_px = max(self.box_px, float(np.max(np.abs(np.subtract(r.box, o.box)))))
+            side = max(r.box[2] - r.box[0], r.box[3] - r.box[1], 1.0)
+            self.box = max(self.box, float(np.max(np.abs(np.subtract(r.box, o.box)))) / side)
             self.score = max(self.score, abs(r.score - o.score))
             a, b = r.full_mask(*hw), o.full_mask(*hw)
             self.mask_iou = min(self.mask_iou, float((a & b).sum() / max((a | b).sum(), 1)))
@@ -93,8 +97,8 @@ class Agreement:
         fails = []
         if self.matched < tol.matched * self.confident:
             fails.append(f"matched {self.matched}/{self.confident} < {tol.matched:.0%}")
-        if self.box_px > tol.box_px:
-            fails.append(f"box corners differ by {self.box_px:.2f} px > {tol.box_px}")
+        if self.box > tol.box:
+            fails.append(f"box corners differ by {self.box:.1%} of the box > {tol.box:.1%}")
         if self.score > tol.score:
             fails.append(f"scores differ by {self.score:.4f} > {tol.score}")
         if self.mask_iou < tol.mask_iou:
@@ -153,3 +157,21 @@ def test_every_backend_and_precision_agrees_with_onnxruntime_f32(model: Path, fr
         if fails:
             failures.append(f"{model.stem} {name}: " + "; ".join(fails))
     assert not failures, "\n".join(failures)
+
+
+def _inst(x: int, score: float, size: int = 20) -> Instance:
+    return Instance((x, 10, x + size, 10 + size), score, 0, "citrus", x, 10, np.ones((size, size), bool))
+
+
+def test_the_agreement_check_catches_a_shift_a_score_and_a_missing_fruit() -> None:
+    tol = TOLERANCE["openvino int8"]
+    same = Agreement()
+    same.add([_inst(10, 0.9), _inst(60, 0.8)], [_inst(60, 0.8), _inst(10, 0.9)], (64, 100))  # any order
+    assert same.within(tol) == [] and same.matched == 2 and same.mask_iou == 1.0
+    shifted = Agreement()
+    shifted.add([_inst(10, 0.9)], [_inst(19, 0.9)], (64, 100))  # IoU 0.38: no match
+    assert shifted.matched == 0 and any("matched 0/1" in f for f in shifted.within(tol))
+    off = Agreement()
+    off.add([_inst(10, 0.9), _inst(60, 0.3)], [_inst(13, 0.7)], (64, 100))  # 0.3: below CONFIDENT, not counted
+    fails = off.within(tol)
+    assert off.confident == 1 and any("scores differ by 0.2" in f for f in fails) and len(fails) == 2  # + mask IoU
