@@ -133,3 +133,27 @@ def test_export_config_names_the_bad_field(kwargs, field):
 
     with pytest.raises(ConfigError, match=f"'{field}'"):
         ExportConfig(**kwargs)
+
+
+def test_the_int8_card_carries_its_own_metrics_and_the_deltas_to_f32(quantised, tmp_path):
+    from harvest_perception.train.model_card import ModelCardInputs, render_model_card
+
+    def row(model: str, map50: float) -> dict:
+        metrics = {"precision": 0.9, "recall": 0.8, "map50": map50, "map50_95": map50 / 2}
+        return {
+            "model": model,
+            "dataset": "test",
+            "split": "test",
+            "images": 100,
+            "mask": metrics,
+            "box": metrics,
+            "inference_ms": 30.0,
+        }
+
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps({"command": "harvest eval ...", "results": [row("m", 0.82), row("m.int8", 0.8)]}))
+    card = render_model_card(ModelCardInputs("m.int8", quantised[1], None, results, "m.int8", baseline_name="m"))
+    assert "| test | test | 100 | 0.900 | 0.800 | 0.800 | -0.020 | 0.400 | -0.010 |" in card
+    assert "the INT8 model of `m.onnx`" in card and "2 images from" in card and "--int8" in card
+    with pytest.raises(ValueError, match="training run"):  # a float model's card still needs its run
+        render_model_card(ModelCardInputs("m", quantised[0], None, results, "m"))

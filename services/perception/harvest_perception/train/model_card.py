@@ -123,7 +123,7 @@ def _render_int8_card(inp: ModelCardInputs, meta: dict[str, str], evaluation: di
         "## Commands",
         "",
         "```",
-        f"harvest export {float_name} --int8 --calibration-images {quant.get('calibration_images', '?')} "
+        f"harvest export {inp.onnx.parent / float_name} --int8 --calibration-images {quant.get('calibration_images', '?')} "
         f"--calibration-data {quant.get('calibration_data', '?')}",
         evaluation["command"],
         "```",

@@ -127,7 +127,9 @@ def quantize_int8(f32_path: Path, images: list[Path], output: Path | None = None
         prepared = Path(tmp) / "prepared.onnx"
         # shape inference and constant folding as onnxruntime recommends before quantisation; node names survive
         quant_pre_process(str(f32_path), str(prepared), skip_symbolic_shape=True)
-        LOG.info("calibrating %s on %d images (%d head-decoding nodes left float)", f32_path, len(images), len(excluded))
+        LOG.info(
+            "calibrating %s on %d images (%d head-decoding nodes left float)", f32_path, len(images), len(excluded)
+        )
         quantize_static(
             str(prepared),
             str(output),
