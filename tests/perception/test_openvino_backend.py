@@ -55,3 +55,20 @@ def test_the_service_config_selects_the_backend_and_names_bad_values():
         PerceptionConfig(openvino_precision="int4")
     with pytest.raises(ConfigError, match="backend"):
         build_segmenter(PerceptionConfig(backend="openvino", openvino_device="NOSUCHDEVICE"))
+
+
+def test_the_service_runs_the_int8_file_beside_the_model_and_refuses_when_there_is_none(tmp_path):
+    import shutil
+
+    from harvest_core.errors import ConfigError
+    from harvest_perception.service import build_segmenter
+
+    seg = build_segmenter(
+        PerceptionConfig(backend="openvino", openvino_precision="int8", model="yolo11n.onnx", intra_op_threads=1)
+    )
+    assert seg.model.active_providers == ["OpenVINO:CPU:int8"] and seg.info.precision == "int8"
+    assert seg.info.path.endswith("yolo11n.int8.onnx")
+    lone = tmp_path / "lone.onnx"
+    shutil.copyfile(MODEL, lone)
+    with pytest.raises(ConfigError, match="harvest export .*lone.onnx --int8"):
+        build_segmenter(PerceptionConfig(backend="openvino", openvino_precision="int8", model=str(lone)))
