@@ -162,11 +162,17 @@ def register_export(subparsers) -> None:
 
     p = subparsers.add_parser(
         "export",
-        help="export a trained checkpoint to ONNX with the perception service's metadata",
+        help="export a trained checkpoint to ONNX with the perception service's metadata (--int8: and its INT8 model)",
         description="Export weights/best.pt to ONNX (fixed 1x3xHxW input, Ultralytics output layout) and add "
-        "metadata: names, imgsz, nm, model_id, data_hash, params, gflops.",
+        "metadata: names, imgsz, nm, model_id, data_hash, params, gflops. With --int8 also write NAME.int8.onnx "
+        "beside it: static INT8 quantisation (onnxruntime QDQ, per-channel weights) calibrated on dataset images, "
+        "the same metadata plus precision=int8. Given an exported .onnx with --int8, only quantise it.",
     )
-    p.add_argument("weights", type=Path, help="checkpoint, e.g. runs/train/gda-yolo11n/weights/best.pt")
+    p.add_argument(
+        "weights",
+        type=Path,
+        help="checkpoint, e.g. runs/train/gda-yolo11n/weights/best.pt, or an exported .onnx (with --int8)",
+    )
     p.add_argument("--no-simplify", action="store_true", help="skip onnxslim (the same as --simplify false)")
     _config_flags(p, ExportConfig, "export", exclude={"weights"})
     p.set_defaults(func=needs_train_extra(_export))
@@ -175,11 +181,11 @@ def register_export(subparsers) -> None:
 def _export(args: argparse.Namespace) -> int:
     _setup_logging()
     from harvest_perception.train.config import ExportConfig
-    from harvest_perception.train.export import export_onnx
+    from harvest_perception.train.export import export_models
 
     extra = ("simplify=false",) if args.no_simplify else ()
-    out = export_onnx(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra))
-    LOG.info("wrote %s", out)
+    for out in export_models(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra)):
+        LOG.info("wrote %s", out)
     return 0
 
 
@@ -284,9 +290,12 @@ def register_model_card(subparsers) -> None:
         "every evaluated set, params, GFLOPs and the exact commands.",
     )
     p.add_argument("--onnx", type=Path, required=True)
-    p.add_argument("--run", type=Path, required=True, help="training run directory")
+    p.add_argument("--run", type=Path, default=None, help="training run directory (not for an INT8 model)")
     p.add_argument("--eval-json", type=Path, required=True, help="results.json written by `harvest eval`")
     p.add_argument("--eval-name", required=True, help="NAME the model had in `harvest eval --model NAME=PATH`")
+    p.add_argument(
+        "--baseline-name", default="", help="INT8 card: NAME of its float model in the same eval, for the deltas"
+    )
     p.add_argument("--model-id", default=None, help="default: the ONNX file stem")
     p.add_argument("--notes", default="", help="free text appended under Notes")
     p.add_argument("--output", type=Path, default=None, help="default: the ONNX path with .md")
@@ -304,8 +313,9 @@ def _model_card(args: argparse.Namespace) -> int:
         eval_json=args.eval_json,
         eval_name=args.eval_name,
         notes=args.notes,
+        baseline_name=args.baseline_name,
     )
-    out = args.output or args.onnx.with_suffix(".md")
+    out = args.output or args.onnx.with_suffix(".md")  # yolo11n.int8.onnx -> yolo11n.int8.md
     out.write_text(render_model_card(inp))
     LOG.info("wrote %s", out)
     return 0
