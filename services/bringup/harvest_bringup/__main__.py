@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 from harvest_core.cli import setup_logging
-from harvest_core.errors import HarvestError
 
 from .cli import register_demo, register_experiment, register_run_tree, report
 
@@ -22,13 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     rp = sub.add_parser("report", help="re-make results.md/json of a run from its trials.jsonl")
     rp.add_argument("run_dir", type=Path)
     rp.set_defaults(func=lambda a: print(report(a.run_dir)) or 0)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except HarvestError as exc:
-        parser.exit(2, f"{exc}\n")
-    except KeyboardInterrupt:
-        return 130
+    from harvest_core.cli import run_parser
+
+    return run_parser(parser, argv)
 
 
 if __name__ == "__main__":

@@ -152,9 +152,9 @@ def deferred_command(subparsers, name: str, help: str, factory, func) -> argpars
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    setup_logging()
-    parser = build_parser()
+def run_parser(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen command: a HarvestError is one logged line and exit 2, Ctrl-C exit 130.
+    `harvest` and every package's `python -m` entry use it."""
     args = parse_args(parser, argv)
     try:
         return int(args.func(args) or 0)
@@ -163,11 +163,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
-    except BrokenPipeError:  # `harvest topics | head`: the reader has what it wanted
-        from .commands import discard_stdout
 
-        discard_stdout()
-        return 0
+
+def main(argv: list[str] | None = None) -> int:
+    setup_logging()
+    return run_parser(build_parser(), argv)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ import argparse
 import sys
 
 from harvest_core.cli import setup_logging
-from harvest_core.errors import HarvestError
 
 from .cli import (
     register_foxglove,
@@ -26,13 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     for register in (register_record, register_replay, register_reinfer, register_mcap_info, register_mcap_recover,
                      register_foxglove):  # fmt: skip
         register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except HarvestError as exc:
-        parser.exit(2, f"{exc}\n")
-    except KeyboardInterrupt:
-        return 130
+    from harvest_core.cli import run_parser
+
+    return run_parser(parser, argv)
 
 
 if __name__ == "__main__":
