@@ -51,6 +51,5 @@ def subprocess_env() -> dict[str, str]:
 
 
 def spawn(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen(
-        list(args), env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
-    )
+    kw = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **kw}
+    return subprocess.Popen(list(args), env=subprocess_env(), text=True, **kw)

@@ -143,3 +143,42 @@ def test_run_resumes_after_the_recorded_trials(tmp_path):
     assert again.ran == [4, 5]
     assert [(r.trial, r.seed, r.level) for r in records] == [(r.trial, r.seed, r.level) for r in full]
     assert records[5].seed == trial_seed(100, 2, 5)
+
+
+def test_rerun_moves_the_chosen_classes_aside_and_the_resumed_run_runs_only_them(tmp_path):
+    """--rerun-classes timeout: the timed-out trials run again, the records they replace stay on disk."""
+    log = TrialLog(tmp_path / "trials.jsonl")
+    levels = ["zero", "low"]
+    first = _FakeExperiment()
+    for r in first.run(levels, 3, seed=100):
+        if r.trial in (1, 4):  # the machine could not keep up: the target went stale
+            r = rec(
+                r.trial, r.level, seed=r.seed, picked=False, outcome="arm_failed", arm_failure="FAILURE_STALE_TARGET"
+            )
+        elif r.trial == 2:  # a real miss: stays
+            r = rec(r.trial, r.level, seed=r.seed, picked=False, outcome="no_target", detected=False, mask_iou=None)
+        log.append(r)
+    assert classify(log.load()[1]) == "timeout" and classify(log.load()[2]) == "detection"
+    assert log.take_for_rerun(()) == []
+    moved = log.take_for_rerun(["timeout"])
+    assert [r.trial for r in moved] == [1, 4]
+    assert [r.trial for r in log.load()] == [0, 2, 3, 5] and [r.trial for r in log.reruns()] == [1, 4]
+    again = _FakeExperiment()
+    records = again.run(levels, 3, seed=100, done=log.load())
+    assert again.ran == [1, 4] and [r.trial for r in records] == list(range(6))
+    assert log.take_for_rerun(["timeout"]) == []  # nothing left to move: the archive is not touched again
+    assert len(log.reruns()) == 2
+    from harvest_bringup.records import rerun_summary
+
+    assert rerun_summary(log.reruns()) == {
+        "n": 2, "per_level": {"zero": 1, "low": 1}, "per_class": {"timeout": 2}, "trials": [1, 4]
+    }  # fmt: skip
+
+
+def test_rerun_classes_are_validated():
+    from harvest_bringup.trial_config import TrialConfig
+    from harvest_core.config import ConfigError
+
+    assert TrialConfig(rerun_classes=("timeout", "planning")).rerun_classes == ("timeout", "planning")
+    with pytest.raises(ConfigError, match="rerun_classes"):
+        TrialConfig(rerun_classes=("stale",))

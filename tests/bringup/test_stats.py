@@ -69,13 +69,15 @@ def test_table3_from_runs_and_eval(tmp_path):
         for r in recs:
             TrialLog(d / "trials.jsonl").append(r)
     maps = {lv: {"map50": m, "map50_95": m / 2} for lv, m in zip(levels, (0.9, 0.8, 0.5, 0.3), strict=True)}
-    t = build_table3(runs, {"gda": maps})
+    t = build_table3(runs, {"gda": maps}, {"gda": [_rec(7, 107, "low", False, "timeout")]})
     gda = t["models"]["gda"]
+    assert [r["rerun"] for r in gda["rows"]] == [0, 1, 0, 0]
     assert [r["picked"] for r in gda["rows"]] == [5, 4, 2, 1] and gda["rows"][0]["H"] == 1.0
     assert gda["r2_map50_H"] > 0.9 and t["models"]["yolo11n"]["r2_map50_H"] is None
     pair = t["paired"]["gda vs yolo11n"]
     assert pair["all"]["a_only"] == 2 and pair["all"]["b_only"] == 0
     md = to_markdown(t)
+    assert "trials rerun" in md and "| gda | low | 1 | 0 | 0 | 0 | 0 | 0 | 1 |" in md
     assert "| gda | zero | 0.900 | 0.450 | 5 / 5 | 100.00 |" in md and "92.59" in md and "nan" not in md
     eval_json = tmp_path / "results.json"
     eval_json.write_text(json.dumps({"results": [{"model": "g", "dataset": lv, "mask": maps[lv]} for lv in levels]}))

@@ -10,7 +10,8 @@ import pytest
 pytest.importorskip("mujoco")
 
 
-def test_worker_renders_the_snapshot_not_the_live_state():
+@pytest.mark.parametrize("subprocess", [True, False], ids=["render-process", "render-thread"])
+def test_worker_renders_the_snapshot_not_the_live_state(subprocess):
     from harvest_sim.frame_worker import Capture, FrameWorker
     from harvest_sim.scene import HOME_VIEW_FRUIT_BOX, HarvestScene
     from harvest_sim.tree import TreeConfig
@@ -23,7 +24,7 @@ def test_worker_renders_the_snapshot_not_the_live_state():
         got.append(fr)
         done.set()
 
-    worker = FrameWorker(publish, nice=5)
+    worker = FrameWorker(publish, nice=5, subprocess=subprocess)
     try:
         cap = Capture(
             scene_id=1,
@@ -59,4 +60,32 @@ def test_worker_renders_the_snapshot_not_the_live_state():
     [view] = fr.views
     assert view.amodal is not None and view.visible_px > 0
     ref.close()
+    scene.close()
+
+
+def test_a_render_process_that_dies_is_counted_and_replaced():
+    """A crashed render child costs one frame (counted as a failure), never the stream: the next frame renders."""
+    from harvest_sim.frame_worker import Capture, FrameWorker
+    from harvest_sim.scene import HOME_VIEW_FRUIT_BOX, HarvestScene
+    from harvest_sim.tree import TreeConfig
+
+    scene = HarvestScene.from_seed(3, tree=TreeConfig(n_fruits=1, fruit_box=HOME_VIEW_FRUIT_BOX))
+    got: list = []
+    worker = FrameWorker(got.append, subprocess=True)
+
+    def capture(seq: int) -> Capture:
+        return Capture(1, scene.model, scene.snapshot(), scene.camera_name, scene.camera_id, scene.intrinsics,
+                       False, scene.fruit_handles, scene.cfg.depth_noise, (3, 3, seq), seq, seq, False)  # fmt: skip
+
+    try:
+        assert worker.submit(capture(0)) and worker.wait_idle(60)
+        assert worker.frames == 1 and worker.failures == 0
+        worker._remote._proc.kill()  # the GL driver crashed, say
+        worker._remote._proc.join(5)
+        assert worker.submit(capture(1)) and worker.wait_idle(60)
+        assert worker.submit(capture(2)) and worker.wait_idle(60)
+    finally:
+        worker.close()
+    assert worker.failures <= 1 and worker.frames >= 1 + 1
+    assert [fr.capture.seq for fr in got][-1] == 2
     scene.close()

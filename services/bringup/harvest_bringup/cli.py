@@ -75,7 +75,7 @@ def _run_dir(cfg) -> Path:
 def _run_trials(session, robot: str, cfg, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
     from .plots import plot_results
-    from .records import TrialLog, classify, results_json, summarise, timing_split, to_markdown
+    from .records import TrialLog, classify, rerun_summary, results_json, summarise, timing_split, to_markdown
 
     levels = list(cfg.levels)
     out = _run_dir(cfg)
@@ -102,6 +102,15 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
             return 2
     run_file.write_text(json.dumps(meta, indent=2))
     trials = TrialLog(out / "trials.jsonl")
+    moved = trials.take_for_rerun(cfg.rerun_classes)
+    if moved:
+        log.info(
+            "running %d recorded trials again (%s: %s); the records they replace are in %s",
+            len(moved),
+            ", ".join(cfg.rerun_classes),
+            " ".join(str(r.trial) for r in moved),
+            trials.rerun_path,
+        )
     done = trials.load()
     if done:
         log.info("resuming %s: %d trials already recorded", out, len(done))
@@ -129,6 +138,8 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
         r.failure_class = classify(r)
     rows = summarise(records)
     timing = timing_split(records)
+    if replaced := trials.reruns():
+        meta["reruns"] = rerun_summary(replaced)
     (out / "results.json").write_text(results_json(rows, records, meta, timing))
     md = to_markdown(rows, records, timing)
     (out / "results.md").write_text(md)

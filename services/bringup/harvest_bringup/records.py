@@ -158,6 +158,38 @@ class TrialLog:
                 continue
         return out
 
+    @property
+    def rerun_path(self) -> Path:
+        return self.path.with_name(self.path.stem + ".rerun.jsonl")
+
+    def take_for_rerun(self, classes: Iterable[str]) -> list[TrialRecord]:
+        """Move the records whose failure class (by this version) is in ``classes`` to ``trials.rerun.jsonl``
+        (appended: every record ever replaced stays on disk) and rewrite ``trials.jsonl`` without them, so that a
+        resumed run runs those trials again. Returns the records moved."""
+        import os
+
+        classes = set(classes)
+        if not classes:
+            return []
+        keep, moved = [], []
+        for r in self.load():
+            (moved if (classify(r) in classes) else keep).append(r)
+        if not moved:
+            return []
+        with self.rerun_path.open("a") as f:
+            for r in moved:
+                f.write(r.to_json() + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        tmp = self.path.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(r.to_json() + "\n" for r in keep))
+        os.replace(tmp, self.path)  # atomic: a kill leaves the old file or the new one
+        return moved
+
+    def reruns(self) -> list[TrialRecord]:
+        """The records replaced by reruns so far (``trials.rerun.jsonl``)."""
+        return TrialLog(self.rerun_path).load()
+
     def append(self, r: TrialRecord) -> None:
         import os
 
@@ -165,6 +197,17 @@ class TrialLog:
             f.write(r.to_json() + "\n")
             f.flush()
             os.fsync(f.fileno())
+
+
+def rerun_summary(replaced: list[TrialRecord]) -> dict:
+    """How many recorded trials were run again, per level and per class of the replaced record."""
+    per_level: dict[str, int] = {}
+    per_class: dict[str, int] = {}
+    for r in replaced:
+        per_level[r.level] = per_level.get(r.level, 0) + 1
+        c = classify(r) or "picked"
+        per_class[c] = per_class.get(c, 0) + 1
+    return {"n": len(replaced), "per_level": per_level, "per_class": per_class, "trials": [r.trial for r in replaced]}
 
 
 # ---- summary ------------------------------------------------------------------------------------------------

@@ -44,9 +44,12 @@ def _subset_map(eval_json: Path | list[Path] | None, eval_name: str | None) -> d
 def build_table3(
     runs: dict[str, list[TrialRecord]],
     subset_maps: dict[str, dict[str, dict]] | None = None,
+    reruns: dict[str, list[TrialRecord]] | None = None,
 ) -> dict:
-    """Everything Table III needs, as plain data (JSON-ready: no NaN)."""
+    """Everything Table III needs, as plain data (JSON-ready: no NaN). ``reruns``: per model, the records that
+    were replaced by running their trial again (``trials.rerun.jsonl``), counted per level."""
     subset_maps = subset_maps or {}
+    reruns = reruns or {}
     out: dict = {"models": {}, "paired": {}, "paper": {"H": PAPER_H, "r2_gda": PAPER_R2}}
     by_seed: dict[str, dict[tuple[str, int], bool]] = {}
     for name, records in runs.items():
@@ -69,6 +72,7 @@ def build_table3(
                     "map50": m.get("map50"),
                     "map50_95": m.get("map50_95"),
                     "failures": {c: sum(r.failure_class == c for r in rs) for c in FAILURE_CLASSES},
+                    "rerun": sum(r.level == lv for r in reruns.get(name, [])),
                 }
             )
         xs = [r["map50"] for r in rows]
@@ -111,13 +115,15 @@ def to_markdown(t: dict) -> str:
         lines.append(f"| {name} | {_f(m['r2_map50_H'])} | {PAPER_R2 if name == 'gda' else '-'} |")
     lines += [
         "",
-        "| failures | occlusion | " + " | ".join(FAILURE_CLASSES) + " |",
-        "|---|---|" + "---|" * len(FAILURE_CLASSES),
+        "| failures | occlusion | " + " | ".join(FAILURE_CLASSES) + " | trials rerun |",
+        "|---|---|" + "---|" * (len(FAILURE_CLASSES) + 1),
     ]
     for name, m in t["models"].items():
         for row in m["rows"]:
             lines.append(
-                f"| {name} | {row['level']} | " + " | ".join(str(row["failures"][c]) for c in FAILURE_CLASSES) + " |"
+                f"| {name} | {row['level']} | "
+                + " | ".join(str(row["failures"][c]) for c in FAILURE_CLASSES)
+                + f" | {row.get('rerun', 0)} |"
             )
     if t["paired"]:
         lines += ["", "| paired (same seeds) | occlusion | only first picked | only second picked | exact McNemar p |",
@@ -206,7 +212,7 @@ def register_table3(subparsers) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    runs = {}
+    runs, reruns = {}, {}
     for name, d in _pairs(args.run, "--run").items():
         path = Path(d) / "trials.jsonl"
         if not path.is_file():
@@ -215,8 +221,9 @@ def _run(args: argparse.Namespace) -> int:
         for r in records:  # recorded runs are classified by this version's rules, like `report`
             r.failure_class = classify(r)
         runs[name] = records
+        reruns[name] = TrialLog(path).reruns()
     maps = {n: _subset_map(args.eval, e) for n, e in _pairs(args.eval_name, "--eval-name").items()}
-    t = build_table3(runs, maps)
+    t = build_table3(runs, maps, reruns)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table3.json").write_text(json.dumps(t, indent=2, allow_nan=False))
     md = to_markdown(t)

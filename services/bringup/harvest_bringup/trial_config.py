@@ -116,9 +116,19 @@ class TrialConfig(_PerceptionChoice):
     )
     views: int = _h(1, "views per fruit at most: 1 picks from the first view (the paper); N > 1 may look again")
     nbv: NbvConfig = field(default_factory=NbvConfig)
+    rerun_classes: tuple[str, ...] = _h(
+        (),
+        "on resume, run again the recorded trials that failed with these classes (comma list, e.g. timeout: the "
+        "machine could not keep up); the records they replace move to trials.rerun.jsonl and are counted",
+    )
 
     def __post_init__(self) -> None:
         self._check_perception()
+        from harvest_bringup.records import FAILURE_CLASSES
+
+        bad_classes = [c for c in self.rerun_classes if c not in FAILURE_CLASSES]
+        if bad_classes:
+            raise ConfigError("rerun_classes", f"{bad_classes} not among {', '.join(FAILURE_CLASSES)}")
         if not 1 <= self.views <= 9:
             raise ConfigError("views", f"must be in [1, 9], got {self.views}")
         bad = [lv for lv in self.levels if lv not in LEVEL_NAMES]

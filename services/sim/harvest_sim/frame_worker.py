@@ -7,10 +7,16 @@ its own GL context and renderer, renders RGB + depth (and, when asked, the groun
 the same state for the oracle perception), and calls the publish callback. MuJoCo releases the GIL while it
 renders, so the physics loop keeps its rate.
 
-The render thread can run ``nice`` steps below the physics thread (Linux per-thread priority, inherited by
-llvmpipe's worker threads); the sim leaves it at 0, because a descheduled render thread that holds the GIL stalls
-the physics thread (priority inversion). A new scene's renderer is built inside the
-reset (:meth:`FrameWorker.prepare`), whose pause is by design, not at the first frame after it.
+By default the rendering itself runs in a child process (``subprocess=True``): the worker thread sends the model
+once per scene and then, per frame, only the state (``qpos`` and mocap poses, a few kB), and the child rebuilds
+the kinematics, renders and sends back RGB, depth and the fruit views. In a thread, the render code shared the
+physics thread's GIL: a render thread descheduled while it held the GIL stalled the physics thread (priority
+inversion, 245 ms measured), and at the physics thread's real-time priority its llvmpipe threads took both CPUs
+of a 2-core machine in 100 ms round-robin slices. The child leaves the real-time policy (rendering is best
+effort) and can run ``nice`` steps lower; the parent keeps only short GIL holds (sending a state, receiving a
+frame, publishing it). The model must not change between resets (a new scene gets a new ``scene_id``).
+A new scene's renderer is built inside the reset (:meth:`FrameWorker.prepare`), whose pause is by design, not at
+the first frame after it.
 
 One frame is in flight at a time: :meth:`FrameWorker.submit` refuses a new capture while the previous one is
 still rendering (the caller retries on its next step, so a frame is captured late rather than queued). The
@@ -20,6 +26,7 @@ frame's stamp is its capture time, never its publish time.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import threading
 from collections.abc import Callable
@@ -70,12 +77,30 @@ def camera_pose(data, camera_id: int) -> np.ndarray:
     return t
 
 
-class FrameWorker:
-    """Renders captures in a daemon thread and hands each result to ``publish`` (called on that thread)."""
+def drop_realtime_policy() -> bool:
+    """Run the calling thread (and the GL worker threads it starts) under the normal policy when the process was
+    started under a real-time one (the demo manifest's ``chrt --rr``): rendering is best effort. Under SCHED_RR the
+    render thread and its llvmpipe threads took both CPUs of a 2-core machine in 100 ms round-robin slices, and the
+    physics thread, at the same priority, waited one slice: a 100 ms pause in the joint stream (the joint-stream
+    test, CI). True when the policy was changed."""
+    try:
+        if os.sched_getscheduler(0) not in (os.SCHED_RR, os.SCHED_FIFO):
+            return False
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # pid 0: this thread only (Linux)
+        return True
+    except (AttributeError, OSError) as exc:
+        log.warning("could not move the render thread off the real-time policy: %s", exc)
+        return False
 
-    def __init__(self, publish: Callable[[RenderedFrame], None], nice: int = 0) -> None:
+
+class FrameWorker:
+    """Renders captures off the caller's thread (in a child process by default, see the module docstring) and
+    hands each result to ``publish``, called on the worker thread."""
+
+    def __init__(self, publish: Callable[[RenderedFrame], None], nice: int = 0, subprocess: bool = True) -> None:
         self._publish = publish
         self._nice = nice
+        self._remote: _RenderProcess | None = _RenderProcess(nice) if subprocess else None
         self._cond = threading.Condition()
         self._pending: Capture | None = None
         self._busy = False
@@ -123,12 +148,8 @@ class FrameWorker:
 
     # ---- render thread ---------------------------------------------------------------------------------
     def _loop(self) -> None:
-        if self._nice:  # rendering is best effort; the physics thread (joint stream) comes first
-            try:
-                tid = threading.get_native_id()
-                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self._nice)
-            except (AttributeError, OSError) as exc:
-                log.warning("could not lower the render thread's priority: %s", exc)
+        if self._remote is None:
+            self._lower_this_thread()
         try:
             while True:
                 with self._cond:
@@ -152,7 +173,18 @@ class FrameWorker:
         finally:
             self._free()
 
+    def _lower_this_thread(self) -> None:
+        drop_realtime_policy()
+        if self._nice:  # rendering is best effort; the physics thread (joint stream) comes first
+            try:
+                tid = threading.get_native_id()
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self._nice)
+            except (AttributeError, OSError) as exc:
+                log.warning("could not lower the render thread's priority: %s", exc)
+
     def _free(self) -> None:
+        if self._remote is not None:
+            self._remote.close()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -160,6 +192,9 @@ class FrameWorker:
     def _ensure_renderer(self, cap: Capture) -> None:
         from harvest_sim.render import SceneRenderer
 
+        if self._remote is not None:
+            self._remote.prepare(cap)
+            return
         if self._scene_id != cap.scene_id:
             self._free()
             intr = cap.intrinsics
@@ -168,9 +203,129 @@ class FrameWorker:
             self._scene_id = cap.scene_id
 
     def _render(self, cap: Capture) -> RenderedFrame:
+        if self._remote is not None:
+            return self._remote.render(cap)
         self._ensure_renderer(cap)
         rgb, depth_m = self._renderer.render_rgb_depth(cap.data)
         depth_mm = apply_depth_noise(depth_m, cap.intrinsics, cap.noise_cfg, np.random.default_rng(cap.noise_seed))
         t_base_camera = camera_pose(cap.data, cap.camera_id)
         views = self._meter.measure(cap.data, t_base_camera) if cap.with_truth else None
         return RenderedFrame(cap, rgb, depth_mm, views, t_base_camera)
+
+
+# ---- the render process ---------------------------------------------------------------------------------------
+def _state(data) -> dict[str, np.ndarray]:
+    """What rendering needs of a state: the kinematics follow from it (``mj_forward`` in the child)."""
+    return {"qpos": data.qpos.copy(), "mocap_pos": data.mocap_pos.copy(), "mocap_quat": data.mocap_quat.copy()}
+
+
+class _RenderProcess:
+    """The parent's end of the render child: one request at a time, restarted after it dies."""
+
+    def __init__(self, nice: int) -> None:
+        self._nice = nice
+        self._proc = None
+        self._conn = None
+        self._scene_id: int | None = None
+
+    def _start(self) -> None:
+        ctx = multiprocessing.get_context("spawn")  # never fork a process that holds a Zenoh session
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_render_server, args=(child, self._nice), name="sim-render", daemon=True)
+        self._proc.start()
+        child.close()
+        self._scene_id = None
+
+    def _call(self, request: tuple):
+        if self._proc is None or not self._proc.is_alive():
+            if self._proc is not None:
+                log.warning("the render process exited (code %s): starting a new one", self._proc.exitcode)
+            self._start()
+        try:
+            self._conn.send(request)
+            ok, value = self._conn.recv()
+        except (EOFError, OSError, BrokenPipeError) as exc:
+            self._scene_id = None
+            raise RuntimeError(f"the render process died: {exc}") from exc
+        if not ok:
+            raise RuntimeError(f"the render process failed: {value}")
+        return value
+
+    def prepare(self, cap: Capture) -> None:
+        if self._scene_id != cap.scene_id or self._proc is None or not self._proc.is_alive():
+            if self._proc is None or not self._proc.is_alive():
+                self._scene_id = None
+            self._call(("scene", cap.model, cap.camera_name, cap.intrinsics, cap.shadows, cap.fruit_handles))
+            self._scene_id = cap.scene_id
+
+    def render(self, cap: Capture) -> RenderedFrame:
+        self.prepare(cap)
+        meta = (cap.camera_id, cap.noise_cfg, cap.noise_seed, cap.with_truth)
+        rgb, depth_mm, views, t_base_camera = self._call(("frame", _state(cap.data), meta))
+        return RenderedFrame(cap, rgb, depth_mm, views, t_base_camera)
+
+    def close(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            if self._proc.is_alive():
+                self._conn.send(None)
+            self._proc.join(5.0)
+        except (OSError, BrokenPipeError):
+            pass
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._conn.close()
+        self._proc = None
+
+
+def _render_server(conn, nice: int) -> None:
+    """The child: owns its GL context; answers ``("scene", ...)`` and ``("frame", state, meta)`` requests."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent ends this child
+    drop_realtime_policy()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+    import mujoco
+
+    from harvest_sim.render import SceneRenderer
+
+    renderer = meter = data = model = intr = None
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            break
+        if req is None:
+            break
+        try:
+            if req[0] == "scene":
+                _, model, camera_name, intr, shadows, fruit_handles = req
+                if renderer is not None:
+                    renderer.close()
+                renderer = SceneRenderer(model, camera_name, intr.width, intr.height, shadows=shadows)
+                meter = ViewMeter(model, renderer, intr, fruit_handles)
+                data = mujoco.MjData(model)
+                conn.send((True, None))
+            else:
+                _, state, (camera_id, noise_cfg, noise_seed, with_truth) = req
+                for name, value in state.items():
+                    getattr(data, name)[:] = value
+                mujoco.mj_forward(model, data)
+                rgb, depth_m = renderer.render_rgb_depth(data)
+                depth_mm = apply_depth_noise(depth_m, intr, noise_cfg, np.random.default_rng(noise_seed))
+                t_base_camera = camera_pose(data, camera_id)
+                views = meter.measure(data, t_base_camera) if with_truth else None
+                conn.send((True, (rgb, depth_mm, views, t_base_camera)))
+        except Exception as exc:  # reported to the parent, which counts the failure; the child lives on
+            log.exception("render request failed")
+            try:
+                conn.send((False, f"{type(exc).__name__}: {exc}"))
+            except (OSError, BrokenPipeError):
+                break
+    if renderer is not None:
+        renderer.close()

@@ -58,6 +58,9 @@ class SimConfig(ServiceConfig):
     # a deprioritised render thread is descheduled while it holds the GIL the physics thread waits for it
     # (priority inversion); measured: largest joint-state gap 35 ms at 0 vs 46 ms at 10, same load.
     render_nice: int = 0
+    # Render in a child process (the default): the physics thread then shares its GIL with no render code
+    # (harvest_sim.frame_worker). False renders in a thread of this process.
+    render_subprocess: bool = True
     # Robot-side watchdog: the service that commands this robot, and how long it may go without a heartbeat
     # (or lose its liveliness token) before the robot is held where it is. Armed by the first beat, so the
     # simulator alone (datasets, tests that send trajectories themselves) is not affected.
@@ -203,7 +206,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         if truth_pub is not None and fr.views is not None:
             truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
 
-    worker = FrameWorker(publish_frame, nice=cfg.render_nice)
+    worker = FrameWorker(publish_frame, nice=cfg.render_nice, subprocess=cfg.render_subprocess)
     scene_id = 0
 
     def capture(with_data: bool) -> Capture:

@@ -111,6 +111,7 @@ class ZenohSimBackend(ArmBackend):
         self.rejected_states = 0
         self._restart = ClockRestartDetector()
         self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
+        self.arrival_gap_max_s = 0.0  # worst wall gap between two accepted states: what the deadman would see
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -151,6 +152,11 @@ class ZenohSimBackend(ArmBackend):
                 if self._refused_since_s is None:
                     self._refused_since_s = st.received_monotonic_s
                 return
+            if self._latest is not None:
+                gap_s = st.received_monotonic_s - self._latest.received_monotonic_s
+                if gap_s > self.arrival_gap_max_s:
+                    self.arrival_gap_max_s = gap_s
+                    self.node.info["joint_state_arrival_gap_max_ms"] = f"{1e3 * gap_s:.1f}"
             self._latest = st
             self._refused_since_s = None
             self._cond.notify_all()
