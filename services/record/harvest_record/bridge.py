@@ -29,7 +29,7 @@ from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.service import ServiceNode, ServiceSpec
 
-from .config import FoxgloveViewConfig, resolve_key
+from .config import FoxgloveViewConfig, _h, resolve_key
 from .constants import (
     CHANNEL_DERIVED_FROM,
     CHANNEL_STREAM,
@@ -53,13 +53,14 @@ _LOOP_S = 0.2
 
 @dataclass
 class BridgeConfig(ServiceConfig):
-    host: str = "127.0.0.1"  # loopback by default: anyone who reaches the port sees the robot's streams
-    port: int = DEFAULT_PORT  # 0: any free port (logged)
-    keys: list[str] = field(default_factory=lambda: list(DEFAULT_KEYS))
-    raw: bool = True  # also the harvest protobuf channels themselves (as in a recording)
+    # loopback by default: anyone who reaches the port sees the robot's streams
+    host: str = _h("127.0.0.1", "address to listen on (0.0.0.0 exposes the robot)")
+    port: int = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
+    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
+    raw: bool = _h(True, "also the harvest protobuf channels themselves (as in a recording)")
     foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
-    derived_queue: int = DEFAULT_DERIVED_QUEUE
-    message_backlog: int = 1024  # per client; the SDK drops the oldest data message beyond it
+    derived_queue: int = _h(DEFAULT_DERIVED_QUEUE, "messages waiting for the Foxglove derivation before drops")
+    message_backlog: int = _h(1024, "per client; the SDK drops the oldest data message beyond it")
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -15,18 +15,23 @@ log = logging.getLogger("harvest.record")
 _MB = 1 << 20
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, config_type: type, exclude: tuple[str, ...] = ()) -> None:
+    """The service flags, --json, and one flag per field of ``config_type`` that no flag above names already
+    (generated from the typed config, as ``harvest run`` does: its help is the field's)."""
     from harvest_core.cli import add_common_service_args
+    from harvest_core.config import add_config_arguments
 
     add_common_service_args(p)
     p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    # fields a hand-written flag above already sets (a positional, a unit-converting or repeatable flag)
+    add_config_arguments(p, config_type, exclude=("robot_id", "log_level", "keys", *exclude))
 
 
 def _load(config_type, name: str, args: argparse.Namespace, overrides: list[str]):
-    from harvest_core.config import load_config
+    from harvest_core.config import load_config, overrides_from_flags
     from harvest_core.session import settings_from_args
 
-    overrides = list(args.set or []) + overrides
+    overrides = list(args.set or []) + overrides + overrides_from_flags(args)
     if args.robot:
         overrides.append(f"robot_id={args.robot}")
     if args.log_level:
@@ -60,10 +65,10 @@ def register_foxglove(sub: argparse._SubParsersAction) -> None:
         "keys", nargs="*", metavar="KEY",
         help="stream names (rgbd, masks, targets, ...) or key expressions (default: harvest/**)",
     )  # fmt: skip
-    p.add_argument("--host", help="address to listen on (default 127.0.0.1; 0.0.0.0 exposes the robot)")
-    p.add_argument("--port", type=int, help="WebSocket port (default 8765; 0: any free port, logged)")
     p.add_argument("--no-raw", action="store_true", help="only the Foxglove channels, not the harvest messages")
-    _common(p)
+    from .bridge import BridgeConfig
+
+    _common(p, BridgeConfig)
     p.set_defaults(func=_foxglove)
 
 
@@ -73,10 +78,6 @@ def _foxglove(args: argparse.Namespace) -> int:
     ov = []
     if args.keys:
         ov.append("keys=" + json.dumps(args.keys))
-    if args.host:
-        ov.append(f"host={args.host}")
-    if args.port is not None:
-        ov.append(f"port={args.port}")
     if args.no_raw:
         ov.append("raw=false")
     cfg = _load(BridgeConfig, "foxglove", args, ov)
@@ -102,13 +103,14 @@ def register_record(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, metavar="FILE.mcap", help="output file")
     p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
     p.add_argument("--chunk-size", type=float, metavar="MB", help="chunk size in MiB (default 1)")
-    p.add_argument("--compression", choices=("zstd", "lz4", "none"), help="chunk compression (default zstd)")
     p.add_argument("--flush-interval", type=float, metavar="S", help="close a chunk at least this often (default 1 s)")
     p.add_argument("--split-size", type=float, metavar="MB", help="start a new file after this many MiB")
     p.add_argument("--split-duration", type=float, metavar="S", help="start a new file after this many seconds")
     p.add_argument("--no-foxglove", action="store_true", help="record only the raw streams")
     p.add_argument("--deploy-config", action="append", metavar="FILE", help="store this deploy config file as metadata")
-    _common(p)
+    from .config import RecordConfig
+
+    _common(p, RecordConfig, exclude=("output", "deploy_config"))
     p.set_defaults(func=_record)
 
 
@@ -123,8 +125,6 @@ def _record(args: argparse.Namespace) -> int:
         ov.append("overwrite=true")
     if args.chunk_size:
         ov.append(f"chunk_bytes={int(args.chunk_size * _MB)}")
-    if args.compression:
-        ov.append(f"compression={args.compression}")
     if args.flush_interval:
         ov.append(f"flush_interval_s={args.flush_interval}")
     if args.split_size:
@@ -167,32 +167,17 @@ def register_replay(sub: argparse._SubParsersAction) -> None:
         "service already publishes is refused unless --force-live.",
     )
     p.add_argument("input", metavar="FILE.mcap")
-    p.add_argument(
-        "--actuation",
-        action="store_true",
-        help="also replay arm commands, joint trajectories and gripper commands (they move a live robot)",
-    )
-    p.add_argument(
-        "--keep-stamps",
-        action="store_true",
-        help="publish the recorded stamps (byte-equal payloads); running services may refuse them as old",
-    )
-    p.add_argument(
-        "--force-live",
-        action="store_true",
-        help="replay even on keys that a live service already publishes (refused by default)",
-    )
     p.add_argument("-r", "--rate", type=float, help="speed factor (default 1.0; 2 = twice as fast)")
-    p.add_argument("--fast", action="store_true", help="ignore timing, publish as fast as possible")
     p.add_argument("--loop", nargs="?", type=int, const=0, metavar="N", help="play N times (no N: until stopped)")
     p.add_argument("-t", "--topics", action="append", metavar="KEYEXPR", help="replay only these keys (repeatable)")
     p.add_argument("-s", "--start", type=float, metavar="S", help="start this many seconds into the recording")
-    p.add_argument("--allow-truncated", action="store_true", help="play what a killed recorder left")
     p.add_argument(
         "--wait-for-subscribers", type=float, metavar="S",
         help="before playing, wait up to S seconds until every replayed key has a subscriber",
     )  # fmt: skip
-    _common(p)
+    from .config import ReplayConfig
+
+    _common(p, ReplayConfig, exclude=("input", "start_s", "wait_for_subscribers_s"))
     p.set_defaults(func=_replay)
 
 
@@ -205,22 +190,12 @@ def _replay(args: argparse.Namespace) -> int:
     ov = [f"input={args.input}"]
     if args.rate is not None:
         ov.append(f"rate={args.rate}")
-    if args.fast:
-        ov.append("fast=true")
     if args.loop is not None:
         ov.append(f"loop={args.loop}")
     if args.topics:
         ov.append("topics=" + json.dumps(args.topics))
     if args.start:
         ov.append(f"start_s={args.start}")
-    if args.allow_truncated:
-        ov.append("allow_truncated=true")
-    if args.actuation:
-        ov.append("actuation=true")
-    if args.keep_stamps:
-        ov.append("keep_stamps=true")
-    if args.force_live:
-        ov.append("force_live=true")
     if args.wait_for_subscribers:
         ov.append(f"wait_for_subscribers_s={args.wait_for_subscribers}")
     cfg = _load(ReplayConfig, "replay", args, ov)

@@ -27,6 +27,13 @@ from .constants import (
 MIN_CHUNK_BYTES = 4 << 10
 
 
+def _h(default, text: str):
+    """A field with its flag's help (``harvest_core.config.add_config_arguments``); lists get a factory."""
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata={"help": text})
+    return field(default=default, metadata={"help": text})
+
+
 def resolve_key(key: str, robot: str) -> str:
     """A stream name (``rgbd``, ``masks``...) becomes its key for ``robot`` (any camera/service); a key
     expression is checked and kept."""
@@ -47,12 +54,14 @@ class FoxgloveViewConfig:
     The hand-eye transform places the camera optical frame in ``panda_hand``: give the robot's calibration
     (the localiser's ``[localiser.localisation.hand_eye]``); the default is the simulator's mount."""
 
-    camera_id: str = DEFAULT_CAMERA  # the camera frame is "<camera_id>_optical" until a frame names it
-    hand_eye_translation_m: tuple[float, float, float] = HAND_EYE_TRANSLATION_M
-    hand_eye_quaternion_xyzw: tuple[float, float, float, float] = HAND_EYE_QUATERNION_XYZW
-    robot: bool = True  # link transforms and the arm drawing from joint states (Pinocchio)
-    depth: bool = True  # depth as foxglove.RawImage 16UC1
-    jpeg_quality: int = DEFAULT_JPEG_QUALITY
+    camera_id: str = _h(DEFAULT_CAMERA, 'camera id; its frame is "<camera_id>_optical" until a frame names it')
+    hand_eye_translation_m: tuple[float, float, float] = _h(HAND_EYE_TRANSLATION_M, "camera in panda_hand (m)")
+    hand_eye_quaternion_xyzw: tuple[float, float, float, float] = _h(
+        HAND_EYE_QUATERNION_XYZW, "camera orientation in panda_hand (x, y, z, w)"
+    )
+    robot: bool = _h(True, "link transforms and the arm drawing from joint states (Pinocchio)")
+    depth: bool = _h(True, "depth as foxglove.RawImage 16UC1")
+    jpeg_quality: int = _h(DEFAULT_JPEG_QUALITY, "JPEG quality of the Foxglove images (1-100)")
 
     def __post_init__(self) -> None:
         if not self.camera_id:
@@ -80,18 +89,18 @@ class FoxgloveViewConfig:
 
 @dataclass
 class RecordConfig(ServiceConfig):
-    output: str = ""  # FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)
-    keys: list[str] = field(default_factory=lambda: list(DEFAULT_KEYS))
-    chunk_bytes: int = DEFAULT_CHUNK_BYTES
-    compression: str = "zstd"
-    flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S
-    split_bytes: int = 0
-    split_duration_s: float = 0.0
-    foxglove: bool = True
+    output: str = _h("", "FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)")
+    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to record")
+    chunk_bytes: int = _h(DEFAULT_CHUNK_BYTES, "chunk size in bytes (--chunk-size takes MiB)")
+    compression: str = _h("zstd", f"chunk compression: {', '.join(COMPRESSIONS)}")
+    flush_interval_s: float = _h(DEFAULT_FLUSH_INTERVAL_S, "close a chunk at least this often (s)")
+    split_bytes: int = _h(0, "start a new file after this many bytes (0: never; --split-size takes MiB)")
+    split_duration_s: float = _h(0.0, "start a new file after this many seconds (0: never)")
+    foxglove: bool = _h(True, "also write the Foxglove channels (images, annotations, transforms, scene)")
     foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
-    queue_bytes: int = DEFAULT_QUEUE_BYTES
-    deploy_config: list[str] = field(default_factory=list)  # files stored verbatim as metadata
-    overwrite: bool = False
+    queue_bytes: int = _h(DEFAULT_QUEUE_BYTES, "bytes of messages that may wait for the writer before drops")
+    deploy_config: list[str] = _h([], "deploy config files stored verbatim as metadata")
+    overwrite: bool = _h(False, "overwrite the output if it exists")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -125,23 +134,25 @@ class RecordConfig(ServiceConfig):
 
 @dataclass
 class ReplayConfig(ServiceConfig):
-    input: str = ""
-    rate: float = 1.0  # 2.0 = twice as fast
-    fast: bool = False  # ignore timing: publish as fast as the network takes it
-    loop: int = 1  # times to play the file; 0 = until stopped
-    topics: list[str] = field(default_factory=list)  # key expressions; empty = every harvest stream in the file
-    start_s: float = 0.0  # skip this much of the recording
-    allow_truncated: bool = False
-    wait_for_subscribers_s: float = 0.0  # wait (up to) this long for a subscriber on every replayed topic
+    input: str = _h("", "the recording (FILE.mcap)")
+    rate: float = _h(1.0, "speed factor (2 = twice as fast)")
+    fast: bool = _h(False, "ignore timing: publish as fast as the network takes it")
+    loop: int = _h(1, "times to play the file; 0 = until stopped")
+    topics: list[str] = _h([], "key expressions to replay; empty = every harvest stream in the file")
+    start_s: float = _h(0.0, "skip this many seconds of the recording")
+    allow_truncated: bool = _h(False, "play the complete chunks of a killed recording")
+    wait_for_subscribers_s: float = _h(0.0, "before playing, wait up to this long for a subscriber on every key")
     # Streams that move a robot (arm commands, joint trajectories, gripper commands) are never replayed unless
     # this is set: a recording replayed beside a live arm must not make it move.
-    actuation: bool = False
+    actuation: bool = _h(False, "also replay arm commands, joint trajectories and gripper commands (they move a "
+                                "live robot)")  # fmt: skip
     # Stamps are moved onto the current clock (replay.py, restamp.py) unless this is set: services running beside
     # the replay refuse stamps from the past (the arm: out_of_order; the localiser: no_joint_state).
-    keep_stamps: bool = False
+    keep_stamps: bool = _h(False, "publish the recorded stamps (byte-equal payloads); running services may refuse "
+                                  "them as old")  # fmt: skip
     # A key that a live service publishes (its health says so) is refused unless this is set: replayed and live
     # messages interleaved on one key make two timelines that no subscriber can follow.
-    force_live: bool = False
+    force_live: bool = _h(False, "replay even on keys that a live service already publishes")
 
     def __post_init__(self) -> None:
         super().__post_init__()
