@@ -194,3 +194,70 @@ def test_a_router_that_is_down_is_told_apart_from_one_that_refuses(certs, caplog
         assert len(errors) == 1  # it gave up only when stopped
     finally:
         router.close()
+
+
+def _text(cert) -> str:
+    return subprocess.run(
+        ["openssl", "x509", "-in", str(cert), "-noout", "-text"], check=True, capture_output=True, text=True
+    ).stdout
+
+
+def test_client_certificates_are_for_clients_only_and_the_ca_key_lives_apart(certs):
+    router = _text(certs / "router.pem")
+    assert "TLS Web Server Authentication" in router and "DNS:localhost" in router
+    for cn in ("arm", "viewer"):
+        t = _text(certs / f"{cn}.pem")
+        assert "TLS Web Client Authentication" in t and "Server Authentication" not in t, cn
+        assert "Subject Alternative Name" not in t, cn  # no router host names on a client's certificate
+    assert not (certs / "ca-key.pem").exists() and (certs / "ca-private" / "ca-key.pem").is_file()
+    assert (certs / "ca-private").stat().st_mode & 0o077 == 0
+    assert (certs / "viewer-key.pem").stat().st_mode & 0o077 == 0
+
+
+def test_running_again_keeps_the_ca_and_adds_a_client(tmp_path):
+    out = tmp_path / "c"
+    make = ["bash", str(REPO / "deploy/certs/make-certs.sh"), str(out), "localhost"]
+    subprocess.run([*make, "arm"], check=True, capture_output=True)
+    ca, arm = (out / "ca.pem").read_bytes(), (out / "arm.pem").read_bytes()
+    r = subprocess.run([*make, "arm", "tablet"], check=True, capture_output=True, text=True)
+    assert "keeping the CA" in r.stdout and "issued" in r.stdout and "tablet.pem" in r.stdout
+    assert (out / "ca.pem").read_bytes() == ca and (out / "arm.pem").read_bytes() == arm
+    verify = subprocess.run(
+        ["openssl", "verify", "-CAfile", str(out / "ca.pem"), str(out / "tablet.pem"), str(out / "arm.pem")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    (out / "ca-private" / "ca-key.pem").unlink()  # half a CA: refused, never silently replaced
+    r = subprocess.run([*make, "x"], capture_output=True, text=True)
+    assert r.returncode == 2 and "refusing to make a new CA" in r.stderr
+
+
+def test_a_client_certificate_cannot_serve_as_the_router(certs):
+    """A rogue router presenting a viewer's certificate (signed by the same CA) is refused by the services."""
+    from harvest_core.session import SessionError
+
+    endpoint = f"tls/localhost:{free_port()}"
+    rogue = open_session(
+        ZenohSettings(
+            mode="router",
+            connect=[],
+            listen=[endpoint],
+            config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
+            overrides=[
+                f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}",
+                f"transport/link/tls/listen_certificate={json.dumps(str(certs / 'viewer.pem'))}",
+                f"transport/link/tls/listen_private_key={json.dumps(str(certs / 'viewer-key.pem'))}",
+            ],
+        )
+    )
+    try:
+        with pytest.raises(SessionError):
+            open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, "arm"))).close()
+    finally:
+        rogue.close()
+    # the same client, against the router with its real certificate, connects
+    endpoint, router = _acl_router(certs)
+    try:
+        open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, "arm"))).close()
+    finally:
+        router.close()
