@@ -29,6 +29,7 @@ def certs(tmp_path_factory):
             "operator",
             "supervisor",
             "viewer",
+            "sim",
         ],
         check=True,
         capture_output=True,
@@ -260,4 +261,67 @@ def test_a_client_certificate_cannot_serve_as_the_router(certs):
     try:
         open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, "arm"))).close()
     finally:
+        router.close()
+
+
+def test_each_subject_may_act_only_in_its_role_and_robot(certs):
+    """The ACL's narrowing: a viewer cannot query the simulator (reset a scene) but may ask a service's health;
+    the operator cannot declare the arm's liveliness token; the arm cannot publish under another robot's id."""
+    import time
+
+    endpoint, router = _acl_router(certs)
+    sessions = {
+        cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
+        for cn in ("arm", "operator", "sim", "viewer")
+    }
+    try:
+        asked: list[str] = []
+
+        def answer(query) -> None:
+            asked.append(str(query.key_expr))
+            query.reply(query.key_expr, b"ok")
+
+        qs = [
+            sessions["sim"].declare_queryable("harvest/panda0/sim/reset", answer),
+            sessions["arm"].declare_queryable("harvest/panda0/arm/health", answer),
+        ]
+        from tests.helpers import wait_until
+
+        def replies(who: str, key: str) -> int:
+            return sum(r.ok is not None for r in sessions[who].get(key, timeout=1.0))
+
+        wait_until(lambda: replies("operator", "harvest/panda0/sim/reset") == 1, timeout=10, what="reset queryable")
+        assert replies("viewer", "harvest/panda0/sim/reset") == 0  # denied: the viewer cannot reset the sim
+        assert replies("viewer", "harvest/panda0/arm/health") == 1  # status queries are for everyone
+        # liveliness: only the arm may say the arm is alive
+        seen: list[str] = []
+        sessions["viewer"].liveliness().declare_subscriber(
+            "harvest/panda0/alive/**", lambda s: seen.append(f"{s.kind}:{s.key_expr}")
+        )
+        time.sleep(0.5)
+        forged = sessions["operator"].liveliness().declare_token("harvest/panda0/alive/arm")
+        time.sleep(1.0)
+        assert not seen, f"the operator's token for the arm reached the viewer: {seen}"
+        real = sessions["arm"].liveliness().declare_token("harvest/panda0/alive/arm")
+        wait_until(lambda: seen, timeout=5, what="the arm's own token")
+        forged.undeclare()
+        real.undeclare()
+        # robot id: the arm's results for panda0 arrive, the same put under panda1 does not
+        got: list[str] = []
+        sub = sessions["viewer"].declare_subscriber("harvest/*/arm/result", lambda s: got.append(str(s.key_expr)))
+        wait_until(
+            lambda: sessions["arm"].put("harvest/panda0/arm/result", b"probe") or got, timeout=10, what="probe"
+        )
+        got.clear()
+        for _ in range(10):
+            sessions["arm"].put("harvest/panda1/arm/result", b"forged robot id")
+        sessions["arm"].put("harvest/panda0/arm/result", b"marker")
+        wait_until(lambda: got, timeout=5, what="the marker")
+        assert set(got) == {"harvest/panda0/arm/result"}, got  # (a late probe may arrive too)
+        sub.undeclare()
+        for q in qs:
+            q.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
         router.close()
