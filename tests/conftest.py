@@ -52,4 +52,5 @@ def subprocess_env() -> dict[str, str]:
 
 def spawn(*args: str, **kw) -> subprocess.Popen:
     kw = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **kw}
-    return subprocess.Popen(list(args), env=subprocess_env(), text=True, **kw)
+    env = {**subprocess_env(), **kw.pop("env", {})}  # extra variables on top of the test environment
+    return subprocess.Popen(list(args), env=env, text=True, **kw)

@@ -309,9 +309,7 @@ def test_each_subject_may_act_only_in_its_role_and_robot(certs):
         # robot id: the arm's results for panda0 arrive, the same put under panda1 does not
         got: list[str] = []
         sub = sessions["viewer"].declare_subscriber("harvest/*/arm/result", lambda s: got.append(str(s.key_expr)))
-        wait_until(
-            lambda: sessions["arm"].put("harvest/panda0/arm/result", b"probe") or got, timeout=10, what="probe"
-        )
+        wait_until(lambda: sessions["arm"].put("harvest/panda0/arm/result", b"probe") or got, timeout=10, what="probe")
         got.clear()
         for _ in range(10):
             sessions["arm"].put("harvest/panda1/arm/result", b"forged robot id")

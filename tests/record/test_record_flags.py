@@ -19,9 +19,9 @@ def _parse(*argv: str):
     [("record", "RecordConfig"), ("replay", "ReplayConfig"), ("foxglove", "BridgeConfig")],
 )
 def test_every_config_field_has_a_flag(command, config_type):
-    from harvest_record import bridge, config
+    from harvest_record import config
 
-    cls = getattr(config, config_type, None) or getattr(bridge, config_type)
+    cls = getattr(config, config_type)
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, type(parser._subparsers._group_actions[0])))
     options = set(sub.choices[command]._option_string_actions)

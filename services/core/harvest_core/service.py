@@ -32,6 +32,7 @@ from .errors import DecodeError, QueryRefused
 from .heartbeat import HeartbeatSender, HeartbeatWatchdog
 from .keys import DEFAULT_CAMERA, Delivery, alive_key, config_key, health_key, health_stream_key, stream
 from .pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
+from .sdnotify import SystemdNotifier
 from .session import open_session
 from .stats import NEEDS_REASON, StreamCounters, default_reason
 
@@ -69,6 +70,7 @@ class ServiceNode:
         self.counters: dict[str, StreamCounters] = {}
         self._counters_lock = threading.Lock()  # streams may appear from Zenoh threads while health iterates
         self.info: dict[str, str] = {}
+        self.systemd = SystemdNotifier()  # no-op unless started by systemd with Type=notify
         self._state: health_pb2.HealthState = health_pb2.HEALTH_STARTING
         self._detail = ""
         self._started = time.monotonic()
@@ -180,12 +182,17 @@ class ServiceNode:
                 self.name,
                 health_pb2.HealthState.Name(state),
             )
+        if (state, reason) != (self._state, self._detail) and self._token is not None:
+            self.systemd.status(
+                f"{self.name}: {health_pb2.HealthState.Name(state)}" + (f" ({reason})" if reason else "")
+            )
         self._state, self._detail = state, reason
         if state in (health_pb2.HEALTH_OK, health_pb2.HEALTH_DEGRADED) and self._token is None and self._presence:
             token = self.session.liveliness().declare_token(alive_key(self.robot, self.name))
             self._token = token
             self._closers.append(token.undeclare)
             log.info("%s ready: liveliness %s", self.name, alive_key(self.robot, self.name))
+            self.systemd.ready(f"{self.name}: {health_pb2.HealthState.Name(state)}")
 
     @property
     def stopping(self) -> bool:
@@ -238,7 +245,11 @@ class ServiceNode:
 
     def _health_loop(self) -> None:
         linked: bool | None = None
-        while not self.stop_event.wait(self.config.health_period_s):
+        period_s = self.config.health_period_s
+        if self.systemd.watchdog_s is not None:  # beat at least twice per WatchdogSec
+            period_s = min(period_s, self.systemd.watchdog_s / 2)
+        while not self.stop_event.wait(period_s):
+            self.systemd.watchdog()
             if self.config.zenoh.mode == "client":
                 linked = self._check_router_link(linked)
             try:
@@ -309,10 +320,12 @@ def run_service(
     try:
         spec.run(node, config)
     finally:
+        node.systemd.stopping()
         node.set_state(health_pb2.HEALTH_STOPPING)
         node.stop_event.set()
         node.close()
         health_thread.join(timeout=2.0)
+        node.systemd.close()
         if own_session:
             session.close()
         log.info("%s stopped", spec.name)

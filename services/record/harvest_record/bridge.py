@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -25,16 +24,13 @@ from google.protobuf.message import Message
 
 from harvest.v1 import health_pb2
 from harvest_core.channels import KeyedLatestChannel
-from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.service import ServiceNode, ServiceSpec
 
-from .config import FoxgloveViewConfig, _h, resolve_key
+from .config import DEFAULT_PORT, BridgeConfig, FoxgloveViewConfig  # noqa: F401 (BridgeConfig: its home)
 from .constants import (
     CHANNEL_DERIVED_FROM,
     CHANNEL_STREAM,
-    DEFAULT_DERIVED_QUEUE,
-    DEFAULT_KEYS,
     DROP_DERIVED_BEHIND,
     DROP_DERIVED_ERROR,
 )
@@ -46,35 +42,8 @@ from .schemas import file_descriptor_set, message_type_for, stream_for_topic
 log = logging.getLogger(__name__)
 
 BRIDGE_READY_LINE = "foxglove bridge ready"  # logged once the server listens and the subscribers exist
-DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
 _POLL_S = 0.1
 _LOOP_S = 0.2
-
-
-@dataclass
-class BridgeConfig(ServiceConfig):
-    # loopback by default: anyone who reaches the port sees the robot's streams
-    host: str = _h("127.0.0.1", "address to listen on (0.0.0.0 exposes the robot)")
-    port: int = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
-    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
-    raw: bool = _h(True, "also the harvest protobuf channels themselves (as in a recording)")
-    foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
-    derived_queue: int = _h(DEFAULT_DERIVED_QUEUE, "messages waiting for the Foxglove derivation before drops")
-    message_backlog: int = _h(1024, "per client; the SDK drops the oldest data message beyond it")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not 0 <= self.port <= 65535:
-            raise ConfigError("port", f"must be in 0..65535, got {self.port}")
-        if not self.host:
-            raise ConfigError("host", "must not be empty")
-        if not self.keys:
-            raise ConfigError("keys", "at least one key expression")
-        self.keys = [resolve_key(k, self.robot_id) for k in self.keys]
-        if self.derived_queue < 1:
-            raise ConfigError("derived_queue", "must be >= 1")
-        if self.message_backlog < 1:
-            raise ConfigError("message_backlog", "must be >= 1")
 
 
 class ChannelSet:

@@ -66,14 +66,15 @@ def register_foxglove(sub: argparse._SubParsersAction) -> None:
         help="stream names (rgbd, masks, targets, ...) or key expressions (default: harvest/**)",
     )  # fmt: skip
     p.add_argument("--no-raw", action="store_true", help="only the Foxglove channels, not the harvest messages")
-    from .bridge import BridgeConfig
+    from .config import BridgeConfig
 
     _common(p, BridgeConfig)
     p.set_defaults(func=_foxglove)
 
 
 def _foxglove(args: argparse.Namespace) -> int:
-    from .bridge import BridgeConfig, run_bridge
+    from .bridge import run_bridge
+    from .config import BridgeConfig
 
     ov = []
     if args.keys:

@@ -18,6 +18,7 @@ from harvest_core.transforms import transform_from
 from .constants import (
     COMPRESSIONS,
     DEFAULT_CHUNK_BYTES,
+    DEFAULT_DERIVED_QUEUE,
     DEFAULT_FLUSH_INTERVAL_S,
     DEFAULT_JPEG_QUALITY,
     DEFAULT_KEYS,
@@ -25,6 +26,7 @@ from .constants import (
 )
 
 MIN_CHUNK_BYTES = 4 << 10
+DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
 
 
 def _h(default, text: str):
@@ -173,3 +175,29 @@ class ReplayConfig(ServiceConfig):
                 zenoh.KeyExpr(k)
             except Exception as exc:
                 raise ConfigError(f"topics[{i}]", f"'{k}' is not a key expression: {exc}") from None
+
+
+@dataclass
+class BridgeConfig(ServiceConfig):
+    # loopback by default: anyone who reaches the port sees the robot's streams
+    host: str = _h("127.0.0.1", "address to listen on (0.0.0.0 exposes the robot)")
+    port: int = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
+    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
+    raw: bool = _h(True, "also the harvest protobuf channels themselves (as in a recording)")
+    foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
+    derived_queue: int = _h(DEFAULT_DERIVED_QUEUE, "messages waiting for the Foxglove derivation before drops")
+    message_backlog: int = _h(1024, "per client; the SDK drops the oldest data message beyond it")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 <= self.port <= 65535:
+            raise ConfigError("port", f"must be in 0..65535, got {self.port}")
+        if not self.host:
+            raise ConfigError("host", "must not be empty")
+        if not self.keys:
+            raise ConfigError("keys", "at least one key expression")
+        self.keys = [resolve_key(k, self.robot_id) for k in self.keys]
+        if self.derived_queue < 1:
+            raise ConfigError("derived_queue", "must be >= 1")
+        if self.message_backlog < 1:
+            raise ConfigError("message_backlog", "must be >= 1")
