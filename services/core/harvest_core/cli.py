@@ -101,11 +101,18 @@ def _register_run(sub: argparse._SubParsersAction) -> None:
 def core_commands() -> list[Callable[[argparse._SubParsersAction], None]]:
     """Core's own subcommands, registered directly (not through entry points): they live beside this CLI, so a
     checkout whose installed entry points predate one still has it."""
-    from .commands import register_echo, register_launch, register_router, register_status, register_streams
+    from .commands import (
+        register_echo,
+        register_launch,
+        register_logs,
+        register_router,
+        register_status,
+        register_streams,
+    )
     from .introspect import register_hz, register_topics
 
     return [register_router, register_status, register_streams, register_topics, register_hz, register_echo,
-            register_launch]  # fmt: skip
+            register_launch, register_logs]  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

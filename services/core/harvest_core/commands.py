@@ -455,6 +455,54 @@ def _echo_text(rec: dict[str, Any]) -> str:
     return f"{head}\n{json.dumps(rec['message'], indent=2)}"
 
 
+# ---- logs --------------------------------------------------------------------------------------------
+def register_logs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "logs",
+        help="show (and follow) the output of a launch's processes",
+        description="Print the last lines of each process's log that `harvest launch` (and `harvest demo`) wrote "
+        "to the manifest's log_dir, across rotated backups, each line prefixed by the process name; -f follows "
+        "them as they grow (and across rotation) until Ctrl-C.",
+    )
+    p.add_argument("names", nargs="*", metavar="PROCESS", help="only these processes (default: all)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("-m", "--manifest", help="the launch manifest whose log_dir to read (default: the demo's)")
+    src.add_argument("--log-dir", help="read this folder instead of a manifest's log_dir")
+    p.add_argument("-n", "--lines", type=int, default=20, help="lines per process (default 20; 0: none, with -f)")
+    p.add_argument("-f", "--follow", action="store_true", help="keep printing new lines")
+    p.set_defaults(func=_logs)
+
+
+def _logs(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .logs import Follower, follow, log_dir_of, process_logs, tail
+
+    log_dir = Path(args.log_dir) if args.log_dir else log_dir_of(args.manifest)
+    logs = process_logs(log_dir)
+    if args.names:
+        unknown = sorted(set(args.names) - set(logs))
+        if unknown:
+            print(f"no log of {', '.join(unknown)} in {log_dir} (there: {', '.join(logs) or 'none'})", file=sys.stderr)
+            return 2
+        logs = {n: logs[n] for n in args.names}
+    if not logs:
+        print(f"no process logs in {log_dir}", file=sys.stderr)
+        return 1
+    width = max(map(len, logs))
+    try:
+        for name, files in logs.items():
+            for line in tail(files, args.lines):
+                print(f"{name:<{width}} | {line}")
+        if args.follow:
+            followers = {name: Follower(files[-1]) for name, files in logs.items()}
+            for name, line in follow(followers, stop_on_signals()):
+                print(f"{name:<{width}} | {line}", flush=True)
+    except BrokenPipeError:  # `harvest logs | head`: the reader left, not an error
+        discard_stdout()
+    return 0
+
+
 # ---- launch ------------------------------------------------------------------------------------------
 def register_launch(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

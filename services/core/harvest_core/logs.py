@@ -1,0 +1,108 @@
+"""``harvest logs``: the output of a launch's processes, from ``<log_dir>/<name>.log`` and its rotated backups.
+
+Pure file handling (no Zenoh). :func:`tail` gives the last lines of a process's log across its rotation
+(``name.log.2``, ``name.log.1``, ``name.log``: oldest first); :class:`Follower` yields lines as they are written
+and follows a rotation (the launcher's ``RotatingFileHandler`` renames ``name.log`` to ``name.log.1`` and starts
+a new one) or a truncation without losing or repeating lines.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
+
+_BACKUP = re.compile(r"^(?P<name>.+)\.log(?:\.(?P<n>\d+))?$")
+
+
+def process_logs(log_dir: Path) -> dict[str, list[Path]]:
+    """Per process name, its log files oldest first (backups by decreasing number, then the live file)."""
+    found: dict[str, list[tuple[int, Path]]] = {}
+    if not log_dir.is_dir():
+        return {}
+    for p in log_dir.iterdir():
+        m = _BACKUP.match(p.name)
+        if m and p.is_file():
+            # the live file sorts last (backup number 0), the oldest backup first
+            found.setdefault(m["name"], []).append((int(m["n"] or 0), p))
+    return {name: [p for _, p in sorted(files, key=lambda t: -t[0])] for name, files in sorted(found.items())}
+
+
+def tail(files: list[Path], n: int) -> list[str]:
+    """The last ``n`` lines over ``files`` (oldest first); reads from the newest back only as far as needed."""
+    out: deque[str] = deque(maxlen=n) if n > 0 else deque()
+    if n <= 0:
+        return []
+    need = n
+    chunks: list[list[str]] = []
+    for p in reversed(files):
+        lines = p.read_text(errors="replace").splitlines()
+        chunks.append(lines[-need:])
+        need -= len(chunks[-1])
+        if need <= 0:
+            break
+    for c in reversed(chunks):
+        out.extend(c)
+    return list(out)
+
+
+class Follower:
+    """New lines of one live log file, across rotation and truncation; :meth:`poll` returns what is new."""
+
+    def __init__(self, path: Path, from_end: bool = True) -> None:
+        self.path = path
+        self._ino: int | None = None
+        self._pos = 0
+        self._partial = ""
+        if from_end and path.exists():
+            st = path.stat()
+            self._ino, self._pos = st.st_ino, st.st_size
+
+    def poll(self) -> list[str]:
+        lines: list[str] = []
+        try:
+            st = self.path.stat()
+        except FileNotFoundError:
+            return lines
+        if self._ino is not None and st.st_ino != self._ino:
+            # rotated: finish the old file (now name.log.1) first, then start the new one from its beginning
+            rotated = self.path.with_name(self.path.name + ".1")
+            if rotated.exists() and rotated.stat().st_ino == self._ino:
+                lines += self._read(rotated)
+            self._pos, self._partial = 0, ""
+        elif st.st_size < self._pos:  # truncated in place
+            self._pos, self._partial = 0, ""
+        self._ino = st.st_ino
+        lines += self._read(self.path)
+        return lines
+
+    def _read(self, path: Path) -> list[str]:
+        with path.open("rb") as f:
+            f.seek(self._pos)
+            data = f.read()
+            self._pos = f.tell()
+        text = self._partial + data.decode(errors="replace")
+        *complete, self._partial = text.split("\n")
+        return complete
+
+
+def follow(followers: dict[str, Follower], stop, interval_s: float = 0.25) -> Iterator[tuple[str, str]]:
+    """``(name, line)`` as lines arrive in any of the files, until ``stop`` (a threading.Event) is set."""
+    while not stop.is_set():
+        for name, f in followers.items():
+            for line in f.poll():
+                yield name, line
+        stop.wait(interval_s)
+
+
+def log_dir_of(manifest: str | os.PathLike | None) -> Path:
+    """The ``log_dir`` of a launch manifest (the packaged demo manifest's when none is given)."""
+    from .launch import load_manifest
+
+    if manifest is None:
+        from importlib.resources import files
+
+        manifest = str(files("harvest_bringup").joinpath("manifests/demo.toml"))
+    return Path(load_manifest(str(manifest)).launch.log_dir)
