@@ -361,16 +361,21 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             except queue.Empty:
                 break
             served += kind == "reset" or bool(getattr(req, "include_masks", False))
-            if fut.set_running_or_notify_cancel():
-                try:
-                    fut.set_result(serve(kind, req))
-                except Exception as exc:  # reported to the querier as an error reply
-                    fut.set_exception(exc)
-            if kind == "reset":
-                next_frame_s = rt.scene.time_s
-                scene_id += 1
-                worker.prepare(capture(False))  # inside the reset's pause, not at the next frame
-                freeze_heap()
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                reply = serve(kind, req)
+                if kind == "reset":
+                    next_frame_s = rt.scene.time_s
+                    scene_id += 1
+                    # inside the reset's pause, before its reply: a reply means the stream runs again (building
+                    # the renderer after replying paused the joint stream 0.7 s under a commander already moving)
+                    worker.prepare(capture(False))
+                    freeze_heap()
+                    pacer.restart(rt.scene.time_s)
+                fut.set_result(reply)
+            except Exception as exc:  # reported to the querier as an error reply
+                fut.set_exception(exc)
         timing.mark("requests")
         rt.scene.step(steps_per_js)
         timing.mark("step")
