@@ -187,8 +187,11 @@ def test_a_process_runs_under_its_realtime_priority(tmp_path, caplog):
     assert os.sched_getscheduler(0) == os.SCHED_OTHER, "the permission probe must restore the launcher's policy"
     with Launcher(m) as launcher:
         pid = launcher.procs["robot"].pid
-        if allowed:
-            assert os.sched_getscheduler(pid) == os.SCHED_RR and os.sched_getparam(pid).sched_priority == 7
+        if allowed:  # chrt sets the policy, then runs the command: wait for it (a race seen at load 6)
+            from tests.helpers import wait_until
+
+            wait_until(lambda: os.sched_getscheduler(pid) == os.SCHED_RR, timeout=10, what="SCHED_RR on the child")
+            assert os.sched_getparam(pid).sched_priority == 7
         else:
             assert os.sched_getscheduler(pid) == os.SCHED_OTHER and "realtime_priority 7" in caplog.text
 

@@ -18,6 +18,7 @@ from harvest.v1 import arm_pb2, camera_pb2, joint_pb2, sim_pb2, targets_pb2
 from harvest_core import joints
 from harvest_core.keys import ARM_FINAL_RESULT, SIM_GROUND_TRUTH, SIM_RESET, queryable_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
+from harvest_core.session import COMMAND_RATE_LIMIT_HZ
 from tests.helpers import wait_until
 
 from .conftest import BOMB_ROBOT, ROBOT
@@ -28,10 +29,16 @@ log = logging.getLogger(__name__)
 CONTROL_PERIOD_S = 0.01  # the arm's control period (ArmConfig.control_period_s)
 
 
+RATE_LIMITED = ("/arm/command", "/arm/reset")
+
+
 def _put(session, key: str, payload: bytes, message_type, own_encoding: bool) -> None:
-    """Raw put, blocking under congestion: every hostile payload reaches its subscriber."""
+    """Raw put, blocking under congestion: every hostile payload reaches its subscriber. On the command keys the
+    router passes at most COMMAND_RATE_LIMIT_HZ puts per client (harvest_core.session): paced to get through."""
     enc = encoding_for(message_type) if own_encoding else zenoh.Encoding.TEXT_PLAIN
     session.put(key, payload, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK)
+    if key.endswith(RATE_LIMITED):
+        time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))  # room for the link to batch two puts
 
 
 # (service, robot, stream, camera): every key a service subscribes to
@@ -152,11 +159,15 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
 
 
 def test_estop_is_acknowledged_within_a_control_period_under_a_junk_flood(stack):
-    """The attack: an ESTOP inside a burst of junk on arm/command was dropped as queue_full, 5 times of 5. Now it
-    is never dropped; on its own real-time key it is not delayed behind the flood either."""
+    """The attack: an ESTOP inside a burst of junk on arm/command was dropped as queue_full, 5 times of 5, then,
+    never dropped, was acknowledged 30-240 ms late (the flood's handling in the arm's Python). Now the router cuts
+    the flood to a commander's rate before it reaches the arm, and the ESTOP is acknowledged at once."""
     base, _ = _estop_latencies_ms(stack, None, 899_000)
+    command_key = stream("arm_command").key(ROBOT)
+    before, t0 = stack.counters("arm", command_key).received, time.monotonic()
     fast, n_fast = _estop_latencies_ms(stack, "arm_estop", 900_000)
     slow, n_slow = _estop_latencies_ms(stack, "arm_command", 901_000)  # the same key as the flood
+    reached, flood_s = stack.counters("arm", command_key).received - before, time.monotonic() - t0
     for what, lat, n in (("arm/estop, no flood", base, 0), ("arm/estop", fast, n_fast), ("arm/command", slow, n_slow)):
         log.info(
             "ESTOP on %s, %d junk messages on arm/command meanwhile: ack round trip ms %s (median %.1f)",
@@ -167,11 +178,20 @@ def test_estop_is_acknowledged_within_a_control_period_under_a_junk_flood(stack)
         )
     assert n_fast > 1000 and n_slow > 1000  # it was a flood
     assert len(fast) == len(slow) == 5  # never lost, even behind the flood on its own key
+    # The router cuts each client's puts on the command keys to COMMAND_RATE_LIMIT_HZ (per face: the test's own
+    # commands pass): the flood never reaches the arm's Python. Before: every one of the junk messages did.
+    log.info("of %d junk commands sent in %.1f s, %d reached the arm", n_fast + n_slow, flood_s, reached)
+    assert reached <= COMMAND_RATE_LIMIT_HZ * flood_s + 50, (reached, n_fast + n_slow)
     # Without a flood the goal (one control period) is met here (medians 1.3-3.4 ms) but not guaranteed on a CI
     # machine loaded by other jobs (12.6 ms seen at load 10 on 2 cores): bound the regression at 5 periods.
     assert float(np.median(base)) < 5e3 * CONTROL_PERIOD_S, base
-    # Under the flood the goal is not met on this 2-core CI machine (docs/fault-table.md: the Python callback
-    # threads of the arm share the GIL with the flood's handling); bound the regression: never seconds.
+    # Under the flood, with the router's limit (200 Hz per client): medians 6.3 ms (arm/estop) and 2.7 ms
+    # (arm/command) with an experiment running beside (without the limit, back to back: 85.8 and 67.9 ms). The
+    # same 5-period bound as without a flood.
+    assert float(np.median(fast)) < 5e3 * CONTROL_PERIOD_S and float(np.median(slow)) < 5e3 * CONTROL_PERIOD_S, (
+        fast,
+        slow,
+    )
     assert max(fast) < 1e3 and max(slow) < 2e3, (fast, slow)
     assert int(stack.health("arm").info["estops"]) >= 15
 
@@ -405,3 +425,26 @@ def test_no_service_logged_a_traceback(stack):
     for name in stack.procs:
         text = stack.logs[name].read_text(errors="replace")
         assert "Traceback" not in text, f"{name}: {text[text.index('Traceback') - 500 :][:3000]}"
+
+
+def test_harvest_estop_latches_and_reset_clears_from_the_command_line(stack):
+    """`harvest estop` (the operator's e-stop, on arm/estop) is acknowledged; `--reset` clears it; no arm: exit 1."""
+    import subprocess
+
+    from tests.conftest import HARVEST, subprocess_env
+
+    def estop(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [HARVEST, "estop", "--robot", ROBOT, "-e", stack.endpoint, *extra],
+            capture_output=True, text=True, timeout=60, env=subprocess_env(),
+        )  # fmt: skip
+
+    before = int(stack.health("arm").info.get("estops", "0"))
+    r = estop()
+    assert r.returncode == 0 and "e-stop latched" in r.stdout, r.stdout + r.stderr
+    assert int(stack.health("arm").info["estops"]) > before  # latched by the arm itself
+    r = estop("--reset")
+    assert r.returncode == 0 and "e-stop reset" in r.stdout, r.stdout + r.stderr
+    r = subprocess.run([HARVEST, "estop", "--robot", "nobody", "-e", stack.endpoint, "--timeout", "0.5"],
+                       capture_output=True, text=True, timeout=60, env=subprocess_env())  # fmt: skip
+    assert r.returncode == 1 and "no acknowledgement from nobody/arm" in r.stderr

@@ -103,6 +103,7 @@ def core_commands() -> list[Callable[[argparse._SubParsersAction], None]]:
     checkout whose installed entry points predate one still has it."""
     from .commands import (
         register_echo,
+        register_estop,
         register_launch,
         register_logs,
         register_router,
@@ -112,7 +113,7 @@ def core_commands() -> list[Callable[[argparse._SubParsersAction], None]]:
     from .introspect import register_hz, register_topics
 
     return [register_router, register_status, register_streams, register_topics, register_hz, register_echo,
-            register_launch, register_logs]  # fmt: skip
+            register_launch, register_logs, register_estop]  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -455,6 +455,66 @@ def _echo_text(rec: dict[str, Any]) -> str:
     return f"{head}\n{json.dumps(rec['message'], indent=2)}"
 
 
+# ---- estop -------------------------------------------------------------------------------------------
+def register_estop(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "estop",
+        help="e-stop a robot's arm (or, with --reset, clear a latched e-stop) and wait for its acknowledgement",
+        description="Send ESTOP on harvest/<robot>/arm/estop (its own key, at real-time priority, never rate-limited "
+        "by the router) and wait for the arm's acknowledgement ('e-stop latched'), printing the round trip. "
+        "--reset sends RESET on harvest/<robot>/arm/reset instead (the access-control config grants it only to the "
+        "supervisor). Exit status 0 when acknowledged, 1 when no acknowledgement came within --timeout.",
+    )
+    p.add_argument("--robot", default="panda0", help="robot id (default panda0)")
+    p.add_argument("--reset", action="store_true", help="clear a latched e-stop instead")
+    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the acknowledgement (default 2)")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=_estop)
+
+
+def _estop(args: argparse.Namespace) -> int:
+    from harvest.v1 import arm_pb2
+
+    from .keys import stream
+    from .pubsub import TypedPublisher, TypedSubscriber
+
+    kind = arm_pb2.ARM_COMMAND_RESET if args.reset else arm_pb2.ARM_COMMAND_ESTOP
+    expect = "e-stop reset" if args.reset else "e-stop latched"
+    st = stream("arm_reset" if args.reset else "arm_estop")
+    res = stream("arm_result")
+    command_id = int(time.time() * 1000) % 1_000_000_000 + 1_000_000_000  # apart from the experiment's ids
+    acked = threading.Event()
+    reply: dict = {}
+
+    def on_result(item) -> None:
+        if item.message.command_id == command_id:
+            reply["msg"] = item.message
+            acked.set()
+
+    settings = settings_from_args(args, ZenohSettings())
+    with open_session(settings) as session:
+        results = TypedSubscriber(session, res.key(args.robot), res.message, res.delivery, on_message=on_result)
+        pub = TypedPublisher(session, st.key(args.robot), arm_pb2.ArmCommand, st.delivery, realtime=st.realtime)
+        deadline = time.monotonic() + args.timeout
+        while not pub.matching() and time.monotonic() < deadline:  # the arm's subscription must be known first
+            time.sleep(0.005)
+        t0 = time.perf_counter()
+        cmd = arm_pb2.ArmCommand(command_id=command_id, type=kind)
+        cmd.header.robot_id = args.robot
+        pub.put(cmd)
+        ok = acked.wait(max(0.0, deadline - time.monotonic()))
+        rtt_ms = (time.perf_counter() - t0) * 1e3
+        results.close()
+        pub.close()
+    if not ok:
+        print(f"no acknowledgement from {args.robot}/arm within {args.timeout:g} s: is the arm running? "
+              f"(`harvest status --robot {args.robot}`)", file=sys.stderr)  # fmt: skip
+        return 1
+    msg = reply["msg"]
+    print(f"{args.robot}/arm: {msg.detail or arm_pb2.ResultKind.Name(msg.kind)} ({rtt_ms:.1f} ms)")
+    return 0 if msg.detail == expect else 1
+
+
 # ---- logs --------------------------------------------------------------------------------------------
 def register_logs(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

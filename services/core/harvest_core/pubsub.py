@@ -97,6 +97,10 @@ class TypedPublisher(Generic[M]):
         self._pub.put(payload)
         self.counters.on_published()
 
+    def matching(self) -> bool:
+        """Whether a subscriber for this key is known (what a one-shot put needs before it is sent)."""
+        return bool(self._pub.matching_status.matching)
+
     def close(self) -> None:
         self._pub.undeclare()
 

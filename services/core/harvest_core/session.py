@@ -29,6 +29,24 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
 
+# What a harvest router lets each client (each face: one client's link) put on the commanders' keys, per
+# second. A commander sends a few commands per second; a flood (junk or real) from one client is cut to this at
+# the router, before the arm's Python has to look at it, so an e-stop beside a flood is handled at once
+# (docs/fault-table.md: acknowledgement medians 6 ms under a 170 000-message flood, 70-90 ms without the limit).
+# Per face: another client's commands pass untouched. Only arm/command and arm/reset are limited: arm/estop
+# never is, nor anything the arm itself publishes (a hold right after a trajectory must never be dropped). An
+# ESTOP on arm/command within 1/COMMAND_RATE_LIMIT_HZ of the same client's previous command is dropped here:
+# send it on arm/estop. A router config file that sets ``downsampling`` replaces this.
+COMMAND_RATE_LIMIT_HZ = 200.0
+COMMAND_RATE_LIMITS = [
+    {
+        "id": "harvest-command-rate",
+        "flows": ["ingress"],
+        "messages": ["put"],
+        "rules": [{"key_expr": f"harvest/*/arm/{key}", "freq": COMMAND_RATE_LIMIT_HZ} for key in ("command", "reset")],
+    }
+]
+
 
 @dataclass
 class ZenohSettings:
@@ -84,6 +102,8 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
             conf.insert_json5(key, json.dumps(value))
 
     put("mode", settings.mode, defaults.mode)
+    if conf.get_json("mode").strip('"') == "router" and not file_sets("downsampling"):
+        conf.insert_json5("downsampling", json.dumps(COMMAND_RATE_LIMITS))
     if settings.connect or not file_sets("connect/endpoints"):
         put("connect/endpoints", settings.connect, defaults.connect)
     if settings.listen:
