@@ -99,7 +99,8 @@ class TypedPublisher(Generic[M]):
 
     def matching(self) -> bool:
         """Whether a subscriber for this key is known (what a one-shot put needs before it is sent)."""
-        return bool(self._pub.matching_status.matching)
+        status = self._pub.matching_status  # a MatchingStatus at run time (the stubs say bool)
+        return bool(getattr(status, "matching", status))
 
     def close(self) -> None:
         self._pub.undeclare()
