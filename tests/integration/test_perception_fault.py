@@ -1,6 +1,8 @@
 """Perception SIGKILLed mid-pick, with the whole stack as separate processes: the arm finishes the pick from the
 target it took (or fails it safely), refuses the next pick as stale instead of acting on the last targets, and
-masks flow again once perception is back (restarted here as a supervisor would; `harvest launch` does it with restart = "always")."""
+masks flow again once perception is back (restarted here as a supervisor would; `harvest launch` does it with
+restart = "always"). Then the localiser frozen (SIGSTOP): its token lapses with its lease, the arm refuses a pick
+meanwhile, and after SIGCONT it resolves masks again by itself."""
 
 from __future__ import annotations
 
@@ -93,8 +95,38 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
         procs["perception2"] = spawn(HARVEST, "run", "perception", *common, **to["perception2"])
         wait_until(lambda: masks.recv(timeout=0.5) is not None, timeout=90,
                    what="masks again after perception came back", proc=procs["perception2"])  # fmt: skip
+        masks_back_s = time.monotonic() - restarted
+        # The localiser frozen (SIGSTOP): noticed when its Zenoh lease runs out, no pick on its last targets,
+        # and it goes on by itself after SIGCONT
+        from tests.helpers import is_alive, query_health
+
+        procs["localiser"].send_signal(signal.SIGSTOP)
+        stopped = time.monotonic()
+        try:
+            wait_until(lambda: not is_alive(client_session, ROBOT, "localiser"), timeout=30,
+                       what="the frozen localiser's token to lapse", poll=0.25)  # fmt: skip
+            lapsed_s = time.monotonic() - stopped
+            commands.put(arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST))
+            third = _final(results, 3, 60)
+            assert third is not None and third.kind in (arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED), third
+            assert third.step in ("", "idle"), third
+        finally:
+            procs["localiser"].send_signal(signal.SIGCONT)
+        resumed = time.monotonic()
+        wait_until(lambda: is_alive(client_session, ROBOT, "localiser"), timeout=30, what="the localiser back")
+
+        def processed() -> int:
+            h = query_health(client_session, ROBOT, "localiser", timeout=2.0)
+            st = [x for x in (h.streams if h else []) if x.key == ms.key(ROBOT)]
+            return st[0].processed if st else 0
+
+        n0 = processed()
+        wait_until(lambda: processed() > n0 + 2, timeout=30, what="the localiser resolving masks again", poll=0.25)
+        print(f"localiser frozen: token lapsed {lapsed_s:.1f} s after SIGSTOP, the pick meanwhile "
+              f"{arm_pb2.FailureReason.Name(third.failure)}; masks resolved again {time.monotonic() - resumed:.1f} s "
+              "after SIGCONT")  # fmt: skip
         print(f"pick in progress: {arm_pb2.ResultKind.Name(first.kind)} ({first.detail}); next pick "
-              f"{arm_pb2.FailureReason.Name(second.failure)}; masks again {time.monotonic() - restarted:.1f} s "
+              f"{arm_pb2.FailureReason.Name(second.failure)}; masks again {masks_back_s:.1f} s "
               "after perception was restarted")  # fmt: skip
     finally:
         for p in procs.values():
