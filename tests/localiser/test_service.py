@@ -78,6 +78,9 @@ def test_service_publishes_targets_and_counts_missing_frames(localiser, client_s
     assert got.wait(10.0), f"no targets within 10 s: {health(session)}"
     [msg] = received
     assert msg.header.stamp_ns == STAMP and len(msg.targets) == 1
+    # the target's age when it was published, on the robot clock (newest joint state STAMP + 10 ms): what the
+    # arm's TTL is measured against, in `harvest status`
+    assert health(session).info["frame_to_target_ms"].startswith("median 10,"), health(session).info
     # The same target as the pipeline in-process: the sphere's centre and front surface in the base frame.
     [t] = msg.targets
     centre = np.asarray(s.centre, float)

@@ -16,6 +16,9 @@ Info        clock_offset_ms: median of (frame stamp - robot clock at the frame's
 from __future__ import annotations
 
 import logging
+from collections import deque
+
+import numpy as np
 
 from harvest.v1 import health_pb2
 from harvest_core.keys import stream
@@ -55,6 +58,8 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
     targets = node.publisher("targets")
     counters = masks.counters
 
+    ages_ms: deque[float] = deque(maxlen=100)  # target age at publish, on the robot clock: frame -> target
+
     def publish(outcomes) -> None:
         for o in outcomes:
             for reason, n in o.rejects.items():
@@ -65,6 +70,14 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
                 counters.on_processed()
                 node.info["last_latency_ms"] = f"{o.latency_s * 1e3:.1f}"
                 node.info["last_joint_offset_ms"] = f"{o.joint_offset_ns / 1e6:.2f}"
+                now_ns = pipeline.joints.newest_ns
+                if now_ns is not None and o.message.header.stamp_ns:
+                    ages_ms.append((now_ns - o.message.header.stamp_ns) / 1e6)
+                    a = np.asarray(ages_ms)
+                    # what the arm's target TTL (2 s) is measured against: the whole perception + localisation path
+                    node.info["frame_to_target_ms"] = (
+                        f"median {np.median(a):.0f}, p95 {np.percentile(a, 95):.0f}, max {a.max():.0f} (last {len(a)})"
+                    )
 
     clock_state = "unknown"
     node.set_state(health_pb2.HEALTH_OK)

@@ -148,6 +148,12 @@ class JointHistory:
             del self._stamps[: len(self._stamps) - self.capacity]
             del self._qs[: len(self._qs) - self.capacity]
 
+    @property
+    def newest_ns(self) -> int | None:
+        """The stamp of the newest joint state: "now" on the robot clock, as far as this history knows."""
+        with self._lock:
+            return self._stamps[-1] if self._stamps else None
+
     def clear(self) -> None:
         with self._lock:
             self._stamps.clear()
