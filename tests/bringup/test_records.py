@@ -182,3 +182,11 @@ def test_rerun_classes_are_validated():
     assert TrialConfig(rerun_classes=("timeout", "planning")).rerun_classes == ("timeout", "planning")
     with pytest.raises(ConfigError, match="rerun_classes"):
         TrialConfig(rerun_classes=("stale",))
+
+
+def test_a_level_run_alone_has_the_seeds_of_that_level_in_a_full_run():
+    """`--levels high` must run the scenes of the high part of a full run: N=1 vs N=3 views, paired by seed."""
+    full = {(r.level, r.trial, r.seed) for r in _FakeExperiment().run(["zero", "low", "medium", "high"], 3, seed=100)}
+    alone = _FakeExperiment()
+    high = {(r.level, r.trial, r.seed) for r in alone.run(["high"], 3, seed=100)}
+    assert high == {x for x in full if x[0] == "high"} and alone.ran == [9, 10, 11]

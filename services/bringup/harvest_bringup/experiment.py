@@ -44,7 +44,7 @@ from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 
 from .look import LookAgain, LookOutcome, look_reason
-from .records import DETECTION_IOU, TrialRecord, classify
+from .records import DETECTION_IOU, LEVEL_ORDER, TrialRecord, classify
 from .trial_config import NbvConfig
 
 log = logging.getLogger(__name__)
@@ -548,14 +548,15 @@ class HarvestExperiment:
         the same command resumes there."""
         finished = {(r.trial, r.seed): r for r in done}
         records = []
-        k = 0
         self._stop = stop or threading.Event()
         for level in levels:
             for i in range(trials_per_level):
+                # a level's trials are numbered (and seeded) by its place among all four levels, so `--levels
+                # high` runs the very scenes of the high-occlusion part of a full run (paired comparisons)
+                k = LEVEL_ORDER.index(level) * trials_per_level + i
                 s = trial_seed(seed, i, k)
                 if (k, s) in finished:
                     records.append(finished[(k, s)])
-                    k += 1
                     continue
                 if self._stop.is_set():
                     log.info("stopped before trial %d: rerun the same command to resume from there", k)
@@ -577,7 +578,6 @@ class HarvestExperiment:
                 if on_record is not None:
                     on_record(rec)
                 records.append(rec)
-                k += 1
         return records
 
 
