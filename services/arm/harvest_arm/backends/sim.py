@@ -156,7 +156,9 @@ class ZenohSimBackend(ArmBackend):
                 gap_s = st.received_monotonic_s - self._latest.received_monotonic_s
                 if gap_s > self.arrival_gap_max_s:
                     self.arrival_gap_max_s = gap_s
-                    self.node.info["joint_state_arrival_gap_max_ms"] = f"{1e3 * gap_s:.1f}"
+                    info = getattr(self.node, "info", None)  # the service's health info (not on test doubles)
+                    if info is not None:
+                        info["joint_state_arrival_gap_max_ms"] = f"{1e3 * gap_s:.1f}"
             self._latest = st
             self._refused_since_s = None
             self._cond.notify_all()
