@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -401,3 +402,36 @@ def test_the_sim_backend_follows_a_robot_clock_that_jumped_ahead_once_confirmed(
         feed(far + i * 10_000_000)
     assert backend.read_state().stamp_ns == far + 39 * 10_000_000
     assert drops["clock_jump"] == 1 and 5 <= drops["future_stamp"] <= 32
+
+
+def test_a_command_at_rest_waits_one_deadman_for_a_fresh_state_after_a_pause():
+    """Found by the perception-fault test: a HARVEST sent right after a simulator reset (whose pause left the
+    arm's newest state 0.7-1 s old) failed at once with FAILURE_NO_ROBOT_STATE; the next state was 10 ms away.
+    At rest the command now waits up to one deadman for it; with none, it still fails, naming the deadman."""
+    import threading
+    import types
+
+    from harvest_arm.backends import sim
+    from harvest_arm.errors import NoRobotState
+    from harvest_arm.primitive import HarvestPrimitive
+    from harvest_core import joints
+
+    node = types.SimpleNamespace(counters_for=lambda key: types.SimpleNamespace(on_dropped=lambda reason: None))
+    backend = sim.ZenohSimBackend(node)
+
+    def feed(stamp_ns: int) -> None:
+        msg = joints.joint_state_msg(np.zeros(7), np.zeros(7), stamp_ns, 0, "panda0", gripper_width_m=0.04)
+        backend._on_state(types.SimpleNamespace(message=msg, key="harvest/panda0/arm/joint_state"))
+
+    primitive = types.SimpleNamespace(backend=backend, deadman_s=0.25, _halt=lambda: None)
+    start_state = HarvestPrimitive.start_state.__get__(primitive)
+    primitive.current_state = HarvestPrimitive.current_state.__get__(primitive)
+    feed(1_000_000_000)
+    time.sleep(0.3)  # the pause: the newest state is older than the deadman
+    with pytest.raises(NoRobotState):
+        primitive.current_state()  # what the command met before
+    threading.Timer(0.05, feed, args=(1_010_000_000,)).start()  # the stream resumes 50 ms later
+    assert start_state().stamp_ns == 1_010_000_000
+    time.sleep(0.3)
+    with pytest.raises(NoRobotState, match="deadman"):  # no state comes: it fails, after one deadman
+        start_state()

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import pytest
@@ -137,3 +138,17 @@ def test_sessions_retry_a_lost_router_every_second_unless_the_file_or_a_flag_say
         overrides=["connect/retry={period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"]
     )
     assert json.loads(build_config(flag).get_json("connect/retry"))["period_max_ms"] == 500
+
+
+def test_command_rate_limit_is_a_valid_router_downsampling_entry():
+    """`harvest router --command-rate-limit HZ`: the entry zenoh accepts, refused when not positive."""
+    from harvest_core.config import ConfigError
+    from harvest_core.session import ZenohSettings, build_config, command_rate_limit_override
+
+    conf = build_config(ZenohSettings(mode="router", connect=[], overrides=[command_rate_limit_override(50)]))
+    [entry] = json.loads(conf.get_json("downsampling"))
+    assert {r["key_expr"] for r in entry["rules"]} == {"harvest/*/arm/command", "harvest/*/arm/reset"}
+    assert entry["flows"] == ["ingress"] and all(r["freq"] == 50.0 for r in entry["rules"])
+    assert json.loads(build_config(ZenohSettings(mode="router", connect=[])).get_json("downsampling")) == []
+    with pytest.raises(ConfigError, match="command_rate_limit"):
+        command_rate_limit_override(0)

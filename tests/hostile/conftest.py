@@ -15,7 +15,7 @@ import pytest
 from harvest.v1 import health_pb2, joint_pb2
 from harvest_core.keys import stream
 from harvest_core.pubsub import TypedSubscriber
-from harvest_core.session import ZenohSettings, open_session
+from harvest_core.session import ZenohSettings, command_rate_limit_override, open_session
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, query_health, wait_alive
 
@@ -61,7 +61,10 @@ class Stack:
 @pytest.fixture(scope="session")
 def stack(tmp_path_factory):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = open_session(ZenohSettings(mode="router", connect=[], listen=[endpoint]))
+    # the hardened router: each client's commands limited (harvest router --command-rate-limit)
+    router = open_session(
+        ZenohSettings(mode="router", connect=[], listen=[endpoint], overrides=[command_rate_limit_override()])
+    )
     session = open_session(ZenohSettings(connect=[endpoint]))
     logs_dir = tmp_path_factory.mktemp("hostile-logs")
     common = ["--connect", endpoint]

@@ -33,8 +33,8 @@ RATE_LIMITED = ("/arm/command", "/arm/reset")
 
 
 def _put(session, key: str, payload: bytes, message_type, own_encoding: bool) -> None:
-    """Raw put, blocking under congestion: every hostile payload reaches its subscriber. On the command keys the
-    router passes at most COMMAND_RATE_LIMIT_HZ puts per client (harvest_core.session): paced to get through."""
+    """Raw put, blocking under congestion: every hostile payload reaches its subscriber. On the command keys this
+    stack's router passes at most COMMAND_RATE_LIMIT_HZ puts per client (its command rate limit): paced."""
     enc = encoding_for(message_type) if own_encoding else zenoh.Encoding.TEXT_PLAIN
     session.put(key, payload, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK)
     if key.endswith(RATE_LIMITED):
@@ -178,8 +178,9 @@ def test_estop_is_acknowledged_within_a_control_period_under_a_junk_flood(stack)
         )
     assert n_fast > 1000 and n_slow > 1000  # it was a flood
     assert len(fast) == len(slow) == 5  # never lost, even behind the flood on its own key
-    # The router cuts each client's puts on the command keys to COMMAND_RATE_LIMIT_HZ (per face: the test's own
-    # commands pass): the flood never reaches the arm's Python. Before: every one of the junk messages did.
+    # This stack's router cuts each client's puts on the command keys to COMMAND_RATE_LIMIT_HZ (harvest router
+    # --command-rate-limit; per face: the test's own commands pass): the flood never reaches the arm's Python.
+    # Without the limit every one of the junk messages did.
     log.info("of %d junk commands sent in %.1f s, %d reached the arm", n_fast + n_slow, flood_s, reached)
     assert reached <= COMMAND_RATE_LIMIT_HZ * flood_s + 50, (reached, n_fast + n_slow)
     # Without a flood the goal (one control period) is met here (medians 1.3-3.4 ms) but not guaranteed on a CI

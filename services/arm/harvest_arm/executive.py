@@ -239,6 +239,7 @@ class ArmExecutive:
         try:
             if self.primitive.estop.active:
                 raise EStopped(f"e-stop latched ({self.primitive.estop.reason})")
+            self.primitive.start_state()  # a fresh state to start from (waits one deadman after a pause)
             if cmd.type == arm_pb2.ARM_COMMAND_HARVEST:
                 target = self.resolve_target(cmd)
                 target_m = target.position_m

@@ -240,6 +240,23 @@ class HarvestPrimitive:
             self._halt()
             raise
 
+    def start_state(self) -> RobotState:
+        """The state a command starts from, at rest: when the newest one is older than the deadman (the robot
+        side paused, e.g. the simulator building a new scene), wait up to one deadman for a fresh one before
+        failing. Nothing moves meanwhile; during a motion the deadman itself applies (:meth:`current_state`)."""
+        try:
+            return self.backend.read_state(max_age_s=self.deadman_s)
+        except NoRobotState as first:
+            try:
+                stale = self.backend.read_state()  # of any age: the one a fresh state must follow
+            except NoRobotState:
+                raise first from None
+            try:
+                self.backend.wait_state(stale.stamp_ns, self.deadman_s)
+            except NoRobotState:
+                raise first from None
+            return self.current_state()
+
     def execute(self, traj: SampledTrajectory) -> float:
         """Send ``traj`` and monitor it to its end; returns its robot-clock duration (s)."""
         self._check_interrupts()

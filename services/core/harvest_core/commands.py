@@ -73,11 +73,23 @@ def register_router(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, ...)")
+    p.add_argument(
+        "--command-rate-limit",
+        type=float,
+        metavar="HZ",
+        help="cut each client's puts on harvest/*/arm/command and arm/reset to HZ per second (a flood never reaches "
+        "the arm; arm/estop is never limited; a client's second command within 1/HZ is dropped; off by default)",
+    )
     p.set_defaults(func=_router)
 
 
 def _router(args: argparse.Namespace) -> int:
+    from .session import command_rate_limit_override
+
     settings = router_settings(args.listen, args.zenoh_config or "")
+    if args.command_rate_limit is not None:
+        settings.overrides.append(command_rate_limit_override(args.command_rate_limit))
+        log.info("each client's commands limited to %g per second", args.command_rate_limit)
     stop = stop_on_signals()
     with open_session(settings) as session:
         where = ", ".join(settings.listen) or f"the endpoints of {settings.config_file}"

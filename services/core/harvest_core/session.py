@@ -29,23 +29,29 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
 
-# What a harvest router lets each client (each face: one client's link) put on the commanders' keys, per
-# second. A commander sends a few commands per second; a flood (junk or real) from one client is cut to this at
-# the router, before the arm's Python has to look at it, so an e-stop beside a flood is handled at once
-# (docs/fault-table.md: acknowledgement medians 6 ms under a 170 000-message flood, 70-90 ms without the limit).
-# Per face: another client's commands pass untouched. Only arm/command and arm/reset are limited: arm/estop
-# never is, nor anything the arm itself publishes (a hold right after a trajectory must never be dropped). An
-# ESTOP on arm/command within 1/COMMAND_RATE_LIMIT_HZ of the same client's previous command is dropped here:
-# send it on arm/estop. A router config file that sets ``downsampling`` replaces this.
+# A router may cut each client's (each face's) puts on the commanders' keys to this many per second
+# (`harvest router --command-rate-limit HZ`, or `downsampling` in a router file: command_rate_limits() gives the
+# entry). A commander sends a few commands per second; a flood (junk or real) from one client is then cut at the
+# router before the arm's Python has to look at it, so an e-stop beside the flood is handled at once
+# (docs/fault-table.md: acknowledgement medians 3-6 ms under a 188 000-message flood, 68-86 ms without). Per
+# face: another client's commands pass untouched; arm/estop is never limited. The price, why it is not on by
+# default: Zenoh's downsampling drops, it does not queue, so a second command from the same client within
+# 1/HZ of the first (a STOP right after a HARVEST from one script) is dropped without a word.
 COMMAND_RATE_LIMIT_HZ = 200.0
-COMMAND_RATE_LIMITS = [
-    {
-        "id": "harvest-command-rate",
-        "flows": ["ingress"],
-        "messages": ["put"],
-        "rules": [{"key_expr": f"harvest/*/arm/{key}", "freq": COMMAND_RATE_LIMIT_HZ} for key in ("command", "reset")],
-    }
-]
+COMMAND_RATE_LIMITED_KEYS = ("command", "reset")
+
+
+def command_rate_limits(hz: float = COMMAND_RATE_LIMIT_HZ) -> list[dict]:
+    """The router config's ``downsampling`` entry that limits each client's commands to ``hz`` per second."""
+    if not hz > 0:
+        raise ConfigError("command_rate_limit", f"must be > 0 per second, got {hz}")
+    rules = [{"key_expr": f"harvest/*/arm/{key}", "freq": float(hz)} for key in COMMAND_RATE_LIMITED_KEYS]
+    return [{"id": "harvest-command-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]
+
+
+def command_rate_limit_override(hz: float = COMMAND_RATE_LIMIT_HZ) -> str:
+    """The same as a ``KEY=JSON5`` override for :class:`ZenohSettings` (a router's session)."""
+    return f"downsampling={json.dumps(command_rate_limits(hz))}"
 
 
 @dataclass
@@ -102,8 +108,6 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
             conf.insert_json5(key, json.dumps(value))
 
     put("mode", settings.mode, defaults.mode)
-    if conf.get_json("mode").strip('"') == "router" and not file_sets("downsampling"):
-        conf.insert_json5("downsampling", json.dumps(COMMAND_RATE_LIMITS))
     if settings.connect or not file_sets("connect/endpoints"):
         put("connect/endpoints", settings.connect, defaults.connect)
     if settings.listen:
