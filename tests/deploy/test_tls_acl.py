@@ -323,3 +323,24 @@ def test_each_subject_may_act_only_in_its_role_and_robot(certs):
         for s in sessions.values():
             s.close()
         router.close()
+
+
+def test_a_certificate_from_another_ca_is_refused(certs, tmp_path):
+    """A client whose certificate another CA signed (same common name as a real service) is refused."""
+    from harvest_core.session import SessionError
+
+    other = tmp_path / "other"
+    subprocess.run(["bash", str(REPO / "deploy/certs/make-certs.sh"), str(other), "localhost", "operator"],
+                   check=True, capture_output=True)  # fmt: skip
+    endpoint, router = _acl_router(certs)
+    try:
+        forged = [
+            f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}",
+            f"transport/link/tls/connect_certificate={json.dumps(str(other / 'operator.pem'))}",
+            f"transport/link/tls/connect_private_key={json.dumps(str(other / 'operator-key.pem'))}",
+            "transport/link/tls/enable_mtls=true",
+        ]
+        with pytest.raises(SessionError, match="refuses the zenoh session"):
+            open_session(ZenohSettings(connect=[endpoint], overrides=forged))
+    finally:
+        router.close()
