@@ -71,3 +71,16 @@ def wait_matching(session, key: str, timeout: float = WAIT_S) -> None:
         wait_until(lambda: probe.matching_status.matching, timeout, f"a subscriber on {key}")
     finally:
         probe.undeclare()
+
+
+def stop_processes(procs, timeout_s: float = 15.0) -> None:
+    """SIGTERM every process still running, then wait for each (SIGKILL after ``timeout_s``)."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=timeout_s)
+        except Exception:
+            p.kill()

@@ -37,12 +37,12 @@ def certs(tmp_path_factory):
     return out
 
 
-def _tls_overrides(certs, cn: str | None) -> list[str]:
+def _tls_overrides(certs, cn: str | None, serve_as: str = "router") -> list[str]:
     ov = [f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}"]
-    if cn is None:  # the router
+    if cn is None:  # the router, with the certificate ``serve_as`` (a rogue one: a client's)
         ov += [
-            f"transport/link/tls/listen_certificate={json.dumps(str(certs / 'router.pem'))}",
-            f"transport/link/tls/listen_private_key={json.dumps(str(certs / 'router-key.pem'))}",
+            f"transport/link/tls/listen_certificate={json.dumps(str(certs / f'{serve_as}.pem'))}",
+            f"transport/link/tls/listen_private_key={json.dumps(str(certs / f'{serve_as}-key.pem'))}",
         ]
     else:
         ov += [
@@ -53,7 +53,7 @@ def _tls_overrides(certs, cn: str | None) -> list[str]:
     return ov
 
 
-def _acl_router(certs):
+def _acl_router(certs, serve_as: str = "router"):
     """A router on a free port running deploy/zenoh/router-tls-acl.json5 with the test certificates."""
     endpoint = f"tls/localhost:{free_port()}"
     router = open_session(
@@ -62,7 +62,7 @@ def _acl_router(certs):
             connect=[],
             listen=[endpoint],
             config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
-            overrides=_tls_overrides(certs, None),
+            overrides=_tls_overrides(certs, None, serve_as),
         )
     )
     return endpoint, router
@@ -237,20 +237,7 @@ def test_a_client_certificate_cannot_serve_as_the_router(certs):
     """A rogue router presenting a viewer's certificate (signed by the same CA) is refused by the services."""
     from harvest_core.session import SessionError
 
-    endpoint = f"tls/localhost:{free_port()}"
-    rogue = open_session(
-        ZenohSettings(
-            mode="router",
-            connect=[],
-            listen=[endpoint],
-            config_file=str(REPO / "deploy/zenoh/router-tls-acl.json5"),
-            overrides=[
-                f"transport/link/tls/root_ca_certificate={json.dumps(str(certs / 'ca.pem'))}",
-                f"transport/link/tls/listen_certificate={json.dumps(str(certs / 'viewer.pem'))}",
-                f"transport/link/tls/listen_private_key={json.dumps(str(certs / 'viewer-key.pem'))}",
-            ],
-        )
-    )
+    endpoint, rogue = _acl_router(certs, serve_as="viewer")
     try:
         with pytest.raises(SessionError):
             open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, "arm"))).close()

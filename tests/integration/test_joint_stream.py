@@ -23,7 +23,7 @@ import pytest
 from harvest_core.keys import stream
 from harvest_core.launch import realtime_allowed
 from tests.conftest import HARVEST, spawn
-from tests.helpers import query_health, wait_alive
+from tests.helpers import query_health, stop_processes, wait_alive
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -50,13 +50,7 @@ def full_stack(router_endpoint, client_session, tmp_path):
             wait_alive(client_session, "gap", name, proc=procs[name])
         yield procs, logs
     finally:
-        for p in procs.values():
-            p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=15)
-            except Exception:
-                p.kill()
+        stop_processes(procs.values())
         for f in logs.values():
             f.close()
 

@@ -15,7 +15,7 @@ from harvest.v1 import arm_pb2, sim_pb2
 from harvest_core.keys import SIM_RESET, sim_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
 from tests.conftest import HARVEST, spawn
-from tests.helpers import wait_alive, wait_matching, wait_until
+from tests.helpers import stop_processes, wait_alive, wait_matching, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -129,13 +129,6 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
               f"{arm_pb2.FailureReason.Name(second.failure)}; masks again {masks_back_s:.1f} s "
               "after perception was restarted")  # fmt: skip
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=15)
-            except Exception:
-                p.kill()
+        stop_processes(procs.values())
         for f in logs.values():
             f.close()
