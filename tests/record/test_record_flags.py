@@ -58,3 +58,15 @@ def test_generated_record_flags_reach_nested_fields(tmp_path):
     with pytest.raises(Exception, match="jpeg_quality"):
         load_config(RecordConfig, "record", None, [f"output={args.output}", "foxglove_view.jpeg_quality=0"])
     assert dataclasses.fields(RecordConfig)  # a dataclass, so the generated flags stay in step with it
+
+
+def test_reinfer_flags_are_generated_from_its_options(tmp_path):
+    from harvest_record.cli import reinfer_options
+
+    model = tmp_path / "m.onnx"
+    model.write_bytes(b"x")  # the options check only that it exists
+    args = _parse("reinfer", "in.mcap", "--model", str(model), "-o", str(tmp_path / "o.mcap"), "--iou-threshold",
+                  "0.7", "--allow-truncated", "--camera", "left", "--no-foxglove", "--set", "conf=0.3")  # fmt: skip
+    opts = reinfer_options(args)
+    assert (opts.iou_threshold, opts.allow_truncated, opts.camera, opts.foxglove) == (0.7, True, "left", False)
+    assert opts.overrides == ["conf=0.3"]

@@ -237,10 +237,7 @@ def register_reinfer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True, metavar="PATH.onnx", help="ONNX model for the Segmenter")
     p.add_argument("-o", "--output", required=True, metavar="OUT.mcap")
     p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
-    p.add_argument("--camera", default="", help="only frames of this camera id (default: all)")
-    p.add_argument("--iou-threshold", type=float, default=0.5, help="IoU for a match to count (default 0.5)")
     p.add_argument("--no-foxglove", action="store_true", help="do not write Foxglove outlines of the new masks")
-    p.add_argument("--allow-truncated", action="store_true", help="read what a killed recorder left")
     p.add_argument(
         "--set",
         action="append",
@@ -248,19 +245,33 @@ def register_reinfer(sub: argparse._SubParsersAction) -> None:
         help="Segmenter option (harvest_perception.segment.SegmentOptions), e.g. --set conf=0.3",
     )
     p.add_argument("--json", action="store_true", help="print the statistics as JSON")
+    from harvest_core.config import add_config_arguments
+
+    from .config import ReinferOptions
+
+    # --camera, --iou-threshold, --allow-truncated, --foxglove: generated from the typed options
+    add_config_arguments(p, ReinferOptions, exclude=("model", "output", "overwrite", "overrides"))
     p.set_defaults(func=_reinfer)
+
+
+def reinfer_options(args: argparse.Namespace):
+    """The typed options of `harvest reinfer` from its parsed flags (the generated ones included)."""
+    from harvest_core.config import load_config, overrides_from_flags
+
+    from .config import ReinferOptions
+
+    base = {"model": args.model, "output": args.output, "overwrite": args.force, "overrides": list(args.set or [])}
+    if args.no_foxglove:
+        base["foxglove"] = False
+    return load_config(ReinferOptions, "reinfer", None, overrides_from_flags(args), environ={}, base=base)
 
 
 def _reinfer(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .reinfer import ReinferOptions, reinfer
+    from .reinfer import reinfer
 
-    opts = ReinferOptions(
-        model=args.model, output=args.output, overwrite=args.force, camera=args.camera,
-        iou_threshold=args.iou_threshold, foxglove=not args.no_foxglove, allow_truncated=args.allow_truncated,
-        overrides=list(args.set or []),
-    )  # fmt: skip
+    opts = reinfer_options(args)
     with tqdm(unit="frame", desc="reinfer", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
         result = reinfer(args.input, opts, progress=bar.update)
     d = result.to_dict()

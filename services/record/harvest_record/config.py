@@ -24,6 +24,7 @@ from .constants import (
     DEFAULT_KEYS,
     DEFAULT_QUEUE_BYTES,
 )
+from .errors import ReinferError
 
 MIN_CHUNK_BYTES = 4 << 10
 DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
@@ -201,3 +202,26 @@ class BridgeConfig(ServiceConfig):
             raise ConfigError("derived_queue", "must be >= 1")
         if self.message_backlog < 1:
             raise ConfigError("message_backlog", "must be >= 1")
+
+
+@dataclass
+class ReinferOptions:
+    model: str = field(metadata={"help": "ONNX model for the Segmenter"})
+    output: str = field(metadata={"help": "OUT.mcap"})
+    overwrite: bool = field(default=False, metadata={"help": "overwrite the output if it exists"})
+    camera: str = field(default="", metadata={"help": "only frames of this camera id (empty: all)"})
+    iou_threshold: float = field(default=0.5, metadata={"help": "IoU for a match to count"})
+    foxglove: bool = field(default=True, metadata={"help": "write Foxglove outlines of the new masks"})
+    allow_truncated: bool = field(default=False, metadata={"help": "read what a killed recorder left"})
+    # SegmentOptions fields, "conf=0.3" (--set)
+    overrides: list[str] = field(default_factory=list, metadata={"help": "Segmenter options FIELD=VALUE"})
+
+    def __post_init__(self) -> None:
+        if not Path(self.model).is_file():
+            raise ReinferError(f"--model: no such file: {self.model}")
+        if not self.output.endswith(".mcap"):
+            raise ReinferError(f"--output: '{self.output}' must end in .mcap")
+        if Path(self.output).exists() and not self.overwrite:
+            raise ReinferError(f"--output: {self.output} exists (use --force to overwrite)")
+        if not 0 < self.iou_threshold <= 1:
+            raise ReinferError(f"--iou-threshold must be in (0, 1], got {self.iou_threshold}")

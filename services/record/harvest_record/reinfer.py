@@ -26,6 +26,7 @@ from harvest_core.masks import decode_mask
 
 from . import __version__, reader
 from .agreement import Agreement
+from .config import ReinferOptions  # noqa: F401 (defined beside the other configs: harvest --help stays light)
 from .constants import CHANNEL_DERIVED_FROM, CHANNEL_STREAM, METADATA_REINFER
 from .errors import ReinferError
 from .foxglove import DeriverOptions, FoxgloveDeriver
@@ -35,28 +36,6 @@ from .writer import RawSchema, RecordingWriter
 log = logging.getLogger(__name__)
 
 RECORDED_SUFFIX = "recorded"  # the recorded masks are kept under <masks key>/recorded
-
-
-@dataclass
-class ReinferOptions:
-    model: str
-    output: str
-    overwrite: bool = False
-    camera: str = ""  # only frames of this camera id; "" = all
-    iou_threshold: float = 0.5
-    foxglove: bool = True
-    allow_truncated: bool = False
-    overrides: list[str] = field(default_factory=list)  # SegmentOptions fields, "conf=0.3"
-
-    def __post_init__(self) -> None:
-        if not Path(self.model).is_file():
-            raise ReinferError(f"--model: no such file: {self.model}")
-        if not self.output.endswith(".mcap"):
-            raise ReinferError(f"--output: '{self.output}' must end in .mcap")
-        if Path(self.output).exists() and not self.overwrite:
-            raise ReinferError(f"--output: {self.output} exists (use --force to overwrite)")
-        if not 0 < self.iou_threshold <= 1:
-            raise ReinferError(f"--iou-threshold must be in (0, 1], got {self.iou_threshold}")
 
 
 @dataclass
