@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from harvest_core.keys import STREAMS
+from harvest_core.keys import STREAMS, Delivery
 from harvest_core.pubsub import TypedPublisher
 from harvest_record import reader
 from tests.helpers import WAIT_S, wait_matching, wait_until
@@ -76,8 +76,12 @@ def test_recorder_output_reads_identically_in_typescript(router, procs, tmp_path
         assert ch["messages"] == len(msgs)
         assert ch["schema"] == msgs[0].schema_name
         assert ch["digest"] == digest([m.data for m in msgs]), topic
-    for key in keys.values():
-        assert js["channels"][key]["seqs"] == list(range(40))  # protobufjs decoded the embedded schema
+    for name, key in keys.items():
+        # protobufjs decoded the embedded schema: the seqs our reader decodes from the same file
+        ours = [STREAMS[name].message.FromString(m.data).header.seq for m in py[key]]
+        assert js["channels"][key]["seqs"] == ours, key
+        if STREAMS[name].delivery is not Delivery.LATEST:  # frames are best effort: one may drop under a burst
+            assert ours == list(range(40)), key  # (a CI run lost frame 1 of 40 that way)
     assert {"harvest.recording", "harvest.recording.summary"} <= set(js["metadata"])
     assert any(t.endswith("/foxglove/image") for t in js["channels"])
 
