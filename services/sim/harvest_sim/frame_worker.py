@@ -93,6 +93,16 @@ def drop_realtime_policy() -> bool:
         return False
 
 
+def _render_state(renderer, meter, data, intrinsics, camera_id, noise_cfg, noise_seed, with_truth):
+    """RGB, noisy depth (mm), the fruit views (when ``with_truth``) and t_base_camera of one state: the same
+    steps in the render thread and in the render process."""
+    rgb, depth_m = renderer.render_rgb_depth(data)
+    depth_mm = apply_depth_noise(depth_m, intrinsics, noise_cfg, np.random.default_rng(noise_seed))
+    t_base_camera = camera_pose(data, camera_id)
+    views = meter.measure(data, t_base_camera) if with_truth else None
+    return rgb, depth_mm, views, t_base_camera
+
+
 class FrameWorker:
     """Renders captures off the caller's thread (in a child process by default, see the module docstring) and
     hands each result to ``publish``, called on the worker thread."""
@@ -206,10 +216,10 @@ class FrameWorker:
         if self._remote is not None:
             return self._remote.render(cap)
         self._ensure_renderer(cap)
-        rgb, depth_m = self._renderer.render_rgb_depth(cap.data)
-        depth_mm = apply_depth_noise(depth_m, cap.intrinsics, cap.noise_cfg, np.random.default_rng(cap.noise_seed))
-        t_base_camera = camera_pose(cap.data, cap.camera_id)
-        views = self._meter.measure(cap.data, t_base_camera) if cap.with_truth else None
+        rgb, depth_mm, views, t_base_camera = _render_state(
+            self._renderer, self._meter, cap.data, cap.intrinsics, cap.camera_id, cap.noise_cfg, cap.noise_seed,
+            cap.with_truth,
+        )  # fmt: skip
         return RenderedFrame(cap, rgb, depth_mm, views, t_base_camera)
 
 
@@ -316,11 +326,8 @@ def _render_server(conn, nice: int) -> None:
                 for name, value in state.items():
                     getattr(data, name)[:] = value
                 mujoco.mj_forward(model, data)
-                rgb, depth_m = renderer.render_rgb_depth(data)
-                depth_mm = apply_depth_noise(depth_m, intr, noise_cfg, np.random.default_rng(noise_seed))
-                t_base_camera = camera_pose(data, camera_id)
-                views = meter.measure(data, t_base_camera) if with_truth else None
-                conn.send((True, (rgb, depth_mm, views, t_base_camera)))
+                frame = _render_state(renderer, meter, data, intr, camera_id, noise_cfg, noise_seed, with_truth)
+                conn.send((True, frame))
         except Exception as exc:  # reported to the parent, which counts the failure; the child lives on
             log.exception("render request failed")
             try:
