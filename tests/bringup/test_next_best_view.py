@@ -370,3 +370,46 @@ def test_the_command_carries_the_newest_frame_of_the_fused_fruit_and_a_stale_fus
     assert not look._stale(out)
     out.robot_stamp_ns = 9_000 + 2_000_000_000  # 2 s on: older than its TTL less the margin
     assert look._stale(out)
+
+
+def test_the_decision_message_carries_candidates_views_and_fusion():
+    from harvest.v1 import views_pb2
+    from harvest_bringup.decision import decision_message
+
+    cands = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])
+    for k, c in enumerate(cands):
+        c.exposure = k / 10
+    cands[3].refused = "IK: unreachable"
+    chosen = [cands[7], cands[5]]
+    rec0 = {"view": 0, "outcome": "seen", "occlusion_estimate": 0.66, "score": 0.9, "predicted_exposure": 0.4,
+            "centre_base_m": [0.75, 0.05, 0.55], "radius_m": 0.035, "true_occlusion": None}  # fmt: skip
+    rec1 = {"view": 1, "outcome": "seen", "occlusion_estimate": 0.02, "score": 0.97, "move_s": 1.5,
+            "centre_base_m": [0.751, 0.05, 0.55], "radius_m": 0.034, "true_occlusion": 0.01}  # fmt: skip
+    rec2 = {"view": 2, "outcome": "move_failed", "detail": "FAILURE_UNREACHABLE"}
+    first = look_at(HOME_CAM, FRUIT_C)
+    kw = dict(robot="panda0", trial=12, stamp_ns=5_000, reason="occluded", expected_centre_m=FRUIT_C,
+              expected_radius_m=0.035, prior=False, candidates=cands, chosen=chosen)  # fmt: skip
+    planned = decision_message(**kw, views=[(rec0, first)])
+    assert planned.phase == views_pb2.VIEW_PHASE_PLANNED and not planned.fused and planned.source_view == -1
+    assert planned.header.seq == planned.trial == 12 and planned.header.stamp_ns == 5_000
+    assert [c.chosen for c in planned.candidates] == [k in (5, 7) for k in range(8)]
+    assert planned.candidates[3].refused == "IK: unreachable"
+    assert planned.candidates[4].predicted_exposure == pytest.approx(0.4)
+    p = planned.candidates[7].camera_pose_base
+    assert [p.position.x, p.position.y, p.position.z] == pytest.approx(cands[7].camera_position_m)
+    q = (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+    from harvest_core.transforms import matrix_from_quat_xyzw
+
+    assert np.allclose(matrix_from_quat_xyzw(q), cands[7].t_base_camera[:3, :3], atol=1e-6)
+    done = decision_message(
+        **kw, views=[(rec0, first), (rec1, chosen[0].t_base_camera), (rec2, chosen[1].t_base_camera)], done=True,
+        fused_centre_m=np.array([0.7508, 0.05, 0.55]), fused_radius_m=0.0342, source_view=1, fused_views=[0, 1],
+        spread_mm=0.4, look_s=3.2,
+    )  # fmt: skip
+    assert done.phase == views_pb2.VIEW_PHASE_DONE and done.fused and done.source_view == 1
+    assert list(done.fused_views) == [0, 1] and done.fusion_spread_mm == pytest.approx(0.4)
+    assert [v.outcome for v in done.views] == ["seen", "seen", "move_failed"]
+    assert done.views[0].true_occlusion == -1.0 and done.views[1].true_occlusion == pytest.approx(0.01)
+    assert not done.views[2].HasField("centre_base_m") and done.views[2].occlusion_estimate == -1.0
+    assert done.views[1].centre_base_m.x == pytest.approx(0.751)
+    assert views_pb2.ViewDecision.FromString(done.SerializeToString()) == done

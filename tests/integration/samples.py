@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from google.protobuf.message import Message
 
-from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2
+from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2, views_pb2
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.masks import encode_mask
 
@@ -114,5 +114,17 @@ def samples() -> dict[str, Message]:
     beat = health_pb2.Heartbeat(service="arm", period_s=0.05)
     _header(beat, 10)
     out["heartbeat"] = beat
+    views = views_pb2.ViewDecision(trial=3, phase=views_pb2.VIEW_PHASE_DONE, reason="occluded", fused=True)
+    _header(views, 11)
+    views.expected_centre_base_m.x, views.expected_radius_m = 0.6, 0.035
+    cand = views.candidates.add(yaw_deg=25.0, predicted_exposure=0.9, chosen=True)
+    cand.camera_pose_base.position.x, cand.camera_pose_base.orientation.w = 0.3, 1.0
+    views.candidates.add(pitch_deg=-40.0, predicted_exposure=0.2, refused="joint limit")
+    taken = views.views.add(view=1, outcome="seen", score=0.8, occlusion_estimate=0.1, radius_m=0.034)
+    taken.camera_pose_base.CopyFrom(cand.camera_pose_base)
+    taken.centre_base_m.x = 0.601
+    views.fused_centre_base_m.x, views.fused_radius_m, views.source_view = 0.6005, 0.0345, 1
+    views.fused_views.extend([0, 1])
+    out["views"] = views
     assert isinstance(out["rgbd"], camera_pb2.RgbdFrame)
     return out

@@ -24,6 +24,7 @@ from harvest_record.foxglove_scene import (
     depth_image,
     targets_scene,
     truth_scene,
+    views_scene,
 )
 from harvest_record.writer import RecordingWriter
 
@@ -202,3 +203,64 @@ def test_home_pose_camera_looks_along_base_x(view):
     tfs = view.transforms(joint_state_msg(HOME_SEED_RAD, np.zeros(7), 1, 0, "p")).transforms
     z = _chain(tfs, "wrist_optical")[:3, 2]
     assert z[0] > 0.99
+
+
+def _decision(phase: int, fused: bool):
+    from harvest.v1 import views_pb2
+
+    msg = views_pb2.ViewDecision(trial=7, phase=phase, reason="occluded", expected_radius_m=0.035, fused=fused)
+    msg.header.stamp_ns, msg.header.frame_id = 2_000_000_000, "panda_link0"
+    msg.expected_centre_base_m.x, msg.expected_centre_base_m.z = 0.7, 0.5
+    for k, (exposure, refused) in enumerate([(0.95, ""), (0.2, ""), (0.9, "IK: unreachable")]):
+        c = msg.candidates.add(predicted_exposure=exposure, refused=refused, chosen=k == 0)
+        c.camera_pose_base.position.x, c.camera_pose_base.position.y = 0.4, 0.1 * k
+        c.camera_pose_base.position.z, c.camera_pose_base.orientation.w = 0.6, 1.0
+    v0 = msg.views.add(view=0, outcome="seen", occlusion_estimate=0.66, true_occlusion=0.64, radius_m=0.035)
+    v0.camera_pose_base.position.x, v0.camera_pose_base.position.z, v0.camera_pose_base.orientation.w = 0.4, 0.62, 1
+    v0.centre_base_m.x, v0.centre_base_m.z = 0.7, 0.5
+    if phase == views_pb2.VIEW_PHASE_DONE:
+        v1 = msg.views.add(view=1, outcome="seen", occlusion_estimate=0.02, radius_m=0.034, true_occlusion=-1.0)
+        v1.camera_pose_base.CopyFrom(msg.candidates[0].camera_pose_base)
+        v1.centre_base_m.x, v1.centre_base_m.z = 0.701, 0.5
+        msg.views.add(view=2, outcome="move_failed")  # no pose: nothing drawn for it
+        msg.source_view = 1
+        if fused:
+            msg.fused_centre_base_m.x, msg.fused_centre_base_m.z, msg.fused_radius_m = 0.7008, 0.5, 0.0342
+            msg.fused_views.extend([0, 1])
+    return msg
+
+
+def test_views_scene_draws_candidates_by_exposure_views_and_the_fused_fruit():
+    from harvest.v1 import views_pb2
+    from harvest_record.foxglove_scene import EXPECTED_FRUIT_COLOR, FUSED_FRUIT_COLOR, REFUSED_VIEW_COLOR
+
+    planned = views_scene(_decision(views_pb2.VIEW_PHASE_PLANNED, False))
+    [ent] = planned.entities
+    assert ent.id == "views/7" and ent.frame_id == "panda_link0"
+    assert len(ent.arrows) == 3 and len(ent.spheres) == 1 and len(ent.lines) == 1
+    (e_good, e_poor, e_refused) = ent.arrows
+    assert e_good.color.g > e_poor.color.g and e_good.color.r < e_poor.color.r, "greener where more is exposed"
+    assert e_good.shaft_diameter > e_poor.shaft_diameter, "the chosen view is drawn thicker"
+    assert (e_refused.color.r, e_refused.color.a) == pytest.approx((REFUSED_VIEW_COLOR[0], REFUSED_VIEW_COLOR[3]))
+    assert ent.spheres[0].color.a == pytest.approx(EXPECTED_FRUIT_COLOR[3])
+    # each arrow starts at its camera and points at the expected fruit (Foxglove arrows point along pose +x)
+    p = e_good.pose
+    rot = transform_from((0, 0, 0), (p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w))[:3, :3]
+    to_fruit = np.array([0.7, 0.0, 0.5]) - np.array([p.position.x, p.position.y, p.position.z])
+    assert rot[:, 0] @ to_fruit / np.linalg.norm(to_fruit) == pytest.approx(1.0)
+    assert any("planned" in t.text and "1 of 3 views chosen" in t.text for t in ent.texts)
+    done = views_scene(_decision(views_pb2.VIEW_PHASE_DONE, True))
+    [ent] = done.entities
+    assert ent.id == "views/7", "the done message replaces the planned one"
+    assert len(ent.lines) == 2, "one line of sight per view with a pose"
+    fused = [s for s in ent.spheres if s.color.a == pytest.approx(FUSED_FRUIT_COLOR[3])]
+    assert len(fused) == 1 and fused[0].size.x == pytest.approx(2 * 0.0342)
+    texts = [t.text for t in ent.texts]
+    assert "view 0: occ 0.66 (sim 0.64)" in texts and "view 1: occ 0.02" in texts
+    assert any("target from view 1, fused [0, 1]" in t for t in texts)
+    nothing = views_scene(_decision(views_pb2.VIEW_PHASE_DONE, False))
+    assert any("no view saw the fruit" in t.text for t in nothing.entities[0].texts)
+    # the deriver routes experiment/views to a scene channel
+    d = FoxgloveDeriver(DeriverOptions(robot=False))
+    [out] = d.derive("harvest/panda0/experiment/views", "views", _decision(views_pb2.VIEW_PHASE_DONE, True))
+    assert out.topic == "harvest/panda0/experiment/views/foxglove/scene"

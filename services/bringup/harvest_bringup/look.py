@@ -6,11 +6,14 @@ arm's own IK, limits and workspace box), orders them by the exposure the first d
 (``exposure.py``), moves the arm there with ``ARM_COMMAND_MOVE_JOINTS`` (planned, limit-checked and monitored
 by the arm like every motion), takes the localiser's targets from a frame captured after the arm arrived, and
 fuses the fruit's estimates across the views (``fusion.py``). The result is the target the trial then sends
-with ``ARM_COMMAND_HARVEST``, and one record per view. No new protocol: streams and commands that exist.
+with ``ARM_COMMAND_HARVEST``, and one record per view. The decision and the views also go out as
+``harvest.v1.ViewDecision`` on ``experiment/views`` (``decision.py``), when planned and when done, for recordings
+and Foxglove; the robot side never reads them.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -22,10 +25,11 @@ from harvest.v1 import arm_pb2, targets_pb2
 from harvest_core.camera import PinholeCamera
 from harvest_core.frames import decode_depth
 from harvest_core.keys import stream
-from harvest_core.pubsub import TypedSubscriber
+from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, T_HAND_CAMERA
 from harvest_core.transforms import matrix_from_quat_xyzw, rpy_matrix, transform_from
 
+from .decision import decision_message
 from .exposure import DepthView, predicted_exposure
 from .fusion import ViewEstimate, fuse
 from .trial_config import NbvConfig
@@ -123,6 +127,8 @@ class LookAgain:
         self._frames: dict[int, object] = {}
         self._frames_key = stream("rgbd").key(exp.robot, loc.get("camera_id", "wrist") or "wrist")
         self._frames_sub: TypedSubscriber | None = None
+        vs = stream("views")
+        self._decisions = TypedPublisher(exp.session, vs.key(exp.robot), vs.message, vs.delivery)
 
     def watch_frames(self) -> None:
         """Keep the newest frames from now on (the first view's depth image), until :meth:`stop_frames`.
@@ -142,6 +148,7 @@ class LookAgain:
 
     def close(self) -> None:
         self.stop_frames()
+        self._decisions.close()
 
     def _on_frame(self, item) -> None:
         m = item.message
@@ -265,9 +272,24 @@ class LookAgain:
         )
         rec0["candidates"] = len(cands)
         rec0["unreachable"] = sum(bool(c.refused) for c in cands)
+        poses: list = [dv.t_base_camera]
+        decision = functools.partial(
+            decision_message,
+            robot=self.exp.robot,
+            trial=seq,
+            stamp_ns=first.header.stamp_ns if first is not None else 0,
+            reason=reason,
+            expected_centre_m=centre,
+            expected_radius_m=radius,
+            prior=est0 is None,
+            candidates=cands,
+            chosen=chosen,
+        )
+        self._publish(decision(views=[(rec0, dv.t_base_camera)]))
         for k, cand in enumerate(chosen, start=1):
             rec, est, tg, msg = self._take(k, cand, centre, exact, seq)
             out.views.append(rec)
+            poses.append(cand.t_base_camera)
             if est is not None:
                 found.append((est, tg, msg))
                 if cfg.stop_when_clear and look_reason(tg, cfg) is None:
@@ -277,7 +299,27 @@ class LookAgain:
         if out.target is not None and self._stale(out):
             self._refresh(out, seq)
         out.look_s = time.monotonic() - t0
+        fused = out.target is not None and out.target.HasField("centre_base_m")
+        self._publish(
+            decision(
+                views=list(zip(out.views, poses, strict=True)),
+                done=True,
+                fused_centre_m=_vec(out.target.centre_base_m) if fused and out.target is not None else None,
+                fused_radius_m=out.target.fruit_radius_m if out.target is not None else 0.0,
+                source_view=out.source_view,
+                fused_views=out.fused_views,
+                spread_mm=out.spread_mm,
+                refreshed=out.refreshed,
+                look_s=out.look_s,
+            )
+        )
         return out
+
+    def _publish(self, msg) -> None:
+        try:
+            self._decisions.put(msg)
+        except Exception:  # the record for viewers must never cost the trial
+            log.exception("publishing the view decision of trial %d failed", msg.trial)
 
     def freshest(self, out: LookOutcome) -> tuple[targets_pb2.PickingTarget, int]:
         """The target to send and its stamp: the fused one, re-stamped by the newest frame from where the arm

@@ -11,7 +11,7 @@ from enum import Enum
 
 from google.protobuf.message import Message
 
-from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2
+from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2, views_pb2
 
 ROOT = "harvest"
 DEFAULT_ROBOT = "panda0"
@@ -68,6 +68,13 @@ _STREAMS = [
         "simulator ground truth at each frame capture: fruit poses and radii, camera and TCP poses (no masks)",
     ),
     Stream("targets", "localiser/targets", targets_pb2.PickingTargets, Delivery.RELIABLE, "picking targets"),
+    Stream(
+        "views",
+        "experiment/views",
+        views_pb2.ViewDecision,
+        Delivery.RELIABLE,
+        "a second look before the pick: the candidate views, the views taken and the fused fruit (per trial)",
+    ),
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
     # RESET of a latched e-stop has its own key so that the access-control config can grant it apart from
     # ordinary commands (deploy/zenoh/router-tls-acl.json5); the arm refuses RESET on arm/command.

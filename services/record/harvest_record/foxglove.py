@@ -11,7 +11,9 @@ Pure functions of decoded messages (no Zenoh, no files):
   ``foxglove.SceneUpdate`` of fruit spheres, picking points and approach axes (:mod:`.foxglove_scene`);
 - ``JointState`` -> ``foxglove.FrameTransforms`` of the whole link tree and the camera (forward kinematics and
   the hand-eye transform), with the arm drawing and its URDF once a second;
-- ``GroundTruth`` (``sim/truth``) -> ``foxglove.SceneUpdate`` of the true fruits.
+- ``GroundTruth`` (``sim/truth``) -> ``foxglove.SceneUpdate`` of the true fruits;
+- ``ViewDecision`` (``experiment/views``, a second look before the pick) -> ``foxglove.SceneUpdate`` of the
+  candidate and taken views and the fused fruit.
 
 Everything carries the source message's stamp, so Foxglove pairs annotations with their image and interpolates
 the transforms at the image's capture time.
@@ -49,7 +51,15 @@ from .constants import (
     FOXGLOVE_SCENE,
     FOXGLOVE_TF,
 )
-from .foxglove_scene import PAPER_APPROACH_AXIS, JsonMessage, RobotView, depth_image, targets_scene, truth_scene
+from .foxglove_scene import (
+    PAPER_APPROACH_AXIS,
+    JsonMessage,
+    RobotView,
+    depth_image,
+    targets_scene,
+    truth_scene,
+    views_scene,
+)
 from .timestamps import timestamp
 
 log = logging.getLogger(__name__)
@@ -243,7 +253,7 @@ class FoxgloveDeriver:
     live bridge: it remembers the camera frame, whether link transforms are flowing, and when the static robot
     messages went out."""
 
-    STREAMS = ("rgbd", "masks", "sim_masks", "targets", "joint_state", "sim_truth")
+    STREAMS = ("rgbd", "masks", "sim_masks", "targets", "joint_state", "sim_truth", "views")
 
     def __init__(self, options: DeriverOptions | int | None = None) -> None:
         if isinstance(options, int):  # the jpeg quality alone (older callers)
@@ -298,4 +308,6 @@ class FoxgloveDeriver:
             return out
         if stream_name == "sim_truth":
             return [Derived(f"{topic}/{FOXGLOVE_SCENE}", truth_scene(message), stamp)]
+        if stream_name == "views":
+            return [Derived(f"{topic}/{FOXGLOVE_SCENE}", views_scene(message), stamp)]
         return []

@@ -9,6 +9,9 @@ Pure functions of decoded messages, plus :class:`RobotView` which holds the link
 - ``PickingTargets`` -> ``foxglove.SceneUpdate``: per target the estimated fruit sphere (centre and radius), the
   picking point and the approach axis, coloured by occlusion level;
 - ``GroundTruth`` (sim) -> ``foxglove.SceneUpdate``: the true fruits (ellipsoids) in one other colour;
+- ``ViewDecision`` (a second look, ``experiment/views``) -> ``foxglove.SceneUpdate``: the expected fruit, every
+  candidate camera as an arrow at the fruit coloured by its predicted exposure (grey: unreachable), the views
+  taken with their occlusion, and the fused fruit;
 - ``RgbdFrame`` -> ``foxglove.RawImage`` 16UC1 of the depth (millimetres, 0 = no data).
 """
 
@@ -21,11 +24,12 @@ from typing import Any
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from harvest.v1 import camera_pb2, joint_pb2, sim_pb2, targets_pb2
+from harvest.v1 import camera_pb2, joint_pb2, sim_pb2, targets_pb2, views_pb2
 from harvest_core.frames import decode_depth
 from harvest_core.joints import parse_joint_state
 from harvest_core.occlusion import OcclusionLevel, occlusion_level
@@ -37,6 +41,7 @@ from .timestamps import timestamp
 ROBOT_NAMESPACE = "robot"
 TARGETS_NAMESPACE = "targets"
 TRUTH_NAMESPACE = "truth"
+VIEWS_NAMESPACE = "views"
 DEPTH_ENCODING = "16UC1"
 PICKING_POINT_DIAMETER_M = 0.012
 DEFAULT_FRUIT_RADIUS_M = 0.035  # drawn when the localiser gave no radius (fruit_radius_m = 0)
@@ -54,6 +59,10 @@ LEVEL_COLORS = {  # estimated fruits by occlusion level: green (visible) to red 
     OcclusionLevel.HIGH: (0.9, 0.1, 0.1),
 }
 UNKNOWN_LEVEL_COLOR = (0.6, 0.6, 0.6)
+REFUSED_VIEW_COLOR = (0.5, 0.5, 0.5, 0.5)  # a candidate camera pose the arm cannot reach
+EXPECTED_FRUIT_COLOR = (1.0, 1.0, 1.0, 0.25)
+FUSED_FRUIT_COLOR = (1.0, 0.85, 0.1, 0.8)
+VIEW_ARROW_M = 0.06
 FRUIT_ALPHA = 0.55
 
 
@@ -231,6 +240,96 @@ def truth_scene(gt: sim_pb2.GroundTruth) -> SceneUpdate:
         s.pose.orientation.x, s.pose.orientation.y, s.pose.orientation.z, s.pose.orientation.w = o.x, o.y, o.z, o.w
         s.size.x, s.size.y, s.size.z = 2 * f.radii_m.x, 2 * f.radii_m.y, 2 * f.radii_m.z
     return out
+
+
+def exposure_color(exposure: float, alpha: float = 1.0) -> Color:
+    """Red (the fruit hidden from there) to green (in full view); grey when not scored (negative)."""
+    if exposure < 0:
+        return rgba(UNKNOWN_LEVEL_COLOR, alpha)
+    e = min(max(float(exposure), 0.0), 1.0)
+    return Color(r=1.0 - e, g=0.25 + 0.65 * e, b=0.1, a=alpha)
+
+
+def _vec3(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def _arrow_at(ent, start: np.ndarray, end: np.ndarray, color: Color, diameter: float) -> None:
+    d = end - start
+    n = float(np.linalg.norm(d))
+    if n < 1e-6:
+        return
+    length = min(VIEW_ARROW_M, n)
+    arrow = ent.arrows.add(
+        shaft_length=0.7 * length, shaft_diameter=diameter, head_length=0.3 * length, head_diameter=2.5 * diameter,
+        color=color,
+    )  # fmt: skip
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = _x_to(d), start
+    _set_pose(arrow.pose, pose)
+
+
+def views_scene(msg: views_pb2.ViewDecision) -> SceneUpdate:
+    """A second look in 3D, one entity per trial (``views/<trial>``, replaced by the trial's next message): the
+    expected fruit (white), each candidate camera as a short arrow towards it coloured by predicted exposure
+    (thin, grey when the arm cannot reach it; thick when chosen), each view taken as a line of sight to the
+    fruit it saw with its occlusion, and the fused fruit (yellow) with the view it came from."""
+    ts = timestamp(msg.header.stamp_ns)
+    base = msg.header.frame_id or BASE_FRAME
+    out = SceneUpdate()
+    ent = out.entities.add(timestamp=ts, frame_id=base, id=f"{VIEWS_NAMESPACE}/{msg.trial}")
+    ent.metadata.add(key="phase", value=views_pb2.ViewPhase.Name(msg.phase))
+    ent.metadata.add(key="reason", value=msg.reason)
+    centre, radius = _vec3(msg.expected_centre_base_m), float(msg.expected_radius_m) or DEFAULT_FRUIT_RADIUS_M
+    fruit = ent.spheres.add(color=rgba(EXPECTED_FRUIT_COLOR))
+    _set_position(fruit.pose, centre)
+    fruit.size.x = fruit.size.y = fruit.size.z = 2.0 * radius
+    for c in msg.candidates:
+        cam = _vec3(c.camera_pose_base.position)
+        if c.refused:
+            color, diameter = rgba(REFUSED_VIEW_COLOR), 0.003
+        else:
+            color, diameter = exposure_color(c.predicted_exposure), 0.008 if c.chosen else 0.004
+        _arrow_at(ent, cam, centre, color, diameter)
+    for v in msg.views:
+        if not v.HasField("camera_pose_base"):
+            continue
+        cam = _vec3(v.camera_pose_base.position)
+        seen = v.HasField("centre_base_m") and v.radius_m > 0
+        end = _vec3(v.centre_base_m) if seen else centre
+        line = ent.lines.add(type=LinePrimitive.LINE_STRIP, thickness=2.0 if seen else 1.0, scale_invariant=True)
+        line.pose.orientation.w = 1.0
+        line.color.CopyFrom(level_color_rgba(v.occlusion_estimate, 0.9) if seen else rgba(REFUSED_VIEW_COLOR))
+        for p in (cam, end):
+            line.points.add(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        occ = f"occ {v.occlusion_estimate:.2f}" if v.occlusion_estimate >= 0 else v.outcome
+        truth = f" (sim {v.true_occlusion:.2f})" if v.true_occlusion >= 0 else ""
+        label = ent.texts.add(
+            billboard=True, font_size=12.0, scale_invariant=True, color=rgba((1.0, 1.0, 1.0, 1.0)),
+            text=f"view {v.view}: {occ}{truth}",
+        )  # fmt: skip
+        _set_position(label.pose, cam + np.array([0.0, 0.0, 0.02]))
+    if msg.fused:
+        fused = ent.spheres.add(color=rgba(FUSED_FRUIT_COLOR))
+        _set_position(fused.pose, _vec3(msg.fused_centre_base_m))
+        fused.size.x = fused.size.y = fused.size.z = 2.0 * float(msg.fused_radius_m or radius)
+    phase = "planned" if msg.phase == views_pb2.VIEW_PHASE_PLANNED else "done"
+    if msg.phase == views_pb2.VIEW_PHASE_PLANNED:
+        summary = f"{sum(c.chosen for c in msg.candidates)} of {len(msg.candidates)} views chosen"
+    elif msg.fused:
+        summary = f"target from view {msg.source_view}, fused {list(msg.fused_views)}"
+    else:
+        summary = "no view saw the fruit"
+    title = ent.texts.add(
+        billboard=True, font_size=14.0, scale_invariant=True, color=rgba((1.0, 1.0, 0.6, 1.0)),
+        text=f"trial {msg.trial} look ({msg.reason}, {phase}): {summary}",
+    )  # fmt: skip
+    _set_position(title.pose, centre + np.array([0.0, 0.0, radius + 0.05]))
+    return out
+
+
+def level_color_rgba(occlusion_estimate: float, alpha: float = 1.0) -> Color:
+    return rgba(level_color(occlusion_estimate), alpha)
 
 
 # ---- depth -----------------------------------------------------------------------------------------------------
