@@ -16,9 +16,10 @@ threshold, ``--keep-fraction``, so NMS and masks do real work; see tests/percept
 Images: the dataset's test split (data/citrus-amodal/images/test) if present, else synthetic 640x480 scenes.
 
 Part 2: the service fed through Zenoh at 640x480: a router, ``harvest run sim`` (the MuJoCo simulator) when it is
-installed, else a publisher process replaying the images as RgbdFrames; ``harvest run perception`` as its own
-process; masks/s measured by a subscriber, with the service's own counters (superseded frames). Reported as a
-ratio to the same model's offline end-to-end rate from part 1.
+installed, else (``--source replay``) a publisher process replaying the images as RgbdFrames at ``--frame-rate``;
+``harvest run perception`` as its own process, pipelined and then sequential (``--service-modes``); masks/s
+measured by a subscriber, with the service's own counters (superseded frames). Reported as a ratio to the same
+model's offline end-to-end rate from part 1 (the goal of issue 19: >= 0.9 fed by replay at 30 Hz).
 """
 
 from __future__ import annotations
@@ -132,7 +133,7 @@ PUBLISHER = """
 import sys, time
 import numpy as np
 sys.path.insert(0, {tests!r})
-from harvest_core.frames import encode_rgbd, intrinsics_msg
+from harvest_core.frames import intrinsics_msg, rgbd_payload
 from harvest_core.keys import Delivery, stream
 from harvest_core.pubsub import TypedPublisher
 from harvest_core.session import ZenohSettings, open_session
@@ -146,14 +147,16 @@ intr = intrinsics_msg(640, 480, 600.0, 600.0, 320.0, 240.0)
 period, seq, t_next = 1.0 / {rate}, 0, time.monotonic()
 while True:
     rgb = imgs[seq % len(imgs)]
-    pub.put(encode_rgbd(rgb, depth, intr, time.time_ns(), seq, {robot!r}, "wrist"))
+    pub.put_bytes(rgbd_payload(rgb, depth, intr, time.time_ns(), seq, {robot!r}, "wrist"))
     seq += 1
     t_next += period
     time.sleep(max(0.0, t_next - time.monotonic()))
 """
 
 
-def bench_service(model: Path, seconds: float, threads: int, frame_rate: float, source_kind: str = "auto") -> dict:
+def bench_service(
+    model: Path, seconds: float, threads: int, frame_rate: float, source_kind: str = "auto", pipelined: bool = True
+) -> dict:
     import socket
 
     from harvest.v1 import health_pb2, perception_pb2
@@ -182,7 +185,8 @@ def bench_service(model: Path, seconds: float, threads: int, frame_rate: float, 
     procs = [
         subprocess.Popen(source[1], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True),
         subprocess.Popen(
-            [harvest, "run", "perception", *common, "--model", str(model), "--threads", str(threads)],
+            [harvest, "run", "perception", *common, "--model", str(model), "--threads", str(threads)]
+            + ["--set", f"pipelined={str(pipelined).lower()}"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -229,6 +233,7 @@ def bench_service(model: Path, seconds: float, threads: int, frame_rate: float, 
         s1 = next(s for s in h1.streams if s.key == rgbd)
         received = s1.received - s0.received
         return {
+            "pipelined": pipelined,
             "source": source[0],
             "frame_sizes": sorted(sizes),
             "masks_per_s": n / span,
@@ -265,6 +270,11 @@ def main() -> int:
         "--source", choices=["auto", "sim", "replay"], default="auto", help="frame source (auto: sim if installed)"
     )
     parser.add_argument("--no-service", action="store_true")
+    parser.add_argument(
+        "--service-modes",
+        default="pipelined,sequential",
+        help="perception service modes to measure, one after the other in this run (comma list)",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     from seg_models import Variant, export_variant
@@ -279,15 +289,20 @@ def main() -> int:
     if not args.no_service:
         row = max(rows, key=lambda r: int(r["imgsz"].split("x")[0]))
         model = next(m for m in models if m.name == row["model"])
-        svc = bench_service(model, args.service_seconds, args.threads, args.frame_rate, args.source)
         offline_fps = 1e3 / row["ours_ms"]
-        print(
-            f"\nservice ({svc['source']} at {args.frame_rate:g} frames/s offered, frames "
-            f"{', '.join(f'{w}x{h}' for w, h in svc['frame_sizes'])}, model {row['imgsz']}): "
-            f"{svc['masks_per_s']:.2f} masks/s from {svc['frames_per_s_in']:.1f} frames/s received, "
-            f"{svc['superseded_frac'] * 100:.0f}% superseded, mean latency {svc['latency_ms']:.1f} ms; "
-            f"{svc['masks_per_s'] / offline_fps:.2f}x the offline end-to-end rate ({offline_fps:.2f}/s)"
-        )
+        for mode in [m.strip() for m in args.service_modes.split(",") if m.strip()]:
+            if mode not in ("pipelined", "sequential"):
+                parser.error(f"--service-modes: '{mode}' is not pipelined or sequential")
+            svc = bench_service(
+                model, args.service_seconds, args.threads, args.frame_rate, args.source, mode == "pipelined"
+            )
+            print(
+                f"\nservice, {mode} ({svc['source']} at {args.frame_rate:g} frames/s offered, frames "
+                f"{', '.join(f'{w}x{h}' for w, h in svc['frame_sizes'])}, model {row['imgsz']}): "
+                f"{svc['masks_per_s']:.2f} masks/s from {svc['frames_per_s_in']:.1f} frames/s received, "
+                f"{svc['superseded_frac'] * 100:.0f}% superseded, mean latency {svc['latency_ms']:.1f} ms; "
+                f"{svc['masks_per_s'] / offline_fps:.2f}x the offline end-to-end rate ({offline_fps:.2f}/s)"
+            )
     return 0
 
 

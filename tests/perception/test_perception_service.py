@@ -85,9 +85,10 @@ class Running:
         assert not self.thread.is_alive()
 
 
-@pytest.fixture
-def service(router_endpoint, client_session, model_320):
+@pytest.fixture(params=[True, False], ids=["pipelined", "sequential"])
+def service(request, router_endpoint, client_session, model_320):
     cfg = PerceptionConfig(
+        pipelined=request.param,
         robot_id=ROBOT,
         model=str(model_320),
         intra_op_threads=1,

@@ -23,7 +23,7 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
 from harvest_core.camera import PinholeCamera
-from harvest_core.frames import decode_depth
+from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, T_HAND_CAMERA
@@ -138,7 +138,12 @@ class LookAgain:
         if self._frames_sub is None:
             rg = stream("rgbd")
             self._frames_sub = TypedSubscriber(
-                self.exp.session, self._frames_key, rg.message, rg.delivery, on_message=self._on_frame
+                self.exp.session,
+                self._frames_key,
+                rg.message,
+                rg.delivery,
+                on_message=self._on_frame,
+                decoder=RgbdFrameView.parse,
             )
 
     def stop_frames(self) -> None:
@@ -151,7 +156,7 @@ class LookAgain:
         self._decisions.close()
 
     def _on_frame(self, item) -> None:
-        m = item.message
+        m = item.message.without_rgb()  # the look reads the depth only
         self._frames[m.header.seq] = m
         for old in sorted(self._frames)[:-30]:
             del self._frames[old]

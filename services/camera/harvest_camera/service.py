@@ -14,7 +14,7 @@ import argparse
 import logging
 
 from harvest.v1 import health_pb2
-from harvest_core.frames import encode_rgbd
+from harvest_core.frames import rgbd_payload
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import CameraConfig
@@ -69,7 +69,7 @@ def run_with_source(node: ServiceNode, cfg: CameraConfig, source: FrameSource) -
                     counters.on_dropped("throttled")
                     throttled += 1
                 continue
-            frame = encode_rgbd(
+            payload = rgbd_payload(  # the RgbdFrame's bytes, pixels copied once (no protobuf copies)
                 cap.rgb,
                 cap.depth_mm,
                 cap.intrinsics.to_msg(),
@@ -80,7 +80,7 @@ def run_with_source(node: ServiceNode, cfg: CameraConfig, source: FrameSource) -
                 rgb_codec=cfg.rgb_codec,
                 jpeg_quality=cfg.jpeg_quality,
             )
-            pub.put(frame)
+            pub.put_bytes(payload)
             seq += 1
             if seq % 10 == 1:
                 node.info["measured_fps"] = f"{runner.measured_fps:.1f}"

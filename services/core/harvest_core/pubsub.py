@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 from google.protobuf.message import DecodeError as ProtoDecodeError
@@ -31,14 +31,19 @@ def encoding_for(message_type: type[Message]) -> zenoh.Encoding:
     return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(message_type.DESCRIPTOR.full_name)
 
 
+def check_encoding(message_type: type[Message], encoding: str | None) -> None:
+    """Raises :class:`DecodeError` unless ``encoding`` (when given) names ``message_type``."""
+    expected = ENCODING_PREFIX + message_type.DESCRIPTOR.full_name
+    if encoding is not None and encoding != expected:
+        raise DecodeError(f"encoding '{encoding}' is not '{expected}'")
+
+
 def decode(payload: bytes, message_type: type[M], encoding: str | None = None) -> M:
     """Decode ``payload`` as ``message_type``; ``encoding`` (when given) must name that type.
 
     Raises :class:`DecodeError` saying why.
     """
-    expected = ENCODING_PREFIX + message_type.DESCRIPTOR.full_name
-    if encoding is not None and encoding != expected:
-        raise DecodeError(f"encoding '{encoding}' is not '{expected}'")
+    check_encoding(message_type, encoding)
     try:
         return message_type.FromString(payload)
     except (ProtoDecodeError, ValueError, RuntimeError) as exc:
@@ -92,7 +97,7 @@ class TypedPublisher(Generic[M]):
             raise TypeError(f"{self.key} carries {self.message_type.__name__}, got {type(message).__name__}")
         self.put_bytes(message.SerializeToString())
 
-    def put_bytes(self, payload: bytes) -> None:
+    def put_bytes(self, payload: bytes | bytearray) -> None:
         """Publish an already-encoded message (replay): receivers cannot tell it from a live one."""
         self._pub.put(payload)
         self.counters.on_published()
@@ -107,7 +112,11 @@ class TypedPublisher(Generic[M]):
 
 
 class TypedSubscriber(Generic[M]):
-    """Decodes into a bounded channel; read with :meth:`recv` (always with a timeout)."""
+    """Decodes into a bounded channel; read with :meth:`recv` (always with a timeout).
+
+    ``decoder`` replaces protobuf's parse of the payload, after the encoding check: for example
+    :meth:`harvest_core.frames.RgbdFrameView.parse`, which leaves a frame's pixels in the payload (no copies); it
+    raises :class:`DecodeError` on a malformed payload like :func:`decode` does."""
 
     def __init__(
         self,
@@ -118,9 +127,11 @@ class TypedSubscriber(Generic[M]):
         counters: StreamCounters | None = None,
         capacity: int | None = None,
         on_message: Callable[[Received[M]], None] | None = None,
+        decoder: Callable[[bytes], Any] | None = None,
     ) -> None:
         self.key = key
         self.message_type = message_type
+        self._decoder = decoder
         self.counters = counters or StreamCounters(key)
         self._log_bad = _RateLimitedLog()
         self._on_message = on_message
@@ -138,7 +149,11 @@ class TypedSubscriber(Generic[M]):
             self._log_bad("dropped empty payload on %s", str(sample.key_expr))
             return
         try:
-            msg = decode(payload, self.message_type, str(sample.encoding))
+            if self._decoder is None:
+                msg = decode(payload, self.message_type, str(sample.encoding))
+            else:
+                check_encoding(self.message_type, str(sample.encoding))
+                msg = self._decoder(payload)
         except DecodeError as exc:
             self.counters.on_malformed()
             self._log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)

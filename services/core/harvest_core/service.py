@@ -103,10 +103,13 @@ class ServiceNode:
         capacity: int | None = None,
         on_message: Callable | None = None,
         key: str | None = None,
+        decoder: Callable[[bytes], Any] | None = None,
     ) -> TypedSubscriber:
         st = stream(stream_name)
         key = key or st.key(self.robot, camera)
-        sub = TypedSubscriber(self.session, key, st.message, st.delivery, self.counters_for(key), capacity, on_message)
+        sub = TypedSubscriber(
+            self.session, key, st.message, st.delivery, self.counters_for(key), capacity, on_message, decoder
+        )
         self._closers.append(sub.close)
         return sub
 

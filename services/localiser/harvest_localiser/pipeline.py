@@ -18,7 +18,7 @@ import numpy as np
 from harvest.v1 import camera_pb2, joint_pb2, perception_pb2, targets_pb2
 from harvest_core.camera import CameraModelError, PinholeCamera
 from harvest_core.errors import DecodeError
-from harvest_core.frames import decode_depth
+from harvest_core.frames import AnyRgbdFrame, RgbdFrameView, decode_depth
 
 from .clock import ClockMonitor
 from .config import LocaliserConfig
@@ -36,7 +36,7 @@ BAD_FRAME = "bad_frame"
 class CachedFrame:
     """What the localiser keeps of a frame: the depth payload (decoded on use) and the camera model."""
 
-    msg: camera_pb2.RgbdFrame
+    msg: AnyRgbdFrame
     camera: PinholeCamera
 
     def depth_mm(self) -> np.ndarray:
@@ -76,17 +76,23 @@ class LocaliserPipeline:
         self.clock = ClockMonitor()  # frame stamps against the robot clock (joint states) at arrival
 
     # ---- inputs (Zenoh callback threads) -------------------------------------------------------------
-    def add_frame(self, frame: camera_pb2.RgbdFrame) -> None:
-        """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame."""
+    def add_frame(self, frame: AnyRgbdFrame) -> None:
+        """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame.
+
+        A :class:`RgbdFrameView` (the service's subscriber) keeps a copy of its depth only, not the payload."""
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
         except CameraModelError as exc:
             raise Rejected(BAD_FRAME, str(exc)) from None
         if (cam.width, cam.height) != (frame.width, frame.height):
             raise Rejected(BAD_FRAME, f"intrinsics {cam.width}x{cam.height} != frame {frame.width}x{frame.height}")
-        light = camera_pb2.RgbdFrame()
-        light.CopyFrom(frame)
-        light.ClearField("rgb")  # only the depth is needed; do not hold frames' colour in memory
+        light: AnyRgbdFrame
+        if isinstance(frame, RgbdFrameView):
+            light = frame.without_rgb()  # only the depth is needed; do not hold frames' colour in memory
+        else:
+            light = camera_pb2.RgbdFrame()
+            light.CopyFrom(frame)
+            light.ClearField("rgb")
         if not self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam)):
             raise Rejected(BAD_FRAME, f"too many camera ids; frames of '{frame.camera_id}' are not cached")
         self.clock.on_frame(frame.header.stamp_ns)

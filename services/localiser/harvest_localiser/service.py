@@ -21,6 +21,7 @@ from collections import deque
 import numpy as np
 
 from harvest.v1 import health_pb2
+from harvest_core.frames import RgbdFrameView
 from harvest_core.keys import stream
 from harvest_core.service import ServiceNode, ServiceSpec
 
@@ -52,7 +53,12 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
     rgbd_key = stream("rgbd").key(cfg.robot_id, cfg.camera_id)
     joint_key = stream("joint_state").key(cfg.robot_id)
     # Callback mode: every frame and joint state reaches the cache, none waits in a channel.
-    frames = node.subscriber("rgbd", key=rgbd_key, on_message=guarded(pipeline.add_frame, node.counters_for(rgbd_key)))
+    frames = node.subscriber(
+        "rgbd",
+        key=rgbd_key,
+        on_message=guarded(pipeline.add_frame, node.counters_for(rgbd_key)),
+        decoder=RgbdFrameView.parse,  # the pixels stay in the payload: no protobuf copies
+    )
     node.subscriber("joint_state", on_message=guarded(pipeline.add_joint_state, node.counters_for(joint_key)))
     masks = node.subscriber("masks")
     targets = node.publisher("targets")
@@ -66,8 +72,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
                 for _ in range(n):
                     counters.on_dropped(reason)
             if o.message is not None:
-                targets.put(o.message)
-                counters.on_processed()
+                # health first, then the targets: whoever reacts to a target finds its age in the health
                 node.info["last_latency_ms"] = f"{o.latency_s * 1e3:.1f}"
                 node.info["last_joint_offset_ms"] = f"{o.joint_offset_ns / 1e6:.2f}"
                 now_ns = pipeline.joints.newest_ns
@@ -78,6 +83,8 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
                     node.info["frame_to_target_ms"] = (
                         f"median {np.median(a):.0f}, p95 {np.percentile(a, 95):.0f}, max {a.max():.0f} (last {len(a)})"
                     )
+                targets.put(o.message)
+                counters.on_processed()
 
     clock_state = "unknown"
     node.set_state(health_pb2.HEALTH_OK)

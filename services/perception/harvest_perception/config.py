@@ -61,6 +61,10 @@ class PerceptionConfig(ServiceConfig):
     agnostic_nms: bool = False
     mask_threshold: float = 0.5  # on the mask probability (sigmoid of the logit)
     mask_codec: str = "bitpack"  # bitpack | rle
+    pipelined: bool = field(
+        default=True,
+        metadata={"help": "overlap decoding, inference and post-processing on three threads (false: one at a time)"},
+    )
     expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
     expected_height: int = 0
     max_frame_pixels: int = 4096 * 4096  # larger frames are dropped as wrong_size (protects memory)

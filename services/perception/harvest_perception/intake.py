@@ -11,7 +11,7 @@ import numpy as np
 
 from harvest.v1 import camera_pb2
 from harvest_core.errors import DecodeError
-from harvest_core.frames import decode_rgb
+from harvest_core.frames import AnyRgbdFrame, decode_rgb
 
 __all__ = ["FrameIntake", "Rejected", "SeqTracker"]
 
@@ -31,7 +31,7 @@ class FrameIntake:
         self.expected_hw = expected_hw
         self.max_pixels = max_pixels
 
-    def rgb(self, frame: camera_pb2.RgbdFrame) -> np.ndarray | Rejected:
+    def rgb(self, frame: AnyRgbdFrame) -> np.ndarray | Rejected:
         h, w = frame.height, frame.width
         if h == 0 or w == 0:
             return Rejected("wrong_size", f"frame seq {frame.header.seq} declares {w}x{h}")

@@ -17,9 +17,19 @@ from harvest_core.masks import encode_mask
 
 from .model import SegmentationModel
 from .postprocess import Detections, MaskDecoder, decode_detections, decode_end2end, probability_to_logit
-from .preprocess import Letterbox
+from .preprocess import Letterbox, LetterboxGeometry
 
-__all__ = ["MASK_CODECS", "Instance", "SegmentOptions", "SegmentResult", "Segmenter", "Timings", "to_message"]
+__all__ = [
+    "MASK_CODECS",
+    "Inferred",
+    "Instance",
+    "Prepared",
+    "SegmentOptions",
+    "SegmentResult",
+    "Segmenter",
+    "Timings",
+    "to_message",
+]
 
 MASK_CODECS = {"bitpack": perception_pb2.MASK_CODEC_BITPACK, "rle": perception_pb2.MASK_CODEC_RLE}
 
@@ -80,6 +90,27 @@ class SegmentResult:
     detections: Detections | None = field(repr=False, default=None)
 
 
+@dataclass
+class Prepared:
+    """A frame letterboxed into ``letterbox``'s input tensor ``x`` (valid until that letterbox is used again)."""
+
+    x: np.ndarray
+    geometry: LetterboxGeometry
+    letterbox: Letterbox
+    preprocess_ms: float
+
+
+@dataclass
+class Inferred:
+    """A frame's raw model outputs, ready for NMS and masks."""
+
+    geometry: LetterboxGeometry
+    det_out: np.ndarray
+    protos: np.ndarray
+    preprocess_ms: float
+    inference_ms: float
+
+
 class Segmenter:
     """Letterbox -> onnxruntime -> NMS -> masks, with buffers reused across frames.
 
@@ -109,12 +140,32 @@ class Segmenter:
 
     def run(self, rgb: np.ndarray) -> SegmentResult:
         """:meth:`segment` with the timings of each stage."""
+        return self.finish(self.infer(self.prepare(rgb)))
+
+    # The three stages, for a pipeline that overlaps them (harvest_perception.pipeline): each frame's
+    # stages run in order, different frames' stages at once. Thread-safety is the caller's part: ``prepare``
+    # into a letterbox no other frame is using (``new_letterbox``), ``infer(..., copy=True)`` so that the next
+    # inference does not overwrite the outputs, and ``finish`` from one thread (it reuses the mask buffers).
+    def new_letterbox(self) -> Letterbox:
+        return Letterbox(self.info.input_hw, self.info.input_dtype)
+
+    def prepare(self, rgb: np.ndarray, letterbox: Letterbox | None = None) -> Prepared:
+        t0 = time.perf_counter()
+        lb = letterbox or self._letterbox
+        x, geometry = lb(rgb)
+        return Prepared(x, geometry, lb, (time.perf_counter() - t0) * 1e3)
+
+    def infer(self, prepared: Prepared, copy: bool = False) -> Inferred:
+        t0 = time.perf_counter()
+        det_out, protos = self.model.run(prepared.x)
+        if copy:  # the runtime's output buffers are reused by its next run
+            det_out, protos = det_out.copy(), protos.copy()
+        return Inferred(prepared.geometry, det_out, protos, prepared.preprocess_ms, (time.perf_counter() - t0) * 1e3)
+
+    def finish(self, inferred: Inferred) -> SegmentResult:
         opt, info = self.options, self.info
         t0 = time.perf_counter()
-        x, geometry = self._letterbox(rgb)
-        t1 = time.perf_counter()
-        det_out, protos = self.model.run(x)
-        t2 = time.perf_counter()
+        det_out, protos, geometry = inferred.det_out, inferred.protos, inferred.geometry
         if info.end2end:
             det = decode_end2end(det_out, opt.conf, opt.max_det, self._classes)
         else:
@@ -141,8 +192,7 @@ class Segmenter:
                     mask=crop[2],
                 )
             )
-        t3 = time.perf_counter()
-        timings = Timings((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
+        timings = Timings(inferred.preprocess_ms, inferred.inference_ms, (time.perf_counter() - t0) * 1e3)
         return SegmentResult(instances, timings, src_hw, det)
 
 

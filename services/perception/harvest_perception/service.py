@@ -1,8 +1,10 @@
 """``harvest run perception``: amodal masks for every frame it can keep up with.
 
-Subscribes ``harvest/<robot>/camera/<camera>/rgbd`` (RgbdFrame) into a one-slot newest-wins channel, so when
-frames come faster than inference the newest is processed and the others are counted as ``superseded``; nothing
-queues without bound. Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and
+Subscribes ``harvest/<robot>/camera/<camera>/rgbd`` (RgbdFrame, read as a view: the pixels stay in the payload)
+into a one-slot newest-wins channel, so when frames come faster than inference the newest is processed and the
+others are counted as ``superseded``; nothing queues without bound. With ``pipelined`` (the default) decoding and
+letterboxing, inference and post-processing run on three threads over consecutive frames (``pipeline.py``), so
+the rate approaches the inference rate; health info ``latency_ms_mean_last100`` is arrival to published masks. Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and
 frame id, per-instance box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
 is counted (``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped. The model loads at start; a file
 that does not fit the YOLO-seg layout stops the start with a message saying what was found.
@@ -15,13 +17,17 @@ import logging
 import time
 from collections import deque
 
+import numpy as np
+
 from harvest.v1 import health_pb2
 from harvest_core.errors import ConfigError
+from harvest_core.frames import RgbdFrameView
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import DEFAULT_MODEL, MODELS_DIR, PerceptionConfig
 from .intake import FrameIntake, Rejected, SeqTracker
-from .segment import MASK_CODECS, Segmenter, to_message
+from .pipeline import FramePipeline
+from .segment import MASK_CODECS, Segmenter, SegmentResult, to_message
 
 __all__ = ["SPEC", "run"]
 
@@ -76,42 +82,32 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         model=info.describe(),
         providers=",".join(segmenter.model.active_providers),
         model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
+        pipelined=str(cfg.pipelined).lower(),
     )
     codec = MASK_CODECS[cfg.mask_codec]
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
     intake = FrameIntake(expected, cfg.max_frame_pixels)
     seqs = SeqTracker()
     warn_bad = _RateLimited()
-    frames = node.subscriber("rgbd", camera=cfg.camera_id, capacity=1)
+    # frames as views: the pixels stay in the received payload (no protobuf copies)
+    frames = node.subscriber("rgbd", camera=cfg.camera_id, capacity=1, decoder=RgbdFrameView.parse)
     masks = node.publisher("masks")
     counters = frames.counters
-    recent_ms: deque[float] = deque(maxlen=100)
+    recent_ms: deque[float] = deque(maxlen=100)  # per frame: in-process latency, arrival to published masks
+    inference_ms: deque[float] = deque(maxlen=100)
     output_seq = 0
-    node.set_state(health_pb2.HEALTH_OK)
-    log.info("segmenting %s -> %s with %s", frames.key, masks.key, info.describe())
-    while not node.stopping:
-        item = frames.recv(timeout=0.1)
-        if item is None:
-            continue
-        frame = item.message
+
+    def decode(frame) -> np.ndarray | Rejected:
         seqs.update(frame.header.seq)
-        try:
-            rgb = intake.rgb(frame)
-        except Exception:  # a decoder bug on one frame must not stop the stream
-            counters.on_dropped("handler_error")
-            log.exception("decoding frame seq %d failed", frame.header.seq)
-            continue
-        if isinstance(rgb, Rejected):
-            counters.on_dropped(rgb.reason)
-            warn_bad("dropped %s: %s", rgb.reason, rgb.detail)
-            continue
-        t0 = time.perf_counter()
-        try:
-            result = segmenter.run(rgb)
-        except Exception:  # a model/runtime failure on one frame must not stop the stream
-            counters.on_dropped("inference_error")
-            log.exception("segmentation of frame seq %d failed", frame.header.seq)
-            continue
+        return intake.rgb(frame)
+
+    def on_drop(reason: str, detail: str) -> None:
+        counters.on_dropped(reason)
+        if reason not in ("superseded",):
+            warn_bad("dropped %s: %s", reason, detail)
+
+    def emit(frame, result: SegmentResult, latency_ms: float) -> None:
+        nonlocal output_seq
         msg = to_message(
             result.instances,
             result.image_hw,
@@ -128,11 +124,52 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         masks.put(msg)
         output_seq += 1
         counters.on_processed()
-        recent_ms.append((time.perf_counter() - t0) * 1e3)
+        recent_ms.append(latency_ms)
+        inference_ms.append(result.timings.inference_ms)
         node.info["latency_ms_mean_last100"] = f"{sum(recent_ms) / len(recent_ms):.1f}"
+        node.info["inference_ms_mean_last100"] = f"{sum(inference_ms) / len(inference_ms):.1f}"
         superseded = counters.drop_reasons.get("superseded", 0)
         node.info["frames_lost_upstream"] = str(max(seqs.gap_frames - superseded, 0))
         node.info["source_restarts"] = str(seqs.restarts)
+
+    node.set_state(health_pb2.HEALTH_OK)
+    log.info(
+        "segmenting %s -> %s with %s (%s)",
+        frames.key,
+        masks.key,
+        info.describe(),
+        "pipelined: decode, inference and post-processing overlap" if cfg.pipelined else "one frame at a time",
+    )
+    if cfg.pipelined:
+        with FramePipeline(segmenter, decode, emit, on_drop) as pipeline:
+            while not node.stopping:
+                if not pipeline.alive:
+                    raise RuntimeError("a perception pipeline stage died (see the log above)")
+                item = frames.recv(timeout=0.1)
+                if item is not None:
+                    pipeline.submit(item.message)
+        return
+    while not node.stopping:
+        item = frames.recv(timeout=0.1)
+        if item is None:
+            continue
+        t0 = time.perf_counter()
+        try:
+            rgb = decode(item.message)
+        except Exception:  # a decoder bug on one frame must not stop the stream
+            counters.on_dropped("handler_error")
+            log.exception("decoding frame seq %d failed", item.message.header.seq)
+            continue
+        if isinstance(rgb, Rejected):
+            on_drop(rgb.reason, rgb.detail)
+            continue
+        try:
+            result = segmenter.run(rgb)
+        except Exception:  # a model/runtime failure on one frame must not stop the stream
+            counters.on_dropped("inference_error")
+            log.exception("segmentation of frame seq %d failed", item.message.header.seq)
+            continue
+        emit(item.message, result, (time.perf_counter() - t0) * 1e3)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

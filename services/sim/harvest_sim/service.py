@@ -170,7 +170,7 @@ class SimRuntime:
 
 def run(node: ServiceNode, cfg: SimConfig) -> None:
     from harvest.v1 import health_pb2, sim_pb2
-    from harvest_core.frames import encode_rgbd
+    from harvest_core.frames import rgbd_payload
     from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
     from harvest_sim.frame_worker import Capture, FrameWorker, RenderedFrame
     from harvest_sim.loop_timing import LoopTiming
@@ -191,8 +191,8 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
 
     def publish_frame(fr: RenderedFrame) -> None:
         cap = fr.capture
-        rgbd_pub.put(
-            encode_rgbd(
+        rgbd_pub.put_bytes(  # the RgbdFrame's bytes, pixels copied once (no protobuf copies)
+            rgbd_payload(
                 fr.rgb,
                 fr.depth_mm,
                 cap.intrinsics.to_msg(),
