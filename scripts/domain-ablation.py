@@ -1,0 +1,176 @@
+#!/usr/bin/env python3
+"""Each domain-randomisation factor's effect on the real-photo check (issue 12), by leave-one-out fine-tuning.
+
+The committed GDA-YOLO11n (v2: 40 epochs on dataset v2, every factor on) is fine-tuned for the same short schedule
+on small new datasets that differ only in the randomisation: every factor (``all``), none (``none``), and every
+factor but one (``all,-F``). (The v1 checkpoints, which never saw the randomisation, were not kept as ``.pt``.)
+The datasets share their seed, so they hold the same trees, fruits and camera poses; each factor draws from its
+own random stream, so switching one off changes nothing else (tests/sim/test_domain.py). Each fine-tuned model
+is exported and checked on the real photos (``harvest photo-check``): a factor helps when training on without it
+lowers the check against ``all``, and hurts when that raises it. Five photos hold 132 fruits: a recall differs from
+another by more than noise only beyond about +-0.06 (two binomial standard errors).
+
+    python scripts/domain-ablation.py [--variants all,none,-sun,...] [--train 160] [--epochs 3] [--out DIR]
+
+Resumable: each variant appends one line to ``OUT/results.jsonl`` when it is done, and a rerun skips the
+variants already there. ``OUT/results.md`` is rewritten after each variant. Needs the ``[train]`` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+log = logging.getLogger("domain-ablation")
+
+FACTORS = (
+    "sun", "backlight", "fruit_colour", "leaf_colour", "specular",
+    "flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg",
+)  # fmt: skip
+COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
+FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
+
+
+def _harvest() -> str:
+    return shutil.which("harvest") or str(Path(sys.executable).with_name("harvest"))
+
+
+def _run(cmd: list[str], log_file: Path) -> None:
+    log.info("$ %s", " ".join(cmd))
+    with log_file.open("a") as f:
+        f.write("$ " + " ".join(cmd) + "\n")
+        f.flush()
+        done = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=os.environ.copy())
+    if done.returncode:
+        raise RuntimeError(f"{cmd[1]} failed ({done.returncode}); see {log_file}")
+
+
+def _spec(variant: str) -> str:
+    return variant if variant in ("all", "none") else f"all,{variant}"
+
+
+def _table(rows: list[dict]) -> str:
+    base = next((r for r in rows if r["variant"] == "all"), None)
+    lines = [
+        "| variant | factors left out | recall / precision at conf 0.25 | best recall at P >= 0.5 | AP@50 "
+        "| delta best recall vs all | delta AP@50 vs all |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        d_rec = d_ap = ""
+        if base is not None and r is not base:
+            d_rec = f"{r['best_recall_at_p50'] - base['best_recall_at_p50']:+.3f}"
+            d_ap = f"{r['ap50'] - base['ap50']:+.3f}"
+        left_out = {"all": "(none)", "none": "all twelve"}.get(r["variant"], r["variant"].lstrip("-"))
+        lines.append(
+            f"| {r['variant']} | {left_out} | {r['recall']:.3f} / {r['precision']:.3f} | {r['best_recall_at_p50']:.3f} "
+            f"| {r['ap50']:.3f} | {d_rec} | {d_ap} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--variants", default="all,none," + ",".join(f"-{f}" for f in FACTORS))
+    ap.add_argument("--train", type=int, default=160, help="training images per variant")
+    ap.add_argument("--val", type=int, default=16, help="validation images per variant")
+    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--imgsz", type=int, default=320)
+    ap.add_argument("--seed", type=int, default=11, help="dataset seed (not the v2 dataset's 0: new scenes)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", type=Path, default=COMMITTED_PT, help="the checkpoint every variant starts from")
+    ap.add_argument("--photos", type=Path, default=REPO.parent / "shared/real-citrus")
+    ap.add_argument("--out", type=Path, default=REPO / "training/ablation")
+    ap.add_argument("--work", type=Path, default=REPO / "runs/ablation", help="datasets and runs (not committed)")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    args.out.mkdir(parents=True, exist_ok=True)
+    args.work.mkdir(parents=True, exist_ok=True)
+    results = args.out / "results.jsonl"
+    done = (
+        {json.loads(line)["variant"]: json.loads(line) for line in results.read_text().splitlines()}
+        if (results.is_file())
+        else {}
+    )
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    for v in variants:
+        if v not in ("all", "none") and v.lstrip("-") not in FACTORS:
+            ap.error(f"unknown variant {v!r}: all, none or -FACTOR with FACTOR one of {', '.join(FACTORS)}")
+    weights = args.weights
+    harvest = _harvest()
+    for v in variants:
+        if v in done:
+            log.info("%s: done before, skipped", v)
+            continue
+        t0 = time.monotonic()
+        name = "all" if v == "all" else "none" if v == "none" else "no-" + v.lstrip("-")
+        data, logf = args.work / f"data-{name}", args.work / f"{name}.log"
+        _run(
+            [harvest, "dataset", "--out-dir", str(data), "--seed", str(args.seed), "--n-train", str(args.train),
+             "--n-val", str(args.val), "--n-test", "4", "--subset-crops-per-class", "1", "--subset-copies", "1",
+             "--randomisation.domain.factors", _spec(v), "--no-progress"],
+            logf,
+        )  # fmt: skip
+        t_data = time.monotonic()
+        run_id = f"gda-{name}"
+        _run(
+            [harvest, "train", "--model", "GDA", "--weights", str(weights), "--data", str(data / "data.yaml"),
+             "--model-id", run_id, "--epochs", str(args.epochs), "--imgsz", str(args.imgsz), "--close-mosaic", "1",
+             "--threads", str(args.threads), "--project", str(args.work / "train"), "--exist-ok", "true",
+             "--plots", "false", "--seed", "0"],
+            logf,
+        )  # fmt: skip
+        t_train = time.monotonic()
+        onnx = args.work / f"{run_id}.onnx"
+        _run(
+            [harvest, "export", str(args.work / "train" / run_id / "weights/last.pt"), "--output", str(onnx),
+             "--model-id", run_id, "--imgsz", str(args.imgsz)],
+            logf,
+        )  # fmt: skip
+        check = args.work / f"check-{name}"
+        _run(
+            [harvest, "photo-check", str(args.photos), "--model", str(onnx), "-o", str(check), "--no-progress",
+             "--fruit-px", str(FRUIT_PX)],
+            logf,
+        )  # fmt: skip
+        [m] = json.loads((check / "photo_check.json").read_text())
+        row = {
+            "variant": v,
+            "factors": _spec(v),
+            "recall": m["recall"],
+            "precision": m["precision"],
+            "best_recall_at_p50": m["best_recall_at_min_precision"] or 0.0,
+            "ap50": m["ap50"],
+            "train_images": args.train,
+            "epochs": args.epochs,
+            "imgsz": args.imgsz,
+            "minutes": {
+                "dataset": round((t_data - t0) / 60, 2),
+                "train": round((t_train - t_data) / 60, 2),
+                "export_check": round((time.monotonic() - t_train) / 60, 2),
+            },
+            "started_from": str(weights.relative_to(REPO) if weights.is_relative_to(REPO) else weights),
+        }
+        with results.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        done[v] = row
+        (args.out / "results.md").write_text(
+            "# Domain-randomisation factors: leave-one-out fine-tuning, the real-photo check\n\n"
+            f"`python scripts/domain-ablation.py` ({args.train} training images per variant, seed {args.seed}, "
+            f"{args.epochs} epochs at {args.imgsz} from {weights.name}, photo check on "
+            f"{args.photos.name}).\n\n" + _table([done[k] for k in variants if k in done])
+        )
+        log.info("%s: %s", v, row)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
