@@ -174,6 +174,17 @@ def test_status_shows_the_reason_even_from_a_service_that_sent_none():
     assert "reason: no reason given; harvest/r/x" in format_status(rows)
 
 
+def test_status_prints_the_latencies_of_perception_and_localiser():
+    loc = health_pb2.Health(service="localiser", state=health_pb2.HEALTH_OK)
+    loc.info.update({"frame_to_target_ms": "median 310, p95 420, max 515 (last 100)", "pending": "0"})
+    per = health_pb2.Health(service="perception", state=health_pb2.HEALTH_OK)
+    per.info.update({"latency_ms_mean_last100": "95.1", "inference_ms_mean_last100": "61.2", "model": "gda"})
+    text = format_status(status_rows([("r", "localiser", loc), ("r", "perception", per)]))
+    assert "latency: frame_to_target_ms median 310, p95 420, max 515 (last 100)" in text
+    assert "latency: inference_ms_mean_last100 61.2  latency_ms_mean_last100 95.1" in text
+    assert "pending" not in text and "model" not in text
+
+
 _QUIET_STATES = {"HEALTH_OK", "HEALTH_STARTING", "HEALTH_STOPPING"}
 
 

@@ -48,6 +48,9 @@ SAFETY_INFO = (
     "commander_watchdog_s",
     "router_link",
 )
+# ... and the latencies (issue 19): capture to published targets on the robot clock (localiser), arrival to
+# published masks and the inference alone (perception).
+LATENCY_INFO = ("frame_to_target_ms", "latency_ms_mean_last100", "inference_ms_mean_last100")
 
 
 def discard_stdout() -> None:
@@ -236,6 +239,9 @@ def format_status(rows: list[dict[str, Any]]) -> str:
         safety = {k: v for k, v in r.get("info", {}).items() if k in SAFETY_INFO}
         if safety:
             lines.append("    " + "  ".join(f"{k} {v}" for k, v in safety.items()))
+        latency = {k: v for k, v in r.get("info", {}).items() if k in LATENCY_INFO}
+        if latency:
+            lines.append("    latency: " + "  ".join(f"{k} {v}" for k, v in latency.items()))
     return "\n".join(lines)
 
 
