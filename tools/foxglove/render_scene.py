@@ -4,10 +4,13 @@ the ``.../joint_state/foxglove/tf`` link tree), the camera frame and its view fr
 picking points and approach axes (``.../localiser/targets/foxglove/scene``), the simulator's true fruits
 (``.../sim/truth/foxglove/scene``), and beside it the camera image with the mask and picking-point annotations.
 
-    python tools/foxglove/render_scene.py RECORDING.mcap -o docs/foxglove_scene.png [--at-target N]
+    python tools/foxglove/render_scene.py RECORDING.mcap -o docs/foxglove_scene.png [--at-target N] [--views]
 
-The instant is the N-th targets scene with at least one target (default: the first); every other channel is taken
-at its latest message at or before it (Foxglove's own rule for a seek), transforms at the latest link tree.
+The instant is the N-th targets scene with at least one target (default: the first); with ``--views`` (a run with
+``--views N``) it is the N-th finished second look (``.../experiment/views/foxglove/scene``, phase DONE), drawn
+too: the candidate camera poses by predicted exposure, the views taken and the fused fruit. Every other channel is
+taken at its latest message at or before the instant (Foxglove's own rule for a seek), transforms at the latest
+link tree.
 """
 
 from __future__ import annotations
@@ -148,6 +151,13 @@ def draw_entity(ax, entity, frames: Frames, label: str | None = None) -> None:
         t = base @ _pose(a.pose)
         d = t[:3, 0] * (a.shaft_length + a.head_length)
         ax.quiver(*t[:3, 3], *d, color=(a.color.r, a.color.g, a.color.b), linewidth=2, arrow_length_ratio=0.25)
+    for ln in entity.lines:
+        t = base @ _pose(ln.pose)
+        pts = np.array([[q.x, q.y, q.z] for q in ln.points]) @ t[:3, :3].T + t[:3, 3]
+        ax.plot(*pts.T, color=(ln.color.r, ln.color.g, ln.color.b), linewidth=ln.thickness * 0.7, linestyle="--")
+    for tx in entity.texts:
+        t = base @ _pose(tx.pose)
+        ax.text(*t[:3, 3], tx.text, fontsize=6.5, color="k")
     if label:
         ax.text(*(base[:3, 3] + [0, 0, 0.06]), label, fontsize=7)
 
@@ -193,15 +203,28 @@ def draw_image(ax, img: CompressedImage | None, annotations: list[ImageAnnotatio
     ax.set_axis_off()
 
 
-def render(path: Path, out: Path, at_target: int = 0) -> None:
+def _phase(scene) -> str:
+    return next((m.value for e in scene.entities for m in e.metadata if m.key == "phase"), "")
+
+
+def render(path: Path, out: Path, at_target: int = 0, views: bool = False) -> None:
     ch = load(path)
     scene_t = topic_ending(ch, "localiser/targets/foxglove/scene")
     if scene_t is None:
         raise SystemExit(f"{path}: no targets scene channel")
-    with_targets = [(lt, m) for lt, m in ch[scene_t] if m.entities]
-    if len(with_targets) <= at_target:
-        raise SystemExit(f"{path}: {len(with_targets)} targets scenes with targets, --at-target {at_target}")
-    t_ns, targets = with_targets[at_target]
+    views_scene = None
+    if views:
+        views_t = topic_ending(ch, "experiment/views/foxglove/scene")
+        done = [(lt, m) for lt, m in ch.get(views_t or "", []) if _phase(m) == "VIEW_PHASE_DONE"]
+        if len(done) <= at_target:
+            raise SystemExit(f"{path}: {len(done)} finished second looks, --at-target {at_target}")
+        t_ns, views_scene = done[at_target]
+        targets = latest([(lt, m) for lt, m in ch[scene_t] if m.entities], t_ns) or SceneUpdate()
+    else:
+        with_targets = [(lt, m) for lt, m in ch[scene_t] if m.entities]
+        if len(with_targets) <= at_target:
+            raise SystemExit(f"{path}: {len(with_targets)} targets scenes with targets, --at-target {at_target}")
+        t_ns, targets = with_targets[at_target]
     tree = latest(ch.get(topic_ending(ch, "joint_state/foxglove/tf") or ""), t_ns)
     robot = latest(ch.get(topic_ending(ch, "joint_state/foxglove/robot") or ""), t_ns)
     truth = latest(ch.get(topic_ending(ch, "sim/truth/foxglove/scene") or ""), t_ns)
@@ -225,6 +248,9 @@ def render(path: Path, out: Path, at_target: int = 0) -> None:
     if truth is not None:
         for e in truth.entities:
             draw_entity(ax, e, frames)
+    if views_scene is not None:
+        for e in views_scene.entities:
+            draw_entity(ax, e, frames)
     ax.set_xlim(-0.1, 0.9)
     ax.set_ylim(-0.5, 0.5)
     ax.set_zlim(0.0, 1.0)
@@ -235,7 +261,13 @@ def render(path: Path, out: Path, at_target: int = 0) -> None:
     ax.set_zlabel("z (m)")
     ax.set_title(
         "3D: arm (FK link tree), camera frame + frustum, estimated fruit (occlusion colour),\n"
-        "picking point + approach axis, simulator's true fruit (blue wireframe)",
+        "picking point + approach axis, simulator's true fruit (blue wireframe)"
+        + (
+            "\nsecond look: candidate cameras (arrows, red-green by predicted exposure, grey unreachable),\n"
+            "views taken (dashed lines of sight), fused fruit (yellow)"
+            if views_scene is not None
+            else ""
+        ),
         fontsize=9,
     )
     draw_image(fig.add_subplot(1, 2, 2), img, [a for a in anns if a is not None])
@@ -256,8 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("recording", type=Path)
     p.add_argument("-o", "--out", type=Path, default=Path("docs/foxglove_scene.png"))
     p.add_argument("--at-target", type=int, default=0, help="which targets scene with targets (0: the first)")
+    p.add_argument("--views", action="store_true", help="the instant of a finished second look, drawn too")
     args = p.parse_args(argv)
-    render(args.recording, args.out, args.at_target)
+    render(args.recording, args.out, args.at_target, args.views)
     return 0
 
 

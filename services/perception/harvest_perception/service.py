@@ -4,8 +4,9 @@ Subscribes ``harvest/<robot>/camera/<camera>/rgbd`` (RgbdFrame, read as a view: 
 into a one-slot newest-wins channel, so when frames come faster than inference the newest is processed and the
 others are counted as ``superseded``; nothing queues without bound. With ``pipelined`` (the default) decoding and
 letterboxing, inference and post-processing run on three threads over consecutive frames (``pipeline.py``), so
-the rate approaches the inference rate; health info ``latency_ms_mean_last100`` is arrival to published masks. Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and
-frame id, per-instance box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
+the rate approaches the inference rate; health info ``latency_ms_mean_last100`` is arrival to published masks.
+Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and frame id, per-instance
+box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
 is counted (``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped. The model loads at start; a file
 that does not fit the YOLO-seg layout stops the start with a message saying what was found.
 """
@@ -103,7 +104,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
 
     def on_drop(reason: str, detail: str) -> None:
         counters.on_dropped(reason)
-        if reason not in ("superseded",):
+        if reason != "superseded":
             warn_bad("dropped %s: %s", reason, detail)
 
     def emit(frame, result: SegmentResult, latency_ms: float) -> None:
