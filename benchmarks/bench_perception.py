@@ -139,7 +139,8 @@ from harvest_core.pubsub import TypedPublisher
 from harvest_core.session import ZenohSettings, open_session
 from harvest.v1 import camera_pb2
 from seg_models import load_test_images, synthetic_scene
-imgs = [im for _, im in load_test_images(8, synthetic=False)] or [synthetic_scene(480, 640, i) for i in range(8)]
+imgs = [im for _, im in load_test_images(8, synthetic=False) if im.shape[:2] == (480, 640)]
+imgs = imgs or [synthetic_scene(480, 640, i) for i in range(8)]
 s = open_session(ZenohSettings(connect=[{endpoint!r}]))
 pub = TypedPublisher(s, stream("rgbd").key({robot!r}, "wrist"), camera_pb2.RgbdFrame, Delivery.LATEST)
 depth = np.full((480, 640), 900, np.uint16)
@@ -215,8 +216,9 @@ def bench_service(
     try:
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline and len(arrivals) < 3:  # model load, sim start-up (MuJoCo), first masks
-            if any(p.poll() is not None for p in procs):
-                raise RuntimeError("a service exited: " + " | ".join((p.stderr.read() or "")[-800:] for p in procs))
+            dead = [p for p in procs if p.poll() is not None]
+            if dead:  # only the exited ones' stderr: reading a live process's pipe would wait for ever
+                raise RuntimeError("a process exited: " + " | ".join((p.stderr.read() or "")[-800:] for p in dead))
             time.sleep(0.2)
         if len(arrivals) < 3:
             raise RuntimeError("no masks within 180 s")

@@ -61,9 +61,12 @@ class PerceptionConfig(ServiceConfig):
     agnostic_nms: bool = False
     mask_threshold: float = 0.5  # on the mask probability (sigmoid of the logit)
     mask_codec: str = "bitpack"  # bitpack | rle
+    # Measured on the 2-core CPU (docs/perception.md, "Pipelined or not"): with inference on the CPU's cores the
+    # overlap gains nothing and the thread hand-offs cost 5-15 %, so one frame at a time is the default; the
+    # pipeline is for inference off the CPU (CUDA / TensorRT / an OpenVINO GPU or NPU), where it is the overlap.
     pipelined: bool = field(
-        default=True,
-        metadata={"help": "overlap decoding, inference and post-processing on three threads (false: one at a time)"},
+        default=False,
+        metadata={"help": "overlap decoding, inference and post-processing on three threads (for GPU/NPU inference)"},
     )
     expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
     expected_height: int = 0

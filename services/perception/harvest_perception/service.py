@@ -2,9 +2,9 @@
 
 Subscribes ``harvest/<robot>/camera/<camera>/rgbd`` (RgbdFrame, read as a view: the pixels stay in the payload)
 into a one-slot newest-wins channel, so when frames come faster than inference the newest is processed and the
-others are counted as ``superseded``; nothing queues without bound. With ``pipelined`` (the default) decoding and
-letterboxing, inference and post-processing run on three threads over consecutive frames (``pipeline.py``), so
-the rate approaches the inference rate; health info ``latency_ms_mean_last100`` is arrival to published masks.
+others are counted as ``superseded``; nothing queues without bound. With ``pipelined`` (for inference off the
+CPU) decoding and letterboxing, inference and post-processing run on three threads over consecutive frames
+(``pipeline.py``); health info ``latency_ms_mean_last100`` is arrival to published masks.
 Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and frame id, per-instance
 box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
 is counted (``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped. The model loads at start; a file
