@@ -4,9 +4,12 @@ onnxruntime CPU f32 (the baseline), measured in the same run on the same input (
 to the baseline. The int8 rows run ``NAME.int8.onnx`` beside the model (``harvest export NAME.onnx --int8``).
 
 Runs are interleaved (one inference of each backend per round, ``--runs`` rounds) so that the load of a shared
-machine falls on every backend alike; the ratio to the baseline is the median of the per-round ratios.
+machine falls on every backend alike; the ratio to the baseline is the median of the per-round ratios. When the
+dataset is rendered, each backend's amodal mask mAP@50 on its test split (pycocotools, through the service's
+Segmenter, as ``eval_backends.py``) is printed beside its speed, with the difference to the baseline: the issue-19
+goal is >= 2.5x at <= 1 point of mAP@50 lost.
 
-    python benchmarks/bench_backends.py [--model PATH] [--runs 30] [--threads 2] [--image PATH]
+    python benchmarks/bench_backends.py [--model PATH] [--runs 30] [--threads 2] [--image PATH] [--no-accuracy]
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ def main() -> int:
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--image", type=Path, default=None, help="input image (default: the first dataset test image)")
+    p.add_argument("--no-accuracy", action="store_true", help="speed only (no mAP@50 on the dataset's test split)")
     args = p.parse_args()
     base = SegmentationModel(args.model, intra_op_threads=args.threads)
     x, source = _input(base.info.input_hw, args.image)
@@ -88,11 +92,30 @@ def main() -> int:
         f"{args.model.name}, {h}x{w}, {source}, {args.threads} threads, {args.runs} interleaved rounds, batch 1, "
         f"load average {load} (max |output| {np.max(np.abs(ref_det)):.0f})"
     )
-    print(f"{'backend':<22}{'median ms':>10}{'speed-up':>10}{'max |diff|':>12}")
+    maps = {} if args.no_accuracy else _test_map(models)
+    head = f"{'backend':<22}{'median ms':>10}{'speed-up':>10}{'max |diff|':>12}"
+    print(head + (f"{'test mAP@50':>13}{'delta':>8}" if maps else ""))
     for name, ms in samples.items():
         ratio = statistics.median(a / b for a, b in zip(t0s, ms, strict=True))
-        print(f"{name:<22}{statistics.median(ms):>10.2f}{ratio:>10.2f}{diffs[name]:>12.4f}")
+        row = f"{name:<22}{statistics.median(ms):>10.2f}{ratio:>10.2f}{diffs[name]:>12.4f}"
+        if maps:
+            row += f"{maps[name]:>13.3f}{maps[name] - maps['onnxruntime CPU f32']:>+8.3f}"
+        print(row)
     return 0
+
+
+def _test_map(models: dict) -> dict[str, float]:
+    """Amodal mask mAP@50 of each backend on the dataset's test split (empty when it is not rendered)."""
+    coco = TEST_IMAGES.parents[1] / "annotations_test.json"
+    if not coco.is_file():
+        log.warning("no %s: speed only (render the dataset with `harvest dataset`)", coco)
+        return {}
+    from eval_backends import coco_map  # the same evaluation as benchmarks/eval_backends.py
+
+    from harvest_perception.segment import Segmenter, SegmentOptions
+
+    opts = SegmentOptions(conf=0.01, max_det=100)  # as eval_backends: COCOeval's maxDets, the PR curve's floor
+    return {name: coco_map(Segmenter(m, opts), coco)[0] for name, m in models.items()}
 
 
 if __name__ == "__main__":
