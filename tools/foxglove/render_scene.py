@@ -251,9 +251,16 @@ def render(path: Path, out: Path, at_target: int = 0, views: bool = False) -> No
     if views_scene is not None:
         for e in views_scene.entities:
             draw_entity(ax, e, frames)
-    ax.set_xlim(-0.1, 0.9)
-    ax.set_ylim(-0.5, 0.5)
-    ax.set_zlim(0.0, 1.0)
+    fruit = next((sp for e in (views_scene.entities if views_scene else []) for sp in e.spheres), None)
+    if fruit is not None:  # a second look: around the fruit, where the candidate cameras are
+        c, half = np.array([fruit.pose.position.x, fruit.pose.position.y, fruit.pose.position.z]), 0.3
+        ax.set_xlim(c[0] - 1.4 * half, c[0] + 0.6 * half)
+        ax.set_ylim(c[1] - half, c[1] + half)
+        ax.set_zlim(c[2] - half, c[2] + half)
+    else:
+        ax.set_xlim(-0.1, 0.9)
+        ax.set_ylim(-0.5, 0.5)
+        ax.set_zlim(0.0, 1.0)
     ax.set_box_aspect((1, 1, 1))
     ax.view_init(elev=22, azim=-125)
     ax.set_xlabel("x (m)")
