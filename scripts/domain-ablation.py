@@ -53,8 +53,15 @@ def _run(cmd: list[str], log_file: Path) -> None:
         raise RuntimeError(f"{cmd[1]} failed ({done.returncode}); see {log_file}")
 
 
+def _split(variant: str) -> tuple[str, int]:
+    """``all#2`` -> ("all", training seed 2): the same data trained again, to measure run-to-run noise."""
+    name, _, seed = variant.partition("#")
+    return name, int(seed or 0)
+
+
 def _spec(variant: str) -> str:
-    return variant if variant in ("all", "none") else f"all,{variant}"
+    name, _ = _split(variant)
+    return name if name in ("all", "none") else f"all,{name}"
 
 
 def _table(rows: list[dict]) -> str:
@@ -69,7 +76,10 @@ def _table(rows: list[dict]) -> str:
         if base is not None and r is not base:
             d_rec = f"{r['best_recall_at_p50'] - base['best_recall_at_p50']:+.3f}"
             d_ap = f"{r['ap50'] - base['ap50']:+.3f}"
-        left_out = {"all": "(none)", "none": "all twelve"}.get(r["variant"], r["variant"].lstrip("-"))
+        name, seed = _split(r["variant"])
+        left_out = {"all": "(none)", "none": "all twelve"}.get(name, name.lstrip("-"))
+        if seed:
+            left_out += f" (training seed {seed})"
         lines.append(
             f"| {r['variant']} | {left_out} | {r['recall']:.3f} / {r['precision']:.3f} | {r['best_recall_at_p50']:.3f} "
             f"| {r['ap50']:.3f} | {d_rec} | {d_ap} |"
@@ -102,8 +112,10 @@ def main() -> int:
     )
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     for v in variants:
-        if v not in ("all", "none") and v.lstrip("-") not in FACTORS:
-            ap.error(f"unknown variant {v!r}: all, none or -FACTOR with FACTOR one of {', '.join(FACTORS)}")
+        name, _ = _split(v)
+        if name not in ("all", "none") and name.lstrip("-") not in FACTORS:
+            known = ", ".join(FACTORS)
+            ap.error(f"unknown variant {v!r}: all, none or -FACTOR (FACTOR one of {known}), #SEED optional")
     weights = args.weights
     harvest = _harvest()
     for v in variants:
@@ -111,21 +123,23 @@ def main() -> int:
             log.info("%s: done before, skipped", v)
             continue
         t0 = time.monotonic()
-        name = "all" if v == "all" else "none" if v == "none" else "no-" + v.lstrip("-")
+        base, train_seed = _split(v)
+        name = base if base in ("all", "none") else "no-" + base.lstrip("-")
         data, logf = args.work / f"data-{name}", args.work / f"{name}.log"
-        _run(
-            [harvest, "dataset", "--out-dir", str(data), "--seed", str(args.seed), "--n-train", str(args.train),
-             "--n-val", str(args.val), "--n-test", "4", "--subset-crops-per-class", "1", "--subset-copies", "1",
-             "--randomisation.domain.factors", _spec(v), "--no-progress"],
-            logf,
-        )  # fmt: skip
+        run_id = f"gda-{name}" + (f"-seed{train_seed}" if train_seed else "")
+        if not (data / "READY").is_file():  # a training-seed repeat reuses its variant's data
+            _run(
+                [harvest, "dataset", "--out-dir", str(data), "--seed", str(args.seed), "--n-train", str(args.train),
+                 "--n-val", str(args.val), "--n-test", "4", "--subset-crops-per-class", "1", "--subset-copies", "1",
+                 "--randomisation.domain.factors", _spec(v), "--no-progress"],
+                logf,
+            )  # fmt: skip
         t_data = time.monotonic()
-        run_id = f"gda-{name}"
         _run(
             [harvest, "train", "--model", "GDA", "--weights", str(weights), "--data", str(data / "data.yaml"),
              "--model-id", run_id, "--epochs", str(args.epochs), "--imgsz", str(args.imgsz), "--close-mosaic", "1",
              "--threads", str(args.threads), "--project", str(args.work / "train"), "--exist-ok", "true",
-             "--plots", "false", "--seed", "0"],
+             "--plots", "false", "--seed", str(train_seed)],
             logf,
         )  # fmt: skip
         t_train = time.monotonic()
@@ -135,7 +149,7 @@ def main() -> int:
              "--model-id", run_id, "--imgsz", str(args.imgsz)],
             logf,
         )  # fmt: skip
-        check = args.work / f"check-{name}"
+        check = args.work / f"check-{run_id}"
         _run(
             [harvest, "photo-check", str(args.photos), "--model", str(onnx), "-o", str(check), "--no-progress",
              "--fruit-px", str(FRUIT_PX)],
@@ -149,6 +163,7 @@ def main() -> int:
             "precision": m["precision"],
             "best_recall_at_p50": m["best_recall_at_min_precision"] or 0.0,
             "ap50": m["ap50"],
+            "train_seed": train_seed,
             "train_images": args.train,
             "epochs": args.epochs,
             "imgsz": args.imgsz,
