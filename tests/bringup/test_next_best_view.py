@@ -413,3 +413,51 @@ def test_the_decision_message_carries_candidates_views_and_fusion():
     assert not done.views[2].HasField("centre_base_m") and done.views[2].occlusion_estimate == -1.0
     assert done.views[1].centre_base_m.x == pytest.approx(0.751)
     assert views_pb2.ViewDecision.FromString(done.SerializeToString()) == done
+
+
+def test_a_view_refused_from_the_previous_view_is_taken_via_home():
+    """The arm refused a view whose joint path from the previous view left the workspace box (seen twice in
+    about 200 view moves); the same view from home, where it was planned, is within the box."""
+    from harvest.v1 import arm_pb2
+    from harvest_bringup.look import LookAgain
+
+    def result(kind, failure=0, stamp=0):
+        r = arm_pb2.ArmResult(kind=kind, failure=failure, detail="TCP outside the workspace box" if failure else "")
+        r.header.stamp_ns = stamp
+        return r
+
+    class Exp:
+        def __init__(self, results):
+            self.calls, self.results = [], list(results)
+
+        def move_joints(self, q, seq):
+            self.calls.append("move")
+            return len(self.calls)
+
+        def wait_result(self, cid, timeout_s):
+            return self.results.pop(0)
+
+        def go_home(self, seq, timeout_s):
+            self.calls.append("home")
+            return result(arm_pb2.RESULT_SUCCEEDED, stamp=50)
+
+        def wait_targets_after(self, stamp_ns, timeout_s):
+            return _targets(10, stamp_ns + 1, (0.6, 0.0, 0.5), 0.05, 0.95, 2)
+
+        def truth_masks(self, seq):
+            return None
+
+    cand = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])[0]
+    cand.q, cand.exposure = np.zeros(7), 0.9
+    look = object.__new__(LookAgain)
+    look.cfg, look._robot_stamp_ns = NbvConfig(), 0
+    refused = result(arm_pb2.RESULT_REFUSED, arm_pb2.FAILURE_OUT_OF_WORKSPACE)
+    look.exp, look._at_home = Exp([refused, result(arm_pb2.RESULT_SUCCEEDED, stamp=90)]), False
+    rec, est, tg, msg = look._take(2, cand, FRUIT_C, False, 1)
+    assert look.exp.calls == ["move", "home", "move"] and rec["via_home"] is True
+    assert rec["outcome"] == "seen" and est is not None and not look._at_home
+    # from home the same refusal is final: no detour, the view is recorded as not taken
+    look.exp, look._at_home = Exp([refused]), True
+    rec, est, _, _ = look._take(1, cand, FRUIT_C, False, 1)
+    assert look.exp.calls == ["move"] and rec["outcome"] == "move_failed" and est is None
+    assert "via_home" not in rec

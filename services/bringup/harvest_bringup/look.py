@@ -220,6 +220,7 @@ class LookAgain:
         t0 = time.monotonic()
         out = LookOutcome(reason)
         self._robot_stamp_ns = 0
+        self._at_home = True  # the first view is the home view
         cfg = self.cfg
         first, dv = self._first_with_depth(first)
         best = first.targets[0] if first is not None and first.targets else None
@@ -395,6 +396,16 @@ class LookAgain:
         t_move = time.monotonic()
         cid = self.exp.move_joints(cand.q, seq)
         result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
+        if result is not None and result.failure == arm_pb2.FAILURE_OUT_OF_WORKSPACE and not self._at_home:
+            # the view was planned from home (its IK is seeded there); the joint path from the previous view can
+            # leave the workspace box where the one from home does not: the arm refused it, so go there via home
+            log.info("view %d: refused from the previous view (%s); again from home", k, result.detail)
+            home = self.exp.go_home(seq, self.cfg.move_timeout_s)
+            if home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED:
+                self._at_home = True
+                rec["via_home"] = True
+                cid = self.exp.move_joints(cand.q, seq)
+                result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
         rec["move_s"] = _r(time.monotonic() - t_move, 3)
         if result is not None:
             self._robot_stamp_ns = max(self._robot_stamp_ns, int(result.header.stamp_ns))
@@ -403,6 +414,7 @@ class LookAgain:
             rec["outcome"], rec["detail"] = "move_failed", why
             log.warning("view %d: the arm did not get there: %s", k, why)
             return rec, None, None, None
+        self._at_home = False
         # a frame captured after the arm stood still there (the result's stamp is the robot clock)
         msg = self.exp.wait_targets_after(result.header.stamp_ns, self.cfg.view_timeout_s)
         rec["true_occlusion"] = self._truth_occlusion(msg)
