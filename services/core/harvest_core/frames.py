@@ -104,7 +104,8 @@ def encode_rgbd(
 
     To publish, :func:`rgbd_payload` gives the same message's bytes without protobuf copies of the pixels."""
     rgb_out, depth_out = _pixel_payloads(rgb, depth_mm, rgb_codec, depth_codec, jpeg_quality)
-    frame = _frame_meta(*depth_mm.shape, intrinsics, stamp_ns, seq, robot_id, camera_id)
+    h, w = depth_mm.shape
+    frame = _frame_meta(h, w, intrinsics, stamp_ns, seq, robot_id, camera_id)
     frame.rgb_encoding = RGB_CODECS[rgb_codec]
     frame.rgb = rgb_out.tobytes()
     frame.depth_encoding = DEPTH_CODECS[depth_codec]
@@ -165,7 +166,8 @@ def rgbd_payload(
     ``encode_rgbd(...).SerializeToString()`` copies the pixels three times (array to bytes, into the message,
     into the serialization), this copies them once."""
     rgb_out, depth_out = _pixel_payloads(rgb, depth_mm, rgb_codec, depth_codec, jpeg_quality)
-    meta = _frame_meta(*depth_mm.shape, intrinsics, stamp_ns, seq, robot_id, camera_id)
+    h, w = depth_mm.shape
+    meta = _frame_meta(h, w, intrinsics, stamp_ns, seq, robot_id, camera_id)
     meta.rgb_encoding = RGB_CODECS[rgb_codec]
     meta.depth_encoding = DEPTH_CODECS[depth_codec]
     head = meta.SerializeToString()
@@ -270,7 +272,7 @@ MAX_FRAME_PIXELS = 4096 * 4096
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 
 
-def image_header_size(data: bytes) -> tuple[int, int]:
+def image_header_size(data: bytes | memoryview) -> tuple[int, int]:
     """(width, height) from a PNG's IHDR or a JPEG's SOF header, without decoding any pixels."""
     if data[:8] == b"\x89PNG\r\n\x1a\n":
         if len(data) < 24 or data[12:16] != b"IHDR":
@@ -307,7 +309,7 @@ def _check_declared(h: int, w: int) -> None:
         raise DecodeError(f"frame declares {w}x{h}, over the {MAX_FRAME_PIXELS}-pixel limit")
 
 
-def _check_header(data: bytes, h: int, w: int, what: str) -> None:
+def _check_header(data: bytes | memoryview, h: int, w: int, what: str) -> None:
     hw, hh = image_header_size(data)
     if (hw, hh) != (w, h):
         raise DecodeError(f"{what} image header says {hw}x{hh}, the frame declares {w}x{h}")
