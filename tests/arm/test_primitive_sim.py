@@ -145,3 +145,48 @@ def test_closed_loop_pick_from_ground_truth_succeeds_in_at_least_9_of_10_seeds(k
             failures.append((seed, f"attached={gt.attached} in_basket={gt.in_basket}"))
         scene.close()
     assert successes >= 9, failures
+
+
+def test_a_beat_goes_out_before_each_command_so_a_resumed_arm_is_not_refused(kin):
+    """The frozen-commander test failed 1 in ~10 full-suite runs: after SIGCONT the arm's first trajectory (HOME)
+    reached the simulator before the service loop's first beat, the robot side's watchdog (tripped during the
+    freeze) dropped it, and the arm saw a tracking error. The primitive now beats right before every command."""
+    from harvest_core.heartbeat import HeartbeatSender, HeartbeatWatchdog
+
+    class WatchedBackend(InProcessSimBackend):
+        """The robot side's rule: while the watchdog is tripped, commands are dropped (harvest_sim.service)."""
+
+        def __init__(self, *args) -> None:
+            super().__init__(*args)
+            self.watchdog = HeartbeatWatchdog("arm", 0.5, clock=lambda: self.scene.time_s)
+            self.dropped = 0
+
+        def send_trajectory(self, trajectory):
+            if self.watchdog.tripped:
+                self.dropped += 1
+                return
+            super().send_trajectory(trajectory)
+
+    def frozen_backend():
+        scene = _scene(3)
+        backend = WatchedBackend(scene, ArmConfig().control_period_s)
+        backend.connect()
+        backend.watchdog.beat()
+        scene.step(600)  # 1.2 s without a beat: the freeze
+        assert backend.watchdog.check() is not None and backend.watchdog.tripped
+        return backend
+
+    q_goal = lambda prim: prim.home_q + np.array([0.3, 0, 0, 0, 0, 0, 0])  # noqa: E731
+    backend = frozen_backend()
+    prim = HarvestPrimitive(ArmConfig(), backend, kinematics=kin)
+    with pytest.raises(Exception, match="tracking error"):  # without a beat first: dropped, the robot stays
+        prim.move_joints(q_goal(prim))
+    assert backend.dropped == 1
+    backend = frozen_backend()
+    sender = HeartbeatSender("arm", "r", 0.05)
+    sender.add_listener(backend.watchdog.beat)
+    prim = HarvestPrimitive(ArmConfig(), backend, kinematics=kin)
+    prim.before_command = lambda: sender.beat(force=True)  # as harvest_arm.service wires it
+    prim.move_joints(q_goal(prim))
+    assert backend.dropped == 0 and sender.seq == 1
+    np.testing.assert_allclose(backend.read_state().q, q_goal(prim), atol=ArmConfig().goal_tolerance_rad)

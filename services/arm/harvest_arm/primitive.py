@@ -119,6 +119,10 @@ class HarvestPrimitive:
         self.estop = estop or EStopLatch()
         self.serial_gripper = serial_gripper
         self.on_step = on_step
+        # Called right before every trajectory and gripper command leaves: the service beats its heartbeat
+        # there, so that the robot side, whose watchdog refuses commands until the commander beats again, has a
+        # fresh beat ahead of the command (after a freeze the loop's own beat may come after the command).
+        self.before_command: Callable[[], object] | None = None
         self._stop_request = threading.Event()
         self.dt = cfg.control_period_s
         self.deadman_s = cfg.deadman_ms / 1000.0
@@ -264,6 +268,8 @@ class HarvestPrimitive:
         start = self.current_state()
         self._monitoring_since_s = time.monotonic()
         try:
+            if self.before_command is not None:
+                self.before_command()
             self.backend.send_trajectory(traj)
             return self._monitor(traj, start)
         finally:
@@ -301,6 +307,8 @@ class HarvestPrimitive:
         if self.serial_gripper is not None:
             self.serial_gripper.start_move(width_m, cfg.gripper_speed_m_s, cfg.grasp_force_n)
         else:
+            if self.before_command is not None:
+                self.before_command()
             self.backend.gripper(width_m, cfg.gripper_speed_m_s, cfg.grasp_force_n)
         t0, last = start.stamp_ns, start.stamp_ns
         hist: list[tuple[float, float]] = []

@@ -187,6 +187,9 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     if backend.watchdog is not None:  # a backend that runs the robot-side watchdog in this process (franka)
         heartbeat.add_listener(backend.watchdog.beat)
     heartbeat.beat(force=True)  # before any command runs: the robot side accepts the first trajectory
+    # ... and before each command: after a freeze (SIGSTOP, a stall) the robot side's watchdog refuses commands
+    # until a beat comes, and the loop's next beat could follow the executive's first command
+    primitive.before_command = lambda: heartbeat.beat(force=True)
     executive.start()
     gc.collect()  # the start-up heap out of the collector's reach: no full-GC pauses on the
     gc.freeze()  # thread that timestamps robot states (deadman)

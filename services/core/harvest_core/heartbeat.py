@@ -24,7 +24,8 @@ log = logging.getLogger(__name__)
 
 
 class HeartbeatSender:
-    """Beats at most once per ``period_s`` (wall clock); ``beat`` is cheap to call from every loop iteration."""
+    """Beats at most once per ``period_s`` (wall clock); ``beat`` is cheap to call from every loop iteration.
+    Thread-safe: a service may also force a beat from the thread that sends a command."""
 
     def __init__(
         self,
@@ -42,6 +43,7 @@ class HeartbeatSender:
         self._last_s: float | None = None
         self.seq = 0
         self._listeners: list[Callable[[], None]] = []
+        self._lock = threading.Lock()
 
     def add_listener(self, fn: Callable[[], None]) -> None:
         """Also beat ``fn`` (an in-process watchdog, e.g. the Franka backend's) with every beat."""
@@ -49,21 +51,22 @@ class HeartbeatSender:
 
     def beat(self, force: bool = False) -> bool:
         """Send a beat if one is due (or ``force``); True when one was sent."""
-        now = self._clock()
-        if not force and self._last_s is not None and now - self._last_s < self.period_s:
-            return False
-        self._last_s = now
-        for fn in self._listeners:
-            fn()
-        if self._put is not None:
-            msg = health_pb2.Heartbeat(service=self.service, period_s=self.period_s)
-            msg.header.robot_id, msg.header.seq, msg.header.stamp_ns = self.robot_id, self.seq, time.time_ns()
-            try:
-                self._put(msg)
-            except Exception:  # a failed beat is a missed beat; the watchdog allows for several
-                log.debug("heartbeat publish failed", exc_info=True)
-        self.seq += 1
-        return True
+        with self._lock:
+            now = self._clock()
+            if not force and self._last_s is not None and now - self._last_s < self.period_s:
+                return False
+            self._last_s = now
+            for fn in self._listeners:
+                fn()
+            if self._put is not None:
+                msg = health_pb2.Heartbeat(service=self.service, period_s=self.period_s)
+                msg.header.robot_id, msg.header.seq, msg.header.stamp_ns = self.robot_id, self.seq, time.time_ns()
+                try:
+                    self._put(msg)
+                except Exception:  # a failed beat is a missed beat; the watchdog allows for several
+                    log.debug("heartbeat publish failed", exc_info=True)
+            self.seq += 1
+            return True
 
 
 class HeartbeatWatchdog:
