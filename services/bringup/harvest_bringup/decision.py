@@ -13,17 +13,11 @@ import numpy as np
 
 from harvest.v1 import header_pb2, views_pb2
 from harvest_core.robot import BASE_FRAME
-from harvest_core.transforms import quat_xyzw_from_matrix
+from harvest_core.transforms import set_pose
 
 from .views import ViewCandidate
 
 __all__ = ["decision_message"]
-
-
-def _set_pose(pose: header_pb2.Pose, t: np.ndarray) -> None:
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t[:3, 3])
-    o = pose.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in quat_xyzw_from_matrix(t[:3, :3]))
 
 
 def _set_vec(v: header_pb2.Vector3, p) -> None:
@@ -79,7 +73,7 @@ def decision_message(
             refused=c.refused,
             chosen=id(c) in chosen_ids,
         )
-        _set_pose(m.camera_pose_base, c.t_base_camera)
+        set_pose(m.camera_pose_base, c.t_base_camera)
     for rec, t_cam in views:
         v = msg.views.add(
             view=int(rec["view"]),
@@ -93,7 +87,7 @@ def decision_message(
             move_s=_f(rec.get("move_s"), 0.0),
         )
         if t_cam is not None:
-            _set_pose(v.camera_pose_base, t_cam)
+            set_pose(v.camera_pose_base, t_cam)
         if rec.get("centre_base_m") is not None:
             _set_vec(v.centre_base_m, rec["centre_base_m"])
     if fused_centre_m is not None:

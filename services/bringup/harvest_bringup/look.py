@@ -27,7 +27,7 @@ from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, T_HAND_CAMERA
-from harvest_core.transforms import matrix_from_quat_xyzw, rpy_matrix, transform_from
+from harvest_core.transforms import pose_matrix, rpy_matrix, transform_from
 
 from .decision import decision_message
 from .exposure import DepthView, predicted_exposure
@@ -56,13 +56,6 @@ def look_reason(best: targets_pb2.PickingTarget | None, cfg: NbvConfig) -> str |
 
 def _vec(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z], dtype=float)
-
-
-def _pose(p) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = matrix_from_quat_xyzw([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
-    t[:3, 3] = _vec(p.position)
-    return t
 
 
 def _estimate(view: int, t: targets_pb2.PickingTarget) -> ViewEstimate | None:
@@ -167,7 +160,7 @@ class LookAgain:
         if frame is None or not msg.HasField("camera_pose_base"):
             return None
         cam = PinholeCamera.from_msg(frame.intrinsics)  # type: ignore[attr-defined]
-        return DepthView.from_mm(decode_depth(frame), cam, _pose(msg.camera_pose_base))  # type: ignore[arg-type]
+        return DepthView.from_mm(decode_depth(frame), cam, pose_matrix(msg.camera_pose_base))  # type: ignore[arg-type]
 
     def _first_with_depth(self, first, timeout_s: float = 3.0):
         """``first`` and its depth image; when its frame did not reach us (the frames subscriber is declared

@@ -71,6 +71,20 @@ def transform_points(t_to_from: np.ndarray, p_from: np.ndarray) -> np.ndarray:
     return p @ t_to_from[:3, :3].T + t_to_from[:3, 3]
 
 
+def set_pose(pose, t: np.ndarray) -> None:
+    """Write the 4x4 transform ``t`` into a pose message with ``position`` (x, y, z) and ``orientation``
+    (x, y, z, w) fields: ``harvest.v1.Pose`` or ``foxglove.Pose``."""
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t[:3, 3])
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = quat_xyzw_from_matrix(t[:3, :3])
+
+
+def pose_matrix(pose) -> np.ndarray:
+    """The 4x4 transform of a pose message (the inverse of :func:`set_pose`)."""
+    p, o = pose.position, pose.orientation
+    return transform_from((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+
+
 def transform_from(translation_m, quaternion_xyzw) -> np.ndarray:
     """4x4 homogeneous transform from a translation and a unit quaternion (x, y, z, w)."""
     x, y, z, w = (float(v) for v in quaternion_xyzw)

@@ -18,7 +18,7 @@ from harvest_core.camera import PinholeCamera
 from harvest_core.errors import DecodeError
 from harvest_core.masks import decode_crop
 from harvest_core.robot import BASE_FRAME
-from harvest_core.transforms import quat_xyzw_from_matrix, transform_points
+from harvest_core.transforms import set_pose, transform_points
 
 from .config import LocalisationConfig
 from .depth import DepthEstimate, MaskCrop, estimate_depth
@@ -173,9 +173,7 @@ def targets_msg(
 ) -> targets_pb2.PickingTargets:
     msg = targets_pb2.PickingTargets(ttl_ns=int(round(ttl_s * 1e9)), output_seq=output_seq)
     if t_base_camera is not None:
-        pos, rot = msg.camera_pose_base.position, msg.camera_pose_base.orientation
-        pos.x, pos.y, pos.z = (float(v) for v in t_base_camera[:3, 3])
-        rot.x, rot.y, rot.z, rot.w = quat_xyzw_from_matrix(t_base_camera[:3, :3])
+        set_pose(msg.camera_pose_base, t_base_camera)
     msg.header.stamp_ns = stamp_ns
     msg.header.seq = seq
     msg.header.frame_id = BASE_FRAME

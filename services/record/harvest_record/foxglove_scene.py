@@ -34,7 +34,7 @@ from harvest_core.frames import decode_depth
 from harvest_core.joints import parse_joint_state
 from harvest_core.occlusion import OcclusionLevel, occlusion_level
 from harvest_core.robot import BASE_FRAME, HAND_FRAME, PAPER_RPY_RAD
-from harvest_core.transforms import quat_xyzw_from_matrix, rpy_matrix
+from harvest_core.transforms import quat_xyzw_from_matrix, rpy_matrix, set_pose
 
 from .timestamps import timestamp
 
@@ -75,12 +75,6 @@ def level_color(occlusion_estimate: float) -> tuple[float, float, float]:
     if occlusion_estimate < 0:
         return UNKNOWN_LEVEL_COLOR
     return LEVEL_COLORS[occlusion_level(occlusion_estimate)]
-
-
-def _set_pose(pose, t: np.ndarray) -> None:
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t[:3, 3])
-    x, y, z, w = quat_xyzw_from_matrix(t[:3, :3])
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = x, y, z, w
 
 
 def _set_position(pose, p) -> None:
@@ -154,7 +148,7 @@ class RobotView:
                     timestamp=ts, frame_id=s.link, id=f"{ROBOT_NAMESPACE}/{s.link}", frame_locked=True
                 )
             prim = {"cylinder": ent.cylinders, "sphere": ent.spheres, "box": ent.cubes}[s.kind].add()
-            _set_pose(prim.pose, s.pose)
+            set_pose(prim.pose, s.pose)
             prim.size.x, prim.size.y, prim.size.z = s.size_m
             prim.color.CopyFrom(rgba(ROBOT_COLOR))
             if s.kind == "cylinder":
@@ -213,7 +207,7 @@ def targets_scene(
         )  # fmt: skip
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = _x_to(axis), point - axis * APPROACH_ARROW_M
-        _set_pose(arrow.pose, start)
+        set_pose(arrow.pose, start)
         label = ent.texts.add(
             billboard=True, font_size=14.0, scale_invariant=True, color=rgba((1.0, 1.0, 1.0, 1.0)),
             text=f"#{t.instance_id} occ {t.occlusion_estimate:.2f} q {t.quality:.2f}",
@@ -266,7 +260,7 @@ def _arrow_at(ent, start: np.ndarray, end: np.ndarray, color: Color, diameter: f
     )  # fmt: skip
     pose = np.eye(4)
     pose[:3, :3], pose[:3, 3] = _x_to(d), start
-    _set_pose(arrow.pose, pose)
+    set_pose(arrow.pose, pose)
 
 
 def views_scene(msg: views_pb2.ViewDecision) -> SceneUpdate:

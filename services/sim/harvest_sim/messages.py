@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from harvest.v1 import joint_pb2, perception_pb2, sim_pb2
 from harvest_core import joints
 from harvest_core.errors import HarvestError
 from harvest_core.robot import BASE_FRAME, N_JOINTS
-from harvest_core.transforms import quat_wxyz_from_matrix
+from harvest_core.transforms import set_pose
 from harvest_sim.scene import GroundTruthSample, JointStateSample
 from harvest_sim.trajectory import JointTrajectory, TrajectoryError
 
@@ -40,12 +38,6 @@ def trajectory_from_msg(msg: joint_pb2.JointTrajectory) -> JointTrajectory:
         raise CommandError(str(exc)) from exc
 
 
-def _pose(msg, t: np.ndarray) -> None:
-    msg.position.x, msg.position.y, msg.position.z = (float(v) for v in t[:3, 3])
-    w, x, y, z = quat_wxyz_from_matrix(t[:3, :3])
-    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
-
-
 def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, include_masks: bool) -> sim_pb2.GroundTruth:
     from harvest_core.masks import encode_mask
 
@@ -53,9 +45,9 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
     msg.header.stamp_ns = gt.stamp_ns
     msg.header.frame_id = BASE_FRAME
     msg.header.robot_id = robot_id
-    _pose(msg.camera_pose_base, gt.t_base_camera)
+    set_pose(msg.camera_pose_base, gt.t_base_camera)
     if gt.t_base_tcp is not None:
-        _pose(msg.tcp_pose_base, gt.t_base_tcp)
+        set_pose(msg.tcp_pose_base, gt.t_base_tcp)
     msg.gripper_width_m = gt.gripper_width_m
     for f in gt.fruits:
         fs = msg.fruits.add(
