@@ -40,12 +40,27 @@ def test_train_model_sets_the_default_model_id(monkeypatch) -> None:
     assert seen["cfg"].model_id == "mine"
 
 
+def test_the_schedule_flags_reach_ultralytics() -> None:
+    """A continued run (scripts/continue-models-v2.sh) sets its own rate, decay and warm-up."""
+    from harvest_perception.train.cli import _load
+    from harvest_perception.train.config import TrainConfig
+    from harvest_perception.train.trainer import _overrides
+
+    cfg = _load(TrainConfig, "train", _parse(["train", "--lr0", "0.002", "--lrf", "0.05", "--warmup-epochs", "0"]))
+    overrides = _overrides(cfg)
+    assert (overrides["lr0"], overrides["lrf"], overrides["warmup_epochs"]) == (0.002, 0.05, 0.0)
+    default = _overrides(_load(TrainConfig, "train", _parse(["train"])))
+    assert (default["lrf"], default["warmup_epochs"]) == (0.01, 3.0)  # Ultralytics' own defaults
+
+
 @pytest.mark.parametrize(
     ("argv", "field"),
     [
         (["train", "--epochs", "x"], "epochs"),
         (["train", "--imgsz", "100"], "imgsz"),
         (["train", "--set", "momentum=1.5"], "momentum"),
+        (["train", "--lrf", "0"], "lrf"),
+        (["train", "--warmup-epochs", "-1"], "warmup_epochs"),
         (["train", "--set", "nope=1"], "nope"),
         (["export", "w.pt", "--model-id", "m"], "output"),
         (["export", "w.pt", "--output", "m.txt", "--model-id", "m"], "output"),

@@ -42,6 +42,10 @@ class TrainConfig:
     batch: int = 8
     optimizer: str = "SGD"
     lr0: float = _h(0.01, "initial learning rate")
+    lrf: float = _h(0.01, "final learning rate as a fraction of lr0 (linear decay over the epochs)")
+    warmup_epochs: float = _h(
+        3.0, "epochs of learning-rate warm-up (0 when continuing a trained model: no bias-lr spike)"
+    )
     momentum: float = 0.937
     weight_decay: float = 5e-4
     seed: int = 0
@@ -71,6 +75,10 @@ class TrainConfig:
         self.project = Path(self.project)
         _positive(self, "epochs", "batch", "lr0", "patience", "fraction")
         _imgsz(self)
+        if not 0 < self.lrf <= 1:
+            raise ConfigError("lrf", f"must be in (0, 1], got {self.lrf!r}")
+        if self.warmup_epochs < 0:
+            raise ConfigError("warmup_epochs", f"must be >= 0, got {self.warmup_epochs!r}")
         if not 0 <= self.momentum < 1:
             raise ConfigError("momentum", f"must be in [0, 1), got {self.momentum!r}")
         if self.weight_decay < 0:

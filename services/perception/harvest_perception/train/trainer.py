@@ -89,6 +89,8 @@ def _overrides(cfg: TrainConfig) -> dict[str, Any]:
         "batch": cfg.batch,
         "optimizer": cfg.optimizer,
         "lr0": cfg.lr0,
+        "lrf": cfg.lrf,
+        "warmup_epochs": cfg.warmup_epochs,
         "momentum": cfg.momentum,
         "weight_decay": cfg.weight_decay,
         "amp": False,

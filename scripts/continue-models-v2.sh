@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Models v2, second phase (issue 12): both models continue from their committed epoch-40 weights
+# (training/v2/<model_id>/portable.pt) for EPOCHS more epochs on the same data, seed and settings, with a
+# fresh linear schedule from lr0 0.002 (the first phase's rate near its epoch 32 of 40) and no warm-up, so the
+# tail of the schedule is repeated at four times its length instead of restarting at 0.01. Resumable like the first phase:
+#   bash scripts/continue-models-v2.sh          # start/resume both in the background (1 torch thread each)
+#   bash scripts/continue-models-v2.sh --sync   # snapshot progress into training/v2-continued for a commit
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
+H=.venv/bin/harvest
+DATA=data/citrus-amodal-v2/data.yaml
+EPOCHS=${EPOCHS:-20}
+PROJECT=runs/train-v2-continued
+OUT=training/v2-continued
+mkdir -p "$PROJECT" runs/logs "$OUT"
+
+sync_one() {
+  local id=$1 run=$PROJECT/$1
+  [ -f "$run/weights/portable.pt" ] || return 0
+  mkdir -p "$OUT/$id"
+  cp "$run/weights/portable.pt" "$OUT/$id/portable.pt"
+  cp "$run/results.csv" "$OUT/$id/results.csv" 2>/dev/null || true
+  cp "$run/harvest_run.json" "$run/args.yaml" "$OUT/$id/" 2>/dev/null || true
+  echo "synced $id: $(tail -n +2 "$run/results.csv" | wc -l) epochs"
+}
+
+if [ "${1:-}" = "--sync" ]; then
+  sync_one gda-yolo11n; sync_one yolo11n; exit 0
+fi
+
+[ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --no-progress
+
+start_one() {
+  local model=$1 id=$2 run=$PROJECT/$2
+  if [ -f "$run/weights/last.pt" ]; then
+    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"runs/logs/train-continued-$id.log" 2>&1 &
+  elif [ -f "$OUT/$id/portable.pt" ]; then
+    nohup nice -n 5 $H train --resume "$OUT/$id/portable.pt" --data "$DATA" --save-dir "$run" \
+      --threads 1 --workers 0 >>"runs/logs/train-continued-$id.log" 2>&1 &
+  else
+    nohup nice -n 5 $H train --model "$model" --model-id "$id" --data "$DATA" --imgsz 320 --epochs "$EPOCHS" \
+      --weights "training/v2/$id/portable.pt" --lr0 0.002 --warmup-epochs 0 --close-mosaic 4 --seed 0 \
+      --workers 0 --threads 1 --cache --project "$PROJECT" --exist-ok \
+      >>"runs/logs/train-continued-$id.log" 2>&1 &
+  fi
+  echo "$id: pid $! (log runs/logs/train-continued-$id.log)"
+}
+start_one GDA gda-yolo11n
+start_one B yolo11n
