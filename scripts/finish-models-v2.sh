@@ -6,6 +6,9 @@
 # dataset v2's test mask mAP@50 (the bar in training/v2/eval-v1-models-on-v2.json).
 #   bash scripts/finish-models-v2.sh yolo11n              # export + eval + photo check, nothing installed
 #   bash scripts/finish-models-v2.sh yolo11n --install    # also replace the committed model if it is better
+# PHASE=continued: the same for the second phase (scripts/continue-models-v2.sh, runs/train-v2-continued); its
+# bar is the committed epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
+# lower by more than 0.005 mAP@50 (one fruit of a 60-image subset; zero occlusion is already at 0.99).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
@@ -13,8 +16,13 @@ H=.venv/bin/harvest
 PY=.venv/bin/python
 ID=${1:?usage: finish-models-v2.sh MODEL_ID [--install]}
 INSTALL=${2:-}
-RUN=runs/train-v2/$ID
-OUT=runs/finish-v2/$ID
+PHASE=${PHASE:-first}
+case $PHASE in
+  first) RUN=runs/train-v2/$ID OUT=runs/finish-v2/$ID BAR=training/v2/eval-v1-models-on-v2.json NOTES=training/v2/card-notes.md ;;
+  continued) RUN=runs/train-v2-continued/$ID OUT=runs/finish-v2-continued/$ID BAR=training/v2/eval/$ID-results.json
+    NOTES=training/v2-continued/card-notes.md ;;
+  *) echo "PHASE must be first or continued, got $PHASE" >&2; exit 1 ;;
+esac
 MODELS=services/perception/harvest_perception/models
 DATA=data/citrus-amodal-v2
 [ -f "$RUN/weights/best.pt" ] || { echo "no $RUN/weights/best.pt: train first" >&2; exit 1; }
@@ -25,25 +33,29 @@ mkdir -p "$OUT"
 [ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" --output "$OUT/eval"
 [ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
 
-# Better than v1 on dataset v2's test set? (mask mAP@50; the subsets are reported, not used to choose)
-better=$($PY - "$ID" "$OUT/eval/results.json" training/v2/eval-v1-models-on-v2.json <<'EOF'
+# Better than the bar? first phase: v1 on dataset v2's test set (mask mAP@50; subsets reported, not used to
+# choose). continued: the committed v2 model on the test set, and no subset worse by more than 0.005.
+better=$($PY - "$ID" "$OUT/eval/results.json" "$BAR" "$PHASE" <<'EOF'
 import json, sys
-model_id, new_path, old_path = sys.argv[1:]
-def test_map50(path, name):
-    rows = [r for r in json.load(open(path))["results"] if r["model"] == name and r["dataset"] == "test"]
-    return rows[0]["mask"]["map50"]
-v1_name = {"gda-yolo11n": "gda-v1", "yolo11n": "b-v1"}[model_id]  # the names in eval-v1-models-on-v2.json
-new, old = test_map50(new_path, model_id), test_map50(old_path, v1_name)
-print("yes" if new > old else "no", file=sys.stdout)
-print(f"{model_id}: v2 test mask mAP@50 {new:.3f} vs v1 {old:.3f}", file=sys.stderr)
+model_id, new_path, old_path, phase = sys.argv[1:]
+def map50(path, name):
+    return {r["dataset"]: r["mask"]["map50"] for r in json.load(open(path))["results"] if r["model"] == name}
+old_name = model_id if phase == "continued" else {"gda-yolo11n": "gda-v1", "yolo11n": "b-v1"}[model_id]
+new, old = map50(new_path, model_id), map50(old_path, old_name)
+ok = new["test"] > old["test"]
+for dataset in old:
+    print(f"{model_id} {dataset}: mask mAP@50 {new[dataset]:.3f} vs bar {old[dataset]:.3f}", file=sys.stderr)
+    if phase == "continued" and dataset != "test":
+        ok = ok and new[dataset] >= old[dataset] - 0.005
+print("yes" if ok else "no", file=sys.stdout)
 EOF
 )
-echo "$ID better than v1: $better"
+echo "$ID better than the bar ($BAR): $better"
 if [ "$INSTALL" = "--install" ]; then
-  [ "$better" = "yes" ] || { echo "not installing $ID: v2 is not better than v1 on the test set" >&2; exit 2; }
+  [ "$better" = "yes" ] || { echo "not installing $ID: not better than $BAR" >&2; exit 2; }
   cp "$OUT/$ID.onnx" "$MODELS/$ID.onnx"
   cp "$RUN/weights/best.pt" "$MODELS/$ID.pt"   # Ultralytics strips the optimizer from best.pt at the end of training
   $H model-card --onnx "$MODELS/$ID.onnx" --run "$RUN" --eval-json "$OUT/eval/results.json" --eval-name "$ID" \
-    --notes "$(cat training/v2/card-notes.md)"
+    --notes "$(cat "$NOTES")"
   echo "installed $MODELS/$ID.onnx, $ID.pt and $ID.md"
 fi

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import pytest
 
@@ -81,6 +82,21 @@ def test_eval_report_and_model_card(offline_run, tiny_data, tmp_path):
         ModelCardInputs(model_id="m", onnx=onnx, run_dir=run, eval_json=json_path, eval_name="onnx")
     )
     assert run.joinpath("harvest_run.json").is_file() and "sha256:" in card and "| low | test |" in card
+    assert "; from scratch;" in card and "warm-up" not in card
+
+    # A continued or fine-tuned run says where its weights began, and its own schedule (it once said "from scratch").
+    continued = tmp_path / "continued"
+    continued.mkdir()
+    shutil.copy(run / "results.csv", continued / "results.csv")
+    info = json.loads((run / "harvest_run.json").read_text())
+    info["init_weights"] = "training/v2/m/portable.pt"
+    info["config"].update(lrf=0.05, warmup_epochs=0.0)
+    (continued / "harvest_run.json").write_text(json.dumps(info))
+    card = render_model_card(
+        ModelCardInputs(model_id="m", onnx=onnx, run_dir=continued, eval_json=json_path, eval_name="onnx")
+    )
+    assert "from the weights of `training/v2/m/portable.pt`" in card and "from scratch" not in card
+    assert "lrf 0.05, 0 warm-up epochs;" in card
 
 
 def test_portable_checkpoint_resumes_in_a_new_run_directory(tiny_data, tmp_path):

@@ -133,6 +133,22 @@ def _render_int8_card(inp: ModelCardInputs, meta: dict[str, str], evaluation: di
     return "\n".join(lines) + "\n"
 
 
+def _start(run: dict) -> str:
+    """Where the weights began: a card must not call a fine-tuned or continued model "from scratch"."""
+    init = run.get("init_weights")
+    return f"from the weights of `{init}`" if init else "from scratch"
+
+
+def _schedule(cfg: dict) -> str:
+    """The schedule fields, where they differ from Ultralytics' defaults (lrf 0.01, 3 warm-up epochs)."""
+    text = ""
+    if cfg.get("lrf", 0.01) != 0.01:
+        text += f", lrf {cfg['lrf']}"
+    if cfg.get("warmup_epochs", 3.0) != 3.0:
+        text += f", {cfg['warmup_epochs']:g} warm-up epochs"
+    return text
+
+
 def render_model_card(inp: ModelCardInputs) -> str:
     from harvest_perception.train.export import read_onnx_metadata
 
@@ -159,7 +175,8 @@ def render_model_card(inp: ModelCardInputs) -> str:
         (
             f"- Seed {cfg['seed']}; {epochs_done} of {cfg['epochs']} epochs completed; image size {cfg['imgsz']}; batch "
             f"{cfg['batch']}; {cfg['optimizer']} lr0 {cfg['lr0']}, momentum {cfg['momentum']}, weight decay "
-            f"{cfg['weight_decay']}; from scratch; CPU ({run.get('torch', '?')}), {seconds / 60:.0f} min of training"
+            f"{cfg['weight_decay']}{_schedule(cfg)}; {_start(run)}; CPU ({run.get('torch', '?')}), "
+            f"{seconds / 60:.0f} min of training"
         ),
         (
             f"- Size: {int(meta['params']) / 1e6:.3f} M parameters, {float(meta['gflops']):.1f} GFLOPs at 640x640 "
