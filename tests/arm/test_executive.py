@@ -435,3 +435,118 @@ def test_a_command_at_rest_waits_one_deadman_for_a_fresh_state_after_a_pause():
     time.sleep(0.3)
     with pytest.raises(NoRobotState, match="deadman"):  # no state comes: it fails, after one deadman
         start_state()
+
+
+def _fed(det, start_ns: int, start_s: float, n: int, robot_dt_s: float, wall_dt_s: float) -> tuple[int, float]:
+    """Feed ``n`` states ``robot_dt_s`` apart on the robot clock, arriving ``wall_dt_s`` apart; returns the next."""
+    stamp, t = start_ns, start_s
+    for _ in range(n):
+        det.add(stamp, t)
+        stamp, t = stamp + int(robot_dt_s * 1e9), t + wall_dt_s
+    return stamp, t
+
+
+@pytest.mark.parametrize("time_scale", [0.5, 1.0, 3.0, 8.0])
+def test_a_backlog_after_a_freeze_is_told_from_the_live_stream_at_any_simulator_pace(time_scale):
+    """The frozen-commander test, under load: the arm's first command after a freeze was planned from a state of
+    the freeze's backlog and stamped with it, and the simulator refused it as stale. The detector flags the
+    backlog whatever the pace (time_scale 8 is faster than MAX_CLOCK_RATE: the pace measured before the gap
+    counts) and follows the live stream within about 50 ms of wall time."""
+    from harvest_arm.backends.sim import BacklogDetector
+
+    det = BacklogDetector()
+    robot_dt, wall_dt = 0.01, 0.01 / time_scale  # 100 Hz on the robot clock
+    stamp, t = _fed(det, 10_000_000_000, 100.0, int(1.0 / wall_dt), robot_dt, wall_dt)  # 1 s live
+    assert not det.catching_up and det.live(t)
+    t += 2.5  # frozen: nothing arrives; then the freeze's states at once, 0.1 ms apart
+    stamp, t = _fed(det, stamp, t, int(2.5 * time_scale / robot_dt), robot_dt, 0.0001)
+    assert det.catching_up and not det.live(t - 0.0001)
+    assert det.pace == pytest.approx(time_scale, rel=0.02) and det.period_s == pytest.approx(wall_dt, rel=0.02)
+    live = 0
+    while det.catching_up:
+        stamp, t = _fed(det, stamp, t, 1, robot_dt, wall_dt)
+        live += 1
+        assert live * wall_dt < 0.5, "the live stream was never followed"
+    assert 0.03 <= live * wall_dt <= 0.08
+    stamp, t = _fed(det, stamp, t, int(1.0 / wall_dt), robot_dt, wall_dt)
+    t += 2.5
+    stamp, t = _fed(det, stamp, t, 3, robot_dt, 0.0001)  # the next backlog
+    assert det.pace == pytest.approx(time_scale, rel=0.02)  # measured on live states only
+
+
+def test_a_pause_of_the_simulator_costs_one_window_and_batched_arrivals_are_no_backlog():
+    from harvest_arm.backends.sim import BacklogDetector
+
+    det = BacklogDetector()
+    stamp, t = _fed(det, 0, 0.0, 100, 0.01, 0.01)
+    for _ in range(50):  # the transport delivers states in pairs: jitter, not a backlog
+        stamp, t = _fed(det, stamp, t, 2, 0.01, 0.0)
+        t += 0.02
+    assert not det.catching_up
+    stamp, t = _fed(det, stamp, t + 0.8, 5, 0.01, 0.01)  # a scene reset paused the stream 0.8 s
+    assert det.catching_up
+    stamp, t = _fed(det, stamp, t, 8, 0.01, 0.01)
+    assert not det.catching_up
+    det.add(stamp + 10_000_000_000, t + 0.5)  # a restarted clock's first states are followed as live
+    det.clear()
+    assert not det.catching_up
+
+
+def test_a_command_after_a_freeze_waits_for_the_live_stream_before_planning(monkeypatch):
+    """The sim backend and the primitive together: during a backlog `current_state` (what a command is planned
+    from and stamped with) waits; once live it returns the live state; a backlog that never ends fails the
+    command with a reason instead of sending a stale one."""
+    import threading
+    import types
+
+    from harvest_arm import primitive as primitive_mod
+    from harvest_arm.backends import sim
+    from harvest_arm.errors import NoRobotState
+    from harvest_arm.primitive import HarvestPrimitive
+    from harvest_core import joints
+
+    node = types.SimpleNamespace(counters_for=lambda key: types.SimpleNamespace(on_dropped=lambda reason: None))
+    backend = sim.ZenohSimBackend(node)
+    stamp = [1_000_000_000]
+
+    def feed(n: int, wall_dt_s: float) -> None:
+        for _ in range(n):
+            msg = joints.joint_state_msg(np.zeros(7), np.zeros(7), stamp[0], 0, "panda0", gripper_width_m=0.04)
+            backend._on_state(types.SimpleNamespace(message=msg, key="harvest/panda0/arm/joint_state"))
+            stamp[0] += 10_000_000
+            time.sleep(wall_dt_s)
+
+    primitive = types.SimpleNamespace(backend=backend, deadman_s=0.25, _halt=lambda: None)
+    current_state = HarvestPrimitive.current_state.__get__(primitive)
+    feed(40, 0.01)
+    assert current_state().stamp_ns == stamp[0] - 10_000_000
+    time.sleep(0.3)  # frozen
+    feed(100, 0.0)  # the backlog
+    assert backend._backlog.catching_up
+    live = threading.Thread(target=feed, args=(30, 0.01))
+    live.start()
+    st = current_state()
+    live.join()
+    assert st.stamp_ns >= 1_000_000_000 + 140 * 10_000_000  # a live state, none of the backlog's 140
+    # A backlog that never ends (states in bursts, faster than the robot clock runs) fails the command.
+    stop = threading.Event()
+
+    def bursts() -> None:
+        while not stop.is_set():
+            feed(20, 0.0)
+            time.sleep(0.005)
+
+    time.sleep(0.3)
+    burster = threading.Thread(target=bursts)
+    burster.start()
+    monkeypatch.setattr(primitive_mod, "BACKLOG_WAIT_S", 0.2)
+    try:
+        with pytest.raises(NoRobotState, match="backlog"):
+            current_state()
+    finally:
+        stop.set()
+        burster.join()
+    # Silence after a burst: the newest state is live (a simulator resuming after a pause sends one, then more).
+    time.sleep(0.3)
+    feed(1, 0.0)
+    assert current_state().stamp_ns == stamp[0] - 10_000_000

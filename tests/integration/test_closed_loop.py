@@ -196,11 +196,12 @@ def test_the_robot_stops_when_its_commander_freezes_mid_motion(client_session, s
     assert interrupted is not None and interrupted.kind == arm_pb2.RESULT_FAILED, interrupted
     after = {f.fruit_id: f for f in ground_truth(client_session, "loop").fruits}
     assert not after[fruit.fruit_id].in_basket
-    # Right after SIGCONT the arm receives the joint states of its freeze as a backlog, all at once; a command
-    # planned in that moment starts from a state seconds old, and the simulator refuses it as stamped in the past
-    # (seen in 2 of 2 full-suite runs, never alone). Give the backlog a second to drain: the arm does not yet
-    # tell a backlog from the live stream (docs/arm.md, "After a freeze").
-    time.sleep(1.0)
+    # Right after SIGCONT the arm receives the joint states of its freeze as a backlog, all at once. A command
+    # planned then started from a state seconds old and the simulator refused it as stamped in the past (2 of 2
+    # full-suite runs, never alone; the test used to wait a second here). The arm now waits for the live stream.
     pub.put(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HOME))  # beating again: it moves
     home = _final(results, 4, 60.0)
     assert home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED, home
+    h = query_health(client_session, "loop", "arm", timeout=5.0)
+    assert h is not None
+    logging.getLogger(__name__).info("arm after the freeze: %s", dict(h.info))

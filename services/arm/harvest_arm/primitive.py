@@ -44,6 +44,9 @@ from harvest_arm.safety import EStopLatch, WorkspaceBox
 
 log = logging.getLogger(__name__)
 
+# How long a command at rest waits for the live joint-state stream after a backlog (harvest_arm.backends.sim):
+# a backlog drains in milliseconds, and the live pace is confirmed over 0.1 s of robot time.
+BACKLOG_WAIT_S = 1.0
 PICK_STEPS = ("home", "pre_grasp", "approach", "grasp", "retreat", "transport", "release", "return_home")
 
 
@@ -238,7 +241,11 @@ class HarvestPrimitive:
         return time.monotonic() - max(since, self._monitored_s)
 
     def current_state(self) -> RobotState:
+        """The state a command is planned from and stamped with, at rest: never one of a backlog (the states of
+        a stall of this service, delivered at once), which the robot would refuse as stale."""
         try:
+            if not self.backend.wait_live(BACKLOG_WAIT_S):
+                raise NoRobotState(f"joint states still arrive as a backlog after {BACKLOG_WAIT_S:.1f} s of waiting")
             return self.backend.read_state(max_age_s=self.deadman_s)
         except NoRobotState:
             self._halt()

@@ -53,6 +53,11 @@ class ArmBackend(ABC):
         """Block until a state with ``stamp_ns > newer_than_ns`` exists (at most ``timeout_s`` wall clock, else
         :class:`~harvest_arm.errors.NoRobotState`). Simulated backends may advance the simulation here."""
 
+    def wait_live(self, timeout_s: float) -> bool:
+        """Block while the states in hand are a backlog (delivered late, at once) rather than the live stream;
+        True once live, False after ``timeout_s``. A backend that reads the robot itself has no backlog."""
+        return True
+
     @abstractmethod
     def send_trajectory(self, trajectory: SampledTrajectory) -> None:
         """Start ``trajectory`` (replaces the one in progress; its time 0 is on receipt)."""

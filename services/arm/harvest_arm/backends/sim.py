@@ -9,8 +9,10 @@ may run faster or slower than real time: only the deadman uses the local clock.
 from __future__ import annotations
 
 import itertools
+import logging
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -95,6 +97,80 @@ class ClockRestartDetector:
         return False
 
 
+# A backlog: after this service was frozen or starved, the states of the stall arrive at once. A command planned
+# from one of them starts from a state seconds old and carries its stamp, and the robot refuses it as stale.
+# After an arrival gap of BACKLOG_GAP_S, states count as a backlog until either
+# - the newest BACKLOG_WINDOW_S (wall time at the measured pace) of robot time arrived no faster than
+#   BACKLOG_PACE_FACTOR times the pace of the robot clock measured on the live stream before the gap (the
+#   simulator's time_scale sets that pace; unmeasured, MAX_CLOCK_RATE bounds it), or
+# - the newest state has had no successor for BACKLOG_QUIET_PERIODS live arrival periods: a backlog delivers its
+#   states back to back, so the newest state of a quiet stream (a simulator resuming after a pause) is live.
+BACKLOG_GAP_S = 0.1
+BACKLOG_WINDOW_S = 0.1
+BACKLOG_PACE_FACTOR = 2.0
+BACKLOG_SLACK_S = 0.002  # arrival jitter: a window delivered in one batch of a few states
+BACKLOG_QUIET_PERIODS = 3.0
+BACKLOG_QUIET_MIN_S = 0.02
+PACE_HISTORY_S = 2.0  # the pace is measured over this much wall time of the live stream
+PACE_MIN_SPAN_S = 0.3  # ... and only from at least this much
+
+
+class BacklogDetector:
+    """Tells the live joint-state stream from a backlog delivered at once. Pure: fed (stamp, arrival) pairs."""
+
+    def __init__(self) -> None:
+        self._history: deque[tuple[int, float]] = deque()  # accepted states: robot stamp ns, arrival monotonic s
+        self.pace: float | None = None  # robot seconds per wall second on the live stream
+        self.period_s: float | None = None  # wall seconds between live arrivals
+        self.catching_up = False
+
+    def clear(self) -> None:
+        """A new timeline (a restarted or jumped robot clock): its first states are live by definition."""
+        self._history.clear()
+        self.catching_up = False
+
+    def add(self, stamp_ns: int, received_s: float) -> None:
+        h = self._history
+        if h and received_s - h[-1][1] > BACKLOG_GAP_S:
+            if not self.catching_up:
+                self._measure()
+            self.catching_up = True
+            h.clear()
+        h.append((stamp_ns, received_s))
+        while len(h) > 2 and received_s - h[0][1] > PACE_HISTORY_S:
+            h.popleft()
+        if self.catching_up:
+            if self._on_pace():
+                self.catching_up = False
+                while len(h) > 1:  # the pace is measured on the live stream only
+                    h.popleft()
+
+    def live(self, now_s: float) -> bool:
+        """Whether the newest state is the live stream's (at ``now_s``, monotonic seconds)."""
+        return not self.catching_up or now_s - self._history[-1][1] > self.quiet_s
+
+    @property
+    def quiet_s(self) -> float:
+        return max(BACKLOG_QUIET_MIN_S, BACKLOG_QUIET_PERIODS * (self.period_s or 0.0))
+
+    def _measure(self) -> None:
+        (s0, t0), (s1, t1) = self._history[0], self._history[-1]
+        if t1 - t0 >= PACE_MIN_SPAN_S and s1 > s0:
+            self.pace = (s1 - s0) / 1e9 / (t1 - t0)
+            self.period_s = (t1 - t0) / (len(self._history) - 1)
+
+    def _on_pace(self) -> bool:
+        """Whether the newest window of robot time arrived on pace."""
+        newest_ns, newest_s = self._history[-1]
+        pace = self.pace or MAX_CLOCK_RATE
+        window_ns = BACKLOG_WINDOW_S * pace * 1e9
+        for stamp_ns, received_s in reversed(self._history):
+            span_ns = newest_ns - stamp_ns
+            if span_ns >= window_ns:
+                return span_ns / 1e9 <= BACKLOG_PACE_FACTOR * pace * (newest_s - received_s + BACKLOG_SLACK_S)
+        return False
+
+
 class ZenohSimBackend(ArmBackend):
     """Needs a ``harvest_core.service.ServiceNode`` (publishers/subscribers on the robot's keys)."""
 
@@ -110,6 +186,8 @@ class ZenohSimBackend(ArmBackend):
         self._traj_pub = self._grip_pub = self._sub = None
         self.rejected_states = 0
         self._restart = ClockRestartDetector()
+        self._backlog = BacklogDetector()
+        self.backlog_waits = 0  # commands that waited for the live stream after a backlog
         self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
         self.arrival_gap_max_s = 0.0  # worst wall gap between two accepted states: what the deadman would see
 
@@ -129,8 +207,6 @@ class ZenohSimBackend(ArmBackend):
             self.rejected_states += 1
             self.node.counters_for(item.key).on_dropped("bad_joint_state")
             if self.rejected_states <= 5:
-                import logging
-
                 logging.getLogger(__name__).warning("dropped joint state: %s", exc)
             return
         with self._cond:
@@ -138,12 +214,11 @@ class ZenohSimBackend(ArmBackend):
             # A consistent run on another timeline is followed once confirmed: behind (a restarted simulator, a
             # looping replay) or ahead (this service was frozen or cut off, and the stream went on without it).
             if reason is not None and self._restart.confirms(st):
-                import logging
-
                 jump_s = (st.stamp_ns - self._latest.stamp_ns) / 1e9 if self._latest is not None else 0.0
                 logging.getLogger(__name__).warning("robot clock jumped %+.3f s: following it", jump_s)
                 # counted: the state itself is taken
                 self.node.counters_for(item.key).on_dropped("clock_restart" if jump_s < 0 else "clock_jump")
+                self._backlog.clear()
                 reason = None
             elif reason is None:
                 self._restart.clear()
@@ -161,6 +236,7 @@ class ZenohSimBackend(ArmBackend):
                         info["joint_state_arrival_gap_max_ms"] = f"{1e3 * gap_s:.1f}"
             self._latest = st
             self._refused_since_s = None
+            self._backlog.add(st.stamp_ns, st.received_monotonic_s)
             self._cond.notify_all()
 
     def _suspect(self) -> str | None:
@@ -195,6 +271,22 @@ class ZenohSimBackend(ArmBackend):
                     raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
                 self._cond.wait(left)
             return self._latest
+
+    def wait_live(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            if not self._backlog.live(time.monotonic()):
+                self.backlog_waits += 1
+                info = getattr(self.node, "info", None)  # the service's health info (not on test doubles)
+                if info is not None:
+                    info["joint_state_backlog_waits"] = str(self.backlog_waits)
+                logging.getLogger(__name__).info("joint states arrive as a backlog: waiting for the live stream")
+            while not self._backlog.live(time.monotonic()):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, self._backlog.quiet_s))  # wake to see whether the stream went quiet
+            return True
 
     def _stamp(self) -> int:
         return self._latest.stamp_ns if self._latest is not None else 0
