@@ -29,7 +29,7 @@ if [ "${1:-}" = "--sync" ]; then
   sync_one gda-yolo11n; sync_one yolo11n; exit 0
 fi
 
-[ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --no-progress
+[ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress  # v2 predates `texture`
 
 start_one() {
   local model=$1 id=$2 run=$PROJECT/$2

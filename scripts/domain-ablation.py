@@ -10,7 +10,7 @@ is exported and checked on the real photos (``harvest photo-check``): a factor h
 lowers the check against ``all``, and hurts when that raises it. Five photos hold 132 fruits: a recall differs from
 another by more than noise only beyond about +-0.06 (two binomial standard errors).
 
-    python scripts/domain-ablation.py [--variants all,none,-sun,...] [--train 160] [--epochs 3] [--out DIR]
+    python scripts/domain-ablation.py [--variants all,none,-sun,...,+texture] [--train 160] [--epochs 3] [--out DIR]
 
 Resumable: each variant appends one line to ``OUT/results.jsonl`` when it is done, and a rerun skips the
 variants already there. ``OUT/results.md`` is rewritten after each variant. Needs the ``[train]`` extra.
@@ -35,6 +35,7 @@ FACTORS = (
     "sun", "backlight", "fruit_colour", "leaf_colour", "specular",
     "flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg",
 )  # fmt: skip
+NEW_FACTORS = ("texture",)  # factors added to the generator after the leave-one-out runs: tried by adding them
 COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 
@@ -60,8 +61,12 @@ def _split(variant: str) -> tuple[str, int]:
 
 
 def _spec(variant: str) -> str:
+    """The ``--domain`` spec of a variant. ``all`` is the twelve factors of dataset v2; ``+texture`` adds the
+    factor made after this ablation's first runs, so those rows stay comparable."""
     name, _ = _split(variant)
-    return name if name in ("all", "none") else f"all,{name}"
+    if name in ("all", "none"):
+        return {"all": "all,-texture", "none": "none"}[name]
+    return f"all,-texture,{name.lstrip('+')}" if name.startswith("+") else f"all,-texture,{name}"
 
 
 def _table(rows: list[dict]) -> str:
@@ -78,6 +83,8 @@ def _table(rows: list[dict]) -> str:
             d_ap = f"{r['ap50'] - base['ap50']:+.3f}"
         name, seed = _split(r["variant"])
         left_out = {"all": "(none)", "none": "all twelve"}.get(name, name.lstrip("-"))
+        if name.startswith("+"):
+            left_out = f"(none; {name[1:]} added)"
         if seed:
             left_out += f" (training seed {seed})"
         lines.append(
@@ -113,9 +120,11 @@ def main() -> int:
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     for v in variants:
         name, _ = _split(v)
-        if name not in ("all", "none") and name.lstrip("-") not in FACTORS:
-            known = ", ".join(FACTORS)
-            ap.error(f"unknown variant {v!r}: all, none or -FACTOR (FACTOR one of {known}), #SEED optional")
+        if name not in ("all", "none") and not (
+            (name.startswith("-") and name[1:] in FACTORS) or (name.startswith("+") and name[1:] in NEW_FACTORS)
+        ):
+            known, new = ", ".join(FACTORS), ", ".join(NEW_FACTORS)
+            ap.error(f"unknown variant {v!r}: all, none, -FACTOR ({known}) or +FACTOR ({new}), #SEED optional")
     weights = args.weights
     harvest = _harvest()
     for v in variants:
@@ -124,7 +133,7 @@ def main() -> int:
             continue
         t0 = time.monotonic()
         base, train_seed = _split(v)
-        name = base if base in ("all", "none") else "no-" + base.lstrip("-")
+        name = base if base in ("all", "none") else ("plus-" + base[1:] if base[0] == "+" else "no-" + base[1:])
         data, logf = args.work / f"data-{name}", args.work / f"{name}.log"
         run_id = f"gda-{name}" + (f"-seed{train_seed}" if train_seed else "")
         if not (data / "READY").is_file():  # a training-seed repeat reuses its variant's data
@@ -181,7 +190,7 @@ def main() -> int:
             "# Domain-randomisation factors: leave-one-out fine-tuning, the real-photo check\n\n"
             f"`python scripts/domain-ablation.py` ({args.train} training images per variant, seed {args.seed}, "
             f"{args.epochs} epochs at {args.imgsz} from {weights.name}, photo check on "
-            f"{args.photos.name}).\n\n" + _table([done[k] for k in variants if k in done])
+            f"{args.photos.name}).\n\n" + _table(list(done.values()))
         )
         log.info("%s: %s", v, row)
     return 0

@@ -63,7 +63,7 @@ def test_scene_factors_render(tmp_path):
     scene = ViewScene.random(np.random.default_rng([5, 0]), intr, rnd)
     try:
         base = scene.render_view(np.random.default_rng(11))
-        for name in ("sun", "fruit_colour", "leaf_colour", "specular"):
+        for name in ("sun", "fruit_colour", "leaf_colour", "specular", "texture"):
             scene.rnd = replace(rnd, domain=DomainRandomisation(factors=name, backlight_probability=1.0))
             view = scene.render_view(np.random.default_rng(11))
             diff = np.abs(view.rgb.astype(int) - base.rgb)
@@ -84,4 +84,40 @@ def test_domain_sheet(tmp_path):
 
     out = domain_contact_sheet(tmp_path / "dr.png", seed=1, n_views=1, scale=0.1)
     img = cv2.imread(str(out))
-    assert img is not None and img.shape[1] == 7 * 64
+    assert img is not None and img.shape[1] == 8 * 64  # none, 13 factors, all: two rows of 8
+
+
+def test_texture_factor_redraws_peels_and_restores_the_compiled_textures():
+    """`texture` draws new peel (one of the pool per fruit), bark and ground pixels and uploads them; a view
+    without it afterwards renders exactly as before any texture was drawn (the GPU copy is restored too), so
+    dataset v2 (`all,-texture`) keeps its bytes."""
+    from harvest_sim.camera import Intrinsics
+    from harvest_sim.views import ViewRandomisation, ViewScene
+
+    rnd = ViewRandomisation(domain=DomainRandomisation(factors="all,-texture"))
+    scene = ViewScene.random(np.random.default_rng([5, 0]), Intrinsics.from_hfov(160, 120, 65.0), rnd)
+    try:
+        h, m = scene._dr_handles, scene.model
+        before = scene.render_view(np.random.default_rng(11))
+        scene.rnd = replace(rnd, domain=DomainRandomisation(factors="all"))
+        textured = scene.render_view(np.random.default_rng(11))
+        assert not np.array_equal(m.tex_data, h.base_tex_data)
+        assert set(m.mat_texid[h.peel_materials, 1]) <= set(h.peel_textures)
+        assert np.abs(textured.rgb.astype(int) - before.rgb).mean() > 0.1
+        scene.rnd = rnd
+        after = scene.render_view(np.random.default_rng(11))
+        assert np.array_equal(m.tex_data, h.base_tex_data) and np.array_equal(m.mat_texid, h.base_mat_texid)
+        assert np.array_equal(after.rgb, before.rgb)
+    finally:
+        scene.close()
+
+
+def test_peel_texture_is_a_near_white_tint_with_blemishes():
+    from harvest_sim.domain import peel_texture
+
+    a = peel_texture(np.random.default_rng(3), 64, 64)
+    assert a.shape == (64, 64, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, peel_texture(np.random.default_rng(3), 64, 64))  # its own stream decides
+    assert np.median(a) > 180  # mostly peel: the material colour tints it
+    darkest = min(peel_texture(np.random.default_rng(s), 64, 64).min() for s in range(8))
+    assert darkest < 90  # some peels carry a dark blemish (sooty mould, russet)

@@ -106,9 +106,11 @@ def domain_contact_sheet(out_path: Path, seed: int = 3, n_views: int = 2, scale:
                 cv2.rectangle(tile, (0, 0), (tile.shape[1], 16), (0, 0, 0), -1)
                 cv2.putText(tile, name, (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
                 tiles.append(tile)
+            per_row = (len(columns) + 1) // 2  # two rows per view
+            while len(tiles) % per_row:  # each view starts a row
+                tiles.append(np.zeros_like(tiles[-1]))
     finally:
         scene.close()
-    per_row = 7
     h, w = tiles[0].shape[:2]
     rows = (len(tiles) + per_row - 1) // per_row
     sheet = np.zeros((rows * h, per_row * w, 3), dtype=np.uint8)

@@ -25,7 +25,9 @@ from harvest_sim.validation import require
 
 SCENE_FACTORS = ("sun", "backlight", "fruit_colour", "leaf_colour", "specular")
 IMAGE_FACTORS = ("flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg")
-FACTORS = SCENE_FACTORS + IMAGE_FACTORS
+# A factor's random stream is seeded by its position here: new factors go at the end, so that the older ones
+# keep their draws (dataset v2, made before `texture` existed, is `--domain all,-texture` byte for byte).
+FACTORS = SCENE_FACTORS + IMAGE_FACTORS + ("texture",)
 FACTOR_HELP = {
     "sun": "sun direction (any azimuth, 10-85 deg), intensity 0.35-1.3 and colour temperature",
     "backlight": "p 0.25: the sun behind the tree, facing the camera (leaf edges lit, fruit in shade)",
@@ -39,6 +41,8 @@ FACTOR_HELP = {
     "colour_grading": "saturation x0.85-1.5 and contrast x0.85-1.3 (phone-camera processing)",
     "noise": "sensor noise sigma 0.5-6 (8-bit levels), signal-dependent",
     "jpeg": "JPEG compression, quality 30-95",
+    "texture": "peel texture per fruit (oil-gland dots, mottling, blemishes: wind scars, russet, sooty mould), "
+    "bark and ground texture",
 }
 
 
@@ -106,6 +110,11 @@ class SceneHandles:
     base_mat_rgba: np.ndarray
     base_mat_specular: np.ndarray
     base_mat_shininess: np.ndarray
+    peel_textures: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # the peel texture pool
+    bark_texture: int = -1
+    ground_texture: int = -1
+    base_tex_data: np.ndarray | None = None  # model.tex_data at compile time
+    base_mat_texid: np.ndarray | None = None  # model.mat_texid at compile time
 
 
 def randomise_scene(
@@ -118,7 +127,8 @@ def randomise_scene(
     default_sun_dir: np.ndarray,
     default_sun_rgb: np.ndarray,
 ) -> dict:
-    """Apply the scene-level factors to ``model`` (restored to its base values first). Returns what was drawn."""
+    """Apply the scene-level factors to ``model`` (restored to its base values first). Returns what was drawn;
+    ``drawn["textures"]`` lists the texture ids whose pixels changed, which the renderer must upload again."""
     m = model
     m.geom_rgba[h.leaf_geoms] = h.base_geom_rgba[h.leaf_geoms]
     m.mat_rgba[:] = h.base_mat_rgba
@@ -166,6 +176,7 @@ def randomise_scene(
         rgb[young] = rgb[young] * 0.5 + np.array([0.35, 0.5, 0.12]) * 0.5
         m.geom_rgba[ids, :3] = np.clip(rgb, 0.01, 1)
         m.mat_rgba[h.bark_material, :3] = np.clip(h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1)
+    drawn["textures"] = randomise_textures(dr.on("texture"), m, h, streams("texture"))
     if dr.on("specular"):
         r = streams("specular")
         m.mat_specular[h.leaf_material] = r.uniform(0.1, 0.9)
@@ -173,6 +184,88 @@ def randomise_scene(
         m.mat_specular[h.peel_materials] = r.uniform(0.1, 0.7)
         m.mat_shininess[h.peel_materials] = r.uniform(0.2, 0.8)
     return drawn
+
+
+# --- textures ----------------------------------------------------------------------------------------------
+# Blemishes of citrus peel (as multipliers of the tinted peel colour): wind scar (pale grey-brown), russet
+# (rust mite, brown), sooty mould (near black), green regreening patch.
+BLEMISH_RGB = np.array([[0.78, 0.72, 0.62], [0.55, 0.40, 0.28], [0.22, 0.22, 0.20], [0.55, 0.85, 0.45]])
+
+
+def _texture_view(m, texid: int) -> np.ndarray:
+    """The texture's pixels as a writable (H, W, C) uint8 view into ``model.tex_data`` (cube: six faces stacked)."""
+    adr, h, w, c = int(m.tex_adr[texid]), int(m.tex_height[texid]), int(m.tex_width[texid]), int(m.tex_nchannel[texid])
+    return m.tex_data[adr : adr + h * w * c].reshape(h, w, c)
+
+
+def _smooth_noise(r: np.random.Generator, shape: tuple[int, int], scale_px: float) -> np.ndarray:
+    """Band-limited noise in [0, 1]: coarse white noise upsampled (cheap, no external noise library)."""
+    h, w = shape
+    small = r.random((max(2, int(h / scale_px)), max(2, int(w / scale_px)))).astype(np.float32)
+    up = cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+    return np.clip(up, 0.0, 1.0)
+
+
+def peel_texture(r: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """One procedural peel (H, W, 3) uint8, near white so that the material colour tints it: oil-gland dots of
+    random density and contrast, large-scale mottling, and with p 0.5 one to six blemishes."""
+    img = np.ones((height, width, 3), np.float32)
+    img *= 1.0 - r.uniform(0.0, 0.18) * _smooth_noise(r, (height, width), r.uniform(12, 48))[..., None]
+    glands = r.random((height, width)) < r.uniform(0.02, 0.2)
+    img[glands] *= 1.0 - r.uniform(0.05, 0.3)
+    if r.random() < 0.5:
+        for _ in range(int(r.integers(1, 7))):
+            mask = np.zeros((height, width), np.float32)
+            centre = (int(r.integers(width)), int(r.integers(height)))
+            axes = (int(r.uniform(0.03, 0.25) * width), int(r.uniform(0.03, 0.2) * height))
+            cv2.ellipse(mask, centre, axes, float(r.uniform(0, 180)), 0, 360, 1.0, -1)
+            rough = _smooth_noise(r, (height, width), r.uniform(3, 10))
+            mask = cv2.GaussianBlur(mask, (0, 0), r.uniform(1.0, 4.0)) * (0.5 + 0.5 * rough)
+            colour = BLEMISH_RGB[int(r.integers(len(BLEMISH_RGB)))]
+            strength = r.uniform(0.4, 1.0) * mask[..., None]
+            img = img * (1.0 - strength) + img * colour * strength
+    return np.clip(img * 255.0, 0, 255).astype(np.uint8)
+
+
+def _noise_texture(r: np.random.Generator, shape: tuple[int, int], base_rgb: np.ndarray, contrast: float) -> np.ndarray:
+    h, w = shape
+    n = 0.6 * _smooth_noise(r, (h, w), r.uniform(2, 8)) + 0.4 * _smooth_noise(r, (h, w), r.uniform(10, 40))
+    img = base_rgb[None, None, :] * (1.0 + contrast * (n[..., None] - 0.5) * 2.0)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> list[int]:
+    """With ``on``: new peel textures (one of the pool per fruit), bark and ground noise. Off: the compiled ones.
+    Returns the texture ids whose pixels differ from what the renderer last uploaded."""
+    if h.base_tex_data is None or h.base_mat_texid is None or len(h.peel_textures) == 0:
+        return []
+    texids = [int(t) for t in (*h.peel_textures, h.bark_texture, h.ground_texture) if t >= 0]
+    m.mat_texid[:] = h.base_mat_texid
+    if not on:
+        changed = [t for t in texids if not np.array_equal(_texture_view(m, t), _base_view(m, h, t))]
+        for t in changed:
+            _texture_view(m, t)[:] = _base_view(m, h, t)
+        return changed
+    for t in h.peel_textures:
+        px = _texture_view(m, int(t))
+        face_w = px.shape[1]
+        face = peel_texture(r, face_w, face_w)
+        px[:] = np.tile(face, (px.shape[0] // face_w, 1, 1))[..., : px.shape[2]]  # the same peel on each face
+    role = 1  # mjTEXROLE_RGB
+    m.mat_texid[h.peel_materials, role] = h.peel_textures[r.integers(len(h.peel_textures), size=len(h.peel_materials))]
+    for t, contrast in ((h.bark_texture, r.uniform(0.2, 0.6)), (h.ground_texture, r.uniform(0.1, 0.5))):
+        if t < 0:
+            continue
+        px = _texture_view(m, t)
+        base = _base_view(m, h, t).reshape(-1, px.shape[2]).mean(axis=0) * r.uniform(0.75, 1.25, px.shape[2])
+        px[:] = _noise_texture(r, px.shape[:2], base, contrast)
+    return texids
+
+
+def _base_view(m, h: SceneHandles, texid: int) -> np.ndarray:
+    adr, hh, w, c = int(m.tex_adr[texid]), int(m.tex_height[texid]), int(m.tex_width[texid]), int(m.tex_nchannel[texid])
+    assert h.base_tex_data is not None
+    return h.base_tex_data[adr : adr + hh * w * c].reshape(hh, w, c)
 
 
 # --- image-level factors -----------------------------------------------------------------------------------

@@ -88,6 +88,9 @@ def leaf_mesh_arrays(
     return verts, faces
 
 
+PEEL_TEXTURE_POOL = 4  # peel textures in the model: fruits of one view get different ones
+
+
 def _sub(parent: ET.Element, tag: str, **attrs) -> ET.Element:
     return ET.SubElement(parent, tag, {k: str(v) for k, v in attrs.items() if v is not None})
 
@@ -121,21 +124,23 @@ def _assets(root: ET.Element, layout: TreeLayout, style: SceneStyle) -> None:
         markrgb=_fmt(np.array(style.ground_rgb) * 0.7),
     )
     _sub(asset, "material", name="ground", texture="ground_tex", texrepeat="6 6", reflectance=0)
-    # Peel: white with darker oil-gland dots, tinted per fruit by the material colour.
-    _sub(
-        asset,
-        "texture",
-        name="peel_tex",
-        type="cube",
-        builtin="flat",
-        width=256,
-        height=256,
-        rgb1="1 1 1",
-        rgb2="1 1 1",
-        mark="random",
-        random=0.12,
-        markrgb="0.80 0.76 0.70",
-    )
+    # Peel: white with darker oil-gland dots, tinted per fruit by the material colour. peel_tex_1.. are the pool
+    # the `texture` domain factor redraws per view (harvest_sim.domain.randomise_textures); unused otherwise.
+    for k in range(PEEL_TEXTURE_POOL):
+        _sub(
+            asset,
+            "texture",
+            name="peel_tex" if k == 0 else f"peel_tex_{k}",
+            type="cube",
+            builtin="flat",
+            width=256,
+            height=256,
+            rgb1="1 1 1",
+            rgb2="1 1 1",
+            mark="random",
+            random=0.12,
+            markrgb="0.80 0.76 0.70",
+        )
     _sub(
         asset,
         "texture",

@@ -102,6 +102,12 @@ class SceneRenderer:
         segid = np.where(segid <= ngeom, segid, 0)
         return lut[segid]
 
+    def upload_textures(self, texids) -> None:
+        """Send textures whose pixels changed in ``model.tex_data`` to the GPU (the context copied them once)."""
+        self._gl.make_current()
+        for t in texids:
+            self._mj.mjr_uploadTexture(self.model, self._ctx, int(t))
+
     def close(self) -> None:
         if self._gl is not None:
             self._ctx.free()

@@ -17,7 +17,7 @@ import numpy as np
 
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical
 from harvest_sim.domain import DomainRandomisation, FactorStreams, SceneHandles, postprocess_image, randomise_scene
-from harvest_sim.mjcf import HIDDEN_POS, SceneStyle, build_scene_xml
+from harvest_sim.mjcf import HIDDEN_POS, PEEL_TEXTURE_POOL, SceneStyle, build_scene_xml
 from harvest_sim.occlusion import (
     FruitHandle,
     FruitView,
@@ -153,6 +153,7 @@ class ViewScene:
             dtype=int,
         )
         mat = lambda name: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, name)  # noqa: E731
+        tex = lambda name: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_TEXTURE, name)  # noqa: E731
         self._dr_handles = SceneHandles(
             sun_light=self._sun,
             leaf_geoms=np.array(self.leaf_ids + self.pool_ids, dtype=int),
@@ -163,6 +164,13 @@ class ViewScene:
             base_mat_rgba=self._base_mat_rgba,
             base_mat_specular=self.model.mat_specular.copy(),
             base_mat_shininess=self.model.mat_shininess.copy(),
+            peel_textures=np.array(
+                [tex("peel_tex")] + [tex(f"peel_tex_{k}") for k in range(1, PEEL_TEXTURE_POOL)], dtype=int
+            ),
+            bark_texture=tex("bark_tex"),
+            ground_texture=tex("ground_tex"),
+            base_tex_data=self.model.tex_data.copy(),
+            base_mat_texid=self.model.mat_texid.copy(),
         )
 
     @classmethod
@@ -228,7 +236,7 @@ class ViewScene:
         # The draws above keep the generator's stream as before; the domain factors draw from their own.
         streams = FactorStreams(rng)
         tinted = m.mat_rgba.copy()
-        randomise_scene(
+        drawn = randomise_scene(
             rnd.domain,
             m,
             replace(self._dr_handles, base_mat_rgba=tinted),
@@ -238,6 +246,8 @@ class ViewScene:
             m.light_dir[self._sun].copy(),
             m.light_diffuse[self._sun].copy(),
         )
+        if drawn["textures"]:
+            self.renderer.upload_textures(drawn["textures"])
         return streams
 
     def _choose_targets(self, views: list[FruitView], rng: np.random.Generator) -> dict[int, OcclusionLevel]:
