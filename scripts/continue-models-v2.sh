@@ -5,14 +5,23 @@
 # tail of the schedule is repeated at four times its length instead of restarting at 0.01. Resumable like the first phase:
 #   bash scripts/continue-models-v2.sh          # start/resume both in the background (1 torch thread each)
 #   bash scripts/continue-models-v2.sh --sync   # snapshot progress into training/v2-continued for a commit
+# A later phase sets where it starts from and its schedule, e.g. the third (a finish at a higher input size):
+#   STAGE=480 FROM=training/v2-continued IMGSZ=480 EPOCHS=4 LR0=0.001 LRF=0.1 CLOSE_MOSAIC=2 \
+#     bash scripts/continue-models-v2.sh        # runs/train-v2-480, training/v2-480
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
 H=.venv/bin/harvest
 DATA=data/citrus-amodal-v2/data.yaml
+STAGE=${STAGE:-continued}
+FROM=${FROM:-training/v2}    # the committed portable.pt of the phase before, per model
 EPOCHS=${EPOCHS:-20}
-PROJECT=runs/train-v2-continued
-OUT=training/v2-continued
+IMGSZ=${IMGSZ:-320}
+LR0=${LR0:-0.002}
+LRF=${LRF:-0.01}
+CLOSE_MOSAIC=${CLOSE_MOSAIC:-4}
+PROJECT=runs/train-v2-$STAGE
+OUT=training/v2-$STAGE
 mkdir -p "$PROJECT" runs/logs "$OUT"
 
 sync_one() {
@@ -34,17 +43,17 @@ fi
 start_one() {
   local model=$1 id=$2 run=$PROJECT/$2
   if [ -f "$run/weights/last.pt" ]; then
-    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"runs/logs/train-continued-$id.log" 2>&1 &
+    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
   elif [ -f "$OUT/$id/portable.pt" ]; then
     nohup nice -n 5 $H train --resume "$OUT/$id/portable.pt" --data "$DATA" --save-dir "$run" \
-      --threads 1 --workers 0 >>"runs/logs/train-continued-$id.log" 2>&1 &
+      --threads 1 --workers 0 >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
   else
-    nohup nice -n 5 $H train --model "$model" --model-id "$id" --data "$DATA" --imgsz 320 --epochs "$EPOCHS" \
-      --weights "training/v2/$id/portable.pt" --lr0 0.002 --warmup-epochs 0 --close-mosaic 4 --seed 0 \
+    nohup nice -n 5 $H train --model "$model" --model-id "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" \
+      --weights "$FROM/$id/portable.pt" --lr0 "$LR0" --lrf "$LRF" --warmup-epochs 0 --close-mosaic "$CLOSE_MOSAIC" --seed 0 \
       --workers 0 --threads 1 --cache --project "$PROJECT" --exist-ok \
-      >>"runs/logs/train-continued-$id.log" 2>&1 &
+      >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
   fi
-  echo "$id: pid $! (log runs/logs/train-continued-$id.log)"
+  echo "$id: pid $! (log runs/logs/train-$STAGE-$id.log)"
 }
 start_one GDA gda-yolo11n
 start_one B yolo11n

@@ -6,7 +6,8 @@
 # dataset v2's test mask mAP@50 (the bar in training/v2/eval-v1-models-on-v2.json).
 #   bash scripts/finish-models-v2.sh yolo11n              # export + eval + photo check, nothing installed
 #   bash scripts/finish-models-v2.sh yolo11n --install    # also replace the committed model if it is better
-# PHASE=continued: the same for the second phase (scripts/continue-models-v2.sh, runs/train-v2-continued); its
+# PHASE=continued (or a later STAGE of scripts/continue-models-v2.sh): the same for that phase
+# (runs/train-v2-<PHASE>); its
 # bar is the committed epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
 # lower by more than 0.005 mAP@50 (one fruit of a 60-image subset; zero occlusion is already at 0.99).
 set -euo pipefail
@@ -19,9 +20,8 @@ INSTALL=${2:-}
 PHASE=${PHASE:-first}
 case $PHASE in
   first) RUN=runs/train-v2/$ID OUT=runs/finish-v2/$ID BAR=training/v2/eval-v1-models-on-v2.json NOTES=training/v2/card-notes.md ;;
-  continued) RUN=runs/train-v2-continued/$ID OUT=runs/finish-v2-continued/$ID BAR=training/v2/eval/$ID-results.json
-    NOTES=training/v2-continued/card-notes.md ;;
-  *) echo "PHASE must be first or continued, got $PHASE" >&2; exit 1 ;;
+  *) RUN=runs/train-v2-$PHASE/$ID OUT=runs/finish-v2-$PHASE/$ID BAR=training/v2/eval/$ID-results.json
+    NOTES=training/v2-$PHASE/card-notes.md ;;
 esac
 MODELS=services/perception/harvest_perception/models
 DATA=data/citrus-amodal-v2
@@ -34,18 +34,18 @@ mkdir -p "$OUT"
 [ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
 
 # Better than the bar? first phase: v1 on dataset v2's test set (mask mAP@50; subsets reported, not used to
-# choose). continued: the committed v2 model on the test set, and no subset worse by more than 0.005.
+# choose). later phases: the committed v2 model on the test set, and no subset worse by more than 0.005.
 better=$($PY - "$ID" "$OUT/eval/results.json" "$BAR" "$PHASE" <<'EOF'
 import json, sys
 model_id, new_path, old_path, phase = sys.argv[1:]
 def map50(path, name):
     return {r["dataset"]: r["mask"]["map50"] for r in json.load(open(path))["results"] if r["model"] == name}
-old_name = model_id if phase == "continued" else {"gda-yolo11n": "gda-v1", "yolo11n": "b-v1"}[model_id]
+old_name = model_id if phase != "first" else {"gda-yolo11n": "gda-v1", "yolo11n": "b-v1"}[model_id]
 new, old = map50(new_path, model_id), map50(old_path, old_name)
 ok = new["test"] > old["test"]
 for dataset in old:
     print(f"{model_id} {dataset}: mask mAP@50 {new[dataset]:.3f} vs bar {old[dataset]:.3f}", file=sys.stderr)
-    if phase == "continued" and dataset != "test":
+    if phase != "first" and dataset != "test":
         ok = ok and new[dataset] >= old[dataset] - 0.005
 print("yes" if ok else "no", file=sys.stdout)
 EOF
