@@ -55,5 +55,6 @@ start_one() {
   fi
   echo "$id: pid $! (log runs/logs/train-$STAGE-$id.log)"
 }
-start_one GDA gda-yolo11n
-start_one B yolo11n
+for pair in ${MODELS:-GDA:gda-yolo11n B:yolo11n}; do  # MODELS="B:yolo11n": one model only
+  start_one "${pair%%:*}" "${pair#*:}"
+done

@@ -22,7 +22,7 @@ for m, label, c in [("gda-yolo11n", "GDA", "tab:orange"), ("yolo11n", "B", "tab:
             m5095.append(float(r["metrics/mAP50-95(M)"]))
     axes[0].plot(xs, m50, label=label, color=c)
     axes[1].plot(xs, m5095, label=label, color=c)
-for ax, t in zip(axes, ("val mask mAP@50", "val mask mAP@50:95")):
+for ax, t in zip(axes, ("val mask mAP@50", "val mask mAP@50:95"), strict=True):
     ax.axvline(40.5, color="grey", ls="--", lw=0.8)
     ax.text(41, ax.get_ylim()[0] + 0.02, "phase 2: lr0 0.002, no warm-up", fontsize=8)
     ax.set_xlabel("epoch (320 px, dataset v2)")
