@@ -48,13 +48,15 @@ class Tolerance:
 # 6 dataset test images and on 3 simulator views (docs/backends.md), f32 / f16 / bf16 / int8: box corners 2e-6 /
 # 0.5 % / 2.7 % / 13.8 % of the box (int8's worst: the amodal extent of a heavily hidden fruit; the next is 6 %),
 # scores 1e-6 / 0.001 / 0.014 / 0.06, smallest mask IoU 1.0 / 0.98 / 0.95 / 0.91, every confident instance
-# matched. The bounds leave about 2x.
+# matched. The bounds leave about 2x. The 480-input models of session 6: INT8 scores differ by up to 0.128 (GDA,
+# one instance on the 3 simulator views; 0.056 on the 6 dataset images; 256 calibration images instead of 64
+# gave 0.137 / 0.134), so the INT8 score bound is 0.2 (1.5x). Their test-set mAP@50 stays within 0.003 of f32.
 TOLERANCE = {
     "openvino f32": Tolerance(box=1e-4, score=1e-4, mask_iou=0.99, matched=1.0),
     "openvino f16": Tolerance(box=0.01, score=0.005, mask_iou=0.95, matched=0.95),
     "openvino bf16": Tolerance(box=0.06, score=0.03, mask_iou=0.9, matched=0.9),
-    "onnxruntime int8": Tolerance(box=0.25, score=0.12, mask_iou=0.85, matched=0.9),
-    "openvino int8": Tolerance(box=0.25, score=0.12, mask_iou=0.85, matched=0.9),
+    "onnxruntime int8": Tolerance(box=0.25, score=0.2, mask_iou=0.85, matched=0.9),
+    "openvino int8": Tolerance(box=0.25, score=0.2, mask_iou=0.85, matched=0.9),
 }
 
 
@@ -172,6 +174,6 @@ def test_the_agreement_check_catches_a_shift_a_score_and_a_missing_fruit() -> No
     shifted.add([_inst(10, 0.9)], [_inst(19, 0.9)], (64, 100))  # IoU 0.38: no match
     assert shifted.matched == 0 and any("matched 0/1" in f for f in shifted.within(tol))
     off = Agreement()
-    off.add([_inst(10, 0.9), _inst(60, 0.3)], [_inst(13, 0.7)], (64, 100))  # 0.3: below CONFIDENT, not counted
+    off.add([_inst(10, 0.9), _inst(60, 0.3)], [_inst(13, 0.65)], (64, 100))  # 0.3: below CONFIDENT, not counted
     fails = off.within(tol)
-    assert off.confident == 1 and any("scores differ by 0.2" in f for f in fails) and len(fails) == 2  # + mask IoU
+    assert off.confident == 1 and any("scores differ by 0.25" in f for f in fails) and len(fails) == 2  # + mask IoU
