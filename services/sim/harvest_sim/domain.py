@@ -192,10 +192,11 @@ def randomise_scene(
 BLEMISH_RGB = np.array([[0.78, 0.72, 0.62], [0.55, 0.40, 0.28], [0.22, 0.22, 0.20], [0.55, 0.85, 0.45]])
 
 
-def _texture_view(m, texid: int) -> np.ndarray:
-    """The texture's pixels as a writable (H, W, C) uint8 view into ``model.tex_data`` (cube: six faces stacked)."""
+def _texture_view(m, texid: int, data: np.ndarray | None = None) -> np.ndarray:
+    """The texture's pixels as a writable (H, W, C) uint8 view into ``model.tex_data`` (cube: six faces stacked),
+    or into ``data``, a copy of it (the compiled textures)."""
     adr, h, w, c = int(m.tex_adr[texid]), int(m.tex_height[texid]), int(m.tex_width[texid]), int(m.tex_nchannel[texid])
-    return m.tex_data[adr : adr + h * w * c].reshape(h, w, c)
+    return (m.tex_data if data is None else data)[adr : adr + h * w * c].reshape(h, w, c)
 
 
 def _smooth_noise(r: np.random.Generator, shape: tuple[int, int], scale_px: float) -> np.ndarray:
@@ -242,9 +243,9 @@ def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> 
     texids = [int(t) for t in (*h.peel_textures, h.bark_texture, h.ground_texture) if t >= 0]
     m.mat_texid[:] = h.base_mat_texid
     if not on:
-        changed = [t for t in texids if not np.array_equal(_texture_view(m, t), _base_view(m, h, t))]
+        changed = [t for t in texids if not np.array_equal(_texture_view(m, t), _texture_view(m, t, h.base_tex_data))]
         for t in changed:
-            _texture_view(m, t)[:] = _base_view(m, h, t)
+            _texture_view(m, t)[:] = _texture_view(m, t, h.base_tex_data)
         return changed
     for t in h.peel_textures:
         px = _texture_view(m, int(t))
@@ -257,15 +258,11 @@ def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> 
         if t < 0:
             continue
         px = _texture_view(m, t)
-        base = _base_view(m, h, t).reshape(-1, px.shape[2]).mean(axis=0) * r.uniform(0.75, 1.25, px.shape[2])
+        base = _texture_view(m, t, h.base_tex_data).reshape(-1, px.shape[2]).mean(axis=0) * r.uniform(
+            0.75, 1.25, px.shape[2]
+        )
         px[:] = _noise_texture(r, px.shape[:2], base, contrast)
     return texids
-
-
-def _base_view(m, h: SceneHandles, texid: int) -> np.ndarray:
-    adr, hh, w, c = int(m.tex_adr[texid]), int(m.tex_height[texid]), int(m.tex_width[texid]), int(m.tex_nchannel[texid])
-    assert h.base_tex_data is not None
-    return h.base_tex_data[adr : adr + hh * w * c].reshape(hh, w, c)
 
 
 # --- image-level factors -----------------------------------------------------------------------------------
