@@ -12,7 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
 H=.venv/bin/harvest
-DATA=data/citrus-amodal-v2/data.yaml
+DATA=${DATA:-data/citrus-amodal-v2/data.yaml}  # a later phase may add data (scripts/train-close-range.sh)
 STAGE=${STAGE:-continued}
 FROM=${FROM:-training/v2}    # the committed portable.pt of the phase before, per model
 EPOCHS=${EPOCHS:-20}

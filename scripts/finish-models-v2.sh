@@ -7,8 +7,8 @@
 #   bash scripts/finish-models-v2.sh yolo11n              # export + eval + photo check, nothing installed
 #   bash scripts/finish-models-v2.sh yolo11n --install    # also replace the committed model if it is better
 # PHASE=continued (or a later STAGE of scripts/continue-models-v2.sh): the same for that phase
-# (runs/train-v2-<PHASE>); its
-# bar is the committed epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
+# (runs/train-v2-<PHASE>); BAR=<results.json> sets the model to beat (PHASE=close: BAR=training/v2-480/eval/<id>-results.json); by default the
+# bar is the epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
 # lower by more than 0.005 mAP@50 (one fruit of a 60-image subset; zero occlusion is already at 0.99).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,9 +20,12 @@ INSTALL=${2:-}
 PHASE=${PHASE:-first}
 case $PHASE in
   first) RUN=runs/train-v2/$ID OUT=runs/finish-v2/$ID BAR=training/v2/eval-v1-models-on-v2.json NOTES=training/v2/card-notes.md ;;
-  *) RUN=runs/train-v2-$PHASE/$ID OUT=runs/finish-v2-$PHASE/$ID BAR=training/v2/eval/$ID-results.json
+  *) RUN=runs/train-v2-$PHASE/$ID OUT=runs/finish-v2-$PHASE/$ID BAR=${BAR:-training/v2/eval/$ID-results.json}
     NOTES=training/v2-$PHASE/card-notes.md ;;
 esac
+# the close-range set's test split (scripts/train-close-range.sh), when rendered, is evaluated as subset `close`
+CLOSE_SUBSET=()
+[ -f data/citrus-close/READY ] && CLOSE_SUBSET=(--subset close=data/citrus-close/data.yaml)
 MODELS=services/perception/harvest_perception/models
 DATA=data/citrus-amodal-v2
 [ -f "$RUN/weights/best.pt" ] || { echo "no $RUN/weights/best.pt: train first" >&2; exit 1; }
@@ -30,7 +33,7 @@ mkdir -p "$OUT"
 
 # each step is skipped when its output exists (rerun with a fresh runs/finish-v2/<id> to redo)
 [ -f "$OUT/$ID.onnx" ] || $H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID"
-[ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" --output "$OUT/eval"
+[ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" "${CLOSE_SUBSET[@]}" --output "$OUT/eval"
 [ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
 
 # Better than the bar? first phase: v1 on dataset v2's test set (mask mAP@50; subsets reported, not used to

@@ -78,3 +78,46 @@ def test_occlusion_subsets(dataset):
             assert 192 - 1 <= x and x + w <= 448 + 1 and 192 - 1 <= y and y + h <= 448 + 1
         originals = [a for a in coco["annotations"] if not coco["images"][a["image_id"] - 1]["augmented"]]
         assert originals and all(a["occlusion_level"] == level for a in originals)
+
+
+def _centre_fruit_ratios(root, split: str = "train") -> list[float]:
+    """Per image, the occlusion ratio of the annotated fruit whose amodal box centre is nearest the image centre."""
+    coco = json.loads((root / f"annotations_{split}.json").read_text())
+    out = []
+    for img in coco["images"]:
+        anns = [a for a in coco["annotations"] if a["image_id"] == img["id"]]
+        if not anns:
+            continue
+        c = np.array([img["width"] / 2, img["height"] / 2])
+        nearest = min(anns, key=lambda a: np.hypot(*(np.array(a["bbox"][:2]) + np.array(a["bbox"][2:]) / 2 - c)))
+        out.append(nearest["occlusion_ratio"])
+    return out
+
+
+def test_centre_level_weights_force_the_class_of_the_centre_fruit(tmp_path):
+    """The close-range set (scripts/train-close-range.sh) forces a class on each view's centre fruit; all-zero
+    weights (the default) leave the views as dataset v2 renders them."""
+    from harvest_sim.dataset import DatasetConfig, DatasetGenerator
+    from harvest_sim.occlusion import OcclusionLevel
+    from harvest_sim.views import ViewRandomisation
+
+    rnd = ViewRandomisation(camera_distance_m=(0.2, 0.4))
+    common = dict(seed=5, n_train=6, n_val=0, n_test=0, views_per_tree=3, subset_crops_per_class=0, randomisation=rnd)
+    plain = DatasetConfig(out_dir=tmp_path / "plain", **common)
+    high = DatasetConfig(out_dir=tmp_path / "high", centre_level_weights=(0.0, 0.0, 0.0, 1.0), **common)
+    assert DatasetGenerator(plain)._centre_level(1, 0, 0) is None
+    assert DatasetGenerator(high)._centre_level(1, 0, 0) is OcclusionLevel.HIGH
+    for cfg in (plain, high):
+        DatasetGenerator(cfg, progress=False).run()
+    forced, natural = _centre_fruit_ratios(tmp_path / "high"), _centre_fruit_ratios(tmp_path / "plain")
+    # the controller reaches the class for most centre fruits (not all: some cannot be covered from the pool)
+    assert sum(r >= 0.5 for r in forced) >= 3 and np.mean(forced) > np.mean(natural) + 0.2
+
+
+@pytest.mark.parametrize("weights", [(1.0, 1.0), (0.0, -1.0, 0.0, 1.0), (0.0, float("nan"), 0.0, 1.0)])
+def test_bad_centre_level_weights_name_the_field(tmp_path, weights):
+    from harvest_core.errors import ConfigError
+    from harvest_sim.dataset import DatasetConfig
+
+    with pytest.raises(ConfigError, match="centre_level_weights"):
+        DatasetConfig(out_dir=tmp_path, centre_level_weights=weights)

@@ -66,6 +66,16 @@ class DatasetConfig:
             "their fruits keep the training scale at the model input; the crop size: no canvas)"
         },
     )
+    # The harvest camera's pre-grasp view has the target fruit large and in the middle (median 131 px wide at
+    # 640x480, ~0.28 m away); dataset v2's views rarely do, at high occlusion almost never. A close-range set
+    # (docs/dataset.md) forces an occlusion class on each view's centre fruit with these weights.
+    centre_level_weights: tuple[float, float, float, float] = field(
+        default=(0.0, 0.0, 0.0, 0.0),
+        metadata={
+            "help": "weights (zero, low, medium, high) of an occlusion class forced on the fruit nearest each "
+            "view's image centre; all 0 (default, dataset v2): none"
+        },
+    )
     image_format: str = field(default="jpg", metadata={"help": "image file format: jpg or png"})
     jpeg_quality: int = 95
     labels: LabelPolicy = field(default_factory=LabelPolicy)
@@ -86,6 +96,12 @@ class DatasetConfig:
             f"must be 'jpg' or 'png', got {self.image_format!r}",
         )
         require_range(self.jpeg_quality, "dataset.jpeg_quality", 50, 100)
+        w = self.centre_level_weights
+        require(
+            len(w) == 4 and all(math.isfinite(x) and x >= 0 for x in w),
+            "dataset.centre_level_weights",
+            f"must be 4 finite weights >= 0 (zero, low, medium, high), got {tuple(w)}",
+        )
         require(
             16 <= self.crop_size <= min(self.width, self.height),
             "dataset.crop_size",
@@ -230,7 +246,7 @@ class DatasetGenerator:
                 scene = ViewScene.random(_rng(cfg.seed, code, tree), cfg.intrinsics, cfg.randomisation)
                 try:
                     for v in todo:
-                        view = scene.render_view(_rng(cfg.seed, code, tree, v, 1))
+                        view = scene.render_view(_rng(cfg.seed, code, tree, v, 1), self._centre_level(code, tree, v))
                         writer.write(
                             name(tree, v),
                             view.rgb,
@@ -242,6 +258,13 @@ class DatasetGenerator:
                     scene.close()
         coco = writer.coco(f"citrus-amodal {split}")
         _write_atomic(self.root / f"annotations_{split}.json", json.dumps(coco).encode())
+
+    def _centre_level(self, code: int, tree: int, view: int) -> OcclusionLevel | None:
+        """The class forced on a view's centre fruit, from its own stream (the view's stream stays as in v2)."""
+        w = np.asarray(self.cfg.centre_level_weights, dtype=float)
+        if w.sum() <= 0:
+            return None
+        return list(OcclusionLevel)[int(_rng(self.cfg.seed, code, tree, view, 3).choice(4, p=w / w.sum()))]
 
     # --- occlusion-sensitive subsets --------------------------------------------------------------------
     def _crop(
