@@ -6,6 +6,7 @@
 # dataset v2's test mask mAP@50 (the bar in training/v2/eval-v1-models-on-v2.json).
 #   bash scripts/finish-models-v2.sh yolo11n              # export + eval + photo check, nothing installed
 #   bash scripts/finish-models-v2.sh yolo11n --install    # also replace the committed model if it is better
+#   OVERRIDE="<why>" ... --install                        # or although it is not, the reason going into the card
 # PHASE=continued (or a later STAGE of scripts/continue-models-v2.sh): the same for that phase
 # (runs/train-v2-<PHASE>); BAR=<results.json> sets the model to beat (PHASE=close: BAR=training/v2-480/eval/<id>-results.json); by default the
 # bar is the epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
@@ -55,10 +56,16 @@ EOF
 )
 echo "$ID better than the bar ($BAR): $better"
 if [ "$INSTALL" = "--install" ]; then
-  [ "$better" = "yes" ] || { echo "not installing $ID: not better than $BAR" >&2; exit 2; }
+  NOTE_TEXT=$(cat "$NOTES")
+  if [ "$better" != "yes" ]; then
+    # OVERRIDE="<why>": install anyway, with the reason in the model card (a judgement, so it must be written down)
+    [ -n "${OVERRIDE:-}" ] || { echo "not installing $ID: not better than $BAR (OVERRIDE=\"<why>\" to install anyway)" >&2; exit 2; }
+    echo "installing $ID although it is not better than $BAR: $OVERRIDE" >&2
+    NOTE_TEXT="$NOTE_TEXT Installed although not better than $BAR on every set: $OVERRIDE"
+  fi
   cp "$OUT/$ID.onnx" "$MODELS/$ID.onnx"
   cp "$RUN/weights/best.pt" "$MODELS/$ID.pt"   # Ultralytics strips the optimizer from best.pt at the end of training
   $H model-card --onnx "$MODELS/$ID.onnx" --run "$RUN" --eval-json "$OUT/eval/results.json" --eval-name "$ID" \
-    --notes "$(cat "$NOTES")"
+    --notes "$NOTE_TEXT"
   echo "installed $MODELS/$ID.onnx, $ID.pt and $ID.md"
 fi

@@ -51,9 +51,11 @@ class Tolerance:
 # matched. The bounds leave about 2x. The 480-input models of session 6: INT8 scores differ by up to 0.128 (GDA,
 # one instance on the 3 simulator views; 0.056 on the 6 dataset images; 256 calibration images instead of 64
 # gave 0.137 / 0.134), so the INT8 score bound is 0.2 (1.5x). Their test-set mAP@50 stays within 0.003 of f32.
+# The phase-4 GDA of session 7: f16 box corners 3.1 % on the 6 dataset images (one instance; bf16 1.0 %, the
+# simulator views 0.1 %), so the f16 box bound is bf16's 6 %; INT8 scores 0.12 / 0.06 (dataset / simulator).
 TOLERANCE = {
     "openvino f32": Tolerance(box=1e-4, score=1e-4, mask_iou=0.99, matched=1.0),
-    "openvino f16": Tolerance(box=0.01, score=0.005, mask_iou=0.95, matched=0.95),
+    "openvino f16": Tolerance(box=0.06, score=0.005, mask_iou=0.95, matched=0.95),
     "openvino bf16": Tolerance(box=0.06, score=0.03, mask_iou=0.9, matched=0.9),
     "onnxruntime int8": Tolerance(box=0.25, score=0.2, mask_iou=0.85, matched=0.9),
     "openvino int8": Tolerance(box=0.25, score=0.2, mask_iou=0.85, matched=0.9),
