@@ -68,7 +68,7 @@ class DatasetConfig:
     )
     # The harvest camera's pre-grasp view has the target fruit large and in the middle (median 131 px wide at
     # 640x480, ~0.28 m away); dataset v2's views rarely do, at high occlusion almost never. A close-range set
-    # (docs/dataset.md) forces an occlusion class on each view's centre fruit with these weights.
+    # (docs/sim.md) forces an occlusion class on each view's centre fruit with these weights.
     centre_level_weights: tuple[float, float, float, float] = field(
         default=(0.0, 0.0, 0.0, 0.0),
         metadata={
