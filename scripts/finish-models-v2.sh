@@ -8,8 +8,9 @@
 #   bash scripts/finish-models-v2.sh yolo11n --install    # also replace the committed model if it is better
 #   OVERRIDE="<why>" ... --install                        # or although it is not, the reason going into the card
 # PHASE=continued (or a later STAGE of scripts/continue-models-v2.sh): the same for that phase
-# (runs/train-v2-<PHASE>); BAR=<results.json> sets the model to beat (PHASE=close: BAR=training/v2-480/eval/<id>-results.json); by default the
-# bar is the epoch-40 v2 model (training/v2/eval): better on the test set, and on no occlusion subset
+# (runs/train-v2-<PHASE>). BAR=<results.json> sets the model to beat (PHASE=close: the phase-3 model,
+# training/v2-480/eval/<id>-results.json); by default the bar is the epoch-40 v2 model (training/v2/eval):
+# better on the test set, and on no occlusion subset
 # lower by more than 0.005 mAP@50 (one fruit of a 60-image subset; zero occlusion is already at 0.99).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Models v2, phase 4 (issue 12): the harvest camera's close-range view. The pre-grasp view has its target fruit
 # ~0.28 m away, 114-161 px wide at 640x480 (10th-90th percentile); dataset v2 holds almost no fruit that large at
-# high occlusion (3 of its 654 test fruits, 22 of its 4575 training fruits are >= 100 px wide with occlusion >= 0.5), and the 480 finish lost mask
-# quality exactly there (docs/results.md, "The close-range view"). This renders the close-range set
+# high occlusion (>= 100 px wide with occlusion >= 0.5: 22 of its 4575 training and 3 of its 654 test fruits), and
+# the 480 finish lost mask quality exactly there (docs/results.md, "The close-range view"). This renders the close-range set
 # (data/citrus-close: 300 train + 100 test views, camera 0.2-0.4 m from a fruit, an occlusion class forced on the
 # centre fruit, leaning high) and continues both models from phase 3 on dataset v2 + that set, at 480:
 #   bash scripts/train-close-range.sh            # start/resume both in the background (1 torch thread each)
 #   bash scripts/train-close-range.sh --sync     # snapshot progress into training/v2-close for a commit
-#   PHASE=close bash scripts/finish-models-v2.sh <model_id> [--install]   # afterwards, as for the other phases
+#   PHASE=close BAR=training/v2-480/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
