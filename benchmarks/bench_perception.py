@@ -69,7 +69,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
     from ultralytics import YOLO
 
     yolo = YOLO(str(path), task="segment")
-    tensors = [seg._letterbox(im)[0].copy() for im in images]
+    tensors = [seg.new_letterbox()(im)[0].copy() for im in images]
     bgrs = [cv2.cvtColor(im, cv2.COLOR_RGB2BGR) for im in images]
     for im, x, bgr in zip(images[:2], tensors[:2], bgrs[:2], strict=False):  # warm-up
         raw_session.run(None, {input_name: x})

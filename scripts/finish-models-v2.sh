@@ -34,7 +34,9 @@ DATA=data/citrus-amodal-v2
 mkdir -p "$OUT"
 
 # each step is skipped when its output exists (rerun with a fresh runs/finish-v2/<id> to redo)
-[ -f "$OUT/$ID.onnx" ] || $H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID"
+# --dynamic: the service may shrink the input per frame (input_size_from_depth); at the default size the outputs
+# are those of a fixed-size export
+[ -f "$OUT/$ID.onnx" ] || $H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID" --dynamic
 [ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" "${CLOSE_SUBSET[@]}" --output "$OUT/eval"
 [ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
 

@@ -78,7 +78,7 @@ class TruthSegmenter:
     def __init__(self) -> None:
         self.masks: list[np.ndarray] = []
 
-    def segment(self, rgb: np.ndarray) -> list[_Instance]:
+    def segment(self, rgb: np.ndarray, input_size: int | None = None) -> list[_Instance]:
         import cv2
 
         return [_Instance(cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool), 0.9)
@@ -147,6 +147,9 @@ def test_the_eval_command_flags_are_generated_from_its_typed_config() -> None:
     args = parser.parse_args(["eval-localiser", "--scenes", "3", "--match-iou", "0.7", "--min-amodal-px", "50"])
     cfg = load_config(EvalConfig, "eval_localiser", None, overrides_from_flags(args), environ={})
     assert (cfg.scenes, cfg.first_seed, cfg.match_iou, cfg.min_amodal_px) == (3, 1000, 0.7, 50)
+    assert load_config(EvalConfig, "eval_localiser", None, ["input_size=depth"], environ={}).input_size == "depth"
+    with pytest.raises(ConfigError, match="config field 'input_size'"):
+        load_config(EvalConfig, "eval_localiser", None, ["input_size=100"], environ={})
     bad = parser.parse_args(["eval-localiser", "--scenes", "0", "--model", "none"])
     with pytest.raises(ConfigError, match="config field 'scenes': 0 must be >= 1"):
         bad.func(bad)

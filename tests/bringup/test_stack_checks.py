@@ -101,6 +101,9 @@ def test_refuses_a_localiser_with_another_depth_strategy(client_session, experim
         (["--perception", "magic"], "perception"),
         (["--perception", "oracle", "--model", "x.onnx"], "model"),
         (["--depth-strategy", "median"], "depth_strategy"),
+        (["--input-size", "300"], "input_size"),
+        (["--input-size", "near"], "input_size"),
+        (["--perception", "oracle", "--input-size", "depth"], "input_size"),
         (["--pick-timeout", "-1"], "pick_timeout_s"),
     ],
 )
@@ -123,6 +126,17 @@ def test_trial_flags_env_and_toml_reach_the_experiment_config(tmp_path, monkeypa
     cfg = _config(ExperimentConfig, "experiment", args)
     assert (cfg.levels, cfg.seed, cfg.trials_per_level, cfg.depth_strategy) == (("zero", "high"), 7, 54, "paper")
     assert str(cfg.out) == "x" and cfg.robot == "panda0"
+
+
+def test_the_input_size_reaches_perception_as_overrides():
+    from harvest_bringup.trial_config import ExperimentConfig
+
+    assert ExperimentConfig().perception_overrides() == []
+    assert ExperimentConfig(input_size="depth").perception_overrides() == ["input_size_from_depth=true"]
+    assert ExperimentConfig(input_size="320").perception_overrides() == [
+        "input_size=320",
+        "input_size_from_depth=false",
+    ]
 
 
 def test_demo_refuses_oracle_when_the_manifest_starts_no_simulator(tmp_path, caplog):

@@ -31,7 +31,7 @@ def test_openvino_f32_matches_onnxruntime():
     ort_seg = Segmenter(MODEL, opts, intra_op_threads=1)
     ov_seg = Segmenter(OpenVINOModel(MODEL, "CPU", "f32", threads=1), opts)
     assert ov_seg.model.active_providers == ["OpenVINO:CPU:f32"]
-    x, _ = ort_seg._letterbox(_frame())
+    x, _ = ort_seg.new_letterbox()(_frame())
     d_ort, p_ort = ort_seg.model.run(x)
     d_ov, p_ov = ov_seg.model.run(x)
     d_ort, p_ort = d_ort.copy(), p_ort.copy()

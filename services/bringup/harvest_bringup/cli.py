@@ -89,6 +89,8 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     }
     if cfg.depth_strategy:  # only when set, so that runs recorded before the field existed still resume
         meta["depth_strategy"] = cfg.depth_strategy
+    if cfg.input_size:  # likewise
+        meta["input_size"] = cfg.input_size
     if cfg.views > 1:  # likewise: a single-view run's run.json is what it was before --views
         from dataclasses import asdict
 
@@ -174,8 +176,11 @@ def _with_stack(args, body) -> int:
             proc.cmd += ["--gt-masks"]
         if proc.name == "perception" and args.perception == "oracle":
             proc.cmd += ["--oracle"]
-        elif proc.name == "perception" and args.model:
-            proc.cmd += ["--model", args.model]
+        elif proc.name == "perception":
+            if args.model:
+                proc.cmd += ["--model", args.model]
+            for override in args.perception_overrides():
+                proc.cmd += ["--set", override]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
         if proc.service == "localiser" and args.depth_strategy:

@@ -127,7 +127,7 @@ def _localise(
 
 
 def evaluate_scene(
-    seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: HandKinematics, segmenter=None
+    seed: int, cfg: EvalConfig, loc: LocalisationConfig, kin: HandKinematics, segmenter=None, sizer=None
 ) -> list[Record]:
     from harvest_sim.scene import HarvestScene
 
@@ -148,7 +148,8 @@ def evaluate_scene(
     predicted: list[np.ndarray] = []
     scores: list[float] = []
     if segmenter is not None:
-        for inst in segmenter.segment(rgb):
+        input_size = sizer(depth, intr.fx) if sizer is not None else None
+        for inst in segmenter.segment(rgb, input_size):
             predicted.append(inst.full_mask(intr.height, intr.width))
             scores.append(inst.score)
     matches = match_instances(predicted, [f.amodal_mask for f in fruits], cfg.match_iou)
@@ -179,15 +180,23 @@ def run_evaluation(cfg: EvalConfig, loc: LocalisationConfig | None = None, progr
     loc = loc or LocalisationConfig()
     kin = HandKinematics()
     segmenter = None
+    sizer = None
     result = EvalResult(cfg)
     if cfg.model:
+        from harvest_perception.config import PerceptionConfig
+        from harvest_perception.input_size import InputSizer
         from harvest_perception.segment import Segmenter
 
-        segmenter = Segmenter(cfg.model)
+        segmenter = Segmenter(cfg.model, input_size=0 if cfg.input_size in ("", "depth") else int(cfg.input_size))
         result.model_id = Path(cfg.model).name
+        if cfg.input_size == "depth":
+            d = PerceptionConfig()  # the service's defaults
+            sizer = InputSizer(segmenter.input_hw[0], d.min_input_size, d.max_fruit_input_px, d.fruit_diameter_m)
     seeds = range(cfg.first_seed, cfg.first_seed + cfg.scenes)
     for seed in tqdm(seeds, desc="scenes", disable=not progress, unit="scene"):
-        result.records.extend(evaluate_scene(seed, cfg, loc, kin, segmenter))
+        result.records.extend(evaluate_scene(seed, cfg, loc, kin, segmenter, sizer))
+    if sizer is not None:
+        log.info("input sizes chosen from the depth (size:frames): %s", sizer.summary())
     return result
 
 

@@ -15,12 +15,19 @@ class EvalConfig:
     match_iou: float = 0.5
     min_visible_px: int = 0  # ground-truth fruits with fewer visible pixels still count (high occlusion)
     min_amodal_px: int = 200  # fruits smaller than this in the image are not evaluated
+    # The model's input size: '' its own, N (a dynamic-input model), or 'depth': per frame from the depth image as
+    # the perception service's input_size_from_depth picks it (its config defaults)
+    input_size: str = ""
 
     def __post_init__(self) -> None:
         if self.scenes < 1:
             raise ConfigError("scenes", f"{self.scenes} must be >= 1")
         if not 0.0 < self.match_iou <= 1.0:
             raise ConfigError("match_iou", f"{self.match_iou} must be in (0, 1]")
+        if self.input_size not in ("", "depth") and not (
+            self.input_size.isdigit() and int(self.input_size) > 0 and int(self.input_size) % 32 == 0
+        ):
+            raise ConfigError("input_size", f"'{self.input_size}' is neither 'depth' nor a multiple of 32")
         for name in ("min_visible_px", "min_amodal_px"):
             if getattr(self, name) < 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be >= 0")

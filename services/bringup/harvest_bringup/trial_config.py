@@ -45,6 +45,19 @@ class _PerceptionChoice:
         "the localiser's depth strategy for this run: robust or paper (default: the localiser's own config, "
         "robust); recorded in run.json",
     )
+    input_size: str = _h(
+        "",
+        "perception's input size for this run: N (a multiple of 32, a dynamic-input model) or 'depth' (per frame "
+        "from the depth image, docs/perception.md); default: perception's own config; recorded in run.json",
+    )
+
+    def perception_overrides(self) -> list[str]:
+        """``--set`` overrides for the perception process that ``input_size`` asks for."""
+        if self.input_size == "depth":
+            return ["input_size_from_depth=true"]
+        if self.input_size:
+            return [f"input_size={int(self.input_size)}", "input_size_from_depth=false"]
+        return []
 
     def _check_perception(self) -> None:
         if self.perception not in PERCEPTION_MODES:
@@ -55,6 +68,11 @@ class _PerceptionChoice:
             raise ConfigError("model", f"no such file: {self.model}")
         if self.depth_strategy not in DEPTH_STRATEGIES:
             raise ConfigError("depth_strategy", f"'{self.depth_strategy}' is not one of robust, paper")
+        if self.input_size and self.input_size != "depth":
+            if not self.input_size.isdigit() or int(self.input_size) % 32 or int(self.input_size) == 0:
+                raise ConfigError("input_size", f"'{self.input_size}' is neither 'depth' nor a multiple of 32")
+        if self.input_size and self.perception == "oracle":
+            raise ConfigError("input_size", "the oracle runs no model")
 
 
 @dataclass

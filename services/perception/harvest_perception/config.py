@@ -68,6 +68,20 @@ class PerceptionConfig(ServiceConfig):
         default=False,
         metadata={"help": "overlap decoding, inference and post-processing on three threads (for GPU/NPU inference)"},
     )
+    # Input size. A dynamic-input model (harvest export --dynamic, the packaged ones) runs at any multiple of 32;
+    # a fixed one only at its own size. input_size_from_depth picks it per frame (harvest_perception/input_size.py):
+    # the largest size up to input_size at which a fruit at the frame's working depth stays at most
+    # max_fruit_input_px wide (measured: docs/results.md, "Input size by fruit size").
+    input_size: int = field(
+        default=0, metadata={"help": "letterbox size (a multiple of 32); 0: the model's own (metadata imgsz)"}
+    )
+    input_size_from_depth: bool = field(
+        default=False,
+        metadata={"help": "per frame, shrink the input so that the expected fruit stays <= max_fruit_input_px wide"},
+    )
+    max_fruit_input_px: float = 80.0
+    min_input_size: int = 256
+    fruit_diameter_m: float = 0.075  # a typical orange; sets the expected fruit width with the depth and fx
     expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
     expected_height: int = 0
     max_frame_pixels: int = 4096 * 4096  # larger frames are dropped as wrong_size (protects memory)
@@ -117,6 +131,20 @@ class PerceptionConfig(ServiceConfig):
             raise ConfigError("expected_width", "set both expected_width and expected_height, or neither")
         if self.max_frame_pixels < 1:
             raise ConfigError("max_frame_pixels", "must be >= 1")
+        for name in ("input_size", "min_input_size"):
+            value = getattr(self, name)
+            if value < 0 or value % 32 or (name == "min_input_size" and value == 0):
+                raise ConfigError(
+                    name, f"{value} is not a multiple of 32" + (" (or 0)" if name == "input_size" else "")
+                )
+        if self.input_size and self.min_input_size > self.input_size:
+            raise ConfigError("min_input_size", f"{self.min_input_size} is above input_size {self.input_size}")
+        if not self.max_fruit_input_px > 8:
+            raise ConfigError("max_fruit_input_px", f"{self.max_fruit_input_px} px is too small (must be > 8)")
+        if not 0.01 <= self.fruit_diameter_m <= 0.3:
+            raise ConfigError("fruit_diameter_m", f"{self.fruit_diameter_m} m is not a fruit size (0.01-0.3 m)")
+        if self.input_size_from_depth and self.pipelined:
+            raise ConfigError("input_size_from_depth", "is for one frame at a time: set pipelined = false")
 
     @property
     def model_path(self) -> Path:

@@ -69,6 +69,21 @@ class ModelInfo:
     detections_name: str = "output0"
     protos_name: str = "output1"
     metadata: dict[str, str] = field(default_factory=dict)
+    dynamic_input: bool = False  # the input's H and W are free: input_hw is only the default (metadata imgsz)
+
+    def input_hw_for(self, size: int) -> tuple[int, int]:
+        """The square letterbox target of ``size`` (0: the default ``input_hw``); only a dynamic input may change."""
+        if size == 0 or (size, size) == self.input_hw:
+            return self.input_hw
+        if not self.dynamic_input:
+            h, w = self.input_hw
+            raise ModelLayoutError(
+                f"{self.model_id}: the input is fixed at {w}x{h}; input size {size} needs a dynamic-input model "
+                "(harvest export --dynamic)"
+            )
+        if size < 32 or size % 32:
+            raise ModelLayoutError(f"{self.model_id}: input size {size} is not a positive multiple of 32")
+        return (size, size)
 
     @property
     def precision(self) -> str:
@@ -86,6 +101,7 @@ class ModelInfo:
         return (
             f"{self.model_id}: input {w}x{h}, {self.num_classes} classes, {self.num_masks} mask coefficients, "
             f"protos {self.proto_hw[1]}x{self.proto_hw[0]}"
+            + (" (dynamic input: any multiple of 32)" if self.dynamic_input else "")
             + (", end-to-end (NMS in the graph)" if self.end2end else "")
             + (f", {self.precision}" if self.precision != "f32" else "")
         )
@@ -182,7 +198,8 @@ def _validate(path: Path, session: Any) -> ModelInfo:
     if len(inp.shape) != 4 or _dim(inp.shape[1]) != 3 or _dim(inp.shape[0]) not in (1, None):
         raise ModelLayoutError(f"{where} input '{inp.name}' is {_shape_str(inp.shape)}, expected [1, 3, H, W]")
     h, w = _dim(inp.shape[2]), _dim(inp.shape[3])
-    if h is None or w is None:
+    dynamic_input = h is None or w is None
+    if dynamic_input:
         if "imgsz" not in meta:
             raise ModelLayoutError(
                 f"{where} input '{inp.name}' has a dynamic size {_shape_str(inp.shape)} and no 'imgsz' metadata"
@@ -260,6 +277,7 @@ def _validate(path: Path, session: Any) -> ModelInfo:
         num_masks=nm,
         proto_hw=(mh, mw),
         end2end=end2end,
+        dynamic_input=dynamic_input,
         names=names or {i: str(i) for i in range(nc)},
         detections_name=det.name,
         protos_name=proto.name,
@@ -300,31 +318,34 @@ class SegmentationModel:
             raise ModelLoadError(f"onnxruntime cannot load {self.path}: {type(exc).__name__}: {exc}") from exc
         self.info = _validate(self.path, self.session)
         self.active_providers = list(self.session.get_providers())
-        self._binding = None
-        if self.active_providers[0] == "CPUExecutionProvider":
-            self._binding = self._bind_outputs()
+        # On the CPU, outputs go to buffers allocated once per input shape (IO binding); a dynamic-input model
+        # gets one binding per size it runs at, made from the shapes of its first run at that size.
+        self._bind = self.active_providers[0] == "CPUExecutionProvider"
+        self._bindings: dict[tuple[int, ...], tuple[Any, dict[str, np.ndarray]]] = {}
         log.info("loaded %s on %s", self.info.describe(), ", ".join(self.active_providers))
 
-    def _bind_outputs(self):
-        out_shapes = {o.name: o.shape for o in self.session.get_outputs()}
-        if not all(_dim(d) for s in out_shapes.values() for d in s):
-            return None  # dynamic output shapes: let onnxruntime allocate
+    def _binding_for(self, shape: tuple[int, ...], out_shapes: dict[str, tuple[int, ...]]):
         types = {o.name: _ORT_FLOAT_TYPES[o.type] for o in self.session.get_outputs()}
-        self._outputs = {n: np.empty(s, types[n]) for n, s in out_shapes.items()}
+        outputs = {n: np.empty(s, types[n]) for n, s in out_shapes.items()}
         binding = self.session.io_binding()
-        for name, buf in self._outputs.items():
+        for name, buf in outputs.items():
             binding.bind_output(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
-        return binding
+        self._bindings[shape] = (binding, outputs)
+        return self._bindings[shape]
 
     def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         info = self.info
-        if self._binding is not None:
+        bound = self._bindings.get(x.shape) if self._bind else None
+        if bound is not None:
+            binding, outputs = bound
             x = np.ascontiguousarray(x)
-            self._binding.bind_input(info.input_name, "cpu", 0, x.dtype, list(x.shape), x.ctypes.data)
-            self.session.run_with_iobinding(self._binding)
-            det, proto = self._outputs[info.detections_name], self._outputs[info.protos_name]
+            binding.bind_input(info.input_name, "cpu", 0, x.dtype, list(x.shape), x.ctypes.data)
+            self.session.run_with_iobinding(binding)
+            det, proto = outputs[info.detections_name], outputs[info.protos_name]
         else:
             det, proto = self.session.run([info.detections_name, info.protos_name], {info.input_name: x})
+            if self._bind:  # from the next frame of this shape on, into buffers of their own
+                self._binding_for(x.shape, {info.detections_name: det.shape, info.protos_name: proto.shape})
         if det.dtype != np.float32:
             det, proto = det.astype(np.float32), proto.astype(np.float32)
         return det[0], proto[0]
@@ -394,7 +415,8 @@ class OpenVINOModel(SegmentationModel):
             raise ModelLoadError(f"openvino cannot compile {self.path} for {device}: {exc}") from exc
         self.request = self.compiled.create_infer_request()
         self.active_providers = [f"OpenVINO:{device}:{precision}"]
-        self._binding = None
+        self._bind = False
+        self._bindings = {}
         self.session = None
         log.info("loaded %s on %s", self.info.describe(), self.active_providers[0])
 

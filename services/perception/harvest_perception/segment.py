@@ -123,35 +123,55 @@ class Segmenter:
         options: SegmentOptions | None = None,
         providers: tuple[str, ...] | list[str] = ("cpu",),
         intra_op_threads: int = 0,
+        input_size: int = 0,
     ) -> None:
         if not isinstance(model, SegmentationModel):
             model = SegmentationModel(model, providers=providers, intra_op_threads=intra_op_threads)
         self.model = model
         self.info = model.info
         self.options = options or SegmentOptions()
-        self._letterbox = Letterbox(self.info.input_hw, self.info.input_dtype)
-        self._masks = MaskDecoder(self.info.proto_hw)
+        # The default letterbox target: the model's own, or (a dynamic-input model) input_size x input_size.
+        self.input_hw = self.info.input_hw_for(input_size)
+        self._letterboxes: dict[tuple[int, int], Letterbox] = {}
+        self._masks: dict[tuple[int, int], MaskDecoder] = {}
         self._classes = np.asarray(self.options.classes, np.int64)
         self._logit_threshold = probability_to_logit(self.options.mask_threshold)
 
-    def segment(self, rgb: np.ndarray) -> list[Instance]:
-        """Amodal instances of one HxWx3 uint8 RGB frame, best score first."""
-        return self.run(rgb).instances
+    def _letterbox_for(self, input_size: int | None) -> Letterbox:
+        hw = self.input_hw if not input_size else self.info.input_hw_for(input_size)
+        lb = self._letterboxes.get(hw)
+        if lb is None:
+            lb = self._letterboxes[hw] = Letterbox(hw, self.info.input_dtype)
+        return lb
 
-    def run(self, rgb: np.ndarray) -> SegmentResult:
+    def _mask_decoder(self, proto_hw: tuple[int, int]) -> MaskDecoder:
+        dec = self._masks.get(proto_hw)
+        if dec is None:
+            dec = self._masks[proto_hw] = MaskDecoder(proto_hw)
+        return dec
+
+    def segment(self, rgb: np.ndarray, input_size: int | None = None) -> list[Instance]:
+        """Amodal instances of one HxWx3 uint8 RGB frame, best score first.
+
+        ``input_size`` letterboxes this frame to ``input_size`` x ``input_size`` instead of the default (a
+        dynamic-input model only; :func:`harvest_perception.input_size.choose_input_size` picks it per frame).
+        """
+        return self.run(rgb, input_size).instances
+
+    def run(self, rgb: np.ndarray, input_size: int | None = None) -> SegmentResult:
         """:meth:`segment` with the timings of each stage."""
-        return self.finish(self.infer(self.prepare(rgb)))
+        return self.finish(self.infer(self.prepare(rgb, input_size=input_size)))
 
     # The three stages, for a pipeline that overlaps them (harvest_perception.pipeline): each frame's
     # stages run in order, different frames' stages at once. Thread-safety is the caller's part: ``prepare``
     # into a letterbox no other frame is using (``new_letterbox``), ``infer(..., copy=True)`` so that the next
     # inference does not overwrite the outputs, and ``finish`` from one thread (it reuses the mask buffers).
     def new_letterbox(self) -> Letterbox:
-        return Letterbox(self.info.input_hw, self.info.input_dtype)
+        return Letterbox(self.input_hw, self.info.input_dtype)
 
-    def prepare(self, rgb: np.ndarray, letterbox: Letterbox | None = None) -> Prepared:
+    def prepare(self, rgb: np.ndarray, letterbox: Letterbox | None = None, input_size: int | None = None) -> Prepared:
         t0 = time.perf_counter()
-        lb = letterbox or self._letterbox
+        lb = letterbox or self._letterbox_for(input_size)
         x, geometry = lb(rgb)
         return Prepared(x, geometry, lb, (time.perf_counter() - t0) * 1e3)
 
@@ -174,7 +194,8 @@ class Segmenter:
             )
         boxes = geometry.boxes_to_source(det.boxes.copy())
         src_hw = geometry.src_hw
-        crops = self._masks.decode(protos, det.coeffs, boxes, src_hw, self._logit_threshold)
+        masks = self._mask_decoder((int(protos.shape[-2]), int(protos.shape[-1])))
+        crops = masks.decode(protos, det.coeffs, boxes, src_hw, self._logit_threshold)
         instances = []
         for i, crop in enumerate(crops):
             if crop is None:  # Ultralytics drops instances whose mask is empty

@@ -21,12 +21,15 @@ from collections import deque
 import numpy as np
 
 from harvest.v1 import health_pb2
-from harvest_core.errors import ConfigError
-from harvest_core.frames import RgbdFrameView
+from harvest_core.errors import ConfigError, DecodeError
+from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import DEFAULT_MODEL, MODELS_DIR, PerceptionConfig
+from .errors import ModelLayoutError
+from .input_size import InputSizer
 from .intake import FrameIntake, Rejected, SeqTracker
+from .model import SegmentationModel
 from .pipeline import FramePipeline
 from .segment import MASK_CODECS, Segmenter, SegmentResult, to_message
 
@@ -65,8 +68,27 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
             model = OpenVINOModel(path, cfg.openvino_device, cfg.openvino_precision, cfg.intra_op_threads)
         except ModelLoadError as exc:
             raise ConfigError("backend", str(exc)) from exc
-        return Segmenter(model, cfg.segment_options())
-    return Segmenter(path, cfg.segment_options(), providers=cfg.providers, intra_op_threads=cfg.intra_op_threads)
+    else:
+        model = SegmentationModel(path, providers=cfg.providers, intra_op_threads=cfg.intra_op_threads)
+    try:
+        segmenter = Segmenter(model, cfg.segment_options(), input_size=cfg.input_size)
+    except ModelLayoutError as exc:
+        raise ConfigError("input_size", str(exc)) from exc
+    if cfg.input_size_from_depth and not model.info.dynamic_input:
+        raise ConfigError(
+            "input_size_from_depth",
+            f"{path.name} has a fixed input; export it with harvest export --dynamic, or set this false",
+        )
+    if cfg.min_input_size > segmenter.input_hw[0]:
+        raise ConfigError("min_input_size", f"{cfg.min_input_size} is above the input size {segmenter.input_hw[0]}")
+    return segmenter
+
+
+def build_input_sizer(cfg: PerceptionConfig, segmenter: Segmenter) -> InputSizer | None:
+    """The per-frame input-size rule, or None when every frame runs at the segmenter's size."""
+    if not cfg.input_size_from_depth:
+        return None
+    return InputSizer(segmenter.input_hw[0], cfg.min_input_size, cfg.max_fruit_input_px, cfg.fruit_diameter_m)
 
 
 def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
@@ -84,7 +106,9 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         providers=",".join(segmenter.model.active_providers),
         model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
         pipelined=str(cfg.pipelined).lower(),
+        input_size=str(segmenter.input_hw[0]) + (" or less, from the depth" if cfg.input_size_from_depth else ""),
     )
+    sizer = build_input_sizer(cfg, segmenter)
     codec = MASK_CODECS[cfg.mask_codec]
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
     intake = FrameIntake(expected, cfg.max_frame_pixels)
@@ -164,8 +188,19 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         if isinstance(rgb, Rejected):
             on_drop(rgb.reason, rgb.detail)
             continue
+        input_size = None
+        if sizer is not None:
+            try:
+                input_size = sizer(decode_depth(item.message), item.message.intrinsics.fx)
+                if sizer.chosen[input_size] == 1:
+                    log.info(
+                        "first frame at input %dx%d (frame seq %d)", input_size, input_size, item.message.header.seq
+                    )
+            except DecodeError as exc:  # no usable depth: this frame runs at the default size
+                warn_bad("frame seq %d: depth unusable for the input size (%s)", item.message.header.seq, exc)
+            node.info["input_sizes"] = sizer.summary()
         try:
-            result = segmenter.run(rgb)
+            result = segmenter.run(rgb, input_size)
         except Exception:  # a model/runtime failure on one frame must not stop the stream
             counters.on_dropped("inference_error")
             log.exception("segmentation of frame seq %d failed", item.message.header.seq)

@@ -79,3 +79,28 @@ def test_ultralytics_still_loads_the_onnx(exported, tiny_data):
         str(tiny_data.parent / "images" / "val" / "000.png"), imgsz=IMGSZ, verbose=False
     )
     assert results[0].names == {0: "citrus"}
+
+
+def test_a_dynamic_export_runs_at_any_size_and_equals_the_fixed_one(exported, offline_run, tmp_path):
+    import onnxruntime as ort
+
+    from harvest_perception.model import SegmentationModel
+    from harvest_perception.train.config import ExportConfig
+    from harvest_perception.train.export import export_onnx, onnx_input_shape, read_onnx_metadata
+
+    dyn = export_onnx(
+        ExportConfig(
+            weights=offline_run[0] / "weights" / "best.pt", output=tmp_path / "d.onnx", model_id="d", dynamic=True
+        )
+    )
+    assert onnx_input_shape(dyn)[2:] == ["height", "width"] and onnx_input_shape(exported)[2:] == [IMGSZ, IMGSZ]
+    assert json.loads(read_onnx_metadata(dyn)["imgsz"]) == [IMGSZ, IMGSZ]  # the default size the service uses
+    info = SegmentationModel(dyn, intra_op_threads=1).info
+    assert info.dynamic_input and info.input_hw == (IMGSZ, IMGSZ)
+    fixed = ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
+    free = ort.InferenceSession(str(dyn), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), np.float32)
+    for a, b in zip(fixed.run(None, {"images": x}), free.run(None, {"images": x}), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    big = free.run(None, {"images": np.zeros((1, 3, IMGSZ + 32, IMGSZ + 64), np.float32)})
+    assert big[1].shape[2:] == ((IMGSZ + 32) // 4, (IMGSZ + 64) // 4)

@@ -108,6 +108,9 @@ class ExportConfig:
     imgsz: int | None = _h(None, "input size (none: the size it was trained at)")
     opset: int = 17
     simplify: bool = _h(True, "simplify the graph with onnxslim")
+    dynamic: bool = _h(
+        False, "dynamic input height and width (imgsz stays the default): the service may pick its input size"
+    )
     data: Path | None = _h(None, "data.yaml whose hash goes into the metadata (none: the training run's)")
     int8: bool = _h(False, "also write NAME.int8.onnx beside NAME.onnx: static INT8 quantisation, QDQ, calibrated")
     calibration_images: int = _h(64, "with --int8: how many images calibrate the activation ranges")

@@ -71,8 +71,21 @@ def read_onnx_metadata(path: Path) -> dict[str, str]:
     return dict(session.get_modelmeta().custom_metadata_map)
 
 
+def onnx_input_shape(path: Path) -> list[int | str]:
+    """The first input's dims: ints, or the names of dynamic ones (``"height"``)."""
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    return [d.dim_value if d.HasField("dim_value") else (d.dim_param or "?") for d in dims]
+
+
 def export_onnx(cfg: ExportConfig) -> Path:
-    """Export ``cfg.weights`` to ``cfg.output`` (fixed input 1x3xHxW) and return the output path."""
+    """Export ``cfg.weights`` to ``cfg.output`` and return the output path.
+
+    The input is 1x3xHxW, fixed at ``imgsz`` or, with ``cfg.dynamic``, of any H and W (multiples of 32; the
+    metadata ``imgsz`` is then the default size the service letterboxes to).
+    """
     from ultralytics import YOLO
 
     from harvest_perception.train.complexity import model_complexity
@@ -89,7 +102,9 @@ def export_onnx(cfg: ExportConfig) -> Path:
     complexity = model_complexity(yolo.model)
     data_hash = _data_hash(cfg, train_args)
     exported = Path(
-        yolo.export(format="onnx", imgsz=imgsz, opset=cfg.opset, simplify=cfg.simplify, dynamic=False, device="cpu")
+        yolo.export(
+            format="onnx", imgsz=imgsz, opset=cfg.opset, simplify=cfg.simplify, dynamic=cfg.dynamic, device="cpu"
+        )
     )
     names = {str(k): v for k, v in yolo.model.names.items()}
     _write_metadata(
@@ -110,7 +125,15 @@ def export_onnx(cfg: ExportConfig) -> Path:
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
     if exported.resolve() != cfg.output.resolve():
         shutil.move(str(exported), cfg.output)
-    LOG.info("exported %s -> %s (imgsz %d, nm %d, %s)", cfg.weights, cfg.output, imgsz, head.nm, data_hash)
+    LOG.info(
+        "exported %s -> %s (imgsz %d%s, nm %d, %s)",
+        cfg.weights,
+        cfg.output,
+        imgsz,
+        ", dynamic input" if cfg.dynamic else "",
+        head.nm,
+        data_hash,
+    )
     return cfg.output
 
 

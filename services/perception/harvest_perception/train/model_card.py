@@ -150,7 +150,7 @@ def _schedule(cfg: dict) -> str:
 
 
 def render_model_card(inp: ModelCardInputs) -> str:
-    from harvest_perception.train.export import read_onnx_metadata
+    from harvest_perception.train.export import onnx_input_shape, read_onnx_metadata
 
     meta = read_onnx_metadata(inp.onnx)
     evaluation = json.loads(inp.eval_json.read_text())
@@ -162,11 +162,16 @@ def render_model_card(inp: ModelCardInputs) -> str:
     run = json.loads((inp.run_dir / RUN_INFO).read_text())
     epochs_done, seconds, _ = _training_summary(inp.run_dir)
     cfg = run["config"]
+    h, w = json.loads(meta["imgsz"]) if "imgsz" in meta else (cfg["imgsz"], cfg["imgsz"])
+    dims = onnx_input_shape(inp.onnx)
+    dynamic = any(isinstance(d, str) for d in dims[2:])
+    shape = f"1x3xHxW, dynamic (H, W multiples of 32; default {w}x{h})" if dynamic else f"1x3x{h}x{w}"
+    export_flags = (" --dynamic" if dynamic else "") + (f" --imgsz {h}" if h != cfg["imgsz"] else "")
     lines = [
         f"# Model card: {inp.model_id}",
         "",
         (
-            f"- File: `{inp.onnx.name}` (ONNX opset {meta.get('opset', '?')}, input 1x3x{cfg['imgsz']}x{cfg['imgsz']}, "
+            f"- File: `{inp.onnx.name}` (ONNX opset {meta.get('opset', '?')}, input {shape}, "
             f"outputs output0 [1, 4+nc+nm, anchors] and output1 [1, nm, H/4, W/4], nm = {meta['nm']})"
         ),
         f"- Architecture: `{Path(run['model_yaml']).name}` (see docs/model.md)",
@@ -203,7 +208,8 @@ def render_model_card(inp: ModelCardInputs) -> str:
         "```",
         run["command"],
         *[c for c in run.get("resumed", [])],
-        f"harvest export {inp.run_dir / 'weights' / 'best.pt'} --output {inp.onnx} --model-id {inp.model_id}",
+        f"harvest export {inp.run_dir / 'weights' / 'best.pt'} --output {inp.onnx} --model-id {inp.model_id}"
+        + export_flags,
         evaluation["command"],
         "```",
     ]
