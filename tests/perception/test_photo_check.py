@@ -83,6 +83,42 @@ def test_matching_is_one_to_one_best_score_first():
     assert average_precision(np.array([0.5]), np.array([1.0])) == pytest.approx(51 / 101)
 
 
+def test_each_missed_label_gets_the_reason_of_its_nearest_detection():
+    from harvest_perception.photo_check import MISS_REASONS, labels_matched, miss_reasons
+
+    gt = np.array(
+        [
+            [0, 0, 100, 100],  # found
+            [200, 0, 300, 100],  # only a low-scored detection fits it
+            [400, 0, 500, 100],  # a detection covers its left third: a piece of the fruit
+            [600, 0, 640, 40],  # inside a detection four times its area: several fruits in one box
+            [0, 200, 100, 300],  # a detection shifted by 60 % of its width
+            [400, 400, 450, 450],  # nothing near
+            [200, 200, 300, 300],  # only a low-scored piece of it
+        ],
+        float,
+    )
+    pred = np.array(
+        [
+            [2, 2, 100, 100],
+            [200, 0, 300, 100],
+            [400, 0, 433, 100],
+            [590, 0, 680, 80],
+            [60, 200, 160, 300],
+            [200, 400, 250, 450],
+            [200, 200, 230, 300],
+        ],
+        float,
+    )
+    scores = np.array([0.9, 0.1, 0.8, 0.7, 0.6, 0.9, 0.05])
+    matched = labels_matched(pred, scores, gt, 0.25, 0.5)
+    assert matched.tolist() == [True, False, False, False, False, False, False]
+    assert int(np.count_nonzero(match_boxes(pred, scores, gt, 0.5) & (scores >= 0.25))) == matched.sum()
+    reasons = miss_reasons(pred, scores, gt, matched, 0.25, 0.5)
+    assert reasons == ["low_confidence", "part", "larger", "offset", "none", "weak"]
+    assert set(reasons) <= set(MISS_REASONS)
+
+
 def test_tiles_cover_the_photo_and_merge_across_overlaps():
     assert tile_origins(100, 640, 0.25) == [0]
     o = tile_origins(1500, 640, 0.25)
@@ -140,4 +176,7 @@ def test_cli_runs_the_committed_model(tmp_path):
     res = json.loads((out / "photo_check.json").read_text())[0]
     assert res["labels"] == 2 and res["per_photo"][0]["scale"] == pytest.approx(1.0)
     assert 0.0 <= res["recall"] <= 1.0 and (out / "photo_check_pr.png").stat().st_size > 1000
+    found = round(res["recall"] * res["labels"])
+    assert sum(res["misses"].values()) == res["labels"] - found  # every missed label has its reason
+    assert "| model | missed |" in (out / "photo_check.md").read_text()
     assert main(["photo-check", str(d), "--no-progress", "--train-coco", str(tmp_path / "none.json")]) == 2

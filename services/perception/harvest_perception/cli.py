@@ -140,7 +140,14 @@ def photo_check_command(args: argparse.Namespace) -> int:
     from harvest_core.errors import ConfigError
 
     from .config import MODELS_DIR
-    from .photo_check import PhotoCheckConfig, load_labelled_photos, plot_pr, run_photo_check, train_fruit_px
+    from .photo_check import (
+        MISS_REASONS,
+        PhotoCheckConfig,
+        load_labelled_photos,
+        plot_pr,
+        run_photo_check,
+        train_fruit_px,
+    )
 
     try:
         if args.fruit_px is not None:
@@ -186,6 +193,19 @@ def photo_check_command(args: argparse.Namespace) -> int:
     for r in results:
         best = "-" if r.best_recall_at_min_precision is None else f"{r.best_recall_at_min_precision:.3f}"
         lines.append(f"| {Path(r.model).name} | {r.recall:.3f} | {r.precision:.3f} | {best} | {r.ap50:.3f} |")
+    lines += [
+        "",
+        f"Labels missed at confidence {cfg.conf}, by the detection nearest to each: low confidence (one at IoU >= "
+        f"{cfg.iou_match} scored lower), part (a detection inside the label), larger (the label inside a "
+        "detection), offset (overlapping otherwise), weak (only lower-scored detections overlap it, below that IoU), "
+        "none (nothing near at any score).",
+        "",
+        "| model | missed | " + " | ".join(r.replace("_", " ") for r in MISS_REASONS) + " |",
+        "|---|---|" + "---|" * len(MISS_REASONS),
+    ]
+    for r in results:
+        counts = [r.misses.get(k, 0) for k in MISS_REASONS]
+        lines.append(f"| {Path(r.model).name} | {sum(counts)} | " + " | ".join(str(c) for c in counts) + " |")
     (args.out / "photo_check.md").write_text("\n".join(lines) + "\n")
     plot_pr(results, args.out / "photo_check_pr.png")
     print("\n".join(lines))

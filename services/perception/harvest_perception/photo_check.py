@@ -30,6 +30,7 @@ from .postprocess import nms
 from .segment import Segmenter, SegmentOptions
 
 __all__ = [
+    "MISS_REASONS",
     "LabelledPhoto",
     "PhotoCheckConfig",
     "PhotoCheckResult",
@@ -83,6 +84,7 @@ class PhotoCheckResult:
     best_recall_at_min_precision: float | None
     ap50: float
     per_photo: list[dict] = field(default_factory=list)
+    misses: dict = field(default_factory=dict)  # labels missed at the operating confidence, by reason (MISS_REASONS)
     curve: dict = field(default_factory=dict)  # conf, recall, precision lists
     config: dict = field(default_factory=dict)
 
@@ -207,6 +209,61 @@ def match_boxes(pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, iou: float
     return hit
 
 
+MISS_REASONS = ("low_confidence", "part", "larger", "offset", "weak", "none")
+# Why a label was missed at the operating confidence, from the detection that overlaps it most:
+# low_confidence: a detection at the match IoU exists, scored below the operating confidence;
+# part: the nearest detection at the operating confidence lies (>= 80 %) inside the label: a piece of the fruit;
+# larger: the label lies (>= 80 %) inside it: several fruits in one box, or a fruit with leaves;
+# offset: it overlaps the label (IoU >= 0.1) otherwise; weak: only detections below the operating confidence
+# overlap it, none of them at the match IoU; none: no detection at any score overlaps it (IoU >= 0.1).
+
+
+def miss_reasons(
+    pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, matched: np.ndarray, conf: float, iou: float
+) -> list[str]:
+    """One reason per missed label (``matched`` False), in label order; see :data:`MISS_REASONS`."""
+    reasons: list[str] = []
+    if not len(gt):
+        return reasons
+    ious = box_iou(gt, pred)  # (labels, detections)
+    op = scores >= conf
+    for j in np.where(~matched)[0]:
+        row = ious[j]
+        if (row[~op] >= iou).any():
+            reasons.append("low_confidence")
+            continue
+        if not op.any() or row[op].max() < 0.1:
+            reasons.append("weak" if (row >= 0.1).any() else "none")
+            continue
+        k = np.where(op)[0][np.argmax(row[op])]
+        g, d = gt[j], pred[k]
+        inter = max(0.0, min(g[2], d[2]) - max(g[0], d[0])) * max(0.0, min(g[3], d[3]) - max(g[1], d[1]))
+        area_g = (g[2] - g[0]) * (g[3] - g[1])
+        area_d = (d[2] - d[0]) * (d[3] - d[1])
+        if inter >= 0.8 * area_d:
+            reasons.append("part")
+        elif inter >= 0.8 * area_g:
+            reasons.append("larger")
+        else:
+            reasons.append("offset")
+    return reasons
+
+
+def labels_matched(pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, conf: float, iou: float) -> np.ndarray:
+    """Which labels the detections at the operating confidence hit (the same greedy matching)."""
+    op = scores >= conf
+    matched = np.zeros(len(gt), bool)
+    if not len(gt) or not op.any():
+        return matched
+    p, sc = pred[op], scores[op]
+    ious = box_iou(p, gt)
+    for i in np.argsort(-sc, kind="stable"):
+        cand = np.where(~matched & (ious[i] >= iou))[0]
+        if cand.size:
+            matched[cand[np.argmax(ious[i, cand])]] = True
+    return matched
+
+
 def pr_curve(scores: np.ndarray, hits: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     order = np.argsort(-scores, kind="stable")
     tp = np.cumsum(hits[order])
@@ -278,6 +335,7 @@ def run_photo_check(
     photos = list(photos)
     segmenter = Segmenter(model, SegmentOptions(conf=cfg.sweep_conf, max_det=300))
     all_scores, all_hits, per_photo = [], [], []
+    all_misses = dict.fromkeys(MISS_REASONS, 0)
     n_labels = 0
     it: Iterable[LabelledPhoto] = photos
     if progress:
@@ -299,6 +357,12 @@ def run_photo_check(
         hits = match_boxes(boxes, scores, gt, cfg.iou_match)
         op = scores >= cfg.conf
         tp = int(np.count_nonzero(hits & op))
+        reasons = miss_reasons(
+            boxes, scores, gt, labels_matched(boxes, scores, gt, cfg.conf, cfg.iou_match), cfg.conf, cfg.iou_match
+        )
+        misses = {r: reasons.count(r) for r in MISS_REASONS}
+        for r, n in misses.items():
+            all_misses[r] += n
         per_photo.append(
             {
                 "photo": ph.path.name,
@@ -308,6 +372,7 @@ def run_photo_check(
                 "true_positives": tp,
                 "recall": tp / max(len(gt), 1),
                 "precision": tp / max(int(np.count_nonzero(op)), 1),
+                "misses": misses,
             }
         )
         if overlay_dir is not None:
@@ -334,6 +399,7 @@ def run_photo_check(
         best_recall_at_min_precision=best,
         ap50=average_precision(recall, precision),
         per_photo=per_photo,
+        misses=all_misses,
         curve={
             "conf": conf[keep].round(4).tolist(),
             "recall": recall[keep].round(4).tolist(),
