@@ -74,7 +74,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
     for im, x, bgr in zip(images[:2], tensors[:2], bgrs[:2], strict=False):  # warm-up
         raw_session.run(None, {input_name: x})
         seg.run(im)
-        yolo.predict(bgr, conf=conf, retina_masks=True, verbose=False)
+        yolo.predict(bgr, conf=conf, retina_masks=True, rect=False, imgsz=list(seg.input_hw), verbose=False)
     raw, ours, ultra, stages, counts, outside = [], [], [], [], [], []
     for _ in range(rounds):
         for im, x, bgr in zip(images, tensors, bgrs, strict=True):
@@ -92,7 +92,7 @@ def bench_model(path: Path, images: list[np.ndarray], rounds: int, threads: int,
             outside.append(ours[-1] * 1e3 / result.timings.inference_ms - 1)
             time.sleep(_GAP_S)
             t0 = time.perf_counter()
-            yolo.predict(bgr, conf=conf, retina_masks=True, verbose=False)
+            yolo.predict(bgr, conf=conf, retina_masks=True, rect=False, imgsz=list(seg.input_hw), verbose=False)
             ultra.append(time.perf_counter() - t0)
             stages.append(result.timings)
             counts.append(len(result.instances))

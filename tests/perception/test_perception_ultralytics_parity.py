@@ -18,13 +18,17 @@ from tests.perception.seg_models import DATASET_TEST_IMAGES, load_test_images, s
 pytestmark = pytest.mark.slow
 
 
-def _ultralytics_instances(yolo, rgb: np.ndarray, opts: SegmentOptions):
+def _ultralytics_instances(yolo, rgb: np.ndarray, opts: SegmentOptions, imgsz: tuple[int, int]):
     r = yolo.predict(
         cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),  # Ultralytics takes BGR arrays, as cv2.imread gives
         conf=opts.conf,
         iou=opts.iou,
         max_det=opts.max_det,
         retina_masks=True,
+        # A dynamic-input ONNX would otherwise get Ultralytics' minimal-padding letterbox; ours is square, as
+        # Ultralytics does it for a fixed-size model (the frame in the model's imgsz x imgsz input)
+        rect=False,
+        imgsz=list(imgsz),  # read from the metadata for a fixed-size model only
         verbose=False,
     )[0]
     if r.masks is None:
@@ -52,12 +56,13 @@ def _assert_same(ours: list[Instance], ref, hw: tuple[int, int], where: str) -> 
     return len(ours)
 
 
-def _check(model_path, images, opts: SegmentOptions, ultralytics_offline) -> int:
+def _check(model_path, images, opts: SegmentOptions, ultralytics_offline, input_size: int = 0) -> int:
     yolo = ultralytics_offline.YOLO(str(model_path), task="segment")
-    seg = Segmenter(model_path, opts, intra_op_threads=1)
+    seg = Segmenter(model_path, opts, intra_op_threads=1, input_size=input_size)
     total = 0
     for name, rgb in images:
-        total += _assert_same(seg.segment(rgb), _ultralytics_instances(yolo, rgb, opts), rgb.shape[:2], name)
+        ref = _ultralytics_instances(yolo, rgb, opts, seg.input_hw)
+        total += _assert_same(seg.segment(rgb), ref, rgb.shape[:2], name)
     return total
 
 
@@ -78,3 +83,14 @@ def test_trained_model_matches_ultralytics(model_path, ultralytics_offline):
     images = load_test_images(12, synthetic=False) if DATASET_TEST_IMAGES.is_dir() else sim_images(4)
     totals = [_check(model_path, images, SegmentOptions(conf=conf), ultralytics_offline) for conf in (0.25, 0.05)]
     assert totals[0] >= 5, f"the trained model found only {totals[0]} fruit: the comparison would be vacuous"
+
+
+@pytest.mark.parametrize("input_size", [320, 384])
+def test_a_dynamic_model_at_another_input_size_matches_ultralytics(input_size, ultralytics_offline):
+    """The per-frame input size (input_size_from_depth): same instances as Ultralytics at that imgsz."""
+    path = next((p for p in trained_models() if p.name == "gda-yolo11n.onnx"), None)
+    if path is None:
+        pytest.skip("no packaged GDA model")
+    images = load_test_images(6, synthetic=False) if DATASET_TEST_IMAGES.is_dir() else sim_images(3)
+    total = _check(path, images, SegmentOptions(conf=0.1), ultralytics_offline, input_size=input_size)
+    assert total >= 3
