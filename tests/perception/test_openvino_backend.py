@@ -37,10 +37,13 @@ def test_openvino_f32_matches_onnxruntime():
     d_ort, p_ort = d_ort.copy(), p_ort.copy()
     assert d_ov.shape == d_ort.shape and p_ov.shape == p_ort.shape
     assert np.max(np.abs(d_ov - d_ort)) < 0.05 * max(1.0, float(np.max(np.abs(d_ort))))
-    a, b = ort_seg.segment(_frame()), ov_seg.segment(_frame())
-    assert len(a) == len(b)
-    for i, j in zip(a, b, strict=True):
-        assert np.allclose(i.box, j.box, atol=1.0) and abs(i.score - j.score) < 0.01
+    # at the default size, and at other sizes of the dynamic-input model (one compiled shape each)
+    for size in (None, 320, 384, 320):
+        a, b = ort_seg.segment(_frame(), size), ov_seg.segment(_frame(), size)
+        assert len(a) == len(b)
+        for i, j in zip(a, b, strict=True):
+            assert np.allclose(i.box, j.box, atol=1.0) and abs(i.score - j.score) < 0.01
+    assert sorted(ov_seg.model._requests) == [(1, 3, 320, 320), (1, 3, 384, 384), (1, 3, 480, 480)]
 
 
 def test_the_service_config_selects_the_backend_and_names_bad_values():

@@ -2,12 +2,13 @@
 
 Pure (numpy only): the service calls it per frame, the tests with plain arrays.
 
-Why: a model sees fruit best at the sizes it was trained on. The committed models trained 67 epochs at 320 and 480
-on views whose fruit are mostly 25-90 px wide at the model input. The harvest camera's pre-grasp view has its target
-fruit 114-161 px wide in a 640x480 frame. At the 480 input those fruit are about 98 px wide, beyond most of the
-training, and the GDA model misses 4 of 41 heavily occluded fruits. At 256-384 it misses 1 (docs/results.md, "Input
-size by fruit size"). Far views with small fruit still want the full size. So each frame gets the largest input
-size, up to the default, at which the expected fruit stays at most ``max_fruit_input_px`` wide.
+Why: a model sees fruit best at the sizes it was trained on. The committed models trained 60 epochs at 320 and 7 at
+480. Dataset v2's training fruit are 25 px wide at the 320 input (median; 62 px at the 95th percentile) and 38 px
+(92 px) at 480. In the harvest camera's pre-grasp view the target fruit is 114-161 px wide in a 640x480 frame; at
+the 480 input that is about 98 px, beyond most of the training, and the GDA model misses 4 of 41 heavily occluded
+fruits. At 256-384 it misses 1 (docs/results.md, "Input size by fruit size"). Far views with small fruit still want
+the full size. So each frame gets the largest input size, up to the default, at which the expected fruit stays at
+most ``max_fruit_input_px`` wide.
 """
 
 from __future__ import annotations

@@ -409,22 +409,37 @@ class OpenVINOModel(SegmentationModel):
         config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": hint, "PERFORMANCE_HINT": "LATENCY"}
         if threads:
             config["INFERENCE_NUM_THREADS"] = int(threads)
-        try:
-            self.compiled = core.compile_model(core.read_model(str(self.path)), device, config)
-        except Exception as exc:
-            raise ModelLoadError(f"openvino cannot compile {self.path} for {device}: {exc}") from exc
-        self.request = self.compiled.create_infer_request()
+        # Compiled per input shape, each with the shape fixed: a dynamic-input file compiled as it is gets OpenVINO's
+        # dynamic-shape kernels, whose bf16 boxes moved 6.7 % where the static ones move 3 % (test_backend_parity).
+        self._core, self._device, self._config = core, device, config
+        self._ov_model = core.read_model(str(self.path))
+        self._ov_dynamic = self._ov_model.inputs[0].get_partial_shape().is_dynamic  # before any reshape
+        self._requests: dict[tuple[int, ...], Any] = {}
+        self._request_for((1, 3, *self.info.input_hw))  # the default size at start: a bad device fails here
         self.active_providers = [f"OpenVINO:{device}:{precision}"]
         self._bind = False
         self._bindings = {}
         self.session = None
         log.info("loaded %s on %s", self.info.describe(), self.active_providers[0])
 
+    def _request_for(self, shape: tuple[int, ...]):
+        request = self._requests.get(shape)
+        if request is None:
+            try:
+                if self._ov_dynamic:
+                    self._ov_model.reshape({self.info.input_name: list(shape)})
+                compiled = self._core.compile_model(self._ov_model, self._device, self._config)
+            except Exception as exc:
+                raise ModelLoadError(f"openvino cannot compile {self.path} for {self._device}: {exc}") from exc
+            request = self._requests[shape] = compiled.create_infer_request()
+        return request
+
     def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         info = self.info
-        self.request.infer({info.input_name: np.ascontiguousarray(x)})
-        det = self.request.get_tensor(info.detections_name).data
-        proto = self.request.get_tensor(info.protos_name).data
+        request = self._request_for(tuple(x.shape))
+        request.infer({info.input_name: np.ascontiguousarray(x)})
+        det = request.get_tensor(info.detections_name).data
+        proto = request.get_tensor(info.protos_name).data
         if det.dtype != np.float32:
             det, proto = det.astype(np.float32), proto.astype(np.float32)
         return det[0], proto[0]
