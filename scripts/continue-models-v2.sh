@@ -24,15 +24,9 @@ PROJECT=runs/train-v2-$STAGE
 OUT=training/v2-$STAGE
 mkdir -p "$PROJECT" runs/logs "$OUT"
 
-sync_one() {
-  local id=$1 run=$PROJECT/$1
-  [ -f "$run/weights/portable.pt" ] || return 0
-  mkdir -p "$OUT/$id"
-  cp "$run/weights/portable.pt" "$OUT/$id/portable.pt"
-  cp "$run/results.csv" "$OUT/$id/results.csv" 2>/dev/null || true
-  cp "$run/harvest_run.json" "$run/args.yaml" "$OUT/$id/" 2>/dev/null || true
-  echo "synced $id: $(tail -n +2 "$run/results.csv" | wc -l) epochs"
-}
+LOG_TAG="$STAGE-"
+# shellcheck source=scripts/lib/training-phase.sh
+source scripts/lib/training-phase.sh
 
 if [ "${1:-}" = "--sync" ]; then
   sync_one gda-yolo11n; sync_one yolo11n; exit 0
@@ -40,21 +34,8 @@ fi
 
 [ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress  # v2 predates `texture`
 
-start_one() {
-  local model=$1 id=$2 run=$PROJECT/$2
-  if [ -f "$run/weights/last.pt" ]; then
-    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
-  elif [ -f "$OUT/$id/portable.pt" ]; then
-    nohup nice -n 5 $H train --resume "$OUT/$id/portable.pt" --data "$DATA" --save-dir "$run" \
-      --threads 1 --workers 0 >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
-  else
-    nohup nice -n 5 $H train --model "$model" --model-id "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" \
-      --weights "$FROM/$id/portable.pt" --lr0 "$LR0" --lrf "$LRF" --warmup-epochs 0 --close-mosaic "$CLOSE_MOSAIC" --seed 0 \
-      --workers 0 --threads 1 --cache --project "$PROJECT" --exist-ok \
-      >>"runs/logs/train-$STAGE-$id.log" 2>&1 &
-  fi
-  echo "$id: pid $! (log runs/logs/train-$STAGE-$id.log)"
-}
 for pair in ${MODELS:-GDA:gda-yolo11n B:yolo11n}; do  # MODELS="B:yolo11n": one model only
-  start_one "${pair%%:*}" "${pair#*:}"
+  id=${pair#*:}
+  start_one "${pair%%:*}" "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" --weights "$FROM/$id/portable.pt" \
+    --lr0 "$LR0" --lrf "$LRF" --warmup-epochs 0 --close-mosaic "$CLOSE_MOSAIC"
 done

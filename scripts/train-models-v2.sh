@@ -16,15 +16,9 @@ CLOSE_MOSAIC=${CLOSE_MOSAIC:-4}  # Ultralytics' 10 of 100, scaled to the budget
 PROJECT=runs/train-v2
 mkdir -p "$PROJECT" runs/logs training/v2
 
-sync_one() {
-  local id=$1 run=$PROJECT/$1
-  [ -f "$run/weights/portable.pt" ] || return 0
-  mkdir -p "training/v2/$id"
-  cp "$run/weights/portable.pt" "training/v2/$id/portable.pt"
-  cp "$run/results.csv" "training/v2/$id/results.csv" 2>/dev/null || true
-  cp "$run/harvest_run.json" "$run/args.yaml" "training/v2/$id/" 2>/dev/null || true
-  echo "synced $id: $(tail -n +2 "$run/results.csv" | wc -l) epochs"
-}
+OUT=training/v2 LOG_TAG=""
+# shellcheck source=scripts/lib/training-phase.sh
+source scripts/lib/training-phase.sh
 
 if [ "${1:-}" = "--sync" ]; then
   sync_one gda-yolo11n; sync_one yolo11n; exit 0
@@ -32,19 +26,6 @@ fi
 
 [ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress  # v2 predates `texture`
 
-start_one() {
-  local model=$1 id=$2 run=$PROJECT/$2
-  if [ -f "$run/weights/last.pt" ]; then
-    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"runs/logs/train-$id.log" 2>&1 &
-  elif [ -f "training/v2/$id/portable.pt" ]; then
-    nohup nice -n 5 $H train --resume "training/v2/$id/portable.pt" --data "$DATA" --save-dir "$run" \
-      --threads 1 --workers 0 >>"runs/logs/train-$id.log" 2>&1 &
-  else
-    nohup nice -n 5 $H train --model "$model" --model-id "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" \
-      --close-mosaic "$CLOSE_MOSAIC" --seed 0 --workers 0 --threads 1 --cache --project "$PROJECT" --exist-ok \
-      >>"runs/logs/train-$id.log" 2>&1 &
-  fi
-  echo "$id: pid $! (log runs/logs/train-$id.log)"
-}
-start_one GDA gda-yolo11n
-start_one B yolo11n
+FRESH=(--data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" --close-mosaic "$CLOSE_MOSAIC")
+start_one GDA gda-yolo11n "${FRESH[@]}"
+start_one B yolo11n "${FRESH[@]}"
