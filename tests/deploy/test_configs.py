@@ -13,10 +13,13 @@ CONFIGS = sorted((REPO / "deploy/config").glob("*.toml"))
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_example_config_is_valid_and_current(path):
+    from harvest_core.config import to_toml
+
     spec = discover_services()[path.stem]
-    assert load_config(spec.config_type, spec.name, path, environ={}) == load_config(
-        spec.config_type, spec.name, environ={}
-    )
+    defaults = load_config(spec.config_type, spec.name, environ={})
+    assert load_config(spec.config_type, spec.name, path, environ={}) == defaults
+    # every field written out, as --print-config writes it: a field added later is in the example too
+    assert path.read_text() == to_toml(defaults, spec.name), f"regenerate: harvest run {spec.name} --print-config"
 
 
 UNITS = sorted((REPO / "deploy/systemd").glob("*.service"))
