@@ -74,6 +74,10 @@ def segment_command(args: argparse.Namespace) -> int:
         log.error("no images found at %s", args.source)
         return 2
     segmenter = build_segmenter(cfg)
+    if cfg.input_size_from_depth:
+        log.warning(
+            "images carry no depth: input_size_from_depth is ignored, every image runs at %d", segmenter.input_hw[0]
+        )
     summary = segment_images(segmenter, images, args.out, overlays=not args.no_overlay)
     print(
         f"{summary.images} images, {summary.instances} instances, "
