@@ -37,22 +37,6 @@ def _images(n: int) -> list[np.ndarray]:
         return [synthetic_scene(480, 640, seed=i) for i in range(n)]
 
 
-def fixed_copy(path: Path, hw: tuple[int, int], out: Path) -> Path:
-    """The same ONNX graph with its input fixed at 1x3xHxW."""
-    import onnx
-
-    model = onnx.load(str(path))
-    dims = model.graph.input[0].type.tensor_type.shape.dim
-    for d, v in zip(dims, (1, 3, *hw), strict=True):
-        d.Clear()
-        d.dim_value = v
-    for o in model.graph.output:
-        o.type.tensor_type.shape.Clear()  # re-inferred from the fixed input
-    model = onnx.shape_inference.infer_shapes(model)
-    onnx.save(model, str(out))
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--model", type=Path, default=MODEL, help="a dynamic-input ONNX (default: the packaged GDA)")
@@ -70,7 +54,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     default = dyn.input_hw[0]
     with tempfile.TemporaryDirectory() as tmp:
-        fixed = Segmenter(fixed_copy(args.model, dyn.input_hw, Path(tmp) / "fixed.onnx"), intra_op_threads=args.threads)
+        from seg_models import fixed_input_copy
+
+        fixed = Segmenter(
+            fixed_input_copy(args.model, dyn.input_hw, Path(tmp) / "fixed.onnx"), intra_op_threads=args.threads
+        )
         images = _images(args.images)
         variants = [(f"fixed {default}", fixed, None)] + [(f"dynamic {s}", dyn, s) for s in args.sizes]
         for _, seg, size in variants:  # warm-up: each size's first call makes its IO binding

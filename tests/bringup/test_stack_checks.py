@@ -139,6 +139,19 @@ def test_the_input_size_reaches_perception_as_overrides():
     ]
 
 
+def test_a_fixed_input_model_runs_the_demo_at_its_own_size(tmp_path):
+    """The demo manifest asks perception for input_size_from_depth; a fixed-size --model must not stop the start."""
+    pytest.importorskip("onnx")
+    from harvest_bringup.cli import _fixed_input
+    from tests.perception.seg_models import MODELS_DIR, fixed_input_copy
+
+    packaged = MODELS_DIR / "gda-yolo11n.onnx"
+    if not packaged.is_file():
+        pytest.skip("no packaged model")
+    assert not _fixed_input(str(packaged))
+    assert _fixed_input(str(fixed_input_copy(packaged, (480, 480), tmp_path / "fixed.onnx")))
+
+
 def test_demo_refuses_oracle_when_the_manifest_starts_no_simulator(tmp_path, caplog):
     from harvest_core.cli import main
 

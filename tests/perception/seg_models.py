@@ -222,3 +222,18 @@ def make_constant_onnx(
         model.metadata_props.add(key=key, value=value)
     onnx.save(model, str(path))
     return path
+
+
+def fixed_input_copy(path: Path, hw: tuple[int, int], out: Path) -> Path:
+    """A dynamic-input ONNX file's graph with its input fixed at 1x3xHxW (``onnx``, shapes re-inferred)."""
+    import onnx
+
+    model = onnx.load(str(path))
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    for d, v in zip(dims, (1, 3, *hw), strict=True):
+        d.Clear()
+        d.dim_value = v
+    for o in model.graph.output:
+        o.type.tensor_type.shape.Clear()  # re-inferred from the fixed input
+    onnx.save(onnx.shape_inference.infer_shapes(model), str(out))
+    return out

@@ -157,6 +157,14 @@ def _demo(args: argparse.Namespace) -> int:
     return _with_stack(_config(DemoConfig, "demo", args), _run_trials)
 
 
+def _fixed_input(model: str) -> bool:
+    """Whether an ONNX file's input height and width are fixed (it cannot take another input size)."""
+    import onnxruntime as ort
+
+    shape = ort.InferenceSession(model, providers=["CPUExecutionProvider"]).get_inputs()[0].shape
+    return all(isinstance(d, int) for d in shape[2:])
+
+
 def _with_stack(args, body) -> int:
     """Launch the demo stack (``manifest``), run ``body(session, robot, cfg)``, stop everything."""
     from harvest_core.commands import stop_on_signals
@@ -179,7 +187,11 @@ def _with_stack(args, body) -> int:
         elif proc.name == "perception":
             if args.model:
                 proc.cmd += ["--model", args.model]
-            for override in args.perception_overrides():
+            overrides = args.perception_overrides()
+            if args.model and not overrides and "--input-size-from-depth" in proc.cmd and _fixed_input(args.model):
+                log.info("%s has a fixed input size: perception runs every frame at it", args.model)
+                overrides = ["input_size_from_depth=false"]
+            for override in overrides:
                 proc.cmd += ["--set", override]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]

@@ -206,6 +206,8 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
             log.exception("segmentation of frame seq %d failed", item.message.header.seq)
             continue
         emit(item.message, result, (time.perf_counter() - t0) * 1e3)
+    if sizer is not None:
+        log.info("frames per input size (size:frames): %s", sizer.summary())
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
