@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest_core.config import load_config
 from harvest_core.errors import ConfigError
 from harvest_perception.config import MODELS_DIR, PerceptionConfig
 from harvest_perception.errors import ModelLayoutError
@@ -28,6 +27,9 @@ def test_working_depth_is_the_lower_quartile_ignoring_holes():
     depth[300:480, :] = 0  # holes (no data) do not count: 0.3 m is now half of the valid pixels
     assert working_depth_m(depth) == pytest.approx(0.3)
     assert working_depth_m(depth, quantile=0.9) == pytest.approx(2.0)
+    assert working_depth_m(depth, step=1) == working_depth_m(depth)  # every 4th pixel (the default) is enough
+    with pytest.raises(ValueError, match="step"):
+        working_depth_m(depth, step=0)
     assert working_depth_m(np.zeros((48, 64), np.uint16)) is None
     with pytest.raises(ValueError, match="HxW"):
         working_depth_m(np.zeros((4, 4, 3), np.uint16))
@@ -116,22 +118,6 @@ def test_a_fixed_input_model_refuses_another_size(model_320):
 
 
 # ---- the service's config --------------------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    ("override", "field"),
-    [
-        ("input_size=300", "input_size"),
-        ("input_size=-32", "input_size"),
-        ("min_input_size=0", "min_input_size"),
-        ("max_fruit_input_px=4", "max_fruit_input_px"),
-        ("fruit_diameter_m=0.9", "fruit_diameter_m"),
-    ],
-)
-def test_bad_input_size_settings_name_the_field(override, field):
-    with pytest.raises(ConfigError) as err:
-        load_config(PerceptionConfig, "perception", None, [override], environ={})
-    assert err.value.field == field
-
-
 def test_input_size_from_depth_is_for_one_frame_at_a_time():
     with pytest.raises(ConfigError) as err:
         PerceptionConfig(input_size_from_depth=True, pipelined=True)

@@ -31,6 +31,11 @@ def test_defaults_are_ultralytics_predict_defaults():
         ("classes=[-1]", "classes"),
         ("model=/no/such.onnx", "model"),
         ("confidence=0.3", "confidence"),
+        ("input_size=300", "input_size"),
+        ("input_size=-32", "input_size"),
+        ("min_input_size=0", "min_input_size"),
+        ("max_fruit_input_px=4", "max_fruit_input_px"),
+        ("fruit_diameter_m=0.9", "fruit_diameter_m"),
     ],
 )
 def test_bad_values_name_the_field(override, field):

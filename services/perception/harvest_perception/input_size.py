@@ -20,18 +20,22 @@ import numpy as np
 __all__ = ["choose_input_size", "expected_fruit_width_px", "working_depth_m"]
 
 
-def working_depth_m(depth_mm: np.ndarray, quantile: float = 0.25) -> float | None:
+def working_depth_m(depth_mm: np.ndarray, quantile: float = 0.25, step: int = 4) -> float | None:
     """The depth (m) of the frame's near surfaces: the ``quantile`` of its valid pixels (0 = no data).
 
     The fruit to pick are the near ones. In the harvest camera's view the lower quartile of the depth lies within
     0.02 m of the fruit (0.25-0.27 m over 12 scenes), where the median of the frame's centre falls behind them on
     the canopy (0.25-0.51 m) and would predict fruit up to half their true width. None without a valid pixel.
+    Every ``step``-th row and column is read: a quartile needs no more, and the whole 640x480 frame cost 5 ms.
     """
     if depth_mm.ndim != 2 or depth_mm.size == 0:
         raise ValueError(f"depth must be an HxW array, got shape {depth_mm.shape}")
+    if step < 1:
+        raise ValueError(f"step must be >= 1, got {step}")
     if not 0 <= quantile <= 1:
         raise ValueError(f"quantile must be in [0, 1], got {quantile}")
-    valid = depth_mm[depth_mm > 0]
+    sample = depth_mm[::step, ::step]
+    valid = sample[sample > 0]
     if valid.size == 0:
         return None
     return float(np.quantile(valid, quantile)) / 1000.0
