@@ -138,6 +138,8 @@ def test_the_service_refuses_a_size_its_model_cannot_take(model_320):
     assert err.value.field == "input_size_from_depth"
     cfg = PerceptionConfig(model=str(model_320), intra_op_threads=1)
     assert build_input_sizer(cfg, build_segmenter(cfg)) is None
+    # min_input_size bounds only the per-frame rule: a small fixed model runs with the defaults
+    assert build_segmenter(PerceptionConfig(model=str(model_320), min_input_size=352, intra_op_threads=1))
 
 
 @needs_packaged

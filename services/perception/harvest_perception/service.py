@@ -79,7 +79,7 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
             "input_size_from_depth",
             f"{path.name} has a fixed input; export it with harvest export --dynamic, or set this false",
         )
-    if cfg.min_input_size > segmenter.input_hw[0]:
+    if cfg.input_size_from_depth and cfg.min_input_size > segmenter.input_hw[0]:
         raise ConfigError("min_input_size", f"{cfg.min_input_size} is above the input size {segmenter.input_hw[0]}")
     return segmenter
 
