@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from harvest_core.errors import ConfigError
 
+from .trial_config import check_input_size
+
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -24,10 +26,7 @@ class EvalConfig:
             raise ConfigError("scenes", f"{self.scenes} must be >= 1")
         if not 0.0 < self.match_iou <= 1.0:
             raise ConfigError("match_iou", f"{self.match_iou} must be in (0, 1]")
-        if self.input_size not in ("", "depth") and not (
-            self.input_size.isdigit() and int(self.input_size) > 0 and int(self.input_size) % 32 == 0
-        ):
-            raise ConfigError("input_size", f"'{self.input_size}' is neither 'depth' nor a multiple of 32")
+        check_input_size(self.input_size)
         for name in ("min_visible_px", "min_amodal_px"):
             if getattr(self, name) < 0:
                 raise ConfigError(name, f"{getattr(self, name)} must be >= 0")

@@ -19,6 +19,14 @@ DEPTH_STRATEGIES = ("", "robust", "paper")
 FLAG_ALIASES = {"target-timeout": "target_timeout_s", "pick-timeout": "pick_timeout_s"}
 
 
+def check_input_size(value: str) -> None:
+    """A run's ``input_size``: '' (perception's own), 'depth' (per frame) or a positive multiple of 32."""
+    if value in ("", "depth"):
+        return
+    if not value.isdigit() or int(value) % 32 or int(value) == 0:
+        raise ConfigError("input_size", f"'{value}' is neither 'depth' nor a multiple of 32")
+
+
 def _h(default: Any, text: str) -> Any:
     return field(default=default, metadata={"help": text})
 
@@ -68,9 +76,7 @@ class _PerceptionChoice:
             raise ConfigError("model", f"no such file: {self.model}")
         if self.depth_strategy not in DEPTH_STRATEGIES:
             raise ConfigError("depth_strategy", f"'{self.depth_strategy}' is not one of robust, paper")
-        if self.input_size and self.input_size != "depth":
-            if not self.input_size.isdigit() or int(self.input_size) % 32 or int(self.input_size) == 0:
-                raise ConfigError("input_size", f"'{self.input_size}' is neither 'depth' nor a multiple of 32")
+        check_input_size(self.input_size)
         if self.input_size and self.perception == "oracle":
             raise ConfigError("input_size", "the oracle runs no model")
 
