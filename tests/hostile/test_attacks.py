@@ -327,7 +327,9 @@ def test_size_bombs_are_refused_before_any_allocation(stack):
     after = wait_until(
         lambda: (
             (c := stack.counters("perception", fk, BOMB_ROBOT)).received >= before.received + 3
-            and sum(c.drop_reasons.values()) >= sum(before.drop_reasons.values()) + 1
+            # the refusal itself, not any drop: the superseded two are counted first, before the newest is decoded
+            # (waiting on the sum of drops let CI read the counters in between)
+            and c.drop_reasons["undecodable"] >= before.drop_reasons["undecodable"] + 1
             and c
         ),
         20.0,
@@ -340,7 +342,7 @@ def test_size_bombs_are_refused_before_any_allocation(stack):
     )
     assert after.processed == before.processed  # never segmented
     # refused by its header's size (the newest of the three; the others superseded in perception's 1-frame buffer)
-    assert after.drop_reasons["undecodable"] >= before.drop_reasons["undecodable"] + 1
+    assert after.drop_reasons["undecodable"] >= before.drop_reasons["undecodable"] + 1, dict(after.drop_reasons)
     assert grown < 100, f"perception grew {grown:.0f} MB"
 
 
