@@ -12,6 +12,10 @@ another by more than noise only beyond about +-0.06 (two binomial standard error
 
     python scripts/domain-ablation.py [--variants all,none,-sun,...,+texture] [--train 160] [--epochs 3] [--out DIR]
 
+``+SCENE`` (``SCENES``: ``+wall``, ``+sparse-wall``, ...) keeps every factor of ``all`` and draws the views from
+other ranges instead (tree size, leaves, fruits, camera distance): what the picture holds rather than how it
+looks. ``VARIANT#SEED`` trains the same data again with another training seed.
+
 Resumable: each variant appends one line to ``OUT/results.jsonl`` when it is done, and a rerun skips the
 variants already there. ``OUT/results.md`` is rewritten after each variant. Needs the ``[train]`` extra.
 """
@@ -36,6 +40,33 @@ FACTORS = (
     "flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg",
 )  # fmt: skip
 NEW_FACTORS = ("texture",)  # factors added to the generator after the leave-one-out runs: tried by adding them
+# Scene variants: every factor of ``all``, with the views drawn from other ranges (``harvest dataset`` flags). They
+# change what is in the picture, not how it looks, so they are tried against ``all`` on the same seed.
+SCENES = {
+    # the real photos' view (../shared/real-citrus): a large, dense tree filling the frame, with 40-90 fruits on
+    # it, not a small tree with 10-24; the camera 0.3-0.65 m from a fruit, so the fruits keep about dataset v2's
+    # size in the frame (median 39 px against 50)
+    "wall": [
+        "--randomisation.camera-distance-m", "0.3,0.65", "--randomisation.canopy-scale", "1.3,1.7",
+        "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "40,90",
+    ],
+    # the same tree with 2-6 fruits: mostly foliage with nothing behind it (against the hidden fruit `wall`
+    # teaches the model to expect in any leaf mass)
+    "sparse-wall": [
+        "--randomisation.camera-distance-m", "0.3,0.65", "--randomisation.canopy-scale", "1.3,1.7",
+        "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "2,6",
+    ],
+    # the same tree with 2-90 fruits: some leaf masses hide fruit, many hide none
+    "mixed-wall": [
+        "--randomisation.camera-distance-m", "0.3,0.65", "--randomisation.canopy-scale", "1.3,1.7",
+        "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "2,90",
+    ],
+    # the same from 0.6-1.3 m: the fruits half as wide as dataset v2's (median 29 px) at the check's scale
+    "far-wall": [
+        "--randomisation.camera-distance-m", "0.6,1.3", "--randomisation.canopy-scale", "1.3,1.7",
+        "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "40,90",
+    ],
+}  # fmt: skip
 COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 
@@ -64,8 +95,8 @@ def _spec(variant: str) -> str:
     """The ``--domain`` spec of a variant. ``all`` is the twelve factors of dataset v2; ``+texture`` adds the
     factor made after this ablation's first runs, so those rows stay comparable."""
     name, _ = _split(variant)
-    if name in ("all", "none"):
-        return {"all": "all,-texture", "none": "none"}[name]
+    if name in ("all", "none") or name.lstrip("+") in SCENES:
+        return {"none": "none"}.get(name, "all,-texture")
     return f"all,-texture,{name.lstrip('+')}" if name.startswith("+") else f"all,-texture,{name}"
 
 
@@ -84,7 +115,7 @@ def _table(rows: list[dict]) -> str:
         name, seed = _split(r["variant"])
         left_out = {"all": "(none)", "none": "all twelve"}.get(name, name.lstrip("-"))
         if name.startswith("+"):
-            left_out = f"(none; {name[1:]} added)"
+            left_out = f"(none; {name[1:]} {'views' if name[1:] in SCENES else 'added'})"
         if seed:
             left_out += f" (training seed {seed})"
         lines.append(
@@ -121,10 +152,11 @@ def main() -> int:
     for v in variants:
         name, _ = _split(v)
         if name not in ("all", "none") and not (
-            (name.startswith("-") and name[1:] in FACTORS) or (name.startswith("+") and name[1:] in NEW_FACTORS)
+            (name.startswith("-") and name[1:] in FACTORS)
+            or (name.startswith("+") and (name[1:] in NEW_FACTORS or name[1:] in SCENES))
         ):
-            known, new = ", ".join(FACTORS), ", ".join(NEW_FACTORS)
-            ap.error(f"unknown variant {v!r}: all, none, -FACTOR ({known}) or +FACTOR ({new}), #SEED optional")
+            known, new = ", ".join(FACTORS), ", ".join((*NEW_FACTORS, *SCENES))
+            ap.error(f"unknown variant {v!r}: all, none, -FACTOR ({known}) or +FACTOR/+SCENE ({new}), #SEED optional")
     weights = args.weights
     harvest = _harvest()
     for v in variants:
@@ -140,7 +172,7 @@ def main() -> int:
             _run(
                 [harvest, "dataset", "--out-dir", str(data), "--seed", str(args.seed), "--n-train", str(args.train),
                  "--n-val", str(args.val), "--n-test", "4", "--subset-crops-per-class", "1", "--subset-copies", "1",
-                 "--randomisation.domain.factors", _spec(v), "--no-progress"],
+                 "--randomisation.domain.factors", _spec(v), *SCENES.get(base.lstrip("+"), []), "--no-progress"],
                 logf,
             )  # fmt: skip
         t_data = time.monotonic()
@@ -168,6 +200,7 @@ def main() -> int:
         row = {
             "variant": v,
             "factors": _spec(v),
+            **({"scene": SCENES[base[1:]]} if base[1:] in SCENES else {}),
             "recall": m["recall"],
             "precision": m["precision"],
             "best_recall_at_p50": m["best_recall_at_min_precision"] or 0.0,
