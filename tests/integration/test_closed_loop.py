@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from harvest.v1 import arm_pb2, sim_pb2
+from harvest.v1 import arm_pb2, joint_pb2, sim_pb2
 from harvest_core.keys import SIM_GROUND_TRUTH, sim_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from tests.conftest import HARVEST, spawn
@@ -85,34 +85,43 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
     assert after[fruit.fruit_id].in_basket, "the arm reported success but the fruit is not in the basket"
 
 
-def test_the_robot_stops_when_its_commander_dies_mid_motion(client_session, sim_and_arm):
-    """The attack: the arm service killed 0.3 s into an approach, and the robot finished it unsupervised."""
-    import signal
-
-    from harvest.v1 import joint_pb2
-    from tests.helpers import query_health
-
-    sim, arm = sim_and_arm
-    gt = ground_truth(client_session, "loop")
+def _start_pick(session, command_id: int):
+    """Send a harvest of the scene's one fruit (from ground truth) and return once the arm is on its way to it:
+    ``(fruit, results, states, publisher)``."""
+    gt = ground_truth(session, "loop")
     [fruit] = gt.fruits
     c = fruit.pose_base.position
     radius = float(np.mean([fruit.radii_m.x, fruit.radii_m.y, fruit.radii_m.z]))
     cmd_stream, res_stream, js = stream("arm_command"), stream("arm_result"), stream("joint_state")
-    results = TypedSubscriber(client_session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
-    states = TypedSubscriber(client_session, js.key("loop"), joint_pb2.JointState, js.delivery)
-    pub = TypedPublisher(client_session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
+    results = TypedSubscriber(session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
+    states = TypedSubscriber(session, js.key("loop"), joint_pb2.JointState, js.delivery)
+    pub = TypedPublisher(session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
     cmd = arm_pb2.ArmCommand(
-        command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns, target_ttl_ns=int(600e9)
+        command_id=command_id,
+        type=arm_pb2.ARM_COMMAND_HARVEST,
+        target_stamp_ns=gt.header.stamp_ns,
+        target_ttl_ns=int(600e9),
     )
     cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
-    wait_matching(client_session, cmd_stream.key("loop"))
+    wait_matching(session, cmd_stream.key("loop"))
     pub.put(cmd)
     deadline = time.monotonic() + 120
     moving = False
-    while time.monotonic() < deadline and not moving:  # wait until the arm is on its way to the fruit
+    while time.monotonic() < deadline and not moving:  # the arm has left home: it is on its way to the fruit
         item = results.recv(timeout=0.5)
         moving = item is not None and item.message.kind == arm_pb2.RESULT_STEP_DONE and item.message.step == "home"
     assert moving, "the pick never started"
+    return fruit, results, states, pub
+
+
+def test_the_robot_stops_when_its_commander_dies_mid_motion(client_session, sim_and_arm):
+    """The attack: the arm service killed 0.3 s into an approach, and the robot finished it unsupervised."""
+    import signal
+
+    from tests.helpers import query_health
+
+    sim, arm = sim_and_arm
+    fruit, results, states, pub = _start_pick(client_session, 2)
     time.sleep(0.3)
     arm.send_signal(signal.SIGKILL)
     arm.wait(timeout=10)
@@ -147,30 +156,10 @@ def test_the_robot_stops_when_its_commander_freezes_mid_motion(client_session, s
     runs again the interrupted pick fails and the next command works."""
     import signal
 
-    from harvest.v1 import joint_pb2
     from tests.helpers import is_alive, query_health
 
     sim, arm = sim_and_arm
-    gt = ground_truth(client_session, "loop")
-    [fruit] = gt.fruits
-    c = fruit.pose_base.position
-    radius = float(np.mean([fruit.radii_m.x, fruit.radii_m.y, fruit.radii_m.z]))
-    cmd_stream, res_stream, js = stream("arm_command"), stream("arm_result"), stream("joint_state")
-    results = TypedSubscriber(client_session, res_stream.key("loop"), res_stream.message, res_stream.delivery)
-    states = TypedSubscriber(client_session, js.key("loop"), joint_pb2.JointState, js.delivery)
-    pub = TypedPublisher(client_session, cmd_stream.key("loop"), cmd_stream.message, cmd_stream.delivery)
-    cmd = arm_pb2.ArmCommand(
-        command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST, target_stamp_ns=gt.header.stamp_ns, target_ttl_ns=int(600e9)
-    )
-    cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
-    wait_matching(client_session, cmd_stream.key("loop"))
-    pub.put(cmd)
-    deadline = time.monotonic() + 120
-    moving = False
-    while time.monotonic() < deadline and not moving:
-        item = results.recv(timeout=0.5)
-        moving = item is not None and item.message.kind == arm_pb2.RESULT_STEP_DONE and item.message.step == "home"
-    assert moving, "the pick never started"
+    fruit, results, states, pub = _start_pick(client_session, 3)
     time.sleep(0.3)
     arm.send_signal(signal.SIGSTOP)
     try:
