@@ -16,6 +16,7 @@ from harvest_perception.photo_check import (
     load_labelled_photos,
     match_boxes,
     pr_curve,
+    recall_by_width,
     tile_origins,
 )
 
@@ -179,4 +180,29 @@ def test_cli_runs_the_committed_model(tmp_path):
     found = round(res["recall"] * res["labels"])
     assert sum(res["misses"].values()) == res["labels"] - found  # every missed label has its reason
     assert "| model | missed |" in (out / "photo_check.md").read_text()
+    # both 64 px fruits sit in the bin at the training width (1.0-1.3x); found counts agree with the recalls
+    [b] = [b for b in res["by_width"] if b["labels"]]
+    assert b["width_px"] == [64.0, 83.2] and b["labels"] == 2 and b["found"] == found
+    best = res["best_recall_at_min_precision"]
+    assert b["found_at_best"] == (0 if best is None else round(best * res["labels"]))
+    assert "| model | 0-38 px |" in (out / "photo_check.md").read_text()
     assert main(["photo-check", str(d), "--no-progress", "--train-coco", str(tmp_path / "none.json")]) == 2
+
+
+def test_recall_by_width_bins_labels_by_their_size_at_the_training_fruit_width():
+    widths = np.array([10.0, 29.9, 30.0, 49.9, 50.0, 64.9, 65.0, 84.9, 85.0, 400.0])
+    found = np.array([0, 1, 0, 0, 1, 1, 1, 0, 1, 1], bool)
+    at_best = found & (widths >= 50)
+    rows = recall_by_width(widths, found, at_best, fruit_px=50.0)
+    assert [r["width_px"] for r in rows] == [
+        [0.0, 30.0],
+        [30.0, 40.0],
+        [40.0, 50.0],
+        [50.0, 65.0],
+        [65.0, 85.0],
+        [85.0, None],
+    ]
+    assert [r["labels"] for r in rows] == [2, 1, 1, 2, 2, 2]
+    assert [r["found"] for r in rows] == [1, 0, 0, 2, 1, 2]
+    assert [r["found_at_best"] for r in rows] == [0, 0, 0, 2, 1, 2]
+    assert sum(r["labels"] for r in rows) == len(widths)  # every label in one bin, the largest included

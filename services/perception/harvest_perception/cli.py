@@ -210,6 +210,23 @@ def photo_check_command(args: argparse.Namespace) -> int:
     for r in results:
         counts = [r.misses.get(k, 0) for k in MISS_REASONS]
         lines.append(f"| {Path(r.model).name} | {sum(counts)} | " + " | ".join(str(c) for c in counts) + " |")
+
+    def width_bin(row: dict) -> str:
+        lo, hi = row["width_px"]
+        return f">= {lo:.0f} px" if hi is None else f"{lo:.0f}-{hi:.0f} px"
+
+    lines += [
+        "",
+        f"Labels found by their width in the check's frame (the training fruit is {fruit_px:.0f} px wide): found / "
+        f"labelled at confidence {cfg.conf}, and in brackets at the threshold of the best recall at P >= "
+        f"{cfg.min_precision}.",
+        "",
+        "| model | " + " | ".join(width_bin(b) for b in results[0].by_width) + " |",
+        "|---|" + "---|" * len(results[0].by_width),
+    ]
+    for r in results:
+        cells = [f"{b['found']}/{b['labels']} ({b['found_at_best']})" for b in r.by_width]
+        lines.append(f"| {Path(r.model).name} | " + " | ".join(cells) + " |")
     (args.out / "photo_check.md").write_text("\n".join(lines) + "\n")
     plot_pr(results, args.out / "photo_check_pr.png")
     print("\n".join(lines))

@@ -31,11 +31,13 @@ from .segment import Segmenter, SegmentOptions
 
 __all__ = [
     "MISS_REASONS",
+    "WIDTH_BINS",
     "LabelledPhoto",
     "PhotoCheckConfig",
     "PhotoCheckResult",
     "load_labelled_photos",
     "match_boxes",
+    "recall_by_width",
     "run_photo_check",
 ]
 
@@ -85,6 +87,9 @@ class PhotoCheckResult:
     ap50: float
     per_photo: list[dict] = field(default_factory=list)
     misses: dict = field(default_factory=dict)  # labels missed at the operating confidence, by reason (MISS_REASONS)
+    # labels found by width in the check's frame (WIDTH_BINS x fruit_px): at the operating confidence and at the
+    # threshold of the best recall at P >= min_precision
+    by_width: list[dict] = field(default_factory=list)
     curve: dict = field(default_factory=dict)  # conf, recall, precision lists
     config: dict = field(default_factory=dict)
 
@@ -249,6 +254,27 @@ def miss_reasons(
     return reasons
 
 
+# Bin edges of the label width in the check's frame, in training fruit widths: where a model finds real fruit, the
+# small far ones or the large near ones, against the fruit size it was trained at.
+WIDTH_BINS = (0.0, 0.6, 0.8, 1.0, 1.3, 1.7, float("inf"))
+
+
+def recall_by_width(widths_px: np.ndarray, found: np.ndarray, found_at_best: np.ndarray, fruit_px: float) -> list[dict]:
+    """Labels and how many were found per WIDTH_BINS bin (``widths_px`` at the check's scale)."""
+    rows = []
+    for lo, hi in zip(WIDTH_BINS[:-1], WIDTH_BINS[1:], strict=True):
+        inside = (widths_px >= lo * fruit_px) & (widths_px < hi * fruit_px)
+        rows.append(
+            {
+                "width_px": [round(lo * fruit_px, 1), None if hi == float("inf") else round(hi * fruit_px, 1)],
+                "labels": int(np.count_nonzero(inside)),
+                "found": int(np.count_nonzero(found & inside)),
+                "found_at_best": int(np.count_nonzero(found_at_best & inside)),
+            }
+        )
+    return rows
+
+
 def labels_matched(pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, conf: float, iou: float) -> np.ndarray:
     """Which labels the detections at the operating confidence hit (the same greedy matching)."""
     op = scores >= conf
@@ -336,6 +362,7 @@ def run_photo_check(
     segmenter = Segmenter(model, SegmentOptions(conf=cfg.sweep_conf, max_det=300))
     all_scores, all_hits, per_photo = [], [], []
     all_misses = dict.fromkeys(MISS_REASONS, 0)
+    kept: list[tuple[np.ndarray, ...]] = []  # per photo: boxes, scores, labels, label widths at scale, found
     n_labels = 0
     it: Iterable[LabelledPhoto] = photos
     if progress:
@@ -357,9 +384,8 @@ def run_photo_check(
         hits = match_boxes(boxes, scores, gt, cfg.iou_match)
         op = scores >= cfg.conf
         tp = int(np.count_nonzero(hits & op))
-        reasons = miss_reasons(
-            boxes, scores, gt, labels_matched(boxes, scores, gt, cfg.conf, cfg.iou_match), cfg.conf, cfg.iou_match
-        )
+        found = labels_matched(boxes, scores, gt, cfg.conf, cfg.iou_match)
+        reasons = miss_reasons(boxes, scores, gt, found, cfg.conf, cfg.iou_match)
         misses = {r: reasons.count(r) for r in MISS_REASONS}
         for r, n in misses.items():
             all_misses[r] += n
@@ -379,6 +405,7 @@ def run_photo_check(
             _overlay(bgr, gt, boxes[op], hits[op], overlay_dir / f"{ph.path.stem}_check.jpg")
         all_scores.append(scores)
         all_hits.append(hits)
+        kept.append((boxes, scores, gt, (gt[:, 2] - gt[:, 0]) * scale, found))
         n_labels += len(gt)
     scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
     hits = np.concatenate(all_hits) if all_hits else np.zeros(0, bool)
@@ -387,6 +414,15 @@ def run_photo_check(
     tp = int(np.count_nonzero(hits & op))
     ok = precision >= cfg.min_precision
     best = float(recall[ok].max()) if ok.any() else None
+    # the labels found at the best operating point: the lowest threshold at which precision still holds
+    best_conf = float(conf[ok][np.argmax(recall[ok])]) if ok.any() else float("inf")
+    widths = np.concatenate([k[3] for k in kept]) if kept else np.zeros(0)
+    found_op = np.concatenate([k[4] for k in kept]) if kept else np.zeros(0, bool)
+    found_best = (
+        np.concatenate([labels_matched(b, s, g, best_conf, cfg.iou_match) for b, s, g, _, _ in kept])
+        if kept
+        else np.zeros(0, bool)
+    )
     # A thinned curve is enough for plots (every 1 % of recall).
     keep = np.unique(np.searchsorted(recall, np.linspace(0, recall[-1] if recall.size else 0, 101)))
     keep = keep[keep < len(recall)]
@@ -400,6 +436,7 @@ def run_photo_check(
         ap50=average_precision(recall, precision),
         per_photo=per_photo,
         misses=all_misses,
+        by_width=recall_by_width(widths, found_op, found_best, cfg.fruit_px),
         curve={
             "conf": conf[keep].round(4).tolist(),
             "recall": recall[keep].round(4).tolist(),
