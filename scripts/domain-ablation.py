@@ -61,7 +61,10 @@ SCENES = {
         "--randomisation.camera-distance-m", "0.3,0.65", "--randomisation.canopy-scale", "1.3,1.7",
         "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "2,90",
     ],
-    # the same from 0.6-1.3 m: the fruits half as wide as dataset v2's (median 29 px) at the check's scale
+    # dataset v2's trees from 0.5-1.0 m: its fruit smaller in the frame (the photos' fruit below the training
+    # width are the ones missed, docs/real-photo-check.md), without the dense tree's crowd of hidden fruit
+    "far": ["--randomisation.camera-distance-m", "0.5,1.0"],
+    # the `wall` tree from 0.6-1.3 m: the fruits half as wide as dataset v2's (median 29 px) at the check's scale
     "far-wall": [
         "--randomisation.camera-distance-m", "0.6,1.3", "--randomisation.canopy-scale", "1.3,1.7",
         "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "40,90",

@@ -28,6 +28,8 @@ esac
 # the close-range set's test split (scripts/train-close-range.sh), when rendered, is evaluated as subset `close`
 CLOSE_SUBSET=()
 [ -f data/citrus-close/READY ] && CLOSE_SUBSET=(--subset close=data/citrus-close/data.yaml)
+# and so is the far-view set's (scripts/train-far-views.sh), as `far`
+[ -f data/citrus-far/READY ] && CLOSE_SUBSET+=(--subset far=data/citrus-far/data.yaml)
 MODELS=services/perception/harvest_perception/models
 DATA=data/citrus-amodal-v2
 [ -f "$RUN/weights/best.pt" ] || { echo "no $RUN/weights/best.pt: train first" >&2; exit 1; }
