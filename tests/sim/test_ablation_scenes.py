@@ -1,0 +1,49 @@
+"""The scene variants of scripts/domain-ablation.py are valid `harvest dataset` flags and change the views only."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from harvest_core.config import load_config, overrides_from_flags
+from harvest_sim.cli import dataset_parser
+from harvest_sim.dataset import DatasetConfig
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts/domain-ablation.py"
+
+
+def _ablation():
+    spec = importlib.util.spec_from_file_location("domain_ablation", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _config(flags: list[str]) -> DatasetConfig:
+    args = dataset_parser().parse_args(["--out", "unused", *flags])
+    return load_config(DatasetConfig, "dataset", None, [*args.set, *overrides_from_flags(args)], environ={})
+
+
+@pytest.mark.parametrize("scene", sorted(_ablation().SCENES))
+def test_each_scene_parses_and_changes_only_the_view_ranges(scene):
+    ab = _ablation()
+    base = _config(["--randomisation.domain.factors", ab._spec("all")])
+    cfg = _config(["--randomisation.domain.factors", ab._spec("+" + scene), *ab.SCENES[scene]])
+    assert cfg.randomisation.domain == base.randomisation.domain  # every factor of `all`, as the table compares
+    assert cfg.randomisation != base.randomisation  # its own ranges
+    assert (cfg.labels, cfg.augmentation, cfg.seed, cfg.n_train) == (
+        base.labels,
+        base.augmentation,
+        base.seed,
+        base.n_train,
+    )
+
+
+def test_far_scene_is_the_far_view_set_of_phase_5():
+    """scripts/train-far-views.sh renders the same views as the `+far` scene it was measured by."""
+    ab = _ablation()
+    script = (SCRIPT.parent / "train-far-views.sh").read_text()
+    assert " ".join(ab.SCENES["far"]) in script
