@@ -7,15 +7,25 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from harvest_sim.domain import FACTORS, DomainRandomisation, FactorStreams, parse_factors, postprocess_image
+from harvest_sim.domain import (
+    FACTORS,
+    OPT_IN_FACTORS,
+    DomainRandomisation,
+    FactorStreams,
+    parse_factors,
+    postprocess_image,
+)
 from harvest_sim.validation import ConfigError
 
 
 def test_parse_factors():
-    assert parse_factors("all") == frozenset(FACTORS)
+    every = frozenset(FACTORS) - frozenset(OPT_IN_FACTORS)  # `all`: what every dataset so far was made with
+    assert parse_factors("all") == every and "leaf_texture" not in every
+    assert DomainRandomisation().factors == every
     assert parse_factors("none") == frozenset()
     assert parse_factors("sun, jpeg") == {"sun", "jpeg"}
-    assert parse_factors("all,-flare") == frozenset(FACTORS) - {"flare"}
+    assert parse_factors("all,-flare") == every - {"flare"}
+    assert parse_factors("all,leaf_texture") == frozenset(FACTORS)
     with pytest.raises(ConfigError, match="domain.factors.*'glitter'"):
         parse_factors("sun,glitter")
     with pytest.raises(ConfigError, match="domain.backlight_probability"):
@@ -63,7 +73,7 @@ def test_scene_factors_render(tmp_path):
     scene = ViewScene.random(np.random.default_rng([5, 0]), intr, rnd)
     try:
         base = scene.render_view(np.random.default_rng(11))
-        for name in ("sun", "fruit_colour", "leaf_colour", "specular", "texture"):
+        for name in ("sun", "fruit_colour", "leaf_colour", "specular", "texture", "leaf_texture"):
             scene.rnd = replace(rnd, domain=DomainRandomisation(factors=name, backlight_probability=1.0))
             view = scene.render_view(np.random.default_rng(11))
             diff = np.abs(view.rgb.astype(int) - base.rgb)
@@ -84,7 +94,7 @@ def test_domain_sheet(tmp_path):
 
     out = domain_contact_sheet(tmp_path / "dr.png", seed=1, n_views=1, scale=0.1)
     img = cv2.imread(str(out))
-    assert img is not None and img.shape[1] == 8 * 64  # none, 13 factors, all: two rows of 8
+    assert img is not None and img.shape[1] == 8 * 64  # none, 14 factors, all: two rows of 8
 
 
 def test_texture_factor_redraws_peels_and_restores_the_compiled_textures():
@@ -121,3 +131,38 @@ def test_peel_texture_is_a_near_white_tint_with_blemishes():
     assert np.median(a) > 180  # mostly peel: the material colour tints it
     darkest = min(peel_texture(np.random.default_rng(s), 64, 64).min() for s in range(8))
     assert darkest < 90  # some peels carry a dark blemish (sooty mould, russet)
+
+
+def test_leaf_texture_is_opt_in_and_restores_the_white_blade():
+    """`leaf_texture` (not in `all`) draws a blade texture that every leaf shows, uploads it, and a view without it
+    afterwards renders exactly as before: the white compiled texture leaves each leaf its geom colour, so `all`
+    renders as it did before leaves had texture coordinates."""
+    from harvest_sim.camera import Intrinsics
+    from harvest_sim.views import ViewRandomisation, ViewScene
+
+    rnd = ViewRandomisation(domain=DomainRandomisation(factors="all,-texture"))
+    scene = ViewScene.random(np.random.default_rng([5, 0]), Intrinsics.from_hfov(160, 120, 65.0), rnd)
+    try:
+        h, m = scene._dr_handles, scene.model
+        assert h.leaf_texture >= 0 and m.mat_texid[h.leaf_material, 1] == h.leaf_texture
+        before = scene.render_view(np.random.default_rng(11))
+        scene.rnd = replace(rnd, domain=DomainRandomisation(factors="all,-texture,leaf_texture"))
+        textured = scene.render_view(np.random.default_rng(11))
+        assert not np.array_equal(m.tex_data, h.base_tex_data)
+        assert np.abs(textured.rgb.astype(int) - before.rgb).mean() > 0.1
+        scene.rnd = rnd
+        after = scene.render_view(np.random.default_rng(11))
+        assert np.array_equal(m.tex_data, h.base_tex_data) and np.array_equal(after.rgb, before.rgb)
+    finally:
+        scene.close()
+
+
+def test_leaf_texture_has_a_pale_midrib_and_a_blade_below_white():
+    from harvest_sim.domain import leaf_texture
+
+    t = leaf_texture(np.random.default_rng(3), 64, 128).astype(float).mean(axis=2)
+    assert np.array_equal(
+        leaf_texture(np.random.default_rng(3), 64, 128), leaf_texture(np.random.default_rng(3), 64, 128)
+    )
+    midrib, blade = t[32, 10:-10].mean(), np.median(t)
+    assert midrib > blade + 20 and blade < 235  # veins lighter than the blade, which the leaf colour tints

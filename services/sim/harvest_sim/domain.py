@@ -27,7 +27,11 @@ SCENE_FACTORS = ("sun", "backlight", "fruit_colour", "leaf_colour", "specular")
 IMAGE_FACTORS = ("flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg")
 # A factor's random stream is seeded by its position here: new factors go at the end, so that the older ones
 # keep their draws (dataset v2, made before `texture` existed, is `--domain all,-texture` byte for byte).
-FACTORS = SCENE_FACTORS + IMAGE_FACTORS + ("texture",)
+FACTORS = SCENE_FACTORS + IMAGE_FACTORS + ("texture", "leaf_texture")
+# Factors outside `all` until measured to help (docs/domain-randomisation.md): named to be used (`all,leaf_texture`),
+# so `all` and every dataset made with it keep their bytes.
+OPT_IN_FACTORS = ("leaf_texture",)
+DEFAULT_FACTORS = frozenset(FACTORS) - frozenset(OPT_IN_FACTORS)
 FACTOR_HELP = {
     "sun": "sun direction (any azimuth, 10-85 deg), intensity 0.35-1.3 and colour temperature",
     "backlight": "p 0.25: the sun behind the tree, facing the camera (leaf edges lit, fruit in shade)",
@@ -43,6 +47,8 @@ FACTOR_HELP = {
     "jpeg": "JPEG compression, quality 30-95",
     "texture": "peel texture per fruit (oil-gland dots, mottling, blemishes: wind scars, russet, sooty mould), "
     "bark and ground texture",
+    "leaf_texture": "leaf blade texture per view: light midrib and lateral veins, the two halves of the fold shaded "
+    "apart, mottling, with p 0.3 brown spots (not in 'all': name it)",
 }
 
 
@@ -52,7 +58,7 @@ def parse_factors(spec: str | Iterable[str], field_name: str = "domain.factors")
     out: set[str] = set()
     for it in items:
         if it == "all":
-            out |= set(FACTORS)
+            out |= DEFAULT_FACTORS
         elif it == "none":
             out.clear()
         elif it.startswith("-"):
@@ -69,10 +75,14 @@ class DomainRandomisation:
     """Which factors are on (default: all). ``off`` = a clean render, as the first dataset version."""
 
     factors: frozenset[str] = field(
-        default_factory=lambda: frozenset(FACTORS),
+        default_factory=lambda: DEFAULT_FACTORS,
         metadata={
             "help": "domain-randomisation factors: 'all' (default), 'none', a list ('sun,jpeg') or 'all,-flare'; "
-            "known: " + ", ".join(FACTORS) + " (see docs/domain-randomisation.md)"
+            "known: "
+            + ", ".join(FACTORS)
+            + "; 'all' leaves out "
+            + ", ".join(OPT_IN_FACTORS)
+            + " (see docs/domain-randomisation.md)"
         },
     )
     backlight_probability: float = 0.25
@@ -113,6 +123,7 @@ class SceneHandles:
     peel_textures: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # the peel texture pool
     bark_texture: int = -1
     ground_texture: int = -1
+    leaf_texture: int = -1
     base_tex_data: np.ndarray | None = None  # model.tex_data at compile time
     base_mat_texid: np.ndarray | None = None  # model.mat_texid at compile time
 
@@ -177,6 +188,7 @@ def randomise_scene(
         m.geom_rgba[ids, :3] = np.clip(rgb, 0.01, 1)
         m.mat_rgba[h.bark_material, :3] = np.clip(h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1)
     drawn["textures"] = randomise_textures(dr.on("texture"), m, h, streams("texture"))
+    drawn["textures"] += randomise_leaf_texture(dr.on("leaf_texture"), m, h, streams("leaf_texture"))
     if dr.on("specular"):
         r = streams("specular")
         m.mat_specular[h.leaf_material] = r.uniform(0.1, 0.9)
@@ -263,6 +275,52 @@ def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> 
         )
         px[:] = _noise_texture(r, px.shape[:2], base, contrast)
     return texids
+
+
+def leaf_texture(r: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """One procedural leaf blade (H, W, 3) uint8 in the leaf mesh's texture space (u along the blade: columns,
+    base to tip; v across it: rows, midrib in the middle), mostly 0.7-0.9 so that the midrib and veins can be
+    lighter than the blade; the geom colour tints it. Real citrus leaves show a pale midrib, pale lateral veins
+    at 40-60 deg to it, a darker and a lighter half where the blade folds, and blotches."""
+    img = np.full((height, width), r.uniform(0.72, 0.88), np.float32)
+    mid = height // 2
+    img[:mid] *= r.uniform(0.8, 1.0)  # one half of the fold turned away from the light
+    img *= 1.0 - r.uniform(0.05, 0.25) * _smooth_noise(r, (height, width), r.uniform(4, 16))
+    vein = np.zeros((height, width), np.float32)
+    cv2.line(vein, (0, mid), (width - 1, mid), 1.0, int(r.integers(1, 4)))
+    angle = np.deg2rad(r.uniform(40, 60))
+    spacing = int(r.uniform(6, 14))
+    for x0 in range(int(r.integers(2, spacing + 2)), width, spacing):
+        run = int(mid / np.tan(angle))
+        for sign in (-1, 1):
+            cv2.line(vein, (x0, mid), (min(width - 1, x0 + run), mid + sign * mid), 1.0, 1)
+    vein = cv2.GaussianBlur(vein, (0, 0), r.uniform(0.4, 1.0))
+    img = img + (1.0 - img) * vein * r.uniform(0.3, 0.9)
+    rgb = np.repeat(img[..., None], 3, axis=2)
+    if r.random() < 0.3:  # brown spots (canker, sunburn, leaf miner)
+        for _ in range(int(r.integers(1, 5))):
+            mask = np.zeros((height, width), np.float32)
+            centre = (int(r.integers(width)), int(r.integers(height)))
+            cv2.circle(mask, centre, int(r.uniform(1, 5)), 1.0, -1)
+            mask = cv2.GaussianBlur(mask, (0, 0), 1.0)[..., None]
+            rgb = rgb * (1.0 - mask) + rgb * np.array([1.3, 0.9, 0.4]) * 0.6 * mask
+    return np.clip(rgb * 255.0, 0, 255).astype(np.uint8)
+
+
+def randomise_leaf_texture(on: bool, m, h: SceneHandles, r: np.random.Generator) -> list[int]:
+    """With ``on``: a new leaf blade texture for every leaf of the view. Off: the compiled (white) one. Returns
+    the texture ids whose pixels differ from what the renderer last uploaded."""
+    t = h.leaf_texture
+    if t < 0 or h.base_tex_data is None:
+        return []
+    px = _texture_view(m, t)
+    if not on:
+        if np.array_equal(px, _texture_view(m, t, h.base_tex_data)):
+            return []
+        px[:] = _texture_view(m, t, h.base_tex_data)
+        return [t]
+    px[:] = leaf_texture(r, px.shape[0], px.shape[1])[..., : px.shape[2]]
+    return [t]
 
 
 # --- image-level factors -----------------------------------------------------------------------------------

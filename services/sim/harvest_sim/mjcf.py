@@ -88,6 +88,14 @@ def leaf_mesh_arrays(
     return verts, faces
 
 
+def leaf_mesh_texcoords(verts: np.ndarray, length: float, width: float) -> np.ndarray:
+    """(V, 2) texture coordinates of :func:`leaf_mesh_arrays`' vertices: u from base (0) to tip (1), v across the
+    blade with the midrib at 0.5; both sheets alike, so a leaf texture shows on its upper and lower side."""
+    u = np.clip(verts[:, 0] / length + 0.5, 0.0, 1.0)
+    v = np.clip(verts[:, 1] / width + 0.5, 0.0, 1.0)
+    return np.stack([u, v], axis=1)
+
+
 PEEL_TEXTURE_POOL = 4  # peel textures in the model: fruits of one view get different ones
 
 
@@ -156,7 +164,9 @@ def _assets(root: ET.Element, layout: TreeLayout, style: SceneStyle) -> None:
         markrgb="0.25 0.19 0.12",
     )
     _sub(asset, "material", name="bark", texture="bark_tex", specular=0.05, shininess=0.1)
-    _sub(asset, "material", name="leaf", specular=0.35, shininess=0.6)
+    # White, so a leaf's colour is its geom colour; the `leaf_texture` domain factor draws veins into it per view
+    _sub(asset, "texture", name="leaf_tex", type="2d", builtin="flat", width=128, height=64, rgb1="1 1 1", rgb2="1 1 1")
+    _sub(asset, "material", name="leaf", texture="leaf_tex", specular=0.35, shininess=0.6)
     _sub(asset, "material", name="wall", rgba=_fmt((*style.wall_rgb, 1)), specular=0.0)
     _sub(asset, "material", name="basket", rgba="0.25 0.30 0.55 1", specular=0.1)
     for i, f in enumerate(layout.fruits):
@@ -176,6 +186,7 @@ def _assets(root: ET.Element, layout: TreeLayout, style: SceneStyle) -> None:
             "mesh",
             name=f"leaf_mesh_{m}",
             vertex=_fmt(verts),
+            texcoord=_fmt(leaf_mesh_texcoords(verts, float(length), float(width))),
             face=" ".join(map(str, faces.ravel())),
             inertia="shell",
         )

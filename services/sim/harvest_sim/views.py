@@ -169,6 +169,7 @@ class ViewScene:
             ),
             bark_texture=tex("bark_tex"),
             ground_texture=tex("ground_tex"),
+            leaf_texture=tex("leaf_tex"),
             base_tex_data=self.model.tex_data.copy(),
             base_mat_texid=self.model.mat_texid.copy(),
         )
