@@ -39,7 +39,8 @@ FACTORS = (
     "sun", "backlight", "fruit_colour", "leaf_colour", "specular",
     "flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg",
 )  # fmt: skip
-NEW_FACTORS = ("texture", "leaf_texture")  # factors added to the generator after the leave-one-out runs: tried by adding them
+# factors added to the generator after the leave-one-out runs: tried by adding them
+NEW_FACTORS = ("texture", "leaf_texture")
 # Scene variants: every factor of ``all``, with the views drawn from other ranges (``harvest dataset`` flags). They
 # change what is in the picture, not how it looks, so they are tried against ``all`` on the same seed.
 SCENES = {
