@@ -247,6 +247,14 @@ def _noise_texture(r: np.random.Generator, shape: tuple[int, int], base_rgb: np.
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def _restore_compiled(m, base_tex_data: np.ndarray, texids: list[int]) -> list[int]:
+    """Put the compiled pixels back into the textures that a factor changed; returns those (to upload again)."""
+    changed = [t for t in texids if not np.array_equal(_texture_view(m, t), _texture_view(m, t, base_tex_data))]
+    for t in changed:
+        _texture_view(m, t)[:] = _texture_view(m, t, base_tex_data)
+    return changed
+
+
 def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> list[int]:
     """With ``on``: new peel textures (one of the pool per fruit), bark and ground noise. Off: the compiled ones.
     Returns the texture ids whose pixels differ from what the renderer last uploaded."""
@@ -255,10 +263,7 @@ def randomise_textures(on: bool, m, h: SceneHandles, r: np.random.Generator) -> 
     texids = [int(t) for t in (*h.peel_textures, h.bark_texture, h.ground_texture) if t >= 0]
     m.mat_texid[:] = h.base_mat_texid
     if not on:
-        changed = [t for t in texids if not np.array_equal(_texture_view(m, t), _texture_view(m, t, h.base_tex_data))]
-        for t in changed:
-            _texture_view(m, t)[:] = _texture_view(m, t, h.base_tex_data)
-        return changed
+        return _restore_compiled(m, h.base_tex_data, texids)
     for t in h.peel_textures:
         px = _texture_view(m, int(t))
         face_w = px.shape[1]
@@ -313,12 +318,9 @@ def randomise_leaf_texture(on: bool, m, h: SceneHandles, r: np.random.Generator)
     t = h.leaf_texture
     if t < 0 or h.base_tex_data is None:
         return []
-    px = _texture_view(m, t)
     if not on:
-        if np.array_equal(px, _texture_view(m, t, h.base_tex_data)):
-            return []
-        px[:] = _texture_view(m, t, h.base_tex_data)
-        return [t]
+        return _restore_compiled(m, h.base_tex_data, [t])
+    px = _texture_view(m, t)
     px[:] = leaf_texture(r, px.shape[0], px.shape[1])[..., : px.shape[2]]
     return [t]
 
