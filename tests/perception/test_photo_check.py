@@ -13,6 +13,7 @@ from harvest_perception.photo_check import (
     PhotoCheckConfig,
     average_precision,
     detect_tiled,
+    detect_views,
     load_labelled_photos,
     match_boxes,
     pr_curve,
@@ -149,6 +150,51 @@ def test_tiles_cover_the_photo_and_merge_across_overlaps():
     assert np.count_nonzero(scores >= 0.9) == 1
 
 
+def test_weighted_box_fusion_keeps_what_every_view_finds_and_discounts_the_rest():
+    from harvest_perception.postprocess import weighted_box_fusion
+
+    a_b, a_s = np.array([[0.0, 0, 10, 10], [0.5, 0, 10.5, 10]]), np.array([0.9, 0.4])  # two boxes of one view
+    b_b, b_s = np.array([[1.0, 0, 11, 10], [50, 50, 60, 60]]), np.array([0.7, 0.6])
+    boxes, scores = weighted_box_fusion([a_b, b_b], [a_s, b_s], 0.55)
+    order = np.argsort(-scores)
+    boxes, scores = boxes[order], scores[order]
+    # the fruit both views found: score-weighted box, mean score over the views
+    assert scores[0] == pytest.approx((0.9 + 0.7) / 2)
+    assert boxes[0] == pytest.approx([0.7 / 1.6, 0, 10 + 0.7 / 1.6, 10])
+    # one view's second box of the same fruit is never fused with its own view's first; a box one view saw is halved
+    assert sorted(scores[1:].round(3)) == [0.2, 0.3]
+    assert len(scores) == 3
+    empty_b, empty_s = weighted_box_fusion([np.zeros((0, 4)), np.zeros((0, 4))], [np.zeros(0), np.zeros(0)])
+    assert empty_b.shape == (0, 4) and empty_s.shape == (0,)
+
+
+def test_test_time_views_map_back_to_the_photo_and_agree():
+    """Scaled and mirrored views of a photo give boxes in the photo's pixels; a fruit every view finds keeps its
+    score, and a spurious box that only the mirrored views report is discounted."""
+    photo = np.zeros((300, 400, 3), np.uint8)
+    photo[100:140, 60:110] = 255  # the fruit, off-centre so that a wrong un-mirroring would show
+
+    class BlobSegmenter:
+        def segment(self, tile_rgb):
+            ys, xs = np.nonzero(tile_rgb[..., 0] > 127)
+            out = [SimpleNamespace(box=(xs.min(), ys.min(), xs.max() + 1, ys.max() + 1), score=0.8)]
+            if tile_rgb[0, 0, 1] == 1:  # the mirrored view: see a ghost in the top-left corner
+                out.append(SimpleNamespace(box=(0, 0, 10, 10), score=0.6))
+            return out
+
+    photo[0, -1, 1] = 1  # lands at the mirrored view's origin
+    cfg = PhotoCheckConfig(fruit_px=60, tta_scales=(0.8, 1.0, 1.25), tta_flip=True)
+    boxes, scores = detect_views(BlobSegmenter(), photo, 1.5, cfg)
+    best = boxes[np.argmax(scores)]
+    assert best == pytest.approx([60, 100, 110, 140], abs=1.5)
+    assert scores.max() == pytest.approx(0.8)
+    ghost = np.argmin(np.abs(boxes[:, 0] - (400 - 10 / 1.5)))
+    assert boxes[ghost] == pytest.approx([400 - 10 / 1.5, 0, 400, 10 / 1.5], abs=1.5)  # at the photo's top right
+    assert scores[ghost] < 0.6 / 1.9  # 3 of 6 views (or fewer, where rescaling blurred the marker away)
+    single, single_s = detect_views(BlobSegmenter(), photo, 1.5, PhotoCheckConfig(fruit_px=60))
+    assert len(single_s) == 1 and single[0] == pytest.approx([60, 100, 110, 140], abs=1.0)
+
+
 def test_config_errors_name_the_field():
     from harvest_core.errors import ConfigError
 
@@ -158,6 +204,10 @@ def test_config_errors_name_the_field():
         PhotoCheckConfig(overlap=0.95)
     with pytest.raises(ConfigError, match="'min_precision'"):
         PhotoCheckConfig(min_precision=0)
+    with pytest.raises(ConfigError, match="'tta_scales'"):
+        PhotoCheckConfig(tta_scales=())
+    with pytest.raises(ConfigError, match="'tta_scales'"):
+        PhotoCheckConfig(tta_scales=(1.0, 10.0))
 
 
 def test_cli_runs_the_committed_model(tmp_path):

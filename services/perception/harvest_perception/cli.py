@@ -91,7 +91,8 @@ PHOTO_CHECK_DESCRIPTION = """\
 The real-photo check: box recall and precision (IoU 0.5) of one or more ONNX models on photos with fruit boxes.
 Each photo is resized so that its median labelled fruit is as wide as the training fruits are in a training
 frame (--fruit-px, or measured from a dataset's COCO file with --train-coco), cut into overlapping frame-sized
-tiles, segmented, and merged across tiles with NMS. Labels: NAME.json sidecars ({"width", "height", "boxes":
+tiles, segmented, and merged across tiles with NMS (with --tta, at three scales and mirrored, the views fused by
+weighted boxes fusion). Labels: NAME.json sidecars ({"width", "height", "boxes":
 [[x1, y1, x2, y2], ...]}, as ../shared/real-citrus), a YOLO folder (images/ + labels/, boxes or polygons:
 Roboflow and CVAT exports) or a COCO json. Writes --out/photo_check.json, photo_check.md and
 photo_check_pr.png (with --overlays, one annotated JPEG per photo: white labels, green hits, red misses).
@@ -121,6 +122,12 @@ def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
     p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
+    p.add_argument(
+        "--tta",
+        action="store_true",
+        help="test-time augmentation: segment each photo at 0.8, 1 and 1.25 times its scale, mirrored too, and fuse "
+        "the six views by weighted boxes fusion (six times the work; same as --tta-scales 0.8,1,1.25 --tta-flip)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
     from harvest_core.config import add_config_arguments
@@ -164,7 +171,8 @@ def photo_check_command(args: argparse.Namespace) -> int:
                 args.train_coco,
             )
             return 2
-        overrides = [*args.set, *overrides_from_flags(args), f"fruit_px={fruit_px}"]
+        tta = ["tta_scales=0.8,1,1.25", "tta_flip=true"] if args.tta else []
+        overrides = [*tta, *args.set, *overrides_from_flags(args), f"fruit_px={fruit_px}"]
         cfg = load_config(PhotoCheckConfig, "photo_check", None, overrides)
         photos = load_labelled_photos(args.photos)
     except (ValueError, FileNotFoundError, ConfigError) as exc:
@@ -189,7 +197,13 @@ def photo_check_command(args: argparse.Namespace) -> int:
     (args.out / "photo_check.json").write_text(json.dumps([r.to_json() for r in results], indent=2))
     lines = [
         f"Real-photo check: {len(photos)} photos, {results[0].labels} labelled fruits, training fruit width "
-        f"{fruit_px:.1f} px in a 640x480 frame, operating confidence {cfg.conf}, box IoU >= {cfg.iou_match}.",
+        f"{fruit_px:.1f} px in a 640x480 frame, operating confidence {cfg.conf}, box IoU >= {cfg.iou_match}"
+        + (
+            f"; test-time augmentation: scales {', '.join(f'{f:g}' for f in cfg.tta_scales)}"
+            f"{', mirrored' if cfg.tta_flip else ''}, fused at IoU {cfg.iou_fuse}."
+            if len(cfg.tta_scales) > 1 or cfg.tta_flip
+            else "."
+        ),
         "",
         "| model | recall | precision | best recall at P >= 0.5 | AP@50 |",
         "|---|---|---|---|---|",

@@ -26,7 +26,7 @@ import numpy as np
 
 from harvest_core.errors import ConfigError
 
-from .postprocess import nms
+from .postprocess import box_iou, nms, weighted_box_fusion
 from .segment import Segmenter, SegmentOptions
 
 __all__ = [
@@ -63,6 +63,14 @@ class PhotoCheckConfig:
     iou_match: float = field(default=0.5, metadata={"help": "box IoU that counts as a hit"})
     iou_merge: float = field(default=0.5, metadata={"help": "NMS IoU across tiles"})
     min_precision: float = field(default=0.5, metadata={"help": "precision floor of 'best recall at P >= ...'"})
+    tta_scales: tuple[float, ...] = field(
+        default=(1.0,),
+        metadata={
+            "help": "test-time augmentation: photo scales, as factors of the fruit-matched one (--tta: 0.8,1,1.25)"
+        },
+    )
+    tta_flip: bool = field(default=False, metadata={"help": "test-time augmentation: also segment each scale mirrored"})
+    iou_fuse: float = field(default=0.55, metadata={"help": "box IoU at which the views' detections are fused"})
 
     def __post_init__(self) -> None:
         if not self.fruit_px > 4:
@@ -71,7 +79,9 @@ class PhotoCheckConfig:
             raise ConfigError("overlap", f"must be in [0, 0.9), got {self.overlap}")
         if not 0 < self.sweep_conf <= self.conf < 1:
             raise ConfigError("sweep_conf", f"need 0 < sweep_conf <= conf < 1, got {self.sweep_conf}, {self.conf}")
-        for name in ("iou_match", "iou_merge", "min_precision"):
+        if not self.tta_scales or not all(0.25 <= f <= 4 for f in self.tta_scales):
+            raise ConfigError("tta_scales", f"need one or more factors in [0.25, 4], got {self.tta_scales}")
+        for name in ("iou_match", "iou_merge", "min_precision", "iou_fuse"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(name, f"must be in (0, 1], got {getattr(self, name)}")
 
@@ -184,19 +194,6 @@ def _load_coco(path: Path) -> list[LabelledPhoto]:
 
 
 # --- matching -------------------------------------------------------------------------------------------------
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU matrix of (N, 4) and (M, 4) x1 y1 x2 y2 boxes."""
-    if a.size == 0 or b.size == 0:
-        return np.zeros((len(a), len(b)))
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area = lambda r: (r[:, 2] - r[:, 0]) * (r[:, 3] - r[:, 1])  # noqa: E731
-    return inter / (area(a)[:, None] + area(b)[None, :] - inter + 1e-12)
-
-
 def match_boxes(pred: np.ndarray, scores: np.ndarray, gt: np.ndarray, iou: float) -> np.ndarray:
     """Greedy one-to-one matching, best score first: True where a prediction hits an unmatched label."""
     order = np.argsort(-scores, kind="stable")
@@ -350,6 +347,28 @@ def detect_tiled(segmenter: Segmenter, rgb: np.ndarray, cfg: PhotoCheckConfig) -
     return b[keep], s[keep]
 
 
+def detect_views(
+    segmenter: Segmenter, rgb: np.ndarray, scale: float, cfg: PhotoCheckConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (in the photo's pixels) and scores of a photo at ``scale`` times each of ``cfg.tta_scales``, mirrored
+    too with ``cfg.tta_flip``; more than one view is fused by weighted boxes fusion."""
+    views_b, views_s = [], []
+    for factor in cfg.tta_scales:
+        s = scale * factor
+        small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        for flip in (False, True) if cfg.tta_flip else (False,):
+            view = np.ascontiguousarray(small[:, ::-1]) if flip else small
+            b, sc = detect_tiled(segmenter, view, cfg)
+            if flip and len(b):
+                w = view.shape[1]
+                b = np.stack([w - b[:, 2], b[:, 1], w - b[:, 0], b[:, 3]], axis=1)
+            views_b.append(b / s)
+            views_s.append(sc)
+    if len(views_b) == 1:
+        return views_b[0], views_s[0]
+    return weighted_box_fusion(views_b, views_s, cfg.iou_fuse)
+
+
 def run_photo_check(
     model: str | Path,
     photos: Iterable[LabelledPhoto],
@@ -376,11 +395,7 @@ def run_photo_check(
         gt = ph.boxes
         widths = gt[:, 2] - gt[:, 0] if len(gt) else np.array([cfg.fruit_px])
         scale = cfg.fruit_px / float(np.median(widths))
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-        small = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=interp)
-        boxes, scores = detect_tiled(segmenter, small, cfg)
-        boxes = boxes / scale
+        boxes, scores = detect_views(segmenter, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), scale, cfg)
         hits = match_boxes(boxes, scores, gt, cfg.iou_match)
         op = scores >= cfg.conf
         tp = int(np.count_nonzero(hits & op))

@@ -28,10 +28,12 @@ import numpy as np
 __all__ = [
     "Detections",
     "MaskDecoder",
+    "box_iou",
     "decode_detections",
     "decode_end2end",
     "nms",
     "probability_to_logit",
+    "weighted_box_fusion",
 ]
 
 
@@ -70,6 +72,58 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, class_ids: 
     else:
         keep = cv2.dnn.NMSBoxesBatched(xywh, scores, class_ids.astype(np.int32), 0.0, iou_threshold)
     return np.asarray(keep, np.int64).reshape(-1)
+
+
+def weighted_box_fusion(
+    boxes_per_view: list[np.ndarray], scores_per_view: list[np.ndarray], iou_threshold: float = 0.55
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fuse the detections of several views of one image (test-time augmentation), as weighted boxes fusion.
+
+    Boxes are visited best score first; each joins the fused box it overlaps most at IoU >= ``iou_threshold``
+    unless its view already gave that one a box, else it starts a new one. A fused box is the score-weighted mean
+    of its members and scores the sum of their scores over the number of views: a fruit every view finds keeps its
+    score, one that a single view reports is divided by the view count. (ensemble-boxes implements the same, but
+    would bring numba and pandas into the service's install for twenty lines.)
+    """
+    n_views = len(boxes_per_view)
+    if n_views == 0 or sum(len(s) for s in scores_per_view) == 0:
+        return np.zeros((0, 4)), np.zeros(0)
+    boxes = np.concatenate([np.asarray(b, float).reshape(-1, 4) for b in boxes_per_view])
+    scores = np.concatenate([np.asarray(s, float).reshape(-1) for s in scores_per_view])
+    views = np.concatenate([np.full(len(s), i) for i, s in enumerate(scores_per_view)])
+    fused = np.zeros((len(scores), 4))  # running fused boxes, the first n_fused rows in use
+    weight = np.zeros(len(scores))  # sum of member scores = sum of weights
+    weighted = np.zeros((len(scores), 4))  # sum of score * box
+    seen = np.zeros((len(scores), n_views), bool)
+    n_fused = 0
+    for i in np.argsort(-scores, kind="stable"):
+        j = -1
+        if n_fused:
+            iou = box_iou(boxes[i : i + 1], fused[:n_fused])[0]
+            iou[seen[:n_fused, views[i]]] = -1.0
+            k = int(np.argmax(iou))
+            if iou[k] >= iou_threshold:
+                j = k
+        if j < 0:
+            j, n_fused = n_fused, n_fused + 1
+        weight[j] += scores[i]
+        weighted[j] += scores[i] * boxes[i]
+        seen[j, views[i]] = True
+        fused[j] = weighted[j] / weight[j]
+    return fused[:n_fused], weight[:n_fused] / n_views
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU matrix of (N, 4) and (M, 4) x1 y1 x2 y2 boxes."""
+    if a.size == 0 or b.size == 0:
+        return np.zeros((len(a), len(b)))
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = lambda r: (r[:, 2] - r[:, 0]) * (r[:, 3] - r[:, 1])  # noqa: E731
+    return inter / (area(a)[:, None] + area(b)[None, :] - inter + 1e-12)
 
 
 def decode_detections(
