@@ -7,6 +7,7 @@
 # centre fruit, leaning high) and continues both models from phase 3 on dataset v2 + that set, at 480:
 #   bash scripts/train-close-range.sh            # start/resume both in the background (1 torch thread each)
 #   bash scripts/train-close-range.sh --sync     # snapshot progress into training/v2-close for a commit
+#   bash scripts/train-close-range.sh --data-only  # render the data and write data/citrus-v2-close.yaml, no training
 #   PHASE=close BAR=training/v2-480/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,5 +29,6 @@ names:
   0: citrus
 YAML
 fi
+[ "${1:-}" = "--data-only" ] && exit 0
 STAGE=close FROM=training/v2-480 DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
   bash scripts/continue-models-v2.sh "$@"
