@@ -70,7 +70,12 @@ SCENES = {
         "--randomisation.camera-distance-m", "0.6,1.3", "--randomisation.canopy-scale", "1.3,1.7",
         "--randomisation.leaves-per-tree", "4000,5000", "--randomisation.fruits-per-tree", "40,90",
     ],
+    # not a view but a label policy: dataset v2's views with only the fruit at most 80 % hidden labelled (v2: 95 %).
+    # The dense trees showed that labels of deeply hidden fruit teach the model to box bare foliage.
+    "hidden-80": ["--labels.max-occlusion-ratio", "0.8"],
+    "hidden-65": ["--labels.max-occlusion-ratio", "0.65"],  # the same, at most 65 % hidden
 }  # fmt: skip
+LABEL_SCENES = {"hidden-80", "hidden-65"}  # the scenes that change the label policy, not the views
 COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 

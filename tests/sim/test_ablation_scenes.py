@@ -1,4 +1,5 @@
-"""The scene variants of scripts/domain-ablation.py are valid `harvest dataset` flags and change the views only."""
+"""The scene variants of scripts/domain-ablation.py are valid `harvest dataset` flags; each changes the views, or
+only the label policy."""
 
 from __future__ import annotations
 
@@ -28,14 +29,16 @@ def _config(flags: list[str]) -> DatasetConfig:
 
 
 @pytest.mark.parametrize("scene", sorted(_ablation().SCENES))
-def test_each_scene_parses_and_changes_only_the_view_ranges(scene):
+def test_each_scene_parses_and_changes_only_the_view_ranges_or_the_labels(scene):
     ab = _ablation()
     base = _config(["--randomisation.domain.factors", ab._spec("all")])
     cfg = _config(["--randomisation.domain.factors", ab._spec("+" + scene), *ab.SCENES[scene]])
     assert cfg.randomisation.domain == base.randomisation.domain  # every factor of `all`, as the table compares
-    assert cfg.randomisation != base.randomisation  # its own ranges
-    assert (cfg.labels, cfg.augmentation, cfg.seed, cfg.n_train) == (
-        base.labels,
+    if scene in ab.LABEL_SCENES:  # the same views, another label policy
+        assert cfg.randomisation == base.randomisation and cfg.labels != base.labels
+    else:  # its own ranges, the same labels
+        assert cfg.randomisation != base.randomisation and cfg.labels == base.labels
+    assert (cfg.augmentation, cfg.seed, cfg.n_train) == (
         base.augmentation,
         base.seed,
         base.n_train,
