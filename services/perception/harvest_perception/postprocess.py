@@ -109,7 +109,7 @@ def weighted_box_fusion(
         weight[j] += scores[i]
         weighted[j] += scores[i] * boxes[i]
         seen[j, views[i]] = True
-        fused[j] = weighted[j] / weight[j]
+        fused[j] = weighted[j] / weight[j] if weight[j] > 0 else boxes[i]  # a zero score weighs nothing
     return fused[:n_fused], weight[:n_fused] / n_views
 
 
