@@ -165,7 +165,7 @@ def test_weighted_box_fusion_keeps_what_every_view_finds_and_discounts_the_rest(
     assert sorted(scores[1:].round(3)) == [0.2, 0.3]
     assert len(scores) == 3
     zero_b, zero_s = weighted_box_fusion([np.array([[0.0, 0, 10, 10]])], [np.array([0.0])])
-    assert zero_b == pytest.approx([[0, 0, 10, 10]]) and zero_s == pytest.approx([0.0])
+    assert np.allclose(zero_b, [[0, 0, 10, 10]]) and np.allclose(zero_s, [0.0])
     empty_b, empty_s = weighted_box_fusion([np.zeros((0, 4)), np.zeros((0, 4))], [np.zeros(0), np.zeros(0)])
     assert empty_b.shape == (0, 4) and empty_s.shape == (0,)
 
