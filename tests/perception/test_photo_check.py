@@ -239,6 +239,11 @@ def test_cli_runs_the_committed_model(tmp_path):
     assert b["found_at_best"] == (0 if best is None else round(best * res["labels"]))
     assert "| model | 0-38 px |" in (out / "photo_check.md").read_text()
     assert main(["photo-check", str(d), "--no-progress", "--train-coco", str(tmp_path / "none.json")]) == 2
+    # --tta: six views, the setting recorded with the result and in the report
+    assert main(["photo-check", str(d), "--fruit-px", "64", "--no-progress", "--tta", "-o", str(out)]) == 0
+    tta = json.loads((out / "photo_check.json").read_text())[0]
+    assert tta["config"]["tta_scales"] == [0.8, 1.0, 1.25] and tta["config"]["tta_flip"] is True
+    assert "test-time augmentation: scales 0.8, 1, 1.25, mirrored" in (out / "photo_check.md").read_text()
 
 
 def test_recall_by_width_bins_labels_by_their_size_at_the_training_fruit_width():

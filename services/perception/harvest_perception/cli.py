@@ -122,17 +122,19 @@ def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
     p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
+    from .photo_check import TTA_SCALES, PhotoCheckConfig
+
+    scales = ",".join(f"{f:g}" for f in TTA_SCALES)
     p.add_argument(
         "--tta",
         action="store_true",
-        help="test-time augmentation: segment each photo at 0.8, 1 and 1.25 times its scale, mirrored too, and fuse "
-        "the six views by weighted boxes fusion (six times the work; same as --tta-scales 0.8,1,1.25 --tta-flip)",
+        help=f"test-time augmentation: segment each photo at {scales} times its scale, mirrored too, and fuse the "
+        f"{2 * len(TTA_SCALES)} views by weighted boxes fusion (as many times the work; same as --tta-scales {scales} "
+        "--tta-flip)",
     )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
     from harvest_core.config import add_config_arguments
-
-    from .photo_check import PhotoCheckConfig
 
     add_config_arguments(
         p,
@@ -153,6 +155,7 @@ def photo_check_command(args: argparse.Namespace) -> int:
     from .config import MODELS_DIR
     from .photo_check import (
         MISS_REASONS,
+        TTA_SCALES,
         PhotoCheckConfig,
         load_labelled_photos,
         plot_pr,
@@ -171,7 +174,7 @@ def photo_check_command(args: argparse.Namespace) -> int:
                 args.train_coco,
             )
             return 2
-        tta = ["tta_scales=0.8,1,1.25", "tta_flip=true"] if args.tta else []
+        tta = [f"tta_scales={','.join(f'{f:g}' for f in TTA_SCALES)}", "tta_flip=true"] if args.tta else []
         overrides = [*tta, *args.set, *overrides_from_flags(args), f"fruit_px={fruit_px}"]
         cfg = load_config(PhotoCheckConfig, "photo_check", None, overrides)
         photos = load_labelled_photos(args.photos)

@@ -35,6 +35,7 @@ __all__ = [
     "LabelledPhoto",
     "PhotoCheckConfig",
     "PhotoCheckResult",
+    "TTA_SCALES",
     "load_labelled_photos",
     "match_boxes",
     "recall_by_width",
@@ -43,6 +44,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
+TTA_SCALES = (0.8, 1.0, 1.25)  # `harvest photo-check --tta`, each also mirrored (docs/real-photo-check.md)
 
 
 @dataclass
