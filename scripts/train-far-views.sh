@@ -16,10 +16,7 @@ H=.venv/bin/harvest
 FAR=data/citrus-far
 COMBINED=data/citrus-v2-close-far.yaml
 if [ "${1:-}" != "--sync" ]; then
-  [ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress
-  [ -f data/citrus-close/READY ] || $H dataset --out data/citrus-close --seed 1 --n-train 300 --n-val 0 --n-test 100 \
-    --subset-crops 0 --domain all,-texture --randomisation.camera-distance-m 0.2,0.4 \
-    --centre-level-weights 0.15,0.2,0.3,0.35 --no-progress
+  bash scripts/train-close-range.sh --data-only  # dataset v2 and the close-range set, if missing
   [ -f $FAR/READY ] || $H dataset --out $FAR --seed 3 --n-train 400 --n-val 0 --n-test 100 --subset-crops 0 \
     --domain all,-texture --randomisation.camera-distance-m 0.5,1.0 --no-progress
   # validation stays dataset v2's, so the curves continue those of the earlier phases

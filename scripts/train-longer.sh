@@ -9,8 +9,6 @@
 #   PHASE=long BAR=training/v2-close/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if [ "${1:-}" != "--sync" ] && [ ! -f data/citrus-v2-close.yaml ]; then
-  bash scripts/train-close-range.sh --data-only
-fi
+[ "${1:-}" = "--sync" ] || bash scripts/train-close-range.sh --data-only  # renders only what is missing
 STAGE=long FROM=training/v2-close DATA=data/citrus-v2-close.yaml IMGSZ=480 EPOCHS=${EPOCHS:-6} LR0=0.001 LRF=0.1 \
   CLOSE_MOSAIC=2 bash scripts/continue-models-v2.sh "$@"
