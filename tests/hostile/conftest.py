@@ -13,13 +13,25 @@ import numpy as np
 import pytest
 
 from harvest.v1 import health_pb2, joint_pb2
+from harvest_core.joints import ArmJointState, JointMessageError, parse_joint_state
 from harvest_core.keys import stream
 from harvest_core.pubsub import TypedSubscriber
+from harvest_core.robot import ARM_JOINTS, BASE_FRAME
 from harvest_core.session import ZenohSettings, command_rate_limit_override, open_session
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, query_health, wait_alive
 
 ROBOT, BOMB_ROBOT = "hostile", "hostile2"
+
+
+def from_the_simulator(msg: joint_pb2.JointState) -> ArmJointState | None:
+    """The arm joints of a joint state as the simulator writes it (``joint_state_msg``); None for anything else."""
+    if msg.header.frame_id != BASE_FRAME or msg.header.robot_id != ROBOT or tuple(msg.names) != ARM_JOINTS:
+        return None
+    try:
+        return parse_joint_state(msg)
+    except JointMessageError:
+        return None
 
 
 @dataclass
@@ -46,13 +58,18 @@ class Stack:
         return health_pb2.StreamStats(key=key)
 
     def robot_state(self) -> tuple[np.ndarray, float, int]:
-        """Joint positions, gripper width and stamp of the newest joint state."""
-        item = self.states.recv(timeout=5.0)
-        while (newer := self.states.recv(timeout=0.0)) is not None:
-            item = newer
-        assert item is not None, "no joint state from the simulator"
-        m = item.message
-        return np.array(m.position_rad), float(m.gripper_width_m), int(m.header.stamp_ns)
+        """Joint positions, gripper width and stamp of the newest joint state from the simulator. The attacks put
+        their own joint states on the same key, and one of them can be the newest (an ERROR in CI: an empty
+        position read as the robot's): those are skipped."""
+        deadline = time.monotonic() + 5.0
+        state = None
+        while state is None and (left := deadline - time.monotonic()) > 0:
+            item = self.states.recv(timeout=left)
+            while item is not None and (newer := self.states.recv(timeout=0.0)) is not None:
+                item = newer
+            state = from_the_simulator(item.message) if item is not None else None
+        assert state is not None, "no joint state from the simulator"
+        return state.position_rad, state.gripper_width_m, state.stamp_ns
 
     def log_tail(self, name: str, n: int = 4000) -> str:
         return self.logs[name].read_text(errors="replace")[-n:]

@@ -21,7 +21,7 @@ from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
 from harvest_core.session import COMMAND_RATE_LIMIT_HZ
 from tests.helpers import wait_until
 
-from .conftest import BOMB_ROBOT, ROBOT
+from .conftest import BOMB_ROBOT, ROBOT, from_the_simulator
 from .payloads import bomb_frame, mask_bombs, payload_kinds, png_bomb
 
 pytestmark = pytest.mark.integration
@@ -195,6 +195,24 @@ def test_estop_is_acknowledged_within_a_control_period_under_a_junk_flood(stack)
     )
     assert max(fast) < 1e3 and max(slow) < 2e3, (fast, slow)
     assert int(stack.health("arm").info["estops"]) >= 15
+
+
+def test_the_robot_state_check_reads_only_the_simulators_joint_states():
+    """The attacks' own joint states reach the stack's reader too; the newest one was once taken for the robot's
+    (an empty position: ERROR in teardown). Every one that parses is skipped; the simulator's is read."""
+    sim = joints.joint_state_msg(np.full(7, 0.1), np.zeros(7), 5, 1, ROBOT, gripper_width_m=0.04)
+    state = from_the_simulator(sim)
+    assert state is not None and np.allclose(state.position_rad, 0.1) and state.gripper_width_m == 0.04
+    parsed = 0
+    for name, (payload, _) in payload_kinds(joint_pb2.JointState, ROBOT).items():
+        try:
+            msg = joint_pb2.JointState.FromString(payload)
+        except Exception:
+            continue
+        parsed += 1
+        assert from_the_simulator(msg) is None, name
+    assert parsed >= 10
+    assert from_the_simulator(joints.joint_state_msg(np.full(7, 0.1), np.zeros(7), 5, 1, "other")) is None
 
 
 def test_forged_stamps_neither_move_nor_blind_the_arm(stack):

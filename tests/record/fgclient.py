@@ -26,7 +26,10 @@ class Advertised:
 class FoxgloveClient:
     """``with FoxgloveClient(url) as c: for ch, log_time, payload in c.messages(timeout_s): ...``"""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, topics: set[str] | None = None) -> None:
+        """``topics``: subscribe to only these (None: every advertised channel). A client that takes in every raw
+        frame falls behind on a loaded machine, and the server then drops its oldest messages."""
+        self._topics = topics
         self._connection = connect(url, subprotocols=SUBPROTOCOLS, max_size=None, open_timeout=5)
         self.channels: dict[int, Advertised] = {}
         self._subscriptions: dict[int, int] = {}  # subscription id -> channel id
@@ -47,7 +50,8 @@ class FoxgloveClient:
             ch = Advertised(c["id"], c["topic"], c["encoding"], c.get("schemaName", ""))
             if ch.id not in self.channels:
                 self.channels[ch.id] = ch
-                new.append(ch)
+                if self._topics is None or ch.topic in self._topics:
+                    new.append(ch)
         subs = []
         for ch in new:
             sub_id = len(self._subscriptions) + 1

@@ -10,7 +10,7 @@ import pytest
 
 from harvest_core.keys import STREAMS
 from tests.conftest import HARVEST, spawn
-from tests.helpers import WAIT_S, free_port, wait_alive, wait_until
+from tests.helpers import WAIT_S, free_port, query_health, wait_alive, wait_until
 
 pytest.importorskip("foxglove")
 pytest.importorskip("websockets")
@@ -38,7 +38,7 @@ def stack(router_endpoint, client_session):
         procs.append(spawn(sys.executable, "-m", "harvest_record", "foxglove", "--port", str(port), *common))
         wait_until(lambda: _listening(port), what="the bridge's WebSocket port", proc=procs[1])
         wait_alive(client_session, ROBOT, "sim", proc=procs[0])
-        yield port
+        yield port, client_session
     finally:
         for p in procs:
             p.terminate()
@@ -65,13 +65,19 @@ def test_client_receives_image_mask_annotation_and_transforms(stack):
     want = {f"{rgbd}/foxglove/image", f"{truth_masks}/foxglove/annotations", f"{js}/foxglove/tf", js}
     want |= {f"{truth}/foxglove/scene", f"{js}/foxglove/robot"}
     got: dict[str, tuple[str, str, bytes]] = {}
-    with FoxgloveClient(f"ws://127.0.0.1:{stack}") as client:
+    port, session = stack
+    with FoxgloveClient(f"ws://127.0.0.1:{port}", topics=want) as client:
         for ch, _log_time, payload in client.messages(WAIT_S):
             if ch.topic in want and ch.topic not in got:
                 got[ch.topic] = (ch.encoding, ch.schema_name, payload)
             if set(got) == want:
                 break
-    assert set(got) == want, f"missing {want - set(got)}"
+    if set(got) != want:  # once seen in CI (the image): say what the bridge received, derived and dropped
+        health = query_health(session, ROBOT, "foxglove", timeout=5.0)
+        counters = (
+            [] if health is None else [(s.key, s.received, s.processed, dict(s.drop_reasons)) for s in health.streams]
+        )
+        pytest.fail(f"missing {want - set(got)}; the bridge's (key, received, processed, drops): {counters}")
     enc, schema, data = got[f"{rgbd}/foxglove/image"]
     assert (enc, schema) == ("protobuf", "foxglove.CompressedImage")
     img = CompressedImage.FromString(data)
