@@ -240,7 +240,8 @@ def test_cli_runs_the_committed_model(tmp_path):
     assert "| model | 0-38 px |" in (out / "photo_check.md").read_text()
     assert main(["photo-check", str(d), "--no-progress", "--train-coco", str(tmp_path / "none.json")]) == 2
     # --tta: six views, the setting recorded with the result and in the report
-    assert main(["photo-check", str(d), "--fruit-px", "64", "--no-progress", "--tta", "-o", str(out)]) == 0
+    assert main(["photo-check", str(d), "--fruit-px", "64", "--no-progress", "--tta", "--sheets", "-o", str(out)]) == 0
+    assert all((out / "gda-yolo11n" / f).stat().st_size > 1000 for f in ("false_positives.jpg", "missed.jpg"))
     tta = json.loads((out / "photo_check.json").read_text())[0]
     assert tta["config"]["tta_scales"] == [0.8, 1.0, 1.25] and tta["config"]["tta_flip"] is True
     assert "test-time augmentation: scales 0.8, 1, 1.25, mirrored" in (out / "photo_check.md").read_text()
@@ -263,3 +264,32 @@ def test_recall_by_width_bins_labels_by_their_size_at_the_training_fruit_width()
     assert [r["found"] for r in rows] == [1, 0, 0, 2, 1, 2]
     assert [r["found_at_best"] for r in rows] == [0, 0, 0, 2, 1, 2]
     assert sum(r["labels"] for r in rows) == len(widths)  # every label in one bin, the largest included
+
+
+def test_sheets_show_the_false_positives_best_first_and_every_missed_label(tmp_path):
+    from harvest_perception.photo_check import SHEET_COLS, SHEET_TILE_PX, LabelledPhoto, crop_tile, write_sheets
+
+    photos = []
+    for i in range(2):
+        _photo(tmp_path / f"p{i}.png")
+        photos.append(LabelledPhoto(tmp_path / f"p{i}.png", np.array([[30.0, 30, 70, 70], [120, 60, 160, 100]])))
+    # photo 0: label 0 hit (0.9), a false positive at 0.6 and one below conf; photo 1: a false positive at 0.8
+    per_photo = [
+        (np.array([[30.0, 30, 70, 70], [100, 100, 130, 130], [0, 0, 20, 20]]), np.array([0.9, 0.6, 0.1]),
+         np.array([True, False, False]), photos[0].boxes),
+        (np.array([[150.0, 10, 190, 50]]), np.array([0.8]), np.array([False]), photos[1].boxes),
+    ]  # fmt: skip
+    fp_path, miss_path = write_sheets(photos, per_photo, 0.3, 0.5, tmp_path / "sheets")
+    fp, miss = cv2.imread(str(fp_path)), cv2.imread(str(miss_path))
+    t = SHEET_TILE_PX
+    assert fp.shape == (24 + t + 2, SHEET_COLS * (t + 2), 3) and miss.shape == fp.shape
+    # two false positives at conf 0.3, photo 1's 0.8 first: its tile is photo 1's crop, not photo 0's
+    bgr1 = cv2.imread(str(photos[1].path))
+    want = crop_tile(bgr1, per_photo[1][0][0], "#2 0.80", (0, 0, 255))
+    assert np.abs(fp[24 : 24 + t, :t].astype(int) - want).mean() < 8  # JPEG
+    assert fp[24 : 24 + t, 2 * (t + 2) + 4 :].min() > 235  # a third tile would be the 0.1 one: none
+    # three misses (photo 0's second label, both of photo 1's), the one hit is not among them
+    assert miss[24 : 24 + t, : 3 * (t + 2) - 2].std() > 5 and miss[24 : 24 + t, 3 * (t + 2) + 4 :].min() > 235
+    # a box at the photo's corner: the crop is padded grey, never out of bounds
+    tile = crop_tile(bgr1, np.array([-10.0, -10, 10, 10]), "edge", (0, 0, 255))
+    assert tile.shape == (t, t, 3) and (tile[2, 2] == 114).all()

@@ -95,7 +95,8 @@ tiles, segmented, and merged across tiles with NMS (with --tta, at three scales 
 weighted boxes fusion). Labels: NAME.json sidecars ({"width", "height", "boxes":
 [[x1, y1, x2, y2], ...]}, as ../shared/real-citrus), a YOLO folder (images/ + labels/, boxes or polygons:
 Roboflow and CVAT exports) or a COCO json. Writes --out/photo_check.json, photo_check.md and
-photo_check_pr.png (with --overlays, one annotated JPEG per photo: white labels, green hits, red misses).
+photo_check_pr.png (with --overlays, one annotated JPEG per photo: white labels, green hits, red misses; with
+--sheets, contact sheets of the false positives and the missed labels at the best operating point, per model).
 """
 
 
@@ -122,6 +123,12 @@ def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
     p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
+    p.add_argument(
+        "--sheets",
+        action="store_true",
+        help="also write OUT/MODEL/false_positives.jpg and missed.jpg: crops of the highest-scored false positives "
+        "and of the missed labels at the best recall at P >= min_precision (are the 'false' ones unlabelled fruit?)",
+    )
     from .photo_check import TTA_SCALES, PhotoCheckConfig
 
     scales = ",".join(f"{f:g}" for f in TTA_SCALES)
@@ -194,6 +201,7 @@ def photo_check_command(args: argparse.Namespace) -> int:
                 cfg,
                 progress=not args.no_progress,
                 overlay_dir=args.out / Path(m).stem if args.overlays else None,
+                sheet_dir=args.out / Path(m).stem if args.sheets else None,
             )
         )
     args.out.mkdir(parents=True, exist_ok=True)

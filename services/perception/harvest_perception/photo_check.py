@@ -377,7 +377,10 @@ def run_photo_check(
     cfg: PhotoCheckConfig | None = None,
     progress: bool = True,
     overlay_dir: Path | None = None,
+    sheet_dir: Path | None = None,
 ) -> PhotoCheckResult:
+    """``sheet_dir``: also write contact sheets of the false positives and of the missed labels at the best
+    operating point (:func:`write_sheets`)."""
     cfg = cfg or PhotoCheckConfig()
     photos = list(photos)
     segmenter = Segmenter(model, SegmentOptions(conf=cfg.sweep_conf, max_det=300))
@@ -422,7 +425,7 @@ def run_photo_check(
             _overlay(bgr, gt, boxes[op], hits[op], overlay_dir / f"{ph.path.stem}_check.jpg")
         all_scores.append(scores)
         all_hits.append(hits)
-        kept.append((boxes, scores, gt, (gt[:, 2] - gt[:, 0]) * scale, found))
+        kept.append((boxes, scores, gt, (gt[:, 2] - gt[:, 0]) * scale, found, hits))
         n_labels += len(gt)
     scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
     hits = np.concatenate(all_hits) if all_hits else np.zeros(0, bool)
@@ -436,10 +439,13 @@ def run_photo_check(
     widths = np.concatenate([k[3] for k in kept]) if kept else np.zeros(0)
     found_op = np.concatenate([k[4] for k in kept]) if kept else np.zeros(0, bool)
     found_best = (
-        np.concatenate([labels_matched(b, s, g, best_conf, cfg.iou_match) for b, s, g, _, _ in kept])
+        np.concatenate([labels_matched(b, s, g, best_conf, cfg.iou_match) for b, s, g, *_ in kept])
         if kept
         else np.zeros(0, bool)
     )
+    if sheet_dir is not None:
+        sheet_conf = best_conf if ok.any() else cfg.conf
+        write_sheets(photos, [(k[0], k[1], k[5], k[2]) for k in kept], sheet_conf, cfg.iou_match, sheet_dir)
     # A thinned curve is enough for plots (every 1 % of recall).
     keep = np.unique(np.searchsorted(recall, np.linspace(0, recall[-1] if recall.size else 0, 101)))
     keep = keep[keep < len(recall)]
@@ -471,6 +477,94 @@ def _overlay(bgr: np.ndarray, gt: np.ndarray, boxes: np.ndarray, hits: np.ndarra
         cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (0, 200, 0) if hit else (0, 0, 255), 2)
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), img)
+
+
+SHEET_TILE_PX = 112
+SHEET_COLS = 10
+SHEET_MAX = 80  # crops per sheet: the highest-scored false positives, the misses in photo order
+
+
+def crop_tile(bgr: np.ndarray, box: np.ndarray, caption: str, color: tuple[int, int, int]) -> np.ndarray:
+    """A square crop around ``box`` with half its size of context on each side, resized to SHEET_TILE_PX, the
+    box drawn in ``color`` and ``caption`` written along the bottom."""
+    h, w = bgr.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in box[:4])
+    side = max(x2 - x1, y2 - y1, 4.0) * 2.0
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    sx, sy = int(round(cx - side / 2)), int(round(cy - side / 2))
+    n = int(round(side))
+    crop = np.full((n, n, 3), 114, np.uint8)  # grey beyond the photo's edge
+    ax, ay, bx, by = max(sx, 0), max(sy, 0), min(sx + n, w), min(sy + n, h)
+    if bx > ax and by > ay:
+        crop[ay - sy : by - sy, ax - sx : bx - sx] = bgr[ay:by, ax:bx]
+    f = SHEET_TILE_PX / n
+    tile = cv2.resize(crop, (SHEET_TILE_PX, SHEET_TILE_PX), interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR)
+    p1 = (int((x1 - sx) * f), int((y1 - sy) * f))
+    p2 = (int((x2 - sx) * f), int((y2 - sy) * f))
+    cv2.rectangle(tile, p1, p2, color, 1)
+    cv2.rectangle(tile, (0, SHEET_TILE_PX - 14), (SHEET_TILE_PX, SHEET_TILE_PX), (0, 0, 0), -1)
+    cv2.putText(tile, caption, (2, SHEET_TILE_PX - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 255, 255), 1, cv2.LINE_AA)
+    return tile
+
+
+def contact_sheet(tiles: list[np.ndarray], title: str, cols: int = SHEET_COLS) -> np.ndarray:
+    """Tiles in rows of ``cols`` under a title bar (one empty row when there are none)."""
+    rows = max(1, math.ceil(len(tiles) / cols))
+    t = SHEET_TILE_PX
+    sheet = np.full((24 + rows * (t + 2), cols * (t + 2), 3), 255, np.uint8)
+    cv2.putText(sheet, title, (4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, tile in enumerate(tiles):
+        r, c = divmod(i, cols)
+        sheet[24 + r * (t + 2) : 24 + r * (t + 2) + t, c * (t + 2) : c * (t + 2) + t] = tile
+    return sheet
+
+
+def write_sheets(
+    photos: list[LabelledPhoto],
+    per_photo: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    conf: float,
+    iou: float,
+    out_dir: Path,
+) -> tuple[Path, Path]:
+    """Two contact sheets at confidence ``conf`` (the best operating point): ``false_positives.jpg``, the
+    highest-scored detections that match no label (red; are they unlabelled fruit?), and ``missed.jpg``, the
+    labels no detection matches (white). ``per_photo``: (boxes, scores, hits, labels) per photo, in photo
+    order. Captions: photo number, score. Reading a sheet tells what no single figure does."""
+    fps: list[tuple[float, int, np.ndarray]] = []
+    misses: list[tuple[int, np.ndarray]] = []
+    for i, (boxes, scores, hits, gt) in enumerate(per_photo):
+        for b, s in zip(boxes[(scores >= conf) & ~hits], scores[(scores >= conf) & ~hits], strict=True):
+            fps.append((float(s), i, b))
+        found = labels_matched(boxes, scores, gt, conf, iou)
+        misses += [(i, b) for b in gt[~found]]
+    fps.sort(key=lambda x: -x[0])
+    shown_fp, shown_miss = fps[:SHEET_MAX], misses[:SHEET_MAX]
+    fp_tiles: dict[int, np.ndarray] = {}  # index into shown_fp -> tile: the sheet keeps score order
+    miss_tiles: list[np.ndarray] = []
+    for i, ph in enumerate(photos):  # one photo in memory at a time
+        want_fp = [k for k, (_, j, _) in enumerate(shown_fp) if j == i]
+        want_miss = [b for j, b in shown_miss if j == i]
+        if not want_fp and not want_miss:
+            continue
+        bgr = cv2.imread(str(ph.path))
+        if bgr is None:
+            raise ValueError(f"{ph.path}: not a readable image")
+        for k in want_fp:
+            fp_tiles[k] = crop_tile(bgr, shown_fp[k][2], f"#{i + 1} {shown_fp[k][0]:.2f}", (0, 0, 255))
+        miss_tiles += [crop_tile(bgr, b, f"#{i + 1} miss", (255, 255, 255)) for b in want_miss]
+    fp_sorted = [fp_tiles[k] for k in range(len(shown_fp))]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fp_path, miss_path = out_dir / "false_positives.jpg", out_dir / "missed.jpg"
+    n_fp, n_miss = len(fps), len(misses)
+    cv2.imwrite(
+        str(fp_path),
+        contact_sheet(fp_sorted, f"false positives at conf {conf:.3f}: {min(n_fp, SHEET_MAX)} of {n_fp}, best first"),
+    )
+    cv2.imwrite(
+        str(miss_path),
+        contact_sheet(miss_tiles, f"labels missed at conf {conf:.3f}: {min(n_miss, SHEET_MAX)} of {n_miss}"),
+    )
+    return fp_path, miss_path
 
 
 def train_fruit_px(coco_json: Path) -> float:
