@@ -40,7 +40,7 @@ FACTORS = (
     "flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg",
 )  # fmt: skip
 # factors added to the generator after the leave-one-out runs: tried by adding them
-NEW_FACTORS = ("texture", "leaf_texture")
+NEW_FACTORS = ("texture", "leaf_texture", "sunlit_leaves")
 # Scene variants: every factor of ``all``, with the views drawn from other ranges (``harvest dataset`` flags). They
 # change what is in the picture, not how it looks, so they are tried against ``all`` on the same seed.
 SCENES = {
@@ -74,8 +74,17 @@ SCENES = {
     # The dense trees showed that labels of deeply hidden fruit teach the model to box bare foliage.
     "hidden-80": ["--labels.max-occlusion-ratio", "0.8"],
     "hidden-65": ["--labels.max-occlusion-ratio", "0.65"],  # the same, at most 65 % hidden
+    # not a view but the peel's colour range: the photos' most fruit-like false positives are yellow-green sunlit
+    # leaves, the colour of dataset v2's unripe fruit (the photo check's contact sheets). Only yellow-orange to deep
+    # orange peel, the same draws mapped into ripeness [0.5, 1]
+    "ripe": ["--randomisation.domain.fruit-ripeness-min", "0.5"],
+    # both: ripe peel and sunlit yellow-green leaves (the opt-in `sunlit_leaves` factor)
+    "ripe-sunlit": [
+        "--randomisation.domain.fruit-ripeness-min", "0.5", "--randomisation.domain.factors", "all,-texture,sunlit_leaves",
+    ],
 }  # fmt: skip
 LABEL_SCENES = {"hidden-80", "hidden-65"}  # the scenes that change the label policy, not the views
+APPEARANCE_SCENES = {"ripe", "ripe-sunlit"}  # the scenes that change the colours, not the views or labels
 COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 
@@ -104,6 +113,9 @@ def _spec(variant: str) -> str:
     """The ``--domain`` spec of a variant. ``all`` is the twelve factors of dataset v2; ``+texture`` adds the
     factor made after this ablation's first runs, so those rows stay comparable."""
     name, _ = _split(variant)
+    flags = SCENES.get(name.lstrip("+"), [])
+    if "--randomisation.domain.factors" in flags:  # a scene that also names its factors (the last flag wins)
+        return flags[flags.index("--randomisation.domain.factors") + 1]
     if name in ("all", "none") or name.lstrip("+") in SCENES:
         return {"none": "none"}.get(name, "all,-texture")
     return f"all,-texture,{name.lstrip('+')}" if name.startswith("+") else f"all,-texture,{name}"

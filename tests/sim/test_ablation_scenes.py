@@ -4,6 +4,7 @@ only the label policy."""
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from harvest_core.config import load_config, overrides_from_flags
 from harvest_sim.cli import dataset_parser
 from harvest_sim.dataset import DatasetConfig
+from harvest_sim.domain import parse_factors
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts/domain-ablation.py"
 
@@ -33,6 +35,11 @@ def test_each_scene_parses_and_changes_only_the_view_ranges_or_the_labels(scene)
     ab = _ablation()
     base = _config(["--randomisation.domain.factors", ab._spec("all")])
     cfg = _config(["--randomisation.domain.factors", ab._spec("+" + scene), *ab.SCENES[scene]])
+    if scene in ab.APPEARANCE_SCENES:  # the same views and labels, other colours (and the factors it names)
+        assert cfg.randomisation.domain != base.randomisation.domain and cfg.labels == base.labels
+        assert replace(cfg.randomisation, domain=base.randomisation.domain) == base.randomisation
+        assert cfg.randomisation.domain.factors == parse_factors(ab._spec("+" + scene))  # as the table says
+        return
     assert cfg.randomisation.domain == base.randomisation.domain  # every factor of `all`, as the table compares
     if scene in ab.LABEL_SCENES:  # the same views, another label policy
         assert cfg.randomisation == base.randomisation and cfg.labels != base.labels

@@ -25,7 +25,8 @@ def test_parse_factors():
     assert parse_factors("none") == frozenset()
     assert parse_factors("sun, jpeg") == {"sun", "jpeg"}
     assert parse_factors("all,-flare") == every - {"flare"}
-    assert parse_factors("all,leaf_texture") == frozenset(FACTORS)
+    assert parse_factors("all,leaf_texture,sunlit_leaves") == frozenset(FACTORS)
+    assert {"leaf_texture", "sunlit_leaves"} <= set(OPT_IN_FACTORS)
     with pytest.raises(ConfigError, match="domain.factors.*'glitter'"):
         parse_factors("sun,glitter")
     with pytest.raises(ConfigError, match="domain.backlight_probability"):
@@ -73,7 +74,7 @@ def test_scene_factors_render(tmp_path):
     scene = ViewScene.random(np.random.default_rng([5, 0]), intr, rnd)
     try:
         base = scene.render_view(np.random.default_rng(11))
-        for name in ("sun", "fruit_colour", "leaf_colour", "specular", "texture", "leaf_texture"):
+        for name in ("sun", "fruit_colour", "leaf_colour", "specular", "texture", "leaf_texture", "sunlit_leaves"):
             scene.rnd = replace(rnd, domain=DomainRandomisation(factors=name, backlight_probability=1.0))
             view = scene.render_view(np.random.default_rng(11))
             diff = np.abs(view.rgb.astype(int) - base.rgb)
@@ -87,6 +88,42 @@ def test_scene_factors_render(tmp_path):
         scene.close()
 
 
+def _peels_and_leaves(dr: DomainRandomisation, seed: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    from harvest_sim.camera import Intrinsics
+    from harvest_sim.views import ViewRandomisation, ViewScene
+
+    scene = ViewScene.random(np.random.default_rng([5, 0]), Intrinsics.from_hfov(160, 120, 65.0), ViewRandomisation())
+    try:
+        scene.rnd = replace(scene.rnd, domain=dr)
+        scene.render_view(np.random.default_rng(seed))
+        h, m = scene._dr_handles, scene.model
+        return m.mat_rgba[h.peel_materials, :3].copy(), m.geom_rgba[h.leaf_geoms, :3].copy()
+    finally:
+        scene.close()
+
+
+def test_fruit_ripeness_min_maps_the_same_draws_into_ripe_peel():
+    every = DomainRandomisation()
+    peel, leaves = _peels_and_leaves(every)
+    same, _ = _peels_and_leaves(replace(every, fruit_ripeness_min=0.0))
+    assert np.array_equal(peel, same)  # 0: every dataset so far, byte for byte
+    ripe, ripe_leaves = _peels_and_leaves(replace(every, fruit_ripeness_min=0.67))
+    assert (ripe[:, 0] > 1.2 * ripe[:, 1]).all()  # orange at least: red well above green, for every fruit
+    assert np.array_equal(leaves, ripe_leaves)  # nothing else drawn differently
+    with pytest.raises(ConfigError, match="domain.fruit_ripeness_min"):
+        DomainRandomisation(fruit_ripeness_min=1.5)
+
+
+def test_sunlit_leaves_turn_a_share_of_the_leaves_yellow_green():
+    _, leaves = _peels_and_leaves(DomainRandomisation())
+    _, lit = _peels_and_leaves(DomainRandomisation(factors="all,sunlit_leaves"))
+    changed = np.abs(lit - leaves).max(axis=1) > 1e-6
+    assert 0.03 < changed.mean() < 0.45
+    # yellow-green: red raised towards green, blue kept low
+    assert (lit[changed, 0] > leaves[changed, 0]).all() and (lit[changed, 0] > 0.3 * lit[changed, 1]).all()
+    assert np.array_equal(lit[~changed], leaves[~changed])
+
+
 def test_domain_sheet(tmp_path):
     import cv2
 
@@ -94,7 +131,7 @@ def test_domain_sheet(tmp_path):
 
     out = domain_contact_sheet(tmp_path / "dr.png", seed=1, n_views=1, scale=0.1)
     img = cv2.imread(str(out))
-    assert img is not None and img.shape[1] == 8 * 64  # none, 14 factors, all: two rows of 8
+    assert img is not None and img.shape[1] == (len(FACTORS) + 3) // 2 * 64  # none, each factor, all: two rows
 
 
 def test_texture_factor_redraws_peels_and_restores_the_compiled_textures():

@@ -27,10 +27,10 @@ SCENE_FACTORS = ("sun", "backlight", "fruit_colour", "leaf_colour", "specular")
 IMAGE_FACTORS = ("flare", "blur", "exposure", "white_balance", "colour_grading", "noise", "jpeg")
 # A factor's random stream is seeded by its position here: new factors go at the end, so that the older ones
 # keep their draws (dataset v2, made before `texture` existed, is `--domain all,-texture` byte for byte).
-FACTORS = SCENE_FACTORS + IMAGE_FACTORS + ("texture", "leaf_texture")
+FACTORS = SCENE_FACTORS + IMAGE_FACTORS + ("texture", "leaf_texture", "sunlit_leaves")
 # Factors outside `all` until measured to help (docs/domain-randomisation.md): named to be used (`all,leaf_texture`),
 # so `all` and every dataset made with it keep their bytes.
-OPT_IN_FACTORS = ("leaf_texture",)
+OPT_IN_FACTORS = ("leaf_texture", "sunlit_leaves")
 DEFAULT_FACTORS = frozenset(FACTORS) - frozenset(OPT_IN_FACTORS)
 FACTOR_HELP = {
     "sun": "sun direction (any azimuth, 10-85 deg), intensity 0.35-1.3 and colour temperature",
@@ -49,6 +49,8 @@ FACTOR_HELP = {
     "bark and ground texture",
     "leaf_texture": "leaf blade texture per view: light midrib and lateral veins, the two halves of the fold shaded "
     "apart, mottling, with p 0.3 brown spots (not in 'all': name it)",
+    "sunlit_leaves": "5-40 % of the leaves yellow-green and bright, as sunlit and backlit citrus leaves look in "
+    "photos: the colour of unripe fruit on something that is not fruit (not in 'all': name it)",
 }
 
 
@@ -87,9 +89,17 @@ class DomainRandomisation:
     )
     backlight_probability: float = 0.25
     flare_probability: float = 0.3
+    fruit_ripeness_min: float = field(
+        default=0.0,
+        metadata={
+            "help": "fruit_colour: the least ripe peel drawn (0 green, 0.33 yellow-green, 0.67 orange, 1 deep "
+            "orange); the draws are mapped into [this, 1], so 0 renders as before"
+        },
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "factors", parse_factors(self.factors))
+        require(0.0 <= self.fruit_ripeness_min <= 1.0, "domain.fruit_ripeness_min", "must be in [0, 1]")
         require(0.0 <= self.backlight_probability <= 1.0, "domain.backlight_probability", "must be in [0, 1]")
         require(0.0 <= self.flare_probability <= 1.0, "domain.flare_probability", "must be in [0, 1]")
 
@@ -173,6 +183,8 @@ def randomise_scene(
         r = streams("fruit_colour")
         n = len(h.peel_materials)
         ripeness = np.where(r.random(n) < 0.8, r.beta(3.0, 1.0, n), r.random(n))
+        if dr.fruit_ripeness_min > 0:  # same draws, mapped (0 stays byte for byte)
+            ripeness = dr.fruit_ripeness_min + (1.0 - dr.fruit_ripeness_min) * ripeness
         rgb = np.array([fruit_colour(float(t)) for t in ripeness]).reshape(n, 3)
         rgb *= r.uniform(0.8, 1.15, (n, 1)) * r.uniform(0.94, 1.06, (n, 3))
         m.mat_rgba[h.peel_materials, :3] = np.clip(rgb, 0, 1)
@@ -187,6 +199,17 @@ def randomise_scene(
         rgb[young] = rgb[young] * 0.5 + np.array([0.35, 0.5, 0.12]) * 0.5
         m.geom_rgba[ids, :3] = np.clip(rgb, 0.01, 1)
         m.mat_rgba[h.bark_material, :3] = np.clip(h.base_mat_rgba[h.bark_material, :3] * r.uniform(0.6, 1.4, 3), 0, 1)
+    if dr.on("sunlit_leaves"):
+        # In the photos the most fruit-like false positives are leaves in the sun: bright yellow-green, the colour
+        # of unripe peel (docs/real-photo-check.md, the contact sheets). Renders' leaves stay darker green.
+        r = streams("sunlit_leaves")
+        ids = h.leaf_geoms
+        lit = ids[r.random(len(ids)) < r.uniform(0.05, 0.4)]
+        k = len(lit)
+        target = np.column_stack([r.uniform(0.45, 0.75, k), r.uniform(0.55, 0.8, k), r.uniform(0.04, 0.18, k)])
+        w = r.uniform(0.5, 0.95, (k, 1))
+        m.geom_rgba[lit, :3] = np.clip(m.geom_rgba[lit, :3] * (1 - w) + target * w, 0.01, 1)
+        drawn["sunlit_leaves"] = k
     drawn["textures"] = randomise_textures(dr.on("texture"), m, h, streams("texture"))
     drawn["textures"] += randomise_leaf_texture(dr.on("leaf_texture"), m, h, streams("leaf_texture"))
     if dr.on("specular"):
