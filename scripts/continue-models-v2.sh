@@ -32,7 +32,10 @@ if [ "${1:-}" = "--sync" ]; then
   sync_one gda-yolo11n; sync_one yolo11n; exit 0
 fi
 
-[ -f data/citrus-amodal-v2/READY ] || $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress  # v2 predates `texture`
+# the default data is dataset v2 (it predates `texture`); a phase with its own data renders it itself
+if [ "$DATA" = data/citrus-amodal-v2/data.yaml ] && [ ! -f data/citrus-amodal-v2/READY ]; then
+  $H dataset --out data/citrus-amodal-v2 --domain all,-texture --no-progress
+fi
 
 for pair in ${MODELS:-GDA:gda-yolo11n B:yolo11n}; do  # MODELS="B:yolo11n": one model only
   id=${pair#*:}

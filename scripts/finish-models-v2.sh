@@ -26,12 +26,14 @@ case $PHASE in
     NOTES=training/v2-$PHASE/card-notes.md ;;
 esac
 # the close-range set's test split (scripts/train-close-range.sh), when rendered, is evaluated as subset `close`
+# (CLOSE_DATA: another rendering of that split, e.g. scripts/train-sunlit.sh's test-only data/citrus-close-eval)
+CLOSE_DATA=${CLOSE_DATA:-data/citrus-close}
 CLOSE_SUBSET=()
-[ -f data/citrus-close/READY ] && CLOSE_SUBSET=(--subset close=data/citrus-close/data.yaml)
+[ -f "$CLOSE_DATA/READY" ] && CLOSE_SUBSET=(--subset "close=$CLOSE_DATA/data.yaml")
 # and so is the far-view set's (scripts/train-far-views.sh), as `far`
 [ -f data/citrus-far/READY ] && CLOSE_SUBSET+=(--subset far=data/citrus-far/data.yaml)
 MODELS=services/perception/harvest_perception/models
-DATA=data/citrus-amodal-v2
+DATA=${EVAL_DATA:-data/citrus-amodal-v2}  # its test split and occlusion subsets (EVAL_DATA: a test-only rendering)
 [ -f "$RUN/weights/best.pt" ] || { echo "no $RUN/weights/best.pt: train first" >&2; exit 1; }
 mkdir -p "$OUT"
 

@@ -14,17 +14,18 @@ sync_one() {
 }
 
 # start_one MODEL ID FRESH_ARGS...: resume this machine's run, else the committed checkpoint in $OUT/<id>, else
-# start a new run with FRESH_ARGS (data, size, schedule); in the background at nice 5, one torch thread.
+# start a new run with FRESH_ARGS (data, size, schedule); in the background at nice 5, one torch thread (THREADS=2:
+# two, for one model alone on the 2-core machine).
 start_one() {
   local model=$1 id=$2 run=$PROJECT/$2 log=runs/logs/train-$LOG_TAG$2.log
   shift 2
   if [ -f "$run/weights/last.pt" ]; then
-    nohup nice -n 5 $H train --resume "$run" --threads 1 --workers 0 >>"$log" 2>&1 &
+    nohup nice -n 5 $H train --resume "$run" --threads "${THREADS:-1}" --workers 0 >>"$log" 2>&1 &
   elif [ -f "$OUT/$id/portable.pt" ]; then
     nohup nice -n 5 $H train --resume "$OUT/$id/portable.pt" --data "$DATA" --save-dir "$run" \
-      --threads 1 --workers 0 >>"$log" 2>&1 &
+      --threads "${THREADS:-1}" --workers 0 >>"$log" 2>&1 &
   else
-    nohup nice -n 5 $H train --model "$model" --model-id "$id" "$@" --seed 0 --workers 0 --threads 1 --cache \
+    nohup nice -n 5 $H train --model "$model" --model-id "$id" "$@" --seed 0 --workers 0 --threads "${THREADS:-1}" --cache \
       --project "$PROJECT" --exist-ok >>"$log" 2>&1 &
   fi
   echo "$id: pid $! (log $log)"

@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Models v2, phase 7 (issue 12): sunlit leaves. The photo check's contact sheets (`harvest photo-check --sheets`)
+# show the highest-scored false positives to be leaves in the sun, bright yellow-green: the colour of dataset v2's
+# unripe fruit, which its darker green leaves never take. The `sunlit_leaves` factor turns 5-40 % of a view's
+# leaves that colour; in the ablation protocol (scripts/domain-ablation.py +sunlit_leaves) it raised the check from
+# 0.414 (mean of three `all` runs) to 0.561. This phase is phase 4 (training/v2-close) again with that one change:
+# both models continue from phase 4 for 3 epochs at 480 on phase 4's scenes (dataset v2's training views and the
+# close-range views, the same seeds) re-rendered with sunlit leaves, validated on dataset v2's own val split.
+# Evaluation stays on dataset v2's test split and subsets and the close-range test split, rendered as before
+# (same seeds and factors: the same bytes; the training views are not rendered a second time).
+#   bash scripts/train-sunlit.sh              # render what is missing, start/resume both in the background
+#   bash scripts/train-sunlit.sh --data-only  # render, write data/citrus-v2-sunlit.yaml, no training
+#   bash scripts/train-sunlit.sh --sync       # snapshot progress into training/v2-sunlit for a commit
+#   EVAL_DATA=data/citrus-v2-eval CLOSE_DATA=data/citrus-close-eval PHASE=sunlit \
+#     BAR=training/v2-close/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+H=.venv/bin/harvest
+COMBINED=data/citrus-v2-sunlit.yaml
+# the close-range views of scripts/train-close-range.sh (seed 1)
+CLOSE_VIEWS=(--seed 1 --randomisation.camera-distance-m 0.2,0.4 --centre-level-weights 0.15,0.2,0.3,0.35)
+render() {  # OUT ARGS...: in the background unless already rendered (all at once: resumable, and no core idles)
+  local out=$1
+  shift
+  [ -f "$out/READY" ] || { $H dataset --out "$out" "$@" --no-progress >"runs/logs/render-$(basename "$out").log" 2>&1 & }
+}
+if [ "${1:-}" != "--sync" ]; then
+  mkdir -p runs/logs
+  # training views: phase 4's, with sunlit leaves (dataset v2 predates `texture`)
+  render data/citrus-v2-sunlit --n-train 700 --n-val 0 --n-test 0 --subset-crops 0 --domain all,-texture,sunlit_leaves
+  render data/citrus-close-sunlit "${CLOSE_VIEWS[@]}" --n-train 300 --n-val 0 --n-test 0 --subset-crops 0 \
+    --domain all,-texture,sunlit_leaves
+  # evaluation views as before: dataset v2's val, test and subsets; the close-range test split
+  render data/citrus-v2-eval --n-train 0 --domain all,-texture
+  render data/citrus-close-eval "${CLOSE_VIEWS[@]}" --n-train 0 --n-val 0 --n-test 100 --subset-crops 0 \
+    --domain all,-texture
+  wait
+  for d in data/citrus-v2-sunlit data/citrus-close-sunlit data/citrus-v2-eval data/citrus-close-eval; do
+    [ -f "$d/READY" ] || { echo "rendering $d failed: runs/logs/render-$(basename "$d").log" >&2; exit 1; }
+  done
+  cat >"$COMBINED" <<YAML
+path: $(pwd)/data
+train: [citrus-v2-sunlit/images/train, citrus-close-sunlit/images/train]
+val: citrus-v2-eval/images/val
+test: citrus-v2-eval/images/test
+names:
+  0: citrus
+YAML
+fi
+[ "${1:-}" = "--data-only" ] && exit 0
+STAGE=sunlit FROM=training/v2-close DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
+  bash scripts/continue-models-v2.sh "$@"
