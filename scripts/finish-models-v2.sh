@@ -42,7 +42,11 @@ mkdir -p "$OUT"
 # are those of a fixed-size export
 [ -f "$OUT/$ID.onnx" ] || $H export "$RUN/weights/best.pt" --output "$OUT/$ID.onnx" --model-id "$ID" --dynamic
 [ -f "$OUT/eval/results.json" ] || $H eval --model "$ID=$OUT/$ID.onnx" --data "$DATA/data.yaml" --subsets-root "$DATA/occlusion" "${CLOSE_SUBSET[@]}" --output "$OUT/eval"
-[ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress
+# the check's fruit width is measured from dataset v2's training split; 50.0 px is that measurement, for a machine
+# that did not render the split (scripts/train-sunlit.sh)
+FRUIT=()
+[ -f data/citrus-amodal-v2/annotations_train.json ] || FRUIT=(--fruit-px 50)
+[ -f "$OUT/photo-check/photo_check.json" ] || $H photo-check ../shared/real-citrus --model "$OUT/$ID.onnx" --out "$OUT/photo-check" --no-progress "${FRUIT[@]}"
 
 # Better than the bar? first phase: v1 on dataset v2's test set (mask mAP@50; subsets reported, not used to
 # choose). later phases: the committed v2 model on the test set, and no subset worse by more than 0.005.
