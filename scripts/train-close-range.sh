@@ -11,6 +11,8 @@
 #   PHASE=close BAR=training/v2-480/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/lib/combined-data.sh
+source scripts/lib/combined-data.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 H=.venv/bin/harvest
 CLOSE=data/citrus-close
@@ -20,14 +22,8 @@ if [ "${1:-}" != "--sync" ]; then
   [ -f $CLOSE/READY ] || $H dataset --out $CLOSE --seed 1 --n-train 300 --n-val 0 --n-test 100 --subset-crops 0 \
     --domain all,-texture --randomisation.camera-distance-m 0.2,0.4 --centre-level-weights 0.15,0.2,0.3,0.35 --no-progress
   # both training sets; validation stays dataset v2's, so the curves continue those of the earlier phases
-  cat >"$COMBINED" <<YAML
-path: $(pwd)/data
-train: [citrus-amodal-v2/images/train, citrus-close/images/train]
-val: citrus-amodal-v2/images/val
-test: citrus-amodal-v2/images/test
-names:
-  0: citrus
-YAML
+  combined_yaml "$COMBINED" citrus-amodal-v2/images/val citrus-amodal-v2/images/test \
+    citrus-amodal-v2/images/train citrus-close/images/train
 fi
 [ "${1:-}" = "--data-only" ] && exit 0
 STAGE=close FROM=training/v2-480 DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \

@@ -11,6 +11,8 @@
 #   PHASE=far BAR=training/v2-close/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/lib/combined-data.sh
+source scripts/lib/combined-data.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 H=.venv/bin/harvest
 FAR=data/citrus-far
@@ -20,14 +22,8 @@ if [ "${1:-}" != "--sync" ]; then
   [ -f $FAR/READY ] || $H dataset --out $FAR --seed 3 --n-train 400 --n-val 0 --n-test 100 --subset-crops 0 \
     --domain all,-texture --randomisation.camera-distance-m 0.5,1.0 --no-progress
   # validation stays dataset v2's, so the curves continue those of the earlier phases
-  cat >"$COMBINED" <<YAML
-path: $(pwd)/data
-train: [citrus-amodal-v2/images/train, citrus-close/images/train, citrus-far/images/train]
-val: citrus-amodal-v2/images/val
-test: citrus-amodal-v2/images/test
-names:
-  0: citrus
-YAML
+  combined_yaml "$COMBINED" citrus-amodal-v2/images/val citrus-amodal-v2/images/test \
+    citrus-amodal-v2/images/train citrus-close/images/train citrus-far/images/train
 fi
 STAGE=far FROM=training/v2-close DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-2} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
   bash scripts/continue-models-v2.sh "$@"

@@ -15,6 +15,8 @@
 #     BAR=training/v2-close/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=scripts/lib/combined-data.sh
+source scripts/lib/combined-data.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 H=.venv/bin/harvest
 COMBINED=data/citrus-v2-sunlit.yaml
@@ -39,14 +41,8 @@ if [ "${1:-}" != "--sync" ]; then
   for d in data/citrus-v2-sunlit data/citrus-close-sunlit data/citrus-v2-eval data/citrus-close-eval; do
     [ -f "$d/READY" ] || { echo "rendering $d failed: runs/logs/render-$(basename "$d").log" >&2; exit 1; }
   done
-  cat >"$COMBINED" <<YAML
-path: $(pwd)/data
-train: [citrus-v2-sunlit/images/train, citrus-close-sunlit/images/train]
-val: citrus-v2-eval/images/val
-test: citrus-v2-eval/images/test
-names:
-  0: citrus
-YAML
+  combined_yaml "$COMBINED" citrus-v2-eval/images/val citrus-v2-eval/images/test \
+    citrus-v2-sunlit/images/train citrus-close-sunlit/images/train
 fi
 [ "${1:-}" = "--data-only" ] && exit 0
 STAGE=sunlit FROM=training/v2-close DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \

@@ -57,3 +57,26 @@ def test_far_scene_is_the_far_view_set_of_phase_5():
     ab = _ablation()
     script = (SCRIPT.parent / "train-far-views.sh").read_text()
     assert " ".join(ab.SCENES["far"]) in script
+
+
+def test_combined_yaml_of_the_later_phases(tmp_path):
+    """scripts/lib/combined-data.sh writes the data.yaml the later phases train on: every training folder, one val
+    and one test folder, all under data/."""
+    import subprocess
+
+    import yaml
+
+    lib = SCRIPT.parent / "lib/combined-data.sh"
+    out = tmp_path / "c.yaml"
+    cmd = f'source "{lib}"; combined_yaml "{out}" a/images/val a/images/test a/images/train b/images/train'
+    subprocess.run(["bash", "-c", cmd], check=True, cwd=tmp_path)
+    doc = yaml.safe_load(out.read_text())
+    assert doc == {
+        "path": f"{tmp_path}/data",
+        "train": ["a/images/train", "b/images/train"],
+        "val": "a/images/val",
+        "test": "a/images/test",
+        "names": {0: "citrus"},
+    }
+    for script in ("train-close-range.sh", "train-far-views.sh", "train-sunlit.sh"):
+        assert "combined_yaml" in (SCRIPT.parent / script).read_text(), script
