@@ -22,7 +22,7 @@ log = logging.getLogger("average-weights")
 
 
 def _module(ckpt: dict):
-    m = ckpt.get("ema") or ckpt.get("model")
+    m = ckpt.get("ema") if ckpt.get("ema") is not None else ckpt.get("model")  # a module's truth value is its length
     if m is None:
         raise ValueError("no 'ema' or 'model' in the checkpoint")
     return m
