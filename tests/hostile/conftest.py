@@ -1,6 +1,8 @@
 """The stack under attack: a router in the test process and the real services as separate OS processes (sim with
 ground-truth masks, oracle perception, localiser, arm on robot ``hostile``; model perception on robot
-``hostile2``, the target of the frame bombs). One stack for the whole suite (start-up is most of its time)."""
+``hostile2``, the target of the frame bombs). One stack for the tests of this package (start-up is most of its
+time), stopped after the last of them: with session scope it ran, rendering and segmenting, through the rest of
+the suite, on CI's two cores."""
 
 from __future__ import annotations
 
@@ -75,7 +77,7 @@ class Stack:
         return self.logs[name].read_text(errors="replace")[-n:]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def stack(tmp_path_factory):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the hardened router: each client's commands limited (harvest router --command-rate-limit)
@@ -127,7 +129,7 @@ def stack(tmp_path_factory):
         router.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def rest_pose(stack):
     """Where the robot stands before any attack: nothing may move it."""
     q, width, _ = stack.robot_state()
