@@ -20,13 +20,6 @@ source scripts/lib/combined-data.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 H=.venv/bin/harvest
 COMBINED=data/citrus-v2-sunlit.yaml
-# the close-range views of scripts/train-close-range.sh (seed 1)
-CLOSE_VIEWS=(--seed 1 --randomisation.camera-distance-m 0.2,0.4 --centre-level-weights 0.15,0.2,0.3,0.35)
-render() {  # OUT ARGS...: in the background unless already rendered (all at once: resumable, and no core idles)
-  local out=$1
-  shift
-  [ -f "$out/READY" ] || { $H dataset --out "$out" "$@" --no-progress >"runs/logs/render-$(basename "$out").log" 2>&1 & }
-}
 if [ "${1:-}" != "--sync" ]; then
   mkdir -p runs/logs
   # training views: phase 4's, with sunlit leaves (dataset v2 predates `texture`)
@@ -37,10 +30,7 @@ if [ "${1:-}" != "--sync" ]; then
   render data/citrus-v2-eval --n-train 0 --domain all,-texture
   render data/citrus-close-eval "${CLOSE_VIEWS[@]}" --n-train 0 --n-val 0 --n-test 100 --subset-crops 0 \
     --domain all,-texture
-  wait
-  for d in data/citrus-v2-sunlit data/citrus-close-sunlit data/citrus-v2-eval data/citrus-close-eval; do
-    [ -f "$d/READY" ] || { echo "rendering $d failed: runs/logs/render-$(basename "$d").log" >&2; exit 1; }
-  done
+  wait_rendered data/citrus-v2-sunlit data/citrus-close-sunlit data/citrus-v2-eval data/citrus-close-eval
   combined_yaml "$COMBINED" citrus-v2-eval/images/val citrus-v2-eval/images/test \
     citrus-v2-sunlit/images/train citrus-close-sunlit/images/train
 fi
