@@ -1,14 +1,14 @@
 #!/usr/bin/env python3
 """Each domain-randomisation factor's effect on the real-photo check (issue 12), by leave-one-out fine-tuning.
 
-The committed GDA-YOLO11n (v2: 40 epochs on dataset v2, every factor on) is fine-tuned for the same short schedule
-on small new datasets that differ only in the randomisation: every factor (``all``), none (``none``), and every
-factor but one (``all,-F``). (The v1 checkpoints, which never saw the randomisation, were not kept as ``.pt``.)
-The datasets share their seed, so they hold the same trees, fruits and camera poses; each factor draws from its
-own random stream, so switching one off changes nothing else (tests/sim/test_domain.py). Each fine-tuned model
-is exported and checked on the real photos (``harvest photo-check``): a factor helps when training on without it
-lowers the check against ``all``, and hurts when that raises it. Five photos hold 132 fruits: a recall differs from
-another by more than noise only beyond about +-0.06 (two binomial standard errors).
+GDA-YOLO11n v2 at epoch 40 (dataset v2, every factor on; ``training/v2/gda-yolo11n/portable.pt``) is fine-tuned for
+the same short schedule on small new datasets that differ only in the randomisation: every factor (``all``), none
+(``none``), and every factor but one (``all,-F``). (The v1 checkpoints, which never saw the randomisation, were not
+kept as ``.pt``.) The datasets share their seed, so they hold the same trees, fruits and camera poses; each factor
+draws from its own random stream, so switching one off changes nothing else (tests/sim/test_domain.py). Each fine-
+tuned model is exported and checked on the real photos (``harvest photo-check``): a factor helps when training on
+without it lowers the check against ``all``, and hurts when that raises it. Five photos hold 132 fruits: a recall
+differs from another by more than noise only beyond about +-0.06 (two binomial standard errors).
 
     python scripts/domain-ablation.py [--variants all,none,-sun,...,+texture] [--train 160] [--epochs 3] [--out DIR]
 
@@ -85,7 +85,10 @@ SCENES = {
 }  # fmt: skip
 LABEL_SCENES = {"hidden-80", "hidden-65"}  # the scenes that change the label policy, not the views
 APPEARANCE_SCENES = {"ripe", "ripe-sunlit"}  # the scenes that change the colours, not the views or labels
-COMMITTED_PT = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"
+# The start of every variant: the epoch-40 GDA v2 weights. Until session 6 they were also the packaged model, and the
+# first variants name its path (services/perception/.../models/gda-yolo11n.pt); the packaged model has been replaced since, so a default pointing at it would start
+# new variants elsewhere and make them incomparable with the table (caught in session 12).
+START_PT = REPO / "training/v2/gda-yolo11n/portable.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 
 
@@ -155,7 +158,9 @@ def main() -> int:
     ap.add_argument("--imgsz", type=int, default=320)
     ap.add_argument("--seed", type=int, default=11, help="dataset seed (not the v2 dataset's 0: new scenes)")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--weights", type=Path, default=COMMITTED_PT, help="the checkpoint every variant starts from")
+    ap.add_argument(
+        "--weights", type=Path, default=START_PT, help="the checkpoint every variant starts from (default: %(default)s)"
+    )
     ap.add_argument("--photos", type=Path, default=REPO.parent / "shared/real-citrus")
     ap.add_argument("--out", type=Path, default=REPO / "training/ablation")
     ap.add_argument("--work", type=Path, default=REPO / "runs/ablation", help="datasets and runs (not committed)")

@@ -80,3 +80,10 @@ def test_combined_yaml_of_the_later_phases(tmp_path):
     }
     for script in ("train-close-range.sh", "train-far-views.sh", "train-sunlit.sh"):
         assert "combined_yaml" in (SCRIPT.parent / script).read_text(), script
+
+
+def test_variants_start_from_the_fixed_epoch40_weights_not_the_packaged_model():
+    # the packaged model is replaced when a better one is installed; the table's variants all start from one file
+    ab = _ablation()
+    assert ab.START_PT.is_file()
+    assert ab.START_PT.relative_to(ab.REPO).as_posix() == "training/v2/gda-yolo11n/portable.pt"
