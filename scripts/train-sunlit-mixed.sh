@@ -15,22 +15,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=scripts/lib/combined-data.sh
 source scripts/lib/combined-data.sh
-export MUJOCO_GL=${MUJOCO_GL:-egl}
-H=.venv/bin/harvest
 COMBINED=data/citrus-v2-mixed.yaml
 if [ "${1:-}" != "--sync" ]; then
   mkdir -p runs/logs
-  # phase 4's training views as phase 4 saw them (dataset v2 predates `texture`), and phase 7's sunlit copies
-  render data/citrus-v2-plain --n-train 700 --n-val 0 --n-test 0 --subset-crops 0 --domain all,-texture
-  render data/citrus-close-plain "${CLOSE_VIEWS[@]}" --n-train 300 --n-val 0 --n-test 0 --subset-crops 0 \
-    --domain all,-texture
-  render data/citrus-v2-sunlit --n-train 700 --n-val 0 --n-test 0 --subset-crops 0 --domain all,-texture,sunlit_leaves
-  render data/citrus-close-sunlit "${CLOSE_VIEWS[@]}" --n-train 300 --n-val 0 --n-test 0 --subset-crops 0 \
-    --domain all,-texture,sunlit_leaves
+  # phase 4's training views as phase 4 saw them (dataset v2 predates `texture`), and phase 7's sunlit copies;
   # evaluation views as in phases 4 and 7
-  render data/citrus-v2-eval --n-train 0 --domain all,-texture
-  render data/citrus-close-eval "${CLOSE_VIEWS[@]}" --n-train 0 --n-val 0 --n-test 100 --subset-crops 0 \
-    --domain all,-texture
+  render_phase4_views plain all,-texture
+  render_phase4_views sunlit all,-texture,sunlit_leaves
+  render_eval_views
   wait_rendered data/citrus-v2-plain data/citrus-close-plain data/citrus-v2-sunlit data/citrus-close-sunlit \
     data/citrus-v2-eval data/citrus-close-eval
   combined_yaml "$COMBINED" citrus-v2-eval/images/val citrus-v2-eval/images/test citrus-v2-plain/images/train \
