@@ -85,9 +85,9 @@ SCENES = {
 }  # fmt: skip
 LABEL_SCENES = {"hidden-80", "hidden-65"}  # the scenes that change the label policy, not the views
 APPEARANCE_SCENES = {"ripe", "ripe-sunlit"}  # the scenes that change the colours, not the views or labels
-# The start of every variant: the epoch-40 GDA v2 weights. Until session 6 they were also the packaged model, and the
-# first variants name its path (services/perception/.../models/gda-yolo11n.pt); the packaged model has been replaced since, so a default pointing at it would start
-# new variants elsewhere and make them incomparable with the table (caught in session 12).
+# The start of every variant: the epoch-40 GDA v2 weights. Until session 6 they were also the packaged model, and
+# the first variants name its path (services/perception/.../models/gda-yolo11n.pt). The packaged model has been
+# replaced since, so a default pointing at it would start new variants elsewhere, incomparable with the table.
 START_PT = REPO / "training/v2/gda-yolo11n/portable.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 

@@ -43,10 +43,7 @@ def test_map50(path: Path) -> float:
 def main() -> None:
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for label, rel, one_view, tta in POINTS:
-        path = REPO / "training" / rel
-        if not path.is_file():  # a phase whose last checkpoint was not evaluated on the renders
-            continue
-        x = test_map50(path)
+        x = test_map50(REPO / "training" / rel)
         colour = "tab:orange" if label.startswith(("7", "8")) else "tab:blue"
         ax.plot(x, one_view, "o", color=colour)
         left = label == "7: sunlit only, e3"  # beside phase 7's epoch 1, which has the same test score
