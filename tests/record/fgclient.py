@@ -60,6 +60,14 @@ class FoxgloveClient:
         if subs:
             self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
+    def unsubscribe(self, topic: str) -> None:
+        """Stop a channel's messages (those already queued still arrive). A test that has what it needs from a
+        high-rate channel unsubscribes, so that the server's per-client backlog, which drops the oldest message
+        when full, is not filled by it while the test waits for a low-rate one."""
+        ids = [sub for sub, ch in self._subscriptions.items() if self.channels[ch].topic == topic]
+        if ids:
+            self.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": ids}))
+
     def messages(self, timeout_s: float) -> Iterator[tuple[Advertised, int, bytes]]:
         """(channel, log time ns, payload) of every message until ``timeout_s`` has passed."""
         deadline = time.monotonic() + timeout_s

@@ -70,6 +70,9 @@ def test_client_receives_image_mask_annotation_and_transforms(stack):
         for ch, _log_time, payload in client.messages(WAIT_S):
             if ch.topic in want and ch.topic not in got:
                 got[ch.topic] = (ch.encoding, ch.schema_name, payload)
+                # the joint state and its transforms come 40x as often as an image: once seen, they must not fill
+                # the server's backlog for this client (CI once saw 69 images derived and none received)
+                client.unsubscribe(ch.topic)
             if set(got) == want:
                 break
     if set(got) != want:  # once seen in CI (the image): say what the bridge received, derived and dropped
