@@ -14,7 +14,8 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
 H=.venv/bin/harvest
 DATA=${DATA:-data/citrus-amodal-v2/data.yaml}  # a later phase may add data (scripts/train-close-range.sh)
 STAGE=${STAGE:-continued}
-FROM=${FROM:-training/v2}    # the committed portable.pt of the phase before, per model
+FROM=${FROM:-training/v2}    # the committed portable.pt of the phase before, per model; "installed": models/<id>.pt
+FREEZE=${FREEZE:-0}          # train only the layers from this index on (24: the Segment head alone)
 EPOCHS=${EPOCHS:-20}
 IMGSZ=${IMGSZ:-320}
 LR0=${LR0:-0.002}
@@ -39,6 +40,8 @@ fi
 
 for pair in ${MODELS:-GDA:gda-yolo11n B:yolo11n}; do  # MODELS="B:yolo11n": one model only
   id=${pair#*:}
-  start_one "${pair%%:*}" "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" --weights "$FROM/$id/portable.pt" \
-    --lr0 "$LR0" --lrf "$LRF" --warmup-epochs 0 --close-mosaic "$CLOSE_MOSAIC"
+  weights=$FROM/$id/portable.pt
+  [ "$FROM" = installed ] && weights=services/perception/harvest_perception/models/$id.pt
+  start_one "${pair%%:*}" "$id" --data "$DATA" --imgsz "$IMGSZ" --epochs "$EPOCHS" --weights "$weights" \
+    --lr0 "$LR0" --lrf "$LRF" --warmup-epochs 0 --close-mosaic "$CLOSE_MOSAIC" --freeze "$FREEZE"
 done

@@ -169,6 +169,51 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
         TrainConfig(weights=tmp_path / "x.onnx")
 
 
+def test_freeze_trains_the_head_alone(offline_run, tiny_data, tmp_path):
+    """`--freeze 24` (scripts/train-head-mixed.sh): the backbone and neck, BatchNorm statistics included, end the
+    epoch as the checkpoint gave them; the Segment head (layer 24) learns."""
+    import torch
+
+    from harvest_perception.train.config import TrainConfig
+    from harvest_perception.train.trainer import run_training
+
+    src = offline_run[0] / "weights" / "best.pt"
+    seen = {}
+
+    def grab(event):
+        def callback(trainer):
+            seen[event] = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+
+        return callback
+
+    cfg = TrainConfig(
+        model="gda-yolo11n-seg.yaml",
+        data=tiny_data,
+        model_id="head",
+        epochs=1,
+        imgsz=IMGSZ,
+        threads=1,
+        plots=False,
+        project=tmp_path,
+        close_mosaic=0,
+        weights=src,
+        lr0=0.05,
+        warmup_epochs=0,
+        freeze=24,
+    )
+    run_training(cfg, callbacks={"on_train_start": grab("start"), "on_train_epoch_end": grab("end")})
+    start, end = seen["start"], seen["end"]
+    body = [k for k in start if not k.startswith("model.24.") and start[k].is_floating_point()]
+    assert any("running_mean" in k for k in body)
+    assert all(torch.equal(start[k], end[k]) for k in body)
+    head = [k for k in start if k.startswith("model.24.") and k.endswith("conv.weight") and ".dfl." not in k]
+    assert any(not torch.equal(start[k], end[k]) for k in head)
+    from harvest_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="'freeze'"):
+        TrainConfig(freeze=-1)
+
+
 def test_coco_exports_convert_to_yolo_seg(tiny_data, tmp_path):
     """A Roboflow-style COCO export (train/ and valid/ with _annotations.coco.json) converts to YOLO-seg."""
     import shutil

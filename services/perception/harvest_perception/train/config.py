@@ -60,6 +60,11 @@ class TrainConfig:
     plots: bool = _h(True, "write Ultralytics' training plots")
     fraction: float = _h(1.0, "fraction of the training set to use")
     cache: bool = _h(False, "keep decoded, resized training images in RAM")
+    freeze: int = _h(
+        0,
+        "train only the layers from this index on (0: all; 11: the neck and head, 24: the head alone, for "
+        "the GDA and B models); frozen BatchNorm keeps its statistics",
+    )
     weights: Path | None = _h(
         None,
         "start from this checkpoint's weights instead of from scratch (fine-tuning on your own photos: a "
@@ -85,6 +90,8 @@ class TrainConfig:
             raise ConfigError("weight_decay", f"must be >= 0, got {self.weight_decay!r}")
         if self.workers < 0:
             raise ConfigError("workers", f"must be >= 0, got {self.workers!r}")
+        if not isinstance(self.freeze, int) or isinstance(self.freeze, bool) or self.freeze < 0:
+            raise ConfigError("freeze", f"must be an integer >= 0, got {self.freeze!r}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError("threads", f"must be >= 1, got {self.threads!r}")
         if self.fraction > 1:

@@ -107,6 +107,7 @@ def _overrides(cfg: TrainConfig) -> dict[str, Any]:
         "plots": cfg.plots,
         "fraction": cfg.fraction,
         "cache": "ram" if cfg.cache else False,
+        "freeze": cfg.freeze or None,
         "val": True,
         # Fine-tuning: the architecture comes from the YAML, matching weights from this checkpoint.
         "pretrained": str(cfg.weights) if cfg.weights is not None else False,
