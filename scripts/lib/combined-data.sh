@@ -40,10 +40,14 @@ wait_rendered() {
 CLOSE_VIEWS=(--seed 1 --randomisation.camera-distance-m 0.2,0.4 --centre-level-weights 0.15,0.2,0.3,0.35)
 
 # render_phase4_views NAME DOMAIN: phase 4's training scenes (dataset v2's 700 training views, seed 0, and the 300
-# close-range views, seed 1) into data/citrus-v2-NAME and data/citrus-close-NAME, with the factors DOMAIN
+# close-range views, seed 1) into data/citrus-v2-NAME and data/citrus-close-NAME, with the factors DOMAIN (and any
+# further `harvest dataset` flags)
 render_phase4_views() {
-  render "data/citrus-v2-$1" --n-train 700 --n-val 0 --n-test 0 --subset-crops 0 --domain "$2"
-  render "data/citrus-close-$1" "${CLOSE_VIEWS[@]}" --n-train 300 --n-val 0 --n-test 0 --subset-crops 0 --domain "$2"
+  local name=$1 domain=$2
+  shift 2
+  render "data/citrus-v2-$name" --n-train 700 --n-val 0 --n-test 0 --subset-crops 0 --domain "$domain" "$@"
+  render "data/citrus-close-$name" "${CLOSE_VIEWS[@]}" --n-train 300 --n-val 0 --n-test 0 --subset-crops 0 \
+    --domain "$domain" "$@"
 }
 
 # render_eval_views: the evaluation views of phases 7 and 8, rendered test-only: dataset v2's val, test and subsets
