@@ -62,8 +62,8 @@ class TrainConfig:
     cache: bool = _h(False, "keep decoded, resized training images in RAM")
     freeze: int = _h(
         0,
-        "train only the layers from this index on (0: all; 11: the neck and head, 24: the head alone, for "
-        "the GDA and B models); frozen BatchNorm keeps its statistics",
+        "train only the layers from this index of the model YAML on (0: all; 11: neck and head; 24: GDA's "
+        "Segment head alone, 23: B's); frozen BatchNorm keeps its statistics",
     )
     weights: Path | None = _h(
         None,
