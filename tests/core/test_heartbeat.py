@@ -115,7 +115,8 @@ def test_a_commander_watched_over_zenoh(router_endpoint):
         th.join()
         why = wait_until(watchdog.check, 5.0, "the watchdog tripped")
         assert "no heartbeat from arm" in why
-        assert 0.3 < float(why.split(" for ")[1].split(" s")[0]) < 1.0
+        # the silence is printed to the millisecond: 0.3004 s reads "0.300"
+        assert 0.3 <= float(why.split(" for ")[1].split(" s")[0]) < 1.0
         sender.beat(force=True)
         wait_until(lambda: not watchdog.tripped, 5.0, "re-armed by a beat")
         commander._presence = True
