@@ -31,6 +31,7 @@ POINTS = (
     ("7: sunlit only, e3", "v2-sunlit/eval/gda-yolo11n-last-results.json", 0.538, 0.591),  # same
     ("8: sunlit + plain, e2", "v2-mixed/eval/gda-yolo11n-results.json", 0.470, 0.545),  # v2-mixed/photo-check*
     ("8: sunlit + plain, e3", "v2-mixed/eval/gda-yolo11n-last-results.json", 0.492, 0.568),  # same
+    ("10: ripe-sunlit + plain, e2", "v2-ripe/eval/gda-yolo11n-results.json", 0.500, 0.561),  # v2-ripe/photo-check*
 )
 GOAL_TEST, GOAL_PHOTOS = 0.85, 0.6
 
@@ -44,7 +45,7 @@ def main() -> None:
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for label, rel, one_view, tta in POINTS:
         x = test_map50(REPO / "training" / rel)
-        colour = "tab:orange" if label.startswith(("7", "8")) else "tab:blue"
+        colour = "tab:orange" if label.split(":")[0] in ("7", "8", "10") else "tab:blue"
         ax.plot(x, one_view, "o", color=colour)
         left = label == "7: sunlit only, e3"  # beside phase 7's epoch 1, which has the same test score
         ax.annotate(
