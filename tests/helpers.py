@@ -3,11 +3,14 @@ sleep), liveliness and the health queryable of a service."""
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 import subprocess
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
 from typing import TypeVar
 
 from harvest.v1 import health_pb2
@@ -15,6 +18,17 @@ from harvest_core.keys import alive_key, health_key
 
 T = TypeVar("T")
 WAIT_S = 30.0  # generous: the CI machine is shared with a training job
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load_script(name: str) -> ModuleType:
+    """A script of scripts/ (a file with dashes, not a package) as a module, for testing its functions."""
+    path = REPO / "scripts" / name
+    spec = importlib.util.spec_from_file_location(path.stem.replace("-", "_"), path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def free_port() -> int:

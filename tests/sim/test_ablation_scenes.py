@@ -3,9 +3,7 @@ only the label policy."""
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 
@@ -13,16 +11,11 @@ from harvest_core.config import load_config, overrides_from_flags
 from harvest_sim.cli import dataset_parser
 from harvest_sim.dataset import DatasetConfig
 from harvest_sim.domain import parse_factors
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts/domain-ablation.py"
+from tests.helpers import REPO, load_script
 
 
 def _ablation():
-    spec = importlib.util.spec_from_file_location("domain_ablation", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("domain-ablation.py")
 
 
 def _config(flags: list[str]) -> DatasetConfig:
@@ -55,7 +48,7 @@ def test_each_scene_parses_and_changes_only_the_view_ranges_or_the_labels(scene)
 def test_far_scene_is_the_far_view_set_of_phase_5():
     """scripts/train-far-views.sh renders the same views as the `+far` scene it was measured by."""
     ab = _ablation()
-    script = (SCRIPT.parent / "train-far-views.sh").read_text()
+    script = ((REPO / "scripts") / "train-far-views.sh").read_text()
     assert " ".join(ab.SCENES["far"]) in script
 
 
@@ -66,7 +59,7 @@ def test_combined_yaml_of_the_later_phases(tmp_path):
 
     import yaml
 
-    lib = SCRIPT.parent / "lib/combined-data.sh"
+    lib = (REPO / "scripts") / "lib/combined-data.sh"
     out = tmp_path / "c.yaml"
     cmd = f'source "{lib}"; combined_yaml "{out}" a/images/val a/images/test a/images/train b/images/train'
     subprocess.run(["bash", "-c", cmd], check=True, cwd=tmp_path)
@@ -79,7 +72,7 @@ def test_combined_yaml_of_the_later_phases(tmp_path):
         "names": {0: "citrus"},
     }
     for script in ("train-close-range.sh", "train-far-views.sh", "train-sunlit.sh"):
-        assert "combined_yaml" in (SCRIPT.parent / script).read_text(), script
+        assert "combined_yaml" in ((REPO / "scripts") / script).read_text(), script
 
 
 def test_variants_start_from_the_fixed_epoch40_weights_not_the_packaged_model():

@@ -4,10 +4,8 @@ AP@50 ignores the other groups' fruits (crowd), so a detection of one of them is
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import io
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,16 +15,12 @@ pytest.importorskip("pycocotools")
 from pycocotools import mask as mask_utils  # noqa: E402
 from pycocotools.coco import COCO  # noqa: E402
 
-SCRIPT = Path(__file__).resolve().parents[3] / "scripts/eval-by-peel-colour.py"
+from tests.helpers import load_script  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("eval_by_peel_colour", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval-by-peel-colour.py")
 
 
 def _rle(mask: np.ndarray) -> dict:

@@ -123,6 +123,25 @@ def test_portable_checkpoint_resumes_in_a_new_run_directory(tiny_data, tmp_path)
     assert (run / "weights" / PORTABLE).is_file()
 
 
+def _fine_tune_config(tiny_data, project, weights, model_id: str, **schedule):
+    """One GDA epoch on the tiny set from ``weights`` (`harvest train --weights`), with ``schedule`` on top."""
+    from harvest_perception.train.config import TrainConfig
+
+    return TrainConfig(
+        model="gda-yolo11n-seg.yaml",
+        data=tiny_data,
+        model_id=model_id,
+        epochs=1,
+        imgsz=IMGSZ,
+        threads=1,
+        plots=False,
+        project=project,
+        close_mosaic=0,
+        weights=weights,
+        **schedule,
+    )
+
+
 def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
     """`--weights` starts from a checkpoint: the first batch's weights are the checkpoint's, not random."""
     import torch
@@ -137,19 +156,7 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
         if "w" not in seen:
             seen["w"] = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
 
-    cfg = TrainConfig(
-        model="gda-yolo11n-seg.yaml",
-        data=tiny_data,
-        model_id="ft",
-        epochs=1,
-        imgsz=IMGSZ,
-        threads=1,
-        plots=False,
-        project=tmp_path,
-        close_mosaic=0,
-        weights=src,
-        lr0=1e-9,
-    )
+    cfg = _fine_tune_config(tiny_data, tmp_path, src, "ft", lr0=1e-9)
     run = run_training(cfg, callbacks={"on_train_start": grab})
     ck = torch.load(src, map_location="cpu", weights_only=False)
     ref = (ck.get("ema") or ck["model"]).float().state_dict()
@@ -186,21 +193,7 @@ def test_freeze_trains_the_head_alone(offline_run, tiny_data, tmp_path):
 
         return callback
 
-    cfg = TrainConfig(
-        model="gda-yolo11n-seg.yaml",
-        data=tiny_data,
-        model_id="head",
-        epochs=1,
-        imgsz=IMGSZ,
-        threads=1,
-        plots=False,
-        project=tmp_path,
-        close_mosaic=0,
-        weights=src,
-        lr0=0.05,
-        warmup_epochs=0,
-        freeze=24,
-    )
+    cfg = _fine_tune_config(tiny_data, tmp_path, src, "head", lr0=0.05, warmup_epochs=0, freeze=24)
     run_training(cfg, callbacks={"on_train_start": grab("start"), "on_train_epoch_end": grab("end")})
     start, end = seen["start"], seen["end"]
     body = [k for k in start if not k.startswith("model.24.") and start[k].is_floating_point()]
