@@ -20,26 +20,23 @@ def _epochs_logged(run) -> list[int]:
         return [int(float(row["epoch"].strip() if "epoch" in row else row[" epoch"])) for row in csv.DictReader(f)]
 
 
+def _tiny_config(tiny_data, project, model_id: str, **fields):
+    """A GDA run of one epoch on the tiny set, one thread, no plots; ``fields`` on top (model, epochs, weights ...)."""
+    from harvest_perception.train.config import TrainConfig
+
+    defaults = dict(model="gda-yolo11n-seg.yaml", epochs=1, imgsz=IMGSZ, threads=1, plots=False, close_mosaic=0)
+    return TrainConfig(data=tiny_data, project=project, model_id=model_id, **{**defaults, **fields})
+
+
 def _interrupted_after_one_of_two_epochs(tiny_data, project, model_id: str) -> None:
     """A B-model run of 2 epochs that stops (raises) after its first epoch, as a killed job would."""
-    from harvest_perception.train.config import TrainConfig
     from harvest_perception.train.trainer import run_training
 
     def stop_after_first_epoch(trainer):
         if trainer.epoch == 0:
             raise Interrupted
 
-    cfg = TrainConfig(
-        model="yolo11n-seg.yaml",
-        data=tiny_data,
-        model_id=model_id,
-        epochs=2,
-        imgsz=IMGSZ,
-        threads=1,
-        plots=False,
-        project=project,
-        close_mosaic=0,
-    )
+    cfg = _tiny_config(tiny_data, project, model_id, model="yolo11n-seg.yaml", epochs=2)
     with pytest.raises(Interrupted):
         run_training(cfg, callbacks={"on_fit_epoch_end": stop_after_first_epoch})
 
@@ -123,25 +120,6 @@ def test_portable_checkpoint_resumes_in_a_new_run_directory(tiny_data, tmp_path)
     assert (run / "weights" / PORTABLE).is_file()
 
 
-def _fine_tune_config(tiny_data, project, weights, model_id: str, **schedule):
-    """One GDA epoch on the tiny set from ``weights`` (`harvest train --weights`), with ``schedule`` on top."""
-    from harvest_perception.train.config import TrainConfig
-
-    return TrainConfig(
-        model="gda-yolo11n-seg.yaml",
-        data=tiny_data,
-        model_id=model_id,
-        epochs=1,
-        imgsz=IMGSZ,
-        threads=1,
-        plots=False,
-        project=project,
-        close_mosaic=0,
-        weights=weights,
-        **schedule,
-    )
-
-
 def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
     """`--weights` starts from a checkpoint: the first batch's weights are the checkpoint's, not random."""
     import torch
@@ -156,7 +134,7 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
         if "w" not in seen:
             seen["w"] = {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
 
-    cfg = _fine_tune_config(tiny_data, tmp_path, src, "ft", lr0=1e-9)
+    cfg = _tiny_config(tiny_data, tmp_path, "ft", weights=src, lr0=1e-9)
     run = run_training(cfg, callbacks={"on_train_start": grab})
     ck = torch.load(src, map_location="cpu", weights_only=False)
     ref = (ck.get("ema") or ck["model"]).float().state_dict()
@@ -193,7 +171,7 @@ def test_freeze_trains_the_head_alone(offline_run, tiny_data, tmp_path):
 
         return callback
 
-    cfg = _fine_tune_config(tiny_data, tmp_path, src, "head", lr0=0.05, warmup_epochs=0, freeze=24)
+    cfg = _tiny_config(tiny_data, tmp_path, "head", weights=src, lr0=0.05, warmup_epochs=0, freeze=24)
     run_training(cfg, callbacks={"on_train_start": grab("start"), "on_train_epoch_end": grab("end")})
     start, end = seen["start"], seen["end"]
     body = [k for k in start if not k.startswith("model.24.") and start[k].is_floating_point()]
