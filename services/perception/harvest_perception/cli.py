@@ -90,13 +90,15 @@ def segment_command(args: argparse.Namespace) -> int:
 PHOTO_CHECK_DESCRIPTION = """\
 The real-photo check: box recall and precision (IoU 0.5) of one or more ONNX models on photos with fruit boxes.
 Each photo is resized so that its median labelled fruit is as wide as the training fruits are in a training
-frame (--fruit-px, or measured from a dataset's COCO file with --train-coco), cut into overlapping frame-sized
-tiles, segmented, and merged across tiles with NMS (with --tta, at three scales and mirrored, the views fused by
-weighted boxes fusion). Labels: NAME.json sidecars ({"width", "height", "boxes":
-[[x1, y1, x2, y2], ...]}, as ../shared/real-citrus), a YOLO folder (images/ + labels/, boxes or polygons:
-Roboflow and CVAT exports) or a COCO json. Writes --out/photo_check.json, photo_check.md and
-photo_check_pr.png (with --overlays, one annotated JPEG per photo: white labels, green hits, red misses; with
---sheets, contact sheets of the false positives and the missed labels at the best operating point, per model).
+frame, cut into overlapping frame-sized tiles, segmented, and merged across tiles with NMS (with --tta, at three
+scales and mirrored, the views fused by weighted boxes fusion). The training fruit width is --fruit-px, else the
+median of --train-coco (a dataset's COCO file), else the first model's card (its "Training fruit width" line:
+50 px for every packaged model), else 50 px (dataset v2's median training fruit); the report says which.
+Labels: NAME.json sidecars ({"width", "height", "boxes": [[x1, y1, x2, y2], ...]}, as ../shared/real-citrus), a
+YOLO folder (images/ + labels/, boxes or polygons: Roboflow and CVAT exports) or a COCO json. Writes
+--out/photo_check.json, photo_check.md and photo_check_pr.png (with --overlays, one annotated JPEG per photo, with
+its legend: white labels, green detections that match a label, red ones that match none; with --sheets, contact
+sheets of the false positives and the missed labels at the best operating point, per model).
 """
 
 
@@ -111,15 +113,21 @@ def register_photo_check(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--model",
         action="append",
-        metavar="PATH",
-        help=f"ONNX model (repeatable; default: the packaged {DEFAULT_MODEL})",
+        metavar="PATH|ID",
+        help=f"ONNX file or packaged model id, repeatable (default: the packaged {DEFAULT_MODEL.removesuffix('.onnx')})",
     )
-    p.add_argument("--fruit-px", type=float, default=None, help="training fruit width in a 640x480 frame, px")
+    p.add_argument(
+        "--fruit-px",
+        type=float,
+        default=None,
+        help="training fruit width in a 640x480 frame, px (default: from the model's card, else 50)",
+    )
     p.add_argument(
         "--train-coco",
         type=Path,
-        default=Path("data/citrus-amodal-v2/annotations_train.json"),
-        help="measure --fruit-px as the median fruit width of this COCO file (default: dataset v2's train split)",
+        default=None,
+        help="measure --fruit-px as the median fruit width of this COCO file, e.g. "
+        "data/citrus-amodal-v2/annotations_train.json",
     )
     p.add_argument("-o", "--out", type=Path, default=Path("runs/photo-check"), help="output folder")
     p.add_argument("--overlays", action="store_true", help="also write one annotated JPEG per photo")
@@ -159,28 +167,25 @@ def photo_check_command(args: argparse.Namespace) -> int:
     from harvest_core.config import load_config, overrides_from_flags
     from harvest_core.errors import ConfigError
 
-    from .config import MODELS_DIR
+    from .config import model_not_found, resolve_model_path
     from .photo_check import (
         MISS_REASONS,
         TTA_SCALES,
         PhotoCheckConfig,
+        choose_fruit_px,
         load_labelled_photos,
         plot_pr,
         run_photo_check,
-        train_fruit_px,
     )
 
-    try:
-        if args.fruit_px is not None:
-            fruit_px = args.fruit_px
-        elif args.train_coco.is_file():
-            fruit_px = train_fruit_px(args.train_coco)
-        else:
-            log.error(
-                "photo-check: give --fruit-px, or --train-coco pointing at a dataset's COCO file (%s is missing)",
-                args.train_coco,
-            )
+    models = [resolve_model_path(m) for m in (args.model or [""])]
+    for given, path in zip(args.model or [""], models, strict=True):
+        if not path.is_file():
+            log.error("photo-check: --model: %s", model_not_found(given))
             return 2
+    try:
+        fruit_px, fruit_px_from = choose_fruit_px(args.fruit_px, args.train_coco, models)
+        log.info("training fruit width %.1f px, from %s", fruit_px, fruit_px_from)
         tta = [f"tta_scales={','.join(f'{f:g}' for f in TTA_SCALES)}", "tta_flip=true"] if args.tta else []
         overrides = [*tta, *args.set, *overrides_from_flags(args), f"fruit_px={fruit_px}"]
         cfg = load_config(PhotoCheckConfig, "photo_check", None, overrides)
@@ -188,27 +193,23 @@ def photo_check_command(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, ConfigError) as exc:
         log.error("photo-check: %s", exc)
         return 2
-    models = args.model or [str(MODELS_DIR / DEFAULT_MODEL)]
     results = []
     for m in models:
-        if not Path(m).is_file():
-            log.error("photo-check: --model %s does not exist", m)
-            return 2
         results.append(
             run_photo_check(
-                m,
+                str(m),
                 photos,
                 cfg,
                 progress=not args.no_progress,
-                overlay_dir=args.out / Path(m).stem if args.overlays else None,
-                sheet_dir=args.out / Path(m).stem if args.sheets else None,
+                overlay_dir=args.out / m.stem if args.overlays else None,
+                sheet_dir=args.out / m.stem if args.sheets else None,
             )
         )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "photo_check.json").write_text(json.dumps([r.to_json() for r in results], indent=2))
     lines = [
         f"Real-photo check: {len(photos)} photos, {results[0].labels} labelled fruits, training fruit width "
-        f"{fruit_px:.1f} px in a 640x480 frame, operating confidence {cfg.conf}, box IoU >= {cfg.iou_match}"
+        f"{fruit_px:.1f} px in a 640x480 frame ({fruit_px_from}), operating confidence {cfg.conf}, box IoU >= {cfg.iou_match}"
         + (
             f"; test-time augmentation: scales {', '.join(f'{f:g}' for f in cfg.tta_scales)}"
             f"{', mirrored' if cfg.tta_flip else ''}, fused at IoU {cfg.iou_fuse}."

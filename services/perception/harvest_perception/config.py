@@ -11,21 +11,57 @@ from harvest_core.errors import ConfigError
 from .model import OPENVINO_PRECISIONS, PROVIDER_ALIASES
 from .segment import MASK_CODECS, SegmentOptions
 
-__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "PERCEPTION_MODES", "PerceptionConfig", "resolve_model_path"]
+__all__ = [
+    "DEFAULT_MODEL",
+    "MODELS_DIR",
+    "MODEL_HELP",
+    "PERCEPTION_MODES",
+    "PerceptionConfig",
+    "model_not_found",
+    "packaged_models",
+    "resolve_model_path",
+]
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = "gda-yolo11n.onnx"  # shipped as package data once trained
 PERCEPTION_MODES = ("model", "oracle")
 
 
-def resolve_model_path(model: str) -> Path:
-    """``model`` as given, or a file name under the packaged ``models/`` folder; '' means the default model."""
+MODEL_HELP = (
+    "ONNX file, or the id of a packaged model (gda-yolo11n, yolo11n, gda-yolo11n.int8, ...; "
+    "default: the packaged GDA-YOLO11n)"
+)
+
+
+def packaged_models() -> list[str]:
+    """The ids of the models installed under ``harvest_perception/models/`` (their file stems)."""
+    return sorted(p.stem for p in MODELS_DIR.glob("*.onnx")) if MODELS_DIR.is_dir() else []
+
+
+def resolve_model_path(model: str | Path) -> Path:
+    """The ONNX file a ``--model`` value names, the one resolver of every command that takes a model (``run
+    perception``, ``segment``, ``photo-check``, ``reinfer``): '' is the packaged default; an existing file is
+    itself; otherwise a file name (``yolo11n.onnx``) or a model id (``yolo11n``, as ``yolo`` takes
+    ``yolo11n.pt``) under the packaged ``models/`` folder. A value that names nothing comes back as given:
+    :func:`model_not_found` says why."""
+    model = str(model)
     if not model:
         return MODELS_DIR / DEFAULT_MODEL
     path = Path(model).expanduser()
-    if not path.is_file() and not path.is_absolute() and (MODELS_DIR / model).is_file():
-        return MODELS_DIR / model
+    if path.is_file() or path.is_absolute() or len(path.parts) > 1:
+        return path
+    for candidate in (MODELS_DIR / model, MODELS_DIR / f"{model}.onnx"):
+        if candidate.is_file():
+            return candidate
     return path
+
+
+def model_not_found(model: str | Path) -> str:
+    """What to tell a user whose ``--model`` value names no file and no packaged model."""
+    if not str(model):
+        return f"the packaged default model {MODELS_DIR / DEFAULT_MODEL} is not installed; give --model PATH"
+    ids = ", ".join(packaged_models()) or "none installed"
+    return f"no such ONNX file or packaged model id: {model} (packaged models: {ids})"
 
 
 @dataclass
@@ -38,7 +74,7 @@ class PerceptionConfig(ServiceConfig):
     oracle_wait_s: float = 10.0  # oracle: how long to look for a simulator before refusing to start
     model: str = field(
         default="",
-        metadata={"help": "ONNX path, or a name under harvest_perception/models/ (default: the packaged GDA-YOLO11n)"},
+        metadata={"help": MODEL_HELP},
     )
     camera_id: str = "wrist"
     providers: list[str] = field(
@@ -97,7 +133,7 @@ class PerceptionConfig(ServiceConfig):
         if self.model:
             path = resolve_model_path(self.model)
             if not path.is_file():
-                raise ConfigError("model", f"no such ONNX file: {self.model}")
+                raise ConfigError("model", model_not_found(self.model))
         if self.backend not in ("onnxruntime", "openvino"):
             raise ConfigError("backend", f"'{self.backend}' is not one of onnxruntime, openvino")
         if self.openvino_precision not in OPENVINO_PRECISIONS:

@@ -47,8 +47,37 @@ def _color(k: int) -> tuple[int, int, int]:
     return tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0])
 
 
+LEGEND_FONT = cv2.FONT_HERSHEY_SIMPLEX
+LEGEND_SCALE = 0.42
+
+
+def draw_legend(img: np.ndarray, entries: list[tuple[tuple[int, int, int] | None, str]]) -> np.ndarray:
+    """``img`` with a legend in its top-left corner, in place: one row per ``(colour, text)`` entry, a swatch of
+    ``colour`` (in ``img``'s channel order; None: text only) before its text, on a dark panel."""
+    (_, th), base = cv2.getTextSize("Ag", LEGEND_FONT, LEGEND_SCALE, 1)
+    row = th + base + 6
+    width = 8 + max(cv2.getTextSize(t, LEGEND_FONT, LEGEND_SCALE, 1)[0][0] for _, t in entries) + 22
+    h, w = img.shape[:2]
+    x1, y1 = min(w, width), min(h, 4 + row * len(entries))
+    panel = img[:y1, :x1]
+    panel[:] = (panel * 0.35).astype(img.dtype)  # darken, so the text reads on any photo
+    for i, (colour, text) in enumerate(entries):
+        y = 4 + i * row
+        x = 6
+        if colour is not None:
+            cv2.rectangle(img, (x, y + 2), (x + 14, y + row - 4), colour, -1)
+            x += 20
+        cv2.putText(img, text, (x, y + th + 2), LEGEND_FONT, LEGEND_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+# What the colours of a `harvest segment` overlay mean (they are one per instance, not per class)
+SEGMENT_LEGEND = "colour: one per instance; tint: amodal mask (hidden part too); box + label: class, score"
+
+
 def draw_overlay(rgb: np.ndarray, instances: list[Instance], alpha: float = 0.45) -> np.ndarray:
-    """The image (RGB) with each amodal mask tinted, outlined and boxed, labelled with class and score."""
+    """The image (RGB) with each amodal mask tinted, outlined and boxed, labelled with class and score, and a
+    legend saying so (top left)."""
     out = rgb.copy()
     for k, inst in enumerate(instances):
         color = _color(k)
@@ -68,7 +97,15 @@ def draw_overlay(rgb: np.ndarray, instances: list[Instance], alpha: float = 0.45
         ty = max(y0, th + 4)
         cv2.rectangle(out, (x0, ty - th - 4), (x0 + tw + 4, ty), color, -1)
         cv2.putText(out, label, (x0 + 2, ty - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    return out
+    swatches = [_color(k) for k in range(min(3, len(instances)))] or [_color(0)]
+    return draw_legend(
+        out,
+        [
+            (swatches[0], f"{len(instances)} instance(s): {SEGMENT_LEGEND.split('; ')[0]}"),
+            (None, SEGMENT_LEGEND.split("; ")[1]),
+            (None, SEGMENT_LEGEND.split("; ")[2]),
+        ],
+    )
 
 
 @dataclass

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -422,7 +423,8 @@ def run_photo_check(
             }
         )
         if overlay_dir is not None:
-            _overlay(bgr, gt, boxes[op], hits[op], overlay_dir / f"{ph.path.stem}_check.jpg")
+            out = overlay_dir / f"{ph.path.stem}_check.jpg"
+            _overlay(bgr, gt, boxes[op], hits[op], out, cfg.conf, cfg.iou_match)
         all_scores.append(scores)
         all_hits.append(hits)
         kept.append((boxes, scores, gt, (gt[:, 2] - gt[:, 0]) * scale, found, hits))
@@ -469,14 +471,38 @@ def run_photo_check(
     )
 
 
-def _overlay(bgr: np.ndarray, gt: np.ndarray, boxes: np.ndarray, hits: np.ndarray, out: Path) -> None:
+# The box colours of a photo-check overlay (BGR, as OpenCV writes them) and what each means, drawn as its legend
+OVERLAY_COLOURS = {
+    "label": ((255, 255, 255), "white: a labelled fruit"),
+    "hit": ((0, 200, 0), "green: a detection that matches a label (IoU >= {iou:g})"),
+    "false": ((0, 0, 255), "red: a detection that matches no label"),
+}
+
+
+def draw_check_overlay(
+    bgr: np.ndarray, gt: np.ndarray, boxes: np.ndarray, hits: np.ndarray, conf: float, iou: float
+) -> np.ndarray:
+    """The photo with its labels and the detections at confidence ``conf`` boxed, and the legend of the colours."""
+    from .offline import draw_legend
+
     img = bgr.copy()
     for b in gt:
-        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (255, 255, 255), 2)
+        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), OVERLAY_COLOURS["label"][0], 2)
     for b, hit in zip(boxes, hits, strict=True):
-        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), (0, 200, 0) if hit else (0, 0, 255), 2)
+        colour = OVERLAY_COLOURS["hit" if hit else "false"][0]
+        cv2.rectangle(img, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), colour, 2)
+    entries: list[tuple[tuple[int, int, int] | None, str]] = [
+        (c, text.format(iou=iou)) for c, text in OVERLAY_COLOURS.values()
+    ]
+    entries.append((None, f"detections at confidence >= {conf:g}"))
+    return draw_legend(img, entries)
+
+
+def _overlay(
+    bgr: np.ndarray, gt: np.ndarray, boxes: np.ndarray, hits: np.ndarray, out: Path, conf: float, iou: float
+) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), img)
+    cv2.imwrite(str(out), draw_check_overlay(bgr, gt, boxes, hits, conf, iou))
 
 
 SHEET_TILE_PX = 112
@@ -565,6 +591,38 @@ def write_sheets(
         contact_sheet(miss_tiles, f"labels missed at conf {conf:.3f}: {min(n_miss, SHEET_MAX)} of {n_miss}"),
     )
     return fp_path, miss_path
+
+
+# The training fruit width when neither the flags nor the model's card give one: the median fruit box width, in a
+# 640x480 frame, of dataset v2's train split (data/citrus-amodal-v2/annotations_train.json), which every packaged
+# model was trained on (docs/real-photo-check.md).
+DEFAULT_TRAIN_FRUIT_PX = 50.0
+_CARD_FRUIT_PX = re.compile(r"^- Training fruit width: (?P<px>[0-9]+(?:\.[0-9]+)?) px", re.MULTILINE)
+
+
+def card_fruit_px(model: Path) -> float | None:
+    """The training fruit width a model's card (``NAME.md`` beside ``NAME.onnx``) states, or None."""
+    card = Path(model).with_suffix(".md")
+    if not card.is_file():
+        return None
+    m = _CARD_FRUIT_PX.search(card.read_text(errors="replace"))
+    return float(m["px"]) if m else None
+
+
+def choose_fruit_px(fruit_px: float | None, train_coco: Path | None, models: list[Path]) -> tuple[float, str]:
+    """The training fruit width the check scales photos to, and where it came from: ``--fruit-px``, else measured
+    from ``--train-coco``, else the first model's card, else :data:`DEFAULT_TRAIN_FRUIT_PX`."""
+    if fruit_px is not None:
+        return fruit_px, "--fruit-px"
+    if train_coco is not None:
+        if not Path(train_coco).is_file():
+            raise FileNotFoundError(f"--train-coco {train_coco} does not exist")
+        return train_fruit_px(train_coco), f"the median fruit of {train_coco}"
+    for m in models:
+        px = card_fruit_px(m)
+        if px is not None:
+            return px, f"the model card {Path(m).with_suffix('.md').name}"
+    return DEFAULT_TRAIN_FRUIT_PX, "the default (dataset v2's median training fruit; give --fruit-px for another)"
 
 
 def train_fruit_px(coco_json: Path) -> float:

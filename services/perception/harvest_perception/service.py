@@ -25,7 +25,7 @@ from harvest_core.errors import ConfigError, DecodeError
 from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.service import ServiceNode, ServiceSpec
 
-from .config import DEFAULT_MODEL, MODELS_DIR, PerceptionConfig
+from .config import MODEL_HELP, PerceptionConfig, model_not_found
 from .errors import ModelLayoutError
 from .input_size import InputSizer
 from .intake import FrameIntake, Rejected, SeqTracker
@@ -53,13 +53,7 @@ class _RateLimited:
 def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
     path = cfg.model_path
     if not path.is_file():
-        if not cfg.model:
-            raise ConfigError(
-                "model",
-                f"no model given and the packaged default {MODELS_DIR / DEFAULT_MODEL} is not installed; "
-                "pass --model PATH",
-            )
-        raise ConfigError("model", f"no such ONNX file: {path}")
+        raise ConfigError("model", model_not_found(cfg.model))
     if cfg.backend == "openvino":
         from .errors import ModelLoadError
         from .model import OpenVINOModel
@@ -218,7 +212,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="mode=oracle (simulation only): republish the simulator's ground-truth masks instead of the model's",
     )
-    g.add_argument("--model", metavar="PATH", help=f"YOLO-seg ONNX file (default: the packaged {DEFAULT_MODEL})")
+    g.add_argument("--model", metavar="PATH|ID", help=MODEL_HELP)
     g.add_argument(
         "--provider",
         action="append",

@@ -234,7 +234,13 @@ def register_reinfer(sub: argparse._SubParsersAction) -> None:
         "well they agree with the recorded masks (IoU of instances matched per frame).",
     )
     p.add_argument("input", metavar="FILE.mcap")
-    p.add_argument("--model", required=True, metavar="PATH.onnx", help="ONNX model for the Segmenter")
+    p.add_argument(
+        "--model",
+        default="",
+        metavar="PATH|ID",
+        help="ONNX file, or the id of a packaged model (gda-yolo11n, yolo11n, ...), as `harvest run perception` and "
+        "`harvest segment` take it (default: the packaged GDA-YOLO11n, the model the live stack runs)",
+    )
     p.add_argument("-o", "--output", required=True, metavar="OUT.mcap")
     p.add_argument("-f", "--force", action="store_true", help="overwrite the output if it exists")
     p.add_argument("--no-foxglove", action="store_true", help="do not write Foxglove outlines of the new masks")

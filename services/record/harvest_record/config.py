@@ -206,8 +206,9 @@ class BridgeConfig(ServiceConfig):
 
 @dataclass
 class ReinferOptions:
-    model: str = field(metadata={"help": "ONNX model for the Segmenter"})
     output: str = field(metadata={"help": "OUT.mcap"})
+    # as `run perception` and `segment` take it: a path or a packaged model id; '' is the packaged default
+    model: str = field(default="", metadata={"help": "ONNX model for the Segmenter (path or packaged id)"})
     overwrite: bool = field(default=False, metadata={"help": "overwrite the output if it exists"})
     camera: str = field(default="", metadata={"help": "only frames of this camera id (empty: all)"})
     iou_threshold: float = field(default=0.5, metadata={"help": "IoU for a match to count"})
@@ -217,8 +218,14 @@ class ReinferOptions:
     overrides: list[str] = field(default_factory=list, metadata={"help": "Segmenter options FIELD=VALUE"})
 
     def __post_init__(self) -> None:
-        if not Path(self.model).is_file():
-            raise ReinferError(f"--model: no such file: {self.model}")
+        try:  # the resolver of every command that takes a model (harvest_perception.config)
+            from harvest_perception.config import model_not_found, resolve_model_path
+        except ImportError as exc:
+            raise ReinferError(f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}") from None
+        path = resolve_model_path(self.model)
+        if not path.is_file():
+            raise ReinferError(f"--model: {model_not_found(self.model)}")
+        self.model = str(path)
         if not self.output.endswith(".mcap"):
             raise ReinferError(f"--output: '{self.output}' must end in .mcap")
         if Path(self.output).exists() and not self.overwrite:

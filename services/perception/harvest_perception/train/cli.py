@@ -184,8 +184,10 @@ def _export(args: argparse.Namespace) -> int:
     from harvest_perception.train.export import export_models
 
     extra = ("simplify=false",) if args.no_simplify else ()
+    from harvest_core.digest import file_sha256
+
     for out in export_models(_load(ExportConfig, "export", args, base={"weights": str(args.weights)}, extra=extra)):
-        LOG.info("wrote %s", out)
+        LOG.info("wrote %s (model sha256:%s)", out, file_sha256(out))  # the model's hash, not its dataset's
     return 0
 
 
@@ -298,6 +300,12 @@ def register_model_card(subparsers) -> None:
     )
     p.add_argument("--model-id", default=None, help="default: the ONNX file stem")
     p.add_argument("--notes", default="", help="free text appended under Notes")
+    p.add_argument(
+        "--train-fruit-px",
+        type=float,
+        default=None,
+        help="median training fruit width in a 640x480 frame (`harvest photo-check` reads it from the card)",
+    )
     p.add_argument("--output", type=Path, default=None, help="default: the ONNX path with .md")
     p.set_defaults(func=needs_train_extra(_model_card))
 
@@ -314,6 +322,7 @@ def _model_card(args: argparse.Namespace) -> int:
         eval_name=args.eval_name,
         notes=args.notes,
         baseline_name=args.baseline_name,
+        train_fruit_px=args.train_fruit_px,
     )
     out = args.output or args.onnx.with_suffix(".md")  # yolo11n.int8.onnx -> yolo11n.int8.md
     out.write_text(render_model_card(inp))

@@ -125,16 +125,19 @@ def export_onnx(cfg: ExportConfig) -> Path:
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
     if exported.resolve() != cfg.output.resolve():
         shutil.move(str(exported), cfg.output)
-    LOG.info(
-        "exported %s -> %s (imgsz %d%s, nm %d, %s)",
-        cfg.weights,
-        cfg.output,
-        imgsz,
-        ", dynamic input" if cfg.dynamic else "",
-        head.nm,
-        data_hash,
-    )
+    LOG.info("%s", export_summary(cfg.weights, cfg.output, imgsz, cfg.dynamic, int(head.nm), data_hash))
     return cfg.output
+
+
+def export_summary(weights: Path, output: Path, imgsz: int, dynamic: bool, nm: int, data_hash: str) -> str:
+    """The line `harvest export` logs: the model's own sha256 (what a reader compares with a deployed file),
+    and the training dataset's hash named as such."""
+    from harvest_core.digest import file_sha256
+
+    return (
+        f"exported {weights} -> {output} (model sha256:{file_sha256(output)}; imgsz {imgsz}"
+        f"{', dynamic input' if dynamic else ''}, nm {nm}; training dataset hash {data_hash})"
+    )
 
 
 def export_models(cfg: ExportConfig) -> list[Path]:

@@ -22,6 +22,8 @@ class ModelCardInputs:
     eval_name: str  # the NAME the model had in `harvest eval --model NAME=PATH`
     notes: str = ""
     baseline_name: str = ""  # INT8 card: the NAME of the float model in the same `harvest eval` run
+    # the median training fruit width in a 640x480 frame: `harvest photo-check` reads it from the card
+    train_fruit_px: float | None = None
 
     def __post_init__(self) -> None:
         for field_name in ("onnx", "eval_json"):
@@ -82,6 +84,7 @@ def _render_int8_card(inp: ModelCardInputs, meta: dict[str, str], evaluation: di
         "(training split, spread evenly), letterboxed as the perception service does",
         f"- Size on disk: {inp.onnx.stat().st_size / 1e6:.1f} MB",
         f"- Training data hash (of the float model): `{meta.get('data_hash', '?')}`",
+        *_fruit_line(inp),
         "- Runs on onnxruntime (`--model NAME.int8.onnx`) and OpenVINO (`--set backend=openvino --set "
         "openvino_precision=int8`)",
         "",
@@ -149,6 +152,15 @@ def _schedule(cfg: dict) -> str:
     return text
 
 
+def _fruit_line(inp: ModelCardInputs) -> list[str]:
+    if inp.train_fruit_px is None:
+        return []
+    return [
+        f"- Training fruit width: {inp.train_fruit_px:.1f} px, the median fruit box width in a 640x480 frame of the "
+        "training data: the size `harvest photo-check` scales photos to"
+    ]
+
+
 def render_model_card(inp: ModelCardInputs) -> str:
     from harvest_perception.train.export import onnx_input_shape, read_onnx_metadata
 
@@ -177,6 +189,7 @@ def render_model_card(inp: ModelCardInputs) -> str:
         f"- Architecture: `{Path(run['model_yaml']).name}` (see docs/model.md)",
         f"- Classes: {meta['names']}",
         f"- Training data: `{cfg['data']}`, hash `{run['data_hash']}`",
+        *_fruit_line(inp),
         (
             f"- Seed {cfg['seed']}; {epochs_done} of {cfg['epochs']} epochs completed; image size {cfg['imgsz']}; batch "
             f"{cfg['batch']}; {cfg['optimizer']} lr0 {cfg['lr0']}, momentum {cfg['momentum']}, weight decay "

@@ -1,0 +1,106 @@
+"""One model resolver for every command (path, packaged file name or model id, '' = the packaged default), the
+photo-check's training fruit width from the model's card on a fresh clone, and the overlays' legends."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from harvest_core.cli import main
+from harvest_core.errors import ConfigError
+from harvest_perception.config import MODELS_DIR, PerceptionConfig, model_not_found, resolve_model_path
+from harvest_perception.offline import draw_overlay
+from harvest_perception.photo_check import (
+    DEFAULT_TRAIN_FRUIT_PX,
+    OVERLAY_COLOURS,
+    card_fruit_px,
+    choose_fruit_px,
+    draw_check_overlay,
+)
+
+
+def test_a_model_id_resolves_to_the_packaged_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no gda-yolo11n file here: the id must name the packaged one
+    assert resolve_model_path("gda-yolo11n") == MODELS_DIR / "gda-yolo11n.onnx"
+    assert resolve_model_path("yolo11n.int8") == MODELS_DIR / "yolo11n.int8.onnx"
+    assert resolve_model_path("gda-yolo11n.onnx") == MODELS_DIR / "gda-yolo11n.onnx"
+    assert resolve_model_path("") == MODELS_DIR / "gda-yolo11n.onnx"
+    # a file of the working directory wins over the packaged one of the same name
+    (tmp_path / "yolo11n.onnx").write_bytes(b"x")
+    assert resolve_model_path("yolo11n.onnx").resolve() == tmp_path / "yolo11n.onnx"
+    assert PerceptionConfig(model="gda-yolo11n").model_path == MODELS_DIR / "gda-yolo11n.onnx"
+    with pytest.raises(ConfigError, match=r"no such ONNX file or packaged model id: nope \(packaged models: .*gda-yolo11n"):
+        PerceptionConfig(model="nope")
+    assert "gda-yolo11n" in model_not_found("sub/nope.onnx")
+
+
+def test_segment_takes_a_model_id(tmp_path):
+    img = np.full((96, 128, 3), 60, np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    out = tmp_path / "out"
+    assert main(["segment", str(tmp_path / "a.png"), "--model", "gda-yolo11n", "-o", str(out), "--threads", "1"]) == 0
+    assert (out / "masks.json").is_file()
+
+
+def test_the_packaged_cards_give_the_training_fruit_width():
+    for name in ("gda-yolo11n", "yolo11n", "gda-yolo11n.int8", "yolo11n.int8"):
+        assert card_fruit_px(MODELS_DIR / f"{name}.onnx") == 50.0
+
+
+def test_fruit_width_precedence(tmp_path):
+    gda = MODELS_DIR / "gda-yolo11n.onnx"
+    assert choose_fruit_px(64.0, None, [gda]) == (64.0, "--fruit-px")
+    coco = tmp_path / "train.json"
+    coco.write_text(json.dumps({"annotations": [{"bbox": [0, 0, w, 10]} for w in (30, 40, 50)]}))
+    assert choose_fruit_px(None, coco, [gda])[0] == 40.0
+    with pytest.raises(FileNotFoundError, match="--train-coco"):
+        choose_fruit_px(None, tmp_path / "missing.json", [gda])
+    px, source = choose_fruit_px(None, None, [gda])
+    assert px == 50.0 and "gda-yolo11n.md" in source
+    mine = tmp_path / "mine.onnx"  # a user's model with no card: the documented default
+    mine.write_bytes(b"x")
+    px, source = choose_fruit_px(None, None, [mine])
+    assert px == DEFAULT_TRAIN_FRUIT_PX and "default" in source
+
+
+def test_photo_check_runs_on_a_fresh_clone_with_no_dataset(tmp_path, monkeypatch, caplog):
+    """The README's `harvest photo-check PHOTOS` from a clone without data/: the card gives the fruit width."""
+    monkeypatch.chdir(tmp_path)
+    d = tmp_path / "photos"
+    d.mkdir()
+    img = np.full((240, 320, 3), (40, 90, 40), np.uint8)
+    cv2.circle(img, (100, 100), 25, (20, 130, 245), -1)
+    cv2.imwrite(str(d / "p.png"), img)
+    (d / "p.json").write_text(json.dumps({"boxes": [[75, 75, 125, 125]]}))
+    out = tmp_path / "out"
+    with caplog.at_level(logging.INFO):
+        rc = main(["photo-check", str(d), "--no-progress", "--overlays", "-o", str(out), "--model", "gda-yolo11n"])
+    assert rc == 0
+    assert "training fruit width 50.0 px, from the model card gda-yolo11n.md" in caplog.text
+    assert "(the model card gda-yolo11n.md)" in (out / "photo_check.md").read_text()
+    assert (out / "gda-yolo11n" / "p_check.jpg").is_file()
+    assert main(["photo-check", str(d), "--no-progress", "-o", str(out), "--model", "nope"]) == 2
+
+
+def _has_colour(img: np.ndarray, colour: tuple[int, int, int]) -> bool:
+    return bool(np.all(img == np.array(colour, img.dtype), axis=-1).any())
+
+
+def test_the_photo_check_overlay_has_a_legend_of_its_box_colours():
+    photo = np.full((300, 400, 3), 90, np.uint8)
+    img = draw_check_overlay(photo, np.zeros((0, 4)), np.zeros((0, 4)), np.zeros(0, bool), 0.25, 0.5)
+    # no box drawn, yet every box colour shows: the legend's swatches
+    for colour, _ in OVERLAY_COLOURS.values():
+        assert _has_colour(img, colour), colour
+    assert not np.array_equal(img, photo)
+
+
+def test_the_segment_overlay_has_a_legend():
+    rgb = np.full((200, 300, 3), 90, np.uint8)
+    out = draw_overlay(rgb, [])
+    assert out.shape == rgb.shape and not np.array_equal(out, rgb)
+    assert (out[:40, :200] == 255).any()  # the legend's white text, top left
