@@ -147,6 +147,9 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     (out / "results.md").write_text(md)
     plot_results(rows, out / "harvest_success.png")
     print(md)
+    planned = len(levels) * cfg.trials_per_level
+    if stop is not None and stop.is_set() and len(records) < planned:
+        print(f"interrupted: {len(records)} of {planned} trials recorded; the same command resumes the run")
     print(f"results in {out}/")
     return 0
 
@@ -262,6 +265,9 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     md = summary_markdown(results)
     (out / "results.md").write_text(md)
     print(md)
+    planned = len(levels) * cfg.trials_per_level
+    if stop is not None and stop.is_set() and len(records) < planned:
+        print(f"interrupted: {len(records)} of {planned} trials recorded; the same command resumes the run")
     print(f"results in {out}/")
     return 0
 

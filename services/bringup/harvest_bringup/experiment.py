@@ -55,6 +55,9 @@ LEVEL_BOUNDS = {lv.label: level_bounds(lv) for lv in OcclusionLevel}
 PERCEPTION_MODES = ("model", "oracle")
 FINAL = {arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED}
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])  # the paper orientation {-pi, -pi/2, 0}: approach along base +x
+# How long a failed trial waits for a stop signal that may be on its way (the signal and the failure it caused
+# race: a Ctrl-C stops the stack's processes as it reaches this one) before it counts as an error.
+STOP_GRACE_S = 1.0
 
 
 class ExperimentError(HarvestError):
@@ -561,7 +564,16 @@ class HarvestExperiment:
                 if self._stop.is_set():
                     log.info("stopped before trial %d: rerun the same command to resume from there", k)
                     return records
-                rec = self.run_trial(k, s, level, target_timeout_s, pick_timeout_s)
+                log.info("trial %d (%s occlusion, seed %d): started", k, level, s)
+                try:
+                    rec = self.run_trial(k, s, level, target_timeout_s, pick_timeout_s)
+                except ExperimentError:
+                    # a stack going away under a stop (a process that got the terminal's Ctrl-C too) fails the
+                    # trial's queries: that is the interrupt, not an error of the stack
+                    if self._stop.wait(STOP_GRACE_S):
+                        log.info("stopped during trial %d: not recorded (rerun the same command to resume)", k)
+                        return records
+                    raise
                 if self._stop.is_set():
                     log.info("stopped during trial %d: not recorded (rerun the same command to resume)", k)
                     return records

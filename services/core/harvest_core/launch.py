@@ -281,7 +281,9 @@ class Launcher:
         sink = _RotatingSink(Path(L.log_dir) / f"{spec.name}.log", L.log_max_bytes, L.log_backups)
         self._logs[spec.name] = sink
         log.info("starting %s: %s", spec.name, " ".join(cmd))
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        # Its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches the launcher only,
+        # which stops the processes in order as for SIGTERM; they do not die under a run that is still using them.
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, process_group=0)
         sink.follow(proc.stdout)
         self.procs[spec.name] = proc
         if spec.nice:
