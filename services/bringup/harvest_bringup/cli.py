@@ -200,7 +200,7 @@ def _with_stack(args, body) -> int:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
         if proc.service == "localiser" and args.depth_strategy:
             proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
-    stop = stop_on_signals()
+    stop = stop_on_signals(hangup=True)
     launcher = Launcher(manifest, stop)
     try:
         launcher.start()

@@ -59,9 +59,11 @@ def discard_stdout() -> None:
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
-def stop_on_signals() -> threading.Event:
+def stop_on_signals(hangup: bool = False) -> threading.Event:
+    """An event set on SIGTERM and SIGINT (and, with ``hangup``, SIGHUP: a launcher whose processes have their own
+    process group must stop them when its terminal closes, or they would outlive it)."""
     stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
+    for sig in (signal.SIGTERM, signal.SIGINT, *((signal.SIGHUP,) if hangup else ())):
         signal.signal(sig, lambda *_: stop.set())
     return stop
 
@@ -631,4 +633,4 @@ def _launch(args: argparse.Namespace) -> int:
     if args.check:
         print(json.dumps(asdict(manifest), indent=2))
         return 0
-    return run_manifest(manifest, stop_on_signals())
+    return run_manifest(manifest, stop_on_signals(hangup=True))
