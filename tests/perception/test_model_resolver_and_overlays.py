@@ -33,7 +33,9 @@ def test_a_model_id_resolves_to_the_packaged_file(tmp_path, monkeypatch):
     (tmp_path / "yolo11n.onnx").write_bytes(b"x")
     assert resolve_model_path("yolo11n.onnx").resolve() == tmp_path / "yolo11n.onnx"
     assert PerceptionConfig(model="gda-yolo11n").model_path == MODELS_DIR / "gda-yolo11n.onnx"
-    with pytest.raises(ConfigError, match=r"no such ONNX file or packaged model id: nope \(packaged models: .*gda-yolo11n"):
+    with pytest.raises(
+        ConfigError, match=r"no such ONNX file or packaged model id: nope \(packaged models: .*gda-yolo11n"
+    ):
         PerceptionConfig(model="nope")
     assert "gda-yolo11n" in model_not_found("sub/nope.onnx")
 

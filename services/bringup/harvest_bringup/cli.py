@@ -265,9 +265,6 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     md = summary_markdown(results)
     (out / "results.md").write_text(md)
     print(md)
-    planned = len(levels) * cfg.trials_per_level
-    if stop is not None and stop.is_set() and len(records) < planned:
-        print(f"interrupted: {len(records)} of {planned} trials recorded; the same command resumes the run")
     print(f"results in {out}/")
     return 0
 

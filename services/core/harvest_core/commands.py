@@ -539,26 +539,60 @@ def _estop(args: argparse.Namespace) -> int:
 def register_logs(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "logs",
-        help="show (and follow) the output of a launch's processes",
+        help="show (and follow) the output of a launch's processes (default: the launch that is running)",
         description="Print the last lines of each process's log that `harvest launch` (and `harvest demo`) wrote "
         "to the manifest's log_dir, across rotated backups, each line prefixed by the process name; -f follows "
-        "them as they grow (and across rotation) until Ctrl-C.",
+        "them as they grow (and across rotation) until Ctrl-C. Which launch: -m MANIFEST (its log_dir) or --log-dir "
+        "DIR; without them, the newest launch still running, else the newest launch (as ros2's log/latest); it "
+        "says which on stderr. --list lists the launches it knows (each launcher registers itself in "
+        "$HARVEST_STATE_DIR, default ~/.local/state/harvest).",
     )
     p.add_argument("names", nargs="*", metavar="PROCESS", help="only these processes (default: all)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("-m", "--manifest", help="the launch manifest whose log_dir to read (default: the demo's)")
+    src.add_argument("-m", "--manifest", help="the launch manifest whose log_dir to read (default: the running launch)")
     src.add_argument("--log-dir", help="read this folder instead of a manifest's log_dir")
+    src.add_argument("--list", action="store_true", help="list the known launches, newest first, and exit")
     p.add_argument("-n", "--lines", type=int, default=20, help="lines per process (default 20; 0: none, with -f)")
     p.add_argument("-f", "--follow", action="store_true", help="keep printing new lines")
     p.set_defaults(func=_logs)
 
 
-def _logs(args: argparse.Namespace) -> int:
+def _logs_source(args: argparse.Namespace):
+    """The log folder to read and, when chosen for the user, the line that says which launch it is."""
     from pathlib import Path
 
-    from .logs import Follower, follow, log_dir_of, process_logs, tail
+    from .logs import choose_launch, known_launches, log_dir_of
 
-    log_dir = Path(args.log_dir) if args.log_dir else log_dir_of(args.manifest)
+    if args.log_dir:
+        return Path(args.log_dir), None
+    if args.manifest:
+        return log_dir_of(args.manifest), None
+    launches = known_launches()
+    chosen = choose_launch(launches)
+    if chosen is None:  # nothing registered: the demo's folder, as before the registry
+        log_dir = log_dir_of(None)
+        return log_dir, f"no launch registered: showing the demo's logs in {log_dir}; choose with -m or --log-dir"
+    running = sum(e.running for e in launches if e.log_dir.is_dir())
+    others = f"{running - 1} other launch(es) running; " if chosen.running and running > 1 else ""
+    return chosen.log_dir, (
+        f"{chosen.describe()}, logs in {chosen.log_dir} ({others}another: harvest logs --list, -m MANIFEST or "
+        "--log-dir DIR)"
+    )
+
+
+def _logs(args: argparse.Namespace) -> int:
+    from .logs import Follower, follow, known_launches, process_logs, tail
+
+    if args.list:
+        launches = known_launches()
+        for e in launches:
+            print(f"{e.describe()}  {e.log_dir}")
+        if not launches:
+            print("no launch registered", file=sys.stderr)
+        return 0
+    log_dir, which = _logs_source(args)
+    if which:
+        print(f"harvest logs: {which}", file=sys.stderr, flush=True)
     logs = process_logs(log_dir)
     if args.names:
         unknown = sorted(set(args.names) - set(logs))

@@ -222,6 +222,7 @@ class Launcher:
         self.session: Any = None
         self.finished: set[str] = set()  # exited 0 with restart = "never"
         self._restart_at: dict[str, float] = {}
+        self._registered: Path | None = None  # this launch's entry in the registry `harvest logs` reads
         L = manifest.launch
         self.endpoint = L.router_connect[0] if L.router_connect else L.router_listen[0]
 
@@ -254,6 +255,9 @@ class Launcher:
             self.session = open_session(ZenohSettings(connect=[self.endpoint]))
             where = f"its own router on {', '.join(L.router_listen)}"
         Path(L.log_dir).mkdir(parents=True, exist_ok=True)
+        from .logs import register_launch
+
+        self._registered = register_launch(L.name, L.log_dir)  # `harvest logs` shows the launch that runs
         log.info("launch '%s': %d processes, %s, logs in %s", L.name, len(self.manifest.processes), where, L.log_dir)
         try:
             for spec in self.manifest.processes:
@@ -361,6 +365,10 @@ class Launcher:
         if self.router is not None:
             self.router.close()
         self.session = self.router = None
+        from .logs import mark_stopped
+
+        mark_stopped(self._registered)
+        self._registered = None
 
 
 def run_manifest(manifest: Manifest, stop_event: threading.Event | None = None) -> int:

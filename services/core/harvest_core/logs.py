@@ -4,14 +4,22 @@ Pure file handling (no Zenoh). :func:`tail` gives the last lines of a process's 
 (``name.log.2``, ``name.log.1``, ``name.log``: oldest first); :class:`Follower` yields lines as they are written
 and follows a rotation (the launcher's ``RotatingFileHandler`` renames ``name.log`` to ``name.log.1`` and starts
 a new one) or a truncation without losing or repeating lines.
+
+Which launch `harvest logs` shows without -m: every launcher registers itself (:func:`register_launch`: name,
+log folder, pid, start time) in the user's state folder (``$HARVEST_STATE_DIR``, else
+``$XDG_STATE_HOME/harvest``, else ``~/.local/state/harvest``) and marks itself stopped when it stops;
+:func:`choose_launch` picks the newest launch still running, else the newest one (as ``ros2``'s ``log/latest``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import time
 from collections import deque
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 _BACKUP = re.compile(r"^(?P<name>.+)\.log(?:\.(?P<n>\d+))?$")
@@ -106,3 +114,102 @@ def log_dir_of(manifest: str | os.PathLike | None) -> Path:
 
         manifest = str(files("harvest_bringup").joinpath("manifests/demo.toml"))
     return Path(load_manifest(str(manifest)).launch.log_dir)
+
+
+# ---- which launch: the registry of launches ----------------------------------------------------------------------
+KEEP_LAUNCHES = 50  # registry entries kept (the newest)
+
+
+def state_dir() -> Path:
+    """The user's harvest state folder (the launch registry lives in its ``launches/``)."""
+    if os.environ.get("HARVEST_STATE_DIR"):
+        return Path(os.environ["HARVEST_STATE_DIR"])
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "harvest"
+
+
+@dataclass(frozen=True)
+class LaunchEntry:
+    """One launch as its launcher registered it."""
+
+    path: Path  # the registry file
+    name: str
+    log_dir: Path
+    pid: int
+    started: float  # unix time
+    stopped: float | None
+
+    @property
+    def running(self) -> bool:
+        """Not marked stopped and its launcher alive (a launcher killed outright never marks itself)."""
+        return self.stopped is None and pid_alive(self.pid)
+
+    def describe(self) -> str:
+        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.started))
+        if self.running:
+            return f"launch '{self.name}' (running since {when}, pid {self.pid})"
+        ended = f"stopped {time.strftime('%H:%M:%S', time.localtime(self.stopped))}" if self.stopped else "ended"
+        return f"launch '{self.name}' (started {when}, {ended})"
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: alive
+        return True
+    return True
+
+
+def register_launch(name: str, log_dir: str | os.PathLike, pid: int | None = None) -> Path | None:
+    """Record a starting launch; returns its registry file (None when the state folder is not writable: the
+    launch goes on, `harvest logs` just cannot find it without -m)."""
+    pid = os.getpid() if pid is None else pid
+    folder = state_dir() / "launches"
+    entry = {"name": name, "log_dir": str(Path(log_dir).resolve()), "pid": pid, "started": time.time()}
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{time.time_ns()}-{pid}.json"
+        path.write_text(json.dumps(entry))
+        for old in sorted(folder.glob("*.json"))[:-KEEP_LAUNCHES]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        return None
+    return path
+
+
+def mark_stopped(path: Path | None) -> None:
+    if path is None:
+        return
+    try:
+        entry = json.loads(path.read_text())
+        entry["stopped"] = time.time()
+        path.write_text(json.dumps(entry))
+    except (OSError, ValueError):
+        pass
+
+
+def known_launches() -> list[LaunchEntry]:
+    """The registered launches, newest first."""
+    folder = state_dir() / "launches"
+    out = []
+    for p in sorted(folder.glob("*.json"), reverse=True) if folder.is_dir() else []:
+        try:
+            e = json.loads(p.read_text())
+            out.append(LaunchEntry(p, e["name"], Path(e["log_dir"]), int(e["pid"]), float(e["started"]),
+                                   e.get("stopped")))  # fmt: skip
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    out.sort(key=lambda e: e.started, reverse=True)
+    return out
+
+
+def choose_launch(launches: list[LaunchEntry] | None = None) -> LaunchEntry | None:
+    """The launch `harvest logs` shows by default: the newest one running, else the newest one whose logs are
+    still there, else None."""
+    launches = known_launches() if launches is None else launches
+    with_logs = [e for e in launches if e.log_dir.is_dir()]
+    running = [e for e in with_logs if e.running]
+    candidates = running or with_logs
+    return candidates[0] if candidates else None

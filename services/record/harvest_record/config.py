@@ -221,7 +221,9 @@ class ReinferOptions:
         try:  # the resolver of every command that takes a model (harvest_perception.config)
             from harvest_perception.config import model_not_found, resolve_model_path
         except ImportError as exc:
-            raise ReinferError(f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}") from None
+            raise ReinferError(
+                f"reinfer needs harvest-perception (pip install 'harvest-record[reinfer]'): {exc}"
+            ) from None
         path = resolve_model_path(self.model)
         if not path.is_file():
             raise ReinferError(f"--model: {model_not_found(self.model)}")
