@@ -156,21 +156,33 @@ def run_bridge(node: ServiceNode, cfg: BridgeConfig) -> None:
     except ImportError as exc:
         hint = f"foxglove-sdk is not installed: pip install 'harvest-record[live]' ({exc})"
         raise ConfigError("foxglove", hint) from None
+    from .ws_front import SUBPROTOCOLS, WebSocketFront
+
     context = foxglove.Context()  # our own: nothing else in the process logs to this server
+    # The SDK's server on loopback, behind our front on cfg.host:cfg.port: the front takes both subprotocol names
+    # Foxglove clients use (the SDK takes only foxglove.sdk.v1) and refuses others with a reason (ws_front.py).
     server = foxglove.start_server(
-        name=f"harvest {cfg.robot_id}", host=cfg.host, port=cfg.port, context=context,
+        name=f"harvest {cfg.robot_id}", host="127.0.0.1", port=0, context=context,
         message_backlog_size=cfg.message_backlog,
     )  # fmt: skip
+    refused = node.counters_for("foxglove/clients")
+    try:
+        front = WebSocketFront(cfg.host, cfg.port, server.port, refused.on_dropped).start()
+    except OSError as exc:
+        server.stop()
+        raise ConfigError("port", f"cannot listen on {cfg.host}:{cfg.port}: {exc.strerror or exc}") from None
     bridge = Bridge(node, cfg, ChannelSet(foxglove, context))
     try:
         bridge.start()
-        node.info["url"] = f"ws://{cfg.host}:{server.port}"
+        node.info["url"] = f"ws://{cfg.host}:{front.port}"
         node.set_state(health_pb2.HEALTH_OK)
-        log.info("%s: ws://%s:%d <- %s", BRIDGE_READY_LINE, cfg.host, server.port, ", ".join(cfg.keys))
+        log.info("%s: ws://%s:%d <- %s", BRIDGE_READY_LINE, cfg.host, front.port, ", ".join(cfg.keys))
+        log.info("clients may ask for the subprotocol %s", " or ".join(SUBPROTOCOLS))
         while not node.stop_event.wait(_LOOP_S):
             node.info["channels"] = str(len(bridge.channels))
     finally:
         bridge.stop()
+        front.stop()
         server.stop()
 
 

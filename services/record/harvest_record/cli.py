@@ -59,7 +59,9 @@ def register_foxglove(sub: argparse._SubParsersAction) -> None:
         description="Serve the live Zenoh streams to Foxglove over WebSocket (foxglove-sdk): each harvest stream "
         "as a protobuf channel with its embedded schema, plus the Foxglove channels a recording has (images, depth, "
         "mask and picking-point annotations, link transforms, the arm, fruit markers). Open Foxglove, connect to "
-        "ws://HOST:PORT and load deploy/foxglove/harvest-layout.json. Stops on Ctrl-C/SIGTERM.",
+        "ws://HOST:PORT and load deploy/foxglove/harvest-layout.json. Clients may ask for the WebSocket subprotocol "
+        "foxglove.sdk.v1 or the older foxglove.websocket.v1 (the same protocol); any other request gets an HTTP 400 "
+        "saying so (docs/record.md). Stops on Ctrl-C/SIGTERM.",
     )
     p.add_argument(
         "keys", nargs="*", metavar="KEY",
