@@ -32,7 +32,10 @@ def _config(cls: type, tool: str, args: argparse.Namespace):
     from harvest_core.config import load_config, overrides_from_flags
 
     cfg = load_config(cls, tool.replace("-", "_"), args.config, [*args.set, *overrides_from_flags(args)])
-    log.info("%s config: %s", tool, cfg)
+    from harvest_core.config import config_summary
+
+    log.info("%s %s", tool, config_summary(cfg))  # one line; the whole config at DEBUG
+    log.debug("%s config: %s", tool, cfg)
     return cfg
 
 

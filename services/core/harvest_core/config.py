@@ -288,6 +288,40 @@ def to_json(config: Any) -> str:
     return json.dumps(to_dict(config), indent=2, sort_keys=True, default=str)
 
 
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v and all(isinstance(x, str) for x in v):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(config: Any) -> dict[str, Any]:
+    """The fields (``zenoh.connect`` for a nested one) whose value differs from the config type's default, or
+    every field where the type cannot be built with its defaults."""
+    values = _flat(to_dict(config))
+    try:
+        defaults = _flat(to_dict(type(config)()))
+    except Exception:  # a type with required fields, or defaults that do not validate here
+        return values
+    return {k: v for k, v in values.items() if k not in defaults or defaults[k] != v}
+
+
+def config_summary(config: Any, most: int = 6) -> str:
+    """One line for a start message: the config's short digest and what differs from the defaults (the full
+    config is :func:`to_json`, logged at DEBUG, and ``--print-config``)."""
+    import hashlib
+
+    digest = hashlib.sha256(to_json(config).encode()).hexdigest()[:12]
+    changes = config_changes(config)
+    shown = ", ".join(f"{k}={v!r}" for k, v in list(changes.items())[:most])
+    more = f" and {len(changes) - most} more" if len(changes) > most else ""
+    what = f"set: {shown}{more}" if changes else "all defaults"
+    return f"config {digest} ({what})"
+
+
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"

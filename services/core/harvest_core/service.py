@@ -27,7 +27,7 @@ from google.protobuf.message import Message
 from harvest.v1 import health_pb2
 
 from . import __version__
-from .config import ServiceConfig, to_json
+from .config import ServiceConfig, config_summary, to_json
 from .errors import DecodeError, QueryRefused
 from .heartbeat import HeartbeatSender, HeartbeatWatchdog
 from .keys import DEFAULT_CAMERA, Delivery, alive_key, config_key, health_key, health_stream_key, stream
@@ -309,8 +309,10 @@ def run_service(
     stop_event: threading.Event | None = None,
     session: zenoh.Session | None = None,
 ) -> None:
-    """Run ``spec`` until it returns or a stop is requested. The config is logged once."""
-    log.info("starting %s with config:\n%s", spec.name, to_json(config))
+    """Run ``spec`` until it returns or a stop is requested. The config is logged once: a line at INFO (its
+    digest and the fields set), the whole of it at DEBUG (``--log-level debug``; ``--print-config`` prints it)."""
+    log.info("starting %s %s: %s", spec.name, service_version(spec), config_summary(config))
+    log.debug("%s config:\n%s", spec.name, to_json(config))
     own_session = session is None
     session = session or open_session(config.zenoh, stop_event, wait_s=config.router_wait_s)
     node = ServiceNode(spec.name, config, session, version=service_version(spec))
