@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harvest_localiser.clock import MAX_LATENCY_S, ClockMonitor
+from harvest_localiser.clock import CLOCK_LAG_S, MAX_LATENCY_S, ClockMonitor
 from harvest_localiser.config import LocaliserConfig
 from harvest_localiser.pipeline import LocaliserPipeline
 
@@ -48,9 +48,24 @@ def test_a_camera_clock_ahead_is_reported() -> None:
 
 
 def test_a_camera_clock_behind_is_reported() -> None:
-    mon = _run(-(MAX_LATENCY_S * 1e3 + 300.0))
+    mon = _run(-(CLOCK_LAG_S * 1e3 + 300.0))
     state, sentence = mon.verdict(0.05)
-    assert state == "behind" and "after their stamps" in sentence
+    assert state == "behind" and "after their stamps" in sentence and "chrony" in sentence
+
+
+def test_frames_late_on_a_loaded_machine_are_not_blamed_on_a_clock() -> None:
+    """One machine, one clock, frames delayed by load (0.6 to 1.5 s, the quickest 0.6 s): no clock warning."""
+    clock = FakeClock()
+    mon = ClockMonitor(clock=clock)
+    robot0 = 5_000 * MS
+    for k in range(300):
+        clock.t = 100.0 + k * 0.01
+        mon.on_joint_state(robot0 + k * 10 * MS)
+        if k % 10 == 5:
+            latency_ms = 600.0 + (k * 37) % 900
+            mon.on_frame(robot0 + k * 10 * MS - int(latency_ms * MS))
+    assert mon.offset_ns < -MAX_LATENCY_S * 1e9  # the median is beyond the capture-to-arrival bound
+    assert mon.verdict(0.05) == ("late", "")
 
 
 def test_no_estimate_without_joint_states() -> None:

@@ -5,8 +5,10 @@ since it arrived (joint states come at >= 100 Hz, so the estimate is fresh to ~1
 each frame, ``apparent = frame stamp - robot now at arrival`` is the clock offset minus the frame's
 capture-to-arrival latency. Its median over recent frames is reported (``clock_offset_ms`` on the health
 queryable). A frame stamped after the robot's present (apparent > the joint window) can only come from a
-clock that runs ahead; one older than ``MAX_LATENCY_S`` from a clock that lags (or a stalled pipeline).
-Either way the joint state matched to it is the wrong one, and the localiser says so (docs/conventions.md).
+clock that runs ahead; one older than ``MAX_LATENCY_S`` from a clock that lags, or from a slow pipeline (a
+loaded machine queues frames for a second or so; on one machine there is one clock). Only when even the quickest
+frame of the window is ``CLOCK_LAG_S`` late, which load does not do, is the camera's clock said to lag
+(docs/conventions.md); between the two the frames are "late": the offset is on the health, with no warning.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from collections.abc import Callable
 
 MAX_LATENCY_S = 0.5  # capture to arrival: RealSense ~35-70 ms, the simulator a few ms
 STALE_JOINTS_S = 1.0  # no joint state for this long: no estimate of the robot clock
+# Every frame of the window at least this late: a clock that lags (load delays some frames, never all by 2 s)
+CLOCK_LAG_S = 2.0
 
 
 class ClockMonitor:
@@ -67,6 +71,10 @@ class ClockMonitor:
                 "machine's clock runs ahead; synchronise it (chrony/PTP, docs/conventions.md)"
             )
         if off < -MAX_LATENCY_S * 1e9:
+            with self._lock:
+                quickest = max(self._offsets)
+            if quickest >= -CLOCK_LAG_S * 1e9:  # some frames came quickly: latency, not the clock
+                return "late", ""
             return "behind", (
                 f"frames arrive {-off / 1e6:.1f} ms after their stamps on the robot clock: the camera machine's "
                 "clock lags (or the stream is stalled); synchronise it (chrony/PTP, docs/conventions.md)"
