@@ -96,7 +96,9 @@ def register_record(sub: argparse._SubParsersAction) -> None:
         description="Subscribe to harvest streams and write them to MCAP: one channel per Zenoh key with the raw "
         "payload bytes and the protobuf FileDescriptorSet as schema, zstd-compressed chunks, the deploy config and "
         "software versions as metadata, and (unless --no-foxglove) Foxglove images, mask/picking-point annotations "
-        "and target transforms. Stops on Ctrl-C/SIGTERM and reports messages written and dropped. A killed "
+        "and target transforms. Stops on Ctrl-C/SIGTERM and reports, per topic, messages received, written and "
+        "lost (recorded data dropped: a full queue), and apart from them the derived Foxglove views skipped (the "
+        "Foxglove thread behind: no recorded data lost). A killed "
         "recorder leaves every completed chunk readable (harvest mcap-recover).",
     )
     p.add_argument(
@@ -143,16 +145,24 @@ def _record(args: argparse.Namespace) -> int:
     if report is None:
         return 1
     d = report.to_dict()
-    if args.json:
-        print(json.dumps(d), flush=True)
-    else:
-        print(f"{'topic':<60} {'received':>9} {'written':>9} {'dropped':>8} {'MB':>9}")
-        for topic, t in d["topics"].items():
-            print(f"{topic:<60} {t['received']:>9} {t['written']:>9} {sum(t['dropped'].values()):>8} "
-                  f"{t['bytes'] / _MB:>9.2f}")  # fmt: skip
-        print(f"wrote {d['messages_written']} messages ({d['bytes_written'] / _MB:.1f} MiB), dropped "
-              f"{d['messages_dropped']}, in {d['duration_s']:.1f} s -> {', '.join(d['files'])}")  # fmt: skip
+    print(json.dumps(d) if args.json else format_record_report(d), flush=True)
     return 0
+
+
+def format_record_report(d: dict) -> str:
+    """`harvest record`'s summary: per topic received / written / lost, then the totals; derived Foxglove views
+    skipped are reported apart (no recorded data was lost for them)."""
+    lines = [f"{'topic':<60} {'received':>9} {'written':>9} {'lost':>8} {'MB':>9}"]
+    for topic, t in d["topics"].items():
+        lines.append(f"{topic:<60} {t['received']:>9} {t['written']:>9} {sum(t['dropped'].values()):>8} "
+                     f"{t['bytes'] / _MB:>9.2f}")  # fmt: skip
+    lines.append(f"wrote {d['messages_written']} messages ({d['bytes_written'] / _MB:.1f} MiB), lost "
+                 f"{d['messages_dropped']}, in {d['duration_s']:.1f} s -> {', '.join(d['files'])}")  # fmt: skip
+    if d.get("views_skipped"):
+        why = ", ".join(f"{r} {n}" for r, n in sorted(d["views_skipped_by_reason"].items()))
+        lines.append(f"skipped {d['views_skipped']} derived Foxglove views ({why}): the Foxglove thread fell "
+                     "behind; the raw messages they derive from are all recorded, no data was lost")  # fmt: skip
+    return "\n".join(lines)
 
 
 # ---- replay ------------------------------------------------------------------------------------------------------

@@ -40,6 +40,8 @@ from .wire import has_harvest_header, header_stamp_ns
 
 log = logging.getLogger(__name__)
 
+# Drop reasons of derived Foxglove views: a view skipped, no recorded data lost (reported apart from lost data)
+DERIVED_DROP_REASONS = frozenset({DROP_DERIVED_BEHIND, DROP_DERIVED_ERROR})
 _POLL_S = 0.1
 _STOP_TIMEOUT_S = 30.0
 
@@ -115,7 +117,19 @@ class RecordReport:
 
     @property
     def total_dropped(self) -> int:
-        return sum(sum(d.values()) for d in self.dropped.values())
+        """Recorded data lost: raw messages received and not written (never a skipped Foxglove view)."""
+        return sum(n for d in self.dropped.values() for r, n in d.items() if r not in DERIVED_DROP_REASONS)
+
+    @property
+    def views_skipped(self) -> dict[str, int]:
+        """Derived Foxglove views not computed, by reason (``foxglove_behind``: the Foxglove thread fell behind
+        and newer messages superseded them; ``foxglove_error``): the raw messages they derive from are recorded."""
+        out: dict[str, int] = {}
+        for d in self.dropped.values():
+            for r, n in d.items():
+                if r in DERIVED_DROP_REASONS:
+                    out[r] = out.get(r, 0) + n
+        return out
 
     def to_dict(self) -> dict:
         return {
@@ -123,6 +137,8 @@ class RecordReport:
             "duration_s": round(self.duration_s, 3),
             "messages_written": self.total_written,
             "messages_dropped": self.total_dropped,
+            "views_skipped": sum(self.views_skipped.values()),
+            "views_skipped_by_reason": self.views_skipped,
             "bytes_written": sum(self.bytes_written.values()),
             "queue_high_water_bytes": self.queue_high_water_bytes,
             "topics": {
@@ -130,11 +146,15 @@ class RecordReport:
                     "received": self.received.get(t, 0),
                     "written": self.written.get(t, 0),
                     "bytes": self.bytes_written.get(t, 0),
-                    "dropped": self.dropped.get(t, {}),
+                    "dropped": {r: n for r, n in self.dropped.get(t, {}).items() if r not in DERIVED_DROP_REASONS},
                 }
                 for t in sorted(set(self.received) | set(self.written) | set(self.dropped))
+                if t in self.received or t in self.written or self._raw_drops(t)
             },
         }
+
+    def _raw_drops(self, topic: str) -> bool:
+        return any(r not in DERIVED_DROP_REASONS for r in self.dropped.get(topic, {}))
 
 
 class Recorder:

@@ -99,6 +99,7 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
                 writer.add_metadata(METADATA_SUMMARY, {
                     "messages_written": str(report.total_written),
                     "messages_dropped": str(report.total_dropped),
+                    "views_skipped": str(sum(report.views_skipped.values())),
                     "dropped_by_topic": json.dumps(report.dropped),
                     "end_time_ns": str(time.time_ns()),
                 })  # fmt: skip
@@ -106,8 +107,13 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
         raise RecordError(
             f"recording to {report.files[-1] if report.files else cfg.output} failed: {rec.error}"
         ) from rec.error
+    skipped = sum(report.views_skipped.values())
     log.info(
-        "wrote %d messages (%d dropped) to %s", report.total_written, report.total_dropped, ", ".join(report.files)
+        "wrote %d messages (%d lost%s) to %s",
+        report.total_written,
+        report.total_dropped,
+        f"; {skipped} derived Foxglove views skipped, no recorded data lost" if skipped else "",
+        ", ".join(report.files),
     )
     return report
 
