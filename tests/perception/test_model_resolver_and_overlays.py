@@ -106,3 +106,15 @@ def test_the_segment_overlay_has_a_legend():
     out = draw_overlay(rgb, [])
     assert out.shape == rgb.shape and not np.array_equal(out, rgb)
     assert (out[:40, :200] == 255).any()  # the legend's white text, top left
+
+
+def test_export_logs_the_models_hash_and_names_the_datasets():
+    """`harvest export` logged only the dataset's hash where a reader looks for the model's."""
+    pytest.importorskip("torch", reason="the [train] extra")
+    from harvest_core.digest import file_sha256
+    from harvest_perception.train.export import export_summary
+
+    model = MODELS_DIR / "yolo11n.onnx"
+    line = export_summary(MODELS_DIR / "best.pt", model, 480, True, 32, "sha256:acaf")
+    assert f"model sha256:{file_sha256(model)}" in line and "training dataset hash sha256:acaf" in line
+    assert line.index("model sha256") < line.index("dataset hash")

@@ -17,7 +17,7 @@ from harvest_perception.train.config import ExportConfig
 from harvest_perception.train.dataset_hash import dataset_hash
 from harvest_perception.train.trainer import RUN_INFO
 
-__all__ = ["REQUIRED_METADATA", "export_models", "export_onnx", "read_onnx_metadata"]
+__all__ = ["REQUIRED_METADATA", "export_models", "export_onnx", "export_summary", "read_onnx_metadata"]
 
 LOG = logging.getLogger(__name__)
 REQUIRED_METADATA = ("names", "imgsz", "nm", "model_id", "data_hash", "task", "stride")
