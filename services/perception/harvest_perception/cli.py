@@ -1,4 +1,5 @@
-"""``harvest segment IMAGE|DIR --model PATH``: offline segmentation to overlay PNGs and COCO JSON."""
+"""``harvest segment IMAGE|DIR [--model PATH|ID]`` (offline segmentation to overlay PNGs and COCO JSON) and
+``harvest photo-check``."""
 
 from __future__ import annotations
 
@@ -20,10 +21,12 @@ SERVICE_ONLY_FIELDS = frozenset(
 
 DESCRIPTION = """\
 Segment images offline with the same pipeline as the service and write, into --out:
-  <image stem>.png   the image with each instance's amodal mask, contour, box and score drawn on it
+  <image stem>.png   the image with each instance's amodal mask, contour, box and score drawn on it, and a
+                     legend (top left): one colour per instance, the tint is the amodal mask (hidden part too)
   masks.json         COCO results: images, categories (from the model's class names) and one annotation per
                      instance (uncompressed RLE segmentation, bbox [x, y, w, h], score, area)
 IMAGE|DIR is an image file or a folder (searched for .jpg/.jpeg/.png/.bmp, add --recursive for subfolders).
+--model takes an ONNX path or a packaged model id (gda-yolo11n, yolo11n, ...); the default is the packaged model.
 """
 
 
