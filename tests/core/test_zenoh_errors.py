@@ -61,3 +61,12 @@ def test_a_retry_is_a_warning_only_once_it_persists():
     assert retry_log_level(1) == logging.INFO  # the router a moment late: every `make demo`
     assert retry_log_level(3) == logging.INFO
     assert retry_log_level(PERSIST_ATTEMPTS) == logging.WARNING
+
+
+def test_the_cli_prints_a_connection_error_without_the_rust_path(caplog):
+    from harvest_core.cli import main
+
+    assert main(["status", "--connect", "tcp/127.0.0.1:1"]) == 2
+    err = caplog.text
+    assert "cannot join the zenoh network" in err and ".rs:" not in err and ".cargo" not in err, err
+    assert "Unable to connect to any of tcp/127.0.0.1:1. " in err

@@ -19,6 +19,7 @@ from .config import LOG_LEVELS, add_config_arguments, load_config, overrides_fro
 from .errors import ConfigError, HarvestError
 from .service import ServiceSpec, run_service
 from .session import add_zenoh_arguments, settings_from_args
+from .zenoh_errors import strip_source_paths
 
 log = logging.getLogger("harvest")
 
@@ -64,7 +65,7 @@ def _run_handler(args: argparse.Namespace) -> int:
     try:
         run_service(spec, config)
     except HarvestError as exc:
-        log.error("%s failed to start: %s", spec.name, exc)
+        log.error("%s failed to start: %s", spec.name, strip_source_paths(str(exc)))
         return 2
     return 0
 
@@ -167,7 +168,7 @@ def run_parser(parser: argparse.ArgumentParser, argv: list[str] | None = None) -
     try:
         return int(args.func(args) or 0)
     except HarvestError as exc:
-        log.error("%s", exc)
+        log.error("%s", strip_source_paths(str(exc)))  # Zenoh's errors carry its Rust source paths
         return 2
     except KeyboardInterrupt:
         return 130

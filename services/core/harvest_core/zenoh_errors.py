@@ -38,7 +38,7 @@ def strip_source_paths(text: str) -> str:
     text = _SOURCE.sub("", str(text))
     text = _SINGLE.sub(r"\1", text)
     text = re.sub(r"\.{2,}", ".", text)
-    text = re.sub(r"!\s*\.", "!", text)
+    text = re.sub(r"!\s*\.", ".", text)
     return re.sub(r"\s{2,}", " ", text).strip().rstrip("!")  # "...any of tcp/h:7447!" ends a sentence of ours
 
 
