@@ -118,3 +118,11 @@ def test_export_logs_the_models_hash_and_names_the_datasets():
     line = export_summary(MODELS_DIR / "best.pt", model, 480, True, 32, "sha256:acaf")
     assert f"model sha256:{file_sha256(model)}" in line and "training dataset hash sha256:acaf" in line
     assert line.index("model sha256") < line.index("dataset hash")
+
+
+def test_the_demo_takes_a_model_id():
+    from harvest_bringup.trial_config import DemoConfig
+
+    assert DemoConfig(model="yolo11n").model == str(MODELS_DIR / "yolo11n.onnx")
+    with pytest.raises(ConfigError, match="packaged model id: nope"):
+        DemoConfig(model="nope")

@@ -47,7 +47,7 @@ class StackConfig:
 @dataclass
 class _PerceptionChoice:
     perception: str = _h("model", "model: the ONNX model; oracle: the simulator's ground-truth masks (sim only)")
-    model: str = _h("", "ONNX model for perception (default: the committed gda-yolo11n)")
+    model: str = _h("", "ONNX model for perception: a path or a packaged id (default: the committed gda-yolo11n)")
     depth_strategy: str = _h(
         "",
         "the localiser's depth strategy for this run: robust or paper (default: the localiser's own config, "
@@ -73,7 +73,14 @@ class _PerceptionChoice:
         if self.perception == "oracle" and self.model:
             raise ConfigError("model", "--model and --perception oracle exclude each other")
         if self.model and not Path(self.model).is_file():
-            raise ConfigError("model", f"no such file: {self.model}")
+            try:  # a packaged model's id (gda-yolo11n), as `harvest run perception --model` takes it
+                from harvest_perception.config import model_not_found, resolve_model_path
+            except ImportError:
+                raise ConfigError("model", f"no such file: {self.model}") from None
+            path = resolve_model_path(self.model)
+            if not path.is_file():
+                raise ConfigError("model", model_not_found(self.model))
+            self.model = str(path)
         if self.depth_strategy not in DEPTH_STRATEGIES:
             raise ConfigError("depth_strategy", f"'{self.depth_strategy}' is not one of robust, paper")
         check_input_size(self.input_size)
