@@ -126,3 +126,11 @@ def test_the_demo_takes_a_model_id():
     assert DemoConfig(model="yolo11n").model == str(MODELS_DIR / "yolo11n.onnx")
     with pytest.raises(ConfigError, match="packaged model id: nope"):
         DemoConfig(model="nope")
+
+
+def test_the_legend_goes_to_the_corner_it_hides_least():
+    photo = np.full((300, 900, 3), 90, np.uint8)
+    top_left_fruit = np.array([[5.0, 5.0, 120.0, 80.0]])
+    img = draw_check_overlay(photo, top_left_fruit, np.zeros((0, 4)), np.zeros(0, bool), 0.25, 0.5)
+    assert _has_colour(img[:150, 450:], OVERLAY_COLOURS["hit"][0])  # the swatches moved right, off the fruit
+    assert not _has_colour(img[:, :450], OVERLAY_COLOURS["hit"][0])

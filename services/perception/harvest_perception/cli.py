@@ -22,7 +22,7 @@ SERVICE_ONLY_FIELDS = frozenset(
 DESCRIPTION = """\
 Segment images offline with the same pipeline as the service and write, into --out:
   <image stem>.png   the image with each instance's amodal mask, contour, box and score drawn on it, and a
-                     legend (top left): one colour per instance, the tint is the amodal mask (hidden part too)
+                     legend (in a free corner): one colour per instance, the tint is the amodal mask (hidden part too)
   masks.json         COCO results: images, categories (from the model's class names) and one annotation per
                      instance (uncompressed RLE segmentation, bbox [x, y, w, h], score, area)
 IMAGE|DIR is an image file or a folder (searched for .jpg/.jpeg/.png/.bmp, add --recursive for subfolders).

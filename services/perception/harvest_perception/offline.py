@@ -51,23 +51,45 @@ LEGEND_FONT = cv2.FONT_HERSHEY_SIMPLEX
 LEGEND_SCALE = 0.42
 
 
-def draw_legend(img: np.ndarray, entries: list[tuple[tuple[int, int, int] | None, str]]) -> np.ndarray:
-    """``img`` with a legend in its top-left corner, in place: one row per ``(colour, text)`` entry, a swatch of
-    ``colour`` (in ``img``'s channel order; None: text only) before its text, on a dark panel."""
-    (_, th), base = cv2.getTextSize("Ag", LEGEND_FONT, LEGEND_SCALE, 1)
-    row = th + base + 6
-    width = 8 + max(cv2.getTextSize(t, LEGEND_FONT, LEGEND_SCALE, 1)[0][0] for _, t in entries) + 22
+def _legend_corner(h: int, w: int, lw: int, lh: int, avoid) -> tuple[int, int]:
+    """The top-left of an ``lw`` x ``lh`` legend in the image corner that covers the least of the ``avoid`` boxes
+    (x0, y0, x1, y1; each grown upwards by a label's height)."""
+    corners = [(0, 0), (w - lw, 0), (0, h - lh), (w - lw, h - lh)]
+
+    def covered(c: tuple[int, int]) -> float:
+        x, y = c
+        area = 0.0
+        for x0, y0, x1, y1 in avoid:
+            y0 -= 20
+            area += max(0.0, min(x + lw, x1) - max(x, x0)) * max(0.0, min(y + lh, y1) - max(y, y0))
+        return area
+
+    return min(corners, key=covered)  # ties: the first, top left
+
+
+def draw_legend(img: np.ndarray, entries: list[tuple[tuple[int, int, int] | None, str]], avoid=()) -> np.ndarray:
+    """``img`` with a legend in one of its corners, in place: one row per ``(colour, text)`` entry, a swatch of
+    ``colour`` (in ``img``'s channel order; None: text only) before its text, on a dark panel; sized to the image
+    (a 4000 px photo's legend is a 640 px frame's, scaled) and in the corner that hides the least of the ``avoid``
+    boxes (the detections drawn)."""
+    k = max(1, round(img.shape[1] / 1000))
+    scale, thick = LEGEND_SCALE * k, k
+    (_, th), base = cv2.getTextSize("Ag", LEGEND_FONT, scale, thick)
+    row = th + base + 6 * k
+    sw = 14 * k
     h, w = img.shape[:2]
-    x1, y1 = min(w, width), min(h, 4 + row * len(entries))
-    panel = img[:y1, :x1]
+    lw = min(w, 8 * k + max(cv2.getTextSize(t, LEGEND_FONT, scale, thick)[0][0] for _, t in entries) + sw + 8 * k)
+    lh = min(h, 4 * k + row * len(entries))
+    x0, y0 = _legend_corner(h, w, lw, lh, avoid)
+    panel = img[y0 : y0 + lh, x0 : x0 + lw]
     panel[:] = (panel * 0.35).astype(img.dtype)  # darken, so the text reads on any photo
     for i, (colour, text) in enumerate(entries):
-        y = 4 + i * row
-        x = 6
+        y = y0 + 4 * k + i * row
+        x = x0 + 6 * k
         if colour is not None:
-            cv2.rectangle(img, (x, y + 2), (x + 14, y + row - 4), colour, -1)
-            x += 20
-        cv2.putText(img, text, (x, y + th + 2), LEGEND_FONT, LEGEND_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.rectangle(img, (x, y + 2 * k), (x + sw, y + row - 4 * k), colour, -1)
+            x += sw + 6 * k
+        cv2.putText(img, text, (x, y + th + 2 * k), LEGEND_FONT, scale, (255, 255, 255), thick, cv2.LINE_AA)
     return img
 
 
@@ -77,7 +99,7 @@ SEGMENT_LEGEND = "colour: one per instance; tint: amodal mask (hidden part too);
 
 def draw_overlay(rgb: np.ndarray, instances: list[Instance], alpha: float = 0.45) -> np.ndarray:
     """The image (RGB) with each amodal mask tinted, outlined and boxed, labelled with class and score, and a
-    legend saying so (top left)."""
+    legend saying so (in the corner that hides the fewest instances)."""
     out = rgb.copy()
     for k, inst in enumerate(instances):
         color = _color(k)
@@ -105,6 +127,7 @@ def draw_overlay(rgb: np.ndarray, instances: list[Instance], alpha: float = 0.45
             (None, SEGMENT_LEGEND.split("; ")[1]),
             (None, SEGMENT_LEGEND.split("; ")[2]),
         ],
+        avoid=[tuple(inst.box) for inst in instances],
     )
 
 

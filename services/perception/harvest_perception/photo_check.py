@@ -495,7 +495,7 @@ def draw_check_overlay(
         (c, text.format(iou=iou)) for c, text in OVERLAY_COLOURS.values()
     ]
     entries.append((None, f"detections at confidence >= {conf:g}"))
-    return draw_legend(img, entries)
+    return draw_legend(img, entries, avoid=[*map(tuple, gt), *map(tuple, boxes)])
 
 
 def _overlay(
