@@ -287,7 +287,10 @@ class Launcher:
         log.info("starting %s: %s", spec.name, " ".join(cmd))
         # Its own process group: a terminal's Ctrl-C (SIGINT to the foreground group) reaches the launcher only,
         # which stops the processes in order as for SIGTERM; they do not die under a run that is still using them.
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, process_group=0)
+        # No terminal input: a read from it outside the foreground group would stop the process (SIGTTIN).
+        proc = subprocess.Popen(
+            cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, process_group=0
+        )
         sink.follow(proc.stdout)
         self.procs[spec.name] = proc
         if spec.nice:
