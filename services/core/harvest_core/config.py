@@ -316,7 +316,9 @@ def config_summary(config: Any, most: int = 6) -> str:
 
     digest = hashlib.sha256(to_json(config).encode()).hexdigest()[:12]
     changes = config_changes(config)
-    shown = ", ".join(f"{k}={v!r}" for k, v in list(changes.items())[:most])
+    shown = ", ".join(
+        f"{k}={str(v)!r}" if isinstance(v, Path) else f"{k}={v!r}" for k, v in list(changes.items())[:most]
+    )
     more = f" and {len(changes) - most} more" if len(changes) > most else ""
     what = f"set: {shown}{more}" if changes else "all defaults"
     return f"config {digest} ({what})"
