@@ -134,3 +134,15 @@ def test_the_legend_goes_to_the_corner_it_hides_least():
     img = draw_check_overlay(photo, top_left_fruit, np.zeros((0, 4)), np.zeros(0, bool), 0.25, 0.5)
     assert _has_colour(img[:150, 450:], OVERLAY_COLOURS["hit"][0])  # the swatches moved right, off the fruit
     assert not _has_colour(img[:, :450], OVERLAY_COLOURS["hit"][0])
+
+
+def test_a_rendered_card_line_reads_back(tmp_path):
+    pytest.importorskip("torch", reason="the [train] extra")
+    from harvest_perception.train.model_card import ModelCardInputs, _fruit_line
+
+    results = tmp_path / "results.json"
+    results.write_text("{}")
+    inp = ModelCardInputs("m", MODELS_DIR / "yolo11n.onnx", None, results, "m", train_fruit_px=47.5)
+    (card := tmp_path / "m.md").write_text("# Model card: m\n\n" + "\n".join(_fruit_line(inp)) + "\n")
+    assert card_fruit_px(tmp_path / "m.onnx") == 47.5
+    assert _fruit_line(ModelCardInputs("m", MODELS_DIR / "yolo11n.onnx", None, results, "m")) == []
