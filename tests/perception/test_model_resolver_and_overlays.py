@@ -143,6 +143,6 @@ def test_a_rendered_card_line_reads_back(tmp_path):
     results = tmp_path / "results.json"
     results.write_text("{}")
     inp = ModelCardInputs("m", MODELS_DIR / "yolo11n.onnx", None, results, "m", train_fruit_px=47.5)
-    (card := tmp_path / "m.md").write_text("# Model card: m\n\n" + "\n".join(_fruit_line(inp)) + "\n")
+    (tmp_path / "m.md").write_text("# Model card: m\n\n" + "\n".join(_fruit_line(inp)) + "\n")
     assert card_fruit_px(tmp_path / "m.onnx") == 47.5
     assert _fruit_line(ModelCardInputs("m", MODELS_DIR / "yolo11n.onnx", None, results, "m")) == []
