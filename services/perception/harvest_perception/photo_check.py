@@ -576,8 +576,21 @@ def train_fruit_px(coco_json: Path) -> float:
     return float(np.median(widths))
 
 
-def plot_pr(results: list[PhotoCheckResult], out: Path) -> Path:
-    import matplotlib
+def plot_pr(results: list[PhotoCheckResult], out: Path) -> Path | None:
+    """Draw the precision-recall curves to ``out``; None, with a warning, where matplotlib is not installed.
+
+    The plot is an extra: the runtime install (onnxruntime, OpenCV, numpy) runs the whole check and writes the
+    figures (photo_check.json / .md) without it, so a missing plotting library must not fail the command.
+    """
+    try:
+        import matplotlib
+    except ImportError:
+        log.warning(
+            "photo-check: %s not drawn: matplotlib is not installed (pip install 'harvest-perception[plot]'); "
+            "the figures are in photo_check.json and photo_check.md",
+            out.name,
+        )
+        return None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
