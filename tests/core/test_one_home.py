@@ -4,6 +4,8 @@ defines one of them again, or spells out a Panda joint name, fails here."""
 from __future__ import annotations
 
 import ast
+import shutil
+import subprocess
 from pathlib import Path
 
 from harvest_core import occlusion, robot
@@ -21,10 +23,26 @@ SHARED_NAMES = {
 FACT_VALUES = {2.8973, 1.7628, 3.0718, 3.7525, 2.175, 2.61, 0.1034, 2.356}
 
 
+def _python_files(root: Path) -> list[Path]:
+    """The project's own Python files under ``root``: tracked by git where it is a checkout, otherwise every file
+    outside build output (``pip install ./services/x`` in a clone leaves build/lib/ copies of the sources)."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--", "*.py"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return sorted(
+            p
+            for p in root.rglob("*.py")
+            if not {"build", "dist"} & set(p.relative_to(root).parts) and ".egg-info" not in p.as_posix()
+        )
+    return sorted(root / f for f in listed.split("\0") if f)
+
+
 def _sources() -> list[Path]:
     return [
         p
-        for p in sorted(SERVICES.rglob("*.py"))
+        for p in _python_files(SERVICES)
         if p not in HOMES and not p.name.endswith("_pb2.py") and "harvest/v1" not in p.as_posix()
     ]
 
@@ -82,3 +100,26 @@ def test_the_scan_catches_a_copy() -> None:
 def test_no_service_defines_a_robot_fact_or_an_occlusion_threshold_again() -> None:
     found = [f for path in _sources() for f in copies_in(path.read_text(), str(path.relative_to(SERVICES)))]
     assert not found, "import these from harvest_core.robot / harvest_core.occlusion:\n" + "\n".join(found)
+
+
+def test_build_output_of_an_in_tree_install_is_not_scanned(tmp_path) -> None:
+    """`pip install ./services/core` inside the clone leaves services/core/build/lib/harvest_core/occlusion.py;
+    that copy of a home is build output, not a service defining the fact again."""
+    build = SERVICES / "core/build/lib/harvest_core"
+    made = not build.exists()
+    build.mkdir(parents=True, exist_ok=True)
+    copy = build / "copy_of_occlusion.py"
+    try:
+        copy.write_text("ZERO_TOLERANCE = 0.01\n")
+        assert copy not in _sources()
+        assert len(_sources()) > 50
+    finally:
+        if made:
+            shutil.rmtree(SERVICES / "core/build")
+        else:
+            copy.unlink()
+    # outside a git checkout (an unpacked sdist), build/ and dist/ are skipped by name
+    (tmp_path / "svc/build/lib").mkdir(parents=True)
+    (tmp_path / "svc/build/lib/a.py").write_text("")
+    (tmp_path / "svc/b.py").write_text("")
+    assert _python_files(tmp_path) == [tmp_path / "svc/b.py"]
