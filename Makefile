@@ -10,16 +10,25 @@ export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1
 export YOLO_AUTOINSTALL := False
 
-.PHONY: setup test lint format demo bench proto clean help
+.PHONY: setup setup-runtime test lint format demo bench proto clean help
 
 help:  ## list targets
-	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-8s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
 
-$(VENV)/.setup-done: scripts/setup.sh requirements/constraints.txt $(wildcard services/*/pyproject.toml)
-	bash scripts/setup.sh
+SETUP_INPUTS := scripts/setup.sh $(wildcard requirements/*.txt) $(wildcard services/*/pyproject.toml)
+
+# runtime: the services and every harvest command but training (no torch, no dev tools): what `make demo` needs
+$(VENV)/.setup-runtime: $(SETUP_INPUTS)
+	VENV=$(VENV) bash scripts/setup.sh runtime
 	touch $@
 
-setup: $(VENV)/.setup-done  ## create .venv and install everything (apt packages too when root)
+# full: runtime + training on a CPU-sized torch + lint and test tools: what `make test` (CI) needs
+$(VENV)/.setup-done: $(SETUP_INPUTS)
+	VENV=$(VENV) bash scripts/setup.sh full
+	touch $@ $(VENV)/.setup-runtime
+
+setup-runtime: $(VENV)/.setup-runtime  ## create .venv with the services only (make demo runs this)
+setup: $(VENV)/.setup-done  ## create .venv with everything: services, training, dev tools (apt packages too when root)
 
 lint: setup  ## ruff, mypy (core, localiser, arm, camera), buf lint + buf breaking against the last release
 	$(VENV)/bin/ruff check .
@@ -36,7 +45,7 @@ format: setup  ## apply ruff fixes and formatting
 test: setup lint  ## lint, then the whole test suite (unit + integration across processes)
 	$(PY) -m pytest
 
-demo: setup  ## closed-loop harvest in simulation, services as separate processes on loopback
+demo: setup-runtime  ## closed-loop harvest in simulation, services as separate processes on loopback
 	$(HARVEST) demo
 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)

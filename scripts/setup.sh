@@ -1,10 +1,14 @@
 #!/usr/bin/env bash
 # One-command setup on a fresh Debian/Ubuntu machine: system libraries MuJoCo needs for headless rendering,
-# a virtual environment, and every service installed (editable) with the training extra and dev tools.
-# Idempotent: re-running it only installs what is missing.
+# a virtual environment, and every service installed (editable).
+#   scripts/setup.sh runtime   what the services and `make demo` need: no torch, no dev tools (make demo)
+#   scripts/setup.sh [full]    runtime + the training tools on a CPU-sized torch + dev tools (make test)
+# Idempotent: re-running it only installs what is missing. VENV=/path picks the environment (default .venv).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
+MODE=${1:-full}
+case "$MODE" in runtime | full) ;; *) echo "usage: $0 [runtime|full]" >&2; exit 2 ;; esac
 PY=${PYTHON:-python3}
 
 log() { printf '\033[1;32m[setup]\033[0m %s\n' "$*"; }
@@ -34,23 +38,28 @@ fi
 PIP="$VENV/bin/python -m pip"
 $PIP install -q --upgrade pip
 C="-c requirements/constraints.txt"
-# torch first and exactly pinned: a loose range would pull a multi-GB CUDA build from PyPI.
-if ! "$VENV/bin/python" -c "import torch, torchvision" 2>/dev/null; then
-  log "installing torch + torchvision (training extra)"
-  $PIP install -q $C torch torchvision
+# Every service with the extras its commands use; `full` adds OpenVINO, the hardware backends and the dev tools.
+PERCEPTION=services/perception ARM=services/arm CAMERA=services/camera DEV=()
+if [ "$MODE" = full ]; then
+  PERCEPTION="services/perception[openvino,plot]" ARM="services/arm[franka]" CAMERA="services/camera[realsense]"
+  DEV=(-r requirements/dev.txt)
 fi
-log "installing services (editable) and dev tools"
-$PIP install -q $C -r requirements/dev.txt \
-  -e services/core \
-  -e "services/perception[train,openvino]" \
-  -e services/localiser \
-  -e "services/arm[franka]" \
-  -e services/sim \
-  -e "services/record[kinematics,live]" \
-  -e "services/bringup[eval]" \
-  -e "services/camera[realsense]"
+PKGS=(-e services/core -e "$PERCEPTION" -e services/localiser -e "$ARM" -e services/sim
+  -e "services/record[kinematics,live]" -e "services/bringup[eval]" -e "$CAMERA" "${DEV[@]}")
+log "installing services (editable), $MODE"
+$PIP install -q $C "${PKGS[@]}"
+if [ "$MODE" = full ] && ! "$VENV/bin/python" -c "import torch, torchvision, ultralytics" 2>/dev/null; then
+  # PyPI's torch for Linux is a CUDA build whose dependencies (CUDA toolkit, triton) fill 4 GB: take torch,
+  # torchvision and the Ultralytics packages that require torch without their dependencies, and only what
+  # they need on a CPU from requirements/train.txt (why each: that file).
+  log "installing the training tools (torch $(grep -i '^torch==' requirements/constraints.txt | cut -d= -f3), CPU needs only)"
+  $PIP install -q $C -r requirements/train.txt
+  $PIP install -q $C --no-deps torch torchvision ultralytics-opencv-headless ultralytics-thop
+fi
 # The second, independent MCAP reader used by tests/record (npm registry; skipped with a notice without Node).
-if command -v npm >/dev/null; then
+if [ "$MODE" = runtime ]; then
+  :  # tests and lint only
+elif command -v npm >/dev/null; then
   if [ ! -d tools/mcap-js/node_modules/@foxglove/schemas ]; then  # @foxglove/schemas: added later
     log "installing tools/mcap-js (npm ci)"
     npm ci --prefix tools/mcap-js --no-audit --no-fund --loglevel=error
@@ -62,4 +71,4 @@ if command -v npm >/dev/null; then
 else
   log "Node.js/npm not found: the @mcap/core cross-check in tests/record will be skipped and make lint cannot run buf (apt-get install -y nodejs npm)"
 fi
-log "done: $("$VENV/bin/harvest" --version)"
+log "done ($MODE): $("$VENV/bin/harvest" --version), $(du -sh "$VENV" | cut -f1) in $VENV"
