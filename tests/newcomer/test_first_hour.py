@@ -206,7 +206,7 @@ def test_status_shows_an_estopped_arm(newcomer, stack):
     status = newcomer.run("harvest status", timeout=60)
     assert status.returncode == 0, _failed(status)
     [arm] = [ln for ln in status.stdout.splitlines() if re.search(r"\barm\b", ln)][:1]
-    assert "ESTOP" in arm.upper() and not re.search(r"\bOK\b", arm), status.stdout
+    assert re.search(r"E-?STOP", arm.upper()) and not re.search(r"\bOK\b", arm), status.stdout
 
 
 def test_replay_the_recording(newcomer, stack):
