@@ -1,13 +1,14 @@
 """A newcomer's first hour: the README's documented commands, run as written on a fresh clone of HEAD.
 
-The clone gets this venv (`harvest` on the PATH, the clone's own code first on PYTHONPATH), and the stack commands
-run in a private network namespace, so the README's default endpoint (tcp/127.0.0.1:7447) is free whatever else
-runs on the machine. A documented command that fails, fails here. Cases that another change in flight fixes are
+The clone gets this venv (`harvest` on the PATH, the clone's own code first on PYTHONPATH; the commands are this
+venv's entry points), and the stack commands run in a private network namespace, so the README's default endpoint
+(tcp/127.0.0.1:7447) is free whatever else runs on the machine. A documented command that fails, fails here. Cases that another change in flight fixes are
 marked xfail (strict=False) with the issue item that fixes them.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -18,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from tests.conftest import REPO
@@ -246,6 +249,17 @@ def test_edge_install_into_a_fresh_venv(newcomer):
         cp = subprocess.run(command, shell=True, cwd=newcomer.root, env=env, capture_output=True, text=True,
                             timeout=120)  # fmt: skip
         assert cp.returncode == 0, f"{command}: {_failed(cp)}"
+    # photo-check runs whole in the edge install (no matplotlib there: the PR plot is skipped, with a message)
+    photos = newcomer.root / "edge-photos"
+    photos.mkdir()
+    img = np.full((480, 640, 3), (40, 90, 40), np.uint8)
+    cv2.circle(img, (200, 200), 32, (20, 130, 245), -1)
+    cv2.imwrite(str(photos / "p.png"), img)
+    (photos / "p.json").write_text(json.dumps({"boxes": [[168, 168, 232, 232]]}))
+    cp = subprocess.run(["harvest", "photo-check", str(photos), "--fruit-px", "64", "--no-progress", "-o",
+                         str(newcomer.root / "edge-pc")], cwd=newcomer.root, env=env, capture_output=True, text=True,
+                        timeout=300)  # fmt: skip
+    assert cp.returncode == 0 and "matplotlib is not installed" in cp.stderr, _failed(cp)
     heavy = subprocess.run(
         [str(venv / "bin/python"), "-c", "import importlib.util as u; print([m for m in ('torch', 'mujoco') if u.find_spec(m)])"],
         capture_output=True, text=True, timeout=60, env=env,
