@@ -2,8 +2,8 @@
 
 The clone gets this venv (`harvest` on the PATH, the clone's own code first on PYTHONPATH; the commands are this
 venv's entry points), and the stack commands run in a private network namespace, so the README's default endpoint
-(tcp/127.0.0.1:7447) is free whatever else runs on the machine. A documented command that fails, fails here. Cases that another change in flight fixes are
-marked xfail (strict=False) with the issue item that fixes them.
+(tcp/127.0.0.1:7447) is free whatever else runs on the machine. A documented command that fails, fails here.
+Cases that another change in flight fixes are marked xfail (strict=False) with the issue item that fixes them.
 """
 
 from __future__ import annotations
