@@ -54,7 +54,7 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
         results = TypedSubscriber(client_session, rs.key(ROBOT), rs.message, rs.delivery)
         commands = TypedPublisher(client_session, cs.key(ROBOT), cs.message, cs.delivery)
         # a scene with its fruit in view, as the experiment makes one
-        reset = sim_pb2.SimResetRequest(seed=100, fruit_occlusion=[sim_pb2.OCCLUSION_ZERO])
+        reset = sim_pb2.SimResetRequest(seed=100, fruit_occlusion=[sim_pb2.OCCLUSION_ZERO], requested_by="test")
         for reply in client_session.get(sim_key(ROBOT, SIM_RESET), payload=reset.SerializeToString(),
                                         encoding=encoding_for(sim_pb2.SimResetRequest), timeout=60):  # fmt: skip
             assert reply.ok is not None

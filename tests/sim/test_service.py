@@ -98,7 +98,7 @@ def test_streams_commands_and_queries(sim_service, client_session):
     [traj_stats] = [st for st in health.streams if st.key == stream("joint_trajectory").key(robot)]
     assert (traj_stats.received, traj_stats.malformed) == (2, 1)  # the garbage counted, the trajectory run
 
-    req = sim_pb2.SimResetRequest(seed=5, fruit_occlusion=[sim_pb2.OCCLUSION_HIGH])
+    req = sim_pb2.SimResetRequest(seed=5, fruit_occlusion=[sim_pb2.OCCLUSION_HIGH], requested_by="test")
     replies = list(client_session.get(sim_key(robot, SIM_RESET), payload=req.SerializeToString(), timeout=30.0))
     reply = sim_pb2.SimResetReply.FromString(replies[0].ok.payload.to_bytes())
     assert reply.ok and reply.ground_truth.fruits[0].occlusion_level == sim_pb2.OCCLUSION_HIGH

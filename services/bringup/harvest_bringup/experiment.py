@@ -53,6 +53,7 @@ LEVELS = {lv.label: int(lv) for lv in OcclusionLevel}  # name -> harvest.v1 Occl
 # (exclusive low, inclusive high) occlusion ratio of each class
 LEVEL_BOUNDS = {lv.label: level_bounds(lv) for lv in OcclusionLevel}
 PERCEPTION_MODES = ("model", "oracle")
+RESET_WAIT_S = 5.0  # a reset refused because a trajectory runs is retried this long
 FINAL = {arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED}
 APPROACH_AXIS = np.array([1.0, 0.0, 0.0])  # the paper orientation {-pi, -pi/2, 0}: approach along base +x
 
@@ -264,10 +265,18 @@ class HarvestExperiment:
 
     def reset(self, seed: int, level: str | None, n_fruits: int = 1) -> sim_pb2.GroundTruth:
         """Reset with fruit 0 at ``level`` (None: uncontrolled) and at least ``n_fruits`` fruits."""
-        req = sim_pb2.SimResetRequest(seed=seed)
+        req = sim_pb2.SimResetRequest(seed=seed, requested_by="experiment")  # the sim refuses an empty reset
         req.fruit_occlusion.append(LEVELS[level] if level else sim_pb2.OCCLUSION_UNSPECIFIED)
         req.fruit_occlusion.extend([sim_pb2.OCCLUSION_UNSPECIFIED] * (n_fruits - 1))
-        reply = self._query(SIM_RESET, req, sim_pb2.SimResetReply)
+        deadline = time.monotonic() + RESET_WAIT_S
+        while True:  # the sim refuses a reset while a trajectory runs (the arm's last motion may be ending)
+            try:
+                reply = self._query(SIM_RESET, req, sim_pb2.SimResetReply)
+                break
+            except ExperimentError as exc:
+                if "trajectory is running" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
         if not reply.ok:
             raise ExperimentError(f"sim reset refused: {reply.detail}")
         return reply.ground_truth

@@ -18,4 +18,9 @@ class DecodeError(HarvestError):
 
 
 class QueryRefused(HarvestError):
-    """A query handler's answer "no" (e.g. nothing known under that id): an error reply, not a handler bug."""
+    """A query handler's answer "no" (e.g. nothing known under that id): an error reply, not a handler bug.
+    ``reason`` is the drop reason it is counted under (``refused`` unless given)."""
+
+    def __init__(self, message: str, reason: str = "refused") -> None:
+        super().__init__(message)
+        self.reason = reason

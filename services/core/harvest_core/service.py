@@ -136,7 +136,7 @@ class ServiceNode:
             try:
                 reply = handler(request)
             except QueryRefused as exc:
-                counters.on_dropped("refused")
+                counters.on_dropped(exc.reason)
                 query.reply_err(str(exc))
                 return
             except Exception as exc:

@@ -280,6 +280,10 @@ class HarvestScene:
         # a start in the past (delivery delay) is honoured; one in the future or before this scene is not
         self._trajectory_start_s = now if start_time_s is None or not 0.0 <= start_time_s <= now else start_time_s
 
+    def trajectory_running(self) -> bool:
+        """Whether the arm's reference still moves (a trajectory in progress, not a hold or its end)."""
+        return self._trajectory.running(self.time_s - self._trajectory_start_s, self._trajectory_start_q)
+
     def set_gripper(self, width_m: float, speed_m_s: float = 0.1, force_n: float = 40.0) -> None:
         """Move the fingers towards ``width_m`` (0-0.12 m) at ``speed_m_s``, pushing with at most ``force_n``."""
         if not (math.isfinite(width_m) and math.isfinite(speed_m_s) and math.isfinite(force_n)):

@@ -26,10 +26,12 @@ import time
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from harvest_core.config import ServiceConfig
-from harvest_core.errors import ConfigError
+from harvest_core.errors import ConfigError, QueryRefused
 from harvest_core.occlusion import LEVEL_NAMES
-from harvest_core.robot import A_MAX, Q_MAX, Q_MIN, V_MAX
+from harvest_core.robot import A_MAX, J_MAX, Q_MAX, Q_MIN, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -245,13 +247,28 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
 
     gt_key, reset_key = sim_key(cfg.robot_id, SIM_GROUND_TRUTH), sim_key(cfg.robot_id, SIM_RESET)
     node.queryable(gt_key, sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, submit("gt"))
-    node.queryable(reset_key, sim_pb2.SimResetRequest, sim_pb2.SimResetReply, submit("reset"))
+    queue_reset = submit("reset")
+
+    def on_reset(req):
+        if not req.requested_by:  # an empty query reset the scene
+            log.warning("sim/reset refused: the request names no requested_by (an empty reset is refused)")
+            raise QueryRefused("reset refused: the request must name requested_by", reason="empty_request")
+        return queue_reset(req)
+
+    node.queryable(reset_key, sim_pb2.SimResetRequest, sim_pb2.SimResetReply, on_reset)
 
     def serve(kind: str, req) -> object:
         if kind == "gt":
             gt = rt.scene.ground_truth(include_masks=req.include_masks)
             gt.stamp_ns = rt.stamp_ns()
             return ground_truth_msg(gt, max(rt.frame_seq - 1, 0), cfg.robot_id, req.include_masks)
+        if rt.scene.trajectory_running():  # a reset teleported the arm 2.1 rad between two joint states
+            log.warning("sim/reset by %r refused: a trajectory is running", req.requested_by)
+            raise QueryRefused(
+                "reset refused: a trajectory is running (reset when the robot stands still)",
+                reason="trajectory_running",
+            )
+        log.info("sim/reset requested by %r", req.requested_by)
         levels = [
             sim_pb2.OcclusionLevel.Name(v).removeprefix("OCCLUSION_").lower() if v else 0 for v in req.fruit_occlusion
         ]
@@ -285,6 +302,67 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     # unsupervised, and refuses trajectories until the commander beats again.
     watchdog = node.watch_commander(cfg.commander_service, cfg.commander_watchdog_s)
     node.info["commander_watchdog_s"] = f"{cfg.commander_watchdog_s:g}"
+    step_s = steps_per_js * dt  # commands are read once per loop: the robot side's control period
+    node.info["command_period_ms"] = f"{1e3 * step_s:g}"
+    first_step_max = [0.0]
+
+    def take_trajectory(msg) -> None:
+        """Check a JointTrajectory whole (its header, then the motion from where the robot is) and play it, or
+        say why not (a counter reason and a log line); raises CommandError for a motion outside the limits."""
+        stamp = msg.header.stamp_ns  # the sender's robot-clock start of the trajectory
+        traj = trajectory_from_msg(msg)
+        key = traj_sub.key
+        refused = command_problem(
+            msg.header.robot_id, stamp, cfg.robot_id, rt.stamp_ns(), cfg.clock_tolerance_s, cfg.max_command_delay_s
+        )
+        q_now = rt.scene.joint_state().position_rad
+        hold = traj.duration_s <= 0
+        if refused is not None and refused[0] != "wrong_robot" and hold:
+            # A stop is never refused, but a stale one holds where the robot is: its position is where the robot
+            # was (found by the frozen-commander test: a resumed arm's stale hold pulled the robot 0.4 rad back).
+            rt.scene.set_joint_targets(q_now)
+            node.counters_for(key).on_dropped("hold_here")
+            log.warning("hold %d %s: holding where the robot is", msg.trajectory_id, refused[1])
+            return
+        if refused is not None:
+            node.counters_for(key).on_dropped(refused[0])
+            log.warning("trajectory %d refused: %s", msg.trajectory_id, refused[1])
+            return
+        start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns else None
+        now_s = rt.scene.time_s
+        elapsed_s = now_s - start_s if start_s is not None and 0.0 <= start_s <= now_s else 0.0
+        # The robot side enforces its own limits on the whole motion it plays: the step from where the robot is
+        # to the reference on receipt (whatever the first point's time), then the interpolated curve.
+        why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, q_now, j_max=J_MAX, step_s=step_s, elapsed_s=elapsed_s)
+        if hold and why is not None:
+            # A stop that is not where the robot is: held where the robot is. A moving robot's commander holds
+            # its newest state, up to one delivery behind the robot; anything further is no stop of ours.
+            age_s = max(0.0, (rt.stamp_ns() - stamp) / 1e9)
+            behind = bool(np.all(np.abs(traj.positions[0] - q_now) <= V_MAX * (age_s + step_s)))
+            rt.scene.set_joint_targets(q_now)
+            node.counters_for(key).on_dropped("hold_here" if behind else "bad_trajectory")
+            log.warning("hold %d refused (%s): holding where the robot is", msg.trajectory_id, why)
+            return
+        if why is not None and elapsed_s > 0:
+            # Delivered late, the stamped start would step the robot along the curve: started on receipt
+            # instead when that is within the limits (the first point where the robot is).
+            if traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, q_now, j_max=J_MAX, step_s=step_s) is None:
+                log.info(
+                    "trajectory %d started on receipt, %.3f s after its stamp: %s", msg.trajectory_id, elapsed_s, why
+                )
+                node.info["trajectories_started_on_receipt"] = str(
+                    int(node.info.get("trajectories_started_on_receipt", "0")) + 1
+                )
+                why, start_s, elapsed_s = None, None, 0.0
+        if why is not None:
+            raise CommandError(f"outside the Panda's limits: {why}")
+        step = float(np.max(np.abs(traj.sample(elapsed_s, q_now)[0] - q_now)))
+        if step > first_step_max[0]:
+            first_step_max[0] = step
+            node.info["trajectory_first_step_max_rad"] = f"{step:.4f}"
+        rt.scene.set_trajectory(traj, start_s)
+        node.counters_for(key).on_processed()
+
     timing, pace_asked_s = LoopTiming(), 0.0
     while not node.stopping:
         if (why := watchdog.check()) is not None:
@@ -297,36 +375,7 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 node.counters_for(traj_sub.key).on_dropped("commander_lost")
                 continue
             try:
-                stamp = item.message.header.stamp_ns  # the sender's robot-clock start of the trajectory
-                traj = trajectory_from_msg(item.message)
-                refused = command_problem(
-                    item.message.header.robot_id,
-                    stamp,
-                    cfg.robot_id,
-                    rt.stamp_ns(),
-                    cfg.clock_tolerance_s,
-                    cfg.max_command_delay_s,
-                )
-                if refused is not None and refused[0] != "wrong_robot" and traj.duration_s <= 0:
-                    # A stop is never refused, but a stale one holds where the robot is: its position is where
-                    # the robot was (found by the frozen-commander test: a resumed arm's stale hold pulled the
-                    # robot 0.4 rad back along its path).
-                    rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
-                    node.counters_for(traj_sub.key).on_dropped("hold_here")
-                    log.warning("hold %d %s: holding where the robot is", item.message.trajectory_id, refused[1])
-                    continue
-                if refused is not None:
-                    node.counters_for(traj_sub.key).on_dropped(refused[0])
-                    log.warning("trajectory %d refused: %s", item.message.trajectory_id, refused[1])
-                    continue
-                start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns and stamp else None
-                # The robot side enforces its own limits, on the interpolated curve: nothing a commander
-                # sends may drive the arm past the Panda's position, velocity or acceleration limits.
-                why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, rt.scene.joint_state().position_rad)
-                if why is not None:
-                    raise CommandError(f"outside the Panda's limits: {why}")
-                rt.scene.set_trajectory(traj, start_s)
-                node.counters_for(traj_sub.key).on_processed()
+                take_trajectory(item.message)
             except (CommandError, ValueError) as exc:
                 node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
                 log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
@@ -344,6 +393,10 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 cfg.clock_tolerance_s,
                 cfg.max_command_delay_s,
             )
+            if refused is None and rt.scene.trajectory_running():
+                # The commander's own grasp comes after its approach has ended; a close during the motion
+                # knocked the fruit off the tree.
+                refused = "during_trajectory", "a trajectory is running: the gripper moves only between motions"
             if refused is not None:
                 node.counters_for(grip_sub.key).on_dropped(refused[0])
                 log.warning("gripper command %d refused: %s", g.command_id, refused[1])

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvest_core.motion import MotionLimits, motion_problem
+from harvest_core.robot import J_MAX
+
 
 class TrajectoryError(ValueError):
     """A trajectory is malformed (wrong size, non-increasing times, non-finite values)."""
@@ -99,66 +102,34 @@ class JointTrajectory:
         v_max: np.ndarray,
         a_max: np.ndarray,
         start_q: np.ndarray | None = None,
-        samples_per_segment: int = 16,
-        position_tol_rad: float = 0.005,
-        velocity_tol: float = 0.05,
-        acceleration_tol: float = 1.0,
+        *,
+        j_max: np.ndarray = J_MAX,
+        step_s: float = 0.01,
+        elapsed_s: float = 0.0,
     ) -> str | None:
-        """Why the *interpolated* motion leaves the robot's limits (None when it does not).
+        """Why the motion the robot would play leaves the robot's limits (None when it does not): the step from
+        ``start_q`` (where the robot is) to the reference ``elapsed_s`` into the trajectory, taken in one control
+        period ``step_s``, then the interpolated curve (:func:`harvest_core.motion.motion_problem`).
 
         Checked on the curve the robot will follow, not on the waypoints only: a Hermite segment between two
         in-limit waypoints with large velocities overshoots (waypoints within limits at 200-300 rad/s ran 0.19 rad
-        past them). Velocities may exceed the limits by ``velocity_tol`` (a share), accelerations by
-        ``acceleration_tol`` (the interpolation of a jerk-limited profile overshoots its acceleration a little).
+        past them). And on its first step whatever the first point's time: a point 1 rad away at t = 0 moved the
+        robot 0.99 rad at 3.5x its velocity limit when only the segments after it were checked.
         """
-        t, q, v = self.times_s, self.positions, self.velocities
-        if t[0] > 0 and start_q is not None:  # the first segment runs from where the robot is, at rest
-            t = np.concatenate(([0.0], t))
-            q = np.vstack([np.asarray(start_q, float)[None, :], q])
-            v = np.vstack([np.zeros((1, q.shape[1])), v])
-        if len(t) < 2:
-            seg = None
-        else:
-            # Every segment at once (numpy, no Python loop): this runs on the simulator's physics thread.
-            h = np.diff(t)[:, None, None]  # (K, 1, 1)
-            sv = np.linspace(0.0, 1.0, samples_per_segment + 1)[None, :, None]  # (1, m, 1)
-            q0, q1, v0, v1 = q[:-1, None, :], q[1:, None, :], v[:-1, None, :], v[1:, None, :]
-            h00, h10, h01, h11 = (
-                2 * sv**3 - 3 * sv**2 + 1,
-                sv**3 - 2 * sv**2 + sv,
-                -2 * sv**3 + 3 * sv**2,
-                sv**3 - sv**2,
-            )
-            d00, d10, d01, d11 = 6 * sv**2 - 6 * sv, 3 * sv**2 - 4 * sv + 1, -6 * sv**2 + 6 * sv, 3 * sv**2 - 2 * sv
-            e00, e10, e01, e11 = 12 * sv - 6, 6 * sv - 4, -12 * sv + 6, 6 * sv - 2
-            pos = h00 * q0 + h10 * h * v0 + h01 * q1 + h11 * h * v1
-            vel = (d00 * q0 + d10 * h * v0 + d01 * q1 + d11 * h * v1) / h
-            acc = (e00 * q0 + e10 * h * v0 + e01 * q1 + e11 * h * v1) / h**2
-            times = t[:-1, None] + sv[..., 0] * np.diff(t)[:, None]
-            seg = (pos.reshape(-1, q.shape[1]), vel.reshape(-1, q.shape[1]), acc.reshape(-1, q.shape[1]), times.ravel())
-        if seg is None:
-            pos, vel, acc, times = q, np.zeros_like(q), None, t
-        else:
-            pos, vel, acc, times = seg
-        bad = (pos < q_min - position_tol_rad) | (pos > q_max + position_tol_rad)
-        if bad.any():
-            i, j = np.argwhere(bad)[0]
-            return (
-                f"joint {j + 1} reaches {pos[i, j]:.3f} rad at t={times[i]:.3f} s, "
-                f"limits [{q_min[j]:.3f}, {q_max[j]:.3f}]"
-            )
-        fast = np.abs(vel) > v_max * (1 + velocity_tol)
-        if fast.any():
-            i, j = np.argwhere(fast)[0]
-            return f"joint {j + 1} moves at {vel[i, j]:.2f} rad/s at t={times[i]:.3f} s, limit {v_max[j]:.2f} rad/s"
-        if acc is not None:
-            hard = np.abs(acc) > a_max * (1 + acceleration_tol)
-            if hard.any():
-                i, j = np.argwhere(hard)[0]
-                return (
-                    f"joint {j + 1} accelerates at {acc[i, j]:.1f} rad/s^2 at t={times[i]:.3f} s, limit {a_max[j]:.1f}"
-                )
-        return None
+        limits = MotionLimits(q_min, q_max, v_max, a_max, j_max)
+        q_now = self.positions[0] if start_q is None else np.asarray(start_q, float)
+        return motion_problem(
+            self.times_s, self.positions, self.velocities, q_now, limits, step_s=step_s, elapsed_s=elapsed_s
+        )
+
+    def running(self, t_s: float, start_q: np.ndarray, tolerance_rad: float = 1e-3) -> bool:
+        """Whether the reference still moves at ``t_s`` after the start: before the end, with more than
+        ``tolerance_rad`` left to go on some joint (the last milliseconds of a profile that ends at rest are not
+        motion: the commander's monitor may see its goal reached a state period before the sim's clock ends)."""
+        if t_s >= self.duration_s:
+            return False
+        q, _ = self.sample(t_s, start_q)
+        return bool(np.max(np.abs(q - self.positions[-1])) > tolerance_rad)
 
 
 def _hermite(t0, t1, q0, v0, q1, v1, t) -> tuple[np.ndarray, np.ndarray]:

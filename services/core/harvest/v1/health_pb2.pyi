@@ -84,11 +84,13 @@ class Health(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., version: _Optional[str] = ..., state: _Optional[_Union[HealthState, str]] = ..., uptime_s: _Optional[float] = ..., pid: _Optional[int] = ..., hostname: _Optional[str] = ..., streams: _Optional[_Iterable[_Union[StreamStats, _Mapping]]] = ..., info: _Optional[_Mapping[str, str]] = ..., config_json: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
 
 class Heartbeat(_message.Message):
-    __slots__ = ("header", "service", "period_s")
+    __slots__ = ("header", "service", "period_s", "session_id")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     SERVICE_FIELD_NUMBER: _ClassVar[int]
     PERIOD_S_FIELD_NUMBER: _ClassVar[int]
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     service: str
     period_s: float
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., period_s: _Optional[float] = ...) -> None: ...
+    session_id: str
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., period_s: _Optional[float] = ..., session_id: _Optional[str] = ...) -> None: ...

@@ -26,15 +26,15 @@ from harvest.v1 import header_pb2 as harvest_dot_v1_dot_header__pb2
 from harvest.v1 import perception_pb2 as harvest_dot_v1_dot_perception__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14harvest/v1/sim.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\x1a\x1bharvest/v1/perception.proto\"\xee\x02\n\nFruitState\x12\x10\n\x08\x66ruit_id\x18\x01 \x01(\r\x12#\n\tpose_base\x18\x02 \x01(\x0b\x32\x10.harvest.v1.Pose\x12$\n\x07radii_m\x18\x03 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12\x10\n\x08\x61ttached\x18\x04 \x01(\x08\x12\x11\n\tin_basket\x18\x05 \x01(\x08\x12\x17\n\x0focclusion_ratio\x18\x06 \x01(\x02\x12\x33\n\x0focclusion_level\x18\x07 \x01(\x0e\x32\x1a.harvest.v1.OcclusionLevel\x12,\n\x0b\x61modal_mask\x18\x08 \x01(\x0b\x32\x17.harvest.v1.CompactMask\x12-\n\x0cvisible_mask\x18\t \x01(\x0b\x32\x17.harvest.v1.CompactMask\x12\x1c\n\x14\x66ixture_peak_force_n\x18\n \x01(\x02\x12\x15\n\rreleased_at_s\x18\x0b \x01(\x01\"+\n\x12GroundTruthRequest\x12\x15\n\rinclude_masks\x18\x01 \x01(\x08\"\xda\x01\n\x0bGroundTruth\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12&\n\x06\x66ruits\x18\x02 \x03(\x0b\x32\x16.harvest.v1.FruitState\x12*\n\x10\x63\x61mera_pose_base\x18\x03 \x01(\x0b\x32\x10.harvest.v1.Pose\x12\x11\n\tframe_seq\x18\x04 \x01(\x04\x12\'\n\rtcp_pose_base\x18\x05 \x01(\x0b\x32\x10.harvest.v1.Pose\x12\x17\n\x0fgripper_width_m\x18\x06 \x01(\x01\"T\n\x0fSimResetRequest\x12\x0c\n\x04seed\x18\x01 \x01(\x04\x12\x33\n\x0f\x66ruit_occlusion\x18\x02 \x03(\x0e\x32\x1a.harvest.v1.OcclusionLevel\"Z\n\rSimResetReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\x0e\n\x06\x64\x65tail\x18\x02 \x01(\t\x12-\n\x0cground_truth\x18\x03 \x01(\x0b\x32\x17.harvest.v1.GroundTruth*|\n\x0eOcclusionLevel\x12\x19\n\x15OCCLUSION_UNSPECIFIED\x10\x00\x12\x12\n\x0eOCCLUSION_ZERO\x10\x01\x12\x11\n\rOCCLUSION_LOW\x10\x02\x12\x14\n\x10OCCLUSION_MEDIUM\x10\x03\x12\x12\n\x0eOCCLUSION_HIGH\x10\x04\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x14harvest/v1/sim.proto\x12\nharvest.v1\x1a\x17harvest/v1/header.proto\x1a\x1bharvest/v1/perception.proto\"\xee\x02\n\nFruitState\x12\x10\n\x08\x66ruit_id\x18\x01 \x01(\r\x12#\n\tpose_base\x18\x02 \x01(\x0b\x32\x10.harvest.v1.Pose\x12$\n\x07radii_m\x18\x03 \x01(\x0b\x32\x13.harvest.v1.Vector3\x12\x10\n\x08\x61ttached\x18\x04 \x01(\x08\x12\x11\n\tin_basket\x18\x05 \x01(\x08\x12\x17\n\x0focclusion_ratio\x18\x06 \x01(\x02\x12\x33\n\x0focclusion_level\x18\x07 \x01(\x0e\x32\x1a.harvest.v1.OcclusionLevel\x12,\n\x0b\x61modal_mask\x18\x08 \x01(\x0b\x32\x17.harvest.v1.CompactMask\x12-\n\x0cvisible_mask\x18\t \x01(\x0b\x32\x17.harvest.v1.CompactMask\x12\x1c\n\x14\x66ixture_peak_force_n\x18\n \x01(\x02\x12\x15\n\rreleased_at_s\x18\x0b \x01(\x01\"+\n\x12GroundTruthRequest\x12\x15\n\rinclude_masks\x18\x01 \x01(\x08\"\xda\x01\n\x0bGroundTruth\x12\"\n\x06header\x18\x01 \x01(\x0b\x32\x12.harvest.v1.Header\x12&\n\x06\x66ruits\x18\x02 \x03(\x0b\x32\x16.harvest.v1.FruitState\x12*\n\x10\x63\x61mera_pose_base\x18\x03 \x01(\x0b\x32\x10.harvest.v1.Pose\x12\x11\n\tframe_seq\x18\x04 \x01(\x04\x12\'\n\rtcp_pose_base\x18\x05 \x01(\x0b\x32\x10.harvest.v1.Pose\x12\x17\n\x0fgripper_width_m\x18\x06 \x01(\x01\"j\n\x0fSimResetRequest\x12\x0c\n\x04seed\x18\x01 \x01(\x04\x12\x33\n\x0f\x66ruit_occlusion\x18\x02 \x03(\x0e\x32\x1a.harvest.v1.OcclusionLevel\x12\x14\n\x0crequested_by\x18\x03 \x01(\t\"Z\n\rSimResetReply\x12\n\n\x02ok\x18\x01 \x01(\x08\x12\x0e\n\x06\x64\x65tail\x18\x02 \x01(\t\x12-\n\x0cground_truth\x18\x03 \x01(\x0b\x32\x17.harvest.v1.GroundTruth*|\n\x0eOcclusionLevel\x12\x19\n\x15OCCLUSION_UNSPECIFIED\x10\x00\x12\x12\n\x0eOCCLUSION_ZERO\x10\x01\x12\x11\n\rOCCLUSION_LOW\x10\x02\x12\x14\n\x10OCCLUSION_MEDIUM\x10\x03\x12\x12\n\x0eOCCLUSION_HIGH\x10\x04\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'harvest.v1.sim_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_OCCLUSIONLEVEL']._serialized_start=903
-  _globals['_OCCLUSIONLEVEL']._serialized_end=1027
+  _globals['_OCCLUSIONLEVEL']._serialized_start=925
+  _globals['_OCCLUSIONLEVEL']._serialized_end=1049
   _globals['_FRUITSTATE']._serialized_start=91
   _globals['_FRUITSTATE']._serialized_end=457
   _globals['_GROUNDTRUTHREQUEST']._serialized_start=459
@@ -42,7 +42,7 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_GROUNDTRUTH']._serialized_start=505
   _globals['_GROUNDTRUTH']._serialized_end=723
   _globals['_SIMRESETREQUEST']._serialized_start=725
-  _globals['_SIMRESETREQUEST']._serialized_end=809
-  _globals['_SIMRESETREPLY']._serialized_start=811
-  _globals['_SIMRESETREPLY']._serialized_end=901
+  _globals['_SIMRESETREQUEST']._serialized_end=831
+  _globals['_SIMRESETREPLY']._serialized_start=833
+  _globals['_SIMRESETREPLY']._serialized_end=923
 # @@protoc_insertion_point(module_scope)

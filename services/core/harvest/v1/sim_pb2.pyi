@@ -71,12 +71,14 @@ class GroundTruth(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., fruits: _Optional[_Iterable[_Union[FruitState, _Mapping]]] = ..., camera_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., frame_seq: _Optional[int] = ..., tcp_pose_base: _Optional[_Union[_header_pb2.Pose, _Mapping]] = ..., gripper_width_m: _Optional[float] = ...) -> None: ...
 
 class SimResetRequest(_message.Message):
-    __slots__ = ("seed", "fruit_occlusion")
+    __slots__ = ("seed", "fruit_occlusion", "requested_by")
     SEED_FIELD_NUMBER: _ClassVar[int]
     FRUIT_OCCLUSION_FIELD_NUMBER: _ClassVar[int]
+    REQUESTED_BY_FIELD_NUMBER: _ClassVar[int]
     seed: int
     fruit_occlusion: _containers.RepeatedScalarFieldContainer[OcclusionLevel]
-    def __init__(self, seed: _Optional[int] = ..., fruit_occlusion: _Optional[_Iterable[_Union[OcclusionLevel, str]]] = ...) -> None: ...
+    requested_by: str
+    def __init__(self, seed: _Optional[int] = ..., fruit_occlusion: _Optional[_Iterable[_Union[OcclusionLevel, str]]] = ..., requested_by: _Optional[str] = ...) -> None: ...
 
 class SimResetReply(_message.Message):
     __slots__ = ("ok", "detail", "ground_truth")
