@@ -339,14 +339,14 @@ def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> 
         return SampledTrajectory(t[: len(positions)], positions, z, z, label="forged")
 
     fast = q0 + np.outer(t, np.r_[10.0, np.zeros(6)])  # 10 rad/s on joint 1: 4.6x the limit
-    with pytest.raises(LimitViolation, match="velocity 4.60x"):
+    with pytest.raises(LimitViolation, match=r"joint 1 moves at 10.00 rad/s .*\(4.60x\)"):
         backend.send_trajectory(traj(fast))
     away = np.tile(q0 + np.r_[0.5, np.zeros(6)], (10, 1))  # a first sample 0.5 rad away: a jump
-    with pytest.raises(LimitViolation, match="starts 0.500 rad"):
+    with pytest.raises(LimitViolation, match=r"joint 1: the first step, from where the robot is, is \+0.500 rad"):
         backend.send_trajectory(traj(away))
     outside = np.tile(q0, (10, 1))
     outside[:, 3] = 0.5  # joint 4 must stay below -0.0698
-    with pytest.raises(LimitViolation, match="outside"):
+    with pytest.raises(LimitViolation, match="joint 4 reaches 0.500 rad"):
         backend.send_trajectory(traj(outside))
     nan = np.tile(q0, (10, 1))
     nan[5, 2] = float("nan")

@@ -173,7 +173,7 @@ def motion_problem(
     if fast.any():
         j = int(np.argmax(fast))
         return (
-            f"joint {j + 1}: the first step from the measured position is {ref[j] - q_now[j]:+.3f} rad in one "
+            f"joint {j + 1}: the first step, from where the robot is, is {ref[j] - q_now[j]:+.3f} rad in one "
             f"{step_s * 1e3:g} ms period ({step_v[j]:.1f} rad/s, limit {limits.v_max[j]:.2f} rad/s; at most "
             f"{limits.v_max[j] * (1 + limits.velocity_tol) * step_s:.4f} rad)"
         )

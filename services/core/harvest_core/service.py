@@ -155,12 +155,21 @@ class ServiceNode:
         """A sender of this service's heartbeats (``harvest/<robot>/heartbeat/<name>``); call ``beat()`` from
         the loop whose progress proves the service is in control, not from a thread of its own."""
         pub = self.publisher("heartbeat", camera=self.name)
-        return HeartbeatSender(self.name, self.robot, period_s, pub.put)
+        # the beats name this session: the robot side's watchdog follows one sender (harvest_core.heartbeat)
+        return HeartbeatSender(self.name, self.robot, period_s, pub.put, identity=str(self.session.info.zid()))
 
     def watch_commander(self, service: str, period_s: float) -> HeartbeatWatchdog:
         """A watchdog fed by ``service``'s heartbeats and tripped at once when its liveliness token goes."""
         watchdog = HeartbeatWatchdog(service, period_s)
-        self.subscriber("heartbeat", camera=service, on_message=lambda _item: watchdog.beat())
+
+        def on_beat(item) -> None:  # only a beat naming its sender, with an increasing counter, feeds it
+            reason = watchdog.beat_message(item.message, self.robot)
+            if reason is None:
+                self.counters_for(item.key).on_processed()
+            else:
+                self.counters_for(item.key).on_dropped(reason)
+
+        self.subscriber("heartbeat", camera=service, on_message=on_beat)
 
         def on_alive(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.DELETE:

@@ -364,12 +364,21 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         node.counters_for(key).on_processed()
 
     timing, pace_asked_s = LoopTiming(), 0.0
+    conflict_shown = False
     while not node.stopping:
         if (why := watchdog.check()) is not None:
             rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
             node.info["stops_on_lost_commander"] = str(watchdog.trips)
             node.info["last_stop_reason"] = why
             log.warning("commander lost (%s): holding the robot where it is", why)
+        if watchdog.in_conflict != conflict_shown:  # two senders beat for the commander: shown in harvest status
+            conflict_shown = not conflict_shown
+            if conflict_shown:
+                node.set_state(health_pb2.HEALTH_DEGRADED, f"commander heartbeat conflict: {watchdog.conflict_reason}")
+            else:
+                node.set_state(health_pb2.HEALTH_OK)
+            node.info["commander_identity"] = watchdog.identity
+            node.info["heartbeat_conflicts"] = str(watchdog.conflicts)
         while (item := traj_sub.recv(timeout=0.0)) is not None:
             if watchdog.tripped:  # sent before the loss, or by a commander that has not beaten since
                 node.counters_for(traj_sub.key).on_dropped("commander_lost")

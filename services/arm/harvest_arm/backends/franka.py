@@ -24,6 +24,7 @@ motion (``FAILURE_ABORTED "robot-side watchdog: ..."``) and refuses trajectories
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -34,32 +35,39 @@ import numpy as np
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.backends.franka_errors import franka_error
 from harvest_arm.errors import Aborted, ArmError, BackendError, LimitViolation, NoRobotState
-from harvest_arm.limits import FRANKA, limit_ratios
+from harvest_arm.limits import FRANKA
 from harvest_arm.planning import SampledTrajectory
 from harvest_core.heartbeat import HeartbeatWatchdog
+from harvest_core.motion import LINEAR, PANDA_EXACT, motion_problem
 
 log = logging.getLogger(__name__)
 
 RECOVERY_DELAY_S = 0.5  # after a reflex: let the failure be reported, then recover and hold
-MAX_START_OFFSET_RAD = 0.05  # a trajectory must start this close to the measured position (played from t = 0)
+CONTROL_PERIOD_S = 0.001  # libfranka's loop: the robot side's control period
 
 
 def trajectory_violation(traj: SampledTrajectory, q_now: np.ndarray | None) -> str | None:
-    """Why the robot must not play ``traj`` as this backend plays it (linear between samples, from its first
-    sample at once), or None: positions outside the Panda's limits, finite-difference velocity or acceleration
-    above them, a first sample away from where the robot is (a jump), a non-finite number."""
+    """Why the robot must not play ``traj`` as this backend plays it (linear between samples, its first sample
+    at the next 1 kHz cycle), or None: the whole motion from ``q_now`` (the position the robot is commanded to
+    now), its first step included whatever the first sample's time, then positions, velocities, accelerations
+    and jerks of the samples (:func:`harvest_core.motion.motion_problem`, no tolerance: nothing is interpolated
+    past them)."""
     q = np.asarray(traj.positions, dtype=float)
-    if q.ndim != 2 or q.shape[1] != len(FRANKA.q_min) or not np.all(np.isfinite(q)):
-        return "malformed or non-finite positions"
-    if np.any(q < FRANKA.q_min - 1e-9) or np.any(q > FRANKA.q_max + 1e-9):
-        return "a position outside the Panda's joint limits"
-    if q_now is not None and float(np.max(np.abs(q[0] - q_now))) > MAX_START_OFFSET_RAD:
-        return f"starts {float(np.max(np.abs(q[0] - q_now))):.3f} rad from the measured position"
-    ratios = limit_ratios(traj.times_s, q, FRANKA)
-    for what in ("velocity", "acceleration"):
-        if ratios[what] > 1.0 + 1e-6:
-            return f"{what} {ratios[what]:.2f}x the Panda's limit"
-    return None
+    if q.ndim != 2 or q.shape[1] != len(FRANKA.q_min):
+        return f"malformed positions {q.shape}"
+    start = q[0] if q_now is None else q_now
+    return motion_problem(traj.times_s, q, None, start, PANDA_EXACT, step_s=CONTROL_PERIOD_S, interpolation=LINEAR)
+
+
+def first_step_violation(q_first: np.ndarray, q_cmd: np.ndarray) -> str | None:
+    """The same first step, checked again in the control loop where the trajectory starts (the commanded
+    position may have moved since :meth:`FrankaBackend.send_trajectory` checked it)."""
+    step = np.abs(np.asarray(q_first, float) - q_cmd)
+    fast = step > PANDA_EXACT.v_max * (1 + PANDA_EXACT.velocity_tol) * CONTROL_PERIOD_S
+    if not fast.any():
+        return None
+    j = int(np.argmax(fast))
+    return f"joint {j + 1}: the first step from the commanded position is {step[j]:.4f} rad in one 1 ms period"
 
 
 IDLE_READ_PERIOD_S = 0.002
@@ -92,6 +100,7 @@ class FrankaBackend(ArmBackend):
         self._traj: SampledTrajectory | None = None
         self._traj_t0: float | None = None
         self._hold: np.ndarray | None = None
+        self._q_cmd: np.ndarray | None = None  # the position last written to the robot
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         self._width, self._grasped, self._max_width = 0.0, False, 0.08
@@ -176,13 +185,26 @@ class FrankaBackend(ArmBackend):
                     self._hold, first = q, False
                 if self._traj is not None and (why := self._watchdog.check()) is not None:
                     self._watchdog_stop(q, why)
+                if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
+                    if (why := first_step_violation(self._traj.positions[0], self._q_cmd)) is not None:
+                        self._refuse_start(why)
                 if self._traj is not None:
                     if self._traj_t0 is None:
                         self._traj_t0 = t
                     q_cmd = self._traj.sample(t - self._traj_t0)
                 else:
                     q_cmd = self._hold
-            ctrl.writeOnce(plf.JointPositions(np.asarray(q_cmd, dtype=float).tolist()))
+                self._q_cmd = np.asarray(q_cmd, dtype=float)
+            ctrl.writeOnce(plf.JointPositions(self._q_cmd.tolist()))
+
+    def _refuse_start(self, why: str) -> None:
+        """Inside the lock: a trajectory whose first step is too large where it starts: hold, fail the motion."""
+        self._traj, self._hold = None, self._q_cmd
+        err = LimitViolation(f"trajectory refused by the robot side: {why}")
+        self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
+        self.failures.append(str(err))
+        self._lock.notify_all()
+        log.error("franka: %s; holding position", err)
 
     def _watchdog_stop(self, q: np.ndarray, why: str) -> None:
         """Inside the lock: hold the measured position; the motion in progress fails with the reason."""
@@ -204,7 +226,7 @@ class FrankaBackend(ArmBackend):
         self._controlling = False
         with self._lock:
             self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
-            self._traj, self._hold = None, None
+            self._traj, self._hold, self._q_cmd = None, None, None  # control restarts from the measured position
             self.error = str(err)
             self.failures.append(str(err))
             self._lock.notify_all()
@@ -279,8 +301,20 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 self._raise_failure_any()
             raise BackendError(f"Franka is recovering from an error, not controlling: {self.error}")
-        # The robot side enforces the Panda's limits on the curve it plays, whatever the planner believed.
-        why = trajectory_violation(trajectory, self._latest.q if self._latest is not None else None)
+        # The robot side enforces the Panda's limits on the whole motion it plays, from the position it is
+        # commanded to now (what libfranka's motion generator continues from), whatever the planner believed.
+        with self._lock:
+            q_now = self._q_cmd if self._q_cmd is not None else (self._latest.q if self._latest is not None else None)
+        if q_now is not None and len(trajectory.times_s) and float(trajectory.times_s[0]) > 0:
+            # played from the robot's position at rest to the first sample, as the check reads it
+            trajectory = dataclasses.replace(
+                trajectory,
+                times_s=np.concatenate(([0.0], trajectory.times_s)),
+                positions=np.vstack([q_now[None, :], trajectory.positions]),
+                velocities=np.vstack([np.zeros((1, len(q_now))), trajectory.velocities]),
+                accelerations=np.vstack([np.zeros((1, len(q_now))), trajectory.accelerations]),
+            )
+        why = trajectory_violation(trajectory, q_now)
         if why is not None:
             raise LimitViolation(
                 f"trajectory {trajectory.label or ''} refused by the robot side: {why}".replace("  ", " ")
