@@ -355,3 +355,31 @@ def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> 
     time.sleep(0.1)
     np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
     assert backend._traj is None
+
+
+def test_the_robot_side_checks_the_first_step_whatever_the_first_samples_time(franka) -> None:
+    """Issue 31, attack 1: a trajectory of one sample, or a first sample, at t = 0, 1 rad away on joint 1. The
+    franka backend plays the first sample at the next 1 kHz cycle: a step of 1000 rad/s. A first sample later
+    than t = 0 is reached from where the robot is, and that segment is checked too (velocity, acceleration)."""
+    from harvest_arm.backends.franka import first_step_violation
+    from harvest_arm.planning import SampledTrajectory
+
+    prim, backend, unit = franka
+    q0 = np.array(unit.q)
+    away = q0 + np.r_[1.0, np.zeros(6)]
+
+    def traj(times, positions) -> SampledTrajectory:
+        p = np.asarray(positions, float)
+        return SampledTrajectory(np.asarray(times, float), p, np.zeros_like(p), np.zeros_like(p), label="forged")
+
+    for t in ([0.0], [0.0, 1.0]):
+        with pytest.raises(LimitViolation, match=r"joint 1: the first step, from where the robot is, is \+1.000 rad"):
+            backend.send_trajectory(traj(t, [away] * len(t)))
+    with pytest.raises(LimitViolation, match="joint 1 moves at"):
+        backend.send_trajectory(traj([0.05], [away]))  # 20 rad/s from rest
+    with pytest.raises(LimitViolation, match="joint 1 accelerates at"):
+        backend.send_trajectory(traj([0.01, 0.02], [q0 + 0.01 * np.r_[1.0, np.zeros(6)]] * 2))  # 1 rad/s in 10 ms
+    assert first_step_violation(away, q0) is not None and first_step_violation(q0 + 1e-3, q0) is None
+    time.sleep(0.1)
+    np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
+    assert backend._traj is None and not backend.failures

@@ -122,6 +122,17 @@ def _linear_curve(t, q):
     return q, vel, acc, t, jerk, jerk_t, t[:-1]
 
 
+def _outside(pos, times, limits: MotionLimits) -> str | None:
+    bad = (pos < limits.q_min - limits.position_tol_rad) | (pos > limits.q_max + limits.position_tol_rad)
+    if not bad.any():
+        return None
+    i, j = np.argwhere(bad)[0]
+    return (
+        f"joint {j + 1} reaches {pos[i, j]:.3f} rad at t={times[i]:.3f} s, "
+        f"limits [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}]"
+    )
+
+
 def _first(mask, values, times, limit, what: str, unit: str, fmt: str) -> str | None:
     if not mask.any():
         return None
@@ -166,6 +177,9 @@ def motion_problem(
         return "times must be >= 0 and strictly increasing"
     if not step_s > 0:
         raise ValueError(f"step_s must be > 0, got {step_s}")
+    why = _outside(q, t, limits)  # the points themselves first: the plainest reason
+    if why is not None:
+        return why
     # The first step: the reference jumps from where the robot is to where the trajectory puts it on receipt.
     ref = reference_at(t, q, v, q_now, max(0.0, elapsed_s), interpolation)
     step_v = np.abs(ref - q_now) / step_s
@@ -187,13 +201,9 @@ def motion_problem(
     else:
         pos, vel, acc, times, jerk, jerk_t = _hermite_curve(t, q, v, samples_per_segment)
         curve = (vel, times, acc, jerk, jerk_t)
-    bad = (pos < limits.q_min - limits.position_tol_rad) | (pos > limits.q_max + limits.position_tol_rad)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        return (
-            f"joint {j + 1} reaches {pos[i, j]:.3f} rad at t={times[i]:.3f} s, "
-            f"limits [{limits.q_min[j]:.3f}, {limits.q_max[j]:.3f}]"
-        )
+    why = _outside(pos, times, limits)
+    if why is not None:
+        return why
     if curve is None:
         return None
     vel, vel_t, acc, jerk, jerk_t = curve
