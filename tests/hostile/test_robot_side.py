@@ -24,7 +24,7 @@ from harvest.v1 import health_pb2, joint_pb2, sim_pb2
 from harvest_core import joints
 from harvest_core.keys import SIM_RESET, alive_key, queryable_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
-from harvest_core.session import ZenohSettings, open_session
+from harvest_core.session import COMMAND_RATE_LIMIT_HZ, ZenohSettings, open_session
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, query_health, stop_processes, wait_alive, wait_until
 
@@ -87,14 +87,14 @@ def test_a_step_at_time_zero_is_refused_and_the_robot_does_not_move(stack):
     assert "first step" in stack.log_tail("sim", 20000)
 
 
-def _out_and_back(stack, amplitude: float = 0.1, out_s: float = 1.5) -> np.ndarray:
+def _out_and_back(stack, amplitude: float = 0.1, out_s: float = 3.0) -> tuple[np.ndarray, float]:
     """A slow trajectory from where the robot is, out on joint 1 and back (the robot ends where it stood)."""
     q, _, stamp = stack.robot_state()
     traj = joints.trajectory_msg(
         [out_s, 2 * out_s], [q + amplitude * J1, q], None, ROBOT, stamp, 0, int(time.time()) % 100000
     )
     _put(stack.session, stream("joint_trajectory").key(ROBOT), traj)
-    return q
+    return q, time.monotonic() + 2 * out_s
 
 
 def test_a_gripper_command_and_a_reset_during_a_trajectory_are_refused(stack):
@@ -103,7 +103,7 @@ def test_a_gripper_command_and_a_reset_during_a_trajectory_are_refused(stack):
     gk, rk = stream("gripper_command").key(ROBOT), queryable_key(ROBOT, SIM_RESET)
     before_g, before_r = _drops(stack, gk), _drops(stack, rk)
     _, width0, _ = stack.robot_state()
-    q0 = _out_and_back(stack)
+    q0, ends = _out_and_back(stack)
     wait_until(lambda: float(np.max(np.abs(stack.robot_state()[0] - q0))) > 0.01, 10.0, "the trajectory under way")
     _, _, stamp = stack.robot_state()
     close = joint_pb2.GripperCommand(width_m=0.0, speed_m_s=0.1, force_n=40.0, command_id=3103)
@@ -111,18 +111,19 @@ def test_a_gripper_command_and_a_reset_during_a_trajectory_are_refused(stack):
     _put(stack.session, gk, close)
     request = sim_pb2.SimResetRequest(seed=3, fruit_occlusion=[sim_pb2.OCCLUSION_ZERO], requested_by="attacker")
     errors = []
-    for _ in range(10):
-        replies = list(
-            stack.session.get(
-                rk, payload=request.SerializeToString(), encoding=encoding_for(sim_pb2.SimResetRequest), timeout=10.0
-            )
+    for _ in range(10):  # paced: this stack's router limits each client's resets (--command-rate-limit)
+        replies = stack.session.get(
+            rk, payload=request.SerializeToString(), encoding=encoding_for(sim_pb2.SimResetRequest), timeout=5.0
         )
-        assert len(replies) == 1 and replies[0].err is not None, "a reset during the trajectory was accepted"
-        errors.append(replies[0].err.payload.to_string())
-    assert all("a trajectory is running" in e for e in errors), errors[0]
+        r = replies.recv()  # the first reply: the router's limit may hold back the query's end (a timeout later)
+        assert r.ok is None, "a reset during the trajectory was accepted"
+        errors.append(r.err.payload.to_string())
+        time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))
+    refusals = [e for e in errors if "a trajectory is running" in e]
+    assert len(refusals) >= 8, errors  # a paced query may still meet the router's limit (a "Timeout" reply)
     wait_until(lambda: _more(_drops(stack, gk), before_g, "during_trajectory"), 10.0, "the gripper command refused")
-    assert _more(_drops(stack, rk), before_r, "trajectory_running", 10)
-    seen = _positions(stack.states, 3.5)  # to the end of the trajectory
+    assert _more(_drops(stack, rk), before_r, "trajectory_running", len(refusals))
+    seen = _positions(stack.states, ends + 0.5 - time.monotonic())  # to the end of the trajectory
     jumps = [float(np.max(np.abs(b - a))) for (_, a), (_, b) in zip(seen, seen[1:], strict=False)]
     log.info("gripper close and 10 resets during a trajectory: refused; largest step between states %.1f mrad",
              1e3 * max(jumps))  # fmt: skip
@@ -291,8 +292,8 @@ def test_junk_and_a_second_identity_on_the_heartbeat_neither_feed_nor_blind_the_
         assert int(info.get("stops_on_lost_commander", "0")) > stops0, info
         assert "no heartbeat from arm" in info.get("last_stop_reason", ""), info
         travel = abs(q_stop[0] - q_frozen[0])
-        log.info("junk beats (%d sent), arm frozen: the robot stopped %.2f s later, %.0f mrad on (goal 600 mrad)",
-                 junk.sent, stop_s, 1e3 * travel)  # fmt: skip
+        log.info("junk beats (%d sent), arm frozen: %s; the robot still %.2f s later (0.3 s sampling), %.0f mrad on "
+                 "(goal 600 mrad)", junk.sent, info["last_stop_reason"], stop_s, 1e3 * travel)  # fmt: skip
         assert abs(q_stop[0] - q0[0]) < 0.5 and travel < 0.25
         drops = dict(hb_stats().drop_reasons)
         assert drops.get("no_identity", 0) > 10 and drops.get("wrong_robot", 0) > 10, drops
@@ -322,6 +323,8 @@ def test_junk_and_a_second_identity_on_the_heartbeat_neither_feed_nor_blind_the_
         started = time.monotonic()
         stop_s, q_stop = s.still_after(started, "the second identity beat")
         h = s.sim_health()
+        log.info("second identity: sim %s (%s), last_stop_reason %s", health_pb2.HealthState.Name(h.state), h.detail,
+                 h.info["last_stop_reason"])  # fmt: skip
         assert h.state == health_pb2.HEALTH_DEGRADED and "heartbeat conflict" in h.detail, (h.state, h.detail)
         s.procs["arm"].kill()
         killed_at = time.monotonic()

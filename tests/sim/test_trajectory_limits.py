@@ -60,3 +60,14 @@ def test_commands_name_their_robot_and_carry_a_fresh_robot_clock_stamp():
     assert check(stamp=0) == "unstamped"
     assert check(stamp=1 << 63) == "future_stamp" and check(stamp=now + 100_000_000) is None
     assert check(stamp=now - 2_500_000_000) == "stale_command"
+
+
+def test_a_trajectory_runs_until_its_reference_has_nothing_left_to_move():
+    """The robot side refuses a reset or a gripper command while a trajectory runs (issue 31, attack 7): an
+    out-and-back runs at its start and its turn; the last millisecond of a profile that ends at rest does not."""
+    t = np.array([1.0, 2.0])
+    q = np.vstack([HOME + np.r_[0.1, np.zeros(6)], HOME])
+    traj = JointTrajectory.create(t, q)
+    assert traj.running(0.0, HOME) and traj.running(1.0, HOME) and traj.running(1.9, HOME)
+    assert not traj.running(1.999, HOME) and not traj.running(2.5, HOME)
+    assert not JointTrajectory.hold(HOME).running(0.0, HOME)

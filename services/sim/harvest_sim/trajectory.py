@@ -129,7 +129,8 @@ class JointTrajectory:
         if t_s >= self.duration_s:
             return False
         q, _ = self.sample(t_s, start_q)
-        return bool(np.max(np.abs(q - self.positions[-1])) > tolerance_rad)
+        ahead = self.positions[self.times_s > t_s]  # the waypoints still to come (an out-and-back returns)
+        return bool(np.max(np.abs(np.vstack([q[None, :], ahead]) - self.positions[-1])) > tolerance_rad)
 
 
 def _hermite(t0, t1, q0, v0, q1, v1, t) -> tuple[np.ndarray, np.ndarray]:
