@@ -188,5 +188,5 @@ def test_a_beat_goes_out_before_each_command_so_a_resumed_arm_is_not_refused(kin
     prim = HarvestPrimitive(ArmConfig(), backend, kinematics=kin)
     prim.before_command = lambda: sender.beat(force=True)  # as harvest_arm.service wires it
     prim.move_joints(q_goal(prim))
-    assert backend.dropped == 0 and sender.seq == 1
+    assert backend.dropped == 0 and sender.seq == 2  # one beat sent (the counter starts at 1)
     np.testing.assert_allclose(backend.read_state().q, q_goal(prim), atol=ArmConfig().goal_tolerance_rad)
