@@ -143,6 +143,25 @@ def test_an_empty_reset_is_refused(stack):
     assert _more(_drops(stack, rk), before, "empty_request", 2)
 
 
+def test_stale_and_future_gripper_commands_are_refused(stack):
+    """Commands are fresh or refused (issue 31, deliverable 4): a GripperCommand stamped 5 s before the robot
+    clock, or 1 s ahead of it, closes nothing."""
+    gk = stream("gripper_command").key(ROBOT)
+    before = _drops(stack, gk)
+    _, width0, now = stack.robot_state()
+    for stamp in (max(1, now - 5_000_000_000), now + 1_000_000_000):
+        close = joint_pb2.GripperCommand(width_m=0.0, speed_m_s=0.1, force_n=40.0, command_id=3104)
+        close.header.robot_id, close.header.stamp_ns = ROBOT, stamp
+        _put(stack.session, gk, close)
+    wait_until(
+        lambda: (d := _drops(stack, gk)) and _more(d, before, "stale_command") and _more(d, before, "future_stamp"),
+        10.0,
+        "both refused",
+    )
+    _positions(stack.states, 0.5)
+    assert abs(stack.robot_state()[1] - width0) < 1e-3
+
+
 # ---- the watchdog: on a stack of its own -------------------------------------------------------------------
 WD_ROBOT = "wdattack"
 

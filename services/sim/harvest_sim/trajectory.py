@@ -3,7 +3,9 @@
 Contract with the arm service (harvest.v1.JointTrajectory): a new trajectory replaces the one in progress;
 ``time_from_start_s`` counts from when the sim receives it; given velocities are honoured (missing ones are
 zero, i.e. stop at the waypoint: the safe reading); a single point at t = 0 holds that position; after the
-last point the last position is held.
+last point the last position is held. The motion starts where the robot is: a first point at t = 0 (a hold
+included) must be within one control period at the velocity limit of the robot's position
+(:func:`harvest_core.motion.motion_problem`), else the trajectory is refused and a hold holds where the robot is.
 """
 
 from __future__ import annotations
