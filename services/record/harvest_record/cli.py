@@ -202,10 +202,11 @@ def _replay(args: argparse.Namespace) -> int:
     cfg = _load(ReplayConfig, "replay", args, ov)
     from .replay import plan
 
-    plan(cfg)  # a broken file or unreplayable topic fails here, before joining the network
+    # the whole file is read here: a damaged file or unreplayable topic fails before joining the network
+    checked = plan(cfg)
     with tqdm(unit="msg", desc="replay", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
         report = _run("replay", "replay an MCAP recording", ReplayConfig,
-                      lambda node, c: run_replay(node, c, bar.update), cfg)  # fmt: skip
+                      lambda node, c: run_replay(node, c, bar.update, checked), cfg)  # fmt: skip
     if report is None:
         return 1
     d = report.to_dict()

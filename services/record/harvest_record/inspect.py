@@ -13,8 +13,8 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from . import __version__
 from .constants import LIBRARY, PROFILE
-from .errors import RecordError
-from .reader import _records, check
+from .errors import CorruptRecordingError, RecordError, RecordingFormatError
+from .reader import _DECODE_ERRORS, _records, validate
 
 log = logging.getLogger(__name__)
 
@@ -31,12 +31,15 @@ def decode_all(path: str | Path, allow_truncated: bool = False) -> dict:
     failures: list[str] = []
     n_failed = 0
     if not allow_truncated:
-        check(path)
+        validate(path)  # a damaged chunk is named with its byte, before mcap's reader meets it
         with open(path, "rb") as f:
-            for schema, channel, _message, _decoded in make_reader(
-                f, decoder_factories=[factory]
-            ).iter_decoded_messages():
-                decoded[schema.name if schema else channel.message_encoding] += 1
+            try:
+                for schema, channel, _message, _decoded in make_reader(
+                    f, decoder_factories=[factory]
+                ).iter_decoded_messages():
+                    decoded[schema.name if schema else channel.message_encoding] += 1
+            except _DECODE_ERRORS as exc:
+                raise CorruptRecordingError(path, f"unreadable chunk: {exc}") from exc
         return {"messages": sum(decoded.values()), "failed": 0, "by_schema": dict(decoded), "failures": []}
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -47,7 +50,9 @@ def decode_all(path: str | Path, allow_truncated: bool = False) -> dict:
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Message):
-            ch = channels[rec.channel_id]
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                raise CorruptRecordingError(path, f"message on undeclared channel {rec.channel_id}")
             schema = schemas.get(ch.schema_id)
             try:
                 if rec.channel_id not in decoders:
@@ -71,6 +76,14 @@ def recover(src: str | Path, dst: str | Path, overwrite: bool = False) -> int:
         raise RecordError(f"{dst} exists (use --force to overwrite)")
     if dst.resolve() == Path(src).resolve():
         raise RecordError("output must differ from the input")
+    try:
+        return _recover(src, dst)
+    except RecordingFormatError:
+        dst.unlink(missing_ok=True)  # no half-written "recovered" file beside a damaged one
+        raise
+
+
+def _recover(src: str, dst: Path) -> int:
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     n = 0
@@ -89,6 +102,8 @@ def recover(src: str | Path, dst: str | Path, overwrite: bool = False) -> int:
             elif isinstance(rec, Metadata):
                 w.add_metadata(rec.name, dict(rec.metadata))
             elif isinstance(rec, Message):
+                if rec.channel_id not in channel_ids:
+                    raise CorruptRecordingError(src, f"message on undeclared channel {rec.channel_id}")
                 w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
                 n += 1
         w.finish()

@@ -23,6 +23,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, breakup_chunk
+from zstandard import ZstdError
 
 from .errors import CorruptRecordingError, NotMcapError, RecordingFormatError, TruncatedRecordingError
 
@@ -31,7 +32,13 @@ log = logging.getLogger(__name__)
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_PREFIX = struct.Struct("<BQ")
 MAX_RECORD_BYTES = 4 << 30  # mcap's own default limit; a larger length means a corrupt length field
-_DECODE_ERRORS = (McapError, CRCValidationError, struct.error, zlib.error, UnicodeDecodeError, ValueError, EOFError)
+# What the mcap library and its decompressors raise on damaged bytes: a flipped byte inside a zstd frame fails
+# decompression (ZstdError) before the chunk's CRC is compared; lz4 raises RuntimeError; a damaged length inside a
+# chunk reads past its end (EOFError, IndexError) or into a huge allocation (MemoryError, OverflowError).
+_DECODE_ERRORS = (
+    McapError, CRCValidationError, struct.error, zlib.error, UnicodeDecodeError, ValueError, EOFError,
+    ZstdError, RuntimeError, KeyError, IndexError, OverflowError, MemoryError,
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -157,7 +164,10 @@ def _parse(path: str, offset: int, opcode: int, body: bytes):
         if opcode == Opcode.FOOTER:
             return Footer.read(stream)
         if opcode == Opcode.CHUNK:
-            return breakup_chunk(Chunk.read(stream), validate_crc=True)
+            chunk = Chunk.read(stream)
+            if chunk.uncompressed_size > MAX_RECORD_BYTES:
+                raise CorruptRecordingError(path, f"chunk claims {chunk.uncompressed_size} uncompressed bytes", offset)
+            return breakup_chunk(chunk, validate_crc=True)
     except _DECODE_ERRORS as exc:
         raise CorruptRecordingError(path, f"malformed {Opcode(opcode).name.lower()} record: {exc}", offset) from exc
     return None
@@ -267,6 +277,18 @@ def check(path: str | Path) -> None:
         for ch in summary.channels.values():
             if ch.schema_id and ch.schema_id not in summary.schemas:
                 raise CorruptRecordingError(path, f"channel {ch.topic} refers to missing schema {ch.schema_id}")
+
+
+def validate(path: str | Path, allow_truncated: bool = False) -> RecordingInfo:
+    """Read the whole file before trusting any of it: the head, footer and summary (``check``), then every record,
+    every chunk decompressed and CRC-checked (``scan``). Raises a RecordingFormatError naming the file and byte;
+    a truncated file passes only with ``allow_truncated`` (its complete chunks are checked)."""
+    try:
+        check(path)
+    except TruncatedRecordingError:
+        if not allow_truncated:
+            raise
+    return scan(path)
 
 
 def iter_messages(

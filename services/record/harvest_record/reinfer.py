@@ -92,8 +92,8 @@ def _masks_of(msg: perception_pb2.InstanceMasks) -> list:
 
 def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | None = None) -> ReinferResult:
     """Re-run perception over ``src``; write ``opts.output``; return the agreement with the recorded masks."""
-    if not opts.allow_truncated:
-        reader.check(src)
+    # the whole file, before the model is loaded or any output written: a damaged chunk is one clear error
+    info = reader.validate(src, opts.allow_truncated)
     seg, to_message = _segmenter(opts)
     model_id = seg.info.model_id
     result = ReinferResult(opts.output, model_id, agreement=Agreement(opts.iou_threshold))
@@ -114,7 +114,7 @@ def reinfer(src: str, opts: ReinferOptions, progress: Callable[[int], None] | No
             "start_time_ns": str(time.time_ns()),
         }
     }
-    for name, data in reader.scan(src).metadata.items():
+    for name, data in info.metadata.items():
         meta.setdefault(name, data)
     with RecordingWriter(opts.output, metadata=meta) as out:
         for m in reader.iter_messages(src, allow_truncated=opts.allow_truncated):

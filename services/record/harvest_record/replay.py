@@ -5,6 +5,13 @@ Each recorded topic that matches a harvest stream is republished on the same key
 the recorded payload bytes, at the recorded log-time spacing divided by ``rate``. Derived Foxglove channels and
 keys that are no harvest stream are not replayed (they are reported). Unless ``keep_stamps`` is set, every stamp is
 moved onto the current clock first (``restamp.py``), so that running services accept the replay, loop after loop.
+
+Before anything is published, the whole file is read (``reader.validate``: every chunk decompressed and
+CRC-checked, the summary against the file): a damaged recording publishes nothing, so a command recorded before
+the damage never reaches a robot. Messages that move a robot (ArmCommand, JointTrajectory, GripperCommand; only
+with ``actuation``) are stamped with the wall clock at the moment they are published, with or without
+``keep_stamps``: a replayed command is a command given now, judged by the robot side's freshness check as such,
+never a recorded command from the past (docs/record.md).
 """
 
 from __future__ import annotations
@@ -38,6 +45,8 @@ _MATCH_POLL_S = 0.02
 ACTUATION_STREAMS = frozenset(
     {"arm_command", "arm_estop", "arm_reset", "joint_trajectory", "gripper_command", "heartbeat"}
 )
+# The message types of those streams that carry a command; their header stamp is the publish time (see above).
+COMMAND_MESSAGES = frozenset({"harvest.v1.ArmCommand", "harvest.v1.JointTrajectory", "harvest.v1.GripperCommand"})
 LIVE_CHECK_TIMEOUT_S = 1.0  # for the services' liveliness and health replies
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
@@ -46,10 +55,13 @@ LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statisti
 class ReplayPlan:
     streams: dict[str, Stream]  # topic -> stream it is replayed as
     skipped: dict[str, str]  # topic -> why it is not replayed
+    input: str = ""  # the file this plan was made for, read whole and found sound
 
 
 def plan(cfg: ReplayConfig) -> ReplayPlan:
-    """Which topics of ``cfg.input`` are replayed; raises TopicError for a topic whose schema is wrong."""
+    """Which topics of ``cfg.input`` are replayed, after reading the whole file (a damaged one raises
+    CorruptRecordingError naming the file and byte); raises TopicError for a topic whose schema is wrong."""
+    reader.validate(cfg.input, cfg.allow_truncated)
     selectors = [zenoh.KeyExpr(k) for k in cfg.topics]
     streams: dict[str, Stream] = {}
     skipped: dict[str, str] = {}
@@ -73,7 +85,14 @@ def plan(cfg: ReplayConfig) -> ReplayPlan:
         streams[ch.topic] = st
     if not streams:
         raise TopicError(f"{cfg.input}: nothing to replay (topics: {skipped or 'none'})")
-    return ReplayPlan(streams, skipped)
+    return ReplayPlan(streams, skipped, cfg.input)
+
+
+def stamp_now(message_type, data: bytes, now_ns: int) -> bytes:
+    """``data`` with its header stamp set to ``now_ns`` (a command replayed is a command given now)."""
+    msg = message_type.FromString(data)
+    msg.header.stamp_ns = now_ns  # a command recorded without a header gets one
+    return msg.SerializeToString()
 
 
 @dataclass
@@ -133,11 +152,15 @@ class Replayer:
         counters_for: Callable[[str], StreamCounters] | None = None,
         progress: Callable[[int], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        checked: ReplayPlan | None = None,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
     ) -> None:
         self.session = session
         self.cfg = cfg
         self.stop = stop or threading.Event()
-        self.plan = plan(cfg)
+        # a plan made (and the file read whole) just before, e.g. by the CLI before it joined the network
+        self.plan = checked if checked is not None and checked.input == cfg.input else plan(cfg)
+        self._wall_clock_ns = wall_clock_ns
         self._counters_for = counters_for or (lambda k: StreamCounters(k))
         self._progress = progress
         self._clock = clock
@@ -221,8 +244,11 @@ class Replayer:
                     return
                 rep.lateness_ms.append((self._clock() - due) * 1e3)
             data = msg.data
+            message_type = self.plan.streams[msg.topic].message
             if self._restamper is not None:
-                data = self._restamper.apply(self.plan.streams[msg.topic].message, data)
+                data = self._restamper.apply(message_type, data)
+            if message_type.DESCRIPTOR.full_name in COMMAND_MESSAGES:
+                data = stamp_now(message_type, data, self._wall_clock_ns())
             self._publisher(msg.topic).put_bytes(data)
             rep.published[msg.topic] += 1
             if self._progress is not None:

@@ -21,7 +21,7 @@ from .config import RecordConfig, ReplayConfig
 from .constants import METADATA_DEPLOY, METADATA_RECORDING, READY_LINE
 from .errors import RecordError
 from .recorder import RawQueue, Recorder, RecordReport
-from .replay import Replayer, ReplayReport
+from .replay import Replayer, ReplayPlan, ReplayReport
 from .writer import RecordingWriter, WriterOptions
 
 log = logging.getLogger(__name__)
@@ -112,8 +112,8 @@ def run_record(node: ServiceNode, cfg: RecordConfig) -> RecordReport:
     return report
 
 
-def run_replay(node: ServiceNode, cfg: ReplayConfig, progress=None) -> ReplayReport:
-    replayer = Replayer(node.session, cfg, node.stop_event, node.counters_for, progress)
+def run_replay(node: ServiceNode, cfg: ReplayConfig, progress=None, checked: ReplayPlan | None = None) -> ReplayReport:
+    replayer = Replayer(node.session, cfg, node.stop_event, node.counters_for, progress, checked=checked)
     node.info["input"] = cfg.input
     node.set_state(health_pb2.HEALTH_OK)
     log.info("replaying %s: %s", cfg.input, ", ".join(sorted(replayer.plan.streams)))
