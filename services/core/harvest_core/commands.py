@@ -31,6 +31,7 @@ from .keys import (
 from .pubsub import decode
 from .session import (
     DEFAULT_ENDPOINT,
+    TLS_ACL_FILE,
     ZenohSettings,
     add_zenoh_arguments,
     open_session,
@@ -72,10 +73,17 @@ def register_router(sub: argparse._SubParsersAction) -> None:
         "router",
         help="run a Zenoh router on this machine",
         description="Run a Zenoh router that the services on this machine (or the network) connect to. "
-        f"Listens on {DEFAULT_ENDPOINT} unless -l is given. Use deploy/zenoh/*.json5 for TLS/ACL.",
+        f"Listens on {DEFAULT_ENDPOINT} unless -l is given. To be reached from other machines, listen with TLS "
+        f"and access control ({TLS_ACL_FILE}); a plain tcp/ endpoint off loopback (tcp/0.0.0.0:7447) is "
+        "refused unless --insecure is given (a trusted network only).",
     )
     p.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, ...)")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow a plain TCP/UDP listen endpoint off loopback, e.g. -l tcp/0.0.0.0:7447 (a trusted network only)",
+    )
     p.add_argument(
         "--command-rate-limit",
         type=float,
@@ -89,7 +97,7 @@ def register_router(sub: argparse._SubParsersAction) -> None:
 def _router(args: argparse.Namespace) -> int:
     from .session import command_rate_limit_override
 
-    settings = router_settings(args.listen, args.zenoh_config or "")
+    settings = router_settings(args.listen, args.zenoh_config or "", insecure=args.insecure)
     if args.command_rate_limit is not None:
         settings.overrides.append(command_rate_limit_override(args.command_rate_limit))
         log.info("each client's commands limited to %g per second", args.command_rate_limit)
@@ -603,8 +611,14 @@ def register_launch(sub: argparse._SubParsersAction) -> None:
         "--router-listen",
         action="append",
         metavar="ENDPOINT",
-        help="host the router on ENDPOINT instead of the manifest's router_listen (e.g. tcp/0.0.0.0:7447, so "
-        "that another host's launch can connect)",
+        help="host the router on ENDPOINT instead of the manifest's router_listen (e.g. tcp/0.0.0.0:7447 with "
+        "--insecure, so that another host's launch can connect)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="let the hosted router listen with plain TCP off loopback (a trusted network only; with TLS, run "
+        f"`harvest router --zenoh-config {TLS_ACL_FILE}` and launch with --router-connect)",
     )
     p.add_argument(
         "--robot",
@@ -625,6 +639,8 @@ def _launch(args: argparse.Namespace) -> int:
         overrides["router_connect"] = args.router_connect
     if args.router_listen:
         overrides["router_listen"] = args.router_listen
+    if args.insecure:
+        overrides["insecure"] = True
     if args.robot:
         overrides["robot_id"] = args.robot
     manifest = load_manifest(args.manifest, overrides, host=args.host)

@@ -44,7 +44,7 @@ from typing import Any
 from .config import _build
 from .errors import ConfigError, HarvestError
 from .keys import DEFAULT_ROBOT, alive_key
-from .session import ZenohSettings, open_session
+from .session import ZenohSettings, build_config, open_session, router_settings
 
 log = logging.getLogger(__name__)
 RESTART_POLICIES = ("never", "on-failure", "always")
@@ -124,6 +124,8 @@ class LaunchSpec:
     robot_id: str = DEFAULT_ROBOT
     router_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     router_connect: list[str] = field(default_factory=list)  # use this router instead of hosting one
+    # let the hosted router listen with plain TCP off loopback (harvest_core.session: refused otherwise)
+    insecure: bool = False
     ready_timeout_s: float = 60.0
     stop_grace_s: float = 5.0
     log_dir: str = "runs/launch"
@@ -240,6 +242,9 @@ class Launcher:
         elif L.router_process:
             Path(L.log_dir).mkdir(parents=True, exist_ok=True)
             listen = [arg for ep in L.router_listen for arg in ("-l", ep)]
+            if L.insecure:
+                listen.append("--insecure")
+            build_config(router_settings(list(L.router_listen), insecure=L.insecure))  # refused here, not in the child
             spec = ProcessSpec(name="router", cmd=["harvest", "router", *listen], service="-", connect=False)
             spec.nice, spec.realtime_priority = L.router_nice, L.router_realtime_priority
             self._spawn(spec)
@@ -250,7 +255,7 @@ class Launcher:
                 raise
             where = f"a router process on {', '.join(L.router_listen)}"
         else:
-            self.router = open_session(ZenohSettings(mode="router", connect=[], listen=list(L.router_listen)))
+            self.router = open_session(router_settings(list(L.router_listen), insecure=L.insecure))
             self.session = open_session(ZenohSettings(connect=[self.endpoint]))
             where = f"its own router on {', '.join(L.router_listen)}"
         Path(L.log_dir).mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,7 @@ endpoints are explicit, and on loopback tests it keeps peers from meeting strang
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
 import socket
@@ -28,6 +29,23 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # (docs/fault-table.md). The cost is one TCP connect a second while the router is down.
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
+
+# Secure by default off loopback: a listen endpoint that anyone on the network can reach without TLS lets anyone
+# there command the robot (arm/command, arm/estop, sim/reset), so it is refused unless asked for by name
+# (``--insecure``, ``zenoh.insecure = true``). tls/ and quic/ (TLS 1.3) are encrypted; unix sockets, pipes and
+# vsock are not network-reachable. A router that listens with nothing given listens on loopback (zenoh's own
+# default is every interface: tcp/[::]:7447, and tcp/[::]:0 for a peer).
+PLAIN_PROTOCOLS = ("tcp", "udp", "ws")
+TLS_ACL_FILE = "deploy/zenoh/router-tls-acl.json5"
+LOOPBACK_LISTEN = {"router": [DEFAULT_ENDPOINT], "peer": ["tcp/127.0.0.1:0"]}
+
+# Payload limit: zenoh reassembles a fragmented message up to transport/link/rx/max_message_size bytes and drops
+# a larger one (its default is 1 GiB: a 50 MiB put left +94 to +163 MB resident in the router and both
+# perceptions). The largest harvest message is an RgbdFrame: 1920x1080 rgb8 + 16-bit depth is 10.4 MB raw; every
+# other stream is small (docs/conventions.md, "Payload limits"). Set per deploy in the router's JSON5 file and by
+# every harvest session; raise it here (or with --zcfg) for a larger camera.
+MAX_MESSAGE_BYTES = 16 << 20
+MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
 
 # A router may cut each client's (each face's) puts on the commanders' keys to this many per second
 # (`harvest router --command-rate-limit HZ`, or `downsampling` in a router file: command_rate_limits() gives the
@@ -67,6 +85,8 @@ class ZenohSettings:
     # How long a client waits for its router at start (boot order: the router may come up later): 0 fails at
     # once (tools), < 0 waits for ever (services, see ServiceConfig), logging every attempt.
     connect_wait_s: float = 0.0
+    # listen with plain TCP/UDP on a non-loopback address (a trusted network only; see PLAIN_PROTOCOLS)
+    insecure: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -112,22 +132,75 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         put("connect/endpoints", settings.connect, defaults.connect)
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    elif not file_sets("listen/endpoints") and (mode := json.loads(conf.get_json("mode")) or "peer") in LOOPBACK_LISTEN:
+        conf.insert_json5("listen/endpoints", json.dumps(LOOPBACK_LISTEN[mode]))
     put("scouting/multicast/enabled", settings.multicast_scouting, defaults.multicast_scouting)
     if not file_sets("connect/retry"):
         conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
+    if not file_sets(MAX_MESSAGE_KEY):
+        conf.insert_json5(MAX_MESSAGE_KEY, str(MAX_MESSAGE_BYTES))
     for ov in settings.overrides:
         key, value = ov.split("=", 1)
         try:
             conf.insert_json5(key.strip(), value.strip())
         except Exception as exc:
             raise ConfigError("zenoh.overrides", f"'{ov}': {exc}") from exc
+    if not settings.insecure:
+        open_listens = [ep for ep in listen_endpoints(conf) if not private_endpoint(ep)]
+        if open_listens:
+            raise ConfigError("zenoh.listen", insecure_message(open_listens))
     return conf
 
 
-def router_settings(listen: list[str] | None = None, config_file: str = "") -> ZenohSettings:
+def listen_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints a session built from ``conf`` listens on (zenoh allows a list, or one list per mode)."""
+    eps = json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(eps, dict):
+        mode = json.loads(conf.get_json("mode")) or "peer"
+        eps = eps.get(mode) or []
+    return [str(e) for e in eps]
+
+
+def loopback_host(host: str) -> bool:
+    """Whether ``host`` (an address, ``[v6]``, or a name) reaches only this machine."""
+    host = host.strip("[]").split("%")[0]
+    if host.lower() == "localhost":
+        return True
+    try:
+        addrs = [ipaddress.ip_address(host)]
+    except ValueError:  # a name: loopback only if every address it resolves to is
+        try:
+            addrs = [ipaddress.ip_address(str(i[4][0]).split("%")[0]) for i in socket.getaddrinfo(host, None)]
+        except (OSError, ValueError):
+            return False
+    mapped = [a.ipv4_mapped if isinstance(a, ipaddress.IPv6Address) and a.ipv4_mapped else a for a in addrs]
+    return bool(mapped) and all(a.is_loopback for a in mapped)
+
+
+def private_endpoint(endpoint: str) -> bool:
+    """Whether listening on ``endpoint`` exposes nothing in clear to the network: TLS/QUIC, a loopback address, or
+    no IP at all (unix socket, pipe, vsock)."""
+    proto, _, rest = endpoint.partition("/")
+    if proto.lower() not in PLAIN_PROTOCOLS:
+        return True
+    host = rest.split("#")[0].split("?")[0].rpartition(":")[0]
+    return loopback_host(host)
+
+
+def insecure_message(endpoints: list[str]) -> str:
+    return (
+        f"refusing to listen on {', '.join(endpoints)}: plain {endpoints[0].split('/')[0].upper()} off loopback "
+        "lets anyone on the network command the robot. Listen with TLS and access control (the router file "
+        f"{TLS_ACL_FILE}, certificates from deploy/certs/make-certs.sh; deploy/README.md), or on 127.0.0.1, or "
+        "pass --insecure (zenoh.insecure = true) on a trusted network"
+    )
+
+
+def router_settings(listen: list[str] | None = None, config_file: str = "", insecure: bool = False) -> ZenohSettings:
     """A router that peers and clients on this machine connect to (``harvest router``, the demo).
 
-    It listens on ``listen``, else on the config file's endpoints, else on ``DEFAULT_ENDPOINT``.
+    It listens on ``listen``, else on the config file's endpoints, else on ``DEFAULT_ENDPOINT``; plain TCP off
+    loopback only with ``insecure``.
     """
     if not listen and config_file:
         blank = zenoh.Config().get_json("listen/endpoints")
@@ -136,8 +209,10 @@ def router_settings(listen: list[str] | None = None, config_file: str = "") -> Z
         except Exception as exc:
             raise ConfigError("zenoh.config_file", f"{config_file}: {exc}") from exc
         if from_file != blank:
-            return ZenohSettings(mode="router", connect=[], listen=[], config_file=config_file)
-    return ZenohSettings(mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT], config_file=config_file)
+            return ZenohSettings(mode="router", connect=[], listen=[], config_file=config_file, insecure=insecure)
+    return ZenohSettings(
+        mode="router", connect=[], listen=listen or [DEFAULT_ENDPOINT], config_file=config_file, insecure=insecure
+    )
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
@@ -154,6 +229,12 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--multicast-scouting", action="store_true", default=None, help="enable multicast scouting")
     g.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenoh config overlay (zenohd format)")
     g.add_argument("--zcfg", action="append", metavar="KEY=JSON5", help="zenoh config override, repeatable")
+    g.add_argument(
+        "--insecure",
+        action="store_true",
+        default=None,
+        help=f"allow a plain TCP/UDP listen endpoint off loopback (a trusted network only; else TLS: {TLS_ACL_FILE})",
+    )
 
 
 def settings_from_args(args: argparse.Namespace, base: ZenohSettings | None = None) -> ZenohSettings:
@@ -167,6 +248,7 @@ def settings_from_args(args: argparse.Namespace, base: ZenohSettings | None = No
         else s.multicast_scouting,
         config_file=args.zenoh_config or s.config_file,
         overrides=list(s.overrides) + list(args.zcfg or []),
+        insecure=bool(getattr(args, "insecure", None)) or s.insecure,
     )
 
 
