@@ -42,7 +42,7 @@ LOOPBACK_LISTEN = {"router": [DEFAULT_ENDPOINT], "peer": ["tcp/127.0.0.1:0"]}
 # Payload limit: zenoh reassembles a fragmented message up to transport/link/rx/max_message_size bytes and drops
 # a larger one (its default is 1 GiB: a 50 MiB put left +94 to +163 MB resident in the router and both
 # perceptions). The largest harvest message is an RgbdFrame: 1920x1080 rgb8 + 16-bit depth is 10.4 MB raw; every
-# other stream is small (docs/conventions.md, "Payload limits"). Set per deploy in the router's JSON5 file and by
+# other stream is small (deploy/README.md, "Payload limits"). Set per deploy in the router's JSON5 file and by
 # every harvest session; raise it here (or with --zcfg) for a larger camera.
 MAX_MESSAGE_BYTES = 16 << 20
 MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
