@@ -211,3 +211,112 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
                 p.wait(10)
         for f in logs.values():
             f.close()
+
+
+# ---- the plain recipes of README.md and deploy/README.md, as written -------------------------------------------
+# Each command is checked to be in the docs verbatim, then run with the robot PC's address in place of the
+# placeholders. Before: the docs never said how a router listens on the network (issue 32, item 1).
+ROBOT_PC = "harvest launch deploy/launch/sim-two-host.toml --host robot-pc --router-listen tcp/0.0.0.0:7447 --insecure"
+EDGE_RUN = "harvest run perception --connect tcp/<robot-host>:7447"
+EDGE_LAUNCH = "harvest launch deploy/launch/sim-two-host.toml --host edge --router-connect tcp/robot-pc.local:7447"
+STATUS = "harvest status --connect tcp/<robot-host>:7447"
+STATUS_DEPLOY = "harvest status --connect tcp/robot-pc.local:7447"
+ECHO = "harvest echo masks --connect tcp/<robot-host>:7447 -n 1"
+ROUTER_ALONE = "harvest router --listen tcp/0.0.0.0:7447 --insecure"
+DOCS = ("README.md", "deploy/README.md")
+SERVICES = ("sim", "localiser", "arm", "perception")
+
+
+def _documented(cmd: str) -> list[str]:
+    """``cmd`` split as a shell would, after checking that a doc writes it so; placeholders -> the robot PC."""
+    import shlex
+
+    assert any(cmd in (REPO / d).read_text() for d in DOCS), (
+        f"{cmd!r} is in none of {DOCS}: keep them and this test equal"
+    )
+    for placeholder in ("<robot-host>", "<router>", "robot-pc.local"):
+        cmd = cmd.replace(placeholder, ROBOT_IP)
+    args = shlex.split(cmd)
+    return [HARVEST if a == "harvest" else str(REPO / a) if a.startswith("deploy/") else a for a in args]
+
+
+def _readme_snippet() -> str:
+    text = (REPO / "README.md").read_text()
+    section = text[text.index("## Subscribing to the mask stream from another machine") :]
+    code = section[section.index("```python\n") + len("```python\n") :]
+    return code[: code.index("```")].replace("<robot-host>", ROBOT_IP)
+
+
+def test_the_documented_network_recipes_work_between_two_hosts(hosts, tmp_path):
+    """The robot PC listens on the network as the docs say (a plain router off loopback refused without
+    --insecure); from the edge box, `harvest status` sees the four services, the edge device's perception joins
+    both ways the docs give (`harvest run perception --connect`, `harvest launch --host edge`), and
+    `harvest echo masks` and the README's Python snippet receive its masks."""
+    robot, edge, _ = hosts
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {n: open(tmp_path / f"{n}.log", "w+") for n in ("robot-pc", "edge-run", "edge-launch")}
+
+    def in_ns(ns: str, name: str, args: list[str]) -> subprocess.Popen:
+        cwd = tmp_path / name  # a launcher's log_dir is relative to its working directory
+        cwd.mkdir(exist_ok=True)
+        procs[name] = spawn("ip", "netns", "exec", ns, *args, cwd=cwd, stdout=logs[name], stderr=subprocess.STDOUT)
+        return procs[name]
+
+    def run(ns: str, args: list[str], timeout: float = 60) -> subprocess.CompletedProcess:
+        return subprocess.run(["ip", "netns", "exec", ns, *args], capture_output=True, text=True, timeout=timeout)
+
+    def tail() -> str:
+        out = []
+        for n, f in logs.items():
+            f.flush()
+            f.seek(0)
+            out.append(f"--- {n}\n" + f.read()[-2500:])
+        return "\n".join(out)
+
+    def status_sees(want: set[str], cmd: str = STATUS) -> bool:
+        for name, p in procs.items():
+            assert p.poll() is None, f"{name} exited {p.returncode}:\n{tail()}"
+        r = run(edge, _documented(cmd))
+        listed = {line.split()[0] for line in r.stdout.splitlines() if line.startswith("panda0/")}
+        return r.returncode == 0 and {f"panda0/{s}" for s in want} <= listed
+
+    def masks_reach_the_edge_box() -> None:
+        r = run(edge, [*_documented(ECHO), "--timeout", "60"], timeout=120)
+        assert r.returncode == 0 and "instances" in r.stdout, f"{r.stdout[-1500:]}\n{r.stderr[-1500:]}\n{tail()}"
+
+    try:
+        refused = run(robot, _documented(ROUTER_ALONE)[:-1])  # the same router without --insecure
+        assert refused.returncode == 2, refused.stderr
+        assert "refusing to listen on tcp/0.0.0.0:7447" in refused.stderr, refused.stderr
+        assert "deploy/zenoh/router-tls-acl.json5" in refused.stderr and "Traceback" not in refused.stderr
+
+        in_ns(robot, "robot-pc", _documented(ROBOT_PC))
+        in_ns(edge, "edge-run", _documented(EDGE_RUN))
+        wait_until(lambda: status_sees(set(SERVICES)), timeout=240, poll=2.0,
+                   what="the four services in `harvest status` from the edge box")  # fmt: skip
+        masks_reach_the_edge_box()
+        snippet = run(edge, [sys.executable, "-c", _readme_snippet()], timeout=120)
+        assert snippet.returncode == 0 and "instances in frame" in snippet.stdout, (snippet.stdout, snippet.stderr)
+
+        # the edge box as deploy/README.md's two-host recipe runs it: its part of the manifest, against the router
+        first = procs.pop("edge-run")
+        first.send_signal(signal.SIGTERM)
+        assert first.wait(30) == 0, tail()
+        wait_until(lambda: not status_sees({"perception"}), timeout=60, poll=1.0, what="perception gone")
+        in_ns(edge, "edge-launch", _documented(EDGE_LAUNCH))
+        wait_until(lambda: status_sees(set(SERVICES), STATUS_DEPLOY), timeout=240, poll=2.0,
+                   what="the edge box's launched perception in `harvest status`")  # fmt: skip
+        masks_reach_the_edge_box()
+    finally:
+        for name in ("edge-launch", "edge-run", "robot-pc"):
+            p = procs.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(10)
+        for f in logs.values():
+            f.close()
