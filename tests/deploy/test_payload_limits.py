@@ -3,7 +3,8 @@
 the resident memory of both returns within 25 % of its start.
 
 Before (Zenoh's 1 GiB default): +94 to +163 MB stayed resident in the router and the perceptions. Set
-``HARVEST_PAYLOAD_LIMIT=1073741824`` to run the same test with that limit and see the numbers it logs.
+``HARVEST_PAYLOAD_LIMIT=1073741823`` (1 GiB less a byte: a file value equal to Zenoh's default reads as unset) to run
+the same test with that limit and see the numbers it logs.
 """
 
 from __future__ import annotations
@@ -14,9 +15,12 @@ import subprocess
 import time
 
 import pytest
+import zenoh
 
+from harvest.v1 import camera_pb2
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.keys import stream
+from harvest_core.pubsub import encoding_for
 from harvest_core.session import MAX_MESSAGE_BYTES, MAX_MESSAGE_KEY, ZenohSettings, open_session
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, query_health, wait_alive, wait_until
@@ -39,17 +43,16 @@ def rss_mb(pid: int) -> float:
 
 
 def steady_rss(pid: int, what: str) -> float:
-    """RSS once two reads a second apart agree within 2 % (a service settles after its start)."""
-    last = [rss_mb(pid)]
+    """RSS once three reads a second apart agree within 2 % (a service settles after its start)."""
+    reads = [rss_mb(pid)]
 
     def settled() -> bool:
-        now = rss_mb(pid)
-        ok = abs(now - last[0]) <= 0.02 * last[0]
-        last[0] = now
-        return ok
+        reads.append(rss_mb(pid))
+        last = reads[-3:]
+        return len(last) == 3 and max(last) - min(last) <= 0.02 * min(last)
 
     wait_until(settled, timeout=60, poll=1.0, what=f"{what}'s memory settled")
-    return last[0]
+    return reads[-1]
 
 
 def _frame(seq: int, rgb_bytes: int | None = None) -> bytes:
@@ -66,7 +69,10 @@ def _frame(seq: int, rgb_bytes: int | None = None) -> bytes:
 
 def test_50_mib_payloads_are_dropped_and_memory_returns(tmp_path):
     limit = int(os.environ.get("HARVEST_PAYLOAD_LIMIT", MAX_MESSAGE_BYTES))
-    zcfg = [] if limit == MAX_MESSAGE_BYTES else ["--zcfg", f"{MAX_MESSAGE_KEY}={limit}"]
+    zcfg = []
+    if limit != MAX_MESSAGE_BYTES:  # the same key a deploy's JSON5 file sets
+        (tmp_path / "limit.json5").write_text(f"{{ transport: {{ link: {{ rx: {{ max_message_size: {limit} }} }} }} }}")
+        zcfg = ["--zenoh-config", str(tmp_path / "limit.json5")]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     logs = {n: open(tmp_path / f"{n}.log", "w") for n in ("router", "perception")}
     procs = {
@@ -75,30 +81,42 @@ def test_50_mib_payloads_are_dropped_and_memory_returns(tmp_path):
     }  # fmt: skip
     session = None
     try:
-        session = open_session(ZenohSettings(connect=[endpoint]), wait_s=30.0)
+        # the attacker's session: not a harvest one, so Zenoh's own 1 GiB limit (its tx side does not cut)
+        session = open_session(
+            ZenohSettings(connect=[endpoint], overrides=[f"{MAX_MESSAGE_KEY}={1 << 30}"]), wait_s=30.0
+        )
         procs["perception"] = subprocess.Popen(
             [HARVEST, "run", "perception", "--threads", "1", "--robot", ROBOT, "--connect", endpoint, *zcfg],
             env=subprocess_env(), stdout=logs["perception"], stderr=subprocess.STDOUT,
         )  # fmt: skip
         wait_alive(session, ROBOT, "perception", timeout=120.0, proc=procs["perception"])
         key = stream("rgbd").key(ROBOT, "wrist")
-        pub = session.declare_publisher(key)
+        # the attacker's publisher: the frame's encoding, and blocking (a dropping one sheds a 50 MiB put itself)
+        pub = session.declare_publisher(
+            key, encoding=encoding_for(camera_pb2.RgbdFrame), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+        def counts() -> tuple[int, int]:
+            h = query_health(session, ROBOT, "perception", timeout=5.0)
+            st = next((s for s in (h.streams if h else []) if s.key == key), None)
+            return (st.received, st.processed) if st is not None else (-1, -1)
 
         def received() -> int:
-            h = query_health(session, ROBOT, "perception", timeout=5.0)
-            return next((s.received for s in (h.streams if h else []) if s.key == key), -1)
+            return counts()[0]
 
-        pub.put(_frame(1))  # one real frame first: the path works and perception's frame buffers exist
-        wait_until(lambda: received() >= 1, timeout=60, what="a real frame at perception")
+        # real frames first, each segmented: the path works, and perception's model and buffers are warm
+        for seq in range(1, 4):
+            pub.put(_frame(seq))
+            wait_until(lambda seq=seq: counts()[1] >= seq, timeout=120, what=f"real frame {seq} segmented")
         start = {n: steady_rss(p.pid, n) for n, p in procs.items()}
         peak = dict(start)
         before = received()
-        big = _frame(2, PAYLOAD_BYTES)
+        big = _frame(10, PAYLOAD_BYTES)
         for _ in range(PAYLOADS):
             pub.put(big)
             peak = {n: max(peak[n], rss_mb(p.pid)) for n, p in procs.items()}
         del big
-        pub.put(_frame(3))  # after the bombs, a real frame still passes: the link survives
+        pub.put(_frame(11))  # after the bombs, a real frame still passes: the link survives
         wait_until(lambda: received() >= before + 1, timeout=120, what="the real frame after the payloads")
         got_big = received() - before - 1
         end = {n: steady_rss(p.pid, n) for n, p in procs.items()}
