@@ -222,3 +222,19 @@ def test_real_replay_of_a_flipped_recording_with_actuation_moves_nothing(router,
         assert stamp >= before
     finally:
         commands.close()
+
+
+@pytest.mark.parametrize(("host", "insecure", "ok"), [("127.0.0.1", False, True), ("localhost", False, True),
+                         ("0.0.0.0", False, False), ("192.168.1.20", False, False), ("0.0.0.0", True, True)])  # fmt: skip
+def test_the_foxglove_bridge_serves_off_loopback_only_with_insecure(host, insecure, ok):
+    """The same rule as a Zenoh listen endpoint (tests/core/test_secure_listen.py) for the plain WebSocket."""
+    from harvest_core.errors import ConfigError
+    from harvest_record.bridge import check_host
+    from harvest_record.config import BridgeConfig
+
+    cfg = BridgeConfig(host=host, zenoh=ZenohSettings(insecure=insecure))
+    if ok:
+        check_host(cfg)
+    else:
+        with pytest.raises(ConfigError, match="--insecure"):
+            check_host(cfg)

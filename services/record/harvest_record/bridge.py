@@ -150,7 +150,22 @@ class Bridge:
                 log.debug("no Foxglove view of %s: %s", item.topic, exc)
 
 
+def check_host(cfg: BridgeConfig) -> None:
+    """A WebSocket in clear off loopback shows the robot's streams to the whole network: only with --insecure
+    (``zenoh.insecure``), the same rule as a Zenoh listen endpoint (harvest_core.session)."""
+    from harvest_core.session import loopback_host
+
+    if not cfg.zenoh.insecure and not loopback_host(cfg.host):
+        raise ConfigError(
+            "host",
+            f"refusing to serve ws://{cfg.host}:{cfg.port}: a plain WebSocket off loopback shows the robot's "
+            "streams to anyone on the network; serve on 127.0.0.1 and tunnel (ssh -L), or pass --insecure on a "
+            "trusted network",
+        )
+
+
 def run_bridge(node: ServiceNode, cfg: BridgeConfig) -> None:
+    check_host(cfg)
     try:
         import foxglove
     except ImportError as exc:

@@ -82,6 +82,9 @@ def _foxglove(args: argparse.Namespace) -> int:
     if args.no_raw:
         ov.append("raw=false")
     cfg = _load(BridgeConfig, "foxglove", args, ov)
+    from .bridge import check_host
+
+    check_host(cfg)  # before joining the network
     _run("foxglove", "live Foxglove WebSocket bridge", BridgeConfig, run_bridge, cfg)
     return 0
 

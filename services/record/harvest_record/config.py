@@ -181,7 +181,7 @@ class ReplayConfig(ServiceConfig):
 @dataclass
 class BridgeConfig(ServiceConfig):
     # loopback by default: anyone who reaches the port sees the robot's streams
-    host: str = _h("127.0.0.1", "address to listen on (0.0.0.0 exposes the robot)")
+    host: str = _h("127.0.0.1", "address to listen on (off loopback only with --insecure: it exposes the robot)")
     port: int = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
     keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
     raw: bool = _h(True, "also the harvest protobuf channels themselves (as in a recording)")
