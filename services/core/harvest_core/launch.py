@@ -6,6 +6,7 @@ Manifest::
     name = "demo"
     robot_id = "panda0"
     router_listen = ["tcp/127.0.0.1:7447"]   # the launcher hosts the router: no external one needed
+    insecure = false                          # true: router_listen may be plain tcp/ off loopback (trusted LAN)
     ready_timeout_s = 60
 
     [[process]]

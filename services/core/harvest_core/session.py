@@ -137,7 +137,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     put("scouting/multicast/enabled", settings.multicast_scouting, defaults.multicast_scouting)
     if not file_sets("connect/retry"):
         conf.insert_json5("connect/retry", json.dumps(RECONNECT_RETRY))
-    if not file_sets(MAX_MESSAGE_KEY):
+    if not file_sets(MAX_MESSAGE_KEY):  # (a file that sets Zenoh's own 1 GiB reads as unset: ours applies)
         conf.insert_json5(MAX_MESSAGE_KEY, str(MAX_MESSAGE_BYTES))
     for ov in settings.overrides:
         key, value = ov.split("=", 1)
