@@ -238,3 +238,13 @@ def test_the_foxglove_bridge_serves_off_loopback_only_with_insecure(host, insecu
     else:
         with pytest.raises(ConfigError, match="--insecure"):
             check_host(cfg)
+
+
+def test_a_recorded_command_that_does_not_parse_is_skipped_not_a_traceback(tmp_path, sink):
+    """Intact file, damaged payload: the CRC is the writer's, the bytes are not an ArmCommand."""
+    path = tmp_path / "junk-command.mcap"
+    with RecordingWriter(path, WriterOptions()) as w:
+        w.write(MASKS, make_masks(0, T0_NS).SerializeToString(), T0_NS, T0_NS, perception_pb2.InstanceMasks)
+        w.write(COMMAND, b"\xff\xff\xff\xff", T0_NS + 1, T0_NS, arm_pb2.ArmCommand)
+    rep = Replayer(sink.session, ReplayConfig(input=str(path), actuation=True, fast=True)).run()
+    assert rep.published == {MASKS: 1} and rep.unparseable == {COMMAND: 1}

@@ -225,6 +225,8 @@ def _replay(args: argparse.Namespace) -> int:
             print(f"stamps moved by {', '.join(f'{o:+.3f}' for o in d['restamp_offsets_s'])} s (one per pass)")
         for topic, why in sorted(d["skipped"].items()):
             print(f"  not replayed: {topic} ({why})")
+        for topic, n in sorted(d["unparseable"].items()):
+            print(f"  not replayed: {n} messages on {topic} that do not parse")
     return 0
 
 

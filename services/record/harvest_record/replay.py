@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
+from google.protobuf.message import DecodeError as ProtobufDecodeError
 
 from harvest_core.keys import Stream
 from harvest_core.pubsub import TypedPublisher
@@ -47,6 +48,7 @@ ACTUATION_STREAMS = frozenset(
 )
 # The message types of those streams that carry a command; their header stamp is the publish time (see above).
 COMMAND_MESSAGES = frozenset({"harvest.v1.ArmCommand", "harvest.v1.JointTrajectory", "harvest.v1.GripperCommand"})
+DROP_UNPARSEABLE = "unparseable"  # a recorded payload that is not its stream's message
 LIVE_CHECK_TIMEOUT_S = 1.0  # for the services' liveliness and health replies
 LATENESS_WINDOW = 100_000  # most recent messages kept for the lateness statistics
 
@@ -98,6 +100,7 @@ def stamp_now(message_type, data: bytes, now_ns: int) -> bytes:
 @dataclass
 class ReplayReport:
     published: Counter[str] = field(default_factory=Counter)
+    unparseable: Counter[str] = field(default_factory=Counter)  # recorded payloads that did not parse: not replayed
     loops: int = 0
     duration_s: float = 0.0
     lateness_ms: deque[float] = field(default_factory=lambda: deque(maxlen=LATENESS_WINDOW))  # publish - due
@@ -109,6 +112,7 @@ class ReplayReport:
         late = sorted(self.lateness_ms)
         return {
             "published": dict(self.published),
+            "unparseable": dict(self.unparseable),
             "messages": sum(self.published.values()),
             "loops": self.loops,
             "duration_s": round(self.duration_s, 3),
@@ -245,10 +249,17 @@ class Replayer:
                 rep.lateness_ms.append((self._clock() - due) * 1e3)
             data = msg.data
             message_type = self.plan.streams[msg.topic].message
-            if self._restamper is not None:
-                data = self._restamper.apply(message_type, data)
-            if message_type.DESCRIPTOR.full_name in COMMAND_MESSAGES:
-                data = stamp_now(message_type, data, self._wall_clock_ns())
+            try:
+                if self._restamper is not None:
+                    data = self._restamper.apply(message_type, data)
+                if message_type.DESCRIPTOR.full_name in COMMAND_MESSAGES:
+                    data = stamp_now(message_type, data, self._wall_clock_ns())
+            except ProtobufDecodeError as exc:  # a recorded payload that does not parse: never published
+                self._counters_for(msg.topic).on_dropped(DROP_UNPARSEABLE)
+                rep.unparseable[msg.topic] += 1
+                log.warning("%s: a message on %s does not parse as %s (%s): not replayed", self.cfg.input,
+                            msg.topic, message_type.DESCRIPTOR.full_name, exc)  # fmt: skip
+                continue
             self._publisher(msg.topic).put_bytes(data)
             rep.published[msg.topic] += 1
             if self._progress is not None:
