@@ -22,7 +22,7 @@ from tests.conftest import subprocess_env
 from tests.helpers import REPO, free_port
 
 SECTION = "## Subscribing to the mask stream from another machine"
-PLACEHOLDER = "tcp/robot-host:7447"
+PLACEHOLDER = "tcp/<robot-host>:7447"
 
 
 def readme_snippet() -> str:

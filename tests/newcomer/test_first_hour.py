@@ -171,7 +171,7 @@ def test_status_lists_the_stack(newcomer, stack):
 def test_the_python_subscriber_snippet(newcomer, stack):
     [snippet] = re.findall(r"```python\n(.*?)```", section("Subscribing to the mask stream"), re.S)
     script = newcomer.root / "subscriber.py"
-    script.write_text(snippet.replace("robot-host", "127.0.0.1"))  # the README's placeholder for the robot's host
+    script.write_text(snippet.replace("<robot-host>", "127.0.0.1"))  # the README's placeholder for the robot's host
     cp = newcomer.run(f"python {script}", timeout=120)
     assert cp.returncode == 0, _failed(cp)
     assert cp.stdout.strip(), "the snippet printed nothing"

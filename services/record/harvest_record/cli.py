@@ -84,6 +84,9 @@ def _foxglove(args: argparse.Namespace) -> int:
     if args.no_raw:
         ov.append("raw=false")
     cfg = _load(BridgeConfig, "foxglove", args, ov)
+    from .bridge import check_host
+
+    check_host(cfg)  # before joining the network
     _run("foxglove", "live Foxglove WebSocket bridge", BridgeConfig, run_bridge, cfg)
     return 0
 
@@ -214,10 +217,11 @@ def _replay(args: argparse.Namespace) -> int:
     cfg = _load(ReplayConfig, "replay", args, ov)
     from .replay import plan
 
-    plan(cfg)  # a broken file or unreplayable topic fails here, before joining the network
+    # the whole file is read here: a damaged file or unreplayable topic fails before joining the network
+    checked = plan(cfg)
     with tqdm(unit="msg", desc="replay", disable=not sys.stderr.isatty(), file=sys.stderr) as bar:
         report = _run("replay", "replay an MCAP recording", ReplayConfig,
-                      lambda node, c: run_replay(node, c, bar.update), cfg)  # fmt: skip
+                      lambda node, c: run_replay(node, c, bar.update, checked), cfg)  # fmt: skip
     if report is None:
         return 1
     d = report.to_dict()
@@ -233,6 +237,8 @@ def _replay(args: argparse.Namespace) -> int:
             print(f"stamps moved by {', '.join(f'{o:+.3f}' for o in d['restamp_offsets_s'])} s (one per pass)")
         for topic, why in sorted(d["skipped"].items()):
             print(f"  not replayed: {topic} ({why})")
+        for topic, n in sorted(d["unparseable"].items()):
+            print(f"  not replayed: {n} messages on {topic} that do not parse")
     return 0
 
 
