@@ -70,3 +70,12 @@ def test_the_cli_prints_a_connection_error_without_the_rust_path(caplog):
     err = caplog.text
     assert "cannot join the zenoh network" in err and ".rs:" not in err and ".cargo" not in err, err
     assert "Unable to connect to any of tcp/127.0.0.1:1. " in err
+
+
+def test_open_session_names_an_unresolvable_host():
+    """Before: "Unable to connect to any of [Single(tcp/no-such-host.invalid:7447)]! at /root/.cargo/..."."""
+    from harvest_core.session import SessionError, ZenohSettings, open_session
+
+    with pytest.raises(SessionError, match="cannot resolve host no-such-host.invalid") as info:
+        open_session(ZenohSettings(connect=["tcp/no-such-host.invalid:7447"]), wait_s=0)
+    assert ".rs:" not in str(info.value)

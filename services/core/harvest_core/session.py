@@ -20,6 +20,7 @@ from pathlib import Path
 import zenoh
 
 from .errors import ConfigError, HarvestError
+from .zenoh_errors import connect_failure, retry_log_level
 
 log = logging.getLogger(__name__)
 
@@ -305,14 +306,21 @@ def open_session(
             left = None if deadline is None else deadline - time.monotonic()
             why = refusal(settings) if settings.mode == "client" else None
             if (left is not None and left <= 0) or (stop is not None and stop.is_set()):
-                hint = why or "Is a router running there (`harvest router`)?"
+                what, name_hint = connect_failure(settings.connect, exc)
+                hint = why or name_hint or "Is a router running there (`harvest router`)?"
                 raise SessionError(
-                    f"cannot join the zenoh network as {settings.mode} via {where}: {exc}. {hint}"
+                    f"cannot join the zenoh network as {settings.mode} via {where}: {what}. {hint}"
                 ) from exc
             if why:
                 log.warning("cannot join via %s (attempt %d): %s; retrying in %.1f s", where, attempt, why, delay)
             else:
-                log.warning("no zenoh router at %s yet (attempt %d): retrying in %.1f s", where, attempt, delay)
+                log.log(
+                    retry_log_level(attempt),
+                    "no zenoh router at %s yet (attempt %d): retrying in %.1f s",
+                    where,
+                    attempt,
+                    delay,
+                )
             wait = delay if left is None else min(delay, max(left, 0.0))
             if stop is not None:
                 stop.wait(wait)
