@@ -37,8 +37,66 @@ def test_frame_cache_checks_the_stamp() -> None:
     cache: FrameCache[str] = FrameCache(4)
     cache.put("wrist", 0, 100 * MS, "old run")
     cache.put("wrist", 0, 900 * MS, "restarted camera")  # same seq again after a restart
-    assert cache.get("wrist", 0, 100 * MS) == (Lookup.MISSING, None)
+    assert cache.get("wrist", 0, 100 * MS) == (Lookup.FOUND, "old run")  # each joins its own frame only
     assert cache.get("wrist", 0, 900 * MS) == (Lookup.FOUND, "restarted camera")
+    assert cache.get("wrist", 0, 500 * MS) == (Lookup.MISSING, None)
+
+
+def test_a_forged_frame_reusing_a_real_seq_does_not_replace_the_real_frame() -> None:
+    """Keyed by seq alone, a frame with the real frame's seq and another stamp replaced it: the mask found none."""
+    cache: FrameCache[str] = FrameCache(4)
+    cache.put("wrist", 7, 700 * MS, "real")
+    cache.put("wrist", 7, 701 * MS, "forged")
+    assert cache.get("wrist", 7, 700 * MS) == (Lookup.FOUND, "real")
+
+
+def test_a_flood_of_another_size_on_the_cameras_own_key_cannot_evict_the_frames_masks_refer_to() -> None:
+    """The attack: 2 x 2 frames with new seqs at full rate on camera/wrist/rgbd pushed the real frames out."""
+    cache: FrameCache[str] = FrameCache(3, other_capacity=2)
+    real = (640, 480)
+    cache.put("wrist", 1, 1 * MS, "real1", real)
+    cache.expect("wrist", real)  # a mask message of this camera told its frames' size
+    cache.put("wrist", 2, 2 * MS, "real2", real)
+    for seq in range(100, 10_100):
+        cache.put("wrist", seq, seq * MS, "junk", (2, 2))
+    assert cache.get("wrist", 1, 1 * MS) == (Lookup.FOUND, "real1")
+    assert cache.get("wrist", 2, 2 * MS) == (Lookup.FOUND, "real2")
+    assert cache.get("wrist", 10_099, 10_099 * MS) == (Lookup.FOUND, "junk")  # kept apart, not refused
+    assert len(cache) == 4  # 2 real + the 2 slots of the other sizes
+    assert cache.get("wrist", 3, 3 * MS) == (Lookup.WAIT, None)  # the junk's stamps do not make "newest"
+
+
+def test_frames_cached_before_the_size_was_known_move_aside_when_a_mask_tells_it() -> None:
+    cache: FrameCache[str] = FrameCache(2, other_capacity=2)
+    cache.put("wrist", 1, 1 * MS, "real", (640, 480))
+    cache.put("wrist", 2, 2 * MS, "junk", (2, 2))
+    cache.put("wrist", 3, 3 * MS, "junk", (2, 2))  # one pool before any mask: the real frame is evicted...
+    assert cache.get("wrist", 1, 1 * MS)[0] is Lookup.MISSING
+    cache.put("wrist", 4, 4 * MS, "real4", (640, 480))
+    cache.expect("wrist", (640, 480))  # ...from now on the junk competes only with itself
+    for seq in range(5, 50):
+        cache.put("wrist", seq, seq * MS, "junk", (2, 2))
+    assert cache.get("wrist", 4, 4 * MS) == (Lookup.FOUND, "real4")
+    cache.expect("nobody", (2, 2))  # masks never open a camera
+    assert cache.expected_size("nobody") is None and cache.expected_size("wrist") == (640, 480)
+
+
+def test_the_rate_bound_admits_at_most_max_rate_per_camera_and_pool() -> None:
+    now = [0.0]
+    cache: FrameCache[str] = FrameCache(4, other_capacity=2, max_rate_hz=10.0, clock=lambda: now[0])
+    cache.put("wrist", 0, 0, "real", (640, 480))
+    cache.expect("wrist", (640, 480))
+    admitted = 0
+    for i in range(1000):  # 1 s of a 1 kHz flood of 2 x 2 frames
+        now[0] = i / 1000
+        admitted += cache.admit("wrist", (2, 2)) is None
+    assert 10 <= admitted <= 10 + 2  # the rate, plus the burst of its pool
+    assert [cache.admit("wrist", (640, 480)) for _ in range(4)] == [None] * 4  # the main pool's own tokens
+    assert cache.admit("wrist", (640, 480)) == "rate_limited"
+    now[0] += 0.15  # 1.5 frames' worth at 10 Hz
+    assert cache.admit("wrist", (640, 480)) is None
+    small = FrameCache[str](1, max_cameras=1)
+    assert small.admit("a") is None and small.admit("b") == "too_many_cameras"
 
 
 def test_joint_history_interpolates_between_bracketing_states() -> None:

@@ -148,7 +148,23 @@ class LocaliserConfig(ServiceConfig):
     camera_id: str = "wrist"
     ttl_s: float = 2.0  # targets are stale after stamp + ttl (robot clock)
     max_targets: int = 16
-    frame_cache_size: int = 16  # recent frames kept by (camera, seq) for their depth
+    frame_cache_size: int = 16  # recent frames kept by (camera, seq, stamp) for their depth
+    # Frames of another size than the one the camera's masks refer to are kept apart, in this many slots: a flood
+    # of them (2 x 2 frames on the camera's own key) evicts only its own kind, never the frames masks come for.
+    other_size_cache_size: int = 4
+    # Frames admitted per camera and second (per pool), checked before a frame is copied; beyond it rate_limited.
+    max_frame_rate_hz: float = 120.0
+    # The camera's frame size; frames of another size are dropped (wrong_size) before the cache. 0: any size,
+    # the size the masks refer to is learned from their image size (and other sizes kept apart, as above).
+    expected_width: int = 0
+    expected_height: int = 0
+    # Bounded work per mask message: more instances than this is refused whole (too_many_instances) before any
+    # mask is decoded; the default is what the perception outputs at most (its max_det, 300).
+    max_instances: int = 300
+    # A message whose localisation takes longer than this (wall clock) is abandoned (over_budget); the loop goes on.
+    message_budget_s: float = 1.0
+    max_pending: int = 32  # mask messages waiting for their frame; beyond it the oldest is dropped (pending_full)
+    masks_queue_size: int = 64  # mask messages received and not yet taken by the loop; beyond it queue_full
     joint_history_size: int = 2000  # joint states kept (2 s at 1 kHz)
     joint_window_s: float = 0.05  # the joint state used must lie within this of the capture stamp
     pending_timeout_s: float = 0.5  # how long a mask may wait (wall clock) for its frame / a later joint state
@@ -165,9 +181,31 @@ class LocaliserConfig(ServiceConfig):
             raise ConfigError("max_targets", "must be >= 1")
         if self.frame_cache_size < 1:
             raise ConfigError("frame_cache_size", "must be >= 1")
+        if not 1 <= self.other_size_cache_size <= 64:
+            raise ConfigError("other_size_cache_size", f"must be in [1, 64], got {self.other_size_cache_size}")
+        if not 1.0 <= self.max_frame_rate_hz <= 10_000.0:
+            raise ConfigError("max_frame_rate_hz", f"must be in [1, 10000], got {self.max_frame_rate_hz}")
+        for name in ("expected_width", "expected_height"):
+            if not 0 <= getattr(self, name) <= 16384:
+                raise ConfigError(name, f"must be in [0, 16384] (0 = any), got {getattr(self, name)}")
+        if (self.expected_width == 0) != (self.expected_height == 0):
+            raise ConfigError("expected_width", "set both expected_width and expected_height, or neither")
+        if not 1 <= self.max_instances <= 100_000:
+            raise ConfigError("max_instances", f"must be in [1, 100000], got {self.max_instances}")
+        if not 0.0 < self.message_budget_s <= 60.0:
+            raise ConfigError("message_budget_s", f"must be in (0, 60], got {self.message_budget_s}")
+        if not 1 <= self.max_pending <= 4096:
+            raise ConfigError("max_pending", f"must be in [1, 4096], got {self.max_pending}")
+        if not 1 <= self.masks_queue_size <= 4096:
+            raise ConfigError("masks_queue_size", f"must be in [1, 4096], got {self.masks_queue_size}")
         if self.joint_history_size < 2:
             raise ConfigError("joint_history_size", "must be >= 2")
         if not 0.0 < self.joint_window_s <= 5.0:
             raise ConfigError("joint_window_s", f"must be in (0, 5], got {self.joint_window_s}")
         if not 0.0 <= self.pending_timeout_s <= 10.0:
             raise ConfigError("pending_timeout_s", f"must be in [0, 10], got {self.pending_timeout_s}")
+
+    @property
+    def expected_size(self) -> tuple[int, int] | None:
+        """(width, height) of the camera's frames when configured, else None (any size)."""
+        return (self.expected_width, self.expected_height) if self.expected_width else None

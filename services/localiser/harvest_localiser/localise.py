@@ -8,7 +8,9 @@ state nearest the capture stamp. Pure: arrays and protobuf messages in, dataclas
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +24,24 @@ from harvest_core.transforms import set_pose, transform_points
 
 from .config import LocalisationConfig
 from .depth import DepthEstimate, MaskCrop, estimate_depth
-from .errors import BAD_MASK, EMPTY_MASK, LOW_SCORE, NO_DEPTH, OUT_OF_WORKSPACE, Rejected
+from .errors import (
+    BAD_BOX,
+    BAD_MASK,
+    BAD_OCCLUSION,
+    BAD_SCORE,
+    EMPTY_MASK,
+    LOW_SCORE,
+    NO_DEPTH,
+    OUT_OF_WORKSPACE,
+    LocaliserError,
+    Rejected,
+)
+
+BOX_SLACK_PX = 1.0  # perception clips its boxes to the frame; this much float rounding is tolerated
+
+
+class OverBudget(LocaliserError):
+    """A mask message's localisation ran past its time budget: abandoned whole."""
 from .picking import PickingPixel, picking_pixel_crop
 
 
@@ -113,6 +132,22 @@ def localise_instance(
     )
 
 
+def check_instance(inst: perception_pb2.InstanceMask, width: int, height: int) -> None:
+    """Refuse an instance whose score, box or occlusion ratio is out of range, before its mask is decoded."""
+    score = float(inst.score)
+    if not 0.0 <= score <= 1.0:  # NaN fails both comparisons
+        raise Rejected(BAD_SCORE, f"score {score} is not in [0, 1]")
+    occlusion = float(inst.occlusion_ratio)
+    if inst.HasField("visible_mask") and not (occlusion == -1.0 or 0.0 <= occlusion <= 1.0):
+        raise Rejected(BAD_OCCLUSION, f"occlusion ratio {occlusion} is neither -1 nor in [0, 1]")
+    if inst.HasField("box"):
+        b = inst.box
+        x0, y0, x1, y1 = float(b.x_min), float(b.y_min), float(b.x_max), float(b.y_max)
+        s = BOX_SLACK_PX
+        if not (-s <= x0 <= x1 <= width + s and -s <= y0 <= y1 <= height + s):  # NaN fails too
+            raise Rejected(BAD_BOX, f"box ({x0}, {y0}, {x1}, {y1}) is not inside the {width}x{height} frame")
+
+
 def mask_crop(msg: perception_pb2.CompactMask, width: int, height: int) -> MaskCrop:
     # Bounds first: a crop that cannot fit the depth frame is refused before anything is allocated for it.
     if msg.x + msg.width > width or msg.y + msg.height > height:
@@ -131,16 +166,25 @@ def localise_masks(
     t_base_camera: np.ndarray,
     cfg: LocalisationConfig,
     max_targets: int | None = None,
+    deadline: float | None = None,
+    clock: Callable[[], float] = time.monotonic,
 ) -> tuple[list[Target], Counter[str]]:
-    """Targets of every instance, ordered by harvest priority, and the count of rejects by reason."""
+    """Targets of every instance, ordered by harvest priority, and the count of rejects by reason.
+
+    With ``deadline`` (on ``clock``), :class:`OverBudget` is raised as soon as an instance ends past it: the
+    message's work is bounded by the deadline plus one instance's (itself bounded: crops fit the frame, the
+    depth fit subsamples)."""
     rejects: Counter[str] = Counter()
     h, w = depth_mm.shape
     if (masks.image_width and masks.image_width != w) or (masks.image_height and masks.image_height != h):
         rejects[BAD_MASK] += len(masks.instances)
         return [], rejects
     targets: list[Target] = []
-    for inst in masks.instances:
+    for k, inst in enumerate(masks.instances):
+        if deadline is not None and k and clock() > deadline:
+            raise OverBudget(f"{k} of {len(masks.instances)} instances done when the budget ran out")
         try:
+            check_instance(inst, w, h)
             crop = mask_crop(inst.amodal_mask, w, h)
             targets.append(
                 localise_instance(

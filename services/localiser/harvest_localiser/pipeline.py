@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,14 +23,25 @@ from harvest_core.frames import AnyRgbdFrame, RgbdFrameView, decode_depth
 
 from .clock import ClockMonitor
 from .config import LocaliserConfig
-from .errors import BAD_JOINT_STATE, NO_FRAME, NO_JOINT_STATE, Rejected
+from .errors import (
+    BAD_FRAME,
+    BAD_JOINT_STATE,
+    NO_FRAME,
+    NO_JOINT_STATE,
+    OVER_BUDGET,
+    PENDING_FULL,
+    TOO_MANY_INSTANCES,
+    WRONG_CAMERA,
+    WRONG_SIZE,
+    Rejected,
+)
 from .kinematics import HandKinematics, arm_positions
-from .localise import Target, localise_masks, targets_msg
+from .localise import OverBudget, Target, localise_masks, targets_msg
 from .sync import FrameCache, JointHistory, Lookup
 
 log = logging.getLogger(__name__)
 
-BAD_FRAME = "bad_frame"
+__all__ = ["BAD_FRAME", "CachedFrame", "LocaliserPipeline", "Outcome"]
 
 
 @dataclass
@@ -64,11 +76,24 @@ class _Pending:
 
 
 class LocaliserPipeline:
-    def __init__(self, cfg: LocaliserConfig, kinematics: HandKinematics | None = None) -> None:
+    """``clock``: the monotonic clock of the rate bound and the per-message budget (tests pass their own)."""
+
+    def __init__(
+        self,
+        cfg: LocaliserConfig,
+        kinematics: HandKinematics | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.cfg = cfg
         self.kinematics = kinematics or HandKinematics(cfg.urdf_path or None, cfg.hand_frame)
         self.t_hand_camera = cfg.localisation.hand_eye.t_hand_camera
-        self.frames: FrameCache[CachedFrame] = FrameCache(cfg.frame_cache_size)
+        self._clock = clock
+        self.frames: FrameCache[CachedFrame] = FrameCache(
+            cfg.frame_cache_size,
+            other_capacity=cfg.other_size_cache_size,
+            max_rate_hz=cfg.max_frame_rate_hz,
+            clock=clock,
+        )
         self.joints = JointHistory(cfg.joint_history_size)
         self._pending: deque[_Pending] = deque()
         self._output_seq = 0
@@ -77,15 +102,27 @@ class LocaliserPipeline:
 
     # ---- inputs (Zenoh callback threads) -------------------------------------------------------------
     def add_frame(self, frame: AnyRgbdFrame) -> None:
-        """Cache a frame's depth and intrinsics; raises Rejected(bad_frame) on an inconsistent frame.
+        """Cache a frame's depth and intrinsics, or raise :class:`Rejected` with the reason it is not cached.
 
-        A :class:`RgbdFrameView` (the service's subscriber) keeps a copy of its depth only, not the payload."""
+        Every check comes before the copy: the camera id, the intrinsics, the size against them and against the
+        configured camera size, the camera's rate bound. A :class:`RgbdFrameView` (the service's subscriber)
+        keeps a copy of its depth only, not the payload."""
+        camera_id = frame.camera_id or (self.cfg.camera_id if self.cfg.camera_id != "*" else "")
+        if self.cfg.camera_id != "*" and camera_id != self.cfg.camera_id:
+            raise Rejected(WRONG_CAMERA, f"frame of camera '{camera_id}' on camera '{self.cfg.camera_id}''s key")
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
         except CameraModelError as exc:
             raise Rejected(BAD_FRAME, str(exc)) from None
-        if (cam.width, cam.height) != (frame.width, frame.height):
-            raise Rejected(BAD_FRAME, f"intrinsics {cam.width}x{cam.height} != frame {frame.width}x{frame.height}")
+        size = (int(frame.width), int(frame.height))
+        if (cam.width, cam.height) != size:
+            raise Rejected(WRONG_SIZE, f"intrinsics {cam.width}x{cam.height} != frame {size[0]}x{size[1]}")
+        expected = self.cfg.expected_size
+        if expected is not None and size != expected:
+            raise Rejected(WRONG_SIZE, f"frame {size[0]}x{size[1]}, the camera's is {expected[0]}x{expected[1]}")
+        refused = self.frames.admit(camera_id, size)
+        if refused is not None:
+            raise Rejected(refused, f"frame of camera '{camera_id}' ({size[0]}x{size[1]}) not cached")
         light: AnyRgbdFrame
         if isinstance(frame, RgbdFrameView):
             light = frame.without_rgb()  # only the depth is needed; do not hold frames' colour in memory
@@ -93,8 +130,7 @@ class LocaliserPipeline:
             light = camera_pb2.RgbdFrame()
             light.CopyFrom(frame)
             light.ClearField("rgb")
-        if not self.frames.put(frame.camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam)):
-            raise Rejected(BAD_FRAME, f"too many camera ids; frames of '{frame.camera_id}' are not cached")
+        self.frames.put(camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam), size)
         self.clock.on_frame(frame.header.stamp_ns)
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
@@ -106,13 +142,23 @@ class LocaliserPipeline:
 
     # ---- mask messages -------------------------------------------------------------------------------
     def submit(self, masks: perception_pb2.InstanceMasks, now: float | None = None) -> list[Outcome]:
-        now = time.monotonic() if now is None else now
+        now = self._clock() if now is None else now
+        n = len(masks.instances)  # a count: nothing of the instances is read (or decoded) to refuse them
+        if n > self.cfg.max_instances:
+            log.debug("masks seq %d: %d instances > max_instances %d", masks.header.seq, n, self.cfg.max_instances)
+            return [Outcome(masks.header.seq, rejects=Counter({TOO_MANY_INSTANCES: 1}), dropped=TOO_MANY_INSTANCES)]
+        out: list[Outcome] = []
+        while len(self._pending) >= self.cfg.max_pending:
+            out.append(self._drop(self._pending.popleft(), PENDING_FULL, "", per_message=True))
+        if masks.image_width and masks.image_height:
+            # the size of the frames this camera's masks refer to: other sizes are cached apart (sync.FrameCache)
+            self.frames.expect(masks.camera_id, (int(masks.image_width), int(masks.image_height)))
         self._pending.append(_Pending(masks, now, now + self.cfg.pending_timeout_s))
-        return self.poll(now)
+        return out + self.poll(now)
 
     def poll(self, now: float | None = None) -> list[Outcome]:
         """Resolve every pending message that can be resolved now (in arrival order)."""
-        now = time.monotonic() if now is None else now
+        now = self._clock() if now is None else now
         out: list[Outcome] = []
         keep: deque[_Pending] = deque()
         while self._pending:
@@ -129,8 +175,8 @@ class LocaliserPipeline:
     def pending(self) -> int:
         return len(self._pending)
 
-    def _drop(self, p: _Pending, reason: str, detail: str = "") -> Outcome:
-        n = max(len(p.masks.instances), 1)
+    def _drop(self, p: _Pending, reason: str, detail: str = "", per_message: bool = False) -> Outcome:
+        n = 1 if per_message else max(len(p.masks.instances), 1)
         log.debug("masks seq %d: %s %s", p.masks.header.seq, reason, detail)
         return Outcome(p.masks.header.seq, rejects=Counter({reason: n}), dropped=reason)
 
@@ -147,6 +193,8 @@ class LocaliserPipeline:
             return None
         if joint is None:
             return self._drop(p, NO_JOINT_STATE, f"none within {self.cfg.joint_window_s} s of {hdr.stamp_ns}")
+        # the budget counts from here: the work of this message, not its wait for the frame
+        deadline = self._clock() + self.cfg.message_budget_s
         try:
             depth = frame.depth_mm()
         except DecodeError as exc:
@@ -155,9 +203,20 @@ class LocaliserPipeline:
             t_base_camera = self.kinematics.t_base_hand(joint.q) @ self.t_hand_camera
         except Rejected as exc:
             return self._drop(p, BAD_JOINT_STATE, exc.detail)
-        targets, rejects = localise_masks(
-            p.masks, depth, frame.camera, t_base_camera, self.cfg.localisation, self.cfg.max_targets
-        )
+        try:
+            targets, rejects = localise_masks(
+                p.masks,
+                depth,
+                frame.camera,
+                t_base_camera,
+                self.cfg.localisation,
+                self.cfg.max_targets,
+                deadline=deadline,
+                clock=self._clock,
+            )
+        except OverBudget as exc:
+            log.debug("masks seq %d abandoned: %s", hdr.seq, exc)
+            return self._drop(p, OVER_BUDGET, str(exc), per_message=True)
         msg = targets_msg(
             targets, hdr.stamp_ns, hdr.seq, self.cfg.robot_id, self.cfg.ttl_s, self._output_seq, t_base_camera
         )

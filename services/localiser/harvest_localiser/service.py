@@ -4,8 +4,10 @@ Subscribes  harvest/<robot>/perception/masks (InstanceMasks, FIFO), harvest/<rob
             (RgbdFrame, cached by (camera, seq)), harvest/<robot>/arm/joint_state (JointState, history).
 Publishes   harvest/<robot>/localiser/targets (PickingTargets, one message per mask message whose frame
             and joint state were found; targets ordered by harvest priority).
-Counts      per stream on the health queryable: no_frame, no_joint_state, bad_frame, bad_joint_state, and per
-            instance bad_mask, empty_mask, low_score, no_depth, out_of_workspace.
+Counts      per stream on the health queryable. Frames: bad_frame, wrong_size, wrong_camera, rate_limited,
+            too_many_cameras. Mask messages, per instance: no_frame, no_joint_state, bad_joint_state, bad_mask,
+            bad_score, bad_box, bad_occlusion, empty_mask, low_score, no_depth, out_of_workspace; per message:
+            too_many_instances, over_budget, pending_full, queue_full, handler_error.
 Info        clock_offset_ms: median of (frame stamp - robot clock at the frame's arrival, estimated from the
             newest joint state); about minus the capture latency when the clocks agree. clock_warning when
             frames are stamped ahead of the robot clock (> joint_window_s) or lag it by > 0.5 s.
@@ -38,6 +40,11 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
     pipeline = LocaliserPipeline(cfg, HandKinematics(cfg.urdf_path or None, cfg.hand_frame))  # URDF loads here
     node.info["depth_strategy"] = cfg.localisation.depth_strategy
     node.info["t_hand_camera"] = repr(cfg.localisation.hand_eye.t_hand_camera.round(6).tolist())
+    node.info["bounds"] = (
+        f"max_instances {cfg.max_instances}, message_budget_s {cfg.message_budget_s:g}, "
+        f"max_frame_rate_hz {cfg.max_frame_rate_hz:g}, camera size "
+        + ("%dx%d" % cfg.expected_size if cfg.expected_size else "from the masks")
+    )
 
     def guarded(add, counters):
         def on_message(item) -> None:
@@ -60,7 +67,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         decoder=RgbdFrameView.parse,  # the pixels stay in the payload: no protobuf copies
     )
     node.subscriber("joint_state", on_message=guarded(pipeline.add_joint_state, node.counters_for(joint_key)))
-    masks = node.subscriber("masks")
+    masks = node.subscriber("masks", capacity=cfg.masks_queue_size)
     targets = node.publisher("targets")
     counters = masks.counters
 

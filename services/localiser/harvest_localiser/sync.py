@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import bisect
 import threading
+import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 from typing import Generic, TypeVar
@@ -36,52 +38,159 @@ class Lookup(Enum):
     MISSING = "missing"  # will not come: evicted, never received, or outside the window
 
 
+class Pool(Enum):
+    """Where a camera's frame is kept: the size its masks refer to (or any size before a mask told), or another."""
+
+    MAIN = "main"
+    OTHER = "other"
+
+
+class _TokenBucket:
+    """At most ``rate_hz`` admissions a second on average, bursts up to ``burst``."""
+
+    def __init__(self, rate_hz: float, burst: float, now: float) -> None:
+        self.rate_hz, self.burst = rate_hz, burst
+        self.tokens, self.t = burst, now
+
+    def take(self, now: float) -> bool:
+        self.tokens = min(self.burst, self.tokens + max(0.0, now - self.t) * self.rate_hz)
+        self.t = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
+class _Camera(Generic[F]):
+    def __init__(self) -> None:
+        self.pools: dict[Pool, OrderedDict[tuple[int, int], tuple[tuple[int, int] | None, F]]] = {
+            Pool.MAIN: OrderedDict(),
+            Pool.OTHER: OrderedDict(),
+        }
+        self.buckets: dict[Pool, _TokenBucket] = {}
+        self.newest: tuple[int, int] | None = None  # (seq, stamp_ns) of the newest frame of the main pool
+        self.size: tuple[int, int] | None = None  # (width, height) the masks of this camera refer to
+
+
 class FrameCache(Generic[F]):
-    """The ``capacity`` most recent frames **of each camera**, keyed by (camera_id, seq), stamp-checked on lookup.
+    """The ``capacity`` most recent frames **of each camera**, keyed by (camera_id, seq, stamp_ns).
 
     Per camera, so that a busy (or hostile) camera id can never evict another camera's frames; at most
     ``max_cameras`` cameras are tracked and frames of further ones are refused (``put`` returns False).
+
+    Within a camera, frames of the size its masks refer to (:meth:`expect`, from each mask message's image size)
+    are kept apart from frames of any other size: ``capacity`` for the first, ``other_capacity`` for the rest. A
+    flood of frames of another size on the camera's own key (2 x 2 pixels, new seqs) then only evicts its own
+    kind, never the frames the masks come for. Before any mask told the size, every frame is in the main pool.
+    ``max_rate_hz`` bounds, per camera and pool, how many frames a second are admitted at all (:meth:`admit`,
+    before the frame is copied). A frame is keyed by its stamp as well as its seq, so a forged frame that reuses
+    a real frame's seq cannot replace it.
     """
 
-    def __init__(self, capacity: int, max_cameras: int = 8) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        max_cameras: int = 8,
+        other_capacity: int = 4,
+        max_rate_hz: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         if max_cameras < 1:
             raise ValueError("max_cameras must be >= 1")
+        if other_capacity < 1:
+            raise ValueError("other_capacity must be >= 1")
+        if max_rate_hz is not None and not max_rate_hz > 0:
+            raise ValueError("max_rate_hz must be > 0")
         self.capacity = capacity
+        self.other_capacity = other_capacity
         self.max_cameras = max_cameras
-        self._frames: dict[str, OrderedDict[int, tuple[int, F]]] = {}
-        self._newest: dict[str, tuple[int, int]] = {}  # camera -> (seq, stamp_ns) of the newest frame
+        self.max_rate_hz = max_rate_hz
+        self._clock = clock
+        self._cameras: dict[str, _Camera[F]] = {}
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
         with self._lock:
-            return sum(len(f) for f in self._frames.values())
+            return sum(len(p) for c in self._cameras.values() for p in c.pools.values())
 
-    def put(self, camera_id: str, seq: int, stamp_ns: int, frame: F) -> bool:
+    def _camera(self, camera_id: str) -> _Camera[F] | None:
+        cam = self._cameras.get(camera_id)
+        if cam is None and len(self._cameras) < self.max_cameras:
+            cam = self._cameras[camera_id] = _Camera()
+        return cam
+
+    def expect(self, camera_id: str, size: tuple[int, int]) -> None:
+        """The (width, height) of the frames this camera's masks refer to; frames of other sizes move aside."""
         with self._lock:
-            frames = self._frames.get(camera_id)
-            if frames is None:
-                if len(self._frames) >= self.max_cameras:
-                    return False
-                frames = self._frames[camera_id] = OrderedDict()
-            frames.pop(seq, None)
-            frames[seq] = (stamp_ns, frame)
-            while len(frames) > self.capacity:
+            cam = self._cameras.get(camera_id)  # masks never open a camera: their camera ids cannot fill the cache
+            if cam is None or cam.size == size:
+                return
+            cam.size = size
+            main, other = cam.pools[Pool.MAIN], cam.pools[Pool.OTHER]
+            for key in [k for k, (s, _) in main.items() if s is not None and s != size]:
+                other[key] = main.pop(key)
+            for key in [k for k, (s, _) in other.items() if s == size]:
+                main[key] = other.pop(key)
+            for pool, cap in ((main, self.capacity), (other, self.other_capacity)):
+                while len(pool) > cap:
+                    pool.popitem(last=False)
+
+    def expected_size(self, camera_id: str) -> tuple[int, int] | None:
+        with self._lock:
+            cam = self._cameras.get(camera_id)
+            return cam.size if cam is not None else None
+
+    def _pool(self, cam: _Camera[F], size: tuple[int, int] | None) -> Pool:
+        return Pool.OTHER if cam.size is not None and size is not None and size != cam.size else Pool.MAIN
+
+    def admit(self, camera_id: str, size: tuple[int, int] | None = None) -> str | None:
+        """None when a frame of this camera and size may be cached now (it takes its place in the rate bound),
+        else why not: ``too_many_cameras`` or ``rate_limited``. Cheap: called before the frame is copied."""
+        with self._lock:
+            cam = self._camera(camera_id)
+            if cam is None:
+                return "too_many_cameras"
+            if self.max_rate_hz is None:
+                return None
+            pool = self._pool(cam, size)
+            now = self._clock()
+            bucket = cam.buckets.get(pool)
+            if bucket is None:
+                burst = max(1.0, float(self.capacity if pool is Pool.MAIN else self.other_capacity))
+                bucket = cam.buckets[pool] = _TokenBucket(self.max_rate_hz, burst, now)
+            return None if bucket.take(now) else "rate_limited"
+
+    def put(self, camera_id: str, seq: int, stamp_ns: int, frame: F, size: tuple[int, int] | None = None) -> bool:
+        with self._lock:
+            cam = self._camera(camera_id)
+            if cam is None:
+                return False
+            pool = self._pool(cam, size)
+            frames = cam.pools[pool]
+            key = (seq, stamp_ns)
+            frames.pop(key, None)
+            frames[key] = (size, frame)
+            cap = self.capacity if pool is Pool.MAIN else self.other_capacity
+            while len(frames) > cap:
                 frames.popitem(last=False)
-            newest = self._newest.get(camera_id)
-            # A clock that went back restarts "newest" too, else masks of the new timeline could never WAIT.
-            if newest is None or stamp_ns >= newest[1] or stamp_ns < newest[1] - RESTART_GAP_NS:
-                self._newest[camera_id] = (seq, stamp_ns)
+            if pool is Pool.MAIN:
+                newest = cam.newest
+                # A clock that went back restarts "newest" too, else masks of the new timeline could never WAIT.
+                if newest is None or stamp_ns >= newest[1] or stamp_ns < newest[1] - RESTART_GAP_NS:
+                    cam.newest = (seq, stamp_ns)
             return True
 
     def get(self, camera_id: str, seq: int, stamp_ns: int) -> tuple[Lookup, F | None]:
         with self._lock:
-            frames = self._frames.get(camera_id)
-            item = frames.get(seq) if frames is not None else None
-            if item is not None and item[0] == stamp_ns:
-                return Lookup.FOUND, item[1]
-            newest = self._newest.get(camera_id)
+            cam = self._cameras.get(camera_id)
+            if cam is not None:
+                for frames in cam.pools.values():
+                    item = frames.get((seq, stamp_ns))
+                    if item is not None:
+                        return Lookup.FOUND, item[1]
+            newest = cam.newest if cam is not None else None
             if newest is None or stamp_ns > newest[1]:
                 return Lookup.WAIT, None
             return Lookup.MISSING, None
