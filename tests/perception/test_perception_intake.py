@@ -74,3 +74,36 @@ def test_instance_masks_round_trip(codec):
     )
     np.testing.assert_array_equal(decode_mask(m.amodal_mask, 40, 50), inst.full_mask(40, 50))
     assert msg.timings.total_ms == pytest.approx(6.0) and (msg.header.seq, msg.header.stamp_ns) == (4, 9)
+
+
+def test_a_half_set_intrinsics_size_disagrees_and_is_refused_before_decoding():
+    """Intrinsics of width 0 and height 16 on a 64 x 48 frame passed: only a fully set size was compared."""
+    for w, h in ((0, 16), (64, 0), (0, 48)):
+        frame = _frame()
+        frame.intrinsics.width, frame.intrinsics.height = w, h
+        frame.rgb = b""  # would not decode: refused by its size first
+        out = FrameIntake().rgb(frame)
+        assert isinstance(out, Rejected) and out.reason == "wrong_size" and f"intrinsics are {w}x{h}" in out.detail
+
+
+def test_a_frame_whose_decoding_ran_past_the_budget_is_abandoned_before_inference():
+    now = [0.0]
+
+    def clock() -> float:  # each reading: 0.3 s of work
+        now[0] += 0.3
+        return now[0]
+
+    out = FrameIntake(budget_s=0.2, clock=clock).rgb(_frame())
+    assert isinstance(out, Rejected) and out.reason == "over_budget" and "budget 0.2 s" in out.detail
+    assert FrameIntake(budget_s=1.0, clock=clock).rgb(_frame()).shape == (48, 64, 3)
+    assert FrameIntake(clock=clock).rgb(_frame()).shape == (48, 64, 3)  # no budget: none checked
+
+
+def test_the_oracle_refuses_a_ground_truth_message_over_max_det_whole():
+    from harvest_perception.oracle import refusal
+
+    msg = perception_pb2.InstanceMasks()
+    msg.instances.extend([perception_pb2.InstanceMask(score=1.0)] * 301)
+    assert refusal(msg, 300) == "too_many_instances"
+    del msg.instances[300:]
+    assert refusal(msg, 300) is None

@@ -36,13 +36,13 @@ from .errors import (
     LocaliserError,
     Rejected,
 )
+from .picking import PickingPixel, picking_pixel_crop
 
 BOX_SLACK_PX = 1.0  # perception clips its boxes to the frame; this much float rounding is tolerated
 
 
 class OverBudget(LocaliserError):
     """A mask message's localisation ran past its time budget: abandoned whole."""
-from .picking import PickingPixel, picking_pixel_crop
 
 
 @dataclass(frozen=True)

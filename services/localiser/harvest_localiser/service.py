@@ -43,7 +43,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
     node.info["bounds"] = (
         f"max_instances {cfg.max_instances}, message_budget_s {cfg.message_budget_s:g}, "
         f"max_frame_rate_hz {cfg.max_frame_rate_hz:g}, camera size "
-        + ("%dx%d" % cfg.expected_size if cfg.expected_size else "from the masks")
+        + (f"{cfg.expected_width}x{cfg.expected_height}" if cfg.expected_size else "from the masks")
     )
 
     def guarded(add, counters):

@@ -85,6 +85,9 @@ class PerceptionConfig(ServiceConfig):
     expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
     expected_height: int = 0
     max_frame_pixels: int = 4096 * 4096  # larger frames are dropped as wrong_size (protects memory)
+    # Bounded work per frame: a frame whose decoding (and input sizing) took longer than this is abandoned before
+    # inference (over_budget); the stream goes on with the next.
+    frame_budget_s: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -131,6 +134,8 @@ class PerceptionConfig(ServiceConfig):
             raise ConfigError("expected_width", "set both expected_width and expected_height, or neither")
         if self.max_frame_pixels < 1:
             raise ConfigError("max_frame_pixels", "must be >= 1")
+        if not 0.0 < self.frame_budget_s <= 60.0:
+            raise ConfigError("frame_budget_s", f"must be in (0, 60], got {self.frame_budget_s}")
         for name in ("input_size", "min_input_size"):
             value = getattr(self, name)
             if value < 0 or value % 32 or (name == "min_input_size" and value == 0):

@@ -5,6 +5,8 @@ Pure (no Zenoh): the service feeds it frames and counts what it says; the tests 
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,18 +22,38 @@ __all__ = ["FrameIntake", "Rejected", "SeqTracker"]
 class Rejected:
     """Why a frame was not segmented: ``reason`` is the drop-reason counter name, ``detail`` goes to the log."""
 
-    reason: str  # wrong_size | undecodable
+    reason: str  # wrong_size | undecodable | over_budget
     detail: str
 
 
 class FrameIntake:
-    """Decodes frames to HxWx3 uint8 RGB, refusing wrong sizes and payloads that do not decode."""
+    """Decodes frames to HxWx3 uint8 RGB, refusing wrong sizes and payloads that do not decode.
 
-    def __init__(self, expected_hw: tuple[int, int] | None = None, max_pixels: int = 4096 * 4096) -> None:
+    Every size check comes before the decoder: a frame whose size disagrees with its intrinsics, with the
+    expected size or with ``max_pixels`` is never decoded. With ``budget_s``, a frame whose decoding ran longer
+    than that (on ``clock``) is refused as ``over_budget``: its inference is not worth starting."""
+
+    def __init__(
+        self,
+        expected_hw: tuple[int, int] | None = None,
+        max_pixels: int = 4096 * 4096,
+        budget_s: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self.expected_hw = expected_hw
         self.max_pixels = max_pixels
+        self.budget_s = budget_s
+        self.clock = clock
+
+    def over_budget(self, frame: AnyRgbdFrame, t0: float) -> Rejected | None:
+        """``over_budget`` when the work on this frame since ``t0`` (on ``clock``) ran past the budget."""
+        elapsed = self.clock() - t0
+        if self.budget_s is not None and elapsed > self.budget_s:
+            return Rejected("over_budget", f"frame seq {frame.header.seq}: {elapsed:.2f} s > budget {self.budget_s} s")
+        return None
 
     def rgb(self, frame: AnyRgbdFrame) -> np.ndarray | Rejected:
+        t0 = self.clock()
         h, w = frame.height, frame.width
         if h == 0 or w == 0:
             return Rejected("wrong_size", f"frame seq {frame.header.seq} declares {w}x{h}")
@@ -41,7 +63,8 @@ class FrameIntake:
         if h * w > self.max_pixels:
             return Rejected("wrong_size", f"frame seq {frame.header.seq} is {w}x{h}, over {self.max_pixels} pixels")
         intr = frame.intrinsics
-        if intr.width and intr.height and (intr.width, intr.height) != (w, h):
+        # intrinsics that give a size must give this one, both sides of it (a half-set size disagrees too)
+        if (intr.width or intr.height) and (intr.width, intr.height) != (w, h):
             return Rejected(
                 "wrong_size",
                 f"frame seq {frame.header.seq} is {w}x{h} but its intrinsics are {intr.width}x{intr.height}",
@@ -51,7 +74,7 @@ class FrameIntake:
         except DecodeError as exc:
             reason = "wrong_size" if frame.rgb_encoding == camera_pb2.RGB_ENCODING_RGB8 else "undecodable"
             return Rejected(reason, f"frame seq {frame.header.seq}: {exc}")
-        return rgb
+        return self.over_budget(frame, t0) or rgb
 
 
 class SeqTracker:

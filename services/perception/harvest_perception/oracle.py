@@ -6,7 +6,8 @@ visible masks of each frame, published with ``gt_masks`` on) and republishes eve
 ``model_id`` ``oracle``, its own ``output_seq`` and timings. Every downstream service runs unchanged, so a
 closed-loop run with the oracle measures the robot without the model's errors.
 
-It is a simulator-only tool: at start it looks for the simulator's liveliness token and its config, and refuses
+A message of more instances than ``max_det`` (what the model could output) is refused whole and counted
+(``too_many_instances``). It is a simulator-only tool: at start it looks for the simulator's liveliness token and its config, and refuses
 (:class:`OracleUnavailable`, the process exits with a message) when no simulator is alive or the simulator does
 not publish ground-truth masks. It never touches camera frames.
 """
@@ -22,7 +23,7 @@ from harvest_core.keys import alive_key, config_key
 
 from .errors import PerceptionError
 
-__all__ = ["ORACLE_MODEL_ID", "OracleUnavailable", "check_simulator", "relay", "run_oracle"]
+__all__ = ["ORACLE_MODEL_ID", "OracleUnavailable", "check_simulator", "refusal", "relay", "run_oracle"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,12 @@ def check_simulator(session, robot: str, timeout_s: float) -> dict:
     return cfg
 
 
+def refusal(truth: perception_pb2.InstanceMasks, max_instances: int) -> str | None:
+    """Why a ground-truth message is not relayed (``too_many_instances``: over the model's ``max_det``), or None.
+    A count only: nothing of the instances is read."""
+    return "too_many_instances" if len(truth.instances) > max_instances else None
+
+
 def relay(truth: perception_pb2.InstanceMasks, output_seq: int, elapsed_ms: float = 0.0):
     """The perception message for one ground-truth message: same frame, masks and ratios; score 1.0."""
     out = perception_pb2.InstanceMasks()
@@ -87,6 +94,11 @@ def run_oracle(node, cfg) -> None:
     while not node.stopping:
         item = truth.recv(timeout=0.1)
         if item is None:
+            continue
+        refused = refusal(item.message, cfg.max_det)
+        if refused is not None:
+            truth.counters.on_dropped(refused)
+            log.debug("ground-truth masks seq %d refused: %s", item.message.header.seq, refused)
             continue
         t0 = time.perf_counter()
         masks.put(relay(item.message, output_seq, 0.0))

@@ -6,8 +6,11 @@ others are counted as ``superseded``; nothing queues without bound. With ``pipel
 CPU) decoding and letterboxing, inference and post-processing run on three threads over consecutive frames
 (``pipeline.py``); health info ``latency_ms_mean_last100`` is arrival to published masks.
 Publishes ``harvest/<robot>/perception/masks`` (InstanceMasks: the frame's seq, stamp and frame id, per-instance
-box crops bit-packed or RLE, timings). A frame of the wrong size or one that does not decode
-is counted (``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped. The model loads at start; a file
+box crops bit-packed or RLE, timings). A frame of the wrong size (against its intrinsics, ``expected_width`` x
+``expected_height``, ``max_frame_pixels``: checked before any decoding) or one that does not decode is counted
+(``wrong_size`` / ``undecodable``), logged (rate-limited) and skipped; one whose decoding ran past
+``frame_budget_s`` is abandoned before inference (``over_budget``). Inference and post-processing are bounded by
+the input size and ``max_det``. The model loads at start; a file
 that does not fit the YOLO-seg layout stops the start with a message saying what was found.
 """
 
@@ -111,7 +114,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
     sizer = build_input_sizer(cfg, segmenter)
     codec = MASK_CODECS[cfg.mask_codec]
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
-    intake = FrameIntake(expected, cfg.max_frame_pixels)
+    intake = FrameIntake(expected, cfg.max_frame_pixels, cfg.frame_budget_s)
     seqs = SeqTracker()
     warn_bad = _RateLimited()
     # frames as views: the pixels stay in the received payload (no protobuf copies)
@@ -199,6 +202,10 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
             except DecodeError as exc:  # no usable depth: this frame runs at the default size
                 warn_bad("frame seq %d: depth unusable for the input size (%s)", item.message.header.seq, exc)
             node.info["input_sizes"] = sizer.summary()
+            late = intake.over_budget(item.message, t0)  # decoding and sizing together: one budget per frame
+            if late is not None:
+                on_drop(late.reason, late.detail)
+                continue
         try:
             result = segmenter.run(rgb, input_size)
         except Exception:  # a model/runtime failure on one frame must not stop the stream

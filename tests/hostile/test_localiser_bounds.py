@@ -1,0 +1,268 @@
+"""Bounded work per mask message and per camera in the localiser (issue 31, attacks 3 and 4), against the real
+services in their own processes (conftest's ``stack``): the sim at 2 Hz with ground-truth masks, the oracle
+perception, the localiser. Every test ends with conftest's ``nothing_crashes_nothing_moves``. Measured figures
+are logged (``-o log_cli=true``) and recorded in docs/fault-table.md."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+import zenoh
+
+from harvest.v1 import camera_pb2, perception_pb2
+from harvest_core.keys import stream
+from harvest_core.masks import encode_mask
+from harvest_core.pubsub import TypedSubscriber, encoding_for
+from tests.conftest import subprocess_env
+from tests.helpers import wait_until
+
+from .conftest import BOMB_ROBOT, ROBOT
+from .frame_flood import tiny_frame
+
+pytestmark = pytest.mark.integration
+log = logging.getLogger(__name__)
+
+MASKS = stream("masks")
+RGBD = stream("rgbd")
+TARGETS = stream("targets")
+
+
+def _put(session, key: str, msg) -> None:
+    session.put(
+        key, msg.SerializeToString(), encoding=encoding_for(type(msg)), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+
+def _live_frame(stack, robot: str = ROBOT) -> camera_pb2.RgbdFrame:
+    frames = TypedSubscriber(stack.session, RGBD.key(robot), RGBD.message, RGBD.delivery)
+    try:
+        return wait_until(lambda: frames.recv(timeout=1.0), 15.0, "a live frame").message
+    finally:
+        frames.close()
+
+
+@dataclass
+class Arrivals:
+    """Monotonic arrival times of the localiser's target sets and of the oracle's mask messages."""
+
+    targets: list[float] = field(default_factory=list)
+    masks: list[float] = field(default_factory=list)
+
+    def between(self, which: str, t0: float, t1: float) -> int:
+        return sum(t0 <= t < t1 for t in getattr(self, which))
+
+
+def _listen(stack) -> tuple[Arrivals, list]:
+    got = Arrivals()
+    subs = [
+        TypedSubscriber(
+            stack.session,
+            TARGETS.key(ROBOT),
+            TARGETS.message,
+            TARGETS.delivery,
+            on_message=lambda _i: got.targets.append(time.monotonic()),
+        ),
+        TypedSubscriber(
+            stack.session,
+            MASKS.key(ROBOT),
+            MASKS.message,
+            MASKS.delivery,
+            on_message=lambda i: i.message.model_id == "oracle" and got.masks.append(time.monotonic()),
+        ),
+    ]
+    return got, subs
+
+
+def _instance_bomb(frame: camera_pb2.RgbdFrame, n: int) -> perception_pb2.InstanceMasks:
+    """The attack's message: a real frame's seq and stamp, ``n`` valid 20 x 20 masks inside the frame."""
+    msg = perception_pb2.InstanceMasks(
+        camera_id=frame.camera_id, image_width=frame.width, image_height=frame.height, model_id="evil"
+    )
+    msg.header.robot_id, msg.header.seq, msg.header.stamp_ns = ROBOT, frame.header.seq, frame.header.stamp_ns
+    mask = np.ones((20, 20), bool)
+    one = perception_pb2.InstanceMask(score=0.9)
+    one.amodal_mask.CopyFrom(encode_mask(mask, perception_pb2.MASK_CODEC_RLE))
+    one.amodal_mask.x, one.amodal_mask.y = frame.width // 2 - 10, frame.height // 2 - 10
+    one.box.x_min, one.box.y_min = one.amodal_mask.x, one.amodal_mask.y
+    one.box.x_max, one.box.y_max = one.amodal_mask.x + 20, one.amodal_mask.y + 20
+    msg.instances.extend([one] * n)
+    return msg
+
+
+def test_a_200000_instance_message_is_refused_whole_at_once_and_the_targets_flow_on(stack):
+    """The attack: one InstanceMasks of 200 000 valid 20 x 20 masks with a real frame's seq and stamp blocked the
+    localiser's loop for about 8 minutes (0 targets, 27 real mask messages dropped queue_full)."""
+    mk = MASKS.key(ROBOT)
+    got, subs = _listen(stack)
+    try:
+        wait_until(lambda: got.targets, 30.0, "targets before the attack")
+        frame = _live_frame(stack)
+        bomb = _instance_bomb(frame, 200_000)
+        before = stack.counters("localiser", mk)
+        t0 = time.monotonic()
+        _put(stack.session, mk, bomb)
+        after = wait_until(
+            lambda: (
+                (c := stack.counters("localiser", mk)).drop_reasons["too_many_instances"]
+                >= before.drop_reasons["too_many_instances"] + 1
+                and c
+            ),
+            30.0,
+            "the 200 000-instance message refused",
+        )
+        refused_s = time.monotonic() - t0
+        t1 = time.monotonic()
+        wait_until(lambda: got.between("targets", t1, float("inf")) >= 4, 30.0, "targets after the attack")
+        flowing_s = time.monotonic() - t1
+    finally:
+        for s in subs:
+            s.close()
+    log.info(
+        "InstanceMasks of 200 000 instances (%.1f MB): refused (too_many_instances) within %.2f s of the put "
+        "(health polling included); 4 target sets %.1f s after",
+        bomb.ByteSize() / 1e6,
+        refused_s,
+        flowing_s,
+    )
+    assert after.drop_reasons["too_many_instances"] == before.drop_reasons["too_many_instances"] + 1  # once
+    for reason in ("bad_mask", "no_depth", "empty_mask", "over_budget"):  # no instance of it was looked at
+        assert after.drop_reasons[reason] - before.drop_reasons[reason] < 1000, (reason, dict(after.drop_reasons))
+    assert after.drop_reasons["queue_full"] == before.drop_reasons["queue_full"]
+    assert refused_s < 10.0  # before: about 8 minutes of work
+    assert flowing_s < 10.0  # 4 sets at 2 Hz: 2 s unloaded
+
+
+def _count_window(got: Arrivals, seconds: float) -> tuple[int, int, float, float]:
+    t0 = time.monotonic()
+    time.sleep(seconds)  # a measurement window, not a synchronisation: the arrivals are counted by their times
+    t1 = time.monotonic()
+    return got.between("targets", t0, t1), got.between("masks", t0, t1), t0, t1
+
+
+def test_a_flood_of_2x2_frames_on_the_localisers_own_camera_key_leaves_the_targets_flowing(stack):
+    """The attack: 2 x 2 RgbdFrames with new seqs at full rate on camera/wrist/rgbd pushed the real frames out of
+    the localiser's per-camera cache: 0 target sets in 10 s, against 30 in the baseline."""
+    key = RGBD.key(ROBOT)
+    window_s = 10.0
+    got, subs = _listen(stack)
+    try:
+        wait_until(lambda: len(got.targets) >= 2, 30.0, "targets before the flood")
+        base_targets, base_masks, _, _ = _count_window(got, window_s)
+        frame = _live_frame(stack)
+        before = stack.counters("localiser", key)
+        flood = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tests.hostile.frame_flood",
+                stack.endpoint,
+                ROBOT,
+                key,
+                frame.camera_id,
+                str(frame.header.stamp_ns),
+                str(window_s + 3.0),
+            ],
+            env=subprocess_env(),
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            # the flood is on: the localiser has received its frames
+            wait_until(
+                lambda: stack.counters("localiser", key).received >= before.received + 200, 20.0, "the flood arriving"
+            )
+            flood_targets, flood_masks, t0, t1 = _count_window(got, window_s)
+            sent = int(flood.communicate(timeout=60)[0].strip() or 0)
+        finally:
+            if flood.poll() is None:
+                flood.kill()
+        after = stack.counters("localiser", key)
+    finally:
+        for s in subs:
+            s.close()
+    ratio = flood_targets / max(base_targets, 1)
+    per_mask_base = base_targets / max(base_masks, 1)
+    per_mask_flood = flood_targets / max(flood_masks, 1)
+    reasons = {r: n - before.drop_reasons[r] for r, n in after.drop_reasons.items() if n != before.drop_reasons[r]}
+    log.info(
+        "2x2 flood on %s: %d frames sent in %.0f s, %d received by the localiser, drops %s; target sets in %.0f s: "
+        "baseline %d (of %d mask messages), flood %d (of %d): ratio %.2f (per mask message %.2f -> %.2f)",
+        key,
+        sent,
+        window_s + 3.0,
+        after.received - before.received,
+        reasons,
+        window_s,
+        base_targets,
+        base_masks,
+        flood_targets,
+        flood_masks,
+        ratio,
+        per_mask_base,
+        per_mask_flood,
+    )
+    assert sent > 5000  # it was a flood
+    assert base_targets >= 8  # 2 Hz for 10 s: ~20, on a loaded machine fewer
+    # every mask message the oracle sent during the flood still found its frame: the localiser kept its share
+    assert per_mask_flood >= 0.8 * per_mask_base, (flood_targets, flood_masks, base_targets, base_masks)
+    # and the goal of the issue, with one frame of slack at each end of a 2 Hz window
+    assert flood_targets >= 0.8 * base_targets - 2, (flood_targets, base_targets)
+    assert reasons.get("rate_limited", 0) > 0.9 * (after.received - before.received - 2 * window_s * 2)
+
+
+def _wrong_size_frames(robot: str) -> list[camera_pb2.RgbdFrame]:
+    """8 x 8 frames whose intrinsics give another size: 32 x 32, 16 x 8, and half a size (0 x 16)."""
+    out = []
+    for k, (w, h) in enumerate(((32, 32), (16, 8), (0, 16))):
+        f = tiny_frame(robot, "wrist", 2_000_000 + k, 1, size=8)
+        f.intrinsics.width, f.intrinsics.height = w, h
+        out.append(f)
+    return out
+
+
+def test_frames_of_the_wrong_size_are_counted_by_the_localiser_and_the_perception(stack):
+    """Frames whose size disagrees with their intrinsics: dropped before the cache (localiser) and before inference
+    (perception), counted. Perception compared a size only when its intrinsics gave both sides of it."""
+    lk, pk = RGBD.key(ROBOT), RGBD.key(BOMB_ROBOT)
+    before_l = stack.counters("localiser", lk)
+    for f in _wrong_size_frames(ROBOT):
+        _put(stack.session, lk, f)
+    cl = wait_until(
+        lambda: (
+            (c := stack.counters("localiser", lk)).drop_reasons["wrong_size"] + c.drop_reasons["bad_frame"]
+            >= before_l.drop_reasons["wrong_size"] + before_l.drop_reasons["bad_frame"] + 3
+            and c
+        ),
+        20.0,
+        "the localiser's refusals",
+    )
+    before_p = stack.counters("perception", pk, BOMB_ROBOT)
+    for k, f in enumerate(_wrong_size_frames(BOMB_ROBOT)):  # one at a time: perception keeps the newest frame only
+        _put(stack.session, pk, f)
+        wait_until(
+            lambda k=k: (
+                stack.counters("perception", pk, BOMB_ROBOT).drop_reasons["wrong_size"]
+                >= before_p.drop_reasons["wrong_size"] + k + 1
+            ),
+            20.0,
+            f"perception's refusal of wrong-size frame {k}",
+        )
+    cp = stack.counters("perception", pk, BOMB_ROBOT)
+    wrong_l = cl.drop_reasons["wrong_size"] - before_l.drop_reasons["wrong_size"]
+    bad_l = cl.drop_reasons["bad_frame"] - before_l.drop_reasons["bad_frame"]
+    wrong_p = cp.drop_reasons["wrong_size"] - before_p.drop_reasons["wrong_size"]
+    log.info(
+        "3 frames whose size disagrees with their intrinsics: localiser wrong_size +%d, bad_frame +%d (no camera "
+        "model from a half size); perception wrong_size +%d",
+        wrong_l,
+        bad_l,
+        wrong_p,
+    )
+    assert wrong_l == 2 and bad_l == 1 and wrong_p == 3
+    assert cp.processed == before_p.processed  # never segmented
