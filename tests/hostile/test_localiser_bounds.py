@@ -49,32 +49,33 @@ def _live_frame(stack, robot: str = ROBOT) -> camera_pb2.RgbdFrame:
 
 @dataclass
 class Arrivals:
-    """Monotonic arrival times of the localiser's target sets and of the oracle's mask messages."""
+    """Monotonic arrival times of the localiser's target sets and of the oracle's mask messages, by frame seq."""
 
-    targets: list[float] = field(default_factory=list)
-    masks: list[float] = field(default_factory=list)
+    targets: dict[int, float] = field(default_factory=dict)
+    masks: dict[int, float] = field(default_factory=dict)
 
     def between(self, which: str, t0: float, t1: float) -> int:
-        return sum(t0 <= t < t1 for t in getattr(self, which))
+        return sum(t0 <= t < t1 for t in list(getattr(self, which).values()))
+
+    def delivered(self, t0: float, t1: float, within_s: float) -> int:
+        """Mask messages that arrived in [t0, t1) and whose target set followed within ``within_s``."""
+        masks, targets = dict(self.masks), dict(self.targets)
+        return sum(t0 <= t < t1 and targets.get(seq, float("inf")) - t <= within_s for seq, t in masks.items())
 
 
 def _listen(stack) -> tuple[Arrivals, list]:
     got = Arrivals()
+
+    def on_targets(item) -> None:
+        got.targets.setdefault(item.message.header.seq, time.monotonic())
+
+    def on_masks(item) -> None:
+        if item.message.model_id == "oracle":
+            got.masks.setdefault(item.message.header.seq, time.monotonic())
+
     subs = [
-        TypedSubscriber(
-            stack.session,
-            TARGETS.key(ROBOT),
-            TARGETS.message,
-            TARGETS.delivery,
-            on_message=lambda _i: got.targets.append(time.monotonic()),
-        ),
-        TypedSubscriber(
-            stack.session,
-            MASKS.key(ROBOT),
-            MASKS.message,
-            MASKS.delivery,
-            on_message=lambda i: i.message.model_id == "oracle" and got.masks.append(time.monotonic()),
-        ),
+        TypedSubscriber(stack.session, TARGETS.key(ROBOT), TARGETS.message, TARGETS.delivery, on_message=on_targets),
+        TypedSubscriber(stack.session, MASKS.key(ROBOT), MASKS.message, MASKS.delivery, on_message=on_masks),
     ]
     return got, subs
 
@@ -138,82 +139,101 @@ def test_a_200000_instance_message_is_refused_whole_at_once_and_the_targets_flow
     assert flowing_s < 10.0  # 4 sets at 2 Hz: 2 s unloaded
 
 
-def _count_window(got: Arrivals, seconds: float) -> tuple[int, int, float, float]:
+TTL_S = 2.0  # the targets' time to live (LocaliserConfig.ttl_s): a set later than this is of no use to the arm
+
+
+@dataclass
+class Window:
+    targets: int  # target sets that arrived in the window
+    masks: int  # the oracle's mask messages that arrived in it
+    delivered: int  # of those, the ones whose target set followed within the TTL
+
+
+def _window(got: Arrivals, seconds: float) -> Window:
     t0 = time.monotonic()
     time.sleep(seconds)  # a measurement window, not a synchronisation: the arrivals are counted by their times
     t1 = time.monotonic()
-    return got.between("targets", t0, t1), got.between("masks", t0, t1), t0, t1
+    n_masks = got.between("masks", t0, t1)
+    wait_until(lambda: time.monotonic() > t1 + TTL_S, TTL_S + 5.0, "the last sets' TTL", poll=0.1)
+    return Window(got.between("targets", t0, t1), n_masks, got.delivered(t0, t1, TTL_S))
 
 
 def test_a_flood_of_2x2_frames_on_the_localisers_own_camera_key_leaves_the_targets_flowing(stack):
     """The attack: 2 x 2 RgbdFrames with new seqs at full rate on camera/wrist/rgbd pushed the real frames out of
-    the localiser's per-camera cache: 0 target sets in 10 s, against 30 in the baseline."""
-    key = RGBD.key(ROBOT)
+    the localiser's per-camera cache: 0 target sets in 10 s, against 30 in the baseline. The baseline and the flood
+    are measured here in one run, 10 s each (the sim's frames come at 2 Hz: about 20 sets a window)."""
+    from harvest_localiser.config import LocaliserConfig
+
+    key, masks_key = RGBD.key(ROBOT), MASKS.key(ROBOT)
     window_s = 10.0
+    flood_s = window_s + TTL_S + 6.0  # on from before the window opens until its last sets' TTL has run
     got, subs = _listen(stack)
     try:
         wait_until(lambda: len(got.targets) >= 2, 30.0, "targets before the flood")
-        base_targets, base_masks, _, _ = _count_window(got, window_s)
+        base = _window(got, window_s)
         frame = _live_frame(stack)
-        before = stack.counters("localiser", key)
+        before, masks_before = stack.counters("localiser", key), stack.counters("localiser", masks_key)
+        args = [stack.endpoint, ROBOT, key, frame.camera_id, str(frame.header.stamp_ns), str(flood_s)]
+        t_flood = time.monotonic()
         flood = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "tests.hostile.frame_flood",
-                stack.endpoint,
-                ROBOT,
-                key,
-                frame.camera_id,
-                str(frame.header.stamp_ns),
-                str(window_s + 3.0),
-            ],
+            [sys.executable, "-m", "tests.hostile.frame_flood", *args],
             env=subprocess_env(),
             stdout=subprocess.PIPE,
             text=True,
         )
         try:
-            # the flood is on: the localiser has received its frames
-            wait_until(
+            wait_until(  # the flood is on: the localiser receives its frames
                 lambda: stack.counters("localiser", key).received >= before.received + 200, 20.0, "the flood arriving"
             )
-            flood_targets, flood_masks, t0, t1 = _count_window(got, window_s)
+            during = _window(got, window_s)
+            after, masks_after = stack.counters("localiser", key), stack.counters("localiser", masks_key)
+            latency = stack.health("localiser").info.get("frame_to_target_ms", "?")
             sent = int(flood.communicate(timeout=60)[0].strip() or 0)
+            flood_s = time.monotonic() - t_flood
         finally:
             if flood.poll() is None:
                 flood.kill()
-        after = stack.counters("localiser", key)
     finally:
-        for s in subs:
-            s.close()
-    ratio = flood_targets / max(base_targets, 1)
-    per_mask_base = base_targets / max(base_masks, 1)
-    per_mask_flood = flood_targets / max(flood_masks, 1)
-    reasons = {r: n - before.drop_reasons[r] for r, n in after.drop_reasons.items() if n != before.drop_reasons[r]}
+        for sub in subs:
+            sub.close()
+
+    def delta(now, then) -> dict[str, int]:
+        return {r: n - then.drop_reasons[r] for r, n in now.drop_reasons.items() if n != then.drop_reasons[r]}
+
+    frame_drops, mask_drops = delta(after, before), delta(masks_after, masks_before)
+    received = after.received - before.received
+    ratio = during.delivered / max(base.delivered, 1)
     log.info(
-        "2x2 flood on %s: %d frames sent in %.0f s, %d received by the localiser, drops %s; target sets in %.0f s: "
-        "baseline %d (of %d mask messages), flood %d (of %d): ratio %.2f (per mask message %.2f -> %.2f)",
+        "2x2 flood on %s: %d frames sent in %.1f s, %d received by the localiser meanwhile, drops %s. Target sets "
+        "in %.0f s, baseline / flood: %d / %d arrived, %d / %d mask messages, %d / %d of them with their set "
+        "within the %.0f s TTL: ratio %.2f (arrivals %.2f). Mask drops in the flood %s; frame to target ms %s",
         key,
         sent,
-        window_s + 3.0,
-        after.received - before.received,
-        reasons,
+        flood_s,
+        received,
+        frame_drops,
         window_s,
-        base_targets,
-        base_masks,
-        flood_targets,
-        flood_masks,
+        base.targets,
+        during.targets,
+        base.masks,
+        during.masks,
+        base.delivered,
+        during.delivered,
+        TTL_S,
         ratio,
-        per_mask_base,
-        per_mask_flood,
+        during.targets / max(base.targets, 1),
+        mask_drops,
+        latency,
     )
     assert sent > 5000  # it was a flood
-    assert base_targets >= 8  # 2 Hz for 10 s: ~20, on a loaded machine fewer
-    # every mask message the oracle sent during the flood still found its frame: the localiser kept its share
-    assert per_mask_flood >= 0.8 * per_mask_base, (flood_targets, flood_masks, base_targets, base_masks)
-    # and the goal of the issue, with one frame of slack at each end of a 2 Hz window
-    assert flood_targets >= 0.8 * base_targets - 2, (flood_targets, base_targets)
-    assert reasons.get("rate_limited", 0) > 0.9 * (after.received - before.received - 2 * window_s * 2)
+    assert base.delivered >= 8  # 2 Hz for 10 s: ~20, fewer on a loaded machine
+    assert not mask_drops, mask_drops  # no mask message of the flood's time lost its frame (no_frame) or its turn
+    # the goal of the issue: the targets flow at >= 0.8x the baseline, counted as the sets that reach the arm in time
+    assert during.delivered >= 0.8 * base.delivered, (during, base)
+    assert during.delivered >= 0.8 * during.masks, during  # and the flood's share of the oracle's masks
+    # the flood was refused before any copy, but for the rate bound's share of it
+    admitted_at_most = LocaliserConfig().max_frame_rate_hz * flood_s + 2 * window_s * 2 + 50
+    assert frame_drops.get("rate_limited", 0) >= received - admitted_at_most, (frame_drops, received)
 
 
 def _wrong_size_frames(robot: str) -> list[camera_pb2.RgbdFrame]:

@@ -110,19 +110,23 @@ class LocaliserPipeline:
         camera_id = frame.camera_id or (self.cfg.camera_id if self.cfg.camera_id != "*" else "")
         if self.cfg.camera_id != "*" and camera_id != self.cfg.camera_id:
             raise Rejected(WRONG_CAMERA, f"frame of camera '{camera_id}' on camera '{self.cfg.camera_id}''s key")
+        size = (int(frame.width), int(frame.height))
+        expected = self.cfg.expected_size
+        if expected is not None and size != expected:
+            raise Rejected(WRONG_SIZE, f"frame {size[0]}x{size[1]}, the camera's is {expected[0]}x{expected[1]}")
+        # A frame of another size than the masks refer to is rate-bounded first, the cheapest refusal: a flood of
+        # them costs little. One of the masks' size is checked first, so that invalid ones cannot spend its tokens.
+        other = self.frames.is_other_size(camera_id, size)
+        if other:
+            self._admit(camera_id, size)
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
         except CameraModelError as exc:
             raise Rejected(BAD_FRAME, str(exc)) from None
-        size = (int(frame.width), int(frame.height))
         if (cam.width, cam.height) != size:
             raise Rejected(WRONG_SIZE, f"intrinsics {cam.width}x{cam.height} != frame {size[0]}x{size[1]}")
-        expected = self.cfg.expected_size
-        if expected is not None and size != expected:
-            raise Rejected(WRONG_SIZE, f"frame {size[0]}x{size[1]}, the camera's is {expected[0]}x{expected[1]}")
-        refused = self.frames.admit(camera_id, size)
-        if refused is not None:
-            raise Rejected(refused, f"frame of camera '{camera_id}' ({size[0]}x{size[1]}) not cached")
+        if not other:
+            self._admit(camera_id, size)
         light: AnyRgbdFrame
         if isinstance(frame, RgbdFrameView):
             light = frame.without_rgb()  # only the depth is needed; do not hold frames' colour in memory
@@ -132,6 +136,11 @@ class LocaliserPipeline:
             light.ClearField("rgb")
         self.frames.put(camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam), size)
         self.clock.on_frame(frame.header.stamp_ns)
+
+    def _admit(self, camera_id: str, size: tuple[int, int]) -> None:
+        refused = self.frames.admit(camera_id, size)
+        if refused is not None:
+            raise Rejected(refused, f"frame of camera '{camera_id}' ({size[0]}x{size[1]}) not cached")
 
     def add_joint_state(self, js: joint_pb2.JointState) -> None:
         if self.joints.add(js.header.stamp_ns, arm_positions(js)):

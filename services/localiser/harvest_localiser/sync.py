@@ -142,6 +142,12 @@ class FrameCache(Generic[F]):
             cam = self._cameras.get(camera_id)
             return cam.size if cam is not None else None
 
+    def is_other_size(self, camera_id: str, size: tuple[int, int]) -> bool:
+        """Whether a frame of this size would be kept apart (its camera's masks refer to another size)."""
+        with self._lock:
+            cam = self._cameras.get(camera_id)
+            return cam is not None and self._pool(cam, size) is Pool.OTHER
+
     def _pool(self, cam: _Camera[F], size: tuple[int, int] | None) -> Pool:
         return Pool.OTHER if cam.size is not None and size is not None and size != cam.size else Pool.MAIN
 
