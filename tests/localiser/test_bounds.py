@@ -194,3 +194,19 @@ def test_the_bounds_are_validated_with_their_field_name() -> None:
         with pytest.raises(ConfigError) as exc:
             LocaliserConfig(**override)
         assert name in str(exc.value)
+
+
+def test_a_small_frame_is_parsed_by_protobuf_and_a_real_one_as_a_view() -> None:
+    """The flood's tiny frames cost ~1 us to parse this way instead of ~6 us through the view's field walker."""
+    from harvest_core.errors import DecodeError
+    from harvest_core.frames import RgbdFrameView
+    from harvest_localiser.service import SMALL_FRAME_BYTES, parse_frame
+
+    small = tiny_frame(3, STAMP).SerializeToString()
+    assert len(small) <= SMALL_FRAME_BYTES and parse_frame(small).header.seq == 3
+    big = frame_msg(sphere_scene().depth_mm).SerializeToString()
+    view = parse_frame(big)
+    assert isinstance(view, RgbdFrameView) and (view.width, view.height) == (640, 480)
+    for bad in (small[:-3], b"\xff" * 16, big[: len(big) // 2]):
+        with pytest.raises(DecodeError):
+            parse_frame(bad)

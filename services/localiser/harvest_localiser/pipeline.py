@@ -116,9 +116,9 @@ class LocaliserPipeline:
             raise Rejected(WRONG_SIZE, f"frame {size[0]}x{size[1]}, the camera's is {expected[0]}x{expected[1]}")
         # A frame of another size than the masks refer to is rate-bounded first, the cheapest refusal: a flood of
         # them costs little. One of the masks' size is checked first, so that invalid ones cannot spend its tokens.
-        other = self.frames.is_other_size(camera_id, size)
-        if other:
-            self._admit(camera_id, size)
+        other, refused = self.frames.admit_other_size(camera_id, size)
+        if refused is not None:
+            raise Rejected(refused, f"frame of camera '{camera_id}' ({size[0]}x{size[1]}) not cached")
         try:
             cam = PinholeCamera.from_msg(frame.intrinsics)
         except CameraModelError as exc:

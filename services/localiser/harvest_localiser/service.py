@@ -22,9 +22,10 @@ from collections import deque
 
 import numpy as np
 
-from harvest.v1 import health_pb2
-from harvest_core.frames import RgbdFrameView
+from harvest.v1 import camera_pb2, health_pb2
+from harvest_core.frames import AnyRgbdFrame, RgbdFrameView
 from harvest_core.keys import stream
+from harvest_core.pubsub import decode
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import LocaliserConfig
@@ -64,7 +65,7 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         "rgbd",
         key=rgbd_key,
         on_message=guarded(pipeline.add_frame, node.counters_for(rgbd_key)),
-        decoder=RgbdFrameView.parse,  # the pixels stay in the payload: no protobuf copies
+        decoder=parse_frame,
     )
     node.subscriber("joint_state", on_message=guarded(pipeline.add_joint_state, node.counters_for(joint_key)))
     masks = node.subscriber("masks", capacity=cfg.masks_queue_size)
@@ -109,6 +110,18 @@ def run(node: ServiceNode, cfg: LocaliserConfig) -> None:
         node.info["pending"] = str(pipeline.pending)
         node.info["clock_restarts"] = str(pipeline.joints.restarts)
         clock_state = _report_clock(node, pipeline.clock, cfg.joint_window_s, clock_state)
+
+
+SMALL_FRAME_BYTES = 64 * 1024
+
+
+def parse_frame(payload: bytes) -> AnyRgbdFrame:
+    """A received frame: protobuf's parser for a small payload (C, ~1 us: a flood of tiny frames is cheap to
+    refuse), a view for a real one (the pixels stay in the payload: no protobuf copies). :class:`DecodeError`
+    on a malformed payload either way."""
+    if len(payload) <= SMALL_FRAME_BYTES:
+        return decode(bytes(payload), camera_pb2.RgbdFrame)
+    return RgbdFrameView.parse(payload)
 
 
 def _report_clock(node: ServiceNode, clock, tolerance_s: float, previous: str) -> str:

@@ -142,11 +142,14 @@ class FrameCache(Generic[F]):
             cam = self._cameras.get(camera_id)
             return cam.size if cam is not None else None
 
-    def is_other_size(self, camera_id: str, size: tuple[int, int]) -> bool:
-        """Whether a frame of this size would be kept apart (its camera's masks refer to another size)."""
+    def admit_other_size(self, camera_id: str, size: tuple[int, int]) -> tuple[bool, str | None]:
+        """(whether a frame of this size is kept apart, why it is refused): the rate bound of the other sizes'
+        pool, taken at once, for the flood's cheapest refusal; (False, None) for a frame of the masks' size."""
         with self._lock:
             cam = self._cameras.get(camera_id)
-            return cam is not None and self._pool(cam, size) is Pool.OTHER
+            if cam is None or self._pool(cam, size) is Pool.MAIN:
+                return False, None
+        return True, self.admit(camera_id, size)
 
     def _pool(self, cam: _Camera[F], size: tuple[int, int] | None) -> Pool:
         return Pool.OTHER if cam.size is not None and size is not None and size != cam.size else Pool.MAIN
