@@ -208,6 +208,7 @@ def test_a_flood_of_2x2_frames_on_the_localisers_own_camera_key_leaves_the_targe
         finally:
             if flood.poll() is None:
                 flood.kill()
+        _quiet(stack, key)
     finally:
         for sub in subs:
             sub.close()
@@ -256,6 +257,22 @@ def test_a_flood_of_2x2_frames_on_the_localisers_own_camera_key_leaves_the_targe
     assert frame_drops.get("rate_limited", 0) >= received - admitted_at_most, (frame_drops, received)
 
 
+def _quiet(stack, key: str) -> None:
+    """Until the localiser has taken the last of a flood: at most the live camera's frames (2 Hz) arrive on ``key``
+    (a backlog drained after the flood's end would still spend the rate bound of the other sizes)."""
+    last = [stack.counters("localiser", key).received, time.monotonic()]
+
+    def settled() -> bool:
+        if time.monotonic() - last[1] < 1.0:
+            return False
+        n = stack.counters("localiser", key).received
+        quiet = n - last[0] <= 5
+        last[:] = [n, time.monotonic()]
+        return quiet
+
+    wait_until(settled, 60.0, f"no more frames of a flood on {key}", poll=0.2)
+
+
 def _wrong_size_frames(robot: str) -> list[camera_pb2.RgbdFrame]:
     """8 x 8 frames whose intrinsics give another size: 32 x 32, 16 x 8, and half a size (0 x 16)."""
     out = []
@@ -270,6 +287,7 @@ def test_frames_of_the_wrong_size_are_counted_by_the_localiser_and_the_perceptio
     """Frames whose size disagrees with their intrinsics: dropped before the cache (localiser) and before inference
     (perception), counted. Perception compared a size only when its intrinsics gave both sides of it."""
     lk, pk = RGBD.key(ROBOT), RGBD.key(BOMB_ROBOT)
+    _quiet(stack, lk)  # the frames below are of another size than the masks': they pass that pool's rate bound
     before_l = stack.counters("localiser", lk)
     for f in _wrong_size_frames(ROBOT):
         _put(stack.session, lk, f)
