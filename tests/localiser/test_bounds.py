@@ -210,3 +210,18 @@ def test_a_small_frame_is_parsed_by_protobuf_and_a_real_one_as_a_view() -> None:
     for bad in (small[:-3], b"\xff" * 16, big[: len(big) // 2]):
         with pytest.raises(DecodeError):
             parse_frame(bad)
+
+
+def test_an_empty_camera_id_is_the_subscribed_cameras(kinematics) -> None:
+    p = LocaliserPipeline(LocaliserConfig(), kinematics)
+    s = sphere_scene()
+    f = frame_msg(s.depth_mm)
+    f.camera_id = ""
+    p.add_frame(f)
+    feed_joints(p)
+    msg = masks_msg([s.amodal])
+    msg.camera_id = ""
+    [out] = p.submit(msg, now=0.0)
+    assert len(out.message.targets) == 1
+    [out] = p.submit(masks_msg([s.amodal]), now=0.0)  # "wrist" by name: the same frame
+    assert len(out.message.targets) == 1

@@ -104,18 +104,20 @@ class LocaliserPipeline:
     def add_frame(self, frame: AnyRgbdFrame) -> None:
         """Cache a frame's depth and intrinsics, or raise :class:`Rejected` with the reason it is not cached.
 
-        Every check comes before the copy: the camera id, the intrinsics, the size against them and against the
-        configured camera size, the camera's rate bound. A :class:`RgbdFrameView` (the service's subscriber)
-        keeps a copy of its depth only, not the payload."""
-        camera_id = frame.camera_id or (self.cfg.camera_id if self.cfg.camera_id != "*" else "")
+        Every check comes before the copy: the camera id, the configured camera size, the rate bound of frames of
+        another size than the masks', the intrinsics and the size against them, the rate bound of the masks'
+        size. A :class:`RgbdFrameView` (the service's subscriber) keeps a copy of its depth only, not the
+        payload."""
+        camera_id = self._camera_id(frame.camera_id)
         if self.cfg.camera_id != "*" and camera_id != self.cfg.camera_id:
-            raise Rejected(WRONG_CAMERA, f"frame of camera '{camera_id}' on camera '{self.cfg.camera_id}''s key")
+            raise Rejected(WRONG_CAMERA, f"a frame of camera '{camera_id}' on the key of '{self.cfg.camera_id}'")
         size = (int(frame.width), int(frame.height))
         expected = self.cfg.expected_size
         if expected is not None and size != expected:
             raise Rejected(WRONG_SIZE, f"frame {size[0]}x{size[1]}, the camera's is {expected[0]}x{expected[1]}")
         # A frame of another size than the masks refer to is rate-bounded first, the cheapest refusal: a flood of
-        # them costs little. One of the masks' size is checked first, so that invalid ones cannot spend its tokens.
+        # them costs little. A frame of the masks' size is validated first, so that invalid ones cannot spend the
+        # tokens of the frames the masks come for.
         other, refused = self.frames.admit_other_size(camera_id, size)
         if refused is not None:
             raise Rejected(refused, f"frame of camera '{camera_id}' ({size[0]}x{size[1]}) not cached")
@@ -136,6 +138,10 @@ class LocaliserPipeline:
             light.ClearField("rgb")
         self.frames.put(camera_id, frame.header.seq, frame.header.stamp_ns, CachedFrame(light, cam), size)
         self.clock.on_frame(frame.header.stamp_ns)
+
+    def _camera_id(self, camera_id: str) -> str:
+        """A frame's or a mask message's camera id; an empty one is the subscribed camera's."""
+        return camera_id or (self.cfg.camera_id if self.cfg.camera_id != "*" else "")
 
     def _admit(self, camera_id: str, size: tuple[int, int]) -> None:
         refused = self.frames.admit(camera_id, size)
@@ -161,7 +167,7 @@ class LocaliserPipeline:
             out.append(self._drop(self._pending.popleft(), PENDING_FULL, "", per_message=True))
         if masks.image_width and masks.image_height:
             # the size of the frames this camera's masks refer to: other sizes are cached apart (sync.FrameCache)
-            self.frames.expect(masks.camera_id, (int(masks.image_width), int(masks.image_height)))
+            self.frames.expect(self._camera_id(masks.camera_id), (int(masks.image_width), int(masks.image_height)))
         self._pending.append(_Pending(masks, now, now + self.cfg.pending_timeout_s))
         return out + self.poll(now)
 
@@ -192,7 +198,7 @@ class LocaliserPipeline:
     def _try(self, p: _Pending, now: float) -> Outcome | None:
         final = now >= p.deadline
         hdr = p.masks.header
-        status, frame = self.frames.get(p.masks.camera_id, hdr.seq, hdr.stamp_ns)
+        status, frame = self.frames.get(self._camera_id(p.masks.camera_id), hdr.seq, hdr.stamp_ns)
         if status is Lookup.WAIT and not final:
             return None
         if frame is None:
