@@ -167,7 +167,6 @@ def test_status_lists_the_stack(newcomer, stack):
     assert cp.returncode == 0, _failed(cp)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 32 item 8: the README snippet prints nothing")
 def test_the_python_subscriber_snippet(newcomer, stack):
     [snippet] = re.findall(r"```python\n(.*?)```", section("Subscribing to the mask stream"), re.S)
     script = newcomer.root / "subscriber.py"
@@ -193,7 +192,6 @@ def test_record_then_reinfer(newcomer, stack):
     assert "written" in newcomer.log("record.log")
 
 
-@pytest.mark.xfail(strict=False, reason="issue 32 item 9: harvest reinfer requires --model")
 def test_reinfer_with_the_packaged_model(newcomer):
     if not (newcomer.clone / "demo.mcap").is_file():
         pytest.skip("no recording (test_record_then_reinfer failed)")
@@ -226,7 +224,6 @@ def test_replay_the_recording(newcomer, stack):
     newcomer.stop(router)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 32 item 4: photo-check's default needs a dataset a clone lacks")
 def test_photo_check_on_the_real_photos(newcomer):
     if not (newcomer.root / "shared/real-citrus").is_dir():
         pytest.skip("no real-photo folder beside the clone (../shared/real-citrus)")
@@ -237,8 +234,8 @@ def test_photo_check_on_the_real_photos(newcomer):
 
 def test_edge_install_into_a_fresh_venv(newcomer):
     """The README's edge install: only core and perception, then the commands it documents (their --help)."""
-    [block] = re.findall(r"```bash\n(.*?)```", section("Install one service on an edge device"), re.S)
-    [pip] = [ln.split("#")[0].strip() for ln in block.splitlines() if ln.startswith("pip install")]
+    blocks = re.findall(r"```bash\n(.*?)```", section("Install one service on an edge device"), re.S)
+    [pip] = [ln.split("#")[0].strip() for b in blocks for ln in b.splitlines() if ln.startswith("pip install")]
     venv = newcomer.root / "edge"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     env = {k: v for k, v in newcomer.env.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
