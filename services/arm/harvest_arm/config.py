@@ -78,7 +78,13 @@ class ArmConfig(ServiceConfig):
     release_dwell_s: float = 0.4  # wait after opening at the basket (robot clock)
     # Targets and commands.
     default_ttl_s: float = 2.0  # for a command's target given without a TTL
+    # A target whose fruit radius is above this (or below 0), whose occlusion or score is outside [0, 1], is
+    # refused: its whole set, or the command that carries it.
+    max_fruit_radius_m: float = 0.15
     max_ttl_s: float = 10.0  # longer TTLs are clamped: no message stays valid for ever
+    # An ArmCommand (but ESTOP and STOP) is refused when its header stamp is older than this on the robot clock
+    # when it is handled (a replayed, delayed or queued-for-long command), or missing.
+    command_ttl_s: float = 1.0
     # Stamps further ahead of the robot clock than this are refused (a forged or mis-synchronised source);
     # the localiser stamps targets with the source frame's capture stamp, which is never ahead of the robot.
     clock_tolerance_s: float = 0.2
@@ -87,6 +93,8 @@ class ArmConfig(ServiceConfig):
     target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
+    # E-stop acknowledgements: the first of a quiet period at once, those of a burst coalesced into one per period
+    estop_ack_period_s: float = 0.002
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
     state_period_s: float = 0.05  # ArmState publication period
     # Heartbeat on harvest/<robot>/heartbeat/arm from the service loop, skipped while a motion's monitor has
@@ -163,5 +171,11 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("queue_size", f"{self.queue_size} must be in [0, 1000]")
         if self.watchdog_s < 2 * self.heartbeat_period_s:
             raise ConfigError("watchdog_s", f"{self.watchdog_s} must allow two beats ({self.heartbeat_period_s} s)")
+        if not 0.0 < self.max_fruit_radius_m <= 0.5:
+            raise ConfigError("max_fruit_radius_m", f"{self.max_fruit_radius_m} must be in (0, 0.5] m")
+        if not 0.0005 <= self.estop_ack_period_s <= 0.05:
+            raise ConfigError("estop_ack_period_s", f"{self.estop_ack_period_s} must be in [0.0005, 0.05] s")
+        if not 0.05 <= self.command_ttl_s <= 10.0:
+            raise ConfigError("command_ttl_s", f"{self.command_ttl_s} must be in [0.05, 10] s")
         if len(self.estop_key) > 1:
             raise ConfigError("estop_key", "must be one character (or empty to disable)")

@@ -18,8 +18,9 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
 from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped, NoTarget
+from harvest_arm.intake import command_staleness
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
-from harvest_arm.targets import Target, best_fresh_target, from_proto
+from harvest_arm.targets import Target, best_fresh_target, from_proto, target_problem, targets_problem
 from harvest_core.robot import BASE_FRAME, N_JOINTS
 
 log = logging.getLogger(__name__)
@@ -80,6 +81,9 @@ class ArmExecutive:
             now_ns = self.primitive.backend.read_state().stamp_ns
         except ArmError:
             now_ns = None  # no robot state yet: freshness is checked again when a pick resolves its target
+        if (bad := targets_problem(msg, self.cfg.max_fruit_radius_m)) is not None:
+            self._reject_targets(*bad)
+            return False
         tol_ns = int(self.cfg.clock_tolerance_s * 1e9)
         if now_ns is not None and msg.header.stamp_ns - now_ns > tol_ns:
             self._reject_targets(
@@ -105,6 +109,31 @@ class ArmExecutive:
     @property
     def queued(self) -> int:
         return self._queue.qsize()
+
+    def refuse_if_stale(self, cmd: arm_pb2.ArmCommand) -> str | None:
+        """Refuse ``cmd`` (RESULT_REFUSED, with the reason) when its stamp is too old, too far ahead of the robot
+        clock, or missing: the counter reason, or None when it may be handled. ESTOP and STOP are exempt."""
+        try:
+            now_ns = self.primitive.backend.read_state().stamp_ns
+        except ArmError as exc:
+            now_ns = None
+            why = ("no_robot_state", f"no robot clock to check the command's stamp against: {exc}")
+        if now_ns is not None:
+            found = command_staleness(
+                cmd, now_ns, int(self.cfg.command_ttl_s * 1e9), int(self.cfg.clock_tolerance_s * 1e9)
+            )
+            if found is None:
+                return None
+            why = found
+        elif cmd.type in (arm_pb2.ARM_COMMAND_ESTOP, arm_pb2.ARM_COMMAND_STOP):
+            return None
+        failure = arm_pb2.FAILURE_NO_ROBOT_STATE if why[0] == "no_robot_state" else BadCommand.failure
+        self._refuse(cmd, failure, f"refused: {why[1]}")
+        return why[0]
+
+    def on_estop_latched(self) -> None:
+        """The e-stop was just latched (from any source): queued commands are dropped, FAILURE_ESTOP."""
+        self._drain("e-stop", arm_pb2.FAILURE_ESTOP)
 
     def on_command(self, cmd: arm_pb2.ArmCommand) -> None:
         t = cmd.type
@@ -154,6 +183,10 @@ class ArmExecutive:
             numbers += [p.x, p.y, p.z]
         if not all(np.isfinite(numbers)):  # a NaN must never reach the planner or ruckig
             self._refuse(cmd, BadCommand.failure, "non-finite number in the command")
+            return
+        if cmd.HasField("target") and (bad := target_problem(cmd.target, self.cfg.max_fruit_radius_m)) is not None:
+            self._reject_targets(*bad)
+            self._refuse(cmd, BadCommand.failure, f"refused: {bad[1]}")
             return
         if self.primitive.estop.active:
             self._refuse(cmd, arm_pb2.FAILURE_ESTOP, f"e-stop latched ({self.primitive.estop.reason}); send RESET")
@@ -336,6 +369,10 @@ class ArmExecutive:
             if command_id == 0:
                 return next(reversed(self._finals.values()), None)
             return self._finals.get(command_id)
+
+    def send_urgent(self, r: arm_pb2.ArmResult) -> None:
+        """Publish an acknowledgement built outside (a coalesced e-stop one) at real-time priority, in sequence."""
+        self._send(r, urgent=True)
 
     def _send(self, r: arm_pb2.ArmResult, urgent: bool = False) -> None:
         with self._lock:

@@ -55,7 +55,8 @@ class EStopLatch:
     def add_listener(self, fn: Callable[[str], None]) -> None:
         self._listeners.append(fn)
 
-    def trigger(self, reason: str) -> None:
+    def trigger(self, reason: str) -> bool:
+        """Latch (True: it was not latched before; the listeners ran)."""
         with self._lock:
             first = not self._event.is_set()
             if first:
@@ -68,6 +69,7 @@ class EStopLatch:
                     fn(reason)
                 except Exception:  # a listener failing must not stop the others
                     log.exception("e-stop listener failed")
+        return first
 
     def reset(self) -> None:
         with self._lock:

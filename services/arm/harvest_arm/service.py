@@ -7,8 +7,12 @@ reason), ``arm_state`` (ArmState, every ``state_period_s``) and ``heartbeat`` (f
 answers ``arm/result/final`` (the final result of a command). The ``sim`` backend also publishes
 ``joint_trajectory`` and ``gripper_command`` and subscribes ``joint_state``; the ``franka`` backend reads the
 robot itself and the service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`).
-E-stop sources: ESTOP on ``arm_command`` or ``arm_estop``, the terminal key (``estop_key``), the serial
-gripper's ``ESTOP`` line; each halts the robot at once and latches until RESET on ``arm_reset``.
+E-stop sources: any message on ``arm_estop`` (even one that does not decode: fail-safe), ESTOP on
+``arm_command``, the terminal key (``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at
+once and latches until RESET on ``arm_reset``. ``arm_estop`` and ``arm_reset`` are received, and their
+acknowledgements published, on a second Zenoh session of their own (docs/arm.md, "E-stop"). Commands older than
+``command_ttl_s`` or stamped ahead of the robot clock are refused (ESTOP and STOP never are). The health is OK
+only while the arm is idle or busy; ``info.mode`` is its mode.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import sys
 import threading
 import time
 
@@ -23,11 +28,12 @@ from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.errors import ArmError
 from harvest_core.channels import FifoChannel
-from harvest_core.errors import QueryRefused
+from harvest_core.errors import DecodeError, QueryRefused
 from harvest_core.keys import ARM_FINAL_RESULT, queryable_key, stream
+from harvest_core.pubsub import RateLimitedLog, TypedPublisher, TypedSubscriber, decode
 from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
-from harvest_core.stats import StreamCounters
+from harvest_core.session import open_session
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +72,17 @@ def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.
     return msg
 
 
+def health_of(st: arm_pb2.ArmState) -> tuple[health_pb2.HealthState, str]:
+    """The service's health for its arm state: OK only while idle or busy; an e-stopped or faulted arm is
+    DEGRADED with the reason (``harvest status`` shows it; issue: status said OK for an e-stopped arm)."""
+    if st.mode in (arm_pb2.ARM_MODE_IDLE, arm_pb2.ARM_MODE_BUSY):
+        return health_pb2.HEALTH_OK, ""
+    if st.mode == arm_pb2.ARM_MODE_ESTOPPED:
+        return health_pb2.HEALTH_DEGRADED, f"ESTOPPED: e-stop latched ({st.detail}); RESET on arm/reset clears it"
+    mode = arm_pb2.ArmMode.Name(st.mode).removeprefix("ARM_MODE_")
+    return health_pb2.HEALTH_DEGRADED, f"{mode}: {st.detail or 'no reason given'}"
+
+
 def _final_of(executive):
     def answer(query: arm_pb2.ArmResultQuery) -> arm_pb2.ArmResult:
         r = executive.final_result(query.command_id)
@@ -80,9 +97,13 @@ def _final_of(executive):
 def run(node: ServiceNode, cfg: ArmConfig) -> None:
     from harvest_arm.estop_key import EStopKey
     from harvest_arm.executive import ArmExecutive
+    from harvest_arm.intake import EStopAcks, estop_ack
     from harvest_arm.primitive import HarvestPrimitive
     from harvest_arm.safety import EStopLatch
 
+    # A flood's callbacks hold the GIL in turns of the switch interval (default 5 ms): the e-stop's threads get
+    # it within a millisecond
+    sys.setswitchinterval(0.001)
     estop = EStopLatch()
     backend = make_backend(cfg, node)
     serial = None
@@ -104,10 +125,19 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         ).start()
     primitive = HarvestPrimitive(cfg, backend, estop=estop, serial_gripper=serial)
     results = node.publisher("arm_result")
-    # e-stop and reset acknowledgements at real-time priority: never queued behind a flood of ordinary results
-    urgent_results = node.publisher("arm_result", realtime=True)
     states = node.publisher("arm_state")
+    # The e-stop path has a Zenoh session of its own: its link to the router and its receive thread carry only
+    # arm/estop and arm/reset (and the acknowledgements), so a flood on any other key, arm/command included,
+    # queues on the other link and never in front of an ESTOP (docs/arm.md, "E-stop").
+    estop_session = open_session(node.config.zenoh, node.stop_event, wait_s=node.config.router_wait_s)
+    res = stream("arm_result")
+    res_key = res.key(node.robot)
+    # acknowledgements (e-stop, reset) at real-time priority, express: never queued behind ordinary results
+    urgent_results = TypedPublisher(
+        estop_session, res_key, res.message, res.delivery, node.counters_for(res_key), realtime=True, express=True
+    )
     executive = ArmExecutive(primitive, results.put, node.robot, publish_urgent=urgent_results.put)
+    estop.add_listener(lambda _reason: executive.on_estop_latched())  # from any source: nothing queued runs
     target_counters = node.counters_for(stream("targets").key(node.robot))
 
     def on_targets(item) -> None:
@@ -116,33 +146,68 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     node.subscriber("targets", on_message=on_targets)
     executive.on_target_rejected = target_counters.on_dropped
-    # ESTOP is handled on Zenoh's callback thread the moment it arrives: latched, acknowledged and counted
-    # ahead of any queue, so a flood of other commands can never delay or drop it. Commands that arrived before
-    # it and still wait are discarded (refused with FAILURE_ESTOP), so nothing sent before an e-stop runs after
-    # its reset. RESET comes only on its own key (arm/reset: the access-control config grants it apart from
-    # ordinary commands) and is handled on its callback thread too, under the same lock as ESTOP, so the two
-    # always apply whole and in their arrival order. The rest queue in order.
+    # ESTOP is latched on the e-stop session's callback thread the moment it arrives, ahead of any queue; so is
+    # any other message on arm/estop, even one that does not decode (fail-safe). Each e-stop message starts a
+    # new e-stop epoch: commands still waiting in `pending` from an earlier epoch are refused (FAILURE_ESTOP)
+    # when their turn comes, so nothing sent before an e-stop runs after its reset. RESET comes only on its own
+    # key (arm/reset: the access-control config grants it apart from ordinary commands), on the same session
+    # and priority as ESTOP (one link, one FIFO: a RESET never overtakes the ESTOP sent after it), under the
+    # same lock. The rest queue in order.
     pending: FifoChannel = FifoChannel(1024)
-    estops = {"n": 0}
+    epoch = {"n": 0}
     safety_lock = threading.Lock()
     counters = node.counters_for(stream("arm_command").key(node.robot))
     reset_counters = node.counters_for(stream("arm_reset").key(node.robot))
-    estop_counters = node.counters_for(stream("arm_estop").key(node.robot))
+    estop_key_expr = stream("arm_estop").key(node.robot)
+    estop_counters = node.counters_for(estop_key_expr)
 
-    def latch(item, on: StreamCounters) -> None:
+    def ack(ids: list[int], _messages: int) -> None:
+        try:
+            stamp = backend.read_state().stamp_ns
+        except ArmError:
+            stamp = 0
+        executive.send_urgent(estop_ack(ids, node.robot, stamp))
+
+    acks = EStopAcks(ack, period_s=cfg.estop_ack_period_s).start()
+
+    def latch(command_id: int | None, reason: str) -> None:
         with safety_lock:
-            executive.on_command(item.message)
-            estops["n"] += 1
-            node.info["estops"] = str(estops["n"])
-            on.on_processed()
-            while (old := pending.get(timeout=0)) is not None:
-                executive.refuse(old.message.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
-                counters.on_dropped("estop_discarded")
+            first = estop.trigger(reason)
+            epoch["n"] += 1
+        acks.add(command_id)
+        node.info["estops"] = str(epoch["n"])
+        if first:
+            log.warning("e-stop latched: %s", reason)
+
+    bad_estops = RateLimitedLog()
+
+    def on_estop_sample(sample) -> None:
+        """Every message on arm/estop latches; an ESTOP's command id is acknowledged, the rest are counted."""
+        estop_counters.on_received()
+        payload = sample.payload.to_bytes()
+        cmd = None
+        if not payload:
+            estop_counters.on_malformed("empty")
+        else:
+            try:
+                cmd = decode(payload, arm_pb2.ArmCommand, str(sample.encoding))
+            except DecodeError:
+                estop_counters.on_malformed()
+        if cmd is not None and cmd.type == arm_pb2.ARM_COMMAND_ESTOP:
+            latch(cmd.command_id, f"ESTOP command {cmd.command_id}")
+        else:
+            if cmd is not None:
+                estop_counters.on_dropped("not_estop")
+            what = "an undecodable message" if cmd is None else f"a command of type {cmd.type}"
+            bad_estops("%s on %s latched the e-stop (fail-safe)", what, estop_key_expr)
+            latch(None if cmd is None else cmd.command_id, f"{what} on arm/estop (fail-safe)")
+        estop_counters.on_processed()
 
     def on_command(item) -> None:  # empty payloads never get here (harvest_core.pubsub)
         kind = item.message.type
         if kind == arm_pb2.ARM_COMMAND_ESTOP:
-            latch(item, counters)
+            latch(item.message.command_id, f"ESTOP command {item.message.command_id} on arm/command")
+            counters.on_processed()
             return
         if kind == arm_pb2.ARM_COMMAND_RESET:
             counters.on_dropped("reset_not_permitted")
@@ -152,28 +217,27 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
                 f"RESET is accepted only on {reset_counters.key} (its own permission)",
             )
             return
-        if not pending.put(item):
+        if not pending.put((epoch["n"], item)):
             counters.on_dropped("queue_full")
-
-    def on_estop(item) -> None:
-        if item.message.type != arm_pb2.ARM_COMMAND_ESTOP:
-            estop_counters.on_dropped("not_estop")
-            executive.refuse(item.message.command_id, arm_pb2.FAILURE_BAD_COMMAND, "only ESTOP on this key")
-            return
-        latch(item, estop_counters)
 
     def on_reset(item) -> None:
         if item.message.type != arm_pb2.ARM_COMMAND_RESET:
             reset_counters.on_dropped("not_reset")
             executive.refuse(item.message.command_id, arm_pb2.FAILURE_BAD_COMMAND, "only RESET on this key")
             return
+        if (stale := executive.refuse_if_stale(item.message)) is not None:
+            reset_counters.on_dropped(stale)
+            return
         with safety_lock:
             executive.on_command(item.message)
         reset_counters.on_processed()
 
     node.subscriber("arm_command", on_message=on_command)
-    node.subscriber("arm_reset", on_message=on_reset)
-    node.subscriber("arm_estop", on_message=on_estop)
+    st_reset = stream("arm_reset")
+    reset_sub = TypedSubscriber(
+        estop_session, reset_counters.key, st_reset.message, st_reset.delivery, reset_counters, on_message=on_reset
+    )
+    estop_sub = estop_session.declare_subscriber(estop_key_expr, on_estop_sample)
     # The final result of a command stays queryable: a client away when it was published (router outage,
     # restart) asks for it instead of waiting for ever.
     node.queryable(
@@ -196,19 +260,31 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     node.set_state(health_pb2.HEALTH_OK)
     log.info("arm ready: backend %s, home %s", cfg.backend, primitive.home_q.round(3).tolist())
     tick_s = min(cfg.state_period_s, cfg.heartbeat_period_s)
+
+    def handle_command(arrived_in: int, item) -> None:
+        cmd = item.message
+        if arrived_in != epoch["n"]:
+            counters.on_dropped("estop_discarded")
+            executive.refuse(cmd.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
+            return
+        if (stale := executive.refuse_if_stale(cmd)) is not None:
+            counters.on_dropped(stale)
+            return
+        try:
+            executive.on_command(cmd)
+        except Exception:  # one bad command must not end the service
+            counters.on_dropped("handler_error")
+            log.exception("command %d failed in its handler", cmd.command_id)
+        else:
+            counters.on_processed()
+
     next_state_s = 0.0
     withheld = 0
     try:
         while not node.stopping:
-            item = pending.get(timeout=tick_s)
-            if item is not None:
-                try:
-                    executive.on_command(item.message)
-                except Exception:  # one bad command must not end the service
-                    counters.on_dropped("handler_error")
-                    log.exception("command %d failed in its handler", item.message.command_id)
-                else:
-                    counters.on_processed()
+            got = pending.get(timeout=tick_s)
+            if got is not None:
+                handle_command(*got)
             # Beat only while the motion in progress is monitored: a stuck monitor must let the robot side stop
             # the robot, even though this loop (and the liveliness token) still run.
             stall_s = primitive.monitor_stall_s()
@@ -225,12 +301,16 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             next_state_s = now_s + cfg.state_period_s
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
-            if st.mode == arm_pb2.ARM_MODE_FAULT:
-                node.set_state(health_pb2.HEALTH_DEGRADED, st.detail)
-            else:
-                node.set_state(health_pb2.HEALTH_OK)
+            node.info["mode"] = arm_pb2.ArmMode.Name(st.mode).removeprefix("ARM_MODE_")
+            node.set_state(*health_of(st))
     finally:
         executive.close()
+        acks.close()
+        for closer in (estop_sub.undeclare, reset_sub.close, urgent_results.close, estop_session.close):
+            try:
+                closer()
+            except Exception:
+                log.debug("closing the e-stop session failed", exc_info=True)
         key.close()
         if relay is not None:
             relay.close()

@@ -7,6 +7,7 @@ first (``harvest.v1.PickingTargets``); the first one inside the workspace box is
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -44,6 +45,35 @@ class Target:
                 f"target {self.instance_id} is {self.age_ns(now_ns) / 1e9:.3f} s old on the robot "
                 f"clock, TTL {self.ttl_ns / 1e9:.3f} s"
             )
+
+
+UNKNOWN_OCCLUSION = -1.0  # harvest.v1: occlusion_estimate -1 = unknown
+
+
+def target_problem(t: targets_pb2.PickingTarget, max_radius_m: float) -> tuple[str, str] | None:
+    """(counter reason, detail) when a target carries a value out of its range, else None: a radius below 0,
+    above ``max_radius_m`` or not finite (0 is the contract's "unknown"), an occlusion outside [0, 1] (-1 is
+    "unknown"), a score outside [0, 1], a picking point that is not finite."""
+    r = t.fruit_radius_m
+    if not (math.isfinite(r) and 0.0 <= r <= max_radius_m):
+        return "bad_radius", f"target {t.instance_id}: fruit radius {r} m outside [0, {max_radius_m}] (0 = unknown)"
+    occ = t.occlusion_estimate
+    if not (math.isfinite(occ) and (0.0 <= occ <= 1.0 or occ == UNKNOWN_OCCLUSION)):
+        return "bad_occlusion", f"target {t.instance_id}: occlusion {occ} outside [0, 1] (-1 = unknown)"
+    if not (math.isfinite(t.score) and 0.0 <= t.score <= 1.0):
+        return "bad_score", f"target {t.instance_id}: score {t.score} outside [0, 1]"
+    p = t.point_base_m
+    if not all(math.isfinite(v) for v in (p.x, p.y, p.z)):
+        return "bad_point", f"target {t.instance_id}: picking point not finite"
+    return None
+
+
+def targets_problem(msg: targets_pb2.PickingTargets, max_radius_m: float) -> tuple[str, str] | None:
+    """The first :func:`target_problem` of a set: a set holding one impossible target is not trusted."""
+    for t in msg.targets:
+        if (found := target_problem(t, max_radius_m)) is not None:
+            return found
+    return None
 
 
 def _vec(v) -> np.ndarray:

@@ -42,6 +42,7 @@ from harvest_core.keys import (
 from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
+from harvest_core.robot_clock import RobotClock
 
 from .look import LookAgain, LookOutcome, look_reason
 from .records import DETECTION_IOU, LEVEL_ORDER, TrialRecord, classify
@@ -113,6 +114,7 @@ class HarvestExperiment:
         self.scene_attempts = 3
         cmd = stream("arm_command")
         self._command = TypedPublisher(session, cmd.key(robot), cmd.message, cmd.delivery)
+        self._clock = RobotClock(session, robot)  # commands are stamped: the arm refuses stale ones
         res = stream("arm_result")
         self._results = TypedSubscriber(session, res.key(robot), res.message, res.delivery, capacity=1024)
         self._targets_lock = threading.Lock()
@@ -163,7 +165,7 @@ class HarvestExperiment:
             cmd.target.CopyFrom(target)
             cmd.target_stamp_ns = stamp_ns or targets.header.stamp_ns
             cmd.target_ttl_ns = targets.ttl_ns
-        self._command.put(cmd)
+        self._command.put(self._clock.stamp(cmd))
         return self._command_id
 
     def move_joints(self, q, seq: int) -> int:
@@ -172,14 +174,14 @@ class HarvestExperiment:
         cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS)
         cmd.header.robot_id, cmd.header.seq = self.robot, seq
         cmd.joint_position_rad.extend(float(v) for v in q)
-        self._command.put(cmd)
+        self._command.put(self._clock.stamp(cmd))
         return self._command_id
 
     def go_home(self, seq: int, timeout_s: float) -> arm_pb2.ArmResult | None:
         self._command_id += 1
         cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_HOME)
         cmd.header.robot_id, cmd.header.seq = self.robot, seq
-        self._command.put(cmd)
+        self._command.put(self._clock.stamp(cmd))
         return self._wait_result(self._command_id, timeout_s)
 
     def wait_targets_after(self, stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
@@ -196,7 +198,7 @@ class HarvestExperiment:
         return self._wait_result(command_id, timeout_s, on_step)
 
     def close(self) -> None:
-        for s in (self._command, self._results, self._targets, self._masks_sub, self._truth_sub):
+        for s in (self._command, self._clock, self._results, self._targets, self._masks_sub, self._truth_sub):
             s.close()
         if self.look is not None:
             self.look.close()

@@ -50,6 +50,8 @@ SAFETY_INFO = (
 )
 # ... and the latencies (issue 19): capture to published targets on the robot clock (localiser), arrival to
 # published masks and the inference alone (perception).
+# A service's info "mode" (the arm's ArmMode) in which it is OK; any other (ESTOPPED, FAULT, ...) is not.
+OK_MODES = ("IDLE", "BUSY")
 LATENCY_INFO = ("frame_to_target_ms", "latency_ms_mean_last100", "inference_ms_mean_last100")
 
 
@@ -194,12 +196,18 @@ def status_rows(services: list[tuple[str, str, Any]]) -> list[dict[str, Any]]:
 
     rows: list[dict[str, Any]] = []
     for robot, service, h in services:
+        state = health_pb2.HealthState.Name(h.state).removeprefix("HEALTH_") if h else "?"
+        reason = health_reason(h) if h else "no health reply"
+        mode = h.info.get("mode", "") if h else ""
+        if mode and mode not in OK_MODES and state == "OK":  # an arm that reports OK while e-stopped: not OK
+            state, reason = "DEGRADED", f"mode {mode}"
         rows.append(
             {
                 "robot": robot,
                 "service": service,
-                "state": health_pb2.HealthState.Name(h.state).removeprefix("HEALTH_") if h else "?",
-                "reason": health_reason(h) if h else "no health reply",
+                "state": state,
+                "mode": mode,
+                "reason": reason,
                 "uptime_s": round(h.uptime_s, 1) if h else None,
                 "host": h.hostname if h else "",
                 "pid": h.pid if h else None,
@@ -227,7 +235,10 @@ def status_rows(services: list[tuple[str, str, Any]]) -> list[dict[str, Any]]:
 def format_status(rows: list[dict[str, Any]]) -> str:
     lines = []
     for r in rows:
-        lines.append(f"{r['robot']}/{r['service']:<12} {r['state']:<9} up {r['uptime_s']}s  {r['host']} pid {r['pid']}")
+        mode = f"mode {r['mode']}  " if r.get("mode") else ""
+        lines.append(
+            f"{r['robot']}/{r['service']:<12} {r['state']:<9} {mode}up {r['uptime_s']}s  {r['host']} pid {r['pid']}"
+        )
         if r["reason"]:
             lines.append(f"    reason: {r['reason']}")
         for key, s in r["streams"].items():
@@ -478,8 +489,9 @@ def register_estop(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "estop",
         help="e-stop a robot's arm (or, with --reset, clear a latched e-stop) and wait for its acknowledgement",
-        description="Send ESTOP on harvest/<robot>/arm/estop (its own key, at real-time priority, never rate-limited "
-        "by the router) and wait for the arm's acknowledgement ('e-stop latched'), printing the round trip. "
+        description="Send ESTOP on harvest/<robot>/arm/estop (its own key, at real-time priority and express, never "
+        "rate-limited by the router) and wait for the arm's acknowledgement ('e-stop latched'), printing the round "
+        "trip. The hardware e-stop (the serial line, the robot's own button) stays the primary path. "
         "--reset sends RESET on harvest/<robot>/arm/reset instead (the access-control config grants it only to the "
         "supervisor). Exit status 0 when acknowledged, 1 when no acknowledgement came within --timeout.",
     )
@@ -495,6 +507,7 @@ def _estop(args: argparse.Namespace) -> int:
 
     from .keys import stream
     from .pubsub import TypedPublisher, TypedSubscriber
+    from .robot_clock import RobotClock
 
     kind = arm_pb2.ARM_COMMAND_RESET if args.reset else arm_pb2.ARM_COMMAND_ESTOP
     expect = "e-stop reset" if args.reset else "e-stop latched"
@@ -505,23 +518,31 @@ def _estop(args: argparse.Namespace) -> int:
     reply: dict = {}
 
     def on_result(item) -> None:
-        if item.message.command_id == command_id:
+        # an e-stop acknowledgement may coalesce a burst of ESTOPs: it lists every id it acknowledges
+        if item.message.command_id == command_id or command_id in item.message.acknowledged_command_ids:
             reply["msg"] = item.message
             acked.set()
 
     settings = settings_from_args(args, ZenohSettings())
     with open_session(settings) as session:
         results = TypedSubscriber(session, res.key(args.robot), res.message, res.delivery, on_message=on_result)
-        pub = TypedPublisher(session, st.key(args.robot), arm_pb2.ArmCommand, st.delivery, realtime=st.realtime)
+        pub = TypedPublisher(
+            session, st.key(args.robot), arm_pb2.ArmCommand, st.delivery, realtime=st.realtime, express=st.express
+        )
+        clock = RobotClock(session, args.robot)
         deadline = time.monotonic() + args.timeout
         while not pub.matching() and time.monotonic() < deadline:  # the arm's subscription must be known first
             time.sleep(0.005)
-        t0 = time.perf_counter()
         cmd = arm_pb2.ArmCommand(command_id=command_id, type=kind)
         cmd.header.robot_id = args.robot
+        # RESET is stamped on the robot clock (the arm refuses a stale one); ESTOP never waits for the clock
+        # (the arm obeys it whatever its stamp)
+        cmd.header.stamp_ns = clock.now_ns(max(0.0, deadline - time.monotonic()) if args.reset else 0.0)
+        t0 = time.perf_counter()
         pub.put(cmd)
         ok = acked.wait(max(0.0, deadline - time.monotonic()))
         rtt_ms = (time.perf_counter() - t0) * 1e3
+        clock.close()
         results.close()
         pub.close()
     if not ok:

@@ -36,6 +36,8 @@ class Stream:
     description: str
     # Control-loop streams go out at Zenoh's real-time priority, ahead of camera frames in every queue.
     realtime: bool = False
+    # Express: sent at once, never held back to be batched with later messages (the e-stop).
+    express: bool = False
 
     def key(self, robot: str = DEFAULT_ROBOT, camera: str = DEFAULT_CAMERA) -> str:
         return f"{ROOT}/{robot}/" + self.suffix.format(camera=camera)
@@ -78,9 +80,20 @@ _STREAMS = [
     Stream("arm_command", "arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE, "harvest / home / stop commands"),
     # RESET of a latched e-stop has its own key so that the access-control config can grant it apart from
     # ordinary commands (deploy/zenoh/router-tls-acl.json5); the arm refuses RESET on arm/command.
-    Stream("arm_reset", "arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE, "RESET of a latched e-stop"),
-    # ESTOP also has its own key, at real-time priority: routers forward it ahead of anything queued at a lower
-    # priority, so a flood on arm/command (or of camera frames) cannot delay it. ESTOP on arm/command works too.
+    # At the e-stop's priority, express: from one sender, RESET and ESTOP keep their order (a RESET never
+    # overtakes the ESTOP sent after it; the arm receives both on one link).
+    Stream(
+        "arm_reset",
+        "arm/reset",
+        arm_pb2.ArmCommand,
+        Delivery.RELIABLE,
+        "RESET of a latched e-stop",
+        realtime=True,
+        express=True,
+    ),
+    # ESTOP also has its own key, at real-time priority and express: routers forward it ahead of anything queued
+    # at a lower priority, unbatched, so a flood on arm/command (or of camera frames) cannot delay it. Any message
+    # on it latches the e-stop, even one that does not decode (docs/arm.md). ESTOP on arm/command works too.
     Stream(
         "arm_estop",
         "arm/estop",
@@ -88,6 +101,7 @@ _STREAMS = [
         Delivery.RELIABLE,
         "emergency stop, ahead of every other command",
         realtime=True,
+        express=True,
     ),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),
     Stream("arm_state", "arm/state", arm_pb2.ArmState, Delivery.LATEST, "arm state machine"),

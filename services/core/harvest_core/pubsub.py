@@ -50,7 +50,7 @@ def decode(payload: bytes, message_type: type[M], encoding: str | None = None) -
         raise DecodeError(f"{len(payload)} bytes do not parse as {message_type.DESCRIPTOR.full_name}: {exc}") from exc
 
 
-class _RateLimitedLog:
+class RateLimitedLog:
     """Logs the first few events, then one in ``every``, so a flood of bad payloads cannot flood the log."""
 
     def __init__(self, first: int = 5, every: int = 100) -> None:
@@ -80,6 +80,7 @@ class TypedPublisher(Generic[M]):
         delivery: Delivery,
         counters: StreamCounters | None = None,
         realtime: bool = False,
+        express: bool = False,
     ) -> None:
         self.key = key
         self.message_type = message_type
@@ -88,8 +89,9 @@ class TypedPublisher(Generic[M]):
         prio = zenoh.Priority.DATA if delivery is Delivery.LATEST else zenoh.Priority.INTERACTIVE_HIGH
         if realtime:  # robot state: never queued behind frames
             prio = zenoh.Priority.REAL_TIME
+        # express: each put leaves at once, never batched with later ones (the e-stop and its acknowledgement)
         self._pub = session.declare_publisher(
-            key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio
+            key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio, express=express
         )
 
     def put(self, message: M) -> None:
@@ -133,7 +135,7 @@ class TypedSubscriber(Generic[M]):
         self.message_type = message_type
         self._decoder = decoder
         self.counters = counters or StreamCounters(key)
-        self._log_bad = _RateLimitedLog()
+        self._log_bad = RateLimitedLog()
         self._on_message = on_message
         if delivery is Delivery.LATEST:
             self.channel: LatestChannel | FifoChannel = LatestChannel(capacity or 1, self.counters.on_dropped)

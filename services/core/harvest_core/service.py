@@ -92,7 +92,9 @@ class ServiceNode:
         st = stream(stream_name)
         key = st.key(self.robot, camera)
         rt = st.realtime if realtime is None else realtime
-        pub = TypedPublisher(self.session, key, st.message, st.delivery, self.counters_for(key), realtime=rt)
+        pub = TypedPublisher(
+            self.session, key, st.message, st.delivery, self.counters_for(key), realtime=rt, express=st.express
+        )
         self._closers.append(pub.close)
         return pub
 

@@ -19,6 +19,8 @@ import numpy as np
 from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.errors import BackendError, NoRobotState
+from harvest_arm.joint_stream import SecondPublisherDetector
+from harvest_arm.limits import FRANKA
 from harvest_arm.planning import SampledTrajectory
 from harvest_core import joints
 
@@ -190,6 +192,7 @@ class ZenohSimBackend(ArmBackend):
         self.backlog_waits = 0  # commands that waited for the live stream after a backlog
         self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
         self.arrival_gap_max_s = 0.0  # worst wall gap between two accepted states: what the deadman would see
+        self.second_publisher = SecondPublisherDetector(FRANKA.v_max)
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -224,9 +227,18 @@ class ZenohSimBackend(ArmBackend):
                 self._restart.clear()
             if reason is not None:
                 self.node.counters_for(item.key).on_dropped(reason)
+                if reason == "out_of_order":
+                    self._inconsistent(item.key, st.received_monotonic_s, "a state stamped before the newest")
                 if self._refused_since_s is None:
                     self._refused_since_s = st.received_monotonic_s
                 return
+            if self._latest is not None and (
+                jump := SecondPublisherDetector.jump_problem(
+                    self._latest.q, self._latest.stamp_ns, st.q, st.stamp_ns, self.second_publisher.v_max
+                )
+            ):
+                self.node.counters_for(item.key).on_dropped("inconsistent_state")  # counted; the state is taken
+                self._inconsistent(item.key, st.received_monotonic_s, jump)
             if self._latest is not None:
                 gap_s = st.received_monotonic_s - self._latest.received_monotonic_s
                 if gap_s > self.arrival_gap_max_s:
@@ -238,6 +250,15 @@ class ZenohSimBackend(ArmBackend):
             self._refused_since_s = None
             self._backlog.add(st.stamp_ns, st.received_monotonic_s)
             self._cond.notify_all()
+
+    def _inconsistent(self, key: str, now_s: float, why: str) -> None:
+        before = self.second_publisher.trips
+        self.second_publisher.event(now_s, why)
+        if self.second_publisher.trips > before:
+            logging.getLogger(__name__).error("%s", self.second_publisher.reason)
+            info = getattr(self.node, "info", None)
+            if info is not None:
+                info["joint_state_second_publisher"] = str(self.second_publisher.trips)
 
     def _suspect(self) -> str | None:
         """Why the newest accepted state cannot be trusted although it arrived recently: every state since has
@@ -255,6 +276,8 @@ class ZenohSimBackend(ArmBackend):
             raise NoRobotState("no joint state received from the simulator")
         if (why := self._suspect()) is not None:
             raise NoRobotState(why)
+        if (why := self.second_publisher.fault(time.monotonic())) is not None:
+            raise NoRobotState(why)
         if max_age_s is not None and time.monotonic() - st.received_monotonic_s > max_age_s:
             raise NoRobotState(
                 f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "
@@ -270,7 +293,10 @@ class ZenohSimBackend(ArmBackend):
                 if left <= 0:
                     raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
                 self._cond.wait(left)
-            return self._latest
+            latest = self._latest
+        if (why := self.second_publisher.fault(time.monotonic())) is not None:
+            raise NoRobotState(why)  # during a motion: the primitive halts
+        return latest
 
     def wait_live(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

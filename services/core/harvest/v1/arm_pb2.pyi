@@ -118,7 +118,7 @@ class StepTiming(_message.Message):
     def __init__(self, step: _Optional[str] = ..., duration_s: _Optional[float] = ..., planning_ms: _Optional[float] = ...) -> None: ...
 
 class ArmResult(_message.Message):
-    __slots__ = ("header", "command_id", "kind", "step", "failure", "detail", "timings", "target_base_m")
+    __slots__ = ("header", "command_id", "kind", "step", "failure", "detail", "timings", "target_base_m", "acknowledged_command_ids")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -127,6 +127,7 @@ class ArmResult(_message.Message):
     DETAIL_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_FIELD_NUMBER: _ClassVar[int]
     TARGET_BASE_M_FIELD_NUMBER: _ClassVar[int]
+    ACKNOWLEDGED_COMMAND_IDS_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     command_id: int
     kind: ResultKind
@@ -135,7 +136,8 @@ class ArmResult(_message.Message):
     detail: str
     timings: _containers.RepeatedCompositeFieldContainer[StepTiming]
     target_base_m: _header_pb2.Vector3
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., command_id: _Optional[int] = ..., kind: _Optional[_Union[ResultKind, str]] = ..., step: _Optional[str] = ..., failure: _Optional[_Union[FailureReason, str]] = ..., detail: _Optional[str] = ..., timings: _Optional[_Iterable[_Union[StepTiming, _Mapping]]] = ..., target_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ...) -> None: ...
+    acknowledged_command_ids: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., command_id: _Optional[int] = ..., kind: _Optional[_Union[ResultKind, str]] = ..., step: _Optional[str] = ..., failure: _Optional[_Union[FailureReason, str]] = ..., detail: _Optional[str] = ..., timings: _Optional[_Iterable[_Union[StepTiming, _Mapping]]] = ..., target_base_m: _Optional[_Union[_header_pb2.Vector3, _Mapping]] = ..., acknowledged_command_ids: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ArmState(_message.Message):
     __slots__ = ("header", "mode", "step", "command_id", "queued", "tcp_base_m", "detail")
