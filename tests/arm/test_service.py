@@ -4,11 +4,13 @@ arrives, refuses motion for lack of state with a reason, and stops cleanly."""
 import threading
 import time
 
-from harvest.v1 import arm_pb2
+from harvest.v1 import arm_pb2, joint_pb2
 from harvest_arm.config import ArmConfig
+from harvest_arm.intake import acknowledges
 from harvest_arm.service import SPEC
 from harvest_core.keys import Delivery
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
+from harvest_core.robot_clock import RobotClock
 from harvest_core.service import run_service
 from harvest_core.session import ZenohSettings, open_session
 from tests.helpers import free_port
@@ -33,13 +35,15 @@ def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_r
             commands.put(arm_pb2.ArmCommand(command_id=7, type=arm_pb2.ARM_COMMAND_HOME))
             r = results.recv(timeout=0.5)
             while r is not None:
-                if r.message.kind == arm_pb2.RESULT_FAILED:
+                if r.message.kind in (arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED):
                     final = r.message
                     break
                 r = results.recv(timeout=0.5)
             if final is not None:
                 break
-        assert final is not None and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE
+        # refused at once: without a robot clock the command's stamp cannot be checked, nor anything planned
+        assert final is not None and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE, final
+        assert "no robot clock" in final.detail
     finally:
         stop.set()
         t.join(10.0)
@@ -61,6 +65,7 @@ def test_estop_is_never_lost_behind_a_command_flood():
         )
         commands = TypedPublisher(router, "harvest/panda0/arm/command", arm_pb2.ArmCommand, Delivery.RELIABLE)
         resets = TypedPublisher(router, "harvest/panda0/arm/reset", arm_pb2.ArmCommand, Delivery.RELIABLE)
+        robot, clock = FakeJointStates(router), RobotClock(router, "panda0")  # RESET is stamped on its clock
         t.start()
         assert states.recv(timeout=20.0) is not None
         for round_ in range(5):
@@ -73,7 +78,7 @@ def test_estop_is_never_lost_behind_a_command_flood():
             while acked is None:
                 r = results.recv(timeout=10.0)
                 assert r is not None, f"round {round_}: no acknowledgement of the ESTOP"
-                if r.message.command_id == estop_id:
+                if acknowledges(r.message, estop_id):  # by itself or within a coalesced burst
                     acked = r.message
             assert acked.kind == arm_pb2.RESULT_ACCEPTED and "e-stop latched" in acked.detail
             deadline = time.monotonic() + 20.0
@@ -81,12 +86,39 @@ def test_estop_is_never_lost_behind_a_command_flood():
             while st is not None and st.message.mode != arm_pb2.ARM_MODE_ESTOPPED and time.monotonic() < deadline:
                 st = states.recv(timeout=5.0)
             assert st is not None and st.message.mode == arm_pb2.ARM_MODE_ESTOPPED
-            resets.put(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET))
+            resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=2_000_000 + round_, type=arm_pb2.ARM_COMMAND_RESET)))
     finally:
         stop.set()
         t.join(10.0)
+        robot.close()
         router.close()
     assert not t.is_alive()
+
+
+class FakeJointStates:
+    """Joint states at 100 Hz (the home pose, stamped with this process's monotonic clock): a robot clock for
+    the arm to check command stamps against. Nothing executes the arm's trajectories."""
+
+    def __init__(self, session, robot: str = "panda0") -> None:
+        from harvest_core.joints import joint_state_msg
+        from harvest_core.robot import HOME_SEED_RAD
+
+        pub = TypedPublisher(session, f"harvest/{robot}/arm/joint_state", joint_pb2.JointState, Delivery.LATEST)
+        self._stop = threading.Event()
+
+        def run() -> None:
+            seq = 0
+            while not self._stop.wait(0.01):
+                pub.put(joint_state_msg(HOME_SEED_RAD, [0.0] * 7, time.monotonic_ns(), seq, robot))
+                seq += 1
+            pub.close()
+
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
 
 
 class ArmOverZenoh:
@@ -133,6 +165,7 @@ def test_reset_needs_its_own_key_so_command_permission_cannot_clear_an_estop():
     """RESET on arm/command (what every commander may write) is refused; only arm/reset (its own ACL
     permission, deploy/zenoh/router-tls-acl.json5) clears the latch."""
     arm = ArmOverZenoh()
+    clock, robot = RobotClock(arm.router, "panda0"), None
     try:
         from tests.helpers import wait_matching
 
@@ -147,11 +180,29 @@ def test_reset_needs_its_own_key_so_command_permission_cannot_clear_an_estop():
         assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED  # still latched
         arm.resets.put(arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HOME))  # only RESET there
         assert arm.result_of(3).kind == arm_pb2.RESULT_REFUSED
-        arm.resets.put(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_RESET))
-        done = arm.result_of(4)
+        # no robot yet: no clock to check a RESET's stamp against, so it is refused (the e-stop stays latched)
+        arm.resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_RESET), wait_s=0))
+        refused = arm.result_of(4)
+        assert refused.kind == arm_pb2.RESULT_REFUSED and refused.failure == arm_pb2.FAILURE_NO_ROBOT_STATE, refused
+        robot = FakeJointStates(arm.router)
+        assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED
+        arm.resets.put(arm_pb2.ArmCommand(command_id=5, type=arm_pb2.ARM_COMMAND_RESET))  # unstamped
+        refused = arm.result_of(5)
+        assert refused.kind == arm_pb2.RESULT_REFUSED and "no header.stamp_ns" in refused.detail, refused
+        stale = clock.stamp(arm_pb2.ArmCommand(command_id=6, type=arm_pb2.ARM_COMMAND_RESET))
+        stale.header.stamp_ns -= 5_000_000_000
+        arm.resets.put(stale)
+        refused = arm.result_of(6)
+        assert refused.kind == arm_pb2.RESULT_REFUSED and "s old on the robot clock (TTL 1 s)" in refused.detail
+        assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED  # still latched
+        arm.resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=7, type=arm_pb2.ARM_COMMAND_RESET)))
+        done = arm.result_of(7)
         assert done.kind == arm_pb2.RESULT_ACCEPTED and done.detail == "e-stop reset"
-        assert arm.mode(arm_pb2.ARM_MODE_FAULT) == arm_pb2.ARM_MODE_FAULT  # unlatched (no robot: FAULT)
+        assert arm.mode(arm_pb2.ARM_MODE_IDLE) == arm_pb2.ARM_MODE_IDLE  # unlatched
     finally:
+        if robot is not None:
+            robot.close()
+        clock.close()
         arm.close()
 
 
@@ -181,9 +232,9 @@ def test_a_final_result_published_while_the_client_was_away_can_be_queried():
         from tests.helpers import wait_until
 
         final = wait_until(lambda: (r := query(12)) is not None and not isinstance(r, str) and r, 20.0, "result 12")
-        assert final.kind == arm_pb2.RESULT_FAILED and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE
+        assert final.kind == arm_pb2.RESULT_REFUSED and final.failure == arm_pb2.FAILURE_NO_ROBOT_STATE
         first = query(11)
-        assert not isinstance(first, str) and first.command_id == 11 and first.kind == arm_pb2.RESULT_FAILED
+        assert not isinstance(first, str) and first.command_id == 11 and first.kind == arm_pb2.RESULT_REFUSED
         assert query(0).command_id == 12  # the newest
         assert "no final result of command 99" in query(99)
     finally:

@@ -18,6 +18,7 @@ from harvest.v1 import arm_pb2, camera_pb2, joint_pb2, sim_pb2, targets_pb2
 from harvest_core import joints
 from harvest_core.keys import ARM_FINAL_RESULT, SIM_GROUND_TRUTH, SIM_RESET, queryable_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
+from harvest_core.robot_clock import RobotClock
 from harvest_core.session import COMMAND_RATE_LIMIT_HZ
 from tests.helpers import wait_until
 
@@ -79,6 +80,10 @@ def test_the_29_malformed_payload_kinds_on_every_subscribed_key(stack, service, 
         return now if done else None
 
     wait_until(counted, 20.0, f"{service} counted the {len(kinds)} payloads on {key}")
+    if name == "arm_estop":  # fail-safe: every one of them latched the e-stop; cleared for the next attacks
+        from .test_estop_flood import Arm, _reset
+
+        _reset(Arm(stack.session, stack.endpoint, ROBOT), 3_997_000)
     now = stack.counters(service, key, robot)  # again: nothing more may turn up as malformed
     # exactly the undecodable ones are malformed (empty included); what parses is each service's to refuse
     assert now.malformed - before.malformed == N_UNDECODABLE, dict(now.drop_reasons)
@@ -122,14 +127,18 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
     acks: dict[int, float] = {}
 
     def on_result(item) -> None:
-        if item.message.command_id >= first_id and item.message.detail == "e-stop latched":
-            acks.setdefault(item.message.command_id, time.perf_counter())
+        if item.message.detail == "e-stop latched":  # a coalesced acknowledgement lists every id it covers
+            for cid in (item.message.command_id, *item.message.acknowledged_command_ids):
+                if cid >= first_id:
+                    acks.setdefault(cid, time.perf_counter())
 
     res = stream("arm_result")
     results = TypedSubscriber(stack.session, res.key(ROBOT), res.message, res.delivery, on_message=on_result)
     es = stream(estop_stream or "arm_estop")
     estops = TypedPublisher(stack.session, es.key(ROBOT), arm_pb2.ArmCommand, es.delivery, realtime=es.realtime)
-    resets = TypedPublisher(stack.session, stream("arm_reset").key(ROBOT), arm_pb2.ArmCommand, es.delivery)
+    rs = stream("arm_reset")
+    resets = TypedPublisher(stack.session, rs.key(ROBOT), rs.message, rs.delivery, realtime=True, express=True)
+    clock = RobotClock(stack.session, ROBOT)  # RESET is stamped: the arm refuses a stale one
     flood = None
     if estop_stream is not None:
         args = [stack.endpoint, ROBOT, stream("arm_command").key(ROBOT), "3.0"]
@@ -147,13 +156,13 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
             estops.put(arm_pb2.ArmCommand(command_id=first_id + k, type=arm_pb2.ARM_COMMAND_ESTOP))
             wait_until(lambda k=k: first_id + k in acks, 10.0, f"the acknowledgement of ESTOP {k}", poll=0.0005)
             latencies_ms.append((acks[first_id + k] - t0) * 1e3)
-            resets.put(arm_pb2.ArmCommand(command_id=first_id + 100 + k, type=arm_pb2.ARM_COMMAND_RESET))
+            resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=first_id + 100 + k, type=arm_pb2.ARM_COMMAND_RESET)))
             time.sleep(0.2)
         sent = int(flood.communicate(timeout=30)[0].strip() or 0) if flood is not None else 0
     finally:
         if flood is not None and flood.poll() is None:
             flood.kill()
-        for c in (results, estops, resets):
+        for c in (results, estops, resets, clock):
             c.close()
     return latencies_ms, sent
 

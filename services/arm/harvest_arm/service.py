@@ -172,12 +172,10 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     def latch(command_id: int | None, reason: str) -> None:
         with safety_lock:
-            first = estop.trigger(reason)
+            estop.trigger(reason)  # logged, listeners run (the backend halts, queued commands dropped) if not latched
             epoch["n"] += 1
         acks.add(command_id)
         node.info["estops"] = str(epoch["n"])
-        if first:
-            log.warning("e-stop latched: %s", reason)
 
     bad_estops = RateLimitedLog()
 
