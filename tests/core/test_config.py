@@ -147,8 +147,10 @@ def test_command_rate_limit_is_a_valid_router_downsampling_entry():
 
     conf = build_config(ZenohSettings(mode="router", connect=[], overrides=[command_rate_limit_override(50)]))
     [entry] = json.loads(conf.get_json("downsampling"))
-    assert {r["key_expr"] for r in entry["rules"]} == {"harvest/*/arm/command", "harvest/*/arm/reset"}
-    assert entry["flows"] == ["ingress"] and all(r["freq"] == 50.0 for r in entry["rules"])
+    freq = {r["key_expr"]: r["freq"] for r in entry["rules"]}
+    # the e-stop key too, far above any operator's rate
+    assert freq == {"harvest/*/arm/command": 50.0, "harvest/*/arm/reset": 50.0, "harvest/*/arm/estop": 1000.0}
+    assert entry["flows"] == ["ingress"]
     assert json.loads(build_config(ZenohSettings(mode="router", connect=[])).get_json("downsampling")) == []
     with pytest.raises(ConfigError, match="command_rate_limit"):
         command_rate_limit_override(0)

@@ -143,7 +143,15 @@ def _estop_round_trips_ms(arm: Arm, flood_name: str | None, first_id: int) -> tu
             trips.append((acked[cid] - t0) * 1e3)
             rid = first_id + 500_000 + k
             resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=rid, type=arm_pb2.ARM_COMMAND_RESET)))
-            wait_until(lambda rid=rid: rid in reset_acked, 10.0, f"the acknowledgement of RESET {k}", poll=0.001)
+            # A flood on arm/reset crowds the operator's RESETs out (the arm stays latched: fail-safe); the
+            # ESTOPs are acknowledged all the same
+            deadline = time.perf_counter() + (0.5 if flood_name == "arm_reset" else 10.0)
+            while rid not in reset_acked and time.perf_counter() < deadline:
+                event.wait(0.05)
+                event.clear()
+            assert rid in reset_acked or flood_name == "arm_reset", (
+                f"RESET {k} ({flood_name} flood): no acknowledgement"
+            )
             time.sleep(0.01 + 0.005 * (k % 3))  # under the router's command rate (200 Hz) for the RESETs
         sent = 0
         if flood is not None:

@@ -93,6 +93,15 @@ class ArmConfig(ServiceConfig):
     target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
+    # The arm's threads run at this nice value (Linux; needs CAP_SYS_NICE for < 0, else it runs at the normal
+    # priority and says so): on a loaded machine the e-stop thread and the control loop get a core first.
+    nice: int = -10
+    # ArmCommands handled per second at most (bursts as large): a flood beyond it waits in its own link and slows
+    # the flooder at the router instead of taking the arm's cores (a commander sends a few a second)
+    command_intake_hz: float = 1000.0
+    # Refusals published per second at most (bursts as large); the rest are kept for arm/result/final and
+    # counted (health info refusals_withheld): a flood of refused commands is not echoed to every result reader.
+    refusals_per_s: float = 50.0
     # E-stop acknowledgements: the first of a quiet period at once, those of a burst coalesced into one per period
     estop_ack_period_s: float = 0.002
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
@@ -173,6 +182,12 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("watchdog_s", f"{self.watchdog_s} must allow two beats ({self.heartbeat_period_s} s)")
         if not 0.0 < self.max_fruit_radius_m <= 0.5:
             raise ConfigError("max_fruit_radius_m", f"{self.max_fruit_radius_m} must be in (0, 0.5] m")
+        if not 10.0 <= self.command_intake_hz <= 100_000.0:
+            raise ConfigError("command_intake_hz", f"{self.command_intake_hz} must be in [10, 100000]")
+        if not 1.0 <= self.refusals_per_s <= 10_000.0:
+            raise ConfigError("refusals_per_s", f"{self.refusals_per_s} must be in [1, 10000]")
+        if not -20 <= self.nice <= 19:
+            raise ConfigError("nice", f"{self.nice} must be in [-20, 19]")
         if not 0.0005 <= self.estop_ack_period_s <= 0.05:
             raise ConfigError("estop_ack_period_s", f"{self.estop_ack_period_s} must be in [0.0005, 0.05] s")
         if not 0.05 <= self.command_ttl_s <= 10.0:

@@ -18,7 +18,7 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, targets_pb2
 from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped, NoTarget
-from harvest_arm.intake import command_staleness
+from harvest_arm.intake import RateBound, command_staleness
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto, target_problem, targets_problem
 from harvest_core.robot import BASE_FRAME, N_JOINTS
@@ -58,6 +58,9 @@ class ArmExecutive:
         primitive.on_step = self._on_step
         self._current: arm_pb2.ArmCommand | None = None
         self._finals: OrderedDict[int, arm_pb2.ArmResult] = OrderedDict()  # command id -> its final result
+        # refusals beyond this are kept (queryable: arm/result/final) but not published
+        self.refusals = RateBound(self.cfg.refusals_per_s, max(1, int(self.cfg.refusals_per_s)))
+        self.on_refusal_withheld: Callable[[int], None] | None = None
 
     # --- lifecycle ----------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -383,6 +386,10 @@ class ArmExecutive:
                 self._finals[r.command_id] = r
                 while len(self._finals) > KEPT_FINAL_RESULTS:
                     self._finals.popitem(last=False)
+        if r.kind == arm_pb2.RESULT_REFUSED and not urgent and not self.refusals.allow():
+            if self.on_refusal_withheld is not None:
+                self.on_refusal_withheld(self.refusals.withheld)
+            return
         try:
             (self.publish_urgent if urgent else self.publish)(r)
         except Exception:

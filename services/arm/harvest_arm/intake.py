@@ -83,10 +83,13 @@ class EStopAcks:
 
     def add(self, command_id: int | None) -> None:
         """One e-stop message, already latched; ``command_id`` None when it did not decode."""
+        self.add_batch([] if command_id is None else [int(command_id)], 1)
+
+    def add_batch(self, command_ids: list[int], messages: int) -> None:
+        """``messages`` e-stop messages received together (already latched), of which ``command_ids`` decoded."""
         with self._cond:
-            if command_id is not None:
-                self._ids.append(int(command_id))
-            self._messages += 1
+            self._ids.extend(command_ids)
+            self._messages += messages
             now = self._clock()
             if now < self._next_s and len(self._ids) < self.max_ids:
                 self._cond.notify()  # the flusher sends it at the end of the period
@@ -152,3 +155,27 @@ def acknowledges(result: arm_pb2.ArmResult, command_id: int) -> bool:
     return result.detail == "e-stop latched" and (
         result.command_id == command_id or command_id in result.acknowledged_command_ids
     )
+
+
+class RateBound:
+    """At most ``rate_hz`` events per second with bursts of ``burst`` (a token bucket): the refusals the arm
+    publishes. A flood of refused commands must not become a flood of results to every subscriber of
+    arm/result (an e-stop acknowledgement would queue behind them at each receiver)."""
+
+    def __init__(self, rate_hz: float, burst: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.rate_hz, self.burst, self._clock = rate_hz, burst, clock
+        self._tokens = float(burst)
+        self._last = clock()
+        self._lock = threading.Lock()
+        self.withheld = 0
+
+    def allow(self) -> bool:
+        with self._lock:
+            now = self._clock()
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate_hz)
+            self._last = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return True
+            self.withheld += 1
+            return False

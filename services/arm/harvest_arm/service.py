@@ -20,9 +20,12 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import os
 import sys
 import threading
 import time
+
+import zenoh
 
 from harvest.v1 import arm_pb2, health_pb2
 from harvest_arm.config import ArmConfig
@@ -30,12 +33,15 @@ from harvest_arm.errors import ArmError
 from harvest_core.channels import FifoChannel
 from harvest_core.errors import DecodeError, QueryRefused
 from harvest_core.keys import ARM_FINAL_RESULT, queryable_key, stream
-from harvest_core.pubsub import RateLimitedLog, TypedPublisher, TypedSubscriber, decode
+from harvest_core.pubsub import PacedSubscriber, RateLimitedLog, TypedPublisher, decode
 from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 from harvest_core.session import open_session
 
 log = logging.getLogger(__name__)
+ESTOP_CHANNEL = 8192  # e-stop messages held in Zenoh before the link is held back
+ESTOP_BATCH = 4096  # handled at most under one hold of the safety lock
+RESET_INTAKE_HZ = 100.0  # RESETs handled per second at most (an operator sends one)
 
 
 def make_backend(cfg: ArmConfig, node: ServiceNode):
@@ -72,6 +78,26 @@ def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.
     return msg
 
 
+def raise_priority(nice: int) -> int:
+    """Set every thread of this process (Zenoh's included; later ones inherit it) to ``nice``; the nice value in
+    effect. Linux only; without the permission the process keeps its priority, and says so once."""
+    tasks = "/proc/self/task"
+    if nice == 0 or not os.path.isdir(tasks):
+        return os.getpriority(os.PRIO_PROCESS, 0) if hasattr(os, "getpriority") else 0
+    try:
+        for tid in os.listdir(tasks):
+            os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+    except PermissionError:
+        log.info(
+            "runs at nice %d: nice %d needs CAP_SYS_NICE (docs/arm.md, E-stop)",
+            os.getpriority(os.PRIO_PROCESS, 0),
+            nice,
+        )
+    except (OSError, ValueError):  # a thread that ended meanwhile
+        pass
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def health_of(st: arm_pb2.ArmState) -> tuple[health_pb2.HealthState, str]:
     """The service's health for its arm state: OK only while idle or busy; an e-stopped or faulted arm is
     DEGRADED with the reason (``harvest status`` shows it; issue: status said OK for an e-stopped arm)."""
@@ -104,6 +130,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     # A flood's callbacks hold the GIL in turns of the switch interval (default 5 ms): the e-stop's threads get
     # it within a millisecond
     sys.setswitchinterval(0.001)
+    node.info["nice"] = str(raise_priority(cfg.nice))
     estop = EStopLatch()
     backend = make_backend(cfg, node)
     serial = None
@@ -138,6 +165,11 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     )
     executive = ArmExecutive(primitive, results.put, node.robot, publish_urgent=urgent_results.put)
     estop.add_listener(lambda _reason: executive.on_estop_latched())  # from any source: nothing queued runs
+
+    def withheld(n: int) -> None:
+        node.info["refusals_withheld"] = str(n)
+
+    executive.on_refusal_withheld = withheld
     target_counters = node.counters_for(stream("targets").key(node.robot))
 
     def on_targets(item) -> None:
@@ -178,28 +210,61 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         node.info["estops"] = str(epoch["n"])
 
     bad_estops = RateLimitedLog()
+    # arm/estop is received into a bounded channel in Zenoh itself (no Python, no GIL on the receive thread) and
+    # handled in batches on a thread of its own: a flood on arm/estop costs a few microseconds of Python per
+    # message and one latch and one acknowledgement per batch, so the thread keeps up and a real ESTOP waits
+    # behind a batch, not behind a backlog in the link. A full channel holds the link back (BLOCK).
+    estop_sub = estop_session.declare_subscriber(estop_key_expr, zenoh.handlers.FifoChannel(ESTOP_CHANNEL))
 
-    def on_estop_sample(sample) -> None:
-        """Every message on arm/estop latches; an ESTOP's command id is acknowledged, the rest are counted."""
-        estop_counters.on_received()
-        payload = sample.payload.to_bytes()
-        cmd = None
-        if not payload:
-            estop_counters.on_malformed("empty")
-        else:
+    def handle_estops(samples: list) -> None:
+        """Every message latches; ESTOPs' command ids are acknowledged, the rest are counted (fail-safe)."""
+        ids: list[int] = []
+        reason = ""
+        for sample in samples:
+            estop_counters.on_received()
+            payload = sample.payload.to_bytes()
+            cmd = None
+            if not payload:
+                estop_counters.on_malformed("empty")
+            else:
+                try:
+                    cmd = decode(payload, arm_pb2.ArmCommand, str(sample.encoding))
+                except DecodeError:
+                    estop_counters.on_malformed()
+            if cmd is not None and cmd.type == arm_pb2.ARM_COMMAND_ESTOP:
+                ids.append(cmd.command_id)
+                reason = reason or f"ESTOP command {cmd.command_id}"
+            else:
+                if cmd is not None:  # latched, but not acknowledged by id: only an ESTOP is
+                    estop_counters.on_dropped("not_estop")
+                what = "an undecodable message" if cmd is None else f"a command of type {cmd.type}"
+                bad_estops("%s on %s latched the e-stop (fail-safe)", what, estop_key_expr)
+                reason = reason or f"{what} on arm/estop (fail-safe)"
+            estop_counters.on_processed()
+        estop.trigger(reason)  # logged, listeners run (the backend halts, queued commands dropped) if not latched
+        epoch["n"] += len(samples)
+        acks.add_batch(ids, len(samples))
+        node.info["estops"] = str(epoch["n"])
+
+    def drain_estops() -> None:
+        """What waits in the e-stop channel, handled now (under safety_lock)."""
+        batch = []
+        while len(batch) < ESTOP_BATCH and (sample := estop_sub.try_recv()) is not None:
+            batch.append(sample)
+        if batch:
+            handle_estops(batch)
+
+    def estop_loop() -> None:
+        while True:
             try:
-                cmd = decode(payload, arm_pb2.ArmCommand, str(sample.encoding))
-            except DecodeError:
-                estop_counters.on_malformed()
-        if cmd is not None and cmd.type == arm_pb2.ARM_COMMAND_ESTOP:
-            latch(cmd.command_id, f"ESTOP command {cmd.command_id}")
-        else:
-            if cmd is not None:
-                estop_counters.on_dropped("not_estop")
-            what = "an undecodable message" if cmd is None else f"a command of type {cmd.type}"
-            bad_estops("%s on %s latched the e-stop (fail-safe)", what, estop_key_expr)
-            latch(None if cmd is None else cmd.command_id, f"{what} on arm/estop (fail-safe)")
-        estop_counters.on_processed()
+                first = estop_sub.recv()  # blocks in Zenoh, without the GIL
+            except Exception:  # the subscriber was undeclared: the service stops
+                return
+            with safety_lock:
+                handle_estops([first])
+                drain_estops()
+
+    estop_thread = threading.Thread(target=estop_loop, name="arm-estop", daemon=True)
 
     def on_command(item) -> None:  # empty payloads never get here (harvest_core.pubsub)
         kind = item.message.type
@@ -227,15 +292,26 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             reset_counters.on_dropped(stale)
             return
         with safety_lock:
+            # an ESTOP that arrived before this RESET (the same link) is applied first: the reset clears it
+            drain_estops()
             executive.on_command(item.message)
         reset_counters.on_processed()
 
-    node.subscriber("arm_command", on_message=on_command)
-    st_reset = stream("arm_reset")
-    reset_sub = TypedSubscriber(
-        estop_session, reset_counters.key, st_reset.message, st_reset.delivery, reset_counters, on_message=on_reset
-    )
-    estop_sub = estop_session.declare_subscriber(estop_key_expr, on_estop_sample)
+    # arm/command on a third session: its intake is paced (command_intake_hz) and a flood beyond it is held back
+    # in its own link, slowing the flooder at the router, while joint states and targets flow on the main link
+    # and the e-stop on its own
+    command_session = open_session(node.config.zenoh, node.stop_event, wait_s=node.config.router_wait_s)
+    command_intake = PacedSubscriber(
+        command_session, counters.key, arm_pb2.ArmCommand, on_command, counters,
+        capacity=1024, max_rate_hz=cfg.command_intake_hz, name="arm-commands",
+    )  # fmt: skip
+    # RESET beside ESTOP on the e-stop link, in a ring (a RESET flood never holds that link back: what it drops
+    # leaves the arm latched), paced
+    reset_intake = PacedSubscriber(
+        estop_session, reset_counters.key, arm_pb2.ArmCommand, on_reset, reset_counters,
+        capacity=64, max_rate_hz=RESET_INTAKE_HZ, ring=True, name="arm-resets",
+    )  # fmt: skip
+    estop_thread.start()
     # The final result of a command stays queryable: a client away when it was published (router outage,
     # restart) asks for it instead of waiting for ever.
     node.queryable(
@@ -304,7 +380,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     finally:
         executive.close()
         acks.close()
-        for closer in (estop_sub.undeclare, reset_sub.close, urgent_results.close, estop_session.close):
+        closers = (command_intake.close, command_session.close, estop_sub.undeclare, reset_intake.close)
+        for closer in (*closers, urgent_results.close, estop_session.close):
             try:
                 closer()
             except Exception:

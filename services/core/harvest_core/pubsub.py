@@ -8,6 +8,8 @@ callback thread.
 from __future__ import annotations
 
 import logging
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -69,6 +71,33 @@ class Received(Generic[M]):
     message: M
     key: str
     size_bytes: int
+
+
+def decode_sample(
+    sample: zenoh.Sample,
+    message_type: type[M],
+    counters: StreamCounters,
+    log_bad: RateLimitedLog,
+    decoder: Callable[[bytes], Any] | None = None,
+) -> Received[M] | None:
+    """The sample decoded, counted received; None (counted malformed, logged) when empty or malformed."""
+    counters.on_received()
+    payload = sample.payload.to_bytes()
+    if not payload:  # decodes as a default message (a GripperCommand to close, ...): never a message
+        counters.on_malformed("empty")
+        log_bad("dropped empty payload on %s", str(sample.key_expr))
+        return None
+    try:
+        if decoder is None:
+            msg = decode(payload, message_type, str(sample.encoding))
+        else:
+            check_encoding(message_type, str(sample.encoding))
+            msg = decoder(payload)
+    except DecodeError as exc:
+        counters.on_malformed()
+        log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)
+        return None
+    return Received(msg, str(sample.key_expr), len(payload))
 
 
 class TypedPublisher(Generic[M]):
@@ -144,23 +173,9 @@ class TypedSubscriber(Generic[M]):
         self._sub = session.declare_subscriber(key, self._callback)
 
     def _callback(self, sample: zenoh.Sample) -> None:
-        self.counters.on_received()
-        payload = sample.payload.to_bytes()
-        if not payload:  # decodes as a default message (a GripperCommand to close, ...): never a message
-            self.counters.on_malformed("empty")
-            self._log_bad("dropped empty payload on %s", str(sample.key_expr))
+        item = decode_sample(sample, self.message_type, self.counters, self._log_bad, self._decoder)
+        if item is None:
             return
-        try:
-            if self._decoder is None:
-                msg = decode(payload, self.message_type, str(sample.encoding))
-            else:
-                check_encoding(self.message_type, str(sample.encoding))
-                msg = self._decoder(payload)
-        except DecodeError as exc:
-            self.counters.on_malformed()
-            self._log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)
-            return
-        item = Received(msg, str(sample.key_expr), len(payload))
         if self._on_message is not None:
             try:
                 self._on_message(item)
@@ -176,3 +191,61 @@ class TypedSubscriber(Generic[M]):
     def close(self) -> None:
         self._sub.undeclare()
         self.channel.close()
+
+
+class PacedSubscriber(Generic[M]):
+    """Receives into a bounded channel inside Zenoh: its receive thread runs no Python and never waits for the
+    GIL. A thread of its own decodes each message (as :class:`TypedSubscriber` does, counted) and hands it to
+    ``on_message``, at most ``max_rate_hz`` a second (bursts of as many): beyond that the messages wait in the
+    channel. A full FIFO channel holds the link back, so a flood is slowed at its source (Zenoh's BLOCK: give the
+    subscriber a session of its own, or the link's other streams wait too); ``ring=True`` drops the oldest
+    instead, inside Zenoh, uncounted."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[M],
+        on_message: Callable[[Received[M]], None],
+        counters: StreamCounters | None = None,
+        capacity: int = 1024,
+        max_rate_hz: float | None = None,
+        ring: bool = False,
+        name: str = "intake",
+    ) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.counters = counters or StreamCounters(key)
+        self._on_message = on_message
+        self._log_bad = RateLimitedLog()
+        self.max_rate_hz = max_rate_hz
+        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        self._sub = session.declare_subscriber(key, handler)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        period = 1.0 / self.max_rate_hz if self.max_rate_hz else 0.0
+        burst = max(1.0, self.max_rate_hz or 1.0) * period  # a second's worth of messages at once
+        next_s = time.monotonic()
+        while True:
+            try:
+                sample = self._sub.recv()  # blocks in Zenoh, without the GIL
+            except Exception:  # undeclared: closing
+                return
+            item = decode_sample(sample, self.message_type, self.counters, self._log_bad)
+            if item is not None:
+                try:
+                    self._on_message(item)
+                except Exception:  # a handler bug must not end the intake
+                    self.counters.on_dropped("handler_error")
+                    log.exception("handler for %s failed", self.key)
+            if period:
+                now = time.monotonic()
+                next_s = max(next_s + period, now - burst)
+                if next_s > now:
+                    time.sleep(next_s - now)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._thread.join(timeout=1.0)

@@ -34,11 +34,14 @@ MODES = ("peer", "client", "router")
 # entry). A commander sends a few commands per second; a flood (junk or real) from one client is then cut at the
 # router before the arm's Python has to look at it, so an e-stop beside the flood is handled at once
 # (docs/fault-table.md: acknowledgement medians 3-6 ms under a 188 000-message flood, 68-86 ms without). Per
-# face: another client's commands pass untouched; arm/estop is never limited. The price, why it is not on by
-# default: Zenoh's downsampling drops, it does not queue, so a second command from the same client within
-# 1/HZ of the first (a STOP right after a HARVEST from one script) is dropped without a word.
+# face: another client's commands pass untouched. The price, why it is not on by default: Zenoh's downsampling
+# drops, it does not queue, so a second command from the same client within 1/HZ of the first (a STOP right
+# after a HARVEST from one script) is dropped without a word.
 COMMAND_RATE_LIMIT_HZ = 200.0
 COMMAND_RATE_LIMITED_KEYS = ("command", "reset")
+# arm/estop is limited too, far above any operator (a dropped ESTOP comes from a client whose earlier one, within
+# the same millisecond, latched already): a flood on the e-stop key itself reaches the arm at this rate per client.
+ESTOP_RATE_LIMIT_HZ = 1000.0
 
 
 def command_rate_limits(hz: float = COMMAND_RATE_LIMIT_HZ) -> list[dict]:
@@ -46,6 +49,7 @@ def command_rate_limits(hz: float = COMMAND_RATE_LIMIT_HZ) -> list[dict]:
     if not hz > 0:
         raise ConfigError("command_rate_limit", f"must be > 0 per second, got {hz}")
     rules = [{"key_expr": f"harvest/*/arm/{key}", "freq": float(hz)} for key in COMMAND_RATE_LIMITED_KEYS]
+    rules.append({"key_expr": "harvest/*/arm/estop", "freq": max(ESTOP_RATE_LIMIT_HZ, float(hz))})
     return [{"id": "harvest-command-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}]
 
 
