@@ -177,7 +177,7 @@ def _reset(arm: Arm, command_id: int) -> None:
             def cleared():
                 resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=command_id, type=arm_pb2.ARM_COMMAND_RESET)))
                 item = states.recv(timeout=0.5)
-                while item is not None and (newer := states.recv(timeout=0.1)) is not None:
+                while item is not None and (newer := states.recv(timeout=0.0)) is not None:
                     item = newer
                 return item is not None and item.message.mode != arm_pb2.ARM_MODE_ESTOPPED
 

@@ -209,7 +209,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         acks.add(command_id)
         node.info["estops"] = str(epoch["n"])
 
-    bad_estops = RateLimitedLog()
+    bad_estops = RateLimitedLog(every=10_000)
     # arm/estop is received into a bounded channel in Zenoh itself (no Python, no GIL on the receive thread) and
     # handled in batches on a thread of its own: a flood on arm/estop costs a few microseconds of Python per
     # message and one latch and one acknowledgement per batch, so the thread keeps up and a real ESTOP waits
