@@ -48,6 +48,8 @@ def state_from_message(msg: joint_pb2.JointState) -> RobotState:
     )
 
 
+HOLD_SETPOINT_RAD = 0.02  # a robot at rest this close to its last setpoint holds that setpoint on a stop
+
 # The robot clock advances at most this many times faster than the wall clock (an unpaced simulator), plus
 # a tolerance: a state stamped further ahead is a forged or broken clock. Accepting it would make every
 # real state after it look out of order: the arm would be blind until restarted.
@@ -193,6 +195,7 @@ class ZenohSimBackend(ArmBackend):
         self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
         self.arrival_gap_max_s = 0.0  # worst wall gap between two accepted states: what the deadman would see
         self.second_publisher = SecondPublisherDetector(FRANKA.v_max)
+        self._setpoint: tuple[np.ndarray, int] | None = None  # the last position commanded, and when it is due
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -320,17 +323,33 @@ class ZenohSimBackend(ArmBackend):
     def send_trajectory(self, trajectory: SampledTrajectory) -> None:
         if self._traj_pub is None:
             raise BackendError("sim backend not connected")
+        stamp = self._stamp()
         self._traj_pub.put(
-            trajectory_message(trajectory, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids))
+            trajectory_message(trajectory, self.node.robot, stamp, next(self._seq), next(self._traj_ids))
         )
+        self._setpoint = (np.array(trajectory.positions[-1], dtype=float), stamp + int(trajectory.times_s[-1] * 1e9))
 
     def stop(self, q_hold: np.ndarray | None = None) -> None:
         if self._traj_pub is None:
             return
-        q = q_hold if q_hold is not None else (self._latest.q if self._latest is not None else None)
+        q = q_hold if q_hold is not None else self._hold_point()
         if q is None:
             return
         self._traj_pub.put(joints.hold_msg(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
+        self._setpoint = (np.array(q, dtype=float), self._stamp())
+
+    def _hold_point(self) -> np.ndarray | None:
+        """Where to hold: the measured position, or, at rest near it, the last setpoint (its trajectory over).
+        Holding the measured position of a robot at rest lowers its setpoint by the servos' sag under gravity,
+        a few mrad at each stop: repeated e-stops walked an idle robot 19 mrad down."""
+        latest = self._latest
+        if latest is None:
+            return None
+        if self._setpoint is not None:
+            q, end_ns = self._setpoint
+            if latest.stamp_ns >= end_ns and float(np.max(np.abs(q - latest.q))) < HOLD_SETPOINT_RAD:
+                return q
+        return latest.q
 
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
         if self._grip_pub is None:
