@@ -39,7 +39,7 @@ from harvest_core.service import ServiceNode, ServiceSpec
 from harvest_core.session import open_session
 
 log = logging.getLogger(__name__)
-ESTOP_CHANNEL = 8192  # e-stop messages held in Zenoh before the link is held back
+ESTOP_CHANNEL = 512  # e-stop messages held in Zenoh before the link is held back (a backlog a real ESTOP waits behind)
 ESTOP_BATCH = 4096  # handled at most under one hold of the safety lock
 RESET_INTAKE_HZ = 100.0  # RESETs handled per second at most (an operator sends one)
 
