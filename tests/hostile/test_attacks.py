@@ -19,7 +19,7 @@ from harvest_core import joints
 from harvest_core.keys import ARM_FINAL_RESULT, SIM_GROUND_TRUTH, SIM_RESET, queryable_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
 from harvest_core.robot_clock import RobotClock
-from harvest_core.session import COMMAND_RATE_LIMIT_HZ
+from harvest_core.session import COMMAND_RATE_LIMIT_HZ, ESTOP_RATE_LIMIT_HZ
 from tests.helpers import wait_until
 
 from .conftest import BOMB_ROBOT, ROBOT, from_the_simulator
@@ -35,11 +35,14 @@ RATE_LIMITED = ("/arm/command", "/arm/reset")
 
 def _put(session, key: str, payload: bytes, message_type, own_encoding: bool) -> None:
     """Raw put, blocking under congestion: every hostile payload reaches its subscriber. On the command keys this
-    stack's router passes at most COMMAND_RATE_LIMIT_HZ puts per client (its command rate limit): paced."""
+    stack's router passes at most COMMAND_RATE_LIMIT_HZ puts per client (its command rate limit), on arm/estop
+    ESTOP_RATE_LIMIT_HZ: paced."""
     enc = encoding_for(message_type) if own_encoding else zenoh.Encoding.TEXT_PLAIN
     session.put(key, payload, encoding=enc, congestion_control=zenoh.CongestionControl.BLOCK)
     if key.endswith(RATE_LIMITED):
         time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))  # room for the link to batch two puts
+    elif key.endswith("/arm/estop"):  # limited too, far above an operator's rate
+        time.sleep(4.0 / ESTOP_RATE_LIMIT_HZ)
 
 
 # (service, robot, stream, camera): every key a service subscribes to
