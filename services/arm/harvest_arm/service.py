@@ -376,7 +376,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
             node.info["mode"] = arm_pb2.ArmMode.Name(st.mode).removeprefix("ARM_MODE_")
-            node.set_state(*health_of(st))
+            health, reason = health_of(st)  # the reason is never empty for DEGRADED
+            node.set_state(health, reason)
     finally:
         executive.close()
         acks.close()
