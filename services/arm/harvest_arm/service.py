@@ -132,13 +132,17 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     sys.setswitchinterval(0.001)
     node.info["nice"] = str(raise_priority(cfg.nice))
     estop = EStopLatch()
+
+    def trigger(reason: str) -> None:  # the terminal key's and the serial line's e-stop
+        estop.trigger(reason)
+
     backend = make_backend(cfg, node)
     serial = None
     if cfg.gripper == "serial":
         from harvest_arm.gripper_serial import SerialGripper
 
         serial = SerialGripper(
-            cfg.serial_port, cfg.serial_baud, on_estop=estop.trigger, reply_timeout_s=cfg.gripper_timeout_s
+            cfg.serial_port, cfg.serial_baud, on_estop=trigger, reply_timeout_s=cfg.gripper_timeout_s
         )
         serial.open()
     backend.connect()
@@ -166,10 +170,10 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     executive = ArmExecutive(primitive, results.put, node.robot, publish_urgent=urgent_results.put)
     estop.add_listener(lambda _reason: executive.on_estop_latched())  # from any source: nothing queued runs
 
-    def withheld(n: int) -> None:
+    def on_refusals_withheld(n: int) -> None:
         node.info["refusals_withheld"] = str(n)
 
-    executive.on_refusal_withheld = withheld
+    executive.on_refusal_withheld = on_refusals_withheld
     target_counters = node.counters_for(stream("targets").key(node.robot))
 
     def on_targets(item) -> None:
@@ -248,7 +252,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     def drain_estops() -> None:
         """What waits in the e-stop channel, handled now (under safety_lock)."""
-        batch = []
+        batch: list = []
         while len(batch) < ESTOP_BATCH and (sample := estop_sub.try_recv()) is not None:
             batch.append(sample)
         if batch:
@@ -317,7 +321,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     node.queryable(
         queryable_key(node.robot, ARM_FINAL_RESULT), arm_pb2.ArmResultQuery, arm_pb2.ArmResult, _final_of(executive)
     )
-    key = EStopKey(cfg.estop_key, estop.trigger, node.stop_event)
+    key = EStopKey(cfg.estop_key, trigger, node.stop_event)
     node.info["backend"] = cfg.backend
     node.info["gripper"] = cfg.gripper
     node.info["estop_key"] = cfg.estop_key if key.start() else "off (stdin is not a terminal)"

@@ -219,7 +219,7 @@ class PacedSubscriber(Generic[M]):
         self._on_message = on_message
         self._log_bad = RateLimitedLog()
         self.max_rate_hz = max_rate_hz
-        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        handler: Any = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
         self._sub = session.declare_subscriber(key, handler)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()

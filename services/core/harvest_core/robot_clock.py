@@ -48,7 +48,7 @@ class RobotClock:
 
     def stamp(self, msg: Message, wait_s: float = 2.0) -> Message:
         """Set ``msg.header.stamp_ns`` to the robot clock now; returns ``msg``."""
-        msg.header.stamp_ns = self.now_ns(wait_s)  # type: ignore[attr-defined]
+        msg.header.stamp_ns = self.now_ns(wait_s)
         return msg
 
     def close(self) -> None:
