@@ -93,8 +93,10 @@ class ArmConfig(ServiceConfig):
     target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
-    # The arm's threads run at this nice value (Linux; needs CAP_SYS_NICE for < 0, else it runs at the normal
-    # priority and says so): on a loaded machine the e-stop thread and the control loop get a core first.
+    # The arm's threads run under SCHED_RR at this priority (1-99; 0: not real-time, then at `nice`). Linux;
+    # needs CAP_SYS_NICE, else the arm runs at its default priority and says so: on a loaded machine the e-stop
+    # thread and the control loop get a core first (the kernel's real-time throttling leaves others 5 %).
+    realtime_priority: int = 10
     nice: int = -10
     # ArmCommands handled per second at most (bursts as large): a flood beyond it waits in its own link and slows
     # the flooder at the router instead of taking the arm's cores (a commander sends a few a second)
@@ -186,6 +188,8 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("command_intake_hz", f"{self.command_intake_hz} must be in [10, 100000]")
         if not 1.0 <= self.refusals_per_s <= 10_000.0:
             raise ConfigError("refusals_per_s", f"{self.refusals_per_s} must be in [1, 10000]")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError("realtime_priority", f"{self.realtime_priority} must be in [0, 99] (0: off)")
         if not -20 <= self.nice <= 19:
             raise ConfigError("nice", f"{self.nice} must be in [-20, 19]")
         if not 0.0005 <= self.estop_ack_period_s <= 0.05:

@@ -78,24 +78,28 @@ def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.
     return msg
 
 
-def raise_priority(nice: int) -> int:
-    """Set every thread of this process (Zenoh's included; later ones inherit it) to ``nice``; the nice value in
-    effect. Linux only; without the permission the process keeps its priority, and says so once."""
+def raise_priority(nice: int, rt_priority: int = 0) -> str:
+    """Raise every thread of this process (Zenoh's included; later ones inherit it) to SCHED_RR at
+    ``rt_priority`` (when > 0), else to ``nice``; what is in effect, in words. Linux only. Without the permission
+    (CAP_SYS_NICE) the process keeps its priority and says so once. Nice alone does little where the kernel
+    groups processes by session (autogroup): a real-time policy is what puts the e-stop thread ahead of other
+    jobs' processes on a loaded machine."""
     tasks = "/proc/self/task"
-    if nice == 0 or not os.path.isdir(tasks):
-        return os.getpriority(os.PRIO_PROCESS, 0) if hasattr(os, "getpriority") else 0
+    if not os.path.isdir(tasks) or (nice == 0 and rt_priority <= 0):
+        return "default"
     try:
         for tid in os.listdir(tasks):
-            os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+            try:
+                if rt_priority > 0:
+                    os.sched_setscheduler(int(tid), os.SCHED_RR, os.sched_param(rt_priority))
+                else:
+                    os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+            except ProcessLookupError:  # a thread that ended meanwhile
+                continue
     except PermissionError:
-        log.info(
-            "runs at nice %d: nice %d needs CAP_SYS_NICE (docs/arm.md, E-stop)",
-            os.getpriority(os.PRIO_PROCESS, 0),
-            nice,
-        )
-    except (OSError, ValueError):  # a thread that ended meanwhile
-        pass
-    return os.getpriority(os.PRIO_PROCESS, 0)
+        log.info("runs at its default priority: SCHED_RR / nice need CAP_SYS_NICE (docs/arm.md, E-stop)")
+        return "default (no CAP_SYS_NICE)"
+    return f"SCHED_RR {rt_priority}" if rt_priority > 0 else f"nice {nice}"
 
 
 def health_of(st: arm_pb2.ArmState) -> tuple[health_pb2.HealthState, str]:
@@ -130,7 +134,9 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     # A flood's callbacks hold the GIL in turns of the switch interval (default 5 ms): the e-stop's threads get
     # it within a millisecond
     sys.setswitchinterval(0.001)
-    node.info["nice"] = str(raise_priority(cfg.nice))
+    # a process of its own (`harvest run arm`), not a service run in a thread of another program (tests)
+    if threading.current_thread() is threading.main_thread():
+        node.info["scheduling"] = raise_priority(cfg.nice, cfg.realtime_priority)
     estop = EStopLatch()
 
     def trigger(reason: str) -> None:  # the terminal key's and the serial line's e-stop
