@@ -188,8 +188,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     node.subscriber("targets", on_message=on_targets)
     executive.on_target_rejected = target_counters.on_dropped
-    # ESTOP is latched on the e-stop session's callback thread the moment it arrives, ahead of any queue; so is
-    # any other message on arm/estop, even one that does not decode (fail-safe). Each e-stop message starts a
+    # ESTOP is latched on the e-stop thread as soon as it takes it from its channel, ahead of any command queue;
+    # so is any other message on arm/estop, even one that does not decode (fail-safe). Each e-stop message starts a
     # new e-stop epoch: commands still waiting in `pending` from an earlier epoch are refused (FAILURE_ESTOP)
     # when their turn comes, so nothing sent before an e-stop runs after its reset. RESET comes only on its own
     # key (arm/reset: the access-control config grants it apart from ordinary commands), on the same session
