@@ -3,7 +3,6 @@
 The clone gets this venv (`harvest` on the PATH, the clone's own code first on PYTHONPATH; the commands are this
 venv's entry points), and the stack commands run in a private network namespace, so the README's default endpoint
 (tcp/127.0.0.1:7447) is free whatever else runs on the machine. A documented command that fails, fails here.
-Cases that another change in flight fixes are marked xfail (strict=False) with the issue item that fixes them.
 """
 
 from __future__ import annotations
@@ -200,7 +199,6 @@ def test_reinfer_with_the_packaged_model(newcomer):
     assert (newcomer.clone / "reinfer.mcap").stat().st_size > 0
 
 
-@pytest.mark.xfail(strict=False, reason="issue 32 item 2: harvest status says OK for an e-stopped arm")
 def test_status_shows_an_estopped_arm(newcomer, stack):
     cp = newcomer.run(first_hour("harvest estop"), timeout=60)
     assert cp.returncode == 0, _failed(cp)

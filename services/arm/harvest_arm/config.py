@@ -78,7 +78,13 @@ class ArmConfig(ServiceConfig):
     release_dwell_s: float = 0.4  # wait after opening at the basket (robot clock)
     # Targets and commands.
     default_ttl_s: float = 2.0  # for a command's target given without a TTL
+    # A target whose fruit radius is above this (or below 0), whose occlusion or score is outside [0, 1], is
+    # refused: its whole set, or the command that carries it.
+    max_fruit_radius_m: float = 0.15
     max_ttl_s: float = 10.0  # longer TTLs are clamped: no message stays valid for ever
+    # An ArmCommand (but ESTOP and STOP) is refused when its header stamp is older than this on the robot clock
+    # when it is handled (a replayed, delayed or queued-for-long command), or missing.
+    command_ttl_s: float = 1.0
     # Stamps further ahead of the robot clock than this are refused (a forged or mis-synchronised source);
     # the localiser stamps targets with the source frame's capture stamp, which is never ahead of the robot.
     clock_tolerance_s: float = 0.2
@@ -87,6 +93,19 @@ class ArmConfig(ServiceConfig):
     target_wait_s: float = 1.0
     busy_policy: str = "queue"  # a HARVEST/HOME while busy: "queue" | "refuse"
     queue_size: int = 4
+    # The arm's threads run under SCHED_RR at this priority (1-99; 0: not real-time, then at `nice`). Linux;
+    # needs CAP_SYS_NICE, else the arm runs at its default priority and says so: on a loaded machine the e-stop
+    # thread and the control loop get a core first (the kernel's real-time throttling leaves others 5 %).
+    realtime_priority: int = 10
+    nice: int = -10
+    # ArmCommands handled per second at most (bursts as large): a flood beyond it waits in its own link and slows
+    # the flooder at the router instead of taking the arm's cores (a commander sends a few a second)
+    command_intake_hz: float = 1000.0
+    # Refusals published per second at most (bursts as large); the rest are kept for arm/result/final and
+    # counted (health info refusals_withheld): a flood of refused commands is not echoed to every result reader.
+    refusals_per_s: float = 50.0
+    # E-stop acknowledgements: the first of a quiet period at once, those of a burst coalesced into one per period
+    estop_ack_period_s: float = 0.002
     estop_key: str = "e"  # key on the service's terminal (a TTY) that latches the e-stop
     state_period_s: float = 0.05  # ArmState publication period
     # Heartbeat on harvest/<robot>/heartbeat/arm from the service loop, skipped while a motion's monitor has
@@ -163,5 +182,19 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("queue_size", f"{self.queue_size} must be in [0, 1000]")
         if self.watchdog_s < 2 * self.heartbeat_period_s:
             raise ConfigError("watchdog_s", f"{self.watchdog_s} must allow two beats ({self.heartbeat_period_s} s)")
+        if not 0.0 < self.max_fruit_radius_m <= 0.5:
+            raise ConfigError("max_fruit_radius_m", f"{self.max_fruit_radius_m} must be in (0, 0.5] m")
+        if not 10.0 <= self.command_intake_hz <= 100_000.0:
+            raise ConfigError("command_intake_hz", f"{self.command_intake_hz} must be in [10, 100000]")
+        if not 1.0 <= self.refusals_per_s <= 10_000.0:
+            raise ConfigError("refusals_per_s", f"{self.refusals_per_s} must be in [1, 10000]")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError("realtime_priority", f"{self.realtime_priority} must be in [0, 99] (0: off)")
+        if not -20 <= self.nice <= 19:
+            raise ConfigError("nice", f"{self.nice} must be in [-20, 19]")
+        if not 0.0005 <= self.estop_ack_period_s <= 0.05:
+            raise ConfigError("estop_ack_period_s", f"{self.estop_ack_period_s} must be in [0.0005, 0.05] s")
+        if not 0.05 <= self.command_ttl_s <= 10.0:
+            raise ConfigError("command_ttl_s", f"{self.command_ttl_s} must be in [0.05, 10] s")
         if len(self.estop_key) > 1:
             raise ConfigError("estop_key", "must be one character (or empty to disable)")

@@ -8,6 +8,8 @@ callback thread.
 from __future__ import annotations
 
 import logging
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -50,7 +52,7 @@ def decode(payload: bytes, message_type: type[M], encoding: str | None = None) -
         raise DecodeError(f"{len(payload)} bytes do not parse as {message_type.DESCRIPTOR.full_name}: {exc}") from exc
 
 
-class _RateLimitedLog:
+class RateLimitedLog:
     """Logs the first few events, then one in ``every``, so a flood of bad payloads cannot flood the log."""
 
     def __init__(self, first: int = 5, every: int = 100) -> None:
@@ -71,6 +73,33 @@ class Received(Generic[M]):
     size_bytes: int
 
 
+def decode_sample(
+    sample: zenoh.Sample,
+    message_type: type[M],
+    counters: StreamCounters,
+    log_bad: RateLimitedLog,
+    decoder: Callable[[bytes], Any] | None = None,
+) -> Received[M] | None:
+    """The sample decoded, counted received; None (counted malformed, logged) when empty or malformed."""
+    counters.on_received()
+    payload = sample.payload.to_bytes()
+    if not payload:  # decodes as a default message (a GripperCommand to close, ...): never a message
+        counters.on_malformed("empty")
+        log_bad("dropped empty payload on %s", str(sample.key_expr))
+        return None
+    try:
+        if decoder is None:
+            msg = decode(payload, message_type, str(sample.encoding))
+        else:
+            check_encoding(message_type, str(sample.encoding))
+            msg = decoder(payload)
+    except DecodeError as exc:
+        counters.on_malformed()
+        log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)
+        return None
+    return Received(msg, str(sample.key_expr), len(payload))
+
+
 class TypedPublisher(Generic[M]):
     def __init__(
         self,
@@ -80,6 +109,7 @@ class TypedPublisher(Generic[M]):
         delivery: Delivery,
         counters: StreamCounters | None = None,
         realtime: bool = False,
+        express: bool = False,
     ) -> None:
         self.key = key
         self.message_type = message_type
@@ -88,8 +118,9 @@ class TypedPublisher(Generic[M]):
         prio = zenoh.Priority.DATA if delivery is Delivery.LATEST else zenoh.Priority.INTERACTIVE_HIGH
         if realtime:  # robot state: never queued behind frames
             prio = zenoh.Priority.REAL_TIME
+        # express: each put leaves at once, never batched with later ones (the e-stop and its acknowledgement)
         self._pub = session.declare_publisher(
-            key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio
+            key, encoding=encoding_for(message_type), congestion_control=cc, priority=prio, express=express
         )
 
     def put(self, message: M) -> None:
@@ -133,7 +164,7 @@ class TypedSubscriber(Generic[M]):
         self.message_type = message_type
         self._decoder = decoder
         self.counters = counters or StreamCounters(key)
-        self._log_bad = _RateLimitedLog()
+        self._log_bad = RateLimitedLog()
         self._on_message = on_message
         if delivery is Delivery.LATEST:
             self.channel: LatestChannel | FifoChannel = LatestChannel(capacity or 1, self.counters.on_dropped)
@@ -142,23 +173,9 @@ class TypedSubscriber(Generic[M]):
         self._sub = session.declare_subscriber(key, self._callback)
 
     def _callback(self, sample: zenoh.Sample) -> None:
-        self.counters.on_received()
-        payload = sample.payload.to_bytes()
-        if not payload:  # decodes as a default message (a GripperCommand to close, ...): never a message
-            self.counters.on_malformed("empty")
-            self._log_bad("dropped empty payload on %s", str(sample.key_expr))
+        item = decode_sample(sample, self.message_type, self.counters, self._log_bad, self._decoder)
+        if item is None:
             return
-        try:
-            if self._decoder is None:
-                msg = decode(payload, self.message_type, str(sample.encoding))
-            else:
-                check_encoding(self.message_type, str(sample.encoding))
-                msg = self._decoder(payload)
-        except DecodeError as exc:
-            self.counters.on_malformed()
-            self._log_bad("dropped malformed payload on %s: %s", str(sample.key_expr), exc)
-            return
-        item = Received(msg, str(sample.key_expr), len(payload))
         if self._on_message is not None:
             try:
                 self._on_message(item)
@@ -174,3 +191,61 @@ class TypedSubscriber(Generic[M]):
     def close(self) -> None:
         self._sub.undeclare()
         self.channel.close()
+
+
+class PacedSubscriber(Generic[M]):
+    """Receives into a bounded channel inside Zenoh: its receive thread runs no Python and never waits for the
+    GIL. A thread of its own decodes each message (as :class:`TypedSubscriber` does, counted) and hands it to
+    ``on_message``, at most ``max_rate_hz`` a second (bursts of as many): beyond that the messages wait in the
+    channel. A full FIFO channel holds the link back, so a flood is slowed at its source (Zenoh's BLOCK: give the
+    subscriber a session of its own, or the link's other streams wait too); ``ring=True`` drops the oldest
+    instead, inside Zenoh, uncounted."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_type: type[M],
+        on_message: Callable[[Received[M]], None],
+        counters: StreamCounters | None = None,
+        capacity: int = 1024,
+        max_rate_hz: float | None = None,
+        ring: bool = False,
+        name: str = "intake",
+    ) -> None:
+        self.key = key
+        self.message_type = message_type
+        self.counters = counters or StreamCounters(key)
+        self._on_message = on_message
+        self._log_bad = RateLimitedLog()
+        self.max_rate_hz = max_rate_hz
+        handler: Any = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        self._sub = session.declare_subscriber(key, handler)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        period = 1.0 / self.max_rate_hz if self.max_rate_hz else 0.0
+        burst = max(1.0, self.max_rate_hz or 1.0) * period  # a second's worth of messages at once
+        next_s = time.monotonic()
+        while True:
+            try:
+                sample = self._sub.recv()  # blocks in Zenoh, without the GIL
+            except Exception:  # undeclared: closing
+                return
+            item = decode_sample(sample, self.message_type, self.counters, self._log_bad)
+            if item is not None:
+                try:
+                    self._on_message(item)
+                except Exception:  # a handler bug must not end the intake
+                    self.counters.on_dropped("handler_error")
+                    log.exception("handler for %s failed", self.key)
+            if period:
+                now = time.monotonic()
+                next_s = max(next_s + period, now - burst)
+                if next_s > now:
+                    time.sleep(next_s - now)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._thread.join(timeout=1.0)

@@ -19,6 +19,8 @@ import numpy as np
 from harvest.v1 import joint_pb2
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.errors import BackendError, NoRobotState
+from harvest_arm.joint_stream import SecondPublisherDetector
+from harvest_arm.limits import FRANKA
 from harvest_arm.planning import SampledTrajectory
 from harvest_core import joints
 
@@ -45,6 +47,8 @@ def state_from_message(msg: joint_pb2.JointState) -> RobotState:
         s.stamp_ns, s.position_rad, s.velocity_rad_s, s.gripper_width_m, s.gripper_grasped, time.monotonic()
     )
 
+
+HOLD_SETPOINT_RAD = 0.02  # a robot at rest this close to its last setpoint holds that setpoint on a stop
 
 # The robot clock advances at most this many times faster than the wall clock (an unpaced simulator), plus
 # a tolerance: a state stamped further ahead is a forged or broken clock. Accepting it would make every
@@ -190,6 +194,8 @@ class ZenohSimBackend(ArmBackend):
         self.backlog_waits = 0  # commands that waited for the live stream after a backlog
         self._refused_since_s: float | None = None  # monotonic arrival of the first state refused since the last taken
         self.arrival_gap_max_s = 0.0  # worst wall gap between two accepted states: what the deadman would see
+        self.second_publisher = SecondPublisherDetector(FRANKA.v_max)
+        self._setpoint: tuple[np.ndarray, int] | None = None  # the last position commanded, and when it is due
 
     def connect(self) -> None:
         self._traj_pub = self.node.publisher("joint_trajectory")
@@ -224,9 +230,18 @@ class ZenohSimBackend(ArmBackend):
                 self._restart.clear()
             if reason is not None:
                 self.node.counters_for(item.key).on_dropped(reason)
+                if reason == "out_of_order":
+                    self._inconsistent(item.key, st.received_monotonic_s, "a state stamped before the newest")
                 if self._refused_since_s is None:
                     self._refused_since_s = st.received_monotonic_s
                 return
+            if self._latest is not None and (
+                jump := SecondPublisherDetector.jump_problem(
+                    self._latest.q, self._latest.stamp_ns, st.q, st.stamp_ns, self.second_publisher.v_max
+                )
+            ):
+                self.node.counters_for(item.key).on_dropped("inconsistent_state")  # counted; the state is taken
+                self._inconsistent(item.key, st.received_monotonic_s, jump)
             if self._latest is not None:
                 gap_s = st.received_monotonic_s - self._latest.received_monotonic_s
                 if gap_s > self.arrival_gap_max_s:
@@ -238,6 +253,15 @@ class ZenohSimBackend(ArmBackend):
             self._refused_since_s = None
             self._backlog.add(st.stamp_ns, st.received_monotonic_s)
             self._cond.notify_all()
+
+    def _inconsistent(self, key: str, now_s: float, why: str) -> None:
+        before = self.second_publisher.trips
+        self.second_publisher.event(now_s, why)
+        if self.second_publisher.trips > before:
+            logging.getLogger(__name__).error("%s", self.second_publisher.reason)
+            info = getattr(self.node, "info", None)
+            if info is not None:
+                info["joint_state_second_publisher"] = str(self.second_publisher.trips)
 
     def _suspect(self) -> str | None:
         """Why the newest accepted state cannot be trusted although it arrived recently: every state since has
@@ -255,6 +279,8 @@ class ZenohSimBackend(ArmBackend):
             raise NoRobotState("no joint state received from the simulator")
         if (why := self._suspect()) is not None:
             raise NoRobotState(why)
+        if (why := self.second_publisher.fault(time.monotonic())) is not None:
+            raise NoRobotState(why)
         if max_age_s is not None and time.monotonic() - st.received_monotonic_s > max_age_s:
             raise NoRobotState(
                 f"last joint state arrived {time.monotonic() - st.received_monotonic_s:.3f} s ago "
@@ -270,7 +296,10 @@ class ZenohSimBackend(ArmBackend):
                 if left <= 0:
                     raise NoRobotState(f"no fresh joint state within {timeout_s * 1000:.0f} ms (deadman)")
                 self._cond.wait(left)
-            return self._latest
+            latest = self._latest
+        if (why := self.second_publisher.fault(time.monotonic())) is not None:
+            raise NoRobotState(why)  # during a motion: the primitive halts
+        return latest
 
     def wait_live(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -294,17 +323,33 @@ class ZenohSimBackend(ArmBackend):
     def send_trajectory(self, trajectory: SampledTrajectory) -> None:
         if self._traj_pub is None:
             raise BackendError("sim backend not connected")
+        stamp = self._stamp()
         self._traj_pub.put(
-            trajectory_message(trajectory, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids))
+            trajectory_message(trajectory, self.node.robot, stamp, next(self._seq), next(self._traj_ids))
         )
+        self._setpoint = (np.array(trajectory.positions[-1], dtype=float), stamp + int(trajectory.times_s[-1] * 1e9))
 
     def stop(self, q_hold: np.ndarray | None = None) -> None:
         if self._traj_pub is None:
             return
-        q = q_hold if q_hold is not None else (self._latest.q if self._latest is not None else None)
+        q = q_hold if q_hold is not None else self._hold_point()
         if q is None:
             return
         self._traj_pub.put(joints.hold_msg(q, self.node.robot, self._stamp(), next(self._seq), next(self._traj_ids)))
+        self._setpoint = (np.array(q, dtype=float), self._stamp())
+
+    def _hold_point(self) -> np.ndarray | None:
+        """Where to hold: the measured position, or, at rest near it, the last setpoint (its trajectory over).
+        Holding the measured position of a robot at rest lowers its setpoint by the servos' sag under gravity,
+        a few mrad at each stop: repeated e-stops walked an idle robot 19 mrad down."""
+        latest = self._latest
+        if latest is None:
+            return None
+        if self._setpoint is not None:
+            q, end_ns = self._setpoint
+            if latest.stamp_ns >= end_ns and float(np.max(np.abs(q - latest.q))) < HOLD_SETPOINT_RAD:
+                return q
+        return latest.q
 
     def gripper(self, width_m: float, speed_m_s: float, force_n: float) -> None:
         if self._grip_pub is None:
