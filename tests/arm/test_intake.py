@@ -184,3 +184,24 @@ def test_status_is_not_ok_for_an_arm_whose_mode_is_not_idle_or_busy():
     assert "mode ESTOPPED" in format_status([row])
     h.info["mode"] = "IDLE"
     assert status_rows([("r", "arm", h)])[0]["state"] == "OK"
+
+
+def test_a_reset_clears_only_the_estops_taken_in_before_its_stamp():
+    from harvest_arm.intake import reset_before_estop, robot_now_ns
+
+    assert reset_before_estop(1_000, None) is None  # no e-stop yet
+    assert reset_before_estop(1_000, 1_000) is None
+    assert reset_before_estop(2_000, 1_000) is None
+    why = reset_before_estop(1_000, 501_000)
+    assert why is not None and "0.001 s after this RESET was stamped" in why
+
+    class State:
+        stamp_ns, received_monotonic_s = 5_000_000_000, 10.0
+
+    assert robot_now_ns(State(), monotonic_s=10.25) == 5_250_000_000  # the stamp plus the time since it came
+    assert robot_now_ns(State(), monotonic_s=9.0) == 5_000_000_000  # never before the stamp
+
+    class Bare:
+        stamp_ns = 7
+
+    assert robot_now_ns(Bare()) == 7

@@ -239,3 +239,35 @@ def test_a_final_result_published_while_the_client_was_away_can_be_queried():
         assert "no final result of command 99" in query(99)
     finally:
         arm.close()
+
+
+def test_a_reset_stamped_before_an_estop_does_not_clear_it():
+    """RESET and ESTOP come over different links (a flood on arm/reset must not queue in front of an ESTOP), so a
+    RESET can arrive after an ESTOP sent after it. Before, a RESET cleared whatever e-stop was latched when it was
+    handled; now only the e-stops taken in before its stamp."""
+    arm = ArmOverZenoh()
+    robot = FakeJointStates(arm.router)
+    clock = RobotClock(arm.router, "panda0")
+    try:
+        from tests.helpers import wait_matching
+
+        wait_matching(arm.router, "harvest/panda0/arm/reset")
+        sent_before = clock.stamp(arm_pb2.ArmCommand(command_id=21, type=arm_pb2.ARM_COMMAND_RESET))
+        time.sleep(0.05)  # the ESTOP is sent after that RESET was stamped, and arrives first
+        arm.commands.put(arm_pb2.ArmCommand(command_id=20, type=arm_pb2.ARM_COMMAND_ESTOP))
+        ack = arm.result_of(20)
+        assert ack.detail == "e-stop latched" and ack.header.stamp_ns > sent_before.header.stamp_ns
+        arm.resets.put(sent_before)
+        refused = arm.result_of(21)
+        assert refused.kind == arm_pb2.RESULT_REFUSED and refused.failure == arm_pb2.FAILURE_ESTOP, refused
+        assert "after this RESET was stamped" in refused.detail
+        assert arm.mode(arm_pb2.ARM_MODE_ESTOPPED) == arm_pb2.ARM_MODE_ESTOPPED  # still latched
+        fresh = clock.stamp(arm_pb2.ArmCommand(command_id=22, type=arm_pb2.ARM_COMMAND_RESET))
+        fresh.header.stamp_ns = max(fresh.header.stamp_ns, ack.header.stamp_ns)  # answers the acknowledgement
+        arm.resets.put(fresh)
+        assert arm.result_of(22).detail == "e-stop reset"
+        assert arm.mode(arm_pb2.ARM_MODE_IDLE) == arm_pb2.ARM_MODE_IDLE
+    finally:
+        robot.close()
+        clock.close()
+        arm.close()

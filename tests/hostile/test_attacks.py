@@ -128,9 +128,11 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
     from tests.conftest import subprocess_env
 
     acks: dict[int, float] = {}
+    ack_stamp = [0]  # the newest acknowledgement's robot-clock stamp: a RESET stamped no earlier clears it
 
     def on_result(item) -> None:
         if item.message.detail == "e-stop latched":  # a coalesced acknowledgement lists every id it covers
+            ack_stamp[0] = max(ack_stamp[0], int(item.message.header.stamp_ns))
             for cid in (item.message.command_id, *item.message.acknowledged_command_ids):
                 if cid >= first_id:
                     acks.setdefault(cid, time.perf_counter())
@@ -159,7 +161,9 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
             estops.put(arm_pb2.ArmCommand(command_id=first_id + k, type=arm_pb2.ARM_COMMAND_ESTOP))
             wait_until(lambda k=k: first_id + k in acks, 10.0, f"the acknowledgement of ESTOP {k}", poll=0.0005)
             latencies_ms.append((acks[first_id + k] - t0) * 1e3)
-            resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=first_id + 100 + k, type=arm_pb2.ARM_COMMAND_RESET)))
+            reset = clock.stamp(arm_pb2.ArmCommand(command_id=first_id + 100 + k, type=arm_pb2.ARM_COMMAND_RESET))
+            reset.header.stamp_ns = max(reset.header.stamp_ns, ack_stamp[0])
+            resets.put(reset)
             time.sleep(0.2)
         sent = int(flood.communicate(timeout=30)[0].strip() or 0) if flood is not None else 0
     finally:

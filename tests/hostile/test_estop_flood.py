@@ -104,12 +104,14 @@ def _estop_round_trips_ms(arm: Arm, flood_name: str | None, first_id: int) -> tu
     ``flood_name`` (None: no flood): the put -> acknowledgement round trips in ms, and how many it flooded."""
     acked: dict[int, float] = {}
     reset_acked: set[int] = set()
+    ack_stamp = [0]  # the newest acknowledgement's robot-clock stamp: a RESET stamped no earlier clears it
     event = threading.Event()
 
     def on_result(item) -> None:
         now = time.perf_counter()
         msg = item.message
         if msg.detail == "e-stop latched":
+            ack_stamp[0] = max(ack_stamp[0], int(msg.header.stamp_ns))
             for cid in (msg.command_id, *msg.acknowledged_command_ids):
                 if cid >= first_id:
                     acked.setdefault(cid, now)
@@ -145,16 +147,17 @@ def _estop_round_trips_ms(arm: Arm, flood_name: str | None, first_id: int) -> tu
             assert cid in acked, f"ESTOP {k} ({flood_name} flood): no acknowledgement within 10 s"
             trips.append((acked[cid] - t0) * 1e3)
             rid = first_id + 500_000 + k
-            resets.put(clock.stamp(arm_pb2.ArmCommand(command_id=rid, type=arm_pb2.ARM_COMMAND_RESET)))
-            # A flood on arm/reset crowds the operator's RESETs out (the arm stays latched: fail-safe); the
-            # ESTOPs are acknowledged all the same
-            deadline = time.perf_counter() + (0.5 if flood_name == "arm_reset" else 10.0)
+            reset = clock.stamp(arm_pb2.ArmCommand(command_id=rid, type=arm_pb2.ARM_COMMAND_RESET))
+            reset.header.stamp_ns = max(reset.header.stamp_ns, ack_stamp[0])
+            resets.put(reset)
+            # A flood on arm/reset crowds the operator's RESETs out, and one on arm/estop keeps latching after each
+            # RESET's stamp (the arm stays latched: fail-safe); the ESTOPs are acknowledged all the same
+            latched_on = flood_name in ("arm_reset", "arm_estop")
+            deadline = time.perf_counter() + (0.5 if latched_on else 10.0)
             while rid not in reset_acked and time.perf_counter() < deadline:
                 event.wait(0.05)
                 event.clear()
-            assert rid in reset_acked or flood_name == "arm_reset", (
-                f"RESET {k} ({flood_name} flood): no acknowledgement"
-            )
+            assert rid in reset_acked or latched_on, f"RESET {k} ({flood_name} flood): no acknowledgement"
             time.sleep(0.01 + 0.005 * (k % 3))  # under the router's command rate (200 Hz) for the RESETs
         sent = 0
         if flood is not None:

@@ -49,6 +49,30 @@ def command_staleness(
     return None
 
 
+def reset_before_estop(reset_stamp_ns: int, estop_robot_ns: int | None) -> str | None:
+    """Why a RESET stamped ``reset_stamp_ns`` must not clear the e-stop, given the robot-clock time the newest
+    e-stop message was taken in (None: none yet); None when it may. RESET and ESTOP come over different links, so
+    a RESET may arrive after an ESTOP that was sent after it: a RESET clears only the e-stops taken in before it
+    was stamped. A sender stamps from the robot's own clock, which it sees late (the joint states' transit), so an
+    ESTOP sent after the RESET is always taken in after the RESET's stamp."""
+    if estop_robot_ns is None or int(reset_stamp_ns) >= int(estop_robot_ns):
+        return None
+    return (
+        f"an e-stop was taken in {(estop_robot_ns - reset_stamp_ns) / 1e9:.3f} s after this RESET was stamped: "
+        "it may have been sent after it; send RESET again"
+    )
+
+
+def robot_now_ns(state, monotonic_s: float | None = None) -> int:
+    """The robot clock now, from the newest robot ``state`` (its stamp, plus the time since it was received when
+    the backend records that)."""
+    received = getattr(state, "received_monotonic_s", None)
+    if received is None:
+        return int(state.stamp_ns)
+    now = time.monotonic() if monotonic_s is None else monotonic_s
+    return int(state.stamp_ns) + max(0, int((now - received) * 1e9))
+
+
 class EStopAcks:
     """Coalesces e-stop acknowledgements; ``publish(ids, messages)`` sends one (``ids``: the decodable ESTOPs'
     command ids in arrival order; ``messages``: how many e-stop messages it covers, undecodable ones included).

@@ -9,8 +9,9 @@ answers ``arm/result/final`` (the final result of a command). The ``sim`` backen
 robot itself and the service publishes its states as ``joint_state`` (200 Hz, :mod:`harvest_arm.joint_relay`).
 E-stop sources: any message on ``arm_estop`` (even one that does not decode: fail-safe), ESTOP on
 ``arm_command``, the terminal key (``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at
-once and latches until RESET on ``arm_reset``. ``arm_estop`` and ``arm_reset`` are received, and their
-acknowledgements published, on a second Zenoh session of their own (docs/arm.md, "E-stop"). Commands older than
+once and latches until RESET on ``arm_reset`` (one stamped after the newest e-stop). ``arm_estop`` is received,
+and its acknowledgements published, on a second Zenoh session of its own; ``arm_command`` and ``arm_reset`` on a
+third (docs/arm.md, "E-stop"). Commands older than
 ``command_ttl_s`` or stamped ahead of the robot clock are refused (ESTOP and STOP never are). The health is OK
 only while the arm is idle or busy; ``info.mode`` is its mode.
 """
@@ -127,7 +128,7 @@ def _final_of(executive):
 def run(node: ServiceNode, cfg: ArmConfig) -> None:
     from harvest_arm.estop_key import EStopKey
     from harvest_arm.executive import ArmExecutive
-    from harvest_arm.intake import EStopAcks, estop_ack
+    from harvest_arm.intake import EStopAcks, estop_ack, reset_before_estop, robot_now_ns
     from harvest_arm.primitive import HarvestPrimitive
     from harvest_arm.safety import EStopLatch
 
@@ -139,7 +140,19 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         node.info["scheduling"] = raise_priority(cfg.nice, cfg.realtime_priority)
     estop = EStopLatch()
 
+    # when the newest e-stop message (from any source) was taken in: monotonic, and on the robot clock when the
+    # backend has a state (a RESET stamped before it clears nothing: reset_before_estop)
+    estop_taken: dict = {"monotonic_s": None, "robot_ns": None}
+
+    def taken_in() -> None:
+        estop_taken["monotonic_s"] = time.monotonic()
+        try:
+            estop_taken["robot_ns"] = robot_now_ns(backend.read_state())
+        except ArmError:
+            estop_taken["robot_ns"] = None
+
     def trigger(reason: str) -> None:  # the terminal key's and the serial line's e-stop
+        taken_in()
         estop.trigger(reason)
 
     backend = make_backend(cfg, node)
@@ -164,8 +177,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     results = node.publisher("arm_result")
     states = node.publisher("arm_state")
     # The e-stop path has a Zenoh session of its own: its link to the router and its receive thread carry only
-    # arm/estop and arm/reset (and the acknowledgements), so a flood on any other key, arm/command included,
-    # queues on the other link and never in front of an ESTOP (docs/arm.md, "E-stop").
+    # arm/estop (and the acknowledgements), so a flood on any other key, arm/command and arm/reset included,
+    # queues on another link and never in front of an ESTOP (docs/arm.md, "E-stop").
     estop_session = open_session(node.config.zenoh, node.stop_event, wait_s=node.config.router_wait_s)
     res = stream("arm_result")
     res_key = res.key(node.robot)
@@ -192,9 +205,9 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     # so is any other message on arm/estop, even one that does not decode (fail-safe). Each e-stop message starts a
     # new e-stop epoch: commands still waiting in `pending` from an earlier epoch are refused (FAILURE_ESTOP)
     # when their turn comes, so nothing sent before an e-stop runs after its reset. RESET comes only on its own
-    # key (arm/reset: the access-control config grants it apart from ordinary commands), on the same session
-    # and priority as ESTOP (one link, one FIFO: a RESET never overtakes the ESTOP sent after it), under the
-    # same lock. The rest queue in order.
+    # key (arm/reset: the access-control config grants it apart from ordinary commands), on the command link,
+    # under the same lock as ESTOP; it clears only the e-stops taken in before its stamp, so a RESET that
+    # overtakes an ESTOP sent after it (another link) clears nothing. The rest queue in order.
     pending: FifoChannel = FifoChannel(1024)
     epoch = {"n": 0}
     safety_lock = threading.Lock()
@@ -204,8 +217,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     estop_counters = node.counters_for(estop_key_expr)
 
     def ack(ids: list[int], _messages: int) -> None:
-        try:
-            stamp = backend.read_state().stamp_ns
+        try:  # the robot clock now: a RESET stamped at or after it clears this e-stop (reset_before_estop)
+            stamp = max(robot_now_ns(backend.read_state()), estop_taken["robot_ns"] or 0)
         except ArmError:
             stamp = 0
         executive.send_urgent(estop_ack(ids, node.robot, stamp))
@@ -214,6 +227,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
 
     def latch(command_id: int | None, reason: str) -> None:
         with safety_lock:
+            taken_in()
             estop.trigger(reason)  # logged, listeners run (the backend halts, queued commands dropped) if not latched
             epoch["n"] += 1
         acks.add(command_id)
@@ -251,6 +265,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
                 bad_estops("%s on %s latched the e-stop (fail-safe)", what, estop_key_expr)
                 reason = reason or f"{what} on arm/estop (fail-safe)"
             estop_counters.on_processed()
+        taken_in()
         estop.trigger(reason)  # logged, listeners run (the backend halts, queued commands dropped) if not latched
         epoch["n"] += len(samples)
         acks.add_batch(ids, len(samples))
@@ -302,10 +317,24 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             reset_counters.on_dropped(stale)
             return
         with safety_lock:
-            # an ESTOP that arrived before this RESET (the same link) is applied first: the reset clears it
-            drain_estops()
+            drain_estops()  # what waits in the e-stop channel is taken in first
+            if (why := _estop_since(item.message)) is not None:
+                reset_counters.on_dropped("estop_after_reset")
+                executive.refuse(item.message.command_id, arm_pb2.FAILURE_ESTOP, f"refused: {why}")
+                return
             executive.on_command(item.message)
         reset_counters.on_processed()
+
+    def _estop_since(reset: arm_pb2.ArmCommand) -> str | None:
+        if (taken_s := estop_taken["monotonic_s"]) is None:
+            return None
+        if (estop_robot_ns := estop_taken["robot_ns"]) is None:  # no robot state then: from the time since
+            try:
+                now_mono = time.monotonic()
+                estop_robot_ns = robot_now_ns(backend.read_state(), now_mono) - int((now_mono - taken_s) * 1e9)
+            except ArmError as exc:
+                return f"no robot clock to order this RESET after the e-stop: {exc}"
+        return reset_before_estop(reset.header.stamp_ns, estop_robot_ns)
 
     # arm/command on a third session: its intake is paced (command_intake_hz) and a flood beyond it is held back
     # in its own link, slowing the flooder at the router, while joint states and targets flow on the main link
@@ -315,10 +344,11 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         command_session, counters.key, arm_pb2.ArmCommand, on_command, counters,
         capacity=1024, max_rate_hz=cfg.command_intake_hz, name="arm-commands",
     )  # fmt: skip
-    # RESET beside ESTOP on the e-stop link, in a ring (a RESET flood never holds that link back: what it drops
-    # leaves the arm latched), paced
+    # RESET on the command link, not the e-stop's: a flood on arm/reset (at the e-stop's priority) must not queue in
+    # front of an ESTOP. In a ring (a RESET flood never holds the link back: what it drops leaves the arm latched),
+    # paced. The two links do not keep their order: a RESET clears only the e-stops taken in before its stamp.
     reset_intake = PacedSubscriber(
-        estop_session, reset_counters.key, arm_pb2.ArmCommand, on_reset, reset_counters,
+        command_session, reset_counters.key, arm_pb2.ArmCommand, on_reset, reset_counters,
         capacity=64, max_rate_hz=RESET_INTAKE_HZ, ring=True, name="arm-resets",
     )  # fmt: skip
     estop_thread.start()
