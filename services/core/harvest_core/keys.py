@@ -11,7 +11,17 @@ from enum import Enum
 
 from google.protobuf.message import Message
 
-from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2, views_pb2
+from harvest.v1 import (
+    arm_pb2,
+    camera_pb2,
+    harvester_pb2,
+    health_pb2,
+    joint_pb2,
+    perception_pb2,
+    sim_pb2,
+    targets_pb2,
+    views_pb2,
+)
 
 ROOT = "harvest"
 DEFAULT_ROBOT = "panda0"
@@ -91,6 +101,13 @@ _STREAMS = [
     ),
     Stream("arm_result", "arm/result", arm_pb2.ArmResult, Delivery.RELIABLE, "step and pick results"),
     Stream("arm_state", "arm/state", arm_pb2.ArmState, Delivery.LATEST, "arm state machine"),
+    Stream(
+        "harvester_progress",
+        "harvester/progress",
+        harvester_pb2.HarvesterProgress,
+        Delivery.RELIABLE,
+        "the harvester's state, current fruit, counts, pick timings and fruit map (on each transition and periodically)",
+    ),
     Stream("health", "health/{camera}", health_pb2.Health, Delivery.LATEST, "periodic health of a service"),
     # A lost beat is only a missed beat (the watchdog allows several), so DROP under congestion; real-time
     # priority keeps the beats ahead of camera frames in every queue.
@@ -166,10 +183,13 @@ SIM_GROUND_TRUTH = "sim/ground_truth"
 SIM_RESET = "sim/reset"
 # The final result of a command, for a client that was away when it was published.
 ARM_FINAL_RESULT = "arm/result/final"
+# Start / pause / resume / stop of the harvester (services/harvester), each answered accepted or refused.
+HARVESTER_CONTROL = "harvester/control"
 QUERYABLES: dict[str, tuple[type[Message], type[Message]]] = {
     SIM_GROUND_TRUTH: (sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth),
     SIM_RESET: (sim_pb2.SimResetRequest, sim_pb2.SimResetReply),
     ARM_FINAL_RESULT: (arm_pb2.ArmResultQuery, arm_pb2.ArmResult),
+    HARVESTER_CONTROL: (harvester_pb2.HarvesterControlRequest, harvester_pb2.HarvesterControlReply),
 }
 
 
