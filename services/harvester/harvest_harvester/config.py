@@ -1,0 +1,122 @@
+"""The harvester's typed configuration (``harvest run harvester``), validated at start; an error names the field."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from harvest_core.config import ServiceConfig
+from harvest_core.errors import ConfigError
+from harvest_core.robot import N_JOINTS
+
+HOME = "home"
+
+
+@dataclass
+class ScanPose:
+    """A named camera pose of the scan, as an arm configuration. ``joints_rad``: absolute joint positions (7);
+    ``home_offset_rad``: offsets (7) added to the home configuration measured after the arm's HOME (a pose that
+    follows the robot's home); neither: the home itself (``ARM_COMMAND_HOME``). The arm plans and checks every
+    move (limits, workspace, its own IK for the home): an unreachable pose is refused there and skipped here."""
+
+    name: str = HOME
+    joints_rad: list[float] = field(default_factory=list)
+    home_offset_rad: list[float] = field(default_factory=list)
+
+    def validate(self, where: str) -> None:
+        if not self.name or any(c in self.name for c in " /*,"):
+            raise ConfigError(f"{where}.name", f"'{self.name}' must be a non-empty word (no spaces, '/', '*', ',')")
+        for attr in ("joints_rad", "home_offset_rad"):
+            values = getattr(self, attr)
+            if values and (len(values) != N_JOINTS or not all(math.isfinite(v) for v in values)):
+                raise ConfigError(f"{where}.{attr}", f"needs {N_JOINTS} finite numbers, got {values}")
+        if self.joints_rad and self.home_offset_rad:
+            raise ConfigError(f"{where}.joints_rad", "give joints_rad or home_offset_rad, not both")
+
+    @property
+    def is_home(self) -> bool:
+        return not self.joints_rad and not self.home_offset_rad
+
+
+def _default_poses() -> list[ScanPose]:
+    # the home view, and the base turned either way: the camera sweeps the canopy across
+    return [
+        ScanPose(HOME),
+        ScanPose("left", home_offset_rad=[0.30, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ScanPose("right", home_offset_rad=[-0.30, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+    ]
+
+
+def _default_look_offsets() -> list[ScanPose]:
+    # extra views of an occluded fruit: small turns of the base and the wrist from the pose it was seen from
+    return [
+        ScanPose("look-left", home_offset_rad=[0.12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ScanPose("look-right", home_offset_rad=[-0.12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ScanPose("look-up", home_offset_rad=[0.0, 0.0, 0.0, 0.0, 0.0, -0.15, 0.0]),
+        ScanPose("look-down", home_offset_rad=[0.0, 0.0, 0.0, 0.0, 0.0, 0.15, 0.0]),
+    ]
+
+
+@dataclass
+class HarvesterConfig(ServiceConfig):
+    poses: list[ScanPose] = field(default_factory=_default_poses)
+    scan: list[str] = field(default_factory=lambda: [HOME])  # the poses a start without scan_poses visits
+    # extra views of a fruit (``views`` > 1): offsets from the scan pose it was seen from (home_offset_rad)
+    look_offsets: list[ScanPose] = field(default_factory=_default_look_offsets)
+    views: int = 1  # views per fruit when a start gives none (1: the first only)
+    max_views: int = 5
+    max_occlusion: float = 0.5  # a fruit more occluded than this gets extra views (when views > 1)
+    merge_radius_m: float = 0.03  # observations whose fruit centres are this close are one fruit
+    max_attempts: int = 1  # pick attempts per fruit (run-tree: a failed fruit is not tried again)
+    rescans: int = 1  # passes over the scan after the first
+    target_timeout_s: float = 5.0  # no targets from a frame after a move this long: waiting, with the reason
+    empty_view_s: float = 1.5  # targets keep coming without a target this long: the view is empty, move on
+    move_timeout_s: float = 60.0
+    pick_timeout_s: float = 180.0
+    arm_state_timeout_s: float = 2.0  # no arm state this long: a start is refused (the arm is not there)
+    progress_period_s: float = 1.0
+    continuous_rest_s: float = 5.0  # continuous mode: wait this long after a pass that found nothing
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        names = set()
+        for i, p in enumerate(self.poses):
+            p.validate(f"poses[{i}]")
+            if p.name in names:
+                raise ConfigError(f"poses[{i}].name", f"'{p.name}' is defined twice")
+            names.add(p.name)
+        if not self.scan:
+            raise ConfigError("scan", "needs at least one pose name")
+        for i, name in enumerate(self.scan):
+            if name not in names:
+                raise ConfigError(f"scan[{i}]", f"'{name}' is not one of poses: {', '.join(sorted(names))}")
+        for i, p in enumerate(self.look_offsets):
+            p.validate(f"look_offsets[{i}]")
+            if not p.home_offset_rad:
+                raise ConfigError(f"look_offsets[{i}].home_offset_rad", "a look is an offset (7 numbers)")
+        if not 1 <= self.max_views <= 1 + len(self.look_offsets):
+            raise ConfigError("max_views", f"must be 1..{1 + len(self.look_offsets)} (1 + the look offsets)")
+        if not 1 <= self.views <= self.max_views:
+            raise ConfigError("views", f"must be 1..max_views ({self.max_views})")
+        if not 0.0 <= self.max_occlusion <= 1.0:
+            raise ConfigError("max_occlusion", "must be within 0..1")
+        if not 0.0 < self.merge_radius_m <= 0.2:
+            raise ConfigError("merge_radius_m", "must be within (0, 0.2] m")
+        if self.max_attempts < 1:
+            raise ConfigError("max_attempts", "must be >= 1")
+        if self.rescans < 0:
+            raise ConfigError("rescans", "must be >= 0")
+        for name in (
+            "target_timeout_s",
+            "empty_view_s",
+            "move_timeout_s",
+            "pick_timeout_s",
+            "arm_state_timeout_s",
+            "progress_period_s",
+            "continuous_rest_s",
+        ):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, "must be > 0")
+
+    def pose(self, name: str) -> ScanPose | None:
+        return next((p for p in self.poses if p.name == name), None)

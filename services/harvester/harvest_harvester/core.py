@@ -1,0 +1,698 @@
+"""The harvester's behaviour without Zenoh: control, the run (scan, look, pick, rescan, done) and progress.
+
+:class:`Harvester` talks to the robot through an :class:`ArmPort` (the service's is Zenoh; the tests' a fake):
+it sends the arm's ordinary commands (HOME, MOVE_JOINTS, HARVEST, STOP) and reads the newest localiser targets,
+joint state and arm state. A run is one worker thread; control requests come from any thread.
+
+A run visits the scan poses in order. At each pose it waits for targets from a frame captured after the arm
+arrived (never older ones), merges them into the fruit map, and picks the pending fruit seen there, least
+occluded first, re-observing after each pick; a view with no target (or no pending fruit) moves the scan on.
+After the scan it rescans (``rescans`` times), then the run is done and fruit never picked are skipped. With
+``views`` > 1 a fruit more occluded than ``max_occlusion`` is looked at from up to ``views - 1`` extra poses
+(offsets of the pose it was seen from) and its estimate fused before the pick.
+
+Safety: pause sends nothing new (the arm finishes the primitive in progress); stop halts the arm (STOP) and
+sends it home; an e-stop of the arm (its state, or a result refused/failed with FAILURE_ESTOP) puts the
+harvester in fault at once and it sends nothing until a new start, which is refused while the arm is e-stopped.
+A target is sent only while fresh on the robot clock (its frame's stamp + the localiser's TTL).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
+from harvest_core.robot import BASE_FRAME
+
+from .config import HarvesterConfig, ScanPose
+from .control import MODE_PROTO, Refusal, StartPlan, action_of, check_start
+from .fruitmap import Fruit, FruitMap, Observation, Status
+from .machine import RUNNING, WORKING, State, StateMachine, Transition
+
+log = logging.getLogger(__name__)
+
+FINAL = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
+POLL_S = 0.05
+
+
+class ArmPort(Protocol):
+    def send(self, cmd: arm_pb2.ArmCommand) -> int:
+        """Stamp (robot id, wall-clock stamp_ns, command id) and send ``cmd``; its command id."""
+        ...
+
+    def final_result(self, command_id: int) -> arm_pb2.ArmResult | None:
+        """The final result of ``command_id`` received so far (non-blocking), else None."""
+        ...
+
+    def query_final(self, command_id: int) -> arm_pb2.ArmResult | None:
+        """Ask the arm for the final result of ``command_id`` (a result missed on the stream)."""
+        ...
+
+    def newest_targets(self) -> targets_pb2.PickingTargets | None: ...
+
+    def joints(self) -> np.ndarray | None:
+        """The newest measured arm joint positions (7), None without a joint state."""
+        ...
+
+    def robot_now_ns(self) -> int | None:
+        """The robot clock: the newest joint state's stamp."""
+        ...
+
+    def arm_state(self) -> tuple[arm_pb2.ArmState, float] | None:
+        """The newest ArmState and its age in seconds (local monotonic), None when none was received."""
+        ...
+
+
+class _Abort(Exception):
+    def __init__(self, kind: str, reason: str) -> None:  # kind: stop | fault
+        super().__init__(reason)
+        self.kind = kind
+        self.reason = reason
+
+
+@dataclass
+class PickRecord:
+    fruit_id: int
+    command_id: int
+    succeeded: bool
+    failure: int
+    detail: str
+    pick_s: float
+    look_s: float
+    timings: list = field(default_factory=list)
+
+
+def observation_of(t: targets_pb2.PickingTarget, view: int, stamp_ns: int) -> Observation | None:
+    c = t.centre_base_m if (t.fruit_radius_m > 0 and t.HasField("centre_base_m")) else t.point_base_m
+    centre = np.array([c.x, c.y, c.z], dtype=float)
+    if not np.all(np.isfinite(centre)):
+        return None
+    occ = float(t.occlusion_estimate) if 0.0 <= t.occlusion_estimate <= 1.0 else None
+    radius = float(t.fruit_radius_m) if t.fruit_radius_m > 0 else 0.0
+    return Observation(centre, radius, occ, float(t.quality), float(t.score), view, stamp_ns)
+
+
+def fused_target(t: targets_pb2.PickingTarget, fruit: Fruit) -> targets_pb2.PickingTarget:
+    """``t`` (the fresh observation) moved to the fruit's fused estimate: the arm aims at the fused centre."""
+    out = targets_pb2.PickingTarget()
+    out.CopyFrom(t)
+    if len(fruit.observations) < 2 or not (t.fruit_radius_m > 0 and t.HasField("centre_base_m")):
+        return out
+    c = fruit.centre_m
+    delta = c - np.array([t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z])
+    out.centre_base_m.x, out.centre_base_m.y, out.centre_base_m.z = (float(v) for v in c)
+    out.point_base_m.x += float(delta[0])
+    out.point_base_m.y += float(delta[1])
+    out.point_base_m.z += float(delta[2])
+    if fruit.radius_m > 0:
+        out.fruit_radius_m = fruit.radius_m
+    return out
+
+
+class Harvester:
+    def __init__(
+        self,
+        cfg: HarvesterConfig,
+        port: ArmPort,
+        on_progress: Callable[[harvester_pb2.HarvesterProgress], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.port = port
+        self.on_progress = on_progress
+        self.machine = StateMachine(on_transition=self._on_transition)
+        self._lock = threading.RLock()
+        self._wake = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._paused = False
+        self._resume_to = State.SCANNING
+        self._resume_reason = ""
+        self._abort: _Abort | None = None
+        self.plan: StartPlan | None = None
+        self.run_id = 0
+        self._next_run_id = int(time.time()) % 1_000_000 * 1000
+        self.map = FruitMap(cfg.merge_radius_m, cfg.max_attempts)
+        self.picks: list[PickRecord] = []
+        self.current: Fruit | None = None
+        self.scan_pose = ""
+        self.scan_pass = 0
+        self.waiting_for = ""
+        self._started_mono = 0.0
+        self._ended_mono: float | None = None
+        self._home_q: np.ndarray | None = None
+        self._view = 0
+        self._seq = 0
+        self.sent: list[int] = []  # command ids sent in this process (tests and the log)
+
+    # ---- control (any thread) -----------------------------------------------------------------------------
+    @property
+    def state(self) -> State:
+        return self.machine.state
+
+    def control(self, req: harvester_pb2.HarvesterControlRequest) -> harvester_pb2.HarvesterControlReply:
+        """Apply one control request; a typed reply either way (never raises on a request)."""
+        action = action_of(req)
+        if isinstance(action, Refusal):
+            return self._reply(action)
+        who = f" by {req.requested_by[:64]}" if req.requested_by else ""
+        with self._lock:
+            if action == "status":
+                return self._reply(None)
+            if action == "start":
+                return self._reply(self._start(req, who))
+            if action == "pause":
+                return self._reply(self._pause(who))
+            if action == "resume":
+                return self._reply(self._resume(who))
+            return self._reply(self._stop(who))
+
+    def _reply(self, refusal: Refusal | None) -> harvester_pb2.HarvesterControlReply:
+        r = harvester_pb2.HarvesterControlReply(accepted=refusal is None, state=self.state.proto, run_id=self.run_id)
+        r.header.stamp_ns = time.time_ns()
+        r.header.robot_id = self.cfg.robot_id
+        if refusal is not None:
+            r.refusal, r.reason = refusal.code, refusal.reason
+            log.info("control refused (%s): %s", refusal.name, refusal.reason)
+        return r
+
+    def _arm_refusal(self) -> Refusal | None:
+        got = self.port.arm_state()
+        if got is None or got[1] > self.cfg.arm_state_timeout_s:
+            age = "never" if got is None else f"none for {got[1]:.1f} s"
+            return Refusal(
+                harvester_pb2.CONTROL_REFUSAL_ARM_UNAVAILABLE, f"no arm state received ({age}): is the arm running?"
+            )
+        st = got[0]
+        if st.mode == arm_pb2.ARM_MODE_ESTOPPED:
+            return Refusal(
+                harvester_pb2.CONTROL_REFUSAL_ARM_ESTOPPED,
+                f"the arm is e-stopped ({st.detail or 'latched'}): reset it (harvest estop --reset) first",
+            )
+        if st.mode == arm_pb2.ARM_MODE_FAULT:
+            return Refusal(harvester_pb2.CONTROL_REFUSAL_ARM_FAULT, f"the arm is in fault: {st.detail}")
+        return None
+
+    def _start(self, req: harvester_pb2.HarvesterControlRequest, who: str) -> Refusal | None:
+        if self.state in RUNNING or (self._worker is not None and self._worker.is_alive()):
+            return Refusal(
+                harvester_pb2.CONTROL_REFUSAL_ALREADY_RUNNING,
+                f"run {self.run_id} is {self.state.value}: stop it first",
+            )
+        plan = check_start(req, self.cfg)
+        if isinstance(plan, Refusal):
+            return plan
+        refused = self._arm_refusal()
+        if refused is not None:
+            return refused
+        self.plan = plan
+        self.run_id = self._next_run_id = self._next_run_id + 1
+        self.map = FruitMap(self.cfg.merge_radius_m, self.cfg.max_attempts)
+        self.picks, self.current, self.scan_pass, self.scan_pose, self.waiting_for = [], None, 0, "", ""
+        self._abort, self._paused, self._view = None, False, 0
+        self._started_mono, self._ended_mono = time.monotonic(), None
+        limit = f", at most {plan.max_picks} picks" if plan.max_picks else ""
+        self.machine.go(
+            State.SCANNING,
+            f"started{who}: mode {plan.mode}, scan {', '.join(plan.scan)}, views {plan.views}{limit}",
+        )
+        self._worker = threading.Thread(target=self._run, args=(plan,), name=f"harvest-run-{self.run_id}", daemon=True)
+        self._worker.start()
+        return None
+
+    def _pause(self, who: str) -> Refusal | None:
+        if self.state is State.PAUSED:
+            return None  # idempotent
+        if self.state not in WORKING:
+            return Refusal(harvester_pb2.CONTROL_REFUSAL_NOT_RUNNING, f"nothing to pause: {self.state.value}")
+        self._paused = True
+        self._resume_to, self._resume_reason = self.state, self.machine.reason
+        busy = " (the arm finishes the primitive in progress)" if self.state is not State.SCANNING else ""
+        self.machine.go(State.PAUSED, f"paused{who}{busy}")
+        return None
+
+    def _resume(self, who: str) -> Refusal | None:
+        if self.state is not State.PAUSED:
+            return Refusal(harvester_pb2.CONTROL_REFUSAL_NOT_PAUSED, f"not paused: {self.state.value}")
+        self._paused = False
+        self.machine.go(self._resume_to, f"resumed{who}: {self._resume_reason}")
+        self._wake.set()
+        return None
+
+    def _stop(self, who: str) -> Refusal | None:
+        if self.state not in RUNNING:
+            return Refusal(harvester_pb2.CONTROL_REFUSAL_NOT_RUNNING, f"nothing to stop: {self.state.value}")
+        if self._abort is None:
+            self._abort = _Abort("stop", f"stopped{who}")
+            self._paused = False
+            self.port.send(arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_STOP))  # halt the primitive now
+            self.machine.go(self.state, f"stopping{who}: the arm halts and goes home")
+            self._wake.set()
+        return None
+
+    def on_arm_state(self, st: arm_pb2.ArmState) -> None:
+        """Every arm state (the service calls it): an e-stop faults a run at once."""
+        if st.mode == arm_pb2.ARM_MODE_ESTOPPED:
+            self._fault(f"the arm is e-stopped ({st.detail or 'latched'})")
+
+    def _fault(self, reason: str) -> None:
+        with self._lock:
+            if self.state not in RUNNING:
+                return
+            if self._abort is None or self._abort.kind != "fault":
+                self._abort = _Abort("fault", reason)
+            self._paused = False
+            self._ended_mono = time.monotonic()
+            self.current = None
+            self.machine.go(State.FAULT, f"{reason}: nothing is sent until a new start")
+            self._wake.set()
+
+    # ---- the run (worker thread) ---------------------------------------------------------------------------
+    def _enter(self, state: State, reason: str) -> None:
+        with self._lock:
+            self._checkpoint_locked()
+            if self._paused:
+                self._resume_to, self._resume_reason = state, reason
+                return
+            self.machine.go(state, reason)
+
+    def _checkpoint_locked(self) -> None:
+        if self._abort is not None:
+            raise self._abort
+
+    def _checkpoint(self) -> None:
+        """Before anything is sent: abort on stop / fault, wait while paused."""
+        while True:
+            with self._lock:
+                self._checkpoint_locked()
+                if not self._paused:
+                    return
+            self._wake.wait(POLL_S)
+            self._wake.clear()
+
+    def _sleep(self, s: float) -> None:
+        self._wake.wait(s)
+        self._wake.clear()
+        with self._lock:
+            self._checkpoint_locked()
+
+    def _send(self, cmd: arm_pb2.ArmCommand) -> int:
+        with self._lock:  # a fault between the check and the send must win: checked under the same lock
+            self._checkpoint_locked()
+            if self._paused:
+                raise RuntimeError("send while paused")  # _checkpoint() first: a bug, never an input
+            cid = self.port.send(cmd)
+        self.sent.append(cid)
+        return cid
+
+    def _wait_final(self, cid: int, timeout_s: float, what: str, allow_stop: bool = False) -> arm_pb2.ArmResult:
+        """The final result of ``cid``; paused runs keep waiting (the arm finishes); stop / fault end the wait
+        (``allow_stop``: a stop does not, for the home move that a stop sends)."""
+        deadline = time.monotonic() + timeout_s
+        queried = False
+        while True:
+            r = self.port.final_result(cid)
+            if r is not None:
+                break
+            with self._lock:
+                if self._abort is not None and (self._abort.kind == "fault" or not allow_stop):
+                    raise self._abort
+            now = time.monotonic()
+            if now > deadline:
+                r = None if queried else self.port.query_final(cid)
+                if r is not None:
+                    break
+                raise _Abort("fault", f"no final result from the arm for {what} (command {cid}) in {timeout_s:g} s")
+            if now > deadline - timeout_s / 2 and not queried:
+                queried = True
+                r = self.port.query_final(cid)
+                if r is not None:
+                    break
+            self._wake.wait(POLL_S)
+            self._wake.clear()
+        if r.failure == arm_pb2.FAILURE_ESTOP:
+            raise _Abort("fault", f"the arm is e-stopped ({r.detail or 'FAILURE_ESTOP'})")
+        return r
+
+    def _run(self, plan: StartPlan) -> None:
+        try:
+            self._harvest(plan)
+            with self._lock:
+                self._ended_mono = time.monotonic()
+                self.current = None
+                self._paused = False
+                self.machine.go(State.DONE, self._done_reason)
+        except _Abort as exc:
+            if exc.kind == "fault":
+                self._fault(exc.reason)
+            else:
+                self._go_home_after_stop(exc.reason)
+        except Exception as exc:  # a bug must not leave the harvester "running" with nobody at the wheel
+            log.exception("harvest run %d crashed", self.run_id)
+            self._fault(f"internal error: {type(exc).__name__}: {exc}")
+        finally:
+            self._publish()
+
+    def _go_home_after_stop(self, reason: str) -> None:
+        self.current = None
+        try:
+            cid = self.port.send(arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HOME))
+            self.sent.append(cid)
+            r = self._wait_final(cid, self.cfg.move_timeout_s, "home after stop", allow_stop=True)
+            home = "the arm is home" if r.kind == arm_pb2.RESULT_SUCCEEDED else f"home failed: {r.detail}"
+        except _Abort as exc:
+            if exc.kind == "fault":
+                self._fault(exc.reason)
+                return
+            home = exc.reason
+        with self._lock:
+            self._ended_mono = time.monotonic()
+            self.map.skip_pending("the run was stopped")
+            if self.state in RUNNING:
+                self.machine.go(State.IDLE, f"{reason}; {home}")
+
+    _done_reason = "done"
+
+    def _attempts(self) -> int:
+        return len(self.picks)
+
+    def _limit_reached(self, plan: StartPlan) -> str | None:
+        if plan.mode == "one" and self.picks:
+            return "one fruit tried (mode one)"
+        if plan.max_picks and self._attempts() >= plan.max_picks:
+            return f"max_picks {plan.max_picks} reached"
+        return None
+
+    def _harvest(self, plan: StartPlan) -> None:
+        passes = 1 + self.cfg.rescans
+        cycle = 0
+        while True:
+            cycle += 1
+            picks_before = self._attempts()
+            for p in range(1, passes + 1):
+                self.scan_pass = p
+                for name in plan.scan:
+                    stop = self._limit_reached(plan)
+                    if stop:
+                        self._finish(stop)
+                        return
+                    pose = self.cfg.pose(name)
+                    assert pose is not None  # checked with the request
+                    self._visit(pose, plan, p)
+            if plan.mode != "continuous":
+                what = "the scan and its rescan" if passes > 1 else "the scan"
+                self._finish(f"{what} found nothing more to pick")
+                return
+            if self._attempts() == picks_before:  # a cycle that found nothing: rest before the next
+                self._enter(
+                    self.state, f"continuous: cycle {cycle} found nothing; next in {self.cfg.continuous_rest_s:g} s"
+                )
+                self._sleep(self.cfg.continuous_rest_s)
+                self._checkpoint()
+
+    def _finish(self, why: str) -> None:
+        n = self.map.skip_pending(f"not picked: {why}")
+        self._done_reason = (
+            f"{why}: {self.map.count(Status.PICKED)} picked, {self.map.count(Status.FAILED)} failed, "
+            f"{self.map.count(Status.SKIPPED)} skipped" + (f" ({n} left pending)" if n else "")
+        )
+
+    def _pose_q(self, pose: ScanPose) -> np.ndarray | None:
+        if pose.joints_rad:
+            return np.asarray(pose.joints_rad, dtype=float)
+        if pose.home_offset_rad:
+            if self._home_q is None:
+                return None
+            return self._home_q + np.asarray(pose.home_offset_rad, dtype=float)
+        return self._home_q
+
+    def _move(self, pose: ScanPose, q: np.ndarray | None = None) -> arm_pb2.ArmResult | None:
+        """Move the camera to ``pose`` (or to ``q``); the arm's final result, None when the move failed."""
+        if q is None and pose.home_offset_rad and self._home_q is None:
+            if self._move_home() is None:
+                return None
+        if q is None and not pose.is_home:
+            q = self._pose_q(pose)
+        if q is None:
+            return self._move_home()
+        self._checkpoint()
+        self.waiting_for = f"the arm to reach {pose.name}"
+        cmd = arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_MOVE_JOINTS)
+        cmd.joint_position_rad.extend(float(v) for v in q)
+        cid = self._send(cmd)
+        r = self._wait_final(cid, self.cfg.move_timeout_s, f"the move to {pose.name}")
+        self.waiting_for = ""
+        if r.kind != arm_pb2.RESULT_SUCCEEDED:
+            log.warning("move to %s: %s %s", pose.name, arm_pb2.FailureReason.Name(r.failure), r.detail)
+            return None
+        return r
+
+    def _move_home(self) -> arm_pb2.ArmResult | None:
+        self._checkpoint()
+        self.waiting_for = "the arm to reach home"
+        cid = self._send(arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HOME))
+        r = self._wait_final(cid, self.cfg.move_timeout_s, "the move home")
+        self.waiting_for = ""
+        if r.kind != arm_pb2.RESULT_SUCCEEDED:
+            log.warning("home: %s %s", arm_pb2.FailureReason.Name(r.failure), r.detail)
+            return None
+        q = self.port.joints()
+        if q is not None:
+            self._home_q = np.asarray(q, dtype=float)
+        return r
+
+    def _wait_targets(self, after_ns: int, where: str) -> targets_pb2.PickingTargets:
+        """The first targets with a target from a frame after ``after_ns``; the newest empty one once targets
+        have come for ``empty_view_s`` without any (an empty view). While none come at all the run waits, saying
+        why (a perception or localiser outage): it never uses older targets."""
+        t0 = time.monotonic()
+        first_empty: float | None = None
+        outage = False
+        self.waiting_for = f"targets from a frame after the arm reached {where}"
+        while True:
+            self._checkpoint()
+            msg = self.port.newest_targets()
+            now = time.monotonic()
+            if msg is not None and msg.header.stamp_ns > after_ns:
+                if outage:
+                    self._enter(self._resume_to if self._paused else self.state, f"targets again at {where}")
+                if msg.targets:
+                    self.waiting_for = ""
+                    return msg
+                first_empty = first_empty if first_empty is not None else now
+                if now - first_empty >= self.cfg.empty_view_s:
+                    self.waiting_for = ""
+                    return msg
+            elif not outage and now - t0 > self.cfg.target_timeout_s:
+                outage = True
+                reason = (
+                    f"waiting at {where}: no targets from a frame after the move for {now - t0:.0f} s "
+                    "(perception or the localiser is not publishing); nothing is picked meanwhile"
+                )
+                log.warning("%s", reason)
+                self._enter(State.SCANNING, reason)
+                self._publish()
+            self._wake.wait(POLL_S)
+            self._wake.clear()
+
+    def _observe(self, msg: targets_pb2.PickingTargets) -> dict[int, targets_pb2.PickingTarget]:
+        """Merge a view's targets into the map: fruit id -> the view's target of it (the best one)."""
+        self._view += 1
+        seen: dict[int, targets_pb2.PickingTarget] = {}
+        for t in msg.targets:
+            obs = observation_of(t, self._view, msg.header.stamp_ns)
+            if obs is None:
+                continue
+            f = self.map.add(obs)
+            seen.setdefault(f.fruit_id, t)
+        return seen
+
+    def _fresh(self, msg: targets_pb2.PickingTargets) -> bool:
+        now = self.port.robot_now_ns()
+        if now is None:
+            return False
+        ttl = msg.ttl_ns or int(2e9)
+        return now <= msg.header.stamp_ns + ttl
+
+    def _visit(self, pose: ScanPose, plan: StartPlan, scan_pass: int) -> None:
+        self.scan_pose = pose.name
+        label = "rescan" if scan_pass > 1 else "scan"
+        self._enter(State.SCANNING, f"{label} pass {scan_pass}: moving to {pose.name}")
+        arrived = self._move(pose)
+        if arrived is None:
+            self._enter(State.SCANNING, f"{label}: {pose.name} not reached, moving on")
+            return
+        pose_q = self.port.joints()
+        after_ns = arrived.header.stamp_ns
+        deferred: set[int] = set()
+        while True:
+            if self._limit_reached(plan):
+                return
+            self._enter(State.SCANNING, f"{label} pass {scan_pass}: looking for fruit at {pose.name}")
+            msg = self._wait_targets(after_ns, pose.name)
+            seen = self._observe(msg)
+            todo = [f for f in self.map.pending([self.map.fruits[i] for i in seen]) if f.fruit_id not in deferred]
+            if not todo:
+                why = "empty view" if not msg.targets else "no pending fruit in view"
+                self._enter(State.SCANNING, f"{label}: {why} at {pose.name}, moving on")
+                return
+            fruit = todo[0]
+            self.current = fruit
+            look_s = 0.0
+            occ = fruit.occlusion
+            if plan.views > 1 and fruit.views < plan.views and (occ is None or occ > self.cfg.max_occlusion):
+                t_look = time.monotonic()
+                self._look(fruit, pose, pose_q, plan.views)
+                look_s = time.monotonic() - t_look
+                back = self._move(pose, pose_q if not pose.is_home else None)
+                if back is None:
+                    self._enter(State.SCANNING, f"{label}: {pose.name} not reached after the look, moving on")
+                    return
+                after_ns = back.header.stamp_ns
+                msg = self._wait_targets(after_ns, pose.name)
+                seen = self._observe(msg)
+                if fruit.fruit_id not in seen:
+                    deferred.add(fruit.fruit_id)  # not seen again from here: later, from another pose
+                    continue
+            if not self._fresh(msg):
+                after_ns = msg.header.stamp_ns  # stale by now (a pause, a slow move): look again
+                continue
+            result = self._pick(fruit, seen[fruit.fruit_id], msg, look_s)
+            self.current = None
+            after_ns = result.header.stamp_ns
+            if self._limit_reached(plan):
+                return
+            if not pose.is_home:  # the arm ends a pick at home: back to this pose to look again
+                back = self._move(pose, pose_q)
+                if back is None:
+                    return
+                after_ns = back.header.stamp_ns
+
+    def _look(self, fruit: Fruit, pose: ScanPose, pose_q: np.ndarray | None, views: int) -> None:
+        base = pose_q if pose_q is not None else self._home_q
+        if base is None:
+            return
+        for off in self.cfg.look_offsets:
+            if fruit.views >= views:
+                return
+            self._enter(State.LOOKING, f"fruit {fruit.fruit_id}: view {fruit.views + 1} of {views} ({off.name})")
+            q = np.asarray(base, dtype=float) + np.asarray(off.home_offset_rad, dtype=float)
+            r = self._move(off, q)
+            if r is None:
+                continue
+            msg = self._wait_targets(r.header.stamp_ns, off.name)
+            self._observe(msg)
+
+    def _pick(
+        self, fruit: Fruit, target: targets_pb2.PickingTarget, msg: targets_pb2.PickingTargets, look_s: float
+    ) -> arm_pb2.ArmResult:
+        occ = fruit.occlusion
+        occ_s = f"{occ:.2f}" if occ is not None else "unknown"
+        self._enter(
+            State.PICKING,
+            f"picking fruit {fruit.fruit_id} at {np.round(fruit.centre_m, 3).tolist()} (occlusion {occ_s}, "
+            f"{fruit.views} view{'s' if fruit.views != 1 else ''})",
+        )
+        self._checkpoint()
+        cmd = arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HARVEST)
+        cmd.target.CopyFrom(fused_target(target, fruit))
+        cmd.target_stamp_ns = msg.header.stamp_ns
+        cmd.target_ttl_ns = msg.ttl_ns
+        t0 = time.monotonic()
+        cid = self._send(cmd)
+        r = self._wait_final(cid, self.cfg.pick_timeout_s, f"the pick of fruit {fruit.fruit_id}")
+        ok = r.kind == arm_pb2.RESULT_SUCCEEDED
+        rec = PickRecord(fruit.fruit_id, cid, ok, int(r.failure), r.detail, time.monotonic() - t0, look_s)
+        rec.timings = list(r.timings)
+        with self._lock:
+            self.picks.append(rec)
+            self.map.record_attempt(fruit.fruit_id, ok, int(r.failure), r.detail)
+        if ok:
+            log.info("fruit %d picked (%s)", fruit.fruit_id, r.detail)
+        else:
+            log.info("fruit %d: %s %s", fruit.fruit_id, arm_pb2.FailureReason.Name(r.failure), r.detail)
+        self._publish()
+        return r
+
+    # ---- progress ------------------------------------------------------------------------------------------
+    def _on_transition(self, _t: Transition) -> None:
+        self._publish()
+
+    def _publish(self) -> None:
+        if self.on_progress is None:
+            return
+        try:
+            self.on_progress(self.progress())
+        except Exception:  # progress is a report; it never takes the run down
+            log.debug("progress publish failed", exc_info=True)
+
+    def progress(self) -> harvester_pb2.HarvesterProgress:
+        with self._lock:
+            msg = harvester_pb2.HarvesterProgress(state=self.state.proto, reason=self.machine.reason)
+            msg.header.stamp_ns = time.time_ns()
+            msg.header.robot_id = self.cfg.robot_id
+            msg.header.frame_id = BASE_FRAME
+            msg.header.seq = self._seq
+            self._seq += 1
+            msg.run_id = self.run_id
+            if self.plan is not None:
+                msg.mode = MODE_PROTO[self.plan.mode]
+            if self.current is not None:
+                _fill_fruit(msg.current, self.current)
+            msg.picked = self.map.count(Status.PICKED)
+            msg.failed = self.map.count(Status.FAILED)
+            msg.skipped = self.map.count(Status.SKIPPED)
+            msg.pending = self.map.count(Status.PENDING)
+            for rec in self.picks:
+                p = msg.picks.add(
+                    fruit_id=rec.fruit_id,
+                    command_id=rec.command_id,
+                    succeeded=rec.succeeded,
+                    failure=rec.failure,
+                    detail=rec.detail,
+                    pick_s=rec.pick_s,
+                    look_s=rec.look_s,
+                )
+                p.timings.extend(rec.timings)
+            if self.run_id:
+                end = self._ended_mono if self._ended_mono is not None else time.monotonic()
+                msg.elapsed_s = max(end - self._started_mono, 0.0)
+                if msg.elapsed_s > 0:
+                    msg.fruits_per_minute = 60.0 * msg.picked / msg.elapsed_s
+            for f in self.map.fruits.values():
+                _fill_fruit(msg.fruits.add(), f)
+            msg.scan_pose, msg.scan_pass, msg.waiting_for = self.scan_pose, self.scan_pass, self.waiting_for
+            last = self.machine.last
+            if last is not None:
+                msg.last_transition.from_state = last.source.proto
+                msg.last_transition.to_state = last.target.proto
+                msg.last_transition.reason = last.reason
+                msg.last_transition.stamp_ns = last.stamp_ns
+            return msg
+
+
+_FRUIT_STATUS = {
+    Status.PENDING: harvester_pb2.FRUIT_STATUS_PENDING,
+    Status.PICKED: harvester_pb2.FRUIT_STATUS_PICKED,
+    Status.FAILED: harvester_pb2.FRUIT_STATUS_FAILED,
+    Status.SKIPPED: harvester_pb2.FRUIT_STATUS_SKIPPED,
+}
+
+
+def _fill_fruit(out: harvester_pb2.FruitEntry, f: Fruit) -> None:
+    c = f.centre_m
+    out.fruit_id = f.fruit_id
+    out.position_base_m.x, out.position_base_m.y, out.position_base_m.z = (float(v) for v in c)
+    out.radius_m = f.radius_m
+    occ = f.occlusion
+    out.occlusion_estimate = -1.0 if occ is None else occ
+    out.views = f.views
+    out.status = _FRUIT_STATUS[f.status]
+    out.attempts = f.attempts
+    out.failure = f.failure  # type: ignore[assignment]  # a FailureReason value kept as int
+    out.detail = f.detail
