@@ -255,6 +255,15 @@ class Harvester:
             self._wake.set()
         return None
 
+    def shutdown(self, reason: str) -> None:
+        """The service is going: the run sends nothing more (the arm finishes what it has); no home, no stop."""
+        with self._lock:
+            if self._abort is None:
+                self._abort = _Abort("fault", reason)
+            self._wake.set()
+        if self._worker is not None:
+            self._worker.join(timeout=2.0)
+
     def on_arm_state(self, st: arm_pb2.ArmState) -> None:
         """Every arm state (the service calls it): an e-stop faults a run at once."""
         if st.mode == arm_pb2.ARM_MODE_ESTOPPED:

@@ -1,0 +1,198 @@
+"""``harvest run harvester``: the Zenoh node around :class:`~harvest_harvester.core.Harvester`.
+
+Subscribes  harvest/<robot>/localiser/targets (PickingTargets, the newest kept), arm/joint_state (JointState,
+            the newest: the robot clock and where the arm stands), arm/state (ArmState: an e-stop faults a run at
+            once), arm/result (ArmResult: the final results of the commands this process sent).
+Publishes   harvest/<robot>/arm/command (ArmCommand HOME, MOVE_JOINTS, HARVEST, STOP; each stamped with the
+            robot id and the wall clock at send), harvest/<robot>/harvester/progress (HarvesterProgress, on every
+            transition and every progress_period_s).
+Answers     harvest/<robot>/harvester/control (HarvesterControlRequest -> HarvesterControlReply).
+Never       a sim/* key: it runs the same against the simulated and the franka backend.
+Counts      per stream on the health queryable; joint states: bad_joint_state, wrong_robot; results of other
+            clients' commands: not_ours.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+
+import numpy as np
+
+from harvest.v1 import arm_pb2, harvester_pb2, health_pb2, targets_pb2
+from harvest_core.joints import JointMessageError, parse_joint_state
+from harvest_core.keys import ARM_FINAL_RESULT, HARVESTER_CONTROL, queryable_key, stream
+from harvest_core.pubsub import decode, encoding_for
+from harvest_core.service import ServiceNode, ServiceSpec
+
+from .config import HarvesterConfig
+from .core import FINAL, Harvester
+from .machine import State
+
+log = logging.getLogger(__name__)
+KEPT_RESULTS = 256
+# Command ids apart from the experiment's (seconds-based, < 1e9) and `harvest estop`'s (1e9..2e9): the
+# milliseconds of the wall clock at start, shifted, so that a restarted harvester never reuses an id.
+ID_BASE = 1 << 52
+
+
+class ZenohArmPort:
+    """:class:`~harvest_harvester.core.ArmPort` over the contract streams of one robot."""
+
+    def __init__(self, node: ServiceNode) -> None:
+        self.node = node
+        self.robot = node.robot
+        self._lock = threading.Lock()
+        self._next_id = ID_BASE + (time.time_ns() // 1_000_000 % (1 << 40)) * 16
+        self._seq = 0
+        self._mine: set[int] = set()
+        self._finals: OrderedDict[int, arm_pb2.ArmResult] = OrderedDict()
+        self._targets: targets_pb2.PickingTargets | None = None
+        self._joints: tuple[np.ndarray, int] | None = None
+        self._arm_state: tuple[arm_pb2.ArmState, float] | None = None
+        self.on_arm_state: Callable[[arm_pb2.ArmState], None] | None = None
+        self._commands = node.publisher("arm_command")
+        result_key = stream("arm_result").key(self.robot)
+        self._result_counters = node.counters_for(result_key)
+        node.subscriber("arm_result", on_message=self._on_result)
+        node.subscriber("targets", on_message=self._on_targets)
+        js_key = stream("joint_state").key(self.robot)
+        self._js_counters = node.counters_for(js_key)
+        node.subscriber("joint_state", on_message=self._on_joint_state)
+        self._state_counters = node.counters_for(stream("arm_state").key(self.robot))
+        node.subscriber("arm_state", on_message=self._on_arm_state)
+
+    # ---- intake (Zenoh threads) -------------------------------------------------------------------------------
+    def _on_result(self, item) -> None:
+        r: arm_pb2.ArmResult = item.message
+        with self._lock:
+            if r.command_id not in self._mine:
+                self._result_counters.on_dropped("not_ours")
+                return
+            if r.kind in FINAL:
+                self._finals[r.command_id] = r
+                while len(self._finals) > KEPT_RESULTS:
+                    self._finals.popitem(last=False)
+        self._result_counters.on_processed()
+
+    def _on_targets(self, item) -> None:
+        with self._lock:
+            self._targets = item.message
+        self.node.counters_for(item.key).on_processed()
+
+    def _on_joint_state(self, item) -> None:
+        msg = item.message
+        if msg.header.robot_id and msg.header.robot_id != self.robot:
+            self._js_counters.on_dropped("wrong_robot")
+            return
+        try:
+            js = parse_joint_state(msg)
+        except JointMessageError:
+            self._js_counters.on_dropped("bad_joint_state")
+            return
+        with self._lock:
+            self._joints = (js.position_rad, js.stamp_ns)
+        self._js_counters.on_processed()
+
+    def _on_arm_state(self, item) -> None:
+        with self._lock:
+            self._arm_state = (item.message, time.monotonic())
+        self._state_counters.on_processed()
+        if self.on_arm_state is not None:
+            self.on_arm_state(item.message)
+
+    # ---- ArmPort ----------------------------------------------------------------------------------------------
+    def send(self, cmd: arm_pb2.ArmCommand) -> int:
+        with self._lock:
+            self._next_id += 1
+            self._seq += 1
+            cmd.command_id = self._next_id
+            self._mine.add(cmd.command_id)
+            if len(self._mine) > 4 * KEPT_RESULTS:
+                self._mine = set(sorted(self._mine)[-2 * KEPT_RESULTS :])
+        cmd.header.robot_id = self.robot
+        cmd.header.seq = self._seq
+        cmd.header.stamp_ns = time.time_ns()  # the arm refuses an unstamped, stale or future command
+        self._commands.put(cmd)
+        log.info("sent %s (command %d)", arm_pb2.ArmCommandType.Name(cmd.type), cmd.command_id)
+        return cmd.command_id
+
+    def final_result(self, command_id: int) -> arm_pb2.ArmResult | None:
+        with self._lock:
+            return self._finals.get(command_id)
+
+    def query_final(self, command_id: int) -> arm_pb2.ArmResult | None:
+        req = arm_pb2.ArmResultQuery(command_id=command_id)
+        try:
+            replies = self.node.session.get(
+                queryable_key(self.robot, ARM_FINAL_RESULT),
+                payload=req.SerializeToString(),
+                encoding=encoding_for(arm_pb2.ArmResultQuery),
+                timeout=2.0,
+            )
+            for reply in replies:
+                if reply.ok is not None:
+                    r = decode(reply.ok.payload.to_bytes(), arm_pb2.ArmResult)
+                    if r.command_id == command_id and r.kind in FINAL:
+                        log.warning("command %d: final result missed on the stream, recovered by query", command_id)
+                        return r
+        except Exception:  # a failed query is the same as no answer
+            log.debug("final result query failed", exc_info=True)
+        return None
+
+    def newest_targets(self) -> targets_pb2.PickingTargets | None:
+        with self._lock:
+            return self._targets
+
+    def joints(self) -> np.ndarray | None:
+        with self._lock:
+            return None if self._joints is None else self._joints[0].copy()
+
+    def robot_now_ns(self) -> int | None:
+        with self._lock:
+            return None if self._joints is None else self._joints[1]
+
+    def arm_state(self) -> tuple[arm_pb2.ArmState, float] | None:
+        with self._lock:
+            if self._arm_state is None:
+                return None
+            return self._arm_state[0], time.monotonic() - self._arm_state[1]
+
+
+def run(node: ServiceNode, cfg: HarvesterConfig) -> None:
+    port = ZenohArmPort(node)
+    progress = node.publisher("harvester_progress")
+    harvester = Harvester(cfg, port, progress.put)
+    port.on_arm_state = harvester.on_arm_state
+    node.queryable(
+        queryable_key(node.robot, HARVESTER_CONTROL),
+        harvester_pb2.HarvesterControlRequest,
+        harvester_pb2.HarvesterControlReply,
+        harvester.control,
+    )
+    node.info["scan"] = ", ".join(cfg.scan)
+    node.info["poses"] = ", ".join(p.name for p in cfg.poses)
+    node.set_state(health_pb2.HEALTH_OK)
+    log.info("harvester ready: idle (it never starts by itself); control on %s", HARVESTER_CONTROL)
+    try:
+        while not node.stop_event.wait(cfg.progress_period_s):
+            progress.put(harvester.progress())
+            node.info["state"] = harvester.state.value
+            node.info["reason"] = harvester.machine.reason[:200]
+            if harvester.state is State.FAULT:
+                node.set_state(health_pb2.HEALTH_DEGRADED, f"fault: {harvester.machine.reason}")
+            else:
+                node.set_state(health_pb2.HEALTH_OK)
+    finally:
+        harvester.shutdown("the harvester service is stopping")
+
+
+SPEC = ServiceSpec(
+    "harvester",
+    "the harvesting task: scan, fruit map, extra views, picks, retries, done (docs/harvester.md)",
+    HarvesterConfig,
+    run,
+)
