@@ -138,7 +138,7 @@ def _control(args: argparse.Namespace) -> int:
                 print(progress_line(newest["p"]))
         if getattr(args, "watch", False) and reply.accepted:
             ended = {H.HARVESTER_STATE_DONE, H.HARVESTER_STATE_IDLE, H.HARVESTER_STATE_FAULT}
-            last = ""
+            last: tuple = ()
             while True:
                 got.wait(1.0)
                 got.clear()
@@ -146,9 +146,10 @@ def _control(args: argparse.Namespace) -> int:
                 if p is None:
                     continue
                 line = progress_line(p)
-                if line != last:
+                change = (p.state, p.reason, p.picked, p.failed, p.skipped, p.pending, p.waiting_for)
+                if change != last:  # a line per change, not per second
                     print(line, flush=True)
-                    last = line
+                    last = change
                 if p.state in ended and p.run_id == reply.run_id:
                     break
         sub.close()
