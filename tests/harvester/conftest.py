@@ -76,9 +76,17 @@ class HarvestStack:
         raise AssertionError(f"no reply from {key}")
 
     def start(self, mode=H.HARVEST_MODE_TREE, **kw) -> H.HarvesterControlReply:
-        r = self.control(H.HARVESTER_ACTION_START, mode=mode, **kw)
-        assert isinstance(r, H.HarvesterControlReply) and r.accepted, r
-        return r
+        """A start, accepted; repeated while the arm reports a passing fault (its joint-state deadman trips
+        while the simulator resets the scene), as an operator would."""
+        transient = (H.CONTROL_REFUSAL_ARM_FAULT, H.CONTROL_REFUSAL_ARM_UNAVAILABLE)
+        got = {}
+
+        def accepted():
+            got["r"] = r = self.control(H.HARVESTER_ACTION_START, mode=mode, **kw)
+            assert isinstance(r, H.HarvesterControlReply) and (r.accepted or r.refusal in transient), r
+            return r if r.accepted else None
+
+        return wait_until(accepted, 30.0, f"a start accepted (last: {got.get('r')})", poll=0.5)
 
     def latest(self) -> H.HarvesterProgress | None:
         with self._lock:
