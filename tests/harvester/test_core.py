@@ -258,3 +258,11 @@ def test_views_look_at_an_occluded_fruit_and_fuse():
     assert arm.types().count("MOVE_JOINTS") >= 2  # two looks (then home again)
     assert h.picks[0].look_s > 0
     assert h.progress().fruits[0].views >= 3
+
+
+def test_max_picks_reached_at_the_last_pose_is_the_reason():
+    arm = FakeArm(tree()[:2])
+    h = Harvester(fast_cfg(rescans=0), arm)
+    h.control(start(max_picks=1))
+    run_to(h, State.DONE)
+    assert "max_picks 1" in h.machine.reason and h.progress().skipped == 1

@@ -413,6 +413,10 @@ class Harvester:
                     pose = self.cfg.pose(name)
                     assert pose is not None  # checked with the request
                     self._visit(pose, plan, p)
+            stop = self._limit_reached(plan)
+            if stop:
+                self._finish(stop)
+                return
             if plan.mode != "continuous":
                 what = "the scan and its rescan" if passes > 1 else "the scan"
                 self._finish(f"{what} found nothing more to pick")
@@ -425,7 +429,8 @@ class Harvester:
                 self._checkpoint()
 
     def _finish(self, why: str) -> None:
-        n = self.map.skip_pending(f"not picked: {why}")
+        with self._lock:
+            n = self.map.skip_pending(f"not picked: {why}")
         self._done_reason = (
             f"{why}: {self.map.count(Status.PICKED)} picked, {self.map.count(Status.FAILED)} failed, "
             f"{self.map.count(Status.SKIPPED)} skipped" + (f" ({n} left pending)" if n else "")
@@ -513,12 +518,13 @@ class Harvester:
         """Merge a view's targets into the map: fruit id -> the view's target of it (the best one)."""
         self._view += 1
         seen: dict[int, targets_pb2.PickingTarget] = {}
-        for t in msg.targets:
-            obs = observation_of(t, self._view, msg.header.stamp_ns)
-            if obs is None:
-                continue
-            f = self.map.add(obs)
-            seen.setdefault(f.fruit_id, t)
+        with self._lock:  # progress() reads the map from other threads
+            for t in msg.targets:
+                obs = observation_of(t, self._view, msg.header.stamp_ns)
+                if obs is None:
+                    continue
+                f = self.map.add(obs)
+                seen.setdefault(f.fruit_id, t)
         return seen
 
     def _fresh(self, msg: targets_pb2.PickingTargets) -> bool:
