@@ -266,3 +266,16 @@ def test_max_picks_reached_at_the_last_pose_is_the_reason():
     h.control(start(max_picks=1))
     run_to(h, State.DONE)
     assert "max_picks 1" in h.machine.reason and h.progress().skipped == 1
+
+
+def test_continuous_scans_again_until_stopped():
+    arm = FakeArm(tree()[:2])
+    h = Harvester(fast_cfg(continuous_rest_s=0.1), arm)
+    h.control(start(H.HARVEST_MODE_CONTINUOUS))
+    wait_until(lambda: len(h.picks) == 2, what="both fruit picked")
+    wait_until(lambda: "cycle" in h.machine.reason, what="a second cycle")
+    arm.fruits.append(FakeFruit((0.6, 0.05, 0.4), occlusion=0.0))  # grown (or hung) meanwhile
+    wait_until(lambda: len(h.picks) == 3, what="the new fruit picked")
+    assert h.state in (State.SCANNING, State.PICKING)
+    assert h.control(action(H.HARVESTER_ACTION_STOP)).accepted
+    run_to(h, State.IDLE)
