@@ -279,3 +279,29 @@ def test_continuous_scans_again_until_stopped():
     assert h.state in (State.SCANNING, State.PICKING)
     assert h.control(action(H.HARVESTER_ACTION_STOP)).accepted
     run_to(h, State.IDLE)
+
+
+def test_views_count_distinct_poses_not_looks_again_from_the_same_pose():
+    # three fruit at home: after two picks the third was seen three times from home, still one view, so it gets
+    # its extra views before its pick
+    fruits = [
+        FakeFruit((0.6, 0.0, 0.5), occlusion=0.0),
+        FakeFruit((0.6, 0.1, 0.5), occlusion=0.1),
+        FakeFruit((0.6, -0.1, 0.5), occlusion=0.8),
+    ]
+    arm = FakeArm(fruits)
+    h = Harvester(fast_cfg(views=3), arm)
+    h.control(start())
+    run_to(h, State.DONE)
+    occluded = next(p for p in h.picks if np.allclose(h.map.fruits[p.fruit_id].centre_m, (0.6, -0.1, 0.5)))
+    assert occluded.look_s > 0
+    assert h.map.fruits[occluded.fruit_id].views == 3
+
+
+def test_a_deadman_failure_is_tried_again_not_failed():
+    arm = FakeArm([FakeFruit((0.6, 0.0, 0.5), fail=arm_pb2.FAILURE_NO_ROBOT_STATE)])
+    h = Harvester(fast_cfg(), arm)
+    h.control(start())
+    run_to(h, State.DONE)
+    assert arm.types().count("HARVEST") == 3  # 2 transient + the one that counts
+    assert h.progress().failed == 1

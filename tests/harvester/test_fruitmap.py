@@ -84,3 +84,13 @@ def test_config_errors_name_the_field(kw, field):
     with pytest.raises(ConfigError) as err:
         HarvesterConfig(**kw)
     assert err.value.field == field
+
+
+def test_a_transient_failure_leaves_the_fruit_pending_a_bounded_number_of_times():
+    m = FruitMap(max_attempts=1, max_transient=2)
+    f = m.add(obs(0.6, 0.0, 0.5))
+    m.record_attempt(f.fruit_id, False, 12, "deadman", transient=True)
+    m.record_attempt(f.fruit_id, False, 12, "deadman", transient=True)
+    assert f.status is Status.PENDING and f.attempts == 2
+    m.record_attempt(f.fruit_id, False, 12, "deadman", transient=True)  # the third: it counts
+    assert f.status is Status.FAILED

@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 
 FINAL = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
 POLL_S = 0.05
+# Failures that say nothing about the fruit (the arm's state, not the target): the fruit stays pending, up to
+# FruitMap.max_transient of them, on top of max_attempts.
+TRANSIENT_FAILURES = frozenset({arm_pb2.FAILURE_NO_ROBOT_STATE, arm_pb2.FAILURE_BUSY, arm_pb2.FAILURE_STALE_TARGET})
 
 
 class ArmPort(Protocol):
@@ -146,7 +149,7 @@ class Harvester:
         self._started_mono = 0.0
         self._ended_mono: float | None = None
         self._home_q: np.ndarray | None = None
-        self._view = 0
+        self._views: dict[str, int] = {}  # camera pose label -> view id: a fruit's views are distinct poses
         self._seq = 0
         self.sent: list[int] = []  # command ids sent in this process (tests and the log)
 
@@ -214,7 +217,7 @@ class Harvester:
         self.run_id = self._next_run_id = self._next_run_id + 1
         self.map = FruitMap(self.cfg.merge_radius_m, self.cfg.max_attempts)
         self.picks, self.current, self.scan_pass, self.scan_pose, self.waiting_for = [], None, 0, "", ""
-        self._abort, self._paused, self._view = None, False, 0
+        self._abort, self._paused, self._views = None, False, {}
         self._started_mono, self._ended_mono = time.monotonic(), None
         limit = f", at most {plan.max_picks} picks" if plan.max_picks else ""
         self.machine.go(
@@ -514,13 +517,14 @@ class Harvester:
             self._wake.wait(POLL_S)
             self._wake.clear()
 
-    def _observe(self, msg: targets_pb2.PickingTargets) -> dict[int, targets_pb2.PickingTarget]:
-        """Merge a view's targets into the map: fruit id -> the view's target of it (the best one)."""
-        self._view += 1
+    def _observe(self, msg: targets_pb2.PickingTargets, where: str) -> dict[int, targets_pb2.PickingTarget]:
+        """Merge the targets seen from pose ``where`` into the map: fruit id -> the view's target of it (the
+        best one). Views of a fruit count distinct poses: looking again from the same pose is no new view."""
+        view = self._views.setdefault(where, len(self._views) + 1)
         seen: dict[int, targets_pb2.PickingTarget] = {}
         with self._lock:  # progress() reads the map from other threads
             for t in msg.targets:
-                obs = observation_of(t, self._view, msg.header.stamp_ns)
+                obs = observation_of(t, view, msg.header.stamp_ns)
                 if obs is None:
                     continue
                 f = self.map.add(obs)
@@ -550,7 +554,7 @@ class Harvester:
                 return
             self._enter(State.SCANNING, f"{label} pass {scan_pass}: looking for fruit at {pose.name}")
             msg = self._wait_targets(after_ns, pose.name)
-            seen = self._observe(msg)
+            seen = self._observe(msg, pose.name)
             todo = [f for f in self.map.pending([self.map.fruits[i] for i in seen]) if f.fruit_id not in deferred]
             if not todo:
                 why = "empty view" if not msg.targets else "no pending fruit in view"
@@ -570,7 +574,7 @@ class Harvester:
                     return
                 after_ns = back.header.stamp_ns
                 msg = self._wait_targets(after_ns, pose.name)
-                seen = self._observe(msg)
+                seen = self._observe(msg, pose.name)
                 if fruit.fruit_id not in seen:
                     deferred.add(fruit.fruit_id)  # not seen again from here: later, from another pose
                     continue
@@ -601,7 +605,7 @@ class Harvester:
             if r is None:
                 continue
             msg = self._wait_targets(r.header.stamp_ns, off.name)
-            self._observe(msg)
+            self._observe(msg, f"{pose.name}+{off.name}")
 
     def _pick(
         self, fruit: Fruit, target: targets_pb2.PickingTarget, msg: targets_pb2.PickingTargets, look_s: float
@@ -622,11 +626,12 @@ class Harvester:
         cid = self._send(cmd)
         r = self._wait_final(cid, self.cfg.pick_timeout_s, f"the pick of fruit {fruit.fruit_id}")
         ok = r.kind == arm_pb2.RESULT_SUCCEEDED
+        transient = not ok and r.failure in TRANSIENT_FAILURES
         rec = PickRecord(fruit.fruit_id, cid, ok, int(r.failure), r.detail, time.monotonic() - t0, look_s)
         rec.timings = list(r.timings)
         with self._lock:
             self.picks.append(rec)
-            self.map.record_attempt(fruit.fruit_id, ok, int(r.failure), r.detail)
+            self.map.record_attempt(fruit.fruit_id, ok, int(r.failure), r.detail, transient)
         if ok:
             log.info("fruit %d picked (%s)", fruit.fruit_id, r.detail)
         else:

@@ -49,6 +49,7 @@ class Fruit:
     observations: list[Observation] = field(default_factory=list)
     status: Status = Status.PENDING
     attempts: int = 0
+    transient: int = 0  # failed attempts that did not count against the fruit (FruitMap.record_attempt)
     failure: int = 0  # harvest.v1 FailureReason of the last failed attempt
     detail: str = ""
 
@@ -89,11 +90,12 @@ class Fruit:
 
 
 class FruitMap:
-    def __init__(self, merge_radius_m: float = 0.03, max_attempts: int = 1) -> None:
+    def __init__(self, merge_radius_m: float = 0.03, max_attempts: int = 1, max_transient: int = 2) -> None:
         if not merge_radius_m > 0:
             raise ValueError("merge_radius_m must be > 0")
         self.merge_radius_m = merge_radius_m
         self.max_attempts = max_attempts
+        self.max_transient = max_transient
         self.fruits: dict[int, Fruit] = {}
         self._next_id = 1
 
@@ -135,15 +137,21 @@ class FruitMap:
         pool = self.fruits.values() if among is None else among
         return sorted((f for f in pool if f.status is Status.PENDING), key=Fruit.order_key)
 
-    def record_attempt(self, fruit_id: int, succeeded: bool, failure: int = 0, detail: str = "") -> Fruit:
+    def record_attempt(
+        self, fruit_id: int, succeeded: bool, failure: int = 0, detail: str = "", transient: bool = False
+    ) -> Fruit:
+        """One pick attempt's outcome. A ``transient`` failure (the arm's state, not the fruit: no fresh robot
+        state, busy, a target gone stale on the way) leaves the fruit pending, ``max_transient`` times at most."""
         f = self.fruits[fruit_id]
         f.attempts += 1
         if succeeded:
             f.status, f.failure, f.detail = Status.PICKED, 0, ""
-        else:
-            f.failure, f.detail = failure, detail
-            if f.attempts >= self.max_attempts:
-                f.status = Status.FAILED
+            return f
+        f.failure, f.detail = failure, detail
+        if transient and f.transient < self.max_transient:
+            f.transient += 1
+        elif f.attempts - f.transient >= self.max_attempts:
+            f.status = Status.FAILED
         return f
 
     def skip_pending(self, detail: str) -> int:
