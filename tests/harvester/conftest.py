@@ -124,9 +124,9 @@ class HarvestStack:
 
         return wait_until(moving, timeout, "the arm on its way to a fruit", poll=0.05)
 
-    def reset_scene(self, seed: int = 3) -> sim_pb2.GroundTruth:
+    def reset_scene(self, seed: int = 3, level=sim_pb2.OCCLUSION_ZERO) -> sim_pb2.GroundTruth:
         req = sim_pb2.SimResetRequest(seed=seed, requested_by="tests/harvester")
-        req.fruit_occlusion.append(sim_pb2.OCCLUSION_ZERO)
+        req.fruit_occlusion.append(level)
 
         def attempt():
             for reply in self.session.get(

@@ -177,3 +177,24 @@ def test_a_perception_outage_waits_with_a_reason_and_picks_nothing_stale(stack):
     assert len(done.picks) == 1
     harvest = [c for c in stack.commands_after(t0) if c.type == arm_pb2.ARM_COMMAND_HARVEST]
     assert len(harvest) == 1 and harvest[0].header.stamp_ns and harvest[0].header.robot_id == ROBOT
+
+
+def test_views_three_looks_at_the_occluded_fruit_before_its_pick(stack):
+    from harvest.v1 import sim_pb2
+
+    stack.reset_scene(seed=100, level=sim_pb2.OCCLUSION_HIGH)
+    reply = stack.start(H.HARVEST_MODE_TREE, views=3)
+    seen_looking = wait_until(
+        lambda: (p := stack.latest()) and p.state == H.HARVESTER_STATE_LOOKING and p,
+        300.0,
+        "the harvester looking at an occluded fruit",
+        poll=0.05,
+    )
+    looked_at = seen_looking.current.fruit_id
+    done = stack.wait_state(H.HARVESTER_STATE_DONE, timeout=400.0, run_id=reply.run_id)
+    [fruit] = [f for f in done.fruits if f.fruit_id == looked_at]
+    assert fruit.views >= 2, fruit
+    [pick] = [p for p in done.picks if p.fruit_id == looked_at]
+    assert pick.look_s > 0
+    in_basket = sum(1 for f in stack.ground_truth().fruits if f.in_basket)
+    assert in_basket == done.picked
