@@ -305,3 +305,24 @@ def test_a_deadman_failure_is_tried_again_not_failed():
     run_to(h, State.DONE)
     assert arm.types().count("HARVEST") == 3  # 2 transient + the one that counts
     assert h.progress().failed == 1
+
+
+def test_a_pause_just_before_a_send_waits_for_the_resume_not_a_fault():
+    arm = FakeArm(tree()[:1])
+    h = Harvester(fast_cfg(), arm)
+    real = h._checkpoint
+    state = {"done": False}
+
+    def checkpoint_then_pause():
+        real()
+        if h.state is State.PICKING and not state["done"]:  # the pause lands between the check and the send
+            state["done"] = True
+            assert h.control(action(H.HARVESTER_ACTION_PAUSE)).accepted
+
+    h._checkpoint = checkpoint_then_pause
+    h.control(start())
+    run_to(h, State.PAUSED)
+    assert "HARVEST" not in arm.types()
+    assert h.control(action(H.HARVESTER_ACTION_RESUME)).accepted
+    run_to(h, State.DONE)
+    assert arm.fruits[0].picked

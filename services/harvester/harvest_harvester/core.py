@@ -314,11 +314,14 @@ class Harvester:
             self._checkpoint_locked()
 
     def _send(self, cmd: arm_pb2.ArmCommand) -> int:
-        with self._lock:  # a fault between the check and the send must win: checked under the same lock
-            self._checkpoint_locked()
-            if self._paused:
-                raise RuntimeError("send while paused")  # _checkpoint() first: a bug, never an input
-            cid = self.port.send(cmd)
+        while True:
+            self._checkpoint()
+            with self._lock:  # a pause, stop or fault since the check must win: checked again under the lock
+                self._checkpoint_locked()
+                if self._paused:
+                    continue  # paused in between: wait for the resume (the arm checks a target's age again)
+                cid = self.port.send(cmd)
+                break
         self.sent.append(cid)
         return cid
 
@@ -497,7 +500,7 @@ class Harvester:
             now = time.monotonic()
             if msg is not None and msg.header.stamp_ns > after_ns:
                 if outage:
-                    self._enter(self._resume_to if self._paused else self.state, f"targets again at {where}")
+                    self._enter(self.state, f"targets again at {where}")
                 if msg.targets:
                     self.waiting_for = ""
                     return msg
