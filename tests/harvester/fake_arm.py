@@ -34,6 +34,7 @@ class FakeArm:
     ttl_ns: int = int(2e9)
     targets_lag_ns: int = 0  # frames this old (a slow pipeline); > ttl: every target stale
     hold: threading.Event = field(default_factory=threading.Event)  # cleared: a pick waits for it (mid-pick)
+    move_failures: list[int] = field(default_factory=list)  # FailureReasons the next moves fail with, in order
 
     def __post_init__(self) -> None:
         self.sent: list[arm_pb2.ArmCommand] = []
@@ -74,6 +75,9 @@ class FakeArm:
             else:
                 f.picked = True
             self.q = HOME_Q.copy()
+        elif cmd.type in (arm_pb2.ARM_COMMAND_HOME, arm_pb2.ARM_COMMAND_MOVE_JOINTS) and self.move_failures:
+            time.sleep(self.delay_s)
+            r.kind, r.failure = arm_pb2.RESULT_FAILED, self.move_failures.pop(0)
         elif cmd.type == arm_pb2.ARM_COMMAND_HOME:
             time.sleep(self.delay_s)
             self.q = HOME_Q.copy()

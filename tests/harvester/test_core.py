@@ -326,3 +326,16 @@ def test_a_pause_just_before_a_send_waits_for_the_resume_not_a_fault():
     assert h.control(action(H.HARVESTER_ACTION_RESUME)).accepted
     run_to(h, State.DONE)
     assert arm.fruits[0].picked
+
+
+def test_a_move_failed_by_the_deadman_is_tried_again_a_refused_pose_is_skipped():
+    arm = FakeArm(tree()[:1], move_failures=[arm_pb2.FAILURE_NO_ROBOT_STATE])
+    h = Harvester(fast_cfg(rescans=0), arm)
+    h.control(start())
+    run_to(h, State.DONE)
+    assert arm.types()[:2] == ["HOME", "HOME"] and arm.fruits[0].picked
+    arm2 = FakeArm(tree()[:1], move_failures=[arm_pb2.FAILURE_LIMITS])
+    h2 = Harvester(fast_cfg(rescans=0), arm2)
+    h2.control(start())
+    run_to(h2, State.DONE)
+    assert arm2.types() == ["HOME"] and not arm2.fruits[0].picked  # refused: not tried again, moved on

@@ -460,23 +460,31 @@ class Harvester:
             q = self._pose_q(pose)
         if q is None:
             return self._move_home()
-        self._checkpoint()
         self.waiting_for = f"the arm to reach {pose.name}"
         cmd = arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_MOVE_JOINTS)
         cmd.joint_position_rad.extend(float(v) for v in q)
-        cid = self._send(cmd)
-        r = self._wait_final(cid, self.cfg.move_timeout_s, f"the move to {pose.name}")
+        r = self._motion(cmd, f"the move to {pose.name}")
         self.waiting_for = ""
         if r.kind != arm_pb2.RESULT_SUCCEEDED:
             log.warning("move to %s: %s %s", pose.name, arm_pb2.FailureReason.Name(r.failure), r.detail)
             return None
         return r
 
+    def _motion(self, cmd: arm_pb2.ArmCommand, what: str, tries: int = 2) -> arm_pb2.ArmResult:
+        """Send a camera move and wait for its final result; a failure of the arm's state (the deadman of a
+        loaded machine, busy) is tried again once, as a new command."""
+        for attempt in range(tries):
+            sent = arm_pb2.ArmCommand()
+            sent.CopyFrom(cmd)
+            r = self._wait_final(self._send(sent), self.cfg.move_timeout_s, what)
+            if r.kind == arm_pb2.RESULT_SUCCEEDED or r.failure not in TRANSIENT_FAILURES or attempt == tries - 1:
+                return r
+            log.info("%s: %s, trying again", what, arm_pb2.FailureReason.Name(r.failure))
+        raise AssertionError("unreachable")
+
     def _move_home(self) -> arm_pb2.ArmResult | None:
-        self._checkpoint()
         self.waiting_for = "the arm to reach home"
-        cid = self._send(arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HOME))
-        r = self._wait_final(cid, self.cfg.move_timeout_s, "the move home")
+        r = self._motion(arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HOME), "the move home")
         self.waiting_for = ""
         if r.kind != arm_pb2.RESULT_SUCCEEDED:
             log.warning("home: %s %s", arm_pb2.FailureReason.Name(r.failure), r.detail)
