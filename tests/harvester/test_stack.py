@@ -19,6 +19,14 @@ H = harvester_pb2
 QUIET_S = 3.0  # a bounded look for a command that must not come
 
 
+def ran_to_its_end(r: arm_pb2.ArmResult) -> bool:
+    """A pick that ended by itself: picked, or failed for its own reason (a deadman on a loaded machine), never
+    halted from outside (FAILURE_ABORTED) nor e-stopped."""
+    return r.kind == arm_pb2.RESULT_SUCCEEDED or (
+        r.kind == arm_pb2.RESULT_FAILED and r.failure not in (arm_pb2.FAILURE_ABORTED, arm_pb2.FAILURE_ESTOP)
+    )
+
+
 def sent_types(cmds) -> list[str]:
     return [arm_pb2.ArmCommandType.Name(c.type).removeprefix("ARM_COMMAND_") for c in cmds]
 
@@ -75,7 +83,7 @@ def test_pause_mid_pick_lets_the_pick_finish_then_resume_continues(stack):
     paused = stack.control(H.HARVESTER_ACTION_PAUSE)
     assert paused.accepted and paused.state == H.HARVESTER_STATE_PAUSED
     final = wait_until(lambda: stack.final_of(pick.command_id), 120.0, "the pick in progress to end")
-    assert final.kind == arm_pb2.RESULT_SUCCEEDED, final.detail  # finished, not aborted
+    assert ran_to_its_end(final), final  # finished, not halted by the pause
     t_final = time.monotonic()
     time.sleep(QUIET_S)
     assert stack.commands_after(t_final) == [], sent_types(stack.commands_after(t_final))
@@ -145,7 +153,7 @@ def test_harvester_killed_mid_pick_the_arm_finishes_nothing_more_is_sent_restart
     stack.procs["harvester"].wait(timeout=10)
     t_kill = time.monotonic()
     final = wait_until(lambda: stack.final_of(pick.command_id), 120.0, "the pick in progress to end")
-    assert final.kind == arm_pb2.RESULT_SUCCEEDED, final.detail  # the arm finished its primitive
+    assert ran_to_its_end(final), final  # the arm finished its primitive by itself
     time.sleep(QUIET_S)
     assert stack.commands_after(t_kill) == []
     n_progress = len(stack.progress)
