@@ -32,7 +32,8 @@ class FakeArm:
     mode: int = arm_pb2.ARM_MODE_IDLE
     perception_up: bool = True
     ttl_ns: int = int(2e9)
-    targets_lag_ns: int = 0  # frames this old (a slow pipeline); > ttl: every target stale
+    targets_lag_ns: int = 0  # frames this old (a slow pipeline); > ttl: every target stale; < 0: ahead
+    extra_targets: int = 0  # junk targets added to each message (a flood)
     hold: threading.Event = field(default_factory=threading.Event)  # cleared: a pick waits for it (mid-pick)
     move_failures: list[int] = field(default_factory=list)  # FailureReasons the next moves fail with, in order
 
@@ -109,6 +110,9 @@ class FakeArm:
             t = msg.targets.add(quality=0.9, score=0.9, occlusion_estimate=f.occlusion, fruit_radius_m=0.04)
             t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z = f.centre
             t.point_base_m.x, t.point_base_m.y, t.point_base_m.z = f.centre[0] - 0.04, f.centre[1], f.centre[2]
+        for i in range(self.extra_targets):
+            t = msg.targets.add(quality=0.1, score=0.3, occlusion_estimate=0.9)
+            t.point_base_m.x, t.point_base_m.y, t.point_base_m.z = 2.0 + 0.1 * i, 0.0, 0.0
         return msg
 
     def joints(self):

@@ -339,3 +339,22 @@ def test_a_move_failed_by_the_deadman_is_tried_again_a_refused_pose_is_skipped()
     h2.control(start())
     run_to(h2, State.DONE)
     assert arm2.types() == ["HOME"] and not arm2.fruits[0].picked  # refused: not tried again, moved on
+
+
+def test_targets_stamped_ahead_of_the_robot_clock_are_never_picked_from():
+    arm = FakeArm(tree()[:1], targets_lag_ns=-int(10e9))  # 10 s in the future
+    h = Harvester(fast_cfg(), arm)
+    h.control(start())
+    wait_until(lambda: "not publishing" in h.machine.reason, what="waiting: no usable targets")
+    assert "HARVEST" not in arm.types()
+    arm.targets_lag_ns = 0
+    run_to(h, State.DONE)
+    assert arm.fruits[0].picked
+
+
+def test_a_flood_of_targets_in_one_message_merges_a_bounded_number():
+    arm = FakeArm(tree()[:1], extra_targets=500)
+    h = Harvester(fast_cfg(max_targets_per_view=8, rescans=0), arm)
+    h.control(start(H.HARVEST_MODE_ONE))
+    run_to(h, State.DONE)
+    assert len(h.map) <= 8 and arm.fruits[0].picked

@@ -75,6 +75,8 @@ class HarvesterConfig(ServiceConfig):
     pick_timeout_s: float = 180.0
     arm_state_timeout_s: float = 2.0  # no arm state this long: a start is refused (the arm is not there)
     progress_period_s: float = 1.0
+    clock_tolerance_s: float = 0.5  # targets stamped further ahead of the robot clock are ignored
+    max_targets_per_view: int = 64  # targets of one message merged at most (a flood cannot grow the map)
     continuous_rest_s: float = 5.0  # continuous mode: wait this long after a pass that found nothing
 
     def __post_init__(self) -> None:
@@ -104,6 +106,10 @@ class HarvesterConfig(ServiceConfig):
             raise ConfigError("merge_radius_m", "must be within (0, 0.2] m")
         if self.max_attempts < 1:
             raise ConfigError("max_attempts", "must be >= 1")
+        if not 0.0 <= self.clock_tolerance_s <= 5.0:
+            raise ConfigError("clock_tolerance_s", "must be within 0..5 s")
+        if self.max_targets_per_view < 1:
+            raise ConfigError("max_targets_per_view", "must be >= 1")
         if self.rescans < 0:
             raise ConfigError("rescans", "must be >= 0")
         for name in (

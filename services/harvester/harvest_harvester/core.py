@@ -150,6 +150,7 @@ class Harvester:
         self._ended_mono: float | None = None
         self._home_q: np.ndarray | None = None
         self._views: dict[str, int] = {}  # camera pose label -> view id: a fruit's views are distinct poses
+        self._warned_ahead = False
         self._seq = 0
         self.sent: list[int] = []  # command ids sent in this process (tests and the log)
 
@@ -506,6 +507,8 @@ class Harvester:
             self._checkpoint()
             msg = self.port.newest_targets()
             now = time.monotonic()
+            if msg is not None and self._ahead(msg):
+                msg = None  # stamped ahead of the robot clock: forged or a wrong clock, never picked from
             if msg is not None and msg.header.stamp_ns > after_ns:
                 if outage:
                     self._enter(self.state, f"targets again at {where}")
@@ -534,13 +537,22 @@ class Harvester:
         view = self._views.setdefault(where, len(self._views) + 1)
         seen: dict[int, targets_pb2.PickingTarget] = {}
         with self._lock:  # progress() reads the map from other threads
-            for t in msg.targets:
+            for t in msg.targets[: self.cfg.max_targets_per_view]:  # the localiser sends 16 at most
                 obs = observation_of(t, view, msg.header.stamp_ns)
                 if obs is None:
                     continue
                 f = self.map.add(obs)
                 seen.setdefault(f.fruit_id, t)
         return seen
+
+    def _ahead(self, msg: targets_pb2.PickingTargets) -> bool:
+        now = self.port.robot_now_ns()
+        if now is None or msg.header.stamp_ns <= now + int(self.cfg.clock_tolerance_s * 1e9):
+            return False
+        if not self._warned_ahead:
+            self._warned_ahead = True
+            log.warning("targets stamped %.3f s ahead of the robot clock: ignored", (msg.header.stamp_ns - now) / 1e9)
+        return True
 
     def _fresh(self, msg: targets_pb2.PickingTargets) -> bool:
         now = self.port.robot_now_ns()
