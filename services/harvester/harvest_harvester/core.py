@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -40,6 +41,7 @@ log = logging.getLogger(__name__)
 
 FINAL = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
 POLL_S = 0.05
+PROGRESS_PICKS = 256  # attempts listed in a progress message, the newest (the counts cover all of them)
 # Failures that say nothing about the fruit (the arm's state, not the target): the fruit stays pending, up to
 # FruitMap.max_transient of them, on top of max_attempts.
 TRANSIENT_FAILURES = frozenset({arm_pb2.FAILURE_NO_ROBOT_STATE, arm_pb2.FAILURE_BUSY, arm_pb2.FAILURE_STALE_TARGET})
@@ -152,7 +154,7 @@ class Harvester:
         self._views: dict[str, int] = {}  # camera pose label -> view id: a fruit's views are distinct poses
         self._warned_ahead = False
         self._seq = 0
-        self.sent: list[int] = []  # command ids sent in this process (tests and the log)
+        self.sent: deque[int] = deque(maxlen=1024)  # command ids sent in this process, the newest
 
     # ---- control (any thread) -----------------------------------------------------------------------------
     @property
@@ -691,7 +693,7 @@ class Harvester:
             msg.failed = self.map.count(Status.FAILED)
             msg.skipped = self.map.count(Status.SKIPPED)
             msg.pending = self.map.count(Status.PENDING)
-            for rec in self.picks:
+            for rec in self.picks[-PROGRESS_PICKS:]:  # a continuous run's message stays bounded
                 p = msg.picks.add(
                     fruit_id=rec.fruit_id,
                     command_id=rec.command_id,
