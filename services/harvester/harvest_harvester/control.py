@@ -3,7 +3,7 @@ or a :class:`Refusal` with its code and the reason in words. Pure; never raises 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from harvest.v1 import harvester_pb2
 
@@ -41,7 +41,6 @@ class StartPlan:
     views: int
     scan: tuple[str, ...]
     requested_by: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 def action_of(req: harvester_pb2.HarvesterControlRequest) -> str | Refusal:
