@@ -40,6 +40,9 @@ class ArmConfig(ServiceConfig):
 
     backend: str = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
     franka_ip: str = ""  # robot address for backend = "franka"
+    # libfranka's RealtimeConfig: kEnforce (true) refuses to start without real-time scheduling, as a robot PC
+    # must run; false (kIgnore) only against a simulator serving libfranka's protocol (franky-sim).
+    franka_realtime: bool = True
     control_period_s: float = 0.01  # trajectory sample period and safety-check period
     # Home: given joints, or (when empty) the IK solution of home_tcp_m from home_seed_rad.
     home_q_rad: tuple[float, ...] = ()

@@ -39,7 +39,13 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
         return ZenohSimBackend(node)
     from harvest_arm.backends.franka import FrankaBackend
 
-    return FrankaBackend(cfg.franka_ip, use_hand=cfg.gripper == "backend", watchdog_s=cfg.watchdog_s)
+    return FrankaBackend(
+        cfg.franka_ip,
+        use_hand=cfg.gripper == "backend",
+        realtime=cfg.franka_realtime,
+        watchdog_s=cfg.watchdog_s,
+        stall_s=cfg.deadman_ms / 1000.0,
+    )
 
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
@@ -225,6 +231,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             next_state_s = now_s + cfg.state_period_s
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
+            if hasattr(backend, "health_info"):  # the franka backend's 1 kHz loop timing
+                node.info.update(backend.health_info())
             if st.mode == arm_pb2.ARM_MODE_FAULT:
                 node.set_state(health_pb2.HEALTH_DEGRADED, st.detail)
             else:

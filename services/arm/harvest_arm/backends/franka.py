@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import sys
 import threading
 import time
 from typing import Any
@@ -44,6 +45,28 @@ log = logging.getLogger(__name__)
 
 RECOVERY_DELAY_S = 0.5  # after a reflex: let the failure be reported, then recover and hold
 CONTROL_PERIOD_S = 0.001  # libfranka's loop: the robot side's control period
+# A cycle that comes this long after the previous one (the process was stopped or starved) does not play on: the
+# trajectory's time jumped by the gap and its next sample would be a step of the whole gap's motion. The robot
+# holds its measured position and the motion fails (a real Control unit has raised a communication reflex).
+# The service sets it to its deadman (ArmConfig.deadman_ms): the same bound on a silent robot and a silent loop.
+STALL_HOLD_S = 0.25
+# pylibfranka's readOnce holds the GIL while it waits for the robot's next state: the service's other threads
+# (joint-state relay, planning, Zenoh callbacks) then run only in the loop's gaps, and a CPU-bound one (planning)
+# holds the GIL for Python's whole switch interval (5 ms) and the loop misses cycles. Measured against franky-sim
+# with a CPU-bound thread beside the loop (docs/hardware.md): p99 period 40 ms and 74 % of cycles missed as is;
+# with the two settings below, p99 4.2 ms, none missed, and the other threads at full speed. The loop sleeps
+# (GIL released) after each command until YIELD_UNTIL_S after the state's arrival, and the process's switch
+# interval is SWITCH_INTERVAL_S, so the loop gets the GIL back in time for the next state.
+YIELD_UNTIL_S = 0.0007
+# The trajectory plays on the robot's clock (libfranka's period: the jitter of the PC's scheduling never reaches
+# the commanded velocity). The states are stamped on the PC's UTC clock, which the arm's monitor compares with
+# the trajectory. On a robot the two clocks run together; a simulator on a loaded machine (franky-sim) runs
+# slower than real time, and the motion would lag its reference without bound. A lag beyond CLOCK_DEADBAND_S is
+# taken up gently (CLOCK_GAIN of it per cycle, at most CLOCK_MAX_RATE periods more per period).
+CLOCK_DEADBAND_S = 0.005
+CLOCK_GAIN = 0.05
+CLOCK_MAX_RATE = 0.5
+SWITCH_INTERVAL_S = 0.0002
 
 
 def trajectory_violation(traj: SampledTrajectory, q_now: np.ndarray | None) -> str | None:
@@ -59,6 +82,31 @@ def trajectory_violation(traj: SampledTrajectory, q_now: np.ndarray | None) -> s
     return motion_problem(traj.times_s, q, None, start, PANDA_EXACT, step_s=CONTROL_PERIOD_S, interpolation=LINEAR)
 
 
+# A trajectory planned from the measured position starts where the robot *is*; libfranka continues from where it
+# is *commanded* (the two differ by the joint servo's error: mrad under gravity). An offset up to BLEND_MAX_RAD is
+# blended out of the start over BLEND_S (a quintic smoothstep) instead of being played as one step.
+BLEND_MAX_RAD = 0.02
+BLEND_S = 0.3
+
+
+def blend_start(traj: SampledTrajectory, q_cmd: np.ndarray) -> SampledTrajectory:
+    """``traj`` starting at ``q_cmd`` instead of its first sample, when it starts now (t = 0) within
+    ``BLEND_MAX_RAD`` of it; else ``traj`` unchanged (the checks judge it as sent)."""
+    times = np.asarray(traj.times_s, dtype=float)
+    q = np.asarray(traj.positions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != len(q_cmd) or not len(times) or times[0] > 0:
+        return traj
+    offset = np.asarray(q_cmd, float) - q[0]
+    if not np.all(np.isfinite(offset)) or float(np.max(np.abs(offset))) > BLEND_MAX_RAD or not offset.any():
+        return traj
+    span = min(BLEND_S, float(times[-1] - times[0]))
+    if span <= 0:
+        return traj
+    s = np.clip((times - times[0]) / span, 0.0, 1.0)
+    w = 1.0 - s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+    return dataclasses.replace(traj, positions=q + w[:, None] * offset[None, :])
+
+
 def first_step_violation(q_first: np.ndarray, q_cmd: np.ndarray) -> str | None:
     """The same first step, checked again in the control loop where the trajectory starts (the commanded
     position may have moved since :meth:`FrankaBackend.send_trajectory` checked it)."""
@@ -70,8 +118,41 @@ def first_step_violation(q_first: np.ndarray, q_cmd: np.ndarray) -> str | None:
     return f"joint {j + 1}: the first step from the commanded position is {step[j]:.4f} rad in one 1 ms period"
 
 
-IDLE_READ_PERIOD_S = 0.002
-CONNECT_TIMEOUT_S = 2.0  # state reads while not controlling (after an error)
+IDLE_READ_PERIOD_S = 0.002  # state reads while not controlling (after an error)
+CONNECT_TIMEOUT_S = 2.0
+LOOP_WINDOW = 60_000  # the control loop's last periods kept for its statistics (60 s at 1 kHz)
+# libfranka's start-up errors and what fixes them (the error text keeps libfranka's own reason).
+CONNECT_FIXES = (
+    (
+        "Incompatible library version",
+        "the robot's system image needs another libfranka than the pinned pylibfranka (libfranka 0.21, protocol "
+        "version 10): update the image or pick the libfranka its server version needs from Franka's table "
+        "(frankarobotics.github.io/docs/libfranka/docs/compatibility_with_images.html); a FER Panda speaks only "
+        "libfranka < 0.10 and cannot run this backend (docs/hardware.md, versions)",
+    ),
+    (
+        "refused",
+        "activate FCI in Desk (and install the FCI feature), release the user stop and unlock the joints; check "
+        "franka_ip (docs/hardware.md, bring-up)",
+    ),
+    (
+        "Realtime",
+        "run on a PREEMPT_RT kernel with real-time priority for the user (docs/hardware.md, real-time needs); "
+        "franka_realtime = false only against a simulator",
+    ),
+    (
+        "",
+        "check franka_ip, the direct Ethernet link to the Control unit and that FCI is active in Desk "
+        "(docs/hardware.md, bring-up)",
+    ),
+)
+
+
+def connect_error(robot_ip: str, exc: BaseException) -> BackendError:
+    """The start-up failure with libfranka's reason and what fixes it."""
+    text = f"{type(exc).__name__}: {exc}"
+    fix = next(f for key, f in CONNECT_FIXES if key in text or key in type(exc).__name__)
+    return BackendError(f"cannot connect to the Franka at {robot_ip}: {text} -- fix: {fix}")
 
 
 def _module():
@@ -86,8 +167,16 @@ class FrankaBackend(ArmBackend):
     name = "franka"
     publishes_joint_state = True  # the service relays read_state() as arm/joint_state
 
-    def __init__(self, robot_ip: str, use_hand: bool = True, realtime: bool = True, watchdog_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        robot_ip: str,
+        use_hand: bool = True,
+        realtime: bool = True,
+        watchdog_s: float = 0.5,
+        stall_s: float = STALL_HOLD_S,
+    ) -> None:
         self.robot_ip = robot_ip
+        self.stall_s = stall_s
         # The robot-side watchdog, in the 1 kHz loop: the service loop beats it (ArmConfig.heartbeat_period_s);
         # no beat for watchdog_s while a trajectory plays holds the robot (armed by the first beat).
         self._watchdog = HeartbeatWatchdog("the arm service loop", watchdog_s)
@@ -111,6 +200,18 @@ class FrankaBackend(ArmBackend):
         self._failure_raised = True
         self.failures: list[str] = []  # every mapped failure, for health and tests
         self.control_periods = 0
+        # The control loop's timing: wall-clock gaps between readOnce returns (the last LOOP_WINDOW), cycles the
+        # robot's clock says were missed (libfranka's period > 1 ms), the lowest command success rate reported.
+        self._gaps = np.zeros(LOOP_WINDOW)
+        self._last_read_s: float | None = None
+        self.late_cycles = 0
+        self.missed_cycles = 0
+        self.max_gap_s = 0.0
+        self.min_success_rate = 1.0
+        self.stall_stops = 0
+        self.clock_catch_up_s = 0.0  # trajectory time added to follow the wall clock (a slow simulator)
+        self._info: dict[str, str] = {}
+        self._info_at = -1e9
         self._controlling = False  # libfranka's loop is running (False after an error, until recovered)
         self.robot: Any = None  # pylibfranka Robot and Gripper, created by connect()
         self.hand: Any = None
@@ -130,7 +231,9 @@ class FrankaBackend(ArmBackend):
                 self._width, self._grasped = float(gs.width), bool(gs.is_grasped)
                 self._max_width = float(gs.max_width) or self._max_width
         except Exception as exc:
-            raise BackendError(f"cannot connect to the Franka at {self.robot_ip}: {type(exc).__name__}: {exc}") from exc
+            raise connect_error(self.robot_ip, exc) from exc
+        if sys.getswitchinterval() > SWITCH_INTERVAL_S:  # process-wide: the 1 kHz loop's GIL latency
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._running.set()
         self._thread = threading.Thread(target=self._own_robot, name="franka-control", daemon=True)
         self._thread.start()
@@ -139,7 +242,8 @@ class FrankaBackend(ArmBackend):
             while self._latest is None and time.monotonic() < deadline:
                 self._lock.wait(0.05)
             if self._latest is None:
-                raise BackendError(f"no state from the Franka at {self.robot_ip} within {CONNECT_TIMEOUT_S:g} s")
+                why = f": {self.error}" if self.error else ""
+                raise BackendError(f"no state from the Franka at {self.robot_ip} within {CONNECT_TIMEOUT_S:g} s{why}")
 
     def disconnect(self) -> None:
         self._running.clear()
@@ -175,16 +279,25 @@ class FrankaBackend(ArmBackend):
         self._controlling = True
         t = 0.0
         first = True
+        self._last_read_s = None
+        wall0 = time.monotonic()
         while self._running.is_set():
             state, period = ctrl.readOnce()
-            t += period.to_sec()
+            t_read = time.monotonic()
+            dt = period.to_sec()
+            lag = (t_read - wall0) - (t + dt)
+            catch_up = min(max(lag - CLOCK_DEADBAND_S, 0.0) * CLOCK_GAIN, CLOCK_MAX_RATE * dt)
+            t += dt + catch_up
+            self.clock_catch_up_s += catch_up
             q = self._publish(state)
-            self.control_periods += 1
+            self._time_cycle(t_read, dt, float(getattr(state, "control_command_success_rate", 1.0)))
             with self._lock:
                 if first or self._hold is None:
                     self._hold, first = q, False
                 if self._traj is not None and (why := self._watchdog.check()) is not None:
                     self._watchdog_stop(q, why)
+                if self._traj is not None and dt > self.stall_s:
+                    self._stall_stop(q, dt)
                 if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
                     if (why := first_step_violation(self._traj.positions[0], self._q_cmd)) is not None:
                         self._refuse_start(why)
@@ -196,6 +309,49 @@ class FrankaBackend(ArmBackend):
                     q_cmd = self._hold
                 self._q_cmd = np.asarray(q_cmd, dtype=float)
             ctrl.writeOnce(plf.JointPositions(self._q_cmd.tolist()))
+            if (pause := t_read + YIELD_UNTIL_S - time.monotonic()) > 0:
+                time.sleep(pause)  # the GIL to the other threads until the next state is near
+
+    def _time_cycle(self, now: float, robot_period_s: float, success_rate: float) -> None:
+        if self._last_read_s is not None:
+            gap = now - self._last_read_s
+            self._gaps[self.control_periods % LOOP_WINDOW] = gap
+            self.max_gap_s = max(self.max_gap_s, gap)
+            self.control_periods += 1
+        self._last_read_s = now
+        missed = round(robot_period_s / CONTROL_PERIOD_S) - 1
+        if missed > 0:
+            self.late_cycles += 1
+            self.missed_cycles += missed
+        self.min_success_rate = min(self.min_success_rate, success_rate)
+
+    def loop_stats(self) -> dict[str, float]:
+        """The 1 kHz loop so far: periods (wall clock between cycles) p50 / p99 / max in ms over the last
+        ``LOOP_WINDOW``, cycles, late cycles (the robot's clock advanced more than one period), missed periods,
+        the lowest ``control_command_success_rate``, communication-constraint reflexes."""
+        n = min(self.control_periods, LOOP_WINDOW)
+        gaps = self._gaps[:n] * 1000.0
+        p50, p99 = (float(v) for v in np.percentile(gaps, [50, 99])) if n else (0.0, 0.0)
+        return {
+            "cycles": float(self.control_periods),
+            "period_p50_ms": p50,
+            "period_p99_ms": p99,
+            "period_max_ms": self.max_gap_s * 1000.0,
+            "late_cycles": float(self.late_cycles),
+            "missed_cycles": float(self.missed_cycles),
+            "min_success_rate": self.min_success_rate,
+            "communication_errors": float(sum("communication_constraints" in f for f in self.failures)),
+            "clock_catch_up_s": self.clock_catch_up_s,
+            "stall_stops": float(self.stall_stops),
+        }
+
+    def health_info(self) -> dict[str, str]:
+        """:meth:`loop_stats` for the service's health info (``harvest status``), recomputed once a second."""
+        now = time.monotonic()
+        if now - self._info_at >= 1.0:
+            self._info_at = now
+            self._info = {f"loop_{k}": f"{v:.3f}".rstrip("0").rstrip(".") for k, v in self.loop_stats().items()}
+        return self._info
 
     def _refuse_start(self, why: str) -> None:
         """Inside the lock: a trajectory whose first step is too large where it starts: hold, fail the motion."""
@@ -205,6 +361,16 @@ class FrankaBackend(ArmBackend):
         self.failures.append(str(err))
         self._lock.notify_all()
         log.error("franka: %s; holding position", err)
+
+    def _stall_stop(self, q: np.ndarray, gap_s: float) -> None:
+        """Inside the lock: the loop resumed after a stall; hold the measured position, fail the motion."""
+        self._traj, self._hold = None, q
+        err = NoRobotState(f"control loop stalled for {gap_s * 1000:.0f} ms mid-motion: holding the measured position")
+        self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
+        self.failures.append(str(err))
+        self.stall_stops += 1
+        self._lock.notify_all()
+        log.error("franka: %s", err)
 
     def _watchdog_stop(self, q: np.ndarray, why: str) -> None:
         """Inside the lock: hold the measured position; the motion in progress fails with the reason."""
@@ -305,6 +471,8 @@ class FrankaBackend(ArmBackend):
         # commanded to now (what libfranka's motion generator continues from), whatever the planner believed.
         with self._lock:
             q_now = self._q_cmd if self._q_cmd is not None else (self._latest.q if self._latest is not None else None)
+        if q_now is not None:
+            trajectory = blend_start(trajectory, q_now)
         if q_now is not None and len(trajectory.times_s) and float(trajectory.times_s[0]) > 0:
             # played from the robot's position at rest to the first sample, as the check reads it
             trajectory = dataclasses.replace(
