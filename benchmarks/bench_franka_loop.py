@@ -69,7 +69,14 @@ def run(picks: int) -> dict:
         backend = FrankaBackend(host, realtime=False, stall_s=1.0)
         try:
             backend.connect()
-            cfg = ArmConfig(backend="franka", franka_ip=host, franka_realtime=False, min_grasp_width_m=0.0, deadman_ms=1000.0)
+            cfg = ArmConfig(
+                backend="franka",
+                franka_ip=host,
+                franka_realtime=False,
+                min_grasp_width_m=0.0,
+                deadman_ms=1000.0,
+                max_tracking_error_rad=0.5,  # franky-sim's servo lags 0.1 s x velocity (tests/arm/franky/conftest.py)
+            )
             prim = HarvestPrimitive(cfg, backend)
             prim.move_joints(prim.home_q)
             walls = []

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from harvest_arm.config import ArmConfig
@@ -37,3 +38,34 @@ def test_bad_values_name_the_field(override, field):
 def test_franka_backend_needs_an_address():
     with pytest.raises(ConfigError, match="franka_ip"):
         ArmConfig(backend="franka")
+
+
+def test_robot_model_defaults_to_the_backends_robot_and_is_validated():
+    assert ArmConfig().robot_model == "panda"
+    assert ArmConfig(backend="franka", franka_ip="172.16.0.2").robot_model == "fr3"
+    assert ArmConfig(robot_model="fr3").robot_model == "fr3"  # the simulator planning within the FR3's limits
+    with pytest.raises(ConfigError, match="robot_model") as exc:
+        ArmConfig(robot_model="ur5")
+    assert exc.value.field == "robot_model"
+    with pytest.raises(ConfigError, match="Franka Research 3"):  # pylibfranka 0.21 cannot drive a FER
+        ArmConfig(backend="franka", franka_ip="172.16.0.2", robot_model="panda")
+
+
+def test_the_arm_plans_within_the_robot_models_limits():
+    from harvest_arm.limits import JointLimits
+    from harvest_arm.primitive import HarvestPrimitive
+    from harvest_core.robot import FR3_LIMITS
+
+    class NoRobot:
+        watchdog = None
+
+    prim = HarvestPrimitive(ArmConfig(robot_model="fr3"), NoRobot())
+    np.testing.assert_array_equal(prim.hard_limits.q_min, FR3_LIMITS.q_min)
+    assert np.all(prim.limits.v_max <= FR3_LIMITS.v_max) and np.all(prim.limits.j_max <= FR3_LIMITS.j_max)
+    # the basket of the default cell: the Panda's plan turns joint 1 past the FR3's range, the FR3's does not
+    panda = HarvestPrimitive(ArmConfig(), NoRobot()).plan_pick(np.array([0.6, 0.05, 0.55]))
+    fr3 = prim.plan_pick(np.array([0.6, 0.05, 0.55]), q_start=prim.home_q)
+    assert panda.q_basket[0] < FR3_LIMITS.q_min[0]
+    lim = JointLimits.for_model("fr3")
+    for q in (prim.home_q, fr3.q_pre_grasp, fr3.q_basket, *fr3.approach.positions):
+        assert np.all(q >= lim.q_min) and np.all(q <= lim.q_max)

@@ -24,10 +24,22 @@ TARGET = np.array([0.60, 0.05, 0.55])  # a fruit's front point in front of the r
 
 @pytest.fixture
 def unit(monkeypatch):
+    from harvest_arm.backends.franka import FrankaBackend
+
     monkeypatch.setitem(sys.modules, "pylibfranka", fake)
+    monkeypatch.setattr(FrankaBackend, "hand_in_process", True)  # a child process would import the real one
     u = fake.ControlUnit(IP)
     monkeypatch.setitem(fake.CONTROL_UNITS, IP, u)
     return u
+
+
+@pytest.fixture(scope="module")
+def kin():
+    """The FR3's limits: the robot the pinned pylibfranka (and the stand-in) drives."""
+    from harvest_arm.kinematics import PandaKinematics
+    from harvest_arm.limits import JointLimits
+
+    return PandaKinematics(JointLimits.for_model("fr3"))
 
 
 @pytest.fixture
@@ -326,7 +338,7 @@ def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_s
     assert [m.header.seq for m in got[:5]] == list(range(5))
 
 
-def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> None:
+def test_the_robot_side_refuses_a_trajectory_beyond_the_fr3_limits(franka) -> None:
     """The franka backend checks the curve it plays (linear between samples) like the simulator does."""
     from harvest_arm.planning import SampledTrajectory
 
@@ -339,7 +351,7 @@ def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> 
         return SampledTrajectory(t[: len(positions)], positions, z, z, label="forged")
 
     fast = q0 + np.outer(t, np.r_[10.0, np.zeros(6)])  # 10 rad/s on joint 1: 4.6x the limit
-    with pytest.raises(LimitViolation, match=r"joint 1 moves at 10.00 rad/s .*\(4.60x\)"):
+    with pytest.raises(LimitViolation, match=r"joint 1 moves at 10.00 rad/s .*\(3.82x\)"):
         backend.send_trajectory(traj(fast))
     away = np.tile(q0 + np.r_[0.5, np.zeros(6)], (10, 1))  # a first sample 0.5 rad away: a jump
     with pytest.raises(LimitViolation, match=r"joint 1: the first step, from where the robot is, is \+0.500 rad"):

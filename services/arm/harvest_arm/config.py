@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
-from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, N_JOINTS, PAPER_RPY_RAD
+from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, N_JOINTS, PAPER_RPY_RAD, ROBOT_MODELS
 
 BACKENDS = ("sim", "franka")
 GRIPPERS = ("backend", "serial")
@@ -39,6 +39,10 @@ class ArmConfig(ServiceConfig):
     """Everything the harvest primitive and its safety layer need. Lengths in metres, angles in radians."""
 
     backend: str = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
+    # Whose published limits the arm plans within and the robot side checks (harvest_core.robot.ROBOT_MODELS):
+    # "panda" (the paper's FER) | "fr3" (Franka Research 3: the only robot the pinned pylibfranka drives);
+    # empty: the backend's robot ("fr3" for backend = "franka", else the simulator's "panda").
+    robot_model: str = ""
     franka_ip: str = ""  # robot address for backend = "franka"
     # libfranka's RealtimeConfig: kEnforce (true) refuses to start without real-time scheduling, as a robot PC
     # must run; false (kIgnore) only against a simulator serving libfranka's protocol (franky-sim).
@@ -105,6 +109,14 @@ class ArmConfig(ServiceConfig):
             raise ConfigError("backend", f"'{self.backend}' is not one of {', '.join(BACKENDS)}")
         if self.backend == "franka" and not self.franka_ip:
             raise ConfigError("franka_ip", "required when backend = 'franka'")
+        if not self.robot_model:
+            self.robot_model = "fr3" if self.backend == "franka" else "panda"
+        if self.robot_model not in ROBOT_MODELS:
+            raise ConfigError("robot_model", f"'{self.robot_model}' is not one of {', '.join(ROBOT_MODELS)}")
+        if self.backend == "franka" and self.robot_model != "fr3":
+            # pylibfranka 0.21 connects to an FR3 only (a FER needs libfranka < 0.10); the Panda's limits would
+            # plan outside the FR3's joint ranges (its joint 1 ends at +-2.7437 rad, the Panda's at +-2.8973)
+            raise ConfigError("robot_model", "backend = 'franka' drives a Franka Research 3: set robot_model = 'fr3'")
         if not 1e-4 <= self.control_period_s <= 0.1:
             raise ConfigError("control_period_s", f"{self.control_period_s} must be in [1e-4, 0.1] s")
         if self.home_q_rad:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest_arm.errors import LimitViolation
-from harvest_core.robot import A_MAX, ARM_JOINTS, J_MAX, N_JOINTS, Q_MAX, Q_MIN, V_MAX
+from harvest_core.robot import A_MAX, ARM_JOINTS, J_MAX, N_JOINTS, Q_MAX, Q_MIN, V_MAX, robot_limits
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,12 @@ class JointLimits:
     @classmethod
     def franka(cls) -> JointLimits:
         return cls(Q_MIN.copy(), Q_MAX.copy(), V_MAX.copy(), A_MAX.copy(), J_MAX.copy())
+
+    @classmethod
+    def for_model(cls, robot_model: str) -> JointLimits:
+        """The published limits of ``robot_model`` ("panda" | "fr3", :func:`harvest_core.robot.robot_limits`)."""
+        m = robot_limits(robot_model)
+        return cls(m.q_min.copy(), m.q_max.copy(), m.v_max.copy(), m.a_max.copy(), m.j_max.copy())
 
     def scaled(
         self, velocity: float, acceleration: float, jerk: float, position_margin_rad: float = 0.0

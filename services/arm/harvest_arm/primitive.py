@@ -38,7 +38,7 @@ from harvest_arm.errors import (
     PlanningError,
 )
 from harvest_arm.kinematics import PandaKinematics, rpy_matrix
-from harvest_arm.limits import FRANKA, JointLimits
+from harvest_arm.limits import JointLimits
 from harvest_arm.planning import CartesianLimits, SampledTrajectory, plan_cartesian_line, plan_joint_move
 from harvest_arm.safety import EStopLatch, WorkspaceBox
 
@@ -108,11 +108,11 @@ class HarvestPrimitive:
     ) -> None:
         self.cfg = cfg
         self.backend = backend
-        self.hard_limits: JointLimits = FRANKA
-        self.limits = FRANKA.scaled(
+        self.hard_limits: JointLimits = JointLimits.for_model(cfg.robot_model)
+        self.limits = self.hard_limits.scaled(
             cfg.velocity_fraction, cfg.acceleration_fraction, cfg.jerk_fraction, cfg.position_margin_rad
         )
-        self.kin = kinematics or PandaKinematics(FRANKA, position_margin_rad=cfg.position_margin_rad)
+        self.kin = kinematics or PandaKinematics(self.hard_limits, position_margin_rad=cfg.position_margin_rad)
         self.rotation = rpy_matrix(*cfg.tcp_rpy_rad)
         self.approach_axis = self.rotation[:, 2]
         self.workspace = WorkspaceBox.from_bounds(cfg.workspace_min_m, cfg.workspace_max_m)

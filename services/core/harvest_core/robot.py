@@ -1,5 +1,6 @@
-"""Facts about the Franka Panda that every service shares: joint names, published limits, the TCP, the paper's
-fixed orientation, the home pose, the default hand-eye transform, and the one lookup of the URDF.
+"""Facts about the Franka robots that every service shares: joint names, published limits (the paper's Panda and
+the FR3, :func:`robot_limits`), the TCP, the paper's fixed orientation, the home pose, the default hand-eye
+transform, and the one lookup of the URDF.
 
 numpy only at import; :class:`PandaModel` imports pinocchio when it is built (arm, localiser). The simulator
 builds its MJCF from the same URDF (docs/conventions.md), so the three agree on the kinematics.
@@ -14,6 +15,7 @@ from __future__ import annotations
 import functools
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +53,58 @@ T_HAND_CAMERA = np.array(
         [0.0, 0.0, 0.0, 1.0],
     ]
 )
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """One robot model's published joint limits (rad, rad/s, rad/s^2, rad/s^3, Nm), arrays of length 7."""
+
+    name: str
+    q_min: np.ndarray
+    q_max: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+    j_max: np.ndarray
+    tau_max: np.ndarray
+    source: str
+
+
+PANDA_LIMITS = RobotLimits(
+    "panda",
+    Q_MIN,
+    Q_MAX,
+    V_MAX,
+    A_MAX,
+    J_MAX,
+    TAU_MAX,
+    "Franka Control Interface documentation, 'Robot and interface specifications' (Franka Emika Robot / Panda)",
+)
+# Franka Research 3: Franka's "FR3 robot and interface specifications" (FCI documentation, "Limits for Franka
+# Research 3", frankarobotics.github.io/docs, the datasheet's joint space table); the same limits are the joint
+# ranges of the FR3 description franky-sim ships (fr3.xml, fr3.urdf). Narrower position ranges than the Panda's
+# on joints 1, 4, 5, 6 (low end), 7; faster joints 5-7; lower acceleration and jerk. The FR3 also has
+# position-dependent velocity limits near the ends of the ranges (the datasheet's formulae), which the planning
+# fractions (ArmConfig.velocity_fraction) stay well inside. Its kinematics (DH parameters) are the Panda's: the
+# same URDF chain serves both.
+FR3_LIMITS = RobotLimits(
+    "fr3",
+    np.array([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159]),
+    np.array([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159]),
+    np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26]),
+    np.full(7, 10.0),
+    np.full(7, 5000.0),
+    np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]),
+    "Franka FCI documentation, 'Robot and interface specifications', Limits for Franka Research 3 (joint space)",
+)
+ROBOT_MODELS: dict[str, RobotLimits] = {m.name: m for m in (PANDA_LIMITS, FR3_LIMITS)}
+
+
+def robot_limits(robot_model: str) -> RobotLimits:
+    """The published limits of ``robot_model`` ("panda" | "fr3")."""
+    try:
+        return ROBOT_MODELS[robot_model]
+    except KeyError:
+        raise RobotModelError(f"robot_model: '{robot_model}' is not one of {', '.join(ROBOT_MODELS)}") from None
+
 
 URDF_RELATIVE = Path("example-robot-data/robots/panda_description/urdf/panda.urdf")
 

@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 log = logging.getLogger(__name__)
 
 TARGET = (0.60, 0.05, 0.55)  # a fixed fruit front point in front of the robot (base frame, m)
-GOAL_TOL = 0.01  # ArmConfig.goal_tolerance_rad
+GOAL_TOL = 0.02  # ArmConfig.goal_tolerance_rad (0.01) at the goal, plus franky-sim's servo error when holding
 PICK = ["home", "pre_grasp", "approach", "grasp", "retreat", "transport", "release", "return_home"]
 
 

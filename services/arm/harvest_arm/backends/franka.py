@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import multiprocessing
 import sys
 import threading
 import time
@@ -36,10 +37,10 @@ import numpy as np
 from harvest_arm.backends.base import ArmBackend, RobotState
 from harvest_arm.backends.franka_errors import franka_error
 from harvest_arm.errors import Aborted, ArmError, BackendError, LimitViolation, NoRobotState
-from harvest_arm.limits import FRANKA
 from harvest_arm.planning import SampledTrajectory
 from harvest_core.heartbeat import HeartbeatWatchdog
-from harvest_core.motion import LINEAR, PANDA_EXACT, motion_problem
+from harvest_core.motion import LINEAR, PANDA_EXACT, MotionLimits, motion_problem
+from harvest_core.robot import N_JOINTS, robot_limits
 
 log = logging.getLogger(__name__)
 
@@ -69,17 +70,25 @@ CLOCK_MAX_RATE = 0.5
 SWITCH_INTERVAL_S = 0.0002
 
 
-def trajectory_violation(traj: SampledTrajectory, q_now: np.ndarray | None) -> str | None:
+def exact_limits(robot_model: str) -> MotionLimits:
+    """``robot_model``'s published limits with no tolerance (the samples are played exactly, linearly)."""
+    m = robot_limits(robot_model)
+    return dataclasses.replace(PANDA_EXACT, q_min=m.q_min, q_max=m.q_max, v_max=m.v_max, a_max=m.a_max, j_max=m.j_max)
+
+
+def trajectory_violation(
+    traj: SampledTrajectory, q_now: np.ndarray | None, limits: MotionLimits = PANDA_EXACT
+) -> str | None:
     """Why the robot must not play ``traj`` as this backend plays it (linear between samples, its first sample
     at the next 1 kHz cycle), or None: the whole motion from ``q_now`` (the position the robot is commanded to
     now), its first step included whatever the first sample's time, then positions, velocities, accelerations
     and jerks of the samples (:func:`harvest_core.motion.motion_problem`, no tolerance: nothing is interpolated
     past them)."""
     q = np.asarray(traj.positions, dtype=float)
-    if q.ndim != 2 or q.shape[1] != len(FRANKA.q_min):
+    if q.ndim != 2 or q.shape[1] != N_JOINTS:
         return f"malformed positions {q.shape}"
     start = q[0] if q_now is None else q_now
-    return motion_problem(traj.times_s, q, None, start, PANDA_EXACT, step_s=CONTROL_PERIOD_S, interpolation=LINEAR)
+    return motion_problem(traj.times_s, q, None, start, limits, step_s=CONTROL_PERIOD_S, interpolation=LINEAR)
 
 
 # A trajectory planned from the measured position starts where the robot *is*; libfranka continues from where it
@@ -107,11 +116,11 @@ def blend_start(traj: SampledTrajectory, q_cmd: np.ndarray) -> SampledTrajectory
     return dataclasses.replace(traj, positions=q + w[:, None] * offset[None, :])
 
 
-def first_step_violation(q_first: np.ndarray, q_cmd: np.ndarray) -> str | None:
+def first_step_violation(q_first: np.ndarray, q_cmd: np.ndarray, limits: MotionLimits = PANDA_EXACT) -> str | None:
     """The same first step, checked again in the control loop where the trajectory starts (the commanded
     position may have moved since :meth:`FrankaBackend.send_trajectory` checked it)."""
     step = np.abs(np.asarray(q_first, float) - q_cmd)
-    fast = step > PANDA_EXACT.v_max * (1 + PANDA_EXACT.velocity_tol) * CONTROL_PERIOD_S
+    fast = step > limits.v_max * (1 + limits.velocity_tol) * CONTROL_PERIOD_S
     if not fast.any():
         return None
     j = int(np.argmax(fast))
@@ -155,6 +164,72 @@ def connect_error(robot_ip: str, exc: BaseException) -> BackendError:
     return BackendError(f"cannot connect to the Franka at {robot_ip}: {text} -- fix: {fix}")
 
 
+HAND_REPLY_TIMEOUT_S = 60.0  # a Franka Hand command's reply (a move of the whole 80 mm at 5 mm/s is 16 s)
+
+
+def _hand_server(robot_ip: str, conn) -> None:
+    """The Franka Hand in its own process. pylibfranka's Gripper calls block for the whole finger motion holding
+    the GIL: in the arm's process a grasp stopped the 1 kHz loop for its whole duration (0.8 s against franky-sim,
+    a communication reflex on a robot). Replies ("ok", width, is_grasped, max_width, success) or ("error", text)."""
+    try:
+        import pylibfranka
+
+        hand = pylibfranka.Gripper(robot_ip)
+        gs = hand.read_once()
+        conn.send(("ok", float(gs.width), bool(gs.is_grasped), float(gs.max_width), True))
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg[0] == "close":
+            return
+        try:
+            ok = hand.grasp(*msg[1:]) if msg[0] == "grasp" else hand.move(*msg[1:]) if msg[0] == "move" else True
+            gs = hand.read_once()
+            conn.send(("ok", float(gs.width), bool(gs.is_grasped), float(gs.max_width), bool(ok)))
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+class HandProcess:
+    """The Franka Hand behind :func:`_hand_server` in a child process (spawned: no inherited threads)."""
+
+    def __init__(self, robot_ip: str) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_hand_server, args=(robot_ip, child), name="franka-hand", daemon=True)
+        self._proc.start()
+        child.close()
+        self._lock = threading.Lock()
+
+    def call(self, *msg, timeout_s: float = HAND_REPLY_TIMEOUT_S) -> tuple[float, bool, float, bool]:
+        """Send a command ("grasp", ...), ("move", ...) or ("read",) and wait for the hand's state after it."""
+        with self._lock:
+            if msg:
+                self._conn.send(msg)
+            if not self._conn.poll(timeout_s):
+                raise BackendError(f"no reply from the Franka Hand within {timeout_s:g} s")
+            reply = self._conn.recv()
+        if reply[0] == "error":
+            raise BackendError(reply[1])
+        _, width, grasped, max_width, ok = reply
+        return width, grasped, max_width, ok
+
+    def close(self) -> None:
+        try:
+            self._conn.send(("close",))
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=2.0)
+
+
 def _module():
     try:
         import pylibfranka
@@ -166,6 +241,8 @@ def _module():
 class FrankaBackend(ArmBackend):
     name = "franka"
     publishes_joint_state = True  # the service relays read_state() as arm/joint_state
+    # The Franka Hand in a child process (HandProcess); in this process only for the pylibfranka stand-in.
+    hand_in_process = False
 
     def __init__(
         self,
@@ -174,8 +251,11 @@ class FrankaBackend(ArmBackend):
         realtime: bool = True,
         watchdog_s: float = 0.5,
         stall_s: float = STALL_HOLD_S,
+        robot_model: str = "fr3",
     ) -> None:
         self.robot_ip = robot_ip
+        # the robot side checks every trajectory against the published limits of the robot it drives
+        self.limits = exact_limits(robot_model)
         self.stall_s = stall_s
         # The robot-side watchdog, in the 1 kHz loop: the service loop beats it (ArmConfig.heartbeat_period_s);
         # no beat for watchdog_s while a trajectory plays holds the robot (armed by the first beat).
@@ -225,11 +305,15 @@ class FrankaBackend(ArmBackend):
         cfg = plf.RealtimeConfig.kEnforce if self.realtime else plf.RealtimeConfig.kIgnore
         try:
             self.robot = plf.Robot(self.robot_ip, cfg)
-            if self.use_hand:
+            if self.use_hand and self.hand_in_process:
                 self.hand = plf.Gripper(self.robot_ip)
                 gs = self.hand.read_once()
                 self._width, self._grasped = float(gs.width), bool(gs.is_grasped)
                 self._max_width = float(gs.max_width) or self._max_width
+            elif self.use_hand:
+                self.hand = HandProcess(self.robot_ip)
+                width, grasped, max_width, _ = self.hand.call(timeout_s=30.0)  # its start and first state
+                self._width, self._grasped, self._max_width = width, grasped, max_width or self._max_width
         except Exception as exc:
             raise connect_error(self.robot_ip, exc) from exc
         if sys.getswitchinterval() > SWITCH_INTERVAL_S:  # process-wide: the 1 kHz loop's GIL latency
@@ -255,6 +339,9 @@ class FrankaBackend(ArmBackend):
                 self.robot.stop()
             except Exception:
                 log.exception("robot.stop failed")
+        if isinstance(self.hand, HandProcess):
+            self.hand.close()
+            self.hand = None
 
     # ---- the robot thread ----------------------------------------------------------------------------
     def _publish(self, state) -> np.ndarray:
@@ -299,7 +386,7 @@ class FrankaBackend(ArmBackend):
                 if self._traj is not None and dt > self.stall_s:
                     self._stall_stop(q, dt)
                 if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
-                    if (why := first_step_violation(self._traj.positions[0], self._q_cmd)) is not None:
+                    if (why := first_step_violation(self._traj.positions[0], self._q_cmd, self.limits)) is not None:
                         self._refuse_start(why)
                 if self._traj is not None:
                     if self._traj_t0 is None:
@@ -467,7 +554,7 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 self._raise_failure_any()
             raise BackendError(f"Franka is recovering from an error, not controlling: {self.error}")
-        # The robot side enforces the Panda's limits on the whole motion it plays, from the position it is
+        # The robot side enforces the robot model's limits on the whole motion it plays, from the position it is
         # commanded to now (what libfranka's motion generator continues from), whatever the planner believed.
         with self._lock:
             q_now = self._q_cmd if self._q_cmd is not None else (self._latest.q if self._latest is not None else None)
@@ -482,7 +569,7 @@ class FrankaBackend(ArmBackend):
                 velocities=np.vstack([np.zeros((1, len(q_now))), trajectory.velocities]),
                 accelerations=np.vstack([np.zeros((1, len(q_now))), trajectory.accelerations]),
             )
-        why = trajectory_violation(trajectory, q_now)
+        why = trajectory_violation(trajectory, q_now, self.limits)
         if why is not None:
             raise LimitViolation(
                 f"trajectory {trajectory.label or ''} refused by the robot side: {why}".replace("  ", " ")
@@ -508,8 +595,18 @@ class FrankaBackend(ArmBackend):
         width_m = float(min(max(width_m, 0.0), self._max_width))  # the Hand opens to max_width (80 mm)
 
         def run() -> None:
+            closing = width_m < self._width  # closing: grasp with force, any width down to width_m
             try:
-                if width_m < self._width:  # closing: grasp with force, any width down to width_m
+                if isinstance(self.hand, HandProcess):
+                    cmd = (
+                        ("grasp", width_m, speed_m_s, force_n, 0.005, self._max_width)
+                        if closing
+                        else ("move", width_m, speed_m_s)
+                    )
+                    width, grasped, _, ok = self.hand.call(*cmd)
+                    self._width, self._grasped = width, grasped and ok
+                    return
+                if closing:
                     ok = self.hand.grasp(width_m, speed_m_s, force_n, 0.005, self._max_width)
                 else:
                     ok = self.hand.move(width_m, speed_m_s)
