@@ -117,8 +117,8 @@ def test_estop_latches_until_reset(arm) -> None:
     refused = arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME))
     assert refused.failure == arm_pb2.FAILURE_ESTOP, refused
     np.testing.assert_allclose(arm.q(), held, atol=5e-3)  # nothing moved while latched
-    arm.command(arm_pb2.ARM_COMMAND_RESET, channel=arm.resets)
-    arm.wait_result(arm.next_id - 1)
+    reset = arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_RESET, channel=arm.resets), kinds=(arm_pb2.RESULT_ACCEPTED,))
+    assert "reset" in reset.detail, reset
     _succeeded(arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME)))
     np.testing.assert_allclose(arm.q(), home, atol=GOAL_TOL)
 
@@ -157,13 +157,15 @@ def test_a_frozen_commander_does_not_play_on(arm) -> None:
     home = arm.q()
     cid = arm.command(arm_pb2.ARM_COMMAND_MOVE_JOINTS, joint_position_rad=(home + np.r_[1.2, np.zeros(6)]).tolist())
     _moving(arm, home)
-    arm.proc.send_signal(signal.SIGSTOP)
-    time.sleep(1.5)  # the freeze itself: longer than the watchdog (0.5 s) and the stall guard (0.25 s)
     frozen_at = arm.q()  # the newest state published before the freeze
+    arm.proc.send_signal(signal.SIGSTOP)
+    time.sleep(1.5)  # the freeze itself: longer than the watchdog (0.5 s) and the stall bound (the deadman, 1 s)
     arm.proc.send_signal(signal.SIGCONT)
     r = arm.wait_result(cid)
     assert r.kind == arm_pb2.RESULT_FAILED, r
-    assert _still(arm) < 5e-3
+    log.info("after the freeze: %s %s", arm_pb2.FailureReason.Name(r.failure), r.detail)
+    moved = _still(arm)
+    assert moved < 0.05, (moved, r.detail, arm.log_tail())  # settling after the stop, no motion played on
     q = arm.q()
     # held near where it froze (the motion, 1.2 rad at ~0.9 rad/s, would otherwise have jumped ~1.3 s ahead)
     assert abs(q[0] - frozen_at[0]) < 0.1, (q[0], frozen_at[0])

@@ -67,6 +67,10 @@ YIELD_UNTIL_S = 0.0007
 CLOCK_DEADBAND_S = 0.005
 CLOCK_GAIN = 0.05
 CLOCK_MAX_RATE = 0.5
+# A lag beyond this is a stall, not a slow clock: the trajectory does not fast-forward through it (the stall
+# bound and the deadman handle a stall); the wall clock is re-anchored instead.
+CLOCK_MAX_LAG_S = 0.1
+RECONNECT_AFTER_S = 1.0  # a connection silent this long (libfranka's NetworkException) is opened anew
 SWITCH_INTERVAL_S = 0.0002
 
 
@@ -368,11 +372,17 @@ class FrankaBackend(ArmBackend):
         first = True
         self._last_read_s = None
         wall0 = time.monotonic()
+        t_prev = wall0
         while self._running.is_set():
             state, period = ctrl.readOnce()
             t_read = time.monotonic()
             dt = period.to_sec()
+            # the gap on the PC's clock too: after this process was stopped, libfranka may hand out the states
+            # queued meanwhile one period apart
+            gap, t_prev = max(dt, t_read - t_prev), t_read
             lag = (t_read - wall0) - (t + dt)
+            if lag > CLOCK_MAX_LAG_S:
+                wall0, lag = t_read - (t + dt), 0.0
             catch_up = min(max(lag - CLOCK_DEADBAND_S, 0.0) * CLOCK_GAIN, CLOCK_MAX_RATE * dt)
             t += dt + catch_up
             self.clock_catch_up_s += catch_up
@@ -381,10 +391,10 @@ class FrankaBackend(ArmBackend):
             with self._lock:
                 if first or self._hold is None:
                     self._hold, first = q, False
+                if self._traj is not None and gap > self.stall_s:  # first: this process itself stalled
+                    self._stall_stop(q, gap)
                 if self._traj is not None and (why := self._watchdog.check()) is not None:
                     self._watchdog_stop(q, why)
-                if self._traj is not None and dt > self.stall_s:
-                    self._stall_stop(q, dt)
                 if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
                     if (why := first_step_violation(self._traj.positions[0], self._q_cmd, self.limits)) is not None:
                         self._refuse_start(why)
@@ -450,9 +460,10 @@ class FrankaBackend(ArmBackend):
         log.error("franka: %s; holding position", err)
 
     def _stall_stop(self, q: np.ndarray, gap_s: float) -> None:
-        """Inside the lock: the loop resumed after a stall; hold the measured position, fail the motion."""
-        self._traj, self._hold = None, q
-        err = NoRobotState(f"control loop stalled for {gap_s * 1000:.0f} ms mid-motion: holding the measured position")
+        """Inside the lock: the loop resumed after a stall; hold the position last commanded (where the robot has
+        stood through the stall: the states that arrive first after it can be the queued, older ones), fail."""
+        self._traj, self._hold = None, (self._q_cmd if self._q_cmd is not None else q)
+        err = NoRobotState(f"control loop stalled for {gap_s * 1000:.0f} ms mid-motion: holding its last command")
         self._failure, self._failure_motion, self._failure_raised = err, self._motion, False
         self.failures.append(str(err))
         self.stall_stops += 1
@@ -487,12 +498,16 @@ class FrankaBackend(ArmBackend):
 
     def _read_until_recovered(self) -> None:
         """Keep states flowing with read_once, then recover from the reflex and return to control."""
-        t_fail = time.monotonic()
+        t_fail = t_ok = time.monotonic()
         while self._running.is_set():
             try:
                 self._publish(self.robot.read_once())
+                t_ok = time.monotonic()
             except Exception as exc:  # still no connection: the deadman (read_state age) reports it
                 log.debug("read_once failed: %s", exc)
+                if time.monotonic() - t_ok >= RECONNECT_AFTER_S:
+                    self._reconnect()
+                    t_ok = time.monotonic()
                 time.sleep(0.1)
                 continue
             if time.monotonic() - t_fail >= RECOVERY_DELAY_S:
@@ -504,6 +519,18 @@ class FrankaBackend(ArmBackend):
                     log.warning("franka: automatic error recovery failed: %s", exc)
                     t_fail = time.monotonic()
             time.sleep(IDLE_READ_PERIOD_S)
+
+    def _reconnect(self) -> None:
+        """After libfranka lost the connection its Robot stays broken: close it and open a new one (states only;
+        control restarts holding the measured position after the recovery, no motion resumes)."""
+        plf = self._plf
+        cfg = plf.RealtimeConfig.kEnforce if self.realtime else plf.RealtimeConfig.kIgnore
+        self.robot = None  # closes libfranka's connection first: the Control unit serves one client
+        try:
+            self.robot = plf.Robot(self.robot_ip, cfg)
+            log.info("franka: connection to %s opened again", self.robot_ip)
+        except Exception as exc:
+            log.warning("franka: reconnect to %s failed: %s", self.robot_ip, exc)
 
     def _own_robot(self) -> None:
         while self._running.is_set():
