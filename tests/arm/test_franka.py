@@ -395,3 +395,18 @@ def test_the_robot_side_checks_the_first_step_whatever_the_first_samples_time(fr
     time.sleep(0.1)
     np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
     assert backend._traj is None and not backend.failures
+
+
+@pytest.mark.slow
+def test_a_motion_interrupted_by_a_reflex_is_never_resumed_by_the_recovery(franka) -> None:
+    """franky-sim raises no reflex: the stand-in's. After libfranka's automatic error recovery the robot holds
+    where the reflex stopped it; only a new command (the operator's decision) moves it again."""
+    prim, backend, unit = franka
+    with pytest.raises(Aborted, match="collision reflex"):
+        _move_with(prim, unit, "joint_reflex", after_s=0.3)
+    _wait(lambda: unit.recoveries == 1 and backend._controlling)
+    q_stop = np.array(unit.q)
+    time.sleep(0.5)  # a window in which a resumed trajectory would move the arm
+    np.testing.assert_allclose(unit.q, q_stop, atol=1e-3)
+    assert backend._traj is None
+    assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
