@@ -410,3 +410,25 @@ def test_a_motion_interrupted_by_a_reflex_is_never_resumed_by_the_recovery(frank
     np.testing.assert_allclose(unit.q, q_stop, atol=1e-3)
     assert backend._traj is None
     assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
+
+
+def test_a_start_a_few_mrad_from_the_command_is_blended_not_refused(kin) -> None:
+    """franky-sim's servo stands a few mrad from its command under gravity, and the planner starts from the
+    measured position: the backend refused every such move ("the first step ... 4.2 rad/s"). An offset up to
+    BLEND_MAX_RAD is blended out over BLEND_S; a larger one is still refused."""
+    from harvest_arm.backends.franka import BLEND_MAX_RAD, blend_start, exact_limits, trajectory_violation
+    from harvest_arm.limits import JointLimits
+    from harvest_arm.planning import plan_joint_move
+
+    limits = JointLimits.for_model("fr3").scaled(0.4, 0.25, 0.05)
+    q_meas = np.array(fake.START_Q)
+    traj = plan_joint_move(q_meas, q_meas + np.r_[0.5, np.zeros(6)], limits, 0.01, label="move")
+    fr3 = exact_limits("fr3")
+    q_cmd = q_meas + np.r_[0.0, 0.004, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert "first step" in (trajectory_violation(traj, q_cmd, fr3) or "")
+    blended = blend_start(traj, q_cmd)
+    np.testing.assert_allclose(blended.positions[0], q_cmd)
+    np.testing.assert_allclose(blended.positions[-1], traj.positions[-1])
+    assert trajectory_violation(blended, q_cmd, fr3) is None
+    far = q_meas + np.r_[0.0, 2 * BLEND_MAX_RAD, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert blend_start(traj, far) is traj

@@ -54,6 +54,7 @@ T_HAND_CAMERA = np.array(
     ]
 )
 
+
 @dataclass(frozen=True)
 class RobotLimits:
     """One robot model's published joint limits (rad, rad/s, rad/s^2, rad/s^3, Nm), arrays of length 7."""

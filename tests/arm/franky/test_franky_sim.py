@@ -88,6 +88,9 @@ def test_joint_states_home_move_joints_and_a_whole_pick(arm) -> None:
     log.info("pick in %.1f s wall; loop: %s", wall, {k: v for k, v in info.items() if k.startswith("loop_")})
     assert float(info["loop_cycles"]) > 1000
     assert float(info["loop_communication_errors"]) == 0
+    # the Franka Hand in the arm's process held the GIL through every finger motion: 2081 periods missed in a
+    # pick, the longest 798 ms; in its own process 16-55 (the loaded box's own gaps)
+    assert float(info["loop_missed_cycles"]) < 500, info
 
 
 def test_stop_holds_mid_motion(arm) -> None:
@@ -117,7 +120,9 @@ def test_estop_latches_until_reset(arm) -> None:
     refused = arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME))
     assert refused.failure == arm_pb2.FAILURE_ESTOP, refused
     np.testing.assert_allclose(arm.q(), held, atol=5e-3)  # nothing moved while latched
-    reset = arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_RESET, channel=arm.resets), kinds=(arm_pb2.RESULT_ACCEPTED,))
+    reset = arm.wait_result(
+        arm.command(arm_pb2.ARM_COMMAND_RESET, channel=arm.resets), kinds=(arm_pb2.RESULT_ACCEPTED,)
+    )
     assert "reset" in reset.detail, reset
     _succeeded(arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME)))
     np.testing.assert_allclose(arm.q(), home, atol=GOAL_TOL)
