@@ -70,7 +70,10 @@ CLOCK_MAX_RATE = 0.5
 # A lag beyond this is a stall, not a slow clock: the trajectory does not fast-forward through it (the stall
 # bound and the deadman handle a stall); the wall clock is re-anchored instead.
 CLOCK_MAX_LAG_S = 0.1
-RECONNECT_AFTER_S = 1.0  # a connection silent this long (libfranka's NetworkException) is opened anew
+# A connection silent this long (libfranka's NetworkException) is opened anew. Not sooner: pylibfranka's connect
+# holds the GIL until the robot answers or libfranka gives up, and nothing else in the process runs meanwhile.
+RECONNECT_AFTER_S = 3.0
+READ_RETRY_S = 0.5  # between failed reads: each one holds the GIL for libfranka's receive timeout
 SWITCH_INTERVAL_S = 0.0002
 
 
@@ -482,8 +485,9 @@ class FrankaBackend(ArmBackend):
 
     def _fail(self, exc: BaseException) -> None:
         state = None
-        try:
-            state = self.robot.read_once()
+        try:  # the state says which reflex; after a network error a read would only wait (GIL held) for nothing
+            if type(exc).__name__ != "NetworkException":
+                state = self.robot.read_once()
         except Exception:  # the connection may be gone too
             pass
         err = franka_error(exc, state)
@@ -508,7 +512,7 @@ class FrankaBackend(ArmBackend):
                 if time.monotonic() - t_ok >= RECONNECT_AFTER_S:
                     self._reconnect()
                     t_ok = time.monotonic()
-                time.sleep(0.1)
+                time.sleep(READ_RETRY_S)
                 continue
             if time.monotonic() - t_fail >= RECOVERY_DELAY_S:
                 try:
