@@ -287,6 +287,13 @@ def test_workspace_violation_before_anything_moves(franka) -> None:
     assert unit.q == q0
 
 
+def test_connect_sets_the_collision_thresholds(franka) -> None:
+    from harvest_arm.backends.franka import COLLISION_TORQUE_NM
+
+    prim, backend, unit = franka
+    assert unit.collision == (list(COLLISION_TORQUE_NM), list(COLLISION_TORQUE_NM))
+
+
 def test_no_control_unit_is_a_backend_error(unit) -> None:
     from harvest_arm.backends.franka import FrankaBackend
 

@@ -171,6 +171,12 @@ def connect_error(robot_ip: str, exc: BaseException) -> BackendError:
     return BackendError(f"cannot connect to the Franka at {robot_ip}: {text} -- fix: {fix}")
 
 
+# The collision reflex thresholds set at connect (libfranka's examples' values: joint torques in Nm, Cartesian
+# forces in N and torques in Nm; a contact beyond the upper ones raises the collision reflex -> FAILURE_ABORTED).
+# The low end of the harvesting contact (a fruit detached from a low-resistance fixture) stays below them;
+# tune on the robot (docs/hardware.md, FR3 bring-up).
+COLLISION_TORQUE_NM = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)
+COLLISION_FORCE_N = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
 HAND_REPLY_TIMEOUT_S = 60.0  # a Franka Hand command's reply (a move of the whole 80 mm at 5 mm/s is 16 s)
 
 
@@ -312,6 +318,9 @@ class FrankaBackend(ArmBackend):
         cfg = plf.RealtimeConfig.kEnforce if self.realtime else plf.RealtimeConfig.kIgnore
         try:
             self.robot = plf.Robot(self.robot_ip, cfg)
+            self.robot.set_collision_behavior(
+                COLLISION_TORQUE_NM, COLLISION_TORQUE_NM, COLLISION_FORCE_N, COLLISION_FORCE_N
+            )
             if self.use_hand and self.hand_in_process:
                 self.hand = plf.Gripper(self.robot_ip)
                 gs = self.hand.read_once()
