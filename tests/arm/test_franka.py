@@ -439,3 +439,19 @@ def test_a_start_a_few_mrad_from_the_command_is_blended_not_refused(kin) -> None
     assert trajectory_violation(blended, q_cmd, fr3) is None
     far = q_meas + np.r_[0.0, 2 * BLEND_MAX_RAD, 0.0, 0.0, 0.0, 0.0, 0.0]
     assert blend_start(traj, far) is traj
+
+
+def test_start_failures_keep_libfrankas_reason_and_add_the_fix() -> None:
+    from harvest_arm.backends.franka import connect_error
+
+    version = fake.FrankaException(
+        "libfranka: Incompatible library version (server version: 5, library version: 10). Please check ..."
+    )
+    text = str(connect_error("172.16.0.2", version))
+    assert "server version: 5, library version: 10" in text and "compatibility_with_images" in text
+    text = str(connect_error("172.16.0.2", fake.NetworkException("libfranka: Connection to FCI refused.")))
+    assert "Connection to FCI refused" in text and "activate FCI in Desk" in text
+    text = str(connect_error("172.16.0.2", fake.RealtimeException("libfranka: Running kernel does not have ...")))
+    assert "PREEMPT_RT" in text
+    text = str(connect_error("172.16.0.2", fake.NetworkException("libfranka: Connection timeout")))
+    assert "direct Ethernet link" in text and "172.16.0.2" in text
