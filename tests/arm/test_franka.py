@@ -24,10 +24,22 @@ TARGET = np.array([0.60, 0.05, 0.55])  # a fruit's front point in front of the r
 
 @pytest.fixture
 def unit(monkeypatch):
+    from harvest_arm.backends.franka import FrankaBackend
+
     monkeypatch.setitem(sys.modules, "pylibfranka", fake)
+    monkeypatch.setattr(FrankaBackend, "hand_in_process", True)  # a child process would import the real one
     u = fake.ControlUnit(IP)
     monkeypatch.setitem(fake.CONTROL_UNITS, IP, u)
     return u
+
+
+@pytest.fixture(scope="module")
+def kin():
+    """The FR3's limits: the robot the pinned pylibfranka (and the stand-in) drives."""
+    from harvest_arm.kinematics import PandaKinematics
+    from harvest_arm.limits import JointLimits
+
+    return PandaKinematics(JointLimits.for_model("fr3"))
 
 
 @pytest.fixture
@@ -275,6 +287,13 @@ def test_workspace_violation_before_anything_moves(franka) -> None:
     assert unit.q == q0
 
 
+def test_connect_sets_the_collision_thresholds(franka) -> None:
+    from harvest_arm.backends.franka import COLLISION_TORQUE_NM
+
+    prim, backend, unit = franka
+    assert unit.collision == (list(COLLISION_TORQUE_NM), list(COLLISION_TORQUE_NM))
+
+
 def test_no_control_unit_is_a_backend_error(unit) -> None:
     from harvest_arm.backends.franka import FrankaBackend
 
@@ -326,7 +345,7 @@ def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_s
     assert [m.header.seq for m in got[:5]] == list(range(5))
 
 
-def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> None:
+def test_the_robot_side_refuses_a_trajectory_beyond_the_fr3_limits(franka) -> None:
     """The franka backend checks the curve it plays (linear between samples) like the simulator does."""
     from harvest_arm.planning import SampledTrajectory
 
@@ -339,7 +358,7 @@ def test_the_robot_side_refuses_a_trajectory_beyond_the_panda_limits(franka) -> 
         return SampledTrajectory(t[: len(positions)], positions, z, z, label="forged")
 
     fast = q0 + np.outer(t, np.r_[10.0, np.zeros(6)])  # 10 rad/s on joint 1: 4.6x the limit
-    with pytest.raises(LimitViolation, match=r"joint 1 moves at 10.00 rad/s .*\(4.60x\)"):
+    with pytest.raises(LimitViolation, match=r"joint 1 moves at 10.00 rad/s .*\(3.82x\)"):
         backend.send_trajectory(traj(fast))
     away = np.tile(q0 + np.r_[0.5, np.zeros(6)], (10, 1))  # a first sample 0.5 rad away: a jump
     with pytest.raises(LimitViolation, match=r"joint 1: the first step, from where the robot is, is \+0.500 rad"):
@@ -383,3 +402,56 @@ def test_the_robot_side_checks_the_first_step_whatever_the_first_samples_time(fr
     time.sleep(0.1)
     np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
     assert backend._traj is None and not backend.failures
+
+
+@pytest.mark.slow
+def test_a_motion_interrupted_by_a_reflex_is_never_resumed_by_the_recovery(franka) -> None:
+    """franky-sim raises no reflex: the stand-in's. After libfranka's automatic error recovery the robot holds
+    where the reflex stopped it; only a new command (the operator's decision) moves it again."""
+    prim, backend, unit = franka
+    with pytest.raises(Aborted, match="collision reflex"):
+        _move_with(prim, unit, "joint_reflex", after_s=0.3)
+    _wait(lambda: unit.recoveries == 1 and backend._controlling)
+    q_stop = np.array(unit.q)
+    time.sleep(0.5)  # a window in which a resumed trajectory would move the arm
+    np.testing.assert_allclose(unit.q, q_stop, atol=1e-3)
+    assert backend._traj is None
+    assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
+
+
+def test_a_start_a_few_mrad_from_the_command_is_blended_not_refused(kin) -> None:
+    """franky-sim's servo stands a few mrad from its command under gravity, and the planner starts from the
+    measured position: the backend refused every such move ("the first step ... 4.2 rad/s"). An offset up to
+    BLEND_MAX_RAD is blended out over BLEND_S; a larger one is still refused."""
+    from harvest_arm.backends.franka import BLEND_MAX_RAD, blend_start, exact_limits, trajectory_violation
+    from harvest_arm.limits import JointLimits
+    from harvest_arm.planning import plan_joint_move
+
+    limits = JointLimits.for_model("fr3").scaled(0.4, 0.25, 0.05)
+    q_meas = np.array(fake.START_Q)
+    traj = plan_joint_move(q_meas, q_meas + np.r_[0.5, np.zeros(6)], limits, 0.01, label="move")
+    fr3 = exact_limits("fr3")
+    q_cmd = q_meas + np.r_[0.0, 0.004, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert "first step" in (trajectory_violation(traj, q_cmd, fr3) or "")
+    blended = blend_start(traj, q_cmd)
+    np.testing.assert_allclose(blended.positions[0], q_cmd)
+    np.testing.assert_allclose(blended.positions[-1], traj.positions[-1])
+    assert trajectory_violation(blended, q_cmd, fr3) is None
+    far = q_meas + np.r_[0.0, 2 * BLEND_MAX_RAD, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert blend_start(traj, far) is traj
+
+
+def test_start_failures_keep_libfrankas_reason_and_add_the_fix() -> None:
+    from harvest_arm.backends.franka import connect_error
+
+    version = fake.FrankaException(
+        "libfranka: Incompatible library version (server version: 5, library version: 10). Please check ..."
+    )
+    text = str(connect_error("172.16.0.2", version))
+    assert "server version: 5, library version: 10" in text and "compatibility_with_images" in text
+    text = str(connect_error("172.16.0.2", fake.NetworkException("libfranka: Connection to FCI refused.")))
+    assert "Connection to FCI refused" in text and "activate FCI in Desk" in text
+    text = str(connect_error("172.16.0.2", fake.RealtimeException("libfranka: Running kernel does not have ...")))
+    assert "PREEMPT_RT" in text
+    text = str(connect_error("172.16.0.2", fake.NetworkException("libfranka: Connection timeout")))
+    assert "direct Ethernet link" in text and "172.16.0.2" in text

@@ -52,7 +52,14 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
         return ZenohSimBackend(node)
     from harvest_arm.backends.franka import FrankaBackend
 
-    return FrankaBackend(cfg.franka_ip, use_hand=cfg.gripper == "backend", watchdog_s=cfg.watchdog_s)
+    return FrankaBackend(
+        cfg.franka_ip,
+        use_hand=cfg.gripper == "backend",
+        realtime=cfg.franka_realtime,
+        watchdog_s=cfg.watchdog_s,
+        stall_s=cfg.deadman_ms / 1000.0,
+        robot_model=cfg.robot_model,
+    )
 
 
 def _state_message(node: ServiceNode, executive, primitive, backend) -> arm_pb2.ArmState:
@@ -416,6 +423,8 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             st = _state_message(node, executive, primitive, backend)
             states.put(st)
             node.info["mode"] = arm_pb2.ArmMode.Name(st.mode).removeprefix("ARM_MODE_")
+            if hasattr(backend, "health_info"):  # the franka backend's 1 kHz loop timing
+                node.info.update(backend.health_info())
             health, reason = health_of(st)  # the reason is never empty for DEGRADED
             node.set_state(health, reason)
     finally:
