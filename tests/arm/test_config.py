@@ -41,9 +41,9 @@ def test_franka_backend_needs_an_address():
 
 
 def test_robot_model_defaults_to_the_backends_robot_and_is_validated():
-    assert ArmConfig().robot_model == "panda"
-    assert ArmConfig(backend="franka", franka_ip="172.16.0.2").robot_model == "fr3"
-    assert ArmConfig(robot_model="fr3").robot_model == "fr3"  # the simulator planning within the FR3's limits
+    assert ArmConfig().model == "panda" and ArmConfig().robot_model == ""
+    assert ArmConfig(backend="franka", franka_ip="172.16.0.2").model == "fr3"
+    assert ArmConfig(robot_model="fr3").model == "fr3"  # the simulator planning within the FR3's limits
     with pytest.raises(ConfigError, match="robot_model") as exc:
         ArmConfig(robot_model="ur5")
     assert exc.value.field == "robot_model"
@@ -69,3 +69,12 @@ def test_the_arm_plans_within_the_robot_models_limits():
     lim = JointLimits.for_model("fr3")
     for q in (prim.home_q, fr3.q_pre_grasp, fr3.q_basket, *fr3.approach.positions):
         assert np.all(q >= lim.q_min) and np.all(q <= lim.q_max)
+
+
+def test_a_written_out_default_config_follows_its_backend():
+    """The example deploy/config/arm.toml once pinned robot_model = "panda" (the resolved default): the same file with
+    backend = "franka" was refused. The default stays empty: the backend's robot."""
+    from harvest_core.config import to_toml
+
+    text = to_toml(ArmConfig(), "arm")
+    assert 'robot_model = ""' in text

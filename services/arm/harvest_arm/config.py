@@ -122,17 +122,21 @@ class ArmConfig(ServiceConfig):
     heartbeat_period_s: float = 0.05
     watchdog_s: float = 0.5
 
+    @property
+    def model(self) -> str:
+        """The robot model the arm plans for: ``robot_model``, else the backend's ("fr3" for franka)."""
+        return self.robot_model or ("fr3" if self.backend == "franka" else "panda")
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.backend not in BACKENDS:
             raise ConfigError("backend", f"'{self.backend}' is not one of {', '.join(BACKENDS)}")
         if self.backend == "franka" and not self.franka_ip:
             raise ConfigError("franka_ip", "required when backend = 'franka'")
-        if not self.robot_model:
-            self.robot_model = "fr3" if self.backend == "franka" else "panda"
-        if self.robot_model not in ROBOT_MODELS:
+        # left as given (empty: the backend's robot), so a written-out config still follows its backend
+        if self.robot_model and self.robot_model not in ROBOT_MODELS:
             raise ConfigError("robot_model", f"'{self.robot_model}' is not one of {', '.join(ROBOT_MODELS)}")
-        if self.backend == "franka" and self.robot_model != "fr3":
+        if self.backend == "franka" and self.model != "fr3":
             # pylibfranka 0.21 connects to an FR3 only (a FER needs libfranka < 0.10); the Panda's limits would
             # plan outside the FR3's joint ranges (its joint 1 ends at +-2.7437 rad, the Panda's at +-2.8973)
             raise ConfigError("robot_model", "backend = 'franka' drives a Franka Research 3: set robot_model = 'fr3'")

@@ -108,7 +108,7 @@ class HarvestPrimitive:
     ) -> None:
         self.cfg = cfg
         self.backend = backend
-        self.hard_limits: JointLimits = JointLimits.for_model(cfg.robot_model)
+        self.hard_limits: JointLimits = JointLimits.for_model(cfg.model)
         self.limits = self.hard_limits.scaled(
             cfg.velocity_fraction, cfg.acceleration_fraction, cfg.jerk_fraction, cfg.position_margin_rad
         )

@@ -58,7 +58,7 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
         realtime=cfg.franka_realtime,
         watchdog_s=cfg.watchdog_s,
         stall_s=cfg.deadman_ms / 1000.0,
-        robot_model=cfg.robot_model,
+        robot_model=cfg.model,
     )
 
 
