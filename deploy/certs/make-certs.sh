@@ -19,7 +19,7 @@ out=${1:?usage: make-certs.sh OUT_DIR [router-host] [client-cn ...]}
 host=${2:-localhost}
 shift $(( $# >= 2 ? 2 : 1 ))
 clients=("$@")
-[ ${#clients[@]} -gt 0 ] || clients=(perception localiser arm sim viewer)
+[ ${#clients[@]} -gt 0 ] || clients=(perception localiser arm sim harvester viewer)
 days=${HARVEST_CERT_DAYS:-825}
 mkdir -p "$out"
 out=$(cd "$out" && pwd)

@@ -1,4 +1,5 @@
-"""deploy/zenoh/router-tls-acl.json5: mutual TLS works, and the ACL lets only the operator command the arm."""
+"""deploy/zenoh/router-tls-acl.json5: mutual TLS works, and the ACL lets only the operator (and the harvester)
+command the arm."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ def certs(tmp_path_factory):
             "supervisor",
             "viewer",
             "sim",
+            "harvester",
         ],
         check=True,
         capture_output=True,
@@ -330,4 +332,56 @@ def test_a_certificate_from_another_ca_is_refused(certs, tmp_path):
         with pytest.raises(SessionError, match="refuses the zenoh session"):
             open_session(ZenohSettings(connect=[endpoint], overrides=forged))
     finally:
+        router.close()
+
+
+def test_the_harvester_commands_the_arm_and_answers_its_control_only(certs):
+    """The harvester's role: it may command the arm (not e-stop or RESET it), declare and answer
+    harvest/<robot>/harvester/control and publish its progress; the operator and the supervisor may query its
+    control, the viewer may read its progress only; no other service may answer control or forge progress, and
+    the harvester cannot reach the simulator (it never touches a sim key)."""
+    from tests.helpers import wait_until
+
+    endpoint, router = _acl_router(certs)
+    sessions = {
+        cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
+        for cn in ("arm", "harvester", "operator", "supervisor", "sim", "viewer")
+    }
+    try:
+        command = _delivered(sessions, "arm", "harvest/panda0/arm/command", denied="viewer", allowed="harvester")
+        assert b"from harvester" in command and b"from viewer" not in command
+        reset = _delivered(sessions, "arm", "harvest/panda0/arm/reset", denied="harvester", allowed="supervisor")
+        assert b"from harvester" not in reset  # clearing an e-stop stays the supervisor's
+        estop = _delivered(sessions, "arm", "harvest/panda0/arm/estop", denied="harvester", allowed="operator")
+        assert b"from harvester" not in estop
+        progress = "harvest/panda0/harvester/progress"
+        seen = _delivered(sessions, "viewer", progress, denied="sim", allowed="harvester")
+        assert b"from harvester" in seen and b"from sim" not in seen
+        seen = _delivered(sessions, "operator", progress, denied="viewer", allowed="harvester")
+        assert b"from viewer" not in seen  # the viewer reads progress, never writes it
+
+        control = "harvest/panda0/harvester/control"
+
+        def answer_as(who: str):
+            return lambda query: query.reply(query.key_expr, who.encode())
+
+        qs = [sessions[who].declare_queryable(control, answer_as(who)) for who in ("harvester", "sim")]
+        qs.append(sessions["sim"].declare_queryable("harvest/panda0/sim/reset", answer_as("sim")))
+        qs.append(sessions["arm"].declare_queryable("harvest/panda0/arm/result/final", answer_as("arm")))
+
+        def answers(who: str, key: str = control) -> list[bytes]:
+            return [r.ok.payload.to_bytes() for r in sessions[who].get(key, timeout=1.0) if r.ok is not None]
+
+        wait_until(lambda: answers("operator") == [b"harvester"], timeout=10, what="the harvester's control")
+        assert answers("supervisor") == [b"harvester"]
+        assert answers("operator") == [b"harvester"]  # the simulator's forged control queryable is never asked
+        assert answers("viewer") == []  # the viewer cannot start, pause or stop a harvest
+        assert answers("arm") == []
+        assert answers("harvester", "harvest/panda0/sim/reset") == []
+        assert answers("harvester", "harvest/panda0/arm/result/final") == [b"arm"]  # a pick's outcome, asked again
+        for q in qs:
+            q.undeclare()
+    finally:
+        for s in sessions.values():
+            s.close()
         router.close()

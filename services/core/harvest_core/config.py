@@ -331,6 +331,9 @@ def _toml_value(v: Any) -> str:
         return repr(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if dataclasses.is_dataclass(v):
+        # an item of a list of tables (the harvester's scan poses): an inline table, as load_config reads it back
+        return "{ " + ", ".join(f"{f.name} = {_toml_value(getattr(v, f.name))}" for f in dataclasses.fields(v)) + " }"
     if v is None:
         return '""'
     return json.dumps(str(v))
