@@ -18,10 +18,12 @@ from harvest_core.transforms import rpy_matrix, transform_from
 from harvest_record import reader
 from harvest_record.foxglove import DeriverOptions, FoxgloveDeriver, mask_annotations
 from harvest_record.foxglove_scene import (
+    FRUIT_STATUS_COLORS,
     LEVEL_COLORS,
     TRUTH_COLOR,
     RobotView,
     depth_image,
+    harvester_scene,
     targets_scene,
     truth_scene,
     views_scene,
@@ -264,3 +266,56 @@ def test_views_scene_draws_candidates_by_exposure_views_and_the_fused_fruit():
     d = FoxgloveDeriver(DeriverOptions(robot=False))
     [out] = d.derive("harvest/panda0/experiment/views", "views", _decision(views_pb2.VIEW_PHASE_DONE, True))
     assert out.topic == "harvest/panda0/experiment/views/foxglove/scene"
+
+
+def _progress():
+    from harvest.v1 import arm_pb2
+    from harvest.v1 import harvester_pb2 as H
+
+    msg = H.HarvesterProgress(state=H.HARVESTER_STATE_PICKING, reason="picking fruit 2", run_id=4, picked=1,
+                              failed=1, pending=1, skipped=1, fruits_per_minute=3.5)  # fmt: skip
+    msg.header.stamp_ns, msg.header.frame_id = 2_000_000_000, "panda_link0"
+    for i, (status, xyz) in enumerate(
+        [(H.FRUIT_STATUS_PICKED, (0.5, 0.0, 0.6)), (H.FRUIT_STATUS_PENDING, (0.55, 0.1, 0.65)),
+         (H.FRUIT_STATUS_FAILED, (0.5, -0.1, 0.7)), (H.FRUIT_STATUS_SKIPPED, (0.6, 0.05, 0.5))], start=1
+    ):  # fmt: skip
+        f = msg.fruits.add(fruit_id=i, radius_m=0.03 if i != 4 else 0.0, occlusion_estimate=0.2, views=2, status=status)
+        f.position_base_m.x, f.position_base_m.y, f.position_base_m.z = xyz
+        if status == H.FRUIT_STATUS_FAILED:
+            f.failure = arm_pb2.FAILURE_GRIPPER
+        if status == H.FRUIT_STATUS_SKIPPED:
+            f.detail = "not seen again"
+    msg.current.CopyFrom(msg.fruits[1])
+    return msg
+
+
+def test_harvester_scene_draws_the_fruit_map_by_status_the_current_fruit_and_the_counts(tmp_path):
+    from harvest.v1 import harvester_pb2 as H
+
+    scene = harvester_scene(_progress())
+    [ent] = scene.entities
+    assert ent.id == "harvester/map" and ent.frame_id == "panda_link0"  # each message replaces the map
+    assert ent.timestamp.seconds == 2 and {m.key: m.value for m in ent.metadata}["state"] == "picking"
+    fruits, ring = ent.spheres[:4], ent.spheres[4]
+    for sphere, status in zip(fruits, (H.FRUIT_STATUS_PICKED, H.FRUIT_STATUS_PENDING, H.FRUIT_STATUS_FAILED,
+                                       H.FRUIT_STATUS_SKIPPED), strict=True):  # fmt: skip
+        want = FRUIT_STATUS_COLORS[status]
+        assert (sphere.color.r, sphere.color.g, sphere.color.b) == pytest.approx(want[:3])
+    assert fruits[0].size.x == pytest.approx(0.06) and fruits[3].size.x == pytest.approx(0.07)  # unknown: default
+    assert (ring.pose.position.x, ring.pose.position.y) == pytest.approx((0.55, 0.1)) and ring.size.x > 0.06
+    texts = [t.text for t in ent.texts]
+    assert "#1 picked, 2 views, occ 0.20" in texts and "#3 failed (gripper), 2 views, occ 0.20" in texts
+    assert "#4 skipped (not seen again), 2 views, occ 0.20" in texts
+    assert any("harvester picking (picking fruit 2): picked 1, failed 1, pending 1, skipped 1, 3.50 fruits/min" in t
+               for t in texts)  # fmt: skip
+    # a progress with no fruit yet (idle): only the title
+    empty = harvester_scene(H.HarvesterProgress(state=H.HARVESTER_STATE_IDLE, reason="started"))
+    assert not empty.entities[0].spheres and "harvester idle (started)" in empty.entities[0].texts[0].text
+    # the deriver routes harvester/progress to a scene channel, and it goes into a recording as one
+    d = FoxgloveDeriver(DeriverOptions(robot=False))
+    [out] = d.derive("harvest/panda0/harvester/progress", "harvester_progress", _progress())
+    assert out.topic == "harvest/panda0/harvester/progress/foxglove/scene"
+    with RecordingWriter(tmp_path / "h.mcap") as w:
+        w.write_derived(out.topic, out.message, out.publish_time_ns)
+    [m] = [m for m in reader.iter_messages(tmp_path / "h.mcap") if m.topic == out.topic]
+    assert m.schema_name == "foxglove.SceneUpdate"

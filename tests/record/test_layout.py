@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harvest.v1 import sim_pb2, views_pb2
+from harvest.v1 import harvester_pb2, sim_pb2, views_pb2
 from harvest_core.joints import joint_state_msg
 from harvest_core.keys import STREAMS
 from harvest_core.robot import HOME_SEED_RAD
@@ -49,6 +49,7 @@ def test_layout_names_only_channels_we_publish():
         "joint_state": joint_state_msg(HOME_SEED_RAD, np.zeros(7), 1, 0, "panda0"),
         "sim_truth": sim_pb2.GroundTruth(),
         "views": views_pb2.ViewDecision(trial=1),
+        "harvester_progress": harvester_pb2.HarvesterProgress(),
     }
     d = FoxgloveDeriver()
     published = {STREAMS[name].key("panda0", "wrist") for name in inputs}

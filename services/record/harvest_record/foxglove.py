@@ -13,7 +13,9 @@ Pure functions of decoded messages (no Zenoh, no files):
   the hand-eye transform), with the arm drawing and its URDF once a second;
 - ``GroundTruth`` (``sim/truth``) -> ``foxglove.SceneUpdate`` of the true fruits;
 - ``ViewDecision`` (``experiment/views``, a second look before the pick) -> ``foxglove.SceneUpdate`` of the
-  candidate and taken views and the fused fruit.
+  candidate and taken views and the fused fruit;
+- ``HarvesterProgress`` (``harvester/progress``) -> ``foxglove.SceneUpdate`` of the harvester's fruit map (picked,
+  failed, pending, skipped) with its state and counts.
 
 Everything carries the source message's stamp, so Foxglove pairs annotations with their image and interpolates
 the transforms at the image's capture time.
@@ -56,6 +58,7 @@ from .foxglove_scene import (
     JsonMessage,
     RobotView,
     depth_image,
+    harvester_scene,
     targets_scene,
     truth_scene,
     views_scene,
@@ -253,7 +256,7 @@ class FoxgloveDeriver:
     live bridge: it remembers the camera frame, whether link transforms are flowing, and when the static robot
     messages went out."""
 
-    STREAMS = ("rgbd", "masks", "sim_masks", "targets", "joint_state", "sim_truth", "views")
+    STREAMS = ("rgbd", "masks", "sim_masks", "targets", "joint_state", "sim_truth", "views", "harvester_progress")
 
     def __init__(self, options: DeriverOptions | int | None = None) -> None:
         if isinstance(options, int):  # the jpeg quality alone (older callers)
@@ -310,4 +313,6 @@ class FoxgloveDeriver:
             return [Derived(f"{topic}/{FOXGLOVE_SCENE}", truth_scene(message), stamp)]
         if stream_name == "views":
             return [Derived(f"{topic}/{FOXGLOVE_SCENE}", views_scene(message), stamp)]
+        if stream_name == "harvester_progress":
+            return [Derived(f"{topic}/{FOXGLOVE_SCENE}", harvester_scene(message), stamp)]
         return []

@@ -12,6 +12,9 @@ Pure functions of decoded messages, plus :class:`RobotView` which holds the link
 - ``ViewDecision`` (a second look, ``experiment/views``) -> ``foxglove.SceneUpdate``: the expected fruit, every
   candidate camera as an arrow at the fruit coloured by its predicted exposure (grey: unreachable), the views
   taken with their occlusion, and the fused fruit;
+- ``HarvesterProgress`` (``harvester/progress``) -> ``foxglove.SceneUpdate``: the harvester's fruit map, one sphere
+  per fruit coloured by its status (picked, failed, pending, skipped), the current fruit ringed, and a text with
+  the state, its reason and the counts;
 - ``RgbdFrame`` -> ``foxglove.RawImage`` 16UC1 of the depth (millimetres, 0 = no data).
 """
 
@@ -29,7 +32,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from harvest.v1 import camera_pb2, joint_pb2, sim_pb2, targets_pb2, views_pb2
+from harvest.v1 import arm_pb2, camera_pb2, harvester_pb2, joint_pb2, sim_pb2, targets_pb2, views_pb2
 from harvest_core.frames import decode_depth
 from harvest_core.joints import parse_joint_state
 from harvest_core.occlusion import OcclusionLevel, occlusion_level
@@ -42,6 +45,7 @@ ROBOT_NAMESPACE = "robot"
 TARGETS_NAMESPACE = "targets"
 TRUTH_NAMESPACE = "truth"
 VIEWS_NAMESPACE = "views"
+HARVESTER_NAMESPACE = "harvester"
 DEPTH_ENCODING = "16UC1"
 PICKING_POINT_DIAMETER_M = 0.012
 DEFAULT_FRUIT_RADIUS_M = 0.035  # drawn when the localiser gave no radius (fruit_radius_m = 0)
@@ -63,6 +67,13 @@ REFUSED_VIEW_COLOR = (0.5, 0.5, 0.5, 0.5)  # a candidate camera pose the arm can
 EXPECTED_FRUIT_COLOR = (1.0, 1.0, 1.0, 0.25)
 FUSED_FRUIT_COLOR = (1.0, 0.85, 0.1, 0.8)
 VIEW_ARROW_M = 0.06
+FRUIT_STATUS_COLORS = {  # the harvester's fruit map
+    harvester_pb2.FRUIT_STATUS_PICKED: (0.1, 0.8, 0.2, 0.8),  # green: in the basket
+    harvester_pb2.FRUIT_STATUS_FAILED: (0.9, 0.1, 0.1, 0.8),  # red: tried, not tried again
+    harvester_pb2.FRUIT_STATUS_PENDING: (1.0, 0.85, 0.1, 0.7),  # yellow: seen, to be tried
+    harvester_pb2.FRUIT_STATUS_SKIPPED: (0.6, 0.6, 0.6, 0.5),  # grey: left at the end of the run
+}
+CURRENT_FRUIT_COLOR = (0.2, 0.9, 1.0, 0.9)
 FRUIT_ALPHA = 0.55
 
 
@@ -340,3 +351,62 @@ def depth_image(frame: camera_pb2.RgbdFrame) -> RawImage:
         step=2 * w,
         data=depth.astype("<u2", copy=False).tobytes(),
     )
+
+
+def _status_name(status: int) -> str:
+    try:
+        return harvester_pb2.FruitStatus.Name(status).removeprefix("FRUIT_STATUS_").lower()
+    except ValueError:
+        return f"status {status}"
+
+
+def harvester_scene(msg: harvester_pb2.HarvesterProgress) -> SceneUpdate:
+    """The harvester's fruit map in 3D, one entity (``harvester/map``) replaced by each progress message: each
+    fruit a sphere at its base-frame position coloured by status (picked green, failed red, pending yellow,
+    skipped grey) with a label (id, status, views, occlusion; a failure's reason), the current fruit ringed in
+    cyan, and a title with the state, its reason and the counts."""
+    ts = timestamp(msg.header.stamp_ns)
+    base = msg.header.frame_id or BASE_FRAME
+    out = SceneUpdate()
+    ent = out.entities.add(timestamp=ts, frame_id=base, id=f"{HARVESTER_NAMESPACE}/map")
+    state = harvester_pb2.HarvesterState.Name(msg.state).removeprefix("HARVESTER_STATE_").lower()
+    ent.metadata.add(key="state", value=state)
+    ent.metadata.add(key="reason", value=msg.reason)
+    ent.metadata.add(key="run_id", value=str(msg.run_id))
+    centres = []
+    for f in msg.fruits:
+        centre = _vec3(f.position_base_m)
+        if not np.all(np.isfinite(centre)):
+            continue
+        centres.append(centre)
+        radius = float(f.radius_m) if f.radius_m > 0 else DEFAULT_FRUIT_RADIUS_M
+        sphere = ent.spheres.add(color=rgba(FRUIT_STATUS_COLORS.get(f.status, UNKNOWN_LEVEL_COLOR + (0.5,))))
+        _set_position(sphere.pose, centre)
+        sphere.size.x = sphere.size.y = sphere.size.z = 2.0 * radius
+        text = f"#{f.fruit_id} {_status_name(f.status)}"
+        if f.status == harvester_pb2.FRUIT_STATUS_FAILED and f.failure:
+            text += f" ({arm_pb2.FailureReason.Name(f.failure).removeprefix('FAILURE_').lower()})"
+        elif f.detail and f.status == harvester_pb2.FRUIT_STATUS_SKIPPED:
+            text += f" ({f.detail})"
+        occ = f", occ {f.occlusion_estimate:.2f}" if f.occlusion_estimate >= 0 else ""
+        label = ent.texts.add(
+            billboard=True, font_size=11.0, scale_invariant=True, color=rgba((1.0, 1.0, 1.0, 1.0)),
+            text=f"{text}, {f.views} views{occ}",
+        )  # fmt: skip
+        _set_position(label.pose, centre + np.array([0.0, 0.0, radius + 0.015]))
+    if msg.HasField("current") and msg.current.fruit_id:
+        centre = _vec3(msg.current.position_base_m)
+        if np.all(np.isfinite(centre)):
+            radius = float(msg.current.radius_m) if msg.current.radius_m > 0 else DEFAULT_FRUIT_RADIUS_M
+            ring = ent.spheres.add(color=rgba(CURRENT_FRUIT_COLOR, 0.25))
+            _set_position(ring.pose, centre)
+            ring.size.x = ring.size.y = ring.size.z = 2.0 * radius + 0.03
+    counts = f"picked {msg.picked}, failed {msg.failed}, pending {msg.pending}, skipped {msg.skipped}"
+    rate = f", {msg.fruits_per_minute:.2f} fruits/min" if msg.fruits_per_minute > 0 else ""
+    where = np.mean(centres, axis=0) + np.array([0.0, 0.0, 0.15]) if centres else np.array([0.4, 0.0, 0.9])
+    title = ent.texts.add(
+        billboard=True, font_size=14.0, scale_invariant=True, color=rgba((1.0, 1.0, 0.6, 1.0)),
+        text=f"harvester {state} ({msg.reason}): {counts}{rate}",
+    )  # fmt: skip
+    _set_position(title.pose, where)
+    return out
