@@ -4,7 +4,7 @@ Subscribes  harvest/<robot>/localiser/targets (PickingTargets, the newest kept),
             the newest: the robot clock and where the arm stands), arm/state (ArmState: an e-stop faults a run at
             once), arm/result (ArmResult: the final results of the commands this process sent).
 Publishes   harvest/<robot>/arm/command (ArmCommand HOME, MOVE_JOINTS, HARVEST, STOP; each stamped with the
-            robot id and the wall clock at send), harvest/<robot>/harvester/progress (HarvesterProgress, on every
+            robot id and the robot clock at send), harvest/<robot>/harvester/progress (HarvesterProgress, on every
             transition and every progress_period_s).
 Answers     harvest/<robot>/harvester/control (HarvesterControlRequest -> HarvesterControlReply).
 Never       a sim/* key: it runs the same against the simulated and the franka backend.
@@ -26,6 +26,7 @@ from harvest.v1 import arm_pb2, harvester_pb2, health_pb2, targets_pb2
 from harvest_core.joints import JointMessageError, parse_joint_state
 from harvest_core.keys import ARM_FINAL_RESULT, HARVESTER_CONTROL, queryable_key, stream
 from harvest_core.pubsub import decode, encoding_for
+from harvest_core.robot_clock import RobotClock
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import HarvesterConfig
@@ -55,6 +56,7 @@ class ZenohArmPort:
         self._arm_state: tuple[arm_pb2.ArmState, float] | None = None
         self.on_arm_state: Callable[[arm_pb2.ArmState], None] | None = None
         self._commands = node.publisher("arm_command")
+        self._clock = RobotClock(node.session, self.robot)  # commands are stamped on the robot clock, as the arm checks
         result_key = stream("arm_result").key(self.robot)
         self._result_counters = node.counters_for(result_key)
         node.subscriber("arm_result", on_message=self._on_result)
@@ -115,7 +117,7 @@ class ZenohArmPort:
                 self._mine = set(sorted(self._mine)[-2 * KEPT_RESULTS :])
         cmd.header.robot_id = self.robot
         cmd.header.seq = self._seq
-        cmd.header.stamp_ns = time.time_ns()  # the arm refuses an unstamped, stale or future command
+        cmd.header.stamp_ns = self._clock.now_ns(wait_s=1.0)  # the arm refuses an unstamped, stale or future command
         self._commands.put(cmd)
         log.info("sent %s (command %d)", arm_pb2.ArmCommandType.Name(cmd.type), cmd.command_id)
         return cmd.command_id
