@@ -1,6 +1,6 @@
 """Two hosts on loopback, two robots on one network, as deploy/README.md ("Two hosts") says to run them.
 
-For each robot, `harvest launch deploy/launch/sim-two-host.toml --host robot-pc` (sim, localiser, arm) and
+For each robot, `harvest launch deploy/launch/sim-two-host.toml --host robot-pc` (sim, localiser, arm, harvester) and
 `--host edge` (perception) run as separate launchers; panda0's robot PC hosts the router, the three other
 launchers connect to it (`--router-connect`), panda1's with `--robot panda1`. All four start at once (boot order
 is not ours to choose). Frames must cross from each robot PC to its edge box and masks back (the localiser
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from harvest.v1 import camera_pb2, perception_pb2
+from harvest.v1 import camera_pb2, harvester_pb2, perception_pb2
 from harvest_core.session import ZenohSettings, open_session
 from tests.conftest import HARVEST, REPO
 from tests.helpers import free_port, query_health, wait_until
@@ -58,6 +58,23 @@ class RobotCheck:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+
+def _harvester_status(session, robot: str) -> harvester_pb2.HarvesterControlReply:
+    """The status reply of the robot's harvester (the launcher starts it last, after the arm: waited for)."""
+    from harvest_core.keys import HARVESTER_CONTROL, queryable_key
+    from harvest_core.pubsub import decode, encoding_for
+    from tests.helpers import is_alive
+
+    wait_until(lambda: is_alive(session, robot, "harvester"), timeout=120.0, poll=0.5, what=f"{robot}'s harvester")
+    req = harvester_pb2.HarvesterControlRequest(action=harvester_pb2.HARVESTER_ACTION_STATUS, requested_by="tests")
+    enc = encoding_for(harvester_pb2.HarvesterControlRequest)
+    key = queryable_key(robot, HARVESTER_CONTROL)
+    replies = list(session.get(key, payload=req.SerializeToString(), encoding=enc, timeout=10.0))
+    answers = [r.ok for r in replies if r.ok is not None]
+    errors = [r.err.payload.to_string() for r in replies if r.ok is None]
+    assert len(answers) == 1 and not errors, f"{len(answers)} harvesters answered {key} (errors: {errors})"
+    return decode(answers[0].payload.to_bytes(), harvester_pb2.HarvesterControlReply)
 
 
 def test_two_hosts_per_robot_streams_cross_and_robots_stay_apart(tmp_path):
@@ -101,6 +118,9 @@ def test_two_hosts_per_robot_streams_cross_and_robots_stay_apart(tmp_path):
                 "subscribers"
             ]
             assert list(table[f"harvest/{robot}/camera/wrist/rgbd"]["publishers"]) == [f"{robot}/sim"]
+            # the robot PC runs the harvester too: idle (it never starts by itself), answering on its robot's key
+            status = _harvester_status(session, robot)
+            assert status.state == harvester_pb2.HARVESTER_STATE_IDLE and status.header.robot_id == robot, status
         assert all(k.split("/")[1] in ROBOTS for k in table), sorted(table)
         assert check.foreign == []  # no frame or mask under one robot's key names the other
         assert all(check.count.get(f"harvest/{r}/perception/masks", 0) >= MIN_MASKS for r in ROBOTS), check.count
