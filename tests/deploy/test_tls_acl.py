@@ -385,3 +385,82 @@ def test_the_harvester_commands_the_arm_and_answers_its_control_only(certs):
         for s in sessions.values():
             s.close()
         router.close()
+
+
+@pytest.mark.integration
+def test_the_harvester_service_runs_under_its_role(certs, tmp_path):
+    """The real harvester (`harvest run harvester`) with its own certificate behind the ACL router: it comes up
+    (liveliness, health), the operator's control queries get its replies, the viewer's get none, and its
+    progress reaches the viewer. A permission the service needs and the ACL lacks would show here, not on the
+    robot."""
+    import time
+
+    from harvest.v1 import harvester_pb2 as H
+    from harvest_core.keys import HARVESTER_CONTROL, queryable_key, stream
+    from harvest_core.pubsub import decode, encoding_for
+    from tests.conftest import HARVEST, spawn
+    from tests.helpers import is_alive, query_health, wait_until
+
+    endpoint, router = _acl_router(certs)
+    cfg = {
+        "mode": "client",
+        "connect": {"endpoints": [endpoint]},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"link": {"tls": {
+            "root_ca_certificate": str(certs / "ca.pem"),
+            "connect_certificate": str(certs / "harvester.pem"),
+            "connect_private_key": str(certs / "harvester-key.pem"),
+            "enable_mtls": True,
+        }}},
+    }  # fmt: skip
+    (tmp_path / "harvester.json5").write_text(json.dumps(cfg))
+    log = open(tmp_path / "harvester.log", "w+")
+    proc = spawn(HARVEST, "run", "harvester", "--robot", "panda0", "--zenoh-config", str(tmp_path / "harvester.json5"),
+                 stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
+    sessions = {
+        cn: open_session(ZenohSettings(connect=[endpoint], overrides=_tls_overrides(certs, cn)))
+        for cn in ("operator", "viewer")
+    }
+    progress: list = []
+    pr = stream("harvester_progress")
+    sub = sessions["viewer"].declare_subscriber(pr.key("panda0"), lambda s: progress.append(s.payload.to_bytes()))
+
+    def logged() -> str:
+        log.flush()
+        log.seek(0)
+        return log.read()[-3000:]
+
+    def ask(who: str, action: int) -> list:
+        req = H.HarvesterControlRequest(action=action, mode=H.HARVEST_MODE_TREE, requested_by=who)
+        key = queryable_key("panda0", HARVESTER_CONTROL)
+        replies = sessions[who].get(key, payload=req.SerializeToString(),
+                                    encoding=encoding_for(H.HarvesterControlRequest), timeout=2.0)  # fmt: skip
+        return [decode(r.ok.payload.to_bytes(), H.HarvesterControlReply) for r in replies if r.ok is not None]
+
+    try:
+        wait_until(lambda: proc.poll() is None and is_alive(sessions["viewer"], "panda0", "harvester"), timeout=90,
+                   poll=0.5, what=f"the harvester alive under its certificate:\n{logged()}")  # fmt: skip
+        assert query_health(sessions["viewer"], "panda0", "harvester", timeout=5.0) is not None
+        [status] = wait_until(lambda: ask("operator", H.HARVESTER_ACTION_STATUS), timeout=10, what="a status reply")
+        assert status.state == H.HARVESTER_STATE_IDLE
+        [start] = ask("operator", H.HARVESTER_ACTION_START)  # no arm here: refused with the reason
+        assert not start.accepted and start.refusal == H.CONTROL_REFUSAL_ARM_UNAVAILABLE, start
+        assert ask("viewer", H.HARVESTER_ACTION_STATUS) == []  # the viewer cannot reach the control
+        assert ask("viewer", H.HARVESTER_ACTION_STOP) == []
+        n = len(progress)
+        wait_until(lambda: len(progress) > n, timeout=10, what="progress at the viewer")  # every progress_period_s
+        latest = decode(progress[-1], H.HarvesterProgress)
+        assert latest.state == H.HARVESTER_STATE_IDLE
+        time.sleep(0.1)
+        assert proc.poll() is None, logged()
+    finally:
+        sub.undeclare()
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+        for s in sessions.values():
+            s.close()
+        router.close()
