@@ -11,11 +11,14 @@ import numpy as np
 import pytest
 
 from harvest.v1 import targets_pb2
-from harvest_bringup.exposure import DepthView, predicted_exposure, sphere_samples
-from harvest_bringup.fusion import ViewEstimate, fuse
-from harvest_bringup.look import look_reason
 from harvest_bringup.trial_config import DemoConfig, NbvConfig
-from harvest_bringup.views import (
+from harvest_core.camera import PinholeCamera
+from harvest_core.errors import ConfigError
+from harvest_core.robot import T_HAND_CAMERA
+from harvest_harvester.nbv.exposure import DepthView, predicted_exposure, sphere_samples
+from harvest_harvester.nbv.fusion import ViewEstimate, fuse
+from harvest_harvester.nbv.look import look_reason
+from harvest_harvester.nbv.views import (
     ViewCandidate,
     angle_between_deg,
     candidates_around,
@@ -23,9 +26,6 @@ from harvest_bringup.views import (
     look_at,
     t_tcp_camera,
 )
-from harvest_core.camera import PinholeCamera
-from harvest_core.errors import ConfigError
-from harvest_core.robot import T_HAND_CAMERA
 
 CAM = PinholeCamera.from_hfov(160, 120, 65.0)
 FRUIT_C = np.array([0.75, 0.05, 0.55])
@@ -189,8 +189,8 @@ def test_choose_views_orders_by_exposure_keeps_reachable_and_separated():
 
 @pytest.mark.slow
 def test_panda_reach_solves_views_the_arm_can_take_and_refuses_others():
-    from harvest_bringup.views import PandaReach
     from harvest_core.robot import HOME_SEED_RAD
+    from harvest_harvester.nbv.views import PandaReach
 
     reach = PandaReach((0.05, -0.75, 0.15), (0.90, 0.60, 1.00), np.array(HOME_SEED_RAD), ik_restarts=2)
     cands = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])
@@ -291,7 +291,8 @@ def _targets(seq: int, stamp_ns: int, centre, occ: float, quality: float, instan
 
 
 def test_the_look_sends_the_clearest_views_target_with_the_fused_centre():
-    from harvest_bringup.look import LookAgain, LookOutcome, _estimate
+    from harvest_bringup.look import LookAgain, LookOutcome
+    from harvest_harvester.nbv.look import view_estimate as _estimate
 
     look = object.__new__(LookAgain)  # _finish needs only the config: no session here
     look.cfg = NbvConfig()
@@ -346,7 +347,8 @@ def test_a_missing_target_is_expected_on_the_optical_axis_behind_the_canopy():
 
 
 def test_the_command_carries_the_newest_frame_of_the_fused_fruit_and_a_stale_fusion_is_seen():
-    from harvest_bringup.look import LookAgain, LookOutcome, _estimate
+    from harvest_bringup.look import LookAgain, LookOutcome
+    from harvest_harvester.nbv.look import view_estimate as _estimate
 
     class Exp:
         newest: targets_pb2.PickingTargets | None = None
@@ -374,7 +376,7 @@ def test_the_command_carries_the_newest_frame_of_the_fused_fruit_and_a_stale_fus
 
 def test_the_decision_message_carries_candidates_views_and_fusion():
     from harvest.v1 import views_pb2
-    from harvest_bringup.decision import decision_message
+    from harvest_harvester.nbv.decision import decision_message
 
     cands = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])
     for k, c in enumerate(cands):

@@ -43,8 +43,9 @@ from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from harvest_core.robot_clock import RobotClock
+from harvest_harvester.nbv.look import look_reason
 
-from .look import LookAgain, LookOutcome, look_reason
+from .look import LookAgain, LookOutcome
 from .records import DETECTION_IOU, LEVEL_ORDER, TrialRecord, classify
 from .trial_config import NbvConfig
 

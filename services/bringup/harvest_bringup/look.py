@@ -1,14 +1,15 @@
 """A second look before the pick (next-best-view, docs/next-best-view.md): the Zenoh side of it.
 
 When the first view's best target is missing, unsure or highly occluded (:class:`~.trial_config.NbvConfig`),
-:class:`LookAgain` plans camera poses around the expected fruit (``views.py``: candidates, reachability by the
-arm's own IK, limits and workspace box), orders them by the exposure the first depth image predicts
-(``exposure.py``), moves the arm there with ``ARM_COMMAND_MOVE_JOINTS`` (planned, limit-checked and monitored
+:class:`LookAgain` plans camera poses around the expected fruit (harvest_harvester.nbv: ``views``: candidates,
+reachability by the arm's own IK, limits and workspace box), orders them by the exposure the first depth image
+predicts (``exposure``), moves the arm there with ``ARM_COMMAND_MOVE_JOINTS`` (planned, limit-checked and monitored
 by the arm like every motion), takes the localiser's targets from a frame captured after the arm arrived, and
-fuses the fruit's estimates across the views (``fusion.py``). The result is the target the trial then sends
+fuses the fruit's estimates across the views (``fusion``). The result is the target the trial then sends
 with ``ARM_COMMAND_HARVEST``, and one record per view. The decision and the views also go out as
-``harvest.v1.ViewDecision`` on ``experiment/views`` (``decision.py``), when planned and when done, for recordings
-and Foxglove; the robot side never reads them.
+``harvest.v1.ViewDecision`` on ``experiment/views`` (``decision``), when planned and when done, for recordings
+and Foxglove; the robot side never reads them. The
+decision itself is harvest_harvester.nbv.look's, the same as the harvester's looking state.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import functools
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -28,41 +29,38 @@ from harvest_core.keys import stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, PAPER_RPY_RAD, T_HAND_CAMERA
 from harvest_core.transforms import pose_matrix, rpy_matrix, transform_from
+from harvest_harvester.nbv.decision import decision_message
+from harvest_harvester.nbv.exposure import DepthView, predicted_exposure
+from harvest_harvester.nbv.fusion import ViewEstimate, fuse
+from harvest_harvester.nbv.look import (
+    fused_pick_target,
+    look_reason,
+    match_target,
+    plan_views,
+    prior_centre,
+    view_estimate,
+)
+from harvest_harvester.nbv.look import vec as _vec
+from harvest_harvester.nbv.views import PandaReach, ViewCandidate
 
-from .decision import decision_message
-from .exposure import DepthView, predicted_exposure
-from .fusion import ViewEstimate, fuse
 from .trial_config import NbvConfig
-from .views import PandaReach, ViewCandidate, candidates_around, choose_views
-
-if TYPE_CHECKING:
-    from .experiment import HarvestExperiment
 
 log = logging.getLogger(__name__)
 
 
-def look_reason(best: targets_pb2.PickingTarget | None, cfg: NbvConfig) -> str | None:
-    """Why the first view is not enough (``missing``, ``low_score``, ``low_quality``, ``occluded``), or None."""
-    if best is None:
-        return "missing"
-    if best.score < cfg.min_score:
-        return "low_score"
-    if best.quality < cfg.min_quality:
-        return "low_quality"
-    if best.occlusion_estimate > cfg.max_occlusion:
-        return "occluded"
-    return None
+class Session(Protocol):
+    """What the look needs of the experiment's session (HarvestExperiment): the look never imports it."""
 
+    robot: str
+    session: Any
 
-def _vec(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
-
-
-def _estimate(view: int, t: targets_pb2.PickingTarget) -> ViewEstimate | None:
-    if not (t.fruit_radius_m > 0 and t.HasField("centre_base_m")):
-        return None
-    occ = float(t.occlusion_estimate) if t.occlusion_estimate >= 0 else None
-    return ViewEstimate(view, _vec(t.centre_base_m), float(t.fruit_radius_m), occ, float(t.quality), float(t.score))
+    def service_config(self, name: str) -> dict | None: ...
+    def latest_targets(self, after_ns: int) -> targets_pb2.PickingTargets | None: ...
+    def wait_targets_after(self, after_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None: ...
+    def truth_masks(self, seq: int) -> Any: ...
+    def go_home(self, trial: int, timeout_s: float) -> arm_pb2.ArmResult | None: ...
+    def move_joints(self, q: np.ndarray, trial: int) -> int: ...
+    def wait_result(self, command_id: int, timeout_s: float) -> arm_pb2.ArmResult | None: ...
 
 
 def _r(x, nd: int = 4):
@@ -91,7 +89,7 @@ class LookOutcome:
 class LookAgain:
     """Plans, takes and fuses extra views for one trial at a time over the experiment's session."""
 
-    def __init__(self, exp: HarvestExperiment, cfg: NbvConfig, views: int) -> None:
+    def __init__(self, exp: Session, cfg: NbvConfig, views: int) -> None:
         self.exp, self.cfg, self.max_views = exp, cfg, views
         arm = exp.service_config("arm") or {}
         loc = exp.service_config("localiser") or {}
@@ -177,28 +175,10 @@ class LookAgain:
         return first, dv
 
     def _prior_centre(self, dv: DepthView) -> np.ndarray:
-        """No target: the canopy on the optical axis (median depth of the image's middle ninth), one prior
-        radius further in. The experiment's scenes keep the fruit in the first view."""
-        h, w = dv.depth_m.shape
-        mid = dv.depth_m[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3]
-        z = float(np.median(mid[mid > 0])) if np.any(mid > 0) else 0.4
-        p_cam = dv.camera.back_project(np.array([(w - 1) / 2, (h - 1) / 2]), z + self.cfg.prior_radius_m)
-        return dv.t_base_camera[:3, :3] @ p_cam + dv.t_base_camera[:3, 3]
+        return prior_centre(dv, self.cfg.prior_radius_m)
 
     def _match(self, msg, centre: np.ndarray, exact: bool) -> targets_pb2.PickingTarget | None:
-        """The view's target of the expected fruit: the nearest centre within ``match_radius_m``; with only
-        a prior (``exact`` False) the view's best target."""
-        if not msg or not msg.targets:
-            return None
-        if not exact:
-            return msg.targets[0]
-        best, best_d = None, self.cfg.match_radius_m
-        for t in msg.targets:
-            p = _vec(t.centre_base_m) if t.HasField("centre_base_m") else _vec(t.point_base_m)
-            d = float(np.linalg.norm(p - centre))
-            if d <= best_d:
-                best, best_d = t, d
-        return best
+        return match_target(msg, centre, exact, self.cfg.match_radius_m)
 
     def _truth_occlusion(self, msg: targets_pb2.PickingTargets | None) -> float | None:
         """The simulator's occlusion ratio of the fruit in the view's frame (its ground-truth masks, when it
@@ -219,7 +199,7 @@ class LookAgain:
         best = first.targets[0] if first is not None and first.targets else None
         self.stop_frames()
         self._frames.clear()
-        est0 = _estimate(0, best) if best is not None else None
+        est0 = view_estimate(0, best) if best is not None else None
         rec0: dict = {
             "view": 0,
             "outcome": "seen" if best is not None else "no_target",
@@ -243,23 +223,13 @@ class LookAgain:
         centre = est0.centre_m if est0 else self._prior_centre(dv)
         radius = est0.radius_m if est0 else cfg.prior_radius_m
         cam0 = dv.t_base_camera[:3, 3]
-        standoff = cfg.standoff_m or float(np.linalg.norm(centre - cam0))
-        standoff = float(np.clip(standoff, cfg.min_standoff_m, cfg.max_standoff_m))
         rec0.update(self._view_fields(best, est0, predicted_exposure(dv, centre, radius, cam0)))
         rec0["true_occlusion"] = self._truth_occlusion(first)
         rec0["expected_centre_base_m"] = [_r(v) for v in centre]
         found = [(est0, best, first)] if est0 is not None else []
         rec0["fused"] = est0 is not None
-        cands = candidates_around(centre, cam0, standoff, cfg.angles_deg, self.t_hand_camera)
         t_plan = time.perf_counter()
-        chosen = choose_views(
-            cands,
-            self.max_views - 1,
-            lambda c: predicted_exposure(dv, centre, radius, c.camera_position_m),
-            self.reach,
-            dv.t_base_camera[:3, 2],
-            cfg.min_separation_deg,
-        )
+        cands, chosen = plan_views(dv, centre, radius, self.max_views - 1, cfg, self.reach, self.t_hand_camera)
         log.info(
             "looking again (%s): %d of %d candidate views chosen in %.0f ms, predicted exposure %s (first %.2f)",
             reason,
@@ -412,7 +382,7 @@ class LookAgain:
         msg = self.exp.wait_targets_after(result.header.stamp_ns, self.cfg.view_timeout_s)
         rec["true_occlusion"] = self._truth_occlusion(msg)
         tg = self._match(msg, centre, exact)
-        est = _estimate(k, tg) if tg is not None else None
+        est = view_estimate(k, tg) if tg is not None else None
         rec["outcome"] = "seen" if est is not None else "no_target"
         if msg is not None:
             rec["n_targets"] = len(msg.targets)
@@ -425,11 +395,7 @@ class LookAgain:
         fused = fuse([f[0] for f in found], self.cfg.agree_m)
         by_view = {f[0].view: f for f in found}
         _, tg, msg = by_view[fused.source_view]
-        target = targets_pb2.PickingTarget()
-        target.CopyFrom(tg)
-        target.centre_base_m.x, target.centre_base_m.y, target.centre_base_m.z = map(float, fused.centre_m)
-        target.fruit_radius_m = float(fused.radius_m)
-        out.target, out.targets = target, msg
+        out.target, out.targets = fused_pick_target(tg, fused), msg
         out.stamp_ns = max(by_view[v][2].header.stamp_ns for v in fused.views_used)
         out.source_view = fused.source_view
         out.fused_views = list(fused.views_used)
