@@ -58,6 +58,36 @@ def _default_look_offsets() -> list[ScanPose]:
 
 
 @dataclass
+class NbvLookConfig:
+    """The looking state's next-best-view planner (docs/next-best-view.md), used when the ``nbv`` extra
+    (harvest-arm: the arm's IK for the views' reachability) is installed and ``planner`` is true; else the
+    looking state takes the fixed ``look_offsets``."""
+
+    planner: bool = True  # plan the views around the fruit (False: the fixed look_offsets)
+    angles_deg: list[float] = field(default_factory=lambda: [25.0, 40.0])  # turns of the viewing direction
+    standoff_m: float = 0.0  # camera-to-fruit-centre distance of the views (0: the first view's, clamped)
+    min_standoff_m: float = 0.25
+    max_standoff_m: float = 0.55
+    min_separation_deg: float = 15.0  # views at least this far apart in direction (and from the first view)
+    agree_m: float = 0.025  # views whose centres agree this closely are fused; the others are left out
+    prior_radius_m: float = 0.04  # the fruit's radius where no view fitted one
+    camera_id: str = "wrist"  # the camera whose depth image predicts the views' exposure
+
+    def validate(self) -> None:
+        if not self.angles_deg or not all(0.0 < a < 90.0 for a in self.angles_deg):
+            raise ConfigError("nbv.angles_deg", f"{list(self.angles_deg)} must be non-empty, each in (0, 90)")
+        if self.standoff_m < 0:
+            raise ConfigError("nbv.standoff_m", f"must be >= 0, got {self.standoff_m}")
+        if not 0 < self.min_standoff_m <= self.max_standoff_m:
+            raise ConfigError("nbv.max_standoff_m", "must be >= nbv.min_standoff_m > 0")
+        for name in ("min_separation_deg", "agree_m", "prior_radius_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"nbv.{name}", f"must be > 0, got {getattr(self, name)}")
+        if not self.camera_id or "/" in self.camera_id:
+            raise ConfigError("nbv.camera_id", f"'{self.camera_id}' must be a non-empty word")
+
+
+@dataclass
 class HarvesterConfig(ServiceConfig):
     poses: list[ScanPose] = field(default_factory=_default_poses)
     scan: list[str] = field(default_factory=lambda: [HOME])  # the poses a start without scan_poses visits
@@ -78,6 +108,7 @@ class HarvesterConfig(ServiceConfig):
     clock_tolerance_s: float = 0.5  # targets stamped further ahead of the robot clock are ignored
     max_targets_per_view: int = 64  # targets of one message merged at most (a flood cannot grow the map)
     continuous_rest_s: float = 5.0  # continuous mode: wait this long after a pass that found nothing
+    nbv: NbvLookConfig = field(default_factory=NbvLookConfig)  # the looking state's planner
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -123,6 +154,7 @@ class HarvesterConfig(ServiceConfig):
         ):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, "must be > 0")
+        self.nbv.validate()
 
     def pose(self, name: str) -> ScanPose | None:
         return next((p for p in self.poses if p.name == name), None)

@@ -9,7 +9,11 @@ arrived (never older ones), merges them into the fruit map, and picks the pendin
 occluded first, re-observing after each pick; a view with no target (or no pending fruit) moves the scan on.
 After the scan it rescans (``rescans`` times), then the run is done and fruit never picked are skipped. With
 ``views`` > 1 a fruit more occluded than ``max_occlusion`` is looked at from up to ``views - 1`` extra poses
-(offsets of the pose it was seen from) and its estimate fused before the pick.
+and its estimate fused before the pick. With a :class:`~.nbv.planner.ViewPlanner` (the ``nbv`` extra) the poses
+are next-best views: candidates around the fruit, ordered by the exposure the depth image of the view it was
+seen in predicts, reachable by the arm's IK; the fruit's views are fused (``nbv.fusion``) and each decision goes
+out as a ``ViewDecision`` (``on_decision``). Without a planner, or without that depth image, they are the fixed
+``look_offsets`` of the pose it was seen from.
 
 Safety: pause sends nothing new (the arm finishes the primitive in progress); stop halts the arm (STOP) and
 sends it home; an e-stop of the arm (its state, or a result refused/failed with FAILURE_ESTOP) puts the
@@ -25,17 +29,24 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
+from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2, views_pb2
 from harvest_core.robot import BASE_FRAME
 
 from .config import HarvesterConfig, ScanPose
 from .control import MODE_PROTO, Refusal, StartPlan, action_of, check_start
 from .fruitmap import Fruit, FruitMap, Observation, Status
 from .machine import RUNNING, WORKING, State, StateMachine, Transition
+from .nbv.decision import decision_message
+from .nbv.exposure import DepthView, predicted_exposure
+from .nbv.fusion import FusedEstimate, ViewEstimate
+from .nbv.planner import fuse_estimates
+
+if TYPE_CHECKING:
+    from .nbv.planner import ViewPlanner
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +86,19 @@ class ArmPort(Protocol):
         ...
 
 
+class DepthPort(Protocol):
+    """What the planned look needs besides :class:`ArmPort` (the service's port has it; a port without it looks
+    with the fixed offsets)."""
+
+    def watch_frames(self, on: bool) -> None:
+        """Keep the newest frames' depth images (on) or drop them and stop receiving (off)."""
+        ...
+
+    def depth_view(self, msg: targets_pb2.PickingTargets) -> DepthView | None:
+        """The depth image and camera pose of the frame ``msg``'s targets came from, None when not kept."""
+        ...
+
+
 class _Abort(Exception):
     def __init__(self, kind: str, reason: str) -> None:  # kind: stop | fault
         super().__init__(reason)
@@ -104,21 +128,46 @@ def observation_of(t: targets_pb2.PickingTarget, view: int, stamp_ns: int) -> Ob
     return Observation(centre, radius, occ, float(t.quality), float(t.score), view, stamp_ns)
 
 
-def fused_target(t: targets_pb2.PickingTarget, fruit: Fruit) -> targets_pb2.PickingTarget:
-    """``t`` (the fresh observation) moved to the fruit's fused estimate: the arm aims at the fused centre."""
+def estimates_of(fruit: Fruit) -> list[ViewEstimate]:
+    """The fruit's observations as the views' estimates for ``nbv.fusion``."""
+    return [ViewEstimate(o.view, o.centre_m, o.radius_m, o.occlusion, o.quality, o.score) for o in fruit.observations]
+
+
+def fused_target(
+    t: targets_pb2.PickingTarget, fruit: Fruit, fused: FusedEstimate | None = None
+) -> targets_pb2.PickingTarget:
+    """``t`` (the fresh observation) moved to the fruit's fused estimate: the arm aims at the fused centre (the
+    map's weighted mean, or ``fused``: the views that agree, after a planned look)."""
     out = targets_pb2.PickingTarget()
     out.CopyFrom(t)
     if len(fruit.observations) < 2 or not (t.fruit_radius_m > 0 and t.HasField("centre_base_m")):
         return out
-    c = fruit.centre_m
+    c = fruit.centre_m if fused is None else np.asarray(fused.centre_m, dtype=float)
     delta = c - np.array([t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z])
     out.centre_base_m.x, out.centre_base_m.y, out.centre_base_m.z = (float(v) for v in c)
     out.point_base_m.x += float(delta[0])
     out.point_base_m.y += float(delta[1])
     out.point_base_m.z += float(delta[2])
-    if fruit.radius_m > 0:
-        out.fruit_radius_m = fruit.radius_m
+    radius = fruit.radius_m if fused is None else fused.radius_m
+    if radius > 0:
+        out.fruit_radius_m = radius
     return out
+
+
+def _r(x, nd: int = 4):
+    return None if x is None else round(float(x), nd)
+
+
+def _target_fields(t: targets_pb2.PickingTarget | None) -> dict:
+    """A view's record (the ViewDecision's view entry) of the target it saw of the fruit."""
+    if t is None:
+        return {}
+    occ = t.occlusion_estimate
+    d: dict = {"score": _r(t.score, 3), "occlusion_estimate": _r(occ, 3) if 0.0 <= occ <= 1.0 else None}
+    if t.fruit_radius_m > 0 and t.HasField("centre_base_m"):
+        d["radius_m"] = _r(t.fruit_radius_m)
+        d["centre_base_m"] = [_r(v) for v in (t.centre_base_m.x, t.centre_base_m.y, t.centre_base_m.z)]
+    return d
 
 
 class Harvester:
@@ -127,10 +176,20 @@ class Harvester:
         cfg: HarvesterConfig,
         port: ArmPort,
         on_progress: Callable[[harvester_pb2.HarvesterProgress], None] | None = None,
+        planner: Callable[[], ViewPlanner | None] | None = None,
+        on_decision: Callable[[views_pb2.ViewDecision], None] | None = None,
     ) -> None:
+        """``planner``: builds the next-best-view planner at the first run that looks (None: fixed offsets; it
+        returning None or raising: fixed offsets, said in the log). ``on_decision``: each ViewDecision."""
         self.cfg = cfg
         self.port = port
         self.on_progress = on_progress
+        self.on_decision = on_decision
+        self._planner_factory = planner
+        self._planner: ViewPlanner | None = None
+        self._planner_tried = False
+        self._looks = 0  # ViewDecisions of this process: their trial number
+        self._looked: set[int] = set()  # fruit ids of this run fused after a planned look
         self.machine = StateMachine(on_transition=self._on_transition)
         self._lock = threading.RLock()
         self._wake = threading.Event()
@@ -220,7 +279,7 @@ class Harvester:
         self.run_id = self._next_run_id = self._next_run_id + 1
         self.map = FruitMap(self.cfg.merge_radius_m, self.cfg.max_attempts)
         self.picks, self.current, self.scan_pass, self.scan_pose, self.waiting_for = [], None, 0, "", ""
-        self._abort, self._paused, self._views = None, False, {}
+        self._abort, self._paused, self._views, self._looked = None, False, {}, set()
         self._started_mono, self._ended_mono = time.monotonic(), None
         limit = f", at most {plan.max_picks} picks" if plan.max_picks else ""
         self.machine.go(
@@ -358,7 +417,13 @@ class Harvester:
         return r
 
     def _run(self, plan: StartPlan) -> None:
+        watching = False
         try:
+            planner = self._get_planner() if plan.views > 1 else None
+            watch = getattr(self.port, "watch_frames", None)
+            if planner is not None and watch is not None:
+                watch(True)  # the depth images of the views the fruit are seen in: only while a run may look
+                watching = True
             self._harvest(plan)
             with self._lock:
                 self._ended_mono = time.monotonic()
@@ -374,7 +439,23 @@ class Harvester:
             log.exception("harvest run %d crashed", self.run_id)
             self._fault(f"internal error: {type(exc).__name__}: {exc}")
         finally:
+            if watching:
+                try:
+                    self.port.watch_frames(False)  # type: ignore[attr-defined]
+                except Exception:
+                    log.debug("closing the frames subscriber failed", exc_info=True)
             self._publish()
+
+    def _get_planner(self) -> ViewPlanner | None:
+        if not self._planner_tried and self._planner_factory is not None and self.cfg.nbv.planner:
+            self._planner_tried = True
+            try:
+                self._planner = self._planner_factory()
+            except Exception as exc:  # no IK (the nbv extra missing) or no model: looks take the fixed offsets
+                log.warning("next-best-view planner unavailable (%s): looks take the fixed look_offsets", exc)
+            if self._planner is not None:
+                log.info("looks are planned (next-best-view): candidates around the fruit, reachable by the arm's IK")
+        return self._planner if self.cfg.nbv.planner else None
 
     def _go_home_after_stop(self, reason: str) -> None:
         self.current = None
@@ -591,7 +672,8 @@ class Harvester:
             occ = fruit.occlusion
             if plan.views > 1 and fruit.views < plan.views and (occ is None or occ > self.cfg.max_occlusion):
                 t_look = time.monotonic()
-                self._look(fruit, pose, pose_q, plan.views)
+                if not self._look_planned(fruit, pose, msg, seen[fruit.fruit_id], plan.views):
+                    self._look(fruit, pose, pose_q, plan.views)
                 look_s = time.monotonic() - t_look
                 back = self._move(pose, pose_q if not pose.is_home else None)
                 if back is None:
@@ -632,6 +714,120 @@ class Harvester:
             msg = self._wait_targets(r.header.stamp_ns, off.name)
             self._observe(msg, f"{pose.name}+{off.name}")
 
+    def _look_planned(
+        self,
+        fruit: Fruit,
+        pose: ScanPose,
+        msg: targets_pb2.PickingTargets,
+        target: targets_pb2.PickingTarget,
+        views: int,
+    ) -> bool:
+        """Next-best views of ``fruit`` (seen in ``msg`` from ``pose``); False when they cannot be planned (no
+        planner, no depth image of ``msg``'s frame): the caller looks with the fixed offsets then."""
+        planner = self._planner if self.cfg.nbv.planner else None
+        depth_of = getattr(self.port, "depth_view", None)
+        if planner is None or depth_of is None:
+            return False
+        dv = depth_of(msg)
+        if dv is None:
+            log.info(
+                "fruit %d: no depth image of its frame (seq %d): fixed look offsets", fruit.fruit_id, msg.header.seq
+            )
+            return False
+        nb = self.cfg.nbv
+        centre = fruit.centre_m
+        radius = fruit.radius_m or nb.prior_radius_m
+        occ = target.occlusion_estimate
+        reason = "occluded" if 0.0 <= occ <= 1.0 else "occlusion_unknown"
+        self._enter(State.LOOKING, f"fruit {fruit.fruit_id}: planning views ({reason})")
+        cam0 = dv.t_base_camera[:3, 3]
+        rec0: dict = {"view": 0, "outcome": "seen", **_target_fields(target)}
+        rec0["predicted_exposure"] = _r(predicted_exposure(dv, centre, radius, cam0), 3)
+        cands, chosen = [], []
+        if planner.inside(centre):
+            t_plan = time.perf_counter()
+            cands, chosen = planner.plan(dv, centre, radius, views - fruit.views)
+            log.info(
+                "fruit %d (%s): %d of %d candidate views chosen in %.0f ms, predicted exposure %s (first %.2f)",
+                fruit.fruit_id,
+                reason,
+                len(chosen),
+                len(cands),
+                1000 * (time.perf_counter() - t_plan),
+                [round(c.exposure or 0.0, 2) for c in chosen],
+                rec0["predicted_exposure"] or 0.0,
+            )
+        else:
+            rec0["detail"] = "the fruit is outside the arm's workspace box: no views planned"
+        self._looks += 1
+        decision = dict(
+            robot=self.cfg.robot_id,
+            trial=self._looks,
+            stamp_ns=msg.header.stamp_ns,
+            reason=reason,
+            expected_centre_m=centre,
+            expected_radius_m=radius,
+            prior=False,
+            candidates=cands,
+            chosen=chosen,
+        )
+        records: list[tuple[dict, np.ndarray | None]] = [(rec0, dv.t_base_camera)]
+        record_of = {self._views[pose.name]: 0} if pose.name in self._views else {}  # map view id -> record
+        t0 = time.monotonic()
+        self._decide(decision_message(**decision, views=records))
+        for k, cand in enumerate(chosen, start=1):
+            if fruit.views >= views:
+                break
+            self._enter(
+                State.LOOKING,
+                f"fruit {fruit.fruit_id}: view {fruit.views + 1} of {views} (turned {cand.yaw_deg:g} deg yaw, "
+                f"{cand.pitch_deg:g} deg pitch; predicted exposure {cand.exposure or 0.0:.2f})",
+            )
+            rec: dict = {"view": k, "predicted_exposure": _r(cand.exposure, 3)}
+            records.append((rec, cand.t_base_camera))
+            name = f"view-{k}"
+            t_move = time.monotonic()
+            r = self._move(ScanPose(name), cand.q)
+            rec["move_s"] = _r(time.monotonic() - t_move, 3)
+            if r is None:
+                rec["outcome"], rec["detail"] = "move_failed", "the arm did not get there"
+                continue
+            m = self._wait_targets(r.header.stamp_ns, name)
+            label = f"{pose.name}/fruit-{fruit.fruit_id}/{name}"
+            seen = self._observe(m, label)
+            record_of[self._views[label]] = k
+            tg = seen.get(fruit.fruit_id)
+            rec["outcome"] = "seen" if tg is not None else "no_target"
+            rec.update(_target_fields(tg))
+            if tg is not None and 0.0 <= tg.occlusion_estimate <= self.cfg.max_occlusion:
+                break  # clear enough from here
+        with self._lock:
+            fused = fuse_estimates(estimates_of(fruit), nb.agree_m)
+            if fused is not None:
+                self._looked.add(fruit.fruit_id)
+        self._decide(
+            decision_message(
+                **decision,
+                views=records,
+                done=True,
+                fused_centre_m=None if fused is None else fused.centre_m,
+                fused_radius_m=0.0 if fused is None else fused.radius_m,
+                source_view=None if fused is None else record_of.get(fused.source_view, -1),
+                fused_views=() if fused is None else [record_of[v] for v in fused.views_used if v in record_of],
+                spread_mm=None if fused is None else round(1000 * fused.spread_m, 2),
+                look_s=time.monotonic() - t0,
+            )
+        )
+        return True
+
+    def _decide(self, msg: views_pb2.ViewDecision) -> None:
+        if self.on_decision is None:
+            return
+        try:
+            self.on_decision(msg)
+        except Exception:  # the record for viewers must never cost the run
+            log.exception("publishing view decision %d failed", msg.trial)
+
     def _pick(
         self, fruit: Fruit, target: targets_pb2.PickingTarget, msg: targets_pb2.PickingTargets, look_s: float
     ) -> arm_pb2.ArmResult:
@@ -644,7 +840,11 @@ class Harvester:
         )
         self._checkpoint()
         cmd = arm_pb2.ArmCommand(type=arm_pb2.ARM_COMMAND_HARVEST)
-        cmd.target.CopyFrom(fused_target(target, fruit))
+        fused = None
+        if fruit.fruit_id in self._looked:
+            with self._lock:
+                fused = fuse_estimates(estimates_of(fruit), self.cfg.nbv.agree_m)
+        cmd.target.CopyFrom(fused_target(target, fruit, fused))
         cmd.target_stamp_ns = msg.header.stamp_ns
         cmd.target_ttl_ns = msg.ttl_ns
         t0 = time.monotonic()

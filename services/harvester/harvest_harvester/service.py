@@ -2,10 +2,13 @@
 
 Subscribes  harvest/<robot>/localiser/targets (PickingTargets, the newest kept), arm/joint_state (JointState,
             the newest: the robot clock and where the arm stands), arm/state (ArmState: an e-stop faults a run at
-            once), arm/result (ArmResult: the final results of the commands this process sent).
+            once), arm/result (ArmResult: the final results of the commands this process sent),
+            camera/<nbv.camera_id>/rgbd (RgbdFrame: depth only, kept by seq; only during a run that may look, with
+            the next-best-view planner).
 Publishes   harvest/<robot>/arm/command (ArmCommand HOME, MOVE_JOINTS, HARVEST, STOP; each stamped with the
             robot id and the wall clock at send), harvest/<robot>/harvester/progress (HarvesterProgress, on every
-            transition and every progress_period_s).
+            transition and every progress_period_s), harvest/<robot>/experiment/views (ViewDecision: each planned
+            look, when planned and when done).
 Answers     harvest/<robot>/harvester/control (HarvesterControlRequest -> HarvesterControlReply).
 Never       a sim/* key: it runs the same against the simulated and the franka backend.
 Counts      per stream on the health queryable; joint states: bad_joint_state, wrong_robot; results of other
@@ -14,6 +17,7 @@ Counts      per stream on the health queryable; joint states: bad_joint_state, w
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -23,17 +27,24 @@ from collections.abc import Callable
 import numpy as np
 
 from harvest.v1 import arm_pb2, harvester_pb2, health_pb2, targets_pb2
+from harvest_core.camera import PinholeCamera
+from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.joints import JointMessageError, parse_joint_state
-from harvest_core.keys import ARM_FINAL_RESULT, HARVESTER_CONTROL, queryable_key, stream
-from harvest_core.pubsub import decode, encoding_for
+from harvest_core.keys import ARM_FINAL_RESULT, HARVESTER_CONTROL, config_key, queryable_key, stream
+from harvest_core.pubsub import TypedSubscriber, decode, encoding_for
 from harvest_core.service import ServiceNode, ServiceSpec
+from harvest_core.transforms import pose_matrix
 
 from .config import HarvesterConfig
 from .core import FINAL, Harvester
 from .machine import State
+from .nbv import reach_available
+from .nbv.exposure import DepthView
+from .nbv.planner import ViewPlanner
 
 log = logging.getLogger(__name__)
 KEPT_RESULTS = 256
+KEPT_FRAMES = 30  # depth images kept by seq: the targets of a frame come a few frames after it
 # Command ids apart from the experiment's (seconds-based, < 1e9) and `harvest estop`'s (1e9..2e9): the
 # milliseconds of the wall clock at start, shifted, so that a restarted harvester never reuses an id.
 ID_BASE = 1 << 52
@@ -42,8 +53,11 @@ ID_BASE = 1 << 52
 class ZenohArmPort:
     """:class:`~harvest_harvester.core.ArmPort` over the contract streams of one robot."""
 
-    def __init__(self, node: ServiceNode) -> None:
+    def __init__(self, node: ServiceNode, camera_id: str = "wrist") -> None:
         self.node = node
+        self._frames_key = stream("rgbd").key(node.robot, camera_id)
+        self._frames: OrderedDict[int, RgbdFrameView] = OrderedDict()
+        self._frames_sub: TypedSubscriber | None = None
         self.robot = node.robot
         self._lock = threading.Lock()
         self._next_id = ID_BASE + (time.time_ns() // 1_000_000 % (1 << 40)) * 16
@@ -104,6 +118,45 @@ class ZenohArmPort:
         if self.on_arm_state is not None:
             self.on_arm_state(item.message)
 
+    def _on_frame(self, item) -> None:
+        m = item.message.without_rgb()  # the look reads the depth only
+        with self._lock:
+            self._frames[m.header.seq] = m
+            while len(self._frames) > KEPT_FRAMES:
+                self._frames.popitem(last=False)
+
+    # ---- DepthPort --------------------------------------------------------------------------------------------
+    def watch_frames(self, on: bool) -> None:
+        """Frames only while a run may look: one more subscriber of the 1.5 MB frames costs the router and the
+        machine CPU that the robot side needs (docs/experiment.md)."""
+        if on and self._frames_sub is None:
+            rg = stream("rgbd")
+            self._frames_sub = TypedSubscriber(
+                self.node.session,
+                self._frames_key,
+                rg.message,
+                rg.delivery,
+                on_message=self._on_frame,
+                decoder=RgbdFrameView.parse,
+            )
+        elif not on and self._frames_sub is not None:
+            self._frames_sub.close()
+            self._frames_sub = None
+            with self._lock:
+                self._frames.clear()
+
+    def depth_view(self, msg: targets_pb2.PickingTargets) -> DepthView | None:
+        with self._lock:
+            frame = self._frames.get(msg.header.seq)
+        if frame is None or not msg.HasField("camera_pose_base"):
+            return None
+        try:
+            cam = PinholeCamera.from_msg(frame.intrinsics)  # type: ignore[attr-defined]
+            return DepthView.from_mm(decode_depth(frame), cam, pose_matrix(msg.camera_pose_base))  # type: ignore[arg-type]
+        except Exception:  # a malformed frame: no planned look from it
+            log.warning("frame %d: no usable depth image", msg.header.seq, exc_info=True)
+            return None
+
     # ---- ArmPort ----------------------------------------------------------------------------------------------
     def send(self, cmd: arm_pb2.ArmCommand) -> int:
         with self._lock:
@@ -162,10 +215,39 @@ class ZenohArmPort:
             return self._arm_state[0], time.monotonic() - self._arm_state[1]
 
 
+def _service_config(node: ServiceNode, service: str, timeout_s: float = 5.0) -> dict | None:
+    try:
+        for reply in node.session.get(config_key(node.robot, service), timeout=timeout_s):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_string())
+    except Exception:  # no answer is the same as a failed query: the defaults
+        log.debug("config query of %s failed", service, exc_info=True)
+    return None
+
+
+def planner_factory(node: ServiceNode, cfg: HarvesterConfig) -> Callable[[], ViewPlanner | None] | None:
+    """The next-best-view planner of the looking state, built at the first run that looks (the arm answers its
+    config then); None without the ``nbv`` extra (harvest-arm) or with ``nbv.planner`` off: fixed offsets."""
+    if not cfg.nbv.planner:
+        return None
+    if not reach_available():
+        log.info("no harvest-arm (the harvester's nbv extra): looks take the fixed look_offsets")
+        return None
+
+    def build() -> ViewPlanner:
+        arm = _service_config(node, "arm")
+        if arm is None:
+            log.warning("the arm did not answer its config query: the views use the default workspace box")
+        return ViewPlanner.from_configs(cfg.nbv, arm, _service_config(node, "localiser"))
+
+    return build
+
+
 def run(node: ServiceNode, cfg: HarvesterConfig) -> None:
-    port = ZenohArmPort(node)
+    port = ZenohArmPort(node, cfg.nbv.camera_id)
     progress = node.publisher("harvester_progress")
-    harvester = Harvester(cfg, port, progress.put)
+    decisions = node.publisher("views")
+    harvester = Harvester(cfg, port, progress.put, planner_factory(node, cfg), decisions.put)
     port.on_arm_state = harvester.on_arm_state
     node.queryable(
         queryable_key(node.robot, HARVESTER_CONTROL),
