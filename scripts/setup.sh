@@ -45,7 +45,7 @@ if [ "$MODE" = full ]; then
   DEV=(-r requirements/dev.txt)
 fi
 PKGS=(-e services/core -e "$PERCEPTION" -e services/localiser -e "$ARM" -e services/sim
-  -e "services/record[kinematics,live]" -e "services/bringup[eval]" -e "$CAMERA" -e services/harvester "${DEV[@]}")
+  -e "services/record[kinematics,live]" -e "services/bringup[eval]" -e "$CAMERA" -e "services/harvester[nbv]" "${DEV[@]}")
 log "installing services (editable), $MODE"
 $PIP install -q $C "${PKGS[@]}"
 if [ "$MODE" = full ] && ! "$VENV/bin/python" -c "import torch, torchvision, ultralytics" 2>/dev/null; then

@@ -60,7 +60,7 @@ TRANSIENT_FAILURES = frozenset({arm_pb2.FAILURE_NO_ROBOT_STATE, arm_pb2.FAILURE_
 
 class ArmPort(Protocol):
     def send(self, cmd: arm_pb2.ArmCommand) -> int:
-        """Stamp (robot id, wall-clock stamp_ns, command id) and send ``cmd``; its command id."""
+        """Stamp (robot id, stamp_ns on the robot clock, command id) and send ``cmd``; its command id."""
         ...
 
     def final_result(self, command_id: int) -> arm_pb2.ArmResult | None:

@@ -50,6 +50,13 @@ KEPT_FRAMES = 30  # depth images kept by seq: the targets of a frame come a few 
 ID_BASE = 1 << 52
 
 
+def robot_clock_estimate(stamp_ns: int, arrived_mono_s: float, now_mono_s: float) -> int:
+    """The robot clock at ``now_mono_s`` from a joint state stamped ``stamp_ns`` that arrived at ``arrived_mono_s``."""
+    if stamp_ns <= 0:
+        return 0
+    return int(stamp_ns + max(now_mono_s - arrived_mono_s, 0.0) * 1e9)
+
+
 class ZenohArmPort:
     """:class:`~harvest_harvester.core.ArmPort` over the contract streams of one robot."""
 
@@ -65,7 +72,7 @@ class ZenohArmPort:
         self._mine: set[int] = set()
         self._finals: OrderedDict[int, arm_pb2.ArmResult] = OrderedDict()
         self._targets: targets_pb2.PickingTargets | None = None
-        self._joints: tuple[np.ndarray, int] | None = None
+        self._joints: tuple[np.ndarray, int, float] | None = None  # position, stamp (robot clock), arrival
         self._arm_state: tuple[arm_pb2.ArmState, float] | None = None
         self.on_arm_state: Callable[[arm_pb2.ArmState], None] | None = None
         self._commands = node.publisher("arm_command")
@@ -108,7 +115,7 @@ class ZenohArmPort:
             self._js_counters.on_dropped("bad_joint_state")
             return
         with self._lock:
-            self._joints = (js.position_rad, js.stamp_ns)
+            self._joints = (js.position_rad, js.stamp_ns, time.monotonic())
         self._js_counters.on_processed()
 
     def _on_arm_state(self, item) -> None:
@@ -168,10 +175,21 @@ class ZenohArmPort:
                 self._mine = set(sorted(self._mine)[-2 * KEPT_RESULTS :])
         cmd.header.robot_id = self.robot
         cmd.header.seq = self._seq
-        cmd.header.stamp_ns = time.time_ns()  # the arm refuses an unstamped, stale or future command
+        # on the robot clock: the arm refuses an unstamped, stale or future command (the simulator's clock is not
+        # the wall clock); 0 without a joint state (refused as unstamped: no robot to command)
+        cmd.header.stamp_ns = self.robot_clock_ns()
         self._commands.put(cmd)
         log.info("sent %s (command %d)", arm_pb2.ArmCommandType.Name(cmd.type), cmd.command_id)
         return cmd.command_id
+
+    def robot_clock_ns(self) -> int:
+        """The robot clock now: the newest joint state's stamp plus the time since it arrived (RobotClock's
+        estimate, harvest_core.robot_clock)."""
+        with self._lock:
+            if self._joints is None:
+                return 0
+            _, stamp, arrived = self._joints
+        return robot_clock_estimate(stamp, arrived, time.monotonic())
 
     def final_result(self, command_id: int) -> arm_pb2.ArmResult | None:
         with self._lock:
