@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+import pytest
 
 from harvest.v1 import targets_pb2
 from harvest_bringup.tree import TreeResult, choose, summary_markdown
+from harvest_core.errors import ConfigError
 
 
 def targets(*specs) -> targets_pb2.PickingTargets:
@@ -100,6 +102,7 @@ class _FakeStack:
         from harvest.v1 import sim_pb2
 
         gt = sim_pb2.GroundTruth()
+        gt.header.stamp_ns = self.now_ns
         for i in range(4):
             gt.fruits.add(fruit_id=i, in_basket=i < self.in_basket)
         return gt
@@ -113,3 +116,71 @@ def test_tree_run_picks_every_fruit_once_and_never_retries_a_failed_one():
     assert (res.n_fruits, res.n_in_view, res.n_picked, res.attempts) == (4, 4, 3, 4)
     assert res.failures == ["FAILURE_GRIPPER"] and stack.commands.count(0.65) == 1
     assert res.share_picked == 0.75 and abs(res.sim_s - 40.0) < 1e-3
+
+
+class _FakeHarvester:
+    """The harvester's control and progress as HarvesterTree sees them: refuses the first start (the arm's
+    deadman tripped by the reset), then runs the tree: 3 picked, one FAILURE_GRIPPER."""
+
+    def __init__(self, stack):
+        self.stack = stack
+        self.requests = []
+        self.progress = None
+
+    def control(self, req, timeout_s=10.0):
+        from harvest.v1 import arm_pb2
+        from harvest.v1 import harvester_pb2 as H
+
+        self.requests.append(req)
+        if len(self.requests) == 1:
+            return H.HarvesterControlReply(accepted=False, refusal=H.CONTROL_REFUSAL_ARM_FAULT, reason="deadman")
+        p = H.HarvesterProgress(run_id=7, state=H.HARVESTER_STATE_DONE, reason="the scan found nothing more")
+        for ok in (True, False, True, True):
+            p.picks.add(succeeded=ok, failure=0 if ok else arm_pb2.FAILURE_GRIPPER)
+        self.stack.in_basket, self.stack.now_ns = 3, self.stack.now_ns + 40_000_000_000
+        self.progress = p
+        return H.HarvesterControlReply(accepted=True, run_id=7, state=H.HARVESTER_STATE_SCANNING)
+
+    def newest(self):
+        return self.progress
+
+
+def test_run_tree_through_the_harvester_resets_starts_a_tree_run_waits_for_done_and_scores():
+    from harvest.v1 import harvester_pb2 as H
+    from harvest_bringup.tree import HarvesterTree
+
+    stack = _FakeStack([0.60, 0.65, 0.70, 0.75], miss_x=0.65)
+    harvester = _FakeHarvester(stack)
+    res = HarvesterTree(stack, harvester, views=3).run(seed=1, n_fruits=4, run_timeout_s=5.0)
+    start = harvester.requests[-1]
+    assert len(harvester.requests) == 2  # the refusal of a passing arm fault is retried
+    assert (start.action, start.mode, start.views) == (H.HARVESTER_ACTION_START, H.HARVEST_MODE_TREE, 3)
+    assert stack.commands == []  # bringup sent no HARVEST itself
+    assert (res.n_fruits, res.n_in_view, res.n_picked, res.attempts) == (4, 4, 3, 4)
+    assert res.failures == ["FAILURE_GRIPPER"] and abs(res.sim_s - 40.0) < 1e-3
+
+
+def test_run_tree_through_the_harvester_says_why_it_could_not_start():
+    from harvest.v1 import harvester_pb2 as H
+    from harvest_bringup.experiment import ExperimentError
+    from harvest_bringup.tree import HarvesterTree
+
+    class Refuses:
+        def control(self, req, timeout_s=10.0):
+            return H.HarvesterControlReply(accepted=False, refusal=H.CONTROL_REFUSAL_ARM_ESTOPPED, reason="e-stopped")
+
+        def newest(self):
+            return None
+
+    with pytest.raises(ExperimentError, match="e-stopped"):
+        HarvesterTree(_FakeStack([0.6], miss_x=9.0), Refuses()).run(seed=1, n_fruits=1)
+
+
+def test_run_tree_driver_flags_are_checked():
+    from harvest_bringup.trial_config import TreeConfig
+
+    assert TreeConfig(perception="oracle").driver == "harvester"
+    with pytest.raises(ConfigError, match="driver"):
+        TreeConfig(perception="oracle", driver="robot")
+    with pytest.raises(ConfigError, match="views"):
+        TreeConfig(perception="oracle", driver="direct", views=3)

@@ -188,8 +188,12 @@ def test_a_perception_outage_waits_with_a_reason_and_picks_nothing_stale(stack):
 
 
 def test_views_three_looks_at_the_occluded_fruit_before_its_pick(stack):
-    from harvest.v1 import sim_pb2
+    from harvest.v1 import sim_pb2, views_pb2
+    from harvest_core.keys import stream
+    from harvest_core.pubsub import TypedSubscriber
 
+    vs = stream("views")
+    decisions = TypedSubscriber(stack.session, vs.key(ROBOT), vs.message, vs.delivery, capacity=16)
     stack.reset_scene(seed=100, level=sim_pb2.OCCLUSION_HIGH)
     reply = stack.start(H.HARVEST_MODE_TREE, views=3)
     seen_looking = wait_until(
@@ -206,3 +210,11 @@ def test_views_three_looks_at_the_occluded_fruit_before_its_pick(stack):
     assert pick.look_s > 0
     in_basket = sum(1 for f in stack.ground_truth().fruits if f.in_basket)
     assert in_basket == done.picked
+    # the next-best views were the harvester's (the nbv extra is installed here): planned, then done and fused
+    got = [item.message for item in iter(lambda: decisions.recv(timeout=1.0), None)]
+    decisions.close()
+    assert [m.phase for m in got[:2]] == [views_pb2.VIEW_PHASE_PLANNED, views_pb2.VIEW_PHASE_DONE], got
+    planned, finished = got[:2]
+    assert planned.header.robot_id == ROBOT and len(planned.candidates) == 16
+    assert any(c.chosen for c in planned.candidates)
+    assert finished.fused and len(finished.views) >= 2 and finished.views[1].outcome == "seen"

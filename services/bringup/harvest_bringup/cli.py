@@ -203,6 +203,11 @@ def _with_stack(args, body) -> int:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
         if proc.service == "localiser" and args.depth_strategy:
             proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
+    if getattr(args, "driver", "") == "harvester" and not any(p.service == "harvester" for p in manifest.processes):
+        from harvest_core.launch import ProcessSpec
+
+        # the robot's task service picks the tree (it starts idle: run-tree starts each run)
+        manifest.processes.append(ProcessSpec("harvester", ["harvest", "run", "harvester"], service="harvester"))
     stop = stop_on_signals(hangup=True)
     launcher = Launcher(manifest, stop)
     try:
@@ -243,20 +248,26 @@ def register_run_tree(sub: argparse._SubParsersAction) -> None:
 
 def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
-    from .tree import TreeHarvest, summary_markdown
+    from .tree import HarvesterClient, HarvesterTree, TreeHarvest, summary_markdown
 
     out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     exp = HarvestExperiment(session, robot, perception=args.perception)
     results = []
+    closers: list = []
     try:
         found = exp.service_config("perception") or {}
         if found.get("mode", "model") != args.perception:
             log.error("the running perception is in mode %r, not %r", found.get("mode"), args.perception)
             return 2
-        runner = TreeHarvest(exp)
+        client = HarvesterClient(session, robot) if args.driver == "harvester" else None
+        if client is not None:
+            closers.append(client.close)
         for k in range(args.trees):
-            r = runner.run(args.seed + k, args.fruits, args.target_timeout_s, args.pick_timeout_s)
+            if client is not None:
+                r = HarvesterTree(exp, client, views=args.views).run(args.seed + k, args.fruits, args.run_timeout_s)
+            else:
+                r = TreeHarvest(exp).run(args.seed + k, args.fruits, args.target_timeout_s, args.pick_timeout_s)
             results.append(r)
             with (out / "trees.jsonl").open("a") as f:
                 f.write(json.dumps(r.to_dict()) + "\n")
@@ -264,6 +275,8 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
         log.error("%s", exc)
         return 2
     finally:
+        for close in closers:
+            close()
         exp.close()
     md = summary_markdown(results)
     (out / "results.md").write_text(md)

@@ -7,6 +7,11 @@ or a leaf that swung is seen as it is now). The next fruit is chosen among the f
 refused or missed is not tried again (a fruit within ``retry_radius_m`` of a failed aim point is skipped), so
 the run always ends: it stops when no fresh, untried target remains (or after ``max_picks``).
 
+With ``--driver harvester`` (the default) bringup no longer picks: it resets the scene, starts the harvester
+(``harvest run harvester``, mode tree: the same policy, least occluded first, a failed fruit never retried; docs/
+harvester.md), waits for it to report done and scores the tree against the simulator's ground truth
+(:class:`HarvesterTree`). ``--driver direct`` is bringup's own loop (:class:`TreeHarvest`), kept to compare.
+
 Reported per tree: fruits, fruits in view at the start (some of the fruit visible; all fruits hang inside the
 reachable box, so "in view" is the reachable set), fruits in the basket, sim and wall seconds, and fruits per minute.
 """
@@ -19,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from harvest.v1 import arm_pb2, targets_pb2
+from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
 
 from .experiment import HarvestExperiment, _aim_of
 
@@ -127,6 +132,109 @@ class TreeHarvest:
         return res
 
 
+H = harvester_pb2
+END_STATES = (H.HARVESTER_STATE_DONE, H.HARVESTER_STATE_FAULT, H.HARVESTER_STATE_IDLE)
+TRANSIENT_REFUSALS = (H.CONTROL_REFUSAL_ARM_FAULT, H.CONTROL_REFUSAL_ARM_UNAVAILABLE)
+
+
+class HarvesterClient:
+    """The harvester's control queryable and progress stream, as an operator's client uses them."""
+
+    def __init__(self, session, robot: str) -> None:
+        from harvest_core.keys import HARVESTER_CONTROL, queryable_key, stream
+        from harvest_core.pubsub import TypedSubscriber
+
+        self.session, self.robot = session, robot
+        self._key = queryable_key(robot, HARVESTER_CONTROL)
+        self._newest: H.HarvesterProgress | None = None
+        st = stream("harvester_progress")
+        self._sub = TypedSubscriber(session, st.key(robot), st.message, st.delivery, on_message=self._on_progress)
+
+    def _on_progress(self, item) -> None:
+        self._newest = item.message
+
+    def control(self, req: H.HarvesterControlRequest, timeout_s: float = 10.0) -> H.HarvesterControlReply | None:
+        from harvest_core.pubsub import decode, encoding_for
+
+        req.requested_by = req.requested_by or "harvest run-tree"
+        enc = encoding_for(H.HarvesterControlRequest)
+        for reply in self.session.get(self._key, payload=req.SerializeToString(), encoding=enc, timeout=timeout_s):
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), H.HarvesterControlReply)
+        return None
+
+    def newest(self) -> H.HarvesterProgress | None:
+        return self._newest
+
+    def close(self) -> None:
+        self._sub.close()
+
+
+class HarvesterTree:
+    """``run-tree`` through the harvester: reset the scene, start a tree run, wait for done, score the tree."""
+
+    def __init__(
+        self, exp: HarvestExperiment, client, views: int = 1, max_picks: int = 30, start_timeout_s: float = 30.0
+    ) -> None:
+        self.exp, self.client = exp, client
+        self.views, self.max_picks, self.start_timeout_s = views, max_picks, start_timeout_s
+
+    def _start(self) -> H.HarvesterControlReply:
+        """A start, accepted; repeated while the arm reports a passing fault (its joint-state deadman trips while
+        the simulator resets the scene), as an operator would."""
+        from .experiment import ExperimentError
+
+        deadline = time.monotonic() + self.start_timeout_s
+        while True:
+            req = H.HarvesterControlRequest(
+                action=H.HARVESTER_ACTION_START, mode=H.HARVEST_MODE_TREE, max_picks=self.max_picks, views=self.views
+            )
+            r = self.client.control(req)
+            if r is not None and r.accepted:
+                return r
+            if (r is not None and r.refusal not in TRANSIENT_REFUSALS) or time.monotonic() > deadline:
+                why = "no reply (is the harvester running?)" if r is None else f"{r.reason}"
+                raise ExperimentError(f"the harvester did not start a tree run: {why}")
+            time.sleep(0.5)
+
+    def _wait_end(self, run_id: int, timeout_s: float) -> H.HarvesterProgress | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            p = self.client.newest()
+            if p is not None and p.run_id == run_id and p.state in END_STATES:
+                return p
+            time.sleep(0.1)
+        return None
+
+    def run(self, seed: int, n_fruits: int, run_timeout_s: float = 1200.0) -> TreeResult:
+        t0 = time.monotonic()
+        gt = self.exp.reset(seed, None, n_fruits)
+        start_ns = gt.header.stamp_ns
+        in_view = sum(1 for f in gt.fruits if 0 <= f.occlusion_ratio < 0.99)
+        res = TreeResult(seed, self.exp.perception, len(gt.fruits), in_view, 0, 0)
+        res.start_ratios = [round(f.occlusion_ratio, 3) for f in gt.fruits]
+        reply = self._start()
+        end = self._wait_end(reply.run_id, run_timeout_s)
+        if end is None:
+            self.client.control(H.HarvesterControlRequest(action=H.HARVESTER_ACTION_STOP))
+            res.failures.append("timeout")
+            end = self.client.newest()
+        elif end.state != H.HARVESTER_STATE_DONE:
+            state = H.HarvesterState.Name(end.state).removeprefix("HARVESTER_STATE_").lower()
+            log.warning("tree %d: the harvester ended in %s: %s", seed, state, end.reason)
+            res.failures.append(f"harvester_{state}")
+        picks = [p for p in end.picks] if end is not None and end.run_id == reply.run_id else []
+        res.attempts = len(picks)
+        res.failures = [arm_pb2.FailureReason.Name(p.failure) for p in picks if not p.succeeded] + res.failures
+        after = self.exp.ground_truth()
+        res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
+        res.sim_s = (after.header.stamp_ns - start_ns) / 1e9
+        res.wall_s = time.monotonic() - t0
+        log.info("tree %d: %s (%d picked of %d)", seed, end.reason if end else "no progress", res.n_picked, in_view)
+        return res
+
+
 def summary_markdown(results: list[TreeResult]) -> str:
     def f(v, spec=".1f"):
         return "-" if v is None else format(v, spec)
@@ -155,4 +263,4 @@ def summary_markdown(results: list[TreeResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["TreeHarvest", "TreeResult", "choose", "summary_markdown"]
+__all__ = ["HarvesterClient", "HarvesterTree", "TreeHarvest", "TreeResult", "choose", "summary_markdown"]

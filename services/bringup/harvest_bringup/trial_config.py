@@ -201,9 +201,24 @@ class TreeConfig(StackConfig, _PerceptionChoice):
     target_timeout_s: float = _h(20.0, "seconds to wait for fresh targets")
     pick_timeout_s: float = _h(240.0, "seconds to wait for the arm's final result")
     out: Path = _h(Path("runs/tree"), "base folder: each run writes <out>/<time>/")
+    driver: str = _h(
+        "harvester",
+        "who picks: harvester (the robot's task service, started with the stack; bringup resets, starts, scores) "
+        "or direct (bringup sends each HARVEST itself)",
+    )
+    views: int = _h(1, "views per fruit with the harvester (N > 1: next-best views of an occluded fruit)")
+    run_timeout_s: float = _h(1200.0, "seconds a tree may take with the harvester before it is stopped")
 
     def __post_init__(self) -> None:
         self._check_perception()
         self._check_stack()
+        if self.driver not in ("harvester", "direct"):
+            raise ConfigError("driver", f"'{self.driver}' is not one of harvester, direct")
+        if not 1 <= self.views <= 5:
+            raise ConfigError("views", f"must be in [1, 5], got {self.views}")
+        if self.driver == "direct" and self.views != 1:
+            raise ConfigError("views", "views > 1 needs --driver harvester")
+        if not self.run_timeout_s > 0:
+            raise ConfigError("run_timeout_s", f"must be > 0, got {self.run_timeout_s}")
         if self.trees < 1 or self.fruits < 1:
             raise ConfigError("trees" if self.trees < 1 else "fruits", "must be >= 1")
