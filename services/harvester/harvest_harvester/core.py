@@ -23,6 +23,7 @@ A target is sent only while fresh on the robot clock (its frame's stamp + the lo
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -47,6 +48,7 @@ from .nbv.planner import fuse_estimates
 
 if TYPE_CHECKING:
     from .nbv.planner import ViewPlanner
+    from .nbv.views import ViewCandidate
 
 log = logging.getLogger(__name__)
 
@@ -743,7 +745,8 @@ class Harvester:
         cam0 = dv.t_base_camera[:3, 3]
         rec0: dict = {"view": 0, "outcome": "seen", **_target_fields(target)}
         rec0["predicted_exposure"] = _r(predicted_exposure(dv, centre, radius, cam0), 3)
-        cands, chosen = [], []
+        cands: list[ViewCandidate] = []
+        chosen: list[ViewCandidate] = []
         if planner.inside(centre):
             t_plan = time.perf_counter()
             cands, chosen = planner.plan(dv, centre, radius, views - fruit.views)
@@ -760,7 +763,8 @@ class Harvester:
         else:
             rec0["detail"] = "the fruit is outside the arm's workspace box: no views planned"
         self._looks += 1
-        decision = dict(
+        decision = functools.partial(
+            decision_message,
             robot=self.cfg.robot_id,
             trial=self._looks,
             stamp_ns=msg.header.stamp_ns,
@@ -774,7 +778,7 @@ class Harvester:
         records: list[tuple[dict, np.ndarray | None]] = [(rec0, dv.t_base_camera)]
         record_of = {self._views[pose.name]: 0} if pose.name in self._views else {}  # map view id -> record
         t0 = time.monotonic()
-        self._decide(decision_message(**decision, views=records))
+        self._decide(decision(views=records))
         for k, cand in enumerate(chosen, start=1):
             if fruit.views >= views:
                 break
@@ -806,8 +810,7 @@ class Harvester:
             if fused is not None:
                 self._looked.add(fruit.fruit_id)
         self._decide(
-            decision_message(
-                **decision,
+            decision(
                 views=records,
                 done=True,
                 fused_centre_m=None if fused is None else fused.centre_m,

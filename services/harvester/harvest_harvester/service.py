@@ -158,8 +158,8 @@ class ZenohArmPort:
         if frame is None or not msg.HasField("camera_pose_base"):
             return None
         try:
-            cam = PinholeCamera.from_msg(frame.intrinsics)  # type: ignore[attr-defined]
-            return DepthView.from_mm(decode_depth(frame), cam, pose_matrix(msg.camera_pose_base))  # type: ignore[arg-type]
+            cam = PinholeCamera.from_msg(frame.intrinsics)
+            return DepthView.from_mm(decode_depth(frame), cam, pose_matrix(msg.camera_pose_base))
         except Exception:  # a malformed frame: no planned look from it
             log.warning("frame %d: no usable depth image", msg.header.seq, exc_info=True)
             return None

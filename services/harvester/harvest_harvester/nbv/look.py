@@ -21,17 +21,31 @@ from .views import ViewCandidate, candidates_around, choose_views
 
 
 class LookThresholds(Protocol):
-    min_score: float
-    min_quality: float
-    max_occlusion: float
+    @property
+    def min_score(self) -> float: ...
+
+    @property
+    def min_quality(self) -> float: ...
+
+    @property
+    def max_occlusion(self) -> float: ...
 
 
 class PlanSettings(Protocol):
-    angles_deg: Sequence[float]
-    standoff_m: float
-    min_standoff_m: float
-    max_standoff_m: float
-    min_separation_deg: float
+    @property
+    def angles_deg(self) -> Sequence[float]: ...
+
+    @property
+    def standoff_m(self) -> float: ...
+
+    @property
+    def min_standoff_m(self) -> float: ...
+
+    @property
+    def max_standoff_m(self) -> float: ...
+
+    @property
+    def min_separation_deg(self) -> float: ...
 
 
 def look_reason(best: targets_pb2.PickingTarget | None, cfg: LookThresholds) -> str | None:

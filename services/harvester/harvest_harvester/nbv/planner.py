@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -74,9 +75,8 @@ class ViewPlanner:
             reach.seed_q = np.asarray(arm["home_q_rad"], dtype=float)
         else:  # as the arm solves its home (primitive._solve_home)
             rot = rpy_matrix(*arm.get("tcp_rpy_rad", PAPER_RPY_RAD))
-            home = reach.kin.ik(
-                arm.get("home_tcp_m", HOME_TCP_M), rot, arm.get("home_seed_rad", HOME_SEED_RAD), restarts=0
-            )  # type: ignore[attr-defined]
+            kin: Any = reach.kin  # harvest_arm's PandaKinematics (imported by PandaReach, not here)
+            home = kin.ik(arm.get("home_tcp_m", HOME_TCP_M), rot, arm.get("home_seed_rad", HOME_SEED_RAD), restarts=0)
             reach.seed_q = home.q
         return cls(settings, reach, workspace, t_hand_camera)
 
