@@ -144,6 +144,9 @@ class _FakeHarvester:
     def newest(self):
         return self.progress
 
+    def pick_end_ns(self):
+        return self.stack.now_ns
+
 
 def test_run_tree_through_the_harvester_resets_starts_a_tree_run_waits_for_done_and_scores():
     from harvest.v1 import harvester_pb2 as H
@@ -171,6 +174,9 @@ def test_run_tree_through_the_harvester_says_why_it_could_not_start():
 
         def newest(self):
             return None
+
+        def pick_end_ns(self):
+            return 0
 
     with pytest.raises(ExperimentError, match="e-stopped"):
         HarvesterTree(_FakeStack([0.6], miss_x=9.0), Refuses()).run(seed=1, n_fruits=1)

@@ -17,6 +17,7 @@ import pytest
 from harvest.v1 import arm_pb2, harvester_pb2, sim_pb2
 from harvest_core.keys import HARVESTER_CONTROL, SIM_GROUND_TRUTH, SIM_RESET, queryable_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
+from harvest_core.robot_clock import RobotClock
 from harvest_core.session import ZenohSettings, open_session
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, wait_alive, wait_matching, wait_until
@@ -47,6 +48,7 @@ class HarvestStack:
         es, rs = stream("arm_estop"), stream("arm_reset")
         self.estop_pub = TypedPublisher(self.session, es.key(ROBOT), es.message, es.delivery, realtime=True)
         self.reset_pub = TypedPublisher(self.session, rs.key(ROBOT), rs.message, rs.delivery)
+        self.clock = RobotClock(self.session, ROBOT)
 
     def _on_cmd(self, item) -> None:
         with self._lock:
@@ -156,7 +158,9 @@ class HarvestStack:
     def arm_command(self, kind) -> arm_pb2.ArmCommand:
         cmd = arm_pb2.ArmCommand(command_id=int(time.time() * 1000) % 1_000_000_000 + 3_000_000_000, type=kind)
         cmd.header.robot_id = ROBOT
-        cmd.header.stamp_ns = time.time_ns()
+        # on the robot clock: the arm refuses a command ahead of it, and a RESET clears only the e-stops taken
+        # in before its stamp (the simulator's clock is not the wall clock)
+        cmd.header.stamp_ns = self.clock.now_ns(wait_s=5.0)
         return cmd
 
     def estop(self) -> None:
@@ -195,6 +199,7 @@ class HarvestStack:
             s.close()
         self.estop_pub.close()
         self.reset_pub.close()
+        self.clock.close()
 
 
 @pytest.fixture(scope="package")

@@ -134,6 +134,7 @@ class TreeHarvest:
 
 H = harvester_pb2
 END_STATES = (H.HARVESTER_STATE_DONE, H.HARVESTER_STATE_FAULT, H.HARVESTER_STATE_IDLE)
+FINAL_RESULTS = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
 TRANSIENT_REFUSALS = (H.CONTROL_REFUSAL_ARM_FAULT, H.CONTROL_REFUSAL_ARM_UNAVAILABLE)
 
 
@@ -147,11 +148,31 @@ class HarvesterClient:
         self.session, self.robot = session, robot
         self._key = queryable_key(robot, HARVESTER_CONTROL)
         self._newest: H.HarvesterProgress | None = None
-        st = stream("harvester_progress")
-        self._sub = TypedSubscriber(session, st.key(robot), st.message, st.delivery, on_message=self._on_progress)
+        self._picks: set[int] = set()  # HARVEST command ids seen on arm/command
+        self._pick_end_ns = 0  # the robot-clock stamp of the newest final result of one of them
+        st, cmd, res = stream("harvester_progress"), stream("arm_command"), stream("arm_result")
+        self._subs = [
+            TypedSubscriber(session, st.key(robot), st.message, st.delivery, on_message=self._on_progress),
+            TypedSubscriber(session, cmd.key(robot), cmd.message, cmd.delivery, on_message=self._on_command),
+            TypedSubscriber(session, res.key(robot), res.message, res.delivery, on_message=self._on_result),
+        ]
 
     def _on_progress(self, item) -> None:
         self._newest = item.message
+
+    def _on_command(self, item) -> None:
+        if item.message.type == arm_pb2.ARM_COMMAND_HARVEST:
+            self._picks.add(int(item.message.command_id))
+
+    def _on_result(self, item) -> None:
+        r = item.message
+        if r.command_id in self._picks and r.kind in FINAL_RESULTS:
+            self._pick_end_ns = max(self._pick_end_ns, int(r.header.stamp_ns))
+
+    def pick_end_ns(self) -> int:
+        """The robot clock at the end of the newest pick (0: none): the tree's sim time ends there, as the direct
+        loop's does."""
+        return self._pick_end_ns
 
     def control(self, req: H.HarvesterControlRequest, timeout_s: float = 10.0) -> H.HarvesterControlReply | None:
         from harvest_core.pubsub import decode, encoding_for
@@ -167,7 +188,8 @@ class HarvesterClient:
         return self._newest
 
     def close(self) -> None:
-        self._sub.close()
+        for sub in self._subs:
+            sub.close()
 
 
 class HarvesterTree:
@@ -229,7 +251,8 @@ class HarvesterTree:
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
-        res.sim_s = (after.header.stamp_ns - start_ns) / 1e9
+        # sim time from the reset to the end of the last pick, as the direct loop counts it
+        res.sim_s = max(self.client.pick_end_ns() - start_ns, 0) / 1e9
         res.wall_s = time.monotonic() - t0
         log.info("tree %d: %s (%d picked of %d)", seed, end.reason if end else "no progress", res.n_picked, in_view)
         return res
