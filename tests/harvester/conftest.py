@@ -48,7 +48,7 @@ class HarvestStack:
         es, rs = stream("arm_estop"), stream("arm_reset")
         self.estop_pub = TypedPublisher(self.session, es.key(ROBOT), es.message, es.delivery, realtime=True)
         self.reset_pub = TypedPublisher(self.session, rs.key(ROBOT), rs.message, rs.delivery)
-        self.clock = RobotClock(self.session, ROBOT)  # the arm orders a RESET after its e-stop on the robot clock
+        self.clock = RobotClock(self.session, ROBOT)
 
     def _on_cmd(self, item) -> None:
         with self._lock:
@@ -158,7 +158,9 @@ class HarvestStack:
     def arm_command(self, kind) -> arm_pb2.ArmCommand:
         cmd = arm_pb2.ArmCommand(command_id=int(time.time() * 1000) % 1_000_000_000 + 3_000_000_000, type=kind)
         cmd.header.robot_id = ROBOT
-        cmd.header.stamp_ns = self.clock.now_ns(wait_s=2.0)
+        # on the robot clock: the arm refuses a command ahead of it, and a RESET clears only the e-stops taken
+        # in before its stamp (the simulator's clock is not the wall clock)
+        cmd.header.stamp_ns = self.clock.now_ns(wait_s=5.0)
         return cmd
 
     def estop(self) -> None:
