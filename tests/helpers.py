@@ -98,3 +98,15 @@ def stop_processes(procs, timeout_s: float = 15.0) -> None:
             p.wait(timeout=timeout_s)
         except Exception:
             p.kill()
+
+
+def robot_stamped(session, robot: str, msg, wait_s: float = 5.0):
+    """``msg`` with ``header.robot_id`` and ``header.stamp_ns`` on ``robot``'s clock (from its joint states): the
+    arm refuses an unstamped, stale or future command."""
+    from harvest_core.robot_clock import RobotClock
+
+    with RobotClock(session, robot) as clock:
+        clock.stamp(msg, wait_s)
+    msg.header.robot_id = robot
+    assert msg.header.stamp_ns > 0, f"no joint state from {robot} within {wait_s:g} s to stamp a command with"
+    return msg

@@ -20,7 +20,7 @@ from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encodin
 from harvest_core.robot_clock import RobotClock
 from harvest_core.session import ZenohSettings, open_session
 from tests.conftest import HARVEST, subprocess_env
-from tests.helpers import free_port, wait_alive, wait_matching, wait_until
+from tests.helpers import free_port, stop_processes, wait_alive, wait_matching, wait_until
 
 ROBOT = "harvest"
 H = harvester_pb2
@@ -237,14 +237,7 @@ def hstack(tmp_path_factory):
     finally:
         if stack is not None:
             stack.close()
-        for p in procs.values():
-            p.terminate()
-        deadline = time.monotonic() + 15
-        for p in procs.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs.values())
         session.close()
         router.close()
 

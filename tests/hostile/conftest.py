@@ -21,7 +21,7 @@ from harvest_core.pubsub import TypedSubscriber
 from harvest_core.robot import ARM_JOINTS, BASE_FRAME
 from harvest_core.session import ZenohSettings, command_rate_limit_override, open_session
 from tests.conftest import HARVEST, subprocess_env
-from tests.helpers import free_port, query_health, wait_alive
+from tests.helpers import free_port, query_health, stop_processes, wait_alive
 
 ROBOT, BOMB_ROBOT = "hostile", "hostile2"
 
@@ -117,14 +117,7 @@ def stack(tmp_path_factory):
         s.robot_state()  # the joint stream flows
         yield s
     finally:
-        for p in procs.values():
-            p.terminate()
-        deadline = time.monotonic() + 15
-        for p in procs.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs.values())
         session.close()
         router.close()
 

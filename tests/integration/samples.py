@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 from google.protobuf.message import Message
 
-from harvest.v1 import arm_pb2, camera_pb2, health_pb2, joint_pb2, perception_pb2, sim_pb2, targets_pb2, views_pb2
+from harvest.v1 import (
+    arm_pb2,
+    camera_pb2,
+    harvester_pb2,
+    health_pb2,
+    joint_pb2,
+    perception_pb2,
+    sim_pb2,
+    targets_pb2,
+    views_pb2,
+)
 from harvest_core.frames import encode_rgbd, intrinsics_msg
 from harvest_core.masks import encode_mask
 
@@ -126,5 +136,17 @@ def samples() -> dict[str, Message]:
     views.fused_centre_base_m.x, views.fused_radius_m, views.source_view = 0.6005, 0.0345, 1
     views.fused_views.extend([0, 1])
     out["views"] = views
+
+    progress = harvester_pb2.HarvesterProgress(
+        state=harvester_pb2.HARVESTER_STATE_PICKING, reason="least occluded fruit", run_id=5, picked=1, pending=1
+    )
+    _header(progress, 12)
+    progress.mode, progress.fruits_per_minute, progress.scan_pose = harvester_pb2.HARVEST_MODE_TREE, 3.5, "home"
+    fruit = progress.fruits.add(fruit_id=1, radius_m=0.035, occlusion_estimate=0.2, views=2)
+    fruit.status, fruit.position_base_m.x = harvester_pb2.FRUIT_STATUS_PICKED, 0.6
+    progress.fruits.add(fruit_id=2, status=harvester_pb2.FRUIT_STATUS_PENDING, occlusion_estimate=-1.0)
+    progress.current.CopyFrom(progress.fruits[1])
+    progress.picks.add(fruit_id=1, command_id=11, succeeded=True)
+    out["harvester_progress"] = progress
     assert isinstance(out["rgbd"], camera_pb2.RgbdFrame)
     return out

@@ -12,7 +12,7 @@ from harvest.v1 import arm_pb2, joint_pb2, sim_pb2
 from harvest_core.keys import SIM_GROUND_TRUTH, sim_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from tests.conftest import HARVEST, spawn
-from tests.helpers import wait_alive, wait_matching
+from tests.helpers import robot_stamped, wait_alive, wait_matching
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -66,7 +66,7 @@ def test_pick_from_ground_truth_over_zenoh(client_session, sim_and_arm):
     # front-surface picking point (docs/conventions.md): the centre moved one radius back along the approach axis
     cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
     wait_matching(client_session, cmd_stream.key("loop"))  # one-shot command: the arm must have subscribed
-    pub.put(cmd)
+    pub.put(robot_stamped(client_session, "loop", cmd))
     final = None
     deadline = time.monotonic() + 240
     steps = []
@@ -104,7 +104,7 @@ def _start_pick(session, command_id: int):
     )
     cmd.target.point_base_m.x, cmd.target.point_base_m.y, cmd.target.point_base_m.z = c.x - radius, c.y, c.z
     wait_matching(session, cmd_stream.key("loop"))
-    pub.put(cmd)
+    pub.put(robot_stamped(session, "loop", cmd))
     deadline = time.monotonic() + 120
     moving = False
     while time.monotonic() < deadline and not moving:  # the arm has left home: it is on its way to the fruit
@@ -188,7 +188,7 @@ def test_the_robot_stops_when_its_commander_freezes_mid_motion(client_session, s
     # Right after SIGCONT the arm receives the joint states of its freeze as a backlog, all at once. A command
     # planned then started from a state seconds old and the simulator refused it as stamped in the past (2 of 2
     # full-suite runs, never alone; the test used to wait a second here). The arm now waits for the live stream.
-    pub.put(arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HOME))  # beating again: it moves
+    pub.put(robot_stamped(client_session, "loop", arm_pb2.ArmCommand(command_id=4, type=arm_pb2.ARM_COMMAND_HOME)))
     home = _final(results, 4, 60.0)
     assert home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED, home
     h = query_health(client_session, "loop", "arm", timeout=5.0)

@@ -15,7 +15,7 @@ from harvest.v1 import arm_pb2, sim_pb2
 from harvest_core.keys import SIM_RESET, sim_key, stream
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, encoding_for
 from tests.conftest import HARVEST, spawn
-from tests.helpers import stop_processes, wait_alive, wait_matching, wait_until
+from tests.helpers import robot_stamped, stop_processes, wait_alive, wait_matching, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -61,7 +61,9 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
         wait_until(lambda: (t := targets.recv(timeout=0.5)) is not None and len(t.message.targets) > 0,
                    timeout=60, what="targets from the live masks")  # fmt: skip
         wait_matching(client_session, cs.key(ROBOT))
-        commands.put(arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST))  # the arm chooses
+        commands.put(
+            robot_stamped(client_session, ROBOT, arm_pb2.ArmCommand(command_id=1, type=arm_pb2.ARM_COMMAND_HARVEST))
+        )  # the arm chooses
         steps: list[str] = []
         deadline = time.monotonic() + 60
         while "pre_grasp" not in steps and time.monotonic() < deadline:  # on its way to the fruit
@@ -79,7 +81,9 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
         # with perception gone the last targets age past their TTL: a new pick is refused, not run on them
         while time.monotonic() - killed < 3.0:
             time.sleep(0.1)
-        commands.put(arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST))
+        commands.put(
+            robot_stamped(client_session, ROBOT, arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST))
+        )
         second = _final(results, 2, 60)
         assert second is not None and second.kind in (arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED), second
         assert second.failure in (arm_pb2.FAILURE_STALE_TARGET, arm_pb2.FAILURE_NO_TARGET), (
@@ -106,7 +110,9 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
             wait_until(lambda: not is_alive(client_session, ROBOT, "localiser"), timeout=30,
                        what="the frozen localiser's token to lapse", poll=0.25)  # fmt: skip
             lapsed_s = time.monotonic() - stopped
-            commands.put(arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST))
+            commands.put(
+                robot_stamped(client_session, ROBOT, arm_pb2.ArmCommand(command_id=3, type=arm_pb2.ARM_COMMAND_HARVEST))
+            )
             third = _final(results, 3, 60)
             assert third is not None and third.kind in (arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED), third
             assert third.step in ("", "idle"), third

@@ -76,6 +76,16 @@ def choose(targets: targets_pb2.PickingTargets, failed: list[np.ndarray], retry_
     return min(fresh, key=key)
 
 
+def new_tree(exp, seed: int, n_fruits: int):
+    """Reset the scene to tree ``seed`` with ``n_fruits``: its ground truth and an empty result. In view = some of
+    it visible (a fruit entirely behind leaves or another fruit is not a target yet)."""
+    gt = exp.reset(seed, None, n_fruits)
+    in_view = sum(1 for f in gt.fruits if 0 <= f.occlusion_ratio < 0.99)
+    res = TreeResult(seed, exp.perception, len(gt.fruits), in_view, 0, 0)
+    res.start_ratios = [round(f.occlusion_ratio, 3) for f in gt.fruits]
+    return gt, res
+
+
 class TreeHarvest:
     def __init__(self, exp: HarvestExperiment, retry_radius_m: float = 0.03, max_picks: int = 30) -> None:
         self.exp = exp
@@ -94,12 +104,8 @@ class TreeHarvest:
 
     def run(self, seed: int, n_fruits: int, target_timeout_s: float = 20.0, pick_timeout_s: float = 240.0):
         t0 = time.monotonic()
-        gt = self.exp.reset(seed, None, n_fruits)
+        gt, res = new_tree(self.exp, seed, n_fruits)
         start_ns = gt.header.stamp_ns
-        # in view = some of it visible (a fruit entirely behind leaves or another fruit is not a target yet)
-        in_view = sum(1 for f in gt.fruits if 0 <= f.occlusion_ratio < 0.99)
-        res = TreeResult(seed, self.exp.perception, len(gt.fruits), in_view, 0, 0)
-        res.start_ratios = [round(f.occlusion_ratio, 3) for f in gt.fruits]
         failed: list[np.ndarray] = []
         after_ns = start_ns
         end_ns = start_ns
@@ -230,11 +236,8 @@ class HarvesterTree:
 
     def run(self, seed: int, n_fruits: int, run_timeout_s: float = 1200.0) -> TreeResult:
         t0 = time.monotonic()
-        gt = self.exp.reset(seed, None, n_fruits)
+        gt, res = new_tree(self.exp, seed, n_fruits)
         start_ns = gt.header.stamp_ns
-        in_view = sum(1 for f in gt.fruits if 0 <= f.occlusion_ratio < 0.99)
-        res = TreeResult(seed, self.exp.perception, len(gt.fruits), in_view, 0, 0)
-        res.start_ratios = [round(f.occlusion_ratio, 3) for f in gt.fruits]
         reply = self._start()
         end = self._wait_end(reply.run_id, run_timeout_s)
         if end is None:
@@ -254,7 +257,9 @@ class HarvesterTree:
         # sim time from the reset to the end of the last pick, as the direct loop counts it
         res.sim_s = max(self.client.pick_end_ns() - start_ns, 0) / 1e9
         res.wall_s = time.monotonic() - t0
-        log.info("tree %d: %s (%d picked of %d)", seed, end.reason if end else "no progress", res.n_picked, in_view)
+        log.info(
+            "tree %d: %s (%d picked of %d)", seed, end.reason if end else "no progress", res.n_picked, res.n_in_view
+        )
         return res
 
 

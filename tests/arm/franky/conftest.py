@@ -194,3 +194,14 @@ def arm(franky, router_endpoint, client_session, tmp_path):
         yield handles
     finally:
         stop_pid(proc, 15.0)
+
+
+@pytest.fixture(autouse=True)
+def this_process_keeps_its_scheduling_policy():
+    """libfranka (kEnforce) raises the thread that opens a robot to SCHED_FIFO: a test that opens one in the test
+    process (the start-failure tests) left pytest's main thread at FIFO, which then starved every later test's
+    services and failed the launcher's own policy check. Put it back after each test."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    yield
+    if os.sched_getscheduler(0) != policy or os.sched_getparam(0) != param:
+        os.sched_setscheduler(0, policy, param)
