@@ -10,8 +10,8 @@ robot itself and the service publishes its states as ``joint_state`` (200 Hz, :m
 E-stop sources: any message on ``arm_estop`` (even one that does not decode: fail-safe), ESTOP on
 ``arm_command``, the terminal key (``estop_key``), the serial gripper's ``ESTOP`` line; each halts the robot at
 once and latches until RESET on ``arm_reset`` (one stamped after the newest e-stop). ``arm_estop`` is received,
-and its acknowledgements published, on a second Zenoh session of its own; ``arm_command`` and ``arm_reset`` on a
-third (docs/arm.md, "E-stop"). Commands older than
+and its acknowledgements published, on a second Zenoh session of its own; ``arm_command`` on a third, ``arm_reset`` on a
+fourth (docs/arm.md, "E-stop"). Commands older than
 ``command_ttl_s`` or stamped ahead of the robot clock are refused (ESTOP and STOP never are). The health is OK
 only while the arm is idle or busy; ``info.mode`` is its mode.
 """
@@ -212,7 +212,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     # so is any other message on arm/estop, even one that does not decode (fail-safe). Each e-stop message starts a
     # new e-stop epoch: commands still waiting in `pending` from an earlier epoch are refused (FAILURE_ESTOP)
     # when their turn comes, so nothing sent before an e-stop runs after its reset. RESET comes only on its own
-    # key (arm/reset: the access-control config grants it apart from ordinary commands), on the command link,
+    # key (arm/reset: the access-control config grants it apart from ordinary commands), on a link of its own,
     # under the same lock as ESTOP; it clears only the e-stops taken in before its stamp, so a RESET that
     # overtakes an ESTOP sent after it (another link) clears nothing. The rest queue in order.
     pending: FifoChannel = FifoChannel(1024)
@@ -351,11 +351,12 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
         command_session, counters.key, arm_pb2.ArmCommand, on_command, counters,
         capacity=1024, max_rate_hz=cfg.command_intake_hz, name="arm-commands",
     )  # fmt: skip
-    # RESET on the command link, not the e-stop's: a flood on arm/reset (at the e-stop's priority) must not queue in
-    # front of an ESTOP. In a ring (a RESET flood never holds the link back: what it drops leaves the arm latched),
+    # RESET on a link of its own, neither the e-stop's (a flood on arm/reset, at the e-stop's priority, must not
+    # queue in front of an ESTOP) nor the commands' (a command flood must not hold a RESET back). In a ring (a RESET flood never holds the link back: what it drops leaves the arm latched),
     # paced. The two links do not keep their order: a RESET clears only the e-stops taken in before its stamp.
+    reset_session = open_session(node.config.zenoh, node.stop_event, wait_s=node.config.router_wait_s)
     reset_intake = PacedSubscriber(
-        command_session, reset_counters.key, arm_pb2.ArmCommand, on_reset, reset_counters,
+        reset_session, reset_counters.key, arm_pb2.ArmCommand, on_reset, reset_counters,
         capacity=64, max_rate_hz=RESET_INTAKE_HZ, ring=True, name="arm-resets",
     )  # fmt: skip
     estop_thread.start()
@@ -430,7 +431,13 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
     finally:
         executive.close()
         acks.close()
-        closers = (command_intake.close, command_session.close, estop_sub.undeclare, reset_intake.close)
+        closers = (
+            command_intake.close,
+            command_session.close,
+            estop_sub.undeclare,
+            reset_intake.close,
+            reset_session.close,
+        )
         for closer in (*closers, urgent_results.close, estop_session.close):
             try:
                 closer()
