@@ -22,6 +22,7 @@ from collections.abc import Callable
 
 from harvest.v1 import arm_pb2
 from harvest_core.robot import BASE_FRAME
+from harvest_core.robot_clock import estimate_ns
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +70,7 @@ def robot_now_ns(state, monotonic_s: float | None = None) -> int:
     received = getattr(state, "received_monotonic_s", None)
     if received is None:
         return int(state.stamp_ns)
-    now = time.monotonic() if monotonic_s is None else monotonic_s
-    return int(state.stamp_ns) + max(0, int((now - received) * 1e9))
+    return estimate_ns(state.stamp_ns, received, time.monotonic() if monotonic_s is None else monotonic_s)
 
 
 class EStopAcks:

@@ -18,6 +18,14 @@ from .keys import stream
 from .pubsub import TypedSubscriber
 
 
+def estimate_ns(stamp_ns: int, arrived_monotonic_s: float, now_monotonic_s: float) -> int:
+    """The robot clock at ``now_monotonic_s`` from a state stamped ``stamp_ns`` that arrived at
+    ``arrived_monotonic_s`` (never before the stamp); 0 for an unstamped state."""
+    if stamp_ns <= 0:
+        return 0
+    return int(stamp_ns) + max(0, int((now_monotonic_s - arrived_monotonic_s) * 1e9))
+
+
 class RobotClock:
     """``now_ns()``: the robot clock of ``robot`` estimated from its ``arm/joint_state`` stream."""
 
@@ -44,7 +52,7 @@ class RobotClock:
                 self._cond.wait_for(lambda: self._stamp_ns > 0, timeout=wait_s)
             if not self._stamp_ns:
                 return 0
-            return self._stamp_ns + int((time.monotonic() - self._arrived_s) * 1e9)
+            return estimate_ns(self._stamp_ns, self._arrived_s, time.monotonic())
 
     def stamp(self, msg: Message, wait_s: float = 2.0) -> Message:
         """Set ``msg.header.stamp_ns`` to the robot clock now; returns ``msg``."""

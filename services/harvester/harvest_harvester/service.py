@@ -32,6 +32,7 @@ from harvest_core.frames import RgbdFrameView, decode_depth
 from harvest_core.joints import JointMessageError, parse_joint_state
 from harvest_core.keys import ARM_FINAL_RESULT, HARVESTER_CONTROL, config_key, queryable_key, stream
 from harvest_core.pubsub import TypedSubscriber, decode, encoding_for
+from harvest_core.robot_clock import estimate_ns
 from harvest_core.service import ServiceNode, ServiceSpec
 from harvest_core.transforms import pose_matrix
 
@@ -52,9 +53,7 @@ ID_BASE = 1 << 52
 
 def robot_clock_estimate(stamp_ns: int, arrived_mono_s: float, now_mono_s: float) -> int:
     """The robot clock at ``now_mono_s`` from a joint state stamped ``stamp_ns`` that arrived at ``arrived_mono_s``."""
-    if stamp_ns <= 0:
-        return 0
-    return int(stamp_ns + max(now_mono_s - arrived_mono_s, 0.0) * 1e9)
+    return estimate_ns(stamp_ns, arrived_mono_s, now_mono_s)
 
 
 class ZenohArmPort:
