@@ -22,8 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def load_script(name: str) -> ModuleType:
-    """A script of scripts/ (a file with dashes, not a package) as a module, for testing its functions."""
-    path = REPO / "scripts" / name
+    """A script of lab/scripts/ (a file with dashes, not a package) as a module, for testing its functions."""
+    path = REPO / "lab" / "scripts" / name
     spec = importlib.util.spec_from_file_location(path.stem.replace("-", "_"), path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)

@@ -8,7 +8,7 @@ Floating-point tensors are interpolated; integer buffers (BatchNorm's batch coun
 stripped checkpoint in A's layout (the weights under ``model``, as Ultralytics' best.pt), which `harvest export`
 reads.
 
-    python scripts/average-weights.py A.pt B.pt --alpha 0.5 -o runs/wise/gda-0.5.pt
+    python lab/scripts/average-weights.py A.pt B.pt --alpha 0.5 -o runs/wise/gda-0.5.pt
 """
 
 from __future__ import annotations

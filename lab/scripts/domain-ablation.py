@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Each domain-randomisation factor's effect on the real-photo check (issue 12), by leave-one-out fine-tuning.
 
-GDA-YOLO11n v2 at epoch 40 (dataset v2, every factor on; ``training/v2/gda-yolo11n/portable.pt``) is fine-tuned for
+GDA-YOLO11n v2 at epoch 40 (dataset v2, every factor on; ``lab/training/v2/gda-yolo11n/portable.pt``) is fine-tuned for
 the same short schedule on small new datasets that differ only in the randomisation: every factor (``all``), none
 (``none``), and every factor but one (``all,-F``). (The v1 checkpoints, which never saw the randomisation, were not
 kept as ``.pt``.) The datasets share their seed, so they hold the same trees, fruits and camera poses; each factor
@@ -10,7 +10,7 @@ tuned model is exported and checked on the real photos (``harvest photo-check``)
 without it lowers the check against ``all``, and hurts when that raises it. Five photos hold 132 fruits: a recall
 differs from another by more than noise only beyond about +-0.06 (two binomial standard errors).
 
-    python scripts/domain-ablation.py [--variants all,none,-sun,...,+texture] [--train 160] [--epochs 3] [--out DIR]
+    python lab/scripts/domain-ablation.py [--variants all,none,-sun,...,+texture] [--train 160] [--epochs 3] [--out DIR]
 
 ``+SCENE`` (``SCENES``: ``+wall``, ``+sparse-wall``, ...) keeps every factor of ``all`` and draws the views from
 other ranges instead (tree size, leaves, fruits, camera distance): what the picture holds rather than how it
@@ -32,7 +32,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 log = logging.getLogger("domain-ablation")
 
 FACTORS = (
@@ -85,10 +85,11 @@ SCENES = {
 }  # fmt: skip
 LABEL_SCENES = {"hidden-80", "hidden-65"}  # the scenes that change the label policy, not the views
 APPEARANCE_SCENES = {"ripe", "ripe-sunlit"}  # the scenes that change the colours, not the views or labels
-# The start of every variant: the epoch-40 GDA v2 weights. Until session 6 they were also the packaged model, and
-# the first variants name its path (services/perception/.../models/gda-yolo11n.pt). The packaged model has been
+# The start of every variant: the epoch-40 GDA v2 weights (the first variants name the installed model's path,
+# services/perception/.../models/gda-yolo11n.pt, which held these weights then). The installed model has been
 # replaced since, so a default pointing at it would start new variants elsewhere, incomparable with the table.
-START_PT = REPO / "training/v2/gda-yolo11n/portable.pt"
+# The checkpoint is not committed: `bash lab/scripts/train-models-v2.sh` writes it (40 epochs at 320 from scratch).
+START_PT = REPO / "lab/training/v2/gda-yolo11n/portable.pt"
 FRUIT_PX = 50.0  # the v2 training fruit width in a 640x480 frame (docs/real-photo-check.md): the same for all
 
 
@@ -162,7 +163,7 @@ def main() -> int:
         "--weights", type=Path, default=START_PT, help="the checkpoint every variant starts from (default: %(default)s)"
     )
     ap.add_argument("--photos", type=Path, default=REPO.parent / "shared/real-citrus")
-    ap.add_argument("--out", type=Path, default=REPO / "training/ablation")
+    ap.add_argument("--out", type=Path, default=REPO / "lab/training/ablation")
     ap.add_argument("--work", type=Path, default=REPO / "runs/ablation", help="datasets and runs (not committed)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
@@ -247,7 +248,7 @@ def main() -> int:
         done[v] = row
         (args.out / "results.md").write_text(
             "# Domain-randomisation factors: leave-one-out fine-tuning, the real-photo check\n\n"
-            f"`python scripts/domain-ablation.py` ({args.train} training images per variant, seed {args.seed}, "
+            f"`python lab/scripts/domain-ablation.py` ({args.train} training images per variant, seed {args.seed}, "
             f"{args.epochs} epochs at {args.imgsz} from {weights.name}, photo check on "
             f"{args.photos.name}).\n\n" + _table(list(done.values()))
         )

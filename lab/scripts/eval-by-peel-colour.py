@@ -8,9 +8,9 @@ fruit is put in a colour group by the median hue of its visible pixels in the fr
 the render's lighting and white balance), and each group is scored by pycocotools' COCOeval with the other groups'
 fruits marked crowd, so that a detection of one of them is neither a hit nor a false positive.
 
-    python scripts/eval-by-peel-colour.py --model installed=services/perception/harvest_perception/models/gda-yolo11n.onnx \\
+    python lab/scripts/eval-by-peel-colour.py --model installed=services/perception/harvest_perception/models/gda-yolo11n.onnx \\
         --model phase7=runs/sunlit-e3/gda-yolo11n.onnx -o runs/by-colour
-    python scripts/eval-by-peel-colour.py --data data/citrus-v2-eval --split test --edges 25,35 ...
+    python lab/scripts/eval-by-peel-colour.py --data data/citrus-v2-eval --split test --edges 25,35 ...
 
 Hue is OpenCV's (0-180, i.e. half degrees): below 25 (50 deg) orange, 25-35 yellow, 35 and over yellow-green to
 green. Writes by_colour.{json,md}; the "all" row is the same COCOeval without groups (close to, not the same as,

@@ -6,7 +6,7 @@ predicted instance (``harvest_perception.segment.Segmenter``, the service's own 
 reported per bin as the median IoU and the share of fruits found at IoU >= 0.5. Used for docs/results.md ("The
 close-range view"): the harvest camera's targets are 114-161 px wide, a size dataset v2's test set barely holds.
 
-    python scripts/mask-iou-by-size.py --data data/citrus-close gda=path/a.onnx b=path/b.onnx
+    python lab/scripts/mask-iou-by-size.py --data data/citrus-close gda=path/a.onnx b=path/b.onnx
 """
 
 from __future__ import annotations
@@ -91,7 +91,9 @@ def main() -> int:
     print(text)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(f"Test split of `{args.data}`; command: `python scripts/mask-iou-by-size.py`\n\n{text}\n")
+        args.out.write_text(
+            f"Test split of `{args.data}`; command: `python lab/scripts/mask-iou-by-size.py`\n\n{text}\n"
+        )
     return 0
 
 

@@ -3,7 +3,7 @@
 of models v2 (issue 12), one point per checkpoint measured on both. The goal's corner (test >= 0.85, photos >= 0.6)
 is shaded; no phase has reached it.
 
-python scripts/plot-phases.py      # writes docs/phases-renders-vs-photos.png
+python lab/scripts/plot-phases.py      # writes docs/phases-renders-vs-photos.png
 
 The test set's mask mAP@50 is read from each phase's committed `harvest eval` output; the photo check's best
 recall at P >= 0.5 is copied from the committed photo-check tables named beside it (one view, and `--tta` where
@@ -18,8 +18,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-REPO = Path(__file__).resolve().parents[1]
-# (label, eval json under training/, photos one view, photos --tta or None; source of the photo numbers)
+REPO = Path(__file__).resolve().parents[2]
+# (label, eval json under lab/training/, photos one view, photos --tta or None; source of the photo numbers)
 POINTS = (
     ("1: 40 ep. at 320", "v2/eval/gda-yolo11n-results.json", 0.402, None),  # docs/real-photo-check.md
     ("2: 60 ep. at 320", "v2-continued/eval/gda-yolo11n-results.json", 0.439, None),  # same
@@ -44,7 +44,7 @@ def test_map50(path: Path) -> float:
 def main() -> None:
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for label, rel, one_view, tta in POINTS:
-        x = test_map50(REPO / "training" / rel)
+        x = test_map50(REPO / "lab/training" / rel)
         colour = "tab:orange" if label.split(":")[0] in ("7", "8", "10") else "tab:blue"
         ax.plot(x, one_view, "o", color=colour)
         left = label == "7: sunlit only, e3"  # beside phase 7's epoch 1, which has the same test score

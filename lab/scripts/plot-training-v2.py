@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Validation mask mAP of both v2 models across the four training phases (training/v2, v2-continued, v2-480,
+"""Validation mask mAP of both v2 models across the four training phases (lab/training/v2, v2-continued, v2-480,
 v2-close): one plot, the phases marked.
 
-python scripts/plot-training-v2.py      # writes training/v2-close/val_curves.png
+python lab/scripts/plot-training-v2.py      # writes lab/training/v2-close/val_curves.png
 """
 
 import csv
@@ -24,7 +24,7 @@ fig, axes = plt.subplots(1, 2, figsize=(12, 4))
 for m, label, c in [("gda-yolo11n", "GDA", "tab:orange"), ("yolo11n", "B", "tab:blue")]:
     xs, m50, m5095 = [], [], []
     for phase, off, _ in PHASES:
-        for r in csv.DictReader(open(f"training/{phase}/{m}/results.csv")):
+        for r in csv.DictReader(open(f"lab/training/{phase}/{m}/results.csv")):
             r = {k.strip(): v for k, v in r.items()}
             xs.append(int(r["epoch"]) + off)
             m50.append(float(r["metrics/mAP50(M)"]))
@@ -42,4 +42,4 @@ for ax, t in zip(axes, ("val mask mAP@50", "val mask mAP@50:95"), strict=True):
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
 fig.tight_layout()
-fig.savefig("training/v2-close/val_curves.png", dpi=90)
+fig.savefig("lab/training/v2-close/val_curves.png", dpi=90)

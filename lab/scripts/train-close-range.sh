@@ -5,14 +5,14 @@
 # the 480 finish lost mask quality exactly there (docs/results.md, "The close-range view"). This renders the close-range set
 # (data/citrus-close: 300 train + 100 test views, camera 0.2-0.4 m from a fruit, an occlusion class forced on the
 # centre fruit, leaning high) and continues both models from phase 3 on dataset v2 + that set, at 480:
-#   bash scripts/train-close-range.sh            # start/resume both in the background (1 torch thread each)
-#   bash scripts/train-close-range.sh --sync     # snapshot progress into training/v2-close for a commit
-#   bash scripts/train-close-range.sh --data-only  # render the data and write data/citrus-v2-close.yaml, no training
-#   PHASE=close BAR=training/v2-480/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
+#   bash lab/scripts/train-close-range.sh            # start/resume both in the background (1 torch thread each)
+#   bash lab/scripts/train-close-range.sh --sync     # snapshot progress into lab/training/v2-close for a commit
+#   bash lab/scripts/train-close-range.sh --data-only  # render the data and write data/citrus-v2-close.yaml, no training
+#   PHASE=close BAR=lab/training/v2-480/eval/<model_id>-results.json bash lab/scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
-cd "$(dirname "$0")/.."
-# shellcheck source=scripts/lib/combined-data.sh
-source scripts/lib/combined-data.sh
+cd "$(dirname "$0")/../.."
+# shellcheck source=lab/scripts/lib/combined-data.sh
+source lab/scripts/lib/combined-data.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 H=.venv/bin/harvest
 CLOSE=data/citrus-close
@@ -26,5 +26,5 @@ if [ "${1:-}" != "--sync" ]; then
     citrus-amodal-v2/images/train citrus-close/images/train
 fi
 [ "${1:-}" = "--data-only" ] && exit 0
-STAGE=close FROM=training/v2-480 DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
-  bash scripts/continue-models-v2.sh "$@"
+STAGE=close FROM=lab/training/v2-480 DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
+  bash lab/scripts/continue-models-v2.sh "$@"

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Models v2 (issue 12): both models from scratch on dataset v2, same data, seed and budget, spread over as many
 # sessions as it takes. Starts a run, or resumes it from the committed portable checkpoint under
-# training/v2/<model_id>/ when this machine has no run directory yet. `--sync` copies each run's portable.pt,
-# results.csv and run info into training/v2/ (commit those: the next machine continues from them).
-#   bash scripts/train-models-v2.sh            # start/resume both in the background (1 torch thread each)
-#   bash scripts/train-models-v2.sh --sync     # snapshot progress into training/v2 for a commit
+# lab/training/v2/<model_id>/ when this machine has no run directory yet. `--sync` copies each run's portable.pt,
+# results.csv and run info into lab/training/v2/ (commit those: the next machine continues from them).
+#   bash lab/scripts/train-models-v2.sh            # start/resume both in the background (1 torch thread each)
+#   bash lab/scripts/train-models-v2.sh --sync     # snapshot progress into lab/training/v2 for a commit
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
 H=.venv/bin/harvest
 DATA=data/citrus-amodal-v2/data.yaml
@@ -14,11 +14,11 @@ EPOCHS=${EPOCHS:-40}
 IMGSZ=${IMGSZ:-320}
 CLOSE_MOSAIC=${CLOSE_MOSAIC:-4}  # Ultralytics' 10 of 100, scaled to the budget
 PROJECT=runs/train-v2
-mkdir -p "$PROJECT" runs/logs training/v2
+mkdir -p "$PROJECT" runs/logs lab/training/v2
 
-OUT=training/v2 LOG_TAG=""
-# shellcheck source=scripts/lib/training-phase.sh
-source scripts/lib/training-phase.sh
+OUT=lab/training/v2 LOG_TAG=""
+# shellcheck source=lab/scripts/lib/training-phase.sh
+source lab/scripts/lib/training-phase.sh
 
 if [ "${1:-}" = "--sync" ]; then
   sync_one gda-yolo11n; sync_one yolo11n; exit 0

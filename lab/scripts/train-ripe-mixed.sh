@@ -3,15 +3,15 @@
 # 4 saw them plus their copies with ripe peel and sunlit leaves. In the ablation protocol (docs/domain-randomisation.md)
 # `+ripe-sunlit` is the only training set above the photo goal (0.659 / 0.614 over two seeds), against `+sunlit_leaves`'
 # 0.563 that phases 7 and 8 trained on; the plain views keep dataset v2's look, green fruit included (phase 8).
-#   bash scripts/train-ripe-mixed.sh              # render what is missing, start/resume in the background
-#   bash scripts/train-ripe-mixed.sh --data-only  # render, write data/citrus-v2-ripe-mixed.yaml, no training
-#   bash scripts/train-ripe-mixed.sh --sync       # snapshot progress into training/v2-ripe for a commit
+#   bash lab/scripts/train-ripe-mixed.sh              # render what is missing, start/resume in the background
+#   bash lab/scripts/train-ripe-mixed.sh --data-only  # render, write data/citrus-v2-ripe-mixed.yaml, no training
+#   bash lab/scripts/train-ripe-mixed.sh --sync       # snapshot progress into lab/training/v2-ripe for a commit
 #   EVAL_DATA=data/citrus-v2-eval CLOSE_DATA=data/citrus-close-eval PHASE=ripe \
-#     BAR=training/v2-close/eval/<model_id>-results.json bash scripts/finish-models-v2.sh <model_id> [--install]
+#     BAR=lab/training/v2-close/eval/<model_id>-results.json bash lab/scripts/finish-models-v2.sh <model_id> [--install]
 set -euo pipefail
-cd "$(dirname "$0")/.."
-# shellcheck source=scripts/lib/combined-data.sh
-source scripts/lib/combined-data.sh
+cd "$(dirname "$0")/../.."
+# shellcheck source=lab/scripts/lib/combined-data.sh
+source lab/scripts/lib/combined-data.sh
 COMBINED=data/citrus-v2-ripe-mixed.yaml
 if [ "${1:-}" != "--sync" ]; then
   mkdir -p runs/logs
@@ -25,4 +25,4 @@ if [ "${1:-}" != "--sync" ]; then
 fi
 [ "${1:-}" = "--data-only" ] && exit 0
 STAGE=ripe FROM=installed DATA=$COMBINED IMGSZ=480 EPOCHS=${EPOCHS:-3} LR0=0.0005 LRF=0.2 CLOSE_MOSAIC=1 \
-  MODELS=${MODELS:-GDA:gda-yolo11n} THREADS=${THREADS:-2} bash scripts/continue-models-v2.sh "$@"
+  MODELS=${MODELS:-GDA:gda-yolo11n} THREADS=${THREADS:-2} bash lab/scripts/continue-models-v2.sh "$@"

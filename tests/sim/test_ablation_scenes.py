@@ -1,4 +1,4 @@
-"""The scene variants of scripts/domain-ablation.py are valid `harvest dataset` flags; each changes the views, or
+"""The scene variants of lab/scripts/domain-ablation.py are valid `harvest dataset` flags; each changes the views, or
 only the label policy."""
 
 from __future__ import annotations
@@ -46,20 +46,20 @@ def test_each_scene_parses_and_changes_only_the_view_ranges_or_the_labels(scene)
 
 
 def test_far_scene_is_the_far_view_set_of_phase_5():
-    """scripts/train-far-views.sh renders the same views as the `+far` scene it was measured by."""
+    """lab/scripts/train-far-views.sh renders the same views as the `+far` scene it was measured by."""
     ab = _ablation()
-    script = ((REPO / "scripts") / "train-far-views.sh").read_text()
+    script = ((REPO / "lab/scripts") / "train-far-views.sh").read_text()
     assert " ".join(ab.SCENES["far"]) in script
 
 
 def test_combined_yaml_of_the_later_phases(tmp_path):
-    """scripts/lib/combined-data.sh writes the data.yaml the later phases train on: every training folder, one val
+    """lab/scripts/lib/combined-data.sh writes the data.yaml the later phases train on: every training folder, one val
     and one test folder, all under data/."""
     import subprocess
 
     import yaml
 
-    lib = (REPO / "scripts") / "lib/combined-data.sh"
+    lib = (REPO / "lab/scripts") / "lib/combined-data.sh"
     out = tmp_path / "c.yaml"
     cmd = f'source "{lib}"; combined_yaml "{out}" a/images/val a/images/test a/images/train b/images/train'
     subprocess.run(["bash", "-c", cmd], check=True, cwd=tmp_path)
@@ -72,11 +72,11 @@ def test_combined_yaml_of_the_later_phases(tmp_path):
         "names": {0: "citrus"},
     }
     for script in ("train-close-range.sh", "train-far-views.sh", "train-sunlit.sh"):
-        assert "combined_yaml" in ((REPO / "scripts") / script).read_text(), script
+        assert "combined_yaml" in ((REPO / "lab/scripts") / script).read_text(), script
 
 
 def test_variants_start_from_the_fixed_epoch40_weights_not_the_packaged_model():
     # the packaged model is replaced when a better one is installed; the table's variants all start from one file
+    # (the checkpoint is not committed; lab/scripts/train-models-v2.sh writes it there)
     ab = _ablation()
-    assert ab.START_PT.is_file()
-    assert ab.START_PT.relative_to(ab.REPO).as_posix() == "training/v2/gda-yolo11n/portable.pt"
+    assert ab.START_PT.relative_to(ab.REPO).as_posix() == "lab/training/v2/gda-yolo11n/portable.pt"

@@ -95,7 +95,7 @@ def _centre_fruit_ratios(root, split: str = "train") -> list[float]:
 
 
 def test_centre_level_weights_force_the_class_of_the_centre_fruit(tmp_path):
-    """The close-range set (scripts/train-close-range.sh) forces a class on each view's centre fruit; all-zero
+    """The close-range set (lab/scripts/train-close-range.sh) forces a class on each view's centre fruit; all-zero
     weights (the default) leave the views as dataset v2 renders them."""
     from harvest_sim.dataset import DatasetConfig, DatasetGenerator
     from harvest_sim.occlusion import OcclusionLevel

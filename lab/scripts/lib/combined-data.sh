@@ -35,7 +35,7 @@ wait_rendered() {
   done
 }
 
-# the close-range views of scripts/train-close-range.sh (seed 1), as `harvest dataset` flags
+# the close-range views of lab/scripts/train-close-range.sh (seed 1), as `harvest dataset` flags
 # shellcheck disable=SC2034  # used by the scripts that source this file
 CLOSE_VIEWS=(--seed 1 --randomisation.camera-distance-m 0.2,0.4 --centre-level-weights 0.15,0.2,0.3,0.35)
 

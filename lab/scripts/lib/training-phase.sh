@@ -1,5 +1,5 @@
-# Shared by scripts/train-models-v2.sh and scripts/continue-models-v2.sh (sourced, not run). The caller sets
-# H (the harvest command), DATA, PROJECT (runs/... of this phase), OUT (training/... committed) and LOG_TAG.
+# Shared by lab/scripts/train-models-v2.sh and lab/scripts/continue-models-v2.sh (sourced, not run). The caller sets
+# H (the harvest command), DATA, PROJECT (runs/... of this phase), OUT (lab/training/... committed) and LOG_TAG.
 
 # Copy a run's portable checkpoint, results and run info into $OUT/<id> (commit those: the next machine
 # continues from them).

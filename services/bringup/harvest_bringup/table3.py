@@ -4,7 +4,7 @@ interval, beside the paper's numbers; R-squared between subset mAP@50 and H per 
 test of two models on the shared seeds; the failure classes per level; and the plots.
 
 ``harvest table3 --run gda=runs/exp-gda --run yolo11n=runs/exp-b --run oracle=runs/exp-oracle
---eval runs/eval/results.json --eval-name gda=gda-yolo11n --eval-name yolo11n=yolo11n -o docs/table3``
+--eval runs/eval/results.json --eval-name gda=gda-yolo11n --eval-name yolo11n=yolo11n -o lab/experiments/table3``
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""scripts/average-weights.py interpolates two checkpoints of one architecture into one `harvest export` reads."""
+"""lab/scripts/average-weights.py interpolates two checkpoints of one architecture into one `harvest export` reads."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ pytest.importorskip("ultralytics")
 
 REPO = Path(__file__).resolve().parents[3]
 A = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"  # the committed model ("model")
-B = REPO / "training/v2-sunlit/gda-yolo11n/portable.pt"  # phase 7 ("ema")
 
 
 def _weights(path: Path) -> dict:
@@ -22,11 +21,34 @@ def _weights(path: Path) -> dict:
     return {k: v.float() for k, v in m.state_dict().items() if v.is_floating_point()}
 
 
+def _perturbed(src: Path, dst: Path) -> Path:
+    """A second checkpoint of the same architecture: the committed one with noise on its EMA weights."""
+    ck = torch.load(src, map_location="cpu", weights_only=False)
+    m = ck["ema"] if ck.get("ema") is not None else ck["model"]
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for v in m.state_dict().values():
+            if v.is_floating_point() and v.numel() > 1:
+                v.add_(0.05 * torch.randn(v.shape, generator=gen).to(v.dtype))
+    torch.save(ck, dst)
+    return dst
+
+
 def test_interpolation_lies_between_the_two_checkpoints(tmp_path):
     out = tmp_path / "mid.pt"
-    cmd = [sys.executable, str(REPO / "scripts/average-weights.py"), str(A), str(B), "--alpha", "0.25", "-o", str(out)]
+    b_pt = _perturbed(A, tmp_path / "b.pt")
+    cmd = [
+        sys.executable,
+        str(REPO / "lab/scripts/average-weights.py"),
+        str(A),
+        str(b_pt),
+        "--alpha",
+        "0.25",
+        "-o",
+        str(out),
+    ]
     subprocess.run(cmd, check=True, capture_output=True)
-    a, b, mid = _weights(A), _weights(B), _weights(out)
+    a, b, mid = _weights(A), _weights(b_pt), _weights(out)
     assert a.keys() == mid.keys()
     changed = [k for k in a if not torch.equal(a[k], b[k])]
     assert changed  # two different models

@@ -1,4 +1,4 @@
-"""scripts/eval-by-peel-colour.py: each fruit goes to the colour group of its visible pixels' hue, and a group's
+"""lab/scripts/eval-by-peel-colour.py: each fruit goes to the colour group of its visible pixels' hue, and a group's
 AP@50 ignores the other groups' fruits (crowd), so a detection of one of them is neither a hit nor a miss."""
 
 from __future__ import annotations

@@ -86,13 +86,13 @@ def test_eval_report_and_model_card(offline_run, tiny_data, tmp_path):
     continued.mkdir()
     shutil.copy(run / "results.csv", continued / "results.csv")
     info = json.loads((run / "harvest_run.json").read_text())
-    info["init_weights"] = "training/v2/m/portable.pt"
+    info["init_weights"] = "lab/training/v2/m/portable.pt"
     info["config"].update(lrf=0.05, warmup_epochs=0.0)
     (continued / "harvest_run.json").write_text(json.dumps(info))
     card = render_model_card(
         ModelCardInputs(model_id="m", onnx=onnx, run_dir=continued, eval_json=json_path, eval_name="onnx")
     )
-    assert "from the weights of `training/v2/m/portable.pt`" in card and "from scratch" not in card
+    assert "from the weights of `lab/training/v2/m/portable.pt`" in card and "from scratch" not in card
     assert "lrf 0.05, 0 warm-up epochs;" in card
 
 
@@ -155,7 +155,7 @@ def test_fine_tune_from_weights(offline_run, tiny_data, tmp_path):
 
 
 def test_freeze_trains_the_head_alone(offline_run, tiny_data, tmp_path):
-    """`--freeze 24` (scripts/train-head-mixed.sh): the backbone and neck, BatchNorm statistics included, end the
+    """`--freeze 24` (lab/scripts/train-head-mixed.sh): the backbone and neck, BatchNorm statistics included, end the
     epoch as the checkpoint gave them; the Segment head (layer 24) learns."""
     import torch
 

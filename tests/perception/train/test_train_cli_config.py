@@ -41,7 +41,7 @@ def test_train_model_sets_the_default_model_id(monkeypatch) -> None:
 
 
 def test_the_schedule_flags_reach_ultralytics() -> None:
-    """A continued run (scripts/continue-models-v2.sh) sets its own rate, decay and warm-up."""
+    """A continued run (lab/scripts/continue-models-v2.sh) sets its own rate, decay and warm-up."""
     from harvest_perception.train.cli import _load
     from harvest_perception.train.config import TrainConfig
     from harvest_perception.train.trainer import _overrides

@@ -15,7 +15,7 @@ workers: 0
 project: /work/main/runs/train-v2-long
 name: gda-yolo11n
 exist_ok: true
-pretrained: training/v2-close/gda-yolo11n/portable.pt
+pretrained: lab/training/v2-close/gda-yolo11n/portable.pt
 cls_remap: true
 optimizer: SGD
 verbose: true
