@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1
 export YOLO_AUTOINSTALL := False
 
-.PHONY: setup setup-runtime test lint format demo bench proto clean help
+.PHONY: setup setup-runtime test lint format demo bench results proto clean help
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -50,6 +50,9 @@ demo: setup-runtime  ## closed-loop harvest in simulation, services as separate 
 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+results: setup-runtime  ## write docs/results.md and the README's Measured table from the committed results in lab/
+	$(PY) -m harvest_bringup.results_page
 
 proto: setup  ## regenerate harvest.v1 python code from schemas/
 	$(PY) -m grpc_tools.protoc -I schemas --python_out=services/core --pyi_out=services/core schemas/harvest/v1/*.proto

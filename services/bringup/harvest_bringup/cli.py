@@ -298,3 +298,10 @@ def report(run_dir: Path) -> str:
     (run_dir / "results.md").write_text(md)
     (run_dir / "results.json").write_text(results_json(rows, records, meta, timing))
     return md
+
+
+def register_results(sub: argparse._SubParsersAction) -> None:
+    """``harvest results``: docs/results.md and the README's Measured table from the committed results in lab/."""
+    from .results_page import register
+
+    register(sub)
