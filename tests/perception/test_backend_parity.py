@@ -49,10 +49,10 @@ class Tolerance:
 # 6 dataset test images and on 3 simulator views (docs/backends.md), f32 / f16 / bf16 / int8: box corners 2e-6 /
 # 0.5 % / 2.7 % / 13.8 % of the box (int8's worst: the amodal extent of a heavily hidden fruit; the next is 6 %),
 # scores 1e-6 / 0.001 / 0.014 / 0.06, smallest mask IoU 1.0 / 0.98 / 0.95 / 0.91, every confident instance
-# matched. The bounds leave about 2x. The 480-input models of session 6: INT8 scores differ by up to 0.128 (GDA,
+# matched. The bounds leave about 2x. The 480-input models after 4 epochs at 480: INT8 scores differ by up to 0.128 (GDA,
 # one instance on the 3 simulator views; 0.056 on the 6 dataset images; 256 calibration images instead of 64
 # gave 0.137 / 0.134), so the INT8 score bound is 0.2 (1.5x). Their test-set mAP@50 stays within 0.003 of f32.
-# The phase-4 GDA of session 7: f16 box corners 3.1 % on the 6 dataset images (one instance; bf16 1.0 %, the
+# The installed GDA (480): f16 box corners 3.1 % on the 6 dataset images (one instance; bf16 1.0 %, the
 # simulator views 0.1 %), so the f16 box bound is bf16's 6 %; INT8 scores 0.12 / 0.06 (dataset / simulator).
 def _has_vnni() -> bool:
     """x86 VNNI (AVX512-VNNI or AVX-VNNI): onnxruntime's u8s8 integer convolutions sum in int32 with it; without it
@@ -66,7 +66,7 @@ def _has_vnni() -> bool:
     return "avx512_vnni" in flags or "avx_vnni" in flags
 
 
-# Session 11's CI machine (Xeon with AVX-512 but no VNNI): onnxruntime INT8 mask IoU 0.842 for the committed B
+# A CI machine (Xeon with AVX-512 but no VNNI): onnxruntime INT8 mask IoU 0.842 for the committed B
 # model on the 3 simulator views (0.85 elsewhere). OpenVINO's INT8 on the same CPU stayed within 0.85.
 ORT_INT8_MASK_IOU = 0.85 if _has_vnni() else 0.8
 TOLERANCE = {

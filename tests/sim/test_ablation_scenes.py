@@ -45,7 +45,7 @@ def test_each_scene_parses_and_changes_only_the_view_ranges_or_the_labels(scene)
     )
 
 
-def test_far_scene_is_the_far_view_set_of_phase_5():
+def test_far_scene_is_the_far_view_set_of_the_far_training_run():
     """lab/scripts/train-far-views.sh renders the same views as the `+far` scene it was measured by."""
     ab = _ablation()
     script = ((REPO / "lab/scripts") / "train-far-views.sh").read_text()
@@ -53,7 +53,7 @@ def test_far_scene_is_the_far_view_set_of_phase_5():
 
 
 def test_combined_yaml_of_the_later_phases(tmp_path):
-    """lab/scripts/lib/combined-data.sh writes the data.yaml the later phases train on: every training folder, one val
+    """lab/scripts/lib/combined-data.sh writes the data.yaml the fine-tunes after `v2-480` train on: every training folder, one val
     and one test folder, all under data/."""
     import subprocess
 

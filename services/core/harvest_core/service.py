@@ -157,7 +157,7 @@ class ServiceNode:
         """A sender of this service's heartbeats (``harvest/<robot>/heartbeat/<name>``); call ``beat()`` from
         the loop whose progress proves the service is in control, not from a thread of its own."""
         pub = self.publisher("heartbeat", camera=self.name)
-        # the beats name this session: the robot side's watchdog follows one sender (harvest_core.heartbeat)
+        # the beats name this Zenoh session (its zid): the robot side's watchdog follows one sender (harvest_core.heartbeat)
         return HeartbeatSender(self.name, self.robot, period_s, pub.put, identity=str(self.session.info.zid()))
 
     def watch_commander(self, service: str, period_s: float) -> HeartbeatWatchdog:

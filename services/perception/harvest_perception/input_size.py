@@ -6,7 +6,7 @@ Why: a model sees fruit best at the sizes it was trained on. The committed model
 480. Dataset v2's training fruit are 25 px wide at the 320 input (median; 62 px at the 95th percentile) and 38 px
 (92 px) at 480. In the harvest camera's pre-grasp view the target fruit is 114-161 px wide in a 640x480 frame; at
 the 480 input that is about 98 px, beyond most of the training, and the GDA model misses 4 of 41 heavily occluded
-fruits. At 256-384 it misses 1 (docs/results.md, "Input size by fruit size"). Far views with small fruit still want
+fruits. At 256-384 it misses 1 (lab/results-log.md, "Input size by fruit size"). Far views with small fruit still want
 the full size. So each frame gets the largest input size, up to the default, at which the expected fruit stays at
 most ``max_fruit_input_px`` wide.
 """
