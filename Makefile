@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1
 export YOLO_AUTOINSTALL := False
 
-.PHONY: setup setup-runtime test lint format demo bench results proto clean help
+.PHONY: setup setup-runtime test lint format demo bench proto clean help
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -51,6 +51,7 @@ demo: setup-runtime  ## closed-loop harvest in simulation, services as separate 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
+.PHONY: results
 results: setup-runtime  ## write docs/results.md and the README's Measured table from the committed results in lab/
 	$(PY) -m harvest_bringup.results_page
 

@@ -15,12 +15,6 @@ REPO = Path(__file__).resolve().parents[3]
 A = REPO / "services/perception/harvest_perception/models/gda-yolo11n.pt"  # the committed model ("model")
 
 
-def _weights(path: Path) -> dict:
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    m = ck["ema"] if ck.get("ema") is not None else ck["model"]
-    return {k: v.float() for k, v in m.state_dict().items() if v.is_floating_point()}
-
-
 def _perturbed(src: Path, dst: Path) -> Path:
     """A second checkpoint of the same architecture: the committed one with noise on its EMA weights."""
     ck = torch.load(src, map_location="cpu", weights_only=False)
@@ -32,6 +26,12 @@ def _perturbed(src: Path, dst: Path) -> Path:
                 v.add_(0.05 * torch.randn(v.shape, generator=gen).to(v.dtype))
     torch.save(ck, dst)
     return dst
+
+
+def _weights(path: Path) -> dict:
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    m = ck["ema"] if ck.get("ema") is not None else ck["model"]
+    return {k: v.float() for k, v in m.state_dict().items() if v.is_floating_point()}
 
 
 def test_interpolation_lies_between_the_two_checkpoints(tmp_path):
