@@ -34,6 +34,7 @@ NBV = (
     ("oracle masks, high occlusion", "lab/experiments/nbv/oracle-n1-vs-n3"),
 )
 TREES = "lab/experiments/run-tree/results.json"
+BENCHMARKS = "lab/benchmarks"
 
 COMMANDS = {
     "eval": "harvest eval --model gda-yolo11n=<onnx> --model yolo11n=<onnx> --data data/citrus-amodal-v2/data.yaml "
@@ -250,9 +251,11 @@ def _table_iii(res: Results) -> list[str]:
     out = [
         "## Table III: closed-loop harvest success",
         "",
-        f"The paper's protocol in simulation: {run['trials_per_level']} trials per occlusion level, seed {run['seed']},",
-        f"the same scenes for every model; the input size chosen per frame from the depth (`--input-size "
-        f"{run.get('input_size', '-')}`). H with its Wilson 95 % interval; subset mAP@50 from Table II's run.",
+        f"The paper's protocol in simulation: {run['trials_per_level']} trials per occlusion level, seed "
+        f"{run['seed']}, the same scenes",
+        f"for every model; perception picks its input size per frame from the depth (`--input-size "
+        f"{run.get('input_size', '-')}`). H with its",
+        "Wilson 95 % interval; the subset mAP@50 is Table II's run.",
         "",
         "| model | occlusion | subset mask mAP@50 | picked / N | H (%) | 95 % interval | paper H (%) |",
         "|---|---|---|---|---|---|---|",
@@ -272,14 +275,14 @@ def _table_iii(res: Results) -> list[str]:
     out += [
         "",
         f"R-squared between subset mAP@50 and H: GDA {t3['models']['gda']['r2_map50_H']:.3f}, YOLO11n "
-        f"{t3['models']['yolo11n']['r2_map50_H']:.3f} (paper, GDA: {t3['paper']['r2_gda']}). With H at "
-        f"{min(100 * r['H'] for n in ('gda', 'yolo11n') for r in t3['models'][n]['rows']):.0f} % or more on every "
-        "level the levels barely spread H, so R-squared says little here.",
-        f"Paired on the same seeds, GDA against YOLO11n over all {pair['pairs']} trials: {pair['a_only']} picked by GDA "
-        f"only, {pair['b_only']} by YOLO11n only (exact McNemar p {pair['p_value']:.3f}).",
+        f"{t3['models']['yolo11n']['r2_map50_H']:.3f} (paper, GDA: {t3['paper']['r2_gda']}).",
+        f"With H at {min(100 * r['H'] for n in ('gda', 'yolo11n') for r in t3['models'][n]['rows']):.0f} % or more on every level, there is little spread left for it to fit.",
+        f"Paired on the same seeds, GDA against YOLO11n over all {pair['pairs']} trials: {pair['a_only']} "
+        f"picked by GDA only,",
+        f"{pair['b_only']} by YOLO11n only (exact McNemar p {pair['p_value']:.3f}).",
         "",
-        f"Runs: `{TABLE3}/<run>/` (trials.jsonl, run.json, results.json); the table: `{TABLE3}/table3.md` (failure",
-        "classes per level, paired tests per level).",
+        f"Runs: `{TABLE3}/<run>/` (trials.jsonl, run.json, results.json); the table with the failure classes and",
+        f"the paired tests per level: `{TABLE3}/table3.md`.",
     ]
     return out
 
@@ -337,8 +340,8 @@ def _trees(res: Results) -> list[str]:
         return [*out, f"No committed run (`{TREES}`).", ""]
     t = res.trees
     out += [
-        f"`{COMMANDS['trees']}`: on each seeded tree the arm picks every fruit in view, one after the other",
-        f"(`docs/experiment.md`). {t.get('note', '')}".rstrip(),
+        f"`{COMMANDS['trees']}`: on each seeded tree the arm picks",
+        f"every fruit in view, one after the other (`docs/experiment.md`). {t.get('note', '')}".rstrip(),
         "",
         "| perception | fruits | in view | picked | attempts | sim s | picked per sim minute | picked per wall minute |",
         "|---|---|---|---|---|---|---|---|",
@@ -349,6 +352,16 @@ def _trees(res: Results) -> list[str]:
             f"{r['sim_s']:.1f} | {r['picked_per_min_sim']:.1f} | {r['picked_per_min_wall']:.1f} |"
         )
     return out
+
+
+def _speed() -> list[str]:
+    return [
+        "## Speed",
+        "",
+        "The validator's inference time per image is in Table I (a loaded machine). Each service's speed is measured",
+        "by `make bench` (`benchmarks/bench_<topic>.py`, ratios to a baseline of the same run), with the figures and",
+        f"their commands in docs/perception.md, docs/backends.md and docs/harvester.md; raw logs in `{BENCHMARKS}/`.",
+    ]
 
 
 def page(res: Results) -> str:
@@ -374,6 +387,8 @@ def page(res: Results) -> str:
         *_nbv(res),
         "",
         *_trees(res),
+        "",
+        *_speed(),
         "",
         "## Sources and commands",
         "",
