@@ -22,7 +22,7 @@ INSTALL=${2:-}
 PHASE=${PHASE:-first}
 case $PHASE in
   first) RUN=runs/train-v2/$ID OUT=runs/finish-v2/$ID BAR=lab/training/v2/eval-v1-models-on-v2.json NOTES=lab/training/v2/card-notes.md ;;
-  *) RUN=runs/train-v2-$PHASE/$ID OUT=runs/finish-v2-$PHASE/$ID BAR=${BAR:-training/v2/eval/$ID-results.json}
+  *) RUN=runs/train-v2-$PHASE/$ID OUT=runs/finish-v2-$PHASE/$ID BAR=${BAR:-lab/training/v2/eval/$ID-results.json}
     NOTES=lab/training/v2-$PHASE/card-notes.md ;;
 esac
 # the close-range set's test split (lab/scripts/train-close-range.sh), when rendered, is evaluated as subset `close`
