@@ -14,7 +14,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl} YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False
 H=.venv/bin/harvest
 DATA=${DATA:-data/citrus-amodal-v2/data.yaml}  # a later phase may add data (lab/scripts/train-close-range.sh)
 STAGE=${STAGE:-continued}
-FROM=${FROM:-lab/training/v2}    # the committed portable.pt of the phase before, per model; "installed": models/<id>.pt
+FROM=${FROM:-lab/training/v2}    # the portable.pt of the run before (not committed), per model; "installed": models/<id>.pt
 FREEZE=${FREEZE:-0}          # train only the layers from this index on (24: the Segment head alone)
 EPOCHS=${EPOCHS:-20}
 IMGSZ=${IMGSZ:-320}

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Models v2 (issue 12): both models from scratch on dataset v2, same data, seed and budget, spread over as many
-# sessions as it takes. Starts a run, or resumes it from the committed portable checkpoint under
-# lab/training/v2/<model_id>/ when this machine has no run directory yet. `--sync` copies each run's portable.pt,
-# results.csv and run info into lab/training/v2/ (commit those: the next machine continues from them).
+# Models v2: both models from scratch on dataset v2, same data, seed and budget, resumable. Starts a run, or
+# resumes it from the portable checkpoint under lab/training/v2/<model_id>/ when this machine has no run
+# directory yet. `--sync` copies each run's portable.pt, results.csv and run info into lab/training/v2/ (commit
+# the results and run info; the checkpoint is ignored by git and travels by other means).
 #   bash lab/scripts/train-models-v2.sh            # start/resume both in the background (1 torch thread each)
 #   bash lab/scripts/train-models-v2.sh --sync     # snapshot progress into lab/training/v2 for a commit
 set -euo pipefail

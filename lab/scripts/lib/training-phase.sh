@@ -1,8 +1,8 @@
 # Shared by lab/scripts/train-models-v2.sh and lab/scripts/continue-models-v2.sh (sourced, not run). The caller sets
 # H (the harvest command), DATA, PROJECT (runs/... of this phase), OUT (lab/training/... committed) and LOG_TAG.
 
-# Copy a run's portable checkpoint, results and run info into $OUT/<id> (commit those: the next machine
-# continues from them).
+# Copy a run's portable checkpoint, results and run info into $OUT/<id> (commit the results and run info; the
+# checkpoint, which the next run starts from, is ignored by git).
 sync_one() {
   local id=$1 run=$PROJECT/$1
   [ -f "$run/weights/portable.pt" ] || return 0
