@@ -5,8 +5,9 @@ class HarvestError(Exception):
     """Root of every error raised on purpose by Amodal Harvest code."""
 
 
-class ConfigError(HarvestError):
-    """A configuration value is missing, malformed or out of range; the message names the field."""
+class ConfigError(HarvestError, ValueError):
+    """A configuration value is missing, malformed or out of range; the message names the field. A ValueError
+    too, for callers that validate user input (the simulator's scene and gripper checks)."""
 
     def __init__(self, field: str, message: str) -> None:
         super().__init__(f"config field '{field}': {message}")

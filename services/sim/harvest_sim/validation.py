@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from harvest_core.errors import ConfigError as _HarvestConfigError
+from harvest_core.errors import ConfigError
 
-
-class ConfigError(_HarvestConfigError, ValueError):
-    """A configuration value is invalid (a harvest_core ConfigError naming the field; a ValueError too, for the
-    scene's callers that validate user input)."""
+__all__ = ["ConfigError", "require", "require_interval", "require_range"]
 
 
 def require(condition: bool, field: str, message: str) -> None:
