@@ -31,7 +31,8 @@ class ArmConfig(ServiceConfig):
     # libfranka's RealtimeConfig: kEnforce (true) refuses to start without real-time scheduling, as a robot PC
     # must run; false (kIgnore) only against a simulator serving libfranka's protocol (franky-sim).
     franka_realtime: bool = True
-    control_period_s: Annotated[float, Range(ge=1e-4, le=0.1)] = 0.01  # trajectory sample period and safety-check period
+    # trajectory sample period and safety-check period
+    control_period_s: Annotated[float, Range(ge=1e-4, le=0.1)] = 0.01
     # Home: given joints, or (when empty) the IK solution of home_tcp_m from home_seed_rad.
     home_q_rad: Annotated[tuple[float, ...], Vec(N_JOINTS, empty=True)] = ()
     home_tcp_m: XYZ = HOME_TCP_M
@@ -97,7 +98,8 @@ class ArmConfig(ServiceConfig):
     refusals_per_s: Annotated[float, Range(ge=1, le=10_000)] = 50.0
     # E-stop acknowledgements: the first of a quiet period at once, those of a burst coalesced into one per period
     estop_ack_period_s: Annotated[float, Range(ge=0.0005, le=0.05)] = 0.002
-    estop_key: Annotated[str, Check(lambda k: len(k) <= 1, "one character (or empty to disable)")] = "e"  # key on the service's terminal (a TTY) that latches the e-stop
+    # key on the service's terminal (a TTY) that latches the e-stop
+    estop_key: Annotated[str, Check(lambda k: len(k) <= 1, "one character (or empty to disable)")] = "e"
     state_period_s: Positive = 0.05  # ArmState publication period
     # Heartbeat on harvest/<robot>/heartbeat/arm from the service loop, skipped while a motion's monitor has
     # stalled (no state handled for longer than the deadman): the robot side's watchdog (sim
