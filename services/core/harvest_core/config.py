@@ -163,13 +163,14 @@ def _rules(cls: type) -> tuple[tuple[str, tuple[FieldRule, ...]], ...]:
     return tuple(out)
 
 
-def check_fields(obj: Any) -> None:
+def check_fields(obj: Any, prefix: str = "") -> None:
     """Check (and normalise: :class:`Vec`, :class:`OneOf` folding) every field against its declared rules, in
-    field order; raises ConfigError naming the first field that breaks one."""
+    field order; raises ConfigError naming the first field that breaks one (``prefix`` + its name: a table
+    whose owner checks it, e.g. ``check_fields(pose, f"poses[{i}].")``)."""
     for name, rules in _rules(type(obj)):
         value = getattr(obj, name)
         for rule in rules:
-            value = rule(name, value)
+            value = rule(prefix + name, value)
         object.__setattr__(obj, name, value)
 
 

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
-from harvest_core.config import ServiceConfig
+from harvest_core.config import NON_NEGATIVE, POSITIVE, UNIT, Check, Range, ServiceConfig, check_fields
 from harvest_core.errors import ConfigError
 from harvest_core.robot import N_JOINTS
 
 HOME = "home"
+Positive = Annotated[float, POSITIVE]
+# A pose's joints: none, or one finite number per joint (left as given: the owner's list)
+JOINTS_OR_NONE = Check(
+    lambda v: not v or (len(v) == N_JOINTS and all(math.isfinite(x) for x in v)), f"empty or {N_JOINTS} finite numbers"
+)
 
 
 @dataclass
@@ -19,17 +25,15 @@ class ScanPose:
     follows the robot's home); neither: the home itself (``ARM_COMMAND_HOME``). The arm plans and checks every
     move (limits, workspace, its own IK for the home): an unreachable pose is refused there and skipped here."""
 
-    name: str = HOME
-    joints_rad: list[float] = field(default_factory=list)
-    home_offset_rad: list[float] = field(default_factory=list)
+    name: Annotated[
+        str, Check(lambda n: bool(n) and not any(c in n for c in " /*,"), "a non-empty word (no spaces, '/', '*', ',')")
+    ] = HOME
+    joints_rad: Annotated[list[float], JOINTS_OR_NONE] = field(default_factory=list)
+    home_offset_rad: Annotated[list[float], JOINTS_OR_NONE] = field(default_factory=list)
 
     def validate(self, where: str) -> None:
-        if not self.name or any(c in self.name for c in " /*,"):
-            raise ConfigError(f"{where}.name", f"'{self.name}' must be a non-empty word (no spaces, '/', '*', ',')")
-        for attr in ("joints_rad", "home_offset_rad"):
-            values = getattr(self, attr)
-            if values and (len(values) != N_JOINTS or not all(math.isfinite(v) for v in values)):
-                raise ConfigError(f"{where}.{attr}", f"needs {N_JOINTS} finite numbers, got {values}")
+        """Checked by the config that holds it (``where``: its path there), not on construction."""
+        check_fields(self, where + ".")
         if self.joints_rad and self.home_offset_rad:
             raise ConfigError(f"{where}.joints_rad", "give joints_rad or home_offset_rad, not both")
 
@@ -64,50 +68,57 @@ class NbvLookConfig:
     looking state takes the fixed ``look_offsets``."""
 
     planner: bool = True  # plan the views around the fruit (False: the fixed look_offsets)
-    angles_deg: list[float] = field(default_factory=lambda: [25.0, 40.0])  # turns of the viewing direction
-    standoff_m: float = 0.0  # camera-to-fruit-centre distance of the views (0: the first view's, clamped)
+    # turns of the viewing direction
+    angles_deg: Annotated[list[float], Check(bool, "non-empty"), Range(gt=0, lt=90)] = field(
+        default_factory=lambda: [25.0, 40.0]
+    )
+    # camera-to-fruit-centre distance of the views (0: the first view's, clamped)
+    standoff_m: Annotated[float, NON_NEGATIVE] = 0.0
     min_standoff_m: float = 0.25
     max_standoff_m: float = 0.55
-    min_separation_deg: float = 15.0  # views at least this far apart in direction (and from the first view)
-    agree_m: float = 0.025  # views whose centres agree this closely are fused; the others are left out
-    prior_radius_m: float = 0.04  # the fruit's radius where no view fitted one
-    camera_id: str = "wrist"  # the camera whose depth image predicts the views' exposure
+    min_separation_deg: Positive = 15.0  # views at least this far apart in direction (and from the first view)
+    agree_m: Positive = 0.025  # views whose centres agree this closely are fused; the others are left out
+    prior_radius_m: Positive = 0.04  # the fruit's radius where no view fitted one
+    # the camera whose depth image predicts the views' exposure
+    camera_id: Annotated[str, Check(lambda c: bool(c) and "/" not in c, "a non-empty word")] = "wrist"
 
     def validate(self) -> None:
-        if not self.angles_deg or not all(0.0 < a < 90.0 for a in self.angles_deg):
-            raise ConfigError("nbv.angles_deg", f"{list(self.angles_deg)} must be non-empty, each in (0, 90)")
-        if self.standoff_m < 0:
-            raise ConfigError("nbv.standoff_m", f"must be >= 0, got {self.standoff_m}")
+        """Checked by the harvester's config (as ``nbv``), not on construction."""
+        check_fields(self, "nbv.")
         if not 0 < self.min_standoff_m <= self.max_standoff_m:
             raise ConfigError("nbv.max_standoff_m", "must be >= nbv.min_standoff_m > 0")
-        for name in ("min_separation_deg", "agree_m", "prior_radius_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"nbv.{name}", f"must be > 0, got {getattr(self, name)}")
-        if not self.camera_id or "/" in self.camera_id:
-            raise ConfigError("nbv.camera_id", f"'{self.camera_id}' must be a non-empty word")
 
 
 @dataclass
 class HarvesterConfig(ServiceConfig):
     poses: list[ScanPose] = field(default_factory=_default_poses)
-    scan: list[str] = field(default_factory=lambda: [HOME])  # the poses a start without scan_poses visits
+    # the poses a start without scan_poses visits
+    scan: Annotated[list[str], Check(bool, "at least one pose name")] = field(default_factory=lambda: [HOME])
     # extra views of a fruit (``views`` > 1): offsets from the scan pose it was seen from (home_offset_rad)
     look_offsets: list[ScanPose] = field(default_factory=_default_look_offsets)
     views: int = 1  # views per fruit when a start gives none (1: the first only)
     max_views: int = 5
-    max_occlusion: float = 0.5  # a fruit more occluded than this gets extra views (when views > 1)
-    merge_radius_m: float = 0.03  # observations whose fruit centres are this close are one fruit
-    max_attempts: int = 1  # pick attempts per fruit (run-tree: a failed fruit is not tried again)
-    rescans: int = 1  # passes over the scan after the first
-    target_timeout_s: float = 5.0  # no targets from a frame after a move this long: waiting, with the reason
-    empty_view_s: float = 1.5  # targets keep coming without a target this long: the view is empty, move on
-    move_timeout_s: float = 60.0
-    pick_timeout_s: float = 180.0
-    arm_state_timeout_s: float = 2.0  # no arm state this long: a start is refused (the arm is not there)
-    progress_period_s: float = 1.0
-    clock_tolerance_s: float = 0.5  # targets stamped further ahead of the robot clock are ignored
-    max_targets_per_view: int = 64  # targets of one message merged at most (a flood cannot grow the map)
-    continuous_rest_s: float = 5.0  # continuous mode: wait this long after a pass that found nothing
+    max_occlusion: Annotated[float, UNIT] = 0.5  # a fruit more occluded than this gets extra views (when views > 1)
+    merge_radius_m: Annotated[float, Range(gt=0, le=0.2)] = (
+        0.03  # observations whose fruit centres are this close are one fruit
+    )
+    max_attempts: Annotated[int, Range(ge=1)] = (
+        1  # pick attempts per fruit (run-tree: a failed fruit is not tried again)
+    )
+    rescans: Annotated[int, NON_NEGATIVE] = 1  # passes over the scan after the first
+    target_timeout_s: Positive = 5.0  # no targets from a frame after a move this long: waiting, with the reason
+    empty_view_s: Positive = 1.5  # targets keep coming without a target this long: the view is empty, move on
+    move_timeout_s: Positive = 60.0
+    pick_timeout_s: Positive = 180.0
+    arm_state_timeout_s: Positive = 2.0  # no arm state this long: a start is refused (the arm is not there)
+    progress_period_s: Positive = 1.0
+    clock_tolerance_s: Annotated[float, Range(ge=0, le=5)] = (
+        0.5  # targets stamped further ahead of the robot clock are ignored
+    )
+    max_targets_per_view: Annotated[int, Range(ge=1)] = (
+        64  # targets of one message merged at most (a flood cannot grow the map)
+    )
+    continuous_rest_s: Positive = 5.0  # continuous mode: wait this long after a pass that found nothing
     nbv: NbvLookConfig = field(default_factory=NbvLookConfig)  # the looking state's planner
 
     def __post_init__(self) -> None:
@@ -118,8 +129,6 @@ class HarvesterConfig(ServiceConfig):
             if p.name in names:
                 raise ConfigError(f"poses[{i}].name", f"'{p.name}' is defined twice")
             names.add(p.name)
-        if not self.scan:
-            raise ConfigError("scan", "needs at least one pose name")
         for i, name in enumerate(self.scan):
             if name not in names:
                 raise ConfigError(f"scan[{i}]", f"'{name}' is not one of poses: {', '.join(sorted(names))}")
@@ -131,29 +140,6 @@ class HarvesterConfig(ServiceConfig):
             raise ConfigError("max_views", f"must be 1..{1 + len(self.look_offsets)} (1 + the look offsets)")
         if not 1 <= self.views <= self.max_views:
             raise ConfigError("views", f"must be 1..max_views ({self.max_views})")
-        if not 0.0 <= self.max_occlusion <= 1.0:
-            raise ConfigError("max_occlusion", "must be within 0..1")
-        if not 0.0 < self.merge_radius_m <= 0.2:
-            raise ConfigError("merge_radius_m", "must be within (0, 0.2] m")
-        if self.max_attempts < 1:
-            raise ConfigError("max_attempts", "must be >= 1")
-        if not 0.0 <= self.clock_tolerance_s <= 5.0:
-            raise ConfigError("clock_tolerance_s", "must be within 0..5 s")
-        if self.max_targets_per_view < 1:
-            raise ConfigError("max_targets_per_view", "must be >= 1")
-        if self.rescans < 0:
-            raise ConfigError("rescans", "must be >= 0")
-        for name in (
-            "target_timeout_s",
-            "empty_view_s",
-            "move_timeout_s",
-            "pick_timeout_s",
-            "arm_state_timeout_s",
-            "progress_period_s",
-            "continuous_rest_s",
-        ):
-            if not getattr(self, name) > 0:
-                raise ConfigError(name, "must be > 0")
         self.nbv.validate()
 
     def pose(self, name: str) -> ScanPose | None:
