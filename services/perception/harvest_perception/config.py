@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
-from harvest_core.config import ServiceConfig
+from harvest_core.config import KEY_CHUNK, NON_NEGATIVE, POSITIVE, UNIT, Check, OneOf, Range, ServiceConfig
 from harvest_core.errors import ConfigError
 
 from .model import OPENVINO_PRECISIONS, PROVIDER_ALIASES
@@ -25,6 +26,11 @@ __all__ = [
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = "gda-yolo11n.onnx"  # shipped as package data once trained
 PERCEPTION_MODES = ("model", "oracle")
+BACKENDS = ("onnxruntime", "openvino")
+
+
+def _providers(names: list[str]) -> bool:
+    return all(p.lower() in PROVIDER_ALIASES or p.endswith("ExecutionProvider") for p in names)
 
 
 MODEL_HELP = (
@@ -70,33 +76,42 @@ class PerceptionConfig(ServiceConfig):
 
     # model: run the ONNX model on camera frames; oracle (simulation only): republish the simulator's
     # ground-truth masks (harvest_perception/oracle.py)
-    mode: str = "model"
-    oracle_wait_s: float = 10.0  # oracle: how long to look for a simulator before refusing to start
+    mode: Annotated[str, OneOf(PERCEPTION_MODES)] = "model"
+    oracle_wait_s: Annotated[float, POSITIVE] = (
+        10.0  # oracle: how long to look for a simulator before refusing to start
+    )
     model: str = field(
         default="",
         metadata={"help": MODEL_HELP},
     )
-    camera_id: str = "wrist"
-    providers: list[str] = field(
+    camera_id: Annotated[str, KEY_CHUNK] = "wrist"
+    providers: Annotated[
+        list[str],
+        Check(bool, "at least one execution provider (e.g. cpu)"),
+        Check(_providers, f"of {', '.join(sorted(PROVIDER_ALIASES))} or onnxruntime names"),
+    ] = field(
         default_factory=lambda: ["cpu"],
         metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino"},
     )
-    intra_op_threads: int = field(
+    intra_op_threads: Annotated[int, NON_NEGATIVE] = field(
         default=2, metadata={"help": "inference threads (0: the runtime's default, all cores)"}
     )
     # Inference runtime: onnxruntime (providers above) or openvino (pip install 'harvest-perception[openvino]'),
     # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
-    backend: str = field(default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"})
+    backend: Annotated[str, OneOf(BACKENDS)] = field(
+        default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"}
+    )
     openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
     # f32 | bf16 | f16 | int8 (int8: the NAME.int8.onnx that `harvest export --int8` writes beside the model)
-    openvino_precision: str = "f32"
-    conf: float = field(default=0.25, metadata={"help": "score threshold"})
-    iou: float = field(default=0.7, metadata={"help": "NMS IoU threshold"})
-    max_det: int = field(default=300, metadata={"help": "most instances per image"})
-    classes: list[int] = field(default_factory=list)  # keep only these class ids; empty = all
+    openvino_precision: Annotated[str, OneOf(OPENVINO_PRECISIONS)] = "f32"
+    conf: Annotated[float, UNIT] = field(default=0.25, metadata={"help": "score threshold"})
+    iou: Annotated[float, UNIT] = field(default=0.7, metadata={"help": "NMS IoU threshold"})
+    max_det: Annotated[int, Range(ge=1)] = field(default=300, metadata={"help": "most instances per image"})
+    # keep only these class ids; empty = all
+    classes: Annotated[list[int], NON_NEGATIVE] = field(default_factory=list)
     agnostic_nms: bool = False
-    mask_threshold: float = 0.5  # on the mask probability (sigmoid of the logit)
-    mask_codec: str = "bitpack"  # bitpack | rle
+    mask_threshold: Annotated[float, Range(gt=0, lt=1)] = 0.5  # on the mask probability (sigmoid of the logit)
+    mask_codec: Annotated[str, OneOf(MASK_CODECS)] = "bitpack"  # bitpack | rle
     # Measured on the 2-core CPU (docs/perception.md, "Pipelined or not"): with inference on the CPU's cores the
     # overlap gains nothing and the thread hand-offs cost 5-15 %, so one frame at a time is the default; the
     # pipeline is for inference off the CPU (CUDA / TensorRT / an OpenVINO GPU or NPU), where it is the overlap.
@@ -108,82 +123,39 @@ class PerceptionConfig(ServiceConfig):
     # a fixed one only at its own size. input_size_from_depth picks it per frame (harvest_perception/input_size.py):
     # the largest size up to input_size at which a fruit at the frame's working depth stays at most
     # max_fruit_input_px wide (measured: docs/results.md, "Input size by fruit size").
-    input_size: int = field(
+    input_size: Annotated[int, Check(lambda v: v >= 0 and v % 32 == 0, "0 or a multiple of 32")] = field(
         default=0, metadata={"help": "letterbox size (a multiple of 32); 0: the model's own (metadata imgsz)"}
     )
     input_size_from_depth: bool = field(
         default=False,
         metadata={"help": "per frame, shrink the input so that the expected fruit stays <= max_fruit_input_px wide"},
     )
-    max_fruit_input_px: float = 80.0
-    min_input_size: int = 256
-    fruit_diameter_m: float = 0.075  # a typical orange; sets the expected fruit width with the depth and fx
-    expected_width: int = 0  # frames of another size are dropped as wrong_size; 0 = accept any size
-    expected_height: int = 0
-    max_frame_pixels: int = 4096 * 4096  # larger frames are dropped as wrong_size (protects memory)
+    max_fruit_input_px: Annotated[float, Range(gt=8)] = 80.0
+    min_input_size: Annotated[int, Check(lambda v: v > 0 and v % 32 == 0, "a multiple of 32")] = 256
+    fruit_diameter_m: Annotated[float, Range(ge=0.01, le=0.3)] = (
+        0.075  # a typical orange; sets the expected fruit width with the depth and fx
+    )
+    expected_width: Annotated[int, NON_NEGATIVE] = (
+        0  # frames of another size are dropped as wrong_size; 0 = accept any size
+    )
+    expected_height: Annotated[int, NON_NEGATIVE] = 0
+    max_frame_pixels: Annotated[int, Range(ge=1)] = (
+        4096 * 4096
+    )  # larger frames are dropped as wrong_size (protects memory)
     # Bounded work per frame: a frame whose decoding (and input sizing) took longer than this is abandoned before
     # inference (over_budget); the stream goes on with the next.
-    frame_budget_s: float = 1.0
+    frame_budget_s: Annotated[float, Range(gt=0, le=60)] = 1.0
 
     def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.camera_id or "/" in self.camera_id or "*" in self.camera_id:
-            raise ConfigError("camera_id", f"'{self.camera_id}' must be a non-empty key chunk (no '/' or '*')")
-        if self.mode not in PERCEPTION_MODES:
-            raise ConfigError("mode", f"'{self.mode}' is not one of {', '.join(PERCEPTION_MODES)}")
-        if self.oracle_wait_s <= 0:
-            raise ConfigError("oracle_wait_s", "must be > 0")
-        if self.model:
+        super().__post_init__()  # every field's declared range or choices
+        if self.model:  # a file or a packaged model id (not a range: what it names must exist)
             path = resolve_model_path(self.model)
             if not path.is_file():
                 raise ConfigError("model", model_not_found(self.model))
-        if self.backend not in ("onnxruntime", "openvino"):
-            raise ConfigError("backend", f"'{self.backend}' is not one of onnxruntime, openvino")
-        if self.openvino_precision not in OPENVINO_PRECISIONS:
-            raise ConfigError(
-                "openvino_precision", f"'{self.openvino_precision}' is not one of {', '.join(OPENVINO_PRECISIONS)}"
-            )
-        if not self.providers:
-            raise ConfigError("providers", "needs at least one execution provider (e.g. cpu)")
-        for p in self.providers:
-            if p.lower() not in PROVIDER_ALIASES and not p.endswith("ExecutionProvider"):
-                raise ConfigError(
-                    "providers", f"'{p}' is not one of {', '.join(sorted(PROVIDER_ALIASES))} or an onnxruntime name"
-                )
-        if self.intra_op_threads < 0:
-            raise ConfigError("intra_op_threads", "must be >= 0 (0 = onnxruntime's default)")
-        for name in ("conf", "iou"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(name, f"{getattr(self, name)} is not in [0, 1]")
-        if not 0.0 < self.mask_threshold < 1.0:
-            raise ConfigError("mask_threshold", f"{self.mask_threshold} is not in (0, 1)")
-        if self.max_det < 1:
-            raise ConfigError("max_det", "must be >= 1")
-        if any(c < 0 for c in self.classes):
-            raise ConfigError("classes", "class ids are >= 0")
-        if self.mask_codec not in MASK_CODECS:
-            raise ConfigError("mask_codec", f"'{self.mask_codec}' is not one of {', '.join(MASK_CODECS)}")
-        for name in ("expected_width", "expected_height"):
-            if getattr(self, name) < 0:
-                raise ConfigError(name, "must be >= 0 (0 = any)")
         if (self.expected_width == 0) != (self.expected_height == 0):
             raise ConfigError("expected_width", "set both expected_width and expected_height, or neither")
-        if self.max_frame_pixels < 1:
-            raise ConfigError("max_frame_pixels", "must be >= 1")
-        if not 0.0 < self.frame_budget_s <= 60.0:
-            raise ConfigError("frame_budget_s", f"must be in (0, 60], got {self.frame_budget_s}")
-        for name in ("input_size", "min_input_size"):
-            value = getattr(self, name)
-            if value < 0 or value % 32 or (name == "min_input_size" and value == 0):
-                raise ConfigError(
-                    name, f"{value} is not a multiple of 32" + (" (or 0)" if name == "input_size" else "")
-                )
         if self.input_size and self.min_input_size > self.input_size:
             raise ConfigError("min_input_size", f"{self.min_input_size} is above input_size {self.input_size}")
-        if not self.max_fruit_input_px > 8:
-            raise ConfigError("max_fruit_input_px", f"{self.max_fruit_input_px} px is too small (must be > 8)")
-        if not 0.01 <= self.fruit_diameter_m <= 0.3:
-            raise ConfigError("fruit_diameter_m", f"{self.fruit_diameter_m} m is not a fruit size (0.01-0.3 m)")
         if self.input_size_from_depth and self.pipelined:
             raise ConfigError("input_size_from_depth", "is for one frame at a time: set pipelined = false")
 
