@@ -152,7 +152,8 @@ FieldRule = Range | OneOf | Vec | Check
 
 @functools.cache
 def _rules(cls: type) -> tuple[tuple[str, tuple[FieldRule, ...]], ...]:
-    hints = typing.get_type_hints(cls, include_extras=True)
+    # localns given: the names (and a lambda's globals) are the defining module's, not the class namespace's
+    hints = typing.get_type_hints(cls, include_extras=True, localns={})
     out = []
     for f in dataclasses.fields(cls):
         tp = hints.get(f.name)

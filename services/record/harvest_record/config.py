@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import zenoh
 
-from harvest_core.config import ServiceConfig
+from harvest_core.config import NON_NEGATIVE, POSITIVE, Check, OneOf, Range, ServiceConfig, check_fields
 from harvest_core.errors import ConfigError
 from harvest_core.keys import DEFAULT_CAMERA, STREAMS
 from harvest_core.robot import HAND_EYE_QUATERNION_XYZW, HAND_EYE_TRANSLATION_M
@@ -28,6 +29,12 @@ from .errors import ReinferError
 
 MIN_CHUNK_BYTES = 4 << 10
 DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
+NON_EMPTY = Check(bool, "non-empty")
+KEYS = Check(bool, "at least one key expression")
+
+
+def _unit_norm(q: tuple[float, ...]) -> bool:
+    return abs(math.sqrt(sum(v * v for v in q)) - 1.0) <= 1e-3
 
 
 def _h(default, text: str):
@@ -57,25 +64,24 @@ class FoxgloveViewConfig:
     The hand-eye transform places the camera optical frame in ``panda_hand``: give the robot's calibration
     (the localiser's ``[localiser.localisation.hand_eye]``); the default is the simulator's mount."""
 
-    camera_id: str = _h(DEFAULT_CAMERA, 'camera id; its frame is "<camera_id>_optical" until a frame names it')
-    hand_eye_translation_m: tuple[float, float, float] = _h(HAND_EYE_TRANSLATION_M, "camera in panda_hand (m)")
-    hand_eye_quaternion_xyzw: tuple[float, float, float, float] = _h(
-        HAND_EYE_QUATERNION_XYZW, "camera orientation in panda_hand (x, y, z, w)"
+    camera_id: Annotated[str, NON_EMPTY] = _h(
+        DEFAULT_CAMERA, 'camera id; its frame is "<camera_id>_optical" until a frame names it'
     )
+    hand_eye_translation_m: Annotated[
+        tuple[float, float, float], Check(lambda t: len(t) == 3 and all(map(math.isfinite, t)), "3 finite numbers")
+    ] = _h(HAND_EYE_TRANSLATION_M, "camera in panda_hand (m)")
+    hand_eye_quaternion_xyzw: Annotated[
+        tuple[float, float, float, float],
+        Check(lambda q: len(q) == 4 and all(map(math.isfinite, q)) and _unit_norm(q), "a unit quaternion (x, y, z, w)"),
+    ] = _h(HAND_EYE_QUATERNION_XYZW, "camera orientation in panda_hand (x, y, z, w)")
     robot: bool = _h(True, "link transforms and the arm drawing from joint states (Pinocchio)")
     depth: bool = _h(True, "depth as foxglove.RawImage 16UC1")
-    jpeg_quality: int = _h(DEFAULT_JPEG_QUALITY, "JPEG quality of the Foxglove images (1-100)")
+    jpeg_quality: Annotated[int, Range(ge=1, le=100)] = _h(
+        DEFAULT_JPEG_QUALITY, "JPEG quality of the Foxglove images (1-100)"
+    )
 
     def __post_init__(self) -> None:
-        if not self.camera_id:
-            raise ConfigError("foxglove_view.camera_id", "must not be empty")
-        if len(self.hand_eye_translation_m) != 3 or not all(map(math.isfinite, self.hand_eye_translation_m)):
-            raise ConfigError("foxglove_view.hand_eye_translation_m", "needs 3 finite numbers")
-        q = self.hand_eye_quaternion_xyzw
-        if len(q) != 4 or not all(map(math.isfinite, q)) or abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-3:
-            raise ConfigError("foxglove_view.hand_eye_quaternion_xyzw", f"must be a unit quaternion (x, y, z, w): {q}")
-        if not 1 <= self.jpeg_quality <= 100:
-            raise ConfigError("foxglove_view.jpeg_quality", "must be in 1..100")
+        check_fields(self, "foxglove_view.")  # the table's path in every config that holds it
 
     @property
     def t_hand_camera(self) -> np.ndarray:
@@ -92,13 +98,19 @@ class FoxgloveViewConfig:
 
 @dataclass
 class RecordConfig(ServiceConfig):
-    output: str = _h("", "FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)")
-    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to record")
-    chunk_bytes: int = _h(DEFAULT_CHUNK_BYTES, "chunk size in bytes (--chunk-size takes MiB)")
-    compression: str = _h("zstd", f"chunk compression: {', '.join(COMPRESSIONS)}")
-    flush_interval_s: float = _h(DEFAULT_FLUSH_INTERVAL_S, "close a chunk at least this often (s)")
-    split_bytes: int = _h(0, "start a new file after this many bytes (0: never; --split-size takes MiB)")
-    split_duration_s: float = _h(0.0, "start a new file after this many seconds (0: never)")
+    output: Annotated[str, Check(lambda o: not o or o.endswith(".mcap"), "a FILE.mcap path")] = _h(
+        "", "FILE.mcap (with rotation: FILE_0000.mcap, FILE_0001.mcap, ...)"
+    )
+    keys: Annotated[list[str], KEYS] = _h(list(DEFAULT_KEYS), "stream names or key expressions to record")
+    chunk_bytes: Annotated[int, Range(ge=MIN_CHUNK_BYTES)] = _h(
+        DEFAULT_CHUNK_BYTES, "chunk size in bytes (--chunk-size takes MiB)"
+    )
+    compression: Annotated[str, OneOf(COMPRESSIONS)] = _h("zstd", f"chunk compression: {', '.join(COMPRESSIONS)}")
+    flush_interval_s: Annotated[float, POSITIVE] = _h(DEFAULT_FLUSH_INTERVAL_S, "close a chunk at least this often (s)")
+    split_bytes: Annotated[int, NON_NEGATIVE] = _h(
+        0, "start a new file after this many bytes (0: never; --split-size takes MiB)"
+    )
+    split_duration_s: Annotated[float, NON_NEGATIVE] = _h(0.0, "start a new file after this many seconds (0: never)")
     foxglove: bool = _h(True, "also write the Foxglove channels (images, annotations, transforms, scene)")
     foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
     queue_bytes: int = _h(DEFAULT_QUEUE_BYTES, "bytes of messages that may wait for the writer before drops")
@@ -109,25 +121,11 @@ class RecordConfig(ServiceConfig):
         super().__post_init__()
         if not self.output:
             raise ConfigError("output", "required (-o FILE.mcap)")
-        if not self.output.endswith(".mcap"):
-            raise ConfigError("output", f"'{self.output}' must end in .mcap")
         if Path(self.output).exists() and not self.overwrite:
             raise ConfigError("output", f"{self.output} exists (use --force to overwrite)")
-        if not self.keys:
-            raise ConfigError("keys", "at least one key expression")
         self.keys = [resolve_key(k, self.robot_id) for k in self.keys]
-        if self.chunk_bytes < MIN_CHUNK_BYTES:
-            raise ConfigError("chunk_bytes", f"must be >= {MIN_CHUNK_BYTES}")
-        if self.compression not in COMPRESSIONS:
-            raise ConfigError("compression", f"'{self.compression}' is not one of {', '.join(COMPRESSIONS)}")
-        if not self.flush_interval_s > 0:
-            raise ConfigError("flush_interval_s", "must be > 0")
-        if self.split_bytes < 0:
-            raise ConfigError("split_bytes", "must be >= 0 (0: no size rotation)")
         if self.split_bytes and self.split_bytes < self.chunk_bytes:
             raise ConfigError("split_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
-        if self.split_duration_s < 0:
-            raise ConfigError("split_duration_s", "must be >= 0 (0: no time rotation)")
         if self.queue_bytes < self.chunk_bytes:
             raise ConfigError("queue_bytes", f"must be >= chunk_bytes ({self.chunk_bytes})")
         for i, p in enumerate(self.deploy_config):
@@ -138,13 +136,15 @@ class RecordConfig(ServiceConfig):
 @dataclass
 class ReplayConfig(ServiceConfig):
     input: str = _h("", "the recording (FILE.mcap)")
-    rate: float = _h(1.0, "speed factor (2 = twice as fast)")
+    rate: Annotated[float, POSITIVE] = _h(1.0, "speed factor (2 = twice as fast)")
     fast: bool = _h(False, "ignore timing: publish as fast as the network takes it")
-    loop: int = _h(1, "times to play the file; 0 = until stopped")
+    loop: Annotated[int, NON_NEGATIVE] = _h(1, "times to play the file; 0 = until stopped")
     topics: list[str] = _h([], "key expressions to replay; empty = every harvest stream in the file")
-    start_s: float = _h(0.0, "skip this many seconds of the recording")
+    start_s: Annotated[float, NON_NEGATIVE] = _h(0.0, "skip this many seconds of the recording")
     allow_truncated: bool = _h(False, "play the complete chunks of a killed recording")
-    wait_for_subscribers_s: float = _h(0.0, "before playing, wait up to this long for a subscriber on every key")
+    wait_for_subscribers_s: Annotated[float, NON_NEGATIVE] = _h(
+        0.0, "before playing, wait up to this long for a subscriber on every key"
+    )
     # Streams that move a robot (arm commands, joint trajectories, gripper commands) are never replayed unless
     # this is set: a recording replayed beside a live arm must not make it move.
     actuation: bool = _h(False, "also replay arm commands, joint trajectories and gripper commands (they move a "
@@ -163,15 +163,7 @@ class ReplayConfig(ServiceConfig):
             raise ConfigError("input", "required (FILE.mcap)")
         if not Path(self.input).is_file():
             raise ConfigError("input", f"no such file: {self.input}")
-        if not self.rate > 0:
-            raise ConfigError("rate", f"must be > 0, got {self.rate}")
-        if self.loop < 0:
-            raise ConfigError("loop", "must be >= 0 (0: forever)")
-        if self.start_s < 0:
-            raise ConfigError("start_s", "must be >= 0")
-        if self.wait_for_subscribers_s < 0:
-            raise ConfigError("wait_for_subscribers_s", "must be >= 0")
-        for i, k in enumerate(self.topics):
+        for i, k in enumerate(self.topics):  # zenoh's own parser says what is wrong with one
             try:
                 zenoh.KeyExpr(k)
             except Exception as exc:
@@ -181,27 +173,23 @@ class ReplayConfig(ServiceConfig):
 @dataclass
 class BridgeConfig(ServiceConfig):
     # loopback by default: anyone who reaches the port sees the robot's streams
-    host: str = _h("127.0.0.1", "address to listen on (off loopback only with --insecure: it exposes the robot)")
-    port: int = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
-    keys: list[str] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
+    host: Annotated[str, NON_EMPTY] = _h(
+        "127.0.0.1", "address to listen on (off loopback only with --insecure: it exposes the robot)"
+    )
+    port: Annotated[int, Range(ge=0, le=65535)] = _h(DEFAULT_PORT, "WebSocket port (0: any free port, logged)")
+    keys: Annotated[list[str], KEYS] = _h(list(DEFAULT_KEYS), "stream names or key expressions to serve")
     raw: bool = _h(True, "also the harvest protobuf channels themselves (as in a recording)")
     foxglove_view: FoxgloveViewConfig = field(default_factory=FoxgloveViewConfig)
-    derived_queue: int = _h(DEFAULT_DERIVED_QUEUE, "messages waiting for the Foxglove derivation before drops")
-    message_backlog: int = _h(1024, "per client; the SDK drops the oldest data message beyond it")
+    derived_queue: Annotated[int, Range(ge=1)] = _h(
+        DEFAULT_DERIVED_QUEUE, "messages waiting for the Foxglove derivation before drops"
+    )
+    message_backlog: Annotated[int, Range(ge=1)] = _h(
+        1024, "per client; the SDK drops the oldest data message beyond it"
+    )
 
     def __post_init__(self) -> None:
-        super().__post_init__()
-        if not 0 <= self.port <= 65535:
-            raise ConfigError("port", f"must be in 0..65535, got {self.port}")
-        if not self.host:
-            raise ConfigError("host", "must not be empty")
-        if not self.keys:
-            raise ConfigError("keys", "at least one key expression")
+        super().__post_init__()  # every field's declared range or choices
         self.keys = [resolve_key(k, self.robot_id) for k in self.keys]
-        if self.derived_queue < 1:
-            raise ConfigError("derived_queue", "must be >= 1")
-        if self.message_backlog < 1:
-            raise ConfigError("message_backlog", "must be >= 1")
 
 
 @dataclass
