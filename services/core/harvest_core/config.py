@@ -68,7 +68,11 @@ class Range:
 
     def __call__(self, name: str, value: Any) -> Any:
         for v in value if isinstance(value, (list, tuple)) else [value]:
-            if v is not None and not self.contains(v):
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(name, f"{v!r} must be a number {self.allowed()}")
+            if not self.contains(v):
                 raise ConfigError(name, f"{v!r} must be {self.allowed()}")
         return value
 

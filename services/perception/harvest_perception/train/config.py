@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+from harvest_core.config import FRACTION, NON_NEGATIVE, POSITIVE, Check, Checked, Range
 from harvest_core.errors import ConfigError
 
 __all__ = ["EvalConfig", "ExportConfig", "TrainConfig"]
@@ -16,56 +17,54 @@ def _h(default: object, text: str) -> Any:
     return field(default=default, metadata={"help": text})
 
 
-def _positive(obj: object, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
-            raise ConfigError(name, f"must be > 0, got {value!r}")
+def _multiple_of_32(value: object) -> bool:
+    return value is None or (isinstance(value, int) and not isinstance(value, bool) and value >= 32 and not value % 32)
 
 
-def _imgsz(obj: object) -> None:
-    value = obj.imgsz  # type: ignore[attr-defined]
-    if not isinstance(value, int) or value < 32 or value % 32:
-        raise ConfigError("imgsz", f"must be a positive multiple of 32, got {value!r}")
+IMGSZ = Check(_multiple_of_32, "a positive multiple of 32")
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(Checked):
     """Training run; defaults are the paper's (Sec. III-B): from scratch, SGD, lr0 0.01, momentum 0.937,
     weight decay 5e-4, batch 8, 100 epochs. Loss gains, schedule and augmentation stay Ultralytics' defaults."""
 
     model: str = "gda-yolo11n-seg.yaml"
     data: Path = _h(Path("data/citrus-amodal-v2/data.yaml"), "Ultralytics data.yaml (with --resume: the checkpoint's)")
-    model_id: str = _h("gda-yolo11n", "run name and exported model id (default: from --model)")
-    epochs: int = 100
-    imgsz: int = _h(640, "square training size, a multiple of 32")
-    batch: int = 8
+    model_id: Annotated[str, Check(lambda m: bool(m) and "/" not in m, "a plain name")] = _h(
+        "gda-yolo11n", "run name and exported model id (default: from --model)"
+    )
+    epochs: Annotated[int, POSITIVE] = 100
+    imgsz: Annotated[int, IMGSZ] = _h(640, "square training size, a multiple of 32")
+    batch: Annotated[int, POSITIVE] = 8
     optimizer: str = "SGD"
-    lr0: float = _h(0.01, "initial learning rate")
-    lrf: float = _h(0.01, "final learning rate as a fraction of lr0 (linear decay over the epochs)")
-    warmup_epochs: float = _h(
+    lr0: Annotated[float, POSITIVE] = _h(0.01, "initial learning rate")
+    lrf: Annotated[float, FRACTION] = _h(
+        0.01, "final learning rate as a fraction of lr0 (linear decay over the epochs)"
+    )
+    warmup_epochs: Annotated[float, NON_NEGATIVE] = _h(
         3.0, "epochs of learning-rate warm-up (0 when continuing a trained model: no bias-lr spike)"
     )
-    momentum: float = 0.937
-    weight_decay: float = 5e-4
+    momentum: Annotated[float, Range(ge=0, lt=1)] = 0.937
+    weight_decay: Annotated[float, NON_NEGATIVE] = 5e-4
     seed: int = 0
-    workers: int = _h(0, "dataloader workers")
-    threads: int | None = _h(None, "torch CPU threads (none: Ultralytics' choice)")
+    workers: Annotated[int, NON_NEGATIVE] = _h(0, "dataloader workers")
+    threads: Annotated[int | None, Range(ge=1)] = _h(None, "torch CPU threads (none: Ultralytics' choice)")
     device: str = _h("cpu", "torch device: cpu, 0 (first CUDA GPU), 0,1 ...")
     close_mosaic: int = _h(10, "last epochs without mosaic augmentation")
-    patience: int = _h(100, "early-stopping patience in epochs")
+    patience: Annotated[int, POSITIVE] = _h(100, "early-stopping patience in epochs")
     save_period: int = _h(-1, "also keep a checkpoint every N epochs (-1: never)")
     project: Path = _h(Path("runs/train"), "runs go to PROJECT/MODEL_ID")
     exist_ok: bool = _h(False, "reuse PROJECT/MODEL_ID instead of a numbered new directory")
     plots: bool = _h(True, "write Ultralytics' training plots")
-    fraction: float = _h(1.0, "fraction of the training set to use")
+    fraction: Annotated[float, FRACTION] = _h(1.0, "fraction of the training set to use")
     cache: bool = _h(False, "keep decoded, resized training images in RAM")
-    freeze: int = _h(
+    freeze: Annotated[int, NON_NEGATIVE] = _h(
         0,
         "train only the layers from this index of the model YAML on (0: all; 11: neck and head; 24: GDA's "
         "Segment head alone, 23: B's); frozen BatchNorm keeps its statistics",
     )
-    weights: Path | None = _h(
+    weights: Annotated[Path | None, Check(lambda w: w is None or w.suffix == ".pt", "a .pt checkpoint")] = _h(
         None,
         "start from this checkpoint's weights instead of from scratch (fine-tuning on your own photos: a "
         "committed models/*.pt); the schedule starts anew",
@@ -75,29 +74,8 @@ class TrainConfig:
         self.data = Path(self.data)
         if self.weights is not None:
             self.weights = Path(self.weights)
-            if self.weights.suffix != ".pt":
-                raise ConfigError("weights", f"must be a .pt checkpoint, got {self.weights}")
         self.project = Path(self.project)
-        _positive(self, "epochs", "batch", "lr0", "patience", "fraction")
-        _imgsz(self)
-        if not 0 < self.lrf <= 1:
-            raise ConfigError("lrf", f"must be in (0, 1], got {self.lrf!r}")
-        if self.warmup_epochs < 0:
-            raise ConfigError("warmup_epochs", f"must be >= 0, got {self.warmup_epochs!r}")
-        if not 0 <= self.momentum < 1:
-            raise ConfigError("momentum", f"must be in [0, 1), got {self.momentum!r}")
-        if self.weight_decay < 0:
-            raise ConfigError("weight_decay", f"must be >= 0, got {self.weight_decay!r}")
-        if self.workers < 0:
-            raise ConfigError("workers", f"must be >= 0, got {self.workers!r}")
-        if not isinstance(self.freeze, int) or isinstance(self.freeze, bool) or self.freeze < 0:
-            raise ConfigError("freeze", f"must be an integer >= 0, got {self.freeze!r}")
-        if self.threads is not None and self.threads < 1:
-            raise ConfigError("threads", f"must be >= 1, got {self.threads!r}")
-        if self.fraction > 1:
-            raise ConfigError("fraction", f"must be in (0, 1], got {self.fraction!r}")
-        if not self.model_id or "/" in self.model_id:
-            raise ConfigError("model_id", f"must be a plain name, got {self.model_id!r}")
+        super().__post_init__()  # every field's declared range or choices
 
     @property
     def run_dir(self) -> Path:
@@ -105,15 +83,15 @@ class TrainConfig:
 
 
 @dataclass
-class ExportConfig:
+class ExportConfig(Checked):
     """ONNX export of a trained checkpoint with the metadata the perception service reads, and optionally its INT8
     model. ``weights`` may also be an exported ``.onnx``: then only the INT8 model is written (``int8`` true)."""
 
-    weights: Path
+    weights: Annotated[Path, Check(lambda w: w.suffix in (".pt", ".onnx"), "a .pt checkpoint or an exported .onnx")]
     output: Path | None = _h(None, "destination .onnx (required for a .pt; an .onnx is its own)")
     model_id: str = _h("", "model id written into the metadata (required for a .pt; an .onnx keeps its own)")
-    imgsz: int | None = _h(None, "input size (none: the size it was trained at)")
-    opset: int = 17
+    imgsz: Annotated[int | None, IMGSZ] = _h(None, "input size (none: the size it was trained at)")
+    opset: Annotated[int, Range(ge=11, le=21)] = 17  # what onnxruntime 1.31 runs
     simplify: bool = _h(True, "simplify the graph with onnxslim")
     dynamic: bool = _h(
         False, "dynamic input height and width (imgsz stays the default): the service may pick its input size"
@@ -128,8 +106,7 @@ class ExportConfig:
     def __post_init__(self) -> None:
         self.weights = Path(self.weights)
         self.calibration_data = Path(self.calibration_data)
-        if self.weights.suffix not in (".pt", ".onnx"):
-            raise ConfigError("weights", f"must be a .pt checkpoint or an exported .onnx, got {self.weights}")
+        super().__post_init__()  # every field's declared range or choices
         if self.weights.suffix == ".onnx":
             if not self.int8:
                 raise ConfigError("int8", f"an .onnx ({self.weights}) is already exported: add --int8 to quantise it")
@@ -141,44 +118,36 @@ class ExportConfig:
         self.output = Path(self.output)
         if self.output.suffix != ".onnx":
             raise ConfigError("output", f"must end in .onnx, got {self.output}")
-        if self.imgsz is not None:
-            _imgsz(self)
-        if not 11 <= self.opset <= 21:
-            raise ConfigError("opset", f"must be in [11, 21] (onnxruntime 1.31 runs these), got {self.opset}")
         if not self.model_id and self.weights.suffix == ".pt":
             raise ConfigError("model_id", "must not be empty")
         if self.int8:
-            _positive(self, "calibration_images")
+            POSITIVE("calibration_images", self.calibration_images)  # needed with --int8 only
             if not self.calibration_data.is_dir():
                 raise ConfigError("calibration_data", f"{self.calibration_data} is not a folder of images")
 
 
 @dataclass
-class EvalConfig:
+class EvalConfig(Checked):
     """Evaluation of one or more models on a test set and on each occlusion subset."""
 
-    models: dict[str, Path]
+    models: Annotated[dict[str, Path], Check(bool, "at least one model")]
     data: Path = field(metadata={"help": "data.yaml of the test set"})
     subsets: dict[str, Path] = field(default_factory=dict)
     split: str = _h("test", "split of --data (subsets: this split if defined, else test/val)")
-    imgsz: int | None = _h(None, "input size (none: the size each model was trained/exported at)")
-    batch: int = _h(8, "batch for .pt models (.onnx runs at batch 1)")
-    conf: float = _h(0.001, "confidence threshold of the validator (mAP needs the whole PR curve: keep it low)")
-    iou: float = _h(0.7, "NMS IoU threshold")
+    imgsz: Annotated[int | None, IMGSZ] = _h(None, "input size (none: the size each model was trained/exported at)")
+    batch: Annotated[int, POSITIVE] = _h(8, "batch for .pt models (.onnx runs at batch 1)")
+    conf: Annotated[float, Range(ge=0, lt=1)] = _h(
+        0.001, "confidence threshold of the validator (mAP needs the whole PR curve: keep it low)"
+    )
+    iou: Annotated[float, Range(gt=0, le=1)] = _h(0.7, "NMS IoU threshold")
     output: Path = _h(Path("runs/eval"), "output folder")
     workers: int = _h(0, "dataloader workers")
 
     def __post_init__(self) -> None:
-        if not self.models:
-            raise ConfigError("models", "must name at least one model")
+        super().__post_init__()  # every field's declared range or choices
         self.models = {k: Path(v) for k, v in self.models.items()}
         self.data, self.output = Path(self.data), Path(self.output)
         self.subsets = {k: Path(v) for k, v in self.subsets.items()}
         for name, path in {**self.models, "data": self.data, **self.subsets}.items():
             if not path.exists():
                 raise ConfigError(name, f"path {path} does not exist")
-        if self.imgsz is not None:
-            _imgsz(self)
-        _positive(self, "batch")
-        if not 0 <= self.conf < 1 or not 0 < self.iou <= 1:
-            raise ConfigError("conf", f"must be in [0, 1) and iou in (0, 1], got {self.conf}, {self.iou}")
