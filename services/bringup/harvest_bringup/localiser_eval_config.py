@@ -3,30 +3,26 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
-from harvest_core.errors import ConfigError
+from harvest_core.config import NON_NEGATIVE, Range, check_fields
 
-from .trial_config import check_input_size
+from .trial_config import INPUT_SIZE
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    scenes: int = 40
+    scenes: Annotated[int, Range(ge=1)] = 40
     first_seed: int = 1000
     model: str | None = None  # ONNX path for model masks; None: ground-truth masks only
-    match_iou: float = 0.5
-    min_visible_px: int = 0  # ground-truth fruits with fewer visible pixels still count (high occlusion)
-    min_amodal_px: int = 200  # fruits smaller than this in the image are not evaluated
+    match_iou: Annotated[float, Range(gt=0, le=1)] = 0.5
+    min_visible_px: Annotated[int, NON_NEGATIVE] = (
+        0  # ground-truth fruits with fewer visible pixels still count (high occlusion)
+    )
+    min_amodal_px: Annotated[int, NON_NEGATIVE] = 200  # fruits smaller than this in the image are not evaluated
     # The model's input size: '' its own, N (a dynamic-input model), or 'depth': per frame from the depth image as
     # the perception service's input_size_from_depth picks it (its config defaults)
-    input_size: str = ""
+    input_size: Annotated[str, INPUT_SIZE] = ""
 
     def __post_init__(self) -> None:
-        if self.scenes < 1:
-            raise ConfigError("scenes", f"{self.scenes} must be >= 1")
-        if not 0.0 < self.match_iou <= 1.0:
-            raise ConfigError("match_iou", f"{self.match_iou} must be in (0, 1]")
-        check_input_size(self.input_size)
-        for name in ("min_visible_px", "min_amodal_px"):
-            if getattr(self, name) < 0:
-                raise ConfigError(name, f"{getattr(self, name)} must be >= 0")
+        check_fields(self)  # frozen: checked here rather than through harvest_core.config.Checked
