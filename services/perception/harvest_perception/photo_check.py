@@ -21,10 +21,12 @@ import re
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from harvest_core.config import Check, Range, check_fields
 from harvest_core.errors import ConfigError
 
 from .postprocess import box_iou, nms, weighted_box_fusion
@@ -54,39 +56,40 @@ class LabelledPhoto:
     boxes: np.ndarray  # (N, 4) x1 y1 x2 y2 in the photo's pixels
 
 
+IOU = Range(gt=0, le=1)
+
+
 @dataclass(frozen=True)
 class PhotoCheckConfig:
     # Median fruit width (px) in a training frame of frame_px x frame_px*3/4 (dataset v2: its train split).
-    fruit_px: float = 60.0
+    fruit_px: Annotated[float, Range(gt=4)] = 60.0
     frame_w: int = field(default=640, metadata={"help": "training frame width, px (tiles are this large)"})
     frame_h: int = field(default=480, metadata={"help": "training frame height, px"})
-    overlap: float = field(default=0.25, metadata={"help": "tile overlap, share of the tile"})
+    overlap: Annotated[float, Range(ge=0, lt=0.9)] = field(
+        default=0.25, metadata={"help": "tile overlap, share of the tile"}
+    )
     conf: float = field(default=0.25, metadata={"help": "operating confidence reported as recall / precision"})
     sweep_conf: float = field(default=0.01, metadata={"help": "lowest confidence kept for the PR curve"})
-    iou_match: float = field(default=0.5, metadata={"help": "box IoU that counts as a hit"})
-    iou_merge: float = field(default=0.5, metadata={"help": "NMS IoU across tiles"})
-    min_precision: float = field(default=0.5, metadata={"help": "precision floor of 'best recall at P >= ...'"})
-    tta_scales: tuple[float, ...] = field(
+    iou_match: Annotated[float, IOU] = field(default=0.5, metadata={"help": "box IoU that counts as a hit"})
+    iou_merge: Annotated[float, IOU] = field(default=0.5, metadata={"help": "NMS IoU across tiles"})
+    min_precision: Annotated[float, IOU] = field(
+        default=0.5, metadata={"help": "precision floor of 'best recall at P >= ...'"}
+    )
+    tta_scales: Annotated[tuple[float, ...], Check(bool, "one or more factors"), Range(ge=0.25, le=4)] = field(
         default=(1.0,),
         metadata={
             "help": "test-time augmentation: photo scales, as factors of the fruit-matched one (--tta: 0.8,1,1.25)"
         },
     )
     tta_flip: bool = field(default=False, metadata={"help": "test-time augmentation: also segment each scale mirrored"})
-    iou_fuse: float = field(default=0.55, metadata={"help": "box IoU at which the views' detections are fused"})
+    iou_fuse: Annotated[float, IOU] = field(
+        default=0.55, metadata={"help": "box IoU at which the views' detections are fused"}
+    )
 
     def __post_init__(self) -> None:
-        if not self.fruit_px > 4:
-            raise ConfigError("fruit_px", f"must be > 4 px, got {self.fruit_px}")
-        if not 0 <= self.overlap < 0.9:
-            raise ConfigError("overlap", f"must be in [0, 0.9), got {self.overlap}")
+        check_fields(self)  # frozen: checked here rather than through harvest_core.config.Checked
         if not 0 < self.sweep_conf <= self.conf < 1:
             raise ConfigError("sweep_conf", f"need 0 < sweep_conf <= conf < 1, got {self.sweep_conf}, {self.conf}")
-        if not self.tta_scales or not all(0.25 <= f <= 4 for f in self.tta_scales):
-            raise ConfigError("tta_scales", f"need one or more factors in [0.25, 4], got {self.tta_scales}")
-        for name in ("iou_match", "iou_merge", "min_precision", "iou_fuse"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ConfigError(name, f"must be in (0, 1], got {getattr(self, name)}")
 
 
 @dataclass

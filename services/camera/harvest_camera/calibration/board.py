@@ -7,9 +7,11 @@ rows, z into the board (right-handed), metres.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from harvest_core.config import OneOf, Range, check_fields
 from harvest_core.errors import ConfigError
 
 from ..errors import CameraError
@@ -23,19 +25,16 @@ class BoardNotFound(CameraError):
 
 @dataclass(frozen=True)
 class CharucoSpec:
-    squares_x: int = 7
-    squares_y: int = 5
+    squares_x: Annotated[int, Range(ge=3)] = 7  # a ChArUco board needs at least 3 x 3 squares
+    squares_y: Annotated[int, Range(ge=3)] = 5
     square_m: float = 0.04
     marker_m: float = 0.03
-    dictionary: str = "DICT_5X5_100"
+    dictionary: Annotated[str, OneOf(DICTIONARIES)] = "DICT_5X5_100"
 
     def __post_init__(self) -> None:
-        if self.squares_x < 3 or self.squares_y < 3:
-            raise ConfigError("board.squares_x", "a ChArUco board needs at least 3 x 3 squares")
+        check_fields(self, "board.")  # the board's flags and table
         if not 0 < self.marker_m < self.square_m:
             raise ConfigError("board.marker_m", "need 0 < marker_m < square_m")
-        if self.dictionary not in DICTIONARIES:
-            raise ConfigError("board.dictionary", f"'{self.dictionary}' is not one of {', '.join(DICTIONARIES)}")
 
     @property
     def size_m(self) -> tuple[float, float]:
