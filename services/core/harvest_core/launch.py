@@ -40,9 +40,9 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from .config import _build
+from .config import NON_NEGATIVE, Check, OneOf, Range, _build, check_fields
 from .errors import ConfigError, HarvestError
 from .keys import DEFAULT_ROBOT, alive_key
 from .session import ZenohSettings, build_config, open_session, router_settings
@@ -58,33 +58,24 @@ class LaunchError(HarvestError):
 @dataclass
 class ProcessSpec:
     name: str
-    cmd: list[str]
+    cmd: Annotated[list[str], Check(bool, "a command (not empty)")]
     env: dict[str, str] = field(default_factory=dict)
     service: str = ""  # liveliness name; defaults to ``name``; "-" = do not wait for liveliness
     connect: bool = True
-    restart: str = "never"
+    restart: Annotated[str, OneOf(RESTART_POLICIES)] = "never"
     max_restarts: int = 3  # < 0: no bound (with "always": a supervised daemon)
     host: str = ""  # which machine runs it (`harvest launch --host`); "" = every host
     # Scheduling priority of the process (os.setpriority): the robot side (sim physics, arm) below 0 so that a
     # busy machine starves perception before it starves the joint stream the arm's 250 ms deadman watches.
     # Below 0 needs CAP_SYS_NICE (root); without it the process runs at 0 and a warning says so.
-    nice: int = 0
+    nice: Annotated[int, Range(ge=-20, le=19)] = 0
     # 1-99: run it under the real-time round-robin policy at this priority (`chrt -r`), ahead of every normal
     # process, as robot control stacks do (libfranka's 1 kHz loop asks for the same). 0: the normal policy.
     # Needs CAP_SYS_NICE; without it the process starts normally and a warning says so.
-    realtime_priority: int = 0
+    realtime_priority: Annotated[int, Range(ge=0, le=99)] = 0
 
     def __post_init__(self) -> None:
-        if not 0 <= self.realtime_priority <= 99:
-            raise ConfigError(
-                f"process.{self.name}.realtime_priority", f"must be in [0, 99], got {self.realtime_priority}"
-            )
-        if not self.cmd:
-            raise ConfigError(f"process.{self.name}.cmd", "must not be empty")
-        if not -20 <= self.nice <= 19:
-            raise ConfigError(f"process.{self.name}.nice", f"must be in [-20, 19], got {self.nice}")
-        if self.restart not in RESTART_POLICIES:
-            raise ConfigError(f"process.{self.name}.restart", f"'{self.restart}' is not one of {RESTART_POLICIES}")
+        check_fields(self, f"process.{self.name}.")
         self.service = self.service or self.name
 
 
@@ -130,8 +121,8 @@ class LaunchSpec:
     ready_timeout_s: float = 60.0
     stop_grace_s: float = 5.0
     log_dir: str = "runs/launch"
-    log_max_bytes: int = 10_000_000  # per process log file, then rotated
-    log_backups: int = 3
+    log_max_bytes: Annotated[int, Range(ge=1000)] = 10_000_000  # per process log file, then rotated
+    log_backups: Annotated[int, NON_NEGATIVE] = 3
     restart_backoff_s: float = 1.0  # doubled per consecutive restart, at most 30 s
     # Host the router as its own process (`harvest router`) instead of inside the launcher: the launcher's own
     # Python work (e.g. `harvest demo` scoring masks) then never sits in the path of the robot's streams.
@@ -172,8 +163,7 @@ def manifest_from_dict(tree: dict[str, Any], overrides: dict[str, Any] | None = 
         if host not in hosts:
             raise ConfigError("--host", f"'{host}' runs no process of this manifest; hosts: {sorted(hosts) or 'none'}")
         procs = [p for p in procs if p.host in ("", host)]
-    if launch.log_max_bytes < 1000 or launch.log_backups < 0:
-        raise ConfigError("launch.log_max_bytes", "need log_max_bytes >= 1000 and log_backups >= 0")
+    check_fields(launch, "launch.")  # here, with the processes: a LaunchSpec built in code is not checked
     return Manifest(launch, procs)
 
 
