@@ -21,6 +21,7 @@ from harvest_arm.errors import ArmError, BackendError, BadCommand, EStopped, NoT
 from harvest_arm.intake import RateBound, command_staleness
 from harvest_arm.primitive import HarvestPrimitive, PickReport, StepEvent
 from harvest_arm.targets import Target, best_fresh_target, from_proto, target_problem, targets_problem
+from harvest_core.ratelog import log_this_one
 from harvest_core.robot import BASE_FRAME, N_JOINTS
 
 log = logging.getLogger(__name__)
@@ -100,7 +101,7 @@ class ArmExecutive:
 
     def _reject_targets(self, reason: str, detail: str) -> None:
         self.rejected_targets[reason] += 1
-        if self.rejected_targets[reason] <= 5 or self.rejected_targets[reason] % 100 == 0:
+        if log_this_one(self.rejected_targets[reason]):
             log.warning("ignored targets (%s, %d so far): %s", reason, self.rejected_targets[reason], detail)
         if self.on_target_rejected is not None:
             self.on_target_rejected(reason)

@@ -35,6 +35,7 @@ from harvest_core.channels import FifoChannel
 from harvest_core.errors import DecodeError, QueryRefused
 from harvest_core.keys import ARM_FINAL_RESULT, queryable_key, stream
 from harvest_core.pubsub import PacedSubscriber, RateLimitedLog, TypedPublisher, decode
+from harvest_core.ratelog import log_this_one
 from harvest_core.robot import BASE_FRAME
 from harvest_core.service import ServiceNode, ServiceSpec
 from harvest_core.session import open_session
@@ -415,7 +416,7 @@ def run(node: ServiceNode, cfg: ArmConfig) -> None:
             else:
                 withheld += 1
                 node.info["heartbeats_withheld"] = str(withheld)
-                if withheld == 1 or withheld % 100 == 0:
+                if log_this_one(withheld, first=1):
                     log.error("motion monitor stalled for %.3f s: heartbeat withheld", stall_s)
             now_s = time.monotonic()
             if now_s < next_state_s:

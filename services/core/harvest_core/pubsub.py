@@ -21,6 +21,7 @@ from google.protobuf.message import Message
 from .channels import FifoChannel, LatestChannel
 from .errors import DecodeError
 from .keys import Delivery
+from .ratelog import RateLimitedLog
 from .stats import StreamCounters
 
 M = TypeVar("M", bound=Message)
@@ -50,18 +51,6 @@ def decode(payload: bytes, message_type: type[M], encoding: str | None = None) -
         return message_type.FromString(payload)
     except (ProtoDecodeError, ValueError, RuntimeError) as exc:
         raise DecodeError(f"{len(payload)} bytes do not parse as {message_type.DESCRIPTOR.full_name}: {exc}") from exc
-
-
-class RateLimitedLog:
-    """Logs the first few events, then one in ``every``, so a flood of bad payloads cannot flood the log."""
-
-    def __init__(self, first: int = 5, every: int = 100) -> None:
-        self.first, self.every, self.n = first, every, 0
-
-    def __call__(self, msg: str, *args: object) -> None:
-        self.n += 1
-        if self.n <= self.first or self.n % self.every == 0:
-            log.warning(msg + " (event %d)", *args, self.n)
 
 
 @dataclass

@@ -26,6 +26,7 @@ import numpy as np
 from harvest.v1 import health_pb2
 from harvest_core.errors import ConfigError, DecodeError
 from harvest_core.frames import RgbdFrameView, decode_depth
+from harvest_core.ratelog import RateLimitedLog
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import MODEL_HELP, PerceptionConfig, model_not_found
@@ -39,18 +40,6 @@ from .segment import MASK_CODECS, Segmenter, SegmentResult, to_message
 __all__ = ["SPEC", "run"]
 
 log = logging.getLogger(__name__)
-
-
-class _RateLimited:
-    """First few, then one in ``every``: a flood of bad frames cannot flood the log."""
-
-    def __init__(self, first: int = 5, every: int = 100) -> None:
-        self.first, self.every, self.n = first, every, 0
-
-    def __call__(self, msg: str, *args: object) -> None:
-        self.n += 1
-        if self.n <= self.first or self.n % self.every == 0:
-            log.warning(msg + " (bad frame %d)", *args, self.n)
 
 
 def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
@@ -110,7 +99,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
     intake = FrameIntake(expected, cfg.max_frame_pixels, cfg.frame_budget_s)
     seqs = SeqTracker()
-    warn_bad = _RateLimited()
+    warn_bad = RateLimitedLog(logger=log, what="bad frame")
     # frames as views: the pixels stay in the received payload (no protobuf copies)
     frames = node.subscriber("rgbd", camera=cfg.camera_id, capacity=1, decoder=RgbdFrameView.parse)
     masks = node.publisher("masks")
