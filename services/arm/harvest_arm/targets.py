@@ -16,6 +16,7 @@ import numpy as np
 from harvest.v1 import targets_pb2
 from harvest_arm.errors import NoTarget, StaleTarget
 from harvest_arm.safety import WorkspaceBox
+from harvest_core.transforms import vec3 as _vec
 
 
 @dataclass(frozen=True)
@@ -74,10 +75,6 @@ def targets_problem(msg: targets_pb2.PickingTargets, max_radius_m: float) -> tup
         if (found := target_problem(t, max_radius_m)) is not None:
             return found
     return None
-
-
-def _vec(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 def aim_point(t: targets_pb2.PickingTarget, approach_axis: np.ndarray | None = None) -> np.ndarray:

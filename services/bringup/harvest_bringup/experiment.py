@@ -43,6 +43,7 @@ from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from harvest_core.robot_clock import RobotClock
+from harvest_core.transforms import vec3 as _vec
 from harvest_harvester.nbv.look import look_reason
 
 from .look import LookAgain, LookOutcome
@@ -603,10 +604,6 @@ class HarvestExperiment:
                     on_record(rec)
                 records.append(rec)
         return records
-
-
-def _vec(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 def _aim_of(t: targets_pb2.PickingTarget) -> np.ndarray:

@@ -12,6 +12,11 @@ import math
 import numpy as np
 
 
+def vec3(v) -> np.ndarray:
+    """A message's 3-vector (``harvest.v1.Vec3``, a pose's ``position``: anything with x, y, z) as a float array."""
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """R = Rz(yaw) @ Ry(pitch) @ Rx(roll) (ROS convention)."""
     cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw),

@@ -38,6 +38,7 @@ from harvest_core.joints import parse_joint_state
 from harvest_core.occlusion import OcclusionLevel, occlusion_level
 from harvest_core.robot import BASE_FRAME, HAND_FRAME, PAPER_RPY_RAD
 from harvest_core.transforms import quat_xyzw_from_matrix, rpy_matrix, set_pose
+from harvest_core.transforms import vec3 as _vec3
 
 from .timestamps import timestamp
 
@@ -253,10 +254,6 @@ def exposure_color(exposure: float, alpha: float = 1.0) -> Color:
         return rgba(UNKNOWN_LEVEL_COLOR, alpha)
     e = min(max(float(exposure), 0.0), 1.0)
     return Color(r=1.0 - e, g=0.25 + 0.65 * e, b=0.1, a=alpha)
-
-
-def _vec3(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 def _arrow_at(ent, start: np.ndarray, end: np.ndarray, color: Color, diameter: float) -> None:

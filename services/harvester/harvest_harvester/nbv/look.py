@@ -14,6 +14,7 @@ import numpy as np
 
 from harvest.v1 import targets_pb2
 from harvest_core.robot import T_HAND_CAMERA
+from harvest_core.transforms import vec3 as vec
 
 from .exposure import DepthView, predicted_exposure
 from .fusion import FusedEstimate, ViewEstimate
@@ -59,10 +60,6 @@ def look_reason(best: targets_pb2.PickingTarget | None, cfg: LookThresholds) -> 
     if best.occlusion_estimate > cfg.max_occlusion:
         return "occluded"
     return None
-
-
-def vec(v) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
 
 
 def view_estimate(view: int, t: targets_pb2.PickingTarget) -> ViewEstimate | None:
