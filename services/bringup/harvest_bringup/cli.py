@@ -40,7 +40,11 @@ def _config(cls: type, tool: str, args: argparse.Namespace):
 
 
 def register_demo(sub: argparse._SubParsersAction) -> None:
+    from harvest_core.logs import set_default_manifest
+
     from .trial_config import DemoConfig
+
+    set_default_manifest(files("harvest_bringup") / DEFAULT_MANIFEST)  # what `harvest logs` shows by default
 
     p = sub.add_parser(
         "demo",

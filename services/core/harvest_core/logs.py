@@ -105,14 +105,28 @@ def follow(followers: dict[str, Follower], stop, interval_s: float = 0.25) -> It
         stop.wait(interval_s)
 
 
+# The manifest whose logs `harvest logs` shows when no launch is registered and none is named: set by the package
+# that ships it (harvest_bringup registers its demo manifest with its commands), so core depends on no package
+# above it.
+_default_manifest: str | None = None
+
+
+def set_default_manifest(manifest: str | os.PathLike) -> None:
+    """Make ``manifest`` the one :func:`log_dir_of` reads when it is given none."""
+    global _default_manifest
+    _default_manifest = str(manifest)
+
+
 def log_dir_of(manifest: str | os.PathLike | None) -> Path:
-    """The ``log_dir`` of a launch manifest (the packaged demo manifest's when none is given)."""
+    """The ``log_dir`` of a launch manifest (the default manifest's, :func:`set_default_manifest`, when none is
+    given; ConfigError when there is none)."""
+    from .errors import ConfigError
     from .launch import load_manifest
 
     if manifest is None:
-        from importlib.resources import files
-
-        manifest = str(files("harvest_bringup").joinpath("manifests/demo.toml"))
+        if _default_manifest is None:
+            raise ConfigError("--manifest", "no launch registered and no default manifest: give -m or --log-dir")
+        manifest = _default_manifest
     return Path(load_manifest(str(manifest)).launch.log_dir)
 
 
