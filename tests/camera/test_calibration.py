@@ -127,7 +127,7 @@ def test_sim_intrinsics_recover_the_camera_matrix() -> None:
     grid = np.stack(np.meshgrid(np.linspace(0.2, 0.8, 9) * i.width, np.linspace(0.2, 0.8, 9) * i.height), -1)
     pts = grid.reshape(-1, 1, 2).astype(np.float64)
     kk = np.array([[i.fx, 0, i.cx], [0, i.fy, i.cy], [0, 0, 1]])
-    und = cv2.undistortPoints(pts, kk, np.array(i.coeffs), P=kk)
+    und = cv2.undistortPoints(pts, kk, np.array(i.distortion), P=kk)
     assert np.abs(und - pts).max() < 0.5
 
 

@@ -41,7 +41,7 @@ def test_reads_aligned_frames_with_device_intrinsics_and_capture_stamps(vcam) ->
         assert np.array_equal(cap.rgb[0, :, 1], np.arange(W))
         i = cap.intrinsics
         assert (i.width, i.height, i.fx, i.fy, i.cx, i.cy) == (W, H, FX, FY, CX, CY)
-        assert i.model == "brown_conrady" and np.allclose(i.coeffs, COEFFS)
+        assert i.distortion_model == "brown_conrady" and np.allclose(i.distortion, COEFFS)
         msg = i.to_msg()
         assert msg.distortion_model == camera_pb2.DISTORTION_BROWN_CONRADY and len(msg.distortion) == 5
         # stamped at capture (the device's global time), not at arrival

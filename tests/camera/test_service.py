@@ -135,7 +135,7 @@ def test_folder_service_publishes_the_folder_and_stops_after_it(tmp_path, router
         (rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), rng.integers(0, 4000, (24, 32), dtype=np.uint16))
         for _ in range(3)
     ]
-    intr = Intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5, "plumb_bob", (0.1, 0.0, 0.0, 0.0, 0.0))
+    intr = Intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5, (0.1, 0.0, 0.0, 0.0, 0.0), "plumb_bob")
     write_folder(tmp_path / "seq", pairs, intr)
     cfg = CameraConfig(
         robot_id=ROBOT,

@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from harvest_core.camera import CameraModelError, PinholeCamera
+
 from .config import CameraConfig
 from .errors import CameraError, DeviceNotFound, FrameTimeout, SourceExhausted
-from .source import Capture, FrameSource, Intrinsics
+from .source import Capture, FrameSource
 
 
 def _cv2():
@@ -29,24 +31,24 @@ def _cv2():
     return cv2
 
 
-def read_intrinsics(path: Path) -> Intrinsics:
+def read_intrinsics(path: Path) -> PinholeCamera:
     try:
         d = json.loads(path.read_text())
-        return Intrinsics(
+        return PinholeCamera(
             int(d["width"]),
             int(d["height"]),
             float(d["fx"]),
             float(d["fy"]),
             float(d["cx"]),
             float(d["cy"]),
-            d.get("distortion_model", "none"),
-            tuple(float(c) for c in d.get("distortion", ())),
+            distortion=tuple(float(c) for c in d.get("distortion", ())),
+            distortion_model=d.get("distortion_model", "none"),
         )
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, CameraModelError) as exc:
         raise CameraError(f"{path}: not a valid intrinsics file ({type(exc).__name__}: {exc})") from exc
 
 
-def write_folder(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], intr: Intrinsics) -> Path:
+def write_folder(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], intr: PinholeCamera) -> Path:
     """Write ``(rgb, depth_mm)`` pairs in the folder layout (used by tests and to export captures)."""
     cv2 = _cv2()
     path = Path(path)
@@ -56,8 +58,8 @@ def write_folder(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], intr: 
         cv2.imwrite(str(path / "rgb" / f"{i:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         cv2.imwrite(str(path / "depth" / f"{i:06d}.png"), depth.astype(np.uint16))
     meta = {k: getattr(intr, k) for k in ("width", "height", "fx", "fy", "cx", "cy")}
-    meta["distortion_model"] = intr.model
-    meta["distortion"] = list(intr.coeffs)
+    meta["distortion_model"] = intr.distortion_model
+    meta["distortion"] = list(intr.distortion)
     (path / "intrinsics.json").write_text(json.dumps(meta, indent=2) + "\n")
     return path
 
@@ -76,7 +78,7 @@ class FolderSource(FrameSource):
         self._pairs: list[tuple[Path, Path]] = []
         self._index = 0
         self._next_due = 0.0
-        self.intrinsics: Intrinsics | None = None
+        self.intrinsics: PinholeCamera | None = None
 
     @property
     def description(self) -> str:
@@ -95,7 +97,7 @@ class FolderSource(FrameSource):
         self._index = 0
         self._next_due = time.monotonic()
 
-    def _intr(self) -> Intrinsics:
+    def _intr(self) -> PinholeCamera:
         if self.intrinsics is None:
             raise FrameTimeout("source is not open")
         return self.intrinsics

@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from harvest_core.camera import PinholeCamera
+
 from .config import CameraConfig
 from .errors import CameraError, DeviceNotFound, FrameTimeout
-from .source import Capture, FrameSource, Intrinsics
+from .source import Capture, FrameSource
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +68,7 @@ def _set_option(sensor, option, value: float, what: str) -> str:
         return f"{what}: failed ({exc})"
 
 
-def _intrinsics(profile) -> Intrinsics:
+def _intrinsics(profile) -> PinholeCamera:
     rs = _rs()
     i = profile.as_video_stream_profile().get_intrinsics()
     model = {
@@ -78,7 +80,8 @@ def _intrinsics(profile) -> Intrinsics:
     coeffs = tuple(float(c) for c in i.coeffs[:5])
     if model != "none" and not any(coeffs):
         model = "none"  # D415 colour reports Brown-Conrady with all-zero coefficients
-    return Intrinsics(i.width, i.height, float(i.fx), float(i.fy), float(i.ppx), float(i.ppy), model, coeffs)
+    fx, fy, cx, cy = float(i.fx), float(i.fy), float(i.ppx), float(i.ppy)
+    return PinholeCamera(i.width, i.height, fx, fy, cx, cy, distortion=coeffs, distortion_model=model)
 
 
 class RealSenseSource(FrameSource):
@@ -98,7 +101,7 @@ class RealSenseSource(FrameSource):
         self._sync: Any = None
         self._align: Any = None
         self._device: Any = None
-        self.intrinsics: Intrinsics | None = None
+        self.intrinsics: PinholeCamera | None = None
         self.serial = ""
         self.settings: dict[str, str] = {}
         self.discarded = 0  # complete framesets skipped because a newer one was queued

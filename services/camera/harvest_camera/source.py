@@ -11,41 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from harvest.v1 import camera_pb2
+from harvest_core.camera import DISTORTION_MODELS, PinholeCamera
 
-DISTORTION_MODELS = {
-    "none": camera_pb2.DISTORTION_NONE,
-    "plumb_bob": camera_pb2.DISTORTION_PLUMB_BOB,
-    "brown_conrady": camera_pb2.DISTORTION_BROWN_CONRADY,
-    "inverse_brown_conrady": camera_pb2.DISTORTION_INVERSE_BROWN_CONRADY,
-}
+__all__ = ["DISTORTION_MODELS", "Capture", "FrameSource", "Intrinsics"]
 
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of the colour image (pixels) and its distortion (k1, k2, p1, p2, k3)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    model: str = "none"
-    coeffs: tuple[float, ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.model not in DISTORTION_MODELS:
-            raise ValueError(f"unknown distortion model {self.model!r}; use one of {', '.join(DISTORTION_MODELS)}")
-
-    def to_msg(self) -> camera_pb2.CameraIntrinsics:
-        msg = camera_pb2.CameraIntrinsics(
-            width=self.width, height=self.height, fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy
-        )
-        msg.distortion_model = DISTORTION_MODELS[self.model]
-        if self.model != "none":
-            msg.distortion.extend(float(c) for c in self.coeffs)
-        return msg
+# The colour image's pinhole intrinsics and distortion: the one camera model of the stack (harvest_core.camera),
+# with the distortion model the device reports (``distortion_model``, DISTORTION_MODELS).
+Intrinsics = PinholeCamera
 
 
 @dataclass

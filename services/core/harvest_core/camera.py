@@ -24,6 +24,15 @@ class CameraModelError(HarvestError):
     """Intrinsics that describe no camera (non-positive size or focal length, unsupported distortion)."""
 
 
+# Distortion model names (a camera driver's, e.g. librealsense's) and their harvest.v1 values.
+DISTORTION_MODELS = {
+    "none": camera_pb2.DISTORTION_NONE,
+    "plumb_bob": camera_pb2.DISTORTION_PLUMB_BOB,
+    "brown_conrady": camera_pb2.DISTORTION_BROWN_CONRADY,
+    "inverse_brown_conrady": camera_pb2.DISTORTION_INVERSE_BROWN_CONRADY,
+}
+
+
 @dataclass(frozen=True)
 class PinholeCamera:
     width: int
@@ -33,8 +42,18 @@ class PinholeCamera:
     cx: float
     cy: float
     distortion: tuple[float, ...] = ()
+    # The model of ``distortion`` (a DISTORTION_MODELS name) as the camera reports it; empty: plumb_bob when there
+    # are coefficients, else none. Projection treats the coefficients as plumb-bob (OpenCV's).
+    distortion_model: str = ""
 
     def __post_init__(self) -> None:
+        if not self.distortion_model:
+            object.__setattr__(self, "distortion_model", "plumb_bob" if self.distortion else "none")
+        if self.distortion_model not in DISTORTION_MODELS:
+            raise CameraModelError(
+                f"intrinsics: unknown distortion model {self.distortion_model!r}; use one of "
+                f"{', '.join(DISTORTION_MODELS)}"
+            )
         if self.width <= 0 or self.height <= 0:
             raise CameraModelError(f"intrinsics: image size {self.width}x{self.height} must be positive")
         if not (self.fx > 0 and self.fy > 0 and np.isfinite([self.fx, self.fy, self.cx, self.cy]).all()):
@@ -66,9 +85,9 @@ class PinholeCamera:
         msg = camera_pb2.CameraIntrinsics(
             width=self.width, height=self.height, fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy
         )
-        if self.distortion:
-            msg.distortion_model = camera_pb2.DISTORTION_PLUMB_BOB
-            msg.distortion.extend(self.distortion)
+        if self.distortion_model != "none":
+            msg.distortion_model = DISTORTION_MODELS[self.distortion_model]
+            msg.distortion.extend(float(c) for c in self.distortion)
         return msg
 
     def scaled_crop(self, x0: int, y0: int, width: int, height: int) -> PinholeCamera:

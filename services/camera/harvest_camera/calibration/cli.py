@@ -115,10 +115,10 @@ def _intrinsics(args) -> int:
     res = calibrate_intrinsics(images, _spec(args))
     i = res.intrinsics
     print(f"{res.views_used} of {len(images)} images used, RMS {res.rms_px:.3f} px")
-    print(f"fx {i.fx:.2f} fy {i.fy:.2f} cx {i.cx:.2f} cy {i.cy:.2f} distortion {[round(c, 5) for c in i.coeffs]}")
+    print(f"fx {i.fx:.2f} fy {i.fy:.2f} cx {i.cx:.2f} cy {i.cy:.2f} distortion {[round(c, 5) for c in i.distortion]}")
     out = Path(args.out) if args.out else folder / "intrinsics.json"
     meta = {k: getattr(i, k) for k in ("width", "height", "fx", "fy", "cx", "cy")}
-    meta.update(distortion_model=i.model, distortion=list(i.coeffs), rms_px=res.rms_px)
+    meta.update(distortion_model=i.distortion_model, distortion=list(i.distortion), rms_px=res.rms_px)
     out.write_text(json.dumps(meta, indent=2) + "\n")
     print(f"wrote {out}")
     return 0

@@ -6,14 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvest_core.camera import PinholeCamera
+
 from ..errors import CameraError
-from ..source import Intrinsics
 from .board import CharucoSpec
 
 
 @dataclass
 class IntrinsicsResult:
-    intrinsics: Intrinsics
+    intrinsics: PinholeCamera
     rms_px: float  # OpenCV's RMS reprojection error over every corner
     views_used: int
 
@@ -40,5 +41,6 @@ def calibrate_intrinsics(images: list[np.ndarray], spec: CharucoSpec, min_corner
         raise CameraError(f"intrinsics need >= 4 views with >= {min_corners} corners, got {len(obj_pts)}")
     rms, k, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
     d = tuple(float(v) for v in np.ravel(dist)[:5])
-    intr = Intrinsics(size[0], size[1], float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), "plumb_bob", d)
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+    intr = PinholeCamera(size[0], size[1], fx, fy, cx, cy, distortion=d, distortion_model="plumb_bob")
     return IntrinsicsResult(intr, float(rms), len(obj_pts))

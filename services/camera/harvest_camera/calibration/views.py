@@ -65,7 +65,7 @@ def calibrate_from_folder(
     folder = Path(folder)
     intr = read_intrinsics(folder / "intrinsics.json")
     k = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
-    dist = np.array(intr.coeffs, dtype=float) if intr.model != "none" else None
+    dist = np.array(intr.distortion, dtype=float) if intr.distortion_model != "none" else None
     fk = None
     hands, boards, skipped, rms = [], [], [], []
     for png in sorted(folder.glob("view_*.png")):
