@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -154,18 +153,23 @@ KEY_CHUNK = Check(_key_chunk, "a non-empty key chunk (no '/' or '*')")
 FieldRule = Range | OneOf | Vec | Check
 
 
-@functools.cache
+_RULES: dict[type, tuple[tuple[str, tuple[FieldRule, ...]], ...]] = {}
+
+
 def _rules(cls: type) -> tuple[tuple[str, tuple[FieldRule, ...]], ...]:
-    # localns given: the names (and a lambda's globals) are the defining module's, not the class namespace's
-    hints = typing.get_type_hints(cls, include_extras=True, localns={})
-    out = []
-    for f in dataclasses.fields(cls):
-        tp = hints.get(f.name)
-        if typing.get_origin(tp) is Annotated:
-            rules = tuple(m for m in tp.__metadata__ if isinstance(m, (Range, OneOf, Vec, Check)))
-            if rules:
-                out.append((f.name, rules))
-    return tuple(out)
+    """(field name, its rules) of every field of ``cls`` that declares some, in field order; computed once."""
+    if cls not in _RULES:
+        # localns given: the names (and a lambda's globals) are the defining module's, not the class namespace's
+        hints = typing.get_type_hints(cls, include_extras=True, localns={})
+        out = []
+        for f in dataclasses.fields(cls):
+            tp = hints[f.name]
+            if typing.get_origin(tp) is Annotated:
+                rules = tuple(m for m in tp.__metadata__ if isinstance(m, (Range, OneOf, Vec, Check)))
+                if rules:
+                    out.append((f.name, rules))
+        _RULES[cls] = tuple(out)
+    return _RULES[cls]
 
 
 def check_fields(obj: Any, prefix: str = "") -> None:
