@@ -16,10 +16,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import zenoh
 
 from .errors import ConfigError, HarvestError
+from .rules import Check, OneOf, check_fields
 from .zenoh_errors import connect_failure, retry_log_level
 
 log = logging.getLogger(__name__)
@@ -30,6 +32,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # (docs/fault-table.md). The cost is one TCP connect a second while the router is down.
 RECONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 MODES = ("peer", "client", "router")
+ENDPOINTS = Check(lambda eps: all("/" in ep for ep in eps), "endpoints with a protocol (e.g. tcp/HOST:PORT)")
 
 # Secure by default off loopback: a listen endpoint that anyone on the network can reach without TLS lets anyone
 # there command the robot (arm/command, arm/estop, sim/reset), so it is refused unless asked for by name
@@ -81,12 +84,15 @@ def command_rate_limit_override(hz: float = COMMAND_RATE_LIMIT_HZ) -> str:
 class ZenohSettings:
     """Where and how a process joins the Zenoh network."""
 
-    mode: str = "client"
-    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
-    listen: list[str] = field(default_factory=list)
+    mode: Annotated[str, OneOf(MODES)] = "client"
+    connect: Annotated[list[str], ENDPOINTS] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    listen: Annotated[list[str], ENDPOINTS] = field(default_factory=list)
     multicast_scouting: bool = False
     config_file: str = ""  # JSON5 overlay in zenohd's format
-    overrides: list[str] = field(default_factory=list)  # "KEY=JSON5", e.g. "transport/shared_memory/enabled=false"
+    # "KEY=JSON5", e.g. "transport/shared_memory/enabled=false"
+    overrides: Annotated[list[str], Check(lambda ovs: all("=" in ov for ov in ovs), "KEY=JSON5 items")] = field(
+        default_factory=list
+    )
     # How long a client waits for its router at start (boot order: the router may come up later): 0 fails at
     # once (tools), < 0 waits for ever (services, see ServiceConfig), logging every attempt.
     connect_wait_s: float = 0.0
@@ -94,15 +100,7 @@ class ZenohSettings:
     insecure: bool = False
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError("zenoh.mode", f"'{self.mode}' is not one of {', '.join(MODES)}")
-        for name in ("connect", "listen"):
-            for ep in getattr(self, name):
-                if "/" not in ep:
-                    raise ConfigError(f"zenoh.{name}", f"endpoint '{ep}' lacks a protocol (e.g. tcp/HOST:PORT)")
-        for ov in self.overrides:
-            if "=" not in ov:
-                raise ConfigError("zenoh.overrides", f"'{ov}' is not KEY=JSON5")
+        check_fields(self, "zenoh.")  # the table's path in every service config
         if self.config_file and not Path(self.config_file).is_file():
             raise ConfigError("zenoh.config_file", f"no such file: {self.config_file}")
 
