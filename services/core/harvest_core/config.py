@@ -34,6 +34,7 @@ from .rules import (  # noqa: F401  (re-exported: the declarations are part of t
     Check,
     Checked,
     FieldRule,
+    Interval,
     OneOf,
     Range,
     Vec,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ __all__ = [
     "Check",
     "Checked",
     "FieldRule",
+    "Interval",
     "OneOf",
     "Range",
     "Vec",
@@ -72,7 +74,7 @@ class Range:
         for v in value if isinstance(value, (list, tuple)) else [value]:
             if v is None:
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):  # numpy's numbers are Real too
                 raise ConfigError(name, f"{v!r} must be a number {self.allowed()}")
             if not self.contains(v):
                 raise ConfigError(name, f"{v!r} must be {self.allowed()}")
@@ -123,6 +125,22 @@ class Vec:
 
 
 @dataclass(frozen=True)
+class Interval:
+    """A (min, max) pair with ``low <= min <= max <= high``."""
+
+    low: float
+    high: float
+
+    def __call__(self, name: str, value: Any) -> Any:
+        ok = len(value) == 2 and self.low <= value[0] <= value[1] <= self.high
+        if not ok:
+            raise ConfigError(
+                name, f"{tuple(value)!r} must be a (min, max) pair in [{_num(self.low)}, {_num(self.high)}]"
+            )
+        return value
+
+
+@dataclass(frozen=True)
 class Check:
     """Any other rule on one field's value: ``test(value)`` is true when it is allowed, ``allowed`` says what is."""
 
@@ -153,7 +171,7 @@ def _key_chunk(v: Any) -> bool:
 
 
 KEY_CHUNK = Check(_key_chunk, "a non-empty key chunk (no '/' or '*')")
-FieldRule = Range | OneOf | Vec | Check
+FieldRule = Range | OneOf | Vec | Interval | Check
 
 
 _RULES: dict[type, tuple[tuple[str, tuple[FieldRule, ...]], ...]] = {}
@@ -168,7 +186,7 @@ def _rules(cls: type) -> tuple[tuple[str, tuple[FieldRule, ...]], ...]:
         for f in dataclasses.fields(cls):
             tp = hints[f.name]
             if typing.get_origin(tp) is Annotated:
-                rules = tuple(m for m in tp.__metadata__ if isinstance(m, (Range, OneOf, Vec, Check)))
+                rules = tuple(m for m in tp.__metadata__ if isinstance(m, (Range, OneOf, Vec, Interval, Check)))
                 if rules:
                     out.append((f.name, rules))
         _RULES[cls] = tuple(out)

@@ -4,6 +4,7 @@ visible RLE masks and the occlusion ratio of each instance."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
@@ -11,7 +12,8 @@ from pycocotools import mask as mask_utils
 
 from harvest_core.masks import bounding_box
 from harvest_core.occlusion import ZERO_TOLERANCE, occlusion_level
-from harvest_sim.validation import require, require_range
+from harvest_core.rules import Range, check_fields
+from harvest_sim.validation import require
 
 COCO_CATEGORY = {"id": 1, "name": "citrus", "supercategory": "fruit"}  # YOLO class 0
 
@@ -23,13 +25,13 @@ class LabelPolicy:
 
     min_amodal_px: int = 80
     min_visible_px: int = 25
-    max_occlusion_ratio: float = 0.95
+    max_occlusion_ratio: Annotated[float, Range(ge=0.0, le=1.0)] = 0.95
     zero_tolerance: float = ZERO_TOLERANCE
 
     def __post_init__(self) -> None:
         require(self.min_amodal_px >= 1, "labels.min_amodal_px", "must be >= 1")
         require(self.min_visible_px >= 0, "labels.min_visible_px", "must be >= 0")
-        require_range(self.max_occlusion_ratio, "labels.max_occlusion_ratio", 0.0, 1.0)
+        check_fields(self, "labels.")  # the declared ranges
 
     def accepts(self, amodal_px: int, visible_px: int) -> bool:
         if amodal_px < self.min_amodal_px or visible_px < self.min_visible_px:

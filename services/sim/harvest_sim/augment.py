@@ -10,27 +10,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
-from harvest_sim.validation import require_range
+from harvest_core.rules import Range, check_fields
 
 
 @dataclass(frozen=True)
 class PaperAugmentation:
-    flip_probability: float = 0.5
-    rotation_deg: float = 15.0
-    shear_deg: float = 10.0
-    exposure: float = 0.15
-    max_noise_fraction: float = 0.0145
+    flip_probability: Annotated[float, Range(ge=0.0, le=1.0)] = 0.5
+    rotation_deg: Annotated[float, Range(ge=0.0, le=90.0)] = 15.0
+    shear_deg: Annotated[float, Range(ge=0.0, le=45.0)] = 10.0
+    exposure: Annotated[float, Range(ge=0.0, le=1.0)] = 0.15
+    max_noise_fraction: Annotated[float, Range(ge=0.0, le=1.0)] = 0.0145
 
     def __post_init__(self) -> None:
-        require_range(self.flip_probability, "augment.flip_probability", 0.0, 1.0)
-        require_range(self.rotation_deg, "augment.rotation_deg", 0.0, 90.0)
-        require_range(self.shear_deg, "augment.shear_deg", 0.0, 45.0)
-        require_range(self.exposure, "augment.exposure", 0.0, 1.0)
-        require_range(self.max_noise_fraction, "augment.max_noise_fraction", 0.0, 1.0)
+        check_fields(self, "augment.")  # the declared ranges
 
     def sample_matrix(self, rng: np.random.Generator, width: int, height: int) -> np.ndarray:
         """2x3 affine about the image centre: flips, then shear, then rotation."""

@@ -18,16 +18,18 @@ import os
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from harvest_core.rules import Range, check_fields
 from harvest_sim import __version__
 from harvest_sim.annotations import COCO_CATEGORY, Instance, LabelPolicy, coco_annotation, mask_polygon, yolo_line
 from harvest_sim.augment import PaperAugmentation
 from harvest_sim.camera import Intrinsics, clip_polygon_to_rect
 from harvest_sim.occlusion import OcclusionLevel, occlusion_level
-from harvest_sim.validation import require, require_range
+from harvest_sim.validation import require
 from harvest_sim.views import RenderedView, ViewRandomisation, ViewScene
 
 log = logging.getLogger(__name__)
@@ -50,11 +52,15 @@ class DatasetConfig:
     width: int = 640
     height: int = 480
     hfov_deg: float = field(default=65.0, metadata={"help": "horizontal field of view (D415-like)"})
-    views_per_tree: int = field(default=10, metadata={"help": "views rendered per random tree"})
-    subset_crops_per_class: int = field(
+    views_per_tree: Annotated[int, Range(ge=1, le=1000)] = field(
+        default=10, metadata={"help": "views rendered per random tree"}
+    )
+    subset_crops_per_class: Annotated[int, Range(ge=0, le=100000)] = field(
         default=20, metadata={"help": "base crops per occlusion class (each tripled by augmentation)"}
     )
-    subset_copies: int = field(default=3, metadata={"help": "the crop itself + (copies - 1) augmented versions"})
+    subset_copies: Annotated[int, Range(ge=1, le=100)] = field(
+        default=3, metadata={"help": "the crop itself + (copies - 1) augmented versions"}
+    )
     crop_size: int = 256
     # Subset crops are pasted, at their native scale, on a grey square canvas this large (0: the frame's long
     # side), so that a model whose input is the frame's size sees their fruits at the scale it was trained
@@ -77,7 +83,7 @@ class DatasetConfig:
         },
     )
     image_format: str = field(default="jpg", metadata={"help": "image file format: jpg or png"})
-    jpeg_quality: int = 95
+    jpeg_quality: Annotated[int, Range(ge=50, le=100)] = 95
     labels: LabelPolicy = field(default_factory=LabelPolicy)
     randomisation: ViewRandomisation = field(default_factory=ViewRandomisation)
     augmentation: PaperAugmentation = field(default_factory=PaperAugmentation)
@@ -87,15 +93,12 @@ class DatasetConfig:
         for name in ("n_train", "n_val", "n_test"):
             require(getattr(self, name) >= 0, f"dataset.{name}", "must be >= 0")
         require(self.seed >= 0, "dataset.seed", "must be >= 0")
-        require_range(self.views_per_tree, "dataset.views_per_tree", 1, 1000)
-        require_range(self.subset_crops_per_class, "dataset.subset_crops_per_class", 0, 100000)
-        require_range(self.subset_copies, "dataset.subset_copies", 1, 100)
+        check_fields(self, "dataset.")  # the declared ranges
         require(
             self.image_format in ("jpg", "png"),
             "dataset.image_format",
             f"must be 'jpg' or 'png', got {self.image_format!r}",
         )
-        require_range(self.jpeg_quality, "dataset.jpeg_quality", 50, 100)
         w = self.centre_level_weights
         require(
             len(w) == 4 and all(math.isfinite(x) and x >= 0 for x in w),

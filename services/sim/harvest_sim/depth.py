@@ -13,40 +13,39 @@ angles where the surface normal is nearly perpendicular to the ray, and a sparse
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from harvest_core.rules import Range, check_fields
 from harvest_sim.camera import Intrinsics
-from harvest_sim.validation import require, require_range
+from harvest_sim.validation import require
 
 
 @dataclass(frozen=True)
 class DepthNoiseConfig:
     enabled: bool = True
-    baseline_m: float = 0.055
-    subpixel_px: float = 0.08
+    baseline_m: Annotated[float, Range(ge=0.001, le=1.0)] = 0.055
+    subpixel_px: Annotated[float, Range(ge=0.0, le=2.0)] = 0.08
     min_depth_m: float = 0.16
     max_depth_m: float = 10.0
-    edge_jump_fraction: float = 0.04  # hole where neighbouring depths differ by more than 4 % of depth
-    edge_band_px: int = 2  # width of the hole band at a discontinuity
-    grazing_angle_deg: float = 78.0  # hole where the surface is seen more obliquely than this
-    dropout_fraction: float = 0.002
-    low_freq_fraction: float = 0.5  # share of the variance in a smooth (blurred) component
+    # hole where neighbouring depths differ by more than 4 % of depth
+    edge_jump_fraction: Annotated[float, Range(ge=0.0, le=1.0)] = 0.04
+    edge_band_px: Annotated[int, Range(ge=0, le=20)] = 2  # width of the hole band at a discontinuity
+    # hole where the surface is seen more obliquely than this
+    grazing_angle_deg: Annotated[float, Range(ge=0.0, le=90.0)] = 78.0
+    dropout_fraction: Annotated[float, Range(ge=0.0, le=1.0)] = 0.002
+    # share of the variance in a smooth (blurred) component
+    low_freq_fraction: Annotated[float, Range(ge=0.0, le=1.0)] = 0.5
 
     def __post_init__(self) -> None:
-        require_range(self.baseline_m, "depth_noise.baseline_m", 0.001, 1.0)
-        require_range(self.subpixel_px, "depth_noise.subpixel_px", 0.0, 2.0)
+        check_fields(self, "depth_noise.")  # the declared ranges
         require(
             0.0 < self.min_depth_m < self.max_depth_m <= 65.0,
             "depth_noise.min_depth_m/max_depth_m",
             "need 0 < min < max <= 65 m (uint16 millimetres)",
         )
-        require_range(self.edge_jump_fraction, "depth_noise.edge_jump_fraction", 0.0, 1.0)
-        require_range(self.edge_band_px, "depth_noise.edge_band_px", 0, 20)
-        require_range(self.grazing_angle_deg, "depth_noise.grazing_angle_deg", 0.0, 90.0)
-        require_range(self.dropout_fraction, "depth_noise.dropout_fraction", 0.0, 1.0)
-        require_range(self.low_freq_fraction, "depth_noise.low_freq_fraction", 0.0, 1.0)
 
     def sigma_m(self, depth_m: np.ndarray | float, fx: float) -> np.ndarray | float:
         """Depth RMS error at a depth (metres)."""

@@ -11,12 +11,14 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from harvest_core.rules import Range, check_fields
 from harvest_sim.camera import Intrinsics
 from harvest_sim.tree import TreeLayout
-from harvest_sim.validation import require, require_range
+from harvest_sim.validation import require
 
 HIDDEN_POS = (0.0, 0.0, -50.0)  # where unused pool leaves wait (below the floor, out of every view)
 
@@ -31,7 +33,7 @@ class SceneStyle:
     ground_rgb: tuple[float, float, float] = (0.42, 0.38, 0.30)
     wall_rgb: tuple[float, float, float] = (0.78, 0.78, 0.76)
     backdrop_seed: int = 0
-    n_occluder_leaves: int = 48
+    n_occluder_leaves: Annotated[int, Range(ge=0, le=1000)] = 48
     basket: bool = True
 
     def __post_init__(self) -> None:
@@ -40,7 +42,7 @@ class SceneStyle:
             "style.backdrop",
             f"must be 'lab', 'orchard' or 'none', got {self.backdrop!r}",
         )
-        require_range(self.n_occluder_leaves, "style.n_occluder_leaves", 0, 1000)
+        check_fields(self, "style.")  # the declared ranges
 
 
 def _fmt(values) -> str:

@@ -20,10 +20,12 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Annotated
 
 import numpy as np
 
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M
+from harvest_core.rules import Range, check_fields
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics
 from harvest_sim.depth import DepthNoiseConfig, apply_depth_noise
 from harvest_sim.kinematics import PAPER_TCP_ROTATION, solve_site_ik
@@ -40,7 +42,7 @@ from harvest_sim.render import SceneRenderer
 from harvest_sim.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_MAX_M, Q_MAX, Q_MIN, panda_mjcf
 from harvest_sim.trajectory import JointTrajectory
 from harvest_sim.tree import Box3, TreeConfig, generate_tree
-from harvest_sim.validation import require, require_range
+from harvest_sim.validation import require
 
 log = logging.getLogger(__name__)
 
@@ -55,14 +57,13 @@ HOME_VIEW_FRUIT_BOX = Box3(x=(0.52, 0.72), y=(-0.16, 0.16), z=(0.56, 0.76))
 
 @dataclass(frozen=True)
 class CameraConfig:
-    width: int = 640
-    height: int = 480
-    hfov_deg: float = 65.0  # RealSense D415 depth FOV is 65 x 40 deg; colour 69 x 42 deg
+    width: Annotated[int, Range(ge=16, le=4096)] = 640
+    height: Annotated[int, Range(ge=16, le=4096)] = 480
+    # RealSense D415 depth FOV is 65 x 40 deg; colour 69 x 42 deg
+    hfov_deg: Annotated[float, Range(ge=10.0, le=150.0)] = 65.0
 
     def __post_init__(self) -> None:
-        require_range(self.width, "camera.width", 16, 4096)
-        require_range(self.height, "camera.height", 16, 4096)
-        require_range(self.hfov_deg, "camera.hfov_deg", 10.0, 150.0)
+        check_fields(self, "camera.")  # the declared ranges
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -77,18 +78,16 @@ class SceneConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     shadows: bool = False
-    timestep_s: float = 0.002
-    fixture_release_force_n: float = 6.0
-    fixture_release_time_s: float = 0.02
+    timestep_s: Annotated[float, Range(ge=1e-4, le=0.01)] = 0.002
+    fixture_release_force_n: Annotated[float, Range(ge=0.1, le=1000.0)] = 6.0
+    fixture_release_time_s: Annotated[float, Range(ge=0.0, le=10.0)] = 0.02
     home_tcp_m: tuple[float, float, float] = HOME_TCP_M
     # Requested occlusion class per fruit (fruit 0, 1, ...), applied in the home camera view.
     occlusion_levels: tuple[OcclusionLevel, ...] = ()
     occlusion_max_iterations: int = 16
 
     def __post_init__(self) -> None:
-        require_range(self.timestep_s, "scene.timestep_s", 1e-4, 0.01)
-        require_range(self.fixture_release_force_n, "scene.fixture_release_force_n", 0.1, 1000.0)
-        require_range(self.fixture_release_time_s, "scene.fixture_release_time_s", 0.0, 10.0)
+        check_fields(self, "scene.")  # the declared ranges
         require(len(self.home_tcp_m) == 3, "scene.home_tcp_m", "must be (x, y, z)")
         levels = tuple(OcclusionLevel.parse(lv) for lv in self.occlusion_levels)
         object.__setattr__(self, "occlusion_levels", levels)

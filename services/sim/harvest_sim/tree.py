@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
+from harvest_core.rules import Interval, Range, check_fields
 from harvest_core.transforms import quat_wxyz_from_matrix as quat_from_matrix
-from harvest_sim.validation import require, require_interval, require_range
+from harvest_sim.validation import require
 
 # Fruit colour from green (unripe) through yellow to orange (ripe), linear RGB in [0, 1].
 _RIPENESS_STOPS = np.array(
@@ -58,38 +60,29 @@ class TreeConfig:
     """Shape of one artificial tree. Ranges are (min, max) sampled per tree."""
 
     trunk_xy_m: tuple[float, float] = (0.98, 0.0)
-    trunk_radius_m: float = 0.035
+    trunk_radius_m: Annotated[float, Range(ge=0.005, le=0.3)] = 0.035
     canopy_centre_m: tuple[float, float, float] = (0.98, 0.0, 0.62)
     canopy_radii_m: tuple[float, float, float] = (0.40, 0.55, 0.42)
-    n_branches: int = 10
-    n_leaves: int = 550
-    leaf_length_m: tuple[float, float] = (0.055, 0.10)
-    n_leaf_meshes: int = 5
-    n_fruits: int = 8
-    fruit_diameter_m: tuple[float, float] = (0.06, 0.09)
-    fruit_oblateness: tuple[float, float] = (0.86, 0.98)  # polar / equatorial radius
-    ripeness: tuple[float, float] = (0.0, 1.0)
+    n_branches: Annotated[int, Range(ge=1, le=64)] = 10
+    n_leaves: Annotated[int, Range(ge=0, le=5000)] = 550
+    leaf_length_m: Annotated[tuple[float, float], Interval(0.01, 0.3)] = (0.055, 0.10)
+    n_leaf_meshes: Annotated[int, Range(ge=1, le=32)] = 5
+    n_fruits: Annotated[int, Range(ge=0, le=200)] = 8
+    fruit_diameter_m: Annotated[tuple[float, float], Interval(0.02, 0.2)] = (0.06, 0.09)
+    fruit_oblateness: Annotated[tuple[float, float], Interval(0.5, 1.2)] = (0.86, 0.98)  # polar / equatorial radius
+    ripeness: Annotated[tuple[float, float], Interval(0.0, 1.0)] = (0.0, 1.0)
     # "front": fruits on the robot-facing periphery inside ``fruit_box`` (harvesting); "all": anywhere on the
     # canopy surface (dataset variety).
     fruit_region: str = "front"
     fruit_box: Box3 = PANDA_FRUIT_BOX
     # Fruit centre relative to the canopy envelope, in equatorial radii (> 0: hanging outside the leaves).
-    fruit_offset_radii: tuple[float, float] = (0.2, 0.9)
+    fruit_offset_radii: Annotated[tuple[float, float], Interval(-5.0, 5.0)] = (0.2, 0.9)
     fruit_clearance_m: float = 0.025  # min gap between fruit surfaces
     leaf_fruit_clearance_m: float = 0.03  # leaf centres keep this far from fruit surfaces
 
     def __post_init__(self) -> None:
-        require_range(self.trunk_radius_m, "tree.trunk_radius_m", 0.005, 0.3)
+        check_fields(self, "tree.")  # the declared ranges
         require(all(r > 0.05 for r in self.canopy_radii_m), "tree.canopy_radii_m", "each radius must be > 0.05 m")
-        require_range(self.n_branches, "tree.n_branches", 1, 64)
-        require_range(self.n_leaves, "tree.n_leaves", 0, 5000)
-        require_interval(self.leaf_length_m, "tree.leaf_length_m", 0.01, 0.3)
-        require_range(self.n_leaf_meshes, "tree.n_leaf_meshes", 1, 32)
-        require_range(self.n_fruits, "tree.n_fruits", 0, 200)
-        require_interval(self.fruit_diameter_m, "tree.fruit_diameter_m", 0.02, 0.2)
-        require_interval(self.fruit_oblateness, "tree.fruit_oblateness", 0.5, 1.2)
-        require_interval(self.ripeness, "tree.ripeness", 0.0, 1.0)
-        require_interval(self.fruit_offset_radii, "tree.fruit_offset_radii", -5.0, 5.0)
         require(
             self.fruit_region in ("front", "all"),
             "tree.fruit_region",

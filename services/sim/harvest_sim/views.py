@@ -12,9 +12,11 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, replace
+from typing import Annotated
 
 import numpy as np
 
+from harvest_core.rules import Interval, check_fields
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical
 from harvest_sim.domain import DomainRandomisation, FactorStreams, SceneHandles, postprocess_image, randomise_scene
 from harvest_sim.mjcf import HIDDEN_POS, PEEL_TEXTURE_POOL, SceneStyle, build_scene_xml
@@ -27,7 +29,7 @@ from harvest_sim.occlusion import (
 )
 from harvest_sim.render import SceneRenderer
 from harvest_sim.tree import TreeConfig, TreeLayout, generate_tree, quat_from_matrix
-from harvest_sim.validation import require, require_interval
+from harvest_sim.validation import require
 
 log = logging.getLogger(__name__)
 
@@ -39,8 +41,8 @@ class ViewRandomisation:
     leaves_per_tree: tuple[int, int] = (1100, 2200)
     fruits_per_tree: tuple[int, int] = (10, 24)
     canopy_scale: tuple[float, float] = (0.8, 1.25)
-    leaf_keep_fraction: tuple[float, float] = (0.75, 1.0)
-    camera_distance_m: tuple[float, float] = (0.25, 0.65)
+    leaf_keep_fraction: Annotated[tuple[float, float], Interval(0.0, 1.0)] = (0.75, 1.0)
+    camera_distance_m: Annotated[tuple[float, float], Interval(0.1, 5.0)] = (0.25, 0.65)
     camera_azimuth_jitter_deg: float = 35.0
     camera_elevation_deg: tuple[float, float] = (-20.0, 25.0)
     camera_roll_deg: float = 12.0
@@ -59,8 +61,7 @@ class ViewRandomisation:
     domain: DomainRandomisation = field(default_factory=DomainRandomisation)
 
     def __post_init__(self) -> None:
-        require_interval(self.leaf_keep_fraction, "randomisation.leaf_keep_fraction", 0.0, 1.0)
-        require_interval(self.camera_distance_m, "randomisation.camera_distance_m", 0.1, 5.0)
+        check_fields(self, "randomisation.")  # the declared ranges
         require(0.0 <= self.hand_roll_fraction <= 1.0, "randomisation.hand_roll_fraction", "must be in [0, 1]")
         require(
             len(self.target_level_weights) == 4 and sum(self.target_level_weights) > 0,
