@@ -13,7 +13,6 @@ from pycocotools import mask as mask_utils
 from harvest_core.masks import bounding_box
 from harvest_core.occlusion import ZERO_TOLERANCE, occlusion_level
 from harvest_core.rules import Range, check_fields
-from harvest_sim.validation import require
 
 COCO_CATEGORY = {"id": 1, "name": "citrus", "supercategory": "fruit"}  # YOLO class 0
 
@@ -23,14 +22,12 @@ class LabelPolicy:
     """Which fruits get a label. Fruits almost entirely hidden are not annotated: no annotator (and no
     model) can see them, and labelling them would teach the model to hallucinate fruit behind leaves."""
 
-    min_amodal_px: int = 80
-    min_visible_px: int = 25
+    min_amodal_px: Annotated[int, Range(ge=1)] = 80
+    min_visible_px: Annotated[int, Range(ge=0)] = 25
     max_occlusion_ratio: Annotated[float, Range(ge=0.0, le=1.0)] = 0.95
     zero_tolerance: float = ZERO_TOLERANCE
 
     def __post_init__(self) -> None:
-        require(self.min_amodal_px >= 1, "labels.min_amodal_px", "must be >= 1")
-        require(self.min_visible_px >= 0, "labels.min_visible_px", "must be >= 0")
         check_fields(self, "labels.")  # the declared ranges
 
     def accepts(self, amodal_px: int, visible_px: int) -> bool:

@@ -23,7 +23,7 @@ from typing import Annotated
 import cv2
 import numpy as np
 
-from harvest_core.rules import Range, check_fields
+from harvest_core.rules import NON_NEGATIVE, OneOf, Range, check_fields
 from harvest_sim import __version__
 from harvest_sim.annotations import COCO_CATEGORY, Instance, LabelPolicy, coco_annotation, mask_polygon, yolo_line
 from harvest_sim.augment import PaperAugmentation
@@ -45,10 +45,10 @@ _SPLIT_CODES = {"train": 1, "val": 2, "test": 3, "occlusion": 4}
 @dataclass(frozen=True)
 class DatasetConfig:
     out_dir: Path = field(metadata={"help": "output folder (default data/citrus-amodal-v2)"})
-    seed: int = field(default=0, metadata={"help": "master seed (same seed, same bytes)"})
-    n_train: int = field(default=700, metadata={"help": "train images (paper: 700)"})
-    n_val: int = field(default=200, metadata={"help": "val images (paper: 200)"})
-    n_test: int = field(default=100, metadata={"help": "test images (paper: 100)"})
+    seed: Annotated[int, NON_NEGATIVE] = field(default=0, metadata={"help": "master seed (same seed, same bytes)"})
+    n_train: Annotated[int, NON_NEGATIVE] = field(default=700, metadata={"help": "train images (paper: 700)"})
+    n_val: Annotated[int, NON_NEGATIVE] = field(default=200, metadata={"help": "val images (paper: 200)"})
+    n_test: Annotated[int, NON_NEGATIVE] = field(default=100, metadata={"help": "test images (paper: 100)"})
     width: int = 640
     height: int = 480
     hfov_deg: float = field(default=65.0, metadata={"help": "horizontal field of view (D415-like)"})
@@ -82,7 +82,9 @@ class DatasetConfig:
             "view's image centre; all 0 (default, dataset v2): none"
         },
     )
-    image_format: str = field(default="jpg", metadata={"help": "image file format: jpg or png"})
+    image_format: Annotated[str, OneOf(("jpg", "png"))] = field(
+        default="jpg", metadata={"help": "image file format: jpg or png"}
+    )
     jpeg_quality: Annotated[int, Range(ge=50, le=100)] = 95
     labels: LabelPolicy = field(default_factory=LabelPolicy)
     randomisation: ViewRandomisation = field(default_factory=ViewRandomisation)
@@ -90,15 +92,7 @@ class DatasetConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "out_dir", Path(self.out_dir))
-        for name in ("n_train", "n_val", "n_test"):
-            require(getattr(self, name) >= 0, f"dataset.{name}", "must be >= 0")
-        require(self.seed >= 0, "dataset.seed", "must be >= 0")
         check_fields(self, "dataset.")  # the declared ranges
-        require(
-            self.image_format in ("jpg", "png"),
-            "dataset.image_format",
-            f"must be 'jpg' or 'png', got {self.image_format!r}",
-        )
         w = self.centre_level_weights
         require(
             len(w) == 4 and all(math.isfinite(x) and x >= 0 for x in w),

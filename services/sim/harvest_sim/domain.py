@@ -16,10 +16,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from harvest_core.rules import UNIT, check_fields
 from harvest_sim.tree import fruit_colour
 from harvest_sim.validation import require
 
@@ -87,9 +89,9 @@ class DomainRandomisation:
             + " (see docs/domain-randomisation.md)"
         },
     )
-    backlight_probability: float = 0.25
-    flare_probability: float = 0.3
-    fruit_ripeness_min: float = field(
+    backlight_probability: Annotated[float, UNIT] = 0.25
+    flare_probability: Annotated[float, UNIT] = 0.3
+    fruit_ripeness_min: Annotated[float, UNIT] = field(
         default=0.0,
         metadata={
             "help": "fruit_colour: the least ripe peel drawn (0 green, 0.33 yellow-green, 0.67 orange, 1 deep "
@@ -99,9 +101,7 @@ class DomainRandomisation:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "factors", parse_factors(self.factors))
-        require(0.0 <= self.fruit_ripeness_min <= 1.0, "domain.fruit_ripeness_min", "must be in [0, 1]")
-        require(0.0 <= self.backlight_probability <= 1.0, "domain.backlight_probability", "must be in [0, 1]")
-        require(0.0 <= self.flare_probability <= 1.0, "domain.flare_probability", "must be in [0, 1]")
+        check_fields(self, "domain.")  # the declared ranges
 
     def on(self, name: str) -> bool:
         return name in self.factors

@@ -15,10 +15,9 @@ from typing import Annotated
 
 import numpy as np
 
-from harvest_core.rules import Range, check_fields
+from harvest_core.rules import OneOf, Range, check_fields
 from harvest_sim.camera import Intrinsics
 from harvest_sim.tree import TreeLayout
-from harvest_sim.validation import require
 
 HIDDEN_POS = (0.0, 0.0, -50.0)  # where unused pool leaves wait (below the floor, out of every view)
 
@@ -27,7 +26,9 @@ HIDDEN_POS = (0.0, 0.0, -50.0)  # where unused pool leaves wait (below the floor
 class SceneStyle:
     """Appearance of the cell (randomised per tree by the dataset generator)."""
 
-    backdrop: str = "lab"  # "lab" (grey wall, as the paper's lab), "orchard", "none"
+    backdrop: Annotated[str, OneOf(("lab", "orchard", "none"))] = (
+        "lab"  # "lab" (grey wall, as the paper's lab), "orchard", "none"
+    )
     sky_top_rgb: tuple[float, float, float] = (0.45, 0.62, 0.85)
     sky_bottom_rgb: tuple[float, float, float] = (0.88, 0.90, 0.92)
     ground_rgb: tuple[float, float, float] = (0.42, 0.38, 0.30)
@@ -37,11 +38,6 @@ class SceneStyle:
     basket: bool = True
 
     def __post_init__(self) -> None:
-        require(
-            self.backdrop in ("lab", "orchard", "none"),
-            "style.backdrop",
-            f"must be 'lab', 'orchard' or 'none', got {self.backdrop!r}",
-        )
         check_fields(self, "style.")  # the declared ranges
 
 

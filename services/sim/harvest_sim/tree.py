@@ -15,9 +15,8 @@ from typing import Annotated
 
 import numpy as np
 
-from harvest_core.rules import Interval, Range, check_fields
+from harvest_core.rules import Interval, OneOf, Range, check_fields
 from harvest_core.transforms import quat_wxyz_from_matrix as quat_from_matrix
-from harvest_sim.validation import require
 
 # Fruit colour from green (unripe) through yellow to orange (ripe), linear RGB in [0, 1].
 _RIPENESS_STOPS = np.array(
@@ -62,7 +61,7 @@ class TreeConfig:
     trunk_xy_m: tuple[float, float] = (0.98, 0.0)
     trunk_radius_m: Annotated[float, Range(ge=0.005, le=0.3)] = 0.035
     canopy_centre_m: tuple[float, float, float] = (0.98, 0.0, 0.62)
-    canopy_radii_m: tuple[float, float, float] = (0.40, 0.55, 0.42)
+    canopy_radii_m: Annotated[tuple[float, float, float], Range(gt=0.05)] = (0.40, 0.55, 0.42)
     n_branches: Annotated[int, Range(ge=1, le=64)] = 10
     n_leaves: Annotated[int, Range(ge=0, le=5000)] = 550
     leaf_length_m: Annotated[tuple[float, float], Interval(0.01, 0.3)] = (0.055, 0.10)
@@ -73,7 +72,7 @@ class TreeConfig:
     ripeness: Annotated[tuple[float, float], Interval(0.0, 1.0)] = (0.0, 1.0)
     # "front": fruits on the robot-facing periphery inside ``fruit_box`` (harvesting); "all": anywhere on the
     # canopy surface (dataset variety).
-    fruit_region: str = "front"
+    fruit_region: Annotated[str, OneOf(("front", "all"))] = "front"
     fruit_box: Box3 = PANDA_FRUIT_BOX
     # Fruit centre relative to the canopy envelope, in equatorial radii (> 0: hanging outside the leaves).
     fruit_offset_radii: Annotated[tuple[float, float], Interval(-5.0, 5.0)] = (0.2, 0.9)
@@ -82,12 +81,6 @@ class TreeConfig:
 
     def __post_init__(self) -> None:
         check_fields(self, "tree.")  # the declared ranges
-        require(all(r > 0.05 for r in self.canopy_radii_m), "tree.canopy_radii_m", "each radius must be > 0.05 m")
-        require(
-            self.fruit_region in ("front", "all"),
-            "tree.fruit_region",
-            f"must be 'front' or 'all', got {self.fruit_region!r}",
-        )
 
 
 @dataclass

@@ -16,7 +16,7 @@ from typing import Annotated
 
 import numpy as np
 
-from harvest_core.rules import Interval, check_fields
+from harvest_core.rules import UNIT, Interval, check_fields
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics, look_at_optical
 from harvest_sim.domain import DomainRandomisation, FactorStreams, SceneHandles, postprocess_image, randomise_scene
 from harvest_sim.mjcf import HIDDEN_POS, PEEL_TEXTURE_POOL, SceneStyle, build_scene_xml
@@ -48,7 +48,7 @@ class ViewRandomisation:
     camera_roll_deg: float = 12.0
     # Share of views rolled by -90 deg (a camera mounted sideways). The hand-eye convention mounts the
     # eye-in-hand camera upright at the paper orientation (docs/conventions.md), so none by default.
-    hand_roll_fraction: float = 0.0
+    hand_roll_fraction: Annotated[float, UNIT] = 0.0
     aim_jitter_px: float = 90.0
     sun_elevation_deg: tuple[float, float] = (15.0, 85.0)
     sun_intensity: tuple[float, float] = (0.3, 0.9)
@@ -62,7 +62,6 @@ class ViewRandomisation:
 
     def __post_init__(self) -> None:
         check_fields(self, "randomisation.")  # the declared ranges
-        require(0.0 <= self.hand_roll_fraction <= 1.0, "randomisation.hand_roll_fraction", "must be in [0, 1]")
         require(
             len(self.target_level_weights) == 4 and sum(self.target_level_weights) > 0,
             "randomisation.target_level_weights",
