@@ -76,7 +76,7 @@ class Range:
                 continue
             if isinstance(v, bool) or not isinstance(v, numbers.Real):  # numpy's numbers are Real too
                 raise ConfigError(name, f"{v!r} must be a number {self.allowed()}")
-            if not self.contains(v):
+            if not self.contains(float(v)):
                 raise ConfigError(name, f"{v!r} must be {self.allowed()}")
         return value
 
