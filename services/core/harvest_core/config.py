@@ -1,8 +1,12 @@
 """Typed service configuration: defaults, then a TOML file, then environment, then CLI flags.
 
-A service config is a dataclass deriving from :class:`ServiceConfig` whose ``__post_init__`` validates its
-own fields and raises :class:`ConfigError` naming the field. Nested dataclasses are TOML tables; env vars are
-``HARVEST_<SERVICE>__<FIELD>[__<SUBFIELD>]`` (upper case); CLI overrides are ``field.sub=value`` strings.
+A service config is a dataclass deriving from :class:`ServiceConfig`. A field's allowed values are declared on
+its type, ``Annotated[float, Range(ge=0.05, le=10)]`` (also :class:`OneOf`, :class:`Vec`, :class:`Check`), and
+checked on construction by :func:`check_fields` (a nested table derives from :class:`Checked`); the
+:class:`ConfigError` names the field (its dotted path when loaded), the bad value and what is allowed. Only
+rules between fields are written by hand in ``__post_init__``, after ``super().__post_init__()``. Nested
+dataclasses are TOML tables; env vars are ``HARVEST_<SERVICE>__<FIELD>[__<SUBFIELD>]`` (upper case); CLI
+overrides are ``field.sub=value`` strings.
 """
 
 from __future__ import annotations
@@ -17,10 +21,27 @@ import typing
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 from .errors import ConfigError
 from .keys import DEFAULT_ROBOT
+from .rules import (  # noqa: F401  (re-exported: the declarations are part of the config idiom)
+    FRACTION,
+    KEY_CHUNK,
+    NON_NEGATIVE,
+    POSITIVE,
+    UNIT,
+    Check,
+    Checked,
+    FieldRule,
+    Interval,
+    OneOf,
+    Range,
+    Vec,
+    check_fields,
+    field_rules,
+    vec,
+)
 from .session import ZenohSettings
 
 C = TypeVar("C")
@@ -29,24 +50,15 @@ LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 @dataclass
-class ServiceConfig:
+class ServiceConfig(Checked):
     """Fields every service has."""
 
-    robot_id: str = DEFAULT_ROBOT
-    log_level: str = "INFO"
-    health_period_s: float = 1.0
+    robot_id: Annotated[str, KEY_CHUNK] = DEFAULT_ROBOT
+    log_level: Annotated[str, OneOf(LOG_LEVELS, upper=True)] = "INFO"
+    health_period_s: Annotated[float, POSITIVE] = 1.0
     # At start, wait this long for the router (it may boot later than the service); < 0: for ever, 0: fail.
     router_wait_s: float = -1.0
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
-
-    def __post_init__(self) -> None:
-        if not self.robot_id or "/" in self.robot_id or "*" in self.robot_id:
-            raise ConfigError("robot_id", f"'{self.robot_id}' must be a non-empty key chunk (no '/' or '*')")
-        if self.log_level.upper() not in LOG_LEVELS:
-            raise ConfigError("log_level", f"'{self.log_level}' is not one of {', '.join(LOG_LEVELS)}")
-        self.log_level = self.log_level.upper()
-        if not self.health_period_s > 0:
-            raise ConfigError("health_period_s", "must be > 0")
 
 
 def _field_types(cls: type) -> dict[str, Any]:

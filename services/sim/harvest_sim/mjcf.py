@@ -11,12 +11,13 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from harvest_core.rules import OneOf, Range, check_fields
 from harvest_sim.camera import Intrinsics
 from harvest_sim.tree import TreeLayout
-from harvest_sim.validation import require, require_range
 
 HIDDEN_POS = (0.0, 0.0, -50.0)  # where unused pool leaves wait (below the floor, out of every view)
 
@@ -25,22 +26,19 @@ HIDDEN_POS = (0.0, 0.0, -50.0)  # where unused pool leaves wait (below the floor
 class SceneStyle:
     """Appearance of the cell (randomised per tree by the dataset generator)."""
 
-    backdrop: str = "lab"  # "lab" (grey wall, as the paper's lab), "orchard", "none"
+    backdrop: Annotated[str, OneOf(("lab", "orchard", "none"))] = (
+        "lab"  # "lab" (grey wall, as the paper's lab), "orchard", "none"
+    )
     sky_top_rgb: tuple[float, float, float] = (0.45, 0.62, 0.85)
     sky_bottom_rgb: tuple[float, float, float] = (0.88, 0.90, 0.92)
     ground_rgb: tuple[float, float, float] = (0.42, 0.38, 0.30)
     wall_rgb: tuple[float, float, float] = (0.78, 0.78, 0.76)
     backdrop_seed: int = 0
-    n_occluder_leaves: int = 48
+    n_occluder_leaves: Annotated[int, Range(ge=0, le=1000)] = 48
     basket: bool = True
 
     def __post_init__(self) -> None:
-        require(
-            self.backdrop in ("lab", "orchard", "none"),
-            "style.backdrop",
-            f"must be 'lab', 'orchard' or 'none', got {self.backdrop!r}",
-        )
-        require_range(self.n_occluder_leaves, "style.n_occluder_leaves", 0, 1000)
+        check_fields(self, "style.")  # the declared ranges
 
 
 def _fmt(values) -> str:
