@@ -10,7 +10,9 @@ result through ``emit``; the tests feed it arrays. Three stages, each in its own
   is newest-wins too (``submit`` replaces a frame not yet taken).
 - The queue between inference and finishing is bounded and blocking (``finish_queue``): post-processing is far
   cheaper than inference, so it never holds inference up for long, and nothing queues without bound.
-- Letterbox input tensors come from a pool of three (one being filled, one waiting, one in inference), the model
+- Letterbox input tensors come from a pool of three per input size (one being filled, one waiting, one in
+  inference; a frame whose ``decode`` gives a :class:`~harvest_perception.processor.Decoded` with an input size
+  is letterboxed to that size), the model
   outputs are copied out of the runtime's reused buffers, and ``finish`` runs in one thread (it reuses the mask
   decoder's buffers), so no two frames ever share a buffer.
 
@@ -32,6 +34,7 @@ import numpy as np
 
 from .intake import Rejected
 from .preprocess import Letterbox
+from .processor import Decoded
 from .segment import Inferred, Prepared, Segmenter, SegmentResult
 
 __all__ = ["FramePipeline", "PipelineStats"]
@@ -91,14 +94,14 @@ class _NewestSlot:
 
 
 class FramePipeline:
-    """Runs :class:`Segmenter`'s stages on three threads. ``decode(frame)`` gives the frame's RGB or a
-    :class:`Rejected`; ``emit(frame, result, latency_ms)`` is called from the finishing thread, in frame order;
+    """Runs :class:`Segmenter`'s stages on three threads. ``decode(frame)`` gives the frame's RGB (or a
+    :class:`Decoded`: the RGB and the input size it runs at) or a :class:`Rejected`; ``emit(frame, result, latency_ms)`` is called from the finishing thread, in frame order;
     ``on_drop(reason)`` for each frame that does not come out (superseded, rejected, a stage's error)."""
 
     def __init__(
         self,
         segmenter: Segmenter,
-        decode: Callable[[Any], np.ndarray | Rejected],
+        decode: Callable[[Any], np.ndarray | Decoded | Rejected],
         emit: Callable[[Any, SegmentResult, float], None],
         on_drop: Callable[[str, str], None] | None = None,
         finish_queue: int = 2,
@@ -111,9 +114,8 @@ class FramePipeline:
         self._intake = _NewestSlot()
         self._slot = _NewestSlot()
         self._done: queue.Queue[_Job | None] = queue.Queue(maxsize=max(finish_queue, 1))
-        self._pool: queue.Queue[Letterbox] = queue.Queue()
-        for _ in range(LETTERBOX_POOL):
-            self._pool.put(segmenter.new_letterbox())
+        self._pools: dict[tuple[int, int], queue.Queue[Letterbox]] = {}
+        self._pool_for(None)
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._guard, args=(self._prepare_loop,), name="perception-prepare", daemon=True),
@@ -165,6 +167,21 @@ class FramePipeline:
             return s.submitted == s.emitted + s.superseded + sum(s.dropped.values())
 
     # ---- stages -------------------------------------------------------------------------------------------------
+    def _pool_for(self, input_size: int | None) -> queue.Queue[Letterbox]:
+        """The letterboxes of one input size (made on its first frame; only the prepare thread makes them)."""
+        seg = self.segmenter
+        hw = seg.input_hw if not input_size else seg.info.input_hw_for(input_size)
+        pool = self._pools.get(hw)
+        if pool is None:
+            pool = queue.Queue()
+            for _ in range(LETTERBOX_POOL):
+                pool.put(Letterbox(hw, seg.info.input_dtype))
+            self._pools[hw] = pool
+        return pool
+
+    def _release(self, lb: Letterbox) -> None:
+        self._pools[lb.dst_hw].put(lb)
+
     def _dropped(self, reason: str, detail: str) -> None:
         with self._lock:
             if reason == "superseded":
@@ -194,18 +211,21 @@ class FramePipeline:
             if isinstance(rgb, Rejected):
                 self._dropped(rgb.reason, rgb.detail)
                 continue
-            lb = self._pool.get()  # three in the pool: one is always free here (see LETTERBOX_POOL)
+            input_size = None
+            if isinstance(rgb, Decoded):
+                rgb, input_size = rgb.rgb, rgb.input_size
+            lb = self._pool_for(input_size).get()  # three per size: one is always free here (LETTERBOX_POOL)
             try:
                 job.prepared = self.segmenter.prepare(rgb, lb)
             except Exception as exc:
-                self._pool.put(lb)
+                self._release(lb)
                 log.exception("preparing a frame failed")
                 self._dropped("inference_error", str(exc))
                 continue
             old = self._slot.put(job)
             if old is not None:
                 assert old.prepared is not None
-                self._pool.put(old.prepared.letterbox)
+                self._release(old.prepared.letterbox)
                 self._dropped("superseded", "a newer frame was prepared before inference took it")
 
     def _infer_loop(self) -> None:
@@ -221,7 +241,7 @@ class FramePipeline:
                 self._dropped("inference_error", str(exc))
                 continue
             finally:
-                self._pool.put(job.prepared.letterbox)
+                self._release(job.prepared.letterbox)
             job.prepared = None
             while not self._stop.is_set():
                 try:

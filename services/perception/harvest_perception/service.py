@@ -18,25 +18,22 @@ from __future__ import annotations
 
 import argparse
 import logging
-import time
-from collections import deque
-
-import numpy as np
 
 from harvest.v1 import health_pb2
-from harvest_core.errors import ConfigError, DecodeError
-from harvest_core.frames import RgbdFrameView, decode_depth
+from harvest_core.errors import ConfigError
+from harvest_core.frames import RgbdFrameView
 from harvest_core.service import ServiceNode, ServiceSpec
 
 from .config import MODEL_HELP, PerceptionConfig, model_not_found
 from .errors import ModelLayoutError
 from .input_size import InputSizer
-from .intake import FrameIntake, Rejected, SeqTracker
+from .intake import FrameIntake
 from .model import SegmentationModel
 from .pipeline import FramePipeline
-from .segment import MASK_CODECS, Segmenter, SegmentResult, to_message
+from .processor import FrameProcessor
+from .segment import MASK_CODECS, Segmenter
 
-__all__ = ["SPEC", "run"]
+__all__ = ["SPEC", "PerceptionNode", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -88,127 +85,86 @@ def build_input_sizer(cfg: PerceptionConfig, segmenter: Segmenter) -> InputSizer
     return InputSizer(segmenter.input_hw[0], cfg.min_input_size, cfg.max_fruit_input_px, cfg.fruit_diameter_m)
 
 
+class PerceptionNode:
+    """The Zenoh side of perception: the model and the frame processor are built here, frames come from one
+    subscription (:meth:`_declare`) and run through :class:`~harvest_perception.processor.FrameProcessor`, one
+    at a time or pipelined."""
+
+    def __init__(self, node: ServiceNode, cfg: PerceptionConfig) -> None:
+        self.node, self.cfg = node, cfg
+        self.segmenter = build_segmenter(cfg)
+        info = self.segmenter.info
+        node.info.update(
+            model_id=info.model_id,
+            model_path=info.path,
+            model=info.describe(),
+            providers=",".join(self.segmenter.model.active_providers),
+            model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
+            pipelined=str(cfg.pipelined).lower(),
+            input_size=str(self.segmenter.input_hw[0])
+            + (" or less, from the depth" if cfg.input_size_from_depth else ""),
+        )
+        self._declare()
+        expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
+        self.processor = FrameProcessor(
+            self.segmenter,
+            FrameIntake(expected, cfg.max_frame_pixels, cfg.frame_budget_s),
+            self.frames.counters,
+            self.masks.put,
+            robot_id=cfg.robot_id,
+            camera_id=cfg.camera_id,
+            codec=MASK_CODECS[cfg.mask_codec],
+            sizer=build_input_sizer(cfg, self.segmenter),
+            info=node.info,
+            warn=_RateLimited(),
+        )
+
+    def _declare(self) -> None:
+        """Every subscription and publisher of the node."""
+        # frames as views: the pixels stay in the received payload (no protobuf copies)
+        self.frames = self.node.subscriber("rgbd", camera=self.cfg.camera_id, capacity=1, decoder=RgbdFrameView.parse)
+        self.masks = self.node.publisher("masks")
+
+    def run(self) -> None:
+        self.node.set_state(health_pb2.HEALTH_OK)
+        log.info(
+            "segmenting %s -> %s with %s (%s)",
+            self.frames.key,
+            self.masks.key,
+            self.segmenter.info.describe(),
+            "pipelined: decode, inference and post-processing overlap" if self.cfg.pipelined else "one frame at a time",
+        )
+        if self.cfg.pipelined:
+            self._run_pipelined()
+        else:
+            self._run_sequential()
+        if self.processor.sizer is not None:
+            log.info("frames per input size (size:frames): %s", self.processor.sizer.summary())
+
+    def _run_pipelined(self) -> None:
+        p = self.processor
+        with FramePipeline(self.segmenter, p.decode, p.emit, p.drop) as pipeline:
+            while not self.node.stopping:
+                if not pipeline.alive:
+                    raise RuntimeError("a perception pipeline stage died (see the log above)")
+                item = self.frames.recv(timeout=0.1)
+                if item is not None:
+                    pipeline.submit(item.message)
+
+    def _run_sequential(self) -> None:
+        while not self.node.stopping:
+            item = self.frames.recv(timeout=0.1)
+            if item is not None:
+                self.processor.process(item.message)
+
+
 def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
     if cfg.mode == "oracle":
         from .oracle import run_oracle
 
         run_oracle(node, cfg)
         return
-    segmenter = build_segmenter(cfg)
-    info = segmenter.info
-    node.info.update(
-        model_id=info.model_id,
-        model_path=info.path,
-        model=info.describe(),
-        providers=",".join(segmenter.model.active_providers),
-        model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
-        pipelined=str(cfg.pipelined).lower(),
-        input_size=str(segmenter.input_hw[0]) + (" or less, from the depth" if cfg.input_size_from_depth else ""),
-    )
-    sizer = build_input_sizer(cfg, segmenter)
-    codec = MASK_CODECS[cfg.mask_codec]
-    expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
-    intake = FrameIntake(expected, cfg.max_frame_pixels, cfg.frame_budget_s)
-    seqs = SeqTracker()
-    warn_bad = _RateLimited()
-    # frames as views: the pixels stay in the received payload (no protobuf copies)
-    frames = node.subscriber("rgbd", camera=cfg.camera_id, capacity=1, decoder=RgbdFrameView.parse)
-    masks = node.publisher("masks")
-    counters = frames.counters
-    recent_ms: deque[float] = deque(maxlen=100)  # per frame: in-process latency, arrival to published masks
-    inference_ms: deque[float] = deque(maxlen=100)
-    output_seq = 0
-
-    def decode(frame) -> np.ndarray | Rejected:
-        seqs.update(frame.header.seq)
-        return intake.rgb(frame)
-
-    def on_drop(reason: str, detail: str) -> None:
-        counters.on_dropped(reason)
-        if reason != "superseded":
-            warn_bad("dropped %s: %s", reason, detail)
-
-    def emit(frame, result: SegmentResult, latency_ms: float) -> None:
-        nonlocal output_seq
-        msg = to_message(
-            result.instances,
-            result.image_hw,
-            info.model_id,
-            result.timings,
-            codec,
-            stamp_ns=frame.header.stamp_ns,
-            seq=frame.header.seq,
-            frame_id=frame.header.frame_id,
-            robot_id=cfg.robot_id,
-            camera_id=frame.camera_id or cfg.camera_id,
-            output_seq=output_seq,
-        )
-        masks.put(msg)
-        output_seq += 1
-        counters.on_processed()
-        recent_ms.append(latency_ms)
-        inference_ms.append(result.timings.inference_ms)
-        node.info["latency_ms_mean_last100"] = f"{sum(recent_ms) / len(recent_ms):.1f}"
-        node.info["inference_ms_mean_last100"] = f"{sum(inference_ms) / len(inference_ms):.1f}"
-        superseded = counters.drop_reasons.get("superseded", 0)
-        node.info["frames_lost_upstream"] = str(max(seqs.gap_frames - superseded, 0))
-        node.info["source_restarts"] = str(seqs.restarts)
-
-    node.set_state(health_pb2.HEALTH_OK)
-    log.info(
-        "segmenting %s -> %s with %s (%s)",
-        frames.key,
-        masks.key,
-        info.describe(),
-        "pipelined: decode, inference and post-processing overlap" if cfg.pipelined else "one frame at a time",
-    )
-    if cfg.pipelined:
-        with FramePipeline(segmenter, decode, emit, on_drop) as pipeline:
-            while not node.stopping:
-                if not pipeline.alive:
-                    raise RuntimeError("a perception pipeline stage died (see the log above)")
-                item = frames.recv(timeout=0.1)
-                if item is not None:
-                    pipeline.submit(item.message)
-        return
-    while not node.stopping:
-        item = frames.recv(timeout=0.1)
-        if item is None:
-            continue
-        t0 = time.perf_counter()
-        try:
-            rgb = decode(item.message)
-        except Exception:  # a decoder bug on one frame must not stop the stream
-            counters.on_dropped("handler_error")
-            log.exception("decoding frame seq %d failed", item.message.header.seq)
-            continue
-        if isinstance(rgb, Rejected):
-            on_drop(rgb.reason, rgb.detail)
-            continue
-        input_size = None
-        if sizer is not None:
-            try:
-                input_size = sizer(decode_depth(item.message), item.message.intrinsics.fx)
-                if sizer.chosen[input_size] == 1:
-                    log.info(
-                        "first frame at input %dx%d (frame seq %d)", input_size, input_size, item.message.header.seq
-                    )
-            except DecodeError as exc:  # no usable depth: this frame runs at the default size
-                warn_bad("frame seq %d: depth unusable for the input size (%s)", item.message.header.seq, exc)
-            node.info["input_sizes"] = sizer.summary()
-            late = intake.over_budget(item.message, t0)  # decoding and sizing together: one budget per frame
-            if late is not None:
-                on_drop(late.reason, late.detail)
-                continue
-        try:
-            result = segmenter.run(rgb, input_size)
-        except Exception:  # a model/runtime failure on one frame must not stop the stream
-            counters.on_dropped("inference_error")
-            log.exception("segmentation of frame seq %d failed", item.message.header.seq)
-            continue
-        emit(item.message, result, (time.perf_counter() - t0) * 1e3)
-    if sizer is not None:
-        log.info("frames per input size (size:frames): %s", sizer.summary())
+    PerceptionNode(node, cfg).run()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
