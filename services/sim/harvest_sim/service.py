@@ -20,18 +20,13 @@ from __future__ import annotations
 
 import gc
 import logging
-import queue
 import threading
 import time
-from concurrent.futures import Future
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from harvest_core.config import ServiceConfig
-from harvest_core.errors import ConfigError, QueryRefused
+from harvest_core.errors import ConfigError
 from harvest_core.occlusion import LEVEL_NAMES
-from harvest_core.robot import A_MAX, J_MAX, Q_MAX, Q_MIN, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -170,30 +165,72 @@ class SimRuntime:
         return self.time_offset_ns + self.scene.time_ns
 
 
-def run(node: ServiceNode, cfg: SimConfig) -> None:
-    from harvest.v1 import health_pb2, sim_pb2
-    from harvest_core.frames import rgbd_payload
-    from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
-    from harvest_sim.frame_worker import Capture, FrameWorker, RenderedFrame
-    from harvest_sim.loop_timing import LoopTiming
-    from harvest_sim.messages import (
-        CommandError,
-        ground_truth_msg,
-        joint_state_msg,
-        trajectory_from_msg,
-        truth_masks_msg,
-    )
-    from harvest_sim.trajectory import command_problem
+class SimNode:
+    """The Zenoh side of the simulator around its pure parts: the runtime (the scene; chosen in one place,
+    :meth:`_runtime`), the :class:`~harvest_sim.command_gate.CommandGate`, the
+    :class:`~harvest_sim.frame_scheduler.FrameScheduler` and the :class:`~harvest_sim.request_server.RequestServer`.
+    Streams and queryables are declared in :meth:`_declare_outputs` and :meth:`_declare_inputs`; :meth:`run` is
+    the sim loop (one thread: commands, requests, physics, joint state, frame, pacing)."""
 
-    rt = SimRuntime(cfg)
-    js_pub = node.publisher("joint_state")
-    rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
-    truth_pub = node.publisher("sim_masks") if cfg.gt_masks else None
-    gt_pub = node.publisher("sim_truth") if cfg.truth_stream else None
+    def __init__(self, node: ServiceNode, cfg: SimConfig) -> None:
+        from harvest_sim.command_gate import CommandGate
+        from harvest_sim.frame_scheduler import FrameScheduler
+        from harvest_sim.frame_worker import FrameWorker
+        from harvest_sim.request_server import RequestServer
 
-    def publish_frame(fr: RenderedFrame) -> None:
-        cap = fr.capture
-        rgbd_pub.put_bytes(  # the RgbdFrame's bytes, pixels copied once (no protobuf copies)
+        self.node, self.cfg = node, cfg
+        self.rt = self._runtime()
+        self.scene_id = 0
+        self._declare_outputs()
+        self.worker = FrameWorker(self._publish_frame, nice=cfg.render_nice, subprocess=cfg.render_subprocess)
+        self.worker.prepare(self._capture(False))
+        self.requests = RequestServer(self.rt, cfg.robot_id, cfg.seed, cfg.query_timeout_s, self._after_reset)
+        self._declare_inputs()
+        dt = self.rt.scene.timestep_s
+        self.steps_per_js = max(1, int(round(1.0 / (cfg.joint_state_rate_hz * dt))))
+        step_s = self.steps_per_js * dt  # commands are read once per loop: the robot side's control period
+        self.frames = FrameScheduler(cfg.frame_rate_hz, wait_for_renderer=cfg.time_scale <= 0)
+        self.pacer = Pacer(cfg.time_scale)
+        self.gate = CommandGate(
+            self.rt, cfg.robot_id, cfg.clock_tolerance_s, cfg.max_command_delay_s, step_s, info=node.info
+        )
+        node.info["physics_dt_s"] = f"{dt:g}"
+        node.info["joint_state_rate_hz"] = f"{1.0 / step_s:g}"
+        node.info["command_period_ms"] = f"{1e3 * step_s:g}"
+
+    def _runtime(self) -> SimRuntime:
+        """The robot and scene the loop steps."""
+        return SimRuntime(self.cfg)
+
+    def _declare_outputs(self) -> None:
+        node, cfg = self.node, self.cfg
+        self.js_pub = node.publisher("joint_state")
+        self.rgbd_pub = node.publisher("rgbd", camera=cfg.camera_id)
+        self.truth_pub = node.publisher("sim_masks") if cfg.gt_masks else None
+        self.gt_pub = node.publisher("sim_truth") if cfg.truth_stream else None
+
+    def _declare_inputs(self) -> None:
+        from harvest.v1 import sim_pb2
+        from harvest_core.keys import SIM_GROUND_TRUTH, SIM_RESET, sim_key
+
+        node, robot = self.node, self.cfg.robot_id
+        self.traj_sub = node.subscriber("joint_trajectory")
+        self.grip_sub = node.subscriber("gripper_command")
+        node.queryable(
+            sim_key(robot, SIM_GROUND_TRUTH),
+            sim_pb2.GroundTruthRequest,
+            sim_pb2.GroundTruth,
+            self.requests.ground_truth,
+        )
+        node.queryable(sim_key(robot, SIM_RESET), sim_pb2.SimResetRequest, sim_pb2.SimResetReply, self.requests.reset)
+
+    # ---- frames -------------------------------------------------------------------------------------------------
+    def _publish_frame(self, fr) -> None:  # on the render thread
+        from harvest_core.frames import rgbd_payload
+        from harvest_sim.messages import truth_masks_msg
+
+        cap, cfg = fr.capture, self.cfg
+        self.rgbd_pub.put_bytes(  # the RgbdFrame's bytes, pixels copied once (no protobuf copies)
             rgbd_payload(
                 fr.rgb,
                 fr.depth_mm,
@@ -205,16 +242,16 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 rgb_codec=cfg.rgb_codec,
             )
         )
-        if truth_pub is not None and fr.views is not None:
-            truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
+        if self.truth_pub is not None and fr.views is not None:
+            self.truth_pub.put(truth_masks_msg(fr.views, cap, cfg.robot_id, cfg.camera_id))
 
-    worker = FrameWorker(publish_frame, nice=cfg.render_nice, subprocess=cfg.render_subprocess)
-    scene_id = 0
+    def _capture(self, with_data: bool):
+        from harvest_sim.frame_worker import Capture
 
-    def capture(with_data: bool) -> Capture:
+        rt = self.rt
         sc = rt.scene
         cap = Capture(
-            scene_id=scene_id,
+            scene_id=self.scene_id,
             model=sc.model,
             data=None,
             camera_name=sc.camera_name,
@@ -226,267 +263,147 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             noise_seed=(),
             stamp_ns=rt.stamp_ns(),
             seq=rt.frame_seq,
-            with_truth=truth_pub is not None,
+            with_truth=self.truth_pub is not None,
         )
         if with_data:
             cap.data, cap.noise_seed = sc.snapshot(), sc.next_noise_seed()
         return cap
 
-    worker.prepare(capture(False))
-    traj_sub = node.subscriber("joint_trajectory")
-    grip_sub = node.subscriber("gripper_command")
-    requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
+    def _capture_frame(self) -> None:
+        """Hand a frame to the renderer when one is due; its ground truth without masks goes out now."""
+        from harvest_sim.messages import ground_truth_msg
 
-    def submit(kind: str):
-        def handler(req):
-            fut: Future = Future()
-            requests.put((kind, req, fut))
-            return fut.result(timeout=cfg.query_timeout_s)
-
-        return handler
-
-    gt_key, reset_key = sim_key(cfg.robot_id, SIM_GROUND_TRUTH), sim_key(cfg.robot_id, SIM_RESET)
-    node.queryable(gt_key, sim_pb2.GroundTruthRequest, sim_pb2.GroundTruth, submit("gt"))
-    queue_reset = submit("reset")
-
-    def on_reset(req):
-        if not req.requested_by:  # an empty query reset the scene
-            log.warning("sim/reset refused: the request names no requested_by (an empty reset is refused)")
-            raise QueryRefused("reset refused: the request must name requested_by", reason="empty_request")
-        return queue_reset(req)
-
-    node.queryable(reset_key, sim_pb2.SimResetRequest, sim_pb2.SimResetReply, on_reset)
-
-    def serve(kind: str, req) -> object:
-        if kind == "gt":
-            gt = rt.scene.ground_truth(include_masks=req.include_masks)
-            gt.stamp_ns = rt.stamp_ns()
-            return ground_truth_msg(gt, max(rt.frame_seq - 1, 0), cfg.robot_id, req.include_masks)
-        if rt.scene.trajectory_running():  # a reset teleported the arm 2.1 rad between two joint states
-            log.warning("sim/reset by %r refused: a trajectory is running", req.requested_by)
-            raise QueryRefused(
-                "reset refused: a trajectory is running (reset when the robot stands still)",
-                reason="trajectory_running",
-            )
-        log.info("sim/reset requested by %r", req.requested_by)
-        levels = [
-            sim_pb2.OcclusionLevel.Name(v).removeprefix("OCCLUSION_").lower() if v else 0 for v in req.fruit_occlusion
-        ]
-        try:
-            ratios = rt.reset(int(req.seed), levels)
-        except Exception as exc:  # a bad request must not kill the sim; the old scene may be gone
-            log.exception("reset failed")
-            rt.reset(cfg.seed, [])
-            return sim_pb2.SimResetReply(ok=False, detail=f"{type(exc).__name__}: {exc}")
-        pacer.restart(rt.scene.time_s)
-        gt = rt.scene.ground_truth(include_masks=True)  # ratios in the reply; masks only on request
-        gt.stamp_ns = rt.stamp_ns()
-        return sim_pb2.SimResetReply(
-            ok=True, detail=f"ratios {ratios}", ground_truth=ground_truth_msg(gt, rt.frame_seq, cfg.robot_id, False)
-        )
-
-    dt = rt.scene.timestep_s
-    steps_per_js = max(1, int(round(1.0 / (cfg.joint_state_rate_hz * dt))))
-    frame_period_s = 1.0 / cfg.frame_rate_hz
-    next_frame_s = 0.0
-    pacer = Pacer(cfg.time_scale)
-    node.info["physics_dt_s"] = f"{dt:g}"
-    node.info["joint_state_rate_hz"] = f"{1.0 / (steps_per_js * dt):g}"
-    freeze_heap()
-    gc.callbacks.append(_log_slow_gc)
-    node.set_state(health_pb2.HEALTH_OK)
-    last_rtf_log = time.monotonic()
-    last_js_wall, js_gap_max = time.monotonic(), 0.0
-    # Commander watchdog: when the arm service stops beating (frozen, stalled) or its liveliness token
-    # disappears (killed, the router gone), the robot stops where it is instead of finishing a trajectory
-    # unsupervised, and refuses trajectories until the commander beats again.
-    watchdog = node.watch_commander(cfg.commander_service, cfg.commander_watchdog_s)
-    node.info["commander_watchdog_s"] = f"{cfg.commander_watchdog_s:g}"
-    step_s = steps_per_js * dt  # commands are read once per loop: the robot side's control period
-    node.info["command_period_ms"] = f"{1e3 * step_s:g}"
-    first_step_max = [0.0]
-
-    def take_trajectory(msg) -> None:
-        """Check a JointTrajectory whole (its header, then the motion from where the robot is) and play it, or
-        say why not (a counter reason and a log line); raises CommandError for a motion outside the limits."""
-        stamp = msg.header.stamp_ns  # the sender's robot-clock start of the trajectory
-        traj = trajectory_from_msg(msg)
-        key = traj_sub.key
-        refused = command_problem(
-            msg.header.robot_id, stamp, cfg.robot_id, rt.stamp_ns(), cfg.clock_tolerance_s, cfg.max_command_delay_s
-        )
-        q_now = rt.scene.joint_state().position_rad
-        hold = traj.duration_s <= 0
-        if refused is not None and refused[0] != "wrong_robot" and hold:
-            # A stop is never refused, but a stale one holds where the robot is: its position is where the robot
-            # was (found by the frozen-commander test: a resumed arm's stale hold pulled the robot 0.4 rad back).
-            rt.scene.set_joint_targets(q_now)
-            node.counters_for(key).on_dropped("hold_here")
-            log.warning("hold %d %s: holding where the robot is", msg.trajectory_id, refused[1])
+        rt = self.rt
+        cap = self.frames.offer(rt.scene.time_s, self.worker, lambda: self._capture(True))
+        if cap is None:
             return
-        if refused is not None:
-            node.counters_for(key).on_dropped(refused[0])
-            log.warning("trajectory %d refused: %s", msg.trajectory_id, refused[1])
-            return
-        start_s = (stamp - rt.time_offset_ns) / 1e9 if stamp >= rt.time_offset_ns else None
-        now_s = rt.scene.time_s
-        elapsed_s = now_s - start_s if start_s is not None and 0.0 <= start_s <= now_s else 0.0
-        # The robot side enforces its own limits on the whole motion it plays: the step from where the robot is
-        # to the reference on receipt (whatever the first point's time), then the interpolated curve.
-        why = traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, q_now, j_max=J_MAX, step_s=step_s, elapsed_s=elapsed_s)
-        if hold and why is not None:
-            # A stop that is not where the robot is: held where the robot is. A moving robot's commander holds
-            # its newest state, up to one delivery behind the robot; anything further is no stop of ours.
-            age_s = max(0.0, (rt.stamp_ns() - stamp) / 1e9)
-            behind = bool(np.all(np.abs(traj.positions[0] - q_now) <= V_MAX * (age_s + step_s)))
-            rt.scene.set_joint_targets(q_now)
-            node.counters_for(key).on_dropped("hold_here" if behind else "bad_trajectory")
-            log.warning("hold %d refused (%s): holding where the robot is", msg.trajectory_id, why)
-            return
-        if why is not None and elapsed_s > 0:
-            # Delivered late, the stamped start would step the robot along the curve: started on receipt
-            # instead when that is within the limits (the first point where the robot is).
-            if traj.limit_violation(Q_MIN, Q_MAX, V_MAX, A_MAX, q_now, j_max=J_MAX, step_s=step_s) is None:
-                log.info(
-                    "trajectory %d started on receipt, %.3f s after its stamp: %s", msg.trajectory_id, elapsed_s, why
-                )
-                node.info["trajectories_started_on_receipt"] = str(
-                    int(node.info.get("trajectories_started_on_receipt", "0")) + 1
-                )
-                why, start_s, elapsed_s = None, None, 0.0
-        if why is not None:
-            raise CommandError(f"outside the Panda's limits: {why}")
-        step = float(np.max(np.abs(traj.sample(elapsed_s, q_now)[0] - q_now)))
-        if step > first_step_max[0]:
-            first_step_max[0] = step
-            node.info["trajectory_first_step_max_rad"] = f"{step:.4f}"
-        rt.scene.set_trajectory(traj, start_s)
-        node.counters_for(key).on_processed()
+        if self.gt_pub is not None:  # no masks: fruit poses only, cheap enough for the physics thread
+            gt = rt.scene.ground_truth(include_masks=False)
+            gt.stamp_ns = cap.stamp_ns
+            truth = ground_truth_msg(gt, cap.seq, self.cfg.robot_id, False)
+            truth.header.seq = cap.seq
+            self.gt_pub.put(truth)
+        rt.frame_seq += 1
 
-    timing, pace_asked_s = LoopTiming(), 0.0
-    conflict_shown = False
-    while not node.stopping:
+    def _after_reset(self) -> None:
+        # inside the reset's pause, before its reply: a reply means the stream runs again (building the renderer
+        # after replying paused the joint stream 0.7 s under a commander already moving)
+        self.frames.restart(self.rt.scene.time_s)
+        self.scene_id += 1
+        self.worker.prepare(self._capture(False))
+        freeze_heap()
+        self.pacer.restart(self.rt.scene.time_s)
+
+    # ---- commands -----------------------------------------------------------------------------------------------
+    def _watch_commander(self) -> None:
+        from harvest.v1 import health_pb2
+
+        node, watchdog = self.node, self.watchdog
         if (why := watchdog.check()) is not None:
-            rt.scene.set_joint_targets(rt.scene.joint_state().position_rad)
+            self.rt.scene.set_joint_targets(self.rt.scene.joint_state().position_rad)
             node.info["stops_on_lost_commander"] = str(watchdog.trips)
             node.info["last_stop_reason"] = why
             log.warning("commander lost (%s): holding the robot where it is", why)
-        if watchdog.in_conflict != conflict_shown:  # two senders beat for the commander: shown in harvest status
-            conflict_shown = not conflict_shown
-            if conflict_shown:
+        if watchdog.in_conflict != self._conflict_shown:  # two senders beat for the commander: in harvest status
+            self._conflict_shown = not self._conflict_shown
+            if self._conflict_shown:
                 node.set_state(health_pb2.HEALTH_DEGRADED, f"commander heartbeat conflict: {watchdog.conflict_reason}")
             else:
                 node.set_state(health_pb2.HEALTH_OK)
             node.info["commander_identity"] = watchdog.identity
             node.info["heartbeat_conflicts"] = str(watchdog.conflicts)
-        while (item := traj_sub.recv(timeout=0.0)) is not None:
-            if watchdog.tripped:  # sent before the loss, or by a commander that has not beaten since
-                node.counters_for(traj_sub.key).on_dropped("commander_lost")
-                continue
-            try:
-                take_trajectory(item.message)
-            except (CommandError, ValueError) as exc:
-                node.counters_for(traj_sub.key).on_dropped("bad_trajectory")
-                log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
+
+    def _take(self, sub, take) -> None:
+        """Every command waiting on ``sub``, through the gate (``take``: a CommandGate method)."""
+        counters = self.node.counters_for(sub.key)
+        while (item := sub.recv(timeout=0.0)) is not None:
+            take(item.message, counters, self.watchdog.tripped)
+
+    # ---- the loop -----------------------------------------------------------------------------------------------
+    def run(self) -> None:
+        from harvest.v1 import health_pb2
+        from harvest_sim.loop_timing import LoopTiming
+
+        node, cfg = self.node, self.cfg
+        freeze_heap()
+        gc.callbacks.append(_log_slow_gc)
+        node.set_state(health_pb2.HEALTH_OK)
+        # Commander watchdog: when the arm service stops beating (frozen, stalled) or its liveliness token
+        # disappears (killed, the router gone), the robot stops where it is instead of finishing a trajectory
+        # unsupervised, and refuses trajectories until the commander beats again.
+        self.watchdog = node.watch_commander(cfg.commander_service, cfg.commander_watchdog_s)
+        node.info["commander_watchdog_s"] = f"{cfg.commander_watchdog_s:g}"
+        self._conflict_shown = False
+        self._timing, self._pace_asked_s = LoopTiming(), 0.0
+        self._last_report = time.monotonic()
+        self._last_js_wall, self._js_gap_max = time.monotonic(), 0.0
+        while not node.stopping:
+            self._cycle()
+        gc.callbacks.remove(_log_slow_gc)
+        gc.unfreeze()
+        self.worker.close()
+        self.rt.scene.close()
+
+    def _cycle(self) -> None:
+        """One loop: commands, requests, physics, joint state, frame, pacing (``timing`` names each window)."""
+        rt, timing = self.rt, self._timing
+        self._watch_commander()
+        self._take(self.traj_sub, self.gate.trajectory)
         timing.mark("commands")
-        while (item := grip_sub.recv(timeout=0.0)) is not None:
-            if watchdog.tripped:
-                node.counters_for(grip_sub.key).on_dropped("commander_lost")
-                continue
-            g = item.message
-            refused = command_problem(
-                g.header.robot_id,
-                g.header.stamp_ns,
-                cfg.robot_id,
-                rt.stamp_ns(),
-                cfg.clock_tolerance_s,
-                cfg.max_command_delay_s,
-            )
-            if refused is None and rt.scene.trajectory_running():
-                # The commander's own grasp comes after its approach has ended; a close during the motion
-                # knocked the fruit off the tree.
-                refused = "during_trajectory", "a trajectory is running: the gripper moves only between motions"
-            if refused is not None:
-                node.counters_for(grip_sub.key).on_dropped(refused[0])
-                log.warning("gripper command %d refused: %s", g.command_id, refused[1])
-                continue
-            try:
-                rt.scene.set_gripper(g.width_m, g.speed_m_s, g.force_n)
-                node.counters_for(grip_sub.key).on_processed()
-            except ValueError as exc:
-                node.counters_for(grip_sub.key).on_dropped("bad_gripper_command")
-                log.warning("gripper command %d rejected: %s", g.command_id, exc)
-        served = 0
-        while True:
-            try:
-                kind, req, fut = requests.get_nowait()
-            except queue.Empty:
-                break
-            served += kind == "reset" or bool(getattr(req, "include_masks", False))
-            if not fut.set_running_or_notify_cancel():
-                continue
-            try:
-                reply = serve(kind, req)
-                if kind == "reset":
-                    next_frame_s = rt.scene.time_s
-                    scene_id += 1
-                    # inside the reset's pause, before its reply: a reply means the stream runs again (building
-                    # the renderer after replying paused the joint stream 0.7 s under a commander already moving)
-                    worker.prepare(capture(False))
-                    freeze_heap()
-                    pacer.restart(rt.scene.time_s)
-                fut.set_result(reply)
-            except Exception as exc:  # reported to the querier as an error reply
-                fut.set_exception(exc)
+        self._take(self.grip_sub, self.gate.gripper)
+        served = self.requests.serve_pending()
         timing.mark("requests")
-        rt.scene.step(steps_per_js)
+        rt.scene.step(self.steps_per_js)
         timing.mark("step")
-        js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
+        self._publish_joint_state()
         timing.mark("publish")
         rt.js_seq += 1
+        self._judge_gap(paused_by_design=served > 0)
+        timing.start()  # the next window runs from this publish to the next, as the gap does
+        self._capture_frame()
+        timing.mark("frame")
+        self.pacer.wait(rt.scene.time_s, self.node.stop_event)
+        self._pace_asked_s = self.pacer.last_delay_s
+        timing.mark("pace")
+        self._report()
+
+    def _publish_joint_state(self) -> None:
+        from harvest_sim.messages import joint_state_msg
+
+        rt = self.rt
+        self.js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, self.cfg.robot_id))
+
+    def _judge_gap(self, paused_by_design: bool) -> None:
+        """The wall time since the last joint state; resets and mask queries are pauses by design, so the
+        stream is judged between them."""
         now = time.monotonic()
-        if served == 0:  # resets and mask queries are pauses by design; the stream is judged between them
-            gap = now - last_js_wall
-            js_gap_max = max(js_gap_max, gap)
+        if not paused_by_design:
+            gap = now - self._last_js_wall
+            self._js_gap_max = max(self._js_gap_max, gap)
             if gap > 0.1:
                 log.warning(
                     "joint stream paused %.0f ms (wall) at sim t=%.3f s: %s; the pacer asked for %.0f ms",
                     1e3 * gap,
-                    rt.scene.time_s,
-                    timing.explain(),
-                    1e3 * pace_asked_s,
+                    self.rt.scene.time_s,
+                    self._timing.explain(),
+                    1e3 * self._pace_asked_s,
                 )
-        last_js_wall = now
-        timing.start()  # the next window runs from this publish to the next, as the gap does
-        if rt.scene.time_s + 1e-9 >= next_frame_s:
-            if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
-                worker.wait_idle()
-            cap = None if worker.busy else capture(True)
-            if cap is not None and worker.submit(cap):
-                if gt_pub is not None:  # no masks: fruit poses only, cheap enough for the physics thread
-                    gt = rt.scene.ground_truth(include_masks=False)
-                    gt.stamp_ns = cap.stamp_ns
-                    truth = ground_truth_msg(gt, cap.seq, cfg.robot_id, False)
-                    truth.header.seq = cap.seq
-                    gt_pub.put(truth)
-                rt.frame_seq += 1
-                # the next capture is due one period after this one (late captures do not pile up)
-                next_frame_s = max(next_frame_s + frame_period_s, rt.scene.time_s + 0.5 * frame_period_s)
-        timing.mark("frame")
-        pacer.wait(rt.scene.time_s, node.stop_event)
-        pace_asked_s = pacer.last_delay_s
-        timing.mark("pace")
-        if time.monotonic() - last_rtf_log > 5.0:
-            last_rtf_log = time.monotonic()
-            node.info["real_time_factor"] = f"{pacer.real_time_factor(rt.scene.time_s):.2f}"
-            node.info["sim_time_s"] = f"{rt.scene.time_s:.3f}"
-            node.info["joint_state_gap_max_ms"] = f"{1e3 * js_gap_max:.1f}"
-            node.info["frames_rendered"] = str(worker.frames)
-            node.info["render_failures"] = str(worker.failures)
-    gc.callbacks.remove(_log_slow_gc)
-    gc.unfreeze()
-    worker.close()
-    rt.scene.close()
+        self._last_js_wall = now
+
+    def _report(self) -> None:
+        if time.monotonic() - self._last_report <= 5.0:
+            return
+        self._last_report = time.monotonic()
+        info, time_s = self.node.info, self.rt.scene.time_s
+        info["real_time_factor"] = f"{self.pacer.real_time_factor(time_s):.2f}"
+        info["sim_time_s"] = f"{time_s:.3f}"
+        info["joint_state_gap_max_ms"] = f"{1e3 * self._js_gap_max:.1f}"
+        info["frames_rendered"] = str(self.worker.frames)
+        info["render_failures"] = str(self.worker.failures)
+
+
+def run(node: ServiceNode, cfg: SimConfig) -> None:
+    SimNode(node, cfg).run()
 
 
 def freeze_heap() -> None:
