@@ -1,7 +1,7 @@
 """The longest functions under a folder (lines from ``def`` to the function's last line, decorators excluded).
 
-    python tools/function_lengths.py services            # the 10 longest
-    python tools/function_lengths.py services -n 3 --nested   # nested functions counted on their own too
+python tools/function_lengths.py services            # the 10 longest
+python tools/function_lengths.py services -n 3 --nested   # nested functions counted on their own too
 """
 
 from __future__ import annotations

@@ -309,7 +309,7 @@ class ArmExecutive:
             )
             return
         except Exception as exc:  # a bug must not leave the arm moving or the worker dead
-            self.primitive._halt()
+            self.primitive.halt()
             log.exception("command %d crashed", cmd.command_id)
             self._result(
                 cmd.command_id,

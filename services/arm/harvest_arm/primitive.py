@@ -207,6 +207,10 @@ class HarvestPrimitive:
         return traj
 
     # --- execution ----------------------------------------------------------------------------------------
+    def halt(self) -> None:
+        """Stop the robot where it is now; a failing backend stop is logged, never raised."""
+        self._halt()
+
     def _halt(self) -> None:
         try:
             self.backend.stop()
