@@ -211,12 +211,10 @@ class FramePipeline:
             if isinstance(rgb, Rejected):
                 self._dropped(rgb.reason, rgb.detail)
                 continue
-            input_size = None
-            if isinstance(rgb, Decoded):
-                rgb, input_size = rgb.rgb, rgb.input_size
-            lb = self._pool_for(input_size).get()  # three per size: one is always free here (LETTERBOX_POOL)
+            frame = rgb if isinstance(rgb, Decoded) else Decoded(rgb)
+            lb = self._pool_for(frame.input_size).get()  # three per size: one always free here (LETTERBOX_POOL)
             try:
-                job.prepared = self.segmenter.prepare(rgb, lb)
+                job.prepared = self.segmenter.prepare(frame.rgb, lb)
             except Exception as exc:
                 self._release(lb)
                 log.exception("preparing a frame failed")

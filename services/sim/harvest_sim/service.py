@@ -23,6 +23,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
@@ -129,7 +130,7 @@ class SimRuntime:
 
     def __init__(self, cfg: SimConfig) -> None:
         self.cfg = cfg
-        self.scene = None
+        self.scene: Any = None  # a HarvestScene (imported on use: MuJoCo)
         self.time_offset_ns = 0
         self.frame_seq = 0
         self.js_seq = 0
@@ -179,6 +180,7 @@ class SimNode:
         from harvest_sim.request_server import RequestServer
 
         self.node, self.cfg = node, cfg
+        self._conflict_shown = False  # a commander heartbeat conflict shown in the health
         self.rt = self._runtime()
         self.scene_id = 0
         self._declare_outputs()
@@ -333,7 +335,6 @@ class SimNode:
         # unsupervised, and refuses trajectories until the commander beats again.
         self.watchdog = node.watch_commander(cfg.commander_service, cfg.commander_watchdog_s)
         node.info["commander_watchdog_s"] = f"{cfg.commander_watchdog_s:g}"
-        self._conflict_shown = False
         self._timing, self._pace_asked_s = LoopTiming(), 0.0
         self._last_report = time.monotonic()
         self._last_js_wall, self._js_gap_max = time.monotonic(), 0.0
