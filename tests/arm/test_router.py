@@ -1,6 +1,6 @@
 """The arm's command router (harvest_arm.router) without Zenoh: e-stop batches latch and are acknowledged, ESTOP on
 arm/command latches on arrival, RESET only on its own key and only for the e-stops taken in before its stamp,
-other commands checked and handed to the executive."""
+other commands queued with their e-stop epoch, checked and handed to the executive."""
 
 from __future__ import annotations
 
@@ -133,14 +133,43 @@ def test_the_estop_thread_handles_what_waits_behind_the_first_sample():
         router.close()
 
 
-def test_estop_on_arm_command_latches_on_arrival_and_other_commands_reach_the_executive():
+def test_estop_on_arm_command_latches_on_arrival_ahead_of_the_queued_commands():
     router, ex, estop, _ = _router()
     try:
         router.on_command(_cmd(arm_pb2.ARM_COMMAND_HOME, 1))
         router.on_command(_cmd(arm_pb2.ARM_COMMAND_ESTOP, 2))
-        assert [c.command_id for c in ex.handled] == [1] and estop.active
-        assert router.commands.processed == 2 and router.info["estops"] == "1"
+        assert ex.handled == [] and estop.active  # the HOME still waits; the ESTOP did not
+        assert router.info["estops"] == "1"
         wait_until(lambda: 2 in _acked_ids(ex), 5, "the ESTOP acknowledged")
+        # the HOME arrived before the e-stop: refused when its turn comes, never run after a reset
+        assert router.handle_next(0.0) and ex.handled == []
+        assert router.commands.drop_reasons == {"estop_discarded": 1}
+        assert ex.refused[-1][:2] == (1, arm_pb2.FAILURE_ESTOP)
+        assert not router.handle_next(0.0)  # nothing else waits
+    finally:
+        router.close()
+
+
+def test_commands_are_handled_in_order_of_arrival():
+    router, ex, _, _ = _router()
+    try:
+        for i in range(1, 4):
+            router.on_command(_cmd(arm_pb2.ARM_COMMAND_HOME, i))
+        while router.handle_next(0.0):
+            pass
+        assert [c.command_id for c in ex.handled] == [1, 2, 3] and router.commands.processed == 3
+    finally:
+        router.close()
+
+
+def test_a_flood_beyond_the_queue_is_dropped_at_the_cost_of_a_put():
+    from harvest_arm.router import COMMAND_QUEUE
+
+    router, ex, _, _ = _router()
+    try:
+        for i in range(COMMAND_QUEUE + 10):
+            router.on_command(_cmd(arm_pb2.ARM_COMMAND_HOME, i))
+        assert router.commands.drop_reasons == {"queue_full": 10} and ex.handled == []
     finally:
         router.close()
 
@@ -166,6 +195,7 @@ def test_stale_commands_and_resets_are_counted_and_not_handled():
     try:
         ex.stale = "stale_command"
         router.on_command(_cmd(arm_pb2.ARM_COMMAND_HOME, 1))
+        router.handle_next(0.0)
         router.on_reset(_cmd(arm_pb2.ARM_COMMAND_RESET, 2))
         assert ex.handled == []
         assert router.commands.drop_reasons == {"stale_command": 1}
@@ -179,6 +209,7 @@ def test_a_command_whose_handler_fails_is_a_handler_error():
     try:
         ex.crash = True
         router.on_command(_cmd(arm_pb2.ARM_COMMAND_HOME, 1))
+        router.handle_next(0.0)
         assert router.commands.drop_reasons == {"handler_error": 1}
     finally:
         router.close()

@@ -10,9 +10,11 @@ plain objects. The rules (docs/arm.md, "E-stop"):
 - RESET is accepted only on ``arm/reset`` (its own permission). It drains what waits in the e-stop channel
   first, under the same lock as the e-stop, and clears only the e-stops taken in before its stamp
   (:class:`EStopTaken`): a RESET that overtakes an ESTOP sent after it (another link) clears nothing.
-- Every other command is checked for staleness and handed to the executive as it arrives: the executive's
-  queue is the only one (drained at every latch, and refusing motion while latched), so nothing taken in before
-  an e-stop runs after its reset.
+- Every other command waits in the router's queue (:attr:`CommandRouter.pending`, bounded: a flood beyond it is
+  dropped as ``queue_full`` at the cost of a put, so the intake keeps its pace) with the e-stop epoch it arrived
+  in, until the service's loop takes it (:meth:`CommandRouter.handle_next`). Every e-stop message starts a new
+  epoch: a command that arrived in an earlier one is refused (``FAILURE_ESTOP``) when its turn comes, so nothing
+  sent before an e-stop runs after its reset. Queued commands of the executive are drained at the latch.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 from harvest.v1 import arm_pb2
 from harvest_arm.errors import ArmError
 from harvest_arm.intake import EStopAcks, estop_ack, reset_before_estop, robot_now_ns
+from harvest_core.channels import FifoChannel
 from harvest_core.errors import DecodeError
 from harvest_core.pubsub import RateLimitedLog, decode
 from harvest_core.stats import StreamCounters
@@ -34,6 +37,7 @@ __all__ = ["ESTOP_BATCH", "CommandRouter", "EStopTaken"]
 
 log = logging.getLogger(__name__)
 ESTOP_BATCH = 4096  # handled at most under one hold of the safety lock
+COMMAND_QUEUE = 1024  # commands taken in and not yet handled
 
 
 class EStopTaken:
@@ -86,7 +90,8 @@ class CommandRouter:
         self.executive, self.estop, self.taken, self.robot_id = executive, estop, taken, robot_id
         self.commands, self.resets, self.estops = commands, resets, estops
         self.info: MutableMapping[str, str] = info if info is not None else {}
-        self.estop_count = 0  # e-stop messages so far, every source's
+        self.epoch = 0  # e-stop messages so far, every source's: each starts a new epoch
+        self.pending: FifoChannel = FifoChannel(COMMAND_QUEUE)  # (epoch on arrival, command)
         self.safety_lock = threading.Lock()
         self.acks = EStopAcks(self._ack, period_s=ack_period_s)
         # what waits in the e-stop channel, without blocking (the e-stop subscriber's try_recv; set by the service)
@@ -109,8 +114,8 @@ class CommandRouter:
 
     # ---- e-stops ------------------------------------------------------------------------------------------------
     def _latched(self, messages: int) -> None:
-        self.estop_count += messages
-        self.info["estops"] = str(self.estop_count)
+        self.epoch += messages
+        self.info["estops"] = str(self.epoch)
 
     def latch(self, command_id: int | None, reason: str) -> None:
         """One ESTOP taken in elsewhere than on arm/estop (ESTOP on arm/command)."""
@@ -206,9 +211,23 @@ class CommandRouter:
                 f"RESET is accepted only on {self.resets.key} (its own permission)",
             )
             return
+        if not self.pending.put((self.epoch, cmd)):
+            counters.on_dropped("queue_full")
+
+    def handle_next(self, timeout_s: float) -> bool:
+        """Handle the next command that waits (up to ``timeout_s`` for one); False when none came."""
+        got = self.pending.get(timeout=timeout_s)
+        if got is None:
+            return False
+        arrived_in, cmd = got
+        counters, ex = self.commands, self.executive
+        if arrived_in != self.epoch:
+            counters.on_dropped("estop_discarded")
+            ex.refuse(cmd.command_id, arm_pb2.FAILURE_ESTOP, "discarded: arrived before an e-stop")
+            return True
         if (stale := ex.refuse_if_stale(cmd)) is not None:
             counters.on_dropped(stale)
-            return
+            return True
         try:
             ex.on_command(cmd)
         except Exception:  # one bad command must not end the service
@@ -216,3 +235,4 @@ class CommandRouter:
             log.exception("command %d failed in its handler", cmd.command_id)
         else:
             counters.on_processed()
+        return True

@@ -145,7 +145,6 @@ class ArmNode:
 
         self.node, self.cfg = node, cfg
         self.serial = self.relay = self.key = None
-        self._closers: list = []
         # A flood's callbacks hold the GIL in turns of the switch interval (default 5 ms): the e-stop's threads get
         # it within a millisecond
         sys.setswitchinterval(0.001)
@@ -303,7 +302,8 @@ class ArmNode:
         next_state_s = 0.0
         self._withheld = 0
         try:
-            while not node.stop_event.wait(tick_s):
+            while not node.stopping:
+                self.router.handle_next(tick_s)  # the next command, or a tick without one
                 self._beat()
                 now_s = time.monotonic()
                 if now_s >= next_state_s:
