@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from harvest.v1 import health_pb2
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.occlusion import LEVEL_NAMES
@@ -298,8 +299,6 @@ class SimNode:
 
     # ---- commands -----------------------------------------------------------------------------------------------
     def _watch_commander(self) -> None:
-        from harvest.v1 import health_pb2
-
         node, watchdog = self.node, self.watchdog
         if (why := watchdog.check()) is not None:
             self.rt.scene.set_joint_targets(self.rt.scene.joint_state().position_rad)
@@ -323,7 +322,6 @@ class SimNode:
 
     # ---- the loop -----------------------------------------------------------------------------------------------
     def run(self) -> None:
-        from harvest.v1 import health_pb2
         from harvest_sim.loop_timing import LoopTiming
 
         node, cfg = self.node, self.cfg
