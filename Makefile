@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1
 export YOLO_AUTOINSTALL := False
 
-.PHONY: setup setup-runtime test lint format demo bench proto clean help
+.PHONY: setup setup-runtime check test lint format demo bench proto clean help
 
 help:  ## list targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-14s %s\n", $$1, $$2}'
@@ -30,7 +30,7 @@ $(VENV)/.setup-done: $(SETUP_INPUTS)
 setup-runtime: $(VENV)/.setup-runtime  ## create .venv with the services only (make demo runs this)
 setup: $(VENV)/.setup-done  ## create .venv with everything: services, training, dev tools (apt packages too when root)
 
-lint: setup  ## ruff, mypy (core, localiser, arm, camera), buf lint + buf breaking against the last release
+lint: setup  ## ruff, mypy (every package under services/), buf lint + buf breaking against the last release
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
@@ -42,8 +42,16 @@ format: setup  ## apply ruff fixes and formatting
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-test: setup lint  ## lint, then the whole test suite (unit + integration across processes)
-	$(PY) -m pytest
+# The fast tier: what a change should pass before it is pushed (under 3 minutes on 2 cores). Tests marked
+# `slow` (rendering, training, subprocesses) or `integration` (several processes over Zenoh) wait for `make test`.
+check: setup  ## ruff, mypy, and the unit tests (not slow, not integration): the fast tier
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
+	$(PY) -m pytest -q -m "not slow and not integration" -p no:cacheprovider
+
+test: setup lint  ## lint, then the whole test suite (unit + integration across processes); what CI runs
+	$(PY) -m pytest --durations=25
 
 demo: setup-runtime  ## closed-loop harvest in simulation, services as separate processes on loopback
 	$(HARVEST) demo

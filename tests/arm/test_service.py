@@ -4,6 +4,8 @@ arrives, refuses motion for lack of state with a reason, and stops cleanly."""
 import threading
 import time
 
+import pytest
+
 from harvest.v1 import arm_pb2, joint_pb2
 from harvest_arm.config import ArmConfig
 from harvest_arm.intake import acknowledges
@@ -51,6 +53,7 @@ def test_service_without_robot_state_reports_fault_and_fails_commands_with_the_r
     assert not t.is_alive()
 
 
+@pytest.mark.slow  # a command flood for seconds (about 14 s)
 def test_estop_is_never_lost_behind_a_command_flood():
     """The attack: an ESTOP sent during a burst of junk on arm/command was dropped as queue_full 5 times of 5."""
     port = free_port()

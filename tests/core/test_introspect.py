@@ -234,6 +234,7 @@ def _cli(*args: str):
     return spawn(sys.executable, "-m", "harvest_core", *args)
 
 
+@pytest.mark.slow  # a live service in a subprocess (about 3.5 s)
 def test_topics_hz_echo_and_status_against_a_live_service(router_endpoint, client_session):
     cfg = _SrcConfig(robot_id=ROBOT, health_period_s=0.5, zenoh=ZenohSettings(connect=[router_endpoint]))
     stop = threading.Event()

@@ -7,6 +7,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from harvest_core.logs import choose_launch, known_launches, mark_stopped, register_launch
 from tests.conftest import HARVEST, subprocess_env
 from tests.helpers import free_port, wait_until
@@ -31,6 +33,7 @@ def test_the_newest_running_launch_wins_over_a_newer_stopped_one(tmp_path, monke
     assert choose_launch().name == "demo"  # none running: the newest
 
 
+@pytest.mark.slow  # a launch in subprocesses (about 2 s)
 def test_cli_shows_the_running_launch_and_says_so(tmp_path):
     state = tmp_path / "state"
     env = subprocess_env() | {"HARVEST_STATE_DIR": str(state)}

@@ -86,6 +86,7 @@ def test_the_snippet_prints_each_frame_and_instance(router):
     assert lines.count("  fruit 2: score 0.80, amodal mask 48 px") == 3, r.stdout
 
 
+@pytest.mark.slow  # waits out the snippet's timeout (about 5 s)
 def test_with_nothing_published_the_snippet_says_so(router):
     r = _run(readme_snippet().replace(PLACEHOLDER, router))
     assert r.returncode == 1

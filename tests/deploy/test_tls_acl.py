@@ -14,7 +14,10 @@ from harvest_core.session import ZenohSettings, open_session
 from tests.conftest import REPO
 from tests.helpers import free_port
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make certificates"),
+]  # a TLS router per test (about 1.5 s each)
 
 
 @pytest.fixture(scope="module")

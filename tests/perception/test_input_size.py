@@ -107,6 +107,7 @@ def test_a_frame_segmented_at_another_size_maps_back_to_the_source():
     assert Segmenter(seg.model, input_size=384).input_hw == (384, 384)
 
 
+@pytest.mark.slow  # exports a fixed-size model (about 4 s)
 def test_a_fixed_input_model_refuses_another_size(model_320):
     seg = Segmenter(model_320, intra_op_threads=1)
     assert not seg.info.dynamic_input

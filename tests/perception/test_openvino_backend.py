@@ -24,6 +24,7 @@ def _frame(seed: int = 0) -> np.ndarray:
     return img
 
 
+@pytest.mark.slow  # compiles an OpenVINO model (about 2.5 s)
 def test_openvino_f32_matches_onnxruntime():
     from harvest_perception.model import OpenVINOModel
 
@@ -60,6 +61,7 @@ def test_the_service_config_selects_the_backend_and_names_bad_values():
         build_segmenter(PerceptionConfig(backend="openvino", openvino_device="NOSUCHDEVICE"))
 
 
+@pytest.mark.slow  # compiles OpenVINO models (about 2.5 s)
 def test_the_service_runs_the_int8_file_beside_the_model_and_refuses_when_there_is_none(tmp_path):
     import shutil
 

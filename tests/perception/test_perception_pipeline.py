@@ -45,6 +45,7 @@ def _same(a, b) -> None:
         assert (x.mask_x, x.mask_y) == (y.mask_x, y.mask_y) and np.array_equal(x.mask, y.mask)
 
 
+@pytest.mark.slow  # runs the model on many frames (about 3 s)
 def test_overlapping_frames_get_exactly_the_sequential_masks_in_order(model_320):
     seg = Segmenter(model_320, intra_op_threads=1)
     want = [Segmenter(model_320, intra_op_threads=1).run(im) for im in IMAGES]

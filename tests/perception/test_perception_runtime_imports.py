@@ -6,6 +6,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 BLOCKED = ("torch", "torchvision", "ultralytics", "harvest_perception.train")
 
 SCRIPT = textwrap.dedent(
@@ -40,6 +42,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # a fresh interpreter importing the runtime (about 2.5 s)
 def test_runtime_works_with_torch_and_ultralytics_blocked(model_320, tmp_path):
     import cv2
 

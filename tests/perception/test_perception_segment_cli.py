@@ -29,6 +29,7 @@ def test_coco_rle_is_column_major_and_starts_with_zeros():
     assert coco_rle(np.zeros((2, 2), bool))["counts"] == [4]
 
 
+@pytest.mark.slow  # the CLI in a subprocess (about 2 s)
 def test_segment_a_folder(tmp_path, model_320, capsys):
     src = tmp_path / "images"
     src.mkdir()

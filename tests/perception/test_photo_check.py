@@ -212,6 +212,7 @@ def test_config_errors_name_the_field():
         PhotoCheckConfig(tta_scales=(1.0, 10.0))
 
 
+@pytest.mark.slow  # the CLI in a subprocess with the model (about 4 s)
 def test_cli_runs_the_committed_model(tmp_path):
     """End to end on a sim frame of the training distribution: the fruit is found and the files are written."""
     from harvest_core.cli import main

@@ -10,6 +10,7 @@ import textwrap
 
 import cv2
 import numpy as np
+import pytest
 
 SCRIPT = textwrap.dedent(
     """
@@ -29,6 +30,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # the CLI in a subprocess (about 2 s)
 def test_photo_check_runs_and_skips_the_plot_without_matplotlib(tmp_path):
     d = tmp_path / "photos"
     d.mkdir()

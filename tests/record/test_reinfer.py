@@ -20,6 +20,8 @@ from tests.helpers import WAIT_S
 
 from .conftest import HARVEST
 
+pytestmark = pytest.mark.slow  # runs a model over a recording (about 13 s)
+
 segment = pytest.importorskip("harvest_perception.segment", reason="harvest-perception is not installed")
 seg_models = pytest.importorskip("tests.perception.seg_models")
 

@@ -10,6 +10,8 @@ import pytest
 import yaml
 from pycocotools import mask as mask_utils
 
+pytestmark = pytest.mark.slow  # writes a dataset with rendering (about 25 s)
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):

@@ -50,6 +50,7 @@ def test_a_bad_dataset_flag_exits_2_naming_the_field(argv, field, tmp_path, capl
     assert field in caplog.text and not (tmp_path / "d").exists()
 
 
+@pytest.mark.slow  # renders a dataset (about 12 s)
 def test_a_tiny_dataset_from_flags(tmp_path, capsys) -> None:
     out = tmp_path / "d"
     argv = ["dataset", "--out", str(out), "--train", "2", "--val", "1", "--test", "1", "--views-per-tree", "2"]

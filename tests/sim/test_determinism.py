@@ -20,6 +20,7 @@ def _frames(seed: int):
         return rgb1.tobytes() + depth1.tobytes() + rgb2.tobytes() + depth2.tobytes(), s.joint_positions()
 
 
+@pytest.mark.slow  # renders twice (about 4 s)
 def test_same_seed_gives_byte_identical_frames():
     a, qa = _frames(21)
     b, qb = _frames(21)

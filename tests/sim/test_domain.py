@@ -64,6 +64,7 @@ def test_switching_one_factor_off_leaves_the_others_unchanged():
     assert np.array_equal(a, c)  # ... and the same factors give the same bytes
 
 
+@pytest.mark.slow  # renders (about 2 s)
 def test_scene_factors_render(tmp_path):
     """Each scene factor changes the rendered view; the labels (geometry) do not change."""
     from harvest_sim.camera import Intrinsics
@@ -102,6 +103,7 @@ def _peels_and_leaves(dr: DomainRandomisation, seed: int = 4) -> tuple[np.ndarra
         scene.close()
 
 
+@pytest.mark.slow  # renders (about 3 s)
 def test_fruit_ripeness_min_maps_the_same_draws_into_ripe_peel():
     every = DomainRandomisation()
     peel, leaves = _peels_and_leaves(every)
@@ -114,6 +116,7 @@ def test_fruit_ripeness_min_maps_the_same_draws_into_ripe_peel():
         DomainRandomisation(fruit_ripeness_min=1.5)
 
 
+@pytest.mark.slow  # renders (about 2 s)
 def test_sunlit_leaves_turn_a_share_of_the_leaves_yellow_green():
     _, leaves = _peels_and_leaves(DomainRandomisation())
     _, lit = _peels_and_leaves(DomainRandomisation(factors="all,sunlit_leaves"))
@@ -124,6 +127,7 @@ def test_sunlit_leaves_turn_a_share_of_the_leaves_yellow_green():
     assert np.array_equal(lit[~changed], leaves[~changed])
 
 
+@pytest.mark.slow  # renders a contact sheet (about 8 s)
 def test_domain_sheet(tmp_path):
     import cv2
 
@@ -134,6 +138,7 @@ def test_domain_sheet(tmp_path):
     assert img is not None and img.shape[1] == (len(FACTORS) + 3) // 2 * 64  # none, each factor, all: two rows
 
 
+@pytest.mark.slow  # renders (about 2 s)
 def test_texture_factor_redraws_peels_and_restores_the_compiled_textures():
     """`texture` draws new peel (one of the pool per fruit), bark and ground pixels and uploads them; a view
     without it afterwards renders exactly as before any texture was drawn (the GPU copy is restored too), so

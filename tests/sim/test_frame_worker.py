@@ -7,6 +7,8 @@ import threading
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # render processes and threads (about 3 s each)
+
 pytest.importorskip("mujoco")
 
 

@@ -22,6 +22,7 @@ def _weights(path: Path) -> dict:
     return {k: v.float() for k, v in m.state_dict().items() if v.is_floating_point()}
 
 
+@pytest.mark.slow  # trains two checkpoints (about 8 s)
 def test_interpolation_lies_between_the_two_checkpoints(tmp_path):
     out = tmp_path / "mid.pt"
     cmd = [sys.executable, str(REPO / "scripts/average-weights.py"), str(A), str(B), "--alpha", "0.25", "-o", str(out)]

@@ -10,6 +10,8 @@ import pytest
 
 from tests.perception.train.conftest import IMGSZ
 
+pytestmark = pytest.mark.slow  # trains and evaluates small models (about 50 s)
+
 
 class Interrupted(Exception):
     pass

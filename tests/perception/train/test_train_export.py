@@ -10,6 +10,8 @@ import torch
 
 from tests.perception.train.conftest import IMGSZ
 
+pytestmark = pytest.mark.slow  # trains then exports to ONNX (about 10 s)
+
 
 def test_one_training_iteration_runs_without_network(offline_run):
     run, attempts, criteria = offline_run
