@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
 from importlib.resources import files
 from pathlib import Path
+from typing import Any, TypeVar
 
 log = logging.getLogger("harvest.demo")
 DEFAULT_MANIFEST = "manifests/demo.toml"
 
 
-def _config_flags(p: argparse.ArgumentParser, cls: type, tool: str) -> None:
+C = TypeVar("C")
+
+
+def _config_flags(p: argparse.ArgumentParser, cls: type[Any], tool: str) -> None:
     """--config / --set and one flag per typed field (harvest_core.config generates them, as for services)."""
     from harvest_core.config import FLAG_DEST, add_config_arguments
 
@@ -21,14 +26,15 @@ def _config_flags(p: argparse.ArgumentParser, cls: type, tool: str) -> None:
 
     p.add_argument("-c", "--config", metavar="FILE.toml", help=f"a TOML file: its [{tool}] table or top level")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a config field")
-    if any(f == "out" for f in cls.__dataclass_fields__):
+    names = {f.name for f in dataclasses.fields(cls)}
+    if "out" in names:
         p.add_argument("-o", dest=FLAG_DEST + "out", metavar="PATH", help="the same as --out")
-    aliases = {k: v for k, v in FLAG_ALIASES.items() if v in cls.__dataclass_fields__}
+    aliases = {k: v for k, v in FLAG_ALIASES.items() if v in names}
     layers = f"defaults < --config FILE.toml < HARVEST_{tool.upper().replace('-', '_')}__<FIELD> < --set < flags"
     add_config_arguments(p, cls, aliases, title=f"{cls.__name__} fields", description=layers)
 
 
-def _config(cls: type, tool: str, args: argparse.Namespace):
+def _config(cls: type[C], tool: str, args: argparse.Namespace) -> C:
     from harvest_core.config import load_config, overrides_from_flags
 
     cfg = load_config(cls, tool.replace("-", "_"), args.config, [*args.set, *overrides_from_flags(args)])

@@ -219,7 +219,7 @@ class HarvestExperiment:
         for reply in replies:
             if reply.ok is not None:
                 return decode(reply.ok.payload.to_bytes(), reply_type)
-            raise ExperimentError(f"{which}: {reply.err.payload.to_string()}")
+            raise ExperimentError(f"{which}: {reply.err.payload.to_string() if reply.err is not None else 'no reply'}")
         raise ExperimentError(f"no reply from {sim_key(self.robot, which)} within {self.query_timeout_s} s")
 
     def service_config(self, service: str, timeout_s: float = 5.0) -> dict | None:

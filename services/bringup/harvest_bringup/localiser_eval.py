@@ -152,13 +152,14 @@ def evaluate_scene(
         for inst in segmenter.segment(rgb, input_size):
             predicted.append(inst.full_mask(intr.height, intr.width))
             scores.append(inst.score)
-    matches = match_instances(predicted, [f.amodal_mask for f in fruits], cfg.match_iou)
-    for k, f in enumerate(fruits):
+    truth = [m for f in fruits if (m := f.amodal_mask) is not None]  # all of them: fruits have one
+    matches = match_instances(predicted, truth, cfg.match_iou)
+    for k, (f, amodal) in enumerate(zip(fruits, truth, strict=True)):
         centre = np.asarray(f.position_base, dtype=float)
         front = front_surface(centre, f.quat_xyzw, f.radii_m, eye)
         base = Record(seed, f.fruit_id, level_of(f.occlusion_ratio), float(f.occlusion_ratio), "ground_truth", "", "")
         for strategy in STRATEGIES:
-            records.append(_localise(f.amodal_mask, 1.0, depth, cam, t_base_camera, loc, strategy, base, centre, front))
+            records.append(_localise(amodal, 1.0, depth, cam, t_base_camera, loc, strategy, base, centre, front))
         if segmenter is None:
             continue
         mbase = Record(**{**asdict(base), "source": "model"})

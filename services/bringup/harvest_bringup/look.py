@@ -349,6 +349,8 @@ class LookAgain:
         return d
 
     def _take(self, k: int, cand: ViewCandidate, centre: np.ndarray, exact: bool, seq: int):
+        q = cand.q
+        assert q is not None, "a chosen view is a reachable one (it has joints)"
         rec: dict = {
             "view": k,
             "yaw_deg": cand.yaw_deg,
@@ -357,7 +359,7 @@ class LookAgain:
             "predicted_exposure": _r(cand.exposure, 3),
         }
         t_move = time.monotonic()
-        cid = self.exp.move_joints(cand.q, seq)
+        cid = self.exp.move_joints(q, seq)
         result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
         if result is not None and result.failure == arm_pb2.FAILURE_OUT_OF_WORKSPACE and not self._at_home:
             # the view was planned from home (its IK is seeded there); the joint path from the previous view can
@@ -367,7 +369,7 @@ class LookAgain:
             if home is not None and home.kind == arm_pb2.RESULT_SUCCEEDED:
                 self._at_home = True
                 rec["via_home"] = True
-                cid = self.exp.move_joints(cand.q, seq)
+                cid = self.exp.move_joints(q, seq)
                 result = self.exp.wait_result(cid, self.cfg.move_timeout_s)
         rec["move_s"] = _r(time.monotonic() - t_move, 3)
         if result is not None:

@@ -171,7 +171,8 @@ class TrialLog:
         classes = set(classes)
         if not classes:
             return []
-        keep, moved = [], []
+        keep: list[TrialRecord] = []
+        moved: list[TrialRecord] = []
         for r in self.load():
             (moved if (classify(r) in classes) else keep).append(r)
         if not moved:

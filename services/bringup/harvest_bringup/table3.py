@@ -13,6 +13,7 @@ import argparse
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 from harvest_bringup.records import FAILURE_CLASSES, LEVEL_ORDER, TrialLog, TrialRecord, classify
 from harvest_bringup.stats import mcnemar_exact, r_squared, wilson_interval
@@ -53,7 +54,7 @@ def build_table3(
     out: dict = {"models": {}, "paired": {}, "paper": {"H": PAPER_H, "r2_gda": PAPER_R2}}
     by_seed: dict[str, dict[tuple[str, int], bool]] = {}
     for name, records in runs.items():
-        rows = []
+        rows: list[dict[str, Any]] = []
         maps = subset_maps.get(name, {})
         for lv in LEVEL_ORDER:
             rs = [r for r in records if r.level == lv]

@@ -47,7 +47,7 @@ class ServiceSpec:
     name: str
     description: str
     config_type: type[ServiceConfig]
-    run: Callable[[ServiceNode, Any], None]
+    run: Callable[[ServiceNode, Any], object]  # what it returns (a report) is not used by `harvest run`
     # `harvest run <name>` has a flag per config field (harvest_core.config.add_config_arguments); short names
     # for some: flag (without dashes) -> field path, e.g. {"strategy": "localisation.depth_strategy"}.
     flag_aliases: Mapping[str, str] = field(default_factory=dict)

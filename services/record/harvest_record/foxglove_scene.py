@@ -51,7 +51,8 @@ PICKING_POINT_DIAMETER_M = 0.012
 DEFAULT_FRUIT_RADIUS_M = 0.035  # drawn when the localiser gave no radius (fruit_radius_m = 0)
 APPROACH_ARROW_M = 0.10
 # Default approach axis: the paper's fixed TCP orientation, its z axis (the arm's default tcp_rpy_rad).
-PAPER_APPROACH_AXIS = tuple(float(v) for v in rpy_matrix(*PAPER_RPY_RAD)[:, 2])
+_PAPER_AXIS = rpy_matrix(*PAPER_RPY_RAD)[:, 2]
+PAPER_APPROACH_AXIS: tuple[float, float, float] = (float(_PAPER_AXIS[0]), float(_PAPER_AXIS[1]), float(_PAPER_AXIS[2]))
 
 ROBOT_COLOR = (0.85, 0.85, 0.88, 1.0)
 CAMERA_COLOR = (0.1, 0.1, 0.1, 1.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -43,7 +44,7 @@ def decode_all(path: str | Path, allow_truncated: bool = False) -> dict:
         return {"messages": sum(decoded.values()), "failed": 0, "by_schema": dict(decoded), "failures": []}
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    decoders: dict[int, object] = {}
+    decoders: dict[int, Callable[[bytes], object] | None] = {}
     for rec in _records(path):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec

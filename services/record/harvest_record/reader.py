@@ -366,13 +366,13 @@ def time_range(path: str | Path, allow_truncated: bool = False) -> tuple[int, in
         if not allow_truncated:
             raise
         info = scan(path)
-        return (info.start_ns, info.end_ns) if info.start_ns is not None else None
+        return (info.start_ns, info.end_ns) if info.start_ns is not None and info.end_ns is not None else None
     with open(path, "rb") as f:
         summary = SeekingReader(f).get_summary()
     if summary is not None and summary.statistics is not None and summary.statistics.message_count:
         return summary.statistics.message_start_time, summary.statistics.message_end_time
     info = scan(path)
-    return (info.start_ns, info.end_ns) if info.start_ns is not None else None
+    return (info.start_ns, info.end_ns) if info.start_ns is not None and info.end_ns is not None else None
 
 
 def channels(path: str | Path, allow_truncated: bool = False) -> list[ChannelInfo]:

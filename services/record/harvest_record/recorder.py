@@ -79,7 +79,7 @@ class RawQueue:
         with self._cond:
             if not self._items:
                 self._cond.wait(timeout)
-            batch = []
+            batch: list[Incoming] = []
             while self._items and len(batch) < max_items:
                 item = self._items.popleft()
                 self._bytes -= len(item.payload)
@@ -305,6 +305,7 @@ class Recorder:
                 continue
             info = self._topics[item.topic]
             try:
+                assert info.message_type is not None  # only streams of known types are derived (_route)
                 msg = info.message_type.FromString(item.payload)
                 for d in self._deriver.derive(item.topic, info.stream_name, msg):
                     self._derived_out.append((d, item.log_time_ns, item.topic))

@@ -127,6 +127,11 @@ class ReplayReport:
         }
 
 
+def _matching(publisher: zenoh.Publisher) -> bool:
+    status = publisher.matching_status  # a MatchingStatus at run time (the stubs say bool)
+    return bool(getattr(status, "matching", status))
+
+
 def wait_for_subscribers(
     session: zenoh.Session, topics: list[str], timeout_s: float, stop: threading.Event
 ) -> list[str]:
@@ -135,11 +140,11 @@ def wait_for_subscribers(
     deadline = time.monotonic() + timeout_s
     try:
         while not stop.is_set():
-            missing = [t for t, p in probes.items() if not p.matching_status.matching]
+            missing = [t for t, p in probes.items() if not _matching(p)]
             if not missing or time.monotonic() >= deadline:
                 return missing
             stop.wait(_MATCH_POLL_S)
-        return [t for t, p in probes.items() if not p.matching_status.matching]
+        return [t for t, p in probes.items() if not _matching(p)]
     finally:
         for p in probes.values():
             p.undeclare()

@@ -47,7 +47,7 @@ def shift_stamps(msg: Message, offset_ns: int, _seen: dict[str, bool] | None = N
     seen = {} if _seen is None else _seen
     desc = msg.DESCRIPTOR
     if desc.full_name == HEADER:
-        msg.stamp_ns = max(0, msg.stamp_ns + offset_ns)  # type: ignore[attr-defined]
+        msg.stamp_ns = max(0, msg.stamp_ns + offset_ns)
         return
     for f in desc.fields:
         if f.type == FieldDescriptor.TYPE_MESSAGE:
@@ -68,7 +68,7 @@ def header_stamp(msg: Message) -> int | None:
     """The top-level ``header.stamp_ns`` of ``msg``, or None when it has no header."""
     if "header" not in msg.DESCRIPTOR.fields_by_name or not msg.HasField("header"):
         return None
-    return int(msg.header.stamp_ns)  # type: ignore[attr-defined]
+    return int(msg.header.stamp_ns)
 
 
 @dataclass

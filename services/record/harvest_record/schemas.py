@@ -14,11 +14,16 @@ from harvest_core.keys import STREAMS, Stream
 from harvest_core.pubsub import ENCODING_PREFIX
 
 
-@functools.cache
+_FDS: dict[str, bytes] = {}  # by full message name (a message class is not Hashable to the type checker)
+
+
 def file_descriptor_set(message_type: type[Message]) -> bytes:
     """The serialized ``FileDescriptorSet`` of ``message_type`` with all its dependencies (MCAP schema data)."""
-    fds: FileDescriptorSet = build_file_descriptor_set(message_type)
-    return fds.SerializeToString()
+    name = message_type.DESCRIPTOR.full_name
+    if name not in _FDS:
+        fds: FileDescriptorSet = build_file_descriptor_set(message_type)
+        _FDS[name] = fds.SerializeToString()
+    return _FDS[name]
 
 
 @functools.cache
