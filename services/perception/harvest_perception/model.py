@@ -209,6 +209,7 @@ def _validate(path: Path, session: Any) -> ModelInfo:
         log.warning(
             "%s metadata imgsz %s differs from the input shape %dx%d; using the input shape", where, meta["imgsz"], h, w
         )
+    assert h is not None and w is not None  # from the input shape or, when dynamic, the metadata
     if h % 32 or w % 32:
         log.warning("%s input %dx%d is not a multiple of 32", where, w, h)
 

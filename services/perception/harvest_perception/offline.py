@@ -43,8 +43,9 @@ def coco_rle(mask: np.ndarray) -> dict:
 
 def _color(k: int) -> tuple[int, int, int]:
     hue = (k * 47) % 180  # spread hues; OpenCV hue is 0..179
-    hsv = np.uint8([[[hue, 220, 255]]])
-    return tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0])
+    hsv = np.array([[[hue, 220, 255]]], dtype=np.uint8)
+    r, g, b = (int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0])
+    return r, g, b
 
 
 LEGEND_FONT = cv2.FONT_HERSHEY_SIMPLEX

@@ -345,9 +345,9 @@ def detect_tiled(segmenter: Segmenter, rgb: np.ndarray, cfg: PhotoCheckConfig) -
                 scores.append(s)
     if not boxes:
         return np.zeros((0, 4)), np.zeros(0)
-    b, s = np.array(boxes, float), np.array(scores, float)
-    keep = nms(b, s, cfg.iou_merge)
-    return b[keep], s[keep]
+    merged_boxes, merged_scores = np.array(boxes, float), np.array(scores, float)
+    keep = nms(merged_boxes, merged_scores, cfg.iou_merge)
+    return merged_boxes[keep], merged_scores[keep]
 
 
 def detect_views(

@@ -68,9 +68,11 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, class_ids: 
     xywh[:, :2] = boxes[:, :2]
     xywh[:, 2:] = boxes[:, 2:] - boxes[:, :2]
     if class_ids is None:
-        keep = cv2.dnn.NMSBoxes(xywh, scores, 0.0, iou_threshold)
+        # OpenCV takes arrays where its stubs say sequences (a list copy of each box would cost the hot path)
+        keep = cv2.dnn.NMSBoxes(xywh, scores, 0.0, iou_threshold)  # type: ignore[arg-type]
     else:
-        keep = cv2.dnn.NMSBoxesBatched(xywh, scores, class_ids.astype(np.int32), 0.0, iou_threshold)
+        ids = class_ids.astype(np.int32)
+        keep = cv2.dnn.NMSBoxesBatched(xywh, scores, ids, 0.0, iou_threshold)  # type: ignore[arg-type]
     return np.asarray(keep, np.int64).reshape(-1)
 
 
@@ -278,7 +280,7 @@ class MaskDecoder:
 
         ``protos`` is ``[nm, mh, mw]``; ``boxes`` are xyxy in source pixels (already clipped to the frame).
         """
-        ay, ax = self.operators(tuple(src_hw))
+        ay, ax = self.operators((int(src_hw[0]), int(src_hw[1])))
         out: list[tuple[int, int, np.ndarray] | None] = []
         for coeff, box in zip(coeffs, boxes, strict=True):
             x0, y0, x1, y1 = self.box_pixels(box, src_hw)
@@ -299,8 +301,14 @@ def _box_mask(
     px0, px1 = int(ax.lo[x0]), int(ax.hi[x1 - 1])
     # cv2.gemm, not numpy's matmul: single-threaded and predictable beside onnxruntime's threads (OpenBLAS threading
     # on these small products is 10-20x slower on a loaded CPU); measured faster than a banded 4-tap pass too.
-    patch = cv2.gemm(coeff[None], protos[:, py0:py1, px0:px1].reshape(nm, -1), 1.0, None, 0.0)
+    patch = _gemm(coeff[None], protos[:, py0:py1, px0:px1].reshape(nm, -1))
     patch = patch.reshape(py1 - py0, px1 - px0)
-    rows = cv2.gemm(ay.dense[y0:y1, py0:py1], patch, 1.0, None, 0.0)
-    logits = cv2.gemm(rows, ax.dense[x0:x1, px0:px1], 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    rows = _gemm(ay.dense[y0:y1, py0:py1], patch)
+    logits = _gemm(rows, ax.dense[x0:x1, px0:px1], cv2.GEMM_2_T)
     return logits > thr
+
+
+def _gemm(a: np.ndarray, b: np.ndarray, flags: int = 0) -> np.ndarray:
+    """``a @ b`` (``a @ b.T`` with ``cv2.GEMM_2_T``) by OpenCV, with no added matrix."""
+    # OpenCV takes src3=None (no C term) where its stubs want a matrix
+    return np.asarray(cv2.gemm(a, b, 1.0, None, 0.0, flags=flags))  # type: ignore[call-overload]

@@ -76,8 +76,9 @@ class Letterbox:
         self._scale = self.dtype.type(255)
 
     def geometry(self, src_hw: tuple[int, int]) -> LetterboxGeometry:
-        if self._geometry is None or self._geometry.src_hw != tuple(src_hw):
-            g = letterbox_geometry(tuple(src_hw), self.dst_hw)
+        src = (int(src_hw[0]), int(src_hw[1]))
+        if self._geometry is None or self._geometry.src_hw != src:
+            g = letterbox_geometry(src, self.dst_hw)
             self.tensor.fill(self.dtype.type(PAD_VALUE) / self._scale)
             nh, nw = g.new_hw
             self._resized = None if (nh, nw) == g.src_hw else np.empty((nh, nw, 3), np.uint8)

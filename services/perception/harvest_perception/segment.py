@@ -222,7 +222,7 @@ def to_message(
     image_hw: tuple[int, int],
     model_id: str,
     timings: Timings | None = None,
-    codec: int = perception_pb2.MASK_CODEC_BITPACK,
+    codec: perception_pb2.MaskCodec = perception_pb2.MASK_CODEC_BITPACK,
     stamp_ns: int = 0,
     seq: int = 0,
     frame_id: str = "",

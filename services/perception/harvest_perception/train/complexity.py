@@ -30,6 +30,7 @@ def model_complexity(model: nn.Module, imgsz: int = 640) -> Complexity:
     from ultralytics.utils.torch_utils import get_flops, get_num_params
 
     fused = copy.deepcopy(model).float().eval()
-    if hasattr(fused, "fuse"):
-        fused = fused.fuse(verbose=False)
+    fuse = getattr(fused, "fuse", None)  # Ultralytics models have it; nn.Module attributes type as Tensor | Module
+    if fuse is not None:
+        fused = fuse(verbose=False)
     return Complexity(params=get_num_params(fused), gflops_640=float(get_flops(fused, imgsz)))

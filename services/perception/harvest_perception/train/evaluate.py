@@ -56,11 +56,14 @@ def model_size(path: Path) -> tuple[int | None, float | None]:
         meta = read_onnx_metadata(path)
         params, gflops = meta.get("params"), meta.get("gflops")
         return (int(params) if params else None, float(gflops) if gflops else None)
+    import torch
     from ultralytics import YOLO
 
     from harvest_perception.train.complexity import model_complexity
 
-    c = model_complexity(YOLO(str(path), task="segment").model)
+    model = YOLO(str(path), task="segment").model
+    assert isinstance(model, torch.nn.Module), type(model)  # loaded from a .pt (Ultralytics annotates a str too)
+    c = model_complexity(model)
     return c.params, c.gflops_640
 
 

@@ -86,6 +86,7 @@ def export_onnx(cfg: ExportConfig) -> Path:
     The input is 1x3xHxW, fixed at ``imgsz`` or, with ``cfg.dynamic``, of any H and W (multiples of 32; the
     metadata ``imgsz`` is then the default size the service letterboxes to).
     """
+    import torch
     from ultralytics import YOLO
 
     from harvest_perception.train.complexity import model_complexity
@@ -96,17 +97,19 @@ def export_onnx(cfg: ExportConfig) -> Path:
         raise ValueError(f"ExportConfig.weights: {cfg.weights} is not a .pt checkpoint")
     assert cfg.output is not None  # ExportConfig sets it for a .pt
     yolo = YOLO(str(cfg.weights), task="segment")
-    train_args = dict(getattr(yolo.model, "args", None) or {})
+    model = yolo.model  # a torch module once loaded from a .pt (Ultralytics annotates it as a str too)
+    assert isinstance(model, torch.nn.Module), type(model)
+    train_args = dict(getattr(model, "args", None) or {})
     imgsz = cfg.imgsz or int(train_args.get("imgsz", 640))
-    head = yolo.model.model[-1]
-    complexity = model_complexity(yolo.model)
+    head = model.model[-1]
+    complexity = model_complexity(model)
     data_hash = _data_hash(cfg, train_args)
     exported = Path(
         yolo.export(
             format="onnx", imgsz=imgsz, opset=cfg.opset, simplify=cfg.simplify, dynamic=cfg.dynamic, device="cpu"
         )
     )
-    names = {str(k): v for k, v in yolo.model.names.items()}
+    names = {str(k): v for k, v in model.names.items()}
     _write_metadata(
         exported,
         {

@@ -56,7 +56,7 @@ class AsymmetricSegmentationLoss(v8SegmentationLoss):
         super().__init__(model, **kwargs)
         self.mask_loss = mask_loss or MaskLossConfig()
 
-    def single_mask_loss(  # instance method on purpose: the base class calls it through self
+    def single_mask_loss(  # type: ignore[override]  # an instance method on purpose: the base class calls it through self
         self, gt_mask: torch.Tensor, pred: torch.Tensor, proto: torch.Tensor, xyxy: torch.Tensor, area: torch.Tensor
     ) -> torch.Tensor:
         """Mask loss of one image, cropped to each instance box and normalised by box area, as upstream."""

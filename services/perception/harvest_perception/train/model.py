@@ -63,6 +63,8 @@ def load_model_config(cfg: dict[str, Any] | str | Path) -> dict[str, Any]:
 class GDASegmentationModel(SegmentationModel):
     """YOLO11-seg built from our YAMLs; a ``mask_loss`` YAML section selects the asymmetric mask BCE."""
 
+    yaml: dict[str, Any]  # the model config Ultralytics keeps (nn.Module attributes type as Tensor | Module)
+
     def __init__(
         self,
         cfg: dict[str, Any] | str | Path = "gda-yolo11n-seg.yaml",

@@ -59,6 +59,8 @@ class GDASegmentationTrainer(SegmentationTrainer):
     """Ultralytics' SegmentationTrainer building :class:`GDASegmentationModel` from our YAMLs."""
 
     def get_model(self, cfg: dict | str | None = None, weights: torch.nn.Module | None = None, verbose: bool = True):
+        if cfg is None:
+            raise ValueError("GDASegmentationTrainer.get_model: a model YAML (or its dict) is needed")
         model = self.set_model_names_for_load(
             GDASegmentationModel(
                 load_model_config(cfg), nc=self.data["nc"], ch=self.data["channels"], verbose=verbose and RANK == -1
