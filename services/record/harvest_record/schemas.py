@@ -13,7 +13,6 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from harvest_core.keys import STREAMS, Stream
 from harvest_core.pubsub import ENCODING_PREFIX
 
-
 _FDS: dict[str, bytes] = {}  # by full message name (a message class is not Hashable to the type checker)
 
 

@@ -82,6 +82,7 @@ class CalibrationScene:
                 reflectance="0",
             )
             world = root.find("worldbody")
+            assert world is not None, "an MJCF model has a worldbody"
             ET.SubElement(world, "geom", name="floor", type="plane", size="4 4 0.1", rgba="0.45 0.42 0.38 1")
             # Plane normal (+z local) towards the robot (-x); texture u along -y (world), v along +z.
             body = ET.SubElement(
@@ -131,7 +132,7 @@ class CalibrationScene:
         pos, rot = np.asarray(pos, dtype=float), np.asarray(rot, dtype=float)
         rel = start[:3, :3].T @ rot
         angle = float(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1)))
-        n = max(1, int(np.ceil(max(np.linalg.norm(pos - start[:3, 3]) / step_m, angle / step_rad))))
+        n = max(1, int(np.ceil(max(float(np.linalg.norm(pos - start[:3, 3])) / step_m, angle / step_rad))))
         rvec = _log_so3(rel)
         err = 0.0
         for k in range(1, n + 1):

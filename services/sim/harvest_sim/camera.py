@@ -28,7 +28,10 @@ Intrinsics = PinholeCamera
 
 
 def look_at_optical(
-    eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), roll_rad: float = 0.0
+    eye: np.ndarray,
+    target: np.ndarray,
+    up: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 1.0),
+    roll_rad: float = 0.0,
 ) -> np.ndarray:
     """4x4 t_world_camera of an optical frame at ``eye`` whose +z points at ``target``, image up ~ ``up``."""
     eye = np.asarray(eye, dtype=float)

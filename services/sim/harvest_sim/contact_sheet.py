@@ -85,7 +85,7 @@ def domain_contact_sheet(out_path: Path, seed: int = 3, n_views: int = 2, scale:
     from dataclasses import replace
 
     from harvest_sim.camera import Intrinsics
-    from harvest_sim.domain import FACTORS, DomainRandomisation
+    from harvest_sim.domain import FACTORS, DomainRandomisation, parse_factors
     from harvest_sim.views import ViewRandomisation, ViewScene
 
     rnd = ViewRandomisation()
@@ -99,7 +99,9 @@ def domain_contact_sheet(out_path: Path, seed: int = 3, n_views: int = 2, scale:
                 factors = {"none": "none", "all": "all"}.get(name, name)
                 scene.rnd = replace(
                     rnd,
-                    domain=DomainRandomisation(factors=factors, backlight_probability=1.0, flare_probability=1.0),
+                    domain=DomainRandomisation(
+                        factors=parse_factors(factors), backlight_probability=1.0, flare_probability=1.0
+                    ),
                 )
                 view = scene.render_view(np.random.default_rng([seed, 1, v]))
                 tile = cv2.resize(view.rgb[..., ::-1], None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)

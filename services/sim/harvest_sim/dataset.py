@@ -147,7 +147,7 @@ def _encode_image(rgb: np.ndarray, fmt: str, quality: int) -> bytes:
 def view_instances(view: RenderedView, policy: LabelPolicy) -> list[Instance]:
     out = []
     for f in view.fruits:
-        if f.amodal is None or not policy.accepts(f.amodal_px, f.visible_px):
+        if f.amodal is None or f.visible is None or not policy.accepts(f.amodal_px, f.visible_px):
             continue
         out.append(
             Instance(
@@ -188,7 +188,8 @@ class _SampleWriter:
         _write_atomic(self.work / f"{stem}.json", json.dumps(sidecar).encode())
 
     def coco(self, description: str) -> dict:
-        images, annotations = [], []
+        images: list[dict] = []
+        annotations: list[dict] = []
         for img_id, path in enumerate(sorted(self.work.glob("*.json")), start=1):
             side = json.loads(path.read_text())
             anns = side.pop("annotations")
@@ -274,6 +275,7 @@ class DatasetGenerator:
         s = cfg.crop_size
         h, w = view.rgb.shape[:2]
         f = view.fruits[fruit_index]
+        assert f.amodal is not None, "a crop is centred on a fruit in view"
         u0, v0, u1, v1 = f.amodal.bbox
         if u1 - u0 > s - 16 or v1 - v0 > s - 16 or u1 - u0 < 40 or u0 < 0 or v0 < 0 or u1 > w - 1 or v1 > h - 1:
             return None
@@ -285,7 +287,7 @@ class DatasetGenerator:
         x0, y0 = int(rng.integers(x_lo, x_hi + 1)), int(rng.integers(y_lo, y_hi + 1))
         instances = []
         for g in view.fruits:
-            if g.amodal is None:
+            if g.amodal is None or g.visible is None:  # measured together
                 continue
             amodal = g.amodal.mask[y0 : y0 + s, x0 : x0 + s]
             visible = g.visible[y0 : y0 + s, x0 : x0 + s]

@@ -81,9 +81,9 @@ def apply_depth_noise(
     filled = np.where(valid, depth, 0.0).astype(np.float32)
     if not cfg.enabled:
         return np.where(valid, np.round(filled * 1000.0), 0).astype(np.uint16)
-    sigma = cfg.sigma_m(filled, intr.fx).astype(np.float32)
+    sigma = np.asarray(cfg.sigma_m(filled, intr.fx), dtype=np.float32)
     white = rng.standard_normal(depth.shape).astype(np.float32)
-    smooth = cv2.GaussianBlur(rng.standard_normal(depth.shape).astype(np.float32), (0, 0), 6.0)
+    smooth: np.ndarray = cv2.GaussianBlur(rng.standard_normal(depth.shape).astype(np.float32), (0, 0), 6.0)
     smooth /= max(float(smooth.std()), 1e-6)
     a = np.sqrt(cfg.low_freq_fraction)
     noisy = filled + sigma * (a * smooth + np.sqrt(1 - cfg.low_freq_fraction) * white)

@@ -251,7 +251,7 @@ def peel_texture(r: np.random.Generator, height: int, width: int) -> np.ndarray:
     img[glands] *= 1.0 - r.uniform(0.05, 0.3)
     if r.random() < 0.5:
         for _ in range(int(r.integers(1, 7))):
-            mask = np.zeros((height, width), np.float32)
+            mask: np.ndarray = np.zeros((height, width), np.float32)
             centre = (int(r.integers(width)), int(r.integers(height)))
             axes = (int(r.uniform(0.03, 0.25) * width), int(r.uniform(0.03, 0.2) * height))
             cv2.ellipse(mask, centre, axes, float(r.uniform(0, 180)), 0, 360, 1.0, -1)
@@ -314,7 +314,7 @@ def leaf_texture(r: np.random.Generator, height: int, width: int) -> np.ndarray:
     mid = height // 2
     img[:mid] *= r.uniform(0.8, 1.0)  # one half of the fold turned away from the light
     img *= 1.0 - r.uniform(0.05, 0.25) * _smooth_noise(r, (height, width), r.uniform(4, 16))
-    vein = np.zeros((height, width), np.float32)
+    vein: np.ndarray = np.zeros((height, width), np.float32)
     cv2.line(vein, (0, mid), (width - 1, mid), 1.0, int(r.integers(1, 4)))
     angle = np.deg2rad(r.uniform(40, 60))
     spacing = int(r.uniform(6, 14))
@@ -327,7 +327,7 @@ def leaf_texture(r: np.random.Generator, height: int, width: int) -> np.ndarray:
     rgb = np.repeat(img[..., None], 3, axis=2)
     if r.random() < 0.3:  # brown spots (canker, sunburn, leaf miner)
         for _ in range(int(r.integers(1, 5))):
-            mask = np.zeros((height, width), np.float32)
+            mask: np.ndarray = np.zeros((height, width), np.float32)
             centre = (int(r.integers(width)), int(r.integers(height)))
             cv2.circle(mask, centre, int(r.uniform(1, 5)), 1.0, -1)
             mask = cv2.GaussianBlur(mask, (0, 0), 1.0)[..., None]
@@ -377,7 +377,7 @@ def _flare(img: np.ndarray, r: np.random.Generator) -> np.ndarray:
 
 def _motion_kernel(r: np.random.Generator) -> np.ndarray:
     n = int(r.integers(3, 10))
-    k = np.zeros((n, n), np.float32)
+    k: np.ndarray = np.zeros((n, n), np.float32)
     k[n // 2, :] = 1.0
     rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), r.uniform(0, 180), 1.0)
     k = cv2.warpAffine(k, rot, (n, n))
@@ -386,7 +386,7 @@ def _motion_kernel(r: np.random.Generator) -> np.ndarray:
 
 def postprocess_image(dr: DomainRandomisation, rgb: np.ndarray, streams: FactorStreams) -> np.ndarray:
     """Apply the image-level factors in camera order: optics, exposure, processing, sensor noise, codec."""
-    img = rgb.astype(np.float32)
+    img: np.ndarray = rgb.astype(np.float32)
     if dr.on("flare"):
         r = streams("flare")
         if r.random() < dr.flare_probability:
@@ -418,6 +418,7 @@ def postprocess_image(dr: DomainRandomisation, rgb: np.ndarray, streams: FactorS
     if dr.on("jpeg"):
         r = streams("jpeg")
         ok, buf = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(r.integers(30, 96))])
-        if ok:
-            out = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if decoded is not None:
+            out = np.ascontiguousarray(decoded[..., ::-1])
     return out

@@ -31,12 +31,18 @@ import os
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from harvest_sim.camera import R_MUJOCOCAM_OPTICAL, Intrinsics
 from harvest_sim.depth import apply_depth_noise
 from harvest_sim.occlusion import FruitView, ViewMeter
+
+if TYPE_CHECKING:
+    from harvest_sim.render import SceneRenderer  # imported when first needed: it loads the GL backend
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +121,8 @@ class FrameWorker:
         self._pending: Capture | None = None
         self._busy = False
         self._stop = False
-        self._renderer = None
-        self._meter = None
+        self._renderer: SceneRenderer | None = None
+        self._meter: ViewMeter | None = None
         self._scene_id: int | None = None
         self.frames = 0
         self.failures = 0
@@ -167,6 +173,7 @@ class FrameWorker:
                     if self._stop:
                         return
                     cap, self._pending, self._busy = self._pending, None, True
+                    assert cap is not None  # the wait ends on a pending capture when not stopping
                 try:
                     if cap.data is None:  # prepare(): the renderer only
                         self._ensure_renderer(cap)
@@ -234,15 +241,16 @@ class _RenderProcess:
 
     def __init__(self, nice: int) -> None:
         self._nice = nice
-        self._proc = None
-        self._conn = None
+        self._proc: BaseProcess | None = None
+        self._conn: Connection | None = None
         self._scene_id: int | None = None
 
     def _start(self) -> None:
         ctx = multiprocessing.get_context("spawn")  # never fork a process that holds a Zenoh session
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_render_server, args=(child, self._nice), name="sim-render", daemon=True)
-        self._proc.start()
+        proc = ctx.Process(target=_render_server, args=(child, self._nice), name="sim-render", daemon=True)
+        proc.start()
+        self._proc = proc
         child.close()
         self._scene_id = None
 
@@ -251,6 +259,7 @@ class _RenderProcess:
             if self._proc is not None:
                 log.warning("the render process exited (code %s): starting a new one", self._proc.exitcode)
             self._start()
+        assert self._conn is not None  # _start opened it
         try:
             self._conn.send(request)
             ok, value = self._conn.recv()
@@ -275,7 +284,7 @@ class _RenderProcess:
         return RenderedFrame(cap, rgb, depth_mm, views, t_base_camera)
 
     def close(self) -> None:
-        if self._proc is None:
+        if self._proc is None or self._conn is None:  # never started: both are set together
             return
         try:
             if self._proc.is_alive():

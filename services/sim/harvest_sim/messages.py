@@ -63,7 +63,7 @@ def ground_truth_msg(gt: GroundTruthSample, frame_seq: int, robot_id: str, inclu
         q = fs.pose_base.orientation
         q.x, q.y, q.z, q.w = map(float, f.quat_xyzw)
         fs.radii_m.x, fs.radii_m.y, fs.radii_m.z = map(float, f.radii_m)
-        if include_masks and f.amodal_mask is not None:
+        if include_masks and f.amodal_mask is not None and f.visible_mask is not None:  # measured together
             fs.amodal_mask.CopyFrom(encode_mask(f.amodal_mask, perception_pb2.MASK_CODEC_BITPACK))
             fs.visible_mask.CopyFrom(encode_mask(f.visible_mask, perception_pb2.MASK_CODEC_BITPACK))
     return msg

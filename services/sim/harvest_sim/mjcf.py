@@ -58,27 +58,27 @@ def leaf_mesh_arrays(
     xs = np.linspace(-0.5, 0.5, n + 2)[1:-1] * length
     s = xs / (0.5 * length)
     half_w = 0.5 * width * np.clip(1 - s**2, 0, None) ** 0.75 * (1 + 0.12 * s)
-    top = [(-0.5 * length, 0.0, 0.0)]
+    outline = [(-0.5 * length, 0.0, 0.0)]
     for x, w in zip(xs, half_w, strict=True):
-        top += [(x, 0.0, 0.0), (x, w, fold * w), (x, -w, fold * w)]
-    top.append((0.5 * length, 0.0, 0.0))
-    top = np.array(top)
+        outline += [(x, 0.0, 0.0), (x, w, fold * w), (x, -w, fold * w)]
+    outline.append((0.5 * length, 0.0, 0.0))
+    top = np.array(outline)
     bottom = top - np.array([0.0, 0.0, thickness])
-    faces = []
+    tris: list[tuple[int, int, int]] = []
     mid = lambda i: 1 + 3 * i  # noqa: E731 - index helpers read clearer inline
     left = lambda i: 2 + 3 * i  # noqa: E731
     right = lambda i: 3 + 3 * i  # noqa: E731
     tip = len(top) - 1
-    faces += [(0, left(0), mid(0)), (0, mid(0), right(0))]
+    tris += [(0, left(0), mid(0)), (0, mid(0), right(0))]
     for i in range(n - 1):
-        faces += [
+        tris += [
             (mid(i), left(i), left(i + 1)),
             (mid(i), left(i + 1), mid(i + 1)),
             (mid(i), mid(i + 1), right(i + 1)),
             (mid(i), right(i + 1), right(i)),
         ]
-    faces += [(mid(n - 1), left(n - 1), tip), (mid(n - 1), tip, right(n - 1))]
-    faces = np.array(faces)
+    tris += [(mid(n - 1), left(n - 1), tip), (mid(n - 1), tip, right(n - 1))]
+    faces = np.array(tris)
     # Upper sheet faces +z (counter-clockwise seen from above); lower sheet reversed.
     a, b, c = top[faces[:, 0]], top[faces[:, 1]], top[faces[:, 2]]
     flip = np.cross(b - a, c - a)[:, 2] < 0

@@ -279,7 +279,7 @@ class OcclusionController:
             gid = (
                 min(occ, key=lambda g: abs(occ[g] - excess_px))
                 if level != OcclusionLevel.ZERO
-                else max(occ, key=occ.get)
+                else max(occ, key=lambda g: occ[g])
             )
             self.hide(gid)
             return True

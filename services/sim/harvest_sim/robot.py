@@ -74,9 +74,8 @@ def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
     urdf = ET.fromstring(urdf_text)
     bodies = {b.get("name"): b for b in root.iter("body")}
     for joint in urdf.iter("joint"):
-        child = joint.find("child").get("link")
-        origin = joint.find("origin")
-        if child not in bodies or origin is None:
+        child_el, origin = joint.find("child"), joint.find("origin")
+        if child_el is None or origin is None or (child := child_el.get("link")) not in bodies:
             continue
         xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
         rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]

@@ -219,7 +219,7 @@ class HarvestScene:
                 if cfg.tree.n_fruits >= len(occlusion_levels)
                 else replace(cfg.tree, n_fruits=len(occlusion_levels))
             )
-            cfg = replace(cfg, tree=tree, occlusion_levels=tuple(occlusion_levels))
+            cfg = replace(cfg, tree=tree, occlusion_levels=tuple(OcclusionLevel.parse(lv) for lv in occlusion_levels))
         return cls(cfg)
 
     def _reset_robot(self) -> None:
@@ -392,7 +392,8 @@ class HarvestScene:
         return len(self.layout.fruits)
 
     # --- camera -------------------------------------------------------------------------------------------
-    def _ensure_renderer(self) -> None:
+    def _ensure_renderer(self) -> tuple[SceneRenderer, ViewMeter, OcclusionController]:
+        """The renderer and what measures with it, made on first use."""
         if self._renderer is None:
             intr = self.intrinsics
             self._renderer = SceneRenderer(
@@ -402,11 +403,14 @@ class HarvestScene:
             self._controller = OcclusionController(
                 self.model, self._meter, self._leaf_ids, self._pool_ids, HIDDEN_POS, min_camera_distance_m=0.1
             )
+        assert self._renderer is not None and self._meter is not None and self._controller is not None
+        return self._renderer, self._meter, self._controller
 
     def render_rgbd(self) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """RGB uint8 HxWx3, depth uint16 mm HxW (D415-like noise, 0 = no data), intrinsics."""
-        self._ensure_renderer()
-        rgb, depth_m = self._renderer.render_rgb_depth(self.data)
+        renderer, _, _ = self._ensure_renderer()
+        rgb, depth_m = renderer.render_rgb_depth(self.data)
+        assert depth_m is not None  # asked with depth
         rng = np.random.default_rng(list(self.next_noise_seed()))
         depth_mm = apply_depth_noise(depth_m, self.intrinsics, self.cfg.depth_noise, rng)
         return rgb, depth_mm, self.intrinsics
@@ -428,8 +432,8 @@ class HarvestScene:
         return self._cam_id
 
     def measure_view(self) -> list[FruitView]:
-        self._ensure_renderer()
-        return self._meter.measure(self.data, self.camera_pose_base())
+        _, meter, _ = self._ensure_renderer()
+        return meter.measure(self.data, self.camera_pose_base())
 
     def ground_truth(self, include_masks: bool = True) -> GroundTruthSample:
         """Fruit poses and states, and (for the current camera view) amodal/visible masks and ratios."""
@@ -469,18 +473,18 @@ class HarvestScene:
         """Place/remove leaves so fruit i reaches levels[i] in the *current* camera view.
 
         Returns the measured ratio per requested fruit; fruits out of view get -1 and a warning."""
-        self._ensure_renderer()
+        _, _, controller = self._ensure_renderer()
         targets = {int(i): OcclusionLevel.parse(lv) for i, lv in levels.items()}
         for i in targets:
             require(0 <= i < self.n_fruits, "occlusion_levels", f"fruit {i} does not exist")
         rng = np.random.default_rng([self.cfg.seed, 5])
-        views = self._controller.control(
+        views = controller.control(
             self.data, targets, self.camera_pose_base(), rng, max_iterations=self.cfg.occlusion_max_iterations
         )
         result = {i: views[i].ratio for i in targets}
         for i, lvl in targets.items():
             if views[i].amodal is None:
                 log.warning("fruit %d is not in the camera view; occlusion %s not applied", i, lvl.label)
-            elif not self._controller.in_class(views[i].ratio, lvl):
+            elif not controller.in_class(views[i].ratio, lvl):
                 log.warning("fruit %d: requested %s occlusion, reached %.3f", i, lvl.label, views[i].ratio)
         return result

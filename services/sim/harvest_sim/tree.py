@@ -178,7 +178,7 @@ def _sample_fruits(cfg: TreeConfig, rng: np.random.Generator) -> list[Fruit]:
         top = p + rot[:, 2] * radii[2]
         inward = centre - p
         inward[2] = 0.0
-        stem_dir = np.array([0.0, 0.0, 1.0]) + 0.35 * inward / max(np.linalg.norm(inward), 1e-9)
+        stem_dir = np.array([0.0, 0.0, 1.0]) + 0.35 * inward / max(float(np.linalg.norm(inward)), 1e-9)
         stem_top = top + stem_dir / np.linalg.norm(stem_dir) * rng.uniform(0.03, 0.06)
         fruits.append(Fruit(centre=p, quat_wxyz=quat_from_matrix(rot), radii=radii, rgb=rgb, stem_top=stem_top))
     return fruits
@@ -203,7 +203,7 @@ def generate_tree(cfg: TreeConfig, rng: np.random.Generator) -> TreeLayout:
             s = start + rng.uniform(0.35, 0.85) * (end - start)
             d2 = d + rng.normal(scale=0.6, size=3)
             d2 /= np.linalg.norm(d2)
-            e2 = s + rng.uniform(0.6, 1.0) * max(np.linalg.norm(_canopy_surface(cfg, d2) - s), 0.05) * d2
+            e2 = s + rng.uniform(0.6, 1.0) * max(float(np.linalg.norm(_canopy_surface(cfg, d2) - s)), 0.05) * d2
             branches.append((s, e2, radius * rng.uniform(0.4, 0.7)))
 
     fruits = _sample_fruits(cfg, rng)
@@ -220,7 +220,10 @@ def generate_tree(cfg: TreeConfig, rng: np.random.Generator) -> TreeLayout:
         [np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes), np.linspace(*cfg.leaf_length_m, cfg.n_leaf_meshes) * 0.45],
         axis=1,
     )
-    leaf_pos, leaf_quat, leaf_mesh, leaf_rgb = [], [], [], []
+    leaf_pos: list[np.ndarray] = []
+    leaf_quat: list[np.ndarray] = []
+    leaf_mesh: list[int] = []
+    leaf_rgb: list[np.ndarray] = []
     attempts = 0
     while len(leaf_pos) < cfg.n_leaves and attempts < cfg.n_leaves * 20:
         attempts += 1

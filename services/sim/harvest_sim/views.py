@@ -73,9 +73,10 @@ def random_tree_config(rng: np.random.Generator, rnd: ViewRandomisation) -> Tree
     s = rng.uniform(*rnd.canopy_scale)
     base = TreeConfig()
     ripe_lo = rng.uniform(0.0, 0.8)
+    rx, ry, rz = (r * s * rng.uniform(0.9, 1.1) for r in base.canopy_radii_m)
     return replace(
         base,
-        canopy_radii_m=tuple(r * s * rng.uniform(0.9, 1.1) for r in base.canopy_radii_m),
+        canopy_radii_m=(rx, ry, rz),
         canopy_centre_m=(base.canopy_centre_m[0], base.canopy_centre_m[1], 0.55 + 0.1 * s),
         n_branches=int(rng.integers(7, 14)),
         n_leaves=int(rng.integers(*rnd.leaves_per_tree)),
@@ -278,9 +279,9 @@ class ViewScene:
         targets = self._choose_targets(views, rng)
         if forced_level is not None:
             centre = np.array([self.intrinsics.cx, self.intrinsics.cy])
-            in_view = [v for v in views if v.amodal is not None and v.amodal_px >= 400]
+            in_view = [(v, v.amodal) for v in views if v.amodal is not None and v.amodal_px >= 400]
             if in_view:
-                main = min(in_view, key=lambda v: float(np.linalg.norm(v.amodal.ellipse.centre - centre)))
+                main, _ = min(in_view, key=lambda va: float(np.linalg.norm(va[1].ellipse.centre - centre)))
                 targets[main.index] = forced_level
         if targets:
             views = self.controller.control(
