@@ -221,13 +221,13 @@ class ActiveControlBase:
         if u.cut_network:
             raise NetworkException("libfranka: UDP receive: Timeout")
         while u.frozen.is_set():
-            time.sleep(0.005)
+            time.sleep(0.005)  # frozen robot: no state until it thaws
             if u.cut_network:
                 raise NetworkException("libfranka: UDP receive: Timeout")
         self._next += 0.001
         delay = self._next - time.monotonic()
         if delay > 0:
-            time.sleep(delay)
+            time.sleep(delay)  # the 1 kHz control cycle of the simulated robot
         else:
             self._next = time.monotonic()  # late: the real unit does not queue missed ticks
         now = time.monotonic()
@@ -329,7 +329,7 @@ class Gripper:
         steps = max(1, int(dist / max(min(speed, self.SPEED), 1e-3) / 0.01))
         start = u.gripper_width
         for k in range(1, steps + 1):
-            time.sleep(0.01)
+            time.sleep(0.01)  # the simulated gripper moves in 10 ms steps
             u.gripper_width = start + (to - start) * k / steps
 
     def move(self, arg0: float, arg1: float) -> bool:

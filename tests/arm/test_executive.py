@@ -342,12 +342,12 @@ def test_after_a_freeze_the_live_stream_is_followed_and_the_stale_backlog_is_not
     for _ in range(5):  # live, 100 Hz
         t_ns += 10_000_000
         feed(t_ns)
-        _time.sleep(0.01)
+        _time.sleep(0.01)  # a live 100 Hz stream
     feed(1 << 62)  # one forged far-future state among real ones
     for _ in range(10):
         t_ns += 10_000_000
         feed(t_ns)
-        _time.sleep(0.01)
+        _time.sleep(0.01)  # a live 100 Hz stream
         assert backend.read_state(max_age_s=0.25).stamp_ns == t_ns
     assert Node.counters.drop_reasons["future_stamp"] == 1
     for _ in range(20):  # resumed from a freeze: the backlog arrives at once ...
@@ -365,7 +365,7 @@ def test_after_a_freeze_the_live_stream_is_followed_and_the_stale_backlog_is_not
         except NoRobotState as exc:
             assert "disagrees with the last one accepted" in str(exc)
             distrusted_after = distrusted_after or _time.monotonic() - t0
-        _time.sleep(0.01)
+        _time.sleep(0.01)  # a live 100 Hz stream: the times to distrust and confirm are measured
     assert distrusted_after is not None and distrusted_after < 0.15
     assert confirmed_after is not None and 0.3 <= confirmed_after < 0.6
     assert Node.counters.drop_reasons["clock_jump"] == 1
@@ -432,7 +432,7 @@ def test_a_command_at_rest_waits_one_deadman_for_a_fresh_state_after_a_pause():
         primitive.current_state()  # what the command met before
     threading.Timer(0.05, feed, args=(1_010_000_000,)).start()  # the stream resumes 50 ms later
     assert start_state().stamp_ns == 1_010_000_000
-    time.sleep(0.3)
+    time.sleep(0.3)  # no state for longer than the deadman: the thing under test
     with pytest.raises(NoRobotState, match="deadman"):  # no state comes: it fails, after one deadman
         start_state()
 
@@ -514,7 +514,7 @@ def test_a_command_after_a_freeze_waits_for_the_live_stream_before_planning(monk
             msg = joints.joint_state_msg(np.zeros(7), np.zeros(7), stamp[0], 0, "panda0", gripper_width_m=0.04)
             backend._on_state(types.SimpleNamespace(message=msg, key="harvest/panda0/arm/joint_state"))
             stamp[0] += 10_000_000
-            time.sleep(wall_dt_s)
+            time.sleep(wall_dt_s)  # the stream's pacing
 
     primitive = types.SimpleNamespace(backend=backend, deadman_s=0.25, _halt=lambda: None)
     current_state = HarvestPrimitive.current_state.__get__(primitive)
@@ -534,9 +534,9 @@ def test_a_command_after_a_freeze_waits_for_the_live_stream_before_planning(monk
     def bursts() -> None:
         while not stop.is_set():
             feed(20, 0.0)
-            time.sleep(0.005)
+            time.sleep(0.005)  # bursts 5 ms apart
 
-    time.sleep(0.3)
+    time.sleep(0.3)  # frozen longer than the deadman before the bursts
     burster = threading.Thread(target=bursts)
     burster.start()
     monkeypatch.setattr(primitive_mod, "BACKLOG_WAIT_S", 0.2)
@@ -547,6 +547,6 @@ def test_a_command_after_a_freeze_waits_for_the_live_stream_before_planning(monk
         stop.set()
         burster.join()
     # Silence after a burst: the newest state is live (a simulator resuming after a pause sends one, then more).
-    time.sleep(0.3)
+    time.sleep(0.3)  # silence longer than the deadman
     feed(1, 0.0)
     assert current_state().stamp_ns == stamp[0] - 10_000_000

@@ -164,7 +164,7 @@ def _move_with(prim, unit, error: str, after_s: float = 0.15):
 
     def trigger() -> None:
         _wait(lambda: backend._traj is not None, timeout=10.0)
-        time.sleep(after_s)
+        time.sleep(after_s)  # the fault injected this far into the motion
         unit.inject(error)
 
     threading.Thread(target=trigger, daemon=True).start()
@@ -226,7 +226,7 @@ def test_estop_holds_the_arm_within_a_control_period(franka) -> None:
     with pytest.raises(EStopped):
         prim.move_joints(prim.home_q + np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
     q_stop = np.array(unit.q)
-    time.sleep(0.3)
+    time.sleep(0.3)  # a window in which a resumed trajectory would move the arm
     np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
     assert float(np.max(np.abs(np.array(unit.q) - prim.home_q))) > 0.05  # it had moved and stopped midway
 
@@ -255,7 +255,7 @@ def test_the_robot_holds_when_the_service_loop_stops_beating(franka) -> None:
             prim.move_joints(prim.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
         assert time.monotonic() - t0 < 0.4 + backend.watchdog.period_s + 0.5
         q_stop = np.array(unit.q)
-        time.sleep(0.3)
+        time.sleep(0.3)  # a window in which a resumed trajectory would move the arm
         np.testing.assert_allclose(unit.q, q_stop, atol=0.02)  # held where it was
         assert float(np.max(np.abs(q_stop - prim.home_q))) > 0.05  # it had moved and stopped midway
         assert backend.watchdog_stops == 1
@@ -330,7 +330,7 @@ def test_service_publishes_joint_states_at_200hz(unit, router_endpoint, client_s
     try:
         _wait(lambda: len(got) >= 10, timeout=20.0)
         n0, t0 = len(got), time.monotonic()
-        time.sleep(1.0)
+        time.sleep(1.0)  # a measurement window for the state rate
         rate = (len(got) - n0) / (time.monotonic() - t0)
     finally:
         stop.set()
@@ -371,7 +371,7 @@ def test_the_robot_side_refuses_a_trajectory_beyond_the_fr3_limits(franka) -> No
     nan[5, 2] = float("nan")
     with pytest.raises(LimitViolation, match="non-finite"):
         backend.send_trajectory(traj(nan))
-    time.sleep(0.1)
+    time.sleep(0.1)  # a window in which a refused trajectory would move the arm
     np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
     assert backend._traj is None
 
@@ -399,7 +399,7 @@ def test_the_robot_side_checks_the_first_step_whatever_the_first_samples_time(fr
     with pytest.raises(LimitViolation, match="joint 1 accelerates at"):
         backend.send_trajectory(traj([0.01, 0.02], [q0 + 0.01 * np.r_[1.0, np.zeros(6)]] * 2))  # 1 rad/s in 10 ms
     assert first_step_violation(away, q0) is not None and first_step_violation(q0 + 1e-3, q0) is None
-    time.sleep(0.1)
+    time.sleep(0.1)  # a window in which a refused trajectory would move the arm
     np.testing.assert_allclose(unit.q, q0, atol=1e-6)  # nothing moved
     assert backend._traj is None and not backend.failures
 

@@ -40,7 +40,7 @@ class StuckMonitorBackend(ArmBackend):
     def wait_state(self, newer_than_ns: int, timeout_s: float) -> RobotState:
         if self.stick.is_set():
             self.release.wait(30.0)
-        time.sleep(0.01)
+        time.sleep(0.01)  # a state every 10 ms, as the robot sends them
         self.stamp_ns = max(self.stamp_ns, newer_than_ns) + 10_000_000
         return self._state()
 
@@ -72,7 +72,7 @@ def test_a_stuck_motion_monitor_reports_its_stall(kin):
     t = threading.Thread(target=move, daemon=True)
     t.start()
     wait_until(lambda: backend.sent, 10.0, "the trajectory sent")
-    time.sleep(0.05)
+    time.sleep(0.05)  # a window of states flowing: the stall stays below the deadman
     assert prim.monitor_stall_s() < prim.deadman_s  # states handled every 10 ms
     backend.stick.set()
     wait_until(lambda: prim.monitor_stall_s() > prim.deadman_s, 5.0, "the stall reported")

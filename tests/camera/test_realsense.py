@@ -14,6 +14,7 @@ from harvest_camera.errors import CameraError, DeviceNotFound, FrameTimeout
 rs = pytest.importorskip("pyrealsense2")
 
 from harvest_camera.realsense import RealSenseSource  # noqa: E402
+from tests.helpers import wait_until  # noqa: E402
 
 from .virtual_realsense import COEFFS, CX, CY, DEPTH_MM, FX, FY, H, VirtualRealSense, W  # noqa: E402
 
@@ -67,7 +68,8 @@ def test_depth_in_other_units_is_converted_to_mm() -> None:
 def test_newest_wins_when_the_reader_is_slow(vcam) -> None:
     with RealSenseSource(_cfg(queue_size=4), devices=vcam.devices) as src:
         src.read(2.0)
-        time.sleep(0.3)  # ~9 framesets arrive meanwhile
+        first = vcam.injected
+        wait_until(lambda: vcam.injected >= first + 9, 10.0, "9 framesets queued behind the slow reader")
         injected = vcam.injected
         cap = src.read(2.0)
         assert cap.device_frame >= injected - 3  # one of the newest, not the oldest still queued (~9 back)

@@ -54,7 +54,7 @@ def test_echo_health_hears_every_service_and_survives_a_closed_pipe(router_endpo
     def publish() -> None:
         while not done.is_set():
             pub.put(health_pb2.Health(service="localiser", state=health_pb2.HEALTH_OK))
-            time.sleep(0.1)
+            time.sleep(0.1)  # a 10 Hz publisher
 
     t = threading.Thread(target=publish, daemon=True)
     t.start()

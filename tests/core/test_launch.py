@@ -7,7 +7,7 @@ import pytest
 from harvest_core.errors import ConfigError
 from harvest_core.launch import Launcher, LaunchError, manifest_from_dict
 from tests.conftest import REPO
-from tests.helpers import free_port
+from tests.helpers import free_port, wait_until
 
 
 def _manifest(extra: dict | None = None, procs: list | None = None):
@@ -79,7 +79,6 @@ def _quick(name: str, code: int, **kw) -> dict:
 
 def test_exit_0_finishes_a_process_without_tearing_the_stack_down(tmp_path):
     """`harvest launch` stopped everything when one process exited 0 (a one-shot job)."""
-    import time
 
     m = manifest_from_dict(
         _manifest(
@@ -88,26 +87,30 @@ def test_exit_0_finishes_a_process_without_tearing_the_stack_down(tmp_path):
     )
     m.launch.restart_backoff_s = 0.0
     with Launcher(m) as launcher:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and launcher.restarts.get("daemon", 0) < 3:
+
+        def restarted_three_times() -> bool:
             launcher.check()
-            time.sleep(0.05)
+            return launcher.restarts.get("daemon", 0) >= 3
+
+        wait_until(restarted_three_times, 20.0, "three restarts of the daemon", poll=0.05)
         assert launcher.finished == {"job"}
         assert launcher.restarts["daemon"] >= 3  # restart = "always" restarts on exit 0 too, unbounded here
 
 
 def test_a_failing_process_without_restarts_fails_the_launch_after_it_started(tmp_path):
-    import time
 
     m = manifest_from_dict(
         _manifest({"log_dir": str(tmp_path)}, procs=[_quick("bad", 2, restart="on-failure", max_restarts=1)])
     )
     m.launch.restart_backoff_s = 0.0
     with Launcher(m) as launcher:
+
+        def checked() -> bool:
+            launcher.check()  # raises once the process has exited more often than it may restart
+            return False
+
         with pytest.raises(LaunchError, match="bad exited with status 2"):
-            for _ in range(400):
-                launcher.check()
-                time.sleep(0.05)
+            wait_until(checked, 20.0, "the launch to fail", poll=0.05)
         assert launcher.restarts["bad"] == 1
 
 
@@ -125,8 +128,6 @@ def test_host_subsets_and_an_external_router(tmp_path, router_endpoint):
 
 
 def test_child_output_is_rotated(tmp_path):
-    import time
-
     noisy = {"name": "noisy", "cmd": [sys.executable, "-c", "import sys\nfor i in range(3000): print('x' * 60, i)"],
              "connect": False, "service": "-"}  # fmt: skip
     m = manifest_from_dict(
@@ -134,7 +135,7 @@ def test_child_output_is_rotated(tmp_path):
     )
     with Launcher(m) as launcher:
         launcher.procs["noisy"].wait(20)
-        time.sleep(0.5)
+        wait_until(lambda: " 2999" in (tmp_path / "noisy.log").read_text(), 10.0, "the last line logged")
     logs = sorted(p.name for p in tmp_path.glob("noisy.log*"))
     assert logs == ["noisy.log", "noisy.log.1", "noisy.log.2"]
     assert all(p.stat().st_size <= 20000 + 100 for p in tmp_path.glob("noisy.log*"))

@@ -185,7 +185,7 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
                    if "hve" in line)  # fmt: skip
         _ip("-n", edge, "link", "set", dev, "down")
         cut_s = time.monotonic()
-        time.sleep(10.0)
+        time.sleep(10.0)  # the outage itself is the drill, not a wait for a condition
         before = masks_resolved()
         _ip("-n", edge, "link", "set", dev, "up")
         up_s = time.monotonic()

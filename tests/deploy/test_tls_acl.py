@@ -290,9 +290,13 @@ def test_each_subject_may_act_only_in_its_role_and_robot(certs):
         sessions["viewer"].liveliness().declare_subscriber(
             "harvest/panda0/alive/**", lambda s: seen.append(f"{s.kind}:{s.key_expr}")
         )
-        time.sleep(0.5)
+        probe = sessions["arm"].liveliness().declare_token("harvest/panda0/alive/arm")
+        wait_until(lambda: len(seen) >= 1, timeout=5, what="the viewer's liveliness subscription (the arm's token)")
+        probe.undeclare()
+        wait_until(lambda: len(seen) >= 2, timeout=5, what="the arm's token gone at the viewer")
+        seen.clear()
         forged = sessions["operator"].liveliness().declare_token("harvest/panda0/alive/arm")
-        time.sleep(1.0)
+        time.sleep(1.0)  # a bounded look for a token that must not come
         assert not seen, f"the operator's token for the arm reached the viewer: {seen}"
         real = sessions["arm"].liveliness().declare_token("harvest/panda0/alive/arm")
         wait_until(lambda: seen, timeout=5, what="the arm's own token")
@@ -454,7 +458,7 @@ def test_the_harvester_service_runs_under_its_role(certs, tmp_path):
         wait_until(lambda: len(progress) > n, timeout=10, what="progress at the viewer")  # every progress_period_s
         latest = decode(progress[-1], H.HarvesterProgress)
         assert latest.state == H.HARVESTER_STATE_IDLE
-        time.sleep(0.1)
+        time.sleep(0.1)  # a short look: the harvester stays up after the refusals
         assert proc.poll() is None, logged()
     finally:
         sub.undeclare()

@@ -66,7 +66,7 @@ class FakeArm:
             r.kind, r.failure = arm_pb2.RESULT_REFUSED, arm_pb2.FAILURE_ESTOP
         elif cmd.type == arm_pb2.ARM_COMMAND_HARVEST:
             self.hold.wait(30)
-            time.sleep(self.delay_s)
+            time.sleep(self.delay_s)  # how long the simulated motion takes
             p = cmd.target.centre_base_m
             f = min(self.fruits, key=lambda f: np.linalg.norm(np.subtract(f.centre, (p.x, p.y, p.z))))
             if self.mode == arm_pb2.ARM_MODE_ESTOPPED:
@@ -77,13 +77,13 @@ class FakeArm:
                 f.picked = True
             self.q = HOME_Q.copy()
         elif cmd.type in (arm_pb2.ARM_COMMAND_HOME, arm_pb2.ARM_COMMAND_MOVE_JOINTS) and self.move_failures:
-            time.sleep(self.delay_s)
+            time.sleep(self.delay_s)  # how long the simulated motion takes
             r.kind, r.failure = arm_pb2.RESULT_FAILED, self.move_failures.pop(0)
         elif cmd.type == arm_pb2.ARM_COMMAND_HOME:
-            time.sleep(self.delay_s)
+            time.sleep(self.delay_s)  # how long the simulated motion takes
             self.q = HOME_Q.copy()
         elif cmd.type == arm_pb2.ARM_COMMAND_MOVE_JOINTS:
-            time.sleep(self.delay_s)
+            time.sleep(self.delay_s)  # how long the simulated motion takes
             self.q = np.array(cmd.joint_position_rad)
         r.header.stamp_ns = time.time_ns()
         with self.lock:

@@ -85,7 +85,7 @@ def test_pause_mid_pick_lets_the_pick_finish_then_resume_continues(stack):
     final = wait_until(lambda: stack.final_of(pick.command_id), 120.0, "the pick in progress to end")
     assert ran_to_its_end(final), final  # finished, not halted by the pause
     t_final = time.monotonic()
-    time.sleep(QUIET_S)
+    time.sleep(QUIET_S)  # a bounded look for a command that must not come
     assert stack.commands_after(t_final) == [], sent_types(stack.commands_after(t_final))
     assert stack.latest().state == H.HARVESTER_STATE_PAUSED
     assert stack.control(H.HARVESTER_ACTION_RESUME).accepted
@@ -120,7 +120,7 @@ def test_an_arm_estop_faults_the_harvester_which_sends_nothing_until_reset_and_a
     stack.estop()
     fault = stack.wait_state(H.HARVESTER_STATE_FAULT, timeout=30.0)
     assert "e-stopped" in fault.reason
-    time.sleep(QUIET_S)
+    time.sleep(QUIET_S)  # a bounded look for a command that must not come
     assert stack.commands_after(t_estop) == [], sent_types(stack.commands_after(t_estop))
     refused = stack.control(H.HARVESTER_ACTION_START, mode=H.HARVEST_MODE_TREE)
     assert not refused.accepted and refused.refusal == H.CONTROL_REFUSAL_ARM_ESTOPPED, refused
@@ -154,13 +154,13 @@ def test_harvester_killed_mid_pick_the_arm_finishes_nothing_more_is_sent_restart
     t_kill = time.monotonic()
     final = wait_until(lambda: stack.final_of(pick.command_id), 120.0, "the pick in progress to end")
     assert ran_to_its_end(final), final  # the arm finished its primitive by itself
-    time.sleep(QUIET_S)
+    time.sleep(QUIET_S)  # a bounded look for a command that must not come
     assert stack.commands_after(t_kill) == []
     n_progress = len(stack.progress)
     stack.spawn_harvester()
     p = wait_until(lambda: len(stack.progress) > n_progress and stack.latest(), 30.0, "progress of the restart")
     assert p.state == H.HARVESTER_STATE_IDLE and p.run_id == 0
-    time.sleep(QUIET_S)
+    time.sleep(QUIET_S)  # a bounded look for a command that must not come
     assert stack.commands_after(t_kill) == [], "the restarted harvester resumed by itself"
 
 

@@ -42,7 +42,7 @@ def _put(session, key: str, payload: bytes, message_type, own_encoding: bool) ->
     if key.endswith(RATE_LIMITED):
         time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))  # room for the link to batch two puts
     elif key.endswith("/arm/estop"):  # limited too, far above an operator's rate
-        time.sleep(4.0 / ESTOP_RATE_LIMIT_HZ)
+        time.sleep(4.0 / ESTOP_RATE_LIMIT_HZ)  # under the router's e-stop rate limit
 
 
 # (service, robot, stream, camera): every key a service subscribes to
@@ -155,7 +155,7 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
         )
     latencies_ms = []
     try:
-        time.sleep(1.0)  # the flood is on (its process started, connected and sending)
+        time.sleep(1.0)  # the flood in full swing (started, connected, sending) and the subscriptions settled
         for k in range(5):
             t0 = time.perf_counter()
             estops.put(arm_pb2.ArmCommand(command_id=first_id + k, type=arm_pb2.ARM_COMMAND_ESTOP))
@@ -164,7 +164,7 @@ def _estop_latencies_ms(stack, estop_stream: str | None, first_id: int) -> tuple
             reset = clock.stamp(arm_pb2.ArmCommand(command_id=first_id + 100 + k, type=arm_pb2.ARM_COMMAND_RESET))
             reset.header.stamp_ns = max(reset.header.stamp_ns, ack_stamp[0])
             resets.put(reset)
-            time.sleep(0.2)
+            time.sleep(0.2)  # rounds spaced out, under the router's rate limits
         sent = int(flood.communicate(timeout=30)[0].strip() or 0) if flood is not None else 0
     finally:
         if flood is not None and flood.poll() is None:
@@ -264,7 +264,6 @@ def test_forged_stamps_neither_move_nor_blind_the_arm(stack):
     st = stream("arm_state")
     states = TypedSubscriber(stack.session, st.key(ROBOT), arm_pb2.ArmState, st.delivery)
     try:
-        time.sleep(0.5)
         fresh = wait_until(lambda: states.recv(timeout=1.0), 5.0, "an arm state")
         assert fresh.message.mode == arm_pb2.ARM_MODE_IDLE, fresh.message  # not FAULT: the real states still count
         assert fresh.message.header.stamp_ns > stamp  # on the real clock, not the forged one
@@ -410,8 +409,11 @@ def test_a_final_result_published_while_the_client_was_away_is_recovered(stack):
     from harvest_bringup.experiment import HarvestExperiment
 
     cmd = arm_pb2.ArmCommand(command_id=777, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS, joint_position_rad=[0.0] * 6)
-    _put(stack.session, stream("arm_command").key(ROBOT), cmd.SerializeToString(), arm_pb2.ArmCommand, True)
-    time.sleep(0.5)  # published and gone: nobody subscribed to arm/result
+    ck = stream("arm_command").key(ROBOT)
+    before = stack.counters("arm", ck)
+    _put(stack.session, ck, cmd.SerializeToString(), arm_pb2.ArmCommand, True)
+    # refused and its result published while nobody subscribed to arm/result
+    wait_until(lambda: stack.counters("arm", ck).received > before.received, 10.0, "the command at the arm")
     client = HarvestExperiment(stack.session, ROBOT)
     try:
         r = wait_until(lambda: client.final_result(777), 10.0, "the final result by query")

@@ -118,7 +118,7 @@ def test_a_gripper_command_and_a_reset_during_a_trajectory_are_refused(stack):
         r = replies.recv()  # the first reply: the router's limit may hold back the query's end (a timeout later)
         assert r.ok is None, "a reset during the trajectory was accepted"
         errors.append(r.err.payload.to_string())
-        time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))
+        time.sleep(max(0.02, 4.0 / COMMAND_RATE_LIMIT_HZ))  # under the router's command rate limit
     refusals = [e for e in errors if "a trajectory is running" in e]
     assert len(refusals) >= 8, errors  # a paced query may still meet the router's limit (a "Timeout" reply)
     wait_until(lambda: _more(_drops(stack, gk), before_g, "during_trajectory"), 10.0, "the gripper command refused")

@@ -122,12 +122,12 @@ def test_the_robot_stops_when_its_commander_dies_mid_motion(client_session, sim_
 
     sim, arm = sim_and_arm
     fruit, results, states, pub = _start_pick(client_session, 2)
-    time.sleep(0.3)
+    time.sleep(0.3)  # the kill lands 0.3 s into the approach: the thing under test
     arm.send_signal(signal.SIGKILL)
     arm.wait(timeout=10)
     time.sleep(1.0)  # the liveliness token goes within milliseconds; the servos settle
     first = last = states.recv(timeout=5.0)
-    time.sleep(1.0)
+    time.sleep(1.0)  # a measurement window: the robot must not move
     while (newer := states.recv(timeout=0.0)) is not None:
         last = newer
     assert first is not None and last is not None
@@ -160,14 +160,14 @@ def test_the_robot_stops_when_its_commander_freezes_mid_motion(client_session, s
 
     sim, arm = sim_and_arm
     fruit, results, states, pub = _start_pick(client_session, 3)
-    time.sleep(0.3)
+    time.sleep(0.3)  # the freeze lands 0.3 s into the approach: the thing under test
     arm.send_signal(signal.SIGSTOP)
     try:
         watchdog_s = 0.5  # SimConfig.commander_watchdog_s
-        time.sleep(watchdog_s + 1.0)
+        time.sleep(watchdog_s + 1.0)  # frozen past the watchdog: the thing under test
         assert is_alive(client_session, "loop", "arm"), "the frozen service's token should still be up"
         first = last = states.recv(timeout=5.0)
-        time.sleep(1.0)
+        time.sleep(1.0)  # a measurement window: the robot must not move
         while (newer := states.recv(timeout=0.0)) is not None:
             last = newer
         assert first is not None and last is not None

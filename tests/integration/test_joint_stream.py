@@ -61,7 +61,7 @@ def scheduling_latency(window_s: float, period_s: float = CONTROL_PERIOD_S) -> f
     end = time.monotonic() + window_s
     while time.monotonic() < end:
         t0 = time.monotonic()
-        time.sleep(period_s)
+        time.sleep(period_s)  # the sleep's overrun is what is measured
         worst = max(worst, time.monotonic() - t0 - period_s)
     return worst
 

@@ -80,7 +80,7 @@ def test_perception_killed_mid_pick(router_endpoint, client_session, tmp_path):
         assert first.kind in (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED), first
         # with perception gone the last targets age past their TTL: a new pick is refused, not run on them
         while time.monotonic() - killed < 3.0:
-            time.sleep(0.1)
+            time.sleep(0.1)  # until the targets are older than their TTL
         commands.put(
             robot_stamped(client_session, ROBOT, arm_pb2.ArmCommand(command_id=2, type=arm_pb2.ARM_COMMAND_HARVEST))
         )

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import pytest
 from harvest.v1 import perception_pb2
 from harvest_core.keys import alive_key, config_key, stream
 from harvest_core.masks import encode_mask
+from tests.helpers import wait_alive, wait_until
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -87,13 +87,8 @@ def test_perception_service_in_oracle_mode_republishes_ground_truth(router_endpo
     got = TypedSubscriber(client_session, ms.key("orc"), ms.message, ms.delivery)
     pub = TypedPublisher(client_session, gt.key("orc"), gt.message, gt.delivery)
     try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            if any(
-                r.ok is not None for r in client_session.liveliness().get(alive_key("orc", "perception"), timeout=0.5)
-            ):
-                break
-        time.sleep(0.3)
+        wait_alive(client_session, "orc", "perception", 20.0)
+        wait_until(pub.matching, 20.0, "perception subscribed to the truth masks")
         for seq in range(3):
             pub.put(truth_message(seq))
         seen = [got.recv(timeout=10.0) for _ in range(3)]

@@ -66,7 +66,7 @@ def test_round_trip_byte_equal_in_order_with_timing(router, procs, tmp_path):
             pubs[key].put_bytes(data)
             sent.append((key, data))
             time.sleep(0.004)  # messages of one frame arrive apart, as from separate services
-        time.sleep(gaps[i % len(gaps)])
+        time.sleep(gaps[i % len(gaps)])  # gaps between frames, as from a live stack
     wait_until(lambda: processed(router.session, MASKS) == 30, what="the recorder to write every mask message")
     assert rec.terminate() == 0, rec.stderr()
     summary = _summary(rec)

@@ -16,6 +16,7 @@ import pytest
 
 from harvest.v1 import arm_pb2
 from harvest_core.robot import ARM_JOINTS
+from tests.helpers import wait_until
 
 from .conftest import ROBOT
 
@@ -151,13 +152,14 @@ def test_deadman_when_the_robot_stops_answering(arm, franky) -> None:
         assert took < 1.0 + 4.0, f"the deadman took {took:.2f} s"
     finally:
         franky.signal(signal.SIGCONT)
-    deadline = time.monotonic() + 60.0
-    while True:  # a command right after the robot answers again may find it still recovering: the next works
-        r = arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME))
-        if r.kind == arm_pb2.RESULT_SUCCEEDED or time.monotonic() > deadline:
-            break
-        time.sleep(0.5)
-    _succeeded(r)
+    tries = []
+
+    def home_succeeds():  # a command right after the robot answers again may find it still recovering: the next works
+        tries.append(arm.wait_result(arm.command(arm_pb2.ARM_COMMAND_HOME)))
+        return tries[-1].kind == arm_pb2.RESULT_SUCCEEDED
+
+    wait_until(home_succeeds, 60.0, "a HOME that succeeds once the robot answers again", poll=0.5)
+    _succeeded(tries[-1])
 
 
 def test_a_frozen_commander_does_not_play_on(arm) -> None:
