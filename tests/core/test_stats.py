@@ -28,13 +28,10 @@ def test_arrivals_cost_o1_per_message_with_a_full_window(monkeypatch: pytest.Mon
     for _ in range(5000):  # 1 kHz for the whole window
         c.on_received()
         clock.t += 1e-3
-    n = 20000  # every further message expires the oldest: a rebuilt list would copy ~5000 entries each time
-    start = time.perf_counter()
+    n = 20000  # every further message expires the oldest (its cost per message: benchmarks/bench_bounds.py)
     for _ in range(n):
         c.on_received()
         clock.t += 1e-3
-    per_message_us = (time.perf_counter() - start) / n * 1e6
-    assert per_message_us < 15.0, f"{per_message_us:.1f} us per message"
     assert 5000 <= len(c._arrivals) <= 5001  # the window's arrivals, no more
     assert c.rate_hz() == pytest.approx(1000.0, rel=1e-3)
     assert c.received == 25000

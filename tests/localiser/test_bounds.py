@@ -3,8 +3,6 @@ and camera checks before the cache, the flood of another size on the camera's ow
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -48,21 +46,26 @@ def bomb(n: int, seq: int = 7, stamp_ns: int = STAMP) -> perception_pb2.Instance
     return msg
 
 
-def test_more_instances_than_max_instances_are_refused_whole_before_any_mask_decodes(kinematics) -> None:
-    """The attack: one InstanceMasks of 200 000 valid 20 x 20 masks blocked the loop for about 8 minutes."""
+def test_more_instances_than_max_instances_are_refused_whole_before_any_mask_decodes(kinematics, monkeypatch) -> None:
+    """The attack: one InstanceMasks of 200 000 valid 20 x 20 masks blocked the loop for about 8 minutes. (How
+    long the refusal takes, against the size of the message: benchmarks/bench_bounds.py.)"""
+    from harvest_localiser import localise
+
+    decoded = []
+    real_decode = localise.decode_crop
+    monkeypatch.setattr(localise, "decode_crop", lambda m: decoded.append(m) or real_decode(m))
     p = LocaliserPipeline(LocaliserConfig(max_instances=300), kinematics)
     s = sphere_scene()
     p.add_frame(frame_msg(s.depth_mm))
     feed_joints(p)
     big = bomb(200_000)
-    t0 = time.perf_counter()
     [out] = p.submit(big, now=0.0)
-    elapsed = time.perf_counter() - t0
     assert out.dropped == TOO_MANY_INSTANCES and out.rejects == {TOO_MANY_INSTANCES: 1}  # once, for the message
     assert out.message is None and p.pending == 0
-    assert elapsed < 0.1, f"refusing took {elapsed:.3f} s"
+    assert decoded == []  # not one mask of the bomb was decoded
     [out] = p.submit(bomb(300), now=0.0)  # at the bound: localised, each instance for its own reason
     assert out.dropped is None and sum(out.rejects.values()) == 300 and TOO_MANY_INSTANCES not in out.rejects
+    assert decoded  # the masks under the bound are decoded: what counts decodes sees them
     [out] = p.submit(masks_msg([s.amodal]), now=0.0)  # the real masks after it go on
     assert len(out.message.targets) == 1
 
