@@ -54,3 +54,16 @@ def spawn(*args: str, **kw) -> subprocess.Popen:
     kw = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **kw}
     env = {**subprocess_env(), **kw.pop("env", {})}  # extra variables on top of the test environment
     return subprocess.Popen(list(args), env=env, text=True, **kw)
+
+
+# Every test under these folders starts real processes over Zenoh: `integration`, marked or not, so that a new file
+# there never lands in the fast tier (`make check` runs -m "not slow and not integration").
+_INTEGRATION_DIRS = ("hostile", "integration")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    tests = REPO / "tests"
+    for item in items:
+        parts = item.path.relative_to(tests).parts if item.path.is_relative_to(tests) else ()
+        if parts and parts[0] in _INTEGRATION_DIRS and item.get_closest_marker("integration") is None:
+            item.add_marker(pytest.mark.integration)
