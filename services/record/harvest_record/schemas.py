@@ -13,12 +13,16 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from harvest_core.keys import STREAMS, Stream
 from harvest_core.pubsub import ENCODING_PREFIX
 
+_FDS: dict[str, bytes] = {}  # by full message name (a message class is not Hashable to the type checker)
 
-@functools.cache
+
 def file_descriptor_set(message_type: type[Message]) -> bytes:
     """The serialized ``FileDescriptorSet`` of ``message_type`` with all its dependencies (MCAP schema data)."""
-    fds: FileDescriptorSet = build_file_descriptor_set(message_type)
-    return fds.SerializeToString()
+    name = message_type.DESCRIPTOR.full_name
+    if name not in _FDS:
+        fds: FileDescriptorSet = build_file_descriptor_set(message_type)
+        _FDS[name] = fds.SerializeToString()
+    return _FDS[name]
 
 
 @functools.cache

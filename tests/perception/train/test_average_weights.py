@@ -34,6 +34,7 @@ def _weights(path: Path) -> dict:
     return {k: v.float() for k, v in m.state_dict().items() if v.is_floating_point()}
 
 
+@pytest.mark.slow  # trains two checkpoints (about 8 s)
 def test_interpolation_lies_between_the_two_checkpoints(tmp_path):
     out = tmp_path / "mid.pt"
     b_pt = _perturbed(A, tmp_path / "b.pt")
