@@ -50,7 +50,7 @@ def register_demo(sub: argparse._SubParsersAction) -> None:
 
     from .trial_config import DemoConfig
 
-    set_default_manifest(files("harvest_bringup") / DEFAULT_MANIFEST)  # what `harvest logs` shows by default
+    set_default_manifest(str(files("harvest_bringup") / DEFAULT_MANIFEST))  # what `harvest logs` shows by default
 
     p = sub.add_parser(
         "demo",

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from harvest.v1 import perception_pb2
 from harvest_core.errors import DecodeError
 from harvest_core.frames import decode_depth
 from harvest_core.stats import StreamCounters
@@ -53,7 +54,7 @@ class FrameProcessor:
         *,
         robot_id: str,
         camera_id: str,
-        codec: int,
+        codec: perception_pb2.MaskCodec,
         sizer: InputSizer | None = None,
         info: MutableMapping[str, str] | None = None,
         warn: Callable[..., None] | None = None,

@@ -43,6 +43,7 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
     path = cfg.model_path
     if not path.is_file():
         raise ConfigError("model", model_not_found(cfg.model))
+    model: SegmentationModel | OpenVINOModel
     if cfg.backend == "openvino":
         from .errors import ModelLoadError
         from .model import OpenVINOModel
