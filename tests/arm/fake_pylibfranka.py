@@ -171,6 +171,7 @@ class ControlUnit:
         self.max_late_s = 0.5  # a reply later than this after the last state: communication violation
         self.recoveries = 0
         self.user_stop_held = False  # while True, recovery fails (the button is still pressed)
+        self.q_min, self.q_max, self.dq_max = Q_MIN, Q_MAX, DQ_MAX  # the robot model's (fake_panda_py: a FER's)
         self.gripper_width = 0.08
         self.object_width: float | None = 0.07  # what the fingers close on (None: nothing between them)
         self._lock = threading.Lock()
@@ -250,9 +251,9 @@ class ActiveControlBase:
         q = command.q
         dt = self._period  # the command is for the state just read: a late tick covers more time
         for j in range(7):
-            if not Q_MIN[j] <= q[j] <= Q_MAX[j]:
+            if not u.q_min[j] <= q[j] <= u.q_max[j]:
                 u.reflex("joint_motion_generator_position_limits_violation")
-            if abs(q[j] - u.q[j]) > DQ_MAX[j] * dt * 1.05:
+            if abs(q[j] - u.q[j]) > u.dq_max[j] * dt * 1.05:
                 u.reflex("joint_motion_generator_velocity_limits_violation")
         with u._lock:
             u.dq = [(a - b) / dt for a, b in zip(q, u.q, strict=True)]

@@ -9,7 +9,8 @@ from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, N_JOINTS, PAPER_RPY_RAD, ROBOT_MODELS
 
-BACKENDS = ("sim", "franka")
+BACKENDS = ("sim", "franka", "panda")
+ROBOT_OF_BACKEND = {"franka": "fr3", "panda": "panda"}  # the one robot model each libfranka backend drives
 GRIPPERS = ("backend", "serial")
 BUSY_POLICIES = ("queue", "refuse")
 
@@ -38,12 +39,12 @@ def _fraction(name: str, value: float) -> None:
 class ArmConfig(ServiceConfig):
     """Everything the harvest primitive and its safety layer need. Lengths in metres, angles in radians."""
 
-    backend: str = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
+    backend: str = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka, FR3) | "panda" (panda-python, FER)
     # Whose published limits the arm plans within and the robot side checks (harvest_core.robot.ROBOT_MODELS):
     # "panda" (the paper's FER) | "fr3" (Franka Research 3: the only robot the pinned pylibfranka drives);
-    # empty: the backend's robot ("fr3" for backend = "franka", else the simulator's "panda").
+    # empty: the backend's robot ("fr3" for backend = "franka", "panda" for "panda", else the simulator's "panda").
     robot_model: str = ""
-    franka_ip: str = ""  # robot address for backend = "franka"
+    franka_ip: str = ""  # robot address for backend = "franka" | "panda"
     # libfranka's RealtimeConfig: kEnforce (true) refuses to start without real-time scheduling, as a robot PC
     # must run; false (kIgnore) only against a simulator serving libfranka's protocol (franky-sim).
     franka_realtime: bool = True
@@ -125,14 +126,14 @@ class ArmConfig(ServiceConfig):
     @property
     def model(self) -> str:
         """The robot model the arm plans for: ``robot_model``, else the backend's ("fr3" for franka)."""
-        return self.robot_model or ("fr3" if self.backend == "franka" else "panda")
+        return self.robot_model or ROBOT_OF_BACKEND.get(self.backend, "panda")
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.backend not in BACKENDS:
             raise ConfigError("backend", f"'{self.backend}' is not one of {', '.join(BACKENDS)}")
-        if self.backend == "franka" and not self.franka_ip:
-            raise ConfigError("franka_ip", "required when backend = 'franka'")
+        if self.backend in ROBOT_OF_BACKEND and not self.franka_ip:
+            raise ConfigError("franka_ip", f"required when backend = '{self.backend}'")
         # left as given (empty: the backend's robot), so a written-out config still follows its backend
         if self.robot_model and self.robot_model not in ROBOT_MODELS:
             raise ConfigError("robot_model", f"'{self.robot_model}' is not one of {', '.join(ROBOT_MODELS)}")
@@ -140,6 +141,11 @@ class ArmConfig(ServiceConfig):
             # pylibfranka 0.21 connects to an FR3 only (a FER needs libfranka < 0.10); the Panda's limits would
             # plan outside the FR3's joint ranges (its joint 1 ends at +-2.7437 rad, the Panda's at +-2.8973)
             raise ConfigError("robot_model", "backend = 'franka' drives a Franka Research 3: set robot_model = 'fr3'")
+        if self.backend == "panda" and self.model != "panda":
+            # panda-python's libfranka 0.9 connects to a FER only (an FR3 image needs libfranka >= 0.10)
+            raise ConfigError(
+                "robot_model", "backend = 'panda' drives the FER Panda (libfranka 0.9): set robot_model = 'panda'"
+            )
         if not 1e-4 <= self.control_period_s <= 0.1:
             raise ConfigError("control_period_s", f"{self.control_period_s} must be in [1e-4, 0.1] s")
         if self.home_q_rad:

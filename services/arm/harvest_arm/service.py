@@ -51,8 +51,9 @@ def make_backend(cfg: ArmConfig, node: ServiceNode):
 
         return ZenohSimBackend(node)
     from harvest_arm.backends.franka import FrankaBackend
+    from harvest_arm.backends.panda import PandaBackend
 
-    return FrankaBackend(
+    return (PandaBackend if cfg.backend == "panda" else FrankaBackend)(
         cfg.franka_ip,
         use_hand=cfg.gripper == "backend",
         realtime=cfg.franka_realtime,

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from harvest_arm.backends.base import ArmBackend, RobotState
-from harvest_arm.backends.franka_errors import franka_error
+from harvest_arm.backends.franka_errors import franka_error, is_network_error
 from harvest_arm.errors import Aborted, ArmError, BackendError, LimitViolation, NoRobotState
 from harvest_arm.planning import SampledTrajectory
 from harvest_core.heartbeat import HeartbeatWatchdog
@@ -164,10 +164,10 @@ CONNECT_FIXES = (
 )
 
 
-def connect_error(robot_ip: str, exc: BaseException) -> BackendError:
-    """The start-up failure with libfranka's reason and what fixes it."""
+def connect_error(robot_ip: str, exc: BaseException, fixes=CONNECT_FIXES) -> BackendError:
+    """The start-up failure with libfranka's reason and what fixes it (``fixes``: the backend's table)."""
     text = f"{type(exc).__name__}: {exc}"
-    fix = next(f for key, f in CONNECT_FIXES if key in text or key in type(exc).__name__)
+    fix = next(f for key, f in fixes if key in text or key in type(exc).__name__)
     return BackendError(f"cannot connect to the Franka at {robot_ip}: {text} -- fix: {fix}")
 
 
@@ -180,14 +180,14 @@ COLLISION_FORCE_N = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
 HAND_REPLY_TIMEOUT_S = 60.0  # a Franka Hand command's reply (a move of the whole 80 mm at 5 mm/s is 16 s)
 
 
-def _hand_server(robot_ip: str, conn) -> None:
+def _hand_server(robot_ip: str, conn, module: str = "pylibfranka") -> None:
     """The Franka Hand in its own process. pylibfranka's Gripper calls block for the whole finger motion holding
     the GIL: in the arm's process a grasp stopped the 1 kHz loop for its whole duration (0.8 s against franky-sim,
     a communication reflex on a robot). Replies ("ok", width, is_grasped, max_width, success) or ("error", text)."""
     try:
-        import pylibfranka
+        import importlib
 
-        hand = pylibfranka.Gripper(robot_ip)
+        hand = importlib.import_module(module).Gripper(robot_ip)
         gs = hand.read_once()
         conn.send(("ok", float(gs.width), bool(gs.is_grasped), float(gs.max_width), True))
     except Exception as exc:
@@ -211,10 +211,10 @@ def _hand_server(robot_ip: str, conn) -> None:
 class HandProcess:
     """The Franka Hand behind :func:`_hand_server` in a child process (spawned: no inherited threads)."""
 
-    def __init__(self, robot_ip: str) -> None:
+    def __init__(self, robot_ip: str, module: str = "pylibfranka") -> None:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_hand_server, args=(robot_ip, child), name="franka-hand", daemon=True)
+        self._proc = ctx.Process(target=_hand_server, args=(robot_ip, child, module), name="franka-hand", daemon=True)
         self._proc.start()
         child.close()
         self._lock = threading.Lock()
@@ -256,6 +256,8 @@ class FrankaBackend(ArmBackend):
     publishes_joint_state = True  # the service relays read_state() as arm/joint_state
     # The Franka Hand in a child process (HandProcess); in this process only for the pylibfranka stand-in.
     hand_in_process = False
+    library = "pylibfranka"  # the module whose Robot and Gripper this backend drives
+    connect_fixes = CONNECT_FIXES
 
     def __init__(
         self,
@@ -312,8 +314,11 @@ class FrankaBackend(ArmBackend):
         self.error: str = ""
 
     # ---- connection ----------------------------------------------------------------------------------
+    def _load_library(self):
+        return _module()
+
     def connect(self) -> None:
-        plf = _module()
+        plf = self._load_library()
         self._plf = plf
         cfg = plf.RealtimeConfig.kEnforce if self.realtime else plf.RealtimeConfig.kIgnore
         try:
@@ -327,11 +332,11 @@ class FrankaBackend(ArmBackend):
                 self._width, self._grasped = float(gs.width), bool(gs.is_grasped)
                 self._max_width = float(gs.max_width) or self._max_width
             elif self.use_hand:
-                self.hand = HandProcess(self.robot_ip)
+                self.hand = HandProcess(self.robot_ip, self.library)
                 width, grasped, max_width, _ = self.hand.call(timeout_s=30.0)  # its start and first state
                 self._width, self._grasped, self._max_width = width, grasped, max_width or self._max_width
         except Exception as exc:
-            raise connect_error(self.robot_ip, exc) from exc
+            raise connect_error(self.robot_ip, exc, self.connect_fixes) from exc
         if sys.getswitchinterval() > SWITCH_INTERVAL_S:  # process-wide: the 1 kHz loop's GIL latency
             sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._running.set()
@@ -379,47 +384,55 @@ class FrankaBackend(ArmBackend):
         """libfranka's 1 kHz loop; returns on disconnect, raises what libfranka raises."""
         plf = self._plf
         ctrl = self.robot.start_joint_position_control(plf.ControllerMode.JointImpedance)
-        self._controlling = True
-        t = 0.0
-        first = True
-        self._last_read_s = None
-        wall0 = time.monotonic()
-        t_prev = wall0
+        self._start_cycles()
         while self._running.is_set():
             state, period = ctrl.readOnce()
             t_read = time.monotonic()
-            dt = period.to_sec()
-            # the gap on the PC's clock too: after this process was stopped, libfranka may hand out the states
-            # queued meanwhile one period apart
-            gap, t_prev = max(dt, t_read - t_prev), t_read
-            lag = (t_read - wall0) - (t + dt)
-            if lag > CLOCK_MAX_LAG_S:
-                wall0, lag = t_read - (t + dt), 0.0
-            catch_up = min(max(lag - CLOCK_DEADBAND_S, 0.0) * CLOCK_GAIN, CLOCK_MAX_RATE * dt)
-            t += dt + catch_up
-            self.clock_catch_up_s += catch_up
-            q = self._publish(state)
-            self._time_cycle(t_read, dt, float(getattr(state, "control_command_success_rate", 1.0)))
-            with self._lock:
-                if first or self._hold is None:
-                    self._hold, first = q, False
-                if self._traj is not None and gap > self.stall_s:  # first: this process itself stalled
-                    self._stall_stop(q, gap)
-                if self._traj is not None and (why := self._watchdog.check()) is not None:
-                    self._watchdog_stop(q, why)
-                if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
-                    if (why := first_step_violation(self._traj.positions[0], self._q_cmd, self.limits)) is not None:
-                        self._refuse_start(why)
-                if self._traj is not None:
-                    if self._traj_t0 is None:
-                        self._traj_t0 = t
-                    q_cmd = self._traj.sample(t - self._traj_t0)
-                else:
-                    q_cmd = self._hold
-                self._q_cmd = np.asarray(q_cmd, dtype=float)
-            ctrl.writeOnce(plf.JointPositions(self._q_cmd.tolist()))
+            ctrl.writeOnce(plf.JointPositions(self._cycle(state, period.to_sec(), t_read).tolist()))
             if (pause := t_read + YIELD_UNTIL_S - time.monotonic()) > 0:
                 time.sleep(pause)  # the GIL to the other threads until the next state is near
+
+    def _start_cycles(self) -> None:
+        """Before the first cycle of a control loop: the trajectory clock from zero, hold the first state."""
+        self._controlling = True
+        self._t, self._first = 0.0, True
+        self._last_read_s = None
+        self._wall0 = self._t_prev = time.monotonic()
+
+    def _cycle(self, state, dt: float, t_read: float) -> np.ndarray:
+        """One 1 kHz cycle: ``state`` arrived at ``t_read`` (monotonic), ``dt`` after the previous one on the
+        robot's clock; the joint positions to command now (the same for every libfranka API generation)."""
+        # the gap on the PC's clock too: after this process was stopped, libfranka may hand out the states
+        # queued meanwhile one period apart
+        gap, self._t_prev = max(dt, t_read - self._t_prev), t_read
+        t = self._t
+        lag = (t_read - self._wall0) - (t + dt)
+        if lag > CLOCK_MAX_LAG_S:
+            self._wall0, lag = t_read - (t + dt), 0.0
+        catch_up = min(max(lag - CLOCK_DEADBAND_S, 0.0) * CLOCK_GAIN, CLOCK_MAX_RATE * dt)
+        t += dt + catch_up
+        self._t = t
+        self.clock_catch_up_s += catch_up
+        q = self._publish(state)
+        self._time_cycle(t_read, dt, float(getattr(state, "control_command_success_rate", 1.0)))
+        with self._lock:
+            if self._first or self._hold is None:
+                self._hold, self._first = q, False
+            if self._traj is not None and gap > self.stall_s:  # first: this process itself stalled
+                self._stall_stop(q, gap)
+            if self._traj is not None and (why := self._watchdog.check()) is not None:
+                self._watchdog_stop(q, why)
+            if self._traj is not None and self._traj_t0 is None and self._q_cmd is not None:
+                if (why := first_step_violation(self._traj.positions[0], self._q_cmd, self.limits)) is not None:
+                    self._refuse_start(why)
+            if self._traj is not None:
+                if self._traj_t0 is None:
+                    self._traj_t0 = t
+                q_cmd = self._traj.sample(t - self._traj_t0)
+            else:
+                q_cmd = self._hold
+            self._q_cmd = np.asarray(q_cmd, dtype=float)
+            return self._q_cmd
 
     def _time_cycle(self, now: float, robot_period_s: float, success_rate: float) -> None:
         if self._last_read_s is not None:
@@ -495,7 +508,7 @@ class FrankaBackend(ArmBackend):
     def _fail(self, exc: BaseException) -> None:
         state = None
         try:  # the state says which reflex; after a network error a read would only wait (GIL held) for nothing
-            if type(exc).__name__ != "NetworkException":
+            if not is_network_error(exc):
                 state = self.robot.read_once()
         except Exception:  # the connection may be gone too
             pass

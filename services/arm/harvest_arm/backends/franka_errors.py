@@ -4,7 +4,8 @@
 | libfranka                                                        | ArmError (FailureReason)              |
 |------------------------------------------------------------------|---------------------------------------|
 | robot mode UserStopped (the user stop / external activation device)| EStopped (FAILURE_ESTOP)            |
-| NetworkException, communication_constraints_violation            | NoRobotState (FAILURE_NO_ROBOT_STATE) |
+| NetworkException (libfranka 0.9 in panda-python: a RuntimeError | NoRobotState (FAILURE_NO_ROBOT_STATE) |
+| with libfranka's network text), communication_constraints_violation |                                    |
 | joint_reflex, cartesian_reflex, force_control_safety_violation,  | Aborted (FAILURE_ABORTED), "collision |
 | instability_detected                                             | reflex" in the detail                 |
 | position / velocity / power / torque limits, self-collision,     | LimitViolation (FAILURE_LIMITS)       |
@@ -54,6 +55,14 @@ LIMITS = (
     "start_elbow_sign_inconsistent",
 )
 KNOWN = COMMUNICATION + COLLISION + LIMITS
+# panda-python (libfranka 0.9.2) raises every libfranka exception as a RuntimeError; its network failures say so
+# in libfranka's text ("libfranka: UDP receive: Timeout", "libfranka: server closed connection", ...).
+NETWORK_TEXT = re.compile(r"UDP receive|TCP receive|Connection timeout|closed connection|connection closed", re.I)
+
+
+def is_network_error(exc: BaseException | None) -> bool:
+    """Whether libfranka lost the connection (pylibfranka's NetworkException, or its text)."""
+    return exc is not None and (type(exc).__name__ == "NetworkException" or bool(NETWORK_TEXT.search(str(exc))))
 
 
 def active_errors(errors) -> list[str]:
@@ -71,7 +80,8 @@ def franka_error(exc: BaseException | None, state=None) -> ArmError:
             r"[a-z_]+_(?:violation|reflex|discontinuity|invalid|detected|inconsistent|direction)", str(exc or "")
         )
     )
-    mode = getattr(getattr(state, "robot_mode", None), "name", "")
+    # pylibfranka names the modes UserStopped, ...; libfranka 0.9's binding (panda-python) kUserStopped, ...
+    mode = str(getattr(getattr(state, "robot_mode", None), "name", "")).removeprefix("k")
     if state is not None:
         names |= set(active_errors(getattr(state, "last_motion_errors", None)))
         names |= set(active_errors(getattr(state, "current_errors", None)))
@@ -79,7 +89,7 @@ def franka_error(exc: BaseException | None, state=None) -> ArmError:
     detail = f"{text}" + (f" [{flags}]" if flags and flags not in text else "")
     if mode == "UserStopped":
         return EStopped(f"Franka user stop pressed ({detail})")
-    if type(exc).__name__ == "NetworkException" or names & set(COMMUNICATION):
+    if is_network_error(exc) or names & set(COMMUNICATION):
         return NoRobotState(f"Franka connection lost ({detail})")
     if names & set(COLLISION):
         return Aborted(f"Franka collision reflex ({detail})")
