@@ -31,7 +31,7 @@ import numpy as np
 from harvest_core.config import ServiceConfig
 from harvest_core.errors import ConfigError, QueryRefused
 from harvest_core.occlusion import LEVEL_NAMES
-from harvest_core.robot import A_MAX, J_MAX, Q_MAX, Q_MIN, V_MAX
+from harvest_core.robot import A_MAX, J_MAX, Q_MAX, Q_MIN, ROBOT_MODELS, V_MAX
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -74,6 +74,13 @@ class SimConfig(ServiceConfig):
     # Stamped more than clock_tolerance_s ahead of the sim's clock: refused as forged or mis-synchronised.
     max_command_delay_s: float = 0.5
     clock_tolerance_s: float = 0.2
+    # "sim": this scene's physics drives the arm on the commands above. "external": the arm mirrors the joint
+    # states another robot publishes on arm/joint_state (the franka backend on a libfranka-protocol robot:
+    # franky-sim or an FR3) kinematically; this simulator then publishes no joint states, refuses its own arm and
+    # gripper commands, and stamps its frames with the followed state's robot-clock stamp (harvest_sim.external).
+    robot: str = "sim"
+    external_robot_model: str = "fr3"  # whose joint ranges bound the followed states (the links drawn: Panda's)
+    external_stale_s: float = 0.25  # a followed state older than this is stale: no frames until a fresh one
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -99,6 +106,14 @@ class SimConfig(ServiceConfig):
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
         if not self.commander_service:
             raise ConfigError("commander_service", "must name a service")
+        if self.robot not in ("sim", "external"):
+            raise ConfigError("robot", f"'{self.robot}' is not one of sim, external")
+        if self.external_robot_model not in ROBOT_MODELS:
+            raise ConfigError(
+                "external_robot_model", f"'{self.external_robot_model}' is not one of {', '.join(ROBOT_MODELS)}"
+            )
+        if not 0.01 <= self.external_stale_s <= 10.0:
+            raise ConfigError("external_stale_s", f"must be in [0.01, 10] s, got {self.external_stale_s}")
 
 
 class Pacer:
@@ -138,6 +153,7 @@ class SimRuntime:
         self.time_offset_ns = 0
         self.frame_seq = 0
         self.js_seq = 0
+        self.external = None  # robot = "external": the JointStateFollower whose stamps are this scene's clock
         self.reset(cfg.seed, [lv for lv in cfg.occlusion_levels])
 
     def reset(self, seed: int, levels: list) -> dict[int, float]:
@@ -167,6 +183,8 @@ class SimRuntime:
         return ratios
 
     def stamp_ns(self) -> int:
+        if self.external is not None and self.external.latest is not None:
+            return self.external.latest.stamp_ns  # the external robot's clock: the pose this scene shows
         return self.time_offset_ns + self.scene.time_ns
 
 
@@ -235,6 +253,15 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     worker.prepare(capture(False))
     traj_sub = node.subscriber("joint_trajectory")
     grip_sub = node.subscriber("gripper_command")
+    mirror = js_sub = None
+    if cfg.robot == "external":  # the arm follows another robot's arm/joint_state (harvest_sim.external)
+        from harvest_core.robot import robot_limits
+        from harvest_sim.external import ExternalMirror
+
+        ext = robot_limits(cfg.external_robot_model)
+        mirror = ExternalMirror(cfg.robot_id, ext.q_min, ext.q_max, cfg.external_stale_s)
+        rt.external, js_sub = mirror.follower, node.subscriber("joint_state")
+        node.info["robot"] = f"external ({cfg.external_robot_model}, arm/joint_state)"
     requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
 
     def submit(kind: str):
@@ -380,6 +407,9 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
             node.info["commander_identity"] = watchdog.identity
             node.info["heartbeat_conflicts"] = str(watchdog.conflicts)
         while (item := traj_sub.recv(timeout=0.0)) is not None:
+            if mirror is not None:
+                _refuse_own_command(node, traj_sub.key, "trajectory", item.message.trajectory_id)
+                continue
             if watchdog.tripped:  # sent before the loss, or by a commander that has not beaten since
                 node.counters_for(traj_sub.key).on_dropped("commander_lost")
                 continue
@@ -390,6 +420,9 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 log.warning("trajectory %d rejected: %s", item.message.trajectory_id, exc)
         timing.mark("commands")
         while (item := grip_sub.recv(timeout=0.0)) is not None:
+            if mirror is not None:
+                _refuse_own_command(node, grip_sub.key, "gripper command", item.message.command_id)
+                continue
             if watchdog.tripped:
                 node.counters_for(grip_sub.key).on_dropped("commander_lost")
                 continue
@@ -441,7 +474,10 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         timing.mark("requests")
         rt.scene.step(steps_per_js)
         timing.mark("step")
-        js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
+        if mirror is not None:
+            _follow(node, js_sub, mirror, rt.scene)
+        else:
+            js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, cfg.robot_id))
         timing.mark("publish")
         rt.js_seq += 1
         now = time.monotonic()
@@ -458,11 +494,13 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
                 )
         last_js_wall = now
         timing.start()  # the next window runs from this publish to the next, as the gap does
-        if rt.scene.time_s + 1e-9 >= next_frame_s:
+        if rt.scene.time_s + 1e-9 >= next_frame_s and (mirror is None or mirror.may_render(time.monotonic())):
             if cfg.time_scale <= 0:  # unpaced: keep the configured frames per sim second
                 worker.wait_idle()
             cap = None if worker.busy else capture(True)
             if cap is not None and worker.submit(cap):
+                if mirror is not None:
+                    mirror.rendered()
                 if gt_pub is not None:  # no masks: fruit poses only, cheap enough for the physics thread
                     gt = rt.scene.ground_truth(include_masks=False)
                     gt.stamp_ns = cap.stamp_ns
@@ -487,6 +525,43 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
     gc.unfreeze()
     worker.close()
     rt.scene.close()
+
+
+def _refuse_own_command(node: ServiceNode, key: str, what: str, command_id: int) -> None:
+    """robot = "external": the arm is another robot's; this simulator plays none of its own commands."""
+    node.counters_for(key).on_dropped("external_robot")
+    log.warning(
+        "%s %d refused: robot = external (the arm mirrors arm/joint_state; command that robot)", what, command_id
+    )
+
+
+def _follow(node: ServiceNode, js_sub, mirror, scene) -> None:
+    """robot = "external": take the new joint states, place the arm at the newest, report a stale stream."""
+    from harvest.v1 import health_pb2
+    from harvest_core.joints import JointMessageError, parse_joint_state
+    from harvest_sim.external import place_robot
+
+    while (item := js_sub.recv(timeout=0.0)) is not None:
+        try:
+            st = parse_joint_state(item.message)
+        except JointMessageError as exc:
+            node.counters_for(js_sub.key).on_dropped("bad_joint_state")
+            log.warning("external joint state refused: %s", exc)
+            continue
+        why = mirror.follower.offer(
+            item.message.header.robot_id, st.stamp_ns, st.position_rad, st.gripper_width_m, time.monotonic()
+        )
+        if why is not None:
+            node.counters_for(js_sub.key).on_dropped(why[0])
+            log.debug("external joint state refused: %s", why[1])
+    if mirror.follower.latest is not None:
+        place_robot(scene, mirror.follower.latest)
+    changed, problem = mirror.problem_changed(time.monotonic())
+    if changed:
+        node.set_state(health_pb2.HEALTH_DEGRADED if problem else health_pb2.HEALTH_OK, problem or "")
+        if problem:
+            log.warning("%s", problem)
+        node.info["external_stale_spells"] = str(mirror.follower.stale_spells)
 
 
 def freeze_heap() -> None:
