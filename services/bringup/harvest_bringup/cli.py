@@ -11,6 +11,7 @@ from pathlib import Path
 
 log = logging.getLogger("harvest.demo")
 DEFAULT_MANIFEST = "manifests/demo.toml"
+MANIFESTS = {"sim": DEFAULT_MANIFEST, "franka": "manifests/demo-franka.toml"}  # by --backend
 
 
 def _config_flags(p: argparse.ArgumentParser, cls: type, tool: str) -> None:
@@ -176,7 +177,8 @@ def _with_stack(args, body) -> int:
     from harvest_core.commands import stop_on_signals
     from harvest_core.launch import Launcher, LaunchError, load_manifest
 
-    manifest_path = args.manifest or str(files("harvest_bringup") / DEFAULT_MANIFEST)
+    backend = getattr(args, "backend", "sim")
+    manifest_path = args.manifest or str(files("harvest_bringup") / MANIFESTS[backend])
     manifest = load_manifest(manifest_path, {"router_listen": [args.router], "log_dir": str(Path(args.out) / "logs")})
     if args.perception == "oracle" and not any(p.service == "sim" for p in manifest.processes):
         log.error(
@@ -212,7 +214,16 @@ def _with_stack(args, body) -> int:
     launcher = Launcher(manifest, stop)
     try:
         launcher.start()
-        return body(launcher.session, manifest.launch.robot_id, args, stop)
+        if backend != "sim":
+            from .external_robot import before_trials
+
+            before_trials(launcher.session, manifest.launch.robot_id)
+        code = body(launcher.session, manifest.launch.robot_id, args, stop)
+        if backend != "sim":
+            from .external_robot import record_loop_timing
+
+            record_loop_timing(launcher.session, manifest.launch.robot_id, getattr(args, "run_dir", None))
+        return code
     except LaunchError as exc:
         log.error("%s", exc)
         return 1

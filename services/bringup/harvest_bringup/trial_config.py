@@ -38,10 +38,17 @@ class StackConfig:
     manifest: str = _h("", "launch manifest (default: the packaged demo manifest)")
     time_scale: float | None = _h(None, "simulator speed relative to real time (none: the manifest's)")
     router: str = _h("tcp/127.0.0.1:7447", "endpoint of the in-process router")
+    backend: str = _h(
+        "sim",
+        "the arm's backend: sim (the simulator's arm), or franka (franky-sim over libfranka's protocol, the arm on "
+        "pylibfranka, the simulator mirroring it: the packaged demo-franka manifest)",
+    )
 
     def _check_stack(self) -> None:
         if self.time_scale is not None and not self.time_scale > 0:
             raise ConfigError("time_scale", f"must be > 0, got {self.time_scale}")
+        if self.backend not in ("sim", "franka"):
+            raise ConfigError("backend", f"'{self.backend}' is not one of sim, franka")
 
 
 @dataclass

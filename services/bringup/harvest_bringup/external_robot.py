@@ -1,0 +1,62 @@
+"""`harvest demo --backend franka`: what the launch side does around the trials when the arm is a robot of its own
+(franky-sim over libfranka's protocol, the simulator mirroring it): HOME it before the first trial (it starts
+where its own simulator put it, not at the home view the scene's occlusion was set for), and write the arm's
+1 kHz loop timing (its health info) beside the trials."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+from harvest.v1 import arm_pb2, health_pb2
+from harvest_core.keys import health_key, stream
+from harvest_core.pubsub import TypedPublisher, TypedSubscriber
+from harvest_core.robot_clock import RobotClock
+
+log = logging.getLogger("harvest.demo")
+HOME_TIMEOUT_S = 240.0
+FINAL = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
+
+
+def before_trials(session, robot: str, timeout_s: float = HOME_TIMEOUT_S) -> None:
+    """HOME the arm and wait for its final result (logged; the trials go on either way and say what failed)."""
+    cmd_st, res_st = stream("arm_command"), stream("arm_result")
+    results = TypedSubscriber(session, res_st.key(robot), res_st.message, res_st.delivery)
+    commands = TypedPublisher(session, cmd_st.key(robot), cmd_st.message, cmd_st.delivery)
+    cid = 1_000_000  # apart from the trials' command ids
+    with RobotClock(session, robot) as clock:
+        cmd = arm_pb2.ArmCommand(command_id=cid, type=arm_pb2.ARM_COMMAND_HOME)
+        cmd.header.robot_id = robot
+        time.sleep(1.0)  # the arm's command subscriber is matched by now (it is alive)
+        commands.put(clock.stamp(cmd))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            item = results.recv(timeout=0.5)
+            if item is None or item.message.command_id != cid or item.message.kind not in FINAL:
+                continue
+            r = item.message
+            log.info("HOME before the trials: %s %s", arm_pb2.ResultKind.Name(r.kind), r.detail)
+            break
+        else:
+            log.warning("HOME before the trials: no final result in %g s", timeout_s)
+    results.close()
+    commands.close()
+
+
+def loop_timing(session, robot: str) -> dict[str, str]:
+    """The arm's ``loop_*`` health info (the franka backend's 1 kHz loop), or {} when the arm does not answer."""
+    for reply in session.get(health_key(robot, "arm"), timeout=5.0):
+        if reply.ok is not None:
+            h = health_pb2.Health.FromString(reply.ok.payload.to_bytes())
+            return {k: v for k, v in h.info.items() if k.startswith("loop_") or k == "backend"}
+    return {}
+
+
+def record_loop_timing(session, robot: str, run_dir: Path | str | None) -> dict[str, str]:
+    info = loop_timing(session, robot)
+    log.info("arm control loop: %s", info)
+    if run_dir is not None and info:
+        (Path(run_dir) / "loop_timing.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    return info
