@@ -20,29 +20,41 @@ HOME_TIMEOUT_S = 240.0
 FINAL = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
 
 
-def before_trials(session, robot: str, timeout_s: float = HOME_TIMEOUT_S) -> None:
-    """HOME the arm and wait for its final result (logged; the trials go on either way and say what failed)."""
+def before_trials(session, robot: str, timeout_s: float = HOME_TIMEOUT_S, tries: int = 3) -> bool:
+    """HOME the arm and wait for its final result; a failed HOME (franky-sim stalls on a loaded machine: a
+    tracking error) is sent again as a new command, up to ``tries`` in all. Logged; the trials go on either way
+    (each pick starts with its own HOME step) and say what failed."""
     cmd_st, res_st = stream("arm_command"), stream("arm_result")
     results = TypedSubscriber(session, res_st.key(robot), res_st.message, res_st.delivery)
     commands = TypedPublisher(session, cmd_st.key(robot), cmd_st.message, cmd_st.delivery)
-    cid = 1_000_000  # apart from the trials' command ids
+    ok = False
     with RobotClock(session, robot) as clock:
-        cmd = arm_pb2.ArmCommand(command_id=cid, type=arm_pb2.ARM_COMMAND_HOME)
-        cmd.header.robot_id = robot
         time.sleep(1.0)  # the arm's command subscriber is matched by now (it is alive)
-        commands.put(clock.stamp(cmd))
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            item = results.recv(timeout=0.5)
-            if item is None or item.message.command_id != cid or item.message.kind not in FINAL:
-                continue
-            r = item.message
-            log.info("HOME before the trials: %s %s", arm_pb2.ResultKind.Name(r.kind), r.detail)
-            break
-        else:
-            log.warning("HOME before the trials: no final result in %g s", timeout_s)
+        for attempt in range(tries):
+            cid = 1_000_000 + attempt  # apart from the trials' command ids
+            cmd = arm_pb2.ArmCommand(command_id=cid, type=arm_pb2.ARM_COMMAND_HOME)
+            cmd.header.robot_id = robot
+            commands.put(clock.stamp(cmd))
+            r = _final(results, cid, timeout_s)
+            if r is None:
+                log.warning("HOME before the trials: no final result in %g s", timeout_s)
+                break
+            log.info("HOME before the trials (%d): %s %s", attempt + 1, arm_pb2.ResultKind.Name(r.kind), r.detail)
+            if r.kind == arm_pb2.RESULT_SUCCEEDED:
+                ok = True
+                break
     results.close()
     commands.close()
+    return ok
+
+
+def _final(results, cid: int, timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        item = results.recv(timeout=0.5)
+        if item is not None and item.message.command_id == cid and item.message.kind in FINAL:
+            return item.message
+    return None
 
 
 def loop_timing(session, robot: str) -> dict[str, str]:
