@@ -164,7 +164,9 @@ CONNECT_FIXES = (
 )
 
 
-def connect_error(robot_ip: str, exc: BaseException, fixes=CONNECT_FIXES) -> BackendError:
+def connect_error(
+    robot_ip: str, exc: BaseException, fixes: tuple[tuple[str, str], ...] = CONNECT_FIXES
+) -> BackendError:
     """The start-up failure with libfranka's reason and what fixes it (``fixes``: the backend's table)."""
     text = f"{type(exc).__name__}: {exc}"
     fix = next(f for key, f in fixes if key in text or key in type(exc).__name__)
@@ -257,7 +259,7 @@ class FrankaBackend(ArmBackend):
     # The Franka Hand in a child process (HandProcess); in this process only for the pylibfranka stand-in.
     hand_in_process = False
     library = "pylibfranka"  # the module whose Robot and Gripper this backend drives
-    connect_fixes = CONNECT_FIXES
+    connect_fixes: tuple[tuple[str, str], ...] = CONNECT_FIXES
 
     def __init__(
         self,

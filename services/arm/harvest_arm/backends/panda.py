@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 
-from harvest_arm.backends.franka import FrankaBackend
+from harvest_arm.backends.franka import STALL_HOLD_S, FrankaBackend
 from harvest_arm.errors import BackendError
 
 LIBFRANKA_VERSION = "0.9.2"  # embedded in the panda-python 1.1.1 wheel
@@ -72,8 +72,16 @@ class PandaBackend(FrankaBackend):
     library = "panda_py.libfranka"
     connect_fixes = CONNECT_FIXES
 
-    def __init__(self, robot_ip: str, *args, robot_model: str = "panda", **kwargs) -> None:
-        super().__init__(robot_ip, *args, robot_model=robot_model, **kwargs)
+    def __init__(
+        self,
+        robot_ip: str,
+        use_hand: bool = True,
+        realtime: bool = True,
+        watchdog_s: float = 0.5,
+        stall_s: float = STALL_HOLD_S,
+        robot_model: str = "panda",
+    ) -> None:
+        super().__init__(robot_ip, use_hand, realtime, watchdog_s, stall_s, robot_model)
 
     def _load_library(self):
         return _module()
