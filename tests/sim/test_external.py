@@ -82,8 +82,10 @@ def test_config_fields_are_validated() -> None:
     assert SimConfig(robot="external").robot == "external"
     with pytest.raises(ConfigError, match="robot"):
         SimConfig(robot="franka")
-    with pytest.raises(ConfigError, match="external_robot_model"):
-        SimConfig(robot="external", external_robot_model="ur5")
+    with pytest.raises(ConfigError, match="robot_model"):
+        SimConfig(robot="external", robot_model="ur5")
+    with pytest.raises(ConfigError, match="robot_model"):  # the simulator's own arm control is the Panda's
+        SimConfig(robot="sim", robot_model="fr3")
     with pytest.raises(ConfigError, match="external_stale_s"):
         SimConfig(robot="external", external_stale_s=0.0)
 
@@ -117,6 +119,7 @@ def external_sim(router_endpoint):
         seed=2,
         frame_rate_hz=5.0,
         robot="external",
+        robot_model="fr3",
         n_fruits=1,
         render_subprocess=False,
     )
@@ -148,10 +151,13 @@ def test_the_simulator_mirrors_arm_joint_state(external_sim, client_session) -> 
     pub = TypedPublisher(client_session, js.key(robot), joint_pb2.JointState, js.delivery)
     s2 = client_session.declare_subscriber(js.key(robot), lambda s: own_states.append(s))
     wait_until(lambda: query_health(client_session, robot, "sim") is not None, 60.0, "the simulator is up")
+    wait_until(
+        lambda: "no joint state" in query_health(client_session, robot, "sim").detail,
+        30.0,
+        "DEGRADED, nothing followed",
+    )
     time.sleep(1.0)  # nothing to follow yet: no frames (a frame would claim a pose at a time)
     assert not frames
-    h = query_health(client_session, robot, "sim")
-    assert "no joint state" in h.detail
 
     stamps: list[int] = []
     q = np.array(HOME_SEED_RAD) + np.r_[0.2, 0.0, 0.0, 0.3, 0.0, -0.2, 0.0]
@@ -207,3 +213,33 @@ def _dropped(session, robot: str, reason: str) -> bool:
 
     h = query_health(session, robot, "sim")
     return h is not None and any(reason in str(s) for s in h.streams)
+
+
+@pytest.mark.slow
+def test_the_scene_draws_franky_sims_fr3_with_the_panda_kinematics() -> None:
+    """robot_model = "fr3": franky-sim's installed FR3 (not copied here) under the scene's names; its TCP is the
+    arm's FR3 kinematics (the Panda's) to machine precision, its joint ranges the FR3's."""
+    pytest.importorskip("franky_sim", reason="the sim's [fr3] extra")
+    import mujoco
+
+    from harvest_arm.kinematics import PandaKinematics
+    from harvest_arm.limits import JointLimits
+    from harvest_core.robot import ARM_JOINTS
+    from harvest_sim.external import ExternalPose, place_robot
+    from harvest_sim.fr3 import fr3_urdf_path
+    from harvest_sim.scene import HarvestScene
+
+    assert "franky_sim" in str(fr3_urdf_path())
+    kin = PandaKinematics(JointLimits.for_model("fr3"))
+    with HarvestScene.from_seed(0, robot_model="fr3") as scene:
+        m = scene.model
+        ranges = [m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in ARM_JOINTS]
+        # the FR3's (its joint 6 reaches 4.5 rad, a Panda's 3.75); franky-sim's URDF gives the wider ranges of
+        # Franka's description package (joint 1 +-2.9007), the arm plans within the datasheet's (+-2.7437)
+        assert ranges[5][1] > 4.5 and np.all(np.array([r[1] for r in ranges]) >= FR3_LIMITS.q_max - 1e-6)
+        for dq in (np.zeros(7), np.r_[0.3, 0.2, -0.1, 0.3, 0.2, -0.2, 0.4]):
+            q = scene.home_q + dq
+            place_robot(scene, ExternalPose(1, q, 0.08, 0.0))
+            np.testing.assert_allclose(scene.tcp_pose_base(), np.asarray(kin.fk(q)), atol=1e-9)
+        rgb, depth, _ = scene.render_rgbd()
+        assert rgb.shape == (480, 640, 3) and rgb.std() > 5  # the wrist camera renders the scene

@@ -85,12 +85,16 @@ def _restore_full_precision(root: ET.Element, urdf_text: str) -> None:
 
 
 def panda_mjcf(
-    intrinsics_fovy_deg: float, urdf_path: Path | None = None, gripper: GripperGeometry = GripperGeometry()
+    intrinsics_fovy_deg: float,
+    urdf_path: Path | None = None,
+    gripper: GripperGeometry = GripperGeometry(),
+    urdf_text: str | None = None,
 ) -> ET.Element:
-    """MJCF document root of the Panda with servos, gravity compensation, wide gripper and hand camera."""
+    """MJCF document root of the Panda with servos, gravity compensation, wide gripper and hand camera.
+    ``urdf_text``: another arm under the Panda's link and joint names (the FR3: :mod:`harvest_sim.fr3`)."""
     import mujoco
 
-    urdf_text = panda_urdf_text(urdf_path)
+    urdf_text = urdf_text or panda_urdf_text(urdf_path)
     spec = mujoco.MjSpec.from_string(urdf_text)
     root = ET.fromstring(spec.to_xml())
     _restore_full_precision(root, urdf_text)

@@ -84,6 +84,7 @@ class SceneConfig:
     # Requested occlusion class per fruit (fruit 0, 1, ...), applied in the home camera view.
     occlusion_levels: tuple[OcclusionLevel, ...] = ()
     occlusion_max_iterations: int = 16
+    robot_model: str = "panda"  # the arm drawn: "panda" (example-robot-data) | "fr3" (franky-sim's, harvest_sim.fr3)
 
     def __post_init__(self) -> None:
         require_range(self.timestep_s, "scene.timestep_s", 1e-4, 0.01)
@@ -146,7 +147,12 @@ class HarvestScene:
         self.intrinsics = cfg.camera.intrinsics
         self.rng = np.random.default_rng([cfg.seed, 7])
         self.layout = generate_tree(cfg.tree, np.random.default_rng([cfg.seed, 1]))
-        robot = panda_mjcf(self.intrinsics.fovy_deg)
+        if cfg.robot_model == "fr3":
+            from harvest_sim.fr3 import fr3_urdf_text
+
+            robot = panda_mjcf(self.intrinsics.fovy_deg, urdf_text=fr3_urdf_text())
+        else:
+            robot = panda_mjcf(self.intrinsics.fovy_deg)
         xml = build_scene_xml(self.layout, cfg.style, self.intrinsics, robot_root=robot, timestep_s=cfg.timestep_s)
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)

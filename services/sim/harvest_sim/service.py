@@ -79,7 +79,10 @@ class SimConfig(ServiceConfig):
     # franky-sim or an FR3) kinematically; this simulator then publishes no joint states, refuses its own arm and
     # gripper commands, and stamps its frames with the followed state's robot-clock stamp (harvest_sim.external).
     robot: str = "sim"
-    external_robot_model: str = "fr3"  # whose joint ranges bound the followed states (the links drawn: Panda's)
+    # The arm drawn, and with robot = "external" the one whose joint ranges bound the followed states: "panda"
+    # (example-robot-data's) | "fr3" (franky-sim's installed model, the [fr3] extra: harvest_sim.fr3; only with
+    # robot = "external": the simulator's own arm control and limits are the Panda's).
+    robot_model: str = "panda"
     external_stale_s: float = 0.25  # a followed state older than this is stale: no frames until a fresh one
 
     def __post_init__(self) -> None:
@@ -108,10 +111,10 @@ class SimConfig(ServiceConfig):
             raise ConfigError("commander_service", "must name a service")
         if self.robot not in ("sim", "external"):
             raise ConfigError("robot", f"'{self.robot}' is not one of sim, external")
-        if self.external_robot_model not in ROBOT_MODELS:
-            raise ConfigError(
-                "external_robot_model", f"'{self.external_robot_model}' is not one of {', '.join(ROBOT_MODELS)}"
-            )
+        if self.robot_model not in ROBOT_MODELS:
+            raise ConfigError("robot_model", f"'{self.robot_model}' is not one of {', '.join(ROBOT_MODELS)}")
+        if self.robot_model != "panda" and self.robot != "external":
+            raise ConfigError("robot_model", "the simulator's own arm is the Panda: 'fr3' only with robot = 'external'")
         if not 0.01 <= self.external_stale_s <= 10.0:
             raise ConfigError("external_stale_s", f"must be in [0.01, 10] s, got {self.external_stale_s}")
 
@@ -171,6 +174,7 @@ class SimRuntime:
             tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX),
             shadows=self.cfg.shadows,
             depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise),
+            robot_model=self.cfg.robot_model,
         )
         requested = {i: OcclusionLevel.parse(lv) for i, lv in enumerate(levels) if lv not in (0, None, "")}
         ratios = self.scene.apply_occlusion(requested) if requested else {}
@@ -258,10 +262,10 @@ def run(node: ServiceNode, cfg: SimConfig) -> None:
         from harvest_core.robot import robot_limits
         from harvest_sim.external import ExternalMirror
 
-        ext = robot_limits(cfg.external_robot_model)
+        ext = robot_limits(cfg.robot_model)
         mirror = ExternalMirror(cfg.robot_id, ext.q_min, ext.q_max, cfg.external_stale_s)
         rt.external, js_sub = mirror.follower, node.subscriber("joint_state")
-        node.info["robot"] = f"external ({cfg.external_robot_model}, arm/joint_state)"
+        node.info["robot"] = f"external ({cfg.robot_model}, arm/joint_state)"
     requests: queue.Queue[tuple[str, object, Future]] = queue.Queue()
 
     def submit(kind: str):
