@@ -58,3 +58,18 @@ def test_the_panda_backends_hand_process_on_franky_sim(franky) -> None:
         assert ok and width == pytest.approx(0.06, abs=0.003)
     finally:
         hand.close()
+
+
+def test_nothing_at_the_address_fails_at_start_with_libfranka_0_9s_reason() -> None:
+    """The real libfranka 0.9.2 against an address where nothing listens: its own text, and the fix."""
+    from harvest_arm.backends.panda import PandaBackend
+
+    from .conftest import _free_loopback
+
+    _panda_py()
+    host = _free_loopback()
+    with pytest.raises(BackendError) as info:
+        PandaBackend(host, use_hand=False, realtime=False).connect()
+    text = str(info.value)
+    assert f"at {host}: RuntimeError: libfranka: Connection to FCI refused" in text
+    assert "fix: activate FCI in Desk" in text
