@@ -9,7 +9,8 @@ from harvest_core.config import FRACTION, NON_NEGATIVE, POSITIVE, Check, OneOf, 
 from harvest_core.errors import ConfigError
 from harvest_core.robot import HOME_SEED_RAD, HOME_TCP_M, N_JOINTS, PAPER_RPY_RAD, ROBOT_MODELS
 
-BACKENDS = ("sim", "franka")
+BACKENDS = ("sim", "franka", "panda")
+ROBOT_OF_BACKEND = {"franka": "fr3", "panda": "panda"}  # the one robot model each libfranka backend drives
 GRIPPERS = ("backend", "serial")
 BUSY_POLICIES = ("queue", "refuse")
 XYZ = Annotated[tuple[float, float, float], Vec(3)]
@@ -22,12 +23,13 @@ Fraction = Annotated[float, FRACTION]
 class ArmConfig(ServiceConfig):
     """Everything the harvest primitive and its safety layer need. Lengths in metres, angles in radians."""
 
-    backend: Annotated[str, OneOf(BACKENDS)] = "sim"  # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka)
+    # "sim" (Zenoh, harvest_sim) | "franka" (pylibfranka, FR3) | "panda" (panda-python, FER)
+    backend: Annotated[str, OneOf(BACKENDS)] = "sim"
     # Whose published limits the arm plans within and the robot side checks (harvest_core.robot.ROBOT_MODELS):
     # "panda" (the paper's FER) | "fr3" (Franka Research 3: the only robot the pinned pylibfranka drives);
-    # empty: the backend's robot ("fr3" for backend = "franka", else the simulator's "panda").
+    # empty: the backend's robot ("fr3" for backend = "franka", "panda" for "panda", else the simulator's "panda").
     robot_model: Annotated[str, OneOf(tuple(ROBOT_MODELS), empty=True)] = ""
-    franka_ip: str = ""  # robot address for backend = "franka"
+    franka_ip: str = ""  # robot address for backend = "franka" | "panda"
     # libfranka's RealtimeConfig: kEnforce (true) refuses to start without real-time scheduling, as a robot PC
     # must run; false (kIgnore) only against a simulator serving libfranka's protocol (franky-sim).
     franka_realtime: bool = True
@@ -111,17 +113,22 @@ class ArmConfig(ServiceConfig):
     @property
     def model(self) -> str:
         """The robot model the arm plans for: ``robot_model``, else the backend's ("fr3" for franka)."""
-        return self.robot_model or ("fr3" if self.backend == "franka" else "panda")
+        return self.robot_model or ROBOT_OF_BACKEND.get(self.backend, "panda")
 
     def __post_init__(self) -> None:
         super().__post_init__()  # every field's declared range or choices
-        if self.backend == "franka" and not self.franka_ip:
-            raise ConfigError("franka_ip", "required when backend = 'franka'")
+        if self.backend in ROBOT_OF_BACKEND and not self.franka_ip:
+            raise ConfigError("franka_ip", f"required when backend = '{self.backend}'")
         # robot_model is left as given (empty: the backend's robot), so a written-out config follows its backend
         if self.backend == "franka" and self.model != "fr3":
             # pylibfranka 0.21 connects to an FR3 only (a FER needs libfranka < 0.10); the Panda's limits would
             # plan outside the FR3's joint ranges (its joint 1 ends at +-2.7437 rad, the Panda's at +-2.8973)
             raise ConfigError("robot_model", "backend = 'franka' drives a Franka Research 3: set robot_model = 'fr3'")
+        if self.backend == "panda" and self.model != "panda":
+            # panda-python's libfranka 0.9 connects to a FER only (an FR3 image needs libfranka >= 0.10)
+            raise ConfigError(
+                "robot_model", "backend = 'panda' drives the FER Panda (libfranka 0.9): set robot_model = 'panda'"
+            )
         if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
             raise ConfigError("workspace_max_m", "must be greater than workspace_min_m on every axis")
         if self.gripper_close_m >= self.gripper_open_m:

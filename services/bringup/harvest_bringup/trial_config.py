@@ -43,6 +43,11 @@ class StackConfig:
         None, "simulator speed relative to real time (none: the manifest's)"
     )
     router: str = _h("tcp/127.0.0.1:7447", "endpoint of the in-process router")
+    backend: Annotated[str, OneOf(("sim", "franka"))] = _h(
+        "sim",
+        "the arm's backend: sim (the simulator's arm), or franka (franky-sim over libfranka's protocol, the arm on "
+        "pylibfranka, the simulator mirroring it: the packaged demo-franka manifest)",
+    )
 
 
 @dataclass

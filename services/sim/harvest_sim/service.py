@@ -23,12 +23,13 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 from harvest.v1 import health_pb2
-from harvest_core.config import ServiceConfig
+from harvest_core.config import NON_NEGATIVE, POSITIVE, Check, OneOf, Range, ServiceConfig
 from harvest_core.errors import ConfigError
 from harvest_core.occlusion import LEVEL_NAMES
+from harvest_core.robot import ROBOT_MODELS
 from harvest_core.service import ServiceNode, ServiceSpec
 
 log = logging.getLogger(__name__)
@@ -38,15 +39,18 @@ log = logging.getLogger(__name__)
 class SimConfig(ServiceConfig):
     seed: int = 0
     camera_id: str = "wrist"
-    frame_rate_hz: float = 10.0
-    joint_state_rate_hz: float = 100.0
-    time_scale: float = 1.0  # 1 real time, 2 twice as fast, 0 as fast as possible
-    rgb_codec: str = "rgb8"  # rgb8 | jpeg | png
-    n_fruits: int = 6
-    occlusion_levels: list[str] = field(default_factory=list)  # per fruit: zero | low | medium | high
+    frame_rate_hz: Annotated[float, Range(ge=0.1, le=120)] = 10.0
+    joint_state_rate_hz: Annotated[float, Range(ge=100, le=1000)] = 100.0
+    time_scale: Annotated[float, NON_NEGATIVE] = 1.0  # 1 real time, 2 twice as fast, 0 as fast as possible
+    rgb_codec: Annotated[str, OneOf(("rgb8", "jpeg", "png"))] = "rgb8"
+    n_fruits: Annotated[int, Range(ge=1, le=50)] = 6
+    # per fruit: zero | low | medium | high
+    occlusion_levels: Annotated[
+        list[str], Check(lambda v: all(str(lv).lower() in LEVEL_NAMES for lv in v), f"levels of {LEVEL_NAMES}")
+    ] = field(default_factory=list)
     shadows: bool = False
     depth_noise: bool = True
-    query_timeout_s: float = 10.0
+    query_timeout_s: Annotated[float, POSITIVE] = 10.0
     # Publish the ground-truth amodal + visible masks of every frame on harvest/<robot>/sim/masks (what the
     # oracle perception republishes, and what `harvest experiment` scores masks against).
     gt_masks: bool = False
@@ -63,39 +67,30 @@ class SimConfig(ServiceConfig):
     # Robot-side watchdog: the service that commands this robot, and how long it may go without a heartbeat
     # (or lose its liveliness token) before the robot is held where it is. Armed by the first beat, so the
     # simulator alone (datasets, tests that send trajectories themselves) is not affected.
-    commander_service: str = "arm"
-    commander_watchdog_s: float = 0.5
+    commander_service: Annotated[str, Check(bool, "a service name")] = "arm"
+    commander_watchdog_s: Annotated[float, Range(ge=0.02, le=10)] = 0.5
     # Commands (trajectories, gripper) stamped more than max_command_delay_s (sim time) before now are refused:
     # played, a late trajectory would jump the robot along its curve. The arm stamps them with its newest
     # state, at most its deadman (0.25 s) old, plus delivery; twice that leaves room for a loaded machine.
     # Stamped more than clock_tolerance_s ahead of the sim's clock: refused as forged or mis-synchronised.
-    max_command_delay_s: float = 0.5
-    clock_tolerance_s: float = 0.2
+    max_command_delay_s: Annotated[float, POSITIVE] = 0.5
+    clock_tolerance_s: Annotated[float, POSITIVE] = 0.2
+    # "sim": this scene's physics drives the arm on the commands above. "external": the arm mirrors the joint
+    # states another robot publishes on arm/joint_state (the franka backend on a libfranka-protocol robot:
+    # franky-sim or an FR3) kinematically; this simulator then publishes no joint states, refuses its own arm and
+    # gripper commands, and stamps its frames with the followed state's robot-clock stamp (harvest_sim.external).
+    robot: Annotated[str, OneOf(("sim", "external"))] = "sim"
+    # The arm drawn, and with robot = "external" the one whose joint ranges bound the followed states: "panda"
+    # (example-robot-data's) | "fr3" (franky-sim's installed model, the [fr3] extra: harvest_sim.fr3; only with
+    # robot = "external": the simulator's own arm control and limits are the Panda's).
+    robot_model: Annotated[str, OneOf(tuple(ROBOT_MODELS))] = "panda"
+    # a followed state older than this is stale: no frames until a fresh one
+    external_stale_s: Annotated[float, Range(ge=0.01, le=10)] = 0.25
 
     def __post_init__(self) -> None:
-        super().__post_init__()
-        if not 0.1 <= self.frame_rate_hz <= 120:
-            raise ConfigError("frame_rate_hz", f"must be in [0.1, 120], got {self.frame_rate_hz}")
-        if not 100 <= self.joint_state_rate_hz <= 1000:
-            raise ConfigError("joint_state_rate_hz", f"must be in [100, 1000], got {self.joint_state_rate_hz}")
-        if self.time_scale < 0:
-            raise ConfigError("time_scale", f"must be >= 0, got {self.time_scale}")
-        if self.rgb_codec not in ("rgb8", "jpeg", "png"):
-            raise ConfigError("rgb_codec", f"must be rgb8, jpeg or png, got {self.rgb_codec!r}")
-        if not 1 <= self.n_fruits <= 50:
-            raise ConfigError("n_fruits", f"must be in [1, 50], got {self.n_fruits}")
-        bad = [lv for lv in self.occlusion_levels if lv.lower() not in LEVEL_NAMES]
-        if bad:
-            raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(LEVEL_NAMES)}")
-        if self.query_timeout_s <= 0:
-            raise ConfigError("query_timeout_s", "must be > 0")
-        if not 0.02 <= self.commander_watchdog_s <= 10.0:
-            raise ConfigError("commander_watchdog_s", f"must be in [0.02, 10] s, got {self.commander_watchdog_s}")
-        for name in ("max_command_delay_s", "clock_tolerance_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
-        if not self.commander_service:
-            raise ConfigError("commander_service", "must name a service")
+        super().__post_init__()  # every field's declared range or choices
+        if self.robot_model != "panda" and self.robot != "external":
+            raise ConfigError("robot_model", "the simulator's own arm is the Panda: 'fr3' only with robot = 'external'")
 
 
 class Pacer:
@@ -135,6 +130,7 @@ class SimRuntime:
         self.time_offset_ns = 0
         self.frame_seq = 0
         self.js_seq = 0
+        self.external: Any = None  # robot = "external": the JointStateFollower whose stamps are this scene's clock
         self.reset(cfg.seed, [lv for lv in cfg.occlusion_levels])
 
     def reset(self, seed: int, levels: list) -> dict[int, float]:
@@ -152,6 +148,7 @@ class SimRuntime:
             tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX),
             shadows=self.cfg.shadows,
             depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise),
+            robot_model=self.cfg.robot_model,
         )
         requested = {i: OcclusionLevel.parse(lv) for i, lv in enumerate(levels) if lv not in (0, None, "")}
         ratios = self.scene.apply_occlusion(requested) if requested else {}
@@ -164,6 +161,8 @@ class SimRuntime:
         return ratios
 
     def stamp_ns(self) -> int:
+        if self.external is not None and self.external.latest is not None:
+            return int(self.external.latest.stamp_ns)  # the external robot's clock: the pose this scene shows
         return self.time_offset_ns + self.scene.time_ns
 
 
@@ -189,6 +188,10 @@ class SimNode:
         self.worker.prepare(self._capture(False))
         self.requests = RequestServer(self.rt, cfg.robot_id, cfg.seed, cfg.query_timeout_s, self._after_reset)
         self._declare_inputs()
+        self.mirror: Any = None  # robot = "external": the arm follows another robot's arm/joint_state
+        self.js_sub: Any = None
+        if cfg.robot == "external":
+            self._follow_external()
         dt = self.rt.scene.timestep_s
         self.steps_per_js = max(1, int(round(1.0 / (cfg.joint_state_rate_hz * dt))))
         step_s = self.steps_per_js * dt  # commands are read once per loop: the robot side's control period
@@ -226,6 +229,16 @@ class SimNode:
             self.requests.ground_truth,
         )
         node.queryable(sim_key(robot, SIM_RESET), sim_pb2.SimResetRequest, sim_pb2.SimResetReply, self.requests.reset)
+
+    def _follow_external(self) -> None:
+        from harvest_core.robot import robot_limits
+        from harvest_sim.external import ExternalMirror
+
+        cfg = self.cfg
+        ext = robot_limits(cfg.robot_model)
+        self.mirror = ExternalMirror(cfg.robot_id, ext.q_min, ext.q_max, cfg.external_stale_s)
+        self.rt.external, self.js_sub = self.mirror.follower, self.node.subscriber("joint_state")
+        self.node.info["robot"] = f"external ({cfg.robot_model}, arm/joint_state)"
 
     # ---- frames -------------------------------------------------------------------------------------------------
     def _publish_frame(self, fr) -> None:  # on the render thread
@@ -277,9 +290,13 @@ class SimNode:
         from harvest_sim.messages import ground_truth_msg
 
         rt = self.rt
+        if self.mirror is not None and not self.mirror.may_render(time.monotonic()):
+            return  # the followed robot's state is stale: no frame shows a pose it may no longer hold
         cap = self.frames.offer(rt.scene.time_s, self.worker, lambda: self._capture(True))
         if cap is None:
             return
+        if self.mirror is not None:
+            self.mirror.rendered()
         if self.gt_pub is not None:  # no masks: fruit poses only, cheap enough for the physics thread
             gt = rt.scene.ground_truth(include_masks=False)
             gt.stamp_ns = cap.stamp_ns
@@ -318,6 +335,17 @@ class SimNode:
         """Every command waiting on ``sub``, through the gate (``take``: a CommandGate method)."""
         counters = self.node.counters_for(sub.key)
         while (item := sub.recv(timeout=0.0)) is not None:
+            if self.mirror is not None:  # robot = "external": the arm is another robot's; none of ours is played
+                counters.on_dropped("external_robot")
+                msg = item.message
+                what = "trajectory" if sub is self.traj_sub else "gripper command"
+                number = msg.trajectory_id if sub is self.traj_sub else msg.command_id
+                log.warning(
+                    "%s %d refused: robot = external (the arm mirrors arm/joint_state; command that robot)",
+                    what,
+                    number,
+                )
+                continue
             take(item.message, counters, self.watchdog.tripped)
 
     # ---- the loop -----------------------------------------------------------------------------------------------
@@ -370,7 +398,38 @@ class SimNode:
         from harvest_sim.messages import joint_state_msg
 
         rt = self.rt
+        if self.mirror is not None:
+            self._follow()
+            return
         self.js_pub.put(joint_state_msg(_stamped(rt.scene.joint_state(), rt.stamp_ns()), rt.js_seq, self.cfg.robot_id))
+
+    def _follow(self) -> None:
+        """robot = "external": take the new joint states, place the arm at the newest, report a stale stream."""
+        from harvest_core.joints import JointMessageError, parse_joint_state
+        from harvest_sim.external import place_robot
+
+        node, mirror, js_sub = self.node, self.mirror, self.js_sub
+        while (item := js_sub.recv(timeout=0.0)) is not None:
+            try:
+                st = parse_joint_state(item.message)
+            except JointMessageError as exc:
+                node.counters_for(js_sub.key).on_dropped("bad_joint_state")
+                log.warning("external joint state refused: %s", exc)
+                continue
+            why = mirror.follower.offer(
+                item.message.header.robot_id, st.stamp_ns, st.position_rad, st.gripper_width_m, time.monotonic()
+            )
+            if why is not None:
+                node.counters_for(js_sub.key).on_dropped(why[0])
+                log.debug("external joint state refused: %s", why[1])
+        if mirror.follower.latest is not None:
+            place_robot(self.rt.scene, mirror.follower.latest)
+        changed, problem = mirror.problem_changed(time.monotonic())
+        if changed:
+            node.set_state(health_pb2.HEALTH_DEGRADED if problem else health_pb2.HEALTH_OK, problem or "")
+            if problem:
+                log.warning("%s", problem)
+            node.info["external_stale_spells"] = str(mirror.follower.stale_spells)
 
     def _judge_gap(self, paused_by_design: bool) -> None:
         """The wall time since the last joint state; resets and mask queries are pauses by design, so the
