@@ -35,7 +35,6 @@ from .session import (
     ZenohSettings,
     add_zenoh_arguments,
     open_session,
-    router_settings,
     settings_from_args,
 )
 
@@ -82,7 +81,15 @@ def register_router(sub: argparse._SubParsersAction) -> None:
         "refused unless --insecure is given (a trusted network only).",
     )
     p.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
-    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, ...)")
+    p.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="another router to peer with (the edge box's, a neighbour robot's), repeatable; redialled while it "
+        "is away. Default: the JSON5 file's connect endpoints, else none",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, connect, ...)")
     p.add_argument(
         "--insecure",
         action="store_true",
@@ -99,9 +106,10 @@ def register_router(sub: argparse._SubParsersAction) -> None:
 
 
 def _router(args: argparse.Namespace) -> int:
+    from .router import peered_router_settings
     from .session import command_rate_limit_override
 
-    settings = router_settings(args.listen, args.zenoh_config or "", insecure=args.insecure)
+    settings = peered_router_settings(args.listen, args.connect, args.zenoh_config or "", insecure=args.insecure)
     if args.command_rate_limit is not None:
         settings.overrides.append(command_rate_limit_override(args.command_rate_limit))
         log.info("each client's commands limited to %g per second", args.command_rate_limit)
@@ -109,6 +117,8 @@ def _router(args: argparse.Namespace) -> int:
     with open_session(settings) as session:
         where = ", ".join(settings.listen) or f"the endpoints of {settings.config_file}"
         log.info("zenoh router %s listening on %s", session.info.zid(), where)
+        if settings.connect:
+            log.info("peering with the routers at %s", ", ".join(settings.connect))
         while not stop.wait(0.5):
             pass
     return 0
