@@ -49,6 +49,7 @@ demo: setup-runtime  ## closed-loop harvest in simulation, services as separate 
 	$(HARVEST) demo
 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
+	@$(PY) -m harvest_core.cpu
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 proto: setup  ## regenerate harvest.v1 python code from schemas/

@@ -96,6 +96,9 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
     res = run(args.seeds)
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"picks: {res['successes']}/{res['picks']} succeeded")
     print(
         f"planning per pick: median {res['planning_ms_median']:.1f} ms (max {res['planning_ms_max']:.1f}), "

@@ -88,19 +88,25 @@ def main() -> int:
     t0s = samples["onnxruntime CPU f32"]
     h, w = base.info.input_hw
     load = "/".join(f"{v:.1f}" for v in os.getloadavg())
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(
         f"{args.model.name}, {h}x{w}, {source}, {args.threads} threads, {args.runs} interleaved rounds, batch 1, "
         f"load average {load} (max |output| {np.max(np.abs(ref_det)):.0f})"
     )
     maps = {} if args.no_accuracy else _test_map(models)
     head = f"{'backend':<22}{'median ms':>10}{'speed-up':>10}{'max |diff|':>12}"
-    print(head + (f"{'test mAP@50':>13}{'delta':>8}" if maps else ""))
+    print(head + (f"{'test mAP@50':>13}{'delta':>8}" if maps else "") + "  cpu")
+    from harvest_core.cpu import read_cpu
+
+    cpu_tag = read_cpu().tag()
     for name, ms in samples.items():
         ratio = statistics.median(a / b for a, b in zip(t0s, ms, strict=True))
         row = f"{name:<22}{statistics.median(ms):>10.2f}{ratio:>10.2f}{diffs[name]:>12.4f}"
         if maps:
             row += f"{maps[name]:>13.3f}{maps[name] - maps['onnxruntime CPU f32']:>+8.3f}"
-        print(row)
+        print(f"{row}  {cpu_tag}")
     return 0
 
 

@@ -72,6 +72,9 @@ def main() -> None:
             f"  {r['cpu_ms_per_frame']:6.2f} ms CPU/frame"
             f"  x{r['cpu_ms_per_frame'] / base['cpu_ms_per_frame']:.2f} CPU of baseline"
         )
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(json.dumps({k: {m: round(v, 2) for m, v in r.items()} for k, r in res.items()}))
 
 

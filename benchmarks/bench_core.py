@@ -139,6 +139,9 @@ def main() -> int:
     result = json.loads(proc.stdout.readline())
     proc.wait(timeout=30)
     size_mb = len(raw_payload) / 1e6
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"RGB-D frame {W}x{H}: {size_mb:.2f} MB, burst of {args.frames}, latency over {args.paced} paced frames")
     print(f"{'path':<8} {'received':>9} {'msgs/s':>9} {'MB/s':>8} {'median latency ms':>18}")
     for name in PATHS:

@@ -45,6 +45,9 @@ def main() -> int:
         oracle = run_demo("oracle", args.trials, args.levels, args.seed, args.model, Path(tmp))
         model = run_demo("model", args.trials, args.levels, args.seed, args.model, Path(tmp))
     n = args.trials * len(args.levels.split(","))
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"closed loop, {n} trials per mode ({args.levels}), load {os.getloadavg()[0]:.1f}, wall s per trial:")
     print(f"{'perception':<10}" + "".join(f"{ph[:-2]:>14}" for ph in PHASES) + f"{'trials/min':>12}")
     for name, t in (("oracle", oracle), ("model", model)):

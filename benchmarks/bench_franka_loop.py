@@ -100,6 +100,9 @@ def main() -> None:
     out = run(args.picks)
     for k, v in out["loop"].items():
         print(f"{k:>22}: {v:.3f}")
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"{'pick wall s':>22}: {', '.join(f'{w:.1f}' for w in out['pick_wall_s'])}")
     print(f"{'load average':>22}: {', '.join(f'{x:.1f}' for x in out['load_average'])}")
     if args.json:

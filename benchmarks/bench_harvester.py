@@ -243,7 +243,9 @@ def main() -> int:
     args = p.parse_args()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     from harvest_bringup.experiment import HarvestExperiment
+    from harvest_core.cpu import bench_header
 
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"machine: {cpu_line()}")
     with tempfile.TemporaryDirectory(prefix="bench-harvester-") as tmp:
         stack = Stack(args.fruits, Path(tmp))

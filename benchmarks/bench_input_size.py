@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
                     counts[name].append(len(r.instances))
     base = statistics.median(total[f"fixed {default}"])
     ref = statistics.median(total[f"dynamic {default}"])
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"model {args.model.name}, {len(images)} images x {args.rounds} rounds, {args.threads} threads")
     print("| variant | end to end (ms) | inference (ms) | vs fixed | vs dynamic default | instances (mean) |")
     print("|---|---|---|---|---|---|")

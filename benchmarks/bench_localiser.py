@@ -98,6 +98,9 @@ def main() -> int:
     if args.json:
         print(json.dumps({"setup": info, "results": out}, indent=2))
         return 0
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(
         f"localiser per instance: {info['mask_px']} px amodal mask (radius {args.radius_px:.0f} px), {args.runs} runs"
     )

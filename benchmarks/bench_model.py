@@ -63,6 +63,9 @@ def main() -> int:
     ordered = [baseline, *(m for m in models if m != baseline)]
     results = {p.stem: bench(p, args.runs, args.warmup, args.threads) for p in ordered}
     base = results[BASELINE]["median_ms"]
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"onnxruntime CPU, {args.threads} threads, {args.runs} runs, batch 1")
     print(f"{'model':<16}{'imgsz':>6}{'median ms':>12}{'p90 ms':>10}{'ratio':>8}")
     for name, r in results.items():

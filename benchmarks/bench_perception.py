@@ -283,6 +283,9 @@ def main() -> int:
 
     models = args.model or [export_variant(Variant(imgsz=(s, s), keep_fraction=args.keep_fraction)) for s in args.sizes]
     images = _images(args.images)
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(
         f"{len(images)} images of {images[0].shape[1]}x{images[0].shape[0]}, {args.rounds} rounds, {args.threads} threads"
     )

@@ -205,6 +205,9 @@ def main() -> int:
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every figure below
     for name, rows in res.items():
         print(name)
         for k, v in rows.items():

@@ -89,6 +89,9 @@ def main() -> int:
         shadow_scene_frame, _ = _service_frame_s(scene, max(3, args.frames // 5))
     image = _dataset_image_s(args.images)
     w = 44
+    from harvest_core.cpu import bench_header
+
+    print(bench_header())  # the CPU (model, AMX / AVX-512 BF16 / VNNI) beside every ratio below
     print(f"{'metric':<{w}} {'value':>12} {'ratio to baseline':>18}")
     print(f"{'baseline: mujoco.Renderer RGB 640x480 [ms]':<{w}} {1e3 * base:>12.1f} {1.0:>18.2f}")
     print(f"{'sim service RGB-D frame (15 fps pacing) [ms]':<{w}} {1e3 * frame:>12.1f} {frame / base:>18.2f}")

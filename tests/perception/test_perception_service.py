@@ -91,6 +91,7 @@ def service(request, router_endpoint, client_session, model_320):
         pipelined=request.param,
         robot_id=ROBOT,
         model=str(model_320),
+        backend="onnxruntime",  # its masks are compared with onnxruntime's Segmenter below
         intra_op_threads=1,
         health_period_s=0.5,
         zenoh=ZenohSettings(connect=[router_endpoint]),

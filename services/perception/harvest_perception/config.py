@@ -86,7 +86,12 @@ class PerceptionConfig(ServiceConfig):
     )
     # Inference runtime: onnxruntime (providers above) or openvino (pip install 'harvest-perception[openvino]'),
     # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
-    backend: str = field(default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"})
+    # auto: measure every runtime and precision this machine has at start (<= backend_auto_budget_s) and keep the
+    # fastest within the documented accuracy bound (harvest_perception/autoselect.py, docs/backends.md)
+    backend: str = field(
+        default="auto", metadata={"help": "inference runtime: auto (measured at start), onnxruntime or openvino"}
+    )
+    backend_auto_budget_s: float = 5.0
     openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
     # f32 | bf16 | f16 | int8 (int8: the NAME.int8.onnx that `harvest export --int8` writes beside the model)
     openvino_precision: str = "f32"
@@ -137,8 +142,10 @@ class PerceptionConfig(ServiceConfig):
             path = resolve_model_path(self.model)
             if not path.is_file():
                 raise ConfigError("model", model_not_found(self.model))
-        if self.backend not in ("onnxruntime", "openvino"):
-            raise ConfigError("backend", f"'{self.backend}' is not one of onnxruntime, openvino")
+        if self.backend not in ("auto", "onnxruntime", "openvino"):
+            raise ConfigError("backend", f"'{self.backend}' is not one of auto, onnxruntime, openvino")
+        if not 0.0 < self.backend_auto_budget_s <= 60.0:
+            raise ConfigError("backend_auto_budget_s", f"must be in (0, 60], got {self.backend_auto_budget_s}")
         if self.openvino_precision not in OPENVINO_PRECISIONS:
             raise ConfigError(
                 "openvino_precision", f"'{self.openvino_precision}' is not one of {', '.join(OPENVINO_PRECISIONS)}"

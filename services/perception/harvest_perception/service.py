@@ -57,7 +57,12 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
     path = cfg.model_path
     if not path.is_file():
         raise ConfigError("model", model_not_found(cfg.model))
-    if cfg.backend == "openvino":
+    if cfg.backend == "auto":  # the fastest path this machine has within the accuracy bound (autoselect.py)
+        from .autoselect import select_model
+
+        model, choice = select_model(path, cfg.intra_op_threads, cfg.backend_auto_budget_s, cfg.openvino_device)
+        model.selection_info = choice.info()  # shown in health (run() below)
+    elif cfg.backend == "openvino":
         from .errors import ModelLoadError
         from .model import OpenVINOModel
 
@@ -104,6 +109,7 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         model_precision=info.precision,  # of the file (f32 | f16 | int8); providers names the runtime precision
         pipelined=str(cfg.pipelined).lower(),
         input_size=str(segmenter.input_hw[0]) + (" or less, from the depth" if cfg.input_size_from_depth else ""),
+        **getattr(segmenter.model, "selection_info", {}),
     )
     sizer = build_input_sizer(cfg, segmenter)
     codec = MASK_CODECS[cfg.mask_codec]
