@@ -53,6 +53,7 @@ SAFETY_INFO = (
 # A service's info "mode" (the arm's ArmMode) in which it is OK; any other (ESTOPPED, FAULT, ...) is not.
 OK_MODES = ("IDLE", "BUSY")
 LATENCY_INFO = ("frame_to_target_ms", "latency_ms_mean_last100", "inference_ms_mean_last100")
+CAMERA_INFO_PREFIX = "camera:"  # perception's per-camera entries: camera:<robot>/<camera> -> counters, latency
 
 
 def discard_stdout() -> None:
@@ -273,6 +274,14 @@ def format_status(rows: list[dict[str, Any]]) -> str:
         latency = {k: v for k, v in r.get("info", {}).items() if k in LATENCY_INFO}
         if latency:
             lines.append("    latency: " + "  ".join(f"{k} {v}" for k, v in latency.items()))
+        # a perception service serving several cameras: each camera's counters and latency (issue 36)
+        for k, v in r.get("info", {}).items():
+            if k.startswith(CAMERA_INFO_PREFIX):
+                lines.append(f"    camera {k.removeprefix(CAMERA_INFO_PREFIX)}: {v}")
+        if "cameras_fairness" in r.get("info", {}):
+            lines.append(f"    cameras fairness (fewest / most masks) {r['info']['cameras_fairness']}")
+        if "backend_auto" in r.get("info", {}):
+            lines.append(f"    backend {r['info'].get('backend', '?')} on {r['info'].get('cpu', '?')}")
     return "\n".join(lines)
 
 

@@ -77,6 +77,13 @@ class PerceptionConfig(ServiceConfig):
         metadata={"help": MODEL_HELP},
     )
     camera_id: str = "wrist"
+    # One service, many cameras (harvest_perception/cameras.py): CAMERA (this robot's), ROBOT/CAMERA, or a key
+    # expression harvest/ROBOT/camera/CAMERA/rgbd with '*' chunks; the newest frame per camera, served in turn,
+    # masks to each robot's own key. Empty: camera_id alone.
+    camera_ids: list[str] = field(
+        default_factory=list, metadata={"help": "cameras served: CAMERA, ROBOT/CAMERA or harvest/*/camera/*/rgbd"}
+    )
+    max_cameras: int = 16  # a key expression's cameras: at most this many (a flood of ids cannot grow the store)
     providers: list[str] = field(
         default_factory=lambda: ["cpu"],
         metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino"},
@@ -134,6 +141,15 @@ class PerceptionConfig(ServiceConfig):
         super().__post_init__()
         if not self.camera_id or "/" in self.camera_id or "*" in self.camera_id:
             raise ConfigError("camera_id", f"'{self.camera_id}' must be a non-empty key chunk (no '/' or '*')")
+        if self.camera_ids:
+            from .cameras import CameraIdError, parse_cameras
+
+            try:
+                parse_cameras(self.camera_ids, self.robot_id)
+            except CameraIdError as exc:
+                raise ConfigError("camera_ids", str(exc)) from exc
+        if self.max_cameras < 1:
+            raise ConfigError("max_cameras", "must be >= 1")
         if self.mode not in PERCEPTION_MODES:
             raise ConfigError("mode", f"'{self.mode}' is not one of {', '.join(PERCEPTION_MODES)}")
         if self.oracle_wait_s <= 0:

@@ -111,6 +111,15 @@ def run(node: ServiceNode, cfg: PerceptionConfig) -> None:
         input_size=str(segmenter.input_hw[0]) + (" or less, from the depth" if cfg.input_size_from_depth else ""),
         **getattr(segmenter.model, "selection_info", {}),
     )
+    if cfg.camera_ids:  # one service, many cameras: newest frame each, served in turn (multicam.py)
+        from .multicam import run_cameras
+
+        run_cameras(node, cfg, segmenter)
+        return
+    from .cameras import CameraRef
+    from .multicam import claim_cameras
+
+    claim_cameras(node.session, [CameraRef(cfg.robot_id, cfg.camera_id)], cfg.robot_id)  # refused if served
     sizer = build_input_sizer(cfg, segmenter)
     codec = MASK_CODECS[cfg.mask_codec]
     expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
