@@ -18,6 +18,7 @@ import zenoh
 
 from .channels import KeyedLatestChannel
 from .errors import DecodeError, HarvestError
+from .fleet import CAMERA_INFO_PREFIX  # perception's per-camera health entries: camera:<robot>/<camera>
 from .keys import (
     DEFAULT_CAMERA,
     STREAMS,
@@ -53,7 +54,6 @@ SAFETY_INFO = (
 # A service's info "mode" (the arm's ArmMode) in which it is OK; any other (ESTOPPED, FAULT, ...) is not.
 OK_MODES = ("IDLE", "BUSY")
 LATENCY_INFO = ("frame_to_target_ms", "latency_ms_mean_last100", "inference_ms_mean_last100")
-CAMERA_INFO_PREFIX = "camera:"  # perception's per-camera entries: camera:<robot>/<camera> -> counters, latency
 
 
 def discard_stdout() -> None:
@@ -138,6 +138,12 @@ def register_status(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watch", action="store_true", help="follow appearances and disappearances until Ctrl-C")
     p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for replies (default 1.0)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument(
+        "--fleet",
+        action="store_true",
+        help="one line per robot on the network: its services, arm mode, harvester progress, and which perception "
+        "service (its own or an edge box's) serves its cameras",
+    )
     add_zenoh_arguments(p)
     p.set_defaults(func=_status)
 
@@ -192,6 +198,8 @@ def _status(args: argparse.Namespace) -> int:
                 pass
             sub.undeclare()
             return 0
+        if getattr(args, "fleet", False):
+            return _fleet(session, args)
         rows = status_rows(live_services(session, args.robot, args.timeout))
         if args.json:
             print(json.dumps(rows, indent=2))
@@ -199,6 +207,46 @@ def _status(args: argparse.Namespace) -> int:
             print("no live services")
         else:
             print(format_status(rows))
+    return 0
+
+
+def harvester_progress(session, robot_pattern: str, timeout: float) -> dict[str, dict[str, Any]]:
+    """robot -> its harvester's latest progress, heard within ``timeout`` s (published each second and on each
+    transition)."""
+    from harvest.v1 import harvester_pb2
+
+    from .fleet import progress_row
+    from .keys import stream
+
+    latest: dict[str, dict[str, Any]] = {}
+
+    def on_sample(sample) -> None:
+        try:
+            msg = harvester_pb2.HarvesterProgress.FromString(sample.payload.to_bytes())
+        except Exception:  # a malformed sample: not a robot's progress
+            return
+        latest[str(sample.key_expr).split("/")[1]] = progress_row(msg)
+
+    sub = session.declare_subscriber(stream_pattern(stream("harvester_progress"), robot_pattern), on_sample)
+    try:
+        time.sleep(timeout)  # listening for the periodic progress, not synchronising with anything
+    finally:
+        sub.undeclare()
+    return dict(latest)
+
+
+def _fleet(session, args: argparse.Namespace) -> int:
+    from .fleet import fleet_rows, format_fleet
+
+    progress: dict[str, dict[str, Any]] = {}
+    listener = threading.Thread(
+        target=lambda: progress.update(harvester_progress(session, args.robot, max(args.timeout, 1.2)))
+    )
+    listener.start()
+    rows = status_rows(live_services(session, args.robot, args.timeout))
+    listener.join()
+    frows = fleet_rows(rows, progress)
+    print(json.dumps(frows, indent=2) if args.json else format_fleet(frows))
     return 0
 
 
