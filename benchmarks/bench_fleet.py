@@ -66,19 +66,23 @@ def _pct(values: list[float], q: float) -> float:
     return v[min(len(v) - 1, int(round(q / 100 * (len(v) - 1))))]
 
 
-def offline_rate(model, rgb: np.ndarray, seconds: float) -> float:
-    """Frames/s of Segmenter.run + to_message on ``rgb`` (one frame at a time), as the service does per frame."""
+def offline_rate(model, rgb: np.ndarray, seconds: float) -> tuple[float, dict[str, float]]:
+    """Frames/s of Segmenter.run + to_message on ``rgb`` (one frame at a time), as the service does per frame,
+    and the median ms of each stage (pre-processing, inference, post-processing)."""
     from harvest_perception.segment import MASK_CODECS, Segmenter, to_message
 
     seg = Segmenter(model)
     for _ in range(3):
         seg.run(rgb)
     n, t0 = 0, time.perf_counter()
+    stages: dict[str, list[float]] = {"preprocess_ms": [], "inference_ms": [], "postprocess_ms": []}
     while time.perf_counter() - t0 < seconds:
         r = seg.run(rgb)
         to_message(r.instances, r.image_hw, "m", r.timings, MASK_CODECS["bitpack"]).SerializeToString()
+        for k, v in stages.items():
+            v.append(getattr(r.timings, k))
         n += 1
-    return n / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0), {k: statistics.median(v) for k, v in stages.items()}
 
 
 def run_scale(n: int, args, backend_sets: list[str], rgb, depth) -> dict:
@@ -259,13 +263,16 @@ def main() -> int:
         + ([] if c.device == "cpu" else ["--set", f"providers={c.device}"])
     )
     rgb, depth = _scene()
-    offline = offline_rate(model, rgb, 10.0)
-    del model
-    print(f"backend {c.name} (auto's choice here), offline rate {offline:.2f} frames/s, camera rate {args.rate:g} Hz")
+    print(f"backend {c.name} (auto's choice here), camera rate {args.rate:g} Hz, 640x480 rgb8 + depth16")
     results = []
     for n in [int(x) for x in args.n.split(",") if x]:
+        # the offline rate right before each N: on a shared machine the load changes from minute to minute
+        offline, stages = offline_rate(model, rgb, 8.0)
+        print(
+            f"offline {offline:.2f} frames/s (median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + ")"
+        )
         r = run_scale(n, args, backend_sets, rgb, depth)
-        r["offline_per_s"] = offline
+        r["offline_per_s"], r["offline_stage_ms"] = offline, stages
         r["total_vs_offline"] = r["total_masks_per_s"] / offline
         results.append(r)
         print(
