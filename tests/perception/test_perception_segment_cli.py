@@ -37,7 +37,21 @@ def test_segment_a_folder(tmp_path, model_320, capsys):
         cv2.imwrite(str(src / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     (src / "notes.txt").write_text("not an image")
     out = tmp_path / "out"
-    rc = harvest_main(["segment", str(src), "--model", str(model_320), "--out", str(out), "--threads", "1"])
+    # compared with onnxruntime's Segmenter below: that backend, not the one "auto" would measure as fastest
+    rc = harvest_main(
+        [
+            "segment",
+            str(src),
+            "--model",
+            str(model_320),
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+            "--backend",
+            "onnxruntime",
+        ]
+    )
     assert rc == 0
     coco = json.loads((out / "masks.json").read_text())
     assert [c["name"] for c in coco["categories"]] == ["0"]

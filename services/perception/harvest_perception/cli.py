@@ -15,7 +15,17 @@ log = logging.getLogger(__name__)
 
 # PerceptionConfig fields that only the Zenoh service uses: `harvest segment` has no flags for them
 SERVICE_ONLY_FIELDS = frozenset(
-    {"robot_id", "log_level", "health_period_s", "router_wait_s", "mode", "oracle_wait_s", "camera_id"}
+    {
+        "robot_id",
+        "log_level",
+        "health_period_s",
+        "router_wait_s",
+        "mode",
+        "oracle_wait_s",
+        "camera_id",
+        "camera_ids",
+        "max_cameras",
+    }
     | {"expected_width", "expected_height", "mask_codec"}
 )
 
