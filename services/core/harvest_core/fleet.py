@@ -68,23 +68,26 @@ def fleet_rows(rows: list[dict[str, Any]], progress: dict[str, dict[str, Any]] |
     return out
 
 
+def _harvester_text(h: dict[str, Any] | None) -> str:
+    if h is None:
+        return "-"
+    if "picked" in h:
+        return (
+            f"{h['state']} picked {h['picked']} failed {h['failed']} skipped {h['skipped']} "
+            f"pending {h['pending']} ({h['fruits_per_minute']:g}/min)"
+        )
+    return str(h["state"])
+
+
 def format_fleet(frows: list[dict[str, Any]]) -> str:
     if not frows:
         return "no live services"
-    lines = [f"{'robot':<12} {'arm':<10} {'harvester':<44} services"]
-    for x in frows:
-        h = x["harvester"]
-        if h is None:
-            harv = "-"
-        elif "picked" in h:
-            harv = (
-                f"{h['state']} picked {h['picked']} failed {h['failed']} skipped {h['skipped']} "
-                f"pending {h['pending']} ({h['fruits_per_minute']:g}/min)"
-            )
-        else:
-            harv = h["state"]
+    harvs = [_harvester_text(x["harvester"]) for x in frows]
+    width = max(len("harvester"), *(len(h) for h in harvs))
+    lines = [f"{'robot':<12} {'arm':<10} {'harvester':<{width}} services"]
+    for x, harv in zip(frows, harvs, strict=True):
         svcs = ", ".join(f"{s} {st}" for s, st in x["services"].items()) or "-"
-        lines.append(f"{x['robot']:<12} {x['arm_mode'] or '-':<10} {harv:<44} {svcs}")
+        lines.append(f"{x['robot']:<12} {x['arm_mode'] or '-':<10} {harv:<{width}} {svcs}")
         extra = []
         if x["perception"] and x["perception"] != [f"{x['robot']}/perception"]:
             extra.append("masks from " + ", ".join(x["perception"]))
