@@ -81,6 +81,8 @@ def test_the_config_refuses_a_bad_camera_list_at_start_naming_the_field():
     with pytest.raises(ConfigError, match="max_cameras"):
         PerceptionConfig(camera_ids=["wrist"], max_cameras=0)
     assert PerceptionConfig(camera_ids=["wrist", "panda1/wrist"]).camera_ids == ["wrist", "panda1/wrist"]
+    with pytest.raises(ConfigError, match="camera_ids.*pipelined"):
+        PerceptionConfig(camera_ids=["wrist"], pipelined=True)
 
 
 def test_the_camera_of_a_frames_key():

@@ -148,6 +148,9 @@ class PerceptionConfig(ServiceConfig):
                 parse_cameras(self.camera_ids, self.robot_id)
             except CameraIdError as exc:
                 raise ConfigError("camera_ids", str(exc)) from exc
+        if self.camera_ids and (self.pipelined or self.input_size_from_depth):
+            raise ConfigError("camera_ids", "many cameras run one frame at a time at one input size: set pipelined "
+                              "and input_size_from_depth false")  # fmt: skip
         if self.max_cameras < 1:
             raise ConfigError("max_cameras", "must be >= 1")
         if self.mode not in PERCEPTION_MODES:
