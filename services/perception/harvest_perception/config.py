@@ -86,7 +86,8 @@ class PerceptionConfig(ServiceConfig):
     max_cameras: int = 16  # a key expression's cameras: at most this many (a flood of ids cannot grow the store)
     providers: list[str] = field(
         default_factory=lambda: ["cpu"],
-        metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino"},
+        # for backend = "onnxruntime"; "auto" measures CUDA / TensorRT itself where onnxruntime has them
+        metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino (backend=onnxruntime)"},
     )
     intra_op_threads: int = field(
         default=2, metadata={"help": "inference threads (0: the runtime's default, all cores)"}
