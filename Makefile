@@ -57,6 +57,7 @@ demo: setup-runtime  ## closed-loop harvest in simulation, services as separate 
 	$(HARVEST) demo
 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
+	@$(PY) -m harvest_core.cpu
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 .PHONY: results

@@ -18,6 +18,7 @@ import zenoh
 
 from .channels import KeyedLatestChannel
 from .errors import DecodeError, HarvestError
+from .fleet import CAMERA_INFO_PREFIX  # perception's per-camera health entries: camera:<robot>/<camera>
 from .keys import (
     DEFAULT_CAMERA,
     STREAMS,
@@ -35,7 +36,6 @@ from .session import (
     ZenohSettings,
     add_zenoh_arguments,
     open_session,
-    router_settings,
     settings_from_args,
 )
 
@@ -82,7 +82,15 @@ def register_router(sub: argparse._SubParsersAction) -> None:
         "refused unless --insecure is given (a trusted network only).",
     )
     p.add_argument("-l", "--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on, repeatable")
-    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, ...)")
+    p.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="another router to peer with (the edge box's, a neighbour robot's), repeatable; redialled while it "
+        "is away. Default: the JSON5 file's connect endpoints, else none",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="JSON5 zenohd-format config (TLS, ACL, connect, ...)")
     p.add_argument(
         "--insecure",
         action="store_true",
@@ -99,9 +107,10 @@ def register_router(sub: argparse._SubParsersAction) -> None:
 
 
 def _router(args: argparse.Namespace) -> int:
+    from .router import peered_router_settings
     from .session import command_rate_limit_override
 
-    settings = router_settings(args.listen, args.zenoh_config or "", insecure=args.insecure)
+    settings = peered_router_settings(args.listen, args.connect, args.zenoh_config or "", insecure=args.insecure)
     if args.command_rate_limit is not None:
         settings.overrides.append(command_rate_limit_override(args.command_rate_limit))
         log.info("each client's commands limited to %g per second", args.command_rate_limit)
@@ -109,6 +118,8 @@ def _router(args: argparse.Namespace) -> int:
     with open_session(settings) as session:
         where = ", ".join(settings.listen) or f"the endpoints of {settings.config_file}"
         log.info("zenoh router %s listening on %s", session.info.zid(), where)
+        if settings.connect:
+            log.info("peering with the routers at %s", ", ".join(settings.connect))
         while not stop.wait(0.5):
             pass
     return 0
@@ -127,6 +138,12 @@ def register_status(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watch", action="store_true", help="follow appearances and disappearances until Ctrl-C")
     p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for replies (default 1.0)")
     p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument(
+        "--fleet",
+        action="store_true",
+        help="one line per robot on the network: its services, arm mode, harvester progress, and which perception "
+        "service (its own or an edge box's) serves its cameras",
+    )
     add_zenoh_arguments(p)
     p.set_defaults(func=_status)
 
@@ -181,6 +198,8 @@ def _status(args: argparse.Namespace) -> int:
                 pass
             sub.undeclare()
             return 0
+        if getattr(args, "fleet", False):
+            return _fleet(session, args)
         rows = status_rows(live_services(session, args.robot, args.timeout))
         if args.json:
             print(json.dumps(rows, indent=2))
@@ -188,6 +207,46 @@ def _status(args: argparse.Namespace) -> int:
             print("no live services")
         else:
             print(format_status(rows))
+    return 0
+
+
+def harvester_progress(session, robot_pattern: str, timeout: float) -> dict[str, dict[str, Any]]:
+    """robot -> its harvester's latest progress, heard within ``timeout`` s (published each second and on each
+    transition)."""
+    from harvest.v1 import harvester_pb2
+
+    from .fleet import progress_row
+    from .keys import stream
+
+    latest: dict[str, dict[str, Any]] = {}
+
+    def on_sample(sample) -> None:
+        try:
+            msg = harvester_pb2.HarvesterProgress.FromString(sample.payload.to_bytes())
+        except Exception:  # a malformed sample: not a robot's progress
+            return
+        latest[str(sample.key_expr).split("/")[1]] = progress_row(msg)
+
+    sub = session.declare_subscriber(stream_pattern(stream("harvester_progress"), robot_pattern), on_sample)
+    try:
+        time.sleep(timeout)  # listening for the periodic progress, not synchronising with anything
+    finally:
+        sub.undeclare()
+    return dict(latest)
+
+
+def _fleet(session, args: argparse.Namespace) -> int:
+    from .fleet import fleet_rows, format_fleet
+
+    progress: dict[str, dict[str, Any]] = {}
+    listener = threading.Thread(
+        target=lambda: progress.update(harvester_progress(session, args.robot, max(args.timeout, 1.2)))
+    )
+    listener.start()
+    rows = status_rows(live_services(session, args.robot, args.timeout))
+    listener.join()
+    frows = fleet_rows(rows, progress)
+    print(json.dumps(frows, indent=2) if args.json else format_fleet(frows))
     return 0
 
 
@@ -263,6 +322,14 @@ def format_status(rows: list[dict[str, Any]]) -> str:
         latency = {k: v for k, v in r.get("info", {}).items() if k in LATENCY_INFO}
         if latency:
             lines.append("    latency: " + "  ".join(f"{k} {v}" for k, v in latency.items()))
+        # a perception service serving several cameras: each camera's counters and latency (issue 36)
+        for k, v in r.get("info", {}).items():
+            if k.startswith(CAMERA_INFO_PREFIX):
+                lines.append(f"    camera {k.removeprefix(CAMERA_INFO_PREFIX)}: {v}")
+        if "cameras_fairness" in r.get("info", {}):
+            lines.append(f"    cameras fairness (fewest / most masks) {r['info']['cameras_fairness']}")
+        if "backend_auto" in r.get("info", {}):
+            lines.append(f"    backend {r['info'].get('backend', '?')} on {r['info'].get('cpu', '?')}")
     return "\n".join(lines)
 
 

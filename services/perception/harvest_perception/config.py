@@ -26,7 +26,7 @@ __all__ = [
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = "gda-yolo11n.onnx"  # shipped as package data once trained
 PERCEPTION_MODES = ("model", "oracle")
-BACKENDS = ("onnxruntime", "openvino")
+BACKENDS = ("auto", "onnxruntime", "openvino")
 
 
 def _providers(names: list[str]) -> bool:
@@ -85,22 +85,34 @@ class PerceptionConfig(ServiceConfig):
         metadata={"help": MODEL_HELP},
     )
     camera_id: Annotated[str, KEY_CHUNK] = "wrist"
+    # One service, many cameras (harvest_perception/cameras.py): CAMERA (this robot's), ROBOT/CAMERA, or a key
+    # expression harvest/ROBOT/camera/CAMERA/rgbd with '*' chunks; the newest frame per camera, served in turn,
+    # masks to each robot's own key. Empty: camera_id alone.
+    camera_ids: list[str] = field(
+        default_factory=list, metadata={"help": "cameras served: CAMERA, ROBOT/CAMERA or harvest/*/camera/*/rgbd"}
+    )
+    # a key expression's cameras: at most this many (a flood of ids cannot grow the store)
+    max_cameras: Annotated[int, Range(ge=1)] = 16
     providers: Annotated[
         list[str],
         Check(bool, "at least one execution provider (e.g. cpu)"),
         Check(_providers, f"of {', '.join(sorted(PROVIDER_ALIASES))} or onnxruntime names"),
     ] = field(
         default_factory=lambda: ["cpu"],
-        metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino"},
+        # for backend = "onnxruntime"; "auto" measures CUDA / TensorRT itself where onnxruntime has them
+        metadata={"help": "onnxruntime providers in order: cpu, cuda, tensorrt, openvino (backend=onnxruntime)"},
     )
     intra_op_threads: Annotated[int, NON_NEGATIVE] = field(
         default=2, metadata={"help": "inference threads (0: the runtime's default, all cores)"}
     )
     # Inference runtime: onnxruntime (providers above) or openvino (pip install 'harvest-perception[openvino]'),
     # same pre/post-processing and masks. OpenVINO uses intra_op_threads as its thread count (0 = its own).
+    # auto: measure every runtime and precision this machine has at start (<= backend_auto_budget_s) and keep the
+    # fastest within the documented accuracy bound (harvest_perception/autoselect.py, docs/backends.md)
     backend: Annotated[str, OneOf(BACKENDS)] = field(
-        default="onnxruntime", metadata={"help": "inference runtime: onnxruntime or openvino"}
+        default="auto", metadata={"help": "inference runtime: auto (measured at start), onnxruntime or openvino"}
     )
+    backend_auto_budget_s: Annotated[float, Range(gt=0, le=60)] = 5.0
     openvino_device: str = "CPU"  # CPU | GPU | NPU (what the machine has)
     # f32 | bf16 | f16 | int8 (int8: the NAME.int8.onnx that `harvest export --int8` writes beside the model)
     openvino_precision: Annotated[str, OneOf(OPENVINO_PRECISIONS)] = "f32"
@@ -148,6 +160,16 @@ class PerceptionConfig(ServiceConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()  # every field's declared range or choices
+        if self.camera_ids:
+            from .cameras import CameraIdError, parse_cameras
+
+            try:
+                parse_cameras(self.camera_ids, self.robot_id)
+            except CameraIdError as exc:
+                raise ConfigError("camera_ids", str(exc)) from exc
+        if self.camera_ids and (self.pipelined or self.input_size_from_depth):
+            raise ConfigError("camera_ids", "many cameras run one frame at a time at one input size: set pipelined "
+                              "and input_size_from_depth false")  # fmt: skip
         if self.model:  # a file or a packaged model id (not a range: what it names must exist)
             path = resolve_model_path(self.model)
             if not path.is_file():

@@ -44,7 +44,13 @@ def build_segmenter(cfg: PerceptionConfig) -> Segmenter:
     if not path.is_file():
         raise ConfigError("model", model_not_found(cfg.model))
     model: SegmentationModel | OpenVINOModel
-    if cfg.backend == "openvino":
+    if cfg.backend == "auto":  # the fastest path this machine has within the accuracy bound (autoselect.py)
+        from .autoselect import select_model
+
+        chosen, choice = select_model(path, cfg.intra_op_threads, cfg.backend_auto_budget_s, cfg.openvino_device)
+        chosen.selection_info = choice.info()  # shown in health (PerceptionNode)
+        model = chosen
+    elif cfg.backend == "openvino":
         from .errors import ModelLoadError
         from .model import OpenVINOModel
 
@@ -93,7 +99,15 @@ class PerceptionNode:
             pipelined=str(cfg.pipelined).lower(),
             input_size=str(self.segmenter.input_hw[0])
             + (" or less, from the depth" if cfg.input_size_from_depth else ""),
+            **getattr(self.segmenter.model, "selection_info", {}),
         )
+        if cfg.camera_ids:  # one service, many cameras: newest frame each, served in turn (multicam.py)
+            return
+        from .cameras import CameraRef
+        from .multicam import claim_cameras
+
+        # refused at start when another perception service serves this camera already
+        self._claims = claim_cameras(node.session, [CameraRef(cfg.robot_id, cfg.camera_id)], cfg.robot_id)
         self._declare()
         expected = (cfg.expected_height, cfg.expected_width) if cfg.expected_width else None
         self.processor = FrameProcessor(
@@ -116,6 +130,11 @@ class PerceptionNode:
         self.masks = self.node.publisher("masks")
 
     def run(self) -> None:
+        if self.cfg.camera_ids:
+            from .multicam import run_cameras
+
+            run_cameras(self.node, self.cfg, self.segmenter)
+            return
         self.node.set_state(health_pb2.HEALTH_OK)
         log.info(
             "segmenting %s -> %s with %s (%s)",
