@@ -212,3 +212,20 @@ def test_connected_processes_get_the_launch_robot_unless_they_name_one(tmp_path)
     own = (tmp_path / "own.log").read_text()
     assert f"'--connect', '{launcher.endpoint}', '--robot', 'panda1']" in plain
     assert "'--robot', 'mine', '--connect'" in own and "panda1" not in own
+
+
+@pytest.mark.parametrize("router_process", [False, True])
+def test_a_second_launch_on_a_taken_endpoint_is_refused_and_starts_nothing(tmp_path, router_process):
+    """A launch whose router endpoint another router holds used to join that router (its router process
+    failed to bind, unnoticed), and its processes commanded the other launch's robot: now it is refused at start,
+    naming the endpoint, before any process starts."""
+    first = _manifest({"log_dir": str(tmp_path / "first")})
+    first["process"][0]["cmd"].append(first["launch"]["router_listen"][0])
+    second = _manifest({"log_dir": str(tmp_path / "second"), "router_process": router_process})
+    second["launch"]["router_listen"] = first["launch"]["router_listen"]
+    second["process"][0]["cmd"].append(first["launch"]["router_listen"][0])
+    with Launcher(manifest_from_dict(first)):
+        intruder = Launcher(manifest_from_dict(second))
+        with pytest.raises(LaunchError, match="is in use"):
+            intruder.start()
+        assert not intruder.procs or all(p.poll() is not None for p in intruder.procs.values())

@@ -55,6 +55,30 @@ class LaunchError(HarvestError):
     """A process failed to start, to become ready, or died."""
 
 
+def _check_listen_free(endpoints: list[str]) -> None:
+    """LaunchError when a TCP endpoint this launch's router would listen on is taken: a second launch on the
+    default endpoint would otherwise join the first one's router, and its processes command the first's robot."""
+    import socket
+
+    for ep in endpoints:
+        proto, _, addr = ep.partition("/")
+        host, sep, port = addr.rpartition(":")
+        if proto not in ("tcp", "tls") or not sep or not port.split("#")[0].isdigit():
+            continue
+        host = host.strip("[]")
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            # a listener refuses this bind; connections of an earlier run in TIME_WAIT do not
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, int(port.split("#")[0])))
+            except OSError as exc:
+                raise LaunchError(
+                    f"{ep} is in use ({exc.strerror}): another launch or router listens there; give this launch "
+                    "another endpoint (router_listen, or --router)"
+                ) from None
+
+
 @dataclass
 class ProcessSpec:
     name: str
@@ -232,6 +256,7 @@ class Launcher:
             self.session = open_session(ZenohSettings(connect=list(L.router_connect)), self.stop_event, wait_s=-1)
             where = f"the router at {', '.join(L.router_connect)}"
         elif L.router_process:
+            _check_listen_free(L.router_listen)
             Path(L.log_dir).mkdir(parents=True, exist_ok=True)
             listen = [arg for ep in L.router_listen for arg in ("-l", ep)]
             if L.insecure:
@@ -242,11 +267,18 @@ class Launcher:
             self._spawn(spec)
             try:
                 self.session = open_session(ZenohSettings(connect=[self.endpoint]), self.stop_event, wait_s=30.0)
+                if self.procs["router"].poll() is not None:  # it could not listen: the session found another router
+                    raise LaunchError(
+                        f"the router process exited (status {self.procs['router'].returncode}) on "
+                        f"{', '.join(L.router_listen)}: another router listens there; give this launch another "
+                        "endpoint (router_listen, or --router)"
+                    )
             except BaseException:
                 self.stop()
                 raise
             where = f"a router process on {', '.join(L.router_listen)}"
         else:
+            _check_listen_free(L.router_listen)
             self.router = open_session(router_settings(list(L.router_listen), insecure=L.insecure))
             self.session = open_session(ZenohSettings(connect=[self.endpoint]))
             where = f"its own router on {', '.join(L.router_listen)}"
