@@ -35,7 +35,7 @@ def test_tree_summary():
         TreeResult(1, "oracle", 6, 0, 0, 0),
     ]
     md = summary_markdown(rs)
-    assert "| 0 | oracle | 6 | 6 | 5 | 0.83 | 6 | gripper | 80.0 | 100.0 | 3.8 | 3.0 |" in md
+    assert "| 0 | oracle | 6 | 6 | - | - | 5 | 0.83 | 0.83 | 6 | gripper | 80.0 | 100.0 | 3.8 | 3.0 |" in md
     assert "nan" not in md.lower()
 
 

@@ -199,6 +199,8 @@ def _with_stack(args, body) -> int:
                 overrides = ["input_size_from_depth=false"]
             for override in overrides:
                 proc.cmd += ["--set", override]
+        if proc.name == "sim" and getattr(args, "fruit_box", ""):
+            proc.cmd += ["--set", f"fruit_box={args.fruit_box}"]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
         if proc.service == "localiser" and args.depth_strategy:
@@ -248,12 +250,33 @@ def register_run_tree(sub: argparse._SubParsersAction) -> None:
 
 def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
-    from .tree import HarvesterClient, HarvesterTree, TreeHarvest, summary_markdown
+    from .tree import HarvesterClient, HarvesterTree, TreeHarvest, summary_markdown, tree_totals
 
-    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.run_dir) if args.run_dir else Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "trees": args.trees,
+        "fruits": args.fruits,
+        "seed": args.seed,
+        "perception": args.perception,
+        "model": args.model,
+        "driver": args.driver,
+        "views": args.views,
+    }
+    if args.fruit_box:  # only when set, so that runs recorded before the field existed still resume
+        meta["fruit_box"] = args.fruit_box
+    if args.scan:
+        meta["scan"] = list(args.scan)
+    run_file = out / "run.json"
+    if run_file.is_file() and json.loads(run_file.read_text()) != meta:
+        log.error("%s holds another run (%s); use a new --run-dir to start this one", out, run_file.read_text())
+        return 2
+    run_file.write_text(json.dumps(meta, indent=2))
+    done = _load_trees(out / "trees.jsonl")
+    if done:
+        log.info("resuming %s: %d trees already recorded", out, len(done))
     exp = HarvestExperiment(session, robot, perception=args.perception)
-    results = []
+    results = list(done.values())
     closers: list = []
     try:
         found = exp.service_config("perception") or {}
@@ -264,8 +287,15 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
         if client is not None:
             closers.append(client.close)
         for k in range(args.trees):
+            if args.seed + k in done:
+                continue
+            if stop is not None and stop.is_set():
+                log.info("stopped before tree %d: rerun the same command to resume from there", args.seed + k)
+                break
             if client is not None:
-                r = HarvesterTree(exp, client, views=args.views).run(args.seed + k, args.fruits, args.run_timeout_s)
+                r = HarvesterTree(exp, client, views=args.views, scan=args.scan).run(
+                    args.seed + k, args.fruits, args.run_timeout_s
+                )
             else:
                 r = TreeHarvest(exp).run(args.seed + k, args.fruits, args.target_timeout_s, args.pick_timeout_s)
             results.append(r)
@@ -280,9 +310,27 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
         exp.close()
     md = summary_markdown(results)
     (out / "results.md").write_text(md)
+    (out / "results.json").write_text(
+        json.dumps({"run": meta, **tree_totals(results), "trees": [r.to_dict() for r in results]}, indent=2)
+    )
     print(md)
     print(f"results in {out}/")
     return 0
+
+
+def _load_trees(path: Path) -> dict:
+    """The trees of a run recorded so far (by seed): an interrupted run resumes after them."""
+    from .tree import TreeResult
+
+    if not path.is_file():
+        return {}
+    fields = set(TreeResult.__dataclass_fields__)
+    out = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            d = json.loads(line)
+            out[d["seed"]] = TreeResult(**{k: v for k, v in d.items() if k in fields})
+    return out
 
 
 def report(run_dir: Path) -> str:

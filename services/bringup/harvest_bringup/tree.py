@@ -26,7 +26,7 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
 
-from .experiment import HarvestExperiment, _aim_of
+from .experiment import HarvestExperiment, _aim_of, _vec
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +44,23 @@ class TreeResult:
     n_knocked_off: int = 0  # off their fixture at the end but not in the basket (dropped or pushed off)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    # with the harvester: ground-truth fruits its map found (a map fruit within FOUND_RADIUS_M + the fruit's
+    # radius of the fruit's starting centre), and the map's size (found fruits plus false ones); -1 not known
+    n_found: int = -1
+    n_map: int = -1
 
     @property
     def share_picked(self) -> float | None:
         return self.n_picked / self.n_in_view if self.n_in_view else None
+
+    @property
+    def share_found(self) -> float | None:
+        return self.n_found / self.n_fruits if self.n_found >= 0 and self.n_fruits else None
+
+    @property
+    def share_picked_all(self) -> float | None:
+        """Picked over every ground-truth fruit of the tree (in view at the start or not)."""
+        return self.n_picked / self.n_fruits if self.n_fruits else None
 
     @property
     def per_min_sim(self) -> float | None:
@@ -59,8 +72,30 @@ class TreeResult:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.update(share_picked=self.share_picked, per_min_sim=self.per_min_sim, per_min_wall=self.per_min_wall)
+        d.update(
+            share_picked=self.share_picked,
+            share_found=self.share_found,
+            share_picked_all=self.share_picked_all,
+            per_min_sim=self.per_min_sim,
+            per_min_wall=self.per_min_wall,
+        )
         return d
+
+
+FOUND_RADIUS_M = 0.03  # a map fruit this far beyond a true fruit's surface from its centre found it
+
+
+def found_fruits(gt, fruits) -> int:
+    """How many of the ground truth's fruits (their starting centres) one of the map's ``fruits`` (FruitEntry)
+    lies on: within the fruit's mean radius + FOUND_RADIUS_M."""
+    found = 0
+    pts = [_vec(f.position_base_m) for f in fruits]
+    for f in gt.fruits:
+        c = _vec(f.pose_base.position)
+        r = (f.radii_m.x + f.radii_m.y + f.radii_m.z) / 3.0
+        if any(np.linalg.norm(p - c) <= r + FOUND_RADIUS_M for p in pts):
+            found += 1
+    return found
 
 
 def choose(targets: targets_pb2.PickingTargets, failed: list[np.ndarray], retry_radius_m: float):
@@ -202,10 +237,18 @@ class HarvesterTree:
     """``run-tree`` through the harvester: reset the scene, start a tree run, wait for done, score the tree."""
 
     def __init__(
-        self, exp: HarvestExperiment, client, views: int = 1, max_picks: int = 30, start_timeout_s: float = 30.0
+        self,
+        exp: HarvestExperiment,
+        client,
+        views: int = 1,
+        max_picks: int = 30,
+        start_timeout_s: float = 30.0,
+        scan: tuple[str, ...] = (),
+        mode: int = H.HARVEST_MODE_TREE,
     ) -> None:
         self.exp, self.client = exp, client
         self.views, self.max_picks, self.start_timeout_s = views, max_picks, start_timeout_s
+        self.scan, self.mode = tuple(scan), mode
 
     def _start(self) -> H.HarvesterControlReply:
         """A start, accepted; repeated while the arm reports a passing fault (its joint-state deadman trips while
@@ -215,8 +258,9 @@ class HarvesterTree:
         deadline = time.monotonic() + self.start_timeout_s
         while True:
             req = H.HarvesterControlRequest(
-                action=H.HARVESTER_ACTION_START, mode=H.HARVEST_MODE_TREE, max_picks=self.max_picks, views=self.views
+                action=H.HARVESTER_ACTION_START, mode=self.mode, max_picks=self.max_picks, views=self.views
             )
+            req.scan_poses.extend(self.scan)
             r = self.client.control(req)
             if r is not None and r.accepted:
                 return r
@@ -251,6 +295,9 @@ class HarvesterTree:
         picks = [p for p in end.picks] if end is not None and end.run_id == reply.run_id else []
         res.attempts = len(picks)
         res.failures = [arm_pb2.FailureReason.Name(p.failure) for p in picks if not p.succeeded] + res.failures
+        if end is not None and end.run_id == reply.run_id:
+            res.n_map = len(end.fruits)
+            res.n_found = found_fruits(gt, end.fruits)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
@@ -263,32 +310,68 @@ class HarvesterTree:
         return res
 
 
+def tree_totals(results: list[TreeResult]) -> dict:
+    """The run's totals: fruits, found, picked (shares of the ground truth) and fruits per minute."""
+    n = sum(r.n_fruits for r in results)
+    picked = sum(r.n_picked for r in results)
+    sim = sum(r.sim_s for r in results)
+    wall = sum(r.wall_s for r in results)
+    known = [r for r in results if r.n_found >= 0]
+    found = sum(r.n_found for r in known)
+    return {
+        "n_trees": len(results),
+        "n_fruits": n,
+        "n_in_view": sum(r.n_in_view for r in results),
+        "n_found": found if known else None,
+        "n_picked": picked,
+        "attempts": sum(r.attempts for r in results),
+        "share_found": found / sum(r.n_fruits for r in known) if known and n else None,
+        "share_picked": picked / n if n else None,
+        "sim_s": sim,
+        "wall_s": wall,
+        "per_min_sim": 60 * picked / sim if sim else None,
+        "per_min_wall": 60 * picked / wall if wall else None,
+    }
+
+
 def summary_markdown(results: list[TreeResult]) -> str:
     def f(v, spec=".1f"):
         return "-" if v is None else format(v, spec)
 
+    def n(v: int) -> str:
+        return "-" if v < 0 else str(v)
+
     lines = [
-        "| tree (seed) | perception | fruits | in view | picked | share | attempts | failures | sim s | wall s | "
-        "picked/min (sim) | picked/min (wall) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| tree (seed) | perception | fruits | in home view | found | map | picked | share picked (in view) | "
+        "share picked (all) | attempts | failures | sim s | wall s | picked/min (sim) | picked/min (wall) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r.seed} | {r.perception} | {r.n_fruits} | {r.n_in_view} | {r.n_picked} | {f(r.share_picked, '.2f')} | "
-            f"{r.attempts} | {', '.join(x.removeprefix('FAILURE_').lower() for x in r.failures) or '-'} | "
+            f"| {r.seed} | {r.perception} | {r.n_fruits} | {r.n_in_view} | {n(r.n_found)} | {n(r.n_map)} | "
+            f"{r.n_picked} | {f(r.share_picked, '.2f')} | {f(r.share_picked_all, '.2f')} | {r.attempts} | "
+            f"{', '.join(x.removeprefix('FAILURE_').lower() for x in r.failures) or '-'} | "
             f"{r.sim_s:.1f} | {r.wall_s:.1f} | {f(r.per_min_sim)} | {f(r.per_min_wall)} |"
         )
     if results:
-        view = sum(r.n_in_view for r in results)
-        picked = sum(r.n_picked for r in results)
-        sim = sum(r.sim_s for r in results)
-        wall = sum(r.wall_s for r in results)
+        t = tree_totals(results)
+        view = t["n_in_view"]
         lines.append(
-            f"| all | {results[0].perception} | {sum(r.n_fruits for r in results)} | {view} | {picked} | "
-            f"{f(picked / view if view else None, '.2f')} | {sum(r.attempts for r in results)} | | {sim:.1f} | "
-            f"{wall:.1f} | {f(60 * picked / sim if sim else None)} | {f(60 * picked / wall if wall else None)} |"
+            f"| all | {results[0].perception} | {t['n_fruits']} | {view} | "
+            f"{'-' if t['n_found'] is None else t['n_found']} | {n(sum(r.n_map for r in results if r.n_map >= 0))} | "
+            f"{t['n_picked']} | {f(t['n_picked'] / view if view else None, '.2f')} | {f(t['share_picked'], '.2f')} | "
+            f"{t['attempts']} | | {t['sim_s']:.1f} | {t['wall_s']:.1f} | {f(t['per_min_sim'])} | {f(t['per_min_wall'])} |"
         )
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["HarvesterClient", "HarvesterTree", "TreeHarvest", "TreeResult", "choose", "summary_markdown"]
+__all__ = [
+    "HarvesterClient",
+    "HarvesterTree",
+    "TreeHarvest",
+    "TreeResult",
+    "choose",
+    "found_fruits",
+    "summary_markdown",
+    "tree_totals",
+]

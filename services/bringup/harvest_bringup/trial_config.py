@@ -201,12 +201,25 @@ class TreeConfig(StackConfig, _PerceptionChoice):
     target_timeout_s: float = _h(20.0, "seconds to wait for fresh targets")
     pick_timeout_s: float = _h(240.0, "seconds to wait for the arm's final result")
     out: Path = _h(Path("runs/tree"), "base folder: each run writes <out>/<time>/")
+    run_dir: Path | None = _h(
+        None,
+        "write this run exactly here (run.json, trees.jsonl, results.json, results.md); a trees.jsonl of "
+        "the same run there is resumed after its last tree",
+    )
     driver: str = _h(
         "harvester",
         "who picks: harvester (the robot's task service, started with the stack; bringup resets, starts, scores) "
         "or direct (bringup sends each HARVEST itself)",
     )
     views: int = _h(1, "views per fruit with the harvester (N > 1: next-best views of an occluded fruit)")
+    fruit_box: str = _h(
+        "",
+        "where the simulator hangs the fruit: home_view (all in the home view) or wide (left and right of it: the "
+        "scan is needed); default: the simulator's (home_view); recorded in run.json",
+    )
+    scan: tuple[str, ...] = _h(
+        (), "the harvester's scan poses for each tree, in order (comma list, e.g. home,left,right); default: its own"
+    )
     run_timeout_s: float = _h(1200.0, "seconds a tree may take with the harvester before it is stopped")
 
     def __post_init__(self) -> None:
@@ -218,6 +231,10 @@ class TreeConfig(StackConfig, _PerceptionChoice):
             raise ConfigError("views", f"must be in [1, 5], got {self.views}")
         if self.driver == "direct" and self.views != 1:
             raise ConfigError("views", "views > 1 needs --driver harvester")
+        if self.fruit_box not in ("", "home_view", "wide"):
+            raise ConfigError("fruit_box", f"'{self.fruit_box}' is not one of home_view, wide")
+        if self.scan and self.driver != "harvester":
+            raise ConfigError("scan", "a scan needs --driver harvester")
         if not self.run_timeout_s > 0:
             raise ConfigError("run_timeout_s", f"must be > 0, got {self.run_timeout_s}")
         if self.trees < 1 or self.fruits < 1:

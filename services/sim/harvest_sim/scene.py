@@ -51,6 +51,10 @@ _HOME_IK_SEED = np.array(HOME_SEED_RAD)
 # Where the default harvest tree hangs its fruits: reachable with the paper orientation (pinocchio/MuJoCo IK,
 # tests/sim/test_robot.py) AND inside the hand camera's view from the home pose (camera at ~(0.29, 0, 0.67)).
 HOME_VIEW_FRUIT_BOX = Box3(x=(0.52, 0.72), y=(-0.16, 0.16), z=(0.56, 0.76))
+# A canopy wider than one view (the harvester's scan): the same depth and heights, twice as wide, so that fruit
+# hang left and right of the home view's edges and only the scan's turned poses see them.
+WIDE_FRUIT_BOX = Box3(x=(0.52, 0.72), y=(-0.34, 0.34), z=(0.56, 0.76))
+FRUIT_BOXES = {"home_view": HOME_VIEW_FRUIT_BOX, "wide": WIDE_FRUIT_BOX}
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ class SimConfig(ServiceConfig):
     time_scale: float = 1.0  # 1 real time, 2 twice as fast, 0 as fast as possible
     rgb_codec: str = "rgb8"  # rgb8 | jpeg | png
     n_fruits: int = 6
+    fruit_box: str = "home_view"  # where fruit hang: home_view (all in the home view) | wide (the scan is needed)
     occlusion_levels: list[str] = field(default_factory=list)  # per fruit: zero | low | medium | high
     shadows: bool = False
     depth_noise: bool = True
@@ -87,6 +88,8 @@ class SimConfig(ServiceConfig):
             raise ConfigError("rgb_codec", f"must be rgb8, jpeg or png, got {self.rgb_codec!r}")
         if not 1 <= self.n_fruits <= 50:
             raise ConfigError("n_fruits", f"must be in [1, 50], got {self.n_fruits}")
+        if self.fruit_box not in ("home_view", "wide"):
+            raise ConfigError("fruit_box", f"must be home_view or wide, got {self.fruit_box!r}")
         bad = [lv for lv in self.occlusion_levels if lv.lower() not in LEVEL_NAMES]
         if bad:
             raise ConfigError("occlusion_levels", f"unknown levels {bad}; use {', '.join(LEVEL_NAMES)}")
@@ -143,7 +146,7 @@ class SimRuntime:
     def reset(self, seed: int, levels: list) -> dict[int, float]:
         from harvest_sim.depth import DepthNoiseConfig
         from harvest_sim.occlusion import OcclusionLevel
-        from harvest_sim.scene import HOME_VIEW_FRUIT_BOX, HarvestScene
+        from harvest_sim.scene import FRUIT_BOXES, HarvestScene
         from harvest_sim.tree import TreeConfig
 
         if self.scene is not None:
@@ -152,7 +155,7 @@ class SimRuntime:
         n = max(self.cfg.n_fruits, len(levels))
         self.scene = HarvestScene.from_seed(
             seed,
-            tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX),
+            tree=TreeConfig(n_fruits=n, fruit_box=FRUIT_BOXES[self.cfg.fruit_box]),
             shadows=self.cfg.shadows,
             depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise),
         )
