@@ -71,6 +71,13 @@ class NbvLookConfig:
     min_separation_deg: float = 15.0  # views at least this far apart in direction (and from the first view)
     agree_m: float = 0.025  # views whose centres agree this closely are fused; the others are left out
     prior_radius_m: float = 0.04  # the fruit's radius where no view fitted one
+    # besides an occlusion above max_occlusion, a fruit whose target scores below these gets extra views too
+    min_score: float = 0.5  # the detection score
+    min_quality: float = 0.4  # the localiser's quality (score x depth support x sqrt(1 - occlusion))
+    # an empty view (no target at all) with views > 1: views around the canopy on the optical axis, and a fruit
+    # seen there is picked from there (the experiment's scenes keep their fruit in the home view)
+    look_missing: bool = True
+    match_radius_m: float = 0.06  # a view's target is the looked-at fruit when its centre is this close
     camera_id: str = "wrist"  # the camera whose depth image predicts the views' exposure
 
     def validate(self) -> None:
@@ -80,7 +87,10 @@ class NbvLookConfig:
             raise ConfigError("nbv.standoff_m", f"must be >= 0, got {self.standoff_m}")
         if not 0 < self.min_standoff_m <= self.max_standoff_m:
             raise ConfigError("nbv.max_standoff_m", "must be >= nbv.min_standoff_m > 0")
-        for name in ("min_separation_deg", "agree_m", "prior_radius_m"):
+        for name in ("min_score", "min_quality"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"nbv.{name}", f"must be in [0, 1], got {getattr(self, name)}")
+        for name in ("min_separation_deg", "agree_m", "prior_radius_m", "match_radius_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"nbv.{name}", f"must be > 0, got {getattr(self, name)}")
         if not self.camera_id or "/" in self.camera_id:

@@ -657,6 +657,7 @@ class Harvester:
         pose_q = self.port.joints()
         after_ns = arrived.header.stamp_ns
         deferred: set[int] = set()
+        missing_looked = False
         while True:
             if self._limit_reached(plan):
                 return
@@ -664,6 +665,19 @@ class Harvester:
             msg = self._wait_targets(after_ns, pose.name)
             seen = self._observe(msg, pose.name)
             todo = [f for f in self.map.pending([self.map.fruits[i] for i in seen]) if f.fruit_id not in deferred]
+            if not msg.targets and plan.views > 1 and not missing_looked and self.cfg.nbv.look_missing:
+                missing_looked = True  # once per visit: an empty pose is no reason to look again and again
+                result = self._look_missing(pose, msg, plan.views)
+                if result is not None:  # a fruit seen from one of the views, picked from there
+                    after_ns = result.header.stamp_ns
+                    if self._limit_reached(plan):
+                        return
+                    if not pose.is_home:
+                        back = self._move(pose, pose_q)
+                        if back is None:
+                            return
+                        after_ns = back.header.stamp_ns
+                    continue
             if not todo:
                 why = "empty view" if not msg.targets else "no pending fruit in view"
                 self._enter(State.SCANNING, f"{label}: {why} at {pose.name}, moving on")
@@ -671,10 +685,10 @@ class Harvester:
             fruit = todo[0]
             self.current = fruit
             look_s = 0.0
-            occ = fruit.occlusion
-            if plan.views > 1 and fruit.views < plan.views and (occ is None or occ > self.cfg.max_occlusion):
+            reason = self._look_reason(fruit, seen[fruit.fruit_id])
+            if plan.views > 1 and fruit.views < plan.views and reason is not None:
                 t_look = time.monotonic()
-                if not self._look_planned(fruit, pose, msg, seen[fruit.fruit_id], plan.views):
+                if not self._look_planned(fruit, pose, msg, seen[fruit.fruit_id], plan.views, reason):
                     self._look(fruit, pose, pose_q, plan.views)
                 look_s = time.monotonic() - t_look
                 back = self._move(pose, pose_q if not pose.is_home else None)
@@ -716,6 +730,130 @@ class Harvester:
             msg = self._wait_targets(r.header.stamp_ns, off.name)
             self._observe(msg, f"{pose.name}+{off.name}")
 
+    def _look_reason(self, fruit: Fruit, target: targets_pb2.PickingTarget) -> str | None:
+        """Why ``fruit`` (``target`` in the view) needs more views: occlusion unknown or above max_occlusion
+        (fused over the map), or the view's target scoring low (nbv.min_score / min_quality); None: it does not."""
+        occ = fruit.occlusion
+        if occ is None:
+            return "occlusion_unknown"
+        if occ > self.cfg.max_occlusion:
+            return "occluded"
+        if target.score < self.cfg.nbv.min_score:
+            return "low_score"
+        if target.quality < self.cfg.nbv.min_quality:
+            return "low_quality"
+        return None
+
+    def _clear(self, t: targets_pb2.PickingTarget) -> bool:
+        """A view's target clear enough to stop looking: known occlusion within max_occlusion, score and quality
+        above the thresholds."""
+        occ = t.occlusion_estimate
+        nb = self.cfg.nbv
+        return 0.0 <= occ <= self.cfg.max_occlusion and t.score >= nb.min_score and t.quality >= nb.min_quality
+
+    def _look_missing(self, pose: ScanPose, msg: targets_pb2.PickingTargets, views: int) -> arm_pb2.ArmResult | None:
+        """No target at ``pose``: views around the canopy on the optical axis (``nbv.look.prior_centre`` of the
+        depth image); the first fruit one of them sees is picked from there (the arm stands where it saw it,
+        the target is fresh). The pick's final result, None when no view saw a fruit (or none was planned)."""
+        from .nbv.look import match_target, prior_centre
+
+        planner = self._planner if self.cfg.nbv.planner else None
+        depth_of = getattr(self.port, "depth_view", None)
+        dv = depth_of(msg) if planner is not None and depth_of is not None else None
+        if planner is None or dv is None:
+            return None
+        nb = self.cfg.nbv
+        centre = prior_centre(dv, nb.prior_radius_m)
+        if not planner.inside(centre):
+            return None
+        self._enter(State.LOOKING, f"empty view at {pose.name}: planning views around the canopy (missing)")
+        rec0: dict = {"view": 0, "outcome": "no_target"}
+        rec0["predicted_exposure"] = _r(predicted_exposure(dv, centre, nb.prior_radius_m, dv.t_base_camera[:3, 3]), 3)
+        cands, chosen = planner.plan(dv, centre, nb.prior_radius_m, views - 1)
+        log.info(
+            "empty view at %s: %d of %d candidate views around the prior chosen, predicted exposure %s",
+            pose.name,
+            len(chosen),
+            len(cands),
+            [round(c.exposure or 0.0, 2) for c in chosen],
+        )
+        self._looks += 1
+        decision = functools.partial(
+            decision_message,
+            robot=self.cfg.robot_id,
+            trial=self._looks,
+            stamp_ns=msg.header.stamp_ns,
+            reason="missing",
+            expected_centre_m=centre,
+            expected_radius_m=nb.prior_radius_m,
+            prior=True,
+            candidates=cands,
+            chosen=chosen,
+        )
+        records: list[tuple[dict, np.ndarray | None]] = [(rec0, dv.t_base_camera)]
+        t0 = time.monotonic()
+        self._decide(decision(views=records))
+        found: tuple[Fruit, targets_pb2.PickingTarget, targets_pb2.PickingTargets, int] | None = None
+        for k, cand in enumerate(chosen, start=1):
+            self._enter(
+                State.LOOKING,
+                f"missing at {pose.name}: view {k + 1} of {views} (turned {cand.yaw_deg:g} deg yaw, "
+                f"{cand.pitch_deg:g} deg pitch; predicted exposure {cand.exposure or 0.0:.2f})",
+            )
+            rec: dict = {"view": k, "predicted_exposure": _r(cand.exposure, 3)}
+            records.append((rec, cand.t_base_camera))
+            name = f"view-{k}"
+            t_move = time.monotonic()
+            r = self._move(ScanPose(name), cand.q)
+            rec["move_s"] = _r(time.monotonic() - t_move, 3)
+            if r is None:
+                rec["outcome"], rec["detail"] = "move_failed", "the arm did not get there"
+                continue
+            m = self._wait_targets(r.header.stamp_ns, name)
+            seen = self._observe(m, f"{pose.name}/missing/{name}")
+            tg = match_target(m, centre, False, nb.match_radius_m)
+            fruit = None
+            if tg is not None:
+                fruit = next((self.map.fruits[i] for i, t in seen.items() if t == tg), None)
+            rec["outcome"] = "seen" if fruit is not None else "no_target"
+            rec.update(_target_fields(tg if fruit is not None else None))
+            if fruit is not None and tg is not None and fruit.status is Status.PENDING:
+                found = (fruit, tg, m, k)
+                if self._clear(tg):
+                    break
+        look_s = time.monotonic() - t0
+        self._decide(
+            decision(
+                views=records,
+                done=True,
+                fused_centre_m=None if found is None else found[0].centre_m,
+                fused_radius_m=0.0 if found is None else found[0].radius_m,
+                source_view=None if found is None else found[3],
+                fused_views=() if found is None else [found[3]],
+                spread_mm=None if found is None else 0.0,
+                look_s=look_s,
+            )
+        )
+        if found is None:
+            return None
+        fruit, tg, m, k = found
+        if records[-1][0].get("view") != k:  # the fruit's view is not where the arm stands: back there
+            cand = chosen[k - 1]
+            r = self._move(ScanPose(f"view-{k}"), cand.q)
+            if r is None:
+                return None
+            m = self._wait_targets(r.header.stamp_ns, f"view-{k}")
+            seen = self._observe(m, f"{pose.name}/missing/view-{k}")
+            if fruit.fruit_id not in seen:
+                return None
+            tg = seen[fruit.fruit_id]
+        if not self._fresh(m):
+            return None
+        self.current = fruit
+        result = self._pick(fruit, tg, m, look_s)
+        self.current = None
+        return result
+
     def _look_planned(
         self,
         fruit: Fruit,
@@ -723,6 +861,7 @@ class Harvester:
         msg: targets_pb2.PickingTargets,
         target: targets_pb2.PickingTarget,
         views: int,
+        reason: str = "",
     ) -> bool:
         """Next-best views of ``fruit`` (seen in ``msg`` from ``pose``); False when they cannot be planned (no
         planner, no depth image of ``msg``'s frame): the caller looks with the fixed offsets then."""
@@ -739,8 +878,9 @@ class Harvester:
         nb = self.cfg.nbv
         centre = fruit.centre_m
         radius = fruit.radius_m or nb.prior_radius_m
-        occ = target.occlusion_estimate
-        reason = "occluded" if 0.0 <= occ <= 1.0 else "occlusion_unknown"
+        if not reason:
+            occ = target.occlusion_estimate
+            reason = "occluded" if 0.0 <= occ <= 1.0 else "occlusion_unknown"
         self._enter(State.LOOKING, f"fruit {fruit.fruit_id}: planning views ({reason})")
         cam0 = dv.t_base_camera[:3, 3]
         rec0: dict = {"view": 0, "outcome": "seen", **_target_fields(target)}
@@ -803,7 +943,7 @@ class Harvester:
             tg = seen.get(fruit.fruit_id)
             rec["outcome"] = "seen" if tg is not None else "no_target"
             rec.update(_target_fields(tg))
-            if tg is not None and 0.0 <= tg.occlusion_estimate <= self.cfg.max_occlusion:
+            if tg is not None and self._clear(tg):
                 break  # clear enough from here
         with self._lock:
             fused = fuse_estimates(estimates_of(fruit), nb.agree_m)
