@@ -290,28 +290,6 @@ def _targets(seq: int, stamp_ns: int, centre, occ: float, quality: float, instan
     return msg
 
 
-def test_the_look_sends_the_clearest_views_target_with_the_fused_centre():
-    from harvest_bringup.look import LookAgain, LookOutcome
-    from harvest_harvester.nbv.look import view_estimate as _estimate
-
-    look = object.__new__(LookAgain)  # _finish needs only the config: no session here
-    look.cfg = NbvConfig()
-    first = _targets(10, 1_000, (0.60, 0.0, 0.50), 0.65, 0.55, 7)
-    second = _targets(25, 9_000, (0.602, 0.001, 0.50), 0.02, 0.98, 3)
-    found = [
-        (_estimate(0, first.targets[0]), first.targets[0], first),
-        (_estimate(1, second.targets[0]), second.targets[0], second),
-    ]
-    out = look._finish(LookOutcome("occluded"), found)
-    assert out.source_view == 1 and out.fused_views == [0, 1]
-    assert out.target is not None and out.target.instance_id == 3 and out.targets is second
-    assert out.stamp_ns == 9_000, "as fresh as the newest view it uses"
-    c = _vec3(out.target.centre_base_m)
-    assert 0.601 < c[0] < 0.602, "between the views, nearer the clearer one"
-    assert out.camera_m is not None and out.camera_m[0] == pytest.approx(25.3)
-    assert look._finish(LookOutcome("missing"), []).target is None
-
-
 def _vec3(v):
     return np.array([v.x, v.y, v.z])
 
@@ -334,44 +312,14 @@ def test_records_keep_the_views_and_the_summary_gives_the_look_time():
 
 
 def test_a_missing_target_is_expected_on_the_optical_axis_behind_the_canopy():
-    from harvest_bringup.look import LookAgain
+    from harvest_harvester.nbv.look import prior_centre
 
-    look = object.__new__(LookAgain)
-    look.cfg = NbvConfig(prior_radius_m=0.04)
     t0 = look_at(HOME_CAM, FRUIT_C)
     wall = np.full((CAM.height, CAM.width), 0.5)
     wall[:5] = 0.0  # holes do not count
-    c = look._prior_centre(DepthView(wall, CAM, t0))
+    c = prior_centre(DepthView(wall, CAM, t0), 0.04)
     axis = t0[:3, 2]
     assert np.allclose(c, HOME_CAM + 0.54 * axis, atol=2e-3)
-
-
-def test_the_command_carries_the_newest_frame_of_the_fused_fruit_and_a_stale_fusion_is_seen():
-    from harvest_bringup.look import LookAgain, LookOutcome
-    from harvest_harvester.nbv.look import view_estimate as _estimate
-
-    class Exp:
-        newest: targets_pb2.PickingTargets | None = None
-
-        def latest_targets(self, after_stamp_ns: int = 0):
-            n = self.newest
-            return n if n is not None and n.header.stamp_ns > after_stamp_ns else None
-
-    look = object.__new__(LookAgain)
-    look.cfg, look.exp = NbvConfig(), Exp()
-    view = _targets(25, 9_000, (0.602, 0.001, 0.50), 0.02, 0.98, 3)
-    out = look._finish(LookOutcome("occluded"), [(_estimate(1, view.targets[0]), view.targets[0], view)])
-    out.robot_stamp_ns = 8_000
-    assert look.freshest(out) == (out.target, 9_000), "nothing newer: the fused target as it is"
-    look.exp.newest = _targets(31, 2_009_000, (0.603, 0.0, 0.50), 0.02, 0.97, 5)
-    t, stamp = look.freshest(out)
-    assert stamp == 2_009_000 and t.instance_id == 5
-    assert _vec3(t.centre_base_m) == pytest.approx(_vec3(out.target.centre_base_m)), "the fused centre is kept"
-    look.exp.newest = _targets(32, 3_009_000, (0.70, 0.1, 0.50), 0.02, 0.97, 6)  # another object
-    assert look.freshest(out)[1] == 9_000
-    assert not look._stale(out)
-    out.robot_stamp_ns = 9_000 + 2_000_000_000  # 2 s on: older than its TTL less the margin
-    assert look._stale(out)
 
 
 def test_the_decision_message_carries_candidates_views_and_fusion():
@@ -415,51 +363,3 @@ def test_the_decision_message_carries_candidates_views_and_fusion():
     assert not done.views[2].HasField("centre_base_m") and done.views[2].occlusion_estimate == -1.0
     assert done.views[1].centre_base_m.x == pytest.approx(0.751)
     assert views_pb2.ViewDecision.FromString(done.SerializeToString()) == done
-
-
-def test_a_view_refused_from_the_previous_view_is_taken_via_home():
-    """The arm refused a view whose joint path from the previous view left the workspace box (seen twice in
-    about 200 view moves); the same view from home, where it was planned, is within the box."""
-    from harvest.v1 import arm_pb2
-    from harvest_bringup.look import LookAgain
-
-    def result(kind, failure=0, stamp=0):
-        r = arm_pb2.ArmResult(kind=kind, failure=failure, detail="TCP outside the workspace box" if failure else "")
-        r.header.stamp_ns = stamp
-        return r
-
-    class Exp:
-        def __init__(self, results):
-            self.calls, self.results = [], list(results)
-
-        def move_joints(self, q, seq):
-            self.calls.append("move")
-            return len(self.calls)
-
-        def wait_result(self, cid, timeout_s):
-            return self.results.pop(0)
-
-        def go_home(self, seq, timeout_s):
-            self.calls.append("home")
-            return result(arm_pb2.RESULT_SUCCEEDED, stamp=50)
-
-        def wait_targets_after(self, stamp_ns, timeout_s):
-            return _targets(10, stamp_ns + 1, (0.6, 0.0, 0.5), 0.05, 0.95, 2)
-
-        def truth_masks(self, seq):
-            return None
-
-    cand = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])[0]
-    cand.q, cand.exposure = np.zeros(7), 0.9
-    look = object.__new__(LookAgain)
-    look.cfg, look._robot_stamp_ns = NbvConfig(), 0
-    refused = result(arm_pb2.RESULT_REFUSED, arm_pb2.FAILURE_OUT_OF_WORKSPACE)
-    look.exp, look._at_home = Exp([refused, result(arm_pb2.RESULT_SUCCEEDED, stamp=90)]), False
-    rec, est, tg, msg = look._take(2, cand, FRUIT_C, False, 1)
-    assert look.exp.calls == ["move", "home", "move"] and rec["via_home"] is True
-    assert rec["outcome"] == "seen" and est is not None and not look._at_home
-    # from home the same refusal is final: no detour, the view is recorded as not taken
-    look.exp, look._at_home = Exp([refused]), True
-    rec, est, _, _ = look._take(1, cand, FRUIT_C, False, 1)
-    assert look.exp.calls == ["move"] and rec["outcome"] == "move_failed" and est is None
-    assert "via_home" not in rec

@@ -6,8 +6,9 @@ import json
 
 import pytest
 
+from harvest.v1 import harvester_pb2
 from harvest_bringup.experiment import HarvestExperiment, StackMismatch
-from harvest_core.keys import alive_key, config_key
+from harvest_core.keys import HARVESTER_CONTROL, alive_key, config_key, queryable_key
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -15,8 +16,14 @@ zenoh = pytest.importorskip("zenoh")
 class FakeServices:
     """Liveliness tokens and config queryables of services, with the given configs."""
 
-    def __init__(self, session, robot: str, configs: dict[str, dict]) -> None:
+    def __init__(self, session, robot: str, configs: dict[str, dict], harvester: int | None = 1) -> None:
+        """``harvester``: the HarvesterState a fake harvester's control queryable replies (None: no harvester)."""
         self.closers = []
+        if harvester is not None:
+            reply = harvester_pb2.HarvesterControlReply(accepted=True, state=harvester).SerializeToString()
+            hk = queryable_key(robot, HARVESTER_CONTROL)
+            hq = session.declare_queryable(hk, lambda query: query.reply(hk, reply))
+            self.closers.append(hq.undeclare)
         for name, cfg in configs.items():
             tok = session.liveliness().declare_token(alive_key(robot, name))
             body = json.dumps(cfg).encode()
@@ -73,6 +80,21 @@ def test_accepts_the_stack_it_was_asked_for(client_session, experiment):
     try:
         found = experiment("oracle").check_stack()
         assert found["perception"]["mode"] == "oracle"
+    finally:
+        fake.close()
+
+
+@pytest.mark.parametrize(
+    ("state", "match"),
+    [(None, "no harvester answered.*harvest run harvester"), (4, "HARVESTER_STATE_PICKING.*harvest harvester stop")],
+)
+def test_refuses_a_stack_without_an_idle_harvester(client_session, experiment, state, match):
+    """The trials are picked by the harvester: none, or one busy with a run, is refused with the fix."""
+    cfgs = {"sim": {"n_fruits": 1, "gt_masks": True}, "perception": {"mode": "oracle"}}
+    fake = FakeServices(client_session, "chk", cfgs, harvester=state)
+    try:
+        with pytest.raises(StackMismatch, match=match):
+            experiment("oracle").check_stack()
     finally:
         fake.close()
 

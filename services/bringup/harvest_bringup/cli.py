@@ -123,7 +123,8 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     try:
         found = exp.check_stack(cfg.model or None, depth_strategy=cfg.depth_strategy or None)
         meta["perception_config"] = found["perception"]
-        exp.enable_views(cfg.views, cfg.nbv)
+        meta["harvester_config"] = found["harvester"]
+        exp.views = cfg.views
         records = exp.run(
             levels,
             cfg.trials_per_level,
@@ -205,11 +206,14 @@ def _with_stack(args, body) -> int:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
         if proc.service == "localiser" and args.depth_strategy:
             proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
-    if getattr(args, "driver", "") == "harvester" and not any(p.service == "harvester" for p in manifest.processes):
+    if getattr(args, "driver", "harvester") == "harvester" and not any(
+        p.service == "harvester" for p in manifest.processes
+    ):
         from harvest_core.launch import ProcessSpec
 
-        # the robot's task service picks the tree (it starts idle: run-tree starts each run)
-        manifest.processes.append(ProcessSpec("harvester", ["harvest", "run", "harvester"], service="harvester"))
+        # the robot's task service picks (it starts idle: each trial or tree starts a run)
+        cmd = ["harvest", "run", "harvester", *_harvester_overrides(getattr(args, "nbv", None))]
+        manifest.processes.append(ProcessSpec("harvester", cmd, service="harvester"))
     stop = stop_on_signals(hangup=True)
     launcher = Launcher(manifest, stop)
     try:
@@ -220,6 +224,32 @@ def _with_stack(args, body) -> int:
         return 1
     finally:
         launcher.stop()
+
+
+def _harvester_overrides(nbv) -> list[str]:
+    """``--set`` flags that give the harvester the trial config's next-best-view settings (``--nbv.*``): the
+    harvester decides when and how to look, and `harvest demo`'s flags reach it here."""
+    if nbv is None:
+        return []
+    pairs = {
+        "max_occlusion": nbv.max_occlusion,
+        "empty_view_s": nbv.missing_wait_s,
+        "move_timeout_s": nbv.move_timeout_s,
+        "nbv.min_score": nbv.min_score,
+        "nbv.min_quality": nbv.min_quality,
+        "nbv.angles_deg": ",".join(f"{a:g}" for a in nbv.angles_deg),
+        "nbv.standoff_m": nbv.standoff_m,
+        "nbv.min_standoff_m": nbv.min_standoff_m,
+        "nbv.max_standoff_m": nbv.max_standoff_m,
+        "nbv.min_separation_deg": nbv.min_separation_deg,
+        "nbv.prior_radius_m": nbv.prior_radius_m,
+        "nbv.match_radius_m": nbv.match_radius_m,
+        "nbv.agree_m": nbv.agree_m,
+    }
+    out: list[str] = []
+    for k, v in pairs.items():
+        out += ["--set", f"{k}={v}"]
+    return out
 
 
 def _experiment(args: argparse.Namespace) -> int:

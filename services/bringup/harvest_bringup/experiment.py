@@ -2,17 +2,21 @@
 
 Before the first trial :meth:`HarvestExperiment.check_stack` checks the stack it is given: a simulator must
 answer (resets and ground truth need it), it must present one fruit per trial (``n_fruits = 1``), the running
-perception must be in the requested mode (``model`` or ``oracle``) and the oracle needs the simulator's
-ground-truth masks. A mismatch is refused with the fix, instead of trials that fail for the wrong reason.
+perception must be in the requested mode (``model`` or ``oracle``), the oracle needs the simulator's
+ground-truth masks, and the harvester (``harvest run harvester``) must answer. A mismatch is refused with the fix,
+instead of trials that fail for the wrong reason.
 
 Each trial resets the simulated tree with one target fruit at a requested occlusion level (a scene whose fruit
-is out of view or outside the class is re-drawn with another seed, at most ``scene_attempts`` times), waits for
-the localiser's first fresh targets, asks the arm to harvest the best one (``ARM_COMMAND_HARVEST`` without a
-target: the arm chooses among fresh targets itself), waits for the final result and asks the simulator whether
-the fruit ended in the basket. H = N_picked / N_total per occlusion level (paper eq. 11). Every trial becomes a
-:class:`~harvest_bringup.records.TrialRecord` (mask IoU in the target's frame, picking-point / centre / aim
-errors, the TCP's offset from the fruit when the fingers closed, the fixture force, step timings, one failure
-class), appended to ``trials.jsonl`` as it ends so an interrupted run resumes.
+is out of view or outside the class is re-drawn with another seed, at most ``scene_attempts`` times), starts the
+harvester in mode one with up to ``views`` views of the fruit (docs/harvester.md: it waits for fresh targets, looks
+again when the fruit is occluded, unsure or missing, picks it with ``ARM_COMMAND_HARVEST``), waits until the
+harvester reports the run's end and asks the simulator whether the fruit ended in the basket. H = N_picked /
+N_total per occlusion level (paper eq. 11). The trial is scored from what the harvester sent (:mod:`.driver`):
+the HARVEST command's target and the frame it came from (mask IoU against the simulator's masks of that frame,
+picking-point and centre errors), the arm's result of it (step timings, failure) and the harvester's
+``ViewDecision`` of the look (the views). Every trial becomes a :class:`~harvest_bringup.records.TrialRecord`
+(the TCP's offset from the fruit when the fingers closed, the fixture force, one failure class), appended to
+``trials.jsonl`` as it ends so an interrupted run resumes.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import zenoh
 
-from harvest.v1 import arm_pb2, sim_pb2, targets_pb2
+from harvest.v1 import arm_pb2, harvester_pb2, sim_pb2, targets_pb2, views_pb2
 from harvest_core.errors import HarvestError
 from harvest_core.keys import (
     ARM_FINAL_RESULT,
@@ -43,11 +47,9 @@ from harvest_core.masks import decode_mask, iou_matrix
 from harvest_core.occlusion import OcclusionLevel, level_bounds
 from harvest_core.pubsub import TypedPublisher, TypedSubscriber, decode, encoding_for
 from harvest_core.robot_clock import RobotClock
-from harvest_harvester.nbv.look import look_reason
 
-from .look import LookAgain, LookOutcome
+from .driver import HarvesterClient, HarvesterUnavailable
 from .records import DETECTION_IOU, LEVEL_ORDER, TrialRecord, classify
-from .trial_config import NbvConfig
 
 log = logging.getLogger(__name__)
 
@@ -132,15 +134,13 @@ class HarvestExperiment:
         self._truth_sub = TypedSubscriber(session, gt.key(robot), gt.message, gt.delivery, on_message=self._truth.put)
         self._command_id = int(time.time()) % 1_000_000 * 1000  # unique across resumed runs on one arm
         self._stop = threading.Event()  # set by run()'s caller on Ctrl-C: waits end, the trial is abandoned
-        self.look: LookAgain | None = None  # set by enable_views(): a second look before the pick
+        self.views = 1  # views per fruit the harvester may take (1: the paper's single view)
+        self.harvester: HarvesterClient | None = None  # opened by check_stack / the first trial
 
-    def enable_views(self, views: int, cfg: NbvConfig) -> None:
-        """Up to ``views`` views per fruit (docs/next-best-view.md); 1 keeps the paper's single view."""
-        if self.look is not None:
-            self.look.close()
-            self.look = None
-        if views > 1:
-            self.look = LookAgain(self, cfg, views)
+    def _client(self) -> HarvesterClient:
+        if self.harvester is None:
+            self.harvester = HarvesterClient(self.session, self.robot)
+        return self.harvester
 
     def _on_targets(self, item) -> None:
         with self._targets_lock:
@@ -173,40 +173,14 @@ class HarvestExperiment:
         self._command.put(self._clock.stamp(cmd))
         return self._command_id
 
-    def move_joints(self, q, seq: int) -> int:
-        """Send ARM_COMMAND_MOVE_JOINTS (the arm plans and checks the move like any other); its command id."""
-        self._command_id += 1
-        cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_MOVE_JOINTS)
-        cmd.header.robot_id, cmd.header.seq = self.robot, seq
-        cmd.joint_position_rad.extend(float(v) for v in q)
-        self._command.put(self._clock.stamp(cmd))
-        return self._command_id
-
-    def go_home(self, seq: int, timeout_s: float) -> arm_pb2.ArmResult | None:
-        self._command_id += 1
-        cmd = arm_pb2.ArmCommand(command_id=self._command_id, type=arm_pb2.ARM_COMMAND_HOME)
-        cmd.header.robot_id, cmd.header.seq = self.robot, seq
-        self._command.put(self._clock.stamp(cmd))
-        return self._wait_result(self._command_id, timeout_s)
-
-    def wait_targets_after(self, stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
-        """The first targets with a target from a frame newer than ``stamp_ns``; else the newest such message
-        without one (the view saw nothing), or None when no frame newer than ``stamp_ns`` was localised."""
-        found = self._wait_targets(stamp_ns, timeout_s)
-        return found if found is not None else self.latest_targets(stamp_ns)
-
-    def truth_masks(self, seq: int):
-        """The simulator's ground-truth masks of frame ``seq`` (``--gt-masks``), or None."""
-        return self._truth.get(seq)
-
     def wait_result(self, command_id: int, timeout_s: float, on_step=None) -> arm_pb2.ArmResult | None:
         return self._wait_result(command_id, timeout_s, on_step)
 
     def close(self) -> None:
         for s in (self._command, self._clock, self._results, self._targets, self._masks_sub, self._truth_sub):
             s.close()
-        if self.look is not None:
-            self.look.close()
+        if self.harvester is not None:
+            self.harvester.close()
 
     # ---- queries ---------------------------------------------------------------------------------------
     def _query(self, which: str, request, reply_type):
@@ -267,7 +241,21 @@ class HarvestExperiment:
                 )
         if not sim.get("gt_masks", False):
             log.warning("the simulator does not publish ground-truth masks (--gt-masks): mask IoU is not scored")
-        return {"sim": sim, "perception": per}
+        status = self._client().control(
+            harvester_pb2.HarvesterControlRequest(action=harvester_pb2.HARVESTER_ACTION_STATUS), timeout_s=5.0
+        )
+        if status is None:
+            raise StackMismatch(
+                "no harvester answered its control queryable: the trials are picked by the harvester, start it "
+                "with `harvest run harvester` (the demo and sim-stack manifests do)"
+            )
+        if status.state not in (harvester_pb2.HARVESTER_STATE_IDLE, harvester_pb2.HARVESTER_STATE_DONE):
+            raise StackMismatch(
+                f"the harvester is {harvester_pb2.HarvesterState.Name(status.state)} (run {status.run_id}): "
+                "stop it first (`harvest harvester stop`)"
+            )
+        harvester = self.service_config("harvester") or {}
+        return {"sim": sim, "perception": per, "harvester": harvester}
 
     def reset(self, seed: int, level: str | None, n_fruits: int = 1) -> sim_pb2.GroundTruth:
         """Reset with fruit 0 at ``level`` (None: uncontrolled) and at least ``n_fruits`` fruits."""
@@ -316,24 +304,6 @@ class HarvestExperiment:
                 t = self._targets_hist[-1] if self._targets_hist else None
             if t is not None and t.header.stamp_ns > after_stamp_ns and len(t.targets) > 0:
                 return t
-            time.sleep(0.02)
-        return None
-
-    def _wait_first_targets(
-        self, after_stamp_ns: int, timeout_s: float, missing_wait_s: float
-    ) -> targets_pb2.PickingTargets | None:
-        """With views to spare: a target, or the newest empty targets once ``missing_wait_s`` passed since the
-        first targets message after ``after_stamp_ns`` (the localiser runs, it just finds nothing)."""
-        deadline = time.monotonic() + timeout_s
-        first_seen: float | None = None
-        while time.monotonic() < deadline and not self._stop.is_set():
-            t = self.latest_targets(after_stamp_ns)
-            if t is not None:
-                if len(t.targets) > 0:
-                    return t
-                first_seen = first_seen or time.monotonic()
-                if time.monotonic() - first_seen >= missing_wait_s:
-                    return t
             time.sleep(0.02)
         return None
 
@@ -418,7 +388,6 @@ class HarvestExperiment:
         fruit = gt.fruits[0]
         c = _vec(fruit.pose_base.position)
         r_fruit = (fruit.radii_m.x + fruit.radii_m.y + fruit.radii_m.z) / 3.0
-        cam = _vec(gt.camera_pose_base.position)
         t_reset = time.monotonic()
         rec = TrialRecord(
             trial=trial,
@@ -434,109 +403,154 @@ class HarvestExperiment:
             reset_s=t_reset - t0,
             scene_attempts=attempts,
         )
-        look = None
-        if self.look is None:
-            targets = self._wait_targets(gt.header.stamp_ns, target_timeout_s)
-        else:
-            self.look.watch_frames()
-            targets = self._wait_first_targets(gt.header.stamp_ns, target_timeout_s, self.look.cfg.missing_wait_s)
-        t_target = time.monotonic()
-        rec.first_target_s = t_target - t_reset
-        if targets is not None and self.look is not None:
-            reason = look_reason(targets.targets[0] if targets.targets else None, self.look.cfg)
-            if reason is not None:
-                look = self.look.run(targets, reason, trial)
-                self._record_look(rec, look)
-                if not look.planned:  # no views to take: the trial goes on as with one view
-                    look = None
-                    if not targets.targets:
-                        targets = None
-                elif look.target is None:
-                    rec.outcome, rec.detail = "no_target", f"no target of the fruit in {rec.views_taken} views"
-                    self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
-                    if self.go_home(trial, self.look.cfg.move_timeout_s) is None:
-                        log.warning("trial %d: no result of the HOME after the views", trial)
-                    return self._finish(rec, t0)
-            elif not targets.targets:
-                targets = None
-        if self.look is not None:
-            self.look.stop_frames()
-        if targets is None:
-            rec.outcome, rec.detail = "no_target", f"no fresh target within {target_timeout_s:g} s"
+        client = self._client()
+        client.begin()
+        try:  # one fruit, from the home view and up to `views` views of it
+            reply = client.start(harvester_pb2.HARVEST_MODE_ONE, self.views, 1, ("home",), stop=self._stop)
+        except HarvesterUnavailable as exc:
+            raise ExperimentError(str(exc)) from exc
+        closing: dict = {}
+        budget_s = target_timeout_s + pick_timeout_s + 60.0 * self.views  # the views' moves and perception
+        end = None
+        deadline = time.monotonic() + budget_s
+        while time.monotonic() < deadline and not self._stop.is_set():
+            if rec.first_target_s is None:
+                t = self.latest_targets(gt.header.stamp_ns)
+                if t is not None and t.targets:
+                    rec.first_target_s = time.monotonic() - t_reset
+            self._on_steps(client, closing)
+            end = client.ended(reply.run_id)
+            if end is not None:
+                break
+            time.sleep(0.02)
+        if end is None and not self._stop.is_set():
+            log.warning(
+                "trial %d: the harvester's run %d did not end in %.0f s: stopped", trial, reply.run_id, budget_s
+            )
+            client.stop_run()
+        t_end = time.monotonic()
+        self._record_look(rec, client.decisions)
+        harvests = list(client.harvests)
+        if not harvests:
+            rec.outcome = "timeout" if end is None else "no_target"
+            rec.detail = (
+                f"the harvester's run did not end in {budget_s:g} s"
+                if end is None
+                else f"no HARVEST sent in {rec.views_taken} view{'s' if rec.views_taken != 1 else ''} ({end.reason})"
+            )
             self._score_masks(rec, None, None, fruit.fruit_id, gt.header.stamp_ns)
             return self._finish(rec, t0)
-        closing: dict = {}
-
-        def on_step(step: str) -> None:
-            if step == "approach":  # the fingers close next: where is the TCP relative to the fruit?
-                try:
-                    g = self.ground_truth()
-                except ExperimentError as exc:
-                    log.warning("ground truth at the grasp: %s", exc)
-                    return
-                closing["tcp"] = _vec(g.tcp_pose_base.position)
-                closing["centre"] = _vec(g.fruits[0].pose_base.position)
-
-        t_command = time.monotonic()
-        if look is not None and self.look is not None:
-            target, stamp_ns = self.look.freshest(look)
-            command_id = self.harvest(target, look.targets, trial, stamp_ns)
-        else:
-            command_id = self.harvest(None, None, trial)
-        result = self._wait_result(command_id, pick_timeout_s, on_step)
-        t_result = time.monotonic()
+        t_command, cmd = harvests[-1]
+        got = client.finals.get(cmd.command_id)
+        t_result = got[0] if got is not None else t_end
+        result = got[1] if got is not None else self.final_result(cmd.command_id)
+        self._on_steps(client, closing)
         rec.motion_s = t_result - t_command
         after = self.ground_truth()
         done = {f.fruit_id: f for f in after.fruits}
-        end = done.get(fruit.fruit_id)
-        rec.picked = bool(end is not None and end.in_basket)
-        if end is not None:
-            rec.fixture_peak_force_n = end.fixture_peak_force_n
-            rec.fixture_released = not end.attached
-            rec.released_at_s = end.released_at_s if end.released_at_s >= 0 else None
+        end_f = done.get(fruit.fruit_id)
+        rec.picked = bool(end_f is not None and end_f.in_basket)
+        if end_f is not None:
+            rec.fixture_peak_force_n = end_f.fixture_peak_force_n
+            rec.fixture_released = not end_f.attached
+            rec.released_at_s = end_f.released_at_s if end_f.released_at_s >= 0 else None
         if "tcp" in closing:
             off = closing["tcp"] - closing["centre"]
             rec.aim_offset_mm = [round(1000 * float(v), 2) for v in off]
             rec.aim_lateral_mm = 1000 * float(np.linalg.norm(off - APPROACH_AXIS * off.dot(APPROACH_AXIS)))
+        # the target the harvester sent, scored in the frame it came from
+        msg = self._targets_at(cmd.target_stamp_ns)
+        tg = cmd.target
+        cam = _vec(msg.camera_pose_base.position) if msg is not None and msg.HasField("camera_pose_base") else None
+        if cam is None:
+            cam = _vec(gt.camera_pose_base.position)
+        rec.picking_point_error_mm = 1000 * _surface_error(cam, _vec(tg.point_base_m), c, r_fruit)
+        if tg.fruit_radius_m > 0 and tg.HasField("centre_base_m"):
+            rec.centre_error_mm = 1000 * float(np.linalg.norm(_vec(tg.centre_base_m) - c))
+        self._score_masks(
+            rec, msg.header.seq if msg is not None else None, tg.instance_id, fruit.fruit_id, gt.header.stamp_ns
+        )
         if result is None:
-            rec.outcome, rec.detail = "timeout", f"no final arm result in {pick_timeout_s:g} s"
-            self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
+            rec.outcome, rec.detail = "timeout", f"no final arm result in {budget_s:g} s"
             return self._finish(rec, t0, t_result)
         rec.outcome = "picked" if rec.picked else "arm_failed"
         rec.arm_failure = arm_pb2.FailureReason.Name(result.failure) if result.failure else ""
         rec.detail = result.detail
         rec.step_s = {t.step: round(t.duration_s, 3) for t in result.timings if t.step != "plan"}
         rec.cycle_s = sum(rec.step_s.values())
-        chosen = None
         if result.HasField("target_base_m"):
             aim = _vec(result.target_base_m)
             rec.aim_error_mm = 1000 * float(np.linalg.norm(aim - (c - r_fruit * APPROACH_AXIS)))
-            chosen = self._chosen_target(aim, gt.header.stamp_ns)
-        if look is not None and look.target is not None and look.targets is not None:
-            chosen = (look.targets, look.target)  # the fused target, scored in its source view's frame
-            if look.camera_m is not None:
-                cam = look.camera_m
-        if chosen is not None:
-            msg, tg = chosen
-            p = _vec(tg.point_base_m)
-            rec.picking_point_error_mm = 1000 * _surface_error(cam, p, c, r_fruit)
-            if tg.fruit_radius_m > 0 and tg.HasField("centre_base_m"):
-                rec.centre_error_mm = 1000 * float(np.linalg.norm(_vec(tg.centre_base_m) - c))
-            self._score_masks(rec, msg.header.seq, tg.instance_id, fruit.fruit_id, gt.header.stamp_ns)
-        else:
-            self._score_masks(rec, targets.header.seq, None, fruit.fruit_id, gt.header.stamp_ns)
         return self._finish(rec, t0, t_result)
 
+    def _on_steps(self, client: HarvesterClient, closing: dict) -> None:
+        """The pick's steps so far: when the approach is done the fingers close next: where is the TCP relative to
+        the fruit? (the simulator's ground truth, queried from this thread, never from a subscriber's)."""
+        while True:
+            try:
+                _cid, step = client.steps.get_nowait()
+            except Exception:
+                return
+            if step != "approach" or "tcp" in closing:
+                continue
+            try:
+                g = self.ground_truth()
+            except ExperimentError as exc:
+                log.warning("ground truth at the grasp: %s", exc)
+                continue
+            closing["tcp"] = _vec(g.tcp_pose_base.position)
+            closing["centre"] = _vec(g.fruits[0].pose_base.position)
+
+    def _targets_at(self, stamp_ns: int) -> targets_pb2.PickingTargets | None:
+        """The localiser's targets message of the frame stamped ``stamp_ns`` (the HARVEST command's target)."""
+        with self._targets_lock:
+            return next((m for m in reversed(self._targets_hist) if m.header.stamp_ns == stamp_ns), None)
+
     @staticmethod
-    def _record_look(rec: TrialRecord, look: LookOutcome) -> None:
-        rec.look_reason = look.reason
-        rec.views = look.views
-        rec.views_taken = sum(v.get("outcome") in ("seen", "no_target") for v in look.views)
-        rec.target_view = look.source_view
-        rec.fused_views = look.fused_views or None
-        rec.fusion_spread_mm = look.spread_mm
-        rec.look_s = look.look_s
-        rec.target_refreshed = look.refreshed
+    def _record_look(rec: TrialRecord, decisions: list[views_pb2.ViewDecision]) -> None:
+        """The trial's views from the harvester's ViewDecision (the last one done): one record per view."""
+        done = [d for d in decisions if d.phase == views_pb2.VIEW_PHASE_DONE]
+        if not done:
+            return
+        d = done[-1]
+        chosen = [cand for cand in d.candidates if cand.chosen]
+        views = []
+        for v in d.views:
+            r: dict = {"view": int(v.view), "outcome": v.outcome}
+            if v.view == 0:
+                r.update(yaw_deg=0.0, pitch_deg=0.0)
+            elif v.view - 1 < len(chosen):
+                r.update(yaw_deg=round(chosen[v.view - 1].yaw_deg, 2), pitch_deg=round(chosen[v.view - 1].pitch_deg, 2))
+            if v.HasField("camera_pose_base"):
+                r["camera_base_m"] = [round(x, 4) for x in _vec(v.camera_pose_base.position)]
+            if v.predicted_exposure >= 0:
+                r["predicted_exposure"] = round(float(v.predicted_exposure), 3)
+            if v.move_s > 0:
+                r["move_s"] = round(v.move_s, 3)
+            if v.outcome == "seen":
+                r["score"] = round(float(v.score), 3)
+                r["occlusion_estimate"] = round(float(v.occlusion_estimate), 3) if v.occlusion_estimate >= 0 else None
+                if v.radius_m > 0:
+                    r["centre_base_m"] = [round(x, 4) for x in _vec(v.centre_base_m)]
+                    r["radius_m"] = round(v.radius_m, 4)
+            if v.true_occlusion >= 0:
+                r["true_occlusion"] = round(float(v.true_occlusion), 4)
+            if v.detail:
+                r["detail"] = v.detail
+            views.append(r)
+        rec.look_reason = d.reason
+        rec.views = views
+        rec.views_taken = sum(v.get("outcome") in ("seen", "no_target") for v in views)
+        rec.target_view = d.source_view if d.source_view >= 0 else None
+        rec.fused_views = list(d.fused_views) or None
+        rec.fusion_spread_mm = round(d.fusion_spread_mm, 2) if d.fused else None
+        rec.look_s = d.look_s
+        rec.target_refreshed = d.target_refreshed
+        if d.views:
+            r0 = views[0]
+            r0["expected_centre_base_m"] = [round(x, 4) for x in _vec(d.expected_centre_base_m)]
+            r0["candidates"] = len(d.candidates)
+            r0["unreachable"] = sum(bool(cand.refused) for cand in d.candidates)
 
     @staticmethod
     def _finish(rec: TrialRecord, t0: float, t_result: float | None = None) -> TrialRecord:

@@ -26,6 +26,7 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
 
+from .driver import END_STATES, HarvesterClient, HarvesterUnavailable, start_run
 from .experiment import HarvestExperiment, _aim_of, _vec
 
 log = logging.getLogger(__name__)
@@ -174,63 +175,6 @@ class TreeHarvest:
 
 
 H = harvester_pb2
-END_STATES = (H.HARVESTER_STATE_DONE, H.HARVESTER_STATE_FAULT, H.HARVESTER_STATE_IDLE)
-FINAL_RESULTS = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
-TRANSIENT_REFUSALS = (H.CONTROL_REFUSAL_ARM_FAULT, H.CONTROL_REFUSAL_ARM_UNAVAILABLE)
-
-
-class HarvesterClient:
-    """The harvester's control queryable and progress stream, as an operator's client uses them."""
-
-    def __init__(self, session, robot: str) -> None:
-        from harvest_core.keys import HARVESTER_CONTROL, queryable_key, stream
-        from harvest_core.pubsub import TypedSubscriber
-
-        self.session, self.robot = session, robot
-        self._key = queryable_key(robot, HARVESTER_CONTROL)
-        self._newest: H.HarvesterProgress | None = None
-        self._picks: set[int] = set()  # HARVEST command ids seen on arm/command
-        self._pick_end_ns = 0  # the robot-clock stamp of the newest final result of one of them
-        st, cmd, res = stream("harvester_progress"), stream("arm_command"), stream("arm_result")
-        self._subs = [
-            TypedSubscriber(session, st.key(robot), st.message, st.delivery, on_message=self._on_progress),
-            TypedSubscriber(session, cmd.key(robot), cmd.message, cmd.delivery, on_message=self._on_command),
-            TypedSubscriber(session, res.key(robot), res.message, res.delivery, on_message=self._on_result),
-        ]
-
-    def _on_progress(self, item) -> None:
-        self._newest = item.message
-
-    def _on_command(self, item) -> None:
-        if item.message.type == arm_pb2.ARM_COMMAND_HARVEST:
-            self._picks.add(int(item.message.command_id))
-
-    def _on_result(self, item) -> None:
-        r = item.message
-        if r.command_id in self._picks and r.kind in FINAL_RESULTS:
-            self._pick_end_ns = max(self._pick_end_ns, int(r.header.stamp_ns))
-
-    def pick_end_ns(self) -> int:
-        """The robot clock at the end of the newest pick (0: none): the tree's sim time ends there, as the direct
-        loop's does."""
-        return self._pick_end_ns
-
-    def control(self, req: H.HarvesterControlRequest, timeout_s: float = 10.0) -> H.HarvesterControlReply | None:
-        from harvest_core.pubsub import decode, encoding_for
-
-        req.requested_by = req.requested_by or "harvest run-tree"
-        enc = encoding_for(H.HarvesterControlRequest)
-        for reply in self.session.get(self._key, payload=req.SerializeToString(), encoding=enc, timeout=timeout_s):
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), H.HarvesterControlReply)
-        return None
-
-    def newest(self) -> H.HarvesterProgress | None:
-        return self._newest
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.close()
 
 
 class HarvesterTree:
@@ -251,23 +195,12 @@ class HarvesterTree:
         self.scan, self.mode = tuple(scan), mode
 
     def _start(self) -> H.HarvesterControlReply:
-        """A start, accepted; repeated while the arm reports a passing fault (its joint-state deadman trips while
-        the simulator resets the scene), as an operator would."""
         from .experiment import ExperimentError
 
-        deadline = time.monotonic() + self.start_timeout_s
-        while True:
-            req = H.HarvesterControlRequest(
-                action=H.HARVESTER_ACTION_START, mode=self.mode, max_picks=self.max_picks, views=self.views
-            )
-            req.scan_poses.extend(self.scan)
-            r = self.client.control(req)
-            if r is not None and r.accepted:
-                return r
-            if (r is not None and r.refusal not in TRANSIENT_REFUSALS) or time.monotonic() > deadline:
-                why = "no reply (is the harvester running?)" if r is None else f"{r.reason}"
-                raise ExperimentError(f"the harvester did not start a tree run: {why}")
-            time.sleep(0.5)
+        try:
+            return start_run(self.client, self.mode, self.views, self.max_picks, self.scan, self.start_timeout_s)
+        except HarvesterUnavailable as exc:
+            raise ExperimentError(f"{exc} (a tree run)") from exc
 
     def _wait_end(self, run_id: int, timeout_s: float) -> H.HarvesterProgress | None:
         deadline = time.monotonic() + timeout_s
