@@ -45,8 +45,11 @@ format: setup  ## apply ruff fixes and formatting
 test: setup lint  ## lint, then the whole test suite (unit + integration across processes)
 	$(PY) -m pytest
 
-demo: setup-runtime  ## closed-loop harvest in simulation, services as separate processes on loopback
-	$(HARVEST) demo
+# The harvester picks a whole tree wider than one view: 12 fruits, the scan home, left, right (docs/demo.md).
+# DEMO_ARGS adds or overrides run-tree flags, e.g. `make demo DEMO_ARGS="--views 3 --seed 4"`.
+DEMO_ARGS ?=
+demo: setup-runtime  ## the harvester picks a whole simulated tree, services as separate processes on loopback
+	$(HARVEST) run-tree --trees 1 --fruits 12 --fruit-box wide --scan home,left,right --out runs/demo $(DEMO_ARGS)
 
 bench: setup  ## benchmarks (ratios to a baseline measured in the same run)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -2,10 +2,12 @@
 mutual TLS and the ACL of deploy/zenoh/router-tls-acl.json5 as written, and the closed loop picking a fruit.
 
 The robot PC namespace runs the router (the deploy file, its certificate paths relative to the working directory
-as deploy/README.md says), the simulator, the localiser and the arm; the edge box namespace runs perception.
-Every process has its own certificate (deploy/certs/make-certs.sh, the router's for the robot PC's address) and
-connects over TLS across or inside the robot PC. `harvest experiment` runs one trial as the "operator" subject:
-frames cross the link to the edge box, masks cross back, the arm picks. Skipped, with the reason, where
+as deploy/README.md says), the simulator, the localiser, the arm and the harvester; the edge box namespace runs
+perception. Every process has its own certificate (deploy/certs/make-certs.sh, the router's for the robot PC's
+address) and connects over TLS across or inside the robot PC. `harvest experiment` runs one trial as the
+"operator" subject: it starts the harvester (its own subject and role), frames cross the link to the edge box,
+masks cross back, the harvester sends the HARVEST and the arm picks. A "viewer" reads the harvester's progress but
+gets no reply from its control. Skipped, with the reason, where
 namespaces cannot be made (no root, no iproute2).
 """
 
@@ -103,10 +105,11 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
     robot, edge, netem = hosts
     subprocess.run(
         ["bash", str(REPO / "deploy/certs/make-certs.sh"), str(tmp_path / "certs"), ROBOT_IP,
-         "sim", "perception", "localiser", "arm", "operator"],
+         "sim", "perception", "localiser", "arm", "harvester", "operator", "viewer"],
         check=True, capture_output=True,
     )  # fmt: skip
-    logs = {n: open(tmp_path / f"{n}.log", "w+") for n in ("router", "sim", "perception", "localiser", "arm")}
+    names = ("router", "sim", "perception", "localiser", "arm", "harvester")
+    logs = {n: open(tmp_path / f"{n}.log", "w+") for n in names}
     out = {n: {"stdout": f, "stderr": subprocess.STDOUT} for n, f in logs.items()}
     procs: dict[str, subprocess.Popen] = {}
 
@@ -141,7 +144,9 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
         in_ns(robot, "localiser", "run", "localiser", *common, "--zenoh-config",
               _client_config(tmp_path, "localiser"))  # fmt: skip
         in_ns(robot, "arm", "run", "arm", *common, "--zenoh-config", _client_config(tmp_path, "arm"))
+        in_ns(robot, "harvester", "run", "harvester", *common, "--zenoh-config", _client_config(tmp_path, "harvester"))
         operator = _client_config(tmp_path, "operator")
+        viewer = _client_config(tmp_path, "viewer")
 
         def alive() -> set[str]:
             for name, p in procs.items():
@@ -153,8 +158,8 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
             except (json.JSONDecodeError, TypeError, KeyError):
                 return set()
 
-        wait_until(lambda: {"sim", "perception", "localiser", "arm"} <= alive(), timeout=180, poll=1.0,
-                   what="the four services alive across the namespaces")  # fmt: skip
+        wait_until(lambda: {"sim", "perception", "localiser", "arm", "harvester"} <= alive(), timeout=180, poll=1.0,
+                   what="the five services alive across the namespaces")  # fmt: skip
         run_dir = tmp_path / "run"
         trial = subprocess.run(
             ["ip", "netns", "exec", robot, HARVEST, "experiment", "--trials-per-level", "1", "--levels", "zero",
@@ -171,6 +176,22 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
         # the frames crossed the link: perception in the edge namespace received them over TLS
         perception_log = tail().split("--- perception")[1]
         assert "perception ready" in perception_log
+        # the harvester (its own certificate and role) sent the HARVEST, not the operator's experiment
+        assert "sent ARM_COMMAND_HARVEST" in tail().split("--- harvester")[1]
+
+        # The viewer reads the harvester's progress, and its control requests get no reply (the ACL drops them).
+        echo = subprocess.run(["ip", "netns", "exec", robot, HARVEST, "echo", "harvest/panda0/harvester/progress",
+                               "-n", "1", "--json", "--zenoh-config", viewer], capture_output=True, text=True,
+                              timeout=90)  # fmt: skip
+        assert echo.returncode == 0 and "HARVESTER_STATE_" in echo.stdout, (echo.stdout[-1000:], echo.stderr[-1000:])
+        for action in ("status", "start"):
+            r = subprocess.run(["ip", "netns", "exec", robot, HARVEST, "harvester", action, "--robot", "panda0",
+                                "--timeout", "3", "--zenoh-config", viewer], capture_output=True, text=True,
+                               timeout=90)  # fmt: skip
+            assert r.returncode == 2 and "no reply" in r.stdout + r.stderr, (action, r.stdout, r.stderr)
+        r = subprocess.run(["ip", "netns", "exec", robot, HARVEST, "harvester", "status", "--robot", "panda0",
+                            "--zenoh-config", operator], capture_output=True, text=True, timeout=90)  # fmt: skip
+        assert r.returncode == 0, (r.stdout, r.stderr)  # the operator's is answered
 
         # Link cut between the hosts for 10 s, then restored: the edge box's masks resume by themselves.
         def masks_resolved() -> int:
@@ -199,7 +220,7 @@ def test_a_fruit_is_picked_across_two_namespaces_over_tls_with_the_acl(hosts, tm
             f"picked across the namespaces ({'tc netem ' + ' '.join(NETEM) if netem else f'relay {RELAY_DELAY_MS} ms each way, no netem in this kernel'}): {rec['detail']}"
         )
     finally:
-        for name in ("arm", "localiser", "perception", "relay", "sim", "router"):  # the router last
+        for name in ("harvester", "arm", "localiser", "perception", "relay", "sim", "router"):  # the router last
             p = procs.get(name)
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)

@@ -208,3 +208,77 @@ def test_the_planner_can_be_switched_off_and_its_settings_are_checked():
     ):
         with pytest.raises(ConfigError, match=field):
             cfg(nbv=NbvLookConfig(**bad))
+
+
+class UnsureArm(DepthArm):
+    """From home the fruit is clear but its detection unsure (score 0.3); from anywhere else sure (0.9)."""
+
+    def newest_targets(self):
+        msg = FakeArm.newest_targets(self)
+        at_home = np.allclose(self.q, HOME_Q)
+        for t in msg.targets if msg is not None else ():
+            t.occlusion_estimate, t.score = 0.1, 0.3 if at_home else 0.9
+        return msg
+
+
+def test_a_fruit_whose_target_scores_low_is_looked_at_too():
+    """As the experiment's look did (look_reason): a low score (or quality) is a reason to look, not occlusion only."""
+    arm = UnsureArm([FakeFruit(tuple(FRUIT_C), occlusion=0.1)])
+    decisions: list[views_pb2.ViewDecision] = []
+    h = Harvester(cfg(), arm, planner=lambda: ViewPlanner(NbvLookConfig(), Reach()), on_decision=decisions.append)
+    assert h.control(start()).accepted
+    wait_until(lambda: h.state is State.DONE, timeout=20, what=f"done (is {h.state.value})")
+    assert arm.fruits[0].picked
+    assert [d.reason for d in decisions] == ["low_score", "low_score"]
+    assert [v.outcome for v in decisions[-1].views] == ["seen", "seen"]  # sure from the first extra view: stops
+    assert h.picks and h.picks[0].look_s > 0
+    # with the thresholds at 0 the same fruit is picked from home without a look
+    arm2 = UnsureArm([FakeFruit(tuple(FRUIT_C), occlusion=0.1)])
+    quiet: list = []
+    h2 = Harvester(
+        cfg(nbv=NbvLookConfig(min_score=0.0, min_quality=0.0)),
+        arm2,
+        planner=lambda: ViewPlanner(NbvLookConfig(), Reach()),
+        on_decision=quiet.append,
+    )
+    assert h2.control(start()).accepted
+    wait_until(lambda: h2.state is State.DONE, timeout=20, what="done")
+    assert arm2.fruits[0].picked and quiet == []
+
+
+class HiddenArm(DepthArm):
+    """The fruit gives no target from home (hidden); from any view it is seen, clear."""
+
+    def newest_targets(self):
+        msg = FakeArm.newest_targets(self)
+        if msg is not None and np.allclose(self.q, HOME_Q):
+            del msg.targets[:]
+        for t in msg.targets if msg is not None else ():
+            t.occlusion_estimate = 0.1
+        return msg
+
+
+def test_an_empty_view_looks_around_the_canopy_and_picks_the_fruit_from_where_it_saw_it():
+    arm = HiddenArm([FakeFruit(tuple(FRUIT_C), occlusion=0.1)])
+    reach = Reach()
+    decisions: list[views_pb2.ViewDecision] = []
+    h = Harvester(cfg(), arm, planner=lambda: ViewPlanner(NbvLookConfig(), reach), on_decision=decisions.append)
+    assert h.control(start()).accepted
+    wait_until(lambda: h.state is State.DONE, timeout=20, what=f"done (is {h.state.value})")
+    assert arm.fruits[0].picked
+    planned, done = decisions
+    assert planned.reason == done.reason == "missing" and planned.expectation_is_prior
+    assert [v.outcome for v in done.views] == ["no_target", "seen"] and done.source_view == 1
+    # the HARVEST left while the arm stood at the view that saw the fruit (the home view never did)
+    kinds = [c.type for c in arm.sent]
+    k = kinds.index(arm_pb2.ARM_COMMAND_HARVEST)
+    assert kinds[k - 1] == arm_pb2.ARM_COMMAND_MOVE_JOINTS
+    assert any(np.allclose(arm.sent[k - 1].joint_position_rad, q) for q in reach.given)
+    # switched off: the empty view is only empty, the run is done with nothing picked
+    arm2 = HiddenArm([FakeFruit(tuple(FRUIT_C), occlusion=0.1)])
+    h2 = Harvester(
+        cfg(nbv=NbvLookConfig(look_missing=False)), arm2, planner=lambda: ViewPlanner(NbvLookConfig(), Reach())
+    )
+    assert h2.control(start()).accepted
+    wait_until(lambda: h2.state is State.DONE, timeout=20, what="done")
+    assert not arm2.fruits[0].picked and arm_pb2.ARM_COMMAND_MOVE_JOINTS not in [c.type for c in arm2.sent]
