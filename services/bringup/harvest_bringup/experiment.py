@@ -506,8 +506,22 @@ class HarvestExperiment:
         with self._targets_lock:
             return next((m for m in reversed(self._targets_hist) if m.header.stamp_ns == stamp_ns), None)
 
-    @staticmethod
-    def _record_look(rec: TrialRecord, decisions: list[views_pb2.ViewDecision]) -> None:
+    def _truth_occlusion(self, camera_m: list[float] | None) -> float | None:
+        """The simulator's occlusion ratio of the fruit in a view's frame: the newest localised frame taken from
+        the view's camera position (within 5 mm), its ground-truth masks. Evaluation only, never used to decide."""
+        if camera_m is None:
+            return None
+        cam = np.asarray(camera_m, dtype=float)
+        with self._targets_lock:
+            hist = list(self._targets_hist)
+        for m in reversed(hist):
+            if m.HasField("camera_pose_base") and np.linalg.norm(_vec(m.camera_pose_base.position) - cam) < 5e-3:
+                truth = self._truth.get(m.header.seq)
+                if truth is not None and len(truth.instances) == 1:
+                    return round(float(truth.instances[0].occlusion_ratio), 4)
+        return None
+
+    def _record_look(self, rec: TrialRecord, decisions: list[views_pb2.ViewDecision]) -> None:
         """The trial's views from the harvester's ViewDecision (the last one done): one record per view."""
         done = [d for d in decisions if d.phase == views_pb2.VIEW_PHASE_DONE]
         if not done:
@@ -533,8 +547,11 @@ class HarvestExperiment:
                 if v.radius_m > 0:
                     r["centre_base_m"] = [round(x, 4) for x in _vec(v.centre_base_m)]
                     r["radius_m"] = round(v.radius_m, 4)
-            if v.true_occlusion >= 0:
-                r["true_occlusion"] = round(float(v.true_occlusion), 4)
+            r["true_occlusion"] = (
+                round(float(v.true_occlusion), 4)
+                if v.true_occlusion >= 0
+                else self._truth_occlusion(r.get("camera_base_m"))
+            )
             if v.detail:
                 r["detail"] = v.detail
             views.append(r)
