@@ -297,16 +297,6 @@ class HarvestExperiment:
         raise ExperimentError(f"no {level} scene for seed {seed} in {self.scene_attempts} draws: {problems}")
 
     # ---- waits -------------------------------------------------------------------------------------------
-    def _wait_targets(self, after_stamp_ns: int, timeout_s: float) -> targets_pb2.PickingTargets | None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and not self._stop.is_set():
-            with self._targets_lock:
-                t = self._targets_hist[-1] if self._targets_hist else None
-            if t is not None and t.header.stamp_ns > after_stamp_ns and len(t.targets) > 0:
-                return t
-            time.sleep(0.02)
-        return None
-
     def _wait_result(
         self, command_id: int, timeout_s: float, on_step: Callable[[str], None] | None = None
     ) -> arm_pb2.ArmResult | None:
@@ -342,18 +332,6 @@ class HarvestExperiment:
         return None
 
     # ---- scoring -----------------------------------------------------------------------------------------
-    def _chosen_target(self, aim: np.ndarray, after_stamp_ns: int):
-        """The target (and its message) whose aim point is the arm's: the arm resolved it itself."""
-        with self._targets_lock:
-            hist = [m for m in self._targets_hist if m.header.stamp_ns > after_stamp_ns]
-        best, best_d = None, math.inf
-        for m in hist:
-            for t in m.targets:
-                d = float(np.linalg.norm(_aim_of(t) - aim))
-                if d < best_d:
-                    best, best_d = (m, t), d
-        return best
-
     def _score_masks(self, rec: TrialRecord, seq: int | None, instance_id: int | None, fruit_id: int, after_ns: int):
         masks = self._masks.get(seq) if seq is not None else self._masks.newest_after(after_ns)
         if masks is None:
