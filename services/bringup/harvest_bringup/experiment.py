@@ -401,11 +401,17 @@ class HarvestExperiment:
             if end is not None:
                 break
             time.sleep(0.02)
-        if end is None and not self._stop.is_set():
-            log.warning(
-                "trial %d: the harvester's run %d did not end in %.0f s: stopped", trial, reply.run_id, budget_s
-            )
-            client.stop_run()
+        if end is None:  # over budget, or the run is being stopped (Ctrl-C): the harvester's run ends too
+            if not self._stop.is_set():
+                log.warning(
+                    "trial %d: the harvester's run %d did not end in %.0f s: stopped", trial, reply.run_id, budget_s
+                )
+            try:
+                client.stop_run()
+            except Exception as exc:  # the stack may be going away with the stop
+                log.warning("stopping the harvester's run %d: %s", reply.run_id, exc)
+            if self._stop.is_set():
+                raise ExperimentError(f"trial {trial} stopped")
         t_end = time.monotonic()
         self._record_look(rec, client.decisions)
         harvests = list(client.harvests)
