@@ -363,3 +363,56 @@ def test_the_decision_message_carries_candidates_views_and_fusion():
     assert not done.views[2].HasField("centre_base_m") and done.views[2].occlusion_estimate == -1.0
     assert done.views[1].centre_base_m.x == pytest.approx(0.751)
     assert views_pb2.ViewDecision.FromString(done.SerializeToString()) == done
+
+
+def test_the_trial_records_the_views_of_the_harvesters_decision():
+    """The experiment no longer looks itself: a trial's views come from the harvester's ViewDecision (the last one
+    done), with the chosen candidates' turns, and the simulator's occlusion of the frame taken from each view."""
+    import threading
+
+    from harvest.v1 import perception_pb2
+    from harvest_bringup.experiment import HarvestExperiment, _BySeq
+    from harvest_bringup.records import TrialRecord
+    from harvest_harvester.nbv.decision import decision_message
+
+    cands = candidates_around(FRUIT_C, HOME_CAM, 0.3, [25.0])
+    for k, c in enumerate(cands):
+        c.exposure = k / 10
+    chosen = [cands[7]]
+    first = look_at(HOME_CAM, FRUIT_C)
+    rec0 = {"view": 0, "outcome": "seen", "occlusion_estimate": 0.66, "score": 0.9, "predicted_exposure": 0.4,
+            "centre_base_m": [0.75, 0.05, 0.55], "radius_m": 0.035}  # fmt: skip
+    rec1 = {"view": 1, "outcome": "seen", "occlusion_estimate": 0.02, "score": 0.97, "move_s": 1.5,
+            "centre_base_m": [0.751, 0.05, 0.55], "radius_m": 0.034, "predicted_exposure": 0.7}  # fmt: skip
+    kw = dict(robot="panda0", trial=3, stamp_ns=5_000, reason="occluded", expected_centre_m=FRUIT_C,
+              expected_radius_m=0.035, prior=False, candidates=cands, chosen=chosen)  # fmt: skip
+    planned = decision_message(**kw, views=[(rec0, first)])
+    done = decision_message(
+        **kw, views=[(rec0, first), (rec1, chosen[0].t_base_camera)], done=True,
+        fused_centre_m=np.array([0.7508, 0.05, 0.55]), fused_radius_m=0.0342, source_view=1, fused_views=[0, 1],
+        spread_mm=0.4, look_s=3.2,
+    )  # fmt: skip
+    exp = object.__new__(HarvestExperiment)
+    exp._targets_lock, exp._truth = threading.Lock(), _BySeq()
+    exp._targets_hist = []
+    for seq, t_cam, occ in ((10, first, 0.63), (11, chosen[0].t_base_camera, 0.004)):
+        m = targets_pb2.PickingTargets()
+        m.header.seq = seq
+        m.camera_pose_base.position.x, m.camera_pose_base.position.y, m.camera_pose_base.position.z = t_cam[:3, 3]
+        exp._targets_hist.append(m)
+        truth = perception_pb2.InstanceMasks()
+        truth.header.seq = seq
+        truth.instances.add(instance_id=0, occlusion_ratio=occ)
+        exp._truth.put(type("Item", (), {"message": truth})())
+    rec = TrialRecord(0, 100, "high", 0.6, "model", "", "", None, "", "")
+    exp._record_look(rec, [planned, done])
+    assert rec.look_reason == "occluded" and rec.views_taken == 2 and rec.target_view == 1
+    assert rec.fused_views == [0, 1] and rec.fusion_spread_mm == pytest.approx(0.4) and rec.look_s == pytest.approx(3.2)
+    v0, v1 = rec.views
+    assert v0["candidates"] == len(cands) == 8 and v0["occlusion_estimate"] == pytest.approx(0.66)
+    assert [v1["yaw_deg"], v1["pitch_deg"]] == pytest.approx([cands[7].yaw_deg, cands[7].pitch_deg], abs=0.01)
+    assert v1["move_s"] == pytest.approx(1.5) and v1["predicted_exposure"] == pytest.approx(0.7)
+    assert v0["true_occlusion"] == pytest.approx(0.63) and v1["true_occlusion"] == pytest.approx(0.004)
+    plain = TrialRecord(1, 101, "high", 0.6, "model", "", "", None, "", "")
+    exp._record_look(plain, [planned])  # no look done: a single view
+    assert plain.views_taken == 1 and plain.look_reason is None and plain.views == []
