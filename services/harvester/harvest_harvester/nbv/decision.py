@@ -1,9 +1,9 @@
 """The next-best-view decision as a message (``harvest.v1.ViewDecision`` on ``experiment/views``).
 
-Pure (numpy and protobuf): bringup's ``LookAgain`` and the harvester's looking state build one when the views
-are chosen (``VIEW_PHASE_PLANNED``) and one when they are taken and fused (``VIEW_PHASE_DONE``), from the same
-candidates and per-view records (bringup writes them to ``trials.jsonl``); recordings and ``harvest foxglove``
-draw them (harvest_record.foxglove_scene).
+Pure (numpy and protobuf): the harvester's looking state builds one when the views are chosen
+(``VIEW_PHASE_PLANNED``) and one when they are taken and fused (``VIEW_PHASE_DONE``), from the candidates and its
+per-view records; bringup's experiment writes a trial's views to ``trials.jsonl`` from them, recordings and
+``harvest foxglove`` draw them (harvest_record.foxglove_scene).
 """
 
 from __future__ import annotations

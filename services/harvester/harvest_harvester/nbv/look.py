@@ -1,8 +1,8 @@
 """The next-best-view decision on localiser targets, without Zenoh: when to look again, the expected fruit, the
 views to take, each view's target of the fruit and the fused target to pick.
 
-Pure (numpy and protobuf). bringup's ``LookAgain`` (the experiment's look) and the harvester's looking state both
-decide with these, so that the two take the same views of the same fruit.
+Pure (numpy and protobuf): the harvester's looking state (``core.Harvester``) decides with these; the
+experiments (bringup) start the harvester and record what it decided.
 """
 
 from __future__ import annotations
