@@ -204,6 +204,8 @@ def _with_stack(args, body) -> int:
             proc.cmd += ["--set", f"fruit_box={args.fruit_box}"]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
+        if proc.service == "harvester":  # a manifest's own harvester gets the trial config's look settings too
+            proc.cmd += _harvester_overrides(getattr(args, "nbv", None))
         if proc.service == "localiser" and args.depth_strategy:
             proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
     if getattr(args, "driver", "harvester") == "harvester" and not any(
