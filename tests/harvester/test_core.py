@@ -358,3 +358,30 @@ def test_a_flood_of_targets_in_one_message_merges_a_bounded_number():
     h.control(start(H.HARVEST_MODE_ONE))
     run_to(h, State.DONE)
     assert len(h.map) <= 8 and arm.fruits[0].picked
+
+
+class BoxedArm(FakeArm):
+    """The fake arm with the workspace box its config query gives (x up to 0.9 m)."""
+
+    def workspace(self):
+        return np.array([0.05, -0.75, 0.15]), np.array([0.9, 0.6, 1.0])
+
+
+def test_a_fruit_outside_the_arms_workspace_box_is_skipped_not_picked():
+    """A rerun of the experiment through the harvester (mode one, seed 14276) tried a false detection behind the
+    tree (0.94 m out, least occluded) first: the arm refused it and the run was over before the real fruit."""
+    arm = BoxedArm([FakeFruit((0.97, 0.0, 0.85), occlusion=0.0), FakeFruit((0.6, 0.05, 0.6), occlusion=0.4)])
+    h = Harvester(fast_cfg(), arm)
+    assert h.control(start(H.HARVEST_MODE_ONE)).accepted
+    run_to(h, State.DONE)
+    assert not arm.fruits[0].picked and arm.fruits[1].picked
+    harvests = [c for c in arm.sent if c.type == arm_pb2.ARM_COMMAND_HARVEST]
+    assert len(harvests) == 1 and harvests[0].target.centre_base_m.x == 0.6
+    skipped = [f for f in h.progress().fruits if f.status == H.FRUIT_STATUS_SKIPPED]
+    assert len(skipped) == 1 and "outside the arm's workspace box" in skipped[0].detail
+    # an arm that does not say its box: the fruit is the arm's to refuse, as before
+    arm2 = FakeArm([FakeFruit((0.97, 0.0, 0.85), occlusion=0.0), FakeFruit((0.6, 0.05, 0.6), occlusion=0.4)])
+    h2 = Harvester(fast_cfg(), arm2)
+    assert h2.control(start(H.HARVEST_MODE_ONE)).accepted
+    run_to(h2, State.DONE)
+    assert arm2.fruits[0].picked and not arm2.fruits[1].picked

@@ -214,6 +214,7 @@ class Harvester:
         self._home_q: np.ndarray | None = None
         self._views: dict[str, int] = {}  # camera pose label -> view id: a fruit's views are distinct poses
         self._warned_ahead = False
+        self._workspace: tuple[np.ndarray, np.ndarray] | None = None  # the arm's box, asked at each run's start
         self._seq = 0
         self.sent: deque[int] = deque(maxlen=1024)  # command ids sent in this process, the newest
 
@@ -421,6 +422,13 @@ class Harvester:
     def _run(self, plan: StartPlan) -> None:
         watching = False
         try:
+            self._workspace = None
+            ws = getattr(self.port, "workspace", None)
+            if ws is not None:
+                try:
+                    self._workspace = ws()
+                except Exception:  # no box known: every fruit is the arm's to refuse
+                    log.debug("the arm's workspace box is unknown", exc_info=True)
             planner = self._get_planner() if plan.views > 1 else None
             watch = getattr(self.port, "watch_frames", None)
             if planner is not None and watch is not None:
@@ -665,6 +673,7 @@ class Harvester:
             msg = self._wait_targets(after_ns, pose.name)
             seen = self._observe(msg, pose.name)
             todo = [f for f in self.map.pending([self.map.fruits[i] for i in seen]) if f.fruit_id not in deferred]
+            todo = self._inside_workspace(todo)
             if not msg.targets and plan.views > 1 and not missing_looked and self.cfg.nbv.look_missing:
                 missing_looked = True  # once per visit: an empty pose is no reason to look again and again
                 result = self._look_missing(pose, msg, plan.views)
@@ -729,6 +738,26 @@ class Harvester:
                 continue
             msg = self._wait_targets(r.header.stamp_ns, off.name)
             self._observe(msg, f"{pose.name}+{off.name}")
+
+    def _inside_workspace(self, fruits: list[Fruit]) -> list[Fruit]:
+        """``fruits`` whose aim point (centre - radius along the approach, +x) lies in the arm's workspace box; the
+        others are skipped, never picked: the arm refuses them (a false detection behind the tree, seen through
+        the leaves), and in mode one such an attempt would end the run before the real fruit."""
+        box = getattr(self, "_workspace", None)
+        if box is None:
+            return fruits
+        lo, hi = box
+        keep = []
+        for f in fruits:
+            aim = f.centre_m - np.array([f.radius_m, 0.0, 0.0])
+            if np.all(aim >= lo) and np.all(aim <= hi):
+                keep.append(f)
+                continue
+            with self._lock:
+                f.status = Status.SKIPPED
+                f.detail = f"outside the arm's workspace box at {np.round(aim, 3).tolist()}: not picked"
+            log.info("fruit %d: %s", f.fruit_id, f.detail)
+        return keep
 
     def _look_reason(self, fruit: Fruit, target: targets_pb2.PickingTarget) -> str | None:
         """Why ``fruit`` (``target`` in the view) needs more views: occlusion unknown or above max_occlusion
@@ -817,7 +846,12 @@ class Harvester:
                 fruit = next((self.map.fruits[i] for i, t in seen.items() if t == tg), None)
             rec["outcome"] = "seen" if fruit is not None else "no_target"
             rec.update(_target_fields(tg if fruit is not None else None))
-            if fruit is not None and tg is not None and fruit.status is Status.PENDING:
+            if (
+                fruit is not None
+                and tg is not None
+                and fruit.status is Status.PENDING
+                and self._inside_workspace([fruit])
+            ):
                 found = (fruit, tg, m, k)
                 if self._clear(tg):
                     break

@@ -225,6 +225,17 @@ class ZenohArmPort:
         with self._lock:
             return None if self._joints is None else self._joints[1]
 
+    def workspace(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The arm's workspace box (its config query), cached once answered; None while the arm does not answer."""
+        if getattr(self, "_workspace", None) is None:
+            arm = _service_config(self.node, "arm")
+            if arm and arm.get("workspace_min_m") and arm.get("workspace_max_m"):
+                self._workspace = (
+                    np.asarray(arm["workspace_min_m"], dtype=float),
+                    np.asarray(arm["workspace_max_m"], dtype=float),
+                )
+        return getattr(self, "_workspace", None)
+
     def arm_state(self) -> tuple[arm_pb2.ArmState, float] | None:
         with self._lock:
             if self._arm_state is None:
