@@ -665,7 +665,7 @@ class Harvester:
         pose_q = self.port.joints()
         after_ns = arrived.header.stamp_ns
         deferred: set[int] = set()
-        missing_looked = False
+        missing_looked = picked_here = False
         while True:
             if self._limit_reached(plan):
                 return
@@ -674,7 +674,17 @@ class Harvester:
             seen = self._observe(msg, pose.name)
             todo = [f for f in self.map.pending([self.map.fruits[i] for i in seen]) if f.fruit_id not in deferred]
             todo = self._inside_workspace(todo)
-            if not msg.targets and plan.views > 1 and not missing_looked and self.cfg.nbv.look_missing:
+            # nothing to pick in view (no target, or only false ones outside the box), before any pick here: the
+            # fruit may hide behind the leaves; after a pick an empty view means the pose is done
+            nothing = all(self.map.fruits[i].status is Status.SKIPPED for i in seen)
+            if (
+                not todo
+                and nothing
+                and not picked_here
+                and not missing_looked
+                and plan.views > 1
+                and self.cfg.nbv.look_missing
+            ):
                 missing_looked = True  # once per visit: an empty pose is no reason to look again and again
                 result = self._look_missing(pose, msg, plan.views)
                 if result is not None:  # a fruit seen from one of the views, picked from there
@@ -715,6 +725,7 @@ class Harvester:
                 continue
             result = self._pick(fruit, seen[fruit.fruit_id], msg, look_s)
             self.current = None
+            picked_here = True
             after_ns = result.header.stamp_ns
             if self._limit_reached(plan):
                 return
