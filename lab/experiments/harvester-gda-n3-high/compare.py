@@ -1,10 +1,10 @@
 """Paired comparison of the 54 high-occlusion N = 3 trials: bringup's own look (the old path) against the harvester
 (this run), seed by seed, with the exact McNemar test; every discordant trial listed with what each path did.
 
-    python lab/experiments/harvester-gda-n3-high/compare.py [OLD_RUN_DIR]
+    python lab/experiments/harvester-gda-n3-high/compare.py [OLD_RUN_DIR [NEW_RUN_DIR]]
 
 OLD_RUN_DIR defaults to docs/experiment-runs/nbv/gda-n3-high (lab/experiments/nbv/gda-n3-high once the old runs
-have moved there). Writes comparison.md and comparison.json next to this script.
+have moved there), NEW_RUN_DIR to this script's folder. Writes comparison.md and comparison.json into NEW_RUN_DIR.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def _brief(r: dict) -> str:
 
 def main(argv: list[str]) -> int:
     old_dir = Path(argv[1]) if len(argv) > 1 else next(p for p in OLD_CANDIDATES if (p / "trials.jsonl").is_file())
-    old, new = load(old_dir), load(HERE)
+    new_dir = Path(argv[2]).resolve() if len(argv) > 2 else HERE
+    old, new = load(old_dir.resolve()), load(new_dir)
     keys = sorted(set(old) & set(new))
     a = [bool(old[k]["picked"]) for k in keys]
     b = [bool(new[k]["picked"]) for k in keys]
@@ -53,7 +54,8 @@ def main(argv: list[str]) -> int:
     lo_o, hi_o = wilson_interval(n_old, len(keys))
     lo_n, hi_n = wilson_interval(n_new, len(keys))
     md = [
-        f"# N = 3, high occlusion: bringup's look ({old_dir.relative_to(REPO)}) vs the harvester (this run)",
+        f"# N = 3, high occlusion: bringup's look ({old_dir.resolve().relative_to(REPO)}) vs the harvester "
+        f"({new_dir.relative_to(REPO)})",
         "",
         f"Paired trials (same trial index and seed): {len(keys)} (old run {len(old)}, this run {len(new)}).",
         "",
@@ -70,10 +72,10 @@ def main(argv: list[str]) -> int:
     if rows:
         md += ["| trial | seed | old path | harvester |", "|---|---|---|---|"]
         md += [f"| {r['trial']} | {r['seed']} | {r['old']} | {r['harvester']} |" for r in rows]
-    (HERE / "comparison.md").write_text("\n".join(md) + "\n")
-    summary = {"old_run": str(old_dir.relative_to(REPO)), "pairs": len(keys), "old_picked": n_old,
+    (new_dir / "comparison.md").write_text("\n".join(md) + "\n")
+    summary = {"old_run": str(old_dir.resolve().relative_to(REPO)), "pairs": len(keys), "old_picked": n_old,
                "harvester_picked": n_new, "mcnemar": test, "discordant": rows}  # fmt: skip
-    (HERE / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (new_dir / "comparison.json").write_text(json.dumps(summary, indent=2) + "\n")
     print("\n".join(md))
     return 0
 
