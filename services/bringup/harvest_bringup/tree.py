@@ -49,6 +49,7 @@ class TreeResult:
     # radius of the fruit's starting centre), and the map's size (found fruits plus false ones); -1 not known
     n_found: int = -1
     n_map: int = -1
+    picked_ids: list[int] = field(default_factory=list)  # the simulator's fruit ids in the basket (pairing runs)
 
     @property
     def share_picked(self) -> float | None:
@@ -168,6 +169,7 @@ class TreeHarvest:
                 log.info("tree %d attempt %d: picked (%s)", seed, res.attempts, result.detail)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.picked_ids = [int(f.fruit_id) for f in after.fruits if f.in_basket]
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
         res.sim_s = (end_ns - start_ns) / 1e9
         res.wall_s = time.monotonic() - t0
@@ -233,6 +235,7 @@ class HarvesterTree:
             res.n_found = found_fruits(gt, end.fruits)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.picked_ids = [int(f.fruit_id) for f in after.fruits if f.in_basket]
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
         # sim time from the reset to the end of the last pick, as the direct loop counts it
         res.sim_s = max(self.client.pick_end_ns() - start_ns, 0) / 1e9
