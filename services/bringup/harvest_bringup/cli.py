@@ -134,7 +134,8 @@ def _run_trials(session, robot: str, cfg, stop=None) -> int:
     try:
         found = exp.check_stack(cfg.model or None, depth_strategy=cfg.depth_strategy or None)
         meta["perception_config"] = found["perception"]
-        exp.enable_views(cfg.views, cfg.nbv)
+        meta["harvester_config"] = found["harvester"]
+        exp.views = cfg.views
         records = exp.run(
             levels,
             cfg.trials_per_level,
@@ -211,15 +212,23 @@ def _with_stack(args, body) -> int:
                 overrides = ["input_size_from_depth=false"]
             for override in overrides:
                 proc.cmd += ["--set", override]
+        fruit_box: str = getattr(args, "fruit_box", None) or ""
+        if proc.name == "sim" and fruit_box:
+            proc.cmd += ["--set", f"fruit_box={fruit_box}"]
         if proc.name == "sim" and args.time_scale:
             proc.cmd += ["--set", f"time_scale={args.time_scale}"]
+        if proc.service == "harvester":  # a manifest's own harvester gets the trial config's look settings too
+            proc.cmd += _harvester_overrides(getattr(args, "nbv", None))
         if proc.service == "localiser" and args.depth_strategy:
             proc.cmd += ["--set", f"localisation.depth_strategy={args.depth_strategy}"]
-    if getattr(args, "driver", "") == "harvester" and not any(p.service == "harvester" for p in manifest.processes):
+    if getattr(args, "driver", "harvester") == "harvester" and not any(
+        p.service == "harvester" for p in manifest.processes
+    ):
         from harvest_core.launch import ProcessSpec
 
-        # the robot's task service picks the tree (it starts idle: run-tree starts each run)
-        manifest.processes.append(ProcessSpec("harvester", ["harvest", "run", "harvester"], service="harvester"))
+        # the robot's task service picks (it starts idle: each trial or tree starts a run)
+        cmd = ["harvest", "run", "harvester", *_harvester_overrides(getattr(args, "nbv", None))]
+        manifest.processes.append(ProcessSpec("harvester", cmd, service="harvester"))
     stop = stop_on_signals(hangup=True)
     launcher = Launcher(manifest, stop)
     try:
@@ -239,6 +248,32 @@ def _with_stack(args, body) -> int:
         return 1
     finally:
         launcher.stop()
+
+
+def _harvester_overrides(nbv) -> list[str]:
+    """``--set`` flags that give the harvester the trial config's next-best-view settings (``--nbv.*``): the
+    harvester decides when and how to look, and `harvest demo`'s flags reach it here."""
+    if nbv is None:
+        return []
+    pairs = {
+        "max_occlusion": nbv.max_occlusion,
+        "empty_view_s": nbv.missing_wait_s,
+        "move_timeout_s": nbv.move_timeout_s,
+        "nbv.min_score": nbv.min_score,
+        "nbv.min_quality": nbv.min_quality,
+        "nbv.angles_deg": ",".join(f"{a:g}" for a in nbv.angles_deg),
+        "nbv.standoff_m": nbv.standoff_m,
+        "nbv.min_standoff_m": nbv.min_standoff_m,
+        "nbv.max_standoff_m": nbv.max_standoff_m,
+        "nbv.min_separation_deg": nbv.min_separation_deg,
+        "nbv.prior_radius_m": nbv.prior_radius_m,
+        "nbv.match_radius_m": nbv.match_radius_m,
+        "nbv.agree_m": nbv.agree_m,
+    }
+    out: list[str] = []
+    for k, v in pairs.items():
+        out += ["--set", f"{k}={v}"]
+    return out
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -269,12 +304,33 @@ def register_run_tree(sub: argparse._SubParsersAction) -> None:
 
 def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
     from .experiment import ExperimentError, HarvestExperiment
-    from .tree import HarvesterClient, HarvesterTree, TreeHarvest, summary_markdown
+    from .tree import HarvesterClient, HarvesterTree, TreeHarvest, summary_markdown, tree_totals
 
-    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.run_dir) if args.run_dir else Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "trees": args.trees,
+        "fruits": args.fruits,
+        "seed": args.seed,
+        "perception": args.perception,
+        "model": args.model,
+        "driver": args.driver,
+        "views": args.views,
+    }
+    if args.fruit_box:  # only when set, so that runs recorded before the field existed still resume
+        meta["fruit_box"] = args.fruit_box
+    if args.scan:
+        meta["scan"] = list(args.scan)
+    run_file = out / "run.json"
+    if run_file.is_file() and json.loads(run_file.read_text()) != meta:
+        log.error("%s holds another run (%s); use a new --run-dir to start this one", out, run_file.read_text())
+        return 2
+    run_file.write_text(json.dumps(meta, indent=2))
+    done = _load_trees(out / "trees.jsonl")
+    if done:
+        log.info("resuming %s: %d trees already recorded", out, len(done))
     exp = HarvestExperiment(session, robot, perception=args.perception)
-    results = []
+    results = list(done.values())
     closers: list = []
     try:
         found = exp.service_config("perception") or {}
@@ -285,8 +341,15 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
         if client is not None:
             closers.append(client.close)
         for k in range(args.trees):
+            if args.seed + k in done:
+                continue
+            if stop is not None and stop.is_set():
+                log.info("stopped before tree %d: rerun the same command to resume from there", args.seed + k)
+                break
             if client is not None:
-                r = HarvesterTree(exp, client, views=args.views).run(args.seed + k, args.fruits, args.run_timeout_s)
+                r = HarvesterTree(exp, client, views=args.views, scan=args.scan).run(
+                    args.seed + k, args.fruits, args.run_timeout_s
+                )
             else:
                 r = TreeHarvest(exp).run(args.seed + k, args.fruits, args.target_timeout_s, args.pick_timeout_s)
             results.append(r)
@@ -301,9 +364,27 @@ def _run_trees(session, robot: str, args: argparse.Namespace, stop=None) -> int:
         exp.close()
     md = summary_markdown(results)
     (out / "results.md").write_text(md)
+    (out / "results.json").write_text(
+        json.dumps({"run": meta, **tree_totals(results), "trees": [r.to_dict() for r in results]}, indent=2)
+    )
     print(md)
     print(f"results in {out}/")
     return 0
+
+
+def _load_trees(path: Path) -> dict:
+    """The trees of a run recorded so far (by seed): an interrupted run resumes after them."""
+    from .tree import TreeResult
+
+    if not path.is_file():
+        return {}
+    fields = set(TreeResult.__dataclass_fields__)
+    out = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            d = json.loads(line)
+            out[d["seed"]] = TreeResult(**{k: v for k, v in d.items() if k in fields})
+    return out
 
 
 def report(run_dir: Path) -> str:

@@ -26,7 +26,8 @@ import numpy as np
 
 from harvest.v1 import arm_pb2, harvester_pb2, targets_pb2
 
-from .experiment import HarvestExperiment, _aim_of
+from .driver import END_STATES, HarvesterClient, HarvesterUnavailable, start_run
+from .experiment import HarvestExperiment, _aim_of, _vec
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +45,24 @@ class TreeResult:
     n_knocked_off: int = 0  # off their fixture at the end but not in the basket (dropped or pushed off)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    # with the harvester: ground-truth fruits its map found (a map fruit within FOUND_RADIUS_M + the fruit's
+    # radius of the fruit's starting centre), and the map's size (found fruits plus false ones); -1 not known
+    n_found: int = -1
+    n_map: int = -1
+    picked_ids: list[int] = field(default_factory=list)  # the simulator's fruit ids in the basket (pairing runs)
 
     @property
     def share_picked(self) -> float | None:
         return self.n_picked / self.n_in_view if self.n_in_view else None
+
+    @property
+    def share_found(self) -> float | None:
+        return self.n_found / self.n_fruits if self.n_found >= 0 and self.n_fruits else None
+
+    @property
+    def share_picked_all(self) -> float | None:
+        """Picked over every ground-truth fruit of the tree (in view at the start or not)."""
+        return self.n_picked / self.n_fruits if self.n_fruits else None
 
     @property
     def per_min_sim(self) -> float | None:
@@ -59,8 +74,30 @@ class TreeResult:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.update(share_picked=self.share_picked, per_min_sim=self.per_min_sim, per_min_wall=self.per_min_wall)
+        d.update(
+            share_picked=self.share_picked,
+            share_found=self.share_found,
+            share_picked_all=self.share_picked_all,
+            per_min_sim=self.per_min_sim,
+            per_min_wall=self.per_min_wall,
+        )
         return d
+
+
+FOUND_RADIUS_M = 0.03  # a map fruit this far beyond a true fruit's surface from its centre found it
+
+
+def found_fruits(gt, fruits) -> int:
+    """How many of the ground truth's fruits (their starting centres) one of the map's ``fruits`` (FruitEntry)
+    lies on: within the fruit's mean radius + FOUND_RADIUS_M."""
+    found = 0
+    pts = [_vec(f.position_base_m) for f in fruits]
+    for f in gt.fruits:
+        c = _vec(f.pose_base.position)
+        r = (f.radii_m.x + f.radii_m.y + f.radii_m.z) / 3.0
+        if any(np.linalg.norm(p - c) <= r + FOUND_RADIUS_M for p in pts):
+            found += 1
+    return found
 
 
 def choose(targets: targets_pb2.PickingTargets, failed: list[np.ndarray], retry_radius_m: float):
@@ -132,6 +169,7 @@ class TreeHarvest:
                 log.info("tree %d attempt %d: picked (%s)", seed, res.attempts, result.detail)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.picked_ids = [int(f.fruit_id) for f in after.fruits if f.in_basket]
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
         res.sim_s = (end_ns - start_ns) / 1e9
         res.wall_s = time.monotonic() - t0
@@ -139,91 +177,32 @@ class TreeHarvest:
 
 
 H = harvester_pb2
-END_STATES = (H.HARVESTER_STATE_DONE, H.HARVESTER_STATE_FAULT, H.HARVESTER_STATE_IDLE)
-FINAL_RESULTS = (arm_pb2.RESULT_SUCCEEDED, arm_pb2.RESULT_FAILED, arm_pb2.RESULT_REFUSED)
-TRANSIENT_REFUSALS = (H.CONTROL_REFUSAL_ARM_FAULT, H.CONTROL_REFUSAL_ARM_UNAVAILABLE)
-
-
-class HarvesterClient:
-    """The harvester's control queryable and progress stream, as an operator's client uses them."""
-
-    def __init__(self, session, robot: str) -> None:
-        from harvest_core.keys import HARVESTER_CONTROL, queryable_key, stream
-        from harvest_core.pubsub import TypedSubscriber
-
-        self.session, self.robot = session, robot
-        self._key = queryable_key(robot, HARVESTER_CONTROL)
-        self._newest: H.HarvesterProgress | None = None
-        self._picks: set[int] = set()  # HARVEST command ids seen on arm/command
-        self._pick_end_ns = 0  # the robot-clock stamp of the newest final result of one of them
-        st, cmd, res = stream("harvester_progress"), stream("arm_command"), stream("arm_result")
-        self._subs = [
-            TypedSubscriber(session, st.key(robot), st.message, st.delivery, on_message=self._on_progress),
-            TypedSubscriber(session, cmd.key(robot), cmd.message, cmd.delivery, on_message=self._on_command),
-            TypedSubscriber(session, res.key(robot), res.message, res.delivery, on_message=self._on_result),
-        ]
-
-    def _on_progress(self, item) -> None:
-        self._newest = item.message
-
-    def _on_command(self, item) -> None:
-        if item.message.type == arm_pb2.ARM_COMMAND_HARVEST:
-            self._picks.add(int(item.message.command_id))
-
-    def _on_result(self, item) -> None:
-        r = item.message
-        if r.command_id in self._picks and r.kind in FINAL_RESULTS:
-            self._pick_end_ns = max(self._pick_end_ns, int(r.header.stamp_ns))
-
-    def pick_end_ns(self) -> int:
-        """The robot clock at the end of the newest pick (0: none): the tree's sim time ends there, as the direct
-        loop's does."""
-        return self._pick_end_ns
-
-    def control(self, req: H.HarvesterControlRequest, timeout_s: float = 10.0) -> H.HarvesterControlReply | None:
-        from harvest_core.pubsub import decode, encoding_for
-
-        req.requested_by = req.requested_by or "harvest run-tree"
-        enc = encoding_for(H.HarvesterControlRequest)
-        for reply in self.session.get(self._key, payload=req.SerializeToString(), encoding=enc, timeout=timeout_s):
-            if reply.ok is not None:
-                return decode(reply.ok.payload.to_bytes(), H.HarvesterControlReply)
-        return None
-
-    def newest(self) -> H.HarvesterProgress | None:
-        return self._newest
-
-    def close(self) -> None:
-        for sub in self._subs:
-            sub.close()
 
 
 class HarvesterTree:
     """``run-tree`` through the harvester: reset the scene, start a tree run, wait for done, score the tree."""
 
     def __init__(
-        self, exp: HarvestExperiment, client, views: int = 1, max_picks: int = 30, start_timeout_s: float = 30.0
+        self,
+        exp: HarvestExperiment,
+        client,
+        views: int = 1,
+        max_picks: int = 30,
+        start_timeout_s: float = 30.0,
+        scan: tuple[str, ...] = (),
+        mode: int = H.HARVEST_MODE_TREE,
     ) -> None:
         self.exp, self.client = exp, client
         self.views, self.max_picks, self.start_timeout_s = views, max_picks, start_timeout_s
+        self.scan, self.mode = tuple(scan), mode
 
     def _start(self) -> H.HarvesterControlReply:
-        """A start, accepted; repeated while the arm reports a passing fault (its joint-state deadman trips while
-        the simulator resets the scene), as an operator would."""
         from .experiment import ExperimentError
 
-        deadline = time.monotonic() + self.start_timeout_s
-        while True:
-            req = H.HarvesterControlRequest(
-                action=H.HARVESTER_ACTION_START, mode=H.HARVEST_MODE_TREE, max_picks=self.max_picks, views=self.views
-            )
-            r = self.client.control(req)
-            if r is not None and r.accepted:
-                return r
-            if (r is not None and r.refusal not in TRANSIENT_REFUSALS) or time.monotonic() > deadline:
-                why = "no reply (is the harvester running?)" if r is None else f"{r.reason}"
-                raise ExperimentError(f"the harvester did not start a tree run: {why}")
-            time.sleep(0.5)
+        try:
+            return start_run(self.client, self.mode, self.views, self.max_picks, self.scan, self.start_timeout_s)
+        except HarvesterUnavailable as exc:
+            raise ExperimentError(f"{exc} (a tree run)") from exc
 
     def _wait_end(self, run_id: int, timeout_s: float) -> H.HarvesterProgress | None:
         deadline = time.monotonic() + timeout_s
@@ -251,8 +230,12 @@ class HarvesterTree:
         picks = [p for p in end.picks] if end is not None and end.run_id == reply.run_id else []
         res.attempts = len(picks)
         res.failures = [arm_pb2.FailureReason.Name(p.failure) for p in picks if not p.succeeded] + res.failures
+        if end is not None and end.run_id == reply.run_id:
+            res.n_map = len(end.fruits)
+            res.n_found = found_fruits(gt, end.fruits)
         after = self.exp.ground_truth()
         res.n_picked = sum(1 for f in after.fruits if f.in_basket)
+        res.picked_ids = [int(f.fruit_id) for f in after.fruits if f.in_basket]
         res.n_knocked_off = sum(1 for f in after.fruits if not f.attached and not f.in_basket)
         # sim time from the reset to the end of the last pick, as the direct loop counts it
         res.sim_s = max(self.client.pick_end_ns() - start_ns, 0) / 1e9
@@ -263,32 +246,68 @@ class HarvesterTree:
         return res
 
 
+def tree_totals(results: list[TreeResult]) -> dict:
+    """The run's totals: fruits, found, picked (shares of the ground truth) and fruits per minute."""
+    n = sum(r.n_fruits for r in results)
+    picked = sum(r.n_picked for r in results)
+    sim = sum(r.sim_s for r in results)
+    wall = sum(r.wall_s for r in results)
+    known = [r for r in results if r.n_found >= 0]
+    found = sum(r.n_found for r in known)
+    return {
+        "n_trees": len(results),
+        "n_fruits": n,
+        "n_in_view": sum(r.n_in_view for r in results),
+        "n_found": found if known else None,
+        "n_picked": picked,
+        "attempts": sum(r.attempts for r in results),
+        "share_found": found / sum(r.n_fruits for r in known) if known and n else None,
+        "share_picked": picked / n if n else None,
+        "sim_s": sim,
+        "wall_s": wall,
+        "per_min_sim": 60 * picked / sim if sim else None,
+        "per_min_wall": 60 * picked / wall if wall else None,
+    }
+
+
 def summary_markdown(results: list[TreeResult]) -> str:
     def f(v, spec=".1f"):
         return "-" if v is None else format(v, spec)
 
+    def n(v: int) -> str:
+        return "-" if v < 0 else str(v)
+
     lines = [
-        "| tree (seed) | perception | fruits | in view | picked | share | attempts | failures | sim s | wall s | "
-        "picked/min (sim) | picked/min (wall) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| tree (seed) | perception | fruits | in home view | found | map | picked | share picked (in view) | "
+        "share picked (all) | attempts | failures | sim s | wall s | picked/min (sim) | picked/min (wall) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r.seed} | {r.perception} | {r.n_fruits} | {r.n_in_view} | {r.n_picked} | {f(r.share_picked, '.2f')} | "
-            f"{r.attempts} | {', '.join(x.removeprefix('FAILURE_').lower() for x in r.failures) or '-'} | "
+            f"| {r.seed} | {r.perception} | {r.n_fruits} | {r.n_in_view} | {n(r.n_found)} | {n(r.n_map)} | "
+            f"{r.n_picked} | {f(r.share_picked, '.2f')} | {f(r.share_picked_all, '.2f')} | {r.attempts} | "
+            f"{', '.join(x.removeprefix('FAILURE_').lower() for x in r.failures) or '-'} | "
             f"{r.sim_s:.1f} | {r.wall_s:.1f} | {f(r.per_min_sim)} | {f(r.per_min_wall)} |"
         )
     if results:
-        view = sum(r.n_in_view for r in results)
-        picked = sum(r.n_picked for r in results)
-        sim = sum(r.sim_s for r in results)
-        wall = sum(r.wall_s for r in results)
+        t = tree_totals(results)
+        view = t["n_in_view"]
         lines.append(
-            f"| all | {results[0].perception} | {sum(r.n_fruits for r in results)} | {view} | {picked} | "
-            f"{f(picked / view if view else None, '.2f')} | {sum(r.attempts for r in results)} | | {sim:.1f} | "
-            f"{wall:.1f} | {f(60 * picked / sim if sim else None)} | {f(60 * picked / wall if wall else None)} |"
+            f"| all | {results[0].perception} | {t['n_fruits']} | {view} | "
+            f"{'-' if t['n_found'] is None else t['n_found']} | {n(sum(r.n_map for r in results if r.n_map >= 0))} | "
+            f"{t['n_picked']} | {f(t['n_picked'] / view if view else None, '.2f')} | {f(t['share_picked'], '.2f')} | "
+            f"{t['attempts']} | | {t['sim_s']:.1f} | {t['wall_s']:.1f} | {f(t['per_min_sim'])} | {f(t['per_min_wall'])} |"
         )
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["HarvesterClient", "HarvesterTree", "TreeHarvest", "TreeResult", "choose", "summary_markdown"]
+__all__ = [
+    "HarvesterClient",
+    "HarvesterTree",
+    "TreeHarvest",
+    "TreeResult",
+    "choose",
+    "found_fruits",
+    "summary_markdown",
+    "tree_totals",
+]

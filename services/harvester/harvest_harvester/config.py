@@ -79,6 +79,14 @@ class NbvLookConfig:
     min_separation_deg: Positive = 15.0  # views at least this far apart in direction (and from the first view)
     agree_m: Positive = 0.025  # views whose centres agree this closely are fused; the others are left out
     prior_radius_m: Positive = 0.04  # the fruit's radius where no view fitted one
+    # besides an occlusion above max_occlusion, a fruit whose target scores below these gets extra views too
+    min_score: Annotated[float, UNIT] = 0.5  # the detection score
+    # the localiser's quality (score x depth support x sqrt(1 - occlusion))
+    min_quality: Annotated[float, UNIT] = 0.4
+    # an empty view (no target at all) with views > 1: views around the canopy on the optical axis, and a fruit
+    # seen there is picked from there (the experiment's scenes keep their fruit in the home view)
+    look_missing: bool = True
+    match_radius_m: Positive = 0.06  # a view's target is the looked-at fruit when its centre is this close
     # the camera whose depth image predicts the views' exposure
     camera_id: Annotated[str, Check(lambda c: bool(c) and "/" not in c, "a non-empty word")] = "wrist"
 

@@ -44,6 +44,8 @@ class SimConfig(ServiceConfig):
     time_scale: Annotated[float, NON_NEGATIVE] = 1.0  # 1 real time, 2 twice as fast, 0 as fast as possible
     rgb_codec: Annotated[str, OneOf(("rgb8", "jpeg", "png"))] = "rgb8"
     n_fruits: Annotated[int, Range(ge=1, le=50)] = 6
+    # where fruit hang: home_view (all in the home view) | wide (the scan is needed)
+    fruit_box: Annotated[str, OneOf(("home_view", "wide"))] = "home_view"
     # per fruit: zero | low | medium | high
     occlusion_levels: Annotated[
         list[str], Check(lambda v: all(str(lv).lower() in LEVEL_NAMES for lv in v), f"levels of {LEVEL_NAMES}")
@@ -136,7 +138,7 @@ class SimRuntime:
     def reset(self, seed: int, levels: list) -> dict[int, float]:
         from harvest_sim.depth import DepthNoiseConfig
         from harvest_sim.occlusion import OcclusionLevel
-        from harvest_sim.scene import HOME_VIEW_FRUIT_BOX, HarvestScene
+        from harvest_sim.scene import FRUIT_BOXES, HarvestScene
         from harvest_sim.tree import TreeConfig
 
         if self.scene is not None:
@@ -145,7 +147,7 @@ class SimRuntime:
         n = max(self.cfg.n_fruits, len(levels))
         self.scene = HarvestScene.from_seed(
             seed,
-            tree=TreeConfig(n_fruits=n, fruit_box=HOME_VIEW_FRUIT_BOX),
+            tree=TreeConfig(n_fruits=n, fruit_box=FRUIT_BOXES[self.cfg.fruit_box]),
             shadows=self.cfg.shadows,
             depth_noise=DepthNoiseConfig(enabled=self.cfg.depth_noise),
             robot_model=self.cfg.robot_model,
