@@ -62,7 +62,7 @@ def claim_cameras(session, refs: list[CameraRef], robot_id: str, service: str = 
                 continue
             owner, who_host, who_pid, who_zid = parts[5], parts[7], parts[8], parts[9]
             if who_zid == zid:
-                continue  # this session's own
+                continue  # a claim of this process's own Zenoh session
             if who_host == host and who_pid.isdigit() and not _pid_alive(int(who_pid)):
                 continue  # a process of this host that is gone (its token not yet expired)
             claimed.append((CameraRef(parts[1], parts[3]), f"{owner}/{parts[6]} on {who_host} pid {who_pid}"))
