@@ -33,7 +33,14 @@ NBV = (
     ("GDA, zero and low occlusion", "lab/experiments/nbv/n1-vs-n3-zero-low"),
     ("oracle masks, high occlusion", "lab/experiments/nbv/oracle-n1-vs-n3"),
 )
-TREES = "lab/experiments/run-tree/results.json"
+# whole-tree runs through the harvester: (what the trees are, the run's folder)
+TREES = (
+    ("5 trees x 6 fruits, all in the home view", "lab/experiments/harvester-trees-model"),
+    (
+        "5 trees x 12 fruits wider than the home view, scan home / left / right",
+        "lab/experiments/harvester-whole-tree-wide",
+    ),
+)
 BENCHMARKS = "lab/benchmarks"
 
 COMMANDS = {
@@ -44,7 +51,9 @@ COMMANDS = {
     "gda=... --run yolo11n=... --run oracle=... --eval <eval json> ... -o lab/experiments/table3",
     "photo": "harvest photo-check <photos> --model <onnx>",
     "nbv": "harvest demo --views 3 ... --run-dir lab/experiments/nbv/<run>; harvest table3 --run n1=... --run n3=...",
-    "trees": "harvest run-tree --perception oracle|model --trees 5 --fruits 6 --seed 0",
+    "lab/experiments/harvester-trees-model": "harvest run-tree --perception model --trees 5 --fruits 6 --seed 0",
+    "lab/experiments/harvester-whole-tree-wide": "harvest run-tree --perception model --trees 5 --fruits 12 --seed 0 "
+    "--fruit-box wide --scan home,left,right",
 }
 
 
@@ -58,7 +67,7 @@ class Results:
     table3: dict = field(default_factory=dict)
     table3_runs: dict[str, dict] = field(default_factory=dict)
     nbv: list[tuple[str, str, dict]] = field(default_factory=list)
-    trees: dict | None = None
+    trees: list = field(default_factory=list)  # (label, run folder, results.json)
     sources: list[str] = field(default_factory=list)
 
 
@@ -101,8 +110,9 @@ def load(repo: Path) -> Results:
         res.table3_runs[name] = _json(repo, f"{TABLE3}/{name}/run.json", res)
     for label, rel in NBV:
         res.nbv.append((label, rel, _json(repo, f"{rel}/table3.json", res)))
-    if (repo / TREES).is_file():
-        res.trees = _json(repo, TREES, res)
+    for label, rel in TREES:
+        if (repo / rel / "results.json").is_file():
+            res.trees.append((label, rel, _json(repo, f"{rel}/results.json", res)))
     return res
 
 
@@ -153,13 +163,11 @@ def measured_table(res: Results) -> str:
         f"{_f3(ph['gda-yolo11n']['best_recall_p50'])}, YOLO11n {_f3(ph['yolo11n']['best_recall_p50'])} | "
         f"[docs/results.md](docs/results.md#real-photo-check) |",
     ]
-    if res.trees is not None:
-        tt = {r["perception"]: r for r in res.trees["totals"]}
+    for label, _rel, t in res.trees:
         lines.append(
-            f"| whole tree (`harvest run-tree`, {res.trees['trees']} trees x {res.trees['fruits']} fruits) | model "
-            f"{tt['model']['picked']} of {tt['model']['in_view']} reachable fruits picked, "
-            f"{tt['model']['picked_per_min_sim']:.1f} per sim minute; oracle {tt['oracle']['picked']} of "
-            f"{tt['oracle']['in_view']} | [docs/results.md](docs/results.md#whole-trees) |"
+            f"| whole trees through the harvester (`harvest run-tree`, {label}) | {t['n_found']} of "
+            f"{t['n_fruits']} fruits found, {t['n_picked']} picked; {t['per_min_sim']:.1f} picked per sim minute, "
+            f"{t['per_min_wall']:.1f} per wall minute | [docs/results.md](docs/results.md#whole-trees) |"
         )
     lines.append(MEASURED_END)
     return "\n".join(lines)
@@ -336,22 +344,24 @@ def _nbv(res: Results) -> list[str]:
 
 def _trees(res: Results) -> list[str]:
     out = ["## Whole trees", ""]
-    if res.trees is None:
-        return [*out, f"No committed run (`{TREES}`).", ""]
-    t = res.trees
+    if not res.trees:
+        return [*out, "No committed run (" + ", ".join(f"`{rel}`" for _, rel in TREES) + ").", ""]
     out += [
-        f"`{COMMANDS['trees']}`: on each seeded tree the arm picks",
-        f"every fruit in view, one after the other (`docs/experiment.md`). {t.get('note', '')}".rstrip(),
+        "The harvester picks each seeded tree (mode tree, the GDA model) until its scan and rescan find nothing more;",
+        "a fruit counts as found when the harvester's map holds a fruit within its radius + 3 cm (`docs/experiment.md`).",
         "",
-        "| perception | fruits | in view | picked | attempts | sim s | picked per sim minute | picked per wall minute |",
-        "|---|---|---|---|---|---|---|---|",
+        "| trees | fruits | in the home view | found | picked | attempts | picked per sim minute | per wall minute | "
+        "run |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in t["totals"]:
+    for label, rel, t in res.trees:
         out.append(
-            f"| {r['perception']} | {r['fruits']} | {r['in_view']} | {r['picked']} | {r['attempts']} | "
-            f"{r['sim_s']:.1f} | {r['picked_per_min_sim']:.1f} | {r['picked_per_min_wall']:.1f} |"
+            f"| {label} | {t['n_fruits']} | {t['n_in_view']} | {t['n_found']} | {t['n_picked']} | {t['attempts']} | "
+            f"{t['per_min_sim']:.1f} | {t['per_min_wall']:.1f} | `{rel}` |"
         )
-    return out
+    out += ["", "Commands:", ""]
+    out += [f"- `{COMMANDS[rel]}`" for _, rel, _ in res.trees]
+    return [*out, ""]
 
 
 def _speed() -> list[str]:
