@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 HARVEST := $(VENV)/bin/harvest
 BUF := tools/buf/node_modules/.bin/buf
 # The contract as last released; `buf breaking` compares schemas/ with it (see CHANGELOG.md).
-PROTO_RELEASE := schemas/releases/harvest-v1-0.1.0.binpb
+PROTO_RELEASE := schemas/releases/harvest-v1-0.2.0.binpb
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export YOLO_OFFLINE := 1

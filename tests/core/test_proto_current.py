@@ -42,7 +42,7 @@ def test_every_message_declares_package_harvest_v1():
 
 
 BUF = REPO / "tools/buf/node_modules/.bin/buf"
-RELEASE = REPO / "schemas/releases/harvest-v1-0.1.0.binpb"
+RELEASE = REPO / "schemas/releases/harvest-v1-0.2.0.binpb"
 
 
 def _buf(*args: str) -> subprocess.CompletedProcess:
