@@ -660,6 +660,20 @@ class Harvester:
         nothing = all(self.map.fruits[i].status is Status.SKIPPED for i in seen)
         return nothing and plan.views > 1 and self.cfg.nbv.look_missing
 
+    def _take_view(self, k: int, cand, records: list) -> tuple[dict, targets_pb2.PickingTargets | None]:
+        """Move the camera to the ``k``-th planned view ``cand`` and wait for its targets; the view's record is
+        appended to ``records`` (None targets: the arm did not get there)."""
+        rec: dict = {"view": k, "predicted_exposure": _r(cand.exposure, 3)}
+        records.append((rec, cand.t_base_camera))
+        name = f"view-{k}"
+        t_move = time.monotonic()
+        r = self._move(ScanPose(name), cand.q)
+        rec["move_s"] = _r(time.monotonic() - t_move, 3)
+        if r is None:
+            rec["outcome"], rec["detail"] = "move_failed", "the arm did not get there"
+            return rec, None
+        return rec, self._wait_targets(r.header.stamp_ns, name)
+
     def _back_at_pose(self, pose: ScanPose, pose_q, result, plan: StartPlan) -> int | None:
         """After a pick from a look for a missing fruit: the stamp from which the pose's next targets count, back
         at the pose; None when the visit ends (the run's limit reached, or the pose not reached again)."""
@@ -842,16 +856,10 @@ class Harvester:
                 f"missing at {pose.name}: view {k + 1} of {views} (turned {cand.yaw_deg:g} deg yaw, "
                 f"{cand.pitch_deg:g} deg pitch; predicted exposure {cand.exposure or 0.0:.2f})",
             )
-            rec: dict = {"view": k, "predicted_exposure": _r(cand.exposure, 3)}
-            records.append((rec, cand.t_base_camera))
             name = f"view-{k}"
-            t_move = time.monotonic()
-            r = self._move(ScanPose(name), cand.q)
-            rec["move_s"] = _r(time.monotonic() - t_move, 3)
-            if r is None:
-                rec["outcome"], rec["detail"] = "move_failed", "the arm did not get there"
+            rec, m = self._take_view(k, cand, records)
+            if m is None:
                 continue
-            m = self._wait_targets(r.header.stamp_ns, name)
             seen = self._observe(m, f"{pose.name}/missing/{name}")
             tg = match_target(m, centre, False, nb.match_radius_m)
             fruit = None
@@ -974,16 +982,10 @@ class Harvester:
                 f"fruit {fruit.fruit_id}: view {fruit.views + 1} of {views} (turned {cand.yaw_deg:g} deg yaw, "
                 f"{cand.pitch_deg:g} deg pitch; predicted exposure {cand.exposure or 0.0:.2f})",
             )
-            rec: dict = {"view": k, "predicted_exposure": _r(cand.exposure, 3)}
-            records.append((rec, cand.t_base_camera))
             name = f"view-{k}"
-            t_move = time.monotonic()
-            r = self._move(ScanPose(name), cand.q)
-            rec["move_s"] = _r(time.monotonic() - t_move, 3)
-            if r is None:
-                rec["outcome"], rec["detail"] = "move_failed", "the arm did not get there"
+            rec, m = self._take_view(k, cand, records)
+            if m is None:
                 continue
-            m = self._wait_targets(r.header.stamp_ns, name)
             label = f"{pose.name}/fruit-{fruit.fruit_id}/{name}"
             seen = self._observe(m, label)
             record_of[self._views[label]] = k
